@@ -1,0 +1,199 @@
+//! `im360-gpu bench`: every registered kernel on a stated problem size.
+//! GPU time is the median of per-pass timestamp queries (wall clock when the
+//! adapter has none); the CPU time is the median of the single-threaded
+//! reference on the same input. Ratio = CPU / GPU.
+
+use crate::camera::Pinhole;
+use crate::gpu::{iota, GpuContext, Profiler, Timing};
+use crate::raster::{PixelFormat, Raster};
+use crate::resample::{cubemap_to_erp, erp_downsample, erp_to_cubemap, erp_to_perspective, ImageJob};
+use crate::gpu::Kernel;
+use anyhow::Result;
+use glam::{DMat3, DVec3};
+use serde::Serialize;
+use std::time::{Duration, Instant};
+
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchResult {
+    pub kernel: String,
+    pub size: String,
+    pub gpu_median_ms: f64,
+    pub gpu_timing: &'static str,
+    pub cpu_median_ms: f64,
+    /// CPU reference time over GPU time.
+    pub speedup: f64,
+    pub throughput: f64,
+    pub throughput_unit: &'static str,
+    pub gpu_reps: usize,
+    pub cpu_reps: usize,
+}
+
+#[derive(Clone, Debug)]
+pub struct BenchOptions {
+    pub gpu_reps: usize,
+    pub cpu_reps: usize,
+    /// Only kernels whose name contains this.
+    pub filter: Option<String>,
+    /// Divide every linear problem dimension by this (for quick checks).
+    pub shrink: u32,
+}
+
+impl Default for BenchOptions {
+    fn default() -> Self {
+        Self { gpu_reps: 15, cpu_reps: 3, filter: None, shrink: 1 }
+    }
+}
+
+pub fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// A deterministic noise image (content does not change these kernels' cost).
+pub fn noise_rgba8(width: u32, height: u32, seed: u64) -> Raster {
+    let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+    let mut r = Raster::new(width, height, PixelFormat::Rgba8);
+    for w in r.words.iter_mut() {
+        s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        *w = (s >> 32) as u32 | 0xFF00_0000;
+    }
+    r
+}
+
+fn time_gpu<K: Kernel>(ctx: &GpuContext, job: &ImageJob<K>, reps: usize) -> Result<(f64, Timing)> {
+    let mut profiler = Profiler::new(ctx, 1);
+    let mut times = Vec::new();
+    for i in 0..reps + 1 {
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        job.encode(ctx, &mut enc, Some(&mut profiler))?;
+        let t = profiler.submit_and_read(ctx, enc)?;
+        if i > 0 {
+            // The first run includes pipeline JIT on some drivers.
+            times.push(t.iter().map(|(_, d)| d.as_secs_f64() * 1e3).sum());
+        }
+    }
+    Ok((median(times), profiler.timing()))
+}
+
+fn time_cpu(reps: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
+    let mut times = Vec::new();
+    for _ in 0..reps {
+        let t = Instant::now();
+        f()?;
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    Ok(median(times))
+}
+
+fn result(kernel: &str, size: String, gpu: (f64, Timing), cpu_ms: f64, items: f64, unit: &'static str, o: &BenchOptions) -> BenchResult {
+    BenchResult {
+        kernel: kernel.to_string(),
+        size,
+        gpu_median_ms: gpu.0,
+        gpu_timing: match gpu.1 {
+            Timing::Gpu => "timestamp",
+            Timing::Wall => "wall",
+        },
+        cpu_median_ms: cpu_ms,
+        speedup: cpu_ms / gpu.0,
+        throughput: items / (gpu.0 * 1e-3) / 1e6,
+        throughput_unit: unit,
+        gpu_reps: o.gpu_reps,
+        cpu_reps: o.cpu_reps,
+    }
+}
+
+pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<Vec<BenchResult>> {
+    let wants = |name: &str| o.filter.as_deref().is_none_or(|f| name.contains(f));
+    let k = o.shrink.max(1);
+    let (w, h) = (2048 / k, 1024 / k);
+    let face = 512 / k;
+    let erp = noise_rgba8(w, h, 1);
+    let mut out = Vec::new();
+
+    if wants("erp_to_cubemap") {
+        progress("erp_to_cubemap");
+        let job = erp_to_cubemap::job(ctx, &erp, face, false)?;
+        let g = time_gpu(ctx, &job, o.gpu_reps)?;
+        let c = time_cpu(o.cpu_reps, || erp_to_cubemap::cpu(&erp, face, false).map(drop))?;
+        let px = 6.0 * (face * face) as f64;
+        out.push(result("erp_to_cubemap", format!("{w}x{h} rgba8 -> 6x{face}x{face}"), g, c, px, "Mpix/s", o));
+    }
+    if wants("erp_to_perspective") {
+        progress("erp_to_perspective");
+        let cam = Pinhole::from_fov(1024 / k, 768 / k, 90f64.to_radians());
+        let rot = DMat3::from_axis_angle(DVec3::new(0.2, 1.0, 0.1).normalize(), 2.5);
+        let job = erp_to_perspective::job(ctx, &erp, &cam, rot, false)?;
+        let g = time_gpu(ctx, &job, o.gpu_reps)?;
+        let c = time_cpu(o.cpu_reps, || erp_to_perspective::cpu(&erp, &cam, rot, false).map(drop))?;
+        let px = (cam.width * cam.height) as f64;
+        out.push(result("erp_to_perspective", format!("{w}x{h} rgba8 -> {}x{} 90deg", cam.width, cam.height), g, c, px, "Mpix/s", o));
+    }
+    if wants("cubemap_to_erp") {
+        progress("cubemap_to_erp");
+        let faces = noise_rgba8(face, 6 * face, 2);
+        let job = cubemap_to_erp::job(ctx, &faces, w, h, false)?;
+        let g = time_gpu(ctx, &job, o.gpu_reps)?;
+        let c = time_cpu(o.cpu_reps, || cubemap_to_erp::cpu(&faces, w, h, false).map(drop))?;
+        out.push(result("cubemap_to_erp", format!("6x{face}x{face} rgba8 -> {w}x{h}"), g, c, (w * h) as f64, "Mpix/s", o));
+    }
+    if wants("erp_downsample") {
+        progress("erp_downsample");
+        let job = erp_downsample::job(ctx, &erp, false)?;
+        let g = time_gpu(ctx, &job, o.gpu_reps)?;
+        let c = time_cpu(o.cpu_reps, || erp_downsample::cpu(&erp, false).map(drop))?;
+        let (dw, dh) = erp_downsample::level_size(w, h);
+        out.push(result("erp_downsample", format!("{w}x{h} rgba8 -> {dw}x{dh}"), g, c, (dw * dh) as f64, "Mpix/s", o));
+    }
+    if wants("iota") {
+        progress("iota");
+        let n = (1u32 << 24) / (k * k);
+        let buf = crate::gpu::buffer::storage_zeroed(ctx, "iota", n as u64 * 4)?;
+        let params = iota::Params { n, a: 3, b: 1, base: 0 };
+        let groups = crate::gpu::Workgroups::for_items(n as u64, 64);
+        let mut profiler = Profiler::new(ctx, 1);
+        let mut times = Vec::new();
+        for i in 0..o.gpu_reps + 1 {
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            ctx.dispatch::<iota::Iota>(&mut enc, &params, &[&buf], groups, Some(&mut profiler))?;
+            let t: Duration = profiler.submit_and_read(ctx, enc)?.iter().map(|(_, d)| *d).sum();
+            if i > 0 {
+                times.push(t.as_secs_f64() * 1e3);
+            }
+        }
+        let g = (median(times), profiler.timing());
+        let c = time_cpu(o.cpu_reps, || {
+            std::hint::black_box(iota::cpu(n, 3, 1));
+            Ok(())
+        })?;
+        out.push(result("iota", format!("{n} u32 writes"), g, c, n as f64 * 4.0 / 1e3, "GB/s", o));
+    }
+    Ok(out)
+}
+
+pub fn format_table(adapter: &str, rows: &[BenchResult]) -> String {
+    let mut s = format!("adapter: {adapter}\n");
+    s.push_str(&format!(
+        "{:<20} {:<36} {:>10} {:>10} {:>9} {:>14}\n",
+        "kernel", "size", "gpu ms", "cpu ms", "cpu/gpu", "throughput"
+    ));
+    for r in rows {
+        let gpu = format!("{:.3}{}", r.gpu_median_ms, if r.gpu_timing == "wall" { "*" } else { "" });
+        s.push_str(&format!(
+            "{:<20} {:<36} {:>10} {:>10.3} {:>8.1}x {:>9.1} {}\n",
+            r.kernel, r.size, gpu, r.cpu_median_ms, r.speedup, r.throughput, r.throughput_unit
+        ));
+    }
+    if rows.iter().any(|r| r.gpu_timing == "wall") {
+        s.push_str("* wall clock: this adapter has no timestamp queries\n");
+    }
+    s
+}

@@ -1,0 +1,107 @@
+//! Rigid poses, always `cam_from_world`: `X_c = R X_w + t`.
+//! Quaternions are (w, x, y, z), as in COLMAP's text format.
+
+use glam::{DMat3, DQuat, DVec3};
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Pose {
+    pub rotation: DMat3,
+    pub translation: DVec3,
+}
+
+impl Default for Pose {
+    fn default() -> Self {
+        Self::IDENTITY
+    }
+}
+
+impl Pose {
+    pub const IDENTITY: Pose = Pose { rotation: DMat3::IDENTITY, translation: DVec3::ZERO };
+
+    pub fn new(rotation: DMat3, translation: DVec3) -> Self {
+        Self { rotation, translation }
+    }
+
+    /// From COLMAP's `QW QX QY QZ TX TY TZ`. The quaternion is normalised.
+    pub fn from_wxyz(q: [f64; 4], t: [f64; 3]) -> Self {
+        let q = DQuat::from_xyzw(q[1], q[2], q[3], q[0]).normalize();
+        Self { rotation: DMat3::from_quat(q), translation: DVec3::from_array(t) }
+    }
+
+    /// The rotation as (w, x, y, z) with w >= 0, so the sign is canonical.
+    pub fn quaternion_wxyz(&self) -> [f64; 4] {
+        let q = DQuat::from_mat3(&self.rotation).normalize();
+        let s = if q.w < 0.0 { -1.0 } else { 1.0 };
+        [s * q.w, s * q.x, s * q.y, s * q.z]
+    }
+
+    /// A camera placed at `center` in the world, with `cam_from_world` rotation `rotation`.
+    pub fn from_center(rotation: DMat3, center: DVec3) -> Self {
+        Self { rotation, translation: -(rotation * center) }
+    }
+
+    /// The camera centre in world coordinates, `-R^T t`.
+    pub fn center(&self) -> DVec3 {
+        -(self.rotation.transpose() * self.translation)
+    }
+
+    pub fn transform(&self, x_world: DVec3) -> DVec3 {
+        self.rotation * x_world + self.translation
+    }
+
+    /// `world_from_cam`.
+    pub fn inverse(&self) -> Pose {
+        let rt = self.rotation.transpose();
+        Pose { rotation: rt, translation: -(rt * self.translation) }
+    }
+
+    /// `self * other`: apply `other` first. For `a_from_b * b_from_c = a_from_c`.
+    pub fn compose(&self, other: &Pose) -> Pose {
+        Pose {
+            rotation: self.rotation * other.rotation,
+            translation: self.rotation * other.translation + self.translation,
+        }
+    }
+
+    /// Angle of the relative rotation to `other`, in radians.
+    pub fn rotation_angle_to(&self, other: &Pose) -> f64 {
+        let r = self.rotation.transpose() * other.rotation;
+        let c = ((r.x_axis.x + r.y_axis.y + r.z_axis.z - 1.0) * 0.5).clamp(-1.0, 1.0);
+        c.acos()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample_pose() -> Pose {
+        let q = DQuat::from_axis_angle(DVec3::new(0.3, -1.0, 0.2).normalize(), 2.1);
+        Pose::new(DMat3::from_quat(q), DVec3::new(0.5, -2.0, 3.0))
+    }
+
+    #[test]
+    fn quaternion_round_trip_is_wxyz() {
+        let p = sample_pose();
+        let q = p.quaternion_wxyz();
+        assert!(q[0] >= 0.0);
+        let back = Pose::from_wxyz(q, p.translation.to_array());
+        assert!(p.rotation_angle_to(&back) < 1e-9);
+        // A rotation of 90 degrees about z is (cos 45, 0, 0, sin 45) in (w, x, y, z).
+        let rz = Pose::new(DMat3::from_rotation_z(std::f64::consts::FRAC_PI_2), DVec3::ZERO);
+        let q = rz.quaternion_wxyz();
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        assert!((q[0] - h).abs() < 1e-12 && (q[3] - h).abs() < 1e-12 && q[1].abs() < 1e-12);
+    }
+
+    #[test]
+    fn inverse_compose_and_center() {
+        let p = sample_pose();
+        let id = p.compose(&p.inverse());
+        assert!(id.rotation_angle_to(&Pose::IDENTITY) < 1e-12 && id.translation.length() < 1e-12);
+        // The centre maps to the camera origin.
+        assert!(p.transform(p.center()).length() < 1e-12);
+        let c = DVec3::new(1.0, 2.0, 3.0);
+        assert!((Pose::from_center(p.rotation, c).center() - c).length() < 1e-12);
+    }
+}

@@ -1,0 +1,105 @@
+//! Loading and validating input images. Every failure names the file and
+//! says what to do; nothing here panics on bad input.
+
+use crate::raster::Raster;
+use anyhow::{bail, Context, Result};
+use std::path::Path;
+
+/// Check that `path` is a readable regular file, with a message per case.
+pub fn check_input_file(path: &Path) -> Result<()> {
+    match std::fs::metadata(path) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => bail!("{}: no such file", path.display()),
+        Err(e) => bail!("{}: cannot read: {e}", path.display()),
+        Ok(m) if m.is_dir() => bail!("{}: is a directory; expected an image file (JPEG or PNG)", path.display()),
+        Ok(_) => Ok(()),
+    }
+}
+
+/// A JPEG whose last scan has no end-of-image marker after it was cut short.
+/// Decoders tend to fill the missing rows with grey instead of failing, which
+/// would be a silent wrong result.
+fn jpeg_is_truncated(bytes: &[u8]) -> bool {
+    if !bytes.starts_with(&[0xFF, 0xD8]) {
+        return false;
+    }
+    let last = |m: u8| bytes.windows(2).rposition(|w| w[0] == 0xFF && w[1] == m);
+    match (last(0xDA), last(0xD9)) {
+        (Some(sos), Some(eoi)) => eoi < sos,
+        (Some(_), None) => true,
+        _ => true,
+    }
+}
+
+/// Decode any JPEG or PNG (grey, RGB, RGBA, 8 or 16 bit) to RGBA8.
+pub fn load_image(path: &Path) -> Result<image::RgbaImage> {
+    check_input_file(path)?;
+    let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    if bytes.is_empty() {
+        bail!("{}: file is empty", path.display());
+    }
+    if jpeg_is_truncated(&bytes) {
+        bail!("{}: JPEG is truncated (no end-of-image marker); re-copy or re-export the file", path.display());
+    }
+    let img = image::ImageReader::new(std::io::Cursor::new(&bytes))
+        .with_guessed_format()
+        .with_context(|| format!("{}: cannot read", path.display()))?
+        .decode()
+        .map_err(|e| anyhow::anyhow!("{}: cannot decode image: {e}; the file may be corrupt or truncated, or not a JPEG/PNG", path.display()))?;
+    Ok(img.to_rgba8())
+}
+
+pub fn check_erp_size(path: &Path, w: u32, h: u32) -> Result<()> {
+    if w == 0 || h == 0 || w != 2 * h {
+        bail!(
+            "{}: image is {w}x{h}, but an equirectangular panorama must be 2:1 (width = 2 x height); \
+             check that it is an ERP panorama, or crop/resize it to 2:1",
+            path.display()
+        );
+    }
+    Ok(())
+}
+
+/// An ERP panorama as an RGBA8 raster.
+pub fn load_erp(path: &Path) -> Result<Raster> {
+    let img = load_image(path)?;
+    check_erp_size(path, img.width(), img.height())?;
+    Ok(Raster::from_rgba8(&img))
+}
+
+/// Apply a mask (0 = ignore) as the alpha channel of `img`. The mask must
+/// match the image's size.
+pub fn apply_mask(img: &mut Raster, mask_path: &Path) -> Result<()> {
+    let m = load_image(mask_path)?;
+    if m.dimensions() != (img.width, img.height) {
+        bail!(
+            "{}: mask is {}x{} but its image is {}x{}; masks must have the image's size",
+            mask_path.display(),
+            m.width(),
+            m.height(),
+            img.width,
+            img.height
+        );
+    }
+    for (w, p) in img.words.iter_mut().zip(m.pixels()) {
+        // A mask may be grey or RGB; any non-zero value keeps the pixel.
+        let keep = p.0[0] != 0 || p.0[1] != 0 || p.0[2] != 0;
+        *w = (*w & 0x00FF_FFFF) | if keep { 0xFF00_0000 } else { 0 };
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn truncation_is_detected_only_when_the_eoi_is_missing() {
+        let good = [0xFF, 0xD8, 0xFF, 0xDA, 1, 2, 3, 0xFF, 0xD9];
+        assert!(!jpeg_is_truncated(&good));
+        assert!(jpeg_is_truncated(&good[..7]));
+        // An embedded thumbnail's EOI before the main scan does not count.
+        let thumb = [0xFF, 0xD8, 0xFF, 0xD9, 0xFF, 0xDA, 1, 2];
+        assert!(jpeg_is_truncated(&thumb));
+        assert!(!jpeg_is_truncated(b"\x89PNG...."));
+    }
+}

@@ -1,0 +1,84 @@
+//! Upload and readback. Storage buffers larger than the adapter's binding
+//! limit are refused at bind time (`registry::bind`), with the kernel named.
+
+use super::{error::GpuError, GpuContext};
+use wgpu::util::DeviceExt;
+
+/// A storage buffer and its logical length in bytes.
+pub struct GpuBuffer {
+    pub buffer: wgpu::Buffer,
+    pub size: u64,
+}
+
+impl std::ops::Deref for GpuBuffer {
+    type Target = wgpu::Buffer;
+    fn deref(&self) -> &wgpu::Buffer {
+        &self.buffer
+    }
+}
+
+const STORAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE
+    .union(wgpu::BufferUsages::COPY_SRC)
+    .union(wgpu::BufferUsages::COPY_DST);
+
+/// A storage buffer holding `data`. Zero-length data gets a 4-byte buffer,
+/// since wgpu refuses empty bindings.
+pub fn upload_storage(ctx: &GpuContext, label: &str, data: &[u8]) -> Result<GpuBuffer, GpuError> {
+    ctx.check_buffer_size(label, data.len() as u64)?;
+    let buffer = if data.is_empty() {
+        ctx.device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size: 4, usage: STORAGE, mapped_at_creation: false })
+    } else {
+        ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents: data, usage: STORAGE })
+    };
+    Ok(GpuBuffer { buffer, size: data.len() as u64 })
+}
+
+pub fn upload_words(ctx: &GpuContext, label: &str, words: &[u32]) -> Result<GpuBuffer, GpuError> {
+    upload_storage(ctx, label, bytemuck::cast_slice(words))
+}
+
+/// A zeroed storage buffer of `size` bytes (rounded up to 4).
+pub fn storage_zeroed(ctx: &GpuContext, label: &str, size: u64) -> Result<GpuBuffer, GpuError> {
+    ctx.check_buffer_size(label, size)?;
+    let buffer = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size: size.max(4).next_multiple_of(4),
+        usage: STORAGE,
+        mapped_at_creation: false,
+    });
+    Ok(GpuBuffer { buffer, size })
+}
+
+/// Copy `size` bytes of `src` back to the host (waits for the queue).
+pub fn readback(ctx: &GpuContext, src: &wgpu::Buffer, size: u64) -> Result<Vec<u8>, GpuError> {
+    if size == 0 {
+        return Ok(Vec::new());
+    }
+    let padded = size.next_multiple_of(wgpu::COPY_BUFFER_ALIGNMENT);
+    let staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("readback"),
+        size: padded,
+        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    enc.copy_buffer_to_buffer(src, 0, &staging, 0, padded);
+    ctx.queue.submit([enc.finish()]);
+    let slice = staging.slice(..);
+    let (tx, rx) = std::sync::mpsc::channel();
+    slice.map_async(wgpu::MapMode::Read, move |r| {
+        let _ = tx.send(r);
+    });
+    ctx.wait()?;
+    rx.recv()
+        .map_err(|e| GpuError::Readback(e.to_string()))?
+        .map_err(|e| GpuError::Readback(e.to_string()))?;
+    let bytes = slice.get_mapped_range().map_err(|e| GpuError::Readback(e.to_string()))?[..size as usize].to_vec();
+    staging.unmap();
+    Ok(bytes)
+}
+
+pub fn readback_words(ctx: &GpuContext, buf: &GpuBuffer) -> Result<Vec<u32>, GpuError> {
+    let bytes = readback(ctx, buf, buf.size)?;
+    Ok(bytemuck::pod_collect_to_vec(&bytes))
+}

@@ -1,0 +1,77 @@
+//! Typed kernels, after brush: one Rust type per WGSL file, carrying its
+//! parameter struct and its bindings in declared order.
+//!
+//! Binding convention (group 0): binding 0 is the kernel's `Params` uniform;
+//! bindings 1.. are storage buffers, in the order of `KernelSpec::storage`.
+//! The registry checks the WGSL's own declarations against this at load, so
+//! a swapped-in shader with the wrong interface is refused with a message,
+//! not a driver crash.
+
+use bytemuck::Pod;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Access {
+    Read,
+    ReadWrite,
+}
+
+#[derive(Clone, Copy, Debug)]
+pub struct KernelSpec {
+    /// The file stem in `wgsl/`, also the override file name.
+    pub name: &'static str,
+    pub entry: &'static str,
+    pub storage: &'static [Access],
+}
+
+pub trait Kernel {
+    const SPEC: KernelSpec;
+    type Params: Pod;
+}
+
+/// How many workgroups a dispatch needs, in one linear count.
+///
+/// Kernels index workgroups linearly as `wid.x + wid.y * nwg.x` (see
+/// `wgsl/common/dispatch.wgsl`), so the host is free to fold the count into
+/// two dimensions when it exceeds the per-dimension limit (65535 on most
+/// adapters). Shaders bound-check against their own item counts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Workgroups(pub u64);
+
+impl Workgroups {
+    /// Enough groups for `items` invocations of `group_size` each.
+    pub fn for_items(items: u64, group_size: u32) -> Self {
+        Self(items.div_ceil(group_size as u64))
+    }
+
+    /// Fold into `(x, y, 1)` with `x, y <= max_per_dim`; `None` if even that cannot hold it.
+    pub fn fold(self, max_per_dim: u32) -> Option<[u32; 3]> {
+        let max = max_per_dim.max(1) as u64;
+        if self.0 == 0 {
+            return Some([0, 1, 1]);
+        }
+        if self.0 <= max {
+            return Some([self.0 as u32, 1, 1]);
+        }
+        let y = self.0.div_ceil(max);
+        let x = self.0.div_ceil(y);
+        (y <= max).then_some([x as u32, y as u32, 1])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fold_covers_every_group_without_exceeding_limits() {
+        for &n in &[0u64, 1, 65535, 65536, 70000, 65535 * 3 + 1, 1 << 31] {
+            let [x, y, z] = Workgroups(n).fold(65535).unwrap();
+            assert!(x <= 65535 && y <= 65535 && z == 1);
+            assert!(x as u64 * y as u64 >= n, "{n}");
+            // No more than one partial row of waste.
+            assert!((x as u64 * y as u64) < n + x as u64 || n == 0);
+        }
+        assert!(Workgroups(65536 * 65536).fold(65535).is_none());
+        assert_eq!(Workgroups::for_items(65, 64).0, 2);
+    }
+}

@@ -1,0 +1,19 @@
+//! The thin GPU host: adapter and device (`context`), shader sources with
+//! `#import` and overrides (`source`), naga validation and the pipeline cache
+//! (`registry`), typed kernels and dispatch (`kernel`), buffers (`buffer`)
+//! and timestamp profiling (`profiler`).
+
+pub mod buffer;
+pub mod context;
+pub mod error;
+pub mod iota;
+pub mod kernel;
+pub mod profiler;
+pub mod registry;
+pub mod source;
+
+pub use buffer::{readback, readback_words, upload_storage, upload_words, GpuBuffer};
+pub use context::{GpuContext, GpuOptions};
+pub use error::GpuError;
+pub use kernel::{Access, Kernel, KernelSpec, Workgroups};
+pub use profiler::{Profiler, Timing};

@@ -1,0 +1,15 @@
+//! im360: GPU-first indoor mapping from sparse 360-degree panoramas.
+//!
+//! The host is thin: `gpu` runs WGSL kernels (in `wgsl/`, one file each),
+//! `camera` holds every convention, `raster` is the pixel layout the kernels
+//! share, and each kernel's host wrapper sits beside its CPU reference
+//! (for example `resample::erp_to_cubemap` and `wgsl/erp_to_cubemap.wgsl`).
+
+pub mod bench;
+pub mod camera;
+pub mod capture;
+pub mod gpu;
+pub mod io;
+pub mod raster;
+pub mod resample;
+pub mod synthetic;

@@ -1,0 +1,63 @@
+//! `im360-gpu`: the command-line front end. Each subcommand lives in `cli/`.
+
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+mod cli;
+
+#[derive(Parser)]
+#[command(name = "im360-gpu", version, about = "GPU-first indoor mapping from sparse 360-degree panoramas")]
+struct Args {
+    /// Override kernels by file name from DIR (DIR/erp_to_cubemap.wgsl, DIR/common/erp.wgsl, ...).
+    #[arg(long, global = true, env = "IM360_WGSL_DIR", value_name = "DIR")]
+    wgsl_dir: Option<PathBuf>,
+
+    /// More logging (-v debug, -vv trace). RUST_LOG, when set, takes precedence.
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    verbose: u8,
+
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Adapter, driver, limits and features.
+    Info(cli::info::InfoArgs),
+    /// Write the six cube faces of an ERP panorama.
+    Cubemap(cli::cubemap::CubemapArgs),
+    /// Benchmark every kernel against its CPU reference.
+    Bench(cli::bench::BenchArgs),
+}
+
+fn init_logging(verbose: u8) {
+    let default = match verbose {
+        0 => "warn,im360=info,im360_gpu=info",
+        1 => "warn,im360=debug,im360_gpu=debug",
+        _ => "info,im360=trace,im360_gpu=trace",
+    };
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or(default))
+        .format_timestamp(None)
+        .format_target(false)
+        .init();
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    init_logging(args.verbose);
+    let gpu = im360::gpu::GpuOptions { wgsl_dir: args.wgsl_dir };
+    let result = match args.command {
+        Command::Info(a) => cli::info::run(&gpu, a),
+        Command::Cubemap(a) => cli::cubemap::run(&gpu, a),
+        Command::Bench(a) => cli::bench::run(&gpu, a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            // One line: the context chain joined, as `error: file: what: why`.
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,119 @@
+//! Resampling kernels between ERP panoramas, cube faces and pinhole views.
+//!
+//! Each kernel is one module: the WGSL file of the same name in `wgsl/`, its
+//! typed host wrapper, and its CPU reference (`cpu`), side by side.
+//! All of them share the conventions of `crate::camera` and the pixel
+//! layout of `crate::raster`; `sample` holds the CPU twins of
+//! `wgsl/common/{pixel,sample_erp}.wgsl`.
+
+pub mod cubemap_to_erp;
+pub mod erp_downsample;
+pub mod erp_to_cubemap;
+pub mod erp_to_perspective;
+pub mod sample;
+
+use crate::gpu::{self, GpuBuffer, GpuContext, Kernel, Profiler, Workgroups};
+use crate::raster::{PixelFormat, Raster};
+use anyhow::{bail, Result};
+
+/// `RasterDesc` in `wgsl/common/pixel.wgsl`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct RasterDesc {
+    pub width: u32,
+    pub height: u32,
+    pub format: u32,
+    pub channels: u32,
+}
+
+impl RasterDesc {
+    pub fn new(width: u32, height: u32, format: PixelFormat) -> Self {
+        Self { width, height, format: format.code(), channels: format.channels() }
+    }
+}
+
+/// 8x8 tiles covering `w x h` per layer: `(tiles_x, tiles_per_layer)`.
+pub fn tiles(w: u32, h: u32) -> (u32, u32) {
+    let tx = w.div_ceil(8);
+    (tx, tx * h.div_ceil(8))
+}
+
+/// Masked sampling treats channel 3 as validity, so it needs four channels.
+pub fn check_masked(src: &Raster, masked: bool) -> Result<()> {
+    if masked && src.format.channels() != 4 {
+        bail!("masked resampling needs 4 channels (alpha is the mask), got {}", src.format);
+    }
+    Ok(())
+}
+
+/// One image-to-image dispatch, uploaded and ready to encode (repeatedly, for benchmarks).
+pub struct ImageJob<K: Kernel> {
+    pub params: K::Params,
+    pub src: GpuBuffer,
+    pub dst: GpuBuffer,
+    pub groups: Workgroups,
+    pub dst_width: u32,
+    pub dst_height: u32,
+    pub format: PixelFormat,
+}
+
+impl<K: Kernel> ImageJob<K> {
+    /// `layers` stacked `dst_width x dst_height` outputs, in `src`'s format.
+    pub fn new(ctx: &GpuContext, params: K::Params, src: &Raster, dst_width: u32, dst_height: u32, layers: u32) -> Result<Self> {
+        let name = K::SPEC.name;
+        let src_buf = gpu::upload_words(ctx, name, &src.words)?;
+        let words = dst_width as u64 * dst_height as u64 * layers as u64 * src.format.words_per_pixel() as u64;
+        let dst = gpu::buffer::storage_zeroed(ctx, name, words * 4)?;
+        let (_, per_layer) = tiles(dst_width, dst_height);
+        Ok(Self {
+            params,
+            src: src_buf,
+            dst,
+            groups: Workgroups(per_layer as u64 * layers as u64),
+            dst_width,
+            dst_height: dst_height * layers,
+            format: src.format,
+        })
+    }
+
+    pub fn encode(&self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, profiler: Option<&mut Profiler>) -> Result<()> {
+        ctx.dispatch::<K>(enc, &self.params, &[&self.src, &self.dst], self.groups, profiler)?;
+        Ok(())
+    }
+
+    pub fn read(&self, ctx: &GpuContext) -> Result<Raster> {
+        let words = gpu::readback_words(ctx, &self.dst)?;
+        Ok(Raster { width: self.dst_width, height: self.dst_height, format: self.format, words })
+    }
+
+    /// Encode, submit, wait and read back.
+    pub fn run(&self, ctx: &GpuContext) -> Result<Raster> {
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        self.encode(ctx, &mut enc, None)?;
+        ctx.submit_checked(K::SPEC.name, enc)?;
+        self.read(ctx)
+    }
+}
+
+/// Split `size x 6*size` stacked faces into six rasters.
+pub fn split_faces(stacked: &Raster) -> Vec<Raster> {
+    let s = stacked.width;
+    let per = (s * s * stacked.format.words_per_pixel()) as usize;
+    stacked
+        .words
+        .chunks(per)
+        .map(|w| Raster { width: s, height: s, format: stacked.format, words: w.to_vec() })
+        .collect()
+}
+
+/// Stack six `size x size` faces into one raster (the inverse of `split_faces`).
+pub fn stack_faces(faces: &[Raster]) -> Result<Raster> {
+    if faces.len() != 6 {
+        bail!("a cubemap has 6 faces, got {}", faces.len());
+    }
+    let (s, format) = (faces[0].width, faces[0].format);
+    if faces.iter().any(|f| f.width != s || f.height != s || f.format != format) {
+        bail!("cube faces must all be square, of one size and one pixel format");
+    }
+    Ok(Raster { width: s, height: 6 * s, format, words: faces.iter().flat_map(|f| f.words.iter().copied()).collect() })
+}

@@ -1,0 +1,58 @@
+// Pixel access for kernels that declare `src: array<u32>` and `dst: array<u32>`.
+// Layout and rounding match src/raster.rs exactly:
+//   format 0: RGBA8, one word per pixel, r | g << 8 | b << 16 | a << 24;
+//   format 1: `channels` f32 words per pixel.
+
+struct RasterDesc {
+    width: u32,
+    height: u32,
+    format: u32,
+    channels: u32,
+}
+
+const FORMAT_RGBA8: u32 = 0u;
+
+fn fetch_src(d: RasterDesc, i: u32) -> vec4<f32> {
+    if d.format == FORMAT_RGBA8 {
+        return unpack4x8unorm(src[i]);
+    }
+    let b = i * d.channels;
+    var v = vec4<f32>(bitcast<f32>(src[b]), 0.0, 0.0, 0.0);
+    if d.channels > 1u { v.y = bitcast<f32>(src[b + 1u]); }
+    if d.channels > 2u { v.z = bitcast<f32>(src[b + 2u]); }
+    if d.channels > 3u { v.w = bitcast<f32>(src[b + 3u]); }
+    return v;
+}
+
+// Round half up, as the CPU does (WGSL's pack4x8unorm rounds half to even).
+fn pack_rgba8(v: vec4<f32>) -> u32 {
+    let q = vec4<u32>(floor(clamp(v, vec4<f32>(0.0), vec4<f32>(1.0)) * 255.0 + 0.5));
+    return q.x | (q.y << 8u) | (q.z << 16u) | (q.w << 24u);
+}
+
+fn store_dst(d: RasterDesc, i: u32, v: vec4<f32>) {
+    if d.format == FORMAT_RGBA8 {
+        dst[i] = pack_rgba8(v);
+        return;
+    }
+    let b = i * d.channels;
+    dst[b] = bitcast<u32>(v.x);
+    if d.channels > 1u { dst[b + 1u] = bitcast<u32>(v.y); }
+    if d.channels > 2u { dst[b + 2u] = bitcast<u32>(v.z); }
+    if d.channels > 3u { dst[b + 3u] = bitcast<u32>(v.w); }
+}
+
+// Bilinear blend of four taps with weights w. Masked: alpha is validity, so
+// colour is alpha-weighted (premultiplied) and alpha becomes the coverage.
+fn blend4(t0: vec4<f32>, t1: vec4<f32>, t2: vec4<f32>, t3: vec4<f32>, w: vec4<f32>, masked: bool) -> vec4<f32> {
+    if !masked {
+        return t0 * w.x + t1 * w.y + t2 * w.z + t3 * w.w;
+    }
+    let wa = w * vec4<f32>(t0.w, t1.w, t2.w, t3.w);
+    let s = wa.x + wa.y + wa.z + wa.w;
+    if s <= 0.0 {
+        return vec4<f32>(0.0);
+    }
+    let rgb = (t0.xyz * wa.x + t1.xyz * wa.y + t2.xyz * wa.z + t3.xyz * wa.w) / s;
+    return vec4<f32>(rgb, s);
+}

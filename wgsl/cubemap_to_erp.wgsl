@@ -1,0 +1,55 @@
+// An ERP panorama from six stacked cube faces (the inverse of erp_to_cubemap).
+// Host and CPU reference: src/resample/cubemap_to_erp.rs.
+// Bilinear taps that fall off a face are re-projected onto the neighbouring
+// face, so there are no seams along cube edges.
+#import dispatch
+#import erp
+#import cube
+#import pixel
+
+struct Params {
+    src_desc: RasterDesc,
+    dst_desc: RasterDesc,
+    size: u32,
+    masked: u32,
+    tiles_x: u32,
+    tiles_per_layer: u32,
+}
+
+@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(1) var<storage, read> src: array<u32>;
+@group(0) @binding(2) var<storage, read_write> dst: array<u32>;
+
+fn cube_texel(f: u32, i: i32, j: i32) -> vec4<f32> {
+    let s = i32(params.size);
+    var face = f;
+    var ii = i;
+    var jj = j;
+    if i < 0 || j < 0 || i >= s || j >= s {
+        let d = face_pixel_dir(f, f32(i) + 0.5, f32(j) + 0.5, f32(s));
+        let fp = dir_to_face(d, f32(s));
+        face = fp.face;
+        ii = clamp(i32(floor(fp.p.x)), 0, s - 1);
+        jj = clamp(i32(floor(fp.p.y)), 0, s - 1);
+    }
+    return fetch_src(params.src_desc, (face * params.size + u32(jj)) * params.size + u32(ii));
+}
+
+@compute @workgroup_size(8, 8, 1)
+fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    let t = tile_pixel(wid, nwg, lid, params.tiles_x, params.tiles_per_layer);
+    let dd = params.dst_desc;
+    if t.layer >= 1u || t.x >= dd.width || t.y >= dd.height {
+        return;
+    }
+    let dir = erp_bearing(f32(t.x) + 0.5, f32(t.y) + 0.5, f32(dd.width), f32(dd.height));
+    let fp = dir_to_face(dir, f32(params.size));
+    let q = fp.p - vec2<f32>(0.5);
+    let q0 = floor(q);
+    let w = q - q0;
+    let i = i32(q0.x);
+    let j = i32(q0.y);
+    let wt = vec4<f32>((1.0 - w.x) * (1.0 - w.y), w.x * (1.0 - w.y), (1.0 - w.x) * w.y, w.x * w.y);
+    let v = blend4(cube_texel(fp.face, i, j), cube_texel(fp.face, i + 1, j), cube_texel(fp.face, i, j + 1), cube_texel(fp.face, i + 1, j + 1), wt, params.masked != 0u);
+    store_dst(dd, t.y * dd.width + t.x, v);
+}

@@ -1,0 +1,32 @@
+// Six cube faces from an ERP panorama. Host and CPU reference: src/resample/erp_to_cubemap.rs.
+// dst holds the faces stacked in order +X, -X, +Y, -Y, +Z, -Z (size x 6*size).
+#import dispatch
+#import erp
+#import cube
+#import sample_erp
+
+struct Params {
+    src_desc: RasterDesc,
+    dst_desc: RasterDesc,
+    size: u32,
+    masked: u32,
+    tiles_x: u32,
+    tiles_per_face: u32,
+}
+
+@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(1) var<storage, read> src: array<u32>;
+@group(0) @binding(2) var<storage, read_write> dst: array<u32>;
+
+@compute @workgroup_size(8, 8, 1)
+fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    let t = tile_pixel(wid, nwg, lid, params.tiles_x, params.tiles_per_face);
+    let s = params.size;
+    if t.layer >= 6u || t.x >= s || t.y >= s {
+        return;
+    }
+    let d = face_pixel_dir(t.layer, f32(t.x) + 0.5, f32(t.y) + 0.5, f32(s));
+    let p = erp_project(d, f32(params.src_desc.width), f32(params.src_desc.height));
+    let v = sample_erp(params.src_desc, p, params.masked != 0u);
+    store_dst(params.dst_desc, (t.layer * s + t.y) * s + t.x, v);
+}
