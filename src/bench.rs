@@ -158,7 +158,7 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         let n = (1u32 << 24) / (k * k);
         let buf = crate::gpu::buffer::storage_zeroed(ctx, "iota", n as u64 * 4)?;
         let params = iota::Params { n, a: 3, b: 1, base: 0 };
-        let groups = crate::gpu::Workgroups::for_items(n as u64, 64);
+        let groups = crate::gpu::Workgroups::for_items(n as u64, ctx.pipeline::<iota::Iota>()?.group_size());
         let mut profiler = Profiler::new(ctx, 1);
         let mut times = Vec::new();
         for i in 0..o.gpu_reps + 1 {

@@ -44,6 +44,15 @@ fn init_logging(verbose: u8) {
 }
 
 fn main() -> ExitCode {
+    // Mesa's Vulkan loader probes Wayland and prints an alarming
+    // "XDG_RUNTIME_DIR is invalid" on headless machines; compute needs no
+    // display, so give it a private directory. Done before any thread starts.
+    if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
+        let dir = std::env::temp_dir().join("im360-xdg-runtime");
+        if std::fs::create_dir_all(&dir).is_ok() {
+            std::env::set_var("XDG_RUNTIME_DIR", &dir);
+        }
+    }
     let args = Args::parse();
     init_logging(args.verbose);
     let gpu = im360::gpu::GpuOptions { wgsl_dir: args.wgsl_dir };

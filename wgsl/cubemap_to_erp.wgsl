@@ -1,7 +1,10 @@
 // An ERP panorama from six stacked cube faces (the inverse of erp_to_cubemap).
 // Host and CPU reference: src/resample/cubemap_to_erp.rs.
-// Bilinear taps that fall off a face are re-projected onto the neighbouring
-// face, so there are no seams along cube edges.
+// Bilinear taps that fall off one edge of a face are re-projected onto the
+// neighbouring face (nearest texel there), so there are no seams along cube
+// edges. A tap off two edges at once points past a cube corner, where three
+// faces meet and the face choice is a tie; it takes the mean of its two
+// single-edge neighbours instead.
 #import dispatch
 #import erp
 #import cube
@@ -20,7 +23,7 @@ struct Params {
 @group(0) @binding(1) var<storage, read> src: array<u32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<u32>;
 
-fn cube_texel(f: u32, i: i32, j: i32) -> vec4<f32> {
+fn edge_texel(f: u32, i: i32, j: i32) -> vec4<f32> {
     let s = i32(params.size);
     var face = f;
     var ii = i;
@@ -35,7 +38,17 @@ fn cube_texel(f: u32, i: i32, j: i32) -> vec4<f32> {
     return fetch_src(params.src_desc, (face * params.size + u32(jj)) * params.size + u32(ii));
 }
 
-@compute @workgroup_size(8, 8, 1)
+fn cube_texel(f: u32, i: i32, j: i32) -> vec4<f32> {
+    let s = i32(params.size);
+    let ci = clamp(i, 0, s - 1);
+    let cj = clamp(j, 0, s - 1);
+    if ci != i && cj != j {
+        return 0.5 * (edge_texel(f, i, cj) + edge_texel(f, ci, j));
+    }
+    return edge_texel(f, i, j);
+}
+
+@compute @workgroup_size(TILE, TILE, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
     let t = tile_pixel(wid, nwg, lid, params.tiles_x, params.tiles_per_layer);
     let dd = params.dst_desc;

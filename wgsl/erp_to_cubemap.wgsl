@@ -18,7 +18,7 @@ struct Params {
 @group(0) @binding(1) var<storage, read> src: array<u32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<u32>;
 
-@compute @workgroup_size(8, 8, 1)
+@compute @workgroup_size(TILE, TILE, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
     let t = tile_pixel(wid, nwg, lid, params.tiles_x, params.tiles_per_face);
     let s = params.size;

@@ -55,8 +55,9 @@ pub fn angles_to_bearing(theta: f64, phi: f64) -> DVec3 {
 
 /// `(theta, phi)` of a direction; theta in (-pi, pi], phi in [-pi/2, pi/2].
 /// `atan2` for phi keeps full precision near the poles, where `asin` does not.
+/// Exactly at a pole theta is 0, as in `wgsl/common/erp.wgsl`.
 pub fn bearing_to_angles(d: DVec3) -> (f64, f64) {
-    let theta = d.x.atan2(d.z);
+    let theta = if d.x == 0.0 && d.z == 0.0 { 0.0 } else { d.x.atan2(d.z) };
     let phi = d.y.atan2((d.x * d.x + d.z * d.z).sqrt());
     (theta, phi)
 }
@@ -107,5 +108,18 @@ mod tests {
         // Near-pole pixel centres round-trip in both coordinates.
         let (x, y) = erp.bearing_to_pixel(erp.pixel_center_bearing(7, 0));
         assert!((x - 7.5).abs() < 1e-6 && (y - 0.5).abs() < 1e-9);
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn any_direction_round_trips(x in -1.0f64..1.0, y in -1.0f64..1.0, z in -1.0f64..1.0, w in 2u32..4096) {
+            let d = DVec3::new(x, y, z);
+            proptest::prop_assume!(d.length() > 1e-3);
+            let erp = Erp::new(2 * w, w);
+            let (px, py) = erp.bearing_to_pixel(d);
+            proptest::prop_assert!((0.0..2.0 * w as f64).contains(&px) && (0.0..=w as f64).contains(&py));
+            let back = erp.pixel_to_bearing(px, py);
+            proptest::prop_assert!((back - d.normalize()).length() < 1e-9);
+        }
     }
 }

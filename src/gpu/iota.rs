@@ -16,7 +16,7 @@ pub struct Params {
 pub struct Iota;
 
 impl Kernel for Iota {
-    const SPEC: KernelSpec = KernelSpec { name: "iota", entry: "main", storage: &[Access::ReadWrite] };
+    const SPEC: KernelSpec = KernelSpec { name: "iota", entry: "main", storage: &[Access::ReadWrite], workgroup: None };
     type Params = Params;
 }
 
@@ -26,13 +26,14 @@ pub fn gpu(ctx: &GpuContext, n: u32, a: u32, b: u32, chunk_words: Option<u32>) -
     let max_words = (ctx.max_binding_size() / 4).min(u32::MAX as u64) as u32;
     let chunk = chunk_words.unwrap_or(max_words).clamp(1, max_words);
     let mut out = Vec::with_capacity(n as usize);
+    let group = ctx.pipeline::<Iota>()?.group_size();
     let mut base = 0u32;
     // One pass even for n = 0: an empty dispatch must be harmless.
     loop {
         let len = chunk.min(n - base);
         let buf = buffer::storage_zeroed(ctx, "iota", len as u64 * 4)?;
         let params = Params { n: len, a, b, base };
-        ctx.run::<Iota>(&params, &[&buf], Workgroups::for_items(len as u64, 64))?;
+        ctx.run::<Iota>(&params, &[&buf], Workgroups::for_items(len as u64, group))?;
         out.extend(buffer::readback_words(ctx, &buf)?);
         base += len;
         if base >= n {

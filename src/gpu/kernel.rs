@@ -21,6 +21,9 @@ pub struct KernelSpec {
     pub name: &'static str,
     pub entry: &'static str,
     pub storage: &'static [Access],
+    /// A workgroup size the host depends on (tile kernels map one group
+    /// to one tile), or `None` when the host reads it from the shader.
+    pub workgroup: Option<[u32; 3]>,
 }
 
 pub trait Kernel {

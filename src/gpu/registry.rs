@@ -115,6 +115,14 @@ fn check_interface(spec: &KernelSpec, module: &naga::Module, file: &str) -> Resu
             )));
         }
     }
+    if let Some(wg) = spec.workgroup {
+        if ep.workgroup_size != wg {
+            return Err(err(format!(
+                "`{}` has @workgroup_size{:?}, but the host maps one {:?} workgroup to one output tile; keep that size (TILE in common/dispatch.wgsl)",
+                spec.entry, ep.workgroup_size, wg
+            )));
+        }
+    }
     Ok(ep.workgroup_size)
 }
 

@@ -1,8 +1,11 @@
 //! `wgsl/cubemap_to_erp.wgsl`: an ERP panorama from six stacked cube faces.
-//! Bilinear taps beyond a face's edge are re-projected onto the face they
-//! fall on (nearest texel there), so cube edges leave no seams.
+//! Bilinear taps beyond one edge of a face are re-projected onto the face
+//! they fall on (nearest texel there), so cube edges leave no seams. A tap
+//! beyond two edges points past a cube corner, where the face choice is a
+//! three-way tie that f32 and f64 would break differently; it takes the mean
+//! of its two single-edge neighbours.
 
-use super::{check_masked, sample::blend_taps, tiles, ImageJob, RasterDesc};
+use super::{TILE, check_masked, sample::blend_taps, tiles, ImageJob, RasterDesc};
 use crate::camera::{CubeFace, Erp};
 use crate::gpu::{Access, GpuContext, Kernel, KernelSpec};
 use crate::raster::Raster;
@@ -22,7 +25,7 @@ pub struct Params {
 pub struct CubemapToErp;
 
 impl Kernel for CubemapToErp {
-    const SPEC: KernelSpec = KernelSpec { name: "cubemap_to_erp", entry: "main", storage: &[Access::Read, Access::ReadWrite] };
+    const SPEC: KernelSpec = KernelSpec { name: "cubemap_to_erp", entry: "main", storage: &[Access::Read, Access::ReadWrite], workgroup: Some([TILE, TILE, 1]) };
     type Params = Params;
 }
 
@@ -56,6 +59,16 @@ pub fn gpu(ctx: &GpuContext, faces: &Raster, width: u32, height: u32, masked: bo
 }
 
 fn cube_texel(faces: &Raster, f: CubeFace, i: i64, j: i64) -> [f32; 4] {
+    let s = faces.width as i64;
+    let (ci, cj) = (i.clamp(0, s - 1), j.clamp(0, s - 1));
+    if ci != i && cj != j {
+        let (a, b) = (edge_texel(faces, f, i, cj), edge_texel(faces, f, ci, j));
+        return std::array::from_fn(|k| 0.5 * (a[k] + b[k]));
+    }
+    edge_texel(faces, f, i, j)
+}
+
+fn edge_texel(faces: &Raster, f: CubeFace, i: i64, j: i64) -> [f32; 4] {
     let s = faces.width as i64;
     let (mut face, mut ii, mut jj) = (f, i, j);
     if i < 0 || j < 0 || i >= s || j >= s {

@@ -5,7 +5,7 @@
 //! cross the poles, so the filter sees the sphere's topology. Odd heights
 //! round up, and the output stays 2:1 when the input is.
 
-use super::{check_masked, sample, tiles, ImageJob, RasterDesc};
+use super::{TILE, check_masked, sample, tiles, ImageJob, RasterDesc};
 use crate::gpu::{Access, GpuContext, Kernel, KernelSpec};
 use crate::raster::Raster;
 use anyhow::{bail, Result};
@@ -25,7 +25,7 @@ pub struct Params {
 pub struct ErpDownsample;
 
 impl Kernel for ErpDownsample {
-    const SPEC: KernelSpec = KernelSpec { name: "erp_downsample", entry: "main", storage: &[Access::Read, Access::ReadWrite] };
+    const SPEC: KernelSpec = KernelSpec { name: "erp_downsample", entry: "main", storage: &[Access::Read, Access::ReadWrite], workgroup: Some([TILE, TILE, 1]) };
     type Params = Params;
 }
 
@@ -133,14 +133,22 @@ mod tests {
                 assert!((d.fetch(x, y)[0] - 0.75).abs() < 1e-6);
             }
         }
-        // A single bright column: weights 1/8, 3/8, 3/8, 1/8 horizontally.
+        // A bright meridian (columns 3 and 7 = 3 + W/2 meet over the poles,
+        // so the taps past the poles see it too): weights 1/8, 3/8, 3/8, 1/8.
         let mut r = Raster::new(8, 4, PixelFormat::F32 { channels: 1 });
         for y in 0..4 {
             r.store(3, y, [8.0, 0.0, 0.0, 0.0]);
+            r.store(7, y, [8.0, 0.0, 0.0, 0.0]);
         }
         let d = cpu(&r, false).unwrap();
         assert!((d.fetch(1, 1)[0] - 3.0).abs() < 1e-5, "{}", d.fetch(1, 1)[0]);
         assert!((d.fetch(2, 1)[0] - 1.0).abs() < 1e-5);
+        assert!((d.fetch(3, 0)[0] - 3.0).abs() < 1e-5);
+        // Only one half of the meridian: the pole taps (1/8 of the weight) miss it.
+        for y in 0..4 {
+            r.store(7, y, [0.0; 4]);
+        }
+        assert!((cpu(&r, false).unwrap().fetch(1, 1)[0] - 2.625).abs() < 1e-5);
         assert_eq!(level_size(1026, 513), (514, 257));
     }
 }

@@ -32,10 +32,14 @@ impl RasterDesc {
     }
 }
 
-/// 8x8 tiles covering `w x h` per layer: `(tiles_x, tiles_per_layer)`.
+/// Tile kernels run one `TILE x TILE` workgroup per output tile; `TILE` in
+/// `wgsl/common/dispatch.wgsl` must agree (the registry checks the shader).
+pub const TILE: u32 = 16;
+
+/// Tiles covering `w x h` per layer: `(tiles_x, tiles_per_layer)`.
 pub fn tiles(w: u32, h: u32) -> (u32, u32) {
-    let tx = w.div_ceil(8);
-    (tx, tx * h.div_ceil(8))
+    let tx = w.div_ceil(TILE);
+    (tx, tx * h.div_ceil(TILE))
 }
 
 /// Masked sampling treats channel 3 as validity, so it needs four channels.

@@ -15,16 +15,52 @@ fn erp_texel(d: RasterDesc, c: i32, r: i32) -> vec4<f32> {
         rr = 2 * h - 1 - rr;
         cc += w / 2;
     }
-    cc = ((cc % w) + w) % w;
+    // Taps stay within one turn of the image, so one add or subtract wraps
+    // them; integer division would be scalarised on SIMD drivers.
+    cc = select(cc, cc + w, cc < 0);
+    cc = select(cc, cc - w, cc >= w);
     return fetch_src(d, u32(rr) * d.width + u32(cc));
 }
 
+// `p` in continuous pixel coordinates with x in [0, W] and y in [0, H], as
+// erp_project returns them. The four taps share their wrapped columns and
+// rows, so the topology is resolved once per sample, not once per tap.
 fn sample_erp(d: RasterDesc, p: vec2<f32>, masked: bool) -> vec4<f32> {
     let f = p - vec2<f32>(0.5);
     let f0 = floor(f);
     let t = f - f0;
-    let c = i32(f0.x);
+    let w = i32(d.width);
+    let h = i32(d.height);
+    let half = w / 2;
+    var c0 = i32(f0.x);
+    c0 = select(c0, c0 + w, c0 < 0);
+    c0 = select(c0, c0 - w, c0 >= w);
+    var c1 = select(c0 + 1, 0, c0 + 1 >= w);
     let r = i32(f0.y);
-    let w = vec4<f32>((1.0 - t.x) * (1.0 - t.y), t.x * (1.0 - t.y), (1.0 - t.x) * t.y, t.x * t.y);
-    return blend4(erp_texel(d, c, r), erp_texel(d, c + 1, r), erp_texel(d, c, r + 1), erp_texel(d, c + 1, r + 1), w, masked);
+    // Rows past a pole are the edge row half a turn away.
+    var c0a = c0;
+    var c1a = c1;
+    var c0b = c0;
+    var c1b = c1;
+    let r0 = select(r, 0, r < 0);
+    let r1 = select(r + 1, h - 1, r + 1 >= h);
+    if r < 0 {
+        c0a = select(c0 + half, c0 + half - w, c0 + half >= w);
+        c1a = select(c1 + half, c1 + half - w, c1 + half >= w);
+    }
+    if r + 1 >= h {
+        c0b = select(c0 + half, c0 + half - w, c0 + half >= w);
+        c1b = select(c1 + half, c1 + half - w, c1 + half >= w);
+    }
+    let row0 = u32(r0) * d.width;
+    let row1 = u32(r1) * d.width;
+    let wt = vec4<f32>((1.0 - t.x) * (1.0 - t.y), t.x * (1.0 - t.y), (1.0 - t.x) * t.y, t.x * t.y);
+    return blend4(
+        fetch_src(d, row0 + u32(c0a)),
+        fetch_src(d, row0 + u32(c1a)),
+        fetch_src(d, row1 + u32(c0b)),
+        fetch_src(d, row1 + u32(c1b)),
+        wt,
+        masked,
+    );
 }

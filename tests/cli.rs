@@ -1,0 +1,181 @@
+//! The command line on good and bad input: every failure is one clear line
+//! naming the file, with a non-zero exit, and never a panic.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_im360-gpu"));
+    c.env_remove("IM360_WGSL_DIR");
+    c
+}
+
+fn tmp(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("im360-cli-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// The `error: ...` line, checked to be the only one and not a panic.
+fn error_line(o: &Output) -> String {
+    assert!(!o.status.success(), "expected failure, got success; stderr: {}", stderr(o));
+    assert_eq!(o.status.code(), Some(1), "exit code; stderr: {}", stderr(o));
+    let err = stderr(o);
+    assert!(!err.contains("panicked"), "panic: {err}");
+    let lines: Vec<&str> = err.lines().filter(|l| l.starts_with("error:")).collect();
+    assert_eq!(lines.len(), 1, "want one error line: {err}");
+    lines[0].to_string()
+}
+
+fn write_jpeg(path: &Path, w: u32, h: u32) {
+    let img = image::RgbImage::from_fn(w, h, |x, y| image::Rgb([(x * 7) as u8, (y * 5) as u8, ((x ^ y) * 3) as u8]));
+    img.save(path).unwrap();
+}
+
+fn cubemap(input: &Path, out: &Path) -> Output {
+    bin().arg("cubemap").arg(input).arg("-o").arg(out).output().unwrap()
+}
+
+#[test]
+fn cubemap_writes_six_faces() {
+    let d = tmp("ok");
+    let input = d.join("pano.jpg");
+    write_jpeg(&input, 128, 64);
+    let o = cubemap(&input, &d.join("out"));
+    assert!(o.status.success(), "{}", stderr(&o));
+    for f in ["posx", "negx", "posy", "negy", "posz", "negz"] {
+        let face = image::open(d.join("out").join(format!("pano_{f}.png"))).unwrap();
+        assert_eq!((face.width(), face.height()), (32, 32));
+    }
+    // No temporary files are left behind by the atomic writes.
+    assert!(std::fs::read_dir(d.join("out")).unwrap().all(|e| !e.unwrap().file_name().to_string_lossy().contains(".tmp")));
+}
+
+#[test]
+fn cubemap_demo_runs_the_embedded_default() {
+    let d = tmp("demo");
+    let o = bin().args(["cubemap", "--demo", "-o"]).arg(&d).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(d.join("demo.png").is_file() && d.join("demo_posz.png").is_file());
+}
+
+#[test]
+fn gpu_and_cpu_reference_write_the_same_faces() {
+    let d = tmp("cpu");
+    let input = d.join("p.png");
+    image::RgbaImage::from_fn(96, 48, |x, y| image::Rgba([(x * 3) as u8, (y * 5) as u8, 90, 255])).save(&input).unwrap();
+    let g = bin().arg("cubemap").arg(&input).arg("-o").arg(d.join("g")).output().unwrap();
+    let c = bin().arg("cubemap").arg(&input).arg("-o").arg(d.join("c")).arg("--cpu").output().unwrap();
+    assert!(g.status.success() && c.status.success());
+    let a = image::open(d.join("g/p_negy.png")).unwrap().to_rgba8();
+    let b = image::open(d.join("c/p_negy.png")).unwrap().to_rgba8();
+    let worst = a.pixels().zip(b.pixels()).flat_map(|(p, q)| (0..4).map(move |i| (p.0[i] as i32 - q.0[i] as i32).abs())).max();
+    assert!(worst.unwrap() <= 1, "GPU and CPU faces differ by {worst:?} levels");
+}
+
+#[test]
+fn not_two_to_one_is_refused() {
+    let d = tmp("ratio");
+    let input = d.join("square.jpg");
+    write_jpeg(&input, 64, 64);
+    let e = error_line(&cubemap(&input, &d.join("out")));
+    assert!(e.contains("square.jpg") && e.contains("64x64") && e.contains("2:1"), "{e}");
+}
+
+#[test]
+fn truncated_jpeg_is_refused() {
+    let d = tmp("trunc");
+    let full = d.join("full.jpg");
+    write_jpeg(&full, 256, 128);
+    let bytes = std::fs::read(&full).unwrap();
+    let input = d.join("cut.jpg");
+    std::fs::write(&input, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let e = error_line(&cubemap(&input, &d.join("out")));
+    assert!(e.contains("cut.jpg") && e.contains("truncated"), "{e}");
+    // Garbage that is not an image at all.
+    let junk = d.join("junk.jpg");
+    std::fs::write(&junk, b"this is not a jpeg").unwrap();
+    let e = error_line(&cubemap(&junk, &d.join("out")));
+    assert!(e.contains("junk.jpg") && e.contains("cannot decode"), "{e}");
+}
+
+#[test]
+fn missing_file_and_directory_are_refused() {
+    let d = tmp("missing");
+    let e = error_line(&cubemap(&d.join("nope.jpg"), &d.join("out")));
+    assert!(e.contains("nope.jpg") && e.contains("no such file"), "{e}");
+    let e = error_line(&cubemap(&d, &d.join("out")));
+    assert!(e.contains(d.to_str().unwrap()) && e.contains("is a directory"), "{e}");
+}
+
+#[test]
+fn unwritable_output_is_refused() {
+    let d = tmp("unwritable");
+    let input = d.join("p.jpg");
+    write_jpeg(&input, 64, 32);
+    // A file where the output directory should be.
+    let blocker = d.join("blocker");
+    std::fs::write(&blocker, b"x").unwrap();
+    let e = error_line(&cubemap(&input, &blocker.join("out")));
+    assert!(e.contains("blocker") && e.contains("cannot create"), "{e}");
+}
+
+#[test]
+fn mask_of_the_wrong_size_is_refused() {
+    let d = tmp("mask");
+    let input = d.join("p.jpg");
+    write_jpeg(&input, 64, 32);
+    let mask = d.join("m.png");
+    image::GrayImage::new(10, 5).save(&mask).unwrap();
+    let o = bin().arg("cubemap").arg(&input).arg("-o").arg(d.join("out")).arg("--mask").arg(&mask).output().unwrap();
+    let e = error_line(&o);
+    assert!(e.contains("m.png") && e.contains("10x5"), "{e}");
+}
+
+#[test]
+fn shader_syntax_error_in_wgsl_dir_is_one_line_with_file_and_line() {
+    let d = tmp("wgsl");
+    let wgsl = d.join("wgsl");
+    std::fs::create_dir_all(&wgsl).unwrap();
+    let good = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/wgsl/erp_to_cubemap.wgsl")).unwrap();
+    // Break line 26 (the `let s = params.size;` line) by dropping its semicolon.
+    let broken: Vec<String> = good.lines().map(|l| if l.trim() == "let s = params.size;" { l.replace(';', "") } else { l.to_string() }).collect();
+    let line = good.lines().position(|l| l.trim() == "let s = params.size;").unwrap() + 1;
+    std::fs::write(wgsl.join("erp_to_cubemap.wgsl"), broken.join("\n")).unwrap();
+    let input = d.join("p.jpg");
+    write_jpeg(&input, 64, 32);
+    let o = bin().arg("--wgsl-dir").arg(&wgsl).arg("cubemap").arg(&input).arg("-o").arg(d.join("out")).output().unwrap();
+    let e = error_line(&o);
+    let at = format!("{}:", wgsl.join("erp_to_cubemap.wgsl").display());
+    assert!(e.contains(&at), "{e}");
+    // The error points at the broken line or the token right after it.
+    let reported: usize = e.split(&at).nth(1).unwrap().split(':').next().unwrap().parse().unwrap();
+    assert!(reported == line || reported == line + 1, "line {reported}, broke {line}: {e}");
+    // The same through the environment variable.
+    let o = bin().env("IM360_WGSL_DIR", &wgsl).arg("cubemap").arg(&input).arg("-o").arg(d.join("out")).output().unwrap();
+    assert!(error_line(&o).contains(&at));
+}
+
+#[test]
+fn info_and_bench_json_work() {
+    let o = bin().args(["info", "--json"]).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(v["limits"]["max_storage_buffer_binding_size"].as_u64().unwrap() > 0);
+    let o = bin().args(["bench", "--json", "--shrink", "8", "--reps", "2", "--cpu-reps", "1"]).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let rows = v["results"].as_array().unwrap();
+    let names: Vec<&str> = rows.iter().map(|r| r["kernel"].as_str().unwrap()).collect();
+    for k in ["erp_to_cubemap", "erp_to_perspective", "cubemap_to_erp", "erp_downsample", "iota"] {
+        assert!(names.contains(&k), "{k} missing from bench: {names:?}");
+    }
+    for r in rows {
+        assert!(r["gpu_median_ms"].as_f64().unwrap() > 0.0 && r["cpu_median_ms"].as_f64().unwrap() > 0.0, "{r}");
+    }
+}
