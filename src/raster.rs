@@ -97,8 +97,8 @@ impl Raster {
         match self.format {
             PixelFormat::Rgba8 => self.words[i] = pack_rgba8(v),
             PixelFormat::F32 { channels } => {
-                for c in 0..channels as usize {
-                    self.words[i + c] = v[c].to_bits();
+                for (w, x) in self.words[i..i + channels as usize].iter_mut().zip(v) {
+                    *w = x.to_bits();
                 }
             }
         }

@@ -85,7 +85,7 @@ impl SmoothField {
             .map(|_| {
                 std::array::from_fn(|_| {
                     let k = DVec3::new(r.random_range(-3.0..3.0), r.random_range(-3.0..3.0), r.random_range(-3.0..3.0));
-                    (k, r.random_range(0.0..6.28), r.random_range(0.02..0.12))
+                    (k, r.random_range(0.0..std::f64::consts::TAU), r.random_range(0.02..0.12))
                 })
             })
             .collect();

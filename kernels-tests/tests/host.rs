@@ -79,8 +79,8 @@ fn override_dir(tag: &str, files: &[(&str, &str)]) -> PathBuf {
     dir
 }
 
-fn context_with(dir: &PathBuf) -> std::sync::Arc<GpuContext> {
-    GpuContext::new(&GpuOptions { wgsl_dir: Some(dir.clone()) }).unwrap()
+fn context_with(dir: &std::path::Path) -> std::sync::Arc<GpuContext> {
+    GpuContext::new(&GpuOptions { wgsl_dir: Some(dir.to_path_buf()) }).unwrap()
 }
 
 const IOTA_SEVEN: &str = "#import dispatch

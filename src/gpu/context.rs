@@ -117,7 +117,7 @@ impl GpuContext {
     }
 
     pub fn max_binding_size(&self) -> u64 {
-        self.limits.max_storage_buffer_binding_size as u64
+        self.limits.max_storage_buffer_binding_size
     }
 
     pub fn check_buffer_size(&self, label: &str, size: u64) -> Result<()> {
