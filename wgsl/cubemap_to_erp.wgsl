@@ -35,7 +35,7 @@ fn edge_texel(f: u32, i: i32, j: i32) -> vec4<f32> {
         ii = clamp(i32(floor(fp.p.x)), 0, s - 1);
         jj = clamp(i32(floor(fp.p.y)), 0, s - 1);
     }
-    return fetch_src(params.src_desc, (face * params.size + u32(jj)) * params.size + u32(ii));
+    return fetch_src((face * params.size + u32(jj)) * params.size + u32(ii));
 }
 
 fn cube_texel(f: u32, i: i32, j: i32) -> vec4<f32> {
@@ -64,5 +64,5 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let j = i32(q0.y);
     let wt = vec4<f32>((1.0 - w.x) * (1.0 - w.y), w.x * (1.0 - w.y), (1.0 - w.x) * w.y, w.x * w.y);
     let v = blend4(cube_texel(fp.face, i, j), cube_texel(fp.face, i + 1, j), cube_texel(fp.face, i, j + 1), cube_texel(fp.face, i + 1, j + 1), wt, params.masked != 0u);
-    store_dst(dd, t.y * dd.width + t.x, v);
+    store_dst(t.y * dd.width + t.x, v);
 }

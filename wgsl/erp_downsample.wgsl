@@ -30,14 +30,18 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     }
     let s = params.scale;
     let centre = (vec2<f32>(f32(t.x), f32(t.y)) + 0.5) * s;
+    // Taps with positive weight satisfy 0 <= i - lo < 2 * scale <= 4, so a fixed 4x4
+    // loop covers it; taps outside get weight 0 and add nothing. Fixed trip
+    // counts keep control flow uniform, which SIMD drivers unroll.
     let lo = vec2<i32>(ceil(centre - s - 0.5));
-    let hi = vec2<i32>(floor(centre + s - 0.5));
     let masked = params.masked != 0u;
     var acc = vec4<f32>(0.0);
     var wsum = 0.0;
-    for (var r = lo.y; r <= hi.y; r++) {
+    for (var ky = 0; ky < 4; ky++) {
+        let r = lo.y + ky;
         let wy = max(0.0, 1.0 - abs(f32(r) + 0.5 - centre.y) / s.y);
-        for (var c = lo.x; c <= hi.x; c++) {
+        for (var kx = 0; kx < 4; kx++) {
+            let c = lo.x + kx;
             let wx = max(0.0, 1.0 - abs(f32(c) + 0.5 - centre.x) / s.x);
             let w = wx * wy;
             let v = erp_texel(params.src_desc, c, r);
@@ -53,5 +57,5 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     if masked {
         out = select(vec4<f32>(0.0), vec4<f32>(acc.xyz / acc.w, acc.w / wsum), acc.w > 0.0);
     }
-    store_dst(dd, t.y * dd.width + t.x, out);
+    store_dst(t.y * dd.width + t.x, out);
 }

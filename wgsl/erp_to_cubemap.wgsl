@@ -28,5 +28,5 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let d = face_pixel_dir(t.layer, f32(t.x) + 0.5, f32(t.y) + 0.5, f32(s));
     let p = erp_project(d, f32(params.src_desc.width), f32(params.src_desc.height));
     let v = sample_erp(params.src_desc, p, params.masked != 0u);
-    store_dst(params.dst_desc, (t.layer * s + t.y) * s + t.x, v);
+    store_dst((t.layer * s + t.y) * s + t.x, v);
 }

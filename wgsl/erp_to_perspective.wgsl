@@ -31,5 +31,5 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let k = params.intrinsics;
     let ray = vec3<f32>((f32(t.x) + 0.5 - k.z) / k.x, (f32(t.y) + 0.5 - k.w) / k.y, 1.0);
     let p = erp_project(params.pano_from_cam * ray, f32(params.src_desc.width), f32(params.src_desc.height));
-    store_dst(dd, t.y * dd.width + t.x, sample_erp(params.src_desc, p, params.masked != 0u));
+    store_dst(t.y * dd.width + t.x, sample_erp(params.src_desc, p, params.masked != 0u));
 }

@@ -31,6 +31,28 @@ pub trait Kernel {
     type Params: Pod;
 }
 
+/// Values for a kernel's WGSL `override` declarations. Each distinct set is
+/// its own pipeline (specialised by the driver), cached like any other.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Constants(Vec<(&'static str, f64)>);
+
+impl Constants {
+    pub fn new(values: &[(&'static str, f64)]) -> Self {
+        let mut v = values.to_vec();
+        v.sort_by(|a, b| a.0.cmp(b.0));
+        Self(v)
+    }
+
+    pub fn as_slice(&self) -> &[(&'static str, f64)] {
+        &self.0
+    }
+
+    /// A cache key: names and exact bit patterns.
+    pub fn key(&self) -> String {
+        self.0.iter().map(|(k, v)| format!("{k}={:x}", v.to_bits())).collect::<Vec<_>>().join(",")
+    }
+}
+
 /// How many workgroups a dispatch needs, in one linear count.
 ///
 /// Kernels index workgroups linearly as `wid.x + wid.y * nwg.x` (see

@@ -15,5 +15,5 @@ pub mod source;
 pub use buffer::{readback, readback_words, upload_storage, upload_words, GpuBuffer};
 pub use context::{GpuContext, GpuOptions};
 pub use error::GpuError;
-pub use kernel::{Access, Kernel, KernelSpec, Workgroups};
+pub use kernel::{Access, Constants, Kernel, KernelSpec, Workgroups};
 pub use profiler::{Profiler, Timing};

@@ -6,7 +6,7 @@
 //! wgpu panic.
 
 use super::error::{GpuError, Result};
-use super::kernel::{Access, Kernel, KernelSpec, Workgroups};
+use super::kernel::{Access, Constants, Kernel, KernelSpec, Workgroups};
 use super::profiler::Profiler;
 use super::source::{Preprocessed, ShaderSources};
 use super::GpuContext;
@@ -15,6 +15,7 @@ use std::sync::{Arc, Mutex};
 
 pub struct Pipeline {
     pub spec: KernelSpec,
+    pub constants: Constants,
     pub pipeline: wgpu::ComputePipeline,
     pub layout: wgpu::BindGroupLayout,
     /// From the shader's own `@workgroup_size`.
@@ -29,7 +30,7 @@ impl Pipeline {
 
 pub struct KernelRegistry {
     sources: ShaderSources,
-    cache: Mutex<HashMap<&'static str, Arc<Pipeline>>>,
+    cache: Mutex<HashMap<(&'static str, String), Arc<Pipeline>>>,
 }
 
 /// naga's validator configured for what the device can do.
@@ -135,16 +136,17 @@ impl KernelRegistry {
         &self.sources
     }
 
-    pub fn get(&self, ctx: &GpuContext, spec: KernelSpec) -> Result<Arc<Pipeline>> {
-        if let Some(p) = self.cache.lock().unwrap().get(spec.name) {
+    pub fn get(&self, ctx: &GpuContext, spec: KernelSpec, constants: &Constants) -> Result<Arc<Pipeline>> {
+        let key = (spec.name, constants.key());
+        if let Some(p) = self.cache.lock().unwrap().get(&key) {
             return Ok(p.clone());
         }
-        let p = Arc::new(self.build(ctx, spec)?);
-        self.cache.lock().unwrap().insert(spec.name, p.clone());
+        let p = Arc::new(self.build(ctx, spec, constants)?);
+        self.cache.lock().unwrap().insert(key, p.clone());
         Ok(p)
     }
 
-    fn build(&self, ctx: &GpuContext, spec: KernelSpec) -> Result<Pipeline> {
+    fn build(&self, ctx: &GpuContext, spec: KernelSpec, constants: &Constants) -> Result<Pipeline> {
         let src = self.sources.kernel(spec.name)?;
         let module = validate(&src, ctx.features)?;
         let file = src.origin(1).0;
@@ -184,21 +186,26 @@ impl KernelRegistry {
             layout: Some(&pl),
             module: &shader,
             entry_point: Some(spec.entry),
-            compilation_options: Default::default(),
+            compilation_options: wgpu::PipelineCompilationOptions { constants: constants.as_slice(), zero_initialize_workgroup_memory: true },
             cache: None,
         });
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(GpuError::Wgpu { what: format!("creating pipeline {} from {file}", spec.name), message: e.to_string() });
         }
-        log::debug!("pipeline {} built (workgroup {:?})", spec.name, workgroup_size);
-        Ok(Pipeline { spec, pipeline, layout, workgroup_size })
+        log::debug!("pipeline {} [{}] built (workgroup {:?})", spec.name, constants.key(), workgroup_size);
+        Ok(Pipeline { spec, constants: constants.clone(), pipeline, layout, workgroup_size })
     }
 }
 
 impl GpuContext {
-    /// The cached pipeline of kernel `K`, built on first use.
+    /// The cached pipeline of kernel `K` with its `override`s at their defaults.
     pub fn pipeline<K: Kernel>(&self) -> Result<Arc<Pipeline>> {
-        self.registry.get(self, K::SPEC)
+        self.registry.get(self, K::SPEC, &Constants::default())
+    }
+
+    /// The cached pipeline of `K` specialised by `constants`, built on first use.
+    pub fn pipeline_with<K: Kernel>(&self, constants: &Constants) -> Result<Arc<Pipeline>> {
+        self.registry.get(self, K::SPEC, constants)
     }
 
     /// Record one dispatch of `K` (its own compute pass, so it can be timed).
@@ -210,8 +217,21 @@ impl GpuContext {
         groups: Workgroups,
         profiler: Option<&mut Profiler>,
     ) -> Result<()> {
+        self.dispatch_with::<K>(encoder, &Constants::default(), params, storage, groups, profiler)
+    }
+
+    /// `dispatch` with pipeline constants for the kernel's `override`s.
+    pub fn dispatch_with<K: Kernel>(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        constants: &Constants,
+        params: &K::Params,
+        storage: &[&wgpu::Buffer],
+        groups: Workgroups,
+        profiler: Option<&mut Profiler>,
+    ) -> Result<()> {
         let spec = K::SPEC;
-        let p = self.pipeline::<K>()?;
+        let p = self.pipeline_with::<K>(constants)?;
         if storage.len() != spec.storage.len() {
             return Err(GpuError::BindingCount { kernel: spec.name, expected: spec.storage.len(), got: storage.len() });
         }

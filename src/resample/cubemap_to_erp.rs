@@ -44,8 +44,8 @@ pub fn job(ctx: &GpuContext, faces: &Raster, width: u32, height: u32, masked: bo
     validate(faces, width, height, masked)?;
     let (tiles_x, tiles_per_layer) = tiles(width, height);
     let params = Params {
-        src_desc: RasterDesc::new(faces.width, faces.height, faces.format),
-        dst_desc: RasterDesc::new(width, height, faces.format),
+        src_desc: RasterDesc::new(faces.width, faces.height),
+        dst_desc: RasterDesc::new(width, height),
         size: faces.width,
         masked: masked as u32,
         tiles_x,

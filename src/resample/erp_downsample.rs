@@ -53,8 +53,8 @@ pub fn job(ctx: &GpuContext, src: &Raster, masked: bool) -> Result<ImageJob<ErpD
     let (w, h) = level_size(src.width, src.height);
     let (tiles_x, tiles_per_layer) = tiles(w, h);
     let params = Params {
-        src_desc: RasterDesc::new(src.width, src.height, src.format),
-        dst_desc: RasterDesc::new(w, h, src.format),
+        src_desc: RasterDesc::new(src.width, src.height),
+        dst_desc: RasterDesc::new(w, h),
         scale: scale(src, w, h),
         masked: masked as u32,
         tiles_x,
@@ -73,12 +73,14 @@ pub fn cpu(src: &Raster, masked: bool) -> Result<Raster> {
     validate(src, masked)?;
     let (w, h) = level_size(src.width, src.height);
     let s = scale(src, w, h);
+    debug_assert!(s[0] <= 2.0 && s[1] <= 2.0, "a 2x level never shrinks by more than 2");
     let mut out = Raster::new(w, h, src.format);
     for y in 0..h {
         for x in 0..w {
             let centre = [(x as f32 + 0.5) * s[0], (y as f32 + 0.5) * s[1]];
+            // Four taps per axis, as in the shader (0 <= i - lo < 2 * scale <= 4).
             let lo = [(centre[0] - s[0] - 0.5).ceil() as i64, (centre[1] - s[1] - 0.5).ceil() as i64];
-            let hi = [(centre[0] + s[0] - 0.5).floor() as i64, (centre[1] + s[1] - 0.5).floor() as i64];
+            let hi = [lo[0] + 3, lo[1] + 3];
             let mut acc = [0.0f32; 4];
             let mut wsum = 0.0f32;
             for r in lo[1]..=hi[1] {

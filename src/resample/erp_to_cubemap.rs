@@ -37,8 +37,8 @@ pub fn job(ctx: &GpuContext, src: &Raster, size: u32, masked: bool) -> Result<Im
     validate(src, size, masked)?;
     let (tiles_x, tiles_per_face) = tiles(size, size);
     let params = Params {
-        src_desc: RasterDesc::new(src.width, src.height, src.format),
-        dst_desc: RasterDesc::new(size, 6 * size, src.format),
+        src_desc: RasterDesc::new(src.width, src.height),
+        dst_desc: RasterDesc::new(size, 6 * size),
         size,
         masked: masked as u32,
         tiles_x,

@@ -46,8 +46,8 @@ pub fn job(ctx: &GpuContext, src: &Raster, cam: &Pinhole, pano_from_cam: DMat3, 
     let col = |c: DVec3| [c.x as f32, c.y as f32, c.z as f32, 0.0];
     let params = Params {
         pano_from_cam: [col(pano_from_cam.x_axis), col(pano_from_cam.y_axis), col(pano_from_cam.z_axis)],
-        src_desc: RasterDesc::new(src.width, src.height, src.format),
-        dst_desc: RasterDesc::new(cam.width, cam.height, src.format),
+        src_desc: RasterDesc::new(src.width, src.height),
+        dst_desc: RasterDesc::new(cam.width, cam.height),
         intrinsics: [cam.fx as f32, cam.fy as f32, cam.cx as f32, cam.cy as f32],
         masked: masked as u32,
         tiles_x,

@@ -12,24 +12,29 @@ pub mod erp_to_cubemap;
 pub mod erp_to_perspective;
 pub mod sample;
 
-use crate::gpu::{self, GpuBuffer, GpuContext, Kernel, Profiler, Workgroups};
+use crate::gpu::{self, Constants, GpuBuffer, GpuContext, Kernel, Profiler, Workgroups};
 use crate::raster::{PixelFormat, Raster};
 use anyhow::{bail, Result};
 
-/// `RasterDesc` in `wgsl/common/pixel.wgsl`.
+/// `RasterDesc` in `wgsl/common/pixel.wgsl`. The pixel format is not here:
+/// it is a pipeline constant (`pixel_constants`).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct RasterDesc {
     pub width: u32,
     pub height: u32,
-    pub format: u32,
-    pub channels: u32,
+    pub _pad: [u32; 2],
 }
 
 impl RasterDesc {
-    pub fn new(width: u32, height: u32, format: PixelFormat) -> Self {
-        Self { width, height, format: format.code(), channels: format.channels() }
+    pub fn new(width: u32, height: u32) -> Self {
+        Self { width, height, _pad: [0; 2] }
     }
+}
+
+/// The `PIXEL_FORMAT` and `PIXEL_CHANNELS` overrides of `wgsl/common/pixel.wgsl`.
+pub fn pixel_constants(format: PixelFormat) -> Constants {
+    Constants::new(&[("PIXEL_FORMAT", format.code() as f64), ("PIXEL_CHANNELS", format.channels() as f64)])
 }
 
 /// Tile kernels run one `TILE x TILE` workgroup per output tile; `TILE` in
@@ -56,6 +61,7 @@ pub struct ImageJob<K: Kernel> {
     pub src: GpuBuffer,
     pub dst: GpuBuffer,
     pub groups: Workgroups,
+    pub constants: Constants,
     pub dst_width: u32,
     pub dst_height: u32,
     pub format: PixelFormat,
@@ -74,6 +80,7 @@ impl<K: Kernel> ImageJob<K> {
             src: src_buf,
             dst,
             groups: Workgroups(per_layer as u64 * layers as u64),
+            constants: pixel_constants(src.format),
             dst_width,
             dst_height: dst_height * layers,
             format: src.format,
@@ -81,7 +88,7 @@ impl<K: Kernel> ImageJob<K> {
     }
 
     pub fn encode(&self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, profiler: Option<&mut Profiler>) -> Result<()> {
-        ctx.dispatch::<K>(enc, &self.params, &[&self.src, &self.dst], self.groups, profiler)?;
+        ctx.dispatch_with::<K>(enc, &self.constants, &self.params, &[&self.src, &self.dst], self.groups, profiler)?;
         Ok(())
     }
 

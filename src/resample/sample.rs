@@ -15,7 +15,7 @@ pub fn erp_texel(src: &Raster, c: i64, r: i64) -> [f32; 4] {
         r = 2 * h - 1 - r;
         c += w / 2;
     }
-    src.fetch(c.rem_euclid(w) as u32, r as u32)
+    src.fetch(c.rem_euclid(w) as u32, r.clamp(0, h - 1) as u32)
 }
 
 /// Bilinear weights of the four taps around `(fx, fy)` (already minus 0.5).

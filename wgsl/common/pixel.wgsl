@@ -1,26 +1,32 @@
 // Pixel access for kernels that declare `src: array<u32>` and `dst: array<u32>`.
 // Layout and rounding match src/raster.rs exactly:
-//   format 0: RGBA8, one word per pixel, r | g << 8 | b << 16 | a << 24;
-//   format 1: `channels` f32 words per pixel.
+//   PIXEL_FORMAT 0: RGBA8, one word per pixel, r | g << 8 | b << 16 | a << 24;
+//   PIXEL_FORMAT 1: PIXEL_CHANNELS f32 words per pixel.
+// The format is a pipeline constant, set by the host per pipeline variant
+// (src/resample/mod.rs, ImageJob), not a uniform: a per-fetch branch on a
+// uniform made lavapipe 2.5x slower, while a constant folds away.
+
+override PIXEL_FORMAT: u32 = 0u;
+override PIXEL_CHANNELS: u32 = 4u;
 
 struct RasterDesc {
     width: u32,
     height: u32,
-    format: u32,
-    channels: u32,
+    _pad0: u32,
+    _pad1: u32,
 }
 
 const FORMAT_RGBA8: u32 = 0u;
 
-fn fetch_src(d: RasterDesc, i: u32) -> vec4<f32> {
-    if d.format == FORMAT_RGBA8 {
+fn fetch_src(i: u32) -> vec4<f32> {
+    if PIXEL_FORMAT == FORMAT_RGBA8 {
         return unpack4x8unorm(src[i]);
     }
-    let b = i * d.channels;
+    let b = i * PIXEL_CHANNELS;
     var v = vec4<f32>(bitcast<f32>(src[b]), 0.0, 0.0, 0.0);
-    if d.channels > 1u { v.y = bitcast<f32>(src[b + 1u]); }
-    if d.channels > 2u { v.z = bitcast<f32>(src[b + 2u]); }
-    if d.channels > 3u { v.w = bitcast<f32>(src[b + 3u]); }
+    if PIXEL_CHANNELS > 1u { v.y = bitcast<f32>(src[b + 1u]); }
+    if PIXEL_CHANNELS > 2u { v.z = bitcast<f32>(src[b + 2u]); }
+    if PIXEL_CHANNELS > 3u { v.w = bitcast<f32>(src[b + 3u]); }
     return v;
 }
 
@@ -30,16 +36,16 @@ fn pack_rgba8(v: vec4<f32>) -> u32 {
     return q.x | (q.y << 8u) | (q.z << 16u) | (q.w << 24u);
 }
 
-fn store_dst(d: RasterDesc, i: u32, v: vec4<f32>) {
-    if d.format == FORMAT_RGBA8 {
+fn store_dst(i: u32, v: vec4<f32>) {
+    if PIXEL_FORMAT == FORMAT_RGBA8 {
         dst[i] = pack_rgba8(v);
         return;
     }
-    let b = i * d.channels;
+    let b = i * PIXEL_CHANNELS;
     dst[b] = bitcast<u32>(v.x);
-    if d.channels > 1u { dst[b + 1u] = bitcast<u32>(v.y); }
-    if d.channels > 2u { dst[b + 2u] = bitcast<u32>(v.z); }
-    if d.channels > 3u { dst[b + 3u] = bitcast<u32>(v.w); }
+    if PIXEL_CHANNELS > 1u { dst[b + 1u] = bitcast<u32>(v.y); }
+    if PIXEL_CHANNELS > 2u { dst[b + 2u] = bitcast<u32>(v.z); }
+    if PIXEL_CHANNELS > 3u { dst[b + 3u] = bitcast<u32>(v.w); }
 }
 
 // Bilinear blend of four taps with weights w. Masked: alpha is validity, so

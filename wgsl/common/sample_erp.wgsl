@@ -19,7 +19,9 @@ fn erp_texel(d: RasterDesc, c: i32, r: i32) -> vec4<f32> {
     // them; integer division would be scalarised on SIMD drivers.
     cc = select(cc, cc + w, cc < 0);
     cc = select(cc, cc - w, cc >= w);
-    return fetch_src(d, u32(rr) * d.width + u32(cc));
+    // Zero-weight taps of small images can reach two rows past a pole.
+    rr = clamp(rr, 0, h - 1);
+    return fetch_src(u32(rr) * d.width + u32(cc));
 }
 
 // `p` in continuous pixel coordinates with x in [0, W] and y in [0, H], as
@@ -56,10 +58,10 @@ fn sample_erp(d: RasterDesc, p: vec2<f32>, masked: bool) -> vec4<f32> {
     let row1 = u32(r1) * d.width;
     let wt = vec4<f32>((1.0 - t.x) * (1.0 - t.y), t.x * (1.0 - t.y), (1.0 - t.x) * t.y, t.x * t.y);
     return blend4(
-        fetch_src(d, row0 + u32(c0a)),
-        fetch_src(d, row0 + u32(c1a)),
-        fetch_src(d, row1 + u32(c0b)),
-        fetch_src(d, row1 + u32(c1b)),
+        fetch_src(row0 + u32(c0a)),
+        fetch_src(row0 + u32(c1a)),
+        fetch_src(row1 + u32(c0b)),
+        fetch_src(row1 + u32(c1b)),
         wt,
         masked,
     );
