@@ -69,6 +69,18 @@ fn every_embedded_kernel_validates_and_builds() {
     assert!(std::sync::Arc::ptr_eq(&a, &b), "pipelines must be cached");
 }
 
+#[test]
+fn pipelines_are_cached_per_pixel_format_constant() {
+    use im360::raster::PixelFormat;
+    use im360::resample::{erp_to_cubemap::ErpToCubemap, pixel_constants};
+    let ctx = ctx();
+    let rgba = ctx.pipeline_with::<ErpToCubemap>(&pixel_constants(PixelFormat::Rgba8)).unwrap();
+    let f3 = ctx.pipeline_with::<ErpToCubemap>(&pixel_constants(PixelFormat::F32 { channels: 3 })).unwrap();
+    let again = ctx.pipeline_with::<ErpToCubemap>(&pixel_constants(PixelFormat::Rgba8)).unwrap();
+    assert!(std::sync::Arc::ptr_eq(&rgba, &again));
+    assert!(!std::sync::Arc::ptr_eq(&rgba, &f3));
+}
+
 fn override_dir(tag: &str, files: &[(&str, &str)]) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("im360-override-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
