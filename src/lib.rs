@@ -7,6 +7,8 @@
 
 pub mod bench;
 pub mod camera;
+pub mod eval;
+pub mod export;
 pub mod capture;
 pub mod gpu;
 pub mod io;

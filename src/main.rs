@@ -29,6 +29,10 @@ enum Command {
     Cubemap(cli::cubemap::CubemapArgs),
     /// Benchmark every kernel against its CPU reference.
     Bench(cli::bench::BenchArgs),
+    /// Generate a synthetic indoor capture with exact ground truth.
+    Scene(cli::scene::SceneArgs),
+    /// Score poses, images or a mesh against ground truth.
+    Eval(cli::eval::EvalArgs),
 }
 
 fn init_logging(verbose: u8) {
@@ -60,6 +64,8 @@ fn main() -> ExitCode {
         Command::Info(a) => cli::info::run(&gpu, a),
         Command::Cubemap(a) => cli::cubemap::run(&gpu, a),
         Command::Bench(a) => cli::bench::run(&gpu, a),
+        Command::Scene(a) => cli::scene::run(&gpu, a),
+        Command::Eval(a) => cli::eval::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -63,11 +63,12 @@ impl Pose {
         }
     }
 
-    /// Angle of the relative rotation to `other`, in radians.
+    /// Angle of the relative rotation to `other`, in radians. From the
+    /// quaternion with atan2, which stays exact near zero where acos of the
+    /// trace loses half the digits.
     pub fn rotation_angle_to(&self, other: &Pose) -> f64 {
-        let r = self.rotation.transpose() * other.rotation;
-        let c = ((r.x_axis.x + r.y_axis.y + r.z_axis.z - 1.0) * 0.5).clamp(-1.0, 1.0);
-        c.acos()
+        let q = DQuat::from_mat3(&(self.rotation.transpose() * other.rotation));
+        2.0 * q.xyz().length().atan2(q.w.abs())
     }
 }
 

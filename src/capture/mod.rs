@@ -1,6 +1,8 @@
 //! Loading and validating input images. Every failure names the file and
 //! says what to do; nothing here panics on bad input.
 
+pub mod gt;
+
 use crate::raster::Raster;
 use anyhow::{bail, Context, Result};
 use std::path::Path;

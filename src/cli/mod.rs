@@ -1,3 +1,5 @@
 pub mod bench;
 pub mod cubemap;
+pub mod eval;
 pub mod info;
+pub mod scene;

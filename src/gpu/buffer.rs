@@ -33,6 +33,18 @@ pub fn upload_storage(ctx: &GpuContext, label: &str, data: &[u8]) -> Result<GpuB
     Ok(GpuBuffer { buffer, size: data.len() as u64 })
 }
 
+/// A storage buffer holding `data` as an array of `T`; an empty slice gets
+/// one zeroed element, because a binding must hold at least one element of
+/// the shader's type (the kernel's own count keeps it from being read).
+pub fn upload_array<T: bytemuck::Pod>(ctx: &GpuContext, label: &str, data: &[T]) -> Result<GpuBuffer, GpuError> {
+    if data.is_empty() {
+        let mut b = upload_storage(ctx, label, bytemuck::bytes_of(&T::zeroed()))?;
+        b.size = 0;
+        return Ok(b);
+    }
+    upload_storage(ctx, label, bytemuck::cast_slice(data))
+}
+
 pub fn upload_words(ctx: &GpuContext, label: &str, words: &[u32]) -> Result<GpuBuffer, GpuError> {
     upload_storage(ctx, label, bytemuck::cast_slice(words))
 }

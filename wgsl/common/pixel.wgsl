@@ -6,6 +6,8 @@
 // (src/resample/mod.rs, ImageJob), not a uniform: a per-fetch branch on a
 // uniform made lavapipe 2.5x slower, while a constant folds away.
 
+#import pack
+
 override PIXEL_FORMAT: u32 = 0u;
 override PIXEL_CHANNELS: u32 = 4u;
 
@@ -28,12 +30,6 @@ fn fetch_src(i: u32) -> vec4<f32> {
     if PIXEL_CHANNELS > 2u { v.z = bitcast<f32>(src[b + 2u]); }
     if PIXEL_CHANNELS > 3u { v.w = bitcast<f32>(src[b + 3u]); }
     return v;
-}
-
-// Round half up, as the CPU does (WGSL's pack4x8unorm rounds half to even).
-fn pack_rgba8(v: vec4<f32>) -> u32 {
-    let q = vec4<u32>(floor(clamp(v, vec4<f32>(0.0), vec4<f32>(1.0)) * 255.0 + 0.5));
-    return q.x | (q.y << 8u) | (q.z << 16u) | (q.w << 24u);
 }
 
 fn store_dst(i: u32, v: vec4<f32>) {

@@ -1,0 +1,96 @@
+use anyhow::{bail, Context, Result};
+use im360::camera::Pose;
+use im360::capture::{self, gt::GroundTruth};
+use im360::eval::{geometry, image, pose};
+use im360::export::{colmap, ply};
+use serde_json::json;
+use std::collections::HashMap;
+use std::path::PathBuf;
+
+#[derive(clap::Args)]
+pub struct EvalArgs {
+    /// Ground truth: a gt.json, or a capture folder holding one.
+    #[arg(long)]
+    gt: Option<PathBuf>,
+    /// A COLMAP text model folder (cameras.txt, images.txt) to score against --gt.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Rendered images folder, scored against --reference by file name (PSNR, SSIM).
+    #[arg(long)]
+    images: Option<PathBuf>,
+    /// Reference images folder for --images.
+    #[arg(long)]
+    reference: Option<PathBuf>,
+    /// A mesh (PLY) to score against --gt-mesh.
+    #[arg(long)]
+    mesh: Option<PathBuf>,
+    /// Ground-truth mesh (PLY); defaults to mesh_gt.ply beside --gt.
+    #[arg(long)]
+    gt_mesh: Option<PathBuf>,
+    /// Distance threshold for precision/recall/F-score, metres.
+    #[arg(long, default_value_t = 0.05)]
+    threshold: f32,
+    /// Points sampled on each mesh.
+    #[arg(long, default_value_t = 200_000)]
+    samples: usize,
+    /// Write the report here as JSON (it is always printed).
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+fn gt_path(p: &PathBuf) -> PathBuf {
+    if p.is_dir() { p.join("gt.json") } else { p.clone() }
+}
+
+pub fn run(a: EvalArgs) -> Result<()> {
+    let mut report = serde_json::Map::new();
+    if let Some(model) = &a.model {
+        let gt_file = gt_path(a.gt.as_ref().context("--model needs --gt (a gt.json or its capture folder)")?);
+        let gt = GroundTruth::load(&gt_file)?;
+        let m = colmap::read_text(model)?;
+        let est: HashMap<String, Pose> = m.images.iter().map(|i| (i.name.clone(), i.pose)).collect();
+        let truth: Vec<(String, Pose)> = gt.images.iter().map(|i| (i.name.clone(), i.pose())).collect();
+        let unknown: Vec<&String> = est.keys().filter(|n| !truth.iter().any(|(t, _)| t == *n)).collect();
+        if !unknown.is_empty() {
+            log::warn!("{} model images are not in {}: {:?}", unknown.len(), gt_file.display(), unknown);
+        }
+        let r = pose::evaluate(&truth, &est);
+        report.insert("poses".into(), serde_json::to_value(&r)?);
+    }
+    if let Some(dir) = &a.images {
+        let refdir = a.reference.as_ref().context("--images needs --reference (the ground-truth images folder)")?;
+        let mut rows = vec![];
+        let mut names: Vec<PathBuf> = std::fs::read_dir(dir).with_context(|| format!("{}: cannot list", dir.display()))?.flatten().map(|e| e.path()).collect();
+        names.sort();
+        for p in names.iter().filter(|p| matches!(p.extension().and_then(|e| e.to_str()), Some("png" | "jpg" | "jpeg"))) {
+            let name = p.file_name().unwrap();
+            let r = refdir.join(name);
+            let (x, y) = (capture::load_image(p)?, capture::load_image(&r)?);
+            let (x, y) = (im360::raster::Raster::from_rgba8(&x), im360::raster::Raster::from_rgba8(&y));
+            rows.push(json!({"name": name.to_string_lossy(), "psnr": image::psnr(&x, &y, None)?, "ssim": image::ssim(&x, &y, None)?}));
+        }
+        if rows.is_empty() {
+            bail!("{}: no PNG or JPEG images to score", dir.display());
+        }
+        let mean = |k: &str| rows.iter().map(|r| r[k].as_f64().unwrap_or(f64::NAN)).sum::<f64>() / rows.len() as f64;
+        report.insert("images".into(), json!({"count": rows.len(), "psnr": mean("psnr"), "ssim": mean("ssim"), "per_image": rows}));
+    }
+    if let Some(mesh) = &a.mesh {
+        let gt_mesh = match (&a.gt_mesh, &a.gt) {
+            (Some(p), _) => p.clone(),
+            (None, Some(g)) => gt_path(g).with_file_name("mesh_gt.ply"),
+            _ => bail!("--mesh needs --gt-mesh (or --gt beside a mesh_gt.ply)"),
+        };
+        let r = geometry::evaluate(&ply::read(mesh)?, &ply::read(&gt_mesh)?, a.samples, a.threshold, 1);
+        report.insert("geometry".into(), serde_json::to_value(&r)?);
+    }
+    if report.is_empty() {
+        bail!("nothing to evaluate: give --model with --gt, --images with --reference, or --mesh");
+    }
+    let text = serde_json::to_string_pretty(&serde_json::Value::Object(report))?;
+    if let Some(p) = &a.json {
+        im360::io::write_atomic(p, text.as_bytes())?;
+    }
+    println!("{text}");
+    Ok(())
+}

@@ -1,0 +1,6 @@
+//! Evaluation: pose accuracy (`pose`), image quality (`image`) and surface
+//! accuracy (`geometry`), each against ground truth.
+
+pub mod geometry;
+pub mod image;
+pub mod pose;
