@@ -153,6 +153,27 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         let (dw, dh) = erp_downsample::level_size(w, h);
         out.push(result("erp_downsample", format!("{w}x{h} rgba8 -> {dw}x{dh}"), g, c, (dw * dh) as f64, "Mpix/s", o));
     }
+    if wants("trace_erp") {
+        progress("trace_erp");
+        let scene = crate::synthetic::generate::Scene::build(crate::synthetic::spec::SceneSpec::preset("tiny")?)?;
+        let data = scene.data();
+        let gpu = crate::synthetic::trace::GpuScene::upload(ctx, &data)?;
+        let pose = scene.views[0].pose();
+        let (tw, ss) = (512 / k, 2);
+        let mut profiler = Profiler::new(ctx, 1);
+        let mut times = Vec::new();
+        for i in 0..o.gpu_reps.min(5) + 1 {
+            let t = Instant::now();
+            let (_, gpu_time) = gpu.render_timed(ctx, &pose, tw, ss, Some(&mut profiler))?;
+            if i > 0 {
+                times.push(gpu_time.unwrap_or_else(|| t.elapsed()).as_secs_f64() * 1e3);
+            }
+        }
+        let g = (median(times), profiler.timing());
+        let c = time_cpu(o.cpu_reps.min(2), || crate::synthetic::trace::cpu(&data, &pose, tw, ss).map(drop))?;
+        let rays = (tw * tw / 2 * ss * ss) as f64;
+        out.push(result("trace_erp", format!("tiny scene {tw}x{} {ss}x{ss} spp, {} tris", tw / 2, scene.bvh.tris.len()), g, c, rays, "Mray/s", o));
+    }
     if wants("iota") {
         progress("iota");
         let n = (1u32 << 24) / (k * k);

@@ -179,3 +179,48 @@ fn info_and_bench_json_work() {
         assert!(r["gpu_median_ms"].as_f64().unwrap() > 0.0 && r["cpu_median_ms"].as_f64().unwrap() > 0.0, "{r}");
     }
 }
+
+#[test]
+fn scene_preset_writes_a_capture_and_eval_scores_it() {
+    let d = tmp("scene");
+    let out = d.join("tiny");
+    let o = bin().args(["scene", "--preset", "tiny", "--width", "64", "-o"]).arg(&out).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("panoramas"));
+    // The ground truth as a COLMAP model scores 100 against itself.
+    let gt = im360::capture::gt::GroundTruth::load(&out.join("gt.json")).unwrap();
+    let model = im360::export::colmap::ColmapModel {
+        cameras: vec![(1, 64, 32)],
+        images: gt.images.iter().enumerate().map(|(k, i)| im360::export::colmap::ColmapImage { id: k as u32 + 1, camera_id: 1, name: i.name.clone(), pose: i.pose() }).collect(),
+    };
+    im360::export::colmap::write_text(&d.join("model"), &model).unwrap();
+    let o = bin().arg("eval").arg("--gt").arg(&out).arg("--model").arg(d.join("model")).arg("--mesh").arg(out.join("mesh_gt.ply")).args(["--samples", "2000"]).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["poses"]["auc"][2].as_f64().unwrap().round(), 100.0, "{v}");
+    assert_eq!(v["geometry"]["fscore"].as_f64().unwrap(), 1.0, "{v}");
+    // Images against themselves: SSIM 1, and PSNR at the report's 100 dB cap.
+    let o = bin().arg("eval").arg("--images").arg(out.join("test")).arg("--reference").arg(out.join("test")).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!((v["images"]["ssim"].as_f64().unwrap() - 1.0).abs() < 1e-9, "{v}");
+    assert_eq!(v["images"]["psnr"].as_f64().unwrap(), 100.0, "{v}");
+}
+
+#[test]
+fn bad_scene_specs_and_eval_inputs_are_refused() {
+    let d = tmp("badscene");
+    let e = error_line(&bin().args(["scene", "--preset", "castle", "-o"]).arg(d.join("o")).output().unwrap());
+    assert!(e.contains("unknown preset") && e.contains("tiny"), "{e}");
+    let spec = d.join("s.toml");
+    std::fs::write(&spec, "name = 'x'\n[[rooms]]\nname = 'a'\nmin = [0, 0]\nsize = [0.5, 3]\n").unwrap();
+    let e = error_line(&bin().arg("scene").arg(&spec).arg("-o").arg(d.join("o")).output().unwrap());
+    assert!(e.contains("s.toml") && e.contains("at least 1.2 m"), "{e}");
+    std::fs::write(&spec, "name = 'x'\nrooms = 3\n").unwrap();
+    let e = error_line(&bin().arg("scene").arg(&spec).arg("-o").arg(d.join("o")).output().unwrap());
+    assert!(e.contains("s.toml") && e.contains("invalid scene spec"), "{e}");
+    let e = error_line(&bin().arg("eval").arg("--gt").arg(d.join("nope.json")).arg("--model").arg(&d).output().unwrap());
+    assert!(e.contains("nope.json") && e.contains("no such file"), "{e}");
+    let e = error_line(&bin().arg("eval").output().unwrap());
+    assert!(e.contains("nothing to evaluate"), "{e}");
+}

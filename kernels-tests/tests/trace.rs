@@ -49,7 +49,7 @@ fn trace_erp_matches_cpu_on_the_tiny_scene() {
     // Sizes that are not multiples of the 16x16 tile; one and two samples per axis.
     for (k, (view, width, ss)) in [(&views[0], 150u32, 1u32), (&views[3], 98, 2)].into_iter().enumerate() {
         let pose = view.pose();
-        let g = gpu.render(&ctx, &pose, width, ss, None).unwrap();
+        let g = gpu.render(&ctx, &pose, width, ss).unwrap();
         let c = trace::cpu(&scene, &pose, width, ss).unwrap();
         if std::env::var_os("IM360_DUMP").is_some() {
             g.color.to_rgba8().save(format!("/tmp/trace_gpu_{k}.png")).unwrap();
@@ -68,7 +68,7 @@ fn trace_erp_of_an_empty_scene_is_black_with_no_depth() {
     let bvh = Bvh::build(&[]);
     let scene = SceneData { bvh: &bvh, materials: &[], lights: &[] };
     let gpu = GpuScene::upload(&ctx, &scene).unwrap();
-    let g = gpu.render(&ctx, &Pose::IDENTITY, 34, 1, None).unwrap();
+    let g = gpu.render(&ctx, &Pose::IDENTITY, 34, 1).unwrap();
     let c = trace::cpu(&scene, &Pose::IDENTITY, 34, 1).unwrap();
     assert!(g.depth.iter().all(|&d| d == 0.0) && c.depth.iter().all(|&d| d == 0.0));
     assert_eq!(g.color.words, c.color.words);

@@ -38,6 +38,9 @@ pub struct EvalArgs {
     json: Option<PathBuf>,
 }
 
+/// Identical images have infinite PSNR, which JSON cannot hold; reports cap it here.
+const PSNR_CAP: f64 = 100.0;
+
 fn gt_path(p: &PathBuf) -> PathBuf {
     if p.is_dir() { p.join("gt.json") } else { p.clone() }
 }
@@ -67,7 +70,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
             let r = refdir.join(name);
             let (x, y) = (capture::load_image(p)?, capture::load_image(&r)?);
             let (x, y) = (im360::raster::Raster::from_rgba8(&x), im360::raster::Raster::from_rgba8(&y));
-            rows.push(json!({"name": name.to_string_lossy(), "psnr": image::psnr(&x, &y, None)?, "ssim": image::ssim(&x, &y, None)?}));
+            rows.push(json!({"name": name.to_string_lossy(), "psnr": image::psnr(&x, &y, None)?.min(PSNR_CAP), "ssim": image::ssim(&x, &y, None)?}));
         }
         if rows.is_empty() {
             bail!("{}: no PNG or JPEG images to score", dir.display());

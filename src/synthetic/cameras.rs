@@ -15,6 +15,8 @@ use glam::{DMat3, DVec3, Vec2, Vec3};
 use rand::{Rng, SeedableRng};
 
 pub const CLEARANCE: f32 = 0.5;
+/// Panoramas of one room stand at least this far apart.
+pub const MIN_SPACING: f32 = 0.9;
 
 #[derive(Clone, Debug)]
 pub struct View {
@@ -65,10 +67,13 @@ fn free(p: Vec2, lay: &Layout, room: usize, others: &[View], bvh: &Bvh, y: f32) 
     if p.x < r.min.x + m || p.x > r.max.x - m || p.y < r.min.y + m || p.y > r.max.y - m {
         return false;
     }
-    if r.obstacles.iter().any(|(lo, hi)| p.x > lo.x - m && p.x < hi.x + m && p.y > lo.y - m && p.y < hi.y + m) {
+    // The tripod stands on free floor (0.25 m from furniture footprints); the
+    // camera head keeps CLEARANCE from every surface, which the BVH checks.
+    let f = 0.25;
+    if r.obstacles.iter().any(|(lo, hi)| p.x > lo.x - f && p.x < hi.x + f && p.y > lo.y - f && p.y < hi.y + f) {
         return false;
     }
-    if others.iter().any(|v| v.room == room && Vec2::new(v.center.x as f32, v.center.z as f32).distance(p) < 1.0) {
+    if others.iter().any(|v| v.room == room && Vec2::new(v.center.x as f32, v.center.z as f32).distance(p) < MIN_SPACING) {
         return false;
     }
     bvh.nearest(Vec3::new(p.x, y, p.y)) >= CLEARANCE
@@ -97,7 +102,7 @@ pub fn place(spec: &SceneSpec, lay: &Layout, bvh: &Bvh) -> Result<Vec<View>> {
                 if !placed {
                     bail!(
                         "room {:?} ({:.1} m²) has no free spot for another panorama at least {CLEARANCE} m from every surface \
-                         and 1 m from the others; enlarge it, or lower furniture_density or views_per_m2",
+                         and {MIN_SPACING} m from the others; enlarge it, or lower furniture_density or views_per_m2",
                         room.name,
                         room.area()
                     );

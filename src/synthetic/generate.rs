@@ -60,7 +60,7 @@ pub fn generate(ctx: Option<&GpuContext>, scene: &Scene, out: &Path, mut progres
         let pose = v.pose();
         let t = Instant::now();
         let r: Render = match (&gpu, ctx) {
-            (Some(g), Some(c)) => g.render(c, &pose, w, spec.supersample, None)?,
+            (Some(g), Some(c)) => g.render(c, &pose, w, spec.supersample)?,
             _ => trace::cpu(&scene.data(), &pose, w, spec.supersample)?,
         };
         render_seconds += t.elapsed().as_secs_f64();

@@ -207,13 +207,19 @@ pub fn build(spec: &SceneSpec) -> Result<Layout> {
         lay.wall(fp(min.x, min.y), fp(max.x, min.y), -h, &mut o[2], wall);
         lay.wall(fp(min.x, max.y), fp(max.x, max.y), -h, &mut o[3], wall);
 
-        // Ceiling lamp with a point light just below it.
-        let c = 0.5 * (min + max);
+        // Ceiling lamps, one per ~3.5 m of the room's long side, each with a
+        // point light just below it.
+        let size = max - min;
+        let long_x = size.x >= size.y;
+        let n_lamps = ((size.x.max(size.y) / 3.5).round() as usize).max(1);
         let lamp = lay.material(Material::new(mat::EMISSIVE, [4.0, 3.8, 3.3], [0.0; 3], 1.0, 0.0, 0));
-        lay.boxed(Vec3::new(c.x - 0.2, -h, c.y - 0.2), Vec3::new(c.x + 0.2, -h + 0.06, c.y + 0.2), lamp, lamp);
-        let area = lay.rooms[ri].area();
-        let power = 2.2 + 0.12 * area;
-        lay.lights.push(Light { pos: Vec3::new(c.x, -h + 0.2, c.y), intensity: Vec3::new(1.0, 0.95, 0.85) * power });
+        let power = (2.2 + 0.12 * lay.rooms[ri].area()) / (n_lamps as f32).sqrt();
+        for k in 0..n_lamps {
+            let f = (k as f32 + 0.5) / n_lamps as f32;
+            let c = if long_x { Vec2::new(min.x + f * size.x, 0.5 * (min.y + max.y)) } else { Vec2::new(0.5 * (min.x + max.x), min.y + f * size.y) };
+            lay.boxed(Vec3::new(c.x - 0.2, -h, c.y - 0.2), Vec3::new(c.x + 0.2, -h + 0.06, c.y + 0.2), lamp, lamp);
+            lay.lights.push(Light { pos: Vec3::new(c.x, -h + 0.2, c.y), intensity: Vec3::new(1.0, 0.95, 0.85) * power });
+        }
 
         let furnished = spec.rooms[ri].furnished.unwrap_or(!lay.rooms[ri].name.starts_with("corridor"));
         let doors_here: Vec<Vec2> = lay.doors.iter().filter(|d| d.a == ri || d.b == ri).map(|d| Vec2::new(d.center.x, d.center.z)).collect();

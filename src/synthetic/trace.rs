@@ -99,7 +99,19 @@ impl GpuScene {
         })
     }
 
-    pub fn render(&self, ctx: &GpuContext, pose: &Pose, width: u32, supersample: u32, profiler: Option<&mut Profiler>) -> Result<Render> {
+    pub fn render(&self, ctx: &GpuContext, pose: &Pose, width: u32, supersample: u32) -> Result<Render> {
+        Ok(self.render_timed(ctx, pose, width, supersample, None)?.0)
+    }
+
+    /// `render`, also returning the kernel's own time when given a profiler.
+    pub fn render_timed(
+        &self,
+        ctx: &GpuContext,
+        pose: &Pose,
+        width: u32,
+        supersample: u32,
+        profiler: Option<&mut Profiler>,
+    ) -> Result<(Render, Option<std::time::Duration>)> {
         let height = check_size(width, supersample)?;
         let wc = pose.rotation.transpose().as_mat3();
         let col = |v: Vec3| [v.x, v.y, v.z, 0.0];
@@ -129,18 +141,22 @@ impl GpuScene {
             Workgroups(tiles_per_layer as u64),
             None,
         )?;
-        match profiler {
-            Some(p) => drop(p.submit_and_read(ctx, enc)?),
-            None => ctx.submit_checked("trace_erp", enc)?,
-        }
+        let elapsed = match profiler {
+            Some(p) => Some(p.submit_and_read(ctx, enc)?.iter().map(|(_, d)| *d).sum()),
+            None => {
+                ctx.submit_checked("trace_erp", enc)?;
+                None
+            }
+        };
         let words = gpu::readback_words(ctx, &color)?;
         let depth: Vec<f32> = bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &depth, depth.size)?);
         let nflat: Vec<f32> = bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &normal, normal.size)?);
-        Ok(Render {
+        let render = Render {
             color: Raster { width, height, format: PixelFormat::Rgba8, words },
             depth,
             normal: nflat.chunks(3).map(|c| [c[0], c[1], c[2]]).collect(),
-        })
+        };
+        Ok((render, elapsed))
     }
 }
 
