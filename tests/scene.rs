@@ -94,6 +94,7 @@ fn depth_and_poses_agree_across_views_within_half_a_pixel() {
             }
         }
     }
+    eprintln!("reprojections: {checked} checked, {good} within 0.5 px, worst {worst:.4} px");
     assert!(checked > 1000, "only {checked} visible reprojections");
     assert!(good as f64 >= 0.99 * checked as f64, "{good}/{checked} within 0.5 px (worst {worst:.3} px)");
     std::fs::remove_dir_all(dir).unwrap();
