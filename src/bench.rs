@@ -174,6 +174,44 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         let rays = (tw * tw / 2 * ss * ss) as f64;
         out.push(result("trace_erp", format!("tiny scene {tw}x{} {ss}x{ss} spp, {} tris", tw / 2, scene.bvh.tris.len()), g, c, rays, "Mray/s", o));
     }
+    if wants("match_descriptors") {
+        progress("match_descriptors");
+        use crate::sfm::matching::{self, Descriptors, MatchDescriptors};
+        let n = (4096 / k as usize).max(64);
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut desc = || {
+            Descriptors {
+                bytes: (0..n * matching::DESC_BYTES)
+                    .map(|_| {
+                        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                        (seed >> 56) as u8
+                    })
+                    .collect(),
+            }
+        };
+        let (a, b) = (desc(), desc());
+        let ab = crate::gpu::buffer::upload_array(ctx, "a", &a.words())?;
+        let bb = crate::gpu::buffer::upload_array(ctx, "b", &b.words())?;
+        let out_buf = crate::gpu::buffer::storage_zeroed(ctx, "nearest", n as u64 * 16)?;
+        let params = matching::Params { n_a: n as u32, n_b: n as u32, _pad: [0; 2] };
+        let groups = crate::gpu::Workgroups::for_items(n as u64, 64);
+        let mut profiler = Profiler::new(ctx, 1);
+        let mut times = Vec::new();
+        for i in 0..o.gpu_reps.min(7) + 1 {
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            ctx.dispatch::<MatchDescriptors>(&mut enc, &params, &[&ab, &bb, &out_buf], groups, Some(&mut profiler))?;
+            let t: Duration = profiler.submit_and_read(ctx, enc)?.iter().map(|(_, d)| *d).sum();
+            if i > 0 {
+                times.push(t.as_secs_f64() * 1e3);
+            }
+        }
+        let g = (median(times), profiler.timing());
+        let c = time_cpu(o.cpu_reps.min(2), || {
+            std::hint::black_box(matching::nearest_cpu(&a, &b));
+            Ok(())
+        })?;
+        out.push(result("match_descriptors", format!("{n} x {n} x 128 B"), g, c, (n * n) as f64, "Mpair/s", o));
+    }
     if wants("iota") {
         progress("iota");
         let n = (1u32 << 24) / (k * k);

@@ -13,5 +13,6 @@ pub mod capture;
 pub mod gpu;
 pub mod io;
 pub mod raster;
+pub mod sfm;
 pub mod resample;
 pub mod synthetic;

@@ -1,0 +1,164 @@
+//! `wgsl/match_descriptors.wgsl`: brute-force nearest neighbours between
+//! two descriptor sets, then mutual-nearest and ratio tests on the host.
+//!
+//! Descriptors are 128 bytes (for example RootSIFT scaled to 0..255), packed
+//! four to a `u32`. Squared distances are exact integers on both paths.
+
+use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Workgroups};
+use anyhow::{bail, Result};
+
+pub const DESC_BYTES: usize = 128;
+pub const DESC_WORDS: usize = DESC_BYTES / 4;
+pub const NONE: u32 = u32::MAX;
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Params {
+    pub n_a: u32,
+    pub n_b: u32,
+    pub _pad: [u32; 2],
+}
+
+/// `Nearest` in the shader: best index and the two smallest squared distances.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Nearest {
+    pub best: u32,
+    pub d1: u32,
+    pub d2: u32,
+    pub _pad: u32,
+}
+
+pub struct MatchDescriptors;
+
+impl Kernel for MatchDescriptors {
+    const SPEC: KernelSpec = KernelSpec {
+        name: "match_descriptors",
+        entry: "main",
+        storage: &[Access::Read, Access::Read, Access::ReadWrite],
+        workgroup: Some([64, 1, 1]),
+    };
+    type Params = Params;
+}
+
+/// A descriptor set: `len` descriptors of `DESC_BYTES` bytes.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Descriptors {
+    pub bytes: Vec<u8>,
+}
+
+impl Descriptors {
+    pub fn len(&self) -> usize {
+        self.bytes.len() / DESC_BYTES
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.bytes.is_empty()
+    }
+
+    pub fn get(&self, i: usize) -> &[u8] {
+        &self.bytes[i * DESC_BYTES..(i + 1) * DESC_BYTES]
+    }
+
+    pub fn words(&self) -> Vec<u32> {
+        self.bytes.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+    }
+}
+
+fn dist2(a: &[u8], b: &[u8]) -> u32 {
+    a.iter().zip(b).map(|(&x, &y)| (x as i32 - y as i32).pow(2) as u32).sum()
+}
+
+/// CPU reference: for each descriptor of `a`, its nearest in `b` (lowest index on ties).
+pub fn nearest_cpu(a: &Descriptors, b: &Descriptors) -> Vec<Nearest> {
+    (0..a.len())
+        .map(|i| {
+            let mut n = Nearest { best: NONE, d1: u32::MAX, d2: u32::MAX, _pad: 0 };
+            for j in 0..b.len() {
+                let d = dist2(a.get(i), b.get(j));
+                if d < n.d1 {
+                    n.d2 = n.d1;
+                    n.d1 = d;
+                    n.best = j as u32;
+                } else if d < n.d2 {
+                    n.d2 = d;
+                }
+            }
+            n
+        })
+        .collect()
+}
+
+fn check(d: &Descriptors) -> Result<()> {
+    if d.bytes.len() % DESC_BYTES != 0 {
+        bail!("descriptor buffer of {} bytes is not a whole number of {DESC_BYTES}-byte descriptors", d.bytes.len());
+    }
+    Ok(())
+}
+
+/// GPU: for each descriptor of `a`, its nearest in `b`.
+pub fn nearest_gpu(ctx: &GpuContext, a: &Descriptors, b: &Descriptors) -> Result<Vec<Nearest>> {
+    check(a)?;
+    check(b)?;
+    if a.is_empty() {
+        return Ok(vec![]);
+    }
+    let ab = gpu::buffer::upload_array(ctx, "descriptors a", &a.words())?;
+    let bb = gpu::buffer::upload_array(ctx, "descriptors b", &b.words())?;
+    let out = gpu::buffer::storage_zeroed(ctx, "nearest", a.len() as u64 * 16)?;
+    let params = Params { n_a: a.len() as u32, n_b: b.len() as u32, _pad: [0; 2] };
+    ctx.run::<MatchDescriptors>(&params, &[&ab, &bb, &out], Workgroups::for_items(a.len() as u64, 64))?;
+    let bytes = gpu::readback(ctx, &out, out.size)?;
+    Ok(bytemuck::pod_collect_to_vec(&bytes))
+}
+
+/// A correspondence between descriptor `a` and descriptor `b`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Match {
+    pub a: u32,
+    pub b: u32,
+    /// Distance ratio best / second best (lower is more distinctive).
+    pub ratio: f32,
+}
+
+/// Mutual nearest neighbours that pass the ratio test (`ratio` on distances, e.g. 0.8).
+pub fn filter_matches(ab: &[Nearest], ba: &[Nearest], ratio: f32) -> Vec<Match> {
+    let r2 = ratio as f64 * ratio as f64;
+    ab.iter()
+        .enumerate()
+        .filter_map(|(i, n)| {
+            if n.best == NONE {
+                return None;
+            }
+            let mutual = ba.get(n.best as usize).is_some_and(|m| m.best == i as u32);
+            let pass = n.d2 == u32::MAX || (n.d1 as f64) < r2 * n.d2 as f64;
+            let r = if n.d2 == 0 || n.d2 == u32::MAX { 0.0 } else { ((n.d1 as f64) / (n.d2 as f64)).sqrt() as f32 };
+            (mutual && pass).then_some(Match { a: i as u32, b: n.best, ratio: r })
+        })
+        .collect()
+}
+
+/// Match two sets both ways on the GPU and keep mutual, distinctive matches.
+pub fn match_gpu(ctx: &GpuContext, a: &Descriptors, b: &Descriptors, ratio: f32) -> Result<Vec<Match>> {
+    let ab = nearest_gpu(ctx, a, b)?;
+    let ba = nearest_gpu(ctx, b, a)?;
+    Ok(filter_matches(&ab, &ba, ratio))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mutual_and_ratio_filters() {
+        let n = |best, d1, d2| Nearest { best, d1, d2, _pad: 0 };
+        let ab = vec![n(0, 10, 100), n(1, 50, 60), n(0, 20, 100), n(NONE, u32::MAX, u32::MAX)];
+        let ba = vec![n(0, 10, 20), n(1, 50, 55)];
+        let m = filter_matches(&ab, &ba, 0.8);
+        // 0<->0 is mutual and distinctive; 1<->1 fails the ratio (50/60 > 0.64);
+        // 2 -> 0 is not mutual; 3 has no neighbour.
+        assert_eq!(m.len(), 1);
+        assert_eq!((m[0].a, m[0].b), (0, 0));
+        assert!((m[0].ratio - (0.1f32).sqrt()).abs() < 1e-6);
+    }
+}

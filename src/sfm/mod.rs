@@ -1,0 +1,8 @@
+//! Spherical structure from motion. So far: descriptor matching on the GPU
+//! (`matching`), matching pairs from files (`pairs`), imported matches from
+//! other matchers (`external`), and quantised multi-view tracks (`tracks`).
+
+pub mod external;
+pub mod matching;
+pub mod pairs;
+pub mod tracks;
