@@ -3,6 +3,7 @@
 //! other matchers (`external`), and quantised multi-view tracks (`tracks`).
 
 pub mod external;
+pub mod features;
 pub mod matching;
 pub mod pairs;
 pub mod tracks;

@@ -1,0 +1,5 @@
+//! SIFT-style features on cube faces. `planes` holds the scale-space
+//! kernels (grey conversion, separable Gaussian blur, octave downsampling).
+//! Detection, orientation and descriptors follow.
+
+pub mod planes;
