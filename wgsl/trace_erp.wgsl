@@ -39,7 +39,7 @@ struct Params {
 @group(0) @binding(7) var<storage, read_write> normal: array<f32>;
 
 // Lights whose unshadowed irradiance falls below this are skipped.
-const LIGHT_CUTOFF: f32 = 0.004;
+const LIGHT_CUTOFF: f32 = 0.03;
 
 fn oriented_normal(tri: Tri, d: vec3<f32>) -> vec3<f32> {
     let n = normalize(cross(tri.e1, tri.e2));

@@ -15,7 +15,7 @@ use glam::{Mat3, Vec3};
 pub const AMBIENT: f32 = 0.06;
 pub const EXPOSURE: f32 = 1.0;
 /// Lights whose unshadowed irradiance falls below this are skipped (as in the shader).
-pub const LIGHT_CUTOFF: f32 = 0.004;
+pub const LIGHT_CUTOFF: f32 = 0.03;
 
 #[repr(C)]
 #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]

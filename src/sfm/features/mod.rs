@@ -2,4 +2,5 @@
 //! kernels (grey conversion, separable Gaussian blur, octave downsampling).
 //! Detection, orientation and descriptors follow.
 
+pub mod detect;
 pub mod planes;

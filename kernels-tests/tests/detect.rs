@@ -1,0 +1,89 @@
+//! dog_extrema against its CPU reference, on the same Gaussian levels (built
+//! on the CPU and uploaded), for planes of odd sizes with blobs and noise.
+//! Tolerance: the keypoint lists (sorted) have the same length within 1%,
+//! and matched keypoints agree to 1e-3 px and 1e-3 in scale. Also: a
+//! Gaussian blob is found at its centre.
+
+use im360::sfm::features::detect::{self, DetectOptions, Keypoint};
+use im360::sfm::features::planes::{GpuPlanes, Planes};
+use kernels_tests::{ctx, rng};
+use rand::Rng;
+
+fn blobs(w: u32, h: u32, layers: u32, n: usize, seed: u64) -> (Planes, Vec<(u32, f32, f32, f32)>) {
+    let mut r = rng(seed);
+    let mut p = Planes::new(w, h, layers);
+    let mut list = vec![];
+    for l in 0..layers {
+        for _ in 0..n {
+            let (cx, cy, s, a) = (r.random_range(8.0..w as f32 - 8.0), r.random_range(8.0..h as f32 - 8.0), r.random_range(2.6..4.5f32), r.random_range(-0.5..0.5f32));
+            list.push((l, cx, cy, s));
+            for y in 0..h {
+                for x in 0..w {
+                    let d2 = (x as f32 - cx).powi(2) + (y as f32 - cy).powi(2);
+                    p.data[((l * h + y) * w + x) as usize] += a * (-d2 / (2.0 * s * s)).exp();
+                }
+            }
+        }
+    }
+    for v in p.data.iter_mut() {
+        *v = 0.5 + *v + r.random_range(-0.01..0.01f32);
+    }
+    (p, list)
+}
+
+fn ones(w: u32, h: u32, l: u32) -> Planes {
+    let mut p = Planes::new(w, h, l);
+    p.data.iter_mut().for_each(|v| *v = 1.0);
+    p
+}
+
+fn close(a: &Keypoint, b: &Keypoint) -> bool {
+    a.layer == b.layer && a.level == b.level && (a.x - b.x).abs() < 1e-3 && (a.y - b.y).abs() < 1e-3 && (a.sigma - b.sigma).abs() < 1e-3
+}
+
+#[test]
+fn dog_extrema_matches_cpu() {
+    let ctx = ctx();
+    let o = DetectOptions::default();
+    let (img, _) = blobs(91, 67, 3, 25, 3);
+    let levels = detect::octave_cpu(img, &o).unwrap();
+    let gpu_levels: Vec<GpuPlanes> = levels.iter().map(|p| GpuPlanes::upload(&ctx, p).unwrap()).collect();
+    let valid = ones(91, 67, 3);
+    let gvalid = GpuPlanes::upload(&ctx, &valid).unwrap();
+    let mut total = 0;
+    for level in 1..=o.scales {
+        let l = level as usize;
+        let c = detect::detect_cpu([&levels[l - 1], &levels[l], &levels[l + 1], &levels[l + 2]], &valid, 0, level, &o);
+        let g = detect::detect_gpu(&ctx, [&gpu_levels[l - 1], &gpu_levels[l], &gpu_levels[l + 1], &gpu_levels[l + 2]], &gvalid, 0, level, &o).unwrap();
+        let diff = (c.len() as i64 - g.len() as i64).unsigned_abs() as usize;
+        assert!(diff * 100 <= c.len().max(1), "level {level}: cpu {} vs gpu {} keypoints", c.len(), g.len());
+        let matched = c.iter().filter(|k| g.iter().any(|m| close(k, m))).count();
+        assert!(matched * 100 >= 99 * c.len(), "level {level}: {matched} of {} matched", c.len());
+        total += c.len();
+    }
+    assert!(total > 20, "too few keypoints to compare: {total}");
+}
+
+#[test]
+fn a_gaussian_blob_is_detected_at_its_centre_and_masks_hide_it() {
+    let ctx = ctx();
+    let o = DetectOptions::default();
+    let (w, h) = (64u32, 48u32);
+    let mut img = Planes::new(w, h, 1);
+    let (cx, cy, s) = (30.3f32, 21.6f32, 3.2f32);
+    for y in 0..h {
+        for x in 0..w {
+            let d2 = (x as f32 - cx).powi(2) + (y as f32 - cy).powi(2);
+            img.data[(y * w + x) as usize] = 0.3 + 0.5 * (-d2 / (2.0 * s * s)).exp();
+        }
+    }
+    let levels = detect::octave_cpu(img, &o).unwrap();
+    let g: Vec<GpuPlanes> = levels.iter().map(|p| GpuPlanes::upload(&ctx, p).unwrap()).collect();
+    let valid = GpuPlanes::upload(&ctx, &ones(w, h, 1)).unwrap();
+    let found: Vec<Keypoint> = (1..=o.scales as usize).flat_map(|l| detect::detect_gpu(&ctx, [&g[l - 1], &g[l], &g[l + 1], &g[l + 2]], &valid, 0, l as u32, &o).unwrap()).collect();
+    assert!(found.iter().any(|k| (k.x - cx).abs() < 0.3 && (k.y - cy).abs() < 0.3), "blob not found: {found:?}");
+    // Under a mask, nothing is detected.
+    let none = GpuPlanes::upload(&ctx, &Planes::new(w, h, 1)).unwrap();
+    let hidden: usize = (1..=o.scales as usize).map(|l| detect::detect_gpu(&ctx, [&g[l - 1], &g[l], &g[l + 1], &g[l + 2]], &none, 0, l as u32, &o).unwrap().len()).sum();
+    assert_eq!(hidden, 0);
+}

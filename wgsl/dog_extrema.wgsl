@@ -1,0 +1,128 @@
+// Scale-space extrema of the difference of Gaussians at one level of one
+// octave, refined to sub-pixel position (one quadratic step, Lowe 2004),
+// filtered by contrast and by the ratio of principal curvatures, and
+// appended to `keypoints` through an atomic counter. The order of appends
+// is not deterministic; the host sorts them. Host and CPU reference:
+// src/sfm/features/detect.rs.
+#import dispatch
+
+struct Params {
+    width: u32,
+    height: u32,
+    layers: u32,
+    octave: u32,
+    // the DoG level (1..=scales) whose extrema are found
+    level: u32,
+    scales: u32,
+    border: u32,
+    max_keypoints: u32,
+    sigma0: f32,
+    contrast: f32,
+    edge: f32,
+    tiles_x: u32,
+    tiles_per_layer: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+}
+
+struct Keypoint {
+    x: f32,
+    y: f32,
+    sigma: f32,
+    response: f32,
+    layer: u32,
+    octave: u32,
+    level: u32,
+    _pad: u32,
+}
+
+@group(0) @binding(0) var<uniform> params: Params;
+// Gaussian levels level-1 .. level+2 of this octave.
+@group(0) @binding(1) var<storage, read> g0: array<f32>;
+@group(0) @binding(2) var<storage, read> g1: array<f32>;
+@group(0) @binding(3) var<storage, read> g2: array<f32>;
+@group(0) @binding(4) var<storage, read> g3: array<f32>;
+@group(0) @binding(5) var<storage, read> valid: array<f32>;
+@group(0) @binding(6) var<storage, read_write> keypoints: array<Keypoint>;
+@group(0) @binding(7) var<storage, read_write> counter: array<atomic<u32>>;
+
+// DoG s (0, 1, 2 = below, at, above the level) at pixel index i.
+fn dog(s: u32, i: u32) -> f32 {
+    if s == 0u {
+        return g1[i] - g0[i];
+    } else if s == 1u {
+        return g2[i] - g1[i];
+    }
+    return g3[i] - g2[i];
+}
+
+@compute @workgroup_size(TILE, TILE, 1)
+fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    let t = tile_pixel(wid, nwg, lid, params.tiles_x, params.tiles_per_layer);
+    let w = params.width;
+    let h = params.height;
+    let b = params.border;
+    if t.layer >= params.layers || t.x < b || t.y < b || t.x + b >= w || t.y + b >= h {
+        return;
+    }
+    let i = (t.layer * h + t.y) * w + t.x;
+    let v = dog(1u, i);
+    if abs(v) < 0.5 * params.contrast || valid[i] < 0.5 {
+        return;
+    }
+    var is_max = true;
+    var is_min = true;
+    for (var s = 0u; s < 3u; s++) {
+        for (var dy = -1; dy <= 1; dy++) {
+            for (var dx = -1; dx <= 1; dx++) {
+                if s == 1u && dx == 0 && dy == 0 {
+                    continue;
+                }
+                let n = dog(s, u32(i32(i) + dy * i32(w) + dx));
+                is_max = is_max && v > n;
+                is_min = is_min && v < n;
+            }
+        }
+    }
+    if !(is_max || is_min) {
+        return;
+    }
+    let iw = w;
+    let dx = 0.5 * (dog(1u, i + 1u) - dog(1u, i - 1u));
+    let dy = 0.5 * (dog(1u, i + iw) - dog(1u, i - iw));
+    let ds = 0.5 * (dog(2u, i) - dog(0u, i));
+    let dxx = dog(1u, i + 1u) + dog(1u, i - 1u) - 2.0 * v;
+    let dyy = dog(1u, i + iw) + dog(1u, i - iw) - 2.0 * v;
+    let dss = dog(2u, i) + dog(0u, i) - 2.0 * v;
+    let dxy = 0.25 * (dog(1u, i + iw + 1u) - dog(1u, i + iw - 1u) - dog(1u, i - iw + 1u) + dog(1u, i - iw - 1u));
+    let dxs = 0.25 * (dog(2u, i + 1u) - dog(2u, i - 1u) - dog(0u, i + 1u) + dog(0u, i - 1u));
+    let dys = 0.25 * (dog(2u, i + iw) - dog(2u, i - iw) - dog(0u, i + iw) + dog(0u, i - iw));
+    // Solve H off = -g by Cramer's rule.
+    let det = dxx * (dyy * dss - dys * dys) - dxy * (dxy * dss - dys * dxs) + dxs * (dxy * dys - dyy * dxs);
+    if abs(det) < 1e-12 {
+        return;
+    }
+    let ox = -(dx * (dyy * dss - dys * dys) - dxy * (dy * dss - dys * ds) + dxs * (dy * dys - dyy * ds)) / det;
+    let oy = -(dxx * (dy * dss - dys * ds) - dx * (dxy * dss - dys * dxs) + dxs * (dxy * ds - dy * dxs)) / det;
+    let os = -(dxx * (dyy * ds - dy * dys) - dxy * (dxy * ds - dy * dxs) + dx * (dxy * dys - dyy * dxs)) / det;
+    if abs(ox) > 0.6 || abs(oy) > 0.6 || abs(os) > 0.6 {
+        return;
+    }
+    let response = v + 0.5 * (dx * ox + dy * oy + ds * os);
+    if abs(response) < params.contrast {
+        return;
+    }
+    let tr = dxx + dyy;
+    let det2 = dxx * dyy - dxy * dxy;
+    let e = params.edge;
+    if det2 <= 0.0 || tr * tr * e >= (e + 1.0) * (e + 1.0) * det2 {
+        return;
+    }
+    let k = atomicAdd(&counter[0], 1u);
+    if k >= params.max_keypoints {
+        return;
+    }
+    let sigma = params.sigma0 * exp2((f32(params.level) + os) / f32(params.scales));
+    keypoints[k] = Keypoint(f32(t.x) + ox, f32(t.y) + oy, sigma, response, t.layer, params.octave, params.level, 0u);
+}
