@@ -2,5 +2,6 @@
 //! kernels (grey conversion, separable Gaussian blur, octave downsampling).
 //! Detection, orientation and descriptors follow.
 
+pub mod describe;
 pub mod detect;
 pub mod planes;
