@@ -33,6 +33,8 @@ enum Command {
     Scene(cli::scene::SceneArgs),
     /// Score poses, images or a mesh against ground truth.
     Eval(cli::eval::EvalArgs),
+    /// Features, matches and tracks for a capture's pairs.
+    Match(cli::matches::MatchArgs),
 }
 
 fn init_logging(verbose: u8) {
@@ -66,6 +68,7 @@ fn main() -> ExitCode {
         Command::Bench(a) => cli::bench::run(&gpu, a),
         Command::Scene(a) => cli::scene::run(&gpu, a),
         Command::Eval(a) => cli::eval::run(a),
+        Command::Match(a) => cli::matches::run(&gpu, a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

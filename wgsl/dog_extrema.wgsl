@@ -47,6 +47,10 @@ struct Keypoint {
 @group(0) @binding(6) var<storage, read_write> keypoints: array<Keypoint>;
 @group(0) @binding(7) var<storage, read_write> counter: array<atomic<u32>>;
 
+// `valid` is a blurred validity mask: a keypoint needs its neighbourhood
+// valid, not just its own pixel, or mask borders (a tripod) become features.
+const VALID_MIN: f32 = 0.999;
+
 // DoG s (0, 1, 2 = below, at, above the level) at pixel index i.
 fn dog(s: u32, i: u32) -> f32 {
     if s == 0u {
@@ -68,7 +72,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     }
     let i = (t.layer * h + t.y) * w + t.x;
     let v = dog(1u, i);
-    if abs(v) < 0.5 * params.contrast || valid[i] < 0.5 {
+    if abs(v) < 0.5 * params.contrast || valid[i] < VALID_MIN {
         return;
     }
     var is_max = true;

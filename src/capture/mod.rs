@@ -105,3 +105,57 @@ mod tests {
         assert!(!jpeg_is_truncated(b"\x89PNG...."));
     }
 }
+
+/// A capture folder: `images/` (ERP panoramas, one size), optional `masks/`
+/// (same stems, PNG, 0 = ignore), `pairs.txt` and `gt.json`.
+#[derive(Clone, Debug)]
+pub struct Capture {
+    pub root: std::path::PathBuf,
+    pub names: Vec<String>,
+    pub images: Vec<std::path::PathBuf>,
+    pub masks: Vec<Option<std::path::PathBuf>>,
+}
+
+impl Capture {
+    pub fn open(root: &Path) -> Result<Self> {
+        if !root.is_dir() {
+            bail!("{}: not a capture folder (expected a directory with images/)", root.display());
+        }
+        let dir = root.join("images");
+        if !dir.is_dir() {
+            bail!("{}: no images/ folder; a capture holds its panoramas in images/", root.display());
+        }
+        let mut images: Vec<std::path::PathBuf> = std::fs::read_dir(&dir)
+            .with_context(|| format!("{}: cannot list", dir.display()))?
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| p.is_file() && p.extension().and_then(|e| e.to_str()).is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "jpg" | "jpeg" | "png")))
+            .collect();
+        images.sort();
+        if images.is_empty() {
+            bail!("{}: no JPEG or PNG panoramas", dir.display());
+        }
+        let names = images.iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
+        let masks = images
+            .iter()
+            .map(|p| {
+                let m = root.join("masks").join(format!("{}.png", p.file_stem().unwrap().to_string_lossy()));
+                m.is_file().then_some(m)
+            })
+            .collect();
+        Ok(Self { root: root.to_path_buf(), names, images, masks })
+    }
+
+    /// Image `i` as RGBA8 with its mask in alpha; `true` when it has a mask.
+    pub fn load(&self, i: usize) -> Result<(Raster, bool)> {
+        let mut r = load_erp(&self.images[i])?;
+        let masked = match &self.masks[i] {
+            Some(m) => {
+                apply_mask(&mut r, m)?;
+                true
+            }
+            None => false,
+        };
+        Ok((r, masked))
+    }
+}

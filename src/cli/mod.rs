@@ -2,4 +2,5 @@ pub mod bench;
 pub mod cubemap;
 pub mod eval;
 pub mod info;
+pub mod matches;
 pub mod scene;

@@ -2,6 +2,7 @@
 //! (`matching`), matching pairs from files (`pairs`), imported matches from
 //! other matchers (`external`), and quantised multi-view tracks (`tracks`).
 
+pub mod epipolar;
 pub mod external;
 pub mod features;
 pub mod matching;

@@ -42,6 +42,9 @@ pub struct Keypoint {
     pub _pad: u32,
 }
 
+/// A keypoint's (blurred) validity must reach this, as in the shader.
+pub const VALID_MIN: f32 = 0.999;
+
 pub struct DogExtrema;
 
 impl Kernel for DogExtrema {
@@ -129,7 +132,7 @@ pub fn detect_cpu(g: [&Planes; 4], valid: &Planes, octave: u32, level: u32, o: &
             for x in b..w.saturating_sub(b) {
                 let i = (layer * h + y) * w + x;
                 let v = dog(1, i);
-                if v.abs() < 0.5 * o.contrast || valid.data[i] < 0.5 {
+                if v.abs() < 0.5 * o.contrast || valid.data[i] < VALID_MIN {
                     continue;
                 }
                 let (mut is_max, mut is_min) = (true, true);

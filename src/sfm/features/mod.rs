@@ -1,7 +1,188 @@
-//! SIFT-style features on cube faces. `planes` holds the scale-space
-//! kernels (grey conversion, separable Gaussian blur, octave downsampling).
-//! Detection, orientation and descriptors follow.
+//! SIFT-style features on cube faces, mapped back to the panorama.
+//!
+//! Each panorama becomes six pinhole views with the cube faces' focal length
+//! but a wider field (a margin on every side), so that keypoints near a
+//! face's edge have their whole support in one image. A keypoint is kept
+//! only by the face that owns its direction (the cube face it falls on),
+//! which removes the duplicates of the overlaps exactly. Masks (alpha 0)
+//! are blurred into a validity map, so features never sit on mask borders.
+//!
+//! Kernels: `planes` (grey, Gaussian blur, downsampling), `detect` (DoG
+//! extrema), `describe` (orientation and RootSIFT).
 
 pub mod describe;
 pub mod detect;
 pub mod planes;
+
+use crate::camera::{CubeFace, Erp, Pinhole, CUBE_FACES};
+use crate::gpu::GpuContext;
+use crate::raster::{PixelFormat, Raster};
+use crate::resample::erp_to_perspective;
+use crate::sfm::matching::Descriptors;
+use anyhow::{bail, Result};
+use describe::NO_ANGLE;
+use detect::{DetectOptions, Keypoint};
+use planes::Planes;
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Feature {
+    /// Continuous ERP pixel coordinates (DESIGN.md convention).
+    pub x: f32,
+    pub y: f32,
+    /// Unit bearing in the panorama's camera frame.
+    pub bearing: [f32; 3],
+    /// Scale in ERP pixels (approximate away from the face centre).
+    pub scale: f32,
+    /// Orientation in the face image, radians.
+    pub angle: f32,
+    pub face: u8,
+    pub octave: u8,
+    pub response: f32,
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct Features {
+    pub width: u32,
+    pub height: u32,
+    pub features: Vec<Feature>,
+    pub descriptors: Descriptors,
+}
+
+#[derive(Clone, Copy, Debug)]
+pub struct FeatureOptions {
+    /// Cube face size in pixels [default: ERP width / pi, the panorama's own
+    /// resolution at the face centre].
+    pub face_size: Option<u32>,
+    /// Extra field on each side of a face, as a fraction of the face size.
+    pub margin: f32,
+    pub detect: DetectOptions,
+    /// Stop when an octave's face would be smaller than this.
+    pub min_octave_size: u32,
+}
+
+impl Default for FeatureOptions {
+    fn default() -> Self {
+        Self { face_size: None, margin: 0.125, detect: DetectOptions::default(), min_octave_size: 24 }
+    }
+}
+
+/// The face views' geometry: face size, margin and view camera.
+fn views(erp: &Raster, o: &FeatureOptions) -> Result<(u32, u32, Pinhole)> {
+    if erp.format != PixelFormat::Rgba8 {
+        bail!("features: panoramas must be RGBA8, got {}", erp.format);
+    }
+    if erp.width < 16 || erp.width != 2 * erp.height {
+        bail!("features: a {}x{} image is not a 2:1 panorama of at least 16x8", erp.width, erp.height);
+    }
+    let s = o.face_size.unwrap_or((erp.width as f32 / std::f32::consts::PI).round() as u32).max(8);
+    let m = (s as f32 * o.margin).round() as u32;
+    let v = s + 2 * m;
+    let h = 0.5 * s as f64;
+    Ok((s, m, Pinhole { width: v, height: v, fx: h, fy: h, cx: 0.5 * v as f64, cy: 0.5 * v as f64 }))
+}
+
+fn octaves(view: u32, o: &FeatureOptions) -> u32 {
+    let mut n = 0;
+    let mut size = view;
+    while size >= o.min_octave_size.max(8) && n < 8 {
+        n += 1;
+        size = size.div_ceil(2);
+    }
+    n.max(1)
+}
+
+/// Keypoints of face views, with their two orientations and descriptors, to panorama features.
+fn to_panorama(erp: &Raster, s: u32, m: u32, found: Vec<(Keypoint, describe::Described)>) -> Features {
+    let e = Erp::new(erp.width, erp.height);
+    let mut out = Features { width: erp.width, height: erp.height, ..Default::default() };
+    for (k, d) in found {
+        let scale = (1u32 << k.octave) as f32;
+        let (xf, yf) = (k.x * scale + 0.5 - m as f32, k.y * scale + 0.5 - m as f32);
+        let face = CubeFace::from_index(k.layer as usize);
+        let dir = face.pixel_to_dir(s, xf as f64, yf as f64);
+        if CubeFace::from_dir(s, dir).0 != face {
+            continue;
+        }
+        let (x, y) = e.bearing_to_pixel(dir);
+        let b = dir.normalize().as_vec3().to_array();
+        for slot in 0..2 {
+            let angle = d.angles[slot];
+            if angle == NO_ANGLE {
+                continue;
+            }
+            out.features.push(Feature {
+                x: x as f32,
+                y: y as f32,
+                bearing: b,
+                scale: k.sigma * scale * 4.0 / std::f32::consts::PI,
+                angle,
+                face: k.layer as u8,
+                octave: k.octave as u8,
+                response: k.response,
+            });
+            out.descriptors.bytes.extend_from_slice(&d.descriptors[slot * 128..(slot + 1) * 128]);
+        }
+    }
+    out
+}
+
+/// Split a per-level `Described` into one entry per keypoint.
+fn per_keypoint(kps: Vec<Keypoint>, d: describe::Described) -> Vec<(Keypoint, describe::Described)> {
+    kps.into_iter()
+        .enumerate()
+        .map(|(i, k)| (k, describe::Described { angles: d.angles[2 * i..2 * i + 2].to_vec(), descriptors: d.descriptors[256 * i..256 * (i + 1)].to_vec() }))
+        .collect()
+}
+
+/// Features of a panorama (alpha is the mask when `masked`), on the GPU.
+pub fn extract_gpu(ctx: &GpuContext, erp: &Raster, masked: bool, o: &FeatureOptions) -> Result<Features> {
+    let (s, m, cam) = views(erp, o)?;
+    let mut words = Vec::with_capacity((cam.width * cam.height * 6) as usize);
+    for f in CUBE_FACES {
+        words.extend(erp_to_perspective::gpu(ctx, erp, &cam, f.rotation().transpose(), masked)?.words);
+    }
+    let rgba = crate::gpu::upload_words(ctx, "face views", &words)?;
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    let (gray, valid) = planes::gray_gpu(ctx, &mut enc, &rgba, cam.width, cam.height, 6)?;
+    let mut level0 = planes::blur_gpu(ctx, &mut enc, &gray, (o.detect.sigma0.powi(2) - 0.25).sqrt())?;
+    let mut valid_o = planes::blur_gpu(ctx, &mut enc, &valid, 2.0)?;
+    ctx.submit_checked("feature views", enc)?;
+    let mut found = vec![];
+    for oct in 0..octaves(cam.width, o) {
+        let levels = detect::octave_gpu(ctx, level0, &o.detect)?;
+        for lv in 1..=o.detect.scales as usize {
+            let kps = detect::detect_gpu(ctx, [&levels[lv - 1], &levels[lv], &levels[lv + 1], &levels[lv + 2]], &valid_o, oct, lv as u32, &o.detect)?;
+            let d = describe::describe_gpu(ctx, &levels[lv], &kps)?;
+            found.extend(per_keypoint(kps, d));
+        }
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        level0 = planes::downsample2_gpu(ctx, &mut enc, &levels[o.detect.scales as usize])?;
+        valid_o = planes::downsample2_gpu(ctx, &mut enc, &valid_o)?;
+        ctx.submit_checked("next octave", enc)?;
+    }
+    Ok(to_panorama(erp, s, m, found))
+}
+
+/// CPU reference of `extract_gpu` (single-threaded; slow on large panoramas).
+pub fn extract_cpu(erp: &Raster, masked: bool, o: &FeatureOptions) -> Result<Features> {
+    let (s, m, cam) = views(erp, o)?;
+    let mut words = Vec::with_capacity((cam.width * cam.height * 6) as usize);
+    for f in CUBE_FACES {
+        words.extend(erp_to_perspective::cpu(erp, &cam, f.rotation().transpose(), masked)?.words);
+    }
+    let (gray, valid) = planes::gray_cpu(&words, cam.width, cam.height, 6);
+    let mut level0: Planes = planes::blur_cpu(&gray, (o.detect.sigma0.powi(2) - 0.25).sqrt())?;
+    let mut valid_o = planes::blur_cpu(&valid, 2.0)?;
+    let mut found = vec![];
+    for oct in 0..octaves(cam.width, o) {
+        let levels = detect::octave_cpu(level0, &o.detect)?;
+        for lv in 1..=o.detect.scales as usize {
+            let kps = detect::detect_cpu([&levels[lv - 1], &levels[lv], &levels[lv + 1], &levels[lv + 2]], &valid_o, oct, lv as u32, &o.detect);
+            let d = describe::describe_cpu(&levels[lv], &kps);
+            found.extend(per_keypoint(kps, d));
+        }
+        level0 = planes::downsample2_cpu(&levels[o.detect.scales as usize]);
+        valid_o = planes::downsample2_cpu(&valid_o);
+    }
+    Ok(to_panorama(erp, s, m, found))
+}

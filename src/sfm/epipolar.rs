@@ -1,0 +1,43 @@
+//! Epipolar geometry on the sphere: the angular distance of a bearing to the
+//! epipolar great circle of its match, used to score matches against a
+//! known relative pose (and, later, inside RANSAC).
+
+use crate::camera::Pose;
+use glam::{DMat3, DVec3};
+
+/// The essential matrix `[t]x R` of `cam2_from_cam1`.
+pub fn essential(rel: &Pose) -> DMat3 {
+    let t = rel.translation;
+    let tx = DMat3::from_cols(DVec3::new(0.0, t.z, -t.y), DVec3::new(-t.z, 0.0, t.x), DVec3::new(t.y, -t.x, 0.0));
+    tx * rel.rotation
+}
+
+/// Angle (degrees) between bearing `u2` and the epipolar plane of `u1`:
+/// asin(|u2 . E u1| / |E u1|), 90 when `u1` lies on the baseline.
+pub fn angular_error_deg(e: &DMat3, u1: DVec3, u2: DVec3) -> f64 {
+    let l = *e * u1.normalize();
+    let n = l.length();
+    if n < 1e-15 {
+        return 90.0;
+    }
+    (u2.normalize().dot(l) / n).abs().clamp(0.0, 1.0).asin().to_degrees()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn true_correspondences_have_zero_error_and_others_do_not() {
+        let p1 = Pose::IDENTITY;
+        let p2 = Pose::from_center(DMat3::from_rotation_y(0.4), DVec3::new(1.0, 0.1, 0.5));
+        let rel = p2.compose(&p1.inverse());
+        let e = essential(&rel);
+        for x in [DVec3::new(2.0, -1.0, 4.0), DVec3::new(-3.0, 0.5, -2.0), DVec3::new(0.1, 1.5, 0.2)] {
+            let (u1, u2) = (p1.transform(x), p2.transform(x));
+            assert!(angular_error_deg(&e, u1, u2) < 1e-9);
+        }
+        let bad = angular_error_deg(&e, DVec3::new(0.0, 0.0, 1.0), DVec3::new(0.0, 1.0, 0.0));
+        assert!(bad > 5.0, "{bad}");
+    }
+}
