@@ -83,6 +83,21 @@ fn time_gpu<K: Kernel>(ctx: &GpuContext, job: &ImageJob<K>, reps: usize) -> Resu
     Ok((median(times), profiler.timing()))
 }
 
+/// Median GPU time of what `encode` records (all its timed passes summed).
+fn time_encoded(ctx: &GpuContext, reps: usize, passes: u32, mut encode: impl FnMut(&mut wgpu::CommandEncoder, &mut Profiler) -> Result<()>) -> Result<(f64, Timing)> {
+    let mut profiler = Profiler::new(ctx, passes);
+    let mut times = Vec::new();
+    for i in 0..reps + 1 {
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        encode(&mut enc, &mut profiler)?;
+        let t: Duration = profiler.submit_and_read(ctx, enc)?.iter().map(|(_, d)| *d).sum();
+        if i > 0 {
+            times.push(t.as_secs_f64() * 1e3);
+        }
+    }
+    Ok((median(times), profiler.timing()))
+}
+
 fn time_cpu(reps: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
     let mut times = Vec::new();
     for _ in 0..reps {
@@ -212,6 +227,70 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         })?;
         out.push(result("match_descriptors", format!("{n} x {n} x 128 B"), g, c, (n * n) as f64, "Mpair/s", o));
     }
+    if wants("gaussian_blur") || wants("dog_extrema") || wants("sift_describe") {
+        use crate::sfm::features::{describe, detect, planes};
+        let side = 640 / k;
+        let mut p = planes::Planes::new(side, side, 6);
+        let mut seed = 12345u64;
+        for v in p.data.iter_mut() {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            *v = (seed >> 40) as f32 / (1u64 << 24) as f32;
+        }
+        let smooth = planes::blur_cpu(&p, 1.2)?;
+        let gp = planes::GpuPlanes::upload(ctx, &smooth)?;
+        let size = format!("6 x {side}x{side} f32");
+        if wants("gaussian_blur") {
+            progress("gaussian_blur");
+            let w = planes::gaussian_weights(1.6)?;
+            let tmp = planes::GpuPlanes::zeroed(ctx, side, side, 6)?;
+            let out_p = planes::GpuPlanes::zeroed(ctx, side, side, 6)?;
+            let (tx, per) = crate::resample::tiles(side, side);
+            let mk = |axis: u32| {
+                let mut weights = [0.0; 32];
+                weights[..w.len()].copy_from_slice(&w);
+                planes::BlurParams { width: side, height: side, layers: 6, axis, radius: w.len() as u32 - 1, tiles_x: tx, tiles_per_layer: per, _pad: 0, weights }
+            };
+            let groups = crate::gpu::Workgroups(per as u64 * 6);
+            let g = time_encoded(ctx, o.gpu_reps, 2, |enc, prof| {
+                ctx.dispatch::<planes::GaussianBlur>(enc, &mk(0), &[&gp.buf, &tmp.buf], groups, Some(prof))?;
+                ctx.dispatch::<planes::GaussianBlur>(enc, &mk(1), &[&tmp.buf, &out_p.buf], groups, Some(prof))?;
+                Ok(())
+            })?;
+            let c = time_cpu(o.cpu_reps, || planes::blur_cpu(&smooth, 1.6).map(drop))?;
+            out.push(result("gaussian_blur", format!("{size}, sigma 1.6, both passes"), g, c, (6 * side * side) as f64, "Mpix/s", o));
+        }
+        let opts = detect::DetectOptions::default();
+        let levels_cpu = detect::octave_cpu(smooth.clone(), &opts)?;
+        let levels: Vec<planes::GpuPlanes> = levels_cpu.iter().map(|l| planes::GpuPlanes::upload(ctx, l)).collect::<Result<_>>()?;
+        let mut ones = planes::Planes::new(side, side, 6);
+        ones.data.iter_mut().for_each(|v| *v = 1.0);
+        let valid = planes::GpuPlanes::upload(ctx, &ones)?;
+        if wants("dog_extrema") {
+            progress("dog_extrema");
+            let times: Vec<f64> = (0..o.gpu_reps.min(7)).map(|_| {
+                let t = Instant::now();
+                detect::detect_gpu(ctx, [&levels[1], &levels[2], &levels[3], &levels[4]], &valid, 0, 2, &opts).map(|_| t.elapsed().as_secs_f64() * 1e3)
+            }).collect::<Result<_>>()?;
+            let c = time_cpu(o.cpu_reps, || {
+                std::hint::black_box(detect::detect_cpu([&levels_cpu[1], &levels_cpu[2], &levels_cpu[3], &levels_cpu[4]], &ones, 0, 2, &opts));
+                Ok(())
+            })?;
+            out.push(result("dog_extrema", format!("{size}, one level (with readback)"), (median(times), Timing::Wall), c, (6 * side * side) as f64, "Mpix/s", o));
+        }
+        if wants("sift_describe") {
+            progress("sift_describe");
+            let kps = detect::detect_cpu([&levels_cpu[1], &levels_cpu[2], &levels_cpu[3], &levels_cpu[4]], &ones, 0, 2, &opts);
+            let times: Vec<f64> = (0..o.gpu_reps.min(7)).map(|_| {
+                let t = Instant::now();
+                describe::describe_gpu(ctx, &levels[2], &kps).map(|_| t.elapsed().as_secs_f64() * 1e3)
+            }).collect::<Result<_>>()?;
+            let c = time_cpu(o.cpu_reps, || {
+                std::hint::black_box(describe::describe_cpu(&levels_cpu[2], &kps));
+                Ok(())
+            })?;
+            out.push(result("sift_describe", format!("{} keypoints (with upload and readback)", kps.len()), (median(times), Timing::Wall), c, kps.len() as f64, "Mkp/s", o));
+        }
+    }
     if wants("iota") {
         progress("iota");
         let n = (1u32 << 24) / (k * k);
@@ -252,7 +331,7 @@ pub fn format_table(adapter: &str, rows: &[BenchResult]) -> String {
         ));
     }
     if rows.iter().any(|r| r.gpu_timing == "wall") {
-        s.push_str("* wall clock: this adapter has no timestamp queries\n");
+        s.push_str("* wall clock: the row includes upload and readback, or the adapter has no timestamp queries\n");
     }
     s
 }

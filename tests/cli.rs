@@ -172,7 +172,7 @@ fn info_and_bench_json_work() {
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     let rows = v["results"].as_array().unwrap();
     let names: Vec<&str> = rows.iter().map(|r| r["kernel"].as_str().unwrap()).collect();
-    for k in ["erp_to_cubemap", "erp_to_perspective", "cubemap_to_erp", "erp_downsample", "trace_erp", "match_descriptors", "iota"] {
+    for k in ["erp_to_cubemap", "erp_to_perspective", "cubemap_to_erp", "erp_downsample", "trace_erp", "match_descriptors", "gaussian_blur", "dog_extrema", "sift_describe", "iota"] {
         assert!(names.contains(&k), "{k} missing from bench: {names:?}");
     }
     for r in rows {
@@ -223,4 +223,35 @@ fn bad_scene_specs_and_eval_inputs_are_refused() {
     assert!(e.contains("nope.json") && e.contains("no such file"), "{e}");
     let e = error_line(&bin().arg("eval").output().unwrap());
     assert!(e.contains("nothing to evaluate"), "{e}");
+}
+
+#[test]
+fn match_reports_ground_truth_consistency_and_handles_bad_input() {
+    let d = tmp("match");
+    let cap = d.join("cap");
+    let o = bin().args(["scene", "--preset", "tiny", "--width", "256", "-o"]).arg(&cap).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    // A featureless panorama joins the capture: it is warned about and left out.
+    image::RgbaImage::from_pixel(256, 128, image::Rgba([128, 128, 128, 255])).save(cap.join("images/zz_blank.png")).unwrap();
+    let o = bin().arg("match").arg(&cap).arg("-o").arg(d.join("m")).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("zz_blank.png: no features"), "{}", stderr(&o));
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("m/match_report.json")).unwrap()).unwrap();
+    assert!(r["gt"]["raw"].as_u64().unwrap() > 0, "{r}");
+    assert!(r["gt"]["inlier_ratio"].as_f64().unwrap() > 0.3, "{r}");
+    assert!(d.join("m/tracks.txt").is_file());
+    // The written matches re-import as external matches, with the same tracks.
+    let o = bin().arg("match").arg(&cap).arg("-o").arg(d.join("m2")).arg("--matches").arg(d.join("m/matches")).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r2: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("m2/match_report.json")).unwrap()).unwrap();
+    assert_eq!(r2["tracks"], r["tracks"]);
+    // A pairs file naming an unknown image: the error names the line.
+    let pairs = d.join("pairs.txt");
+    std::fs::write(&pairs, "pano_000.png pano_001.png\npano_000.png nobody.png\n").unwrap();
+    let e = error_line(&bin().arg("match").arg(&cap).arg("-o").arg(d.join("m3")).arg("--pairs").arg(&pairs).output().unwrap());
+    assert!(e.contains("pairs.txt:2") && e.contains("nobody.png"), "{e}");
+    let e = error_line(&bin().arg("match").arg(&cap).arg("-o").arg(d.join("m4")).args(["--pairs", "auto"]).output().unwrap());
+    assert!(e.contains("not available yet"), "{e}");
+    let e = error_line(&bin().arg("match").arg(d.join("nothing")).arg("-o").arg(d.join("m5")).output().unwrap());
+    assert!(e.contains("not a capture folder"), "{e}");
 }
