@@ -40,12 +40,16 @@ fn norm2(w: u32) -> u32 {
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
     let q = workgroup_linear(wid, nwg) * 64u + li;
     let valid = q < params.n_a;
-    var qa: array<u32, 32>;
+    // The query as integer-valued floats: products (<= 255^2) and their sums
+    // over 128 bytes (< 2^24) are exact in f32, and f32 dot products are
+    // 1.8x faster than dot4U8Packed on lavapipe.
+    var qa: array<vec4<f32>, 32>;
     var qn = 0u;
     if valid {
         for (var k = 0u; k < WORDS; k++) {
-            qa[k] = a[q * WORDS + k];
-            qn += norm2(qa[k]);
+            let w = a[q * WORDS + k];
+            qa[k] = vec4<f32>(unpack4xU8(w));
+            qn += norm2(w);
         }
     }
     var best = 0xffffffffu;
@@ -68,10 +72,11 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         let count = min(TILE_B, params.n_b - base);
         if valid {
             for (var t = 0u; t < count; t++) {
-                var ab = 0u;
+                var abf = 0.0;
                 for (var k = 0u; k < WORDS; k++) {
-                    ab += dot4U8Packed(qa[k], tile[t * WORDS + k]);
+                    abf += dot(qa[k], vec4<f32>(unpack4xU8(tile[t * WORDS + k])));
                 }
+                let ab = u32(abf);
                 // |q - b|^2 = |q|^2 + |b|^2 - 2 q.b, exact in u32.
                 let d = qn + tile_norm[t] - 2u * ab;
                 if d < d1 {
