@@ -227,7 +227,7 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         })?;
         out.push(result("match_descriptors", format!("{n} x {n} x 128 B"), g, c, (n * n) as f64, "Mpair/s", o));
     }
-    if wants("gaussian_blur") || wants("dog_extrema") || wants("sift_describe") {
+    if ["gaussian_blur", "downsample2", "gray_from_rgba8", "dog_extrema", "sift_describe"].iter().any(|k| wants(k)) {
         use crate::sfm::features::{describe, detect, planes};
         let side = 640 / k;
         let mut p = planes::Planes::new(side, side, 6);
@@ -259,6 +259,38 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             let c = time_cpu(o.cpu_reps, || planes::blur_cpu(&smooth, 1.6).map(drop))?;
             out.push(result("gaussian_blur", format!("{size}, sigma 1.6, both passes"), g, c, (6 * side * side) as f64, "Mpix/s", o));
         }
+        if wants("downsample2") {
+            progress("downsample2");
+            let half = planes::GpuPlanes::zeroed(ctx, planes::half(side), planes::half(side), 6)?;
+            let (tx, per) = crate::resample::tiles(half.width, half.height);
+            let params = planes::DownParams { src_width: side, src_height: side, width: half.width, height: half.height, layers: 6, tiles_x: tx, tiles_per_layer: per, _pad: 0 };
+            let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| {
+                ctx.dispatch::<planes::Downsample2>(enc, &params, &[&gp.buf, &half.buf], crate::gpu::Workgroups(per as u64 * 6), Some(prof))?;
+                Ok(())
+            })?;
+            let c = time_cpu(o.cpu_reps, || {
+                std::hint::black_box(planes::downsample2_cpu(&smooth));
+                Ok(())
+            })?;
+            out.push(result("downsample2", format!("{size} -> half"), g, c, (6 * half.width * half.height) as f64, "Mpix/s", o));
+        }
+        if wants("gray_from_rgba8") {
+            progress("gray_from_rgba8");
+            let words: Vec<u32> = (0..6 * side * side).map(|i| i.wrapping_mul(2654435761) | 0xff00_0000).collect();
+            let rgba = crate::gpu::upload_words(ctx, "rgba", &words)?;
+            let (gray, valid_p) = (planes::GpuPlanes::zeroed(ctx, side, side, 6)?, planes::GpuPlanes::zeroed(ctx, side, side, 6)?);
+            let (tx, per) = crate::resample::tiles(side, side);
+            let params = planes::GrayParams { width: side, height: side, layers: 6, tiles_x: tx, tiles_per_layer: per, _pad: [0; 3] };
+            let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| {
+                ctx.dispatch::<planes::GrayFromRgba8>(enc, &params, &[&rgba, &gray.buf, &valid_p.buf], crate::gpu::Workgroups(per as u64 * 6), Some(prof))?;
+                Ok(())
+            })?;
+            let c = time_cpu(o.cpu_reps, || {
+                std::hint::black_box(planes::gray_cpu(&words, side, side, 6));
+                Ok(())
+            })?;
+            out.push(result("gray_from_rgba8", format!("6 x {side}x{side} rgba8"), g, c, (6 * side * side) as f64, "Mpix/s", o));
+        }
         let opts = detect::DetectOptions::default();
         let levels_cpu = detect::octave_cpu(smooth.clone(), &opts)?;
         let levels: Vec<planes::GpuPlanes> = levels_cpu.iter().map(|l| planes::GpuPlanes::upload(ctx, l)).collect::<Result<_>>()?;
@@ -267,15 +299,22 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         let valid = planes::GpuPlanes::upload(ctx, &ones)?;
         if wants("dog_extrema") {
             progress("dog_extrema");
-            let times: Vec<f64> = (0..o.gpu_reps.min(7)).map(|_| {
-                let t = Instant::now();
-                detect::detect_gpu(ctx, [&levels[1], &levels[2], &levels[3], &levels[4]], &valid, 0, 2, &opts).map(|_| t.elapsed().as_secs_f64() * 1e3)
-            }).collect::<Result<_>>()?;
+            let kp_buf = crate::gpu::buffer::storage_zeroed(ctx, "keypoints", opts.max_keypoints as u64 * 32)?;
+            let counter = crate::gpu::buffer::storage_zeroed(ctx, "count", 4)?;
+            let (tx, per) = crate::resample::tiles(side, side);
+            let params = detect::Params {
+                width: side, height: side, layers: 6, octave: 0, level: 2, scales: opts.scales, border: opts.border, max_keypoints: opts.max_keypoints,
+                sigma0: opts.sigma0, contrast: opts.contrast, edge: opts.edge, tiles_x: tx, tiles_per_layer: per, _pad: [0; 3],
+            };
+            let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| {
+                ctx.dispatch::<detect::DogExtrema>(enc, &params, &[&levels[1].buf, &levels[2].buf, &levels[3].buf, &levels[4].buf, &valid.buf, &kp_buf, &counter], crate::gpu::Workgroups(per as u64 * 6), Some(prof))?;
+                Ok(())
+            })?;
             let c = time_cpu(o.cpu_reps, || {
                 std::hint::black_box(detect::detect_cpu([&levels_cpu[1], &levels_cpu[2], &levels_cpu[3], &levels_cpu[4]], &ones, 0, 2, &opts));
                 Ok(())
             })?;
-            out.push(result("dog_extrema", format!("{size}, one level (with readback)"), (median(times), Timing::Wall), c, (6 * side * side) as f64, "Mpix/s", o));
+            out.push(result("dog_extrema", format!("{size}, one level"), g, c, (6 * side * side) as f64, "Mpix/s", o));
         }
         if wants("sift_describe") {
             progress("sift_describe");

@@ -172,7 +172,7 @@ fn info_and_bench_json_work() {
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     let rows = v["results"].as_array().unwrap();
     let names: Vec<&str> = rows.iter().map(|r| r["kernel"].as_str().unwrap()).collect();
-    for k in ["erp_to_cubemap", "erp_to_perspective", "cubemap_to_erp", "erp_downsample", "trace_erp", "match_descriptors", "gaussian_blur", "dog_extrema", "sift_describe", "iota"] {
+    for k in ["erp_to_cubemap", "erp_to_perspective", "cubemap_to_erp", "erp_downsample", "trace_erp", "match_descriptors", "gaussian_blur", "downsample2", "gray_from_rgba8", "dog_extrema", "sift_describe", "iota"] {
         assert!(names.contains(&k), "{k} missing from bench: {names:?}");
     }
     for r in rows {
