@@ -5,6 +5,7 @@
 // is not deterministic; the host sorts them. Host and CPU reference:
 // src/sfm/features/detect.rs.
 #import dispatch
+#import keypoint
 
 struct Params {
     width: u32,
@@ -24,17 +25,6 @@ struct Params {
     _pad0: u32,
     _pad1: u32,
     _pad2: u32,
-}
-
-struct Keypoint {
-    x: f32,
-    y: f32,
-    sigma: f32,
-    response: f32,
-    layer: u32,
-    octave: u32,
-    level: u32,
-    _pad: u32,
 }
 
 @group(0) @binding(0) var<uniform> params: Params;

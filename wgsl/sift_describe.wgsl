@@ -6,23 +6,13 @@
 // (L1, square root) quantised to bytes. Host and CPU reference:
 // src/sfm/features/describe.rs.
 #import dispatch
+#import keypoint
 #import erp
 
 struct Params {
     width: u32,
     height: u32,
     count: u32,
-    _pad: u32,
-}
-
-struct Keypoint {
-    x: f32,
-    y: f32,
-    sigma: f32,
-    response: f32,
-    layer: u32,
-    octave: u32,
-    level: u32,
     _pad: u32,
 }
 
