@@ -221,3 +221,25 @@ fn bad_kernel_inputs_are_errors_not_panics() {
     assert!(erp_downsample::gpu(&ctx, &empty, false).is_err());
     assert!(erp_to_cubemap::cpu(&empty, 4, false).is_err());
 }
+
+#[test]
+fn erp_to_cubemap_with_margin_matches_cpu_and_the_widened_pinhole() {
+    let ctx = ctx();
+    let src = noise(202, 101, PixelFormat::Rgba8, 120);
+    for &(size, margin) in &[(13u32, 3u32), (40, 5), (1, 1)] {
+        let g = erp_to_cubemap::job_with_margin(&ctx, &src, size, margin, false).unwrap().run(&ctx).unwrap();
+        let c = erp_to_cubemap::cpu_with_margin(&src, size, margin, false).unwrap();
+        assert_eq!((g.width, g.height), (size + 2 * margin, 6 * (size + 2 * margin)));
+        assert_matches(&format!("erp_to_cubemap {size} + margin {margin}"), &g, &c);
+    }
+    // Face +Z with a margin is the pinhole with f = size / 2 over the wider view.
+    let (size, margin) = (40u32, 5u32);
+    let view = size + 2 * margin;
+    let cam = Pinhole { width: view, height: view, fx: 20.0, fy: 20.0, cx: 0.5 * view as f64, cy: 0.5 * view as f64 };
+    let faces = erp_to_cubemap::cpu_with_margin(&src, size, margin, false).unwrap();
+    let posz = &im360::resample::split_faces(&faces)[4];
+    let persp = erp_to_perspective::cpu(&src, &cam, DMat3::IDENTITY, false).unwrap();
+    assert!(posz.max_abs_diff(&persp) <= U8_TOL);
+    // Margin 0 is the plain cubemap.
+    assert_eq!(erp_to_cubemap::cpu_with_margin(&src, 16, 0, false).unwrap(), erp_to_cubemap::cpu(&src, 16, false).unwrap());
+}

@@ -16,6 +16,9 @@ pub struct Params {
     pub masked: u32,
     pub tiles_x: u32,
     pub tiles_per_face: u32,
+    pub margin: u32,
+    pub view: u32,
+    pub _pad: [u32; 2],
 }
 
 pub struct ErpToCubemap;
@@ -34,17 +37,28 @@ fn validate(src: &Raster, size: u32, masked: bool) -> Result<()> {
 }
 
 pub fn job(ctx: &GpuContext, src: &Raster, size: u32, masked: bool) -> Result<ImageJob<ErpToCubemap>> {
+    job_with_margin(ctx, src, size, 0, masked)
+}
+
+/// Faces widened by `margin` pixels on every side (same focal length), for
+/// filters that need support across face edges. Output: 6 stacked
+/// `(size + 2 margin)`-pixel squares.
+pub fn job_with_margin(ctx: &GpuContext, src: &Raster, size: u32, margin: u32, masked: bool) -> Result<ImageJob<ErpToCubemap>> {
     validate(src, size, masked)?;
-    let (tiles_x, tiles_per_face) = tiles(size, size);
+    let view = size + 2 * margin;
+    let (tiles_x, tiles_per_face) = tiles(view, view);
     let params = Params {
         src_desc: RasterDesc::new(src.width, src.height),
-        dst_desc: RasterDesc::new(size, 6 * size),
+        dst_desc: RasterDesc::new(view, 6 * view),
         size,
         masked: masked as u32,
         tiles_x,
         tiles_per_face,
+        margin,
+        view,
+        _pad: [0; 2],
     };
-    ImageJob::new(ctx, params, src, size, size, 6)
+    ImageJob::new(ctx, params, src, view, view, 6)
 }
 
 /// GPU: the six faces stacked.
@@ -54,15 +68,22 @@ pub fn gpu(ctx: &GpuContext, src: &Raster, size: u32, masked: bool) -> Result<Ra
 
 /// CPU reference, single-threaded.
 pub fn cpu(src: &Raster, size: u32, masked: bool) -> Result<Raster> {
+    cpu_with_margin(src, size, 0, masked)
+}
+
+/// CPU reference of `job_with_margin`.
+pub fn cpu_with_margin(src: &Raster, size: u32, margin: u32, masked: bool) -> Result<Raster> {
     validate(src, size, masked)?;
     let erp = Erp::new(src.width, src.height);
-    let mut out = Raster::new(size, 6 * size, src.format);
+    let view = size + 2 * margin;
+    let m = margin as f64;
+    let mut out = Raster::new(view, 6 * view, src.format);
     for face in CUBE_FACES {
-        for y in 0..size {
-            for x in 0..size {
-                let d = face.pixel_to_dir(size, x as f64 + 0.5, y as f64 + 0.5);
+        for y in 0..view {
+            for x in 0..view {
+                let d = face.pixel_to_dir(size, x as f64 - m + 0.5, y as f64 - m + 0.5);
                 let (px, py) = erp.bearing_to_pixel(d);
-                out.store(x, face.index() as u32 * size + y, sample::sample_erp(src, px, py, masked));
+                out.store(x, face.index() as u32 * view + y, sample::sample_erp(src, px, py, masked));
             }
         }
     }

@@ -1,7 +1,7 @@
 //! SIFT-style features on cube faces, mapped back to the panorama.
 //!
 //! Each panorama becomes six pinhole views with the cube faces' focal length
-//! but a wider field (a margin on every side), so that keypoints near a
+//! but a wider field (a margin on every side; `erp_to_cubemap` with a margin), so that keypoints near a
 //! face's edge have their whole support in one image. A keypoint is kept
 //! only by the face that owns its direction (the cube face it falls on),
 //! which removes the duplicates of the overlaps exactly. Masks (alpha 0)
@@ -14,10 +14,10 @@ pub mod describe;
 pub mod detect;
 pub mod planes;
 
-use crate::camera::{CubeFace, Erp, Pinhole, CUBE_FACES};
+use crate::camera::{CubeFace, Erp, Pinhole};
 use crate::gpu::GpuContext;
 use crate::raster::{PixelFormat, Raster};
-use crate::resample::erp_to_perspective;
+use crate::resample::erp_to_cubemap;
 use crate::sfm::matching::Descriptors;
 use anyhow::{bail, Result};
 use describe::NO_ANGLE;
@@ -137,13 +137,11 @@ fn per_keypoint(kps: Vec<Keypoint>, d: describe::Described) -> Vec<(Keypoint, de
 /// Features of a panorama (alpha is the mask when `masked`), on the GPU.
 pub fn extract_gpu(ctx: &GpuContext, erp: &Raster, masked: bool, o: &FeatureOptions) -> Result<Features> {
     let (s, m, cam) = views(erp, o)?;
-    let mut words = Vec::with_capacity((cam.width * cam.height * 6) as usize);
-    for f in CUBE_FACES {
-        words.extend(erp_to_perspective::gpu(ctx, erp, &cam, f.rotation().transpose(), masked)?.words);
-    }
-    let rgba = crate::gpu::upload_words(ctx, "face views", &words)?;
+    // All six widened faces in one dispatch, kept on the GPU.
+    let faces = erp_to_cubemap::job_with_margin(ctx, erp, s, m, masked)?;
     let mut enc = ctx.device.create_command_encoder(&Default::default());
-    let (gray, valid) = planes::gray_gpu(ctx, &mut enc, &rgba, cam.width, cam.height, 6)?;
+    faces.encode(ctx, &mut enc, None)?;
+    let (gray, valid) = planes::gray_gpu(ctx, &mut enc, &faces.dst, cam.width, cam.height, 6)?;
     let mut level0 = planes::blur_gpu(ctx, &mut enc, &gray, (o.detect.sigma0.powi(2) - 0.25).sqrt())?;
     let mut valid_o = planes::blur_gpu(ctx, &mut enc, &valid, 2.0)?;
     ctx.submit_checked("feature views", enc)?;
@@ -166,11 +164,8 @@ pub fn extract_gpu(ctx: &GpuContext, erp: &Raster, masked: bool, o: &FeatureOpti
 /// CPU reference of `extract_gpu` (single-threaded; slow on large panoramas).
 pub fn extract_cpu(erp: &Raster, masked: bool, o: &FeatureOptions) -> Result<Features> {
     let (s, m, cam) = views(erp, o)?;
-    let mut words = Vec::with_capacity((cam.width * cam.height * 6) as usize);
-    for f in CUBE_FACES {
-        words.extend(erp_to_perspective::cpu(erp, &cam, f.rotation().transpose(), masked)?.words);
-    }
-    let (gray, valid) = planes::gray_cpu(&words, cam.width, cam.height, 6);
+    let faces = erp_to_cubemap::cpu_with_margin(erp, s, m, masked)?;
+    let (gray, valid) = planes::gray_cpu(&faces.words, cam.width, cam.height, 6);
     let mut level0: Planes = planes::blur_cpu(&gray, (o.detect.sigma0.powi(2) - 0.25).sqrt())?;
     let mut valid_o = planes::blur_cpu(&valid, 2.0)?;
     let mut found = vec![];
