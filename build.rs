@@ -26,7 +26,8 @@ fn main() {
     for (_, p) in &files {
         println!("cargo:rerun-if-changed={p}");
     }
-    let mut code = String::from("/// `(name relative to wgsl/, source)` of every embedded shader.\npub static EMBEDDED_WGSL: &[(&str, &str)] = &[\n");
+    let mut code =
+        String::from("/// `(name relative to wgsl/, source)` of every embedded shader.\npub static EMBEDDED_WGSL: &[(&str, &str)] = &[\n");
     for (name, path) in &files {
         code.push_str(&format!("    ({name:?}, include_str!({path:?})),\n"));
     }

@@ -4,10 +4,10 @@
 //! reference on the same input. Ratio = CPU / GPU.
 
 use crate::camera::Pinhole;
+use crate::gpu::Kernel;
 use crate::gpu::{iota, GpuContext, Profiler, Timing};
 use crate::raster::{PixelFormat, Raster};
 use crate::resample::{cubemap_to_erp, erp_downsample, erp_to_cubemap, erp_to_perspective, ImageJob};
-use crate::gpu::Kernel;
 use anyhow::Result;
 use glam::{DMat3, DVec3};
 use serde::Serialize;
@@ -84,7 +84,12 @@ fn time_gpu<K: Kernel>(ctx: &GpuContext, job: &ImageJob<K>, reps: usize) -> Resu
 }
 
 /// Median GPU time of what `encode` records (all its timed passes summed).
-fn time_encoded(ctx: &GpuContext, reps: usize, passes: u32, mut encode: impl FnMut(&mut wgpu::CommandEncoder, &mut Profiler) -> Result<()>) -> Result<(f64, Timing)> {
+fn time_encoded(
+    ctx: &GpuContext,
+    reps: usize,
+    passes: u32,
+    mut encode: impl FnMut(&mut wgpu::CommandEncoder, &mut Profiler) -> Result<()>,
+) -> Result<(f64, Timing)> {
     let mut profiler = Profiler::new(ctx, passes);
     let mut times = Vec::new();
     for i in 0..reps + 1 {
@@ -187,22 +192,28 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         let g = (median(times), profiler.timing());
         let c = time_cpu(o.cpu_reps.min(2), || crate::synthetic::trace::cpu(&data, &pose, tw, ss).map(drop))?;
         let rays = (tw * tw / 2 * ss * ss) as f64;
-        out.push(result("trace_erp", format!("tiny scene {tw}x{} {ss}x{ss} spp, {} tris", tw / 2, scene.bvh.tris.len()), g, c, rays, "Mray/s", o));
+        out.push(result(
+            "trace_erp",
+            format!("tiny scene {tw}x{} {ss}x{ss} spp, {} tris", tw / 2, scene.bvh.tris.len()),
+            g,
+            c,
+            rays,
+            "Mray/s",
+            o,
+        ));
     }
     if wants("match_descriptors") {
         progress("match_descriptors");
         use crate::sfm::matching::{self, Descriptors, MatchDescriptors};
         let n = (4096 / k as usize).max(64);
         let mut seed = 0x9e37_79b9_7f4a_7c15u64;
-        let mut desc = || {
-            Descriptors {
-                bytes: (0..n * matching::DESC_BYTES)
-                    .map(|_| {
-                        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                        (seed >> 56) as u8
-                    })
-                    .collect(),
-            }
+        let mut desc = || Descriptors {
+            bytes: (0..n * matching::DESC_BYTES)
+                .map(|_| {
+                    seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    (seed >> 56) as u8
+                })
+                .collect(),
         };
         let (a, b) = (desc(), desc());
         let ab = crate::gpu::buffer::upload_array(ctx, "a", &a.words())?;
@@ -248,7 +259,17 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             let mk = |axis: u32| {
                 let mut weights = [0.0; 32];
                 weights[..w.len()].copy_from_slice(&w);
-                planes::BlurParams { width: side, height: side, layers: 6, axis, radius: w.len() as u32 - 1, tiles_x: tx, tiles_per_layer: per, _pad: 0, weights }
+                planes::BlurParams {
+                    width: side,
+                    height: side,
+                    layers: 6,
+                    axis,
+                    radius: w.len() as u32 - 1,
+                    tiles_x: tx,
+                    tiles_per_layer: per,
+                    _pad: 0,
+                    weights,
+                }
             };
             let groups = crate::gpu::Workgroups(per as u64 * 6);
             let g = time_encoded(ctx, o.gpu_reps, 2, |enc, prof| {
@@ -263,9 +284,24 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             progress("downsample2");
             let half = planes::GpuPlanes::zeroed(ctx, planes::half(side), planes::half(side), 6)?;
             let (tx, per) = crate::resample::tiles(half.width, half.height);
-            let params = planes::DownParams { src_width: side, src_height: side, width: half.width, height: half.height, layers: 6, tiles_x: tx, tiles_per_layer: per, _pad: 0 };
+            let params = planes::DownParams {
+                src_width: side,
+                src_height: side,
+                width: half.width,
+                height: half.height,
+                layers: 6,
+                tiles_x: tx,
+                tiles_per_layer: per,
+                _pad: 0,
+            };
             let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| {
-                ctx.dispatch::<planes::Downsample2>(enc, &params, &[&gp.buf, &half.buf], crate::gpu::Workgroups(per as u64 * 6), Some(prof))?;
+                ctx.dispatch::<planes::Downsample2>(
+                    enc,
+                    &params,
+                    &[&gp.buf, &half.buf],
+                    crate::gpu::Workgroups(per as u64 * 6),
+                    Some(prof),
+                )?;
                 Ok(())
             })?;
             let c = time_cpu(o.cpu_reps, || {
@@ -282,7 +318,13 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             let (tx, per) = crate::resample::tiles(side, side);
             let params = planes::GrayParams { width: side, height: side, layers: 6, tiles_x: tx, tiles_per_layer: per, _pad: [0; 3] };
             let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| {
-                ctx.dispatch::<planes::GrayFromRgba8>(enc, &params, &[&rgba, &gray.buf, &valid_p.buf], crate::gpu::Workgroups(per as u64 * 6), Some(prof))?;
+                ctx.dispatch::<planes::GrayFromRgba8>(
+                    enc,
+                    &params,
+                    &[&rgba, &gray.buf, &valid_p.buf],
+                    crate::gpu::Workgroups(per as u64 * 6),
+                    Some(prof),
+                )?;
                 Ok(())
             })?;
             let c = time_cpu(o.cpu_reps, || {
@@ -303,15 +345,39 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             let counter = crate::gpu::buffer::storage_zeroed(ctx, "count", 4)?;
             let (tx, per) = crate::resample::tiles(side, side);
             let params = detect::Params {
-                width: side, height: side, layers: 6, octave: 0, level: 2, scales: opts.scales, border: opts.border, max_keypoints: opts.max_keypoints,
-                sigma0: opts.sigma0, contrast: opts.contrast, edge: opts.edge, tiles_x: tx, tiles_per_layer: per, _pad: [0; 3],
+                width: side,
+                height: side,
+                layers: 6,
+                octave: 0,
+                level: 2,
+                scales: opts.scales,
+                border: opts.border,
+                max_keypoints: opts.max_keypoints,
+                sigma0: opts.sigma0,
+                contrast: opts.contrast,
+                edge: opts.edge,
+                tiles_x: tx,
+                tiles_per_layer: per,
+                _pad: [0; 3],
             };
             let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| {
-                ctx.dispatch::<detect::DogExtrema>(enc, &params, &[&levels[1].buf, &levels[2].buf, &levels[3].buf, &levels[4].buf, &valid.buf, &kp_buf, &counter], crate::gpu::Workgroups(per as u64 * 6), Some(prof))?;
+                ctx.dispatch::<detect::DogExtrema>(
+                    enc,
+                    &params,
+                    &[&levels[1].buf, &levels[2].buf, &levels[3].buf, &levels[4].buf, &valid.buf, &kp_buf, &counter],
+                    crate::gpu::Workgroups(per as u64 * 6),
+                    Some(prof),
+                )?;
                 Ok(())
             })?;
             let c = time_cpu(o.cpu_reps, || {
-                std::hint::black_box(detect::detect_cpu([&levels_cpu[1], &levels_cpu[2], &levels_cpu[3], &levels_cpu[4]], &ones, 0, 2, &opts));
+                std::hint::black_box(detect::detect_cpu(
+                    [&levels_cpu[1], &levels_cpu[2], &levels_cpu[3], &levels_cpu[4]],
+                    &ones,
+                    0,
+                    2,
+                    &opts,
+                ));
                 Ok(())
             })?;
             out.push(result("dog_extrema", format!("{size}, one level"), g, c, (6 * side * side) as f64, "Mpix/s", o));
@@ -319,15 +385,25 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         if wants("sift_describe") {
             progress("sift_describe");
             let kps = detect::detect_cpu([&levels_cpu[1], &levels_cpu[2], &levels_cpu[3], &levels_cpu[4]], &ones, 0, 2, &opts);
-            let times: Vec<f64> = (0..o.gpu_reps.min(7)).map(|_| {
-                let t = Instant::now();
-                describe::describe_gpu(ctx, &levels[2], &kps).map(|_| t.elapsed().as_secs_f64() * 1e3)
-            }).collect::<Result<_>>()?;
+            let times: Vec<f64> = (0..o.gpu_reps.min(7))
+                .map(|_| {
+                    let t = Instant::now();
+                    describe::describe_gpu(ctx, &levels[2], &kps).map(|_| t.elapsed().as_secs_f64() * 1e3)
+                })
+                .collect::<Result<_>>()?;
             let c = time_cpu(o.cpu_reps, || {
                 std::hint::black_box(describe::describe_cpu(&levels_cpu[2], &kps));
                 Ok(())
             })?;
-            out.push(result("sift_describe", format!("{} keypoints (with upload and readback)", kps.len()), (median(times), Timing::Wall), c, kps.len() as f64, "Mkp/s", o));
+            out.push(result(
+                "sift_describe",
+                format!("{} keypoints (with upload and readback)", kps.len()),
+                (median(times), Timing::Wall),
+                c,
+                kps.len() as f64,
+                "Mkp/s",
+                o,
+            ));
         }
     }
     if wants("iota") {
@@ -358,10 +434,7 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
 
 pub fn format_table(adapter: &str, rows: &[BenchResult]) -> String {
     let mut s = format!("adapter: {adapter}\n");
-    s.push_str(&format!(
-        "{:<20} {:<36} {:>10} {:>10} {:>9} {:>14}\n",
-        "kernel", "size", "gpu ms", "cpu ms", "cpu/gpu", "throughput"
-    ));
+    s.push_str(&format!("{:<20} {:<36} {:>10} {:>10} {:>9} {:>14}\n", "kernel", "size", "gpu ms", "cpu ms", "cpu/gpu", "throughput"));
     for r in rows {
         let gpu = format!("{:.3}{}", r.gpu_median_ms, if r.gpu_timing == "wall" { "*" } else { "" });
         s.push_str(&format!(

@@ -7,12 +7,12 @@
 
 pub mod bench;
 pub mod camera;
+pub mod capture;
 pub mod eval;
 pub mod export;
-pub mod capture;
 pub mod gpu;
 pub mod io;
 pub mod raster;
-pub mod sfm;
 pub mod resample;
+pub mod sfm;
 pub mod synthetic;

@@ -43,10 +43,7 @@ fn init_logging(verbose: u8) {
         1 => "warn,im360=debug,im360_gpu=debug",
         _ => "info,im360=trace,im360_gpu=trace",
     };
-    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or(default))
-        .format_timestamp(None)
-        .format_target(false)
-        .init();
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or(default)).format_timestamp(None).format_target(false).init();
 }
 
 fn main() -> ExitCode {

@@ -144,7 +144,8 @@ fn shader_syntax_error_in_wgsl_dir_is_one_line_with_file_and_line() {
     std::fs::create_dir_all(&wgsl).unwrap();
     let good = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/wgsl/erp_to_cubemap.wgsl")).unwrap();
     // Break line 26 (the `let s = params.size;` line) by dropping its semicolon.
-    let broken: Vec<String> = good.lines().map(|l| if l.trim() == "let s = params.size;" { l.replace(';', "") } else { l.to_string() }).collect();
+    let broken: Vec<String> =
+        good.lines().map(|l| if l.trim() == "let s = params.size;" { l.replace(';', "") } else { l.to_string() }).collect();
     let line = good.lines().position(|l| l.trim() == "let s = params.size;").unwrap() + 1;
     std::fs::write(wgsl.join("erp_to_cubemap.wgsl"), broken.join("\n")).unwrap();
     let input = d.join("p.jpg");
@@ -172,7 +173,20 @@ fn info_and_bench_json_work() {
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     let rows = v["results"].as_array().unwrap();
     let names: Vec<&str> = rows.iter().map(|r| r["kernel"].as_str().unwrap()).collect();
-    for k in ["erp_to_cubemap", "erp_to_perspective", "cubemap_to_erp", "erp_downsample", "trace_erp", "match_descriptors", "gaussian_blur", "downsample2", "gray_from_rgba8", "dog_extrema", "sift_describe", "iota"] {
+    for k in [
+        "erp_to_cubemap",
+        "erp_to_perspective",
+        "cubemap_to_erp",
+        "erp_downsample",
+        "trace_erp",
+        "match_descriptors",
+        "gaussian_blur",
+        "downsample2",
+        "gray_from_rgba8",
+        "dog_extrema",
+        "sift_describe",
+        "iota",
+    ] {
         assert!(names.contains(&k), "{k} missing from bench: {names:?}");
     }
     for r in rows {
@@ -191,10 +205,25 @@ fn scene_preset_writes_a_capture_and_eval_scores_it() {
     let gt = im360::capture::gt::GroundTruth::load(&out.join("gt.json")).unwrap();
     let model = im360::export::colmap::ColmapModel {
         cameras: vec![(1, 64, 32)],
-        images: gt.images.iter().enumerate().map(|(k, i)| im360::export::colmap::ColmapImage { id: k as u32 + 1, camera_id: 1, name: i.name.clone(), pose: i.pose() }).collect(),
+        images: gt
+            .images
+            .iter()
+            .enumerate()
+            .map(|(k, i)| im360::export::colmap::ColmapImage { id: k as u32 + 1, camera_id: 1, name: i.name.clone(), pose: i.pose() })
+            .collect(),
     };
     im360::export::colmap::write_text(&d.join("model"), &model).unwrap();
-    let o = bin().arg("eval").arg("--gt").arg(&out).arg("--model").arg(d.join("model")).arg("--mesh").arg(out.join("mesh_gt.ply")).args(["--samples", "2000"]).output().unwrap();
+    let o = bin()
+        .arg("eval")
+        .arg("--gt")
+        .arg(&out)
+        .arg("--model")
+        .arg(d.join("model"))
+        .arg("--mesh")
+        .arg(out.join("mesh_gt.ply"))
+        .args(["--samples", "2000"])
+        .output()
+        .unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["poses"]["auc"][2].as_f64().unwrap().round(), 100.0, "{v}");

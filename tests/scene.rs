@@ -60,7 +60,9 @@ fn depth_and_poses_agree_across_views_within_half_a_pixel() {
         let vi = &views[i];
         // Skip depth edges: the 3x3 neighbourhood must be smooth.
         let d0 = vi.depth[(r * w + c) as usize];
-        let smooth = (-1i32..=1).all(|dy| (-1i32..=1).all(|dx| ((vi.depth[((r as i32 + dy) as u32 * w + (c as i32 + dx) as u32) as usize] - d0) / d0).abs() < 0.03));
+        let smooth = (-1i32..=1).all(|dy| {
+            (-1i32..=1).all(|dx| ((vi.depth[((r as i32 + dy) as u32 * w + (c as i32 + dx) as u32) as usize] - d0) / d0).abs() < 0.03)
+        });
         if !smooth {
             continue;
         }
@@ -123,7 +125,13 @@ fn the_capture_has_every_artifact_and_the_paper_pairs() {
         assert!(w.len() == 2 && names.contains(&w[0]) && names.contains(&w[1]), "{line}");
     }
     let rooms = |n: &str| gt.images.iter().find(|i| i.name == n).unwrap().room.clone().unwrap();
-    let cross = pairs.lines().filter(|l| { let w: Vec<&str> = l.split_whitespace().collect(); rooms(w[0]) != rooms(w[1]) }).count();
+    let cross = pairs
+        .lines()
+        .filter(|l| {
+            let w: Vec<&str> = l.split_whitespace().collect();
+            rooms(w[0]) != rooms(w[1])
+        })
+        .count();
     assert_eq!(cross, 1, "one pair links the two rooms through the doorway");
     let info: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("scene.json")).unwrap()).unwrap();
     let vpm = info["views_per_m2"].as_f64().unwrap();
@@ -149,7 +157,11 @@ fn ground_truth_evaluates_to_100_through_the_colmap_files() {
     let truth: Vec<(String, Pose)> = scene.views.iter().filter(|v| !v.test).map(|v| (v.name.clone(), v.pose())).collect();
     let model = ColmapModel {
         cameras: vec![(1, 1024, 512)],
-        images: truth.iter().enumerate().map(|(k, (n, p))| ColmapImage { id: k as u32 + 1, camera_id: 1, name: n.clone(), pose: *p }).collect(),
+        images: truth
+            .iter()
+            .enumerate()
+            .map(|(k, (n, p))| ColmapImage { id: k as u32 + 1, camera_id: 1, name: n.clone(), pose: *p })
+            .collect(),
     };
     colmap::write_text(&dir, &model).unwrap();
     let back = colmap::read_text(&dir).unwrap();

@@ -57,9 +57,8 @@ pub fn noise(width: u32, height: u32, format: PixelFormat, seed: u64) -> Raster 
 pub fn with_blob_mask(mut img: Raster, frac: f64, seed: u64) -> Raster {
     let mut r = rng(seed);
     let erp = Erp::new(img.width, img.height);
-    let centres: Vec<DVec3> = (0..6)
-        .map(|_| DVec3::new(r.random_range(-1.0..1.0), r.random_range(-1.0..1.0), r.random_range(-1.0..1.0)).normalize())
-        .collect();
+    let centres: Vec<DVec3> =
+        (0..6).map(|_| DVec3::new(r.random_range(-1.0..1.0), r.random_range(-1.0..1.0), r.random_range(-1.0..1.0)).normalize()).collect();
     let cos_r = 1.0 - 2.0 * frac / centres.len() as f64;
     for y in 0..img.height {
         for x in 0..img.width {

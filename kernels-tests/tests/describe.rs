@@ -12,7 +12,9 @@ use rand::Rng;
 fn texture(w: u32, h: u32, seed: u64) -> Planes {
     let mut r = rng(seed);
     let mut p = Planes::new(w, h, 2);
-    let spots: Vec<(f32, f32, f32, f32)> = (0..150).map(|_| (r.random_range(0.0..w as f32), r.random_range(0.0..h as f32), r.random_range(1.5..5.0), r.random_range(-0.4..0.4))).collect();
+    let spots: Vec<(f32, f32, f32, f32)> = (0..150)
+        .map(|_| (r.random_range(0.0..w as f32), r.random_range(0.0..h as f32), r.random_range(1.5..5.0), r.random_range(-0.4..0.4)))
+        .collect();
     for l in 0..2 {
         for y in 0..h {
             for x in 0..w {
@@ -39,7 +41,8 @@ fn sift_describe_matches_cpu() {
     let (mut n, mut angle_ok, mut desc_ok) = (0, 0, 0);
     let mut gl = None;
     for lv in 1..=3usize {
-        let kps: Vec<Keypoint> = detect::detect_cpu([&levels[lv - 1], &levels[lv], &levels[lv + 1], &levels[lv + 2]], &valid, 0, lv as u32, &o);
+        let kps: Vec<Keypoint> =
+            detect::detect_cpu([&levels[lv - 1], &levels[lv], &levels[lv + 1], &levels[lv + 2]], &valid, 0, lv as u32, &o);
         let g_level = GpuPlanes::upload(&ctx, &levels[lv]).unwrap();
         let g = describe::describe_gpu(&ctx, &g_level, &kps).unwrap();
         let c = describe::describe_cpu(&levels[lv], &kps);
@@ -85,7 +88,10 @@ fn descriptors_are_rotation_invariant() {
     let a = describe::describe_cpu(&one, &[kp]);
     let b = describe::describe_cpu(&rot, &[kp]);
     let turn = (b.angles[0] - a.angles[0]).rem_euclid(std::f32::consts::TAU);
-    assert!((turn - std::f32::consts::FRAC_PI_2).abs() < 0.1 || (turn - 3.0 * std::f32::consts::FRAC_PI_2).abs() < 0.1, "orientation turned by {turn}");
+    assert!(
+        (turn - std::f32::consts::FRAC_PI_2).abs() < 0.1 || (turn - 3.0 * std::f32::consts::FRAC_PI_2).abs() < 0.1,
+        "orientation turned by {turn}"
+    );
     let d: f32 = (0..128).map(|k| (a.descriptors[k] as f32 - b.descriptors[k] as f32).powi(2)).sum::<f32>().sqrt();
     let norm: f32 = (0..128).map(|k| (a.descriptors[k] as f32).powi(2)).sum::<f32>().sqrt();
     assert!(d < 0.25 * norm, "descriptor distance {d} vs norm {norm}");

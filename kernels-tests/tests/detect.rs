@@ -15,7 +15,12 @@ fn blobs(w: u32, h: u32, layers: u32, n: usize, seed: u64) -> (Planes, Vec<(u32,
     let mut list = vec![];
     for l in 0..layers {
         for _ in 0..n {
-            let (cx, cy, s, a) = (r.random_range(8.0..w as f32 - 8.0), r.random_range(8.0..h as f32 - 8.0), r.random_range(2.6..4.5f32), r.random_range(-0.5..0.5f32));
+            let (cx, cy, s, a) = (
+                r.random_range(8.0..w as f32 - 8.0),
+                r.random_range(8.0..h as f32 - 8.0),
+                r.random_range(2.6..4.5f32),
+                r.random_range(-0.5..0.5f32),
+            );
             list.push((l, cx, cy, s));
             for y in 0..h {
                 for x in 0..w {
@@ -54,7 +59,9 @@ fn dog_extrema_matches_cpu() {
     for level in 1..=o.scales {
         let l = level as usize;
         let c = detect::detect_cpu([&levels[l - 1], &levels[l], &levels[l + 1], &levels[l + 2]], &valid, 0, level, &o);
-        let g = detect::detect_gpu(&ctx, [&gpu_levels[l - 1], &gpu_levels[l], &gpu_levels[l + 1], &gpu_levels[l + 2]], &gvalid, 0, level, &o).unwrap();
+        let g =
+            detect::detect_gpu(&ctx, [&gpu_levels[l - 1], &gpu_levels[l], &gpu_levels[l + 1], &gpu_levels[l + 2]], &gvalid, 0, level, &o)
+                .unwrap();
         let diff = (c.len() as i64 - g.len() as i64).unsigned_abs() as usize;
         assert!(diff * 100 <= c.len().max(1), "level {level}: cpu {} vs gpu {} keypoints", c.len(), g.len());
         let matched = c.iter().filter(|k| g.iter().any(|m| close(k, m))).count();
@@ -80,10 +87,14 @@ fn a_gaussian_blob_is_detected_at_its_centre_and_masks_hide_it() {
     let levels = detect::octave_cpu(img, &o).unwrap();
     let g: Vec<GpuPlanes> = levels.iter().map(|p| GpuPlanes::upload(&ctx, p).unwrap()).collect();
     let valid = GpuPlanes::upload(&ctx, &ones(w, h, 1)).unwrap();
-    let found: Vec<Keypoint> = (1..=o.scales as usize).flat_map(|l| detect::detect_gpu(&ctx, [&g[l - 1], &g[l], &g[l + 1], &g[l + 2]], &valid, 0, l as u32, &o).unwrap()).collect();
+    let found: Vec<Keypoint> = (1..=o.scales as usize)
+        .flat_map(|l| detect::detect_gpu(&ctx, [&g[l - 1], &g[l], &g[l + 1], &g[l + 2]], &valid, 0, l as u32, &o).unwrap())
+        .collect();
     assert!(found.iter().any(|k| (k.x - cx).abs() < 0.3 && (k.y - cy).abs() < 0.3), "blob not found: {found:?}");
     // Under a mask, nothing is detected.
     let none = GpuPlanes::upload(&ctx, &Planes::new(w, h, 1)).unwrap();
-    let hidden: usize = (1..=o.scales as usize).map(|l| detect::detect_gpu(&ctx, [&g[l - 1], &g[l], &g[l + 1], &g[l + 2]], &none, 0, l as u32, &o).unwrap().len()).sum();
+    let hidden: usize = (1..=o.scales as usize)
+        .map(|l| detect::detect_gpu(&ctx, [&g[l - 1], &g[l], &g[l + 1], &g[l + 2]], &none, 0, l as u32, &o).unwrap().len())
+        .sum();
     assert_eq!(hidden, 0);
 }

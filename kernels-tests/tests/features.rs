@@ -24,25 +24,27 @@ fn tiny_panorama(ctx: &GpuContext, width: u32) -> im360::raster::Raster {
 fn feature_pipeline_gpu_matches_cpu() {
     let ctx = ctx();
     let img = tiny_panorama(&ctx, 384);
-    let o = FeatureOptions::default();
-    let g = features::extract_gpu(&ctx, &img, false, &o).unwrap();
-    let c = features::extract_cpu(&img, false, &o).unwrap();
-    assert!(c.features.len() >= 30, "only {} features", c.features.len());
-    let diff = (g.features.len() as i64 - c.features.len() as i64).unsigned_abs() as usize;
-    assert!(diff * 100 <= 3 * c.features.len(), "gpu {} vs cpu {} features", g.features.len(), c.features.len());
-    let matched = c.features.iter().filter(|f| g.features.iter().any(|h| (h.x - f.x).abs() < 0.05 && (h.y - f.y).abs() < 0.05)).count();
-    assert!(matched * 100 >= 95 * c.features.len(), "{matched}/{} features agree", c.features.len());
-    assert_eq!(g.descriptors.len(), g.features.len());
-    // Bearings are unit vectors consistent with the ERP coordinates.
-    let erp = im360::camera::Erp::new(img.width, img.height);
-    for f in &g.features {
-        let b = erp.pixel_to_bearing(f.x as f64, f.y as f64);
-        let d = glam::DVec3::new(f.bearing[0] as f64, f.bearing[1] as f64, f.bearing[2] as f64);
-        assert!((b - d).length() < 1e-4, "{f:?}");
-    }
-    // Every face contributes (walls, floor and ceiling all have structure).
-    for face in 0..6u8 {
-        assert!(g.features.iter().any(|f| f.face == face), "no features on face {face}");
+    for upsample in [false, true] {
+        let o = FeatureOptions { upsample, ..Default::default() };
+        let g = features::extract_gpu(&ctx, &img, false, &o).unwrap();
+        let c = features::extract_cpu(&img, false, &o).unwrap();
+        assert!(c.features.len() >= 30, "only {} features", c.features.len());
+        let diff = (g.features.len() as i64 - c.features.len() as i64).unsigned_abs() as usize;
+        assert!(diff * 100 <= 3 * c.features.len(), "gpu {} vs cpu {} features", g.features.len(), c.features.len());
+        let matched = c.features.iter().filter(|f| g.features.iter().any(|h| (h.x - f.x).abs() < 0.05 && (h.y - f.y).abs() < 0.05)).count();
+        assert!(matched * 100 >= 95 * c.features.len(), "{matched}/{} features agree", c.features.len());
+        assert_eq!(g.descriptors.len(), g.features.len());
+        // Bearings are unit vectors consistent with the ERP coordinates.
+        let erp = im360::camera::Erp::new(img.width, img.height);
+        for f in &g.features {
+            let b = erp.pixel_to_bearing(f.x as f64, f.y as f64);
+            let d = glam::DVec3::new(f.bearing[0] as f64, f.bearing[1] as f64, f.bearing[2] as f64);
+            assert!((b - d).length() < 1e-4, "{f:?}");
+        }
+        // Every face contributes (walls, floor and ceiling all have structure).
+        for face in 0..6u8 {
+            assert!(g.features.iter().any(|f| f.face == face), "no features on face {face}");
+        }
     }
 }
 

@@ -137,7 +137,13 @@ fn override_syntax_error_names_file_line_and_column() {
 
 #[test]
 fn errors_in_imported_modules_point_at_the_module() {
-    let dir = override_dir("import", &[("common/dispatch.wgsl", "\nfn workgroup_linear(wid: vec3<u32>, nwg: vec3<u32>) -> u32 {\n    return wid.x + undefined_thing;\n}\n")]);
+    let dir = override_dir(
+        "import",
+        &[(
+            "common/dispatch.wgsl",
+            "\nfn workgroup_linear(wid: vec3<u32>, nwg: vec3<u32>) -> u32 {\n    return wid.x + undefined_thing;\n}\n",
+        )],
+    );
     let ctx = context_with(&dir);
     let err = ctx.pipeline::<iota::Iota>().map(|_| ()).unwrap_err();
     match &err {
@@ -177,7 +183,14 @@ fn profiler_reports_gpu_time_per_pass() {
     let mut enc = ctx.device.create_command_encoder(&Default::default());
     let params = iota::Params { n, a: 1, b: 0, base: 0 };
     for _ in 0..3 {
-        ctx.dispatch::<iota::Iota>(&mut enc, &params, &[&buf], Workgroups::for_items(n as u64, ctx.pipeline::<iota::Iota>().unwrap().group_size()), Some(&mut profiler)).unwrap();
+        ctx.dispatch::<iota::Iota>(
+            &mut enc,
+            &params,
+            &[&buf],
+            Workgroups::for_items(n as u64, ctx.pipeline::<iota::Iota>().unwrap().group_size()),
+            Some(&mut profiler),
+        )
+        .unwrap();
     }
     let times = profiler.submit_and_read(&ctx, enc).unwrap();
     if ctx.has_timestamps() {

@@ -17,8 +17,7 @@ pub enum CubeFace {
     NegZ = 5,
 }
 
-pub const CUBE_FACES: [CubeFace; 6] =
-    [CubeFace::PosX, CubeFace::NegX, CubeFace::PosY, CubeFace::NegY, CubeFace::PosZ, CubeFace::NegZ];
+pub const CUBE_FACES: [CubeFace; 6] = [CubeFace::PosX, CubeFace::NegX, CubeFace::PosY, CubeFace::NegY, CubeFace::PosZ, CubeFace::NegZ];
 
 impl CubeFace {
     pub fn index(self) -> usize {
@@ -72,9 +71,17 @@ impl CubeFace {
     pub fn from_dir(size: u32, d: DVec3) -> (CubeFace, f64, f64) {
         let a = d.abs();
         let face = if a.x >= a.y && a.x >= a.z {
-            if d.x >= 0.0 { CubeFace::PosX } else { CubeFace::NegX }
+            if d.x >= 0.0 {
+                CubeFace::PosX
+            } else {
+                CubeFace::NegX
+            }
         } else if a.y >= a.z {
-            if d.y >= 0.0 { CubeFace::PosY } else { CubeFace::NegY }
+            if d.y >= 0.0 {
+                CubeFace::PosY
+            } else {
+                CubeFace::NegY
+            }
         } else if d.z >= 0.0 {
             CubeFace::PosZ
         } else {

@@ -57,10 +57,7 @@ impl Pose {
 
     /// `self * other`: apply `other` first. For `a_from_b * b_from_c = a_from_c`.
     pub fn compose(&self, other: &Pose) -> Pose {
-        Pose {
-            rotation: self.rotation * other.rotation,
-            translation: self.rotation * other.translation + self.translation,
-        }
+        Pose { rotation: self.rotation * other.rotation, translation: self.rotation * other.translation + self.translation }
     }
 
     /// Angle of the relative rotation to `other`, in radians. From the

@@ -20,7 +20,12 @@ pub struct GtImage {
 impl GtImage {
     pub fn new(name: &str, pose: &Pose, room: Option<String>) -> Self {
         let m = pose.rotation.transpose(); // columns of the transpose are the rows
-        Self { name: name.to_string(), r: [m.x_axis.to_array(), m.y_axis.to_array(), m.z_axis.to_array()], t: pose.translation.to_array(), room }
+        Self {
+            name: name.to_string(),
+            r: [m.x_axis.to_array(), m.y_axis.to_array(), m.z_axis.to_array()],
+            t: pose.translation.to_array(),
+            room,
+        }
     }
 
     pub fn pose(&self) -> Pose {

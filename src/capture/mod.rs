@@ -10,7 +10,9 @@ use std::path::Path;
 /// Check that `path` is a readable regular file, with a message per case.
 pub fn check_input_file(path: &Path) -> Result<()> {
     match std::fs::metadata(path) {
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => bail!("{}: no such file", path.display()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            bail!("{}: no such file", path.display())
+        }
         Err(e) => bail!("{}: cannot read: {e}", path.display()),
         Ok(m) if m.is_dir() => bail!("{}: is a directory; expected an image file (JPEG or PNG)", path.display()),
         Ok(_) => Ok(()),
@@ -46,7 +48,9 @@ pub fn load_image(path: &Path) -> Result<image::RgbaImage> {
         .with_guessed_format()
         .with_context(|| format!("{}: cannot read", path.display()))?
         .decode()
-        .map_err(|e| anyhow::anyhow!("{}: cannot decode image: {e}; the file may be corrupt or truncated, or not a JPEG/PNG", path.display()))?;
+        .map_err(|e| {
+            anyhow::anyhow!("{}: cannot decode image: {e}; the file may be corrupt or truncated, or not a JPEG/PNG", path.display())
+        })?;
     Ok(img.to_rgba8())
 }
 
@@ -129,7 +133,12 @@ impl Capture {
             .with_context(|| format!("{}: cannot list", dir.display()))?
             .flatten()
             .map(|e| e.path())
-            .filter(|p| p.is_file() && p.extension().and_then(|e| e.to_str()).is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "jpg" | "jpeg" | "png")))
+            .filter(|p| {
+                p.is_file()
+                    && p.extension()
+                        .and_then(|e| e.to_str())
+                        .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "jpg" | "jpeg" | "png"))
+            })
             .collect();
         images.sort();
         if images.is_empty() {

@@ -42,7 +42,11 @@ pub struct EvalArgs {
 const PSNR_CAP: f64 = 100.0;
 
 fn gt_path(p: &PathBuf) -> PathBuf {
-    if p.is_dir() { p.join("gt.json") } else { p.clone() }
+    if p.is_dir() {
+        p.join("gt.json")
+    } else {
+        p.clone()
+    }
 }
 
 pub fn run(a: EvalArgs) -> Result<()> {
@@ -63,7 +67,8 @@ pub fn run(a: EvalArgs) -> Result<()> {
     if let Some(dir) = &a.images {
         let refdir = a.reference.as_ref().context("--images needs --reference (the ground-truth images folder)")?;
         let mut rows = vec![];
-        let mut names: Vec<PathBuf> = std::fs::read_dir(dir).with_context(|| format!("{}: cannot list", dir.display()))?.flatten().map(|e| e.path()).collect();
+        let mut names: Vec<PathBuf> =
+            std::fs::read_dir(dir).with_context(|| format!("{}: cannot list", dir.display()))?.flatten().map(|e| e.path()).collect();
         names.sort();
         for p in names.iter().filter(|p| matches!(p.extension().and_then(|e| e.to_str()), Some("png" | "jpg" | "jpeg"))) {
             let name = p.file_name().unwrap();

@@ -39,7 +39,14 @@ pub fn run(gpu: &GpuOptions, a: InfoArgs) -> Result<()> {
     println!("driver:       {} {}", i.driver, i.driver_info);
     println!("vendor/device: {:#06x}/{:#06x}", i.vendor, i.device);
     println!("features:     {}", if feats.is_empty() { "none of the optional ones".into() } else { feats.join(", ") });
-    println!("timestamps:   {}", if ctx.has_timestamps() { format!("yes, period {} ns", ctx.queue.get_timestamp_period()) } else { "no (wall-clock fallback)".into() });
+    println!(
+        "timestamps:   {}",
+        if ctx.has_timestamps() {
+            format!("yes, period {} ns", ctx.queue.get_timestamp_period())
+        } else {
+            "no (wall-clock fallback)".into()
+        }
+    );
     println!("limits:");
     for (k, v) in limits {
         println!("  {k:<40} {v}");

@@ -42,7 +42,9 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
     let (first, _) = cap.load(0)?;
     let size = (first.width, first.height);
     let pair_list = match a.pairs.as_deref() {
-        Some("auto") => bail!("--pairs auto (retrieval of pairs by global descriptors) is not available yet; use --pairs FILE or --pairs exhaustive"),
+        Some("auto") => {
+            bail!("--pairs auto (retrieval of pairs by global descriptors) is not available yet; use --pairs FILE or --pairs exhaustive")
+        }
         Some("exhaustive") => pairs::exhaustive(cap.names.len()),
         Some(f) => pairs::load(&PathBuf::from(f), &cap.names)?,
         None if cap.root.join("pairs.txt").is_file() => pairs::load(&cap.root.join("pairs.txt"), &cap.names)?,
@@ -62,7 +64,15 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
             bar.set_message(cap.names[i].clone());
             let (img, masked) = cap.load(i)?;
             if (img.width, img.height) != size {
-                bail!("{}: is {}x{}, but {} is {}x{}; all panoramas of a capture must have one size", cap.images[i].display(), img.width, img.height, cap.names[0], size.0, size.1);
+                bail!(
+                    "{}: is {}x{}, but {} is {}x{}; all panoramas of a capture must have one size",
+                    cap.images[i].display(),
+                    img.width,
+                    img.height,
+                    cap.names[0],
+                    size.0,
+                    size.1
+                );
             }
             let f = features::extract_gpu(&ctx, &img, masked, &FeatureOptions::default())?;
             if f.features.is_empty() {
@@ -102,7 +112,12 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
     };
     for p in &pair_matches {
         let stem = |k: usize| cap.images[k].file_stem().unwrap().to_string_lossy().into_owned();
-        write_pair(&a.output.join("matches").join(format!("{}--{}.txt", stem(p.a), stem(p.b))), &cap.names[p.a], &cap.names[p.b], &p.matches)?;
+        write_pair(
+            &a.output.join("matches").join(format!("{}--{}.txt", stem(p.a), stem(p.b))),
+            &cap.names[p.a],
+            &cap.names[p.b],
+            &p.matches,
+        )?;
     }
     let (trk, stats) = tracks::build(&pair_matches, size, a.grid);
     let mut t = String::from("# one track per line: (image_name x y)...\n");
@@ -122,7 +137,9 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
         let pose = |n: &str| gt.images.iter().chain(&gt.test).find(|g| g.name == n).map(|g| g.pose());
         let erp = im360::camera::Erp::new(size.0, size.1);
         for p in &pair_matches {
-            let (Some(pa), Some(pb)) = (pose(&cap.names[p.a]), pose(&cap.names[p.b])) else { continue };
+            let (Some(pa), Some(pb)) = (pose(&cap.names[p.a]), pose(&cap.names[p.b])) else {
+                continue;
+            };
             let e = epipolar::essential(&pb.compose(&pa.inverse()));
             let good = p
                 .matches

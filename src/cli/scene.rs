@@ -44,7 +44,9 @@ pub fn run(gpu: &GpuOptions, a: SceneArgs) -> Result<()> {
     let ctx = if a.cpu { None } else { Some(GpuContext::new(gpu)?) };
     let n = scene.views.len() as u64;
     let bar = indicatif::ProgressBar::new(n).with_style(
-        indicatif::ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} panoramas, {elapsed} (eta {eta})").unwrap().progress_chars("=> "),
+        indicatif::ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} panoramas, {elapsed} (eta {eta})")
+            .unwrap()
+            .progress_chars("=> "),
     );
     bar.set_prefix(format!("scene {}", scene.spec.name));
     let s = generate::generate(ctx.as_deref(), &scene, &a.output, |done, _| bar.set_position(done as u64))?;

@@ -61,8 +61,20 @@ pub fn evaluate(pred: &Mesh, gt: &Mesh, samples: usize, threshold: f32, seed: u6
     let sg = sample_points(gt, samples, seed + 1);
     let dp: Vec<f32> = sp.iter().map(|p| bg.nearest(*p)).collect();
     let dg: Vec<f32> = sg.iter().map(|p| bp.nearest(*p)).collect();
-    let mean = |v: &[f32]| if v.is_empty() { f32::INFINITY } else { (v.iter().map(|&x| x as f64).sum::<f64>() / v.len() as f64) as f32 };
-    let frac = |v: &[f32]| if v.is_empty() { 0.0 } else { v.iter().filter(|&&d| d < threshold).count() as f32 / v.len() as f32 };
+    let mean = |v: &[f32]| {
+        if v.is_empty() {
+            f32::INFINITY
+        } else {
+            (v.iter().map(|&x| x as f64).sum::<f64>() / v.len() as f64) as f32
+        }
+    };
+    let frac = |v: &[f32]| {
+        if v.is_empty() {
+            0.0
+        } else {
+            v.iter().filter(|&&d| d < threshold).count() as f32 / v.len() as f32
+        }
+    };
     let (accuracy, completeness) = (mean(&dp), mean(&dg));
     let (precision, recall) = (frac(&dp), frac(&dg));
     let fscore = if precision + recall > 0.0 { 2.0 * precision * recall / (precision + recall) } else { 0.0 };

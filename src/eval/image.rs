@@ -102,7 +102,11 @@ fn filter_valid(p: &Plane) -> Plane {
 /// The SSIM map of one plane pair, over window centres fully inside.
 pub fn ssim_map(a: &Plane, b: &Plane) -> Plane {
     let (c1, c2) = (0.01f64.powi(2), 0.03f64.powi(2));
-    let prod = |f: fn(f64, f64) -> f64| Plane { width: a.width, height: a.height, data: a.data.iter().zip(&b.data).map(|(x, y)| f(*x, *y)).collect() };
+    let prod = |f: fn(f64, f64) -> f64| Plane {
+        width: a.width,
+        height: a.height,
+        data: a.data.iter().zip(&b.data).map(|(x, y)| f(*x, *y)).collect(),
+    };
     let (ma, mb) = (filter_valid(a), filter_valid(b));
     let (saa, sbb, sab) = (filter_valid(&prod(|x, _| x * x)), filter_valid(&prod(|_, y| y * y)), filter_valid(&prod(|x, y| x * y)));
     let data = (0..ma.data.len())

@@ -179,7 +179,8 @@ pub fn evaluate(gt: &[(String, Pose)], est: &HashMap<String, Pose>) -> PoseRepor
     let centres_g: Vec<DVec3> = reg.iter().map(|(g, _)| g.center()).collect();
     let (mut rot, mut pos) = (None, None);
     if let Some((s, r, t)) = align_similarity(&centres_e, &centres_g) {
-        let re: Vec<f64> = reg.iter().map(|(g, e)| Pose::new(e.rotation * r.transpose(), DVec3::ZERO).rotation_angle_to(g).to_degrees()).collect();
+        let re: Vec<f64> =
+            reg.iter().map(|(g, e)| Pose::new(e.rotation * r.transpose(), DVec3::ZERO).rotation_angle_to(g).to_degrees()).collect();
         let pe: Vec<f64> = reg.iter().map(|(g, e)| (s * (r * e.center()) + t - g.center()).length()).collect();
         rot = Some(median(re));
         pos = Some(median(pe));
@@ -221,7 +222,8 @@ mod tests {
     fn auc_follows_the_colmap_formula() {
         // Errors 0.5, 2 and 8 at threshold 10: recall steps 1/3, 2/3, 1.
         let a = auc(&[2.0, 0.5, 8.0], &[1.0, 10.0]);
-        let want10 = (0.5 * (1.0 / 3.0) * 0.5 + 0.5 * (1.0 / 3.0 + 2.0 / 3.0) * 1.5 + 0.5 * (2.0 / 3.0 + 1.0) * 6.0 + 1.0 * 2.0) / 10.0 * 100.0;
+        let want10 =
+            (0.5 * (1.0 / 3.0) * 0.5 + 0.5 * (1.0 / 3.0 + 2.0 / 3.0) * 1.5 + 0.5 * (2.0 / 3.0 + 1.0) * 6.0 + 1.0 * 2.0) / 10.0 * 100.0;
         assert!((a[1] - want10).abs() < 1e-9, "{} vs {want10}", a[1]);
         let want1 = (0.5 * (1.0 / 3.0) * 0.5 + (1.0 / 3.0) * 0.5) / 1.0 * 100.0;
         assert!((a[0] - want1).abs() < 1e-9, "{} vs {want1}", a[0]);

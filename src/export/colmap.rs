@@ -38,7 +38,10 @@ pub fn write_text(dir: &Path, m: &ColmapModel) -> Result<()> {
     }
     crate::io::write_atomic(&dir.join("cameras.txt"), cams.as_bytes())?;
     crate::io::write_atomic(&dir.join("images.txt"), imgs.as_bytes())?;
-    crate::io::write_atomic(&dir.join("points3D.txt"), b"# 3D point list with one line of data per point:\n#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)\n")?;
+    crate::io::write_atomic(
+        &dir.join("points3D.txt"),
+        b"# 3D point list with one line of data per point:\n#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)\n",
+    )?;
     Ok(())
 }
 

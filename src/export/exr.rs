@@ -7,7 +7,8 @@ use std::path::Path;
 fn write_channels(path: &Path, width: u32, height: u32, channels: Vec<(&str, Vec<f32>)>) -> Result<()> {
     let list: SmallVec<[AnyChannel<FlatSamples>; 4]> =
         channels.into_iter().map(|(name, data)| AnyChannel::new(name, FlatSamples::F32(data))).collect();
-    let layer = Layer::new((width as usize, height as usize), LayerAttributes::default(), Encoding::SMALL_LOSSLESS, AnyChannels::sort(list));
+    let layer =
+        Layer::new((width as usize, height as usize), LayerAttributes::default(), Encoding::SMALL_LOSSLESS, AnyChannels::sort(list));
     let mut buf = std::io::Cursor::new(Vec::new());
     Image::from_layer(layer).write().to_buffered(&mut buf).with_context(|| format!("{}: cannot encode EXR", path.display()))?;
     crate::io::write_atomic(path, &buf.into_inner())

@@ -103,13 +103,16 @@ pub fn read(path: &Path) -> Result<Mesh> {
         match w.as_slice() {
             ["format", f, ..] => format = f,
             ["element", name, n] => elements.push((name.to_string(), n.parse().map_err(|_| bad("element count"))?, vec![])),
-            ["property", "list", ct, it, name] => elements.last_mut().ok_or_else(|| bad("property before element"))?.2.push((
-                name.to_string(),
-                Prop { ty: String::new(), list: Some((ct.to_string(), it.to_string())) },
-            )),
-            ["property", ty, name] => {
-                elements.last_mut().ok_or_else(|| bad("property before element"))?.2.push((name.to_string(), Prop { ty: ty.to_string(), list: None }))
-            }
+            ["property", "list", ct, it, name] => elements
+                .last_mut()
+                .ok_or_else(|| bad("property before element"))?
+                .2
+                .push((name.to_string(), Prop { ty: String::new(), list: Some((ct.to_string(), it.to_string())) })),
+            ["property", ty, name] => elements
+                .last_mut()
+                .ok_or_else(|| bad("property before element"))?
+                .2
+                .push((name.to_string(), Prop { ty: ty.to_string(), list: None })),
             _ => {}
         }
     }

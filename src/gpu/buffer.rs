@@ -17,9 +17,7 @@ impl std::ops::Deref for GpuBuffer {
     }
 }
 
-const STORAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE
-    .union(wgpu::BufferUsages::COPY_SRC)
-    .union(wgpu::BufferUsages::COPY_DST);
+const STORAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE.union(wgpu::BufferUsages::COPY_SRC).union(wgpu::BufferUsages::COPY_DST);
 
 /// A storage buffer holding `data`. Zero-length data gets a 4-byte buffer,
 /// since wgpu refuses empty bindings.
@@ -82,9 +80,7 @@ pub fn readback(ctx: &GpuContext, src: &wgpu::Buffer, size: u64) -> Result<Vec<u
         let _ = tx.send(r);
     });
     ctx.wait()?;
-    rx.recv()
-        .map_err(|e| GpuError::Readback(e.to_string()))?
-        .map_err(|e| GpuError::Readback(e.to_string()))?;
+    rx.recv().map_err(|e| GpuError::Readback(e.to_string()))?.map_err(|e| GpuError::Readback(e.to_string()))?;
     let bytes = slice.get_mapped_range().map_err(|e| GpuError::Readback(e.to_string()))?[..size as usize].to_vec();
     staging.unmap();
     Ok(bytes)

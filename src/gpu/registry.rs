@@ -186,7 +186,10 @@ impl KernelRegistry {
             layout: Some(&pl),
             module: &shader,
             entry_point: Some(spec.entry),
-            compilation_options: wgpu::PipelineCompilationOptions { constants: constants.as_slice(), zero_initialize_workgroup_memory: true },
+            compilation_options: wgpu::PipelineCompilationOptions {
+                constants: constants.as_slice(),
+                zero_initialize_workgroup_memory: true,
+            },
             cache: None,
         });
         if let Some(e) = pollster::block_on(scope.pop()) {
@@ -256,7 +259,8 @@ impl GpuContext {
         for (i, b) in storage.iter().enumerate() {
             entries.push(wgpu::BindGroupEntry { binding: i as u32 + 1, resource: b.as_entire_binding() });
         }
-        let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some(spec.name), layout: &p.layout, entries: &entries });
+        let bind =
+            self.device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some(spec.name), layout: &p.layout, entries: &entries });
         let timestamp_writes = profiler.and_then(|pr| pr.next_pass(spec.name));
         let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(spec.name), timestamp_writes });
         if x > 0 {

@@ -50,11 +50,7 @@ impl ShaderSources {
 
     /// Names of every embedded kernel (top-level `wgsl/*.wgsl`, without extension).
     pub fn embedded_kernels() -> Vec<&'static str> {
-        EMBEDDED_WGSL
-            .iter()
-            .filter(|(n, _)| !n.contains('/'))
-            .map(|(n, _)| n.trim_end_matches(".wgsl"))
-            .collect()
+        EMBEDDED_WGSL.iter().filter(|(n, _)| !n.contains('/')).map(|(n, _)| n.trim_end_matches(".wgsl")).collect()
     }
 
     /// Raw text and display name of `rel` (a path relative to `wgsl/`).
@@ -67,19 +63,15 @@ impl ShaderSources {
                 return Ok(Some((p.display().to_string(), text)));
             }
         }
-        Ok(EMBEDDED_WGSL
-            .iter()
-            .find(|(n, _)| *n == rel)
-            .map(|(n, s)| (format!("wgsl/{n} (embedded)"), s.to_string())))
+        Ok(EMBEDDED_WGSL.iter().find(|(n, _)| *n == rel).map(|(n, s)| (format!("wgsl/{n} (embedded)"), s.to_string())))
     }
 
     /// The kernel `name` (file `name.wgsl`) with its imports spliced in.
     pub fn kernel(&self, name: &str) -> Result<Preprocessed> {
         let rel = format!("{name}.wgsl");
-        let (display, text) = self.load(&rel)?.ok_or_else(|| GpuError::UnknownKernel {
-            name: name.to_string(),
-            known: Self::embedded_kernels().join(", "),
-        })?;
+        let (display, text) = self
+            .load(&rel)?
+            .ok_or_else(|| GpuError::UnknownKernel { name: name.to_string(), known: Self::embedded_kernels().join(", ") })?;
         let mut out = Preprocessed { text: String::new(), lines: Vec::new() };
         let mut seen = vec![];
         self.splice(&display, &text, &mut out, &mut seen)?;

@@ -5,7 +5,7 @@
 //! three-way tie that f32 and f64 would break differently; it takes the mean
 //! of its two single-edge neighbours.
 
-use super::{TILE, check_masked, sample::blend_taps, tiles, ImageJob, RasterDesc};
+use super::{check_masked, sample::blend_taps, tiles, ImageJob, RasterDesc, TILE};
 use crate::camera::{CubeFace, Erp};
 use crate::gpu::{Access, GpuContext, Kernel, KernelSpec};
 use crate::raster::Raster;
@@ -25,7 +25,8 @@ pub struct Params {
 pub struct CubemapToErp;
 
 impl Kernel for CubemapToErp {
-    const SPEC: KernelSpec = KernelSpec { name: "cubemap_to_erp", entry: "main", storage: &[Access::Read, Access::ReadWrite], workgroup: Some([TILE, TILE, 1]) };
+    const SPEC: KernelSpec =
+        KernelSpec { name: "cubemap_to_erp", entry: "main", storage: &[Access::Read, Access::ReadWrite], workgroup: Some([TILE, TILE, 1]) };
     type Params = Params;
 }
 

@@ -5,7 +5,7 @@
 //! cross the poles, so the filter sees the sphere's topology. Odd heights
 //! round up, and the output stays 2:1 when the input is.
 
-use super::{TILE, check_masked, sample, tiles, ImageJob, RasterDesc};
+use super::{check_masked, sample, tiles, ImageJob, RasterDesc, TILE};
 use crate::gpu::{Access, GpuContext, Kernel, KernelSpec};
 use crate::raster::Raster;
 use anyhow::{bail, Result};
@@ -25,7 +25,8 @@ pub struct Params {
 pub struct ErpDownsample;
 
 impl Kernel for ErpDownsample {
-    const SPEC: KernelSpec = KernelSpec { name: "erp_downsample", entry: "main", storage: &[Access::Read, Access::ReadWrite], workgroup: Some([TILE, TILE, 1]) };
+    const SPEC: KernelSpec =
+        KernelSpec { name: "erp_downsample", entry: "main", storage: &[Access::Read, Access::ReadWrite], workgroup: Some([TILE, TILE, 1]) };
     type Params = Params;
 }
 

@@ -1,7 +1,7 @@
 //! `wgsl/erp_to_cubemap.wgsl`: six cube faces from an ERP panorama.
 //! Output: the faces stacked `size x 6*size` in `CUBE_FACES` order.
 
-use super::{TILE, check_masked, sample, tiles, ImageJob, RasterDesc};
+use super::{check_masked, sample, tiles, ImageJob, RasterDesc, TILE};
 use crate::camera::{Erp, CUBE_FACES};
 use crate::gpu::{Access, GpuContext, Kernel, KernelSpec};
 use crate::raster::Raster;
@@ -24,7 +24,8 @@ pub struct Params {
 pub struct ErpToCubemap;
 
 impl Kernel for ErpToCubemap {
-    const SPEC: KernelSpec = KernelSpec { name: "erp_to_cubemap", entry: "main", storage: &[Access::Read, Access::ReadWrite], workgroup: Some([TILE, TILE, 1]) };
+    const SPEC: KernelSpec =
+        KernelSpec { name: "erp_to_cubemap", entry: "main", storage: &[Access::Read, Access::ReadWrite], workgroup: Some([TILE, TILE, 1]) };
     type Params = Params;
 }
 

@@ -1,6 +1,6 @@
 //! `wgsl/erp_to_perspective.wgsl`: any pinhole view rendered from an ERP panorama.
 
-use super::{TILE, check_masked, sample, tiles, ImageJob, RasterDesc};
+use super::{check_masked, sample, tiles, ImageJob, RasterDesc, TILE};
 use crate::camera::{Erp, Pinhole};
 use crate::gpu::{Access, GpuContext, Kernel, KernelSpec};
 use crate::raster::Raster;
@@ -24,7 +24,12 @@ pub struct Params {
 pub struct ErpToPerspective;
 
 impl Kernel for ErpToPerspective {
-    const SPEC: KernelSpec = KernelSpec { name: "erp_to_perspective", entry: "main", storage: &[Access::Read, Access::ReadWrite], workgroup: Some([TILE, TILE, 1]) };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "erp_to_perspective",
+        entry: "main",
+        storage: &[Access::Read, Access::ReadWrite],
+        workgroup: Some([TILE, TILE, 1]),
+    };
     type Params = Params;
 }
 

@@ -110,11 +110,7 @@ impl<K: Kernel> ImageJob<K> {
 pub fn split_faces(stacked: &Raster) -> Vec<Raster> {
     let s = stacked.width;
     let per = (s * s * stacked.format.words_per_pixel()) as usize;
-    stacked
-        .words
-        .chunks(per)
-        .map(|w| Raster { width: s, height: s, format: stacked.format, words: w.to_vec() })
-        .collect()
+    stacked.words.chunks(per).map(|w| Raster { width: s, height: s, format: stacked.format, words: w.to_vec() }).collect()
 }
 
 /// Stack six `size x size` faces into one raster (the inverse of `split_faces`).

@@ -56,7 +56,11 @@ pub fn parse(text: &str, origin: &str, names: &[String], size: (u32, u32)) -> Re
         if fields.len() != 5 {
             bail!("{}: expected `xA yA xB yB confidence`, got {:?}", at(), raw);
         }
-        let v: Vec<f32> = fields.iter().map(|f| f.parse::<f32>()).collect::<Result<_, _>>().map_err(|_| anyhow::anyhow!("{}: not a number in {:?}", at(), raw))?;
+        let v: Vec<f32> = fields
+            .iter()
+            .map(|f| f.parse::<f32>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| anyhow::anyhow!("{}: not a number in {:?}", at(), raw))?;
         let inside = |x: f32, y: f32| (0.0..=w).contains(&x) && (0.0..=h).contains(&y);
         if !inside(v[0], v[1]) || !inside(v[2], v[3]) {
             bail!("{}: coordinates outside the {}x{} panorama: {:?}", at(), size.0, size.1, raw);
@@ -75,7 +79,8 @@ pub fn load_dir(dir: &Path, names: &[String], size: (u32, u32)) -> Result<Vec<Pa
     if !dir.is_dir() {
         bail!("--matches {}: not a directory", dir.display());
     }
-    let mut files: Vec<_> = std::fs::read_dir(dir).with_context(|| format!("{}: cannot list", dir.display()))?.flatten().map(|e| e.path()).collect();
+    let mut files: Vec<_> =
+        std::fs::read_dir(dir).with_context(|| format!("{}: cannot list", dir.display()))?.flatten().map(|e| e.path()).collect();
     files.retain(|p| p.extension().is_some_and(|e| e == "txt"));
     files.sort();
     if files.is_empty() {

@@ -9,7 +9,10 @@ use std::path::Path;
 pub fn parse(text: &str, origin: &str, names: &[String]) -> Result<Vec<(usize, usize)>> {
     let index = |n: &str, line: usize| {
         names.iter().position(|m| m == n).ok_or_else(|| {
-            anyhow::anyhow!("{origin}:{line}: unknown image {n:?}; the capture's images are named like {:?}", names.first().map(String::as_str).unwrap_or(""))
+            anyhow::anyhow!(
+                "{origin}:{line}: unknown image {n:?}; the capture's images are named like {:?}",
+                names.first().map(String::as_str).unwrap_or("")
+            )
         })
     };
     let mut seen = HashSet::new();

@@ -125,14 +125,17 @@ pub fn build(pairs: &[PairMatches], size: (u32, u32), r: f32) -> (Vec<Track>, Tr
         .into_values()
         .filter(|g| g.len() >= 2)
         .map(|g| {
-            let mut obs: Vec<(usize, [f32; 2])> = g.iter().map(|&n| (keys[n].image, [keys[n].ix as f32 * r, keys[n].iy as f32 * r])).collect();
+            let mut obs: Vec<(usize, [f32; 2])> =
+                g.iter().map(|&n| (keys[n].image, [keys[n].ix as f32 * r, keys[n].iy as f32 * r])).collect();
             obs.sort_by(|a, b| a.0.cmp(&b.0));
             Track { observations: obs }
         })
         .collect();
-    tracks.sort_by(|a, b| a.observations[0].0.cmp(&b.observations[0].0).then(a.observations[0].1.partial_cmp(&b.observations[0].1).unwrap()));
+    tracks
+        .sort_by(|a, b| a.observations[0].0.cmp(&b.observations[0].0).then(a.observations[0].1.partial_cmp(&b.observations[0].1).unwrap()));
     stats.tracks = tracks.len();
-    stats.mean_length = if tracks.is_empty() { 0.0 } else { tracks.iter().map(|t| t.observations.len()).sum::<usize>() as f64 / tracks.len() as f64 };
+    stats.mean_length =
+        if tracks.is_empty() { 0.0 } else { tracks.iter().map(|t| t.observations.len()).sum::<usize>() as f64 / tracks.len() as f64 };
     (tracks, stats)
 }
 
@@ -158,7 +161,11 @@ mod tests {
 
     #[test]
     fn quantisation_wraps_across_the_seam() {
-        let pairs = vec![pm(0, 1, &[([1023.9, 10.0], [5.0, 5.0], 0.9)]), pm(1, 2, &[([5.0, 5.0], [7.0, 7.0], 0.9)]), pm(0, 2, &[([0.1, 10.0], [7.0, 7.0], 0.9)])];
+        let pairs = vec![
+            pm(0, 1, &[([1023.9, 10.0], [5.0, 5.0], 0.9)]),
+            pm(1, 2, &[([5.0, 5.0], [7.0, 7.0], 0.9)]),
+            pm(0, 2, &[([0.1, 10.0], [7.0, 7.0], 0.9)]),
+        ];
         let (t, s) = build(&pairs, (1024, 512), 2.0);
         assert_eq!(t.len(), 1, "x = 1023.9 and x = 0.1 are the same grid cell");
         assert_eq!(t[0].observations.len(), 3);

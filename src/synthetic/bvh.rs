@@ -49,7 +49,17 @@ pub struct Hit {
 /// Zero direction components become tiny ones, so 1/d is finite and the
 /// slab test never sees 0 * inf. The shader does the same.
 pub fn safe_inverse(d: Vec3) -> Vec3 {
-    let fix = |x: f32| if x.abs() < 1e-20 { if x < 0.0 { -1e-20 } else { 1e-20 } } else { x };
+    let fix = |x: f32| {
+        if x.abs() < 1e-20 {
+            if x < 0.0 {
+                -1e-20
+            } else {
+                1e-20
+            }
+        } else {
+            x
+        }
+    };
     Vec3::ONE / Vec3::new(fix(d.x), fix(d.y), fix(d.z))
 }
 

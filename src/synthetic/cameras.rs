@@ -95,7 +95,13 @@ pub fn place(spec: &SceneSpec, lay: &Layout, bvh: &Bvh) -> Result<Vec<View>> {
                         continue;
                     }
                     let yaw = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
-                    views.push(View { name: String::new(), room: ri, center: DVec3::new(p.x as f64, -height as f64, p.y as f64), yaw, test: pass });
+                    views.push(View {
+                        name: String::new(),
+                        room: ri,
+                        center: DVec3::new(p.x as f64, -height as f64, p.y as f64),
+                        yaw,
+                        test: pass,
+                    });
                     placed = true;
                     break;
                 }
@@ -136,7 +142,13 @@ pub fn pairs(lay: &Layout, views: &[View]) -> Vec<(usize, usize)> {
     }
     for d in &lay.doors {
         let c = DVec3::new(d.center.x as f64, -1.5, d.center.z as f64);
-        let nearest = |room: usize| train.iter().copied().filter(|&i| views[i].room == room).min_by(|&a, &b| views[a].center.distance(c).total_cmp(&views[b].center.distance(c)));
+        let nearest = |room: usize| {
+            train
+                .iter()
+                .copied()
+                .filter(|&i| views[i].room == room)
+                .min_by(|&a, &b| views[a].center.distance(c).total_cmp(&views[b].center.distance(c)))
+        };
         if let (Some(a), Some(b)) = (nearest(d.a), nearest(d.b)) {
             let p = (a.min(b), a.max(b));
             if !out.contains(&p) {
@@ -176,7 +188,12 @@ mod tests {
         let pairs = pairs(&lay, &views);
         let cross = pairs.iter().filter(|(a, b)| views[*a].room != views[*b].room).count();
         assert_eq!(cross, 1, "one link per doorway");
-        let within: usize = (0..2).map(|r| { let n = views.iter().filter(|v| v.room == r && !v.test).count(); n * (n - 1) / 2 }).sum();
+        let within: usize = (0..2)
+            .map(|r| {
+                let n = views.iter().filter(|v| v.room == r && !v.test).count();
+                n * (n - 1) / 2
+            })
+            .sum();
         assert_eq!(pairs.len(), within + 1);
     }
 }

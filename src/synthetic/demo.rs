@@ -32,7 +32,11 @@ pub fn demo_room_erp(width: u32) -> Raster {
             3 => {
                 // floor: 0.5 m checker
                 let k = ((p.x * 2.0).floor() + (p.z * 2.0).floor()) as i64;
-                if k.rem_euclid(2) == 0 { [0.75, 0.62, 0.45] } else { [0.35, 0.25, 0.18] }
+                if k.rem_euclid(2) == 0 {
+                    [0.75, 0.62, 0.45]
+                } else {
+                    [0.35, 0.25, 0.18]
+                }
             }
             2 => [0.95, 0.95, 0.92], // ceiling
             w => {

@@ -101,7 +101,8 @@ pub fn generate(ctx: Option<&GpuContext>, scene: &Scene, out: &Path, mut progres
         .collect();
     let doors: Vec<_> = lay.doors.iter().map(|d| json!({"a": lay.rooms[d.a].name, "b": lay.rooms[d.b].name, "center": d.center.to_array(), "width": d.width, "height": d.height})).collect();
     let seconds = start.elapsed().as_secs_f64();
-    let summary = Summary { images: n_train, test: gt.test.len(), seconds, seconds_per_image: render_seconds / scene.views.len().max(1) as f64 };
+    let summary =
+        Summary { images: n_train, test: gt.test.len(), seconds, seconds_per_image: render_seconds / scene.views.len().max(1) as f64 };
     let info = json!({
         "name": spec.name, "seed": spec.seed, "width": w, "height": h, "supersample": spec.supersample,
         "world": "x and z span the floor plan, y points down; floor y = 0, ceiling y = -ceiling_height (metres)",

@@ -118,7 +118,13 @@ const WALL_TONES: [[f32; 3]; 5] = [[0.86, 0.85, 0.81], [0.82, 0.84, 0.86], [0.88
 fn shared_wall(a: &Room, b: &Room) -> Option<(usize, f32, f32, f32, f32)> {
     for axis in 0..2 {
         let other = 1 - axis;
-        let (lo, hi) = if a.max[axis] <= b.min[axis] { (a, b) } else if b.max[axis] <= a.min[axis] { (b, a) } else { continue };
+        let (lo, hi) = if a.max[axis] <= b.min[axis] {
+            (a, b)
+        } else if b.max[axis] <= a.min[axis] {
+            (b, a)
+        } else {
+            continue;
+        };
         let gap = hi.min[axis] - lo.max[axis];
         if !(0.02..=0.5).contains(&gap) {
             continue;
@@ -166,13 +172,36 @@ pub fn build(spec: &SceneSpec) -> Result<Layout> {
         // Wall sides: 0 = -x, 1 = +x, 2 = -z, 3 = +z of each room.
         for &ri in &[ia, ib] {
             let r = &lay.rooms[ri];
-            let side = if axis == 0 { if (r.max.x - w0).abs() < 1e-4 { 1 } else { 0 } } else if (r.max.y - w0).abs() < 1e-4 { 3 } else { 2 };
+            let side = if axis == 0 {
+                if (r.max.x - w0).abs() < 1e-4 {
+                    1
+                } else {
+                    0
+                }
+            } else if (r.max.y - w0).abs() < 1e-4 {
+                3
+            } else {
+                2
+            };
             let origin = if axis == 0 { r.min.y } else { r.min.x };
             openings[ri].push((side, Opening { u0: c0 - origin, u1: c1 - origin, height: d.height }));
         }
         // Jambs through the wall thickness.
-        let jamb = lay.material(Material::new(mat::PLAIN, [0.78, 0.77, 0.74], [0.0; 3], 0.5, spec.materials.wall_noise, 900 + lay.doors.len() as u32));
-        let p = |t: f32, u: f32, y: f32| if axis == 0 { Vec3::new(t, y, u) } else { Vec3::new(u, y, t) };
+        let jamb = lay.material(Material::new(
+            mat::PLAIN,
+            [0.78, 0.77, 0.74],
+            [0.0; 3],
+            0.5,
+            spec.materials.wall_noise,
+            900 + lay.doors.len() as u32,
+        ));
+        let p = |t: f32, u: f32, y: f32| {
+            if axis == 0 {
+                Vec3::new(t, y, u)
+            } else {
+                Vec3::new(u, y, t)
+            }
+        };
         let dh = -d.height;
         lay.quad(p(w0, c0, 0.0), p(w1, c0, 0.0), p(w1, c0, dh), p(w0, c0, dh), jamb);
         lay.quad(p(w0, c1, 0.0), p(w0, c1, dh), p(w1, c1, dh), p(w1, c1, 0.0), jamb);
@@ -190,10 +219,14 @@ pub fn build(spec: &SceneSpec) -> Result<Layout> {
         let ceiling = lay.material(Material::new(mat::PLAIN, [0.92, 0.92, 0.9], [0.0; 3], 0.8, spec.materials.wall_noise * 0.5, seed + 2));
         let floor_kind = spec.materials.floors.get(ri % spec.materials.floors.len().max(1)).map(String::as_str).unwrap_or("wood");
         let floor = match floor_kind {
-            "tiles" => Material::new(mat::TILES, [0.72, 0.70, 0.66], [0.35, 0.34, 0.32], 0.5, 0.06, seed + 3).glossy(spec.materials.gloss, 40.0),
+            "tiles" => {
+                Material::new(mat::TILES, [0.72, 0.70, 0.66], [0.35, 0.34, 0.32], 0.5, 0.06, seed + 3).glossy(spec.materials.gloss, 40.0)
+            }
             "plain" => Material::new(mat::PLAIN, [0.45, 0.47, 0.5], [0.0; 3], 0.4, 0.08, seed + 3),
             "wood" => Material::new(mat::WOOD, [0.55, 0.38, 0.22], [0.36, 0.22, 0.12], 0.16, 0.2, seed + 3),
-            other => bail!("materials.floors: unknown floor kind {other:?} (use wood, tiles or plain)"),
+            other => {
+                bail!("materials.floors: unknown floor kind {other:?} (use wood, tiles or plain)")
+            }
         };
         let floor = lay.material(floor);
         let fp = |x: f32, z: f32| Vec3::new(x, 0.0, z);
@@ -216,13 +249,18 @@ pub fn build(spec: &SceneSpec) -> Result<Layout> {
         let power = (2.2 + 0.12 * lay.rooms[ri].area()) / (n_lamps as f32).sqrt();
         for k in 0..n_lamps {
             let f = (k as f32 + 0.5) / n_lamps as f32;
-            let c = if long_x { Vec2::new(min.x + f * size.x, 0.5 * (min.y + max.y)) } else { Vec2::new(0.5 * (min.x + max.x), min.y + f * size.y) };
+            let c = if long_x {
+                Vec2::new(min.x + f * size.x, 0.5 * (min.y + max.y))
+            } else {
+                Vec2::new(0.5 * (min.x + max.x), min.y + f * size.y)
+            };
             lay.boxed(Vec3::new(c.x - 0.2, -h, c.y - 0.2), Vec3::new(c.x + 0.2, -h + 0.06, c.y + 0.2), lamp, lamp);
             lay.lights.push(Light { pos: Vec3::new(c.x, -h + 0.2, c.y), intensity: Vec3::new(1.0, 0.95, 0.85) * power });
         }
 
         let furnished = spec.rooms[ri].furnished.unwrap_or(!lay.rooms[ri].name.starts_with("corridor"));
-        let doors_here: Vec<Vec2> = lay.doors.iter().filter(|d| d.a == ri || d.b == ri).map(|d| Vec2::new(d.center.x, d.center.z)).collect();
+        let doors_here: Vec<Vec2> =
+            lay.doors.iter().filter(|d| d.a == ri || d.b == ri).map(|d| Vec2::new(d.center.x, d.center.z)).collect();
         if furnished {
             furnish(&mut lay, ri, spec, &doors_here, &mut rng);
         }
@@ -244,7 +282,8 @@ fn furnish(lay: &mut Layout, ri: usize, spec: &SceneSpec, doors: &[Vec2], rng: &
     let seed = 100 * ri as u32 + 50;
     let wood = lay.material(Material::new(mat::WOOD, [0.5, 0.33, 0.2], [0.3, 0.18, 0.1], 0.12, 0.2, seed));
     let fabric = lay.material(Material::new(mat::PLAIN, [0.25 + 0.3 * rng.random::<f32>(), 0.3, 0.45], [0.0; 3], 0.1, 0.25, seed + 1));
-    let glossy_top = lay.material(Material::new(mat::PLAIN, [0.15, 0.14, 0.13], [0.0; 3], 0.3, 0.05, seed + 2).glossy(spec.materials.gloss * 1.6, 80.0));
+    let glossy_top =
+        lay.material(Material::new(mat::PLAIN, [0.15, 0.14, 0.13], [0.0; 3], 0.3, 0.05, seed + 2).glossy(spec.materials.gloss * 1.6, 80.0));
     let white = lay.material(Material::new(mat::PLAIN, [0.85, 0.85, 0.83], [0.0; 3], 0.3, 0.04, seed + 3));
     let count = (area * spec.furniture_density).round() as usize;
     let blocked = |fp: (Vec2, Vec2), obstacles: &[(Vec2, Vec2)]| {
@@ -322,19 +361,39 @@ fn picture(lay: &mut Layout, ri: usize, openings: &[Vec<Opening>; 4], k: u32, rn
         let (lo, hi, face_lo, face_hi) = match side {
             0 => {
                 let (z0, x0) = (room.min.y + u0, room.min.x);
-                (Vec3::new(x0, y0, z0), Vec3::new(x0 + depth, y1, z0 + w), Vec3::new(x0 + depth + 0.002, y0 + 0.04, z0 + 0.04), Vec3::new(x0 + depth + 0.002, y1 - 0.04, z0 + w - 0.04))
+                (
+                    Vec3::new(x0, y0, z0),
+                    Vec3::new(x0 + depth, y1, z0 + w),
+                    Vec3::new(x0 + depth + 0.002, y0 + 0.04, z0 + 0.04),
+                    Vec3::new(x0 + depth + 0.002, y1 - 0.04, z0 + w - 0.04),
+                )
             }
             1 => {
                 let (z0, x0) = (room.min.y + u0, room.max.x);
-                (Vec3::new(x0 - depth, y0, z0), Vec3::new(x0, y1, z0 + w), Vec3::new(x0 - depth - 0.002, y0 + 0.04, z0 + 0.04), Vec3::new(x0 - depth - 0.002, y1 - 0.04, z0 + w - 0.04))
+                (
+                    Vec3::new(x0 - depth, y0, z0),
+                    Vec3::new(x0, y1, z0 + w),
+                    Vec3::new(x0 - depth - 0.002, y0 + 0.04, z0 + 0.04),
+                    Vec3::new(x0 - depth - 0.002, y1 - 0.04, z0 + w - 0.04),
+                )
             }
             2 => {
                 let (x0, z0) = (room.min.x + u0, room.min.y);
-                (Vec3::new(x0, y0, z0), Vec3::new(x0 + w, y1, z0 + depth), Vec3::new(x0 + 0.04, y0 + 0.04, z0 + depth + 0.002), Vec3::new(x0 + w - 0.04, y1 - 0.04, z0 + depth + 0.002))
+                (
+                    Vec3::new(x0, y0, z0),
+                    Vec3::new(x0 + w, y1, z0 + depth),
+                    Vec3::new(x0 + 0.04, y0 + 0.04, z0 + depth + 0.002),
+                    Vec3::new(x0 + w - 0.04, y1 - 0.04, z0 + depth + 0.002),
+                )
             }
             _ => {
                 let (x0, z0) = (room.min.x + u0, room.max.y);
-                (Vec3::new(x0, y0, z0 - depth), Vec3::new(x0 + w, y1, z0), Vec3::new(x0 + 0.04, y0 + 0.04, z0 - depth - 0.002), Vec3::new(x0 + w - 0.04, y1 - 0.04, z0 - depth - 0.002))
+                (
+                    Vec3::new(x0, y0, z0 - depth),
+                    Vec3::new(x0 + w, y1, z0),
+                    Vec3::new(x0 + 0.04, y0 + 0.04, z0 - depth - 0.002),
+                    Vec3::new(x0 + w - 0.04, y1 - 0.04, z0 - depth - 0.002),
+                )
             }
         };
         lay.boxed(lo, hi, frame, frame);
@@ -372,7 +431,8 @@ mod tests {
 
     #[test]
     fn rooms_that_do_not_touch_cannot_have_a_door() {
-        let text = "name='x'\n[[rooms]]\nname='a'\nmin=[0,0]\nsize=[3,3]\n[[rooms]]\nname='b'\nmin=[5,0]\nsize=[3,3]\n[[doors]]\na='a'\nb='b'\n";
+        let text =
+            "name='x'\n[[rooms]]\nname='a'\nmin=[0,0]\nsize=[3,3]\n[[rooms]]\nname='b'\nmin=[5,0]\nsize=[3,3]\n[[doors]]\na='a'\nb='b'\n";
         let spec = SceneSpec::parse(text, "t").unwrap();
         let e = build(&spec).unwrap_err().to_string();
         assert!(e.contains("do not face each other"), "{e}");

@@ -67,7 +67,8 @@ pub fn value_noise(p: Vec2, seed: u32) -> f32 {
 
 /// Three octaves, in [0, 1).
 pub fn fbm(p: Vec2, seed: u32) -> f32 {
-    (value_noise(p, seed) * 0.5714286 + value_noise(p * 2.03, seed + 1) * 0.2857143 + value_noise(p * 4.01, seed + 2) * 0.1428571).min(0.9999999)
+    (value_noise(p, seed) * 0.5714286 + value_noise(p * 2.03, seed + 1) * 0.2857143 + value_noise(p * 4.01, seed + 2) * 0.1428571)
+        .min(0.9999999)
 }
 
 /// Planar texture coordinates from the dominant axis of the normal.
@@ -168,7 +169,8 @@ mod tests {
         let wall = Material::new(PLAIN, [0.8, 0.8, 0.78], [0.0; 3], 0.5, 0.02, 1);
         let pic = Material::new(PICTURE, [0.5; 3], [0.0; 3], 0.3, 0.0, 2);
         let spread = |m: &Material| {
-            let v: Vec<f32> = (0..400).map(|i| albedo(m, Vec3::new((i % 20) as f32 * 0.05, (i / 20) as f32 * 0.05, 2.0), Vec3::Z).x).collect();
+            let v: Vec<f32> =
+                (0..400).map(|i| albedo(m, Vec3::new((i % 20) as f32 * 0.05, (i / 20) as f32 * 0.05, 2.0), Vec3::Z).x).collect();
             v.iter().cloned().fold(f32::MIN, f32::max) - v.iter().cloned().fold(f32::MAX, f32::min)
         };
         assert!(spread(&wall) < 0.02, "wall contrast {}", spread(&wall));

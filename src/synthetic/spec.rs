@@ -99,22 +99,54 @@ pub struct DoorSpec {
 }
 
 mod defaults {
-    pub fn seed() -> u64 { 1 }
-    pub fn width() -> u32 { 1024 }
-    pub fn supersample() -> u32 { 2 }
-    pub fn ceiling_height() -> f32 { 2.7 }
-    pub fn views_per_m2() -> f32 { 0.23 }
-    pub fn min_views_per_room() -> u32 { 2 }
-    pub fn test_fraction() -> f32 { 0.2 }
-    pub fn furniture_density() -> f32 { 0.12 }
-    pub fn wall_noise() -> f32 { 0.02 }
-    pub fn floors() -> Vec<String> { vec!["wood".into(), "tiles".into()] }
-    pub fn pictures() -> u32 { 1 }
-    pub fn rug_area() -> f32 { 12.0 }
-    pub fn gloss() -> f32 { 0.35 }
-    pub fn door_width() -> f32 { 0.9 }
-    pub fn door_height() -> f32 { 2.1 }
-    pub fn door_at() -> f32 { 0.5 }
+    pub fn seed() -> u64 {
+        1
+    }
+    pub fn width() -> u32 {
+        1024
+    }
+    pub fn supersample() -> u32 {
+        2
+    }
+    pub fn ceiling_height() -> f32 {
+        2.7
+    }
+    pub fn views_per_m2() -> f32 {
+        0.23
+    }
+    pub fn min_views_per_room() -> u32 {
+        2
+    }
+    pub fn test_fraction() -> f32 {
+        0.2
+    }
+    pub fn furniture_density() -> f32 {
+        0.12
+    }
+    pub fn wall_noise() -> f32 {
+        0.02
+    }
+    pub fn floors() -> Vec<String> {
+        vec!["wood".into(), "tiles".into()]
+    }
+    pub fn pictures() -> u32 {
+        1
+    }
+    pub fn rug_area() -> f32 {
+        12.0
+    }
+    pub fn gloss() -> f32 {
+        0.35
+    }
+    pub fn door_width() -> f32 {
+        0.9
+    }
+    pub fn door_height() -> f32 {
+        2.1
+    }
+    pub fn door_at() -> f32 {
+        0.5
+    }
 }
 
 /// The presets shipped in `scenes/`, embedded so they work from any directory.
@@ -126,7 +158,8 @@ pub const PRESETS: &[(&str, &str)] = &[
 
 impl SceneSpec {
     pub fn parse(text: &str, origin: &str) -> Result<Self> {
-        let spec: SceneSpec = toml::from_str(text).map_err(|e| anyhow::anyhow!("{origin}: invalid scene spec: {}", e.to_string().trim()))?;
+        let spec: SceneSpec =
+            toml::from_str(text).map_err(|e| anyhow::anyhow!("{origin}: invalid scene spec: {}", e.to_string().trim()))?;
         spec.validate().with_context(|| format!("{origin}: invalid scene spec"))?;
         Ok(spec)
     }
@@ -140,10 +173,7 @@ impl SceneSpec {
     pub fn preset(name: &str) -> Result<Self> {
         match PRESETS.iter().find(|(n, _)| *n == name) {
             Some((n, text)) => Self::parse(text, &format!("preset {n}")),
-            None => bail!(
-                "unknown preset {name:?}; presets: {}",
-                PRESETS.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", ")
-            ),
+            None => bail!("unknown preset {name:?}; presets: {}", PRESETS.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", ")),
         }
     }
 

@@ -181,7 +181,11 @@ fn erp_bearing(x: f32, y: f32, w: f32, h: f32) -> Vec3 {
 
 fn oriented_normal(t: &GpuTri, d: Vec3) -> Vec3 {
     let n = Vec3::from(t.e1).cross(Vec3::from(t.e2)).normalize();
-    if n.dot(d) > 0.0 { -n } else { n }
+    if n.dot(d) > 0.0 {
+        -n
+    } else {
+        n
+    }
 }
 
 fn shade(s: &SceneData, o: Vec3, d: Vec3) -> Vec3 {

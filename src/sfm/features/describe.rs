@@ -49,7 +49,10 @@ pub fn describe_gpu(ctx: &GpuContext, level: &GpuPlanes, keypoints: &[Keypoint])
     let db = gpu::buffer::storage_zeroed(ctx, "descriptors", n * 256)?;
     let p = Params { width: level.width, height: level.height, count: n as u32, _pad: 0 };
     ctx.run::<SiftDescribe>(&p, &[&level.buf, &kb, &ab, &db], Workgroups::for_items(n, 64))?;
-    Ok(Described { angles: bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &ab, ab.size)?), descriptors: gpu::readback(ctx, &db, db.size)? })
+    Ok(Described {
+        angles: bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &ab, ab.size)?),
+        descriptors: gpu::readback(ctx, &db, db.size)?,
+    })
 }
 
 /// `atan2_accurate` of `wgsl/common/erp.wgsl`, in f32.
@@ -69,7 +72,11 @@ pub fn atan2_accurate(y: f32, x: f32) -> f32 {
     if x < 0.0 {
         r = PI - r;
     }
-    if y < 0.0 { -r } else { r }
+    if y < 0.0 {
+        -r
+    } else {
+        r
+    }
 }
 
 struct Level<'a> {

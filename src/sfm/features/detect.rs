@@ -102,7 +102,14 @@ fn params(w: u32, h: u32, layers: u32, octave: u32, level: u32, o: &DetectOption
 }
 
 /// Extrema of DoG `level` from Gaussian levels `g[level-1 ..= level+2]` (four planes).
-pub fn detect_gpu(ctx: &GpuContext, g: [&GpuPlanes; 4], valid: &GpuPlanes, octave: u32, level: u32, o: &DetectOptions) -> Result<Vec<Keypoint>> {
+pub fn detect_gpu(
+    ctx: &GpuContext,
+    g: [&GpuPlanes; 4],
+    valid: &GpuPlanes,
+    octave: u32,
+    level: u32,
+    o: &DetectOptions,
+) -> Result<Vec<Keypoint>> {
     let (w, h, l) = (g[0].width, g[0].height, g[0].layers);
     if g.iter().any(|p| (p.width, p.height, p.layers) != (w, h, l)) || (valid.width, valid.height, valid.layers) != (w, h, l) {
         bail!("dog_extrema: levels and mask must have one size");

@@ -58,15 +58,19 @@ pub struct FeatureOptions {
     pub detect: DetectOptions,
     /// Stop when an octave's face would be smaller than this.
     pub min_octave_size: u32,
+    /// Start one octave finer (faces rendered at twice the size), as SIFT
+    /// does by doubling the image: most small, repeatable features live there.
+    pub upsample: bool,
 }
 
 impl Default for FeatureOptions {
     fn default() -> Self {
-        Self { face_size: None, margin: 0.125, detect: DetectOptions::default(), min_octave_size: 24 }
+        Self { face_size: None, margin: 0.125, detect: DetectOptions::default(), min_octave_size: 24, upsample: false }
     }
 }
 
-/// The face views' geometry: face size, margin and view camera.
+/// The face views' geometry as rendered: face size, margin and view camera
+/// (doubled when upsampling).
 fn views(erp: &Raster, o: &FeatureOptions) -> Result<(u32, u32, Pinhole)> {
     if erp.format != PixelFormat::Rgba8 {
         bail!("features: panoramas must be RGBA8, got {}", erp.format);
@@ -76,9 +80,16 @@ fn views(erp: &Raster, o: &FeatureOptions) -> Result<(u32, u32, Pinhole)> {
     }
     let s = o.face_size.unwrap_or((erp.width as f32 / std::f32::consts::PI).round() as u32).max(8);
     let m = (s as f32 * o.margin).round() as u32;
+    let (s, m) = if o.upsample { (2 * s, 2 * m) } else { (s, m) };
     let v = s + 2 * m;
     let h = 0.5 * s as f64;
     Ok((s, m, Pinhole { width: v, height: v, fx: h, fy: h, cx: 0.5 * v as f64, cy: 0.5 * v as f64 }))
+}
+
+/// Blur from the views' own blur (0.5 px, or 1 px when upsampled) to sigma0.
+fn initial_blur(o: &FeatureOptions) -> f32 {
+    let own: f32 = if o.upsample { 1.0 } else { 0.5 };
+    (o.detect.sigma0.powi(2) - own * own).sqrt()
 }
 
 fn octaves(view: u32, o: &FeatureOptions) -> u32 {
@@ -114,7 +125,8 @@ fn to_panorama(erp: &Raster, s: u32, m: u32, found: Vec<(Keypoint, describe::Des
                 x: x as f32,
                 y: y as f32,
                 bearing: b,
-                scale: k.sigma * scale * 4.0 / std::f32::consts::PI,
+                // Render pixels to ERP pixels at the face centre: (W / 2 pi) / (s / 2).
+                scale: k.sigma * scale * erp.width as f32 / (std::f32::consts::PI * s as f32),
                 angle,
                 face: k.layer as u8,
                 octave: k.octave as u8,
@@ -130,7 +142,15 @@ fn to_panorama(erp: &Raster, s: u32, m: u32, found: Vec<(Keypoint, describe::Des
 fn per_keypoint(kps: Vec<Keypoint>, d: describe::Described) -> Vec<(Keypoint, describe::Described)> {
     kps.into_iter()
         .enumerate()
-        .map(|(i, k)| (k, describe::Described { angles: d.angles[2 * i..2 * i + 2].to_vec(), descriptors: d.descriptors[256 * i..256 * (i + 1)].to_vec() }))
+        .map(|(i, k)| {
+            (
+                k,
+                describe::Described {
+                    angles: d.angles[2 * i..2 * i + 2].to_vec(),
+                    descriptors: d.descriptors[256 * i..256 * (i + 1)].to_vec(),
+                },
+            )
+        })
         .collect()
 }
 
@@ -142,14 +162,21 @@ pub fn extract_gpu(ctx: &GpuContext, erp: &Raster, masked: bool, o: &FeatureOpti
     let mut enc = ctx.device.create_command_encoder(&Default::default());
     faces.encode(ctx, &mut enc, None)?;
     let (gray, valid) = planes::gray_gpu(ctx, &mut enc, &faces.dst, cam.width, cam.height, 6)?;
-    let mut level0 = planes::blur_gpu(ctx, &mut enc, &gray, (o.detect.sigma0.powi(2) - 0.25).sqrt())?;
+    let mut level0 = planes::blur_gpu(ctx, &mut enc, &gray, initial_blur(o))?;
     let mut valid_o = planes::blur_gpu(ctx, &mut enc, &valid, 2.0)?;
     ctx.submit_checked("feature views", enc)?;
     let mut found = vec![];
     for oct in 0..octaves(cam.width, o) {
         let levels = detect::octave_gpu(ctx, level0, &o.detect)?;
         for lv in 1..=o.detect.scales as usize {
-            let kps = detect::detect_gpu(ctx, [&levels[lv - 1], &levels[lv], &levels[lv + 1], &levels[lv + 2]], &valid_o, oct, lv as u32, &o.detect)?;
+            let kps = detect::detect_gpu(
+                ctx,
+                [&levels[lv - 1], &levels[lv], &levels[lv + 1], &levels[lv + 2]],
+                &valid_o,
+                oct,
+                lv as u32,
+                &o.detect,
+            )?;
             let d = describe::describe_gpu(ctx, &levels[lv], &kps)?;
             found.extend(per_keypoint(kps, d));
         }
@@ -166,13 +193,14 @@ pub fn extract_cpu(erp: &Raster, masked: bool, o: &FeatureOptions) -> Result<Fea
     let (s, m, cam) = views(erp, o)?;
     let faces = erp_to_cubemap::cpu_with_margin(erp, s, m, masked)?;
     let (gray, valid) = planes::gray_cpu(&faces.words, cam.width, cam.height, 6);
-    let mut level0: Planes = planes::blur_cpu(&gray, (o.detect.sigma0.powi(2) - 0.25).sqrt())?;
+    let mut level0: Planes = planes::blur_cpu(&gray, initial_blur(o))?;
     let mut valid_o = planes::blur_cpu(&valid, 2.0)?;
     let mut found = vec![];
     for oct in 0..octaves(cam.width, o) {
         let levels = detect::octave_cpu(level0, &o.detect)?;
         for lv in 1..=o.detect.scales as usize {
-            let kps = detect::detect_cpu([&levels[lv - 1], &levels[lv], &levels[lv + 1], &levels[lv + 2]], &valid_o, oct, lv as u32, &o.detect);
+            let kps =
+                detect::detect_cpu([&levels[lv - 1], &levels[lv], &levels[lv + 1], &levels[lv + 2]], &valid_o, oct, lv as u32, &o.detect);
             let d = describe::describe_cpu(&levels[lv], &kps);
             found.extend(per_keypoint(kps, d));
         }

@@ -89,7 +89,14 @@ impl Kernel for GrayFromRgba8 {
 }
 
 /// Luminance and validity (alpha > 0.5) of `layers` stacked RGBA8 images.
-pub fn gray_gpu(ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, rgba: &GpuBuffer, width: u32, height: u32, layers: u32) -> Result<(GpuPlanes, GpuPlanes)> {
+pub fn gray_gpu(
+    ctx: &GpuContext,
+    enc: &mut wgpu::CommandEncoder,
+    rgba: &GpuBuffer,
+    width: u32,
+    height: u32,
+    layers: u32,
+) -> Result<(GpuPlanes, GpuPlanes)> {
     let gray = GpuPlanes::zeroed(ctx, width, height, layers)?;
     let valid = GpuPlanes::zeroed(ctx, width, height, layers)?;
     let (tiles_x, tiles_per_layer, groups) = gray.groups();
@@ -130,12 +137,8 @@ pub struct BlurParams {
 pub struct GaussianBlur;
 
 impl Kernel for GaussianBlur {
-    const SPEC: KernelSpec = KernelSpec {
-        name: "gaussian_blur",
-        entry: "main",
-        storage: &[Access::Read, Access::ReadWrite],
-        workgroup: Some([TILE, TILE, 1]),
-    };
+    const SPEC: KernelSpec =
+        KernelSpec { name: "gaussian_blur", entry: "main", storage: &[Access::Read, Access::ReadWrite], workgroup: Some([TILE, TILE, 1]) };
     type Params = BlurParams;
 }
 
@@ -157,7 +160,17 @@ fn blur_params(p: &GpuPlanes, axis: u32, w: &[f32]) -> BlurParams {
     let (tiles_x, tiles_per_layer, _) = p.groups();
     let mut weights = [0.0; 32];
     weights[..w.len()].copy_from_slice(w);
-    BlurParams { width: p.width, height: p.height, layers: p.layers, axis, radius: w.len() as u32 - 1, tiles_x, tiles_per_layer, _pad: 0, weights }
+    BlurParams {
+        width: p.width,
+        height: p.height,
+        layers: p.layers,
+        axis,
+        radius: w.len() as u32 - 1,
+        tiles_x,
+        tiles_per_layer,
+        _pad: 0,
+        weights,
+    }
 }
 
 /// Both passes, into a new plane stack.
@@ -213,12 +226,8 @@ pub struct DownParams {
 pub struct Downsample2;
 
 impl Kernel for Downsample2 {
-    const SPEC: KernelSpec = KernelSpec {
-        name: "downsample2",
-        entry: "main",
-        storage: &[Access::Read, Access::ReadWrite],
-        workgroup: Some([TILE, TILE, 1]),
-    };
+    const SPEC: KernelSpec =
+        KernelSpec { name: "downsample2", entry: "main", storage: &[Access::Read, Access::ReadWrite], workgroup: Some([TILE, TILE, 1]) };
     type Params = DownParams;
 }
 
@@ -229,7 +238,16 @@ pub fn half(n: u32) -> u32 {
 pub fn downsample2_gpu(ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, src: &GpuPlanes) -> Result<GpuPlanes> {
     let out = GpuPlanes::zeroed(ctx, half(src.width), half(src.height), src.layers)?;
     let (tiles_x, tiles_per_layer, groups) = out.groups();
-    let p = DownParams { src_width: src.width, src_height: src.height, width: out.width, height: out.height, layers: src.layers, tiles_x, tiles_per_layer, _pad: 0 };
+    let p = DownParams {
+        src_width: src.width,
+        src_height: src.height,
+        width: out.width,
+        height: out.height,
+        layers: src.layers,
+        tiles_x,
+        tiles_per_layer,
+        _pad: 0,
+    };
     ctx.dispatch::<Downsample2>(enc, &p, &[&src.buf, &out.buf], groups, None)?;
     Ok(out)
 }
