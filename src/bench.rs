@@ -400,8 +400,9 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
                 format!("{} keypoints (with upload and readback)", kps.len()),
                 (median(times), Timing::Wall),
                 c,
-                kps.len() as f64,
-                "Mkp/s",
+                // result() reports items per microsecond: scale to thousands per second.
+                kps.len() as f64 * 1e3,
+                "kkp/s",
                 o,
             ));
         }
