@@ -41,13 +41,18 @@ struct Params {
 // valid, not just its own pixel, or mask borders (a tripod) become features.
 const VALID_MIN: f32 = 0.999;
 
-// DoG s (0, 1, 2 = below, at, above the level) at pixel index i.
-fn dog(s: u32, i: u32) -> f32 {
-    if s == 0u {
-        return g1[i] - g0[i];
-    } else if s == 1u {
-        return g2[i] - g1[i];
-    }
+// DoG below, at and above the level, at pixel index i. Separate functions,
+// never one selected by a loop variable: a branch between buffers inside the
+// neighbourhood loop made this kernel 7x slower on lavapipe.
+fn d0(i: u32) -> f32 {
+    return g1[i] - g0[i];
+}
+
+fn d1(i: u32) -> f32 {
+    return g2[i] - g1[i];
+}
+
+fn d2(i: u32) -> f32 {
     return g3[i] - g2[i];
 }
 
@@ -61,21 +66,23 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         return;
     }
     let i = (t.layer * h + t.y) * w + t.x;
-    let v = dog(1u, i);
+    let v = d1(i);
     if abs(v) < 0.5 * params.contrast || valid[i] < VALID_MIN {
         return;
     }
     var is_max = true;
     var is_min = true;
-    for (var s = 0u; s < 3u; s++) {
-        for (var dy = -1; dy <= 1; dy++) {
-            for (var dx = -1; dx <= 1; dx++) {
-                if s == 1u && dx == 0 && dy == 0 {
-                    continue;
-                }
-                let n = dog(s, u32(i32(i) + dy * i32(w) + dx));
-                is_max = is_max && v > n;
-                is_min = is_min && v < n;
+    for (var dy = -1; dy <= 1; dy++) {
+        for (var dx = -1; dx <= 1; dx++) {
+            let j = u32(i32(i) + dy * i32(w) + dx);
+            let a = d0(j);
+            let c = d2(j);
+            is_max = is_max && v > a && v > c;
+            is_min = is_min && v < a && v < c;
+            if dx != 0 || dy != 0 {
+                let b = d1(j);
+                is_max = is_max && v > b;
+                is_min = is_min && v < b;
             }
         }
     }
@@ -83,15 +90,15 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         return;
     }
     let iw = w;
-    let dx = 0.5 * (dog(1u, i + 1u) - dog(1u, i - 1u));
-    let dy = 0.5 * (dog(1u, i + iw) - dog(1u, i - iw));
-    let ds = 0.5 * (dog(2u, i) - dog(0u, i));
-    let dxx = dog(1u, i + 1u) + dog(1u, i - 1u) - 2.0 * v;
-    let dyy = dog(1u, i + iw) + dog(1u, i - iw) - 2.0 * v;
-    let dss = dog(2u, i) + dog(0u, i) - 2.0 * v;
-    let dxy = 0.25 * (dog(1u, i + iw + 1u) - dog(1u, i + iw - 1u) - dog(1u, i - iw + 1u) + dog(1u, i - iw - 1u));
-    let dxs = 0.25 * (dog(2u, i + 1u) - dog(2u, i - 1u) - dog(0u, i + 1u) + dog(0u, i - 1u));
-    let dys = 0.25 * (dog(2u, i + iw) - dog(2u, i - iw) - dog(0u, i + iw) + dog(0u, i - iw));
+    let dx = 0.5 * (d1(i + 1u) - d1(i - 1u));
+    let dy = 0.5 * (d1(i + iw) - d1(i - iw));
+    let ds = 0.5 * (d2(i) - d0(i));
+    let dxx = d1(i + 1u) + d1(i - 1u) - 2.0 * v;
+    let dyy = d1(i + iw) + d1(i - iw) - 2.0 * v;
+    let dss = d2(i) + d0(i) - 2.0 * v;
+    let dxy = 0.25 * (d1(i + iw + 1u) - d1(i + iw - 1u) - d1(i - iw + 1u) + d1(i - iw - 1u));
+    let dxs = 0.25 * (d2(i + 1u) - d2(i - 1u) - d0(i + 1u) + d0(i - 1u));
+    let dys = 0.25 * (d2(i + iw) - d2(i - iw) - d0(i + iw) + d0(i - iw));
     // Solve H off = -g by Cramer's rule.
     let det = dxx * (dyy * dss - dys * dys) - dxy * (dxy * dss - dys * dxs) + dxs * (dxy * dys - dyy * dxs);
     if abs(det) < 1e-12 {
