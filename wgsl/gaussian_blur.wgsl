@@ -36,17 +36,21 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let base = t.layer * w * h;
     let r = i32(params.radius);
     var acc = weight(0u) * src[base + t.y * w + t.x];
-    for (var k = 1; k <= r; k++) {
-        var i0: u32;
-        var i1: u32;
-        if params.axis == 0u {
-            i0 = t.y * w + u32(clamp(i32(t.x) - k, 0, i32(w) - 1));
-            i1 = t.y * w + u32(clamp(i32(t.x) + k, 0, i32(w) - 1));
-        } else {
-            i0 = u32(clamp(i32(t.y) - k, 0, i32(h) - 1)) * w + t.x;
-            i1 = u32(clamp(i32(t.y) + k, 0, i32(h) - 1)) * w + t.x;
+    // The axis test stays outside the tap loops: a branch inside them costs
+    // several times over on SIMD drivers that do not hoist it.
+    if params.axis == 0u {
+        let row = base + t.y * w;
+        for (var k = 1; k <= r; k++) {
+            let x0 = u32(clamp(i32(t.x) - k, 0, i32(w) - 1));
+            let x1 = u32(clamp(i32(t.x) + k, 0, i32(w) - 1));
+            acc += weight(u32(k)) * (src[row + x0] + src[row + x1]);
         }
-        acc += weight(u32(k)) * (src[base + i0] + src[base + i1]);
+    } else {
+        for (var k = 1; k <= r; k++) {
+            let y0 = u32(clamp(i32(t.y) - k, 0, i32(h) - 1));
+            let y1 = u32(clamp(i32(t.y) + k, 0, i32(h) - 1));
+            acc += weight(u32(k)) * (src[base + y0 * w + t.x] + src[base + y1 * w + t.x]);
+        }
     }
     dst[base + t.y * w + t.x] = acc;
 }
