@@ -69,21 +69,11 @@ pub fn noise_rgba8(width: u32, height: u32, seed: u64) -> Raster {
 }
 
 fn time_gpu<K: Kernel>(ctx: &GpuContext, job: &ImageJob<K>, reps: usize) -> Result<(f64, Timing)> {
-    let mut profiler = Profiler::new(ctx, 1);
-    let mut times = Vec::new();
-    for i in 0..reps + 1 {
-        let mut enc = ctx.device.create_command_encoder(&Default::default());
-        job.encode(ctx, &mut enc, Some(&mut profiler))?;
-        let t = profiler.submit_and_read(ctx, enc)?;
-        if i > 0 {
-            // The first run includes pipeline JIT on some drivers.
-            times.push(t.iter().map(|(_, d)| d.as_secs_f64() * 1e3).sum());
-        }
-    }
-    Ok((median(times), profiler.timing()))
+    time_encoded(ctx, reps, 1, |enc, prof| job.encode(ctx, enc, Some(prof)))
 }
 
 /// Median GPU time of what `encode` records (all its timed passes summed).
+/// The first run is dropped: it includes pipeline JIT on some drivers.
 fn time_encoded(
     ctx: &GpuContext,
     reps: usize,
@@ -221,17 +211,10 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         let out_buf = crate::gpu::buffer::storage_zeroed(ctx, "nearest", n as u64 * 16)?;
         let params = matching::Params { n_a: n as u32, n_b: n as u32, _pad: [0; 2] };
         let groups = crate::gpu::Workgroups::for_items(n as u64, 64);
-        let mut profiler = Profiler::new(ctx, 1);
-        let mut times = Vec::new();
-        for i in 0..o.gpu_reps.min(7) + 1 {
-            let mut enc = ctx.device.create_command_encoder(&Default::default());
-            ctx.dispatch::<MatchDescriptors>(&mut enc, &params, &[&ab, &bb, &out_buf], groups, Some(&mut profiler))?;
-            let t: Duration = profiler.submit_and_read(ctx, enc)?.iter().map(|(_, d)| *d).sum();
-            if i > 0 {
-                times.push(t.as_secs_f64() * 1e3);
-            }
-        }
-        let g = (median(times), profiler.timing());
+        let g = time_encoded(ctx, o.gpu_reps.min(7), 1, |enc, prof| {
+            ctx.dispatch::<MatchDescriptors>(enc, &params, &[&ab, &bb, &out_buf], groups, Some(prof))?;
+            Ok(())
+        })?;
         let c = time_cpu(o.cpu_reps.min(2), || {
             std::hint::black_box(matching::nearest_cpu(&a, &b));
             Ok(())
@@ -413,17 +396,10 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         let buf = crate::gpu::buffer::storage_zeroed(ctx, "iota", n as u64 * 4)?;
         let params = iota::Params { n, a: 3, b: 1, base: 0 };
         let groups = crate::gpu::Workgroups::for_items(n as u64, ctx.pipeline::<iota::Iota>()?.group_size());
-        let mut profiler = Profiler::new(ctx, 1);
-        let mut times = Vec::new();
-        for i in 0..o.gpu_reps + 1 {
-            let mut enc = ctx.device.create_command_encoder(&Default::default());
-            ctx.dispatch::<iota::Iota>(&mut enc, &params, &[&buf], groups, Some(&mut profiler))?;
-            let t: Duration = profiler.submit_and_read(ctx, enc)?.iter().map(|(_, d)| *d).sum();
-            if i > 0 {
-                times.push(t.as_secs_f64() * 1e3);
-            }
-        }
-        let g = (median(times), profiler.timing());
+        let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| {
+            ctx.dispatch::<iota::Iota>(enc, &params, &[&buf], groups, Some(prof))?;
+            Ok(())
+        })?;
         let c = time_cpu(o.cpu_reps, || {
             std::hint::black_box(iota::cpu(n, 3, 1));
             Ok(())
