@@ -250,12 +250,12 @@ mod tests {
         let gt = random_poses(15, 2);
         let mut r = rand_pcg::Pcg64::seed_from_u64(3);
         let mut last = [101.0; 4];
-        for &sigma_deg in &[0.2, 1.0, 3.0] {
+        for &sigma_deg in &[0.2f64, 1.0, 3.0] {
             let est: HashMap<String, Pose> = gt
                 .iter()
                 .map(|(n, p)| {
                     let axis = DVec3::new(r.random_range(-1.0..1.0), r.random_range(-1.0..1.0), r.random_range(-1.0..1.0)).normalize();
-                    let noise = DMat3::from_axis_angle(axis, (sigma_deg as f64).to_radians() * r.random_range(0.5..1.5));
+                    let noise = DMat3::from_axis_angle(axis, sigma_deg.to_radians() * r.random_range(0.5..1.5));
                     (n.clone(), Pose::from_center(noise * p.rotation, p.center() + DVec3::splat(0.02 * sigma_deg)))
                 })
                 .collect();

@@ -62,6 +62,9 @@ pub fn write(path: &Path, m: &Mesh) -> Result<()> {
     crate::io::write_atomic(path, &out)
 }
 
+/// A header element: name, count and named properties.
+type Element = (String, usize, Vec<(String, Prop)>);
+
 struct Prop {
     ty: String,
     list: Option<(String, String)>,
@@ -97,7 +100,7 @@ pub fn read(path: &Path) -> Result<Mesh> {
     let end = bytes.windows(11).position(|w| w == b"end_header\n").ok_or_else(|| bad("no end_header"))? + 11;
     let header = std::str::from_utf8(&bytes[..end]).map_err(|_| bad("header is not text"))?;
     let mut format = "";
-    let mut elements: Vec<(String, usize, Vec<(String, Prop)>)> = vec![];
+    let mut elements: Vec<Element> = vec![];
     for line in header.lines() {
         let w: Vec<&str> = line.split_whitespace().collect();
         match w.as_slice() {

@@ -90,7 +90,7 @@ pub fn nearest_cpu(a: &Descriptors, b: &Descriptors) -> Vec<Nearest> {
 }
 
 fn check(d: &Descriptors) -> Result<()> {
-    if d.bytes.len() % DESC_BYTES != 0 {
+    if !d.bytes.len().is_multiple_of(DESC_BYTES) {
         bail!("descriptor buffer of {} bytes is not a whole number of {DESC_BYTES}-byte descriptors", d.bytes.len());
     }
     Ok(())

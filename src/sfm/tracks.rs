@@ -127,7 +127,7 @@ pub fn build(pairs: &[PairMatches], size: (u32, u32), r: f32) -> (Vec<Track>, Tr
         .map(|g| {
             let mut obs: Vec<(usize, [f32; 2])> =
                 g.iter().map(|&n| (keys[n].image, [keys[n].ix as f32 * r, keys[n].iy as f32 * r])).collect();
-            obs.sort_by(|a, b| a.0.cmp(&b.0));
+            obs.sort_by_key(|a| a.0);
             Track { observations: obs }
         })
         .collect();

@@ -163,9 +163,7 @@ impl Bvh {
         let mut t_best = t_max;
         let mut stack = [0u32; STACK];
         let mut sp = 1usize;
-        if slab(o, inv, &self.nodes[0], t_best).is_none() {
-            return None;
-        }
+        slab(o, inv, &self.nodes[0], t_best)?;
         while sp > 0 {
             sp -= 1;
             let n = &self.nodes[stack[sp] as usize];

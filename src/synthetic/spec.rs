@@ -186,7 +186,7 @@ impl SceneSpec {
     }
 
     fn validate(&self) -> Result<()> {
-        if self.width < 16 || self.width % 2 != 0 || self.width > 16384 {
+        if self.width < 16 || !self.width.is_multiple_of(2) || self.width > 16384 {
             bail!("width = {}: must be even and between 16 and 16384", self.width);
         }
         if !(1..=8).contains(&self.supersample) {

@@ -161,7 +161,7 @@ impl GpuScene {
 }
 
 fn check_size(width: u32, supersample: u32) -> Result<u32> {
-    if width < 2 || width % 2 != 0 {
+    if width < 2 || !width.is_multiple_of(2) {
         bail!("trace_erp: width {width} must be even and at least 2");
     }
     if !(1..=8).contains(&supersample) {

@@ -55,7 +55,9 @@ pub fn describe_gpu(ctx: &GpuContext, level: &GpuPlanes, keypoints: &[Keypoint])
     })
 }
 
-/// `atan2_accurate` of `wgsl/common/erp.wgsl`, in f32.
+/// `atan2_accurate` of `wgsl/common/erp.wgsl`, in f32. The coefficients are
+/// written as in the shader, digit for digit.
+#[allow(clippy::excessive_precision)]
 pub fn atan2_accurate(y: f32, x: f32) -> f32 {
     let (ax, ay) = (x.abs(), y.abs());
     let mx = ax.max(ay);
@@ -96,7 +98,7 @@ impl Level<'_> {
 fn describe_one(lv: &Level, k: &Keypoint, theta: f32) -> [u8; 128] {
     let mut d = [0.0f32; 128];
     let bin_w = 3.0 * k.sigma;
-    let radius = (bin_w * 1.41421356 * 2.5).round() as i64;
+    let radius = (bin_w * std::f32::consts::SQRT_2 * 2.5).round() as i64;
     let (c, s) = (theta.cos(), theta.sin());
     let (cx, cy) = (k.x.round() as i64, k.y.round() as i64);
     for yy in cy - radius..=cy + radius {

@@ -144,7 +144,7 @@ impl Kernel for GaussianBlur {
 
 /// Normalised weights for offsets 0..=radius, radius = ceil(3 sigma).
 pub fn gaussian_weights(sigma: f32) -> Result<Vec<f32>> {
-    if !(sigma > 0.0) || sigma.is_nan() {
+    if sigma.is_nan() || sigma <= 0.0 {
         bail!("gaussian_blur: sigma must be positive, got {sigma}");
     }
     let r = (3.0 * sigma).ceil() as usize;
