@@ -221,6 +221,41 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         })?;
         out.push(result("match_descriptors", format!("{n} x {n} x 128 B"), g, c, (n * n) as f64, "Mpair/s", o));
     }
+    if wants("ransac_essential") {
+        progress("ransac_essential");
+        use crate::sfm::ransac::{self, Problem, RansacEssential};
+        // 500 correspondences between two views, 40% outliers: a typical
+        // sparse pair. Outliers do not change the cost; only n and the count do.
+        let n = (500 / k as usize).max(16);
+        let count = (8192 / k).max(64);
+        let rel = crate::camera::Pose::from_center(DMat3::from_rotation_y(0.5), DVec3::new(1.0, 0.1, 0.4));
+        let mut seed = 77u32;
+        let mut rnd = || {
+            seed = ransac::pcg_hash(seed);
+            seed as f64 / u32::MAX as f64 * 2.0 - 1.0
+        };
+        let (mut u1, mut u2) = (vec![], vec![]);
+        for i in 0..n {
+            let x = DVec3::new(rnd() * 4.0, rnd() * 1.5, rnd() * 4.0 + 0.01);
+            u1.push(x);
+            u2.push(if i % 5 < 2 { DVec3::new(rnd(), rnd(), rnd() + 0.01) } else { rel.transform(x) });
+        }
+        let p = Problem::new(u1, u2);
+        let th2 = 0.5f64.to_radians().sin().powi(2);
+        let buf = ransac::upload_bearings(ctx, &p)?;
+        let out_buf = crate::gpu::buffer::storage_zeroed(ctx, "hypotheses", count as u64 * 64)?;
+        let params = p.params(1, 0, count, th2);
+        let groups = crate::gpu::Workgroups::for_items(count as u64, 64);
+        let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| {
+            ctx.dispatch::<RansacEssential>(enc, &params, &[&buf, &out_buf], groups, Some(prof))?;
+            Ok(())
+        })?;
+        let c = time_cpu(o.cpu_reps, || {
+            std::hint::black_box(ransac::hypotheses_cpu(&p, 1, 0, count, th2));
+            Ok(())
+        })?;
+        out.push(result("ransac_essential", format!("{count} hypotheses x {n} correspondences"), g, c, (count as usize * n) as f64, "Mscore/s", o));
+    }
     if ["gaussian_blur", "downsample2", "gray_from_rgba8", "dog_extrema", "sift_describe"].iter().any(|k| wants(k)) {
         use crate::sfm::features::{describe, detect, planes};
         let side = 640 / k;

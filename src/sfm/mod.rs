@@ -3,8 +3,11 @@
 //! other matchers (`external`), and quantised multi-view tracks (`tracks`).
 
 pub mod epipolar;
+pub mod essential;
 pub mod external;
 pub mod features;
+pub mod linalg;
 pub mod matching;
 pub mod pairs;
+pub mod ransac;
 pub mod tracks;

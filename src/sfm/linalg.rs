@@ -1,0 +1,115 @@
+//! Small dense linear algebra for the two-view estimators: a cyclic Jacobi
+//! eigensolver for symmetric matrices (the 9x9 normal matrix of the 8-point
+//! algorithm, and 3x3 Gram matrices for SVDs). Jacobi is slow for big
+//! matrices but exact to working precision, deterministic, and has no
+//! dependencies, which is all these sizes need.
+
+use glam::{DMat3, DVec3};
+
+/// Eigen-decomposition of a symmetric `N x N` matrix: eigenvalues ascending,
+/// with the matching unit eigenvectors as `vectors[k]`.
+pub fn sym_eigen<const N: usize>(m: &[[f64; N]; N]) -> ([f64; N], [[f64; N]; N]) {
+    let mut a = *m;
+    let mut v = [[0.0; N]; N];
+    for (i, row) in v.iter_mut().enumerate() {
+        row[i] = 1.0;
+    }
+    for _sweep in 0..64 {
+        let off: f64 = (0..N).flat_map(|i| (0..N).filter(move |&j| j != i).map(move |j| (i, j))).map(|(i, j)| a[i][j] * a[i][j]).sum();
+        let scale: f64 = (0..N).map(|i| a[i][i] * a[i][i]).sum::<f64>().max(1e-300);
+        if off <= 1e-30 * scale {
+            break;
+        }
+        for p in 0..N {
+            for q in p + 1..N {
+                if a[p][q].abs() < 1e-300 {
+                    continue;
+                }
+                // Rotation that zeroes a[p][q] (Golub & Van Loan 8.4.2).
+                let tau = (a[q][q] - a[p][p]) / (2.0 * a[p][q]);
+                let t = tau.signum() / (tau.abs() + (1.0 + tau * tau).sqrt());
+                let t = if tau == 0.0 { 1.0 } else { t };
+                let c = 1.0 / (1.0 + t * t).sqrt();
+                let s = t * c;
+                for k in 0..N {
+                    let (akp, akq) = (a[k][p], a[k][q]);
+                    a[k][p] = c * akp - s * akq;
+                    a[k][q] = s * akp + c * akq;
+                }
+                for k in 0..N {
+                    let (apk, aqk) = (a[p][k], a[q][k]);
+                    a[p][k] = c * apk - s * aqk;
+                    a[q][k] = s * apk + c * aqk;
+                }
+                for row in v.iter_mut() {
+                    let (vkp, vkq) = (row[p], row[q]);
+                    row[p] = c * vkp - s * vkq;
+                    row[q] = s * vkp + c * vkq;
+                }
+            }
+        }
+    }
+    let mut order: Vec<usize> = (0..N).collect();
+    order.sort_by(|&i, &j| a[i][i].total_cmp(&a[j][j]));
+    let mut values = [0.0; N];
+    let mut vectors = [[0.0; N]; N];
+    for (k, &i) in order.iter().enumerate() {
+        values[k] = a[i][i];
+        for r in 0..N {
+            vectors[k][r] = v[r][i];
+        }
+    }
+    (values, vectors)
+}
+
+/// SVD of a 3x3 matrix, `m = U diag(s) V^T`, singular values descending,
+/// with `U` and `V` proper rotations (a negative determinant is moved into
+/// the sign of the smallest singular value).
+pub fn svd3(m: &DMat3) -> (DMat3, DVec3, DMat3) {
+    let g = m.transpose() * *m;
+    let arr = [[g.x_axis.x, g.y_axis.x, g.z_axis.x], [g.x_axis.y, g.y_axis.y, g.z_axis.y], [g.x_axis.z, g.y_axis.z, g.z_axis.z]];
+    let (_, vecs) = sym_eigen(&arr);
+    let v_cols: Vec<DVec3> = (0..3).rev().map(|k| DVec3::from_array(vecs[k])).collect();
+    // V is built right-handed, so only the sign of the third singular value
+    // can absorb a negative determinant of `m`.
+    let v = DMat3::from_cols(v_cols[0], v_cols[1], v_cols[0].cross(v_cols[1]));
+    let u0 = (*m * v.x_axis).normalize_or(DVec3::X);
+    let u1 = *m * v.y_axis;
+    let u1 = (u1 - u0 * u0.dot(u1)).normalize_or(u0.any_orthonormal_vector());
+    let u = DMat3::from_cols(u0, u1, u0.cross(u1));
+    let sv = DVec3::new(u0.dot(*m * v.x_axis), u1.dot(*m * v.y_axis), u.z_axis.dot(*m * v.z_axis));
+    (u, sv, v)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn eigen_reconstructs_a_symmetric_matrix() {
+        let m = [[4.0, 1.0, -2.0, 0.5], [1.0, 3.0, 0.0, 1.0], [-2.0, 0.0, 5.0, -1.0], [0.5, 1.0, -1.0, 2.0]];
+        let (vals, vecs) = sym_eigen(&m);
+        assert!(vals.windows(2).all(|w| w[0] <= w[1]));
+        for k in 0..4 {
+            for r in 0..4 {
+                let mv: f64 = (0..4).map(|c| m[r][c] * vecs[k][c]).sum();
+                assert!((mv - vals[k] * vecs[k][r]).abs() < 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn svd3_reconstructs_with_rotations() {
+        for m in [
+            DMat3::from_cols_array(&[1.0, 2.0, 3.0, -1.0, 0.5, 2.0, 4.0, 0.0, -2.0]),
+            DMat3::from_cols_array(&[0.0, 1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+            DMat3::from_cols_array(&[1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 1.0]),
+        ] {
+            let (u, s, v) = svd3(&m);
+            let back = u * DMat3::from_diagonal(s) * v.transpose();
+            assert!((back - m).abs_diff_eq(DMat3::ZERO, 1e-9), "{m:?} -> {back:?}");
+            assert!((u.determinant() - 1.0).abs() < 1e-9 && (v.determinant() - 1.0).abs() < 1e-9);
+            assert!(s.x >= s.y && s.y >= s.z.abs() - 1e-12);
+        }
+    }
+}

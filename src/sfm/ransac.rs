@@ -1,0 +1,362 @@
+//! `wgsl/ransac_essential.wgsl`: RANSAC for the essential matrix on
+//! bearings, with hypotheses generated and scored on the GPU in batches,
+//! local optimisation on the host, and a CPU reference of the kernel.
+//!
+//! One hypothesis is one seeded minimal sample: hypothesis `h` of a run with
+//! seed `s` draws the same 8 correspondences on every backend and in every
+//! batching, so runs are reproducible and the GPU can be checked hypothesis
+//! by hypothesis against the CPU.
+
+use super::essential::{self, Normaliser};
+use crate::camera::Pose;
+use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Workgroups};
+use anyhow::Result;
+use glam::{DMat3, DVec3, Vec4};
+
+/// Twin of `pcg_hash` in `wgsl/common/random.wgsl`.
+pub fn pcg_hash(v: u32) -> u32 {
+    let state = v.wrapping_mul(747796405).wrapping_add(2891336453);
+    let word = ((state >> ((state >> 28) + 4)) ^ state).wrapping_mul(277803737);
+    (word >> 22) ^ word
+}
+
+/// The 8 distinct correspondences of hypothesis `h` (`n >= 8`), as the kernel draws them.
+pub fn sample8(seed: u32, h: u32, n: u32) -> [u32; 8] {
+    let mut idx = [0u32; 8];
+    for k in 0..8 {
+        let mut c = pcg_hash(seed ^ pcg_hash(h.wrapping_mul(8).wrapping_add(k as u32))) % n;
+        for _ in 0..8 {
+            if !idx[..k].contains(&c) {
+                break;
+            }
+            c = (c + 1) % n;
+        }
+        idx[k] = c;
+    }
+    idx
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Params {
+    pub n: u32,
+    pub first: u32,
+    pub count: u32,
+    pub seed: u32,
+    pub s1: f32,
+    pub k1: f32,
+    pub s2: f32,
+    pub k2: f32,
+    pub threshold2: f32,
+    pub _pad: [u32; 3],
+}
+
+/// `Hypothesis` in the shader: E by rows, the MSAC cost and the inlier count.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Hypothesis {
+    pub rows: [[f32; 4]; 3],
+    pub cost: f32,
+    pub inliers: u32,
+    pub valid: u32,
+    pub _pad: u32,
+}
+
+impl Hypothesis {
+    pub fn essential(&self) -> DMat3 {
+        let r = &self.rows;
+        DMat3::from_cols_array(&[r[0][0], r[1][0], r[2][0], r[0][1], r[1][1], r[2][1], r[0][2], r[1][2], r[2][2]].map(|x| x as f64))
+    }
+}
+
+pub struct RansacEssential;
+
+impl Kernel for RansacEssential {
+    const SPEC: KernelSpec =
+        KernelSpec { name: "ransac_essential", entry: "main", storage: &[Access::Read, Access::ReadWrite], workgroup: Some([64, 1, 1]) };
+    type Params = Params;
+}
+
+/// Correspondences as unit bearings, with the normalisation fitted once.
+pub struct Problem {
+    pub u1: Vec<DVec3>,
+    pub u2: Vec<DVec3>,
+    pub n1: Normaliser,
+    pub n2: Normaliser,
+}
+
+impl Problem {
+    pub fn new(u1: Vec<DVec3>, u2: Vec<DVec3>) -> Self {
+        assert_eq!(u1.len(), u2.len());
+        let u1: Vec<DVec3> = u1.into_iter().map(|u| u.normalize()).collect();
+        let u2: Vec<DVec3> = u2.into_iter().map(|u| u.normalize()).collect();
+        let (n1, n2) = (Normaliser::fit(&u1), Normaliser::fit(&u2));
+        Self { u1, u2, n1, n2 }
+    }
+
+    pub fn len(&self) -> usize {
+        self.u1.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.u1.is_empty()
+    }
+
+    pub fn params(&self, seed: u32, first: u32, count: u32, threshold2: f64) -> Params {
+        Params {
+            n: self.len() as u32,
+            first,
+            count,
+            seed,
+            s1: self.n1.s as f32,
+            k1: self.n1.k as f32,
+            s2: self.n2.s as f32,
+            k2: self.n2.k as f32,
+            threshold2: threshold2 as f32,
+            _pad: [0; 3],
+        }
+    }
+
+    /// MSAC cost and inlier count of `e` (f64).
+    pub fn score(&self, e: &DMat3, threshold2: f64) -> (f64, usize) {
+        let mut cost = 0.0;
+        let mut n = 0;
+        for (a, b) in self.u1.iter().zip(&self.u2) {
+            let err = essential::sin2_error(e, *a, *b);
+            cost += err.min(threshold2);
+            n += (err < threshold2) as usize;
+        }
+        (cost, n)
+    }
+
+    pub fn inliers(&self, e: &DMat3, threshold2: f64) -> Vec<bool> {
+        self.u1.iter().zip(&self.u2).map(|(a, b)| essential::sin2_error(e, *a, *b) < threshold2).collect()
+    }
+}
+
+/// Null vector of the 8x9 DLT system by Gauss-Jordan with full pivoting
+/// (the kernel's `null_vector`, in f64).
+fn null_vector(m: &mut [[f64; 9]; 8]) -> Option<[f64; 9]> {
+    let mut perm: [usize; 9] = std::array::from_fn(|i| i);
+    let scale = m.iter().flatten().fold(0.0f64, |s, v| s.max(v.abs()));
+    for p in 0..8 {
+        let (mut br, mut bc, mut bv) = (p, p, -1.0);
+        for (r, row) in m.iter().enumerate().skip(p) {
+            for c in p..9 {
+                let v = row[perm[c]].abs();
+                if v > bv {
+                    (br, bc, bv) = (r, c, v);
+                }
+            }
+        }
+        if bv <= 1e-6 * scale {
+            return None;
+        }
+        m.swap(p, br);
+        perm.swap(p, bc);
+        let inv = 1.0 / m[p][perm[p]];
+        m[p].iter_mut().for_each(|v| *v *= inv);
+        let pivot_row = m[p];
+        for (r, row) in m.iter_mut().enumerate() {
+            if r != p {
+                let f = row[perm[p]];
+                row.iter_mut().zip(&pivot_row).for_each(|(v, pv)| *v -= f * pv);
+            }
+        }
+    }
+    let mut x = [0.0; 9];
+    x[perm[8]] = 1.0;
+    for p in 0..8 {
+        x[perm[p]] = -m[p][perm[8]];
+    }
+    let n = x.iter().map(|v| v * v).sum::<f64>().sqrt();
+    Some(x.map(|v| v / n))
+}
+
+/// CPU reference of the kernel: hypotheses `first..first + count`.
+pub fn hypotheses_cpu(p: &Problem, seed: u32, first: u32, count: u32, threshold2: f64) -> Vec<Hypothesis> {
+    let (d1, d2) = (p.n1.diag(), p.n2.diag());
+    (first..first + count)
+        .map(|h| {
+            let idx = sample8(seed, h, p.len() as u32);
+            let mut m = [[0.0; 9]; 8];
+            for (row, &i) in m.iter_mut().zip(&idx) {
+                *row = essential::dlt_row(p.u1[i as usize] * d1, p.u2[i as usize] * d2);
+            }
+            let Some(x) = null_vector(&mut m) else {
+                return Hypothesis { rows: [[0.0; 4]; 3], cost: 0.0, inliers: 0, valid: 0, _pad: 0 };
+            };
+            let e: [f64; 9] = std::array::from_fn(|i| x[i] * d2[i / 3] * d1[i % 3]);
+            let e = essential::project_essential(&essential::from_row_major(&e));
+            let (cost, inliers) = p.score(&e, threshold2);
+            let r = e.transpose();
+            let row = |v: DVec3| [v.x as f32, v.y as f32, v.z as f32, 0.0];
+            Hypothesis { rows: [row(r.x_axis), row(r.y_axis), row(r.z_axis)], cost: cost as f32, inliers: inliers as u32, valid: 1, _pad: 0 }
+        })
+        .collect()
+}
+
+/// The kernel: hypotheses `first..first + count` (the problem must have at least 8 correspondences).
+pub fn hypotheses_gpu(ctx: &GpuContext, p: &Problem, seed: u32, first: u32, count: u32, threshold2: f64) -> Result<Vec<Hypothesis>> {
+    anyhow::ensure!(p.len() >= 8, "RANSAC needs at least 8 correspondences, got {}", p.len());
+    if count == 0 {
+        return Ok(vec![]);
+    }
+    let buf = upload_bearings(ctx, p)?;
+    hypotheses_gpu_on(ctx, p, &buf, seed, first, count, threshold2)
+}
+
+pub fn upload_bearings(ctx: &GpuContext, p: &Problem) -> Result<gpu::GpuBuffer> {
+    let data: Vec<Vec4> = p.u1.iter().zip(&p.u2).flat_map(|(a, b)| [a.as_vec3().extend(0.0), b.as_vec3().extend(0.0)]).collect();
+    Ok(gpu::buffer::upload_array(ctx, "bearings", &data)?)
+}
+
+fn hypotheses_gpu_on(ctx: &GpuContext, p: &Problem, buf: &gpu::GpuBuffer, seed: u32, first: u32, count: u32, th2: f64) -> Result<Vec<Hypothesis>> {
+    let out = gpu::buffer::storage_zeroed(ctx, "hypotheses", count as u64 * 64)?;
+    ctx.run::<RansacEssential>(&p.params(seed, first, count, th2), &[buf, &out], Workgroups::for_items(count as u64, 64))?;
+    Ok(bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &out, out.size)?))
+}
+
+#[derive(Clone, Debug)]
+pub struct RansacOptions {
+    /// Inlier threshold on the angular epipolar error, degrees.
+    pub threshold_deg: f64,
+    /// Hypotheses per dispatch.
+    pub batch: u32,
+    pub max_hypotheses: u32,
+    /// Stop once a better model would have been drawn with this probability.
+    pub confidence: f64,
+    pub min_inliers: usize,
+    pub seed: u32,
+}
+
+impl Default for RansacOptions {
+    fn default() -> Self {
+        Self { threshold_deg: 0.5, batch: 4096, max_hypotheses: 65536, confidence: 0.9999, min_inliers: 15, seed: 0 }
+    }
+}
+
+/// A verified two-view geometry.
+#[derive(Clone, Debug)]
+pub struct TwoView {
+    pub e: DMat3,
+    /// `cam2_from_cam1` with unit translation.
+    pub pose: Pose,
+    pub inliers: Vec<bool>,
+    pub num_inliers: usize,
+    pub hypotheses: u32,
+}
+
+/// Which backend generates and scores the hypotheses.
+#[derive(Clone, Copy)]
+pub enum Backend<'a> {
+    Gpu(&'a GpuContext),
+    Cpu,
+}
+
+fn required_hypotheses(inlier_ratio: f64, confidence: f64) -> f64 {
+    let w8 = inlier_ratio.clamp(1e-9, 1.0).powi(8);
+    if w8 >= 1.0 - 1e-12 {
+        return 1.0;
+    }
+    (1.0 - confidence).ln() / (1.0 - w8).ln()
+}
+
+/// Local optimisation: iterated least squares on the inliers, kept while
+/// the MSAC cost drops.
+fn local_optimise(p: &Problem, mut e: DMat3, th2: f64) -> (DMat3, f64) {
+    let (mut cost, _) = p.score(&e, th2);
+    for _ in 0..6 {
+        let mask = p.inliers(&e, th2);
+        let (a, b): (Vec<DVec3>, Vec<DVec3>) = p.u1.iter().zip(&p.u2).zip(&mask).filter(|(_, m)| **m).map(|((a, b), _)| (*a, *b)).unzip();
+        let Some(e2) = essential::eight_point(&a, &b) else { break };
+        let (c2, _) = p.score(&e2, th2);
+        if c2 >= cost {
+            break;
+        }
+        (e, cost) = (e2, c2);
+    }
+    (e, cost)
+}
+
+/// The essential matrix and relative pose best supported by the
+/// correspondences, or `None` with fewer than `min_inliers` inliers.
+pub fn estimate(backend: Backend<'_>, p: &Problem, opts: &RansacOptions) -> Result<Option<TwoView>> {
+    if p.len() < opts.min_inliers.max(8) {
+        return Ok(None);
+    }
+    let th2 = opts.threshold_deg.to_radians().sin().powi(2);
+    let buf = match backend {
+        Backend::Gpu(ctx) => Some(upload_bearings(ctx, p)?),
+        Backend::Cpu => None,
+    };
+    let mut best: Option<(DMat3, f64)> = None;
+    let mut best_inliers = 0usize;
+    let mut drawn = 0u32;
+    while drawn < opts.max_hypotheses {
+        let count = opts.batch.min(opts.max_hypotheses - drawn);
+        let hyps = match (backend, &buf) {
+            (Backend::Gpu(ctx), Some(b)) => hypotheses_gpu_on(ctx, p, b, opts.seed, drawn, count, th2)?,
+            _ => hypotheses_cpu(p, opts.seed, drawn, count, th2),
+        };
+        drawn += count;
+        // Lowest cost, ties to the lowest index: deterministic.
+        let top = hyps.iter().filter(|h| h.valid == 1).min_by(|a, b| a.cost.total_cmp(&b.cost));
+        if let Some(h) = top {
+            let (e, cost) = local_optimise(p, h.essential(), th2);
+            if best.is_none_or(|(_, c)| cost < c) {
+                best = Some((e, cost));
+                best_inliers = p.score(&e, th2).1;
+            }
+        }
+        if best_inliers > 0 && drawn as f64 >= required_hypotheses(best_inliers as f64 / p.len() as f64, opts.confidence) {
+            break;
+        }
+    }
+    let Some((e, _)) = best else { return Ok(None) };
+    let inliers = p.inliers(&e, th2);
+    let num_inliers = inliers.iter().filter(|&&m| m).count();
+    if num_inliers < opts.min_inliers {
+        return Ok(None);
+    }
+    let (a, b): (Vec<DVec3>, Vec<DVec3>) = p.u1.iter().zip(&p.u2).zip(&inliers).filter(|(_, m)| **m).map(|((a, b), _)| (*a, *b)).unzip();
+    let (pose, _) = essential::decompose(&e, &a, &b);
+    Ok(Some(TwoView { e, pose, inliers, num_inliers, hypotheses: drawn }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sfm::essential::tests::scene;
+
+    #[test]
+    fn samples_are_distinct_and_reproducible() {
+        for h in 0..200 {
+            let s = sample8(7, h, 9);
+            let mut t = s.to_vec();
+            t.sort();
+            t.dedup();
+            assert_eq!(t.len(), 8, "{s:?}");
+            assert_eq!(s, sample8(7, h, 9));
+        }
+        assert_ne!(sample8(7, 0, 1000), sample8(8, 0, 1000));
+    }
+
+    #[test]
+    fn cpu_ransac_finds_the_pose_among_half_outliers() {
+        let (rel, mut u1, mut u2) = scene(120, 5);
+        // The first half get the bearing of another point.
+        u2[..60].rotate_left(17);
+        // Add angular noise of ~0.05 degrees.
+        for (k, u) in u1.iter_mut().enumerate() {
+            let d = DVec3::new((k as f64 * 1.3).sin(), (k as f64 * 2.1).cos(), (k as f64 * 0.7).sin()) * 0.0008;
+            *u = (*u + d).normalize();
+        }
+        let p = Problem::new(u1, u2);
+        let r = estimate(Backend::Cpu, &p, &RansacOptions { batch: 512, ..Default::default() }).unwrap().unwrap();
+        assert!(r.num_inliers >= 55, "{}", r.num_inliers);
+        assert!(r.pose.rotation_angle_to(&rel) < 0.2f64.to_radians());
+        let t_err = r.pose.translation.angle_between(rel.translation.normalize()).to_degrees();
+        assert!(t_err < 1.0, "{t_err}");
+    }
+}
