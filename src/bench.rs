@@ -256,6 +256,90 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         })?;
         out.push(result("ransac_essential", format!("{count} hypotheses x {n} correspondences"), g, c, (count as usize * n) as f64, "Mscore/s", o));
     }
+    if wants("dense_epipolar") || wants("patch_refine") {
+        use crate::camera::{Erp, Pose};
+        use crate::sfm::dense::{self, DenseEpipolar, PatchRefine};
+        // Two panoramas of the textured box room at the dense working width.
+        let w = (512 / k).max(64);
+        let (ca, cb) = (DVec3::new(0.3, 0.2, -0.4), DVec3::new(-0.6, 0.0, 0.5));
+        let pa = Pose::from_center(DMat3::IDENTITY, ca);
+        let pb = Pose::from_center(DMat3::from_rotation_y(0.5), cb);
+        let (a, _) = crate::synthetic::demo::textured_box_erp(w, &pa);
+        let (b, _) = crate::synthetic::demo::textured_box_erp(w, &pb);
+        let rel = dense::relative(&pa, &pb);
+        let erp = Erp::new(w, w / 2);
+        let queries: Vec<DVec3> = (0..w / 2).step_by(8).flat_map(|r| (0..w).step_by(8).map(move |c| (c, r))).map(|(c, r)| erp.pixel_center_bearing(c + 4, r + 4)).collect();
+        let mut words = a.words.clone();
+        words.extend_from_slice(&b.words);
+        let img = crate::gpu::buffer::upload_array(ctx, "images", &words)?;
+        let images = dense::ImagePair { a: &a, b: &b };
+        if wants("dense_epipolar") {
+            progress("dense_epipolar");
+            let s = dense::SweepSettings::for_width(w);
+            let (params, qb, out_buf) = dense::sweep_buffers(ctx, &rel, w, w / 2, &queries, &s, 0, a.words.len() as u32)?;
+            let groups = crate::gpu::Workgroups::for_items(queries.len() as u64, 64);
+            let g = time_encoded(ctx, o.gpu_reps.min(7), 1, |enc, prof| {
+                ctx.dispatch::<DenseEpipolar>(enc, &params, &[&img, &qb, &out_buf], groups, Some(prof))?;
+                Ok(())
+            })?;
+            let c = time_cpu(o.cpu_reps.min(2), || {
+                std::hint::black_box(dense::search_cpu(&images, &rel, &queries, &s)?);
+                Ok(())
+            })?;
+            let steps = std::f64::consts::PI / s.sweep_step;
+            out.push(result("dense_epipolar", format!("{} queries, {w}x{} ERP, 7x7 NCC", queries.len(), w / 2), g, c, queries.len() as f64 * steps, "Mstep/s", o));
+        }
+        if wants("patch_refine") {
+            progress("patch_refine");
+            let r = dense::RefineSettings::for_width(w);
+            let pairs: Vec<(DVec3, DVec3)> = queries.iter().map(|u| (*u, pb.transform(crate::synthetic::demo::textured_box_hit(ca, *u)).normalize())).collect();
+            let (params, pbuf, out_buf) = dense::refine_buffers(ctx, &rel, w, w / 2, &pairs, &r, 0, a.words.len() as u32)?;
+            let groups = crate::gpu::Workgroups::for_items(pairs.len() as u64, 64);
+            let g = time_encoded(ctx, o.gpu_reps.min(7), 1, |enc, prof| {
+                ctx.dispatch::<PatchRefine>(enc, &params, &[&img, &pbuf, &out_buf], groups, Some(prof))?;
+                Ok(())
+            })?;
+            let c = time_cpu(o.cpu_reps.min(2), || {
+                std::hint::black_box(dense::refine_cpu(&images, &rel, &pairs, &r)?);
+                Ok(())
+            })?;
+            let offsets = ((2 * r.search + 1) * (2 * r.search + 1)) as f64;
+            out.push(result("patch_refine", format!("{} matches, {}^2 offsets", pairs.len(), 2 * r.search + 1), g, c, pairs.len() as f64 * offsets, "Moffset/s", o));
+        }
+    }
+    if wants("vlad_aggregate") {
+        progress("vlad_aggregate");
+        use crate::sfm::matching::Descriptors;
+        use crate::sfm::retrieval::{self, VladAggregate};
+        let (n, words) = ((2000 / k as usize).max(16), 64usize);
+        let mut seed = 5u32;
+        let mut bytes = |len: usize| -> Vec<u8> {
+            (0..len)
+                .map(|_| {
+                    seed = crate::sfm::ransac::pcg_hash(seed);
+                    (seed >> 24) as u8
+                })
+                .collect()
+        };
+        let d = Descriptors { bytes: bytes(n * 128) };
+        let c = Descriptors { bytes: bytes(words * 128) };
+        let assign: Vec<u32> = (0..n as u32).map(|i| crate::sfm::ransac::pcg_hash(i) % words as u32).collect();
+        let db = crate::gpu::buffer::upload_array(ctx, "d", &d.words())?;
+        let ab = crate::gpu::buffer::upload_array(ctx, "a", &assign)?;
+        let cb = crate::gpu::buffer::upload_array(ctx, "c", &c.words())?;
+        let out_buf = crate::gpu::buffer::storage_zeroed(ctx, "vlad", (words * 128 * 4) as u64)?;
+        let params = retrieval::Params { n: n as u32, clusters: words as u32, _pad: [0; 2] };
+        let groups = crate::gpu::Workgroups::for_items(words as u64, 1);
+        let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| {
+            ctx.dispatch::<VladAggregate>(enc, &params, &[&db, &ab, &cb, &out_buf], groups, Some(prof))?;
+            Ok(())
+        })?;
+        let cpu = time_cpu(o.cpu_reps, || {
+            std::hint::black_box(retrieval::vlad_cpu(&d, &assign, &c)?);
+            Ok(())
+        })?;
+        out.push(result("vlad_aggregate", format!("{n} descriptors, {words} words"), g, cpu, (n * words) as f64, "Mterm/s", o));
+    }
     if ["gaussian_blur", "downsample2", "gray_from_rgba8", "dog_extrema", "sift_describe"].iter().any(|k| wants(k)) {
         use crate::sfm::features::{describe, detect, planes};
         let side = 640 / k;

@@ -1,10 +1,16 @@
 use anyhow::{bail, Result};
-use glam::DVec3;
+use im360::camera::Erp;
 use im360::capture::{gt::GroundTruth, Capture};
+use im360::eval::matches::{quartiles, MatchScore, PairTruth};
 use im360::gpu::{GpuContext, GpuOptions};
+use im360::raster::Raster;
+use im360::sfm::dense::DenseOptions;
 use im360::sfm::external::{PairMatches, PixelMatch};
 use im360::sfm::features::{self, FeatureOptions, Features};
-use im360::sfm::{epipolar, external, matching, pairs, tracks};
+use im360::sfm::matcher::{self, MatcherOptions, PairResult};
+use im360::sfm::ransac::RansacOptions;
+use im360::sfm::matching::Descriptors;
+use im360::sfm::{external, pairs, retrieval, tracks};
 use serde_json::json;
 use std::path::PathBuf;
 
@@ -27,6 +33,39 @@ pub struct MatchArgs {
     /// Track quantisation grid in ERP pixels.
     #[arg(long, default_value_t = 2.0)]
     grid: f32,
+    /// RANSAC inlier threshold on the angular epipolar error, degrees.
+    #[arg(long, default_value_t = 0.5)]
+    ransac_deg: f64,
+    /// DoG contrast threshold of the feature detector (intensities in [0, 1]).
+    #[arg(long, default_value_t = im360::sfm::features::detect::DetectOptions::default().contrast)]
+    contrast: f32,
+    /// Fewest RANSAC inliers for a pair to count as verified.
+    #[arg(long, default_value_t = 15)]
+    min_inliers: usize,
+    /// Seed of RANSAC's samples.
+    #[arg(long, default_value_t = 0)]
+    seed: u32,
+    /// Sparse matches only: no dense matching along the verified epipolar geometry.
+    #[arg(long)]
+    no_dense: bool,
+    /// Width of the panorama the dense matcher works on.
+    #[arg(long, default_value_t = 512)]
+    dense_width: u32,
+    /// Dense query grid spacing, in pixels of the dense working width.
+    #[arg(long, default_value_t = 4)]
+    dense_grid: u32,
+    /// Rounds of dense matching and pose re-estimation before the final dense pass.
+    #[arg(long, default_value_t = 2)]
+    dense_rounds: u32,
+    /// `--pairs auto`: candidates per image from retrieval, before verification.
+    #[arg(long, default_value_t = 10)]
+    retrieval_k: usize,
+    /// `--pairs auto`: visual words of the VLAD vocabulary.
+    #[arg(long, default_value_t = 64)]
+    vocabulary: usize,
+    /// Least NCC of a dense match.
+    #[arg(long, default_value_t = 0.85)]
+    dense_ncc: f32,
 }
 
 fn write_pair(path: &std::path::Path, a: &str, b: &str, m: &[PixelMatch]) -> Result<()> {
@@ -37,83 +76,228 @@ fn write_pair(path: &std::path::Path, a: &str, b: &str, m: &[PixelMatch]) -> Res
     im360::io::write_atomic(path, s.as_bytes())
 }
 
+fn stem(cap: &Capture, k: usize) -> String {
+    cap.images[k].file_stem().unwrap().to_string_lossy().into_owned()
+}
+
+fn progress(len: usize, what: &str) -> indicatif::ProgressBar {
+    indicatif::ProgressBar::new(len as u64)
+        .with_style(indicatif::ProgressStyle::with_template(&format!("{what} [{{bar:30}}] {{pos}}/{{len}} {{msg}}")).unwrap().progress_chars("=> "))
+}
+
+/// Features of every image (written to OUT/features/), and the dense working images.
+fn extract_all(ctx: &GpuContext, cap: &Capture, a: &MatchArgs, size: (u32, u32)) -> Result<(Vec<Features>, Vec<Option<Raster>>)> {
+    let bar = progress(cap.names.len(), "features");
+    let mut feats = vec![];
+    let mut working = vec![];
+    for i in 0..cap.names.len() {
+        bar.set_message(cap.names[i].clone());
+        let (img, masked) = cap.load(i)?;
+        if (img.width, img.height) != size {
+            bail!(
+                "{}: is {}x{}, but {} is {}x{}; all panoramas of a capture must have one size",
+                cap.images[i].display(),
+                img.width,
+                img.height,
+                cap.names[0],
+                size.0,
+                size.1
+            );
+        }
+        let mut fo = FeatureOptions::default();
+        fo.detect.contrast = a.contrast;
+        let f = features::extract_gpu(ctx, &img, masked, &fo)?;
+        if f.features.is_empty() {
+            log::warn!("{}: no features found; it is left out of matching", cap.names[i]);
+        }
+        let mut txt = String::from("# x y scale angle face octave (ERP pixels, radians)\n");
+        for k in &f.features {
+            txt.push_str(&format!("{} {} {} {} {} {}\n", k.x, k.y, k.scale, k.angle, k.face, k.octave));
+        }
+        im360::io::write_atomic(&a.output.join("features").join(format!("{}.txt", stem(cap, i))), txt.as_bytes())?;
+        feats.push(f);
+        working.push(if a.no_dense { None } else { Some(matcher::working_image(ctx, &img, masked, a.dense_width)?) });
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok((feats, working))
+}
+
+/// Ground truth of a pair, when the capture has gt.json (and depth/ for true-match counts).
+struct Truth {
+    gt: GroundTruth,
+    depth: Vec<Option<Vec<f32>>>,
+}
+
+impl Truth {
+    fn load(cap: &Capture, size: (u32, u32)) -> Result<Option<Self>> {
+        let p = cap.root.join("gt.json");
+        if !p.is_file() {
+            return Ok(None);
+        }
+        let gt = GroundTruth::load(&p)?;
+        let mut depth = vec![];
+        for k in 0..cap.names.len() {
+            let d = cap.root.join("depth").join(format!("{}.exr", stem(cap, k)));
+            depth.push(if d.is_file() {
+                let (w, h, v) = im360::export::exr::read_channel(&d, "Z")?;
+                ((w, h) == size).then_some(v)
+            } else {
+                None
+            });
+        }
+        Ok(Some(Self { gt, depth }))
+    }
+
+    fn pair<'a>(&'a self, cap: &Capture, i: usize, j: usize, size: (u32, u32)) -> Option<PairTruth<'a>> {
+        let pose = |n: &str| self.gt.images.iter().chain(&self.gt.test).find(|g| g.name == n).map(|g| g.pose());
+        Some(PairTruth { erp: Erp::new(size.0, size.1), a: pose(&cap.names[i])?, b: pose(&cap.names[j])?, depth_a: self.depth[i].as_deref() })
+    }
+}
+
+/// Recall and precision of `--pairs auto`: against the paper's protocol
+/// (CAPTURE/pairs.txt, when present) and against ground-truth covisibility
+/// (depth maps: at least 5% of one image's points seen by the other).
+fn retrieval_scores(cap: &Capture, tr: &Truth, candidates: &[(usize, usize)], verified: &[PairMatches], size: (u32, u32)) -> Result<serde_json::Value> {
+    use std::collections::BTreeSet;
+    let cand: BTreeSet<(usize, usize)> = candidates.iter().map(|&(i, j)| (i.min(j), i.max(j))).collect();
+    let ver: BTreeSet<(usize, usize)> = verified.iter().map(|p| (p.a.min(p.b), p.a.max(p.b))).collect();
+    let mut out = json!({"candidates": cand.len(), "verified": ver.len()});
+    let recall = |truth: &BTreeSet<(usize, usize)>, got: &BTreeSet<(usize, usize)>| {
+        if truth.is_empty() {
+            serde_json::Value::Null
+        } else {
+            json!(truth.intersection(got).count() as f64 / truth.len() as f64)
+        }
+    };
+    let protocol = cap.root.join("pairs.txt");
+    if protocol.is_file() {
+        let p: BTreeSet<(usize, usize)> = pairs::load(&protocol, &cap.names)?.into_iter().map(|(i, j)| (i.min(j), i.max(j))).collect();
+        out["protocol_pairs"] = json!(p.len());
+        out["protocol_recall_candidates"] = recall(&p, &cand);
+        out["protocol_recall_verified"] = recall(&p, &ver);
+    }
+    let n = cap.names.len();
+    if tr.depth.iter().all(|d| d.is_some()) {
+        let erp = Erp::new(size.0, size.1);
+        let pose = |k: usize| tr.gt.images.iter().chain(&tr.gt.test).find(|g| g.name == cap.names[k]).map(|g| g.pose());
+        let mut covisible = BTreeSet::new();
+        for i in 0..n {
+            for j in i + 1..n {
+                let (Some(pi), Some(pj)) = (pose(i), pose(j)) else { continue };
+                let (di, dj) = (tr.depth[i].as_deref().unwrap(), tr.depth[j].as_deref().unwrap());
+                let f = im360::eval::matches::covisibility(&erp, &pi, di, &pj, dj, 8).max(im360::eval::matches::covisibility(&erp, &pj, dj, &pi, di, 8));
+                if f >= 0.05 {
+                    covisible.insert((i, j));
+                }
+            }
+        }
+        let precision = |got: &BTreeSet<(usize, usize)>| if got.is_empty() { 0.0 } else { got.intersection(&covisible).count() as f64 / got.len() as f64 };
+        out["covisible_pairs"] = json!(covisible.len());
+        out["covisible_recall_candidates"] = recall(&covisible, &cand);
+        out["covisible_recall_verified"] = recall(&covisible, &ver);
+        out["precision_candidates"] = json!(precision(&cand));
+        out["precision_verified"] = json!(precision(&ver));
+    }
+    Ok(out)
+}
+
+fn pose_json(p: &im360::camera::Pose) -> serde_json::Value {
+    json!({"qvec_wxyz": p.quaternion_wxyz(), "t": p.translation.to_array()})
+}
+
+fn distribution(scores: &[&MatchScore], f: impl Fn(&MatchScore) -> f64) -> serde_json::Value {
+    let q = quartiles(&scores.iter().map(|s| f(s)).collect::<Vec<_>>());
+    json!({"min": q[0], "q1": q[1], "median": q[2], "q3": q[3], "max": q[4]})
+}
+
+fn summary(scores: &[MatchScore]) -> serde_json::Value {
+    let scores: Vec<&MatchScore> = scores.iter().collect();
+    let scores = scores.as_slice();
+    let raw: usize = scores.iter().map(|s| s.raw).sum();
+    let good: usize = scores.iter().map(|s| s.consistent).sum();
+    let truth: Option<usize> = scores.iter().map(|s| s.true_matches).sum();
+    json!({
+        "pairs": scores.len(), "raw": raw, "consistent": good, "inlier_ratio": if raw > 0 { good as f64 / raw as f64 } else { 0.0 },
+        "true_matches": truth,
+        "per_pair_raw": distribution(scores, |s| s.raw as f64),
+        "per_pair_consistent": distribution(scores, |s| s.consistent as f64),
+        "per_pair_inlier_ratio": distribution(scores, |s| s.inlier_ratio),
+    })
+}
+
 pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
+    let t0 = std::time::Instant::now();
     let cap = Capture::open(&a.capture)?;
     let (first, _) = cap.load(0)?;
     let size = (first.width, first.height);
-    let pair_list = match a.pairs.as_deref() {
-        Some("auto") => {
-            bail!("--pairs auto (retrieval of pairs by global descriptors) is not available yet; use --pairs FILE or --pairs exhaustive")
-        }
+    im360::io::create_dir(&a.output.join("matches"))?;
+    im360::io::create_dir(&a.output.join("features"))?;
+    let truth = Truth::load(&cap, size)?;
+    let explicit = |f: &str| pairs::load(&PathBuf::from(f), &cap.names);
+    let mut pair_list = match a.pairs.as_deref() {
+        Some("auto") => vec![],
         Some("exhaustive") => pairs::exhaustive(cap.names.len()),
-        Some(f) => pairs::load(&PathBuf::from(f), &cap.names)?,
+        Some(f) => explicit(f)?,
         None if cap.root.join("pairs.txt").is_file() => pairs::load(&cap.root.join("pairs.txt"), &cap.names)?,
         None => pairs::exhaustive(cap.names.len()),
     };
-    im360::io::create_dir(&a.output.join("matches"))?;
-    im360::io::create_dir(&a.output.join("features"))?;
     let mut feature_counts: Vec<usize> = vec![];
+    let mut results: Vec<(usize, usize, PairResult)> = vec![];
+    if a.matches.is_some() && a.pairs.as_deref() == Some("auto") {
+        bail!("--pairs auto selects pairs by matching images; with --matches DIR the pairs are the files in DIR, so leave --pairs out");
+    }
     let pair_matches: Vec<PairMatches> = if let Some(dir) = &a.matches {
         external::load_dir(dir, &cap.names, size)?
     } else {
         let ctx = GpuContext::new(gpu)?;
-        let bar = indicatif::ProgressBar::new(cap.names.len() as u64)
-            .with_style(indicatif::ProgressStyle::with_template("features [{bar:30}] {pos}/{len} {msg}").unwrap().progress_chars("=> "));
-        let mut feats: Vec<Features> = vec![];
-        for i in 0..cap.names.len() {
-            bar.set_message(cap.names[i].clone());
-            let (img, masked) = cap.load(i)?;
-            if (img.width, img.height) != size {
-                bail!(
-                    "{}: is {}x{}, but {} is {}x{}; all panoramas of a capture must have one size",
-                    cap.images[i].display(),
-                    img.width,
-                    img.height,
-                    cap.names[0],
-                    size.0,
-                    size.1
-                );
+        let (feats, working) = extract_all(&ctx, &cap, &a, size)?;
+        feature_counts = feats.iter().map(|f| f.features.len()).collect();
+        let opts = MatcherOptions {
+            ratio: a.ratio,
+            ransac: RansacOptions { threshold_deg: a.ransac_deg, min_inliers: a.min_inliers, seed: a.seed, ..Default::default() },
+            dense: (!a.no_dense).then_some(DenseOptions { grid: a.dense_grid, min_ncc: a.dense_ncc, rounds: a.dense_rounds, working_width: a.dense_width, ..Default::default() }),
+        };
+        if a.pairs.as_deref() == Some("auto") {
+            let sets: Vec<&Descriptors> = feats.iter().map(|f| &f.descriptors).collect();
+            let vocab = retrieval::vocabulary(&ctx, &sets, a.vocabulary, 8, a.seed)?;
+            let global = retrieval::global_descriptors(&ctx, &sets, &vocab)?;
+            let cands = retrieval::candidates(&global, a.retrieval_k);
+            let mut txt = String::from("# candidate pairs from VLAD retrieval: nameA nameB similarity\n");
+            for (i, j, v) in &cands {
+                txt.push_str(&format!("{} {} {v:.4}\n", cap.names[*i], cap.names[*j]));
             }
-            let f = features::extract_gpu(&ctx, &img, masked, &FeatureOptions::default())?;
-            if f.features.is_empty() {
-                log::warn!("{}: no features found; it is left out of matching", cap.names[i]);
-            }
-            feature_counts.push(f.features.len());
-            let mut txt = String::from("# x y scale angle face octave (ERP pixels, radians)\n");
-            for k in &f.features {
-                txt.push_str(&format!("{} {} {} {} {} {}\n", k.x, k.y, k.scale, k.angle, k.face, k.octave));
-            }
-            let stem = cap.images[i].file_stem().unwrap().to_string_lossy().into_owned();
-            im360::io::write_atomic(&a.output.join("features").join(format!("{stem}.txt")), txt.as_bytes())?;
-            feats.push(f);
-            bar.inc(1);
+            im360::io::write_atomic(&a.output.join("pairs_candidates.txt"), txt.as_bytes())?;
+            pair_list = cands.iter().map(|c| (c.0, c.1)).collect();
         }
-        bar.finish_and_clear();
-        let bar = indicatif::ProgressBar::new(pair_list.len() as u64)
-            .with_style(indicatif::ProgressStyle::with_template("matching [{bar:30}] {pos}/{len} pairs").unwrap().progress_chars("=> "));
-        let mut out = vec![];
+        let bar = progress(pair_list.len(), "matching");
         for &(i, j) in &pair_list {
+            bar.set_message(format!("{} {}", cap.names[i], cap.names[j]));
+            let w = match (&working[i], &working[j]) {
+                (Some(x), Some(y)) => Some((x, y)),
+                _ => None,
+            };
+            results.push((i, j, matcher::match_pair(&ctx, &feats[i], &feats[j], w, &opts)?));
             bar.inc(1);
-            if feats[i].features.is_empty() || feats[j].features.is_empty() {
-                continue;
-            }
-            let m = matching::match_gpu(&ctx, &feats[i].descriptors, &feats[j].descriptors, a.ratio)?;
-            let pm = m
-                .iter()
-                .map(|x| {
-                    let (fa, fb) = (&feats[i].features[x.a as usize], &feats[j].features[x.b as usize]);
-                    PixelMatch { a: [fa.x, fa.y], b: [fb.x, fb.y], confidence: 1.0 - x.ratio }
-                })
-                .collect();
-            out.push(PairMatches { a: i, b: j, matches: pm });
         }
         bar.finish_and_clear();
-        out
+        results.iter().filter(|(_, _, r)| r.is_verified()).map(|(i, j, r)| PairMatches { a: *i, b: *j, matches: r.verified() }).collect()
     };
+    // Files of an earlier run into OUT/matches would read as this run's.
+    for e in std::fs::read_dir(a.output.join("matches"))?.flatten() {
+        let n = e.file_name().to_string_lossy().into_owned();
+        if n.ends_with(".txt") && n.contains("--") {
+            std::fs::remove_file(e.path())?;
+        }
+    }
+    let mut verified_txt = String::from("# verified pairs: nameA nameB matches\n");
     for p in &pair_matches {
-        let stem = |k: usize| cap.images[k].file_stem().unwrap().to_string_lossy().into_owned();
+        verified_txt.push_str(&format!("{} {} {}\n", cap.names[p.a], cap.names[p.b], p.matches.len()));
+    }
+    im360::io::write_atomic(&a.output.join("pairs_verified.txt"), verified_txt.as_bytes())?;
+    for p in &pair_matches {
         write_pair(
-            &a.output.join("matches").join(format!("{}--{}.txt", stem(p.a), stem(p.b))),
+            &a.output.join("matches").join(format!("{}--{}.txt", stem(&cap, p.a), stem(&cap, p.b))),
             &cap.names[p.a],
             &cap.names[p.b],
             &p.matches,
@@ -129,47 +313,97 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
     }
     im360::io::write_atomic(&a.output.join("tracks.txt"), t.as_bytes())?;
 
-    // Against ground truth, when the capture has it.
-    let gt_path = cap.root.join("gt.json");
+    // Per pair and in distribution, against ground truth when the capture has it.
     let mut per_pair = vec![];
-    if gt_path.is_file() {
-        let gt = GroundTruth::load(&gt_path)?;
-        let pose = |n: &str| gt.images.iter().chain(&gt.test).find(|g| g.name == n).map(|g| g.pose());
-        let erp = im360::camera::Erp::new(size.0, size.1);
+    let (mut sparse_s, mut inlier_s, mut dense_s, mut imported_s) = (vec![], vec![], vec![], vec![]);
+    if let Some(tr) = &truth {
+        for (i, j, r) in &results {
+            let Some(pt) = tr.pair(&cap, *i, *j, size) else { continue };
+            let (sp, inl, de) = (pt.score(&r.sparse), pt.score(&r.sparse_inliers()), pt.score(&r.dense));
+            per_pair.push(json!({
+                "a": cap.names[*i], "b": cap.names[*j], "sparse": sp, "verified": r.is_verified(), "dense_rejected": r.dense_rejected, "planar": r.planar,
+                "ransac_inliers": inl, "dense": de,
+                "sparse_pose_error_deg": r.geometry.as_ref().map(|g| pt.pose_error_deg(&g.pose)),
+                "pose_error_deg": r.pose.as_ref().map(|p| pt.pose_error_deg(p)),
+                "rotation_error_deg": r.pose.as_ref().map(|p| pt.b.compose(&pt.a.inverse()).rotation_angle_to(p).to_degrees()),
+                "baseline_m": (pt.a.center() - pt.b.center()).length(),
+                "sparse_pose": r.geometry.as_ref().map(|g| pose_json(&g.pose)),
+                "pose": r.pose.as_ref().map(pose_json),
+                "gt_pose": pose_json(&pt.b.compose(&pt.a.inverse())),
+            }));
+            sparse_s.push(sp);
+            if r.geometry.is_some() {
+                inlier_s.push(inl);
+            }
+            if r.is_verified() && !a.no_dense {
+                dense_s.push(de);
+            }
+        }
         for p in &pair_matches {
-            let (Some(pa), Some(pb)) = (pose(&cap.names[p.a]), pose(&cap.names[p.b])) else {
-                continue;
-            };
-            let e = epipolar::essential(&pb.compose(&pa.inverse()));
-            let good = p
-                .matches
-                .iter()
-                .filter(|m| {
-                    let ua: DVec3 = erp.pixel_to_bearing(m.a[0] as f64, m.a[1] as f64);
-                    let ub: DVec3 = erp.pixel_to_bearing(m.b[0] as f64, m.b[1] as f64);
-                    epipolar::angular_error_deg(&e, ua, ub) < 0.5
-                })
-                .count();
-            let raw = p.matches.len();
-            per_pair.push(json!({"a": cap.names[p.a], "b": cap.names[p.b], "raw": raw, "consistent": good, "inlier_ratio": if raw > 0 { good as f64 / raw as f64 } else { 0.0 }}));
+            if a.matches.is_some() {
+                if let Some(pt) = tr.pair(&cap, p.a, p.b, size) {
+                    let sc = pt.score(&p.matches);
+                    per_pair.push(json!({"a": cap.names[p.a], "b": cap.names[p.b], "imported": sc}));
+                    imported_s.push(sc);
+                }
+            }
         }
     }
-    let total_raw: u64 = per_pair.iter().map(|p| p["raw"].as_u64().unwrap()).sum();
-    let total_good: u64 = per_pair.iter().map(|p| p["consistent"].as_u64().unwrap()).sum();
+    let verified = results.iter().filter(|(_, _, r)| r.is_verified()).count();
+    let retrieval_report = match (&truth, a.pairs.as_deref()) {
+        (Some(tr), Some("auto")) => Some(retrieval_scores(&cap, tr, &pair_list, &pair_matches, size)?),
+        _ => None,
+    };
+    if let Some(r) = &retrieval_report {
+        println!("  retrieval: {}", serde_json::to_string(r)?);
+    }
     let report = json!({
-        "images": cap.names.len(), "features_per_image": feature_counts, "pairs": pair_list.len(), "matched_pairs": pair_matches.len(),
+        "retrieval": retrieval_report,
+        "images": cap.names.len(), "features_per_image": feature_counts, "pairs": pair_list.len(),
+        "verified_pairs": verified, "matched_pairs": pair_matches.len(),
         "tracks": stats.tracks, "mean_track_length": stats.mean_length, "track_conflicts": stats.conflicts,
-        "gt": if per_pair.is_empty() { serde_json::Value::Null } else { json!({"raw": total_raw, "consistent": total_good, "inlier_ratio": if total_raw > 0 { total_good as f64 / total_raw as f64 } else { 0.0 }, "per_pair": per_pair}) },
+        "seconds": t0.elapsed().as_secs_f64(),
+        "gt": if truth.is_none() { serde_json::Value::Null } else { json!({
+            "sparse": summary(&sparse_s), "ransac_inliers": summary(&inlier_s), "dense": summary(&dense_s),
+            "imported": summary(&imported_s), "per_pair": per_pair,
+        }) },
     });
     im360::io::write_atomic(&a.output.join("match_report.json"), serde_json::to_string_pretty(&report)?.as_bytes())?;
     println!(
-        "{} images, {} pairs: {} tracks (mean length {:.2}){} -> {}",
+        "{} images, {} pairs ({} verified): {} tracks (mean length {:.2}) in {:.1} s -> {}",
         cap.names.len(),
         pair_list.len(),
+        verified,
         stats.tracks,
         stats.mean_length,
-        if total_raw > 0 { format!(", {total_good}/{total_raw} matches consistent with gt.json") } else { String::new() },
+        t0.elapsed().as_secs_f64(),
         a.output.display()
     );
+    if truth.is_some() {
+        let line = |name: &str, v: &Vec<MatchScore>| {
+            if v.is_empty() {
+                return;
+            }
+            let q = |f: &dyn Fn(&MatchScore) -> f64| quartiles(&v.iter().map(f).collect::<Vec<_>>());
+            let (raw, good) = (q(&|s| s.raw as f64), q(&|s| s.consistent as f64));
+            let tot_raw: usize = v.iter().map(|s| s.raw).sum();
+            let tot_good: usize = v.iter().map(|s| s.consistent).sum();
+            let tot_true: Option<usize> = v.iter().map(|s| s.true_matches).sum();
+            println!(
+                "  {name:<15} {:>4} pairs  raw median {:>6.0} (q1 {:.0}, q3 {:.0})  consistent median {:>6.0}  total {tot_good}/{tot_raw} ({:.2}){}",
+                v.len(),
+                raw[2],
+                raw[1],
+                raw[3],
+                good[2],
+                if tot_raw > 0 { tot_good as f64 / tot_raw as f64 } else { 0.0 },
+                tot_true.map(|t| format!("  true within 1 deg: {t}")).unwrap_or_default()
+            );
+        };
+        line("sparse", &sparse_s);
+        line("ransac inliers", &inlier_s);
+        line("dense", &dense_s);
+        line("imported", &imported_s);
+    }
     Ok(())
 }

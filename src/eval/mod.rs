@@ -3,4 +3,5 @@
 
 pub mod geometry;
 pub mod image;
+pub mod matches;
 pub mod pose;

@@ -5,9 +5,14 @@
 pub mod epipolar;
 pub mod essential;
 pub mod external;
+pub mod dense;
 pub mod features;
+pub mod homography;
 pub mod linalg;
+pub mod matcher;
 pub mod matching;
 pub mod pairs;
 pub mod ransac;
+pub mod relative_pose;
+pub mod retrieval;
 pub mod tracks;

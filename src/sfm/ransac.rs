@@ -245,6 +245,10 @@ pub struct TwoView {
     pub inliers: Vec<bool>,
     pub num_inliers: usize,
     pub hypotheses: u32,
+    /// Other locally optimised poses, more than 5 degrees from `pose`, with
+    /// at least 80% of its inliers: what an ambiguous configuration (points
+    /// on a critical surface, a plane) also allows. Dense matching picks.
+    pub alternatives: Vec<Pose>,
 }
 
 /// Which backend generates and scores the hypotheses.
@@ -262,21 +266,37 @@ fn required_hypotheses(inlier_ratio: f64, confidence: f64) -> f64 {
     (1.0 - confidence).ln() / (1.0 - w8).ln()
 }
 
-/// Local optimisation: iterated least squares on the inliers, kept while
-/// the MSAC cost drops.
-fn local_optimise(p: &Problem, mut e: DMat3, th2: f64) -> (DMat3, f64) {
-    let (mut cost, _) = p.score(&e, th2);
-    for _ in 0..6 {
-        let mask = p.inliers(&e, th2);
-        let (a, b): (Vec<DVec3>, Vec<DVec3>) = p.u1.iter().zip(&p.u2).zip(&mask).filter(|(_, m)| **m).map(|((a, b), _)| (*a, *b)).unzip();
-        let Some(e2) = essential::eight_point(&a, &b) else { break };
-        let (c2, _) = p.score(&e2, th2);
-        if c2 >= cost {
+/// Local optimisation of a hypothesis: decompose it, then alternate inlier
+/// selection (first at twice the threshold, to gather support around a
+/// rough model) with Levenberg-Marquardt over the five pose parameters.
+/// Minimal 8-point samples of near-planar points (a floor) are noisy, and
+/// so is the linear solution on their inliers; the five-parameter
+/// refinement is not. Returns the essential matrix, its pose and MSAC cost.
+fn local_optimise(p: &Problem, e: DMat3, th2: f64, threshold_deg: f64) -> (DMat3, Pose, f64) {
+    let pick = |mask: &[bool]| -> (Vec<DVec3>, Vec<DVec3>) {
+        p.u1.iter().zip(&p.u2).zip(mask).filter(|(_, m)| **m).map(|((a, b), _)| (*a, *b)).unzip()
+    };
+    let (a, b) = pick(&p.inliers(&e, 4.0 * th2));
+    let (mut pose, _) = essential::decompose(&e, &a, &b);
+    let (mut best_e, mut best_cost) = (e, p.score(&e, th2).0);
+    let mut best_pose = pose;
+    for (k, widen) in [4.0, 1.0, 1.0].into_iter().enumerate() {
+        let em = super::epipolar::essential(&pose);
+        let (a, b) = pick(&p.inliers(if k == 0 { &e } else { &em }, widen * th2));
+        if a.len() < 8 {
             break;
         }
-        (e, cost) = (e2, c2);
+        pose = super::relative_pose::refine(&pose, &a, &b, threshold_deg);
+        let e2 = super::epipolar::essential(&pose);
+        // The epipolar residual cannot see cheirality, so the refinement can
+        // slide into a pose that puts points behind a camera: re-decompose.
+        pose = essential::decompose(&e2, &a, &b).0;
+        let (c2, _) = p.score(&e2, th2);
+        if c2 < best_cost {
+            (best_e, best_cost, best_pose) = (e2, c2, pose);
+        }
     }
-    (e, cost)
+    (best_e, best_pose, best_cost)
 }
 
 /// The essential matrix and relative pose best supported by the
@@ -290,8 +310,9 @@ pub fn estimate(backend: Backend<'_>, p: &Problem, opts: &RansacOptions) -> Resu
         Backend::Gpu(ctx) => Some(upload_bearings(ctx, p)?),
         Backend::Cpu => None,
     };
-    let mut best: Option<(DMat3, f64)> = None;
+    let mut best: Option<(DMat3, Pose, f64)> = None;
     let mut best_inliers = 0usize;
+    let mut optimised: Vec<(Pose, usize)> = vec![];
     let mut drawn = 0u32;
     while drawn < opts.max_hypotheses {
         let count = opts.batch.min(opts.max_hypotheses - drawn);
@@ -300,12 +321,15 @@ pub fn estimate(backend: Backend<'_>, p: &Problem, opts: &RansacOptions) -> Resu
             _ => hypotheses_cpu(p, opts.seed, drawn, count, th2),
         };
         drawn += count;
-        // Lowest cost, ties to the lowest index: deterministic.
-        let top = hyps.iter().filter(|h| h.valid == 1).min_by(|a, b| a.cost.total_cmp(&b.cost));
-        if let Some(h) = top {
-            let (e, cost) = local_optimise(p, h.essential(), th2);
-            if best.is_none_or(|(_, c)| cost < c) {
-                best = Some((e, cost));
+        // The few cheapest of the batch get local optimisation (lowest cost
+        // first, ties to the lowest index: deterministic).
+        let mut order: Vec<usize> = (0..hyps.len()).filter(|&i| hyps[i].valid == 1).collect();
+        order.sort_by(|&i, &j| hyps[i].cost.total_cmp(&hyps[j].cost).then(i.cmp(&j)));
+        for &i in order.iter().take(3) {
+            let (e, pose, cost) = local_optimise(p, hyps[i].essential(), th2, opts.threshold_deg);
+            optimised.push((pose, p.score(&e, th2).1));
+            if best.as_ref().is_none_or(|b| cost < b.2) {
+                best = Some((e, pose, cost));
                 best_inliers = p.score(&e, th2).1;
             }
         }
@@ -313,15 +337,21 @@ pub fn estimate(backend: Backend<'_>, p: &Problem, opts: &RansacOptions) -> Resu
             break;
         }
     }
-    let Some((e, _)) = best else { return Ok(None) };
+    let Some((e, pose, _)) = best else { return Ok(None) };
     let inliers = p.inliers(&e, th2);
     let num_inliers = inliers.iter().filter(|&&m| m).count();
     if num_inliers < opts.min_inliers {
         return Ok(None);
     }
-    let (a, b): (Vec<DVec3>, Vec<DVec3>) = p.u1.iter().zip(&p.u2).zip(&inliers).filter(|(_, m)| **m).map(|((a, b), _)| (*a, *b)).unzip();
-    let (pose, _) = essential::decompose(&e, &a, &b);
-    Ok(Some(TwoView { e, pose, inliers, num_inliers, hypotheses: drawn }))
+    let differs = |a: &Pose, b: &Pose| a.rotation_angle_to(b).to_degrees().max(a.translation.angle_between(b.translation).to_degrees()) > 5.0;
+    let mut alternatives: Vec<Pose> = vec![];
+    optimised.sort_by(|a, b| b.1.cmp(&a.1));
+    for (q, n) in optimised {
+        if n as f64 >= 0.8 * num_inliers as f64 && differs(&q, &pose) && alternatives.iter().all(|x| differs(x, &q)) && alternatives.len() < 3 {
+            alternatives.push(q);
+        }
+    }
+    Ok(Some(TwoView { e, pose, inliers, num_inliers, hypotheses: drawn, alternatives }))
 }
 
 #[cfg(test)]

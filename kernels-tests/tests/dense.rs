@@ -1,0 +1,175 @@
+//! dense_epipolar against its CPU reference (src/sfm/dense.rs), on a
+//! textured box room seen from two panoramas.
+//!
+//! The kernel sweeps in f32 and the reference in f64, so an argmax can move
+//! between two nearly equal peaks. Tolerances:
+//! * the validity flag and the step count agree for at least 99% of queries;
+//! * where the reference's peak is distinct (best - second >= 0.02), the
+//!   matched bearings agree within 0.25 of a sweep step for at least 98%
+//!   of queries, and the NCC within 1e-3;
+//! * empty query lists give empty results; masked (alpha 0) regions give no
+//!   matches.
+
+use glam::{DMat3, DVec3};
+use im360::camera::{Erp, Pose};
+use im360::sfm::dense::{self, ImagePair, SweepSettings};
+use im360::synthetic::demo::textured_box_erp;
+use kernels_tests::ctx;
+
+fn pair(width: u32) -> (im360::raster::Raster, im360::raster::Raster, Pose) {
+    let (ca, cb) = (DVec3::new(0.3, 0.2, -0.4), DVec3::new(-0.6, 0.0, 0.5));
+    // Camera b is turned, so R is not the identity.
+    let pa = Pose::from_center(DMat3::IDENTITY, ca);
+    let pb = Pose::from_center(DMat3::from_rotation_y(0.5) * DMat3::from_rotation_x(0.1), cb);
+    let (a, _) = textured_box_erp(width, &pa);
+    let (b, _) = textured_box_erp(width, &pb);
+    (a, b, dense::relative(&pa, &pb))
+}
+
+/// Queries over the whole sphere: a grid including the poles' rows and the
+/// seam column, and a count that is not a multiple of 64.
+fn queries(erp: &Erp) -> Vec<DVec3> {
+    let mut q = vec![];
+    for r in (0..erp.height).step_by(5) {
+        for c in (0..erp.width).step_by(7) {
+            q.push(erp.pixel_center_bearing(c, r));
+        }
+    }
+    q.push(erp.pixel_to_bearing(0.0, erp.height as f64 * 0.5)); // on the seam
+    q.push(erp.pixel_to_bearing(erp.width as f64 - 1e-3, erp.height as f64 * 0.4));
+    q.push(DVec3::new(0.0, -1.0, 0.0)); // north pole
+    q.push(DVec3::new(0.0, 1.0, 0.0));
+    q
+}
+
+#[test]
+fn dense_epipolar_matches_cpu() {
+    let ctx = ctx();
+    let (a, b, rel) = pair(192);
+    let erp = Erp::new(192, 96);
+    let q = queries(&erp);
+    assert!(!q.len().is_multiple_of(64));
+    let s = SweepSettings::for_width(192);
+    let images = ImagePair { a: &a, b: &b };
+    let g = dense::search_gpu(&ctx, &images, &rel, &q, &s).unwrap();
+    let c = dense::search_cpu(&images, &rel, &q, &s).unwrap();
+    assert_eq!(g.len(), q.len());
+    let same_valid = g.iter().zip(&c).filter(|(x, y)| x.valid == y.valid && x.steps == y.steps).count();
+    assert!(same_valid as f64 >= 0.99 * q.len() as f64, "validity/steps agree on {same_valid}/{}", q.len());
+    let (mut distinct, mut agree) = (0, 0);
+    for (x, y) in g.iter().zip(&c) {
+        if x.valid == 1 && y.valid == 1 && y.ncc() - y.second >= 0.02 {
+            distinct += 1;
+            let ok = x.bearing().angle_between(y.bearing()) <= 0.25 * s.sweep_step && (x.ncc() - y.ncc()).abs() <= 1e-3;
+            agree += ok as usize;
+        }
+    }
+    assert!(distinct > q.len() / 3, "only {distinct} distinct peaks");
+    assert!(agree as f64 >= 0.98 * distinct as f64, "{agree}/{distinct} agree");
+    assert!(dense::search_gpu(&ctx, &images, &rel, &[], &s).unwrap().is_empty());
+}
+
+#[test]
+fn dense_epipolar_respects_masks_and_finds_true_matches() {
+    let ctx = ctx();
+    let (mut a, b, rel) = pair(256);
+    // Mask the lower half of image a: no query there may match.
+    let half = a.words.len() / 2;
+    for w in &mut a.words[half..] {
+        *w &= 0x00FF_FFFF;
+    }
+    let erp = Erp::new(256, 128);
+    let q = queries(&erp);
+    let s = SweepSettings::for_width(256);
+    let g = dense::search_gpu(&ctx, &ImagePair { a: &a, b: &b }, &rel, &q, &s).unwrap();
+    for (u, m) in q.iter().zip(&g) {
+        let (_, y) = erp.bearing_to_pixel(*u);
+        if y > 64.0 + 5.0 {
+            assert_eq!(m.valid, 0, "masked query at row {y} matched");
+        }
+    }
+    assert!(g.iter().filter(|m| m.valid == 1).count() > q.len() / 4);
+}
+
+#[test]
+fn dense_match_pair_is_left_right_consistent_and_accurate() {
+    let ctx = ctx();
+    let (ca, cb) = (DVec3::new(0.3, 0.2, -0.4), DVec3::new(-0.6, 0.0, 0.5));
+    let (a, b, rel) = pair(256);
+    // Start from a pose that is 2 degrees off: the rounds of refinement and
+    // re-estimation must bring it back.
+    let start = Pose::new(DMat3::from_rotation_z(2f64.to_radians()) * rel.rotation, rel.translation);
+    let dp = dense::match_pair(&ctx, &a, &b, &start, &dense::DenseOptions { grid: 4, min_ncc: 0.8, ..Default::default() }, 256)
+        .unwrap()
+        .expect("the pair verifies");
+    assert!(dp.pose.rotation_angle_to(&rel).to_degrees() < 0.2, "rotation error {}", dp.pose.rotation_angle_to(&rel).to_degrees());
+    let m = dp.matches;
+    assert!(m.len() > 100, "{} matches", m.len());
+    let erp = Erp::new(256, 128);
+    let pb = Pose::from_center(DMat3::from_rotation_y(0.5) * DMat3::from_rotation_x(0.1), cb);
+    let good = m
+        .iter()
+        .filter(|x| {
+            let x3 = im360::synthetic::demo::textured_box_hit(ca, erp.pixel_to_bearing(x.a[0] as f64, x.a[1] as f64));
+            let truth = pb.transform(x3);
+            erp.pixel_to_bearing(x.b[0] as f64, x.b[1] as f64).angle_between(truth) < 2.0 * std::f64::consts::TAU / 256.0
+        })
+        .count();
+    assert!(good as f64 >= 0.95 * m.len() as f64, "{good}/{} within 2 px of the truth", m.len());
+}
+
+/// patch_refine against its CPU reference: matches displaced by up to two
+/// pixels from the truth are pulled back. Tolerances: where the reference's
+/// peak is inside the window (valid), the refined bearings agree within
+/// a tenth of an offset step for at least
+/// 97% of matches, and the NCC within 1e-3.
+#[test]
+fn patch_refine_matches_cpu_and_recovers_displaced_matches() {
+    let ctx = ctx();
+    let (ca, cb) = (DVec3::new(0.3, 0.2, -0.4), DVec3::new(-0.6, 0.0, 0.5));
+    let (a, b, rel) = pair(256);
+    let pb = Pose::from_center(DMat3::from_rotation_y(0.5) * DMat3::from_rotation_x(0.1), cb);
+    let erp = Erp::new(256, 128);
+    let px = std::f64::consts::TAU / 256.0;
+    let mut pairs = vec![];
+    let mut truth = vec![];
+    for k in 0..301u32 {
+        let u1 = erp.pixel_center_bearing((k * 53 + 7) % 256, 10 + (k * 29) % 108);
+        let t = pb.transform(im360::synthetic::demo::textured_box_hit(ca, u1)).normalize();
+        // Displace by up to ~1.5 px in a pseudo-random direction.
+        let d = DVec3::new(((k * 7) % 11) as f64 - 5.0, ((k * 5) % 9) as f64 - 4.0, ((k * 3) % 7) as f64 - 3.0) * (0.3 * px);
+        let u2 = (t + (d - t * t.dot(d))).normalize();
+        pairs.push((u1, u2));
+        truth.push(t);
+    }
+    // Edge cases: a query on the seam and one at the pole.
+    pairs.push((erp.pixel_to_bearing(0.0, 64.0), erp.pixel_to_bearing(10.0, 64.0)));
+    pairs.push((DVec3::new(0.0, 1.0, 0.0), DVec3::new(0.01, 1.0, 0.0).normalize()));
+    let r = dense::RefineSettings::for_width(256);
+    let images = ImagePair { a: &a, b: &b };
+    let g = dense::refine_gpu(&ctx, &images, &rel, &pairs, &r).unwrap();
+    let c = dense::refine_cpu(&images, &rel, &pairs, &r).unwrap();
+    assert_eq!(g.len(), pairs.len());
+    let (mut both, mut agree) = (0, 0);
+    for (x, y) in g.iter().zip(&c) {
+        if x.valid == 1 && y.valid == 1 {
+            both += 1;
+            agree += (x.bearing().angle_between(y.bearing()) <= 0.1 * r.offset_step && (x.dir[3] - y.dir[3]).abs() <= 1e-3) as usize;
+        }
+    }
+    let same_valid = g.iter().zip(&c).filter(|(x, y)| x.valid == y.valid).count();
+    assert!(same_valid as f64 >= 0.98 * pairs.len() as f64, "validity agrees on {same_valid}/{}", pairs.len());
+    assert!(both > 150, "{both}");
+    assert!(agree as f64 >= 0.97 * both as f64, "{agree}/{both}");
+    // The refinement moves displaced matches back to the truth.
+    let (mut before, mut after, mut n) = (0.0, 0.0, 0);
+    for ((x, (_, u2)), t) in g.iter().zip(&pairs).zip(&truth) {
+        if x.valid == 1 && x.dir[3] > 0.9 {
+            before += u2.angle_between(*t);
+            after += x.bearing().angle_between(*t);
+            n += 1;
+        }
+    }
+    assert!(n > 100 && after < 0.4 * before, "mean error {} -> {} px over {n}", before / n as f64 / px, after / n as f64 / px);
+    assert!(dense::refine_gpu(&ctx, &images, &rel, &[], &r).unwrap().is_empty());
+}

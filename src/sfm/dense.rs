@@ -1,0 +1,659 @@
+//! `wgsl/dense_epipolar.wgsl`: dense matching along epipolar great circles,
+//! once a pair has a relative pose. A grid of query pixels in image A is
+//! searched along the feasible arc of its epipolar circle in B by NCC of
+//! tangent-plane patches; the winners are searched back from B to A, and
+//! only matches that return to their query (left-right consistency) and
+//! have a distinct peak are kept. The CPU twin (`search_cpu`) runs the same
+//! algorithm in f64.
+
+use crate::camera::{Erp, Pose};
+use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Workgroups};
+use crate::raster::{PixelFormat, Raster};
+use crate::sfm::external::PixelMatch;
+use anyhow::{bail, Result};
+use glam::{DVec3, Vec4};
+
+pub const RADIUS: i32 = 3;
+const TAPS: usize = 49;
+const LUMA: [f64; 3] = [0.299, 0.587, 0.114];
+const MIN_ALPHA: f64 = 0.99;
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Params {
+    pub rot: [[f32; 4]; 3],
+    pub trans: [f32; 4],
+    pub width: u32,
+    pub height: u32,
+    pub n_queries: u32,
+    pub max_steps: u32,
+    pub base1: u32,
+    pub base2: u32,
+    pub patch_step: f32,
+    pub sweep_step: f32,
+    pub min_std: f32,
+    pub epipole_margin: f32,
+    pub exclusion: u32,
+    pub _pad: u32,
+}
+
+/// `DenseMatch` in the shader.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct SweepResult {
+    /// Matched bearing in image 2; `dir[3]` is its NCC.
+    pub dir: [f32; 4],
+    pub second: f32,
+    pub alpha: f32,
+    pub valid: u32,
+    pub steps: u32,
+}
+
+impl SweepResult {
+    pub fn bearing(&self) -> DVec3 {
+        DVec3::new(self.dir[0] as f64, self.dir[1] as f64, self.dir[2] as f64)
+    }
+    pub fn ncc(&self) -> f32 {
+        self.dir[3]
+    }
+}
+
+pub struct DenseEpipolar;
+
+impl Kernel for DenseEpipolar {
+    const SPEC: KernelSpec = KernelSpec {
+        name: "dense_epipolar",
+        entry: "main",
+        storage: &[Access::Read, Access::Read, Access::ReadWrite],
+        workgroup: Some([64, 1, 1]),
+    };
+    type Params = Params;
+}
+
+/// Search settings, in angles so that they do not depend on the image size.
+#[derive(Clone, Copy, Debug)]
+pub struct SweepSettings {
+    pub patch_step: f64,
+    pub sweep_step: f64,
+    pub min_std: f64,
+    pub epipole_margin: f64,
+    pub exclusion: u32,
+}
+
+impl SweepSettings {
+    /// One ERP pixel of a `width`-wide image per patch tap and per step.
+    pub fn for_width(width: u32) -> Self {
+        let px = std::f64::consts::TAU / width as f64;
+        Self { patch_step: px, sweep_step: px, min_std: 0.02, epipole_margin: 3f64.to_radians(), exclusion: 3 }
+    }
+}
+
+/// Two same-sized RGBA8 panoramas, one after the other, as the kernel reads them.
+pub struct ImagePair<'a> {
+    pub a: &'a Raster,
+    pub b: &'a Raster,
+}
+
+impl ImagePair<'_> {
+    fn check(&self) -> Result<()> {
+        if self.a.format != PixelFormat::Rgba8 || self.b.format != PixelFormat::Rgba8 {
+            bail!("dense matching needs RGBA8 panoramas");
+        }
+        if (self.a.width, self.a.height) != (self.b.width, self.b.height) {
+            bail!("dense matching needs two panoramas of one size, got {}x{} and {}x{}", self.a.width, self.a.height, self.b.width, self.b.height);
+        }
+        Ok(())
+    }
+}
+
+fn params(rel: &Pose, width: u32, height: u32, n: usize, s: &SweepSettings, base1: u32, base2: u32) -> Params {
+    let r = rel.rotation.transpose(); // rows of R as columns
+    let row = |v: DVec3| [v.x as f32, v.y as f32, v.z as f32, 0.0];
+    let t = rel.translation;
+    Params {
+        rot: [row(r.x_axis), row(r.y_axis), row(r.z_axis)],
+        trans: [t.x as f32, t.y as f32, t.z as f32, 0.0],
+        width,
+        height,
+        n_queries: n as u32,
+        max_steps: (std::f64::consts::PI / s.sweep_step).ceil() as u32,
+        base1,
+        base2,
+        patch_step: s.patch_step as f32,
+        sweep_step: s.sweep_step as f32,
+        min_std: s.min_std as f32,
+        epipole_margin: s.epipole_margin as f32,
+        exclusion: s.exclusion,
+        _pad: 0,
+    }
+}
+
+/// GPU sweep of `queries` (bearings in image `a`) into image `b`, with `rel` = `b_from_a`.
+pub fn search_gpu(ctx: &GpuContext, images: &ImagePair, rel: &Pose, queries: &[DVec3], s: &SweepSettings) -> Result<Vec<SweepResult>> {
+    images.check()?;
+    if queries.is_empty() {
+        return Ok(vec![]);
+    }
+    let mut words = images.a.words.clone();
+    words.extend_from_slice(&images.b.words);
+    let img = gpu::buffer::upload_array(ctx, "dense images", &words)?;
+    search_gpu_on(ctx, &img, images.a.width, images.a.height, rel, queries, s, 0, images.a.words.len() as u32)
+}
+
+/// Parameters, query buffer and output buffer of one sweep dispatch.
+#[allow(clippy::too_many_arguments)]
+pub fn sweep_buffers(
+    ctx: &GpuContext,
+    rel: &Pose,
+    width: u32,
+    height: u32,
+    queries: &[DVec3],
+    s: &SweepSettings,
+    base1: u32,
+    base2: u32,
+) -> Result<(Params, gpu::GpuBuffer, gpu::GpuBuffer)> {
+    let q: Vec<Vec4> = queries.iter().map(|u| u.as_vec3().extend(0.0)).collect();
+    let qb = gpu::buffer::upload_array(ctx, "dense queries", &q)?;
+    let out = gpu::buffer::storage_zeroed(ctx, "dense matches", queries.len() as u64 * 32)?;
+    Ok((params(rel, width, height, queries.len(), s, base1, base2), qb, out))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn search_gpu_on(
+    ctx: &GpuContext,
+    img: &gpu::GpuBuffer,
+    width: u32,
+    height: u32,
+    rel: &Pose,
+    queries: &[DVec3],
+    s: &SweepSettings,
+    base1: u32,
+    base2: u32,
+) -> Result<Vec<SweepResult>> {
+    let (p, qb, out) = sweep_buffers(ctx, rel, width, height, queries, s, base1, base2)?;
+    ctx.run::<DenseEpipolar>(&p, &[img, &qb, &out], Workgroups::for_items(queries.len() as u64, 64))?;
+    Ok(bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &out, out.size)?))
+}
+
+fn texel(img: &Raster, c: i64, r: i64) -> (f64, f64) {
+    let (w, h) = (img.width as i64, img.height as i64);
+    let (mut cc, mut rr) = (c, r);
+    if rr < 0 {
+        rr = -1 - rr;
+        cc += w / 2;
+    } else if rr >= h {
+        rr = 2 * h - 1 - rr;
+        cc += w / 2;
+    }
+    let cc = cc.rem_euclid(w);
+    let rr = rr.clamp(0, h - 1);
+    let p = img.words[(rr * w + cc) as usize].to_le_bytes().map(|b| b as f64 / 255.0);
+    (p[0] * LUMA[0] + p[1] * LUMA[1] + p[2] * LUMA[2], p[3])
+}
+
+fn sample_lum(img: &Raster, erp: &Erp, d: DVec3) -> (f64, f64) {
+    let (x, y) = erp.bearing_to_pixel(d);
+    let (x, y) = (x - 0.5, y - 0.5);
+    let (fx, fy) = (x.floor(), y.floor());
+    let (tx, ty) = (x - fx, y - fy);
+    let (c, r) = (fx as i64, fy as i64);
+    let lerp = |a: (f64, f64), b: (f64, f64), t: f64| (a.0 + (b.0 - a.0) * t, a.1 + (b.1 - a.1) * t);
+    let top = lerp(texel(img, c, r), texel(img, c + 1, r), tx);
+    let bot = lerp(texel(img, c, r + 1), texel(img, c + 1, r + 1), tx);
+    lerp(top, bot, ty)
+}
+
+/// The query patch around `u` on axes `(a, n)`, zero-mean and unit-norm;
+/// `None` when it touches the mask or its std is below `min_std`.
+fn patch_cpu(img: &Raster, erp: &Erp, u: DVec3, a: DVec3, n: DVec3, step: f64, min_std: f64) -> Option<[f64; TAPS]> {
+    let mut pa = [0.0f64; TAPS];
+    let mut covered = true;
+    let mut k = 0;
+    for j in -RADIUS..=RADIUS {
+        for i in -RADIUS..=RADIUS {
+            let v = sample_lum(img, erp, u + (a * i as f64 + n * j as f64) * step);
+            covered &= v.1 >= MIN_ALPHA;
+            pa[k] = v.0;
+            k += 1;
+        }
+    }
+    let mean = pa.iter().sum::<f64>() / TAPS as f64;
+    pa.iter_mut().for_each(|v| *v -= mean);
+    let ss: f64 = pa.iter().map(|v| v * v).sum();
+    if !covered || ss < 1e-10 || (ss / TAPS as f64).sqrt() < min_std {
+        return None;
+    }
+    pa.iter_mut().for_each(|v| *v /= ss.sqrt());
+    Some(pa)
+}
+
+/// NCC of a normalised query patch against the patch of `img` around `u`.
+fn ncc_cpu(pa: &[f64; TAPS], img: &Raster, erp: &Erp, u: DVec3, a: DVec3, n: DVec3, step: f64) -> f64 {
+    let (mut sb, mut sbb, mut sab, mut cov) = (0.0, 0.0, 0.0, true);
+    let mut m = 0;
+    for j in -RADIUS..=RADIUS {
+        for i in -RADIUS..=RADIUS {
+            let v = sample_lum(img, erp, u + (a * i as f64 + n * j as f64) * step);
+            cov &= v.1 >= MIN_ALPHA;
+            sb += v.0;
+            sbb += v.0 * v.0;
+            sab += pa[m] * v.0;
+            m += 1;
+        }
+    }
+    let var_b = sbb - sb * sb / TAPS as f64;
+    if cov && var_b > 1e-10 {
+        sab / var_b.max(1e-20).sqrt()
+    } else {
+        -1.0
+    }
+}
+
+/// CPU reference of the kernel (f64).
+pub fn search_cpu(images: &ImagePair, rel: &Pose, queries: &[DVec3], s: &SweepSettings) -> Result<Vec<SweepResult>> {
+    images.check()?;
+    let erp = Erp::new(images.a.width, images.a.height);
+    let max_steps = (std::f64::consts::PI / s.sweep_step).ceil() as u32;
+    let (rot, t) = (rel.rotation, rel.translation);
+    Ok(queries
+        .iter()
+        .map(|q| {
+            let u1 = q.normalize();
+            let c2 = -(rot.transpose() * t);
+            let tn = t.length();
+            let cr = u1.cross(c2);
+            if tn <= 0.0 || cr.length() < s.epipole_margin.sin() * tn {
+                return SweepResult { second: -1.0, ..Default::default() };
+            }
+            let n1 = cr.normalize();
+            let a1 = n1.cross(u1);
+            let Some(pa) = patch_cpu(images.a, &erp, u1, a1, n1, s.patch_step, s.min_std) else {
+                return SweepResult { second: -1.0, ..Default::default() };
+            };
+            let ru1 = rot * u1;
+            let that = t / tn;
+            let total = ru1.dot(that).clamp(-1.0, 1.0).acos();
+            let w = (that - ru1 * that.dot(ru1)).normalize();
+            let n2 = rot * n1;
+            let steps = max_steps.min(((total - s.epipole_margin) / s.sweep_step).max(0.0) as u32);
+            let (mut best, mut best_s, mut second, mut prev, mut before, mut after) = (-2.0, 0u32, -2.0f64, -2.0, -2.0, -2.0);
+            for st in 1..=steps {
+                let alpha = st as f64 * s.sweep_step;
+                let u2 = ru1 * alpha.cos() + w * alpha.sin();
+                let scale = s.patch_step * (total - alpha).sin() / total.sin();
+                let a2 = n2.cross(u2).normalize();
+                let ncc = ncc_cpu(&pa, images.b, &erp, u2, a2, n2, scale);
+                if st == best_s + 1 {
+                    after = ncc;
+                }
+                if ncc > best {
+                    if st > best_s + s.exclusion {
+                        second = second.max(best);
+                    }
+                    (best, best_s, before, after) = (ncc, st, prev, -2.0);
+                } else if st > best_s + s.exclusion {
+                    second = second.max(ncc);
+                }
+                prev = ncc;
+            }
+            if best_s == 0 {
+                return SweepResult { second: -1.0, ..Default::default() };
+            }
+            let den = before - 2.0 * best + after;
+            let delta = if before > -2.0 && after > -2.0 && den < 0.0 { (0.5 * (before - after) / den).clamp(-0.5, 0.5) } else { 0.0 };
+            let alpha = (best_s as f64 + delta) * s.sweep_step;
+            let u2 = ru1 * alpha.cos() + w * alpha.sin();
+            SweepResult {
+                dir: [u2.x as f32, u2.y as f32, u2.z as f32, best as f32],
+                second: second as f32,
+                alpha: alpha as f32,
+                valid: 1,
+                steps,
+            }
+        })
+        .collect())
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct RefineParams {
+    pub rot: [[f32; 4]; 3],
+    pub trans: [f32; 4],
+    pub width: u32,
+    pub height: u32,
+    pub n: u32,
+    pub search: i32,
+    pub base1: u32,
+    pub base2: u32,
+    pub patch_step: f32,
+    pub offset_step: f32,
+}
+
+/// `Refined` in `wgsl/patch_refine.wgsl`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Refined {
+    /// Refined bearing in image 2; `dir[3]` is its NCC.
+    pub dir: [f32; 4],
+    /// Offset from the input along the patch axes (a2, n2), radians.
+    pub shift: [f32; 2],
+    pub valid: u32,
+    pub _pad: u32,
+}
+
+impl Refined {
+    pub fn bearing(&self) -> DVec3 {
+        DVec3::new(self.dir[0] as f64, self.dir[1] as f64, self.dir[2] as f64)
+    }
+}
+
+pub struct PatchRefine;
+
+impl Kernel for PatchRefine {
+    const SPEC: KernelSpec =
+        KernelSpec { name: "patch_refine", entry: "main", storage: &[Access::Read, Access::Read, Access::ReadWrite], workgroup: Some([64, 1, 1]) };
+    type Params = RefineParams;
+}
+
+/// Search window of the refinement: offsets `-search..=search` of `offset_step` radians per axis.
+#[derive(Clone, Copy, Debug)]
+pub struct RefineSettings {
+    pub patch_step: f64,
+    pub offset_step: f64,
+    pub search: i32,
+}
+
+impl RefineSettings {
+    /// +-2.5 pixels of a `width`-wide ERP in half-pixel steps.
+    pub fn for_width(width: u32) -> Self {
+        let px = std::f64::consts::TAU / width as f64;
+        Self { patch_step: px, offset_step: 0.5 * px, search: 5 }
+    }
+}
+
+/// Most offsets per axis the kernel's score array holds.
+pub const MAX_REFINE_SEARCH: i32 = 6;
+
+fn refine_params(rel: &Pose, width: u32, height: u32, n: usize, r: &RefineSettings, base1: u32, base2: u32) -> RefineParams {
+    let p = params(rel, width, height, n, &SweepSettings::for_width(width), base1, base2);
+    RefineParams {
+        rot: p.rot,
+        trans: p.trans,
+        width,
+        height,
+        n: n as u32,
+        search: r.search.clamp(1, MAX_REFINE_SEARCH),
+        base1,
+        base2,
+        patch_step: r.patch_step as f32,
+        offset_step: r.offset_step as f32,
+    }
+}
+
+/// Parameters, match buffer and output buffer of one refinement dispatch.
+#[allow(clippy::too_many_arguments)]
+pub fn refine_buffers(
+    ctx: &GpuContext,
+    rel: &Pose,
+    width: u32,
+    height: u32,
+    pairs: &[(DVec3, DVec3)],
+    r: &RefineSettings,
+    base1: u32,
+    base2: u32,
+) -> Result<(RefineParams, gpu::GpuBuffer, gpu::GpuBuffer)> {
+    let data: Vec<Vec4> = pairs.iter().flat_map(|(a, b)| [a.as_vec3().extend(0.0), b.as_vec3().extend(0.0)]).collect();
+    let pb = gpu::buffer::upload_array(ctx, "refine pairs", &data)?;
+    let out = gpu::buffer::storage_zeroed(ctx, "refined", pairs.len() as u64 * 32)?;
+    Ok((refine_params(rel, width, height, pairs.len(), r, base1, base2), pb, out))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn refine_gpu_on(
+    ctx: &GpuContext,
+    img: &gpu::GpuBuffer,
+    width: u32,
+    height: u32,
+    rel: &Pose,
+    pairs: &[(DVec3, DVec3)],
+    r: &RefineSettings,
+    base1: u32,
+    base2: u32,
+) -> Result<Vec<Refined>> {
+    if pairs.is_empty() {
+        return Ok(vec![]);
+    }
+    let (p, pb, out) = refine_buffers(ctx, rel, width, height, pairs, r, base1, base2)?;
+    ctx.run::<PatchRefine>(&p, &[img, &pb, &out], Workgroups::for_items(pairs.len() as u64, 64))?;
+    Ok(bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &out, out.size)?))
+}
+
+/// GPU 2D refinement of matches `(u1 in a, u2 in b)`, with `rel` = `b_from_a` framing the patches.
+pub fn refine_gpu(ctx: &GpuContext, images: &ImagePair, rel: &Pose, pairs: &[(DVec3, DVec3)], r: &RefineSettings) -> Result<Vec<Refined>> {
+    images.check()?;
+    let mut words = images.a.words.clone();
+    words.extend_from_slice(&images.b.words);
+    let img = gpu::buffer::upload_array(ctx, "dense images", &words)?;
+    refine_gpu_on(ctx, &img, images.a.width, images.a.height, rel, pairs, r, 0, images.a.words.len() as u32)
+}
+
+/// CPU reference of `patch_refine` (f64).
+pub fn refine_cpu(images: &ImagePair, rel: &Pose, pairs: &[(DVec3, DVec3)], r: &RefineSettings) -> Result<Vec<Refined>> {
+    images.check()?;
+    let erp = Erp::new(images.a.width, images.a.height);
+    let search = r.search.clamp(1, MAX_REFINE_SEARCH);
+    let (rot, t) = (rel.rotation, rel.translation);
+    let fail = |u2: DVec3, ncc: f64| Refined { dir: [u2.x as f32, u2.y as f32, u2.z as f32, ncc as f32], ..Default::default() };
+    Ok(pairs
+        .iter()
+        .map(|(u1, u2)| {
+            let (u1, u2) = (u1.normalize(), u2.normalize());
+            let c2 = -(rot.transpose() * t);
+            let cr = u1.cross(c2);
+            let depths = super::essential::triangulate_depths(rel, u1, u2);
+            let Some((d1, d2)) = depths.filter(|(d1, d2)| *d1 > 0.0 && *d2 > 0.0 && cr.length() >= 1e-6) else {
+                return fail(u2, -1.0);
+            };
+            let n1 = cr.normalize();
+            let a1 = n1.cross(u1);
+            let n2 = rot * n1;
+            let a2 = n2.cross(u2).normalize();
+            let scale = r.patch_step * d1 / d2;
+            let Some(pa) = patch_cpu(images.a, &erp, u1, a1, n1, r.patch_step, 0.0) else {
+                return fail(u2, -1.0);
+            };
+            let side = (2 * search + 1) as usize;
+            let mut scores = vec![0.0; side * side];
+            let (mut best, mut bx, mut by) = (-2.0, 0i32, 0i32);
+            for oy in -search..=search {
+                for ox in -search..=search {
+                    let c = u2 + (a2 * ox as f64 + n2 * oy as f64) * r.offset_step;
+                    let ncc = ncc_cpu(&pa, images.b, &erp, c, a2, n2, scale);
+                    scores[((oy + search) as usize) * side + (ox + search) as usize] = ncc;
+                    if ncc > best {
+                        (best, bx, by) = (ncc, ox, oy);
+                    }
+                }
+            }
+            if bx.abs() == search || by.abs() == search || best <= -1.0 {
+                return fail(u2, best);
+            }
+            let at = ((by + search) as usize) * side + (bx + search) as usize;
+            let (l, rr, d, uu) = (scores[at - 1], scores[at + 1], scores[at - side], scores[at + side]);
+            let (dx, dy) = (l - 2.0 * best + rr, d - 2.0 * best + uu);
+            let fx = if dx < 0.0 { (0.5 * (l - rr) / dx).clamp(-0.5, 0.5) } else { 0.0 };
+            let fy = if dy < 0.0 { (0.5 * (d - uu) / dy).clamp(-0.5, 0.5) } else { 0.0 };
+            let shift = [(bx as f64 + fx) * r.offset_step, (by as f64 + fy) * r.offset_step];
+            let v = (u2 + a2 * shift[0] + n2 * shift[1]).normalize();
+            Refined { dir: [v.x as f32, v.y as f32, v.z as f32, best as f32], shift: [shift[0] as f32, shift[1] as f32], valid: 1, _pad: 0 }
+        })
+        .collect())
+}
+
+/// Settings of a dense pair match.
+#[derive(Clone, Copy, Debug)]
+pub struct DenseOptions {
+    /// Width of the working ERP (the input is downsampled to it).
+    pub working_width: u32,
+    /// Query grid spacing in working pixels.
+    pub grid: u32,
+    pub min_ncc: f32,
+    /// Least gap between the peak and the best NCC away from it.
+    pub min_margin: f32,
+    /// Left-right tolerance, in working pixels.
+    pub lr_tolerance: f64,
+    /// Inlier threshold of the re-estimated pose, degrees.
+    pub threshold_deg: f64,
+    /// Rounds of sweep, 2D refinement and pose re-estimation before the last sweep.
+    pub rounds: u32,
+    /// A pair whose refined matches agree with one pose less often than this is rejected.
+    pub min_inlier_ratio: f64,
+    pub min_matches: usize,
+}
+
+impl Default for DenseOptions {
+    fn default() -> Self {
+        Self {
+            working_width: 512,
+            grid: 4,
+            min_ncc: 0.85,
+            min_margin: 0.05,
+            lr_tolerance: 1.5,
+            threshold_deg: 0.5,
+            rounds: 2,
+            min_inlier_ratio: 0.5,
+            min_matches: 100,
+        }
+    }
+}
+
+/// The outcome of dense matching one pair.
+#[derive(Clone, Debug)]
+pub struct DensePair {
+    /// Refined matches that agree with `pose`, in pixels of the output ERP.
+    pub matches: Vec<PixelMatch>,
+    /// `b_from_a` re-estimated from the refined dense matches (unit translation).
+    pub pose: Pose,
+    /// Refined matches before the final inlier test.
+    pub candidates: usize,
+}
+
+struct Working<'a> {
+    ctx: &'a GpuContext,
+    img: gpu::GpuBuffer,
+    width: u32,
+    height: u32,
+    base_b: u32,
+}
+
+impl Working<'_> {
+    /// Sweep from a, left-right check from b, then 2D refinement: `(u1, refined u2, ncc)`.
+    fn pass(&self, queries: &[DVec3], rel: &Pose, o: &DenseOptions, r: &RefineSettings) -> Result<Vec<(DVec3, DVec3, f32)>> {
+        let s = SweepSettings::for_width(self.width);
+        let fwd = search_gpu_on(self.ctx, &self.img, self.width, self.height, rel, queries, &s, 0, self.base_b)?;
+        let keep: Vec<usize> =
+            (0..queries.len()).filter(|&i| fwd[i].valid == 1 && fwd[i].ncc() >= o.min_ncc && fwd[i].ncc() - fwd[i].second >= o.min_margin).collect();
+        let back_q: Vec<DVec3> = keep.iter().map(|&i| fwd[i].bearing()).collect();
+        let back = search_gpu_on(self.ctx, &self.img, self.width, self.height, &rel.inverse(), &back_q, &s, self.base_b, 0)?;
+        let tol = o.lr_tolerance * s.sweep_step;
+        let consistent: Vec<(DVec3, DVec3)> = keep
+            .iter()
+            .zip(&back)
+            .filter(|(&i, bk)| bk.valid == 1 && bk.bearing().angle_between(queries[i]) <= tol)
+            .map(|(&i, _)| (queries[i], fwd[i].bearing()))
+            .collect();
+        let refined = refine_gpu_on(self.ctx, &self.img, self.width, self.height, rel, &consistent, r, 0, self.base_b)?;
+        Ok(consistent.iter().zip(&refined).filter(|(_, f)| f.valid == 1 && f.dir[3] >= o.min_ncc).map(|((u1, _), f)| (*u1, f.bearing(), f.dir[3])).collect())
+    }
+}
+
+/// Dense matches of a pair from an initial relative pose `b_from_a` (the
+/// translation scale is irrelevant). `a` and `b` are RGBA8 panoramas at the
+/// working size, with alpha 0 where masked. Each round sweeps the epipolar
+/// circles of the current pose, refines the winners in 2D, and re-estimates
+/// the pose from them (GPU RANSAC); the last sweep keeps the refined matches
+/// that agree with the final pose. `None` when the matches do not support
+/// one pose: the initial pose was wrong.
+pub fn match_pair(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &DenseOptions, out_width: u32) -> Result<Option<DensePair>> {
+    use super::ransac::{self, Backend, Problem, RansacOptions};
+    let images = ImagePair { a, b };
+    images.check()?;
+    let erp = Erp::new(a.width, a.height);
+    let g = o.grid.max(1);
+    let mut queries = vec![];
+    for r in (g / 2..a.height).step_by(g as usize) {
+        for c in (g / 2..a.width).step_by(g as usize) {
+            queries.push(erp.pixel_center_bearing(c, r));
+        }
+    }
+    let mut words = a.words.clone();
+    words.extend_from_slice(&b.words);
+    let w = Working { ctx, img: gpu::buffer::upload_array(ctx, "dense images", &words)?, width: a.width, height: a.height, base_b: a.words.len() as u32 };
+    let ro = RansacOptions { threshold_deg: o.threshold_deg, min_inliers: o.min_matches, ..Default::default() };
+    let mut pose = *rel;
+    let mut last = vec![];
+    for round in 0..=o.rounds {
+        let _ = round;
+        last = w.pass(&queries, &pose, o, &RefineSettings::for_width(a.width))?;
+        if last.len() < o.min_matches {
+            return Ok(None);
+        }
+        let p = Problem::new(last.iter().map(|m| m.0).collect(), last.iter().map(|m| m.1).collect());
+        let Some(tv) = ransac::estimate(Backend::Gpu(ctx), &p, &ro)? else { return Ok(None) };
+        if (tv.num_inliers as f64) < o.min_inlier_ratio * last.len() as f64 {
+            return Ok(None);
+        }
+        pose = tv.pose;
+    }
+    let e = super::epipolar::essential(&pose);
+    let th2 = o.threshold_deg.to_radians().sin().powi(2);
+    let out_erp = Erp::new(out_width, out_width / 2);
+    let matches: Vec<PixelMatch> = last
+        .iter()
+        .filter(|(u1, u2, _)| super::essential::sin2_error(&e, *u1, *u2) < th2)
+        .map(|(u1, u2, ncc)| {
+            let (xa, ya) = out_erp.bearing_to_pixel(*u1);
+            let (xb, yb) = out_erp.bearing_to_pixel(*u2);
+            PixelMatch { a: [xa as f32, ya as f32], b: [xb as f32, yb as f32], confidence: *ncc }
+        })
+        .collect();
+    Ok(Some(DensePair { candidates: last.len(), matches, pose }))
+}
+
+/// `b_from_a` of two `cam_from_world` poses.
+pub fn relative(a: &Pose, b: &Pose) -> Pose {
+    b.compose(&a.inverse())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synthetic::demo::textured_box_erp;
+    use glam::DMat3;
+
+    #[test]
+    fn cpu_sweep_finds_true_correspondences_in_a_textured_room() {
+        let (ca, cb) = (DVec3::new(0.2, 0.1, -0.3), DVec3::new(1.0, 0.0, 0.4));
+        let (pa, pb) = (Pose::from_center(DMat3::IDENTITY, ca), Pose::from_center(DMat3::from_rotation_y(0.4), cb));
+        let (a, _) = textured_box_erp(256, &pa);
+        let (b, _) = textured_box_erp(256, &pb);
+        let rel = relative(&pa, &pb);
+        let erp = Erp::new(256, 128);
+        let qs: Vec<DVec3> = (0..40).map(|k| erp.pixel_center_bearing((k * 37 + 5) % 256, 20 + (k * 13) % 90)).collect();
+        let s = SweepSettings::for_width(256);
+        let r = search_cpu(&ImagePair { a: &a, b: &b }, &rel, &qs, &s).unwrap();
+        let mut good = 0;
+        let mut tried = 0;
+        for (q, m) in qs.iter().zip(&r) {
+            if m.valid == 0 || m.ncc() < 0.8 {
+                continue;
+            }
+            tried += 1;
+            let x = crate::synthetic::demo::textured_box_hit(ca, *q);
+            let truth = pb.transform(x).normalize();
+            good += (m.bearing().angle_between(truth) < 2.0 * s.sweep_step) as usize;
+        }
+        assert!(tried >= 20, "{tried}");
+        assert!(good as f64 >= 0.9 * tried as f64, "{good}/{tried}");
+    }
+}

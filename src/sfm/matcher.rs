@@ -1,0 +1,152 @@
+//! Two-view matching of one pair, end to end: descriptor matches on the GPU
+//! (`matching`), geometric verification by GPU RANSAC (`ransac`), then dense
+//! matches along the verified epipolar geometry (`dense`).
+
+use super::dense::{self, DenseOptions};
+use super::external::PixelMatch;
+use super::features::Features;
+use super::homography;
+use super::matching;
+use super::ransac::{self, Backend, Problem, RansacOptions, TwoView};
+use crate::camera::{Erp, Pose};
+use crate::gpu::GpuContext;
+use crate::raster::Raster;
+use crate::resample::erp_downsample;
+use anyhow::Result;
+use glam::DVec3;
+
+#[derive(Clone, Debug)]
+pub struct MatcherOptions {
+    /// Lowe's ratio on descriptor distances.
+    pub ratio: f32,
+    pub ransac: RansacOptions,
+    /// Dense matching after verification; `None` for sparse matches only.
+    pub dense: Option<DenseOptions>,
+}
+
+impl Default for MatcherOptions {
+    fn default() -> Self {
+        Self { ratio: 0.8, ransac: RansacOptions::default(), dense: Some(DenseOptions::default()) }
+    }
+}
+
+/// What one pair produced.
+#[derive(Clone, Debug, Default)]
+pub struct PairResult {
+    /// Mutual, distinctive descriptor matches.
+    pub sparse: Vec<PixelMatch>,
+    /// The relative pose from the sparse matches, and which of them support it.
+    pub geometry: Option<TwoView>,
+    /// Dense matches that agree with `pose`.
+    pub dense: Vec<PixelMatch>,
+    /// The verified `b_from_a` (unit translation): re-estimated from the
+    /// dense matches when dense matching is on, else the sparse one. `None`
+    /// when the pair failed verification.
+    pub pose: Option<Pose>,
+    /// Dense matching found that the sparse pose was not supported.
+    pub dense_rejected: bool,
+    /// The sparse inliers fit one homography: the pose from them alone is
+    /// ambiguous, and dense matching chose between the candidates.
+    pub planar: bool,
+}
+
+impl PairResult {
+    /// Sparse inliers of the sparse geometry.
+    pub fn sparse_inliers(&self) -> Vec<PixelMatch> {
+        match &self.geometry {
+            Some(g) => self.sparse.iter().zip(&g.inliers).filter(|(_, &k)| k).map(|(m, _)| *m).collect(),
+            None => vec![],
+        }
+    }
+
+    pub fn is_verified(&self) -> bool {
+        self.pose.is_some()
+    }
+
+    /// Verified sparse matches followed by the dense ones (empty for a pair that failed verification).
+    pub fn verified(&self) -> Vec<PixelMatch> {
+        if !self.is_verified() {
+            return vec![];
+        }
+        let mut v = self.sparse_inliers();
+        v.extend_from_slice(&self.dense);
+        v
+    }
+}
+
+/// The panorama at the dense matcher's working width (repeated 2x ERP
+/// downsampling, which keeps the mask in alpha).
+pub fn working_image(ctx: &GpuContext, img: &Raster, masked: bool, width: u32) -> Result<Raster> {
+    let mut r = img.clone();
+    while r.width > width && r.width >= 4 {
+        r = erp_downsample::gpu(ctx, &r, masked)?;
+    }
+    Ok(r)
+}
+
+/// Match one pair. `working` holds the two panoramas at the dense working
+/// size when dense matching is on.
+pub fn match_pair(ctx: &GpuContext, fa: &Features, fb: &Features, working: Option<(&Raster, &Raster)>, o: &MatcherOptions) -> Result<PairResult> {
+    if fa.features.is_empty() || fb.features.is_empty() {
+        return Ok(PairResult::default());
+    }
+    let m = matching::match_gpu(ctx, &fa.descriptors, &fb.descriptors, o.ratio)?;
+    let bearing = |f: &super::features::Feature| DVec3::new(f.bearing[0] as f64, f.bearing[1] as f64, f.bearing[2] as f64);
+    let mut sparse = Vec::with_capacity(m.len());
+    let (mut u1, mut u2) = (vec![], vec![]);
+    for x in &m {
+        let (ka, kb) = (&fa.features[x.a as usize], &fb.features[x.b as usize]);
+        sparse.push(PixelMatch { a: [ka.x, ka.y], b: [kb.x, kb.y], confidence: 1.0 - x.ratio });
+        u1.push(bearing(ka));
+        u2.push(bearing(kb));
+    }
+    let geometry = ransac::estimate(Backend::Gpu(ctx), &Problem::new(u1.clone(), u2.clone()), &o.ransac)?;
+    let Some(g) = &geometry else {
+        return Ok(PairResult { sparse, geometry, ..Default::default() });
+    };
+    let mut alternatives = planar_alternatives(&u1, &u2, g, o.ransac.threshold_deg);
+    let planar = !alternatives.is_empty();
+    alternatives.extend(g.alternatives.iter().copied());
+    let (Some(d), Some((wa, wb))) = (&o.dense, working) else {
+        let pose = Some(g.pose);
+        return Ok(PairResult { sparse, geometry, pose, planar, ..Default::default() });
+    };
+    // Every candidate pose gets a dense pass; the one that explains the most
+    // of the images wins (the wrong planar solution matches only the plane).
+    let mut best: Option<dense::DensePair> = None;
+    for start in std::iter::once(g.pose).chain(alternatives) {
+        if let Some(dp) = dense::match_pair(ctx, wa, wb, &start, d, fa.width)? {
+            if best.as_ref().is_none_or(|b| dp.matches.len() > b.matches.len()) {
+                best = Some(dp);
+            }
+        }
+    }
+    Ok(match best {
+        Some(dp) => PairResult { sparse, geometry, dense: dp.matches, pose: Some(dp.pose), dense_rejected: false, planar },
+        None => PairResult { sparse, geometry, dense: vec![], pose: None, dense_rejected: true, planar },
+    })
+}
+
+/// When the inliers of `g` fit one homography, the other poses it allows
+/// (those more than 2 degrees from `g.pose`); empty otherwise.
+fn planar_alternatives(u1: &[DVec3], u2: &[DVec3], g: &TwoView, threshold_deg: f64) -> Vec<Pose> {
+    let (a, b): (Vec<DVec3>, Vec<DVec3>) = u1.iter().zip(u2).zip(&g.inliers).filter(|(_, k)| **k).map(|((a, b), _)| (*a, *b)).unzip();
+    let Some(h) = homography::fit(&a, &b) else { return vec![] };
+    let fit = a.iter().zip(&b).filter(|(x, y)| homography::transfer_error_deg(&h, **x, **y) < 2.0 * threshold_deg).count();
+    log::debug!("planar test: {fit}/{} inliers fit one homography", a.len());
+    if (fit as f64) < 0.8 * a.len() as f64 {
+        return vec![];
+    }
+    homography::decompose(&h, &a)
+        .into_iter()
+        .filter(|p| p.rotation_angle_to(&g.pose).to_degrees().max(p.translation.angle_between(g.pose.translation).to_degrees()) > 2.0)
+        .collect()
+}
+
+/// Bearings of pixel matches in an ERP of `width`.
+pub fn bearings(matches: &[PixelMatch], erp: &Erp) -> (Vec<DVec3>, Vec<DVec3>) {
+    matches
+        .iter()
+        .map(|m| (erp.pixel_to_bearing(m.a[0] as f64, m.a[1] as f64), erp.pixel_to_bearing(m.b[0] as f64, m.b[1] as f64)))
+        .unzip()
+}

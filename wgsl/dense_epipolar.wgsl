@@ -1,0 +1,167 @@
+// Dense matching along epipolar great circles. One invocation takes one
+// query bearing u1 in image 1 and sweeps the arc of its epipolar circle in
+// image 2 that a point in front of both cameras can project to: from R u1
+// (infinite depth) towards the epipole t (zero depth). At every step it
+// scores a 7x7 tangent-plane patch by NCC. The patches are gnomonic (so ERP
+// distortion does not bias them), aligned with the epipolar plane in both
+// images, and the image-2 patch is scaled by the depth ratio d1/d2 that the
+// step implies (fronto-parallel surfaces match exactly).
+// Host and CPU twin: src/sfm/dense.rs.
+#import dispatch
+#import erp
+#import lum_erp
+
+const RADIUS: i32 = 3;
+const TAPS: u32 = 49u;
+// Matches below this coverage touch the mask.
+const MIN_ALPHA: f32 = 0.99;
+
+struct Params {
+    rot0: vec4<f32>,   // rows of R of cam2_from_cam1
+    rot1: vec4<f32>,
+    rot2: vec4<f32>,
+    trans: vec4<f32>,  // t of cam2_from_cam1 (any scale)
+    width: u32,
+    height: u32,
+    n_queries: u32,
+    max_steps: u32,
+    base1: u32,        // first word of image 1 and image 2 in `images`
+    base2: u32,
+    patch_step: f32,   // radians between patch taps in image 1
+    sweep_step: f32,   // radians between steps along the arc
+    min_std: f32,      // least luminance std of a query patch
+    epipole_margin: f32, // radians kept clear of both epipoles
+    exclusion: u32,    // steps around the best that the second best ignores
+    _pad: u32,
+}
+
+struct DenseMatch {
+    dir: vec4<f32>,    // matched bearing in image 2 (xyz); w: its NCC
+    second: f32,       // best NCC away from the peak
+    alpha: f32,        // angle from R u1 along the arc (radians)
+    valid: u32,
+    steps: u32,
+}
+
+@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(1) var<storage, read> images: array<u32>;
+@group(0) @binding(2) var<storage, read> queries: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read_write> out: array<DenseMatch>;
+
+fn invalid(q: u32) {
+    out[q] = DenseMatch(vec4<f32>(0.0), -1.0, 0.0, 0u, 0u);
+}
+
+@compute @workgroup_size(64, 1, 1)
+fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
+    let q = workgroup_linear(wid, nwg) * 64u + li;
+    if q >= params.n_queries {
+        return;
+    }
+    let rt = mat3x3<f32>(params.rot0.xyz, params.rot1.xyz, params.rot2.xyz); // R^T (rows as columns)
+    let rot = transpose(rt);
+    let t = params.trans.xyz;
+    let u1 = normalize(queries[q].xyz);
+    let c2 = -(rt * t); // centre of camera 2 in camera 1
+    let tn = length(t);
+    let cr = cross(u1, c2);
+    if tn <= 0.0 || length(cr) < sin(params.epipole_margin) * tn {
+        invalid(q);
+        return;
+    }
+    let n1 = normalize(cr);
+    let a1 = cross(n1, u1);
+    // The query patch, normalised to zero mean and unit norm.
+    var pa: array<f32, 49>;
+    var sum = 0.0;
+    var k = 0u;
+    var covered = true;
+    for (var j = -RADIUS; j <= RADIUS; j++) {
+        for (var i = -RADIUS; i <= RADIUS; i++) {
+            let s = sample_lum(params.base1, params.width, params.height, u1 + (f32(i) * a1 + f32(j) * n1) * params.patch_step);
+            covered = covered && s.y >= MIN_ALPHA;
+            pa[k] = s.x;
+            sum += s.x;
+            k++;
+        }
+    }
+    let mean = sum / f32(TAPS);
+    var ss = 0.0;
+    for (var m = 0u; m < TAPS; m++) {
+        pa[m] -= mean;
+        ss += pa[m] * pa[m];
+    }
+    if !covered || sqrt(ss / f32(TAPS)) < params.min_std {
+        invalid(q);
+        return;
+    }
+    let inv = inverseSqrt(ss);
+    for (var m = 0u; m < TAPS; m++) {
+        pa[m] *= inv;
+    }
+    let ru1 = rot * u1;
+    let that = t / tn;
+    let total = acos(clamp(dot(ru1, that), -1.0, 1.0));
+    let w = normalize(that - dot(that, ru1) * ru1);
+    let n2 = rot * n1;
+    let sin_total = sin(total);
+    let steps = min(params.max_steps, u32(max((total - params.epipole_margin) / params.sweep_step, 0.0)));
+    var best = -2.0;
+    var best_s = 0u;
+    var second = -2.0;
+    var prev = -2.0;
+    var before = -2.0;
+    var after = -2.0;
+    for (var s = 1u; s <= steps; s++) {
+        let alpha = f32(s) * params.sweep_step;
+        let u2 = cos(alpha) * ru1 + sin(alpha) * w;
+        let scale = params.patch_step * sin(total - alpha) / sin_total;
+        let a2 = normalize(cross(n2, u2));
+        var sb = 0.0;
+        var sbb = 0.0;
+        var sab = 0.0;
+        var cov = true;
+        var m = 0u;
+        for (var j = -RADIUS; j <= RADIUS; j++) {
+            for (var i = -RADIUS; i <= RADIUS; i++) {
+                let v = sample_lum(params.base2, params.width, params.height, u2 + (f32(i) * a2 + f32(j) * n2) * scale);
+                cov = cov && v.y >= MIN_ALPHA;
+                sb += v.x;
+                sbb += v.x * v.x;
+                sab += pa[m] * v.x;
+                m++;
+            }
+        }
+        let var_b = sbb - sb * sb / f32(TAPS);
+        let ncc = select(-1.0, sab * inverseSqrt(max(var_b, 1e-20)), cov && var_b > 1e-10);
+        // Online peak tracking; the twin in src/sfm/dense.rs follows the same rules.
+        if s == best_s + 1u {
+            after = ncc;
+        }
+        if ncc > best {
+            if s > best_s + params.exclusion {
+                second = max(second, best);
+            }
+            best = ncc;
+            best_s = s;
+            before = prev;
+            after = -2.0;
+        } else if s > best_s + params.exclusion {
+            second = max(second, ncc);
+        }
+        prev = ncc;
+    }
+    if best_s == 0u {
+        invalid(q);
+        return;
+    }
+    // Parabolic refinement of the peak between its neighbours.
+    var delta = 0.0;
+    let den = before - 2.0 * best + after;
+    if before > -2.0 && after > -2.0 && den < 0.0 {
+        delta = clamp(0.5 * (before - after) / den, -0.5, 0.5);
+    }
+    let alpha = (f32(best_s) + delta) * params.sweep_step;
+    let u2 = cos(alpha) * ru1 + sin(alpha) * w;
+    out[q] = DenseMatch(vec4<f32>(u2, best), second, alpha, 1u, steps);
+}
