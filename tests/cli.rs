@@ -258,17 +258,22 @@ fn bad_scene_specs_and_eval_inputs_are_refused() {
 fn match_reports_ground_truth_consistency_and_handles_bad_input() {
     let d = tmp("match");
     let cap = d.join("cap");
-    let o = bin().args(["scene", "--preset", "tiny", "--width", "256", "-o"]).arg(&cap).output().unwrap();
+    let o = bin().args(["scene", "--preset", "tiny", "--width", "512", "-o"]).arg(&cap).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
     // A featureless panorama joins the capture: it is warned about and left out.
-    image::RgbaImage::from_pixel(256, 128, image::Rgba([128, 128, 128, 255])).save(cap.join("images/zz_blank.png")).unwrap();
+    image::RgbaImage::from_pixel(512, 256, image::Rgba([128, 128, 128, 255])).save(cap.join("images/zz_blank.png")).unwrap();
     let o = bin().arg("match").arg(&cap).arg("-o").arg(d.join("m")).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("zz_blank.png: no features"), "{}", stderr(&o));
     let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("m/match_report.json")).unwrap()).unwrap();
-    assert!(r["gt"]["raw"].as_u64().unwrap() > 0, "{r}");
-    assert!(r["gt"]["inlier_ratio"].as_f64().unwrap() > 0.3, "{r}");
-    assert!(d.join("m/tracks.txt").is_file());
+    let gt = &r["gt"];
+    assert!(gt["sparse"]["raw"].as_u64().unwrap() > 0, "{r}");
+    assert!(gt["sparse"]["inlier_ratio"].as_f64().unwrap() > 0.3, "{r}");
+    // Verified pairs get dense matches, almost all on the true epipolar geometry.
+    assert!(r["verified_pairs"].as_u64().unwrap() > 0, "{r}");
+    assert!(gt["dense"]["consistent"].as_u64().unwrap() > gt["sparse"]["consistent"].as_u64().unwrap(), "{r}");
+    assert!(gt["dense"]["inlier_ratio"].as_f64().unwrap() > 0.8, "{r}");
+    assert!(d.join("m/tracks.txt").is_file() && d.join("m/pairs_verified.txt").is_file());
     // The written matches re-import as external matches, with the same tracks.
     let o = bin().arg("match").arg(&cap).arg("-o").arg(d.join("m2")).arg("--matches").arg(d.join("m/matches")).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
@@ -279,8 +284,15 @@ fn match_reports_ground_truth_consistency_and_handles_bad_input() {
     std::fs::write(&pairs, "pano_000.png pano_001.png\npano_000.png nobody.png\n").unwrap();
     let e = error_line(&bin().arg("match").arg(&cap).arg("-o").arg(d.join("m3")).arg("--pairs").arg(&pairs).output().unwrap());
     assert!(e.contains("pairs.txt:2") && e.contains("nobody.png"), "{e}");
-    let e = error_line(&bin().arg("match").arg(&cap).arg("-o").arg(d.join("m4")).args(["--pairs", "auto"]).output().unwrap());
-    assert!(e.contains("not available yet"), "{e}");
+    // Automatic pairs: retrieval candidates, then verification; scored against the protocol pairs.
+    let o = bin().arg("match").arg(&cap).arg("-o").arg(d.join("m4")).args(["--pairs", "auto", "--no-dense", "--retrieval-k", "3"]).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r4: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("m4/match_report.json")).unwrap()).unwrap();
+    let rec = r4["retrieval"]["protocol_recall_candidates"].as_f64().unwrap();
+    assert!(rec > 0.5, "{r4}");
+    assert!(d.join("m4/pairs_candidates.txt").is_file());
+    let e = error_line(&bin().arg("match").arg(&cap).arg("-o").arg(d.join("m6")).args(["--pairs", "auto", "--matches"]).arg(d.join("m/matches")).output().unwrap());
+    assert!(e.contains("--pairs auto") && e.contains("--matches"), "{e}");
     let e = error_line(&bin().arg("match").arg(d.join("nothing")).arg("-o").arg(d.join("m5")).output().unwrap());
     assert!(e.contains("not a capture folder"), "{e}");
 }

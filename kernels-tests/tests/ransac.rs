@@ -6,6 +6,7 @@
 //! * all-inlier samples (well conditioned): E equal up to sign within 2e-3
 //!   (Frobenius, unit-norm E) and inlier counts within 2% of n;
 //! * every sample: the validity flag agrees for at least 99% of them.
+//!
 //! The whole estimator (GPU scoring + host local optimisation) must give the
 //! same pose as the all-CPU run within 0.05 degrees.
 

@@ -41,11 +41,11 @@ pub struct EvalArgs {
 /// Identical images have infinite PSNR, which JSON cannot hold; reports cap it here.
 const PSNR_CAP: f64 = 100.0;
 
-fn gt_path(p: &PathBuf) -> PathBuf {
+fn gt_path(p: &std::path::Path) -> PathBuf {
     if p.is_dir() {
         p.join("gt.json")
     } else {
-        p.clone()
+        p.to_path_buf()
     }
 }
 

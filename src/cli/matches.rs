@@ -55,7 +55,7 @@ pub struct MatchArgs {
     #[arg(long, default_value_t = 4)]
     dense_grid: u32,
     /// Rounds of dense matching and pose re-estimation before the final dense pass.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = 1)]
     dense_rounds: u32,
     /// `--pairs auto`: candidates per image from retrieval, before verification.
     #[arg(long, default_value_t = 10)]

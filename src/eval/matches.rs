@@ -87,32 +87,6 @@ pub fn quartiles(v: &[f64]) -> [f64; 5] {
     [s[0], q(0.25), q(0.5), q(0.75), s[s.len() - 1]]
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use glam::{DMat3, DVec3};
-
-    #[test]
-    fn scores_epipolar_and_true_matches() {
-        let erp = Erp::new(64, 32);
-        let a = Pose::IDENTITY;
-        let b = Pose::from_center(DMat3::IDENTITY, DVec3::new(1.0, 0.0, 0.0));
-        let depth = vec![2.0f32; 64 * 32];
-        let ua = erp.pixel_center_bearing(20, 16);
-        let (bx, by) = erp.bearing_to_pixel(b.transform(ua * 2.0));
-        let good = PixelMatch { a: [20.5, 16.5], b: [bx as f32, by as f32], confidence: 1.0 };
-        // Same epipolar circle (the equator), wrong depth: consistent but not true.
-        let (cx, cy) = erp.bearing_to_pixel(b.transform(ua * 5.0));
-        let along = PixelMatch { b: [cx as f32, cy as f32], ..good };
-        let off = PixelMatch { b: [bx as f32, by as f32 - 4.0], ..good };
-        let t = PairTruth { erp, a, b, depth_a: Some(&depth) };
-        let s = t.score(&[good, along, off]);
-        assert_eq!((s.raw, s.consistent, s.true_matches), (3, 2, Some(1)));
-        assert!((s.inlier_ratio - 2.0 / 3.0).abs() < 1e-12);
-        assert_eq!(quartiles(&[4.0, 1.0, 3.0, 2.0, 5.0]), [1.0, 2.0, 3.0, 4.0, 5.0]);
-    }
-}
-
 /// Ground-truth covisibility of two panoramas from their depth maps: the
 /// fraction of image a's pixels (every `step`-th row and column) whose
 /// surface point is seen by b, i.e. b's depth in that direction agrees
@@ -141,5 +115,31 @@ pub fn covisibility(erp: &Erp, a: &Pose, depth_a: &[f32], b: &Pose, depth_b: &[f
         0.0
     } else {
         seen as f64 / total as f64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::{DMat3, DVec3};
+
+    #[test]
+    fn scores_epipolar_and_true_matches() {
+        let erp = Erp::new(64, 32);
+        let a = Pose::IDENTITY;
+        let b = Pose::from_center(DMat3::IDENTITY, DVec3::new(1.0, 0.0, 0.0));
+        let depth = vec![2.0f32; 64 * 32];
+        let ua = erp.pixel_center_bearing(20, 16);
+        let (bx, by) = erp.bearing_to_pixel(b.transform(ua * 2.0));
+        let good = PixelMatch { a: [20.5, 16.5], b: [bx as f32, by as f32], confidence: 1.0 };
+        // Same epipolar circle (the equator), wrong depth: consistent but not true.
+        let (cx, cy) = erp.bearing_to_pixel(b.transform(ua * 5.0));
+        let along = PixelMatch { b: [cx as f32, cy as f32], ..good };
+        let off = PixelMatch { b: [bx as f32, by as f32 - 4.0], ..good };
+        let t = PairTruth { erp, a, b, depth_a: Some(&depth) };
+        let s = t.score(&[good, along, off]);
+        assert_eq!((s.raw, s.consistent, s.true_matches), (3, 2, Some(1)));
+        assert!((s.inlier_ratio - 2.0 / 3.0).abs() < 1e-12);
+        assert_eq!(quartiles(&[4.0, 1.0, 3.0, 2.0, 5.0]), [1.0, 2.0, 3.0, 4.0, 5.0]);
     }
 }

@@ -7,6 +7,9 @@
 //! * Median absolute rotation and position errors after a similarity
 //!   alignment (Horn) of the registered camera centres onto the truth.
 
+// Index loops here read as the maths they implement.
+#![allow(clippy::needless_range_loop)]
+
 use crate::camera::Pose;
 use glam::{DMat3, DQuat, DVec3};
 use serde::Serialize;

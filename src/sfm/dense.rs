@@ -520,7 +520,7 @@ impl Default for DenseOptions {
             min_margin: 0.05,
             lr_tolerance: 1.5,
             threshold_deg: 0.5,
-            rounds: 2,
+            rounds: 1,
             min_inlier_ratio: 0.5,
             min_matches: 100,
         }

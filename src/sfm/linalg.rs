@@ -4,6 +4,9 @@
 //! matrices but exact to working precision, deterministic, and has no
 //! dependencies, which is all these sizes need.
 
+// Index loops here read as the maths they implement.
+#![allow(clippy::needless_range_loop)]
+
 use glam::{DMat3, DVec3};
 
 /// Eigen-decomposition of a symmetric `N x N` matrix: eigenvalues ascending,

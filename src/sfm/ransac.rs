@@ -345,7 +345,7 @@ pub fn estimate(backend: Backend<'_>, p: &Problem, opts: &RansacOptions) -> Resu
     }
     let differs = |a: &Pose, b: &Pose| a.rotation_angle_to(b).to_degrees().max(a.translation.angle_between(b.translation).to_degrees()) > 5.0;
     let mut alternatives: Vec<Pose> = vec![];
-    optimised.sort_by(|a, b| b.1.cmp(&a.1));
+    optimised.sort_by_key(|o| std::cmp::Reverse(o.1));
     for (q, n) in optimised {
         if n as f64 >= 0.8 * num_inliers as f64 && differs(&q, &pose) && alternatives.iter().all(|x| differs(x, &q)) && alternatives.len() < 3 {
             alternatives.push(q);

@@ -9,6 +9,9 @@
 //! The five-parameter problem is still well posed there, so refining in it
 //! recovers the pose that the linear solver cannot.
 
+// Index loops here read as the maths they implement.
+#![allow(clippy::needless_range_loop)]
+
 use crate::camera::Pose;
 use glam::{DMat3, DVec3};
 

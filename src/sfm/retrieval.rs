@@ -5,6 +5,9 @@
 //! each image as candidate pairs. Candidates are then verified
 //! geometrically by the matcher (`matcher`), which is what makes a pair.
 
+// Index loops here read as the maths they implement.
+#![allow(clippy::needless_range_loop)]
+
 use super::matching::{self, Descriptors, DESC_BYTES};
 use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Workgroups};
 use anyhow::{ensure, Result};

@@ -59,17 +59,6 @@ pub fn demo_room_erp(width: u32) -> Raster {
     Raster::from_rgba8(&img)
 }
 
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn demo_is_two_to_one_and_not_flat() {
-        let r = super::demo_room_erp(64);
-        assert_eq!((r.width, r.height), (64, 32));
-        let first = r.words[0];
-        assert!(r.words.iter().any(|&w| w != first));
-    }
-}
-
 const TEXTURED_LO: DVec3 = DVec3::new(-3.0, -1.4, -3.5);
 const TEXTURED_HI: DVec3 = DVec3::new(3.0, 1.3, 4.0);
 
@@ -135,4 +124,15 @@ pub fn textured_box_erp(width: u32, pose: &crate::camera::Pose) -> (Raster, Vec<
         }
     }
     (img, depth)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn demo_is_two_to_one_and_not_flat() {
+        let r = super::demo_room_erp(64);
+        assert_eq!((r.width, r.height), (64, 32));
+        let first = r.words[0];
+        assert!(r.words.iter().any(|&w| w != first));
+    }
 }

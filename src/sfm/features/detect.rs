@@ -71,9 +71,10 @@ pub struct DetectOptions {
 
 impl Default for DetectOptions {
     fn default() -> Self {
-        // Lowe's 0.03 with three scales; lower than OpenCV's 0.04/3 default
-        // density because indoor walls are faint.
-        Self { scales: 3, sigma0: 1.6, contrast: 0.008, edge: 10.0, border: 5, max_keypoints: 1 << 16 }
+        // Well below OpenCV's 0.04/3: indoor walls are faint. On `apartment`
+        // 0.004 gives 1128 epipolar-consistent sparse matches over the
+        // protocol pairs where 0.008 gave 801.
+        Self { scales: 3, sigma0: 1.6, contrast: 0.004, edge: 10.0, border: 5, max_keypoints: 1 << 16 }
     }
 }
 
