@@ -324,21 +324,18 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         let d = Descriptors { bytes: bytes(n * 128) };
         let c = Descriptors { bytes: bytes(words * 128) };
         let assign: Vec<u32> = (0..n as u32).map(|i| crate::sfm::ransac::pcg_hash(i) % words as u32).collect();
-        let db = crate::gpu::buffer::upload_array(ctx, "d", &d.words())?;
-        let ab = crate::gpu::buffer::upload_array(ctx, "a", &assign)?;
-        let cb = crate::gpu::buffer::upload_array(ctx, "c", &c.words())?;
+        let (params, [db, mb, sb, cb]) = retrieval::vlad_buffers(ctx, &d, &assign, &c)?;
         let out_buf = crate::gpu::buffer::storage_zeroed(ctx, "vlad", (words * 128 * 4) as u64)?;
-        let params = retrieval::Params { n: n as u32, clusters: words as u32, _pad: [0; 2] };
         let groups = crate::gpu::Workgroups::for_items(words as u64, 1);
         let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| {
-            ctx.dispatch::<VladAggregate>(enc, &params, &[&db, &ab, &cb, &out_buf], groups, Some(prof))?;
+            ctx.dispatch::<VladAggregate>(enc, &params, &[&db, &mb, &sb, &cb, &out_buf], groups, Some(prof))?;
             Ok(())
         })?;
         let cpu = time_cpu(o.cpu_reps, || {
             std::hint::black_box(retrieval::vlad_cpu(&d, &assign, &c)?);
             Ok(())
         })?;
-        out.push(result("vlad_aggregate", format!("{n} descriptors, {words} words"), g, cpu, (n * words) as f64, "Mterm/s", o));
+        out.push(result("vlad_aggregate", format!("{n} descriptors, {words} words"), g, cpu, (n * 128) as f64, "Melem/s", o));
     }
     if ["gaussian_blur", "downsample2", "gray_from_rgba8", "dog_extrema", "sift_describe"].iter().any(|k| wants(k)) {
         use crate::sfm::features::{describe, detect, planes};

@@ -1,5 +1,7 @@
 // VLAD (Jegou et al. 2010) of one image: workgroup k sums, per dimension,
-// the residuals to centroid k of the descriptors assigned to it, applies the
+// the residuals to centroid k of the descriptors assigned to it (the host
+// lists them word by word: `members[starts[k]..starts[k + 1]]`, so the
+// work is one pass over the descriptors, not one per word), applies the
 // signed square root (power normalisation), and L2-normalises the block
 // (intra-normalisation, Arandjelovic & Zisserman 2013). Descriptors and
 // centroids are 128 bytes packed in 32 words. Host and CPU twin:
@@ -18,9 +20,10 @@ struct Params {
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read> desc: array<u32>;
-@group(0) @binding(2) var<storage, read> assign: array<u32>;
-@group(0) @binding(3) var<storage, read> centroids: array<u32>;
-@group(0) @binding(4) var<storage, read_write> out: array<f32>;
+@group(0) @binding(2) var<storage, read> members: array<u32>;
+@group(0) @binding(3) var<storage, read> starts: array<u32>;
+@group(0) @binding(4) var<storage, read> centroids: array<u32>;
+@group(0) @binding(5) var<storage, read_write> out: array<f32>;
 
 var<workgroup> partial: array<f32, 128>;
 
@@ -37,10 +40,9 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     }
     let c = byte_of(centroids[k * 32u + d / 4u], d);
     var sum = 0.0;
-    for (var i = 0u; i < params.n; i++) {
-        // Integer residuals summed in order: exact in f32 below 2^24.
-        let hit = assign[i] == k;
-        sum += select(0.0, byte_of(desc[i * 32u + d / 4u], d) - c, hit);
+    for (var m = starts[k]; m < starts[k + 1u]; m++) {
+        // Integer residuals: the sum is exact in f32 below 2^24.
+        sum += byte_of(desc[members[m] * 32u + d / 4u], d) - c;
     }
     let v = sign(sum) * sqrt(abs(sum));
     partial[d] = v * v;

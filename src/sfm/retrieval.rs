@@ -28,7 +28,7 @@ impl Kernel for VladAggregate {
     const SPEC: KernelSpec = KernelSpec {
         name: "vlad_aggregate",
         entry: "main",
-        storage: &[Access::Read, Access::Read, Access::Read, Access::ReadWrite],
+        storage: &[Access::Read, Access::Read, Access::Read, Access::Read, Access::ReadWrite],
         workgroup: Some([128, 1, 1]),
     };
     type Params = Params;
@@ -70,16 +70,43 @@ pub fn vlad_cpu(desc: &Descriptors, assign: &[u32], centroids: &Descriptors) -> 
     Ok(out)
 }
 
+/// Descriptors grouped by word (a counting sort): `members[starts[k]..starts[k + 1]]` chose word k.
+pub fn group_by_word(assign: &[u32], words: usize) -> (Vec<u32>, Vec<u32>) {
+    let mut starts = vec![0u32; words + 1];
+    for &a in assign {
+        starts[a as usize + 1] += 1;
+    }
+    for k in 0..words {
+        starts[k + 1] += starts[k];
+    }
+    let mut fill = starts.clone();
+    let mut members = vec![0u32; assign.len()];
+    for (i, &a) in assign.iter().enumerate() {
+        members[fill[a as usize] as usize] = i as u32;
+        fill[a as usize] += 1;
+    }
+    (members, starts)
+}
+
+/// The kernel's inputs on the GPU: parameters, then descriptors, members, starts and centroids.
+pub fn vlad_buffers(ctx: &GpuContext, desc: &Descriptors, assign: &[u32], centroids: &Descriptors) -> Result<(Params, [gpu::GpuBuffer; 4])> {
+    check(desc, assign, centroids)?;
+    let (members, starts) = group_by_word(assign, centroids.len());
+    let bufs = [
+        gpu::buffer::upload_array(ctx, "vlad descriptors", &desc.words())?,
+        gpu::buffer::upload_array(ctx, "vlad members", &members)?,
+        gpu::buffer::upload_array(ctx, "vlad starts", &starts)?,
+        gpu::buffer::upload_array(ctx, "vlad centroids", &centroids.words())?,
+    ];
+    Ok((Params { n: desc.len() as u32, clusters: centroids.len() as u32, _pad: [0; 2] }, bufs))
+}
+
 /// The kernel (see `vlad_cpu`).
 pub fn vlad_gpu(ctx: &GpuContext, desc: &Descriptors, assign: &[u32], centroids: &Descriptors) -> Result<Vec<f32>> {
-    check(desc, assign, centroids)?;
     let k = centroids.len();
-    let db = gpu::buffer::upload_array(ctx, "vlad descriptors", &desc.words())?;
-    let ab = gpu::buffer::upload_array(ctx, "vlad assignments", assign)?;
-    let cb = gpu::buffer::upload_array(ctx, "vlad centroids", &centroids.words())?;
+    let (p, [db, mb, sb, cb]) = vlad_buffers(ctx, desc, assign, centroids)?;
     let out = gpu::buffer::storage_zeroed(ctx, "vlad", (k * DIMS * 4) as u64)?;
-    let p = Params { n: desc.len() as u32, clusters: k as u32, _pad: [0; 2] };
-    ctx.run::<VladAggregate>(&p, &[&db, &ab, &cb, &out], Workgroups::for_items(k as u64, 1))?;
+    ctx.run::<VladAggregate>(&p, &[&db, &mb, &sb, &cb, &out], Workgroups::for_items(k as u64, 1))?;
     Ok(bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &out, out.size)?))
 }
 
