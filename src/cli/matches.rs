@@ -61,7 +61,7 @@ pub struct MatchArgs {
     #[arg(long, default_value_t = 10)]
     retrieval_k: usize,
     /// `--pairs auto`: visual words of the VLAD vocabulary.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = 128)]
     vocabulary: usize,
     /// Least NCC of a dense match.
     #[arg(long, default_value_t = 0.85)]
