@@ -35,6 +35,8 @@ enum Command {
     Eval(cli::eval::EvalArgs),
     /// Features, matches and tracks for a capture's pairs.
     Match(cli::matches::MatchArgs),
+    /// Matching, then incremental mapping: a COLMAP model in OUT/sfm.
+    Sfm(cli::sfm::SfmArgs),
 }
 
 fn init_logging(verbose: u8) {
@@ -66,6 +68,7 @@ fn main() -> ExitCode {
         Command::Scene(a) => cli::scene::run(&gpu, a),
         Command::Eval(a) => cli::eval::run(a),
         Command::Match(a) => cli::matches::run(&gpu, a),
+        Command::Sfm(a) => cli::sfm::run(&gpu, a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

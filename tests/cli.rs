@@ -279,6 +279,24 @@ fn match_reports_ground_truth_consistency_and_handles_bad_input() {
     assert!(o.status.success(), "{}", stderr(&o));
     let r2: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("m2/match_report.json")).unwrap()).unwrap();
     assert_eq!(r2["tracks"], r["tracks"]);
+    // sfm resumes from the match outputs and writes a COLMAP model that eval reads.
+    let o = bin().arg("sfm").arg(&cap).arg("-o").arg(d.join("m")).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("m/sfm_report.json")).unwrap()).unwrap();
+    assert!(s["registered"].as_u64().unwrap() >= 2, "{s}");
+    assert!(s["seconds"]["matching"].as_f64().unwrap() < 1.0, "matches were reused: {s}");
+    let o = bin().arg("eval").arg("--gt").arg(&cap).arg("--model").arg(d.join("m/sfm")).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    // All-black panoramas: warnings, then one error saying nothing could be mapped.
+    let black = d.join("black");
+    std::fs::create_dir_all(black.join("images")).unwrap();
+    for n in ["a.png", "b.png"] {
+        image::RgbaImage::from_pixel(512, 256, image::Rgba([0, 0, 0, 255])).save(black.join("images").join(n)).unwrap();
+    }
+    let o = bin().arg("sfm").arg(&black).arg("-o").arg(d.join("mb")).output().unwrap();
+    let e = error_line(&o);
+    assert!(e.contains("no pair of images was verified"), "{e}");
+    assert!(stderr(&o).contains("a.png: no features"), "{}", stderr(&o));
     // A pairs file naming an unknown image: the error names the line.
     let pairs = d.join("pairs.txt");
     std::fs::write(&pairs, "pano_000.png pano_001.png\npano_000.png nobody.png\n").unwrap();

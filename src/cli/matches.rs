@@ -17,55 +17,55 @@ use std::path::PathBuf;
 #[derive(clap::Args)]
 pub struct MatchArgs {
     /// A capture folder (images/, optional masks/, pairs.txt, gt.json).
-    capture: PathBuf,
+    pub capture: PathBuf,
     /// Output folder.
     #[arg(short, long)]
-    output: PathBuf,
+    pub output: PathBuf,
     /// FILE (nameA nameB per line), `exhaustive`, or `auto` [default: CAPTURE/pairs.txt if present, else exhaustive].
     #[arg(long)]
-    pairs: Option<String>,
+    pub pairs: Option<String>,
     /// Import matches from another matcher instead of computing them (see src/sfm/external.rs for the format).
     #[arg(long)]
-    matches: Option<PathBuf>,
+    pub matches: Option<PathBuf>,
     /// Lowe's ratio test threshold on descriptor distances.
     #[arg(long, default_value_t = 0.8)]
-    ratio: f32,
+    pub ratio: f32,
     /// Track quantisation grid in ERP pixels.
     #[arg(long, default_value_t = 2.0)]
-    grid: f32,
+    pub grid: f32,
     /// RANSAC inlier threshold on the angular epipolar error, degrees.
     #[arg(long, default_value_t = 0.5)]
-    ransac_deg: f64,
+    pub ransac_deg: f64,
     /// DoG contrast threshold of the feature detector (intensities in [0, 1]).
     #[arg(long, default_value_t = im360::sfm::features::detect::DetectOptions::default().contrast)]
-    contrast: f32,
+    pub contrast: f32,
     /// Fewest RANSAC inliers for a pair to count as verified.
     #[arg(long, default_value_t = 15)]
-    min_inliers: usize,
+    pub min_inliers: usize,
     /// Seed of RANSAC's samples.
     #[arg(long, default_value_t = 0)]
-    seed: u32,
+    pub seed: u32,
     /// Sparse matches only: no dense matching along the verified epipolar geometry.
     #[arg(long)]
-    no_dense: bool,
+    pub no_dense: bool,
     /// Width of the panorama the dense matcher works on.
     #[arg(long, default_value_t = 512)]
-    dense_width: u32,
+    pub dense_width: u32,
     /// Dense query grid spacing, in pixels of the dense working width.
     #[arg(long, default_value_t = 4)]
-    dense_grid: u32,
+    pub dense_grid: u32,
     /// Rounds of dense matching and pose re-estimation before the final dense pass.
     #[arg(long, default_value_t = 1)]
-    dense_rounds: u32,
+    pub dense_rounds: u32,
     /// `--pairs auto`: candidates per image from retrieval, before verification.
     #[arg(long, default_value_t = 10)]
-    retrieval_k: usize,
+    pub retrieval_k: usize,
     /// `--pairs auto`: visual words of the VLAD vocabulary.
     #[arg(long, default_value_t = 128)]
-    vocabulary: usize,
+    pub vocabulary: usize,
     /// Least NCC of a dense match.
     #[arg(long, default_value_t = 0.85)]
-    dense_ncc: f32,
+    pub dense_ncc: f32,
 }
 
 fn write_pair(path: &std::path::Path, a: &str, b: &str, m: &[PixelMatch]) -> Result<()> {
@@ -312,6 +312,15 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
         t.push('\n');
     }
     im360::io::write_atomic(&a.output.join("tracks.txt"), t.as_bytes())?;
+    // The verified relative poses, for the mapper (`sfm` resumes from these files).
+    let two_view: Vec<serde_json::Value> = results
+        .iter()
+        .filter_map(|(i, j, r)| {
+            let p = r.pose?;
+            Some(json!({"a": cap.names[*i], "b": cap.names[*j], "b_from_a": pose_json(&p), "support": r.verified().len()}))
+        })
+        .collect();
+    im360::io::write_atomic(&a.output.join("two_view.json"), serde_json::to_string_pretty(&two_view)?.as_bytes())?;
 
     // Per pair and in distribution, against ground truth when the capture has it.
     let mut per_pair = vec![];

@@ -4,3 +4,4 @@ pub mod eval;
 pub mod info;
 pub mod matches;
 pub mod scene;
+pub mod sfm;

@@ -65,6 +65,86 @@ pub fn sym_eigen<const N: usize>(m: &[[f64; N]; N]) -> ([f64; N], [[f64; N]; N])
     (values, vectors)
 }
 
+/// Solve the square system `a x = b` by Gaussian elimination with partial
+/// pivoting; `None` when it is singular.
+pub fn solve<const N: usize>(mut a: [[f64; N]; N], mut b: [f64; N]) -> Option<[f64; N]> {
+    for p in 0..N {
+        let r = (p..N).max_by(|&i, &j| a[i][p].abs().total_cmp(&a[j][p].abs()))?;
+        if a[r][p].abs() < 1e-300 {
+            return None;
+        }
+        a.swap(p, r);
+        b.swap(p, r);
+        for i in p + 1..N {
+            let f = a[i][p] / a[p][p];
+            for j in p..N {
+                a[i][j] -= f * a[p][j];
+            }
+            b[i] -= f * b[p];
+        }
+    }
+    let mut x = [0.0; N];
+    for p in (0..N).rev() {
+        let s: f64 = (p + 1..N).map(|j| a[p][j] * x[j]).sum();
+        x[p] = (b[p] - s) / a[p][p];
+    }
+    Some(x)
+}
+
+/// Real roots, ascending, of the polynomial `c[0] + c[1] x + ... + c[n] x^n`.
+/// Roots of a polynomial are separated by those of its derivative, so each
+/// bracket between consecutive critical points (and the Cauchy bound) holds
+/// at most one root, found by bisection. Double roots that touch zero
+/// without a sign change are found when they are critical points.
+pub fn real_roots(c: &[f64]) -> Vec<f64> {
+    let mut c: Vec<f64> = c.to_vec();
+    while c.len() > 1 && c.last().is_some_and(|v| v.abs() < 1e-300) {
+        c.pop();
+    }
+    let n = c.len() - 1;
+    if n == 0 {
+        return vec![];
+    }
+    if n == 1 {
+        return vec![-c[0] / c[1]];
+    }
+    let eval = |x: f64| c.iter().rev().fold(0.0, |acc, &a| acc * x + a);
+    let lead = c[n];
+    let bound = 1.0 + c[..n].iter().map(|a| (a / lead).abs()).fold(0.0, f64::max);
+    let deriv: Vec<f64> = (1..=n).map(|k| c[k] * k as f64).collect();
+    let mut knots = vec![-bound];
+    knots.extend(real_roots(&deriv).into_iter().filter(|x| x.abs() < bound));
+    knots.push(bound);
+    let scale = c.iter().map(|a| a.abs()).fold(0.0, f64::max);
+    let mut roots = vec![];
+    for w in knots.windows(2) {
+        let (mut lo, mut hi) = (w[0], w[1]);
+        let (flo, fhi) = (eval(lo), eval(hi));
+        if flo.abs() <= 1e-14 * scale {
+            if roots.last().is_none_or(|r: &f64| (lo - r).abs() > 1e-12 * (1.0 + lo.abs())) {
+                roots.push(lo);
+            }
+            continue;
+        }
+        if flo.signum() == fhi.signum() {
+            continue;
+        }
+        for _ in 0..200 {
+            let mid = 0.5 * (lo + hi);
+            if mid <= lo || mid >= hi {
+                break;
+            }
+            if eval(mid).signum() == flo.signum() {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        roots.push(0.5 * (lo + hi));
+    }
+    roots
+}
+
 /// SVD of a 3x3 matrix, `m = U diag(s) V^T`, singular values descending,
 /// with `U` and `V` proper rotations (a negative determinant is moved into
 /// the sign of the smallest singular value).
@@ -99,6 +179,22 @@ mod tests {
                 assert!((mv - vals[k] * vecs[k][r]).abs() < 1e-12);
             }
         }
+    }
+
+    #[test]
+    fn solves_and_finds_polynomial_roots() {
+        let x = solve([[2.0, 1.0, 0.0], [1.0, 3.0, 1.0], [0.0, 1.0, 4.0]], [3.0, 5.0, 5.0]).unwrap();
+        assert!((x[0] - 1.0).abs() < 1e-12 && (x[1] - 1.0).abs() < 1e-12 && (x[2] - 1.0).abs() < 1e-12);
+        assert!(solve([[1.0, 2.0], [2.0, 4.0]], [1.0, 2.0]).is_none());
+        // (x - 1)(x + 2)(x - 3)(x - 0.5) = x^4 - 2.5x^3 - 4x^2 + 8.5x - 3
+        let r = real_roots(&[-3.0, 8.5, -4.0, -2.5, 1.0]);
+        assert_eq!(r.len(), 4);
+        for (a, b) in r.iter().zip([-2.0, 0.5, 1.0, 3.0]) {
+            assert!((a - b).abs() < 1e-9, "{r:?}");
+        }
+        assert!(real_roots(&[1.0, 0.0, 1.0]).is_empty());
+        let d = real_roots(&[1.0, -2.0, 1.0]); // (x - 1)^2
+        assert!(d.len() == 1 && (d[0] - 1.0).abs() < 1e-6, "{d:?}");
     }
 
     #[test]

@@ -5,10 +5,12 @@
 pub mod epipolar;
 pub mod essential;
 pub mod external;
+pub mod absolute_pose;
 pub mod dense;
 pub mod features;
 pub mod homography;
 pub mod linalg;
+pub mod mapper;
 pub mod matcher;
 pub mod matching;
 pub mod pairs;
@@ -16,3 +18,4 @@ pub mod ransac;
 pub mod relative_pose;
 pub mod retrieval;
 pub mod tracks;
+pub mod triangulation;

@@ -43,31 +43,6 @@ fn cost(rot: &DMat3, t: DVec3, u1: &[DVec3], u2: &[DVec3], s: f64) -> f64 {
     u1.iter().zip(u2).map(|(a, b)| residual(rot, t, *a, *b)).map(|r| 2.0 * s * s * ((1.0 + (r / s).powi(2)).sqrt() - 1.0)).sum()
 }
 
-/// Solve the 5x5 system `a x = b` by Gaussian elimination with partial pivoting.
-fn solve5(mut a: [[f64; 5]; 5], mut b: [f64; 5]) -> Option<[f64; 5]> {
-    for p in 0..5 {
-        let r = (p..5).max_by(|&i, &j| a[i][p].abs().total_cmp(&a[j][p].abs()))?;
-        if a[r][p].abs() < 1e-300 {
-            return None;
-        }
-        a.swap(p, r);
-        b.swap(p, r);
-        for i in p + 1..5 {
-            let f = a[i][p] / a[p][p];
-            for j in p..5 {
-                a[i][j] -= f * a[p][j];
-            }
-            b[i] -= f * b[p];
-        }
-    }
-    let mut x = [0.0; 5];
-    for p in (0..5).rev() {
-        let s: f64 = (p + 1..5).map(|j| a[p][j] * x[j]).sum();
-        x[p] = (b[p] - s) / a[p][p];
-    }
-    Some(x)
-}
-
 /// Refine `pose` (`cam2_from_cam1`, unit translation returned) on the
 /// correspondences, with soft-L1 scale `scale_deg`. Returns the input
 /// unchanged when there are fewer than 5 correspondences.
@@ -111,7 +86,7 @@ pub fn refine(pose: &Pose, u1: &[DVec3], u2: &[DVec3], scale_deg: f64) -> Pose {
             for (i, row) in a.iter_mut().enumerate() {
                 row[i] += lambda * (jtj[i][i] + 1e-12);
             }
-            let Some(dx) = solve5(a, jtr.map(|v| -v)) else { break };
+            let Some(dx) = super::linalg::solve(a, jtr.map(|v| -v)) else { break };
             let (rot, t) = apply(&p, &dx, b1, b2);
             let c2 = cost(&rot, t, u1, u2, s);
             if c2 < c {

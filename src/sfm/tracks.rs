@@ -17,6 +17,36 @@ pub struct Track {
     pub observations: Vec<(usize, [f32; 2])>,
 }
 
+/// Read `tracks.txt` as `match` writes it: one track per line, `(image_name x y)...`.
+pub fn load(path: &std::path::Path, names: &[String]) -> anyhow::Result<Vec<Track>> {
+    use anyhow::{bail, Context};
+    let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    let mut out = vec![];
+    for (k, line) in text.lines().enumerate() {
+        let line = line.split('#').next().unwrap_or("").trim();
+        if line.is_empty() {
+            continue;
+        }
+        let f: Vec<&str> = line.split_whitespace().collect();
+        if f.len() % 3 != 0 {
+            bail!("{}:{}: expected (image_name x y) triples, got {} fields", path.display(), k + 1, f.len());
+        }
+        let mut obs = vec![];
+        for c in f.chunks(3) {
+            let Some(i) = names.iter().position(|n| n == c[0]) else {
+                bail!("{}:{}: unknown image {:?}", path.display(), k + 1, c[0]);
+            };
+            let (x, y) = (c[1].parse::<f32>(), c[2].parse::<f32>());
+            let (Ok(x), Ok(y)) = (x, y) else {
+                bail!("{}:{}: bad coordinates {:?} {:?}", path.display(), k + 1, c[1], c[2]);
+            };
+            obs.push((i, [x, y]));
+        }
+        out.push(Track { observations: obs });
+    }
+    Ok(out)
+}
+
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct TrackStats {
     pub input_matches: usize,
@@ -190,5 +220,22 @@ mod tests {
         assert_eq!(t.iter().map(|x| x.observations.len()).max(), Some(3));
         let (empty, s) = build(&[], (64, 32), 2.0);
         assert!(empty.is_empty() && s.tracks == 0);
+    }
+
+    #[test]
+    fn loads_tracks_and_names_bad_lines() {
+        let d = std::env::temp_dir().join(format!("im360-tracks-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        let names = vec!["a.png".to_string(), "b.png".to_string()];
+        let p = d.join("tracks.txt");
+        std::fs::write(&p, "# header\na.png 1 2 b.png 3.5 4\n").unwrap();
+        let t = load(&p, &names).unwrap();
+        assert_eq!(t.len(), 1);
+        assert_eq!(t[0].observations, vec![(0, [1.0, 2.0]), (1, [3.5, 4.0])]);
+        std::fs::write(&p, "a.png 1 2\nc.png 1 2\n").unwrap();
+        let e = load(&p, &names).unwrap_err().to_string();
+        assert!(e.contains("tracks.txt:2") && e.contains("c.png"), "{e}");
+        std::fs::write(&p, "a.png 1\n").unwrap();
+        assert!(load(&p, &names).unwrap_err().to_string().contains(":1:"));
     }
 }
