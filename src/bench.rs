@@ -254,7 +254,15 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             std::hint::black_box(ransac::hypotheses_cpu(&p, 1, 0, count, th2));
             Ok(())
         })?;
-        out.push(result("ransac_essential", format!("{count} hypotheses x {n} correspondences"), g, c, (count as usize * n) as f64, "Mscore/s", o));
+        out.push(result(
+            "ransac_essential",
+            format!("{count} hypotheses x {n} correspondences"),
+            g,
+            c,
+            (count as usize * n) as f64,
+            "Mscore/s",
+            o,
+        ));
     }
     if wants("dense_epipolar") || wants("patch_refine") {
         use crate::camera::{Erp, Pose};
@@ -268,7 +276,11 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         let (b, _) = crate::synthetic::demo::textured_box_erp(w, &pb);
         let rel = dense::relative(&pa, &pb);
         let erp = Erp::new(w, w / 2);
-        let queries: Vec<DVec3> = (0..w / 2).step_by(8).flat_map(|r| (0..w).step_by(8).map(move |c| (c, r))).map(|(c, r)| erp.pixel_center_bearing(c + 4, r + 4)).collect();
+        let queries: Vec<DVec3> = (0..w / 2)
+            .step_by(8)
+            .flat_map(|r| (0..w).step_by(8).map(move |c| (c, r)))
+            .map(|(c, r)| erp.pixel_center_bearing(c + 4, r + 4))
+            .collect();
         let mut words = a.words.clone();
         words.extend_from_slice(&b.words);
         let img = crate::gpu::buffer::upload_array(ctx, "images", &words)?;
@@ -287,12 +299,21 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
                 Ok(())
             })?;
             let steps = std::f64::consts::PI / s.sweep_step;
-            out.push(result("dense_epipolar", format!("{} queries, {w}x{} ERP, 7x7 NCC", queries.len(), w / 2), g, c, queries.len() as f64 * steps, "Mstep/s", o));
+            out.push(result(
+                "dense_epipolar",
+                format!("{} queries, {w}x{} ERP, 7x7 NCC", queries.len(), w / 2),
+                g,
+                c,
+                queries.len() as f64 * steps,
+                "Mstep/s",
+                o,
+            ));
         }
         if wants("patch_refine") {
             progress("patch_refine");
             let r = dense::RefineSettings::for_width(w);
-            let pairs: Vec<(DVec3, DVec3)> = queries.iter().map(|u| (*u, pb.transform(crate::synthetic::demo::textured_box_hit(ca, *u)).normalize())).collect();
+            let pairs: Vec<(DVec3, DVec3)> =
+                queries.iter().map(|u| (*u, pb.transform(crate::synthetic::demo::textured_box_hit(ca, *u)).normalize())).collect();
             let (params, pbuf, out_buf) = dense::refine_buffers(ctx, &rel, w, w / 2, &pairs, &r, 0, a.words.len() as u32)?;
             let groups = crate::gpu::Workgroups::for_items(pairs.len() as u64, 64);
             let g = time_encoded(ctx, o.gpu_reps.min(7), 1, |enc, prof| {
@@ -304,7 +325,15 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
                 Ok(())
             })?;
             let offsets = ((2 * r.search + 1) * (2 * r.search + 1)) as f64;
-            out.push(result("patch_refine", format!("{} matches, {}^2 offsets", pairs.len(), 2 * r.search + 1), g, c, pairs.len() as f64 * offsets, "Moffset/s", o));
+            out.push(result(
+                "patch_refine",
+                format!("{} matches, {}^2 offsets", pairs.len(), 2 * r.search + 1),
+                g,
+                c,
+                pairs.len() as f64 * offsets,
+                "Moffset/s",
+                o,
+            ));
         }
     }
     if wants("vlad_aggregate") {

@@ -303,13 +303,30 @@ fn match_reports_ground_truth_consistency_and_handles_bad_input() {
     let e = error_line(&bin().arg("match").arg(&cap).arg("-o").arg(d.join("m3")).arg("--pairs").arg(&pairs).output().unwrap());
     assert!(e.contains("pairs.txt:2") && e.contains("nobody.png"), "{e}");
     // Automatic pairs: retrieval candidates, then verification; scored against the protocol pairs.
-    let o = bin().arg("match").arg(&cap).arg("-o").arg(d.join("m4")).args(["--pairs", "auto", "--no-dense", "--retrieval-k", "3"]).output().unwrap();
+    let o = bin()
+        .arg("match")
+        .arg(&cap)
+        .arg("-o")
+        .arg(d.join("m4"))
+        .args(["--pairs", "auto", "--no-dense", "--retrieval-k", "3"])
+        .output()
+        .unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
     let r4: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("m4/match_report.json")).unwrap()).unwrap();
     let rec = r4["retrieval"]["protocol_recall_candidates"].as_f64().unwrap();
     assert!(rec > 0.5, "{r4}");
     assert!(d.join("m4/pairs_candidates.txt").is_file());
-    let e = error_line(&bin().arg("match").arg(&cap).arg("-o").arg(d.join("m6")).args(["--pairs", "auto", "--matches"]).arg(d.join("m/matches")).output().unwrap());
+    let e = error_line(
+        &bin()
+            .arg("match")
+            .arg(&cap)
+            .arg("-o")
+            .arg(d.join("m6"))
+            .args(["--pairs", "auto", "--matches"])
+            .arg(d.join("m/matches"))
+            .output()
+            .unwrap(),
+    );
     assert!(e.contains("--pairs auto") && e.contains("--matches"), "{e}");
     let e = error_line(&bin().arg("match").arg(d.join("nothing")).arg("-o").arg(d.join("m5")).output().unwrap());
     assert!(e.contains("not a capture folder"), "{e}");

@@ -8,8 +8,8 @@ use im360::sfm::dense::DenseOptions;
 use im360::sfm::external::{PairMatches, PixelMatch};
 use im360::sfm::features::{self, FeatureOptions, Features};
 use im360::sfm::matcher::{self, MatcherOptions, PairResult};
-use im360::sfm::ransac::RansacOptions;
 use im360::sfm::matching::Descriptors;
+use im360::sfm::ransac::RansacOptions;
 use im360::sfm::{external, pairs, retrieval, tracks};
 use serde_json::json;
 use std::path::PathBuf;
@@ -39,6 +39,10 @@ pub struct MatchArgs {
     /// DoG contrast threshold of the feature detector (intensities in [0, 1]).
     #[arg(long, default_value_t = im360::sfm::features::detect::DetectOptions::default().contrast)]
     pub contrast: f32,
+    /// No upsampled first octave: fewer, coarser features, about 3x faster
+    /// extraction (on `apartment` RANSAC verifies 24 of the 32 protocol pairs instead of 31).
+    #[arg(long)]
+    pub no_upsample: bool,
     /// Fewest RANSAC inliers for a pair to count as verified.
     #[arg(long, default_value_t = 15)]
     pub min_inliers: usize,
@@ -81,8 +85,9 @@ fn stem(cap: &Capture, k: usize) -> String {
 }
 
 fn progress(len: usize, what: &str) -> indicatif::ProgressBar {
-    indicatif::ProgressBar::new(len as u64)
-        .with_style(indicatif::ProgressStyle::with_template(&format!("{what} [{{bar:30}}] {{pos}}/{{len}} {{msg}}")).unwrap().progress_chars("=> "))
+    indicatif::ProgressBar::new(len as u64).with_style(
+        indicatif::ProgressStyle::with_template(&format!("{what} [{{bar:30}}] {{pos}}/{{len}} {{msg}}")).unwrap().progress_chars("=> "),
+    )
 }
 
 /// Features of every image (written to OUT/features/), and the dense working images.
@@ -106,6 +111,7 @@ fn extract_all(ctx: &GpuContext, cap: &Capture, a: &MatchArgs, size: (u32, u32))
         }
         let mut fo = FeatureOptions::default();
         fo.detect.contrast = a.contrast;
+        fo.upsample = !a.no_upsample;
         let f = features::extract_gpu(ctx, &img, masked, &fo)?;
         if f.features.is_empty() {
             log::warn!("{}: no features found; it is left out of matching", cap.names[i]);
@@ -151,14 +157,25 @@ impl Truth {
 
     fn pair<'a>(&'a self, cap: &Capture, i: usize, j: usize, size: (u32, u32)) -> Option<PairTruth<'a>> {
         let pose = |n: &str| self.gt.images.iter().chain(&self.gt.test).find(|g| g.name == n).map(|g| g.pose());
-        Some(PairTruth { erp: Erp::new(size.0, size.1), a: pose(&cap.names[i])?, b: pose(&cap.names[j])?, depth_a: self.depth[i].as_deref() })
+        Some(PairTruth {
+            erp: Erp::new(size.0, size.1),
+            a: pose(&cap.names[i])?,
+            b: pose(&cap.names[j])?,
+            depth_a: self.depth[i].as_deref(),
+        })
     }
 }
 
 /// Recall and precision of `--pairs auto`: against the paper's protocol
 /// (CAPTURE/pairs.txt, when present) and against ground-truth covisibility
 /// (depth maps: at least 5% of one image's points seen by the other).
-fn retrieval_scores(cap: &Capture, tr: &Truth, candidates: &[(usize, usize)], verified: &[PairMatches], size: (u32, u32)) -> Result<serde_json::Value> {
+fn retrieval_scores(
+    cap: &Capture,
+    tr: &Truth,
+    candidates: &[(usize, usize)],
+    verified: &[PairMatches],
+    size: (u32, u32),
+) -> Result<serde_json::Value> {
     use std::collections::BTreeSet;
     let cand: BTreeSet<(usize, usize)> = candidates.iter().map(|&(i, j)| (i.min(j), i.max(j))).collect();
     let ver: BTreeSet<(usize, usize)> = verified.iter().map(|p| (p.a.min(p.b), p.a.max(p.b))).collect();
@@ -186,13 +203,20 @@ fn retrieval_scores(cap: &Capture, tr: &Truth, candidates: &[(usize, usize)], ve
             for j in i + 1..n {
                 let (Some(pi), Some(pj)) = (pose(i), pose(j)) else { continue };
                 let (di, dj) = (tr.depth[i].as_deref().unwrap(), tr.depth[j].as_deref().unwrap());
-                let f = im360::eval::matches::covisibility(&erp, &pi, di, &pj, dj, 8).max(im360::eval::matches::covisibility(&erp, &pj, dj, &pi, di, 8));
+                let f = im360::eval::matches::covisibility(&erp, &pi, di, &pj, dj, 8)
+                    .max(im360::eval::matches::covisibility(&erp, &pj, dj, &pi, di, 8));
                 if f >= 0.05 {
                     covisible.insert((i, j));
                 }
             }
         }
-        let precision = |got: &BTreeSet<(usize, usize)>| if got.is_empty() { 0.0 } else { got.intersection(&covisible).count() as f64 / got.len() as f64 };
+        let precision = |got: &BTreeSet<(usize, usize)>| {
+            if got.is_empty() {
+                0.0
+            } else {
+                got.intersection(&covisible).count() as f64 / got.len() as f64
+            }
+        };
         out["covisible_pairs"] = json!(covisible.len());
         out["covisible_recall_candidates"] = recall(&covisible, &cand);
         out["covisible_recall_verified"] = recall(&covisible, &ver);
@@ -256,7 +280,13 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
         let opts = MatcherOptions {
             ratio: a.ratio,
             ransac: RansacOptions { threshold_deg: a.ransac_deg, min_inliers: a.min_inliers, seed: a.seed, ..Default::default() },
-            dense: (!a.no_dense).then_some(DenseOptions { grid: a.dense_grid, min_ncc: a.dense_ncc, rounds: a.dense_rounds, working_width: a.dense_width, ..Default::default() }),
+            dense: (!a.no_dense).then_some(DenseOptions {
+                grid: a.dense_grid,
+                min_ncc: a.dense_ncc,
+                rounds: a.dense_rounds,
+                working_width: a.dense_width,
+                ..Default::default()
+            }),
         };
         if a.pairs.as_deref() == Some("auto") {
             let sets: Vec<&Descriptors> = feats.iter().map(|f| &f.descriptors).collect();

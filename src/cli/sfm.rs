@@ -4,7 +4,8 @@ use im360::camera::{Erp, Pose};
 use im360::capture::Capture;
 use im360::export::colmap::{self, ColmapImage, ColmapModel};
 use im360::gpu::GpuOptions;
-use im360::sfm::mapper::{self, MapperOptions, PairGeometry};
+use im360::sfm::external;
+use im360::sfm::mapper::{self, MapperOptions, PairBearings, PairGeometry};
 use im360::sfm::{tracks, triangulation};
 use serde_json::json;
 use std::time::Instant;
@@ -28,7 +29,8 @@ fn load_two_view(path: &std::path::Path, names: &[String]) -> Result<Vec<PairGeo
     };
     let mut out = vec![];
     for p in arr {
-        let q: Vec<f64> = serde_json::from_value(p["b_from_a"]["qvec_wxyz"].clone()).with_context(|| format!("{}: bad qvec", path.display()))?;
+        let q: Vec<f64> =
+            serde_json::from_value(p["b_from_a"]["qvec_wxyz"].clone()).with_context(|| format!("{}: bad qvec", path.display()))?;
         let t: Vec<f64> = serde_json::from_value(p["b_from_a"]["t"].clone()).with_context(|| format!("{}: bad t", path.display()))?;
         if q.len() != 4 || t.len() != 3 {
             bail!("{}: a pose needs 4 quaternion and 3 translation values", path.display());
@@ -59,10 +61,25 @@ pub fn run(gpu: &GpuOptions, a: SfmArgs) -> Result<()> {
     let trk = tracks::load(&tracks_path, &cap.names)?;
     let pairs = load_two_view(&two_view_path, &cap.names)?;
     if pairs.is_empty() {
-        bail!("{}: no pair of images was verified, so nothing can be mapped; check the images overlap, or give --pairs", two_view_path.display());
+        bail!(
+            "{}: no pair of images was verified, so nothing can be mapped; check the images overlap, or give --pairs",
+            two_view_path.display()
+        );
     }
     let t1 = Instant::now();
-    let models = mapper::run_components(cap.names.len(), erp, &trk, &pairs, &MapperOptions::default());
+    let matches: Vec<PairBearings> = external::load_dir(&out.join("matches"), &cap.names, (erp.width, erp.height))?
+        .into_iter()
+        .map(|p| PairBearings {
+            a: p.a,
+            b: p.b,
+            matches: p
+                .matches
+                .iter()
+                .map(|m| (erp.pixel_to_bearing(m.a[0] as f64, m.a[1] as f64), erp.pixel_to_bearing(m.b[0] as f64, m.b[1] as f64)))
+                .collect(),
+        })
+        .collect();
+    let models = mapper::run_components(cap.names.len(), erp, &trk, &pairs, &matches, &MapperOptions::default());
     let t_map = t1.elapsed().as_secs_f64();
     let Some(rec) = models.first() else {
         bail!("no component of the pair graph could be mapped");
@@ -89,7 +106,11 @@ pub fn run(gpu: &GpuOptions, a: SfmArgs) -> Result<()> {
             "{} images are not in the main model: {}{}",
             unregistered.len(),
             unregistered.join(" "),
-            if models.len() > 1 { format!(" ({} more models in {})", models.len() - 1, out.join("sfm_components").display()) } else { String::new() }
+            if models.len() > 1 {
+                format!(" ({} more models in {})", models.len() - 1, out.join("sfm_components").display())
+            } else {
+                String::new()
+            }
         );
     }
     // Reprojection error over triangulated observations.

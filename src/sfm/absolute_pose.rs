@@ -172,7 +172,8 @@ pub fn estimate(u: &[DVec3], x: &[DVec3], o: &AbsoluteOptions) -> Option<Absolut
     }
     let (mut pose, _) = best?;
     for _ in 0..2 {
-        let (bu, bx): (Vec<DVec3>, Vec<DVec3>) = u.iter().zip(x).filter(|(b, y)| is_inlier(&pose, **y, **b, cos_th)).map(|(b, y)| (*b, *y)).unzip();
+        let (bu, bx): (Vec<DVec3>, Vec<DVec3>) =
+            u.iter().zip(x).filter(|(b, y)| is_inlier(&pose, **y, **b, cos_th)).map(|(b, y)| (*b, *y)).unzip();
         if bu.len() < 4 {
             break;
         }
@@ -266,11 +267,12 @@ mod tests {
     use super::*;
 
     fn points(n: usize) -> Vec<DVec3> {
-        (0..n).map(|i| {
-            let f = i as f64;
-            DVec3::new((f * 1.7).sin() * 3.0, (f * 0.9).cos() * 1.2, (f * 2.3).cos() * 3.5)
-        })
-        .collect()
+        (0..n)
+            .map(|i| {
+                let f = i as f64;
+                DVec3::new((f * 1.7).sin() * 3.0, (f * 0.9).cos() * 1.2, (f * 2.3).cos() * 3.5)
+            })
+            .collect()
     }
 
     #[test]
@@ -282,7 +284,8 @@ mod tests {
             let u = p.map(|x| truth.transform(x).normalize());
             let sols = p3p(u, p);
             assert!(!sols.is_empty(), "{tri:?}");
-            let best = sols.iter().map(|s| s.rotation_angle_to(&truth) + (s.translation - truth.translation).length()).fold(f64::MAX, f64::min);
+            let best =
+                sols.iter().map(|s| s.rotation_angle_to(&truth) + (s.translation - truth.translation).length()).fold(f64::MAX, f64::min);
             assert!(best < 1e-6, "{tri:?}: {best}");
         }
     }
@@ -294,9 +297,11 @@ mod tests {
         let mut u: Vec<DVec3> = pts.iter().map(|x| truth.transform(*x).normalize()).collect();
         for (k, b) in u.iter_mut().enumerate() {
             if k % 3 == 0 {
-                *b = DVec3::new((k as f64).sin(), (k as f64 * 0.3).cos(), 0.5).normalize(); // outlier
+                *b = DVec3::new((k as f64).sin(), (k as f64 * 0.3).cos(), 0.5).normalize();
+            // outlier
             } else {
-                *b = (*b + DVec3::new(0.001, -0.0007, 0.0004) * ((k % 5) as f64 - 2.0)).normalize(); // ~0.1 degree noise
+                *b = (*b + DVec3::new(0.001, -0.0007, 0.0004) * ((k % 5) as f64 - 2.0)).normalize();
+                // ~0.1 degree noise
             }
         }
         let r = estimate(&u, &pts, &AbsoluteOptions::default()).unwrap();

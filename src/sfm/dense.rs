@@ -100,7 +100,13 @@ impl ImagePair<'_> {
             bail!("dense matching needs RGBA8 panoramas");
         }
         if (self.a.width, self.a.height) != (self.b.width, self.b.height) {
-            bail!("dense matching needs two panoramas of one size, got {}x{} and {}x{}", self.a.width, self.a.height, self.b.width, self.b.height);
+            bail!(
+                "dense matching needs two panoramas of one size, got {}x{} and {}x{}",
+                self.a.width,
+                self.a.height,
+                self.b.width,
+                self.b.height
+            );
         }
         Ok(())
     }
@@ -350,8 +356,12 @@ impl Refined {
 pub struct PatchRefine;
 
 impl Kernel for PatchRefine {
-    const SPEC: KernelSpec =
-        KernelSpec { name: "patch_refine", entry: "main", storage: &[Access::Read, Access::Read, Access::ReadWrite], workgroup: Some([64, 1, 1]) };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "patch_refine",
+        entry: "main",
+        storage: &[Access::Read, Access::Read, Access::ReadWrite],
+        workgroup: Some([64, 1, 1]),
+    };
     type Params = RefineParams;
 }
 
@@ -551,8 +561,9 @@ impl Working<'_> {
     fn pass(&self, queries: &[DVec3], rel: &Pose, o: &DenseOptions, r: &RefineSettings) -> Result<Vec<(DVec3, DVec3, f32)>> {
         let s = SweepSettings::for_width(self.width);
         let fwd = search_gpu_on(self.ctx, &self.img, self.width, self.height, rel, queries, &s, 0, self.base_b)?;
-        let keep: Vec<usize> =
-            (0..queries.len()).filter(|&i| fwd[i].valid == 1 && fwd[i].ncc() >= o.min_ncc && fwd[i].ncc() - fwd[i].second >= o.min_margin).collect();
+        let keep: Vec<usize> = (0..queries.len())
+            .filter(|&i| fwd[i].valid == 1 && fwd[i].ncc() >= o.min_ncc && fwd[i].ncc() - fwd[i].second >= o.min_margin)
+            .collect();
         let back_q: Vec<DVec3> = keep.iter().map(|&i| fwd[i].bearing()).collect();
         let back = search_gpu_on(self.ctx, &self.img, self.width, self.height, &rel.inverse(), &back_q, &s, self.base_b, 0)?;
         let tol = o.lr_tolerance * s.sweep_step;
@@ -563,7 +574,12 @@ impl Working<'_> {
             .map(|(&i, _)| (queries[i], fwd[i].bearing()))
             .collect();
         let refined = refine_gpu_on(self.ctx, &self.img, self.width, self.height, rel, &consistent, r, 0, self.base_b)?;
-        Ok(consistent.iter().zip(&refined).filter(|(_, f)| f.valid == 1 && f.dir[3] >= o.min_ncc).map(|((u1, _), f)| (*u1, f.bearing(), f.dir[3])).collect())
+        Ok(consistent
+            .iter()
+            .zip(&refined)
+            .filter(|(_, f)| f.valid == 1 && f.dir[3] >= o.min_ncc)
+            .map(|((u1, _), f)| (*u1, f.bearing(), f.dir[3]))
+            .collect())
     }
 }
 
@@ -588,7 +604,13 @@ pub fn match_pair(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &Dens
     }
     let mut words = a.words.clone();
     words.extend_from_slice(&b.words);
-    let w = Working { ctx, img: gpu::buffer::upload_array(ctx, "dense images", &words)?, width: a.width, height: a.height, base_b: a.words.len() as u32 };
+    let w = Working {
+        ctx,
+        img: gpu::buffer::upload_array(ctx, "dense images", &words)?,
+        width: a.width,
+        height: a.height,
+        base_b: a.words.len() as u32,
+    };
     let ro = RansacOptions { threshold_deg: o.threshold_deg, min_inliers: o.min_matches, ..Default::default() };
     let mut pose = *rel;
     let mut last = vec![];
@@ -614,7 +636,7 @@ pub fn match_pair(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &Dens
         .map(|(u1, u2, ncc)| {
             let (xa, ya) = out_erp.bearing_to_pixel(*u1);
             let (xb, yb) = out_erp.bearing_to_pixel(*u2);
-            PixelMatch { a: [xa as f32, ya as f32], b: [xb as f32, yb as f32], confidence: *ncc }
+            PixelMatch { a: [xa as f32, ya as f32], b: [xb as f32, yb as f32], confidence: ncc.clamp(0.0, 1.0) }
         })
         .collect();
     Ok(Some(DensePair { candidates: last.len(), matches, pose }))

@@ -198,7 +198,8 @@ pub(crate) mod tests {
         // Identity rotation makes the diagonal of E zero, which breaks
         // solvers that fix one entry to 1.
         let rel = Pose::new(DMat3::IDENTITY, DVec3::new(0.0, 0.0, 1.0));
-        let pts: Vec<DVec3> = (0..20).map(|i| DVec3::new((i as f64 * 1.7).sin() * 3.0, (i as f64 * 0.9).cos(), (i as f64 * 2.3).cos() * 3.0)).collect();
+        let pts: Vec<DVec3> =
+            (0..20).map(|i| DVec3::new((i as f64 * 1.7).sin() * 3.0, (i as f64 * 0.9).cos(), (i as f64 * 2.3).cos() * 3.0)).collect();
         let u1: Vec<DVec3> = pts.iter().map(|x| x.normalize()).collect();
         let u2: Vec<DVec3> = pts.iter().map(|x| rel.transform(*x).normalize()).collect();
         let e = eight_point(&u1, &u2).unwrap();

@@ -59,7 +59,10 @@ fn singular_values_sq(h: &DMat3) -> (DVec3, DMat3) {
     let g = h.transpose() * *h;
     let arr = [[g.x_axis.x, g.y_axis.x, g.z_axis.x], [g.x_axis.y, g.y_axis.y, g.z_axis.y], [g.x_axis.z, g.y_axis.z, g.z_axis.z]];
     let (vals, vecs) = sym_eigen(&arr);
-    (DVec3::new(vals[2], vals[1], vals[0]), DMat3::from_cols(DVec3::from_array(vecs[2]), DVec3::from_array(vecs[1]), DVec3::from_array(vecs[0])))
+    (
+        DVec3::new(vals[2], vals[1], vals[0]),
+        DMat3::from_cols(DVec3::from_array(vecs[2]), DVec3::from_array(vecs[1]), DVec3::from_array(vecs[0])),
+    )
 }
 
 /// Angle in degrees between `u2` and the transfer `H u1`.

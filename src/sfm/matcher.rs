@@ -86,7 +86,13 @@ pub fn working_image(ctx: &GpuContext, img: &Raster, masked: bool, width: u32) -
 
 /// Match one pair. `working` holds the two panoramas at the dense working
 /// size when dense matching is on.
-pub fn match_pair(ctx: &GpuContext, fa: &Features, fb: &Features, working: Option<(&Raster, &Raster)>, o: &MatcherOptions) -> Result<PairResult> {
+pub fn match_pair(
+    ctx: &GpuContext,
+    fa: &Features,
+    fb: &Features,
+    working: Option<(&Raster, &Raster)>,
+    o: &MatcherOptions,
+) -> Result<PairResult> {
     if fa.features.is_empty() || fb.features.is_empty() {
         return Ok(PairResult::default());
     }
@@ -145,8 +151,5 @@ fn planar_alternatives(u1: &[DVec3], u2: &[DVec3], g: &TwoView, threshold_deg: f
 
 /// Bearings of pixel matches in an ERP of `width`.
 pub fn bearings(matches: &[PixelMatch], erp: &Erp) -> (Vec<DVec3>, Vec<DVec3>) {
-    matches
-        .iter()
-        .map(|m| (erp.pixel_to_bearing(m.a[0] as f64, m.a[1] as f64), erp.pixel_to_bearing(m.b[0] as f64, m.b[1] as f64)))
-        .unzip()
+    matches.iter().map(|m| (erp.pixel_to_bearing(m.a[0] as f64, m.a[1] as f64), erp.pixel_to_bearing(m.b[0] as f64, m.b[1] as f64))).unzip()
 }

@@ -2,11 +2,11 @@
 //! (`matching`), matching pairs from files (`pairs`), imported matches from
 //! other matchers (`external`), and quantised multi-view tracks (`tracks`).
 
+pub mod absolute_pose;
+pub mod dense;
 pub mod epipolar;
 pub mod essential;
 pub mod external;
-pub mod absolute_pose;
-pub mod dense;
 pub mod features;
 pub mod homography;
 pub mod linalg;

@@ -191,7 +191,13 @@ pub fn hypotheses_cpu(p: &Problem, seed: u32, first: u32, count: u32, threshold2
             let (cost, inliers) = p.score(&e, threshold2);
             let r = e.transpose();
             let row = |v: DVec3| [v.x as f32, v.y as f32, v.z as f32, 0.0];
-            Hypothesis { rows: [row(r.x_axis), row(r.y_axis), row(r.z_axis)], cost: cost as f32, inliers: inliers as u32, valid: 1, _pad: 0 }
+            Hypothesis {
+                rows: [row(r.x_axis), row(r.y_axis), row(r.z_axis)],
+                cost: cost as f32,
+                inliers: inliers as u32,
+                valid: 1,
+                _pad: 0,
+            }
         })
         .collect()
 }
@@ -211,7 +217,15 @@ pub fn upload_bearings(ctx: &GpuContext, p: &Problem) -> Result<gpu::GpuBuffer> 
     Ok(gpu::buffer::upload_array(ctx, "bearings", &data)?)
 }
 
-fn hypotheses_gpu_on(ctx: &GpuContext, p: &Problem, buf: &gpu::GpuBuffer, seed: u32, first: u32, count: u32, th2: f64) -> Result<Vec<Hypothesis>> {
+fn hypotheses_gpu_on(
+    ctx: &GpuContext,
+    p: &Problem,
+    buf: &gpu::GpuBuffer,
+    seed: u32,
+    first: u32,
+    count: u32,
+    th2: f64,
+) -> Result<Vec<Hypothesis>> {
     let out = gpu::buffer::storage_zeroed(ctx, "hypotheses", count as u64 * 64)?;
     ctx.run::<RansacEssential>(&p.params(seed, first, count, th2), &[buf, &out], Workgroups::for_items(count as u64, 64))?;
     Ok(bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &out, out.size)?))
@@ -343,11 +357,16 @@ pub fn estimate(backend: Backend<'_>, p: &Problem, opts: &RansacOptions) -> Resu
     if num_inliers < opts.min_inliers {
         return Ok(None);
     }
-    let differs = |a: &Pose, b: &Pose| a.rotation_angle_to(b).to_degrees().max(a.translation.angle_between(b.translation).to_degrees()) > 5.0;
+    let differs =
+        |a: &Pose, b: &Pose| a.rotation_angle_to(b).to_degrees().max(a.translation.angle_between(b.translation).to_degrees()) > 5.0;
     let mut alternatives: Vec<Pose> = vec![];
     optimised.sort_by_key(|o| std::cmp::Reverse(o.1));
     for (q, n) in optimised {
-        if n as f64 >= 0.8 * num_inliers as f64 && differs(&q, &pose) && alternatives.iter().all(|x| differs(x, &q)) && alternatives.len() < 3 {
+        if n as f64 >= 0.8 * num_inliers as f64
+            && differs(&q, &pose)
+            && alternatives.iter().all(|x| differs(x, &q))
+            && alternatives.len() < 3
+        {
             alternatives.push(q);
         }
     }

@@ -123,7 +123,10 @@ mod tests {
         pts.extend([DVec3::new(3.0, -0.5, 2.0), DVec3::new(-2.5, 0.2, 3.5), DVec3::new(1.0, -1.0, -3.0)]);
         let u1: Vec<DVec3> = pts.iter().map(|x| x.normalize()).collect();
         let u2: Vec<DVec3> = pts.iter().map(|x| truth.transform(*x).normalize()).collect();
-        let start = Pose::new(DMat3::from_rotation_x(0.05) * truth.rotation, (truth.translation.normalize() + DVec3::new(0.0, 0.1, 0.05)).normalize());
+        let start = Pose::new(
+            DMat3::from_rotation_x(0.05) * truth.rotation,
+            (truth.translation.normalize() + DVec3::new(0.0, 0.1, 0.05)).normalize(),
+        );
         let r = refine(&start, &u1, &u2, 0.5);
         assert!(r.rotation_angle_to(&truth) < 1e-6, "{}", r.rotation_angle_to(&truth).to_degrees());
         assert!(r.translation.angle_between(truth.translation.normalize()) < 1e-6);

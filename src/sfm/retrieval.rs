@@ -89,7 +89,12 @@ pub fn group_by_word(assign: &[u32], words: usize) -> (Vec<u32>, Vec<u32>) {
 }
 
 /// The kernel's inputs on the GPU: parameters, then descriptors, members, starts and centroids.
-pub fn vlad_buffers(ctx: &GpuContext, desc: &Descriptors, assign: &[u32], centroids: &Descriptors) -> Result<(Params, [gpu::GpuBuffer; 4])> {
+pub fn vlad_buffers(
+    ctx: &GpuContext,
+    desc: &Descriptors,
+    assign: &[u32],
+    centroids: &Descriptors,
+) -> Result<(Params, [gpu::GpuBuffer; 4])> {
     check(desc, assign, centroids)?;
     let (members, starts) = group_by_word(assign, centroids.len());
     let bufs = [

@@ -28,7 +28,7 @@ pub fn load(path: &std::path::Path, names: &[String]) -> anyhow::Result<Vec<Trac
             continue;
         }
         let f: Vec<&str> = line.split_whitespace().collect();
-        if f.len() % 3 != 0 {
+        if !f.len().is_multiple_of(3) {
             bail!("{}:{}: expected (image_name x y) triples, got {} fields", path.display(), k + 1, f.len());
         }
         let mut obs = vec![];

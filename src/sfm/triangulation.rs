@@ -97,7 +97,8 @@ mod tests {
         let a = Pose::IDENTITY;
         let b = Pose::from_center(DMat3::from_rotation_y(0.8), DVec3::new(1.5, 0.0, 0.2));
         let x = DVec3::new(-0.7, 0.4, -2.5); // behind camera a's forward axis: fine for a panorama
-        let obs = [Observation { pose: a, bearing: a.transform(x).normalize() }, Observation { pose: b, bearing: b.transform(x).normalize() }];
+        let obs =
+            [Observation { pose: a, bearing: a.transform(x).normalize() }, Observation { pose: b, bearing: b.transform(x).normalize() }];
         let o = TriangulationOptions::default();
         assert!((triangulate(&obs, &o).unwrap() - x).length() < 1e-9);
         // The same bearing pointed the other way is behind the camera.
@@ -105,7 +106,10 @@ mod tests {
         assert!(triangulate(&flipped, &o).is_err());
         // A far point has too little parallax.
         let far = DVec3::new(0.0, 0.0, 500.0);
-        let obs_far = [Observation { pose: a, bearing: a.transform(far).normalize() }, Observation { pose: b, bearing: b.transform(far).normalize() }];
+        let obs_far = [
+            Observation { pose: a, bearing: a.transform(far).normalize() },
+            Observation { pose: b, bearing: b.transform(far).normalize() },
+        ];
         assert_eq!(triangulate(&obs_far, &o), Err(Rejected::LowParallax));
         assert_eq!(triangulate(&obs[..1], &o), Err(Rejected::TooFewViews));
     }
