@@ -58,6 +58,9 @@ pub struct MatchArgs {
     /// Dense query grid spacing, in pixels of the dense working width.
     #[arg(long, default_value_t = 4)]
     pub dense_grid: u32,
+    /// Dense queries from the first image's grid only (the default also sweeps from the second's, which links pairs into longer tracks).
+    #[arg(long)]
+    pub dense_one_way: bool,
     /// Rounds of dense matching and pose re-estimation before the final dense pass.
     #[arg(long, default_value_t = 1)]
     pub dense_rounds: u32,

@@ -519,6 +519,8 @@ pub struct DenseOptions {
     /// A pair whose refined matches agree with one pose less often than this is rejected.
     pub min_inlier_ratio: f64,
     pub min_matches: usize,
+    /// A last pass from b's grid too (links pairs into multi-view tracks).
+    pub both_ways: bool,
 }
 
 impl Default for DenseOptions {
@@ -533,6 +535,7 @@ impl Default for DenseOptions {
             rounds: 1,
             min_inlier_ratio: 0.5,
             min_matches: 100,
+            both_ways: true,
         }
     }
 }
@@ -558,14 +561,16 @@ struct Working<'a> {
 
 impl Working<'_> {
     /// Sweep from a, left-right check from b, then 2D refinement: `(u1, refined u2, ncc)`.
-    fn pass(&self, queries: &[DVec3], rel: &Pose, o: &DenseOptions, r: &RefineSettings) -> Result<Vec<(DVec3, DVec3, f32)>> {
+    /// With `from_b` the roles swap: queries are in b and `rel` is `a_from_b`.
+    fn pass(&self, queries: &[DVec3], rel: &Pose, o: &DenseOptions, r: &RefineSettings, from_b: bool) -> Result<Vec<(DVec3, DVec3, f32)>> {
         let s = SweepSettings::for_width(self.width);
-        let fwd = search_gpu_on(self.ctx, &self.img, self.width, self.height, rel, queries, &s, 0, self.base_b)?;
+        let (b1, b2) = if from_b { (self.base_b, 0) } else { (0, self.base_b) };
+        let fwd = search_gpu_on(self.ctx, &self.img, self.width, self.height, rel, queries, &s, b1, b2)?;
         let keep: Vec<usize> = (0..queries.len())
             .filter(|&i| fwd[i].valid == 1 && fwd[i].ncc() >= o.min_ncc && fwd[i].ncc() - fwd[i].second >= o.min_margin)
             .collect();
         let back_q: Vec<DVec3> = keep.iter().map(|&i| fwd[i].bearing()).collect();
-        let back = search_gpu_on(self.ctx, &self.img, self.width, self.height, &rel.inverse(), &back_q, &s, self.base_b, 0)?;
+        let back = search_gpu_on(self.ctx, &self.img, self.width, self.height, &rel.inverse(), &back_q, &s, b2, b1)?;
         let tol = o.lr_tolerance * s.sweep_step;
         let consistent: Vec<(DVec3, DVec3)> = keep
             .iter()
@@ -573,7 +578,7 @@ impl Working<'_> {
             .filter(|(&i, bk)| bk.valid == 1 && bk.bearing().angle_between(queries[i]) <= tol)
             .map(|(&i, _)| (queries[i], fwd[i].bearing()))
             .collect();
-        let refined = refine_gpu_on(self.ctx, &self.img, self.width, self.height, rel, &consistent, r, 0, self.base_b)?;
+        let refined = refine_gpu_on(self.ctx, &self.img, self.width, self.height, rel, &consistent, r, b1, b2)?;
         Ok(consistent
             .iter()
             .zip(&refined)
@@ -614,9 +619,8 @@ pub fn match_pair(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &Dens
     let ro = RansacOptions { threshold_deg: o.threshold_deg, min_inliers: o.min_matches, ..Default::default() };
     let mut pose = *rel;
     let mut last = vec![];
-    for round in 0..=o.rounds {
-        let _ = round;
-        last = w.pass(&queries, &pose, o, &RefineSettings::for_width(a.width))?;
+    for _ in 0..=o.rounds {
+        last = w.pass(&queries, &pose, o, &RefineSettings::for_width(a.width), false)?;
         if last.len() < o.min_matches {
             return Ok(None);
         }
@@ -630,6 +634,12 @@ pub fn match_pair(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &Dens
     let e = super::epipolar::essential(&pose);
     let th2 = o.threshold_deg.to_radians().sin().powi(2);
     let out_erp = Erp::new(out_width, out_width / 2);
+    if o.both_ways {
+        // The same grid from b: with both images' grids matched, a grid
+        // pixel of one image links its pairs into multi-view tracks.
+        let from_b = w.pass(&queries, &pose.inverse(), o, &RefineSettings::for_width(a.width), true)?;
+        last.extend(from_b.into_iter().map(|(ub, ua, ncc)| (ua, ub, ncc)));
+    }
     let matches: Vec<PixelMatch> = last
         .iter()
         .filter(|(u1, u2, _)| super::essential::sin2_error(&e, *u1, *u2) < th2)
