@@ -117,6 +117,9 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         let u2 = cos(alpha) * ru1 + sin(alpha) * w;
         let scale = params.patch_step * sin(total - alpha) / sin_total;
         let a2 = normalize(cross(n2, u2));
+        // Sums are taken relative to the centre tap: the single-pass variance
+        // sum(b^2) - sum(b)^2 / n cancels badly in f32 on faint patches otherwise.
+        let ref_v = sample_lum(params.base2, params.width, params.height, u2).x;
         var sb = 0.0;
         var sbb = 0.0;
         var sab = 0.0;
@@ -126,9 +129,9 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             for (var i = -RADIUS; i <= RADIUS; i++) {
                 let v = sample_lum(params.base2, params.width, params.height, u2 + (f32(i) * a2 + f32(j) * n2) * scale);
                 cov = cov && v.y >= MIN_ALPHA;
-                sb += v.x;
-                sbb += v.x * v.x;
-                sab += pa[m] * v.x;
+                sb += v.x - ref_v;
+                sbb += (v.x - ref_v) * (v.x - ref_v);
+                sab += pa[m] * (v.x - ref_v);
                 m++;
             }
         }

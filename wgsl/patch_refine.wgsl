@@ -107,6 +107,9 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     for (var oy = -params.search; oy <= params.search; oy++) {
         for (var ox = -params.search; ox <= params.search; ox++) {
             let c = u2 + (f32(ox) * a2 + f32(oy) * n2) * params.offset_step;
+            // Sums are taken relative to the centre tap: the single-pass variance
+            // sum(b^2) - sum(b)^2 / n cancels badly in f32 on faint patches otherwise.
+            let ref_v = sample_lum(params.base2, params.width, params.height, c).x;
             var sb = 0.0;
             var sbb = 0.0;
             var sab = 0.0;
@@ -116,9 +119,9 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
                 for (var i = -RADIUS; i <= RADIUS; i++) {
                     let v = sample_lum(params.base2, params.width, params.height, c + (f32(i) * a2 + f32(j) * n2) * scale);
                     cov = cov && v.y >= MIN_ALPHA;
-                    sb += v.x;
-                    sbb += v.x * v.x;
-                    sab += pa[m] * v.x;
+                    sb += v.x - ref_v;
+                    sbb += (v.x - ref_v) * (v.x - ref_v);
+                    sab += pa[m] * (v.x - ref_v);
                     m++;
                 }
             }

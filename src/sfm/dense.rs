@@ -236,14 +236,17 @@ fn patch_cpu(img: &Raster, erp: &Erp, u: DVec3, a: DVec3, n: DVec3, step: f64, m
 /// NCC of a normalised query patch against the patch of `img` around `u`.
 fn ncc_cpu(pa: &[f64; TAPS], img: &Raster, erp: &Erp, u: DVec3, a: DVec3, n: DVec3, step: f64) -> f64 {
     let (mut sb, mut sbb, mut sab, mut cov) = (0.0, 0.0, 0.0, true);
+    // Relative to the centre tap, as the kernels do (see their comment).
+    let r = sample_lum(img, erp, u).0;
     let mut m = 0;
     for j in -RADIUS..=RADIUS {
         for i in -RADIUS..=RADIUS {
             let v = sample_lum(img, erp, u + (a * i as f64 + n * j as f64) * step);
             cov &= v.1 >= MIN_ALPHA;
-            sb += v.0;
-            sbb += v.0 * v.0;
-            sab += pa[m] * v.0;
+            let d = v.0 - r;
+            sb += d;
+            sbb += d * d;
+            sab += pa[m] * d;
             m += 1;
         }
     }
