@@ -281,10 +281,8 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             .flat_map(|r| (0..w).step_by(8).map(move |c| (c, r)))
             .map(|(c, r)| erp.pixel_center_bearing(c + 4, r + 4))
             .collect();
-        let mut words = a.words.clone();
-        words.extend_from_slice(&b.words);
-        let img = crate::gpu::buffer::upload_array(ctx, "images", &words)?;
         let images = dense::ImagePair { a: &a, b: &b };
+        let img = images.upload(ctx)?;
         if wants("dense_epipolar") {
             progress("dense_epipolar");
             let s = dense::SweepSettings::for_width(w);

@@ -9,12 +9,7 @@
 // Host and CPU twin: src/sfm/dense.rs.
 #import dispatch
 #import erp
-#import lum_erp
-
-const RADIUS: i32 = 3;
-const TAPS: u32 = 49u;
-// Matches below this coverage touch the mask.
-const MIN_ALPHA: f32 = 0.99;
+#import patch_ncc
 
 struct Params {
     rot0: vec4<f32>,   // rows of R of cam2_from_cam1
@@ -73,31 +68,10 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let a1 = cross(n1, u1);
     // The query patch, normalised to zero mean and unit norm.
     var pa: array<f32, 49>;
-    var sum = 0.0;
-    var k = 0u;
-    var covered = true;
-    for (var j = -RADIUS; j <= RADIUS; j++) {
-        for (var i = -RADIUS; i <= RADIUS; i++) {
-            let s = sample_lum(params.base1, params.width, params.height, u1 + (f32(i) * a1 + f32(j) * n1) * params.patch_step);
-            covered = covered && s.y >= MIN_ALPHA;
-            pa[k] = s.x;
-            sum += s.x;
-            k++;
-        }
-    }
-    let mean = sum / f32(TAPS);
-    var ss = 0.0;
-    for (var m = 0u; m < TAPS; m++) {
-        pa[m] -= mean;
-        ss += pa[m] * pa[m];
-    }
-    if !covered || sqrt(ss / f32(TAPS)) < params.min_std {
+    let ss = query_patch(params.base1, params.width, params.height, u1, a1, n1, params.patch_step, &pa);
+    if ss < 0.0 || sqrt(ss / f32(TAPS)) < params.min_std {
         invalid(q);
         return;
-    }
-    let inv = inverseSqrt(ss);
-    for (var m = 0u; m < TAPS; m++) {
-        pa[m] *= inv;
     }
     let ru1 = rot * u1;
     let that = t / tn;
@@ -117,26 +91,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         let u2 = cos(alpha) * ru1 + sin(alpha) * w;
         let scale = params.patch_step * sin(total - alpha) / sin_total;
         let a2 = normalize(cross(n2, u2));
-        // Sums are taken relative to the centre tap: the single-pass variance
-        // sum(b^2) - sum(b)^2 / n cancels badly in f32 on faint patches otherwise.
-        let ref_v = sample_lum(params.base2, params.width, params.height, u2).x;
-        var sb = 0.0;
-        var sbb = 0.0;
-        var sab = 0.0;
-        var cov = true;
-        var m = 0u;
-        for (var j = -RADIUS; j <= RADIUS; j++) {
-            for (var i = -RADIUS; i <= RADIUS; i++) {
-                let v = sample_lum(params.base2, params.width, params.height, u2 + (f32(i) * a2 + f32(j) * n2) * scale);
-                cov = cov && v.y >= MIN_ALPHA;
-                sb += v.x - ref_v;
-                sbb += (v.x - ref_v) * (v.x - ref_v);
-                sab += pa[m] * (v.x - ref_v);
-                m++;
-            }
-        }
-        let var_b = sbb - sb * sb / f32(TAPS);
-        let ncc = select(-1.0, sab * inverseSqrt(max(var_b, 1e-20)), cov && var_b > 1e-10);
+        let ncc = patch_ncc(params.base2, params.width, params.height, u2, a2, n2, scale, &pa);
         // Online peak tracking; the twin in src/sfm/dense.rs follows the same rules.
         if s == best_s + 1u {
             after = ncc;

@@ -8,11 +8,8 @@
 // is what lets the host re-estimate it. Host and CPU twin: src/sfm/dense.rs.
 #import dispatch
 #import erp
-#import lum_erp
+#import patch_ncc
 
-const RADIUS: i32 = 3;
-const TAPS: u32 = 49u;
-const MIN_ALPHA: f32 = 0.99;
 
 struct Params {
     rot0: vec4<f32>,
@@ -72,31 +69,9 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let a2 = normalize(cross(n2, u2));
     let scale = params.patch_step * d1 / d2;
     var pa: array<f32, 49>;
-    var sum = 0.0;
-    var k = 0u;
-    var covered = true;
-    for (var j = -RADIUS; j <= RADIUS; j++) {
-        for (var i = -RADIUS; i <= RADIUS; i++) {
-            let s = sample_lum(params.base1, params.width, params.height, u1 + (f32(i) * a1 + f32(j) * n1) * params.patch_step);
-            covered = covered && s.y >= MIN_ALPHA;
-            pa[k] = s.x;
-            sum += s.x;
-            k++;
-        }
-    }
-    let mean = sum / f32(TAPS);
-    var ss = 0.0;
-    for (var m = 0u; m < TAPS; m++) {
-        pa[m] -= mean;
-        ss += pa[m] * pa[m];
-    }
-    if !covered || ss < 1e-10 {
+    if query_patch(params.base1, params.width, params.height, u1, a1, n1, params.patch_step, &pa) < 1e-10 {
         out[q] = Refined(vec4<f32>(u2, -1.0), vec2<f32>(0.0), 0u, 0u);
         return;
-    }
-    let inv = inverseSqrt(ss);
-    for (var m = 0u; m < TAPS; m++) {
-        pa[m] *= inv;
     }
     // NCC on the offset grid, kept for the parabolic fit around the best.
     var scores: array<f32, 169>; // (2S+1)^2 for S <= 6
@@ -107,26 +82,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     for (var oy = -params.search; oy <= params.search; oy++) {
         for (var ox = -params.search; ox <= params.search; ox++) {
             let c = u2 + (f32(ox) * a2 + f32(oy) * n2) * params.offset_step;
-            // Sums are taken relative to the centre tap: the single-pass variance
-            // sum(b^2) - sum(b)^2 / n cancels badly in f32 on faint patches otherwise.
-            let ref_v = sample_lum(params.base2, params.width, params.height, c).x;
-            var sb = 0.0;
-            var sbb = 0.0;
-            var sab = 0.0;
-            var cov = true;
-            var m = 0u;
-            for (var j = -RADIUS; j <= RADIUS; j++) {
-                for (var i = -RADIUS; i <= RADIUS; i++) {
-                    let v = sample_lum(params.base2, params.width, params.height, c + (f32(i) * a2 + f32(j) * n2) * scale);
-                    cov = cov && v.y >= MIN_ALPHA;
-                    sb += v.x - ref_v;
-                    sbb += (v.x - ref_v) * (v.x - ref_v);
-                    sab += pa[m] * (v.x - ref_v);
-                    m++;
-                }
-            }
-            let var_b = sbb - sb * sb / f32(TAPS);
-            let ncc = select(-1.0, sab * inverseSqrt(max(var_b, 1e-20)), cov && var_b > 1e-10);
+            let ncc = patch_ncc(params.base2, params.width, params.height, c, a2, n2, scale, &pa);
             scores[u32((oy + params.search) * side + ox + params.search)] = ncc;
             if ncc > best {
                 best = ncc;

@@ -184,17 +184,8 @@ pub fn estimate(u: &[DVec3], x: &[DVec3], o: &AbsoluteOptions) -> Option<Absolut
     (num_inliers >= o.min_inliers).then_some(AbsolutePose { pose, inliers, num_inliers })
 }
 
-fn exp_so3(w: DVec3) -> DMat3 {
-    let a = w.length();
-    if a < 1e-15 {
-        DMat3::IDENTITY
-    } else {
-        DMat3::from_axis_angle(w / a, a)
-    }
-}
-
 fn perturb(p: &Pose, d: &[f64; 6]) -> Pose {
-    Pose::new(exp_so3(DVec3::new(d[0], d[1], d[2])) * p.rotation, p.translation + DVec3::new(d[3], d[4], d[5]))
+    Pose::new(super::linalg::exp_so3(DVec3::new(d[0], d[1], d[2])) * p.rotation, p.translation + DVec3::new(d[3], d[4], d[5]))
 }
 
 /// Levenberg-Marquardt over the six pose parameters with soft-L1 (scale

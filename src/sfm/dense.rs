@@ -95,6 +95,14 @@ pub struct ImagePair<'a> {
 }
 
 impl ImagePair<'_> {
+    /// Both panoramas in one buffer, `a` then `b` (b starts at word `a.words.len()`).
+    pub fn upload(&self, ctx: &GpuContext) -> Result<gpu::GpuBuffer> {
+        self.check()?;
+        let mut words = self.a.words.clone();
+        words.extend_from_slice(&self.b.words);
+        Ok(gpu::buffer::upload_array(ctx, "dense images", &words)?)
+    }
+
     fn check(&self) -> Result<()> {
         if self.a.format != PixelFormat::Rgba8 || self.b.format != PixelFormat::Rgba8 {
             bail!("dense matching needs RGBA8 panoramas");
@@ -136,13 +144,11 @@ fn params(rel: &Pose, width: u32, height: u32, n: usize, s: &SweepSettings, base
 
 /// GPU sweep of `queries` (bearings in image `a`) into image `b`, with `rel` = `b_from_a`.
 pub fn search_gpu(ctx: &GpuContext, images: &ImagePair, rel: &Pose, queries: &[DVec3], s: &SweepSettings) -> Result<Vec<SweepResult>> {
-    images.check()?;
     if queries.is_empty() {
+        images.check()?;
         return Ok(vec![]);
     }
-    let mut words = images.a.words.clone();
-    words.extend_from_slice(&images.b.words);
-    let img = gpu::buffer::upload_array(ctx, "dense images", &words)?;
+    let img = images.upload(ctx)?;
     search_gpu_on(ctx, &img, images.a.width, images.a.height, rel, queries, s, 0, images.a.words.len() as u32)
 }
 
@@ -443,10 +449,7 @@ fn refine_gpu_on(
 
 /// GPU 2D refinement of matches `(u1 in a, u2 in b)`, with `rel` = `b_from_a` framing the patches.
 pub fn refine_gpu(ctx: &GpuContext, images: &ImagePair, rel: &Pose, pairs: &[(DVec3, DVec3)], r: &RefineSettings) -> Result<Vec<Refined>> {
-    images.check()?;
-    let mut words = images.a.words.clone();
-    words.extend_from_slice(&images.b.words);
-    let img = gpu::buffer::upload_array(ctx, "dense images", &words)?;
+    let img = images.upload(ctx)?;
     refine_gpu_on(ctx, &img, images.a.width, images.a.height, rel, pairs, r, 0, images.a.words.len() as u32)
 }
 
@@ -610,15 +613,7 @@ pub fn match_pair(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &Dens
             queries.push(erp.pixel_center_bearing(c, r));
         }
     }
-    let mut words = a.words.clone();
-    words.extend_from_slice(&b.words);
-    let w = Working {
-        ctx,
-        img: gpu::buffer::upload_array(ctx, "dense images", &words)?,
-        width: a.width,
-        height: a.height,
-        base_b: a.words.len() as u32,
-    };
+    let w = Working { ctx, img: images.upload(ctx)?, width: a.width, height: a.height, base_b: a.words.len() as u32 };
     let ro = RansacOptions { threshold_deg: o.threshold_deg, min_inliers: o.min_matches, ..Default::default() };
     let mut pose = *rel;
     let mut last = vec![];

@@ -145,6 +145,16 @@ pub fn real_roots(c: &[f64]) -> Vec<f64> {
     roots
 }
 
+/// The rotation of axis-angle vector `w` (the exponential map of SO(3)).
+pub fn exp_so3(w: DVec3) -> DMat3 {
+    let a = w.length();
+    if a < 1e-15 {
+        DMat3::IDENTITY
+    } else {
+        DMat3::from_axis_angle(w / a, a)
+    }
+}
+
 /// SVD of a 3x3 matrix, `m = U diag(s) V^T`, singular values descending,
 /// with `U` and `V` proper rotations (a negative determinant is moved into
 /// the sign of the smallest singular value).

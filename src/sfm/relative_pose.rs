@@ -24,16 +24,8 @@ fn residual(rot: &DMat3, t: DVec3, u1: DVec3, u2: DVec3) -> f64 {
     u2.dot(l) / n
 }
 
-fn exp_so3(w: DVec3) -> DMat3 {
-    let a = w.length();
-    if a < 1e-15 {
-        return DMat3::IDENTITY;
-    }
-    DMat3::from_axis_angle(w / a, a)
-}
-
 fn apply(p: &Pose, x: &[f64; 5], b1: DVec3, b2: DVec3) -> (DMat3, DVec3) {
-    let rot = exp_so3(DVec3::new(x[0], x[1], x[2])) * p.rotation;
+    let rot = super::linalg::exp_so3(DVec3::new(x[0], x[1], x[2])) * p.rotation;
     let t = (p.translation.normalize() + b1 * x[3] + b2 * x[4]).normalize();
     (rot, t)
 }

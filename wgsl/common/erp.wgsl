@@ -48,3 +48,26 @@ fn erp_project(d: vec3<f32>, w: f32, h: f32) -> vec2<f32> {
     }
     return vec2<f32>(x, (phi + HALF_PI) * (h / PI));
 }
+
+// Index of texel (c, r) of a w x h ERP with the sphere's topology: columns
+// wrap across the seam, and a row past a pole is the edge row half a turn
+// away. Taps stay within one turn of the image, so one add or subtract
+// wraps them (integer division would be scalarised on SIMD drivers).
+fn erp_texel_index(c: i32, r: i32, width: u32, height: u32) -> u32 {
+    let w = i32(width);
+    let h = i32(height);
+    var cc = c;
+    var rr = r;
+    if rr < 0 {
+        rr = -1 - rr;
+        cc += w / 2;
+    } else if rr >= h {
+        rr = 2 * h - 1 - rr;
+        cc += w / 2;
+    }
+    cc = select(cc, cc + w, cc < 0);
+    cc = select(cc, cc - w, cc >= w);
+    // Zero-weight taps of small images can reach two rows past a pole.
+    rr = clamp(rr, 0, h - 1);
+    return u32(rr) * width + u32(cc);
+}

@@ -5,23 +5,9 @@
 
 const LUMA: vec3<f32> = vec3<f32>(0.299, 0.587, 0.114);
 
-// Luminance and alpha of a texel, with columns wrapping at the seam and
-// rows past a pole continuing half a turn away.
+// Luminance and alpha of texel (c, r), with the sphere's topology.
 fn lum_texel(base: u32, width: u32, height: u32, c: i32, r: i32) -> vec2<f32> {
-    let w = i32(width);
-    let h = i32(height);
-    var cc = c;
-    var rr = r;
-    if rr < 0 {
-        rr = -1 - rr;
-        cc += w / 2;
-    } else if rr >= h {
-        rr = 2 * h - 1 - rr;
-        cc += w / 2;
-    }
-    cc = ((cc % w) + w) % w;
-    rr = clamp(rr, 0, h - 1);
-    let p = unpack4x8unorm(images[base + u32(rr) * width + u32(cc)]);
+    let p = unpack4x8unorm(images[base + erp_texel_index(c, r, width, height)]);
     return vec2<f32>(dot(p.rgb, LUMA), p.a);
 }
 

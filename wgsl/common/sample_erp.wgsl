@@ -2,26 +2,10 @@
 // seam, and a row past a pole is the edge row half a turn away.
 // Twin: src/resample/sample.rs.
 #import pixel
+#import erp
 
 fn erp_texel(d: RasterDesc, c: i32, r: i32) -> vec4<f32> {
-    let w = i32(d.width);
-    let h = i32(d.height);
-    var cc = c;
-    var rr = r;
-    if rr < 0 {
-        rr = -1 - rr;
-        cc += w / 2;
-    } else if rr >= h {
-        rr = 2 * h - 1 - rr;
-        cc += w / 2;
-    }
-    // Taps stay within one turn of the image, so one add or subtract wraps
-    // them; integer division would be scalarised on SIMD drivers.
-    cc = select(cc, cc + w, cc < 0);
-    cc = select(cc, cc - w, cc >= w);
-    // Zero-weight taps of small images can reach two rows past a pole.
-    rr = clamp(rr, 0, h - 1);
-    return fetch_src(u32(rr) * d.width + u32(cc));
+    return fetch_src(erp_texel_index(c, r, d.width, d.height));
 }
 
 // `p` in continuous pixel coordinates with x in [0, W] and y in [0, H], as
