@@ -85,7 +85,9 @@ fn time_encoded(
     for i in 0..reps + 1 {
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         encode(&mut enc, &mut profiler)?;
-        let t: Duration = profiler.submit_and_read(ctx, enc)?.iter().map(|(_, d)| *d).sum();
+        let passes_t = profiler.submit_and_read(ctx, enc)?;
+        log::debug!("passes: {passes_t:?}");
+        let t: Duration = passes_t.iter().map(|(_, d)| *d).sum();
         if i > 0 {
             times.push(t.as_secs_f64() * 1e3);
         }
@@ -532,6 +534,30 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
                 o,
             ));
         }
+    }
+    if wants("ba_linearize") {
+        progress("ba_linearize");
+        use crate::sfm::bundle::{self, linearize};
+        let (p, _, _) = bundle::synthetic(64, (40_000 / (k * k)) as usize, 0.01);
+        let st = linearize::Structure::new(&p);
+        let gp = linearize::GpuProblem::new(ctx, &p, &st)?;
+        let state = gp.state(ctx, &p)?;
+        let loss = bundle::Loss::soft_l1_deg(0.5);
+        let g = time_encoded(ctx, o.gpu_reps, 3, |enc, prof| gp.encode(ctx, enc, &state, loss, Some(prof)))?;
+        let c = time_cpu(o.cpu_reps, || {
+            std::hint::black_box(linearize::linearize_cpu(&p, &st, loss));
+            Ok(())
+        })?;
+        let n = p.observations.len();
+        out.push(result(
+            "ba_linearize",
+            format!("{n} observations, {} cameras, {} points (with both reductions)", p.cameras.len(), p.points.len()),
+            g,
+            c,
+            n as f64,
+            "Mobs/s",
+            o,
+        ));
     }
     if wants("iota") {
         progress("iota");

@@ -204,13 +204,20 @@ fn scene_preset_writes_a_capture_and_eval_scores_it() {
     // The ground truth as a COLMAP model scores 100 against itself.
     let gt = im360::capture::gt::GroundTruth::load(&out.join("gt.json")).unwrap();
     let model = im360::export::colmap::ColmapModel {
-        cameras: vec![(1, 64, 32)],
+        cameras: vec![im360::export::colmap::ColmapCamera::erp(1, 64, 32)],
         images: gt
             .images
             .iter()
             .enumerate()
-            .map(|(k, i)| im360::export::colmap::ColmapImage { id: k as u32 + 1, camera_id: 1, name: i.name.clone(), pose: i.pose() })
+            .map(|(k, i)| im360::export::colmap::ColmapImage {
+                id: k as u32 + 1,
+                camera_id: 1,
+                name: i.name.clone(),
+                pose: i.pose(),
+                points2d: vec![],
+            })
             .collect(),
+        points: vec![],
     };
     im360::export::colmap::write_text(&d.join("model"), &model).unwrap();
     let o = bin()
@@ -283,13 +290,49 @@ fn match_reports_ground_truth_consistency_and_handles_bad_input() {
     let r2: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("m2/match_report.json")).unwrap()).unwrap();
     assert_eq!(r2["tracks"], r["tracks"]);
     // sfm resumes from the match outputs and writes a COLMAP model that eval reads.
-    let o = bin().arg("sfm").arg(&cap).arg("-o").arg(d.join("m")).output().unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
+    let o_sfm = bin().arg("sfm").arg(&cap).arg("-o").arg(d.join("m")).output().unwrap();
+    assert!(o_sfm.status.success(), "{}", stderr(&o_sfm));
     let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("m/sfm_report.json")).unwrap()).unwrap();
     assert!(s["registered"].as_u64().unwrap() >= 2, "{s}");
     assert!(s["seconds"]["matching"].as_f64().unwrap() < 1.0, "matches were reused: {s}");
     let o = bin().arg("eval").arg("--gt").arg(&cap).arg("--model").arg(d.join("m/sfm")).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
+    check_colmap_text(&d.join("m/sfm"), s["registered"].as_u64().unwrap() as usize, s["points"].as_u64().unwrap() as usize);
+    assert!(d.join("m/sfm/points3D.ply").is_file());
+    // The cubemap rig: six faces per registered panorama, one frame each, and its images on disk.
+    let registered = s["registered"].as_u64().unwrap() as usize;
+    let rig = d.join("m/sfm/cubemap");
+    let lines = |f: &str| std::fs::read_to_string(rig.join(f)).unwrap().lines().filter(|l| !l.starts_with('#')).count();
+    assert_eq!((lines("cameras.txt"), lines("rigs.txt"), lines("frames.txt")), (6, 1, registered));
+    assert_eq!(lines("images.txt"), 2 * 6 * registered);
+    assert_eq!(std::fs::read_dir(rig.join("images/posz")).unwrap().count(), registered);
+    let t: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("m/transforms.json")).unwrap()).unwrap();
+    assert_eq!(t["camera_model"], "EQUIRECTANGULAR");
+    assert_eq!(t["frames"].as_array().unwrap().len(), registered);
+    // The featureless image cannot be registered: named in the warning and the report.
+    assert!(stderr(&o_sfm).contains("not in the main model") && stderr(&o_sfm).contains("zz_blank.png"), "{}", stderr(&o_sfm));
+    assert!(s["unregistered"].as_array().unwrap().iter().any(|n| n == "zz_blank.png"), "{s}");
+    // pycolmap 4.x, where it is installed, loads the model as it is.
+    if std::process::Command::new("python3").args(["-c", "import pycolmap"]).output().is_ok_and(|o| o.status.success()) {
+        let o = std::process::Command::new("python3")
+            .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/tools/check_colmap_model.py"))
+            .arg(d.join("m/sfm"))
+            .arg("--images")
+            .arg(s["registered"].to_string())
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "pycolmap: {}{}", String::from_utf8_lossy(&o.stdout), stderr(&o));
+        let o = std::process::Command::new("python3")
+            .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/tools/check_colmap_model.py"))
+            .arg(d.join("m/sfm/cubemap"))
+            .args(["--camera-model", "PINHOLE", "--images"])
+            .arg((6 * s["registered"].as_u64().unwrap()).to_string())
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "pycolmap, cubemap rig: {}{}", String::from_utf8_lossy(&o.stdout), stderr(&o));
+    } else {
+        eprintln!("pycolmap is not installed: the COLMAP model was checked by format only");
+    }
     // All-black panoramas: warnings, then one error saying nothing could be mapped.
     let black = d.join("black");
     std::fs::create_dir_all(black.join("images")).unwrap();
@@ -333,4 +376,42 @@ fn match_reports_ground_truth_consistency_and_handles_bad_input() {
     assert!(e.contains("--pairs auto") && e.contains("--matches"), "{e}");
     let e = error_line(&bin().arg("match").arg(d.join("nothing")).arg("-o").arg(d.join("m5")).output().unwrap());
     assert!(e.contains("not a capture folder"), "{e}");
+}
+
+/// The invariants of a COLMAP text model that COLMAP's reader checks: four
+/// camera params for EQUIRECTANGULAR (W H W H), two lines per image, and
+/// every track entry naming a keypoint that names the point back.
+fn check_colmap_text(dir: &std::path::Path, images: usize, points: usize) {
+    let cams = std::fs::read_to_string(dir.join("cameras.txt")).unwrap();
+    for l in cams.lines().filter(|l| !l.starts_with('#')) {
+        let w: Vec<&str> = l.split_whitespace().collect();
+        assert_eq!(w[1], "EQUIRECTANGULAR");
+        assert_eq!(w.len(), 6, "{l}");
+        assert_eq!((w[2], w[3]), (w[4], w[5]));
+    }
+    let text = std::fs::read_to_string(dir.join("images.txt")).unwrap();
+    let lines: Vec<&str> = text.lines().filter(|l| !l.starts_with('#')).collect();
+    assert_eq!(lines.len(), 2 * images);
+    let mut keypoints: std::collections::HashMap<u64, Vec<i64>> = Default::default();
+    for pair in lines.chunks(2) {
+        let id: u64 = pair[0].split_whitespace().next().unwrap().parse().unwrap();
+        let w: Vec<&str> = pair[1].split_whitespace().collect();
+        assert_eq!(w.len() % 3, 0);
+        keypoints.insert(id, w.chunks(3).map(|c| c[2].parse().unwrap()).collect());
+    }
+    let text = std::fs::read_to_string(dir.join("points3D.txt")).unwrap();
+    let mut n = 0;
+    for l in text.lines().filter(|l| !l.starts_with('#')) {
+        let w: Vec<&str> = l.split_whitespace().collect();
+        let id: i64 = w[0].parse().unwrap();
+        let track = &w[8..];
+        assert!(track.len() >= 4 && track.len().is_multiple_of(2), "{l}");
+        for c in track.chunks(2) {
+            let (img, k): (u64, usize) = (c[0].parse().unwrap(), c[1].parse().unwrap());
+            assert_eq!(keypoints[&img][k], id, "point {id}: image {img} keypoint {k}");
+        }
+        n += 1;
+    }
+    assert_eq!(n, points);
+    assert!(n > 0);
 }

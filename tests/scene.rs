@@ -156,12 +156,13 @@ fn ground_truth_evaluates_to_100_through_the_colmap_files() {
     let scene = Scene::build(spec).unwrap();
     let truth: Vec<(String, Pose)> = scene.views.iter().filter(|v| !v.test).map(|v| (v.name.clone(), v.pose())).collect();
     let model = ColmapModel {
-        cameras: vec![(1, 1024, 512)],
+        cameras: vec![im360::export::colmap::ColmapCamera::erp(1, 1024, 512)],
         images: truth
             .iter()
             .enumerate()
-            .map(|(k, (n, p))| ColmapImage { id: k as u32 + 1, camera_id: 1, name: n.clone(), pose: *p })
+            .map(|(k, (n, p))| ColmapImage { id: k as u32 + 1, camera_id: 1, name: n.clone(), pose: *p, points2d: vec![] })
             .collect(),
+        points: vec![],
     };
     colmap::write_text(&dir, &model).unwrap();
     let back = colmap::read_text(&dir).unwrap();

@@ -73,6 +73,12 @@ pub struct MatchArgs {
     /// Least NCC of a dense match.
     #[arg(long, default_value_t = 0.85)]
     pub dense_ncc: f32,
+    /// A pair whose dense matches number fewer than this is not verified.
+    #[arg(long, default_value_t = DenseOptions::default().min_matches)]
+    pub dense_min_matches: usize,
+    /// A pair whose dense matches agree with one pose less often than this is not verified.
+    #[arg(long, default_value_t = DenseOptions::default().min_inlier_ratio)]
+    pub dense_min_ratio: f64,
 }
 
 fn write_pair(path: &std::path::Path, a: &str, b: &str, m: &[PixelMatch]) -> Result<()> {
@@ -288,6 +294,8 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
                 min_ncc: a.dense_ncc,
                 rounds: a.dense_rounds,
                 working_width: a.dense_width,
+                min_matches: a.dense_min_matches,
+                min_inlier_ratio: a.dense_min_ratio,
                 ..Default::default()
             }),
         };

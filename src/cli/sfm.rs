@@ -2,11 +2,11 @@ use super::matches::{self, MatchArgs};
 use anyhow::{bail, Context, Result};
 use im360::camera::{Erp, Pose};
 use im360::capture::Capture;
-use im360::export::colmap::{self, ColmapImage, ColmapModel};
-use im360::gpu::GpuOptions;
+use im360::export::colmap::{self, ColmapCamera, ColmapImage, ColmapModel, ColmapPoint};
+use im360::gpu::{GpuContext, GpuOptions};
 use im360::sfm::external;
 use im360::sfm::mapper::{self, MapperOptions, PairBearings, PairGeometry};
-use im360::sfm::{tracks, triangulation};
+use im360::sfm::{bundle, tracks, triangulation};
 use serde_json::json;
 use std::time::Instant;
 
@@ -17,6 +17,9 @@ pub struct SfmArgs {
     /// Match again even when OUT already holds tracks.txt and two_view.json.
     #[arg(long)]
     pub rematch: bool,
+    /// Cube face size of the PINHOLE rig export in OUT/sfm/cubemap (0: no export) [default: width / 4].
+    #[arg(long)]
+    pub cubemap_size: Option<u32>,
 }
 
 fn load_two_view(path: &std::path::Path, names: &[String]) -> Result<Vec<PairGeometry>> {
@@ -79,19 +82,18 @@ pub fn run(gpu: &GpuOptions, a: SfmArgs) -> Result<()> {
                 .collect(),
         })
         .collect();
-    let models = mapper::run_components(cap.names.len(), erp, &trk, &pairs, &matches, &MapperOptions::default());
+    let ctx = GpuContext::new(gpu)?;
+    let models =
+        mapper::run_components(cap.names.len(), erp, &trk, &pairs, &matches, &MapperOptions::default(), bundle::Backend::Gpu(&ctx))?;
     let t_map = t1.elapsed().as_secs_f64();
     let Some(rec) = models.first() else {
         bail!("no component of the pair graph could be mapped");
     };
+    let t2 = Instant::now();
+    let colours = Colours::load(&cap, rec)?;
     // Further components become further models, as COLMAP does: OUT/sfm_components/1, 2, ...
     for (k, m) in models.iter().enumerate().skip(1) {
-        let model = ColmapModel {
-            cameras: vec![(1, erp.width, erp.height)],
-            images: (0..cap.names.len())
-                .filter_map(|i| m.poses[i].map(|pose| ColmapImage { id: i as u32 + 1, camera_id: 1, name: cap.names[i].clone(), pose }))
-                .collect(),
-        };
+        let (model, _) = colmap_model(m, &trk, &cap.names, erp, &Colours::load(&cap, m)?);
         colmap::write_text(&out.join("sfm_components").join(k.to_string()), &model)?;
     }
     if rec.components.len() > 1 {
@@ -113,50 +115,139 @@ pub fn run(gpu: &GpuOptions, a: SfmArgs) -> Result<()> {
             }
         );
     }
-    // Reprojection error over triangulated observations.
-    let mut errs = vec![];
-    let mut lengths = vec![];
-    for (t, x) in trk.iter().zip(&rec.points) {
-        let Some(x) = x else { continue };
-        let mut n = 0;
-        for (i, p) in &t.observations {
-            if let Some(pose) = rec.poses[*i] {
-                let o = triangulation::Observation { pose, bearing: erp.pixel_to_bearing(p[0] as f64, p[1] as f64) };
-                errs.push(triangulation::angular_error_deg(&o, *x));
-                n += 1;
-            }
-        }
-        lengths.push(n as f64);
-    }
-    let mean = |v: &[f64]| if v.is_empty() { 0.0 } else { v.iter().sum::<f64>() / v.len() as f64 };
-    let deg_to_px = erp.width as f64 / 360.0;
-    let model = ColmapModel {
-        cameras: vec![(1, erp.width, erp.height)],
-        images: (0..cap.names.len())
-            .filter_map(|i| rec.poses[i].map(|pose| ColmapImage { id: i as u32 + 1, camera_id: 1, name: cap.names[i].clone(), pose }))
-            .collect(),
-    };
+    let (model, stats) = colmap_model(rec, &trk, &cap.names, erp, &colours);
     colmap::write_text(&out.join("sfm"), &model)?;
+    let cloud: Vec<([f32; 3], [u8; 3])> = model.points.iter().map(|p| (p.xyz.map(|v| v as f32), p.rgb)).collect();
+    im360::export::ply::write_points(&out.join("sfm").join("points3D.ply"), &cloud)?;
+    let frames: Vec<(std::path::PathBuf, im360::camera::Pose)> = model
+        .images
+        .iter()
+        .map(|im| {
+            let i = im.id as usize - 1;
+            (std::fs::canonicalize(&cap.images[i]).unwrap_or_else(|_| cap.images[i].clone()), im.pose)
+        })
+        .collect();
+    im360::export::transforms::write(&out.join("transforms.json"), erp.width, erp.height, &frames)?;
+    let face_size = a.cubemap_size.unwrap_or_else(|| im360::resample::erp_to_cubemap::default_face_size(erp.width));
+    if face_size > 0 {
+        im360::export::cubemap_rig::write(&out.join("sfm").join("cubemap"), &model, erp, face_size, |name| {
+            let i = cap.names.iter().position(|n| n == name).expect("model images come from the capture");
+            let (img, masked) = cap.load(i)?;
+            im360::resample::erp_to_cubemap::gpu(&ctx, &img, face_size, masked)
+        })?;
+    }
+    let t_write = t2.elapsed().as_secs_f64();
+    let deg_to_px = erp.width as f64 / 360.0;
     let summary = json!({
         "images": cap.names.len(), "registered": rec.registered(), "unregistered": unregistered,
         "models": models.iter().map(|m| m.registered()).collect::<Vec<_>>(),
         "components": rec.components.iter().map(|c| c.iter().map(|&i| cap.names[i].clone()).collect::<Vec<_>>()).collect::<Vec<_>>(),
-        "points": lengths.len(), "mean_track_length": mean(&lengths),
-        "reprojection_error_deg": mean(&errs), "reprojection_error_px": mean(&errs) * deg_to_px,
-        "seconds": {"matching": t_match, "mapping": t_map},
+        "points": model.points.len(), "observations": stats.observations, "mean_track_length": stats.mean_track_length,
+        "reprojection_error_deg": stats.mean_error_deg, "reprojection_error_px": stats.mean_error_deg * deg_to_px,
+        "median_reprojection_error_deg": stats.median_error_deg,
+        "mapper": rec.stats,
+        "seconds": {"matching": t_match, "mapping": t_map, "writing": t_write},
     });
     im360::io::write_atomic(&out.join("sfm_report.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;
     println!(
-        "registered {}/{} images, {} points (mean track length {:.2}), reprojection error {:.3} deg ({:.2} px); matching {:.1} s, mapping {:.1} s -> {}",
+        "registered {}/{} images, {} points (mean track length {:.2}), reprojection error {:.3} deg ({:.2} px); \
+         {} local and {} global bundle adjustments; matching {:.1} s, mapping {:.1} s -> {}",
         rec.registered(),
         cap.names.len(),
-        lengths.len(),
-        mean(&lengths),
-        mean(&errs),
-        mean(&errs) * deg_to_px,
+        model.points.len(),
+        stats.mean_track_length,
+        stats.mean_error_deg,
+        stats.mean_error_deg * deg_to_px,
+        rec.stats.local_adjustments,
+        rec.stats.global_adjustments,
         t_match,
         t_map,
         out.join("sfm").display()
     );
     Ok(())
+}
+
+/// The registered images of a reconstruction, for point colours.
+struct Colours {
+    images: Vec<Option<im360::raster::Raster>>,
+}
+
+impl Colours {
+    fn load(cap: &Capture, rec: &mapper::Reconstruction) -> Result<Self> {
+        let images = (0..cap.names.len()).map(|i| rec.poses[i].map(|_| cap.load(i).map(|r| r.0)).transpose()).collect::<Result<_>>()?;
+        Ok(Self { images })
+    }
+
+    fn at(&self, image: usize, p: [f32; 2]) -> [u8; 3] {
+        let Some(r) = &self.images[image] else { return [0; 3] };
+        let (x, y) = ((p[0].max(0.0) as u32).min(r.width - 1), (p[1].max(0.0) as u32).min(r.height - 1));
+        let v = r.fetch(x, y);
+        [0, 1, 2].map(|c| (v[c].clamp(0.0, 1.0) * 255.0).round() as u8)
+    }
+}
+
+struct ModelStats {
+    observations: usize,
+    mean_track_length: f64,
+    mean_error_deg: f64,
+    median_error_deg: f64,
+}
+
+/// The COLMAP model of a reconstruction: each registered image's keypoints
+/// are the live observations of triangulated tracks, in track order.
+fn colmap_model(
+    rec: &mapper::Reconstruction,
+    trk: &[tracks::Track],
+    names: &[String],
+    erp: Erp,
+    colours: &Colours,
+) -> (ColmapModel, ModelStats) {
+    let registered: Vec<usize> = (0..names.len()).filter(|&i| rec.poses[i].is_some()).collect();
+    let mut slot = vec![usize::MAX; names.len()];
+    let mut images: Vec<ColmapImage> = registered
+        .iter()
+        .enumerate()
+        .map(|(k, &i)| {
+            slot[i] = k;
+            ColmapImage { id: i as u32 + 1, camera_id: 1, name: names[i].clone(), pose: rec.poses[i].unwrap(), points2d: vec![] }
+        })
+        .collect();
+    let mut points = vec![];
+    let mut errors = vec![];
+    for (t, x) in rec.points.iter().enumerate() {
+        let Some(x) = x else { continue };
+        let obs: Vec<(usize, [f32; 2])> = rec.observations(t, &trk[t]).collect();
+        if obs.len() < 2 {
+            continue;
+        }
+        let id = points.len();
+        let mut track = vec![];
+        let mut err = 0.0;
+        for (i, p) in &obs {
+            let o = triangulation::Observation { pose: rec.poses[*i].unwrap(), bearing: erp.pixel_to_bearing(p[0] as f64, p[1] as f64) };
+            let e = triangulation::angular_error_deg(&o, *x);
+            errors.push(e);
+            err += e;
+            let im = &mut images[slot[*i]];
+            track.push((slot[*i], im.points2d.len()));
+            im.points2d.push(([p[0] as f64, p[1] as f64], Some(id)));
+        }
+        let px_per_deg = erp.width as f64 / 360.0;
+        points.push(ColmapPoint {
+            xyz: x.to_array(),
+            rgb: colours.at(obs[0].0, obs[0].1),
+            error: err / obs.len() as f64 * px_per_deg,
+            track,
+        });
+    }
+    let n = errors.len();
+    let mean = if n == 0 { 0.0 } else { errors.iter().sum::<f64>() / n as f64 };
+    errors.sort_by(|a, b| a.total_cmp(b));
+    let stats = ModelStats {
+        observations: n,
+        mean_track_length: if points.is_empty() { 0.0 } else { n as f64 / points.len() as f64 },
+        mean_error_deg: mean,
+        median_error_deg: errors.get(n / 2).copied().unwrap_or(0.0),
+    };
+    (ColmapModel { cameras: vec![ColmapCamera::erp(1, erp.width, erp.height)], images, points }, stats)
 }

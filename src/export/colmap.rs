@@ -13,20 +13,61 @@ pub struct ColmapImage {
     pub camera_id: u32,
     pub name: String,
     pub pose: Pose,
+    /// Keypoints `(x, y)` in COLMAP's pixel convention (pixel centres at
+    /// +0.5), with the index of their 3D point in `ColmapModel::points`.
+    pub points2d: Vec<([f64; 2], Option<usize>)>,
+}
+
+#[derive(Clone, Debug)]
+pub struct ColmapPoint {
+    pub xyz: [f64; 3],
+    pub rgb: [u8; 3],
+    /// Mean reprojection error in pixels.
+    pub error: f64,
+    /// `(index into ColmapModel::images, index into its points2d)`.
+    pub track: Vec<(usize, usize)>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum CameraModel {
+    /// COLMAP's `EQUIRECTANGULAR` (our ERP convention exactly).
+    Equirectangular,
+    /// `PINHOLE fx fy cx cy`.
+    Pinhole { fx: f64, fy: f64, cx: f64, cy: f64 },
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ColmapCamera {
+    pub id: u32,
+    pub width: u32,
+    pub height: u32,
+    pub model: CameraModel,
+}
+
+impl ColmapCamera {
+    pub fn erp(id: u32, width: u32, height: u32) -> Self {
+        Self { id, width, height, model: CameraModel::Equirectangular }
+    }
 }
 
 #[derive(Clone, Debug, Default)]
 pub struct ColmapModel {
-    /// `(camera_id, width, height)`; all cameras are `EQUIRECTANGULAR`.
-    pub cameras: Vec<(u32, u32, u32)>,
+    pub cameras: Vec<ColmapCamera>,
     pub images: Vec<ColmapImage>,
+    /// Written with ids 1, 2, ... in this order.
+    pub points: Vec<ColmapPoint>,
 }
 
 pub fn write_text(dir: &Path, m: &ColmapModel) -> Result<()> {
     crate::io::create_dir(dir)?;
     let mut cams = String::from("# Camera list with one line of data per camera:\n#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n");
-    for (id, w, h) in &m.cameras {
-        writeln!(cams, "{id} EQUIRECTANGULAR {w} {h}").unwrap();
+    for c in &m.cameras {
+        let (id, w, h) = (c.id, c.width, c.height);
+        match c.model {
+            // COLMAP's EQUIRECTANGULAR model carries its size again as its two params.
+            CameraModel::Equirectangular => writeln!(cams, "{id} EQUIRECTANGULAR {w} {h} {w} {h}").unwrap(),
+            CameraModel::Pinhole { fx, fy, cx, cy } => writeln!(cams, "{id} PINHOLE {w} {h} {fx} {fy} {cx} {cy}").unwrap(),
+        }
     }
     let mut imgs = String::from(
         "# Image list with two lines of data per image:\n#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME\n#   POINTS2D[] as (X, Y, POINT3D_ID)\n",
@@ -34,15 +75,80 @@ pub fn write_text(dir: &Path, m: &ColmapModel) -> Result<()> {
     for im in &m.images {
         let q = im.pose.quaternion_wxyz();
         let t = im.pose.translation;
-        writeln!(imgs, "{} {} {} {} {} {} {} {} {} {}\n", im.id, q[0], q[1], q[2], q[3], t.x, t.y, t.z, im.camera_id, im.name).unwrap();
+        writeln!(imgs, "{} {} {} {} {} {} {} {} {} {}", im.id, q[0], q[1], q[2], q[3], t.x, t.y, t.z, im.camera_id, im.name).unwrap();
+        let line: Vec<String> =
+            im.points2d.iter().map(|(xy, p)| format!("{} {} {}", xy[0], xy[1], p.map_or(-1, |k| k as i64 + 1))).collect();
+        writeln!(imgs, "{}", line.join(" ")).unwrap();
+    }
+    let mut pts = format!(
+        "# 3D point list with one line of data per point:\n#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)\n# Number of points: {}\n",
+        m.points.len()
+    );
+    for (k, p) in m.points.iter().enumerate() {
+        write!(pts, "{} {} {} {} {} {} {} {}", k + 1, p.xyz[0], p.xyz[1], p.xyz[2], p.rgb[0], p.rgb[1], p.rgb[2], p.error).unwrap();
+        for &(i, j) in &p.track {
+            let im = m.images.get(i).with_context(|| format!("point {} observed by image index {i}, past the model's images", k + 1))?;
+            match im.points2d.get(j) {
+                Some((_, Some(q))) if *q == k => {}
+                _ => bail!("point {} lists image {} keypoint {j}, which does not point back to it", k + 1, im.id),
+            }
+            write!(pts, " {} {}", im.id, j).unwrap();
+        }
+        pts.push('\n');
     }
     crate::io::write_atomic(&dir.join("cameras.txt"), cams.as_bytes())?;
     crate::io::write_atomic(&dir.join("images.txt"), imgs.as_bytes())?;
-    crate::io::write_atomic(
-        &dir.join("points3D.txt"),
-        b"# 3D point list with one line of data per point:\n#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)\n",
-    )?;
+    crate::io::write_atomic(&dir.join("points3D.txt"), pts.as_bytes())?;
     Ok(())
+}
+
+/// A COLMAP 4.x rig: a reference camera and the other sensors' `cam_from_rig`.
+#[derive(Clone, Debug)]
+pub struct ColmapRig {
+    pub id: u32,
+    pub ref_camera: u32,
+    pub sensors: Vec<(u32, Pose)>,
+}
+
+/// A frame: one capture of a rig, `rig_from_world`, and its images `(camera_id, image_id)`.
+#[derive(Clone, Debug)]
+pub struct ColmapFrame {
+    pub id: u32,
+    pub rig_id: u32,
+    pub rig_from_world: Pose,
+    pub images: Vec<(u32, u32)>,
+}
+
+/// `rigs.txt` and `frames.txt` beside a model `write_text` wrote.
+pub fn write_rigs(dir: &Path, rigs: &[ColmapRig], frames: &[ColmapFrame]) -> Result<()> {
+    let pose = |p: &Pose| {
+        let (q, t) = (p.quaternion_wxyz(), p.translation);
+        format!("{} {} {} {} {} {} {}", q[0], q[1], q[2], q[3], t.x, t.y, t.z)
+    };
+    let mut r = format!(
+        "# Rig calib list with one line of data per calib:\n#   RIG_ID, NUM_SENSORS, REF_SENSOR_TYPE, REF_SENSOR_ID, SENSORS[] as (SENSOR_TYPE, SENSOR_ID, HAS_POSE, [QW, QX, QY, QZ, TX, TY, TZ])\n# Number of rigs: {}\n",
+        rigs.len()
+    );
+    for rig in rigs {
+        write!(r, "{} {} CAMERA {}", rig.id, rig.sensors.len() + 1, rig.ref_camera).unwrap();
+        for (cam, p) in &rig.sensors {
+            write!(r, " CAMERA {cam} 1 {}", pose(p)).unwrap();
+        }
+        r.push('\n');
+    }
+    let mut f = format!(
+        "# Frame list with one line of data per frame:\n#   FRAME_ID, RIG_ID, RIG_FROM_WORLD[QW, QX, QY, QZ, TX, TY, TZ], NUM_DATA_IDS, DATA_IDS[] as (SENSOR_TYPE, SENSOR_ID, DATA_ID)\n# Number of frames: {}\n",
+        frames.len()
+    );
+    for fr in frames {
+        write!(f, "{} {} {} {}", fr.id, fr.rig_id, pose(&fr.rig_from_world), fr.images.len()).unwrap();
+        for (cam, img) in &fr.images {
+            write!(f, " CAMERA {cam} {img}").unwrap();
+        }
+        f.push('\n');
+    }
+    crate::io::write_atomic(&dir.join("rigs.txt"), r.as_bytes())?;
+    crate::io::write_atomic(&dir.join("frames.txt"), f.as_bytes())
 }
 
 /// Read `images.txt` (and `cameras.txt` when present) from a model folder.
@@ -77,6 +183,7 @@ pub fn read_text(dir: &Path) -> Result<ColmapModel> {
             camera_id: w[8].parse().map_err(|_| bad())?,
             name: w[9..].join(" "),
             pose,
+            points2d: vec![],
         });
         expect_points = true;
     }
@@ -85,7 +192,12 @@ pub fn read_text(dir: &Path) -> Result<ColmapModel> {
             let w: Vec<&str> = line.split_whitespace().collect();
             if w.len() >= 4 {
                 if let (Ok(id), Ok(wd), Ok(ht)) = (w[0].parse(), w[2].parse(), w[3].parse()) {
-                    m.cameras.push((id, wd, ht));
+                    let p: Vec<f64> = w[4..].iter().filter_map(|v| v.parse().ok()).collect();
+                    let model = match (w[1], p.as_slice()) {
+                        ("PINHOLE", [fx, fy, cx, cy]) => CameraModel::Pinhole { fx: *fx, fy: *fy, cx: *cx, cy: *cy },
+                        _ => CameraModel::Equirectangular,
+                    };
+                    m.cameras.push(ColmapCamera { id, width: wd, height: ht, model });
                 }
             }
         }
@@ -103,17 +215,32 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("im360-colmap-{}", std::process::id()));
         let pose = Pose::from_center(DMat3::from_rotation_y(0.7), DVec3::new(1.0, -1.5, 2.0));
         let m = ColmapModel {
-            cameras: vec![(1, 1024, 512)],
-            images: vec![ColmapImage { id: 1, camera_id: 1, name: "pano 000.png".into(), pose }],
+            cameras: vec![ColmapCamera::erp(1, 1024, 512)],
+            images: vec![ColmapImage {
+                id: 1,
+                camera_id: 1,
+                name: "pano 000.png".into(),
+                pose,
+                points2d: vec![([10.5, 20.5], Some(0)), ([3.0, 4.0], None)],
+            }],
+            points: vec![ColmapPoint { xyz: [1.0, 2.0, 3.0], rgb: [9, 8, 7], error: 0.5, track: vec![(0, 0)] }],
         };
         write_text(&dir, &m).unwrap();
         let r = read_text(&dir).unwrap();
-        assert_eq!(r.cameras, vec![(1, 1024, 512)]);
+        assert_eq!(r.cameras, vec![ColmapCamera::erp(1, 1024, 512)]);
         assert_eq!(r.images[0].name, "pano 000.png");
         assert!(r.images[0].pose.rotation_angle_to(&pose) < 1e-9);
         assert!((r.images[0].pose.translation - pose.translation).length() < 1e-9);
         let cams = std::fs::read_to_string(dir.join("cameras.txt")).unwrap();
-        assert!(cams.contains("1 EQUIRECTANGULAR 1024 512"));
+        assert!(cams.contains("1 EQUIRECTANGULAR 1024 512 1024 512"));
+        let imgs = std::fs::read_to_string(dir.join("images.txt")).unwrap();
+        assert!(imgs.contains("\n10.5 20.5 1 3 4 -1\n"), "{imgs}");
+        let pts = std::fs::read_to_string(dir.join("points3D.txt")).unwrap();
+        assert!(pts.contains("\n1 1 2 3 9 8 7 0.5 1 0\n"), "{pts}");
+        // A track that names a keypoint not pointing back is refused.
+        let mut bad = m.clone();
+        bad.points[0].track = vec![(0, 1)];
+        assert!(write_text(&dir, &bad).is_err());
         std::fs::remove_dir_all(dir).unwrap();
     }
 }

@@ -62,6 +62,23 @@ pub fn write(path: &Path, m: &Mesh) -> Result<()> {
     crate::io::write_atomic(path, &out)
 }
 
+/// A coloured point cloud (binary PLY, `x y z` float and `red green blue`
+/// uchar per vertex, as MeshLab, CloudCompare and Open3D read it).
+pub fn write_points(path: &Path, points: &[([f32; 3], [u8; 3])]) -> Result<()> {
+    let mut out = format!(
+        "ply\nformat binary_little_endian 1.0\ncomment im360-gpu\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n",
+        points.len()
+    )
+    .into_bytes();
+    for (xyz, rgb) in points {
+        for c in xyz {
+            out.extend_from_slice(&c.to_le_bytes());
+        }
+        out.extend_from_slice(rgb);
+    }
+    crate::io::write_atomic(path, &out)
+}
+
 /// A header element: name, count and named properties.
 type Element = (String, usize, Vec<(String, Prop)>);
 

@@ -620,11 +620,16 @@ pub fn match_pair(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &Dens
     for _ in 0..=o.rounds {
         last = w.pass(&queries, &pose, o, &RefineSettings::for_width(a.width), false)?;
         if last.len() < o.min_matches {
+            log::debug!("dense: {} matches, fewer than {}", last.len(), o.min_matches);
             return Ok(None);
         }
         let p = Problem::new(last.iter().map(|m| m.0).collect(), last.iter().map(|m| m.1).collect());
-        let Some(tv) = ransac::estimate(Backend::Gpu(ctx), &p, &ro)? else { return Ok(None) };
+        let Some(tv) = ransac::estimate(Backend::Gpu(ctx), &p, &ro)? else {
+            log::debug!("dense: no pose from {} matches", last.len());
+            return Ok(None);
+        };
         if (tv.num_inliers as f64) < o.min_inlier_ratio * last.len() as f64 {
+            log::debug!("dense: {} of {} matches support one pose", tv.num_inliers, last.len());
             return Ok(None);
         }
         pose = tv.pose;

@@ -1,17 +1,24 @@
 //! Incremental mapping on bearings, in COLMAP's order: an initial pair from
 //! its verified relative pose, triangulation of the tracks two registered
 //! images see, then image after image registered by P3P RANSAC against the
-//! triangulated tracks, each followed by triangulation of what it adds.
+//! triangulated tracks. After each registration: triangulation of what the
+//! image adds, a local bundle adjustment (the image and its most covisible
+//! neighbours, soft-L1) and filtering of observations by angular error;
+//! each time the model has grown by a quarter, and at the end, a global
+//! bundle adjustment (squared loss, after filtering), filtering again and
+//! retriangulation of the tracks that had no point.
 //!
-//! This first version runs on the CPU and has no bundle adjustment yet;
-//! each new pose is refined on its own (absolute_pose::refine). Images that
-//! cannot be registered are reported, with the components of the pair graph.
+//! Images that cannot be registered are reported, with the components of
+//! the pair graph.
 
 use super::absolute_pose::{self, AbsoluteOptions};
+use super::bundle::{self, BundleOptions, Loss};
 use super::tracks::Track;
-use super::triangulation::{self, Observation, TriangulationOptions};
+use super::triangulation::{self, Observation, Rejected, TriangulationOptions};
 use crate::camera::{Erp, Pose};
+use anyhow::Result;
 use glam::DVec3;
+use std::collections::{BTreeMap, BTreeSet};
 
 /// A verified pair: `b_from_a` with unit translation, and how many matches support it.
 #[derive(Clone, Copy, Debug)]
@@ -30,10 +37,52 @@ pub struct PairBearings {
     pub matches: Vec<(DVec3, DVec3)>,
 }
 
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug)]
 pub struct MapperOptions {
     pub triangulation: TriangulationOptions,
     pub absolute: AbsoluteOptions,
+    /// Observations further than this from their point are dropped after
+    /// each bundle adjustment, degrees.
+    pub filter_error_deg: f64,
+    /// Registered images adjusted with each new one (most covisible first).
+    pub local_neighbours: usize,
+    /// Soft-L1 scale of the local adjustment, degrees.
+    pub local_loss_deg: f64,
+    pub local: BundleOptions,
+    pub global: BundleOptions,
+    /// A global adjustment runs when the model has grown by this factor.
+    pub global_growth: f64,
+    /// Off: no bundle adjustment at all (each pose refined on its own).
+    pub bundle_adjust: bool,
+}
+
+impl Default for MapperOptions {
+    fn default() -> Self {
+        Self {
+            triangulation: TriangulationOptions::default(),
+            absolute: AbsoluteOptions::default(),
+            filter_error_deg: 1.0,
+            local_neighbours: 6,
+            local_loss_deg: 0.5,
+            local: BundleOptions { max_iterations: 15, ..Default::default() },
+            global: BundleOptions { max_iterations: 40, ..Default::default() },
+            global_growth: 1.25,
+            bundle_adjust: true,
+        }
+    }
+}
+
+/// What the mapper did, for the report.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct MapperStats {
+    pub local_adjustments: usize,
+    pub global_adjustments: usize,
+    /// Observations dropped by the angular-error filter.
+    pub filtered_observations: usize,
+    /// Points added by retriangulation after a global adjustment.
+    pub retriangulated: usize,
+    /// The last global adjustment's summary.
+    pub last_global: Option<bundle::Summary>,
 }
 
 #[derive(Clone, Debug, Default)]
@@ -42,15 +91,23 @@ pub struct Reconstruction {
     pub poses: Vec<Option<Pose>>,
     /// Triangulated point per track.
     pub points: Vec<Option<DVec3>>,
+    /// Observations `(track, image)` the filters dropped.
+    pub rejected: BTreeSet<(usize, usize)>,
     /// Images in the order they were registered.
     pub order: Vec<usize>,
     /// Connected components of the verified pair graph (image indices).
     pub components: Vec<Vec<usize>>,
+    pub stats: MapperStats,
 }
 
 impl Reconstruction {
     pub fn registered(&self) -> usize {
         self.poses.iter().filter(|p| p.is_some()).count()
+    }
+
+    /// The observations of track `t` that count: registered image, not rejected.
+    pub fn observations<'a>(&'a self, t: usize, track: &'a Track) -> impl Iterator<Item = (usize, [f32; 2])> + 'a {
+        track.observations.iter().copied().filter(move |(i, _)| self.poses[*i].is_some() && !self.rejected.contains(&(t, *i)))
     }
 }
 
@@ -76,7 +133,7 @@ pub fn components(n: usize, pairs: &[PairGeometry]) -> Vec<Vec<usize>> {
             parent[ra.max(rb)] = ra.min(rb);
         }
     }
-    let mut groups: std::collections::BTreeMap<usize, Vec<usize>> = Default::default();
+    let mut groups: BTreeMap<usize, Vec<usize>> = Default::default();
     for i in 0..n {
         let r = find(&mut parent, i);
         groups.entry(r).or_default().push(i);
@@ -87,36 +144,178 @@ pub fn components(n: usize, pairs: &[PairGeometry]) -> Vec<Vec<usize>> {
 }
 
 struct State<'a> {
-    erp: Erp,
     tracks: &'a [Track],
     pairs: &'a [PairGeometry],
     matches: &'a [PairBearings],
-    /// Tracks observed by each image, with the observation's bearing.
-    by_image: Vec<Vec<(usize, DVec3)>>,
+    /// Bearing of each observation of each track.
+    bearings: Vec<Vec<DVec3>>,
+    /// `(track, observation index)` per image.
+    by_image: Vec<Vec<(usize, usize)>>,
     rec: Reconstruction,
     opts: &'a MapperOptions,
+    backend: bundle::Backend<'a>,
 }
 
 impl State<'_> {
-    fn bearing(&self, p: [f32; 2]) -> DVec3 {
-        self.erp.pixel_to_bearing(p[0] as f64, p[1] as f64)
+    fn live_observations(&self, t: usize) -> Vec<(usize, Observation)> {
+        self.tracks[t]
+            .observations
+            .iter()
+            .enumerate()
+            .filter(|(_, (i, _))| !self.rec.rejected.contains(&(t, *i)))
+            .filter_map(|(k, (i, _))| self.rec.poses[*i].map(|pose| (*i, Observation { pose, bearing: self.bearings[t][k] })))
+            .collect()
     }
 
-    /// Triangulate the tracks that have no point yet and now have two or more registered views.
-    fn triangulate_new(&mut self, image: usize) {
-        for &(t, _) in &self.by_image[image] {
-            if self.rec.points[t].is_some() {
-                continue;
-            }
-            let obs: Vec<Observation> = self.tracks[t]
-                .observations
-                .iter()
-                .filter_map(|(i, p)| self.rec.poses[*i].map(|pose| Observation { pose, bearing: self.bearing(*p) }))
-                .collect();
-            if obs.len() >= 2 {
-                self.rec.points[t] = triangulation::triangulate(&obs, &self.opts.triangulation).ok();
+    /// Triangulate track `t` from its live observations; when some
+    /// observation is too far off, drop the worst and try again.
+    fn triangulate_track(&mut self, t: usize) -> bool {
+        let mut obs = self.live_observations(t);
+        while obs.len() >= 2 {
+            let o: Vec<Observation> = obs.iter().map(|x| x.1).collect();
+            match triangulation::triangulate(&o, &self.opts.triangulation) {
+                Ok(x) => {
+                    self.rec.points[t] = Some(x);
+                    return true;
+                }
+                Err(Rejected::LargeError) if obs.len() > 2 => {
+                    let x = triangulation::nearest_point(&o).unwrap_or_default();
+                    let worst = (0..obs.len())
+                        .max_by(|&a, &b| triangulation::angular_error_deg(&o[a], x).total_cmp(&triangulation::angular_error_deg(&o[b], x)))
+                        .unwrap();
+                    self.rec.rejected.insert((t, obs[worst].0));
+                    obs.remove(worst);
+                }
+                Err(_) => return false,
             }
         }
+        false
+    }
+
+    /// Triangulate the tracks that have no point yet and are seen by `image`.
+    fn triangulate_new(&mut self, image: usize) -> usize {
+        let todo: Vec<usize> = self.by_image[image].iter().map(|&(t, _)| t).filter(|&t| self.rec.points[t].is_none()).collect();
+        todo.into_iter().filter(|&t| self.triangulate_track(t)).count()
+    }
+
+    fn retriangulate_all(&mut self) -> usize {
+        let todo: Vec<usize> = (0..self.tracks.len()).filter(|&t| self.rec.points[t].is_none()).collect();
+        todo.into_iter().filter(|&t| self.triangulate_track(t)).count()
+    }
+
+    /// Drop observations further than the filter threshold from their
+    /// point, and points left with fewer than two views or too little
+    /// parallax. Returns the observations dropped.
+    fn filter(&mut self) -> usize {
+        let cos_max = self.opts.filter_error_deg.to_radians().cos();
+        let min_angle = self.opts.triangulation.min_angle_deg.to_radians();
+        let mut dropped = 0;
+        for t in 0..self.tracks.len() {
+            let Some(x) = self.rec.points[t] else { continue };
+            let obs = self.live_observations(t);
+            let mut kept = vec![];
+            for (i, o) in obs {
+                let d = o.pose.transform(x);
+                if d.dot(o.bearing) < cos_max * d.length() {
+                    self.rec.rejected.insert((t, i));
+                    dropped += 1;
+                } else {
+                    kept.push(o.pose.center());
+                }
+            }
+            let widest = (0..kept.len())
+                .flat_map(|a| (a + 1..kept.len()).map(move |b| (a, b)))
+                .map(|(a, b)| (x - kept[a]).angle_between(x - kept[b]))
+                .fold(0.0f64, f64::max);
+            if kept.len() < 2 || widest < min_angle {
+                self.rec.points[t] = None;
+            }
+        }
+        self.rec.stats.filtered_observations += dropped;
+        dropped
+    }
+
+    /// Bundle adjustment of the `free` images (and every point they see);
+    /// other registered images that see those points take part, fixed. The
+    /// first registered image is always fixed: it holds the frame.
+    fn adjust(&mut self, free: &BTreeSet<usize>, o: &BundleOptions) -> Result<Option<bundle::Summary>> {
+        let mut point_of: BTreeMap<usize, usize> = BTreeMap::new();
+        for &img in free {
+            for &(t, _) in &self.by_image[img] {
+                if self.rec.points[t].is_some() && !self.rec.rejected.contains(&(t, img)) {
+                    let next = point_of.len();
+                    point_of.entry(t).or_insert(next);
+                }
+            }
+        }
+        // Renumber points in track order, for determinism.
+        let tracks: Vec<usize> = point_of.keys().copied().collect();
+        let mut cam_of: BTreeMap<usize, usize> = BTreeMap::new();
+        let mut problem = bundle::Problem::default();
+        for (j, &t) in tracks.iter().enumerate() {
+            problem.points.push(self.rec.points[t].unwrap());
+            for (k, (i, _)) in self.tracks[t].observations.iter().enumerate() {
+                let Some(pose) = self.rec.poses[*i] else { continue };
+                if self.rec.rejected.contains(&(t, *i)) {
+                    continue;
+                }
+                let c = *cam_of.entry(*i).or_insert_with(|| {
+                    problem.cameras.push(pose);
+                    problem.fixed.push(!free.contains(i) || self.rec.order.first() == Some(i));
+                    problem.cameras.len() - 1
+                });
+                problem.observations.push(bundle::Observation::new(c, j, self.bearings[t][k]));
+            }
+        }
+        if problem.observations.is_empty() || problem.fixed.iter().all(|&f| f) {
+            return Ok(None);
+        }
+        let summary = bundle::solve(&mut problem, o, self.backend)?;
+        for (&img, &c) in &cam_of {
+            self.rec.poses[img] = Some(problem.cameras[c]);
+        }
+        for (j, &t) in tracks.iter().enumerate() {
+            self.rec.points[t] = Some(problem.points[j]);
+        }
+        Ok(Some(summary))
+    }
+
+    /// Local adjustment around a newly registered image.
+    fn adjust_local(&mut self, image: usize) -> Result<()> {
+        let mut shared: BTreeMap<usize, usize> = BTreeMap::new();
+        for &(t, _) in &self.by_image[image] {
+            if self.rec.points[t].is_none() {
+                continue;
+            }
+            for (i, _) in self.rec.observations(t, &self.tracks[t]) {
+                if i != image {
+                    *shared.entry(i).or_default() += 1;
+                }
+            }
+        }
+        let mut by_count: Vec<(usize, usize)> = shared.into_iter().collect();
+        by_count.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
+        let mut free: BTreeSet<usize> = by_count.iter().take(self.opts.local_neighbours).map(|x| x.0).collect();
+        free.insert(image);
+        let o = BundleOptions { loss: Loss::soft_l1_deg(self.opts.local_loss_deg), ..self.opts.local.clone() };
+        if self.adjust(&free, &o)?.is_some() {
+            self.rec.stats.local_adjustments += 1;
+        }
+        self.filter();
+        Ok(())
+    }
+
+    fn adjust_global(&mut self) -> Result<()> {
+        self.filter();
+        let free: BTreeSet<usize> = (0..self.rec.poses.len()).filter(|&i| self.rec.poses[i].is_some()).collect();
+        if let Some(s) = self.adjust(&free, &self.opts.global.clone())? {
+            self.rec.stats.global_adjustments += 1;
+            self.rec.stats.last_global = Some(s);
+        }
+        self.filter();
+        let n = self.retriangulate_all();
+        self.rec.stats.retriangulated += n;
+        Ok(())
     }
 
     /// Register `image` from a verified pair with a registered image: the
@@ -137,8 +336,10 @@ impl State<'_> {
             // rel: image_from_known with unit baseline.
             let Some(pk) = self.rec.poses[known] else { continue };
             let Some(m) = self.matches.iter().find(|m| (m.a, m.b) == (g.a, g.b)) else { continue };
-            let known_obs: Vec<(DVec3, f64)> =
-                self.by_image[known].iter().filter_map(|(t, b)| self.rec.points[*t].map(|x| (*b, pk.transform(x).length()))).collect();
+            let known_obs: Vec<(DVec3, f64)> = self.by_image[known]
+                .iter()
+                .filter_map(|&(t, k)| self.rec.points[t].map(|x| (self.bearings[t][k], pk.transform(x).length())))
+                .collect();
             if known_obs.is_empty() {
                 continue;
             }
@@ -171,10 +372,18 @@ impl State<'_> {
     }
 
     fn register(&mut self, image: usize) -> bool {
-        let (u, x): (Vec<DVec3>, Vec<DVec3>) =
-            self.by_image[image].iter().filter_map(|(t, b)| self.rec.points[*t].map(|x| (*b, x))).unzip();
+        let seen: Vec<(usize, DVec3, DVec3)> =
+            self.by_image[image].iter().filter_map(|&(t, k)| self.rec.points[t].map(|x| (t, self.bearings[t][k], x))).collect();
+        let u: Vec<DVec3> = seen.iter().map(|s| s.1).collect();
+        let x: Vec<DVec3> = seen.iter().map(|s| s.2).collect();
         match absolute_pose::estimate(&u, &x, &self.opts.absolute) {
             Some(r) => {
+                // The pose's outliers are wrong matches (or wrong points): drop them.
+                for (s, inlier) in seen.iter().zip(&r.inliers) {
+                    if !inlier {
+                        self.rec.rejected.insert((s.0, image));
+                    }
+                }
                 self.rec.poses[image] = Some(r.pose);
                 self.rec.order.push(image);
                 true
@@ -193,27 +402,34 @@ pub fn run(
     pairs: &[PairGeometry],
     matches: &[PairBearings],
     o: &MapperOptions,
-) -> Reconstruction {
+    backend: bundle::Backend,
+) -> Result<Reconstruction> {
     let mut by_image = vec![vec![]; n_images];
+    let mut bearings = Vec::with_capacity(tracks.len());
     for (t, tr) in tracks.iter().enumerate() {
-        for (i, p) in &tr.observations {
-            by_image[*i].push((t, erp.pixel_to_bearing(p[0] as f64, p[1] as f64)));
+        bearings.push(tr.observations.iter().map(|(_, p)| erp.pixel_to_bearing(p[0] as f64, p[1] as f64)).collect::<Vec<_>>());
+        for (k, (i, _)) in tr.observations.iter().enumerate() {
+            by_image[*i].push((t, k));
         }
     }
     let rec = Reconstruction {
         poses: vec![None; n_images],
         points: vec![None; tracks.len()],
-        order: vec![],
         components: components(n_images, pairs),
+        ..Default::default()
     };
-    let mut s = State { erp, tracks, pairs, matches, by_image, rec, opts: o };
+    let mut s = State { tracks, pairs, matches, bearings, by_image, rec, opts: o, backend };
     let Some(init) = pairs.iter().max_by(|x, y| x.support.cmp(&y.support).then(y.a.cmp(&x.a))) else {
-        return s.rec;
+        return Ok(s.rec);
     };
     s.rec.poses[init.a] = Some(Pose::IDENTITY);
     s.rec.poses[init.b] = Some(init.rel);
     s.rec.order.extend([init.a, init.b]);
     s.triangulate_new(init.a);
+    let mut last_global = 2usize;
+    if o.bundle_adjust {
+        s.adjust_global()?;
+    }
     // Images that failed since the last successful registration: new points
     // may make them registrable, so a success clears the list.
     let mut failed: Vec<usize> = vec![];
@@ -224,40 +440,47 @@ pub fn run(
             .map(|i| (i, s.by_image[i].iter().filter(|(t, _)| s.rec.points[*t].is_some()).count()))
             .filter(|&(_, c)| c >= o.absolute.min_inliers)
             .max_by(|a, b| a.1.cmp(&b.1).then(b.0.cmp(&a.0)));
-        if let Some((image, _)) = next {
+        let registered = if let Some((image, _)) = next {
             if s.register(image) {
-                s.triangulate_new(image);
-                failed.clear();
+                Some(image)
             } else {
                 failed.push(image);
+                continue;
             }
-            continue;
-        }
-        // No image sees enough triangulated tracks for P3P: fall back to the
-        // verified pairs, best supported first.
-        let mut by_support: Vec<(usize, usize)> = pairs
-            .iter()
-            .filter_map(|g| match (s.rec.poses[g.a].is_some(), s.rec.poses[g.b].is_some()) {
-                (true, false) => Some((g.b, g.support)),
-                (false, true) => Some((g.a, g.support)),
-                _ => None,
-            })
-            .collect();
-        by_support.sort_by(|x, y| y.1.cmp(&x.1).then(x.0.cmp(&y.0)));
-        let mut progressed = false;
-        for (image, _) in by_support {
-            if s.rec.poses[image].is_none() && s.register_from_pair(image) {
-                s.triangulate_new(image);
-                failed.clear();
-                progressed = true;
-                break;
+        } else {
+            // No image sees enough triangulated tracks for P3P: fall back to
+            // the verified pairs, best supported first.
+            let mut by_support: Vec<(usize, usize)> = pairs
+                .iter()
+                .filter_map(|g| match (s.rec.poses[g.a].is_some(), s.rec.poses[g.b].is_some()) {
+                    (true, false) => Some((g.b, g.support)),
+                    (false, true) => Some((g.a, g.support)),
+                    _ => None,
+                })
+                .collect();
+            by_support.sort_by(|x, y| y.1.cmp(&x.1).then(x.0.cmp(&y.0)));
+            by_support.into_iter().map(|(image, _)| image).find(|&image| s.rec.poses[image].is_none() && s.register_from_pair(image))
+        };
+        let Some(image) = registered else { break };
+        failed.clear();
+        s.triangulate_new(image);
+        if o.bundle_adjust {
+            s.adjust_local(image)?;
+            let n = s.rec.registered();
+            if n as f64 >= o.global_growth * last_global as f64 {
+                s.adjust_global()?;
+                last_global = n;
             }
-        }
-        if !progressed {
-            break;
         }
     }
-    s.rec
+    if o.bundle_adjust && s.rec.registered() > last_global {
+        s.adjust_global()?;
+    }
+    if o.bundle_adjust {
+        // Retriangulation adds points after the last adjustment: one more pass.
+        s.adjust_global()?;
+    }
+    Ok(s.rec)
 }
 
 /// Map every connected component of the pair graph that has a verified
@@ -269,20 +492,19 @@ pub fn run_components(
     pairs: &[PairGeometry],
     matches: &[PairBearings],
     o: &MapperOptions,
-) -> Vec<Reconstruction> {
+    backend: bundle::Backend,
+) -> Result<Vec<Reconstruction>> {
     let comps = components(n_images, pairs);
-    comps
-        .iter()
-        .filter(|c| c.len() >= 2)
-        .map(|c| {
-            let sub: Vec<PairGeometry> = pairs.iter().filter(|p| c.contains(&p.a) && c.contains(&p.b)).copied().collect();
-            let mut r = run(n_images, erp, tracks, &sub, matches, o);
-            // Registration by P3P may reach images outside the component
-            // through tracks; keep them, but report the graph's components.
-            r.components = comps.clone();
-            r
-        })
-        .collect()
+    let mut out = vec![];
+    for c in comps.iter().filter(|c| c.len() >= 2) {
+        let sub: Vec<PairGeometry> = pairs.iter().filter(|p| c.contains(&p.a) && c.contains(&p.b)).copied().collect();
+        let mut r = run(n_images, erp, tracks, &sub, matches, o, backend)?;
+        // Registration by P3P may reach images outside the component
+        // through tracks; keep them, but report the graph's components.
+        r.components = comps.clone();
+        out.push(r);
+    }
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -322,7 +544,7 @@ mod tests {
         };
         let pairs =
             vec![PairGeometry { a: 0, b: 1, rel: rel(0, 1), support: 300 }, PairGeometry { a: 1, b: 2, rel: rel(1, 2), support: 200 }];
-        let rec = run(6, erp, &tracks, &pairs, &[], &MapperOptions::default());
+        let rec = run(6, erp, &tracks, &pairs, &[], &MapperOptions::default(), bundle::Backend::Cpu).unwrap();
         assert_eq!(rec.registered(), 5, "image 5 has no observations");
         assert_eq!(rec.components.len(), 4); // {0,1,2}, {3}, {4}, {5}
                                              // Up to scale and the first camera, poses match the truth.
@@ -364,14 +586,14 @@ mod tests {
             vec![PairGeometry { a: 0, b: 1, rel: rel(0, 1), support: 120 }, PairGeometry { a: 1, b: 2, rel: rel(1, 2), support: 60 }];
         let bearing = |i: usize, x: DVec3| poses[i].transform(x).normalize();
         let matches = vec![PairBearings { a: 1, b: 2, matches: pts.iter().map(|x| (bearing(1, *x), bearing(2, *x))).collect() }];
-        let rec = run(3, erp, &tracks, &pairs, &matches, &MapperOptions::default());
+        let rec = run(3, erp, &tracks, &pairs, &matches, &MapperOptions::default(), bundle::Backend::Cpu).unwrap();
         assert_eq!(rec.registered(), 3);
         let scale = (poses[1].center() - poses[0].center()).length();
         let p2 = rec.poses[2].unwrap();
         assert!(p2.rotation_angle_to(&poses[2]).to_degrees() < 0.05);
         assert!((p2.center() * scale - poses[2].center()).length() < 0.02 * scale, "{:?}", p2.center() * scale);
         // Without the pair's matches, image 2 cannot be placed.
-        let rec = run(3, erp, &tracks, &pairs, &[], &MapperOptions::default());
+        let rec = run(3, erp, &tracks, &pairs, &[], &MapperOptions::default(), bundle::Backend::Cpu).unwrap();
         assert_eq!(rec.registered(), 2);
     }
 }

@@ -3,6 +3,7 @@
 //! other matchers (`external`), and quantised multi-view tracks (`tracks`).
 
 pub mod absolute_pose;
+pub mod bundle;
 pub mod dense;
 pub mod epipolar;
 pub mod essential;

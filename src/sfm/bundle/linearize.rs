@@ -1,0 +1,354 @@
+//! `wgsl/ba_linearize.wgsl`, `wgsl/ba_reduce_cameras.wgsl` and
+//! `wgsl/ba_reduce_points.wgsl`: the bundle
+//! adjustment's residuals, Jacobians and normal-equation blocks, per
+//! observation, then summed per camera and per point; with the CPU twin
+//! (f64) the tests and the `Cpu` backend use.
+//!
+//! Block layout (words of one observation; the shader's constants):
+//! `JCC` camera-camera upper triangle (21), `GC` camera gradient (6), `JPP`
+//! point-point upper triangle (6), `GP` point gradient (3), `COST` (1), `JCP`
+//! camera-point 6x3 by rows (18). Camera sums are words `0..27`, point sums
+//! `27..37`, each one reduction.
+
+// Index loops here read as the maths they implement.
+#![allow(clippy::needless_range_loop)]
+
+use super::{Loss, Problem};
+use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Workgroups};
+use anyhow::Result;
+use glam::DVec3;
+
+pub const JCC: usize = 0;
+pub const GC: usize = 21;
+pub const JPP: usize = 27;
+pub const GP: usize = 33;
+pub const COST: usize = 36;
+pub const JCP: usize = 37;
+pub const BLOCK: usize = 56;
+/// Words of a camera's sums (`JCC`, `GC`) and of a point's (`JPP`, `GP`, `COST`).
+pub const CAMERA_WORDS: usize = 27;
+pub const POINT_WORDS: usize = 10;
+
+/// Index of entry (i, j), i <= j, of an n x n upper triangle stored by rows.
+pub fn upper(n: usize, i: usize, j: usize) -> usize {
+    let (i, j) = if i <= j { (i, j) } else { (j, i) };
+    i * n - i * (i + 1) / 2 + j
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct LinearizeParams {
+    pub n: u32,
+    pub soft_l1: u32,
+    pub scale: f32,
+    pub _pad: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct ReduceParams {
+    pub segments: u32,
+    pub _pad: [u32; 3],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+struct ObsGpu {
+    e1: [f32; 3],
+    cam: u32,
+    e2: [f32; 3],
+    point: u32,
+}
+
+pub struct BaLinearize;
+impl Kernel for BaLinearize {
+    const SPEC: KernelSpec = KernelSpec {
+        name: "ba_linearize",
+        entry: "main",
+        storage: &[Access::Read, Access::Read, Access::Read, Access::ReadWrite],
+        workgroup: Some([64, 1, 1]),
+    };
+    type Params = LinearizeParams;
+}
+
+/// One workgroup per camera (a tree over 64 partial sums).
+pub struct BaReduceCameras;
+impl Kernel for BaReduceCameras {
+    const SPEC: KernelSpec = KernelSpec {
+        name: "ba_reduce_cameras",
+        entry: "main",
+        storage: &[Access::Read, Access::Read, Access::Read, Access::ReadWrite],
+        workgroup: Some([64, 1, 1]),
+    };
+    type Params = ReduceParams;
+}
+
+/// One invocation per point.
+pub struct BaReducePoints;
+impl Kernel for BaReducePoints {
+    const SPEC: KernelSpec = KernelSpec {
+        name: "ba_reduce_points",
+        entry: "main",
+        storage: &[Access::Read, Access::Read, Access::Read, Access::ReadWrite],
+        workgroup: Some([64, 1, 1]),
+    };
+    type Params = ReduceParams;
+}
+
+/// Observations grouped by camera and by point (counting sorts, stable, so
+/// the reductions add in observation order).
+#[derive(Clone, Debug)]
+pub struct Structure {
+    pub cam_members: Vec<u32>,
+    pub cam_starts: Vec<u32>,
+    pub point_members: Vec<u32>,
+    pub point_starts: Vec<u32>,
+}
+
+fn group(keys: impl Iterator<Item = usize> + Clone, n: usize) -> (Vec<u32>, Vec<u32>) {
+    let mut starts = vec![0u32; n + 1];
+    for k in keys.clone() {
+        starts[k + 1] += 1;
+    }
+    for k in 0..n {
+        starts[k + 1] += starts[k];
+    }
+    let mut fill = starts.clone();
+    let mut members = vec![0u32; starts[n] as usize];
+    for (i, k) in keys.enumerate() {
+        members[fill[k] as usize] = i as u32;
+        fill[k] += 1;
+    }
+    (members, starts)
+}
+
+impl Structure {
+    pub fn new(p: &Problem) -> Self {
+        let (cam_members, cam_starts) = group(p.observations.iter().map(|o| o.camera), p.cameras.len());
+        let (point_members, point_starts) = group(p.observations.iter().map(|o| o.point), p.points.len());
+        Self { cam_members, cam_starts, point_members, point_starts }
+    }
+
+    pub fn point_observations(&self, point: usize) -> &[u32] {
+        &self.point_members[self.point_starts[point] as usize..self.point_starts[point + 1] as usize]
+    }
+}
+
+/// Everything one Gauss-Newton step needs, in f64 whichever backend made it.
+#[derive(Clone, Debug)]
+pub struct Linearization {
+    pub blocks: Vec<[f64; BLOCK]>,
+    pub cameras: Vec<[f64; CAMERA_WORDS]>,
+    pub points: Vec<[f64; POINT_WORDS]>,
+}
+
+impl Linearization {
+    pub fn cost(&self) -> f64 {
+        self.points.iter().map(|p| p[COST - JPP]).sum()
+    }
+}
+
+/// CPU twin of one invocation of `ba_linearize`.
+pub fn observation_block(p: &Problem, i: usize, loss: Loss) -> [f64; BLOCK] {
+    let o = &p.observations[i];
+    let cam = &p.cameras[o.camera];
+    let (e1, e2) = o.basis;
+    let a = cam.rotation * p.points[o.point];
+    let y = a + cam.translation;
+    let len = y.length().max(1e-12);
+    let d = y / len;
+    let r = [d.dot(e1), d.dot(e2)];
+    let q = r[0] * r[0] + r[1] * r[1];
+    let (cost, w) = loss.evaluate(q);
+    let jy = [(e1 - r[0] * d) / len, (e2 - r[1] * d) / len];
+    let rt = cam.rotation.transpose();
+    let row = |j: DVec3| {
+        let rw = a.cross(j);
+        [rw.x, rw.y, rw.z, j.x, j.y, j.z]
+    };
+    let jc = [row(jy[0]), row(jy[1])];
+    let jp = [(rt * jy[0]).to_array(), (rt * jy[1]).to_array()];
+    let mut b = [0.0; BLOCK];
+    for k in 0..6 {
+        for l in k..6 {
+            b[JCC + upper(6, k, l)] = w * (jc[0][k] * jc[0][l] + jc[1][k] * jc[1][l]);
+        }
+        for m in 0..3 {
+            b[JCP + k * 3 + m] = w * (jc[0][k] * jp[0][m] + jc[1][k] * jp[1][m]);
+        }
+        b[GC + k] = w * (jc[0][k] * r[0] + jc[1][k] * r[1]);
+    }
+    for m in 0..3 {
+        for l in m..3 {
+            b[JPP + upper(3, m, l)] = w * (jp[0][m] * jp[0][l] + jp[1][m] * jp[1][l]);
+        }
+        b[GP + m] = w * (jp[0][m] * r[0] + jp[1][m] * r[1]);
+    }
+    b[COST] = cost;
+    b
+}
+
+fn reduce<const W: usize>(blocks: &[[f64; BLOCK]], members: &[u32], starts: &[u32], offset: usize) -> Vec<[f64; W]> {
+    (0..starts.len() - 1)
+        .map(|s| {
+            let mut acc = [0.0; W];
+            for &k in &members[starts[s] as usize..starts[s + 1] as usize] {
+                for j in 0..W {
+                    acc[j] += blocks[k as usize][offset + j];
+                }
+            }
+            acc
+        })
+        .collect()
+}
+
+/// CPU reference of the three kernels (sums in observation order; the
+/// camera kernel's tree adds in another order, within f32 rounding).
+pub fn linearize_cpu(p: &Problem, s: &Structure, loss: Loss) -> Linearization {
+    let blocks: Vec<[f64; BLOCK]> = (0..p.observations.len()).map(|i| observation_block(p, i, loss)).collect();
+    let cameras = reduce::<CAMERA_WORDS>(&blocks, &s.cam_members, &s.cam_starts, JCC);
+    let points = reduce::<POINT_WORDS>(&blocks, &s.point_members, &s.point_starts, JPP);
+    Linearization { blocks, cameras, points }
+}
+
+/// The problem's observations, cameras and points on the GPU, with the
+/// grouping; uploaded once per solve, cameras and points again per step.
+pub struct GpuProblem {
+    obs: gpu::GpuBuffer,
+    cam_members: gpu::GpuBuffer,
+    cam_starts: gpu::GpuBuffer,
+    point_members: gpu::GpuBuffer,
+    point_starts: gpu::GpuBuffer,
+    n_obs: usize,
+    n_cams: usize,
+    n_points: usize,
+}
+
+impl GpuProblem {
+    pub fn new(ctx: &GpuContext, p: &Problem, s: &Structure) -> Result<Self> {
+        let obs: Vec<ObsGpu> = p
+            .observations
+            .iter()
+            .map(|o| ObsGpu {
+                e1: o.basis.0.as_vec3().to_array(),
+                cam: o.camera as u32,
+                e2: o.basis.1.as_vec3().to_array(),
+                point: o.point as u32,
+            })
+            .collect();
+        Ok(Self {
+            obs: gpu::buffer::upload_array(ctx, "ba observations", &obs)?,
+            cam_members: gpu::buffer::upload_array(ctx, "ba camera members", &s.cam_members)?,
+            cam_starts: gpu::buffer::upload_array(ctx, "ba camera starts", &s.cam_starts)?,
+            point_members: gpu::buffer::upload_array(ctx, "ba point members", &s.point_members)?,
+            point_starts: gpu::buffer::upload_array(ctx, "ba point starts", &s.point_starts)?,
+            n_obs: p.observations.len(),
+            n_cams: p.cameras.len(),
+            n_points: p.points.len(),
+        })
+    }
+
+    /// The current cameras and points of `p` on the GPU, with room for the results.
+    pub fn state(&self, ctx: &GpuContext, p: &Problem) -> Result<GpuState> {
+        let cams: Vec<[f32; 12]> = p
+            .cameras
+            .iter()
+            .map(|c| {
+                let (r, t) = (c.rotation.transpose(), c.translation); // rows of R are columns of R^T
+                let row = |v: DVec3, tw: f64| [v.x as f32, v.y as f32, v.z as f32, tw as f32];
+                let mut out = [0f32; 12];
+                out[..4].copy_from_slice(&row(r.x_axis, t.x));
+                out[4..8].copy_from_slice(&row(r.y_axis, t.y));
+                out[8..].copy_from_slice(&row(r.z_axis, t.z));
+                out
+            })
+            .collect();
+        let pts: Vec<[f32; 4]> = p.points.iter().map(|x| [x.x as f32, x.y as f32, x.z as f32, 0.0]).collect();
+        Ok(GpuState {
+            cameras: gpu::buffer::upload_array(ctx, "ba cameras", &cams)?,
+            points: gpu::buffer::upload_array(ctx, "ba points", &pts)?,
+            blocks: gpu::buffer::storage_zeroed(ctx, "ba blocks", (self.n_obs.max(1) * BLOCK * 4) as u64)?,
+            camera_sums: gpu::buffer::storage_zeroed(ctx, "ba camera sums", (self.n_cams.max(1) * CAMERA_WORDS * 4) as u64)?,
+            point_sums: gpu::buffer::storage_zeroed(ctx, "ba point sums", (self.n_points.max(1) * POINT_WORDS * 4) as u64)?,
+        })
+    }
+
+    /// Record the three dispatches (linearise, camera sums, point sums).
+    pub fn encode(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        st: &GpuState,
+        loss: Loss,
+        mut profiler: Option<&mut gpu::Profiler>,
+    ) -> Result<()> {
+        let n = self.n_obs;
+        if n == 0 {
+            return Ok(());
+        }
+        let (soft_l1, scale) = match loss {
+            Loss::Squared => (0, 1.0),
+            Loss::SoftL1 { scale } => (1, scale as f32),
+        };
+        ctx.dispatch::<BaLinearize>(
+            enc,
+            &LinearizeParams { n: n as u32, soft_l1, scale, _pad: 0 },
+            &[&self.obs, &st.cameras, &st.points, &st.blocks],
+            Workgroups::for_items(n as u64, 64),
+            profiler.as_deref_mut(),
+        )?;
+        let params = |segments: usize| ReduceParams { segments: segments as u32, _pad: [0; 3] };
+        if self.n_cams > 0 {
+            ctx.dispatch::<BaReduceCameras>(
+                enc,
+                &params(self.n_cams),
+                &[&st.blocks, &self.cam_members, &self.cam_starts, &st.camera_sums],
+                Workgroups(self.n_cams as u64),
+                profiler.as_deref_mut(),
+            )?;
+        }
+        if self.n_points > 0 {
+            ctx.dispatch::<BaReducePoints>(
+                enc,
+                &params(self.n_points),
+                &[&st.blocks, &self.point_members, &self.point_starts, &st.point_sums],
+                Workgroups::for_items(self.n_points as u64, 64),
+                profiler,
+            )?;
+        }
+        Ok(())
+    }
+
+    /// The three kernels on the current cameras and points of `p`.
+    pub fn linearize(&self, ctx: &GpuContext, p: &Problem, loss: Loss) -> Result<Linearization> {
+        if self.n_obs == 0 {
+            return Ok(Linearization {
+                blocks: vec![],
+                cameras: vec![[0.0; CAMERA_WORDS]; self.n_cams],
+                points: vec![[0.0; POINT_WORDS]; self.n_points],
+            });
+        }
+        let st = self.state(ctx, p)?;
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        self.encode(ctx, &mut enc, &st, loss, None)?;
+        ctx.submit_checked("bundle adjustment linearisation", enc)?;
+        let to64 = |v: Vec<f32>| v.into_iter().map(|x| x as f64).collect::<Vec<f64>>();
+        let b = to64(bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &st.blocks, st.blocks.size)?));
+        let c = to64(bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &st.camera_sums, st.camera_sums.size)?));
+        let q = to64(bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &st.point_sums, st.point_sums.size)?));
+        Ok(Linearization {
+            blocks: b.chunks_exact(BLOCK).take(self.n_obs).map(|c| c.try_into().unwrap()).collect(),
+            cameras: c.chunks_exact(CAMERA_WORDS).take(self.n_cams).map(|c| c.try_into().unwrap()).collect(),
+            points: q.chunks_exact(POINT_WORDS).take(self.n_points).map(|c| c.try_into().unwrap()).collect(),
+        })
+    }
+}
+
+/// Per-step buffers: the parameters and the kernels' outputs.
+pub struct GpuState {
+    cameras: gpu::GpuBuffer,
+    points: gpu::GpuBuffer,
+    blocks: gpu::GpuBuffer,
+    camera_sums: gpu::GpuBuffer,
+    point_sums: gpu::GpuBuffer,
+}

@@ -1,0 +1,137 @@
+// Bundle adjustment, linearisation: one invocation per observation computes
+// the 2D angular residual in the tangent plane of the observed bearing, its
+// Jacobians with respect to the camera (left rotation increment, then
+// translation) and the point, the robust weight, and the observation's
+// contributions to the normal equations. Sums per camera and per point are
+// taken by `ba_reduce_cameras.wgsl` and `ba_reduce_points.wgsl` in a fixed order, so the result is deterministic.
+// Host, CPU twin and conventions: src/sfm/bundle/linearize.rs.
+//
+// Residual: y = R X + t, d = y / |y|, r = (d . e1, d . e2), with (e1, e2)
+// an orthonormal basis of the tangent plane at the observed bearing.
+//   dr_k/dy = (e_k - r_k d) / |y|
+//   dy/domega = -[R X]x (R <- exp(omega) R), dy/dt = I, dy/dX = R
+
+#import dispatch
+
+// Layout of one observation's block (f32 words), mirrored in linearize.rs.
+// The camera terms (JCC, GC) and the point terms (JPP, GP, COST) are each
+// contiguous, so that one reduction sums each.
+const JCC: u32 = 0u;   // camera-camera, upper triangle by rows (21)
+const GC: u32 = 21u;   // camera gradient J_c^T w r (6)
+const JPP: u32 = 27u;  // point-point, upper triangle (6)
+const GP: u32 = 33u;   // point gradient J_p^T w r (3)
+const COST: u32 = 36u; // robust cost of the observation
+const JCP: u32 = 37u;  // camera-point, 6x3 by rows (18)
+const BLOCK: u32 = 56u; // 55 used
+
+struct Params {
+    n: u32,
+    soft_l1: u32,    // 0: squared loss, 1: soft-L1 with scale `scale`
+    scale: f32,      // radians
+    _pad: u32,
+}
+
+struct Obs {
+    e1: vec3<f32>,
+    cam: u32,
+    e2: vec3<f32>,
+    point: u32,
+}
+
+// cam_from_world by rows, translation in w.
+struct Camera {
+    r0: vec4<f32>,
+    r1: vec4<f32>,
+    r2: vec4<f32>,
+}
+
+@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(1) var<storage, read> obs: array<Obs>;
+@group(0) @binding(2) var<storage, read> cameras: array<Camera>;
+@group(0) @binding(3) var<storage, read> points: array<vec4<f32>>;
+@group(0) @binding(4) var<storage, read_write> blocks: array<f32>;
+
+// outer(a, b)[col][row] = a[row] * b[col], so m[j][i] = a_i b_j.
+fn outer(a: vec3<f32>, b: vec3<f32>) -> mat3x3<f32> {
+    return mat3x3<f32>(a * b.x, a * b.y, a * b.z);
+}
+
+fn put3(at: u32, v: vec3<f32>) {
+    blocks[at] = v.x;
+    blocks[at + 1u] = v.y;
+    blocks[at + 2u] = v.z;
+}
+
+fn put2(at: u32, v: vec2<f32>) {
+    blocks[at] = v.x;
+    blocks[at + 1u] = v.y;
+}
+
+@compute @workgroup_size(64, 1, 1)
+fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let i = workgroup_linear(wid, nwg) * 64u + lid;
+    if i >= params.n {
+        return;
+    }
+    let o = obs[i];
+    let c = cameras[o.cam];
+    let x = points[o.point].xyz;
+    let a = vec3<f32>(dot(c.r0.xyz, x), dot(c.r1.xyz, x), dot(c.r2.xyz, x)); // R X
+    let y = a + vec3<f32>(c.r0.w, c.r1.w, c.r2.w);
+    let len = max(length(y), 1e-12);
+    let d = y / len;
+    let r = vec2<f32>(dot(d, o.e1), dot(d, o.e2));
+    let q = dot(r, r);
+    var w = 1.0;
+    var cost = q;
+    if params.soft_l1 != 0u {
+        let s2 = params.scale * params.scale;
+        let root = sqrt(1.0 + q / s2);
+        w = 1.0 / root;
+        cost = 2.0 * s2 * (root - 1.0);
+    }
+    let jy0 = (o.e1 - r.x * d) / len;
+    let jy1 = (o.e2 - r.y * d) / len;
+    // Camera rows: (a x jy, jy); point rows: R^T jy. Written out in full:
+    // loops over private arrays become scratch memory on lavapipe (3x slower).
+    let rw0 = cross(a, jy0);
+    let rw1 = cross(a, jy1);
+    let jp0 = c.r0.xyz * jy0.x + c.r1.xyz * jy0.y + c.r2.xyz * jy0.z;
+    let jp1 = c.r0.xyz * jy1.x + c.r1.xyz * jy1.y + c.r2.xyz * jy1.z;
+    // Blocks of J_c^T w J_c = [[A, B], [B^T, C]] and the rest, as outer products.
+    let aa = w * (outer(rw0, rw0) + outer(rw1, rw1));
+    let ab = w * (outer(rw0, jy0) + outer(rw1, jy1));
+    let cc = w * (outer(jy0, jy0) + outer(jy1, jy1));
+    let wp = w * (outer(rw0, jp0) + outer(rw1, jp1)); // rotation rows x point
+    let tp = w * (outer(jy0, jp0) + outer(jy1, jp1)); // translation rows x point
+    let pp = w * (outer(jp0, jp0) + outer(jp1, jp1));
+    let abt = transpose(ab); // abt[k] is row k of B
+    let base = i * BLOCK;
+    // Upper triangle of the 6x6 by rows: row k holds columns k..5.
+    put3(base + JCC + 0u, vec3<f32>(aa[0][0], aa[1][0], aa[2][0]));
+    put3(base + JCC + 3u, abt[0]);
+    put2(base + JCC + 6u, vec2<f32>(aa[1][1], aa[2][1]));
+    put3(base + JCC + 8u, abt[1]);
+    blocks[base + JCC + 11u] = aa[2][2];
+    put3(base + JCC + 12u, abt[2]);
+    put3(base + JCC + 15u, vec3<f32>(cc[0][0], cc[1][0], cc[2][0]));
+    put2(base + JCC + 18u, vec2<f32>(cc[1][1], cc[2][1]));
+    blocks[base + JCC + 20u] = cc[2][2];
+    put3(base + GC, w * (rw0 * r.x + rw1 * r.y));
+    put3(base + GC + 3u, w * (jy0 * r.x + jy1 * r.y));
+    put3(base + JPP, vec3<f32>(pp[0][0], pp[1][0], pp[2][0]));
+    put2(base + JPP + 3u, vec2<f32>(pp[1][1], pp[2][1]));
+    blocks[base + JPP + 5u] = pp[2][2];
+    put3(base + GP, w * (jp0 * r.x + jp1 * r.y));
+    // J_c^T w J_p by rows (transpose(m)[k] is row k of m).
+    let wpt = transpose(wp);
+    let tpt = transpose(tp);
+    put3(base + JCP + 0u, wpt[0]);
+    put3(base + JCP + 3u, wpt[1]);
+    put3(base + JCP + 6u, wpt[2]);
+    put3(base + JCP + 9u, tpt[0]);
+    put3(base + JCP + 12u, tpt[1]);
+    put3(base + JCP + 15u, tpt[2]);
+    blocks[base + COST] = cost;
+    blocks[base + BLOCK - 1u] = 0.0;
+}
