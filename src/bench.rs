@@ -559,6 +559,38 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             o,
         ));
     }
+    if wants("p3p_score") {
+        progress("p3p_score");
+        use crate::sfm::absolute_pose;
+        let n = (4000 / k) as usize;
+        let x: Vec<glam::DVec3> = (0..n)
+            .map(|i| glam::DVec3::new((i as f64 * 1.3).sin() * 4.0, (i as f64 * 0.7).cos() * 1.5, (i as f64 * 2.9).cos() * 4.0))
+            .collect();
+        let truth = crate::camera::Pose::from_center(glam::DMat3::from_rotation_y(0.8), glam::DVec3::new(0.2, 0.0, 0.5));
+        let u: Vec<glam::DVec3> = x.iter().map(|p| truth.transform(*p).normalize()).collect();
+        let poses: Vec<crate::camera::Pose> = (0..1024)
+            .map(|i| {
+                let w = glam::DVec3::new((i as f64).sin(), (i as f64 * 0.3).cos(), 0.2) * 0.001 * (i % 50) as f64;
+                crate::camera::Pose::new(crate::sfm::linalg::exp_so3(w) * truth.rotation, truth.translation + w)
+            })
+            .collect();
+        let cos_th = 1f64.to_radians().cos();
+        let corr = absolute_pose::GpuCorrespondences::new(ctx, &u, &x)?;
+        let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| corr.encode(ctx, enc, &poses, cos_th, Some(prof)).map(|_| ()))?;
+        let c = time_cpu(o.cpu_reps, || {
+            std::hint::black_box(absolute_pose::score_cpu(&u, &x, &poses, cos_th));
+            Ok(())
+        })?;
+        out.push(result(
+            "p3p_score",
+            format!("{} poses x {n} correspondences", poses.len()),
+            g,
+            c,
+            (poses.len() * n) as f64,
+            "Mtests/s",
+            o,
+        ));
+    }
     if wants("iota") {
         progress("iota");
         let n = (1u32 << 24) / (k * k);

@@ -343,6 +343,19 @@ fn match_reports_ground_truth_consistency_and_handles_bad_input() {
     let e = error_line(&o);
     assert!(e.contains("no pair of images was verified"), "{e}");
     assert!(stderr(&o).contains("a.png: no features"), "{}", stderr(&o));
+    // A panorama and the same panorama turned by 90 degrees (a circular
+    // shift of its columns): a pure rotation, flagged, with nothing to map.
+    let rot = d.join("rot");
+    std::fs::create_dir_all(rot.join("images")).unwrap();
+    let src = image::open(cap.join("images/pano_000.png")).unwrap().to_rgba8();
+    let turned = image::RgbaImage::from_fn(src.width(), src.height(), |x, y| *src.get_pixel((x + src.width() / 4) % src.width(), y));
+    src.save(rot.join("images/a.png")).unwrap();
+    turned.save(rot.join("images/b.png")).unwrap();
+    let o = bin().arg("sfm").arg(&rot).arg("-o").arg(d.join("mr")).output().unwrap();
+    let e = error_line(&o);
+    assert!(e.contains("pure rotations"), "{e}\n{}", stderr(&o));
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("mr/two_view.json")).unwrap()).unwrap();
+    assert_eq!(r[0]["pure_rotation"], true, "{r}");
     // A pairs file naming an unknown image: the error names the line.
     let pairs = d.join("pairs.txt");
     std::fs::write(&pairs, "pano_000.png pano_001.png\npano_000.png nobody.png\n").unwrap();

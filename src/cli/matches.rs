@@ -298,6 +298,7 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
                 min_inlier_ratio: a.dense_min_ratio,
                 ..Default::default()
             }),
+            ..Default::default()
         };
         if a.pairs.as_deref() == Some("auto") {
             let sets: Vec<&Descriptors> = feats.iter().map(|f| &f.descriptors).collect();
@@ -358,7 +359,10 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
         .iter()
         .filter_map(|(i, j, r)| {
             let p = r.pose?;
-            Some(json!({"a": cap.names[*i], "b": cap.names[*j], "b_from_a": pose_json(&p), "support": r.verified().len()}))
+            Some(json!({
+                "a": cap.names[*i], "b": cap.names[*j], "b_from_a": pose_json(&p), "support": r.verified().len(),
+                "pure_rotation": r.pure_rotation,
+            }))
         })
         .collect();
     im360::io::write_atomic(&a.output.join("two_view.json"), serde_json::to_string_pretty(&two_view)?.as_bytes())?;
@@ -371,7 +375,7 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
             let Some(pt) = tr.pair(&cap, *i, *j, size) else { continue };
             let (sp, inl, de) = (pt.score(&r.sparse), pt.score(&r.sparse_inliers()), pt.score(&r.dense));
             per_pair.push(json!({
-                "a": cap.names[*i], "b": cap.names[*j], "sparse": sp, "verified": r.is_verified(), "dense_rejected": r.dense_rejected, "planar": r.planar,
+                "a": cap.names[*i], "b": cap.names[*j], "sparse": sp, "verified": r.is_verified(), "dense_rejected": r.dense_rejected, "planar": r.planar, "pure_rotation": r.pure_rotation,
                 "ransac_inliers": inl, "dense": de,
                 "sparse_pose_error_deg": r.geometry.as_ref().map(|g| pt.pose_error_deg(&g.pose)),
                 "pose_error_deg": r.pose.as_ref().map(|p| pt.pose_error_deg(p)),

@@ -22,7 +22,8 @@ pub struct SfmArgs {
     pub cubemap_size: Option<u32>,
 }
 
-fn load_two_view(path: &std::path::Path, names: &[String]) -> Result<Vec<PairGeometry>> {
+/// The verified pairs, and how many were left out as pure rotations.
+fn load_two_view(path: &std::path::Path, names: &[String]) -> Result<(Vec<PairGeometry>, usize)> {
     let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
     let v: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
     let arr = v.as_array().with_context(|| format!("{}: expected a list of pairs", path.display()))?;
@@ -31,7 +32,17 @@ fn load_two_view(path: &std::path::Path, names: &[String]) -> Result<Vec<PairGeo
         names.iter().position(|x| x == n).with_context(|| format!("{}: unknown image {n:?}", path.display()))
     };
     let mut out = vec![];
+    let mut rotations = 0;
     for p in arr {
+        if p["pure_rotation"].as_bool() == Some(true) {
+            rotations += 1;
+            log::warn!(
+                "{} - {}: the cameras only turned (or moved too little), so the pair gives no relative pose to map from",
+                p["a"].as_str().unwrap_or("?"),
+                p["b"].as_str().unwrap_or("?")
+            );
+            continue;
+        }
         let q: Vec<f64> =
             serde_json::from_value(p["b_from_a"]["qvec_wxyz"].clone()).with_context(|| format!("{}: bad qvec", path.display()))?;
         let t: Vec<f64> = serde_json::from_value(p["b_from_a"]["t"].clone()).with_context(|| format!("{}: bad t", path.display()))?;
@@ -45,7 +56,7 @@ fn load_two_view(path: &std::path::Path, names: &[String]) -> Result<Vec<PairGeo
             support: p["support"].as_u64().unwrap_or(0) as usize,
         });
     }
-    Ok(out)
+    Ok((out, rotations))
 }
 
 pub fn run(gpu: &GpuOptions, a: SfmArgs) -> Result<()> {
@@ -62,7 +73,14 @@ pub fn run(gpu: &GpuOptions, a: SfmArgs) -> Result<()> {
     let (first, _) = cap.load(0)?;
     let erp = Erp::new(first.width, first.height);
     let trk = tracks::load(&tracks_path, &cap.names)?;
-    let pairs = load_two_view(&two_view_path, &cap.names)?;
+    let (pairs, rotations) = load_two_view(&two_view_path, &cap.names)?;
+    if pairs.is_empty() && rotations > 0 {
+        bail!(
+            "{}: the only verified pairs ({rotations}) are pure rotations (cameras that turned without moving), which give no depth; \
+             capture panoramas from different positions",
+            two_view_path.display()
+        );
+    }
     if pairs.is_empty() {
         bail!(
             "{}: no pair of images was verified, so nothing can be mapped; check the images overlap, or give --pairs",

@@ -4,15 +4,18 @@
 //! pose parameters on the 2D angular residual in the tangent plane of each
 //! observed bearing (the residual bundle adjustment uses too).
 //!
-//! This is the CPU path the incremental mapper registers images with.
+//! The RANSAC scores its hypotheses on the GPU (`wgsl/p3p_score.wgsl`), in
+//! batches; P3P itself (a quartic per sample) stays on the host.
 
 // Index loops here read as the maths they implement.
 #![allow(clippy::needless_range_loop)]
 
 use super::linalg::{real_roots, solve, svd3};
-use super::ransac::pcg_hash;
+use super::ransac::{pcg_hash, Backend};
 use crate::camera::Pose;
-use glam::{DMat3, DVec3};
+use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Workgroups};
+use anyhow::Result;
+use glam::{DMat3, DVec3, Vec4};
 
 fn poly_mul(a: &[f64], b: &[f64]) -> Vec<f64> {
     let mut out = vec![0.0; a.len() + b.len() - 1];
@@ -119,11 +122,13 @@ pub struct AbsoluteOptions {
     pub confidence: f64,
     pub min_inliers: usize,
     pub seed: u32,
+    /// Minimal samples per scoring dispatch (each gives up to four poses).
+    pub batch: u32,
 }
 
 impl Default for AbsoluteOptions {
     fn default() -> Self {
-        Self { threshold_deg: 1.0, max_iterations: 20_000, confidence: 0.9999, min_inliers: 12, seed: 0 }
+        Self { threshold_deg: 1.0, max_iterations: 20_000, confidence: 0.9999, min_inliers: 12, seed: 0, batch: 256 }
     }
 }
 
@@ -139,38 +144,156 @@ fn is_inlier(pose: &Pose, x: DVec3, u: DVec3, cos_th: f64) -> bool {
     d.dot(u) > cos_th * d.length()
 }
 
-/// RANSAC over P3P, then refinement on the inliers (twice, re-selecting).
-pub fn estimate(u: &[DVec3], x: &[DVec3], o: &AbsoluteOptions) -> Option<AbsolutePose> {
+/// `Score` in `wgsl/p3p_score.wgsl`: MSAC cost and inlier count of one pose.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Score {
+    pub cost: f32,
+    pub inliers: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct ScoreParams {
+    pub n: u32,
+    pub hypotheses: u32,
+    pub cos_threshold: f32,
+    pub _pad: u32,
+}
+
+pub struct P3pScore;
+impl Kernel for P3pScore {
+    const SPEC: KernelSpec = KernelSpec {
+        name: "p3p_score",
+        entry: "main",
+        storage: &[Access::Read, Access::Read, Access::ReadWrite],
+        workgroup: Some([64, 1, 1]),
+    };
+    type Params = ScoreParams;
+}
+
+/// CPU twin of the kernel (f64): `sum min(1 - cos, 1 - cos_th)` and the inliers.
+pub fn score_cpu(u: &[DVec3], x: &[DVec3], poses: &[Pose], cos_th: f64) -> Vec<(f64, usize)> {
+    poses
+        .iter()
+        .map(|p| {
+            let (mut cost, mut n) = (0.0, 0);
+            for (b, y) in u.iter().zip(x) {
+                let d = p.transform(*y);
+                let c = d.dot(*b) / d.length().max(1e-20);
+                if c > cos_th {
+                    cost += 1.0 - c;
+                    n += 1;
+                } else {
+                    cost += 1.0 - cos_th;
+                }
+            }
+            (cost, n)
+        })
+        .collect()
+}
+
+/// Correspondences uploaded once per RANSAC run.
+pub struct GpuCorrespondences {
+    buf: gpu::GpuBuffer,
+    n: usize,
+}
+
+impl GpuCorrespondences {
+    pub fn new(ctx: &GpuContext, u: &[DVec3], x: &[DVec3]) -> Result<Self> {
+        let data: Vec<Vec4> = u.iter().zip(x).flat_map(|(b, y)| [b.as_vec3().extend(0.0), y.as_vec3().extend(0.0)]).collect();
+        Ok(Self { buf: gpu::buffer::upload_array(ctx, "p3p correspondences", &data)?, n: u.len() })
+    }
+
+    /// The kernel on `poses`.
+    pub fn score(&self, ctx: &GpuContext, poses: &[Pose], cos_th: f64) -> Result<Vec<Score>> {
+        if poses.is_empty() {
+            return Ok(vec![]);
+        }
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        let out = self.encode(ctx, &mut enc, poses, cos_th, None)?;
+        ctx.submit_checked("p3p_score", enc)?;
+        Ok(bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &out, out.size)?))
+    }
+
+    /// Record the kernel on `poses` (at least one); the scores land in the returned buffer.
+    pub fn encode(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        poses: &[Pose],
+        cos_th: f64,
+        profiler: Option<&mut gpu::Profiler>,
+    ) -> Result<gpu::GpuBuffer> {
+        let rows: Vec<[f32; 12]> = poses
+            .iter()
+            .map(|p| {
+                let (r, t) = (p.rotation.transpose(), p.translation); // columns of R^T are rows of R
+                let mut m = [0f32; 12];
+                for (k, (row, tk)) in [(r.x_axis, t.x), (r.y_axis, t.y), (r.z_axis, t.z)].into_iter().enumerate() {
+                    m[4 * k..4 * k + 4].copy_from_slice(&[row.x as f32, row.y as f32, row.z as f32, tk as f32]);
+                }
+                m
+            })
+            .collect();
+        let pose_buf = gpu::buffer::upload_array(ctx, "p3p poses", &rows)?;
+        let out = gpu::buffer::storage_zeroed(ctx, "p3p scores", (poses.len() * 8) as u64)?;
+        let params = ScoreParams { n: self.n as u32, hypotheses: poses.len() as u32, cos_threshold: cos_th as f32, _pad: 0 };
+        ctx.dispatch::<P3pScore>(enc, &params, &[&self.buf, &pose_buf, &out], Workgroups::for_items(poses.len() as u64, 64), profiler)?;
+        Ok(out)
+    }
+}
+
+/// The three distinct correspondences of sample `it`.
+fn sample3(seed: u32, it: u32, n: usize) -> [usize; 3] {
+    let h = |k: u32| (pcg_hash(seed ^ pcg_hash(it.wrapping_mul(3).wrapping_add(k))) as usize) % n;
+    let (i, mut j, mut k) = (h(0), h(1), h(2));
+    if j == i {
+        j = (j + 1) % n;
+    }
+    while k == i || k == j {
+        k = (k + 1) % n;
+    }
+    [i, j, k]
+}
+
+/// RANSAC over P3P (MSAC scoring, on the GPU or the CPU twin, in batches
+/// of `AbsoluteOptions::batch` samples), then refinement on the inliers
+/// (twice, re-selecting).
+pub fn estimate(u: &[DVec3], x: &[DVec3], o: &AbsoluteOptions, backend: Backend) -> Result<Option<AbsolutePose>> {
     let n = u.len();
     if n < o.min_inliers.max(4) {
-        return None;
+        return Ok(None);
     }
     let u: Vec<DVec3> = u.iter().map(|b| b.normalize()).collect();
     let cos_th = o.threshold_deg.to_radians().cos();
-    let count = |p: &Pose| u.iter().zip(x).filter(|(b, y)| is_inlier(p, **y, **b, cos_th)).count();
-    let mut best: Option<(Pose, usize)> = None;
+    let gpu = match backend {
+        Backend::Gpu(ctx) => Some((ctx, GpuCorrespondences::new(ctx, &u, x)?)),
+        Backend::Cpu => None,
+    };
+    let mut best: Option<(Pose, f64, usize)> = None;
     let mut it = 0u32;
     let mut needed = o.max_iterations as f64;
     while (it as f64) < needed.min(o.max_iterations as f64) {
-        let h = |k: u32| (pcg_hash(o.seed ^ pcg_hash(it.wrapping_mul(3).wrapping_add(k))) as usize) % n;
-        let (i, mut j, mut k) = (h(0), h(1), h(2));
-        if j == i {
-            j = (j + 1) % n;
+        let mut poses = vec![];
+        for _ in 0..o.batch {
+            let [i, j, k] = sample3(o.seed, it, n);
+            it += 1;
+            poses.extend(p3p([u[i], u[j], u[k]], [x[i], x[j], x[k]]));
         }
-        while k == i || k == j {
-            k = (k + 1) % n;
-        }
-        it += 1;
-        for p in p3p([u[i], u[j], u[k]], [x[i], x[j], x[k]]) {
-            let c = count(&p);
-            if best.as_ref().is_none_or(|b| c > b.1) {
-                best = Some((p, c));
-                let w = c as f64 / n as f64;
+        let scores: Vec<(f64, usize)> = match &gpu {
+            Some((ctx, g)) => g.score(ctx, &poses, cos_th)?.into_iter().map(|s| (s.cost as f64, s.inliers as usize)).collect(),
+            None => score_cpu(&u, x, &poses, cos_th),
+        };
+        for (p, (cost, inliers)) in poses.iter().zip(scores) {
+            if best.as_ref().is_none_or(|b| cost < b.1) {
+                best = Some((*p, cost, inliers));
+                let w = inliers as f64 / n as f64;
                 needed = ((1.0 - o.confidence).ln() / (1.0 - w.powi(3)).max(1e-12).ln()).max(1.0);
             }
         }
     }
-    let (mut pose, _) = best?;
+    let Some((mut pose, _, _)) = best else { return Ok(None) };
     for _ in 0..2 {
         let (bu, bx): (Vec<DVec3>, Vec<DVec3>) =
             u.iter().zip(x).filter(|(b, y)| is_inlier(&pose, **y, **b, cos_th)).map(|(b, y)| (*b, *y)).unzip();
@@ -181,7 +304,7 @@ pub fn estimate(u: &[DVec3], x: &[DVec3], o: &AbsoluteOptions) -> Option<Absolut
     }
     let inliers: Vec<bool> = u.iter().zip(x).map(|(b, y)| is_inlier(&pose, *y, *b, cos_th)).collect();
     let num_inliers = inliers.iter().filter(|&&k| k).count();
-    (num_inliers >= o.min_inliers).then_some(AbsolutePose { pose, inliers, num_inliers })
+    Ok((num_inliers >= o.min_inliers).then_some(AbsolutePose { pose, inliers, num_inliers }))
 }
 
 fn perturb(p: &Pose, d: &[f64; 6]) -> Pose {
@@ -295,7 +418,7 @@ mod tests {
                 // ~0.1 degree noise
             }
         }
-        let r = estimate(&u, &pts, &AbsoluteOptions::default()).unwrap();
+        let r = estimate(&u, &pts, &AbsoluteOptions::default(), Backend::Cpu).unwrap().unwrap();
         assert!(r.num_inliers >= 50, "{}", r.num_inliers);
         assert!(r.pose.rotation_angle_to(&truth).to_degrees() < 0.2);
         assert!((r.pose.center() - truth.center()).length() < 0.02);

@@ -371,12 +371,12 @@ impl State<'_> {
         false
     }
 
-    fn register(&mut self, image: usize) -> bool {
+    fn register(&mut self, image: usize) -> Result<bool> {
         let seen: Vec<(usize, DVec3, DVec3)> =
             self.by_image[image].iter().filter_map(|&(t, k)| self.rec.points[t].map(|x| (t, self.bearings[t][k], x))).collect();
         let u: Vec<DVec3> = seen.iter().map(|s| s.1).collect();
         let x: Vec<DVec3> = seen.iter().map(|s| s.2).collect();
-        match absolute_pose::estimate(&u, &x, &self.opts.absolute) {
+        match absolute_pose::estimate(&u, &x, &self.opts.absolute, self.backend)? {
             Some(r) => {
                 // The pose's outliers are wrong matches (or wrong points): drop them.
                 for (s, inlier) in seen.iter().zip(&r.inliers) {
@@ -386,9 +386,9 @@ impl State<'_> {
                 }
                 self.rec.poses[image] = Some(r.pose);
                 self.rec.order.push(image);
-                true
+                Ok(true)
             }
-            None => false,
+            None => Ok(false),
         }
     }
 }
@@ -441,7 +441,7 @@ pub fn run(
             .filter(|&(_, c)| c >= o.absolute.min_inliers)
             .max_by(|a, b| a.1.cmp(&b.1).then(b.0.cmp(&a.0)));
         let registered = if let Some((image, _)) = next {
-            if s.register(image) {
+            if s.register(image)? {
                 Some(image)
             } else {
                 failed.push(image);

@@ -22,11 +22,14 @@ pub struct MatcherOptions {
     pub ransac: RansacOptions,
     /// Dense matching after verification; `None` for sparse matches only.
     pub dense: Option<DenseOptions>,
+    /// A pair is a pure rotation when one rotation explains more than this
+    /// fraction of its sparse inliers (within the RANSAC threshold).
+    pub pure_rotation_ratio: f64,
 }
 
 impl Default for MatcherOptions {
     fn default() -> Self {
-        Self { ratio: 0.8, ransac: RansacOptions::default(), dense: Some(DenseOptions::default()) }
+        Self { ratio: 0.8, ransac: RansacOptions::default(), dense: Some(DenseOptions::default()), pure_rotation_ratio: 0.9 }
     }
 }
 
@@ -48,6 +51,10 @@ pub struct PairResult {
     /// The sparse inliers fit one homography: the pose from them alone is
     /// ambiguous, and dense matching chose between the candidates.
     pub planar: bool,
+    /// One rotation explains most sparse inliers: the cameras turned without
+    /// moving (or moved too little), so the translation direction is noise.
+    /// The pair keeps its matches but gives the mapper no relative pose.
+    pub pure_rotation: bool,
 }
 
 impl PairResult {
@@ -110,12 +117,19 @@ pub fn match_pair(
     let Some(g) = &geometry else {
         return Ok(PairResult { sparse, geometry, ..Default::default() });
     };
+    let (i1, i2): (Vec<DVec3>, Vec<DVec3>) = u1.iter().zip(&u2).zip(&g.inliers).filter(|(_, k)| **k).map(|((a, b), _)| (*a, *b)).unzip();
+    let rotation_ratio = super::degenerate::rotation_ratio(&i1, &i2, o.ransac.threshold_deg);
+    let pure_rotation = rotation_ratio > o.pure_rotation_ratio;
+    if pure_rotation {
+        log::debug!("pure rotation: one rotation explains {:.0}% of the inliers", 100.0 * rotation_ratio);
+    }
     let mut alternatives = planar_alternatives(&u1, &u2, g, o.ransac.threshold_deg);
     let planar = !alternatives.is_empty();
     alternatives.extend(g.alternatives.iter().copied());
-    let (Some(d), Some((wa, wb))) = (&o.dense, working) else {
+    // Epipolar circles need a translation: a pure rotation gets no dense pass.
+    let (Some(d), Some((wa, wb)), false) = (&o.dense, working, pure_rotation) else {
         let pose = Some(g.pose);
-        return Ok(PairResult { sparse, geometry, pose, planar, ..Default::default() });
+        return Ok(PairResult { sparse, geometry, pose, planar, pure_rotation, ..Default::default() });
     };
     // Every candidate pose gets a dense pass; the one that explains the most
     // of the images wins (the wrong planar solution matches only the plane).
@@ -128,8 +142,8 @@ pub fn match_pair(
         }
     }
     Ok(match best {
-        Some(dp) => PairResult { sparse, geometry, dense: dp.matches, pose: Some(dp.pose), dense_rejected: false, planar },
-        None => PairResult { sparse, geometry, dense: vec![], pose: None, dense_rejected: true, planar },
+        Some(dp) => PairResult { sparse, geometry, dense: dp.matches, pose: Some(dp.pose), dense_rejected: false, planar, pure_rotation },
+        None => PairResult { sparse, geometry, dense: vec![], pose: None, dense_rejected: true, planar, pure_rotation },
     })
 }
 

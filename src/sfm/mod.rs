@@ -4,6 +4,7 @@
 
 pub mod absolute_pose;
 pub mod bundle;
+pub mod degenerate;
 pub mod dense;
 pub mod epipolar;
 pub mod essential;

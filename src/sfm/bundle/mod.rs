@@ -16,7 +16,6 @@ pub mod linearize;
 pub mod schur;
 
 use crate::camera::Pose;
-use crate::gpu::GpuContext;
 use anyhow::Result;
 use glam::{DMat3, DVec3};
 
@@ -102,11 +101,8 @@ impl Problem {
     }
 }
 
-#[derive(Clone, Copy)]
-pub enum Backend<'a> {
-    Gpu(&'a GpuContext),
-    Cpu,
-}
+/// Where the linearisation runs (the same choice RANSAC makes).
+pub use super::ransac::Backend;
 
 #[derive(Clone, Debug)]
 pub struct BundleOptions {
