@@ -87,6 +87,16 @@ pub fn run(gpu: &GpuOptions, a: SfmArgs) -> Result<()> {
             two_view_path.display()
         );
     }
+    // Wrong pairs in well-connected rooms contradict the loops they close.
+    let (pairs, vetoed) = mapper::veto_inconsistent_pairs(&pairs, 5.0);
+    for g in &vetoed {
+        log::warn!(
+            "{} - {}: verified, but its rotation contradicts most loops it closes (a symmetric view matched the wrong way round?); not mapped",
+            cap.names[g.a],
+            cap.names[g.b]
+        );
+    }
+    let vetoed_names: Vec<[&str; 2]> = vetoed.iter().map(|g| [cap.names[g.a].as_str(), cap.names[g.b].as_str()]).collect();
     let t1 = Instant::now();
     let matches: Vec<PairBearings> = external::load_dir(&out.join("matches"), &cap.names, (erp.width, erp.height))?
         .into_iter()
@@ -163,7 +173,7 @@ pub fn run(gpu: &GpuOptions, a: SfmArgs) -> Result<()> {
         "points": model.points.len(), "observations": stats.observations, "mean_track_length": stats.mean_track_length,
         "reprojection_error_deg": stats.mean_error_deg, "reprojection_error_px": stats.mean_error_deg * deg_to_px,
         "median_reprojection_error_deg": stats.median_error_deg,
-        "mapper": rec.stats,
+        "mapper": rec.stats, "vetoed_pairs": vetoed_names, "pure_rotation_pairs": rotations,
         "seconds": {"matching": t_match, "mapping": t_map, "writing": t_write},
     });
     im360::io::write_atomic(&out.join("sfm_report.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;

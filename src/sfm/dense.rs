@@ -539,8 +539,11 @@ impl Default for DenseOptions {
             lr_tolerance: 1.5,
             threshold_deg: 0.5,
             rounds: 1,
-            min_inlier_ratio: 0.5,
-            min_matches: 100,
+            // Doorway pairs see little of each other: on `apartment` the
+            // three that join rooms have 81 to 371 dense matches with 47-48%
+            // inliers; 100 and 0.5 rejected them all.
+            min_inlier_ratio: 0.4,
+            min_matches: 60,
             both_ways: true,
         }
     }

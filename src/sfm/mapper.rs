@@ -143,6 +143,50 @@ pub fn components(n: usize, pairs: &[PairGeometry]) -> Vec<Vec<usize>> {
     out
 }
 
+/// Pairs whose relative rotation contradicts the loops they close. For
+/// each triangle of verified pairs (a, b, c), the rotations compose to the
+/// identity when all three are right; a pair is vetoed when more of its
+/// triangles fail (by more than `max_deg`) than hold. A wrong pair in a
+/// well-connected room (a symmetric view matched the wrong way round) is
+/// outvoted by its neighbours; a pair in no triangle (a bridge) cannot be
+/// checked this way and is kept. Returns the kept pairs and the vetoed ones.
+pub fn veto_inconsistent_pairs(pairs: &[PairGeometry], max_deg: f64) -> (Vec<PairGeometry>, Vec<PairGeometry>) {
+    use std::collections::HashMap;
+    // b_from_a rotation of every ordered pair.
+    let mut rot: HashMap<(usize, usize), glam::DMat3> = HashMap::new();
+    for g in pairs {
+        rot.insert((g.a, g.b), g.rel.rotation);
+        rot.insert((g.b, g.a), g.rel.rotation.transpose());
+    }
+    let mut neighbours: BTreeMap<usize, BTreeSet<usize>> = BTreeMap::new();
+    for g in pairs {
+        neighbours.entry(g.a).or_default().insert(g.b);
+        neighbours.entry(g.b).or_default().insert(g.a);
+    }
+    let (mut kept, mut vetoed) = (vec![], vec![]);
+    for g in pairs {
+        let (mut good, mut bad) = (0, 0);
+        let common = neighbours[&g.a].intersection(&neighbours[&g.b]);
+        for &c in common {
+            // a -> b -> c -> a
+            let loop_rot = rot[&(c, g.a)] * rot[&(g.b, c)] * rot[&(g.a, g.b)];
+            let angle = ((loop_rot.x_axis.x + loop_rot.y_axis.y + loop_rot.z_axis.z - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees();
+            if angle <= max_deg {
+                good += 1;
+            } else {
+                bad += 1;
+            }
+        }
+        if bad > good {
+            log::debug!("pair {} - {} vetoed: {bad} of its {} loops fail", g.a, g.b, good + bad);
+            vetoed.push(*g);
+        } else {
+            kept.push(*g);
+        }
+    }
+    (kept, vetoed)
+}
+
 struct State<'a> {
     tracks: &'a [Track],
     pairs: &'a [PairGeometry],
@@ -595,5 +639,32 @@ mod tests {
         // Without the pair's matches, image 2 cannot be placed.
         let rec = run(3, erp, &tracks, &pairs, &[], &MapperOptions::default(), bundle::Backend::Cpu).unwrap();
         assert_eq!(rec.registered(), 2);
+    }
+
+    #[test]
+    fn a_pair_that_contradicts_its_loops_is_vetoed() {
+        let poses: Vec<Pose> = (0..5)
+            .map(|i| Pose::from_center(DMat3::from_rotation_y(i as f64 * 0.6), DVec3::new(i as f64, 0.0, (i * i) as f64 * 0.2)))
+            .collect();
+        let rel = |a: usize, b: usize| {
+            let r = poses[b].compose(&poses[a].inverse());
+            PairGeometry { a, b, rel: Pose::new(r.rotation, r.translation.normalize()), support: 100 }
+        };
+        let mut pairs: Vec<PairGeometry> = vec![];
+        for a in 0..5 {
+            for b in a + 1..5 {
+                pairs.push(rel(a, b));
+            }
+        }
+        // Pair (1, 3) seen the wrong way round: turned by 180 degrees.
+        let k = pairs.iter().position(|g| (g.a, g.b) == (1, 3)).unwrap();
+        pairs[k].rel.rotation = DMat3::from_rotation_y(std::f64::consts::PI) * pairs[k].rel.rotation;
+        let (kept, vetoed) = veto_inconsistent_pairs(&pairs, 3.0);
+        assert_eq!(vetoed.len(), 1);
+        assert_eq!((vetoed[0].a, vetoed[0].b), (1, 3));
+        assert_eq!(kept.len(), pairs.len() - 1);
+        // A bridge closes no loop and is kept.
+        let (kept, vetoed) = veto_inconsistent_pairs(&[rel(0, 1), rel(1, 2)], 3.0);
+        assert_eq!((kept.len(), vetoed.len()), (2, 0));
     }
 }

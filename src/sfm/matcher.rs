@@ -135,7 +135,18 @@ pub fn match_pair(
     // of the images wins (the wrong planar solution matches only the plane).
     let mut best: Option<dense::DensePair> = None;
     for start in std::iter::once(g.pose).chain(alternatives) {
-        if let Some(dp) = dense::match_pair(ctx, wa, wb, &start, d, fa.width)? {
+        let dp = dense::match_pair(ctx, wa, wb, &start, d, fa.width)?;
+        log::debug!(
+            "candidate pose (rotation {:.1} deg, t {:.2?}): {}",
+            start.rotation_angle_to(&Pose::IDENTITY).to_degrees(),
+            start.translation.to_array(),
+            dp.as_ref().map_or("rejected by dense matching".to_string(), |p| format!(
+                "{} dense matches of {}",
+                p.matches.len(),
+                p.candidates
+            ))
+        );
+        if let Some(dp) = dp {
             if best.as_ref().is_none_or(|b| dp.matches.len() > b.matches.len()) {
                 best = Some(dp);
             }
