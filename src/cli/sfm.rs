@@ -111,8 +111,12 @@ pub fn run(gpu: &GpuOptions, a: SfmArgs) -> Result<()> {
         })
         .collect();
     let ctx = GpuContext::new(gpu)?;
-    let models =
-        mapper::run_components(cap.names.len(), erp, &trk, &pairs, &matches, &MapperOptions::default(), bundle::Backend::Gpu(&ctx))?;
+    let bar = indicatif::ProgressBar::new(cap.names.len() as u64).with_style(
+        indicatif::ProgressStyle::with_template("mapping [{bar:30}] {pos}/{len} registered, {elapsed}").unwrap().progress_chars("=> "),
+    );
+    let mapper_options = MapperOptions { progress: Some(bar.clone()), ..Default::default() };
+    let models = mapper::run_components(cap.names.len(), erp, &trk, &pairs, &matches, &mapper_options, bundle::Backend::Gpu(&ctx))?;
+    bar.finish_and_clear();
     let t_map = t1.elapsed().as_secs_f64();
     let Some(rec) = models.first() else {
         bail!("no component of the pair graph could be mapped");

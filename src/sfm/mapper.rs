@@ -54,6 +54,8 @@ pub struct MapperOptions {
     pub global_growth: f64,
     /// Off: no bundle adjustment at all (each pose refined on its own).
     pub bundle_adjust: bool,
+    /// Advanced to the number of registered images as the mapper goes.
+    pub progress: Option<indicatif::ProgressBar>,
 }
 
 impl Default for MapperOptions {
@@ -68,6 +70,7 @@ impl Default for MapperOptions {
             global: BundleOptions { max_iterations: 40, ..Default::default() },
             global_growth: 1.25,
             bundle_adjust: true,
+            progress: None,
         }
     }
 }
@@ -507,6 +510,9 @@ pub fn run(
         };
         let Some(image) = registered else { break };
         failed.clear();
+        if let Some(bar) = &o.progress {
+            bar.set_position(s.rec.registered() as u64);
+        }
         s.triangulate_new(image);
         if o.bundle_adjust {
             s.adjust_local(image)?;
