@@ -24,6 +24,12 @@ pub struct PoseReport {
     pub pairs: usize,
     /// Percentages at `THRESHOLDS`.
     pub auc: [f64; 4],
+    /// The same over the pairs whose images are both registered: how good
+    /// the model is where it exists (`auc` also charges what is missing).
+    pub auc_registered: [f64; 4],
+    /// Pairs within 5 degrees, among the registered pairs.
+    pub registered_pairs_within_5deg: usize,
+    pub registered_pairs: usize,
     pub median_pair_error_deg: f64,
     /// After similarity alignment; `None` with fewer than 3 registered images.
     pub median_rotation_error_deg: Option<f64>,
@@ -167,16 +173,22 @@ pub fn align_similarity(x: &[DVec3], y: &[DVec3]) -> Option<(f64, DMat3, DVec3)>
 /// Evaluate estimated poses (by image name) against the truth.
 pub fn evaluate(gt: &[(String, Pose)], est: &HashMap<String, Pose>) -> PoseReport {
     let mut errors = Vec::new();
+    let mut registered_errors = Vec::new();
     for (i, (ni, gi)) in gt.iter().enumerate() {
         for (nj, gj) in &gt[i + 1..] {
             let e = match (est.get(ni), est.get(nj)) {
-                (Some(ei), Some(ej)) => pair_error(gi, gj, ei, ej),
+                (Some(ei), Some(ej)) => {
+                    let e = pair_error(gi, gj, ei, ej);
+                    registered_errors.push(e);
+                    e
+                }
                 _ => 180.0,
             };
             errors.push(e);
         }
     }
     let a = auc(&errors, &THRESHOLDS);
+    let ar = auc(&registered_errors, &THRESHOLDS);
     let reg: Vec<(&Pose, &Pose)> = gt.iter().filter_map(|(n, g)| est.get(n).map(|e| (g, e))).collect();
     let centres_e: Vec<DVec3> = reg.iter().map(|(_, e)| e.center()).collect();
     let centres_g: Vec<DVec3> = reg.iter().map(|(g, _)| g.center()).collect();
@@ -193,6 +205,9 @@ pub fn evaluate(gt: &[(String, Pose)], est: &HashMap<String, Pose>) -> PoseRepor
         total: gt.len(),
         pairs: errors.len(),
         auc: [a[0], a[1], a[2], a[3]],
+        auc_registered: [ar[0], ar[1], ar[2], ar[3]],
+        registered_pairs_within_5deg: registered_errors.iter().filter(|&&e| e <= 5.0).count(),
+        registered_pairs: registered_errors.len(),
         median_pair_error_deg: if errors.is_empty() { f64::NAN } else { median(errors) },
         median_rotation_error_deg: rot,
         median_position_error: pos,
@@ -273,5 +288,9 @@ mod tests {
         assert_eq!(rep.registered, 14);
         let missing = 14.0 / 105.0;
         assert!((rep.auc[2] - 100.0 * (1.0 - missing)).abs() < 1e-6, "{:?}", rep.auc);
+        // Over the registered pairs only, the missing image costs nothing.
+        assert_eq!(rep.registered_pairs, 91);
+        assert_eq!(rep.registered_pairs_within_5deg, 91);
+        assert!((rep.auc_registered[2] - 100.0).abs() < 1e-6, "{:?}", rep.auc_registered);
     }
 }
