@@ -122,10 +122,10 @@ pub fn run(gpu: &GpuOptions, a: SfmArgs) -> Result<()> {
         bail!("no component of the pair graph could be mapped");
     };
     let t2 = Instant::now();
-    let colours = Colours::load(&cap, rec)?;
     // Further components become further models, as COLMAP does: OUT/sfm_components/1, 2, ...
     for (k, m) in models.iter().enumerate().skip(1) {
-        let (model, _) = colmap_model(m, &trk, &cap.names, erp, &Colours::load(&cap, m)?);
+        let (mut model, _) = colmap_model(m, &trk, &cap.names, erp);
+        colour_points(&mut model, &cap)?;
         colmap::write_text(&out.join("sfm_components").join(k.to_string()), &model)?;
     }
     if rec.components.len() > 1 {
@@ -147,7 +147,8 @@ pub fn run(gpu: &GpuOptions, a: SfmArgs) -> Result<()> {
             }
         );
     }
-    let (model, stats) = colmap_model(rec, &trk, &cap.names, erp, &colours);
+    let (mut model, stats) = colmap_model(rec, &trk, &cap.names, erp);
+    colour_points(&mut model, &cap)?;
     colmap::write_text(&out.join("sfm"), &model)?;
     let cloud: Vec<([f32; 3], [u8; 3])> = model.points.iter().map(|p| (p.xyz.map(|v| v as f32), p.rgb)).collect();
     im360::export::ply::write_points(&out.join("sfm").join("points3D.ply"), &cloud)?;
@@ -199,23 +200,28 @@ pub fn run(gpu: &GpuOptions, a: SfmArgs) -> Result<()> {
     Ok(())
 }
 
-/// The registered images of a reconstruction, for point colours.
-struct Colours {
-    images: Vec<Option<im360::raster::Raster>>,
-}
-
-impl Colours {
-    fn load(cap: &Capture, rec: &mapper::Reconstruction) -> Result<Self> {
-        let images = (0..cap.names.len()).map(|i| rec.poses[i].map(|_| cap.load(i).map(|r| r.0)).transpose()).collect::<Result<_>>()?;
-        Ok(Self { images })
+/// Colour each point from the panorama of its first observation, loading
+/// one panorama at a time (a Matterport-scale capture does not fit in
+/// memory all at once).
+fn colour_points(model: &mut ColmapModel, cap: &Capture) -> Result<()> {
+    let mut by_image: Vec<Vec<(usize, [f64; 2])>> = vec![vec![]; model.images.len()];
+    for (k, p) in model.points.iter().enumerate() {
+        if let Some(&(i, j)) = p.track.first() {
+            by_image[i].push((k, model.images[i].points2d[j].0));
+        }
     }
-
-    fn at(&self, image: usize, p: [f32; 2]) -> [u8; 3] {
-        let Some(r) = &self.images[image] else { return [0; 3] };
-        let (x, y) = ((p[0].max(0.0) as u32).min(r.width - 1), (p[1].max(0.0) as u32).min(r.height - 1));
-        let v = r.fetch(x, y);
-        [0, 1, 2].map(|c| (v[c].clamp(0.0, 1.0) * 255.0).round() as u8)
+    for (i, todo) in by_image.iter().enumerate() {
+        if todo.is_empty() {
+            continue;
+        }
+        let (r, _) = cap.load(model.images[i].id as usize - 1)?;
+        for &(k, xy) in todo {
+            let (x, y) = ((xy[0].max(0.0) as u32).min(r.width - 1), (xy[1].max(0.0) as u32).min(r.height - 1));
+            let v = r.fetch(x, y);
+            model.points[k].rgb = [0, 1, 2].map(|c| (v[c].clamp(0.0, 1.0) * 255.0).round() as u8);
+        }
     }
+    Ok(())
 }
 
 struct ModelStats {
@@ -227,13 +233,8 @@ struct ModelStats {
 
 /// The COLMAP model of a reconstruction: each registered image's keypoints
 /// are the live observations of triangulated tracks, in track order.
-fn colmap_model(
-    rec: &mapper::Reconstruction,
-    trk: &[tracks::Track],
-    names: &[String],
-    erp: Erp,
-    colours: &Colours,
-) -> (ColmapModel, ModelStats) {
+/// Points are uncoloured here (`colour_points`).
+fn colmap_model(rec: &mapper::Reconstruction, trk: &[tracks::Track], names: &[String], erp: Erp) -> (ColmapModel, ModelStats) {
     let registered: Vec<usize> = (0..names.len()).filter(|&i| rec.poses[i].is_some()).collect();
     let mut slot = vec![usize::MAX; names.len()];
     let mut images: Vec<ColmapImage> = registered
@@ -265,12 +266,7 @@ fn colmap_model(
             im.points2d.push(([p[0] as f64, p[1] as f64], Some(id)));
         }
         let px_per_deg = erp.width as f64 / 360.0;
-        points.push(ColmapPoint {
-            xyz: x.to_array(),
-            rgb: colours.at(obs[0].0, obs[0].1),
-            error: err / obs.len() as f64 * px_per_deg,
-            track,
-        });
+        points.push(ColmapPoint { xyz: x.to_array(), rgb: [0; 3], error: err / obs.len() as f64 * px_per_deg, track });
     }
     let n = errors.len();
     let mean = if n == 0 { 0.0 } else { errors.iter().sum::<f64>() / n as f64 };
