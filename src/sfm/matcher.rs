@@ -135,6 +135,20 @@ pub fn match_pair(
     // of the images wins (the wrong planar solution matches only the plane).
     let mut best: Option<dense::DensePair> = None;
     for start in std::iter::once(g.pose).chain(alternatives) {
+        if log::log_enabled!(log::Level::Debug) {
+            let e = super::epipolar::essential(&start);
+            let th2 = o.ransac.threshold_deg.to_radians().sin().powi(2);
+            let mut errs: Vec<f64> =
+                u1.iter().zip(&u2).map(|(a, b)| super::essential::sin2_error(&e, *a, *b)).filter(|&x| x < th2).collect();
+            errs.sort_by(|a, b| a.total_cmp(b));
+            let msac: f64 = errs.iter().sum::<f64>() + (u1.len() - errs.len()) as f64 * th2;
+            log::debug!(
+                "candidate sparse support: {} inliers, median error {:.3} deg, MSAC {:.1} thresholds",
+                errs.len(),
+                errs.get(errs.len() / 2).map_or(0.0, |x| x.sqrt().asin().to_degrees()),
+                msac / th2
+            );
+        }
         let dp = dense::match_pair(ctx, wa, wb, &start, d, fa.width)?;
         log::debug!(
             "candidate pose (rotation {:.1} deg, t {:.2?}): {}",
