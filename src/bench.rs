@@ -541,9 +541,9 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         let (p, _, _) = bundle::synthetic(64, (40_000 / (k * k)) as usize, 0.01);
         let st = linearize::Structure::new(&p);
         let gp = linearize::GpuProblem::new(ctx, &p, &st)?;
-        let state = gp.state(ctx, &p)?;
+        gp.upload(ctx, &p);
         let loss = bundle::Loss::soft_l1_deg(0.5);
-        let g = time_encoded(ctx, o.gpu_reps, 3, |enc, prof| gp.encode(ctx, enc, &state, loss, Some(prof)))?;
+        let g = time_encoded(ctx, o.gpu_reps, 3, |enc, prof| gp.encode(ctx, enc, loss, Some(prof)))?;
         let c = time_cpu(o.cpu_reps, || {
             std::hint::black_box(linearize::linearize_cpu(&p, &st, loss));
             Ok(())

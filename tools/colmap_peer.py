@@ -82,15 +82,9 @@ def write_pano_model(path, names_poses, width, height):
     open(os.path.join(path, "points3D.txt"), "w").close()
 
 
-def route_erp(capture, work, pairs):
-    db = os.path.join(work, "database.db")
-    images = os.path.join(capture, "images")
-    reader = pycolmap.ImageReaderOptions()
-    reader.camera_model = "EQUIRECTANGULAR"
-    w, h = pycolmap.Bitmap.read(os.path.join(images, pairs[0][0]), False).width, None
-    h = w // 2
-    reader.camera_params = f"{w},{h}"
-    pycolmap.extract_features(db, images, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader)
+def match_and_map(db, images, work, pairs):
+    """Match exactly `pairs` (image names), then incremental mapping; the
+    largest model, or None."""
     pairs_path = os.path.join(work, "pairs.txt")
     with open(pairs_path, "w") as f:
         f.writelines(f"{a} {b}\n" for a, b in pairs)
@@ -99,7 +93,19 @@ def route_erp(capture, work, pairs):
     pycolmap.match_image_pairs(db, pairing_options=po)
     out = os.path.join(work, "sparse")
     os.makedirs(out, exist_ok=True)
-    rec = largest(pycolmap.incremental_mapping(db, images, out, mapping_options()))
+    return largest(pycolmap.incremental_mapping(db, images, out, mapping_options()))
+
+
+def route_erp(capture, work, pairs):
+    db = os.path.join(work, "database.db")
+    images = os.path.join(capture, "images")
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = "EQUIRECTANGULAR"
+    w = pycolmap.Bitmap.read(os.path.join(images, pairs[0][0]), False).width
+    h = w // 2
+    reader.camera_params = f"{w},{h}"
+    pycolmap.extract_features(db, images, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader)
+    rec = match_and_map(db, images, work, pairs)
     poses = {} if rec is None else {im.name: im.cam_from_world() for im in rec.images.values() if im.has_pose}
     return poses, (w, h)
 
@@ -149,15 +155,7 @@ def route_rig(capture, work, pairs, binary, face_size):
         for i in range(6):
             for j in range(i + 1, 6):
                 face_pairs.add((f"{fl[i]}/{stem(n)}", f"{fl[j]}/{stem(n)}"))
-    pairs_path = os.path.join(work, "pairs.txt")
-    with open(pairs_path, "w") as fp:
-        fp.writelines(f"{a} {b}\n" for a, b in sorted(face_pairs))
-    po = pycolmap.ImportedPairingOptions()
-    po.match_list_path = pairs_path
-    pycolmap.match_image_pairs(db_path, pairing_options=po)
-    out = os.path.join(work, "sparse")
-    os.makedirs(out, exist_ok=True)
-    rec = largest(pycolmap.incremental_mapping(db_path, faces_dir, out, mapping_options()))
+    rec = match_and_map(db_path, faces_dir, work, sorted(face_pairs))
     poses = {}
     if rec is not None:
         for im in rec.images.values():

@@ -12,17 +12,8 @@
 //   dy/domega = -[R X]x (R <- exp(omega) R), dy/dt = I, dy/dX = R
 
 #import dispatch
+#import ba_layout
 
-// Layout of one observation's block (f32 words), mirrored in linearize.rs.
-// The camera terms (JCC, GC) and the point terms (JPP, GP, COST) are each
-// contiguous, so that one reduction sums each.
-const JCC: u32 = 0u;   // camera-camera, upper triangle by rows (21)
-const GC: u32 = 21u;   // camera gradient J_c^T w r (6)
-const JPP: u32 = 27u;  // point-point, upper triangle (6)
-const GP: u32 = 33u;   // point gradient J_p^T w r (3)
-const COST: u32 = 36u; // robust cost of the observation
-const JCP: u32 = 37u;  // camera-point, 6x3 by rows (18)
-const BLOCK: u32 = 56u; // 55 used
 
 struct Params {
     n: u32,

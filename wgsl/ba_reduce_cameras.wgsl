@@ -7,9 +7,9 @@
 // Host and CPU twin: src/sfm/bundle/linearize.rs.
 
 #import dispatch
+#import ba_layout
 
-const BLOCK: u32 = 56u;
-const WIDTH: u32 = 27u; // JCC (21) then GC (6), from word 0 of a block
+const WIDTH: u32 = CAMERA_WORDS; // from word JCC = 0 of a block
 const THREADS: u32 = 64u;
 
 struct Params {
@@ -25,7 +25,7 @@ struct Params {
 @group(0) @binding(3) var<storage, read> starts: array<u32>;
 @group(0) @binding(4) var<storage, read_write> sums: array<f32>;
 
-var<workgroup> partial: array<f32, 1728>; // THREADS * WIDTH
+var<workgroup> partial: array<f32, THREADS * WIDTH>;
 
 @compute @workgroup_size(64, 1, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) l: u32) {

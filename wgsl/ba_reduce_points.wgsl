@@ -7,10 +7,10 @@
 // Host and CPU twin: src/sfm/bundle/linearize.rs.
 
 #import dispatch
+#import ba_layout
 
-const BLOCK: u32 = 56u;
-const OFFSET: u32 = 27u; // JPP
-const WIDTH: u32 = 10u;  // JPP (6), GP (3), COST (1)
+const OFFSET: u32 = JPP;
+const WIDTH: u32 = POINT_WORDS; // JPP (6), GP (3), COST (1)
 
 struct Params {
     segments: u32,

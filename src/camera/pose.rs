@@ -49,6 +49,19 @@ impl Pose {
         self.rotation * x_world + self.translation
     }
 
+    /// `cam_from_world` as three f32 rows `(R row k, t_k)`: the pose layout
+    /// the kernels read (`Camera` in `wgsl/ba_linearize.wgsl`, `Pose` in
+    /// `wgsl/p3p_score.wgsl`).
+    pub fn gpu_rows(&self) -> [f32; 12] {
+        let r = self.rotation.transpose(); // columns of R^T are the rows of R
+        let t = self.translation;
+        let mut m = [0f32; 12];
+        for (k, (row, tk)) in [(r.x_axis, t.x), (r.y_axis, t.y), (r.z_axis, t.z)].into_iter().enumerate() {
+            m[4 * k..4 * k + 4].copy_from_slice(&[row.x as f32, row.y as f32, row.z as f32, tk as f32]);
+        }
+        m
+    }
+
     /// `world_from_cam`.
     pub fn inverse(&self) -> Pose {
         let rt = self.rotation.transpose();

@@ -249,7 +249,7 @@ fn colmap_model(rec: &mapper::Reconstruction, trk: &[tracks::Track], names: &[St
     let mut errors = vec![];
     for (t, x) in rec.points.iter().enumerate() {
         let Some(x) = x else { continue };
-        let obs: Vec<(usize, [f32; 2])> = rec.observations(t, &trk[t]).collect();
+        let obs: Vec<(usize, [f32; 2])> = rec.observations(t, &trk[t]).map(|(_, i, p)| (i, p)).collect();
         if obs.len() < 2 {
             continue;
         }

@@ -10,7 +10,7 @@
 // Index loops here read as the maths they implement.
 #![allow(clippy::needless_range_loop)]
 
-use super::linalg::{real_roots, solve, svd3};
+use super::linalg::{real_roots, rotation_from_covariance, solve};
 use super::ransac::{pcg_hash, Backend};
 use crate::camera::Pose;
 use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Workgroups};
@@ -50,15 +50,7 @@ pub fn align(world: &[DVec3], cam: &[DVec3]) -> Option<Pose> {
         let (dw, dc) = (*w - cw, *c - cc);
         m += DMat3::from_cols(dc * dw.x, dc * dw.y, dc * dw.z);
     }
-    let (u, _, v) = svd3(&m);
-    let mut r = u * v.transpose();
-    if r.determinant() < 0.0 {
-        let fix = DMat3::from_diagonal(DVec3::new(1.0, 1.0, -1.0));
-        r = u * fix * v.transpose();
-    }
-    if !r.is_finite() {
-        return None;
-    }
+    let r = rotation_from_covariance(&m)?;
     Some(Pose::new(r, cc - r * cw))
 }
 
@@ -225,17 +217,7 @@ impl GpuCorrespondences {
         cos_th: f64,
         profiler: Option<&mut gpu::Profiler>,
     ) -> Result<gpu::GpuBuffer> {
-        let rows: Vec<[f32; 12]> = poses
-            .iter()
-            .map(|p| {
-                let (r, t) = (p.rotation.transpose(), p.translation); // columns of R^T are rows of R
-                let mut m = [0f32; 12];
-                for (k, (row, tk)) in [(r.x_axis, t.x), (r.y_axis, t.y), (r.z_axis, t.z)].into_iter().enumerate() {
-                    m[4 * k..4 * k + 4].copy_from_slice(&[row.x as f32, row.y as f32, row.z as f32, tk as f32]);
-                }
-                m
-            })
-            .collect();
+        let rows: Vec<[f32; 12]> = poses.iter().map(Pose::gpu_rows).collect();
         let pose_buf = gpu::buffer::upload_array(ctx, "p3p poses", &rows)?;
         let out = gpu::buffer::storage_zeroed(ctx, "p3p scores", (poses.len() * 8) as u64)?;
         let params = ScoreParams { n: self.n as u32, hypotheses: poses.len() as u32, cos_threshold: cos_th as f32, _pad: 0 };

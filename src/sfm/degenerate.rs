@@ -5,7 +5,7 @@
 //! directly: the rotation that best maps the first bearings onto the second
 //! (Kabsch without centring), and how many inliers it explains.
 
-use super::linalg::svd3;
+use super::linalg::rotation_from_covariance;
 use glam::{DMat3, DVec3};
 
 /// The rotation `R` minimising `sum |u2 - R u1|^2`.
@@ -17,12 +17,7 @@ pub fn fit_rotation(u1: &[DVec3], u2: &[DVec3]) -> Option<DMat3> {
     for (a, b) in u1.iter().zip(u2) {
         m += DMat3::from_cols(*b * a.x, *b * a.y, *b * a.z);
     }
-    let (u, _, v) = svd3(&m);
-    let mut r = u * v.transpose();
-    if r.determinant() < 0.0 {
-        r = u * DMat3::from_diagonal(DVec3::new(1.0, 1.0, -1.0)) * v.transpose();
-    }
-    r.is_finite().then_some(r)
+    rotation_from_covariance(&m)
 }
 
 /// The fraction of correspondences that one rotation maps within

@@ -174,6 +174,18 @@ pub fn svd3(m: &DMat3) -> (DMat3, DVec3, DMat3) {
     (u, sv, v)
 }
 
+/// The rotation `R` maximising `trace(R^T M)` for a cross-covariance
+/// `M = sum b a^T` (Kabsch): the best `b ~ R a`, a proper rotation even
+/// when the best orthogonal matrix is a reflection. `None` when degenerate.
+pub fn rotation_from_covariance(m: &DMat3) -> Option<DMat3> {
+    let (u, _, v) = svd3(m);
+    let mut r = u * v.transpose();
+    if r.determinant() < 0.0 {
+        r = u * DMat3::from_diagonal(DVec3::new(1.0, 1.0, -1.0)) * v.transpose();
+    }
+    r.is_finite().then_some(r)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

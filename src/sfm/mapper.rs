@@ -108,9 +108,15 @@ impl Reconstruction {
         self.poses.iter().filter(|p| p.is_some()).count()
     }
 
-    /// The observations of track `t` that count: registered image, not rejected.
-    pub fn observations<'a>(&'a self, t: usize, track: &'a Track) -> impl Iterator<Item = (usize, [f32; 2])> + 'a {
-        track.observations.iter().copied().filter(move |(i, _)| self.poses[*i].is_some() && !self.rejected.contains(&(t, *i)))
+    /// The observations of track `t` that count (registered image, not
+    /// rejected), as `(index in the track, image, pixel)`.
+    pub fn observations<'a>(&'a self, t: usize, track: &'a Track) -> impl Iterator<Item = (usize, usize, [f32; 2])> + 'a {
+        track
+            .observations
+            .iter()
+            .enumerate()
+            .filter(move |(_, (i, _))| self.poses[*i].is_some() && !self.rejected.contains(&(t, *i)))
+            .map(|(k, (i, p))| (k, *i, *p))
     }
 }
 
@@ -172,8 +178,8 @@ pub fn veto_inconsistent_pairs(pairs: &[PairGeometry], max_deg: f64) -> (Vec<Pai
         let common = neighbours[&g.a].intersection(&neighbours[&g.b]);
         for &c in common {
             // a -> b -> c -> a
-            let loop_rot = rot[&(c, g.a)] * rot[&(g.b, c)] * rot[&(g.a, g.b)];
-            let angle = ((loop_rot.x_axis.x + loop_rot.y_axis.y + loop_rot.z_axis.z - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees();
+            let loop_rot = Pose::new(rot[&(c, g.a)] * rot[&(g.b, c)] * rot[&(g.a, g.b)], DVec3::ZERO);
+            let angle = loop_rot.rotation_angle_to(&Pose::IDENTITY).to_degrees();
             if angle <= max_deg {
                 good += 1;
             } else {
@@ -205,12 +211,9 @@ struct State<'a> {
 
 impl State<'_> {
     fn live_observations(&self, t: usize) -> Vec<(usize, Observation)> {
-        self.tracks[t]
-            .observations
-            .iter()
-            .enumerate()
-            .filter(|(_, (i, _))| !self.rec.rejected.contains(&(t, *i)))
-            .filter_map(|(k, (i, _))| self.rec.poses[*i].map(|pose| (*i, Observation { pose, bearing: self.bearings[t][k] })))
+        self.rec
+            .observations(t, &self.tracks[t])
+            .map(|(k, i, _)| (i, Observation { pose: self.rec.poses[i].unwrap(), bearing: self.bearings[t][k] }))
             .collect()
     }
 
@@ -301,14 +304,11 @@ impl State<'_> {
         let mut problem = bundle::Problem::default();
         for (j, &t) in tracks.iter().enumerate() {
             problem.points.push(self.rec.points[t].unwrap());
-            for (k, (i, _)) in self.tracks[t].observations.iter().enumerate() {
-                let Some(pose) = self.rec.poses[*i] else { continue };
-                if self.rec.rejected.contains(&(t, *i)) {
-                    continue;
-                }
-                let c = *cam_of.entry(*i).or_insert_with(|| {
+            for (k, i, _) in self.rec.observations(t, &self.tracks[t]) {
+                let pose = self.rec.poses[i].unwrap();
+                let c = *cam_of.entry(i).or_insert_with(|| {
                     problem.cameras.push(pose);
-                    problem.fixed.push(!free.contains(i) || self.rec.order.first() == Some(i));
+                    problem.fixed.push(!free.contains(&i) || self.rec.order.first() == Some(&i));
                     problem.cameras.len() - 1
                 });
                 problem.observations.push(bundle::Observation::new(c, j, self.bearings[t][k]));
@@ -334,7 +334,7 @@ impl State<'_> {
             if self.rec.points[t].is_none() {
                 continue;
             }
-            for (i, _) in self.rec.observations(t, &self.tracks[t]) {
+            for (_, i, _) in self.rec.observations(t, &self.tracks[t]) {
                 if i != image {
                     *shared.entry(i).or_default() += 1;
                 }

@@ -4,7 +4,7 @@
 //! observation, then summed per camera and per point; with the CPU twin
 //! (f64) the tests and the `Cpu` backend use.
 //!
-//! Block layout (words of one observation; the shader's constants):
+//! Block layout (words of one observation; `wgsl/common/ba_layout.wgsl`):
 //! `JCC` camera-camera upper triangle (21), `GC` camera gradient (6), `JPP`
 //! point-point upper triangle (6), `GP` point gradient (3), `COST` (1), `JCP`
 //! camera-point 6x3 by rows (18). Camera sums are words `0..27`, point sums
@@ -212,8 +212,10 @@ pub fn linearize_cpu(p: &Problem, s: &Structure, loss: Loss) -> Linearization {
 }
 
 /// The problem's observations, cameras and points on the GPU, with the
-/// grouping; uploaded once per solve, cameras and points again per step.
+/// grouping and the kernels' outputs: allocated once per solve; cameras
+/// and points are rewritten in place each step (`upload`).
 pub struct GpuProblem {
+    st: GpuState,
     obs: gpu::GpuBuffer,
     cam_members: gpu::GpuBuffer,
     cam_starts: gpu::GpuBuffer,
@@ -236,41 +238,37 @@ impl GpuProblem {
                 point: o.point as u32,
             })
             .collect();
+        let (n_obs, n_cams, n_points) = (p.observations.len(), p.cameras.len(), p.points.len());
+        let st = GpuState {
+            cameras: gpu::buffer::storage_zeroed(ctx, "ba cameras", (n_cams.max(1) * 48) as u64)?,
+            points: gpu::buffer::storage_zeroed(ctx, "ba points", (n_points.max(1) * 16) as u64)?,
+            blocks: gpu::buffer::storage_zeroed(ctx, "ba blocks", (n_obs.max(1) * BLOCK * 4) as u64)?,
+            camera_sums: gpu::buffer::storage_zeroed(ctx, "ba camera sums", (n_cams.max(1) * CAMERA_WORDS * 4) as u64)?,
+            point_sums: gpu::buffer::storage_zeroed(ctx, "ba point sums", (n_points.max(1) * POINT_WORDS * 4) as u64)?,
+        };
         Ok(Self {
+            st,
             obs: gpu::buffer::upload_array(ctx, "ba observations", &obs)?,
             cam_members: gpu::buffer::upload_array(ctx, "ba camera members", &s.cam_members)?,
             cam_starts: gpu::buffer::upload_array(ctx, "ba camera starts", &s.cam_starts)?,
             point_members: gpu::buffer::upload_array(ctx, "ba point members", &s.point_members)?,
             point_starts: gpu::buffer::upload_array(ctx, "ba point starts", &s.point_starts)?,
-            n_obs: p.observations.len(),
-            n_cams: p.cameras.len(),
-            n_points: p.points.len(),
+            n_obs,
+            n_cams,
+            n_points,
         })
     }
 
-    /// The current cameras and points of `p` on the GPU, with room for the results.
-    pub fn state(&self, ctx: &GpuContext, p: &Problem) -> Result<GpuState> {
-        let cams: Vec<[f32; 12]> = p
-            .cameras
-            .iter()
-            .map(|c| {
-                let (r, t) = (c.rotation.transpose(), c.translation); // rows of R are columns of R^T
-                let row = |v: DVec3, tw: f64| [v.x as f32, v.y as f32, v.z as f32, tw as f32];
-                let mut out = [0f32; 12];
-                out[..4].copy_from_slice(&row(r.x_axis, t.x));
-                out[4..8].copy_from_slice(&row(r.y_axis, t.y));
-                out[8..].copy_from_slice(&row(r.z_axis, t.z));
-                out
-            })
-            .collect();
+    /// Write the current cameras and points of `p` (the problem `new` was given, moved).
+    pub fn upload(&self, ctx: &GpuContext, p: &Problem) {
+        let cams: Vec<[f32; 12]> = p.cameras.iter().map(crate::camera::Pose::gpu_rows).collect();
         let pts: Vec<[f32; 4]> = p.points.iter().map(|x| [x.x as f32, x.y as f32, x.z as f32, 0.0]).collect();
-        Ok(GpuState {
-            cameras: gpu::buffer::upload_array(ctx, "ba cameras", &cams)?,
-            points: gpu::buffer::upload_array(ctx, "ba points", &pts)?,
-            blocks: gpu::buffer::storage_zeroed(ctx, "ba blocks", (self.n_obs.max(1) * BLOCK * 4) as u64)?,
-            camera_sums: gpu::buffer::storage_zeroed(ctx, "ba camera sums", (self.n_cams.max(1) * CAMERA_WORDS * 4) as u64)?,
-            point_sums: gpu::buffer::storage_zeroed(ctx, "ba point sums", (self.n_points.max(1) * POINT_WORDS * 4) as u64)?,
-        })
+        if !cams.is_empty() {
+            ctx.queue.write_buffer(&self.st.cameras, 0, bytemuck::cast_slice(&cams));
+        }
+        if !pts.is_empty() {
+            ctx.queue.write_buffer(&self.st.points, 0, bytemuck::cast_slice(&pts));
+        }
     }
 
     /// Record the three dispatches (linearise, camera sums, point sums).
@@ -278,11 +276,10 @@ impl GpuProblem {
         &self,
         ctx: &GpuContext,
         enc: &mut wgpu::CommandEncoder,
-        st: &GpuState,
         loss: Loss,
         mut profiler: Option<&mut gpu::Profiler>,
     ) -> Result<()> {
-        let n = self.n_obs;
+        let (n, st) = (self.n_obs, &self.st);
         if n == 0 {
             return Ok(());
         }
@@ -328,9 +325,10 @@ impl GpuProblem {
                 points: vec![[0.0; POINT_WORDS]; self.n_points],
             });
         }
-        let st = self.state(ctx, p)?;
+        self.upload(ctx, p);
+        let st = &self.st;
         let mut enc = ctx.device.create_command_encoder(&Default::default());
-        self.encode(ctx, &mut enc, &st, loss, None)?;
+        self.encode(ctx, &mut enc, loss, None)?;
         ctx.submit_checked("bundle adjustment linearisation", enc)?;
         let to64 = |v: Vec<f32>| v.into_iter().map(|x| x as f64).collect::<Vec<f64>>();
         let b = to64(bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &st.blocks, st.blocks.size)?));
@@ -344,8 +342,8 @@ impl GpuProblem {
     }
 }
 
-/// Per-step buffers: the parameters and the kernels' outputs.
-pub struct GpuState {
+/// The parameters and the kernels' outputs.
+struct GpuState {
     cameras: gpu::GpuBuffer,
     points: gpu::GpuBuffer,
     blocks: gpu::GpuBuffer,
