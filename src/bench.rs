@@ -591,6 +591,51 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             o,
         ));
     }
+    if wants("marching_cubes") {
+        progress("marching_cubes");
+        use crate::geometry::marching_cubes::{self, GpuSlab, Grid};
+        let d = (160 / k).max(8);
+        // A torus in a box, as a stand-in for an SDF's level set.
+        let g = Grid::sample([d, d, d], glam::Vec3::splat(-1.0), 2.0 / (d - 1) as f32, |p| {
+            glam::Vec2::new(glam::Vec2::new(p.x, p.z).length() - 0.55, p.y).length() - 0.25
+        });
+        let table = marching_cubes::upload_table(ctx)?;
+        let mut slab = GpuSlab::new(ctx, &g, 0, 0.0)?;
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        let _keep = slab.encode_count(ctx, &mut enc, &table, None)?;
+        ctx.submit_checked("marching_cubes bench", enc)?;
+        let (nv, nt) = slab.totals(ctx)?;
+        slab.allocate(ctx, nv, nt)?;
+        let g_time = time_encoded(ctx, o.gpu_reps, 16, |enc, prof| {
+            let _keep = slab.encode_count(ctx, enc, &table, Some(&mut *prof))?;
+            slab.encode_emit(ctx, enc, &table, Some(prof))
+        })?;
+        let c = time_cpu(o.cpu_reps, || marching_cubes::cpu(&g, 0.0).map(drop))?;
+        out.push(result(
+            "marching_cubes",
+            format!("{d}^3 grid -> {nv} vertices, {nt} triangles (classify, 2 scans, emit)"),
+            g_time,
+            c,
+            g.len() as f64,
+            "Mvoxel/s",
+            o,
+        ));
+    }
+    if wants("scan") {
+        progress("scan");
+        let n = (1u32 << 22) / (k * k);
+        let words: Vec<u32> = (0..n).map(|i| i % 4).collect();
+        let buf = crate::gpu::buffer::upload_words(ctx, "scan bench", &words)?;
+        let g = time_encoded(ctx, o.gpu_reps, 8, |enc, prof| {
+            crate::gpu::scan::encode_exclusive(ctx, enc, &buf, n, Some(prof))?;
+            Ok(())
+        })?;
+        let c = time_cpu(o.cpu_reps, || {
+            std::hint::black_box(crate::gpu::scan::cpu(&words));
+            Ok(())
+        })?;
+        out.push(result("scan", format!("exclusive prefix sum of {n} u32"), g, c, n as f64, "Mword/s", o));
+    }
     if wants("iota") {
         progress("iota");
         let n = (1u32 << 24) / (k * k);

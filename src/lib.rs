@@ -10,6 +10,7 @@ pub mod camera;
 pub mod capture;
 pub mod eval;
 pub mod export;
+pub mod geometry;
 pub mod gpu;
 pub mod io;
 pub mod raster;

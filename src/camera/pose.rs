@@ -80,6 +80,16 @@ impl Pose {
         let q = DQuat::from_mat3(&(self.rotation.transpose() * other.rotation));
         2.0 * q.xyz().length().atan2(q.w.abs())
     }
+
+    /// How far this pose's rotation turns the camera's vertical axis (y),
+    /// radians. Panoramas are captured upright (a tripod, or a camera that
+    /// levels its output), so between two of them this stays small; a
+    /// relative pose that turns the vertical over is the twisted-pair
+    /// solution of an essential matrix whose points cheirality could not
+    /// tell apart (all near the epipoles, down a corridor).
+    pub fn tilt(&self) -> f64 {
+        (self.rotation * DVec3::Y).angle_between(DVec3::Y)
+    }
 }
 
 #[cfg(test)]
@@ -89,6 +99,17 @@ mod tests {
     fn sample_pose() -> Pose {
         let q = DQuat::from_axis_angle(DVec3::new(0.3, -1.0, 0.2).normalize(), 2.1);
         Pose::new(DMat3::from_quat(q), DVec3::new(0.5, -2.0, 3.0))
+    }
+
+    #[test]
+    fn tilt_ignores_yaw_and_sees_roll_and_pitch() {
+        let yaw = Pose::new(DMat3::from_rotation_y(2.5), DVec3::X);
+        assert!(yaw.tilt() < 1e-12);
+        let roll = Pose::new(DMat3::from_rotation_z(0.3) * DMat3::from_rotation_y(1.0), DVec3::ZERO);
+        assert!((roll.tilt() - 0.3).abs() < 1e-12);
+        // A twisted pair about a horizontal baseline turns the camera over.
+        let twisted = Pose::new(DMat3::from_axis_angle(DVec3::X, std::f64::consts::PI), DVec3::ZERO);
+        assert!((twisted.tilt() - std::f64::consts::PI).abs() < 1e-9);
     }
 
     #[test]

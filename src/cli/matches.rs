@@ -79,6 +79,15 @@ pub struct MatchArgs {
     /// A pair whose dense matches agree with one pose less often than this is not verified.
     #[arg(long, default_value_t = DenseOptions::default().min_inlier_ratio)]
     pub dense_min_ratio: f64,
+    /// Upright prior: the most a pair's relative pose may turn the vertical,
+    /// degrees. Levelled panoramas (tripod, or a camera that levels its
+    /// output) stay far below the default; it rejects the upside-down
+    /// twisted-pair poses that corridors produce
+    #[arg(long, default_value_t = 45.0, conflicts_with = "no_upright")]
+    pub max_tilt_deg: f64,
+    /// No upright prior: for captures that were not levelled (a hand-held camera tilted freely)
+    #[arg(long)]
+    pub no_upright: bool,
 }
 
 fn write_pair(path: &std::path::Path, a: &str, b: &str, m: &[PixelMatch]) -> Result<()> {
@@ -298,6 +307,7 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
                 min_inlier_ratio: a.dense_min_ratio,
                 ..Default::default()
             }),
+            max_tilt_deg: (!a.no_upright).then_some(a.max_tilt_deg),
             ..Default::default()
         };
         if a.pairs.as_deref() == Some("auto") {

@@ -1,7 +1,7 @@
 //! The thin GPU host: adapter and device (`context`), shader sources with
 //! `#import` and overrides (`source`), naga validation and the pipeline cache
 //! (`registry`), typed kernels and dispatch (`kernel`), buffers (`buffer`)
-//! and timestamp profiling (`profiler`).
+//! timestamp profiling (`profiler`), and the shared prefix sum (`scan`).
 
 pub mod buffer;
 pub mod context;
@@ -10,6 +10,7 @@ pub mod iota;
 pub mod kernel;
 pub mod profiler;
 pub mod registry;
+pub mod scan;
 pub mod source;
 
 pub use buffer::{readback, readback_words, upload_storage, upload_words, GpuBuffer};

@@ -628,9 +628,15 @@ pub fn match_pair(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &Dens
         }
         let p = Problem::new(last.iter().map(|m| m.0).collect(), last.iter().map(|m| m.1).collect());
         let Some(tv) = ransac::estimate(Backend::Gpu(ctx), &p, &ro)? else {
-            log::debug!("dense: no pose from {} matches", last.len());
+            let e0 = super::epipolar::essential(&pose);
+            let th0 = o.threshold_deg.to_radians().sin().powi(2);
+            let agree = last.iter().filter(|(u1, u2, _)| super::essential::sin2_error(&e0, *u1, *u2) < th0).count();
+            let ncc: f32 = last.iter().map(|m| m.2).sum::<f32>() / last.len() as f32;
+            log::debug!("dense: no pose from {} matches ({agree} agree with the start pose, mean ncc {ncc:.3})", last.len());
             return Ok(None);
         };
+        let ncc: f32 = last.iter().map(|m| m.2).sum::<f32>() / last.len() as f32;
+        log::debug!("dense round: {} matches, {} inliers, mean ncc {ncc:.3}", last.len(), tv.num_inliers);
         if (tv.num_inliers as f64) < o.min_inlier_ratio * last.len() as f64 {
             log::debug!("dense: {} of {} matches support one pose", tv.num_inliers, last.len());
             return Ok(None);

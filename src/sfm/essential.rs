@@ -125,6 +125,11 @@ pub fn triangulate_depths(rel: &Pose, u1: DVec3, u2: DVec3) -> Option<(f64, f64)
 }
 
 /// The four poses an essential matrix allows, with unit translation.
+/// Correspondences that `rel` triangulates in front of both cameras.
+pub fn count_in_front(rel: &Pose, u1: &[DVec3], u2: &[DVec3]) -> usize {
+    u1.iter().zip(u2).filter(|(a, b)| triangulate_depths(rel, **a, **b).is_some_and(|(d1, d2)| d1 > 0.0 && d2 > 0.0)).count()
+}
+
 pub fn candidate_poses(e: &DMat3) -> [Pose; 4] {
     let (u, _, v) = svd3(e);
     let w = DMat3::from_cols(DVec3::new(0.0, 1.0, 0.0), DVec3::new(-1.0, 0.0, 0.0), DVec3::Z);
@@ -142,7 +147,7 @@ pub fn candidate_poses(e: &DMat3) -> [Pose; 4] {
 pub fn decompose(e: &DMat3, u1: &[DVec3], u2: &[DVec3]) -> (Pose, usize) {
     let mut best = (Pose::IDENTITY, 0usize);
     for p in candidate_poses(e) {
-        let n = u1.iter().zip(u2).filter(|(a, b)| triangulate_depths(&p, **a, **b).is_some_and(|(d1, d2)| d1 > 0.0 && d2 > 0.0)).count();
+        let n = count_in_front(&p, u1, u2);
         if n > best.1 {
             best = (p, n);
         }

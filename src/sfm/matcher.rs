@@ -25,11 +25,21 @@ pub struct MatcherOptions {
     /// A pair is a pure rotation when one rotation explains more than this
     /// fraction of its sparse inliers (within the RANSAC threshold).
     pub pure_rotation_ratio: f64,
+    /// Upright prior: a candidate relative pose may turn the vertical by at
+    /// most this much, degrees (see `Pose::tilt`); `None` for captures that
+    /// were not levelled.
+    pub max_tilt_deg: Option<f64>,
 }
 
 impl Default for MatcherOptions {
     fn default() -> Self {
-        Self { ratio: 0.8, ransac: RansacOptions::default(), dense: Some(DenseOptions::default()), pure_rotation_ratio: 0.9 }
+        Self {
+            ratio: 0.8,
+            ransac: RansacOptions::default(),
+            dense: Some(DenseOptions::default()),
+            pure_rotation_ratio: 0.9,
+            max_tilt_deg: Some(45.0),
+        }
     }
 }
 
@@ -126,15 +136,24 @@ pub fn match_pair(
     let mut alternatives = planar_alternatives(&u1, &u2, g, o.ransac.threshold_deg);
     let planar = !alternatives.is_empty();
     alternatives.extend(g.alternatives.iter().copied());
+    let candidates: Vec<Pose> = std::iter::once(g.pose).chain(alternatives).collect();
+    let candidates = match o.max_tilt_deg {
+        Some(max) => upright_candidates(&candidates, max.to_radians()),
+        None => candidates,
+    };
+    if candidates.is_empty() {
+        log::debug!("no candidate pose is upright within {:?} degrees", o.max_tilt_deg);
+        return Ok(PairResult { sparse, geometry, dense_rejected: true, planar, pure_rotation, ..Default::default() });
+    }
     // Epipolar circles need a translation: a pure rotation gets no dense pass.
     let (Some(d), Some((wa, wb)), false) = (&o.dense, working, pure_rotation) else {
-        let pose = Some(g.pose);
+        let pose = Some(candidates[0]);
         return Ok(PairResult { sparse, geometry, pose, planar, pure_rotation, ..Default::default() });
     };
     // Every candidate pose gets a dense pass; the one that explains the most
     // of the images wins (the wrong planar solution matches only the plane).
     let mut best: Option<dense::DensePair> = None;
-    for start in std::iter::once(g.pose).chain(alternatives) {
+    for start in candidates {
         if log::log_enabled!(log::Level::Debug) {
             let e = super::epipolar::essential(&start);
             let th2 = o.ransac.threshold_deg.to_radians().sin().powi(2);
@@ -142,8 +161,17 @@ pub fn match_pair(
                 u1.iter().zip(&u2).map(|(a, b)| super::essential::sin2_error(&e, *a, *b)).filter(|&x| x < th2).collect();
             errs.sort_by(|a, b| a.total_cmp(b));
             let msac: f64 = errs.iter().sum::<f64>() + (u1.len() - errs.len()) as f64 * th2;
+            let ep1 = -(start.rotation.transpose() * start.translation).normalize();
+            let ep2 = start.translation.normalize();
+            let far = u1
+                .iter()
+                .zip(&u2)
+                .filter(|(a, b)| super::essential::sin2_error(&e, **a, **b) < th2)
+                .filter(|(a, b)| a.dot(ep1).abs() < 15f64.to_radians().cos() && b.dot(ep2).abs() < 15f64.to_radians().cos())
+                .count();
+            let front = super::essential::count_in_front(&start, &i1, &i2);
             log::debug!(
-                "candidate sparse support: {} inliers, median error {:.3} deg, MSAC {:.1} thresholds",
+                "candidate sparse support: {} inliers ({far} over 15 deg from the epipoles, {front} of the RANSAC inliers in front), median error {:.3} deg, MSAC {:.1} thresholds",
                 errs.len(),
                 errs.get(errs.len() / 2).map_or(0.0, |x| x.sqrt().asin().to_degrees()),
                 msac / th2
@@ -172,6 +200,24 @@ pub fn match_pair(
     })
 }
 
+/// The upright poses among `candidates`, duplicates (within 2 degrees)
+/// dropped. A tilted candidate is dropped, not replaced by the upright
+/// decomposition of its essential matrix: on `apartment` that twin of the
+/// bath doorway's tilted pose was wrong as well (153 degrees off), and
+/// dense matching accepted it.
+fn upright_candidates(candidates: &[Pose], max_tilt: f64) -> Vec<Pose> {
+    let mut out: Vec<Pose> = vec![];
+    for c in candidates {
+        let upright = c.tilt() <= max_tilt;
+        log::debug!("candidate tilt {:.1} deg{}", c.tilt().to_degrees(), if upright { "" } else { ": dropped" });
+        let differs = |q: &Pose| c.rotation_angle_to(q).to_degrees().max(c.translation.angle_between(q.translation).to_degrees()) > 2.0;
+        if upright && out.iter().all(differs) {
+            out.push(*c);
+        }
+    }
+    out
+}
+
 /// When the inliers of `g` fit one homography, the other poses it allows
 /// (those more than 2 degrees from `g.pose`); empty otherwise.
 fn planar_alternatives(u1: &[DVec3], u2: &[DVec3], g: &TwoView, threshold_deg: f64) -> Vec<Pose> {
@@ -191,4 +237,21 @@ fn planar_alternatives(u1: &[DVec3], u2: &[DVec3], g: &TwoView, threshold_deg: f
 /// Bearings of pixel matches in an ERP of `width`.
 pub fn bearings(matches: &[PixelMatch], erp: &Erp) -> (Vec<DVec3>, Vec<DVec3>) {
     matches.iter().map(|m| (erp.pixel_to_bearing(m.a[0] as f64, m.a[1] as f64), erp.pixel_to_bearing(m.b[0] as f64, m.b[1] as f64))).unzip()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::DMat3;
+
+    #[test]
+    fn tilted_and_repeated_candidates_are_dropped() {
+        let upright = Pose::new(DMat3::from_rotation_y(1.8), DVec3::new(-0.7, 0.0, -0.7));
+        let near_copy = Pose::new(DMat3::from_rotation_y(1.8 + 0.01), DVec3::new(-0.7, 0.0, -0.7));
+        let tilted = Pose::new(DMat3::from_rotation_x(1.2) * DMat3::from_rotation_y(0.4), DVec3::X);
+        let other = Pose::new(DMat3::from_rotation_y(1.34), DVec3::new(0.72, 0.0, 0.69));
+        let kept = upright_candidates(&[upright, near_copy, tilted, other], 45f64.to_radians());
+        assert_eq!(kept, vec![upright, other]);
+        assert!(upright_candidates(&[tilted], 45f64.to_radians()).is_empty());
+    }
 }
