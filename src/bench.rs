@@ -621,6 +621,36 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             o,
         ));
     }
+    if wants("hash_encode") {
+        progress("hash_encode");
+        use crate::geometry::hash_grid::{self, Bounds, GpuHashGrid, HashGridConfig, Scatter};
+        let cfg = HashGridConfig::default();
+        let b = Bounds { min: glam::Vec3::splat(-4.0), size: glam::Vec3::splat(8.0) };
+        let table: Vec<f32> = (0..cfg.table_entries() * hash_grid::FEATURES).map(|i| ((i as f32) * 0.618).fract() - 0.5).collect();
+        let n = (1u32 << 16) / (k * k);
+        let pts: Vec<glam::Vec3> = (0..n)
+            .map(|i| glam::Vec3::new((i as f32 * 0.7548).fract(), (i as f32 * 0.5698).fract(), (i as f32 * 0.3341).fract()) * 8.0 - 4.0)
+            .collect();
+        let grid = GpuHashGrid::new(ctx, cfg, b, &table)?;
+        let pos = hash_grid::upload_positions(ctx, &pts)?;
+        let dim = cfg.output_dim();
+        let feats = crate::gpu::buffer::storage_zeroed(ctx, "bench features", (n as usize * dim * 4) as u64)?;
+        let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| grid.encode_forward(ctx, enc, n, &pos, &feats, Some(prof)))?;
+        let c = time_cpu(o.cpu_reps, || hash_grid::encode_cpu(&cfg, &b, &table, &pts).map(drop))?;
+        let size = format!("{n} points x {} levels x 2 features, 2^{} entries per level", cfg.levels, cfg.log2_table);
+        out.push(result("hash_encode", size.clone(), g, c, n as f64, "Mpoint/s", o));
+        let d: Vec<f32> = (0..n as usize * dim).map(|i| ((i as f32) * 0.377).fract() - 0.5).collect();
+        let dbuf = crate::gpu::buffer::upload_array(ctx, "bench d_features", &d)?;
+        let d_table = crate::gpu::buffer::storage_zeroed(ctx, "bench d_table", grid.table.size)?;
+        let c = time_cpu(o.cpu_reps, || hash_grid::backward_cpu(&cfg, &b, &pts, &d).map(drop))?;
+        for (name, s) in [("hash_encode_backward", Scatter::FloatAtomics), ("hash_encode_backward_cas", Scatter::CompareAndSwap)] {
+            if s == Scatter::FloatAtomics && Scatter::best(ctx) != s {
+                continue;
+            }
+            let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| grid.encode_backward(ctx, enc, n, &pos, &dbuf, &d_table, s, Some(prof)))?;
+            out.push(result(name, size.clone(), g, c, n as f64, "Mpoint/s", o));
+        }
+    }
     if wants("scan") {
         progress("scan");
         let n = (1u32 << 22) / (k * k);

@@ -1,7 +1,10 @@
-//! Geometry: from a scalar field (a neural SDF, or an analytic one in the
-//! tests) to a welded triangle mesh. `marching_cubes` runs on the GPU with
-//! its case table derived in `mc_table`; `mesh` checks and cleans the result.
+//! Geometry: the neural SDF's building blocks and the mesh it becomes.
+//! `hash_grid` is the multiresolution hash encoding (forward and backward on
+//! the GPU); `marching_cubes` turns a sampled field into a welded mesh on the
+//! GPU, with its case table derived in `mc_table`; `mesh` checks and cleans
+//! the result.
 
+pub mod hash_grid;
 pub mod marching_cubes;
 pub mod mc_table;
 pub mod mesh;
