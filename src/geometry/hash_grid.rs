@@ -180,7 +180,7 @@ fn check_inputs(cfg: &HashGridConfig, table: &[f32], b: &Bounds) -> Result<()> {
     if table.len() != cfg.table_entries() * FEATURES {
         bail!("hash grid: the table holds {} floats, the configuration needs {}", table.len(), cfg.table_entries() * FEATURES);
     }
-    if !(b.size.min_element() > 0.0) || !b.size.is_finite() || !b.min.is_finite() {
+    if !b.size.is_finite() || !b.min.is_finite() || b.size.min_element() <= 0.0 {
         bail!("hash grid: bounds {:?} + {:?} must be finite with a positive size", b.min, b.size);
     }
     Ok(())
