@@ -651,6 +651,45 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             out.push(result(name, size.clone(), g, c, n as f64, "Mpoint/s", o));
         }
     }
+    if wants("mlp") {
+        progress("mlp");
+        use crate::geometry::mlp::{self, Activation, GpuBatch, MlpConfig};
+        let cfg = MlpConfig { dims: vec![35, 64, 16], activation: Activation::Softplus { beta: 100.0 } };
+        let n = (1usize << 14) / (k * k) as usize;
+        let w = cfg.init(1);
+        let x: Vec<f32> = (0..n * cfg.input_dim()).map(|i| ((i as f32) * 0.618).fract() - 0.5).collect();
+        let d: Vec<f32> = (0..n * cfg.output_dim()).map(|i| ((i as f32) * 0.377).fract() - 0.5).collect();
+        let wbuf = crate::gpu::buffer::upload_array(ctx, "bench mlp weights", &w)?;
+        let batch = GpuBatch::new(ctx, &cfg, n)?;
+        ctx.queue.write_buffer(&batch.inputs, 0, bytemuck::cast_slice(&x));
+        ctx.queue.write_buffer(&batch.d_outputs, 0, bytemuck::cast_slice(&d));
+        let size = format!("{n} points, {:?} softplus", cfg.dims);
+        let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| mlp::encode_forward(ctx, enc, &cfg, &wbuf, &batch, Some(prof)))?;
+        let c = time_cpu(o.cpu_reps, || mlp::forward_cpu(&cfg, &w, &x).map(drop))?;
+        out.push(result("mlp_forward", size.clone(), g, c, n as f64, "Mpoint/s", o));
+        let (_, trace) = mlp::forward_cpu(&cfg, &w, &x)?;
+        let g = time_encoded(ctx, o.gpu_reps, 2, |enc, prof| mlp::encode_backward(ctx, enc, &cfg, &wbuf, &batch, Some(prof)))?;
+        let c = time_cpu(o.cpu_reps, || mlp::backward_cpu(&cfg, &w, &trace, &d).map(drop))?;
+        out.push(result("mlp_backward + mlp_weight_grad", size, g, c, n as f64, "Mpoint/s", o));
+    }
+    if wants("adam") {
+        progress("adam");
+        use crate::geometry::adam::{self, AdamOptions, GpuAdam};
+        let n = (1usize << 24) / (k * k) as usize;
+        let vals: Vec<f32> = (0..n).map(|i| ((i as f32) * 0.618).fract()).collect();
+        let grads: Vec<f32> = (0..n).map(|i| ((i as f32) * 0.377).fract() - 0.5).collect();
+        let vbuf = crate::gpu::buffer::upload_array(ctx, "bench adam values", &vals)?;
+        let gbuf = crate::gpu::buffer::upload_array(ctx, "bench adam grads", &grads)?;
+        let mut opt = GpuAdam::new(ctx, AdamOptions::default(), n)?;
+        let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| opt.encode_step(ctx, enc, &vbuf, &gbuf, 1.0, Some(prof)))?;
+        let (mut v2, mut m, mut vv) = (vals.clone(), vec![0f32; n], vec![0f32; n]);
+        let p = adam::params(&AdamOptions::default(), n as u32, 1, 1.0);
+        let c = time_cpu(o.cpu_reps, || {
+            adam::step_cpu(&p, &mut v2, &grads, &mut m, &mut vv);
+            Ok(())
+        })?;
+        out.push(result("adam", format!("{n} parameters (the default hash table)"), g, c, n as f64, "Mparam/s", o));
+    }
     if wants("scan") {
         progress("scan");
         let n = (1u32 << 22) / (k * k);

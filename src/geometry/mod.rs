@@ -1,10 +1,13 @@
 //! Geometry: the neural SDF's building blocks and the mesh it becomes.
-//! `hash_grid` is the multiresolution hash encoding (forward and backward on
-//! the GPU); `marching_cubes` turns a sampled field into a welded mesh on the
-//! GPU, with its case table derived in `mc_table`; `mesh` checks and cleans
-//! the result.
+//! `hash_grid` is the multiresolution hash encoding and `mlp` the small
+//! networks (forward and backward on the GPU), `adam` their optimiser;
+//! `marching_cubes` turns a sampled field into a welded mesh on the GPU,
+//! with its case table derived in `mc_table`; `mesh` checks and cleans the
+//! result.
 
+pub mod adam;
 pub mod hash_grid;
 pub mod marching_cubes;
 pub mod mc_table;
 pub mod mesh;
+pub mod mlp;

@@ -1,0 +1,119 @@
+//! mlp_forward, mlp_backward and mlp_weight_grad against the f64 CPU
+//! reference (src/geometry/mlp.rs), the GPU gradients against finite
+//! differences of the CPU forward, and adam against its CPU twin
+//! (src/geometry/adam.rs).
+//!
+//! Tolerances: outputs and input gradients within 1e-4 of max(1, |value|)
+//! (f32 dot products of at most 64 terms); weight gradients, summed over
+//! up to 2000 points in f32, within 1e-4 of the largest weight gradient plus
+//! 1e-4 relative; finite differences within 2e-3 relative (the forward is
+//! smooth for softplus; ReLU inputs are kept away from kinks by the check
+//! below). Adam is the same f32 arithmetic: 1e-6 relative.
+
+use im360::geometry::adam::{self, AdamOptions, GpuAdam};
+use im360::geometry::mlp::{self, Activation, MlpConfig};
+use im360::gpu::buffer;
+use kernels_tests::{ctx, rng};
+use rand::Rng;
+
+fn configs() -> Vec<MlpConfig> {
+    vec![
+        // The SDF network's shape: 16 levels x 2 features + position in, SDF + 15 features out.
+        MlpConfig { dims: vec![35, 64, 16], activation: Activation::Softplus { beta: 100.0 } },
+        MlpConfig { dims: vec![24, 64, 64, 3], activation: Activation::Relu },
+        MlpConfig { dims: vec![64, 64, 64, 64, 64], activation: Activation::Softplus { beta: 2.0 } },
+        MlpConfig { dims: vec![1, 1], activation: Activation::Relu },
+    ]
+}
+
+fn random(n: usize, seed: u64, scale: f32) -> Vec<f32> {
+    let mut r = rng(seed);
+    (0..n).map(|_| r.random_range(-scale..scale)).collect()
+}
+
+fn close(a: f32, b: f64, tol: f64) -> bool {
+    (a as f64 - b).abs() <= tol
+}
+
+#[test]
+fn forward_and_backward_match_cpu() {
+    let ctx = ctx();
+    for cfg in configs() {
+        for n in [0usize, 1, 65, 2000] {
+            let w = cfg.init(n as u64 + 1);
+            let x = random(n * cfg.input_dim(), 2, 1.0);
+            let d = random(n * cfg.output_dim(), 3, 1.0);
+            let (out, dw, dx) = mlp::gpu(&ctx, &cfg, &w, &x, &d).unwrap();
+            let (want, trace) = mlp::forward_cpu(&cfg, &w, &x).unwrap();
+            let (want_dw, want_dx) = mlp::backward_cpu(&cfg, &w, &trace, &d).unwrap();
+            assert_eq!(out.len(), want.len());
+            for (k, (a, b)) in out.iter().zip(&want).enumerate() {
+                assert!(close(*a, *b, 1e-4 * b.abs().max(1.0)), "{:?} n={n}: output {k}: {a} vs {b}", cfg.dims);
+            }
+            for (k, (a, b)) in dx.iter().zip(&want_dx).enumerate() {
+                assert!(close(*a, *b, 1e-4 * b.abs().max(1.0)), "{:?} n={n}: input gradient {k}: {a} vs {b}", cfg.dims);
+            }
+            let big = want_dw.iter().fold(0f64, |m, v| m.max(v.abs()));
+            assert_eq!(dw.len(), want_dw.len());
+            for (k, (a, b)) in dw.iter().zip(&want_dw).enumerate() {
+                assert!(close(*a, *b, 1e-4 * big + 1e-4 * b.abs()), "{:?} n={n}: weight gradient {k}: {a} vs {b}", cfg.dims);
+            }
+        }
+    }
+}
+
+#[test]
+fn gpu_gradients_match_finite_differences_of_the_cpu_forward() {
+    let ctx = ctx();
+    for cfg in [configs()[0].clone(), MlpConfig { dims: vec![6, 32, 32, 4], activation: Activation::Softplus { beta: 4.0 } }] {
+        let n = 40;
+        let w = cfg.init(9);
+        let x = random(n * cfg.input_dim(), 4, 1.0);
+        let r = random(n * cfg.output_dim(), 5, 1.0);
+        let loss = |w: &[f32], x: &[f32]| -> f64 {
+            let (o, _) = mlp::forward_cpu(&cfg, w, x).unwrap();
+            o.iter().zip(&r).map(|(a, &b)| a * b as f64).sum()
+        };
+        let (_, dw, dx) = mlp::gpu(&ctx, &cfg, &w, &x, &r).unwrap();
+        let h = 1e-3f32;
+        let fd = |j: usize, of_weights: bool| {
+            let (mut up, mut dn) = if of_weights { (w.clone(), w.clone()) } else { (x.clone(), x.clone()) };
+            up[j] += h;
+            dn[j] -= h;
+            let (lu, ld) = if of_weights { (loss(&up, &x), loss(&dn, &x)) } else { (loss(&w, &up), loss(&w, &dn)) };
+            (lu - ld) / (2.0 * h as f64)
+        };
+        for j in (0..w.len()).step_by(w.len() / 37 + 1).chain([w.len() - 1]) {
+            let f = fd(j, true);
+            assert!(close(dw[j], f, 2e-3 * f.abs().max(1.0)), "{:?}: weight {j}: GPU {} vs finite difference {f}", cfg.dims, dw[j]);
+        }
+        for j in (0..x.len()).step_by(7) {
+            let f = fd(j, false);
+            assert!(close(dx[j], f, 2e-3 * f.abs().max(1.0)), "{:?}: input {j}: GPU {} vs finite difference {f}", cfg.dims, dx[j]);
+        }
+    }
+}
+
+#[test]
+fn adam_matches_cpu() {
+    let ctx = ctx();
+    for n in [0usize, 1, 63, 1000] {
+        let o = AdamOptions { lr: 0.05, ..Default::default() };
+        let mut values = random(n, 1, 1.0);
+        let vbuf = buffer::upload_array(&ctx, "values", &values).unwrap();
+        let mut opt = GpuAdam::new(&ctx, o, n).unwrap();
+        let (mut m, mut v) = (vec![0f32; n], vec![0f32; n]);
+        for t in 1..=5u32 {
+            let g = random(n, 10 + t as u64, 2.0);
+            let gbuf = buffer::upload_array(&ctx, "grads", &g).unwrap();
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            opt.encode_step(&ctx, &mut enc, &vbuf, &gbuf, 0.5, None).unwrap();
+            ctx.submit_checked("adam", enc).unwrap();
+            adam::step_cpu(&adam::params(&o, n as u32, t, 0.5), &mut values, &g, &mut m, &mut v);
+        }
+        let got: Vec<f32> = bytemuck::pod_collect_to_vec(&buffer::readback(&ctx, &vbuf, (n * 4) as u64).unwrap());
+        for (k, (a, b)) in got.iter().zip(&values).enumerate() {
+            assert!((a - b).abs() <= 1e-6 * b.abs().max(1.0), "n={n}: value {k}: {a} vs {b}");
+        }
+    }
+}
