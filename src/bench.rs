@@ -672,6 +672,30 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         let c = time_cpu(o.cpu_reps, || mlp::backward_cpu(&cfg, &w, &trace, &d).map(drop))?;
         out.push(result("mlp_backward + mlp_weight_grad", size, g, c, n as f64, "Mpoint/s", o));
     }
+    if wants("volume_render") {
+        progress("volume_render");
+        use crate::geometry::render::{self, GpuRays, RayOut, Sample};
+        let (n, per) = ((1usize << 14) / (k * k) as usize, 128usize);
+        let ranges: Vec<[u32; 2]> = (0..n).map(|r| [(r * per) as u32, per as u32]).collect();
+        let samples: Vec<Sample> = (0..n * per)
+            .map(|i| {
+                let t = 0.05 + 0.03 * (i % per) as f32;
+                let surface = 1.0 + ((i / per) as f32 * 0.618).fract() * 2.0;
+                Sample { t, delta: 0.03, sdf: surface - t, _pad: 0.0, color: [0.5, 0.4, 0.3, 0.0] }
+            })
+            .collect();
+        let beta = 0.02;
+        let rays = GpuRays::new(ctx, &ranges, &samples, beta)?;
+        let d = vec![RayOut { color: [0.1, -0.2, 0.3], depth: 0.5, opacity: -0.1, _pad: [0.0; 3] }; n];
+        ctx.queue.write_buffer(&rays.d_rays, 0, bytemuck::cast_slice(&d));
+        let size = format!("{n} rays x {per} samples");
+        let g = time_encoded(ctx, o.gpu_reps, 2, |enc, prof| {
+            rays.encode_forward(ctx, enc, beta, Some(&mut *prof))?;
+            rays.encode_backward(ctx, enc, beta, Some(prof))
+        })?;
+        let c = time_cpu(o.cpu_reps, || render::backward_cpu(&ranges, &samples, beta, &d).map(drop))?;
+        out.push(result("volume_render (+ backward)", size, g, c, (n * per) as f64, "Msample/s", o));
+    }
     if wants("adam") {
         progress("adam");
         use crate::geometry::adam::{self, AdamOptions, GpuAdam};

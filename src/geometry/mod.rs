@@ -1,6 +1,7 @@
 //! Geometry: the neural SDF's building blocks and the mesh it becomes.
 //! `hash_grid` is the multiresolution hash encoding and `mlp` the small
-//! networks (forward and backward on the GPU), `adam` their optimiser;
+//! networks (forward and backward on the GPU), `render` the VolSDF volume
+//! renderer (forward and backward), `adam` their optimiser;
 //! `marching_cubes` turns a sampled field into a welded mesh on the GPU,
 //! with its case table derived in `mc_table`; `mesh` checks and cleans the
 //! result.
@@ -11,3 +12,4 @@ pub mod marching_cubes;
 pub mod mc_table;
 pub mod mesh;
 pub mod mlp;
+pub mod render;
