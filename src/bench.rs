@@ -696,6 +696,40 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         let c = time_cpu(o.cpu_reps, || render::backward_cpu(&ranges, &samples, beta, &d).map(drop))?;
         out.push(result("volume_render (+ backward)", size, g, c, (n * per) as f64, "Msample/s", o));
     }
+    if wants("field_train_step") {
+        progress("field_train_step");
+        use crate::geometry::field::{self, Field, FieldConfig, Prior, TrainOptions, Trainer};
+        use crate::geometry::hash_grid::{Bounds, HashGridConfig};
+        let data = field::sphere_rays(4, 32);
+        let bounds = Bounds { min: glam::Vec3::splat(-1.0), size: glam::Vec3::splat(2.0) };
+        let cfg = FieldConfig {
+            hash: HashGridConfig::default(),
+            hidden: 64,
+            prior: Prior { centre: glam::Vec3::ZERO, radius: 0.5, sign: 1.0 },
+            seed: 1,
+        };
+        let f = Field::new(ctx, cfg, bounds)?;
+        let (rays, spr) = ((512 / k) as usize, (64 / k.min(8)) as usize);
+        let opts = TrainOptions { rays_per_batch: rays, samples_per_ray: spr, ..Default::default() };
+        let mut t = Trainer::new(ctx, &f, opts)?;
+        t.step(ctx, &f, &data)?;
+        let times: Vec<f64> = (0..o.gpu_reps.min(5))
+            .map(|_| {
+                let s = Instant::now();
+                t.step(ctx, &f, &data).map(|_| s.elapsed().as_secs_f64() * 1e3)
+            })
+            .collect::<Result<_>>()?;
+        out.push(result(
+            "field_train_step",
+            format!("{rays} rays x {spr} samples + eikonal, 16x2 hash levels 2^19, 64 hidden (no CPU twin of a whole step)"),
+            (median(times), Timing::Wall),
+            f64::NAN,
+            // result() reports items per microsecond: scale to thousands per second.
+            rays as f64 * 1e3,
+            "kray/s",
+            o,
+        ));
+    }
     if wants("adam") {
         progress("adam");
         use crate::geometry::adam::{self, AdamOptions, GpuAdam};
@@ -754,8 +788,14 @@ pub fn format_table(adapter: &str, rows: &[BenchResult]) -> String {
     for r in rows {
         let gpu = format!("{:.3}{}", r.gpu_median_ms, if r.gpu_timing == "wall" { "*" } else { "" });
         s.push_str(&format!(
-            "{:<20} {:<36} {:>10} {:>10.3} {:>8.1}x {:>9.1} {}\n",
-            r.kernel, r.size, gpu, r.cpu_median_ms, r.speedup, r.throughput, r.throughput_unit
+            "{:<20} {:<36} {:>10} {:>10} {:>9} {:>9.1} {}\n",
+            r.kernel,
+            r.size,
+            gpu,
+            if r.cpu_median_ms.is_nan() { "-".to_string() } else { format!("{:.3}", r.cpu_median_ms) },
+            if r.speedup.is_nan() { "-".to_string() } else { format!("{:.1}x", r.speedup) },
+            r.throughput,
+            r.throughput_unit
         ));
     }
     if rows.iter().any(|r| r.gpu_timing == "wall") {

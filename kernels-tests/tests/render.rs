@@ -67,9 +67,19 @@ fn forward_and_backward_match_cpu() {
                     assert!(ok(d_samples[i][c], want_d[i][c], 2e-5), "sample {i}: colour gradient {c}");
                 }
                 let tol = 1e-3 * big + 1e-3 * want_d[i][3].abs() + 1e-12;
-                assert!(ok(d_samples[i][3], want_d[i][3], tol), "n={n} beta={beta}: sample {i}: sdf gradient {} vs {}", d_samples[i][3], want_d[i][3]);
+                assert!(
+                    ok(d_samples[i][3], want_d[i][3], tol),
+                    "n={n} beta={beta}: sample {i}: sdf gradient {} vs {}",
+                    d_samples[i][3],
+                    want_d[i][3]
+                );
             }
-            assert!(ok(d_beta[r], want_db[r], 1e-3 * big + 1e-3 * want_db[r].abs() + 1e-12), "n={n} beta={beta}: ray {r}: beta gradient {} vs {}", d_beta[r], want_db[r]);
+            assert!(
+                ok(d_beta[r], want_db[r], 1e-3 * big + 1e-3 * want_db[r].abs() + 1e-12),
+                "n={n} beta={beta}: ray {r}: beta gradient {} vs {}",
+                d_beta[r],
+                want_db[r]
+            );
         }
     }
 }
@@ -110,4 +120,3 @@ fn gpu_gradients_match_finite_differences_of_the_cpu_forward() {
     let total: f64 = d_beta.iter().map(|&x| x as f64).sum();
     assert!((total - fd).abs() < 1e-2 * fd.abs().max(1e-2), "beta: GPU {total} vs finite difference {fd}");
 }
-

@@ -1,12 +1,14 @@
 //! Geometry: the neural SDF's building blocks and the mesh it becomes.
 //! `hash_grid` is the multiresolution hash encoding and `mlp` the small
 //! networks (forward and backward on the GPU), `render` the VolSDF volume
-//! renderer (forward and backward), `adam` their optimiser;
+//! renderer (forward and backward), `adam` their optimiser, and `field` the
+//! neural SDF and its training loop built from them;
 //! `marching_cubes` turns a sampled field into a welded mesh on the GPU,
 //! with its case table derived in `mc_table`; `mesh` checks and cleans the
 //! result.
 
 pub mod adam;
+pub mod field;
 pub mod hash_grid;
 pub mod marching_cubes;
 pub mod mc_table;

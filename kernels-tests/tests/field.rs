@@ -1,0 +1,80 @@
+//! sdf_pack and sdf_unpack against their CPU twins (src/geometry/field.rs),
+//! and the whole training loop (hash encoding, network, volume rendering,
+//! losses, Adam) on a synthetic sphere: the loss falls and the zero level
+//! set found by marching cubes lies on the sphere.
+//!
+//! Tolerances: pack/unpack are elementwise f32 (exp in the sigmoid):
+//! 1e-6 absolute. Training: colour L1 at least halves in 300 steps; the
+//! mesh's vertices lie within 3 cm (RMS) of the true sphere of radius 30 cm,
+//! starting from a prior sphere of radius 50 cm.
+
+use glam::Vec3;
+use im360::geometry::field::{self, Field, FieldConfig, Prior, TrainOptions, Trainer};
+use im360::geometry::hash_grid::{Bounds, HashGridConfig};
+use im360::geometry::marching_cubes::{self, Grid, McOptions};
+use kernels_tests::{ctx, rng};
+use rand::Rng;
+
+#[test]
+fn pack_and_unpack_match_cpu() {
+    let ctx = ctx();
+    let prior = Prior { centre: Vec3::new(0.2, -0.1, 0.4), radius: 1.5, sign: -1.0 };
+    let mut r = rng(3);
+    for n in [0usize, 1, 65, 1000] {
+        let pos: Vec<Vec3> =
+            (0..n).map(|_| Vec3::new(r.random_range(-3.0..3.0), r.random_range(-3.0..3.0), r.random_range(-3.0..3.0))).collect();
+        let out: Vec<[f32; 4]> = (0..n).map(|_| [0; 4].map(|_| r.random_range(-4.0..4.0))).collect();
+        let d: Vec<[f32; 4]> = (0..n).map(|_| [0; 4].map(|_| r.random_range(-1.0..1.0))).collect();
+        let got = field::pack_gpu(&ctx, &prior, &pos, &out).unwrap();
+        for (i, (g, (x, o))) in got.iter().zip(pos.iter().zip(&out)).enumerate() {
+            let (s, c) = field::pack_cpu(&prior, *x, *o);
+            assert!((g.0 - s).abs() < 1e-5 && (0..3).all(|k| (g.1[k] - c[k]).abs() < 1e-6), "pack {i}: {g:?} vs {s} {c:?}");
+        }
+        let got = field::unpack_gpu(&ctx, &out, &d).unwrap();
+        for i in 0..n {
+            let want = field::unpack_cpu(out[i], d[i]);
+            assert!((0..4).all(|k| (got[i][k] - want[k]).abs() < 1e-6), "unpack {i}: {:?} vs {want:?}", got[i]);
+        }
+    }
+}
+
+#[test]
+fn training_recovers_a_sphere() {
+    let ctx = ctx();
+    let data = field::sphere_rays(12, 48);
+    let bounds = Bounds { min: Vec3::splat(-1.0), size: Vec3::splat(2.0) };
+    let config = FieldConfig {
+        hash: HashGridConfig { levels: 8, log2_table: 15, base_resolution: 8, max_resolution: 128 },
+        hidden: 32,
+        prior: Prior { centre: Vec3::ZERO, radius: 0.5, sign: 1.0 },
+        seed: 1,
+    };
+    let field = Field::new(&ctx, config, bounds).unwrap();
+    let opts = TrainOptions { rays_per_batch: 256, samples_per_ray: 48, iterations: 300, beta: (0.05, 0.01), ..Default::default() };
+    let mut trainer = Trainer::new(&ctx, &field, opts.clone()).unwrap();
+    let mut first = 0.0;
+    let mut last = vec![];
+    for k in 0..opts.iterations {
+        let s = trainer.step(&ctx, &field, &data).unwrap();
+        if k < 10 {
+            first += s.color_l1 / 10.0;
+        }
+        if k + 10 >= opts.iterations {
+            last.push(s.color_l1);
+        }
+    }
+    let end = last.iter().sum::<f32>() / last.len() as f32;
+    assert!(end < 0.5 * first, "colour L1 {first} -> {end}");
+    // The zero level set on a 64^3 grid.
+    let d = 64u32;
+    let spacing = 2.0 / (d - 1) as f32;
+    let pts: Vec<Vec3> =
+        (0..d * d * d).map(|i| Vec3::new((i % d) as f32, ((i / d) % d) as f32, (i / (d * d)) as f32) * spacing - 1.0).collect();
+    let values = field.sdf(&ctx, &pts).unwrap();
+    let grid = Grid { dims: [d; 3], origin: Vec3::splat(-1.0), spacing, values };
+    let mesh = marching_cubes::gpu(&ctx, &grid, &McOptions::default()).unwrap();
+    assert!(!mesh.vertices.is_empty());
+    let rms = (mesh.vertices.iter().map(|v| (v.length() - 0.3).powi(2)).sum::<f32>() / mesh.vertices.len() as f32).sqrt();
+    println!("training: colour L1 {first:.4} -> {end:.4}; surface {rms:.4} m RMS from the sphere ({} vertices)", mesh.vertices.len());
+    assert!(rms < 0.03, "surface {rms} m RMS from the sphere ({} vertices); colour L1 {first} -> {end}", mesh.vertices.len());
+}

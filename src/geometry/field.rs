@@ -1,0 +1,469 @@
+//! The neural SDF and its training loop: hash encoding (`hash_grid`) into
+//! one small network (`mlp`) giving an SDF correction and a colour per
+//! point, on top of an analytic sphere prior the field starts from; volume
+//! rendering with VolSDF density (`render`); colour L1 and an eikonal term
+//! on finite-difference normals; Adam (`adam`). Everything per point or per
+//! ray runs in WGSL; the host draws rays and samples, and turns the few
+//! per-ray numbers read back into loss gradients.
+//!
+//! Glue kernels here: `wgsl/sdf_pack.wgsl` (network outputs to render
+//! samples) and `wgsl/sdf_unpack.wgsl` (their gradients back), with CPU
+//! twins `pack_cpu` / `unpack_cpu`.
+//!
+//! Still to come (issue 6): a separate colour network on view direction,
+//! depth and normal priors, an occupancy grid, learned beta.
+
+use super::adam::{AdamOptions, GpuAdam};
+use super::hash_grid::{self, Bounds, GpuHashGrid, HashGridConfig};
+use super::mlp::{self, Activation, GpuBatch, MlpConfig};
+use super::render::{GpuRays, RayOut, Sample};
+use crate::gpu::{buffer, Access, GpuContext, Kernel, KernelSpec, Workgroups};
+use anyhow::{bail, Result};
+use glam::Vec3;
+use rand::{Rng, SeedableRng};
+
+/// The sphere the field starts from: `sign * (|x - centre| - radius)`;
+/// sign +1 for an object seen from outside, -1 for a room seen from inside.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Prior {
+    pub centre: Vec3,
+    pub radius: f32,
+    pub sign: f32,
+}
+
+impl Prior {
+    pub fn sdf(&self, x: Vec3) -> f32 {
+        self.sign * ((x - self.centre).length() - self.radius)
+    }
+}
+
+#[derive(Clone, Debug)]
+pub struct FieldConfig {
+    pub hash: HashGridConfig,
+    pub hidden: usize,
+    pub prior: Prior,
+    pub seed: u64,
+}
+
+/// Network outputs per point: SDF correction, then raw RGB.
+pub const OUTPUTS: usize = 4;
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct PackParams {
+    pub n: u32,
+    pub prior_sign: f32,
+    pub prior_radius: f32,
+    pub _pad0: u32,
+    pub prior_centre: [f32; 3],
+    pub _pad1: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct UnpackParams {
+    pub n: u32,
+    pub _pad: [u32; 3],
+}
+
+pub struct SdfPack;
+pub struct SdfUnpack;
+
+impl Kernel for SdfPack {
+    const SPEC: KernelSpec =
+        KernelSpec { name: "sdf_pack", entry: "main", storage: &[Access::Read, Access::Read, Access::ReadWrite], workgroup: None };
+    type Params = PackParams;
+}
+
+impl Kernel for SdfUnpack {
+    const SPEC: KernelSpec =
+        KernelSpec { name: "sdf_unpack", entry: "main", storage: &[Access::Read, Access::Read, Access::ReadWrite], workgroup: None };
+    type Params = UnpackParams;
+}
+
+fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+/// CPU twin of `sdf_pack`: (sdf, rgb) of one point.
+pub fn pack_cpu(prior: &Prior, x: Vec3, out: [f32; 4]) -> (f32, [f32; 3]) {
+    (out[0] + prior.sdf(x), [sigmoid(out[1]), sigmoid(out[2]), sigmoid(out[3])])
+}
+
+/// CPU twin of `sdf_unpack`: network-output gradient from a sample's
+/// (d colour, d sdf).
+pub fn unpack_cpu(out: [f32; 4], d: [f32; 4]) -> [f32; 4] {
+    let s = |k: usize| sigmoid(out[k]);
+    [d[3], d[0] * s(1) * (1.0 - s(1)), d[1] * s(2) * (1.0 - s(2)), d[2] * s(3) * (1.0 - s(3))]
+}
+
+/// `sdf_pack` on its own (upload, run, readback): per point (sdf, rgb).
+pub fn pack_gpu(ctx: &GpuContext, prior: &Prior, positions: &[Vec3], outputs: &[[f32; 4]]) -> Result<Vec<(f32, [f32; 3])>> {
+    if positions.len() != outputs.len() {
+        bail!("sdf_pack: {} positions for {} outputs", positions.len(), outputs.len());
+    }
+    let n = positions.len();
+    let pos = hash_grid::upload_positions(ctx, positions)?;
+    let out = buffer::upload_array(ctx, "pack outputs", outputs)?;
+    let samples = buffer::storage_zeroed(ctx, "pack samples", (n * 32) as u64)?;
+    let p = PackParams {
+        n: n as u32,
+        prior_sign: prior.sign,
+        prior_radius: prior.radius,
+        _pad0: 0,
+        prior_centre: prior.centre.to_array(),
+        _pad1: 0,
+    };
+    let groups = Workgroups::for_items(n as u64, ctx.pipeline::<SdfPack>()?.group_size());
+    ctx.run::<SdfPack>(&p, &[&pos, &out, &samples], groups)?;
+    let s: Vec<Sample> = bytemuck::pod_collect_to_vec(&buffer::readback(ctx, &samples, samples.size)?);
+    Ok(s.iter().map(|s| (s.sdf, [s.color[0], s.color[1], s.color[2]])).collect())
+}
+
+/// `sdf_unpack` on its own: network-output gradients.
+pub fn unpack_gpu(ctx: &GpuContext, outputs: &[[f32; 4]], d_samples: &[[f32; 4]]) -> Result<Vec<[f32; 4]>> {
+    if d_samples.len() != outputs.len() {
+        bail!("sdf_unpack: {} gradients for {} outputs", d_samples.len(), outputs.len());
+    }
+    let n = outputs.len();
+    let out = buffer::upload_array(ctx, "unpack outputs", outputs)?;
+    let d = buffer::upload_array(ctx, "unpack d_samples", d_samples)?;
+    let res = buffer::storage_zeroed(ctx, "unpack d_outputs", (n * 16) as u64)?;
+    let groups = Workgroups::for_items(n as u64, ctx.pipeline::<SdfUnpack>()?.group_size());
+    ctx.run::<SdfUnpack>(&UnpackParams { n: n as u32, _pad: [0; 3] }, &[&out, &d, &res], groups)?;
+    Ok(bytemuck::pod_collect_to_vec(&buffer::readback(ctx, &res, res.size)?))
+}
+
+/// A synthetic object for checking the training loop: a sphere of radius
+/// 0.3 at the origin, coloured by position, seen by `views` pinhole cameras
+/// (`size` x `size`, 50 degrees) on a ring of radius 2.5; background black.
+pub fn sphere_rays(views: usize, size: usize) -> RaySet {
+    let mut set = RaySet::default();
+    let f = 0.5 * size as f32 / (25f32.to_radians()).tan();
+    for v in 0..views {
+        let a = std::f32::consts::TAU * v as f32 / views as f32;
+        let eye = Vec3::new(2.5 * a.cos(), 0.4 * (3.0 * a).sin(), 2.5 * a.sin());
+        let fwd = (-eye).normalize();
+        let right = fwd.cross(Vec3::Y).normalize();
+        let up = right.cross(fwd);
+        for y in 0..size {
+            for x in 0..size {
+                let (u, w) = ((x as f32 + 0.5 - 0.5 * size as f32) / f, (y as f32 + 0.5 - 0.5 * size as f32) / f);
+                let d = (fwd + u * right - w * up).normalize();
+                // Ray-sphere: |eye + t d| = r.
+                let b = eye.dot(d);
+                let disc = b * b - (eye.length_squared() - 0.09);
+                let color = if disc > 0.0 {
+                    let p = eye + (-b - disc.sqrt()) * d;
+                    [0.5 + 0.4 * (6.0 * p.x).sin(), 0.5 + 0.4 * (5.0 * p.y).cos(), 0.5 + 0.4 * (7.0 * p.z).sin()]
+                } else {
+                    [0.0; 3]
+                };
+                set.origins.push(eye);
+                set.dirs.push(d);
+                set.colors.push(color);
+            }
+        }
+    }
+    set
+}
+
+/// The field's parameters on the GPU.
+pub struct Field {
+    pub config: FieldConfig,
+    pub bounds: Bounds,
+    pub grid: GpuHashGrid,
+    pub mlp: MlpConfig,
+    pub weights: buffer::GpuBuffer,
+}
+
+impl Field {
+    pub fn new(ctx: &GpuContext, config: FieldConfig, bounds: Bounds) -> Result<Self> {
+        config.hash.check()?;
+        let mut r = rand_pcg::Pcg64::seed_from_u64(config.seed);
+        // Instant-NGP's table init: small uniform values.
+        let table: Vec<f32> = (0..config.hash.table_entries() * hash_grid::FEATURES).map(|_| r.random_range(-1e-4..1e-4)).collect();
+        let mlp =
+            MlpConfig { dims: vec![config.hash.output_dim(), config.hidden, OUTPUTS], activation: Activation::Softplus { beta: 100.0 } };
+        mlp.check()?;
+        let mut w = mlp.init(config.seed ^ 0x5eed);
+        // A near-zero last layer: the field starts as the prior, grey.
+        let last = w.len() - mlp.param_count() + (mlp.dims[0] + 1) * mlp.dims[1];
+        for v in &mut w[last..] {
+            *v *= 0.01;
+        }
+        Ok(Self {
+            grid: GpuHashGrid::new(ctx, config.hash, bounds, &table)?,
+            weights: buffer::upload_array(ctx, "field weights", &w)?,
+            config,
+            bounds,
+            mlp,
+        })
+    }
+
+    /// SDF at `points` (forward only, in chunks).
+    pub fn sdf(&self, ctx: &GpuContext, points: &[Vec3]) -> Result<Vec<f32>> {
+        const CHUNK: usize = 1 << 16;
+        let mut out = Vec::with_capacity(points.len());
+        let batch = GpuBatch::new(ctx, &self.mlp, CHUNK.min(points.len().max(1)))?;
+        for chunk in points.chunks(CHUNK) {
+            let batch = if chunk.len() == batch.n as usize { &batch } else { &GpuBatch::new(ctx, &self.mlp, chunk.len())? };
+            let pos = hash_grid::upload_positions(ctx, chunk)?;
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            self.grid.encode_forward(ctx, &mut enc, chunk.len() as u32, &pos, &batch.inputs, None)?;
+            mlp::encode_forward(ctx, &mut enc, &self.mlp, &self.weights, batch, None)?;
+            ctx.submit_checked("field sdf", enc)?;
+            let o: Vec<f32> = bytemuck::pod_collect_to_vec(&buffer::readback(ctx, &batch.outputs, (chunk.len() * OUTPUTS * 4) as u64)?);
+            out.extend(chunk.iter().zip(o.chunks_exact(OUTPUTS)).map(|(x, v)| v[0] + self.config.prior.sdf(*x)));
+        }
+        Ok(out)
+    }
+}
+
+/// Training rays: origin, unit direction and target colour.
+#[derive(Clone, Debug, Default)]
+pub struct RaySet {
+    pub origins: Vec<Vec3>,
+    pub dirs: Vec<Vec3>,
+    pub colors: Vec<[f32; 3]>,
+}
+
+#[derive(Clone, Debug)]
+pub struct TrainOptions {
+    pub rays_per_batch: usize,
+    pub samples_per_ray: usize,
+    pub iterations: usize,
+    pub eikonal_weight: f32,
+    /// Finite-difference step of the eikonal normals, metres.
+    pub eikonal_step: f32,
+    /// VolSDF beta, decayed linearly from the first to the second over training, metres.
+    pub beta: (f32, f32),
+    pub adam: AdamOptions,
+    pub seed: u64,
+}
+
+impl Default for TrainOptions {
+    fn default() -> Self {
+        Self {
+            rays_per_batch: 512,
+            samples_per_ray: 64,
+            iterations: 2000,
+            eikonal_weight: 0.1,
+            eikonal_step: 0.01,
+            beta: (0.1, 0.01),
+            adam: AdamOptions::default(),
+            seed: 0,
+        }
+    }
+}
+
+/// Losses of one step.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StepStats {
+    pub color_l1: f32,
+    pub eikonal: f32,
+}
+
+/// Where a ray enters and leaves the box (`None` when it misses).
+fn box_span(b: &Bounds, o: Vec3, d: Vec3) -> Option<(f32, f32)> {
+    let inv = d.recip();
+    let (t0, t1) = ((b.min - o) * inv, (b.min + b.size - o) * inv);
+    let near = t0.min(t1).max_element().max(0.0);
+    let far = t0.max(t1).min_element();
+    (far > near).then_some((near, far))
+}
+
+/// Trains a `Field` on a `RaySet`, a fixed-size batch per step.
+pub struct Trainer {
+    pub options: TrainOptions,
+    pub step: usize,
+    rng: rand_pcg::Pcg64,
+    positions: buffer::GpuBuffer,
+    batch: GpuBatch,
+    rays: GpuRays,
+    d_table: buffer::GpuBuffer,
+    adam_table: GpuAdam,
+    adam_mlp: GpuAdam,
+    n_samples: usize,
+    n_eikonal: usize,
+}
+
+impl Trainer {
+    pub fn new(ctx: &GpuContext, field: &Field, options: TrainOptions) -> Result<Self> {
+        if options.rays_per_batch == 0 || options.samples_per_ray == 0 {
+            bail!("training: rays per batch and samples per ray must be positive");
+        }
+        let n_samples = options.rays_per_batch * options.samples_per_ray;
+        let n_eikonal = 6 * options.rays_per_batch;
+        let n = n_samples + n_eikonal;
+        let ranges: Vec<[u32; 2]> =
+            (0..options.rays_per_batch).map(|r| [(r * options.samples_per_ray) as u32, options.samples_per_ray as u32]).collect();
+        let samples = vec![Sample::default(); n_samples];
+        Ok(Self {
+            rng: rand_pcg::Pcg64::seed_from_u64(options.seed),
+            positions: buffer::storage_zeroed(ctx, "train positions", (n * 12) as u64)?,
+            batch: GpuBatch::new(ctx, &field.mlp, n)?,
+            rays: GpuRays::new(ctx, &ranges, &samples, options.beta.0)?,
+            d_table: buffer::storage_zeroed(ctx, "train d_table", field.grid.table.size)?,
+            adam_table: GpuAdam::new(ctx, options.adam, field.config.hash.table_entries() * hash_grid::FEATURES)?,
+            adam_mlp: GpuAdam::new(ctx, options.adam, field.mlp.param_count())?,
+            options,
+            step: 0,
+            n_samples,
+            n_eikonal,
+        })
+    }
+
+    fn beta(&self) -> f32 {
+        let (a, b) = self.options.beta;
+        let f = (self.step as f32 / self.options.iterations.max(1) as f32).min(1.0);
+        a + (b - a) * f
+    }
+
+    /// One optimisation step on a random batch of `data`.
+    pub fn step(&mut self, ctx: &GpuContext, field: &Field, data: &RaySet) -> Result<StepStats> {
+        if data.origins.is_empty() {
+            bail!("training: no rays");
+        }
+        let o = self.options.clone();
+        let (nr, ns) = (o.rays_per_batch, o.samples_per_ray);
+        let beta = self.beta();
+        let mut pos = Vec::with_capacity(self.n_samples + self.n_eikonal);
+        let mut samples = Vec::with_capacity(self.n_samples);
+        let mut targets = Vec::with_capacity(nr);
+        let mut eik_base = Vec::with_capacity(nr);
+        for _ in 0..nr {
+            let k = self.rng.random_range(0..data.origins.len());
+            let (ro, rd) = (data.origins[k], data.dirs[k]);
+            targets.push(data.colors[k]);
+            let (near, far) = box_span(&field.bounds, ro, rd).unwrap_or((0.0, 0.0));
+            let delta = (far - near) / ns as f32;
+            for j in 0..ns {
+                let t = near + (j as f32 + self.rng.random::<f32>()) * delta;
+                pos.push(ro + t * rd);
+                samples.push(Sample { t, delta, ..Default::default() });
+            }
+            let pick = pos.len() - ns + self.rng.random_range(0..ns);
+            eik_base.push(pos[pick]);
+        }
+        let h = o.eikonal_step;
+        for x in &eik_base {
+            for a in 0..3 {
+                let e = Vec3::AXES[a] * h;
+                pos.push(*x + e);
+                pos.push(*x - e);
+            }
+        }
+        let flat: Vec<f32> = pos.iter().flat_map(|p| p.to_array()).collect();
+        ctx.queue.write_buffer(&self.positions, 0, bytemuck::cast_slice(&flat));
+        ctx.queue.write_buffer(&self.rays.samples, 0, bytemuck::cast_slice(&samples));
+        let n = (self.n_samples + self.n_eikonal) as u32;
+        let pr = field.config.prior;
+        let pack = PackParams {
+            n: self.n_samples as u32,
+            prior_sign: pr.sign,
+            prior_radius: pr.radius,
+            _pad0: 0,
+            prior_centre: pr.centre.to_array(),
+            _pad1: 0,
+        };
+        let group = ctx.pipeline::<SdfPack>()?.group_size();
+        let sample_groups = Workgroups::for_items(self.n_samples as u64, group);
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        field.grid.encode_forward(ctx, &mut enc, n, &self.positions, &self.batch.inputs, None)?;
+        mlp::encode_forward(ctx, &mut enc, &field.mlp, &field.weights, &self.batch, None)?;
+        ctx.dispatch::<SdfPack>(&mut enc, &pack, &[&self.positions, &self.batch.outputs, &self.rays.samples], sample_groups, None)?;
+        self.rays.encode_forward(ctx, &mut enc, beta, None)?;
+        ctx.submit_checked("field forward", enc)?;
+
+        // Losses on the host: a few numbers per ray.
+        let rendered: Vec<RayOut> = bytemuck::pod_collect_to_vec(&buffer::readback(ctx, &self.rays.rays, (nr * 32) as u64)?);
+        let mut d_rays = Vec::with_capacity(nr);
+        let mut l1 = 0.0;
+        for (r, t) in rendered.iter().zip(&targets) {
+            let mut g = RayOut::default();
+            for c in 0..3 {
+                let e = r.color[c] - t[c];
+                l1 += e.abs();
+                g.color[c] = e.signum() / nr as f32;
+            }
+            d_rays.push(g);
+        }
+        let eik_off = (self.n_samples * OUTPUTS * 4) as u64;
+        let eik_out: Vec<f32> = bytemuck::pod_collect_to_vec(
+            &buffer::readback(ctx, &self.batch.outputs, eik_off + (self.n_eikonal * OUTPUTS * 4) as u64)?[eik_off as usize..],
+        );
+        let mut d_eik = vec![0f32; self.n_eikonal * OUTPUTS];
+        let mut eik = 0.0;
+        for (q, _) in eik_base.iter().enumerate() {
+            let f = |j: usize| eik_out[(6 * q + j) * OUTPUTS] + pr.sdf(pos[self.n_samples + 6 * q + j]);
+            let g = Vec3::new(f(0) - f(1), f(2) - f(3), f(4) - f(5)) / (2.0 * h);
+            let len = g.length().max(1e-8);
+            eik += (len - 1.0).powi(2);
+            let coeff = o.eikonal_weight / nr as f32 * 2.0 * (len - 1.0) / len / (2.0 * h);
+            for a in 0..3 {
+                d_eik[(6 * q + 2 * a) * OUTPUTS] = coeff * g[a];
+                d_eik[(6 * q + 2 * a + 1) * OUTPUTS] = -coeff * g[a];
+            }
+        }
+        ctx.queue.write_buffer(&self.rays.d_rays, 0, bytemuck::cast_slice(&d_rays));
+        ctx.queue.write_buffer(&self.batch.d_outputs, eik_off, bytemuck::cast_slice(&d_eik));
+
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        self.rays.encode_backward(ctx, &mut enc, beta, None)?;
+        let up = UnpackParams { n: self.n_samples as u32, _pad: [0; 3] };
+        ctx.dispatch::<SdfUnpack>(&mut enc, &up, &[&self.batch.outputs, &self.rays.d_samples, &self.batch.d_outputs], sample_groups, None)?;
+        mlp::encode_backward(ctx, &mut enc, &field.mlp, &field.weights, &self.batch, None)?;
+        enc.clear_buffer(&self.d_table, 0, None);
+        field.grid.encode_backward(
+            ctx,
+            &mut enc,
+            n,
+            &self.positions,
+            &self.batch.d_inputs,
+            &self.d_table,
+            hash_grid::Scatter::best(ctx),
+            None,
+        )?;
+        self.adam_table.encode_step(ctx, &mut enc, &field.grid.table, &self.d_table, 1.0, None)?;
+        self.adam_mlp.encode_step(ctx, &mut enc, &field.weights, &self.batch.d_weights, 1.0, None)?;
+        ctx.submit_checked("field backward", enc)?;
+        self.step += 1;
+        Ok(StepStats { color_l1: l1 / (3 * nr) as f32, eikonal: eik / nr as f32 })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unpack_is_the_derivative_of_pack() {
+        let prior = Prior { centre: Vec3::new(0.1, 0.2, 0.3), radius: 0.5, sign: -1.0 };
+        let x = Vec3::new(0.4, -0.2, 0.9);
+        let out = [0.03f32, 0.7, -1.2, 2.0];
+        let d = [0.3f32, -0.5, 0.8, 1.7];
+        let loss = |o: [f32; 4]| {
+            let (s, c) = pack_cpu(&prior, x, o);
+            d[3] * s + d[0] * c[0] + d[1] * c[1] + d[2] * c[2]
+        };
+        let g = unpack_cpu(out, d);
+        for k in 0..4 {
+            let (mut up, mut dn) = (out, out);
+            up[k] += 1e-3;
+            dn[k] -= 1e-3;
+            let fd = (loss(up) - loss(dn)) / 2e-3;
+            assert!((fd - g[k]).abs() < 1e-3, "output {k}: {fd} vs {}", g[k]);
+        }
+    }
+
+    #[test]
+    fn rays_enter_and_leave_the_box() {
+        let b = Bounds { min: Vec3::splat(-1.0), size: Vec3::splat(2.0) };
+        let (n, f) = box_span(&b, Vec3::new(0.0, 0.0, -3.0), Vec3::Z).unwrap();
+        assert!((n - 2.0).abs() < 1e-6 && (f - 4.0).abs() < 1e-6);
+        let (n, f) = box_span(&b, Vec3::ZERO, Vec3::X).unwrap();
+        assert!(n == 0.0 && (f - 1.0).abs() < 1e-6);
+        assert!(box_span(&b, Vec3::new(0.0, 3.0, -3.0), Vec3::Z).is_none());
+    }
+}
