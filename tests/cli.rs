@@ -459,3 +459,69 @@ fn check_colmap_text(dir: &std::path::Path, images: usize, points: usize) {
     assert_eq!(n, points);
     assert!(n > 0);
 }
+
+#[test]
+fn geometry_trains_on_ground_truth_poses_writes_a_mesh_and_resumes() {
+    let d = tmp("geometry");
+    let cap = d.join("tiny");
+    let o = bin().args(["scene", "--preset", "tiny", "--width", "64", "-o"]).arg(&cap).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = d.join("out");
+    let small = ["--iterations", "6", "--rays", "64", "--samples", "16", "--ray-width", "32", "--log2-table", "12", "--voxel", "0.1"];
+    let run = |levels: &str, extra: &[&str]| {
+        bin()
+            .arg("geometry")
+            .arg(&out)
+            .arg("--capture")
+            .arg(&cap)
+            .arg("--gt")
+            .args(small)
+            .args(["--levels", levels])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let o = run("4", &["--depth-priors", cap.join("depth").to_str().unwrap(), "--checkpoint-every", "3"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("geometry/report.json")).unwrap()).unwrap();
+    assert_eq!(report["iterations"], 6, "{report}");
+    assert!(report["final_depth_l1"].as_f64().unwrap() > 0.0, "{report}");
+    assert!(im360::export::ply::read(&out.join("geometry/mesh.ply")).is_ok());
+    // A longer run resumes from the checkpoint at step 6.
+    let o = bin()
+        .arg("-v")
+        .arg("geometry")
+        .arg(&out)
+        .arg("--capture")
+        .arg(&cap)
+        .arg("--gt")
+        .args([
+            "--iterations",
+            "8",
+            "--rays",
+            "64",
+            "--samples",
+            "16",
+            "--ray-width",
+            "32",
+            "--levels",
+            "4",
+            "--log2-table",
+            "12",
+            "--voxel",
+            "0.1",
+        ])
+        .args(["--depth-priors", cap.join("depth").to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("resuming from step 6"), "{}", stderr(&o));
+    // Another configuration does not resume silently.
+    let e = error_line(&run("3", &[]));
+    assert!(e.contains("cannot resume") && e.contains("--force"), "{e}");
+    // Without a model or with a missing prior: one clear line each.
+    let e = error_line(&bin().arg("geometry").arg(d.join("none")).arg("--capture").arg(&cap).output().unwrap());
+    assert!(e.contains("run `im360-gpu sfm` first, or pass --gt"), "{e}");
+    let e = error_line(&run("4", &["--force", "--depth-priors", d.to_str().unwrap()]));
+    assert!(e.contains("no depth prior for"), "{e}");
+}

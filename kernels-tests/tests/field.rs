@@ -78,3 +78,46 @@ fn training_recovers_a_sphere() {
     println!("training: colour L1 {first:.4} -> {end:.4}; surface {rms:.4} m RMS from the sphere ({} vertices)", mesh.vertices.len());
     assert!(rms < 0.03, "surface {rms} m RMS from the sphere ({} vertices); colour L1 {first} -> {end}", mesh.vertices.len());
 }
+
+#[test]
+fn a_resumed_run_continues_where_it_stopped() {
+    let ctx = ctx();
+    let data = field::sphere_rays(4, 16);
+    let bounds = Bounds { min: Vec3::splat(-1.0), size: Vec3::splat(2.0) };
+    let config = FieldConfig {
+        hash: HashGridConfig { levels: 4, log2_table: 12, base_resolution: 4, max_resolution: 32 },
+        hidden: 16,
+        prior: Prior { centre: Vec3::ZERO, radius: 0.5, sign: 1.0 },
+        seed: 4,
+    };
+    let opts = TrainOptions { rays_per_batch: 64, samples_per_ray: 16, iterations: 6, ..Default::default() };
+    let probe: Vec<Vec3> =
+        (0..50).map(|i| Vec3::new((i as f32 * 0.37).sin(), (i as f32 * 0.23).cos(), (i as f32 * 0.11).sin()) * 0.6).collect();
+    let straight = Field::new(&ctx, config.clone(), bounds).unwrap();
+    let mut t = Trainer::new(&ctx, &straight, opts.clone()).unwrap();
+    for _ in 0..6 {
+        t.step(&ctx, &straight, &data).unwrap();
+    }
+    let first = Field::new(&ctx, config.clone(), bounds).unwrap();
+    let mut t = Trainer::new(&ctx, &first, opts.clone()).unwrap();
+    for _ in 0..3 {
+        t.step(&ctx, &first, &data).unwrap();
+    }
+    let bytes = t.checkpoint(&ctx, &first).unwrap();
+    let resumed = Field::new(&ctx, config.clone(), bounds).unwrap();
+    let mut t = Trainer::new(&ctx, &resumed, opts.clone()).unwrap();
+    t.resume(&ctx, &resumed, &bytes).unwrap();
+    assert_eq!(t.step, 3);
+    for _ in 0..3 {
+        t.step(&ctx, &resumed, &data).unwrap();
+    }
+    let (a, b) = (straight.sdf(&ctx, &probe).unwrap(), resumed.sdf(&ctx, &probe).unwrap());
+    for (k, (x, y)) in a.iter().zip(&b).enumerate() {
+        assert!((x - y).abs() < 1e-4, "probe {k}: {x} straight vs {y} resumed");
+    }
+    // A checkpoint of another configuration, or a truncated one, is refused.
+    let other = Field::new(&ctx, FieldConfig { hidden: 8, ..config }, bounds).unwrap();
+    let mut t2 = Trainer::new(&ctx, &other, opts).unwrap();
+    assert!(t2.resume(&ctx, &other, &bytes).unwrap_err().to_string().contains("another configuration"));
+    assert!(t.resume(&ctx, &resumed, &bytes[..bytes.len() / 2]).unwrap_err().to_string().contains("truncated"));
+}

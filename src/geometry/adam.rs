@@ -101,6 +101,25 @@ impl GpuAdam {
     }
 }
 
+impl GpuAdam {
+    /// Step count and both moments (for checkpoints).
+    pub fn state(&self, ctx: &GpuContext) -> Result<(u32, Vec<f32>, Vec<f32>)> {
+        let read = |b: &buffer::GpuBuffer| -> Result<Vec<f32>> { Ok(bytemuck::pod_collect_to_vec(&buffer::readback(ctx, b, b.size)?)) };
+        Ok((self.t, read(&self.m)?, read(&self.v)?))
+    }
+
+    /// Restore what `state` returned.
+    pub fn restore(&mut self, ctx: &GpuContext, t: u32, m: &[f32], v: &[f32]) -> Result<()> {
+        if m.len() != self.n as usize || v.len() != self.n as usize {
+            bail!("adam: a state of {} and {} moments for {} parameters", m.len(), v.len(), self.n);
+        }
+        ctx.queue.write_buffer(&self.m, 0, bytemuck::cast_slice(m));
+        ctx.queue.write_buffer(&self.v, 0, bytemuck::cast_slice(v));
+        self.t = t;
+        Ok(())
+    }
+}
+
 /// CPU reference: the same update in f32 on the host.
 pub fn step_cpu(p: &Params, values: &mut [f32], grads: &[f32], m: &mut [f32], v: &mut [f32]) {
     for i in 0..values.len() {

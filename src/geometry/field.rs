@@ -226,6 +226,9 @@ pub struct RaySet {
     pub origins: Vec<Vec3>,
     pub dirs: Vec<Vec3>,
     pub colors: Vec<[f32; 3]>,
+    /// Depth prior per ray (distance along it), NaN where there is none;
+    /// empty for no depth priors at all.
+    pub depths: Vec<f32>,
 }
 
 #[derive(Clone, Debug)]
@@ -234,6 +237,8 @@ pub struct TrainOptions {
     pub samples_per_ray: usize,
     pub iterations: usize,
     pub eikonal_weight: f32,
+    /// Weight of the L1 term between rendered and prior depth (rays with a prior only).
+    pub depth_weight: f32,
     /// Finite-difference step of the eikonal normals, metres.
     pub eikonal_step: f32,
     /// VolSDF beta, decayed linearly from the first to the second over training, metres.
@@ -249,6 +254,7 @@ impl Default for TrainOptions {
             samples_per_ray: 64,
             iterations: 2000,
             eikonal_weight: 0.1,
+            depth_weight: 0.1,
             eikonal_step: 0.01,
             beta: (0.1, 0.01),
             adam: AdamOptions::default(),
@@ -262,6 +268,8 @@ impl Default for TrainOptions {
 pub struct StepStats {
     pub color_l1: f32,
     pub eikonal: f32,
+    /// Mean |rendered - prior| depth over the batch's rays with a prior (0 without priors).
+    pub depth_l1: f32,
 }
 
 /// Where a ray enters and leaves the box (`None` when it misses).
@@ -277,7 +285,6 @@ fn box_span(b: &Bounds, o: Vec3, d: Vec3) -> Option<(f32, f32)> {
 pub struct Trainer {
     pub options: TrainOptions,
     pub step: usize,
-    rng: rand_pcg::Pcg64,
     positions: buffer::GpuBuffer,
     batch: GpuBatch,
     rays: GpuRays,
@@ -300,7 +307,6 @@ impl Trainer {
             (0..options.rays_per_batch).map(|r| [(r * options.samples_per_ray) as u32, options.samples_per_ray as u32]).collect();
         let samples = vec![Sample::default(); n_samples];
         Ok(Self {
-            rng: rand_pcg::Pcg64::seed_from_u64(options.seed),
             positions: buffer::storage_zeroed(ctx, "train positions", (n * 12) as u64)?,
             batch: GpuBatch::new(ctx, &field.mlp, n)?,
             rays: GpuRays::new(ctx, &ranges, &samples, options.beta.0)?,
@@ -327,23 +333,27 @@ impl Trainer {
         }
         let o = self.options.clone();
         let (nr, ns) = (o.rays_per_batch, o.samples_per_ray);
+        // Seeded by step, so a resumed run draws what an uninterrupted one would.
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(o.seed ^ (self.step as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15));
         let beta = self.beta();
         let mut pos = Vec::with_capacity(self.n_samples + self.n_eikonal);
         let mut samples = Vec::with_capacity(self.n_samples);
         let mut targets = Vec::with_capacity(nr);
+        let mut target_depth = Vec::with_capacity(nr);
         let mut eik_base = Vec::with_capacity(nr);
         for _ in 0..nr {
-            let k = self.rng.random_range(0..data.origins.len());
+            let k = rng.random_range(0..data.origins.len());
             let (ro, rd) = (data.origins[k], data.dirs[k]);
             targets.push(data.colors[k]);
+            target_depth.push(data.depths.get(k).copied().unwrap_or(f32::NAN));
             let (near, far) = box_span(&field.bounds, ro, rd).unwrap_or((0.0, 0.0));
             let delta = (far - near) / ns as f32;
             for j in 0..ns {
-                let t = near + (j as f32 + self.rng.random::<f32>()) * delta;
+                let t = near + (j as f32 + rng.random::<f32>()) * delta;
                 pos.push(ro + t * rd);
                 samples.push(Sample { t, delta, ..Default::default() });
             }
-            let pick = pos.len() - ns + self.rng.random_range(0..ns);
+            let pick = pos.len() - ns + rng.random_range(0..ns);
             eik_base.push(pos[pick]);
         }
         let h = o.eikonal_step;
@@ -380,12 +390,19 @@ impl Trainer {
         let rendered: Vec<RayOut> = bytemuck::pod_collect_to_vec(&buffer::readback(ctx, &self.rays.rays, (nr * 32) as u64)?);
         let mut d_rays = Vec::with_capacity(nr);
         let mut l1 = 0.0;
-        for (r, t) in rendered.iter().zip(&targets) {
+        let (mut dl1, mut with_depth) = (0.0, 0usize);
+        for ((r, t), &td) in rendered.iter().zip(&targets).zip(&target_depth) {
             let mut g = RayOut::default();
-            for c in 0..3 {
-                let e = r.color[c] - t[c];
+            for ((gc, rc), tc) in g.color.iter_mut().zip(r.color).zip(t) {
+                let e = rc - tc;
                 l1 += e.abs();
-                g.color[c] = e.signum() / nr as f32;
+                *gc = e.signum() / nr as f32;
+            }
+            if td.is_finite() && o.depth_weight > 0.0 {
+                let e = r.depth - td;
+                dl1 += e.abs();
+                with_depth += 1;
+                g.depth = o.depth_weight * e.signum() / nr as f32;
             }
             d_rays.push(g);
         }
@@ -429,7 +446,94 @@ impl Trainer {
         self.adam_mlp.encode_step(ctx, &mut enc, &field.weights, &self.batch.d_weights, 1.0, None)?;
         ctx.submit_checked("field backward", enc)?;
         self.step += 1;
-        Ok(StepStats { color_l1: l1 / (3 * nr) as f32, eikonal: eik / nr as f32 })
+        Ok(StepStats { color_l1: l1 / (3 * nr) as f32, eikonal: eik / nr as f32, depth_l1: dl1 / with_depth.max(1) as f32 })
+    }
+}
+
+const CHECKPOINT_MAGIC: &[u8; 8] = b"IM360SD1";
+
+impl Field {
+    /// What a checkpoint must match to be resumed.
+    fn fingerprint(&self) -> String {
+        format!("{:?} {} {:?} {:?} {:?}", self.config.hash, self.config.hidden, self.config.prior, self.bounds.min, self.bounds.size)
+    }
+}
+
+fn put(out: &mut Vec<u8>, v: &[f32]) {
+    out.extend_from_slice(&(v.len() as u64).to_le_bytes());
+    out.extend_from_slice(bytemuck::cast_slice(v));
+}
+
+fn take<'a>(b: &mut &'a [u8], what: &str) -> Result<&'a [u8]> {
+    if b.len() < 8 {
+        bail!("checkpoint is truncated at {what}");
+    }
+    let n = u64::from_le_bytes(b[..8].try_into().expect("8 bytes")) as usize;
+    let bytes = n.checked_mul(4).filter(|&k| k <= b.len() - 8).ok_or_else(|| anyhow::anyhow!("checkpoint is truncated at {what}"))?;
+    let v = &b[8..8 + bytes];
+    *b = &b[8 + bytes..];
+    Ok(v)
+}
+
+impl Trainer {
+    /// The field's parameters, the optimiser's state and the step, as bytes
+    /// (`save_checkpoint` writes them atomically).
+    pub fn checkpoint(&self, ctx: &GpuContext, field: &Field) -> Result<Vec<u8>> {
+        let read = |b: &buffer::GpuBuffer| -> Result<Vec<f32>> { Ok(bytemuck::pod_collect_to_vec(&buffer::readback(ctx, b, b.size)?)) };
+        let mut out = CHECKPOINT_MAGIC.to_vec();
+        let fp = field.fingerprint();
+        out.extend_from_slice(&(fp.len() as u64).to_le_bytes());
+        out.extend_from_slice(fp.as_bytes());
+        out.extend_from_slice(&(self.step as u64).to_le_bytes());
+        put(&mut out, &read(&field.grid.table)?);
+        put(&mut out, &read(&field.weights)?);
+        for a in [&self.adam_table, &self.adam_mlp] {
+            let (t, m, v) = a.state(ctx)?;
+            out.extend_from_slice(&(t as u64).to_le_bytes());
+            put(&mut out, &m);
+            put(&mut out, &v);
+        }
+        Ok(out)
+    }
+
+    /// Load `checkpoint` bytes into the field and the optimiser.
+    pub fn resume(&mut self, ctx: &GpuContext, field: &Field, bytes: &[u8]) -> Result<()> {
+        let mut b = bytes;
+        if b.len() < 16 || &b[..8] != CHECKPOINT_MAGIC {
+            bail!("not an im360 SDF checkpoint");
+        }
+        b = &b[8..];
+        let n = u64::from_le_bytes(b[..8].try_into().expect("8 bytes")) as usize;
+        b = &b[8..];
+        if b.len() < n + 8 {
+            bail!("checkpoint is truncated in its header");
+        }
+        let fp = String::from_utf8_lossy(&b[..n]).into_owned();
+        if fp != field.fingerprint() {
+            bail!("checkpoint was trained with another configuration ({fp}), not ({})", field.fingerprint());
+        }
+        b = &b[n..];
+        let step = u64::from_le_bytes(b[..8].try_into().expect("8 bytes")) as usize;
+        b = &b[8..];
+        let table = take(&mut b, "the hash table")?;
+        let weights = take(&mut b, "the network")?;
+        if table.len() as u64 != field.grid.table.size || weights.len() as u64 != field.weights.size {
+            bail!("checkpoint parameters do not fit the field");
+        }
+        ctx.queue.write_buffer(&field.grid.table, 0, table);
+        ctx.queue.write_buffer(&field.weights, 0, weights);
+        for (a, what) in [(&mut self.adam_table, "the table's optimiser"), (&mut self.adam_mlp, "the network's optimiser")] {
+            if b.len() < 8 {
+                bail!("checkpoint is truncated at {what}");
+            }
+            let t = u64::from_le_bytes(b[..8].try_into().expect("8 bytes")) as u32;
+            b = &b[8..];
+            let m: Vec<f32> = bytemuck::pod_collect_to_vec(take(&mut b, what)?);
+            let v: Vec<f32> = bytemuck::pod_collect_to_vec(take(&mut b, what)?);
+            a.restore(ctx, t, &m, &v)?;
+        }
+        self.step = step;
+        Ok(())
     }
 }
 

@@ -109,8 +109,8 @@ pub fn forward_cpu(ranges: &[[u32; 2]], samples: &[Sample], beta: f32) -> Result
                 let w = trans * (1.0 - keep);
                 weights[i] = w;
                 transmittance[i] = trans;
-                for c in 0..3 {
-                    out[c] += w * s.color[c] as f64;
+                for (o, c) in out.iter_mut().zip(s.color) {
+                    *o += w * c as f64;
                 }
                 out[3] += w * s.t as f64;
                 out[4] += w;
