@@ -109,7 +109,7 @@ pub fn forward_cpu(ranges: &[[u32; 2]], samples: &[Sample], beta: f32) -> Result
                 let w = trans * (1.0 - keep);
                 weights[i] = w;
                 transmittance[i] = trans;
-                for (o, c) in out.iter_mut().zip(s.color) {
+                for (o, c) in out.iter_mut().zip(s.color).take(3) {
                     *o += w * c as f64;
                 }
                 out[3] += w * s.t as f64;
