@@ -668,9 +668,9 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         let c = time_cpu(o.cpu_reps, || mlp::forward_cpu(&cfg, &w, &x).map(drop))?;
         out.push(result("mlp_forward", size.clone(), g, c, n as f64, "Mpoint/s", o));
         let (_, trace) = mlp::forward_cpu(&cfg, &w, &x)?;
-        let g = time_encoded(ctx, o.gpu_reps, 2, |enc, prof| mlp::encode_backward(ctx, enc, &cfg, &wbuf, &batch, Some(prof)))?;
+        let g = time_encoded(ctx, o.gpu_reps, 3, |enc, prof| mlp::encode_backward(ctx, enc, &cfg, &wbuf, &batch, Some(prof)))?;
         let c = time_cpu(o.cpu_reps, || mlp::backward_cpu(&cfg, &w, &trace, &d).map(drop))?;
-        out.push(result("mlp_backward + mlp_weight_grad", size, g, c, n as f64, "Mpoint/s", o));
+        out.push(result("mlp_backward (+ weight_grad, grad_reduce)", size, g, c, n as f64, "Mpoint/s", o));
     }
     if wants("volume_render") {
         progress("volume_render");

@@ -1,8 +1,9 @@
 //! Small fully connected networks on the GPU, one point per invocation:
 //! `wgsl/mlp_forward.wgsl`, `wgsl/mlp_backward.wgsl` (per-point gradients of
-//! the pre-activations and the inputs) and `wgsl/mlp_weight_grad.wgsl` (the
-//! weight gradients, summed over points in order: deterministic, no
-//! atomics), with CPU references in f64. The layer layout is
+//! the pre-activations and the inputs), `wgsl/mlp_weight_grad.wgsl` (the
+//! weight gradients, per segment of the points) and
+//! `wgsl/mlp_grad_reduce.wgsl` (the segments summed in order: deterministic,
+//! no atomics), with CPU references in f64. The layer layout is
 //! `wgsl/common/mlp.wgsl`.
 //!
 //! Widths are at most 64 (`MAX_WIDTH`): the SDF network (hash features plus
@@ -109,6 +110,28 @@ pub struct Params {
 pub struct MlpForward;
 pub struct MlpBackward;
 pub struct MlpWeightGrad;
+pub struct MlpGradReduce;
+
+/// Points per segment of the weight-gradient sums (segments run in
+/// parallel; their partial sums are added in order).
+pub const SEGMENT: usize = 1024;
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct GradParams {
+    pub net: Params,
+    pub segment: u32,
+    pub segments: u32,
+    pub _pad: [u32; 2],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct ReduceParams {
+    pub n_params: u32,
+    pub segments: u32,
+    pub _pad: [u32; 2],
+}
 
 impl Kernel for MlpForward {
     const SPEC: KernelSpec = KernelSpec {
@@ -137,7 +160,13 @@ impl Kernel for MlpWeightGrad {
         storage: &[Access::Read, Access::Read, Access::Read, Access::ReadWrite],
         workgroup: None,
     };
-    type Params = Params;
+    type Params = GradParams;
+}
+
+impl Kernel for MlpGradReduce {
+    const SPEC: KernelSpec =
+        KernelSpec { name: "mlp_grad_reduce", entry: "main", storage: &[Access::Read, Access::ReadWrite], workgroup: None };
+    type Params = ReduceParams;
 }
 
 fn act(a: Activation, z: f64) -> f64 {
@@ -259,6 +288,8 @@ pub struct GpuBatch {
     pub d_pre: buffer::GpuBuffer,
     pub d_inputs: buffer::GpuBuffer,
     pub d_weights: buffer::GpuBuffer,
+    /// Per-segment partial weight gradients.
+    pub partials: buffer::GpuBuffer,
 }
 
 impl GpuBatch {
@@ -274,6 +305,7 @@ impl GpuBatch {
             d_pre: z("mlp d_pre", n * (cfg.hidden_total() + cfg.output_dim()))?,
             d_inputs: z("mlp d_inputs", n * cfg.input_dim())?,
             d_weights: z("mlp d_weights", cfg.param_count())?,
+            partials: z("mlp partial gradients", n.div_ceil(SEGMENT) * cfg.param_count())?,
         })
     }
 }
@@ -309,8 +341,12 @@ pub fn encode_backward(
     let p = cfg.params(batch.n);
     let s: [&wgpu::Buffer; 5] = [weights, &batch.hidden, &batch.d_outputs, &batch.d_pre, &batch.d_inputs];
     ctx.dispatch::<MlpBackward>(enc, &p, &s, groups(ctx, batch.n as usize)?, prof.as_deref_mut())?;
-    let s: [&wgpu::Buffer; 4] = [&batch.inputs, &batch.hidden, &batch.d_pre, &batch.d_weights];
-    ctx.dispatch::<MlpWeightGrad>(enc, &p, &s, groups(ctx, cfg.param_count())?, prof)?;
+    let segments = (batch.n as usize).div_ceil(SEGMENT);
+    let s: [&wgpu::Buffer; 4] = [&batch.inputs, &batch.hidden, &batch.d_pre, &batch.partials];
+    let gp = GradParams { net: p, segment: SEGMENT as u32, segments: segments as u32, _pad: [0; 2] };
+    ctx.dispatch::<MlpWeightGrad>(enc, &gp, &s, groups(ctx, segments * cfg.param_count())?, prof.as_deref_mut())?;
+    let rp = ReduceParams { n_params: cfg.param_count() as u32, segments: segments as u32, _pad: [0; 2] };
+    ctx.dispatch::<MlpGradReduce>(enc, &rp, &[&batch.partials, &batch.d_weights], groups(ctx, cfg.param_count())?, prof)?;
     Ok(())
 }
 
