@@ -62,7 +62,13 @@ pub fn run(a: EvalArgs) -> Result<()> {
             log::warn!("{} model images are not in {}: {:?}", unknown.len(), gt_file.display(), unknown);
         }
         let r = pose::evaluate(&truth, &est);
-        report.insert("poses".into(), serde_json::to_value(&r)?);
+        let mut v = serde_json::to_value(&r)?;
+        let named: Vec<(String, Pose, Option<String>)> = gt.images.iter().map(|i| (i.name.clone(), i.pose(), i.room.clone())).collect();
+        let rooms = pose::by_room_pair(&named, &est);
+        if !rooms.is_empty() {
+            v["by_room_pair"] = serde_json::to_value(&rooms)?;
+        }
+        report.insert("poses".into(), v);
     }
     if let Some(dir) = &a.images {
         let refdir = a.reference.as_ref().context("--images needs --reference (the ground-truth images folder)")?;

@@ -214,10 +214,71 @@ pub fn evaluate(gt: &[(String, Pose)], est: &HashMap<String, Pose>) -> PoseRepor
     }
 }
 
+/// Pair errors of one pair of rooms (both images registered), from the
+/// rooms that `gt.json` names: where a multi-room model is right inside
+/// rooms and wrong between them, this says which doorway failed.
+#[derive(Clone, Debug, Serialize)]
+pub struct RoomPairs {
+    pub rooms: [String; 2],
+    pub pairs: usize,
+    /// Pairs with both images registered.
+    pub registered_pairs: usize,
+    pub within_5deg: usize,
+    pub median_error_deg: Option<f64>,
+}
+
+/// `RoomPairs` for every pair of rooms (including a room with itself), in
+/// name order; empty when no image names a room.
+pub fn by_room_pair(gt: &[(String, Pose, Option<String>)], est: &HashMap<String, Pose>) -> Vec<RoomPairs> {
+    let mut groups: std::collections::BTreeMap<[String; 2], (usize, Vec<f64>)> = Default::default();
+    for (i, (ni, gi, ri)) in gt.iter().enumerate() {
+        for (nj, gj, rj) in &gt[i + 1..] {
+            let (Some(ri), Some(rj)) = (ri, rj) else { continue };
+            let key = if ri <= rj { [ri.clone(), rj.clone()] } else { [rj.clone(), ri.clone()] };
+            let g = groups.entry(key).or_default();
+            g.0 += 1;
+            if let (Some(ei), Some(ej)) = (est.get(ni), est.get(nj)) {
+                g.1.push(pair_error(gi, gj, ei, ej));
+            }
+        }
+    }
+    groups
+        .into_iter()
+        .map(|(rooms, (pairs, errs))| RoomPairs {
+            rooms,
+            pairs,
+            registered_pairs: errs.len(),
+            within_5deg: errs.iter().filter(|&&e| e <= 5.0).count(),
+            median_error_deg: (!errs.is_empty()).then(|| median(errs)),
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn room_pairs_show_which_rooms_disagree() {
+        let gt = random_poses(5, 3);
+        let rooms = ["a", "a", "a", "b", "b"];
+        let named: Vec<(String, Pose, Option<String>)> =
+            gt.iter().zip(rooms).map(|((n, p), r)| (n.clone(), *p, Some(r.to_string()))).collect();
+        // Room b turned by 30 degrees about the vertical as a whole: right inside, wrong against a.
+        let turn = DMat3::from_rotation_y(30f64.to_radians());
+        let est: HashMap<String, Pose> = gt
+            .iter()
+            .zip(rooms)
+            .map(|((n, p), r)| (n.clone(), if r == "b" { similarity(p, 1.0, turn, DVec3::ZERO) } else { *p }))
+            .collect();
+        let rp = by_room_pair(&named, &est);
+        let get = |a: &str, b: &str| rp.iter().find(|r| r.rooms == [a.to_string(), b.to_string()]).unwrap();
+        assert_eq!((get("a", "a").pairs, get("a", "a").within_5deg), (3, 3));
+        assert_eq!((get("b", "b").pairs, get("b", "b").within_5deg), (1, 1));
+        assert_eq!((get("a", "b").pairs, get("a", "b").within_5deg), (6, 0));
+        assert!(get("a", "b").median_error_deg.unwrap() > 20.0);
+    }
 
     fn random_poses(n: usize, seed: u64) -> Vec<(String, Pose)> {
         let mut r = rand_pcg::Pcg64::seed_from_u64(seed);
