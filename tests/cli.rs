@@ -216,12 +216,25 @@ fn info_and_bench_json_work() {
         "gray_from_rgba8",
         "dog_extrema",
         "sift_describe",
+        "marching_cubes",
+        "scan",
+        "hash_encode",
+        "hash_encode_backward_cas",
+        "mlp_forward",
+        "volume_render (+ backward)",
+        "adam",
+        "field_train_step",
         "iota",
     ] {
         assert!(names.contains(&k), "{k} missing from bench: {names:?}");
     }
     for r in rows {
-        assert!(r["gpu_median_ms"].as_f64().unwrap() > 0.0 && r["cpu_median_ms"].as_f64().unwrap() > 0.0, "{r}");
+        assert!(r["gpu_median_ms"].as_f64().unwrap() > 0.0, "{r}");
+        // A whole training step has no CPU twin; its row says so, and has no ratio.
+        match r["cpu_median_ms"].as_f64() {
+            Some(c) => assert!(c > 0.0, "{r}"),
+            None => assert!(r["size"].as_str().unwrap().contains("no CPU twin") && r["speedup"].is_null(), "{r}"),
+        }
     }
 }
 
