@@ -1,5 +1,5 @@
-//! mlp_forward, mlp_backward and mlp_weight_grad against the f64 CPU
-//! reference (src/geometry/mlp.rs), the GPU gradients against finite
+//! mlp_forward, mlp_backward, mlp_weight_grad and mlp_grad_reduce against
+//! the CPU references (src/geometry/mlp.rs), the GPU gradients against finite
 //! differences of the CPU forward, and adam against its CPU twin
 //! (src/geometry/adam.rs).
 //!
@@ -8,7 +8,8 @@
 //! up to 2000 points in f32, within 1e-4 of the largest weight gradient plus
 //! 1e-4 relative; finite differences within 2e-3 relative (the forward is
 //! smooth for softplus; ReLU inputs are kept away from kinks by the check
-//! below). Adam is the same f32 arithmetic: 1e-6 relative.
+//! below). mlp_grad_reduce adds the same f32 values in the same order as
+//! its CPU twin: bit-exact. Adam is the same f32 arithmetic: 1e-6 relative.
 
 use im360::geometry::adam::{self, AdamOptions, GpuAdam};
 use im360::geometry::mlp::{self, Activation, MlpConfig};
@@ -116,4 +117,17 @@ fn adam_matches_cpu() {
             assert!((a - b).abs() <= 1e-6 * b.abs().max(1.0), "n={n}: value {k}: {a} vs {b}");
         }
     }
+}
+
+#[test]
+fn grad_reduce_matches_cpu_exactly() {
+    let ctx = ctx();
+    // 0 segments (an empty batch), one, and counts with awkward sizes.
+    for (n_params, segments) in [(1usize, 0usize), (1, 1), (65, 3), (3344, 37), (4160, 2)] {
+        let partials = random(n_params * segments, (n_params + segments) as u64, 10.0);
+        let got = mlp::grad_reduce_gpu(&ctx, &partials, n_params, segments).unwrap();
+        let want = mlp::grad_reduce_cpu(&partials, n_params, segments);
+        assert_eq!(got, want, "{n_params} parameters, {segments} segments");
+    }
+    assert!(mlp::grad_reduce_gpu(&ctx, &[0.0; 5], 2, 2).unwrap_err().to_string().contains("5 partial gradients"));
 }

@@ -350,6 +350,24 @@ pub fn encode_backward(
     Ok(())
 }
 
+/// `mlp_grad_reduce` on its own: `partials[segment][param]` summed over
+/// segments in order.
+pub fn grad_reduce_gpu(ctx: &GpuContext, partials: &[f32], n_params: usize, segments: usize) -> Result<Vec<f32>> {
+    if partials.len() != n_params * segments {
+        bail!("mlp: {} partial gradients for {segments} segments of {n_params}", partials.len());
+    }
+    let p = buffer::upload_array(ctx, "mlp partials", partials)?;
+    let out = buffer::storage_zeroed(ctx, "mlp d_weights", (n_params * 4) as u64)?;
+    let rp = ReduceParams { n_params: n_params as u32, segments: segments as u32, _pad: [0; 2] };
+    ctx.run::<MlpGradReduce>(&rp, &[&p, &out], groups(ctx, n_params)?)?;
+    Ok(buffer::readback_array(ctx, &out)?)
+}
+
+/// CPU reference of `mlp_grad_reduce`: the same f32 sums in the same order.
+pub fn grad_reduce_cpu(partials: &[f32], n_params: usize, segments: usize) -> Vec<f32> {
+    (0..n_params).map(|j| (0..segments).fold(0f32, |s, k| s + partials[k * n_params + j])).collect()
+}
+
 /// Forward and backward with upload and readback: (outputs, weight
 /// gradients, input gradients) of `sum(d_outputs * outputs)`.
 pub fn gpu(
@@ -372,7 +390,7 @@ pub fn gpu(
     encode_forward(ctx, &mut enc, cfg, &w, &batch, None)?;
     encode_backward(ctx, &mut enc, cfg, &w, &batch, None)?;
     ctx.submit_checked("mlp", enc)?;
-    let read = |b: &buffer::GpuBuffer| -> Result<Vec<f32>> { Ok(bytemuck::pod_collect_to_vec(&buffer::readback(ctx, b, b.size)?)) };
+    let read = |b| buffer::readback_array::<f32>(ctx, b);
     Ok((read(&batch.outputs)?, read(&batch.d_weights)?, read(&batch.d_inputs)?))
 }
 

@@ -61,6 +61,11 @@ pub fn storage_zeroed(ctx: &GpuContext, label: &str, size: u64) -> Result<GpuBuf
 
 /// Copy `size` bytes of `src` back to the host (waits for the queue).
 pub fn readback(ctx: &GpuContext, src: &wgpu::Buffer, size: u64) -> Result<Vec<u8>, GpuError> {
+    readback_at(ctx, src, 0, size)
+}
+
+/// Copy `size` bytes of `src` from byte `offset` (a multiple of 4) back to the host.
+pub fn readback_at(ctx: &GpuContext, src: &wgpu::Buffer, offset: u64, size: u64) -> Result<Vec<u8>, GpuError> {
     if size == 0 {
         return Ok(Vec::new());
     }
@@ -72,7 +77,7 @@ pub fn readback(ctx: &GpuContext, src: &wgpu::Buffer, size: u64) -> Result<Vec<u
         mapped_at_creation: false,
     });
     let mut enc = ctx.device.create_command_encoder(&Default::default());
-    enc.copy_buffer_to_buffer(src, 0, &staging, 0, padded);
+    enc.copy_buffer_to_buffer(src, offset, &staging, 0, padded);
     ctx.queue.submit([enc.finish()]);
     let slice = staging.slice(..);
     let (tx, rx) = std::sync::mpsc::channel();
@@ -87,6 +92,10 @@ pub fn readback(ctx: &GpuContext, src: &wgpu::Buffer, size: u64) -> Result<Vec<u
 }
 
 pub fn readback_words(ctx: &GpuContext, buf: &GpuBuffer) -> Result<Vec<u32>, GpuError> {
-    let bytes = readback(ctx, buf, buf.size)?;
-    Ok(bytemuck::pod_collect_to_vec(&bytes))
+    readback_array(ctx, buf)
+}
+
+/// The whole logical length of `buf` as an array of `T`.
+pub fn readback_array<T: bytemuck::Pod>(ctx: &GpuContext, buf: &GpuBuffer) -> Result<Vec<T>, GpuError> {
+    Ok(bytemuck::pod_collect_to_vec(&readback(ctx, buf, buf.size)?))
 }
