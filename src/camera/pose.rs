@@ -81,6 +81,13 @@ impl Pose {
         2.0 * q.xyz().length().atan2(q.w.abs())
     }
 
+    /// How far apart two relative poses are, degrees: the larger of the
+    /// rotation between them and the angle between their translation
+    /// directions (the two-view error the pose AUC also uses).
+    pub fn relative_pose_difference_deg(&self, other: &Pose) -> f64 {
+        self.rotation_angle_to(other).to_degrees().max(self.translation.angle_between(other.translation).to_degrees())
+    }
+
     /// How far this pose's rotation turns the camera's vertical axis (y),
     /// radians. Panoramas are captured upright (a tripod, or a camera that
     /// levels its output), so between two of them this stays small; a

@@ -104,8 +104,7 @@ impl GpuAdam {
 impl GpuAdam {
     /// Step count and both moments (for checkpoints).
     pub fn state(&self, ctx: &GpuContext) -> Result<(u32, Vec<f32>, Vec<f32>)> {
-        let read = |b: &buffer::GpuBuffer| -> Result<Vec<f32>> { Ok(bytemuck::pod_collect_to_vec(&buffer::readback(ctx, b, b.size)?)) };
-        Ok((self.t, read(&self.m)?, read(&self.v)?))
+        Ok((self.t, buffer::readback_array(ctx, &self.m)?, buffer::readback_array(ctx, &self.v)?))
     }
 
     /// Restore what `state` returned.

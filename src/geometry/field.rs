@@ -69,6 +69,12 @@ pub struct UnpackParams {
 pub struct SdfPack;
 pub struct SdfUnpack;
 
+impl PackParams {
+    pub fn new(prior: &Prior, n: usize) -> Self {
+        Self { n: n as u32, prior_sign: prior.sign, prior_radius: prior.radius, _pad0: 0, prior_centre: prior.centre.to_array(), _pad1: 0 }
+    }
+}
+
 impl Kernel for SdfPack {
     const SPEC: KernelSpec =
         KernelSpec { name: "sdf_pack", entry: "main", storage: &[Access::Read, Access::Read, Access::ReadWrite], workgroup: None };
@@ -106,17 +112,10 @@ pub fn pack_gpu(ctx: &GpuContext, prior: &Prior, positions: &[Vec3], outputs: &[
     let pos = hash_grid::upload_positions(ctx, positions)?;
     let out = buffer::upload_array(ctx, "pack outputs", outputs)?;
     let samples = buffer::storage_zeroed(ctx, "pack samples", (n * 32) as u64)?;
-    let p = PackParams {
-        n: n as u32,
-        prior_sign: prior.sign,
-        prior_radius: prior.radius,
-        _pad0: 0,
-        prior_centre: prior.centre.to_array(),
-        _pad1: 0,
-    };
+    let p = PackParams::new(prior, n);
     let groups = Workgroups::for_items(n as u64, ctx.pipeline::<SdfPack>()?.group_size());
     ctx.run::<SdfPack>(&p, &[&pos, &out, &samples], groups)?;
-    let s: Vec<Sample> = bytemuck::pod_collect_to_vec(&buffer::readback(ctx, &samples, samples.size)?);
+    let s: Vec<Sample> = buffer::readback_array(ctx, &samples)?;
     Ok(s.iter().map(|s| (s.sdf, [s.color[0], s.color[1], s.color[2]])).collect())
 }
 
@@ -131,7 +130,7 @@ pub fn unpack_gpu(ctx: &GpuContext, outputs: &[[f32; 4]], d_samples: &[[f32; 4]]
     let res = buffer::storage_zeroed(ctx, "unpack d_outputs", (n * 16) as u64)?;
     let groups = Workgroups::for_items(n as u64, ctx.pipeline::<SdfUnpack>()?.group_size());
     ctx.run::<SdfUnpack>(&UnpackParams { n: n as u32, _pad: [0; 3] }, &[&out, &d, &res], groups)?;
-    Ok(bytemuck::pod_collect_to_vec(&buffer::readback(ctx, &res, res.size)?))
+    Ok(buffer::readback_array(ctx, &res)?)
 }
 
 /// A synthetic object for checking the training loop: a sphere of radius
@@ -369,14 +368,7 @@ impl Trainer {
         ctx.queue.write_buffer(&self.rays.samples, 0, bytemuck::cast_slice(&samples));
         let n = (self.n_samples + self.n_eikonal) as u32;
         let pr = field.config.prior;
-        let pack = PackParams {
-            n: self.n_samples as u32,
-            prior_sign: pr.sign,
-            prior_radius: pr.radius,
-            _pad0: 0,
-            prior_centre: pr.centre.to_array(),
-            _pad1: 0,
-        };
+        let pack = PackParams::new(&pr, self.n_samples);
         let group = ctx.pipeline::<SdfPack>()?.group_size();
         let sample_groups = Workgroups::for_items(self.n_samples as u64, group);
         let mut enc = ctx.device.create_command_encoder(&Default::default());
@@ -407,9 +399,8 @@ impl Trainer {
             d_rays.push(g);
         }
         let eik_off = (self.n_samples * OUTPUTS * 4) as u64;
-        let eik_out: Vec<f32> = bytemuck::pod_collect_to_vec(
-            &buffer::readback(ctx, &self.batch.outputs, eik_off + (self.n_eikonal * OUTPUTS * 4) as u64)?[eik_off as usize..],
-        );
+        let eik_out: Vec<f32> =
+            bytemuck::pod_collect_to_vec(&buffer::readback_at(ctx, &self.batch.outputs, eik_off, (self.n_eikonal * OUTPUTS * 4) as u64)?);
         let mut d_eik = vec![0f32; self.n_eikonal * OUTPUTS];
         let mut eik = 0.0;
         for (q, _) in eik_base.iter().enumerate() {
@@ -479,7 +470,7 @@ impl Trainer {
     /// The field's parameters, the optimiser's state and the step, as bytes
     /// (`save_checkpoint` writes them atomically).
     pub fn checkpoint(&self, ctx: &GpuContext, field: &Field) -> Result<Vec<u8>> {
-        let read = |b: &buffer::GpuBuffer| -> Result<Vec<f32>> { Ok(bytemuck::pod_collect_to_vec(&buffer::readback(ctx, b, b.size)?)) };
+        let read = |b| buffer::readback_array::<f32>(ctx, b);
         let mut out = CHECKPOINT_MAGIC.to_vec();
         let fp = field.fingerprint();
         out.extend_from_slice(&(fp.len() as u64).to_le_bytes());

@@ -314,7 +314,7 @@ impl GpuHashGrid {
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         self.encode_forward(ctx, &mut enc, n as u32, &pos, &out, None)?;
         ctx.submit_checked("hash_encode", enc)?;
-        Ok(bytemuck::pod_collect_to_vec(&buffer::readback(ctx, &out, out.size)?))
+        Ok(buffer::readback_array(ctx, &out)?)
     }
 
     /// Backward pass with upload and readback: the table gradient.
@@ -329,7 +329,7 @@ impl GpuHashGrid {
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         self.encode_backward(ctx, &mut enc, n as u32, &pos, &d, &d_table, scatter, None)?;
         ctx.submit_checked("hash_encode_backward", enc)?;
-        Ok(bytemuck::pod_collect_to_vec(&buffer::readback(ctx, &d_table, d_table.size)?))
+        Ok(buffer::readback_array(ctx, &d_table)?)
     }
 }
 

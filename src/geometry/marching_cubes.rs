@@ -302,8 +302,8 @@ impl GpuSlab {
 
     fn read_mesh(&self, ctx: &GpuContext) -> Result<Mesh> {
         let (positions, triangles) = self.outputs.as_ref().expect("allocate before read_mesh");
-        let p: Vec<f32> = bytemuck::pod_collect_to_vec(&buffer::readback(ctx, positions, positions.size)?);
-        let t: Vec<u32> = bytemuck::pod_collect_to_vec(&buffer::readback(ctx, triangles, triangles.size)?);
+        let p: Vec<f32> = buffer::readback_array(ctx, positions)?;
+        let t: Vec<u32> = buffer::readback_array(ctx, triangles)?;
         Ok(Mesh {
             vertices: p.chunks_exact(3).map(|v| Vec3::new(v[0], v[1], v[2])).collect(),
             faces: t.chunks_exact(3).map(|f| [f[0], f[1], f[2]]).collect(),

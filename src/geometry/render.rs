@@ -217,12 +217,11 @@ pub fn gpu(ctx: &GpuContext, ranges: &[[u32; 2]], samples: &[Sample], beta: f32,
     g.encode_forward(ctx, &mut enc, beta, None)?;
     g.encode_backward(ctx, &mut enc, beta, None)?;
     ctx.submit_checked("volume_render", enc)?;
-    let read = |b: &buffer::GpuBuffer| -> Result<Vec<u8>> { Ok(buffer::readback(ctx, b, b.size)?) };
     Ok((
-        bytemuck::pod_collect_to_vec(&read(&g.rays)?),
-        bytemuck::pod_collect_to_vec::<u8, [f32; 2]>(&read(&g.weights)?).into_iter().map(|w| w[0]).collect(),
-        bytemuck::pod_collect_to_vec(&read(&g.d_samples)?),
-        bytemuck::pod_collect_to_vec(&read(&g.d_beta)?),
+        buffer::readback_array(ctx, &g.rays)?,
+        buffer::readback_array::<[f32; 2]>(ctx, &g.weights)?.into_iter().map(|w| w[0]).collect(),
+        buffer::readback_array(ctx, &g.d_samples)?,
+        buffer::readback_array(ctx, &g.d_beta)?,
     ))
 }
 

@@ -635,8 +635,10 @@ pub fn match_pair(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &Dens
             log::debug!("dense: no pose from {} matches ({agree} agree with the start pose, mean ncc {ncc:.3})", last.len());
             return Ok(None);
         };
-        let ncc: f32 = last.iter().map(|m| m.2).sum::<f32>() / last.len() as f32;
-        log::debug!("dense round: {} matches, {} inliers, mean ncc {ncc:.3}", last.len(), tv.num_inliers);
+        if log::log_enabled!(log::Level::Debug) {
+            let ncc: f32 = last.iter().map(|m| m.2).sum::<f32>() / last.len() as f32;
+            log::debug!("dense round: {} matches, {} inliers, mean ncc {ncc:.3}", last.len(), tv.num_inliers);
+        }
         if (tv.num_inliers as f64) < o.min_inlier_ratio * last.len() as f64 {
             log::debug!("dense: {} of {} matches support one pose", tv.num_inliers, last.len());
             return Ok(None);

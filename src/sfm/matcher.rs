@@ -210,7 +210,7 @@ fn upright_candidates(candidates: &[Pose], max_tilt: f64) -> Vec<Pose> {
     for c in candidates {
         let upright = c.tilt() <= max_tilt;
         log::debug!("candidate tilt {:.1} deg{}", c.tilt().to_degrees(), if upright { "" } else { ": dropped" });
-        let differs = |q: &Pose| c.rotation_angle_to(q).to_degrees().max(c.translation.angle_between(q.translation).to_degrees()) > 2.0;
+        let differs = |q: &Pose| c.relative_pose_difference_deg(q) > 2.0;
         if upright && out.iter().all(differs) {
             out.push(*c);
         }
@@ -228,10 +228,7 @@ fn planar_alternatives(u1: &[DVec3], u2: &[DVec3], g: &TwoView, threshold_deg: f
     if (fit as f64) < 0.8 * a.len() as f64 {
         return vec![];
     }
-    homography::decompose(&h, &a)
-        .into_iter()
-        .filter(|p| p.rotation_angle_to(&g.pose).to_degrees().max(p.translation.angle_between(g.pose.translation).to_degrees()) > 2.0)
-        .collect()
+    homography::decompose(&h, &a).into_iter().filter(|p| p.relative_pose_difference_deg(&g.pose) > 2.0).collect()
 }
 
 /// Bearings of pixel matches in an ERP of `width`.

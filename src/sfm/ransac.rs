@@ -357,8 +357,7 @@ pub fn estimate(backend: Backend<'_>, p: &Problem, opts: &RansacOptions) -> Resu
     if num_inliers < opts.min_inliers {
         return Ok(None);
     }
-    let differs =
-        |a: &Pose, b: &Pose| a.rotation_angle_to(b).to_degrees().max(a.translation.angle_between(b.translation).to_degrees()) > 5.0;
+    let differs = |a: &Pose, b: &Pose| a.relative_pose_difference_deg(b) > 5.0;
     let mut alternatives: Vec<Pose> = vec![];
     optimised.sort_by_key(|o| std::cmp::Reverse(o.1));
     for (q, n) in optimised {
