@@ -336,6 +336,49 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             ));
         }
     }
+    if wants("mvs_sweep") || wants("mvs_consistency") {
+        use crate::camera::Pose;
+        use crate::geometry::mvs::{self, ConsistencyInput, ConsistencyJob, ConsistencySettings, SweepInput, SweepJob, SweepSettings};
+        // Three panoramas of the textured box room; the reference swept
+        // against two sources over the whole depth range.
+        let w = (128 / k).max(32);
+        let poses = [
+            Pose::from_center(DMat3::IDENTITY, DVec3::new(0.3, 0.2, -0.4)),
+            Pose::from_center(DMat3::from_rotation_y(0.5), DVec3::new(-0.6, 0.0, 0.5)),
+            Pose::from_center(DMat3::from_rotation_y(-1.2), DVec3::new(1.1, -0.3, 0.2)),
+        ];
+        let views: Vec<(Raster, Vec<f32>)> = poses.iter().map(|p| crate::synthetic::demo::textured_box_erp(w, p)).collect();
+        let rel = |k: usize| crate::sfm::dense::relative(&poses[0], &poses[k]);
+        if wants("mvs_sweep") {
+            progress("mvs_sweep");
+            let sources: Vec<(&Raster, Pose)> = (1..3).map(|k| (&views[k].0, rel(k))).collect();
+            let range = vec![[1.0 / 12.0f32, 1.0 / 0.3]; (w * w / 2) as usize];
+            let input = SweepInput { reference: &views[0].0, sources: &sources, range: &range };
+            let s = SweepSettings { steps: 64, best_k: 2, patch_step: 1.5 * std::f64::consts::TAU / w as f64, min_std: 0.02 };
+            let job = SweepJob::new(ctx, &input, &s)?;
+            let g = time_encoded(ctx, o.gpu_reps.min(7), 1, |enc, prof| job.encode(ctx, enc, Some(prof)))?;
+            let c = time_cpu(o.cpu_reps.min(2), || {
+                std::hint::black_box(mvs::sweep_cpu(&input, &s)?);
+                Ok(())
+            })?;
+            out.push(result("mvs_sweep", format!("{w}x{} ERP, 2 sources, 64 depths, 5x5 NCC", w / 2), g, c, job.steps(), "Mdepth/s", o));
+        }
+        if wants("mvs_consistency") {
+            progress("mvs_consistency");
+            let w = w * 4;
+            let views: Vec<Vec<f32>> = poses.iter().map(|p| crate::synthetic::demo::textured_box_erp(w, p).1).collect();
+            let sources: Vec<(&[f32], Pose)> = (1..3).map(|k| (views[k].as_slice(), rel(k))).collect();
+            let input = ConsistencyInput { width: w, height: w / 2, reference: &views[0], sources: &sources };
+            let s = ConsistencySettings { min_agree: 1, angle_tol: 2.0 * std::f64::consts::TAU / w as f64, rel_tol: 0.015 };
+            let job = ConsistencyJob::new(ctx, &input, &s)?;
+            let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| job.encode(ctx, enc, Some(prof)))?;
+            let c = time_cpu(o.cpu_reps, || {
+                std::hint::black_box(mvs::consistency_cpu(&input, &s)?);
+                Ok(())
+            })?;
+            out.push(result("mvs_consistency", format!("{w}x{} depth, 2 sources", w / 2), g, c, (w * w / 2) as f64, "Mpix/s", o));
+        }
+    }
     if wants("vlad_aggregate") {
         progress("vlad_aggregate");
         use crate::sfm::matching::Descriptors;

@@ -37,6 +37,8 @@ enum Command {
     Match(cli::matches::MatchArgs),
     /// Matching, then incremental mapping: a COLMAP model in OUT/sfm.
     Sfm(cli::sfm::SfmArgs),
+    /// Depth and normal priors by multi-view stereo on the posed panoramas: OUT/priors.
+    Priors(cli::priors::PriorsArgs),
     /// Train the neural SDF on the posed panoramas, then marching cubes: OUT/geometry/mesh.ply.
     Geometry(cli::geometry::GeometryArgs),
 }
@@ -71,6 +73,7 @@ fn main() -> ExitCode {
         Command::Eval(a) => cli::eval::run(a),
         Command::Match(a) => cli::matches::run(&gpu, a),
         Command::Sfm(a) => cli::sfm::run(&gpu, a),
+        Command::Priors(a) => cli::priors::run(&gpu, a),
         Command::Geometry(a) => cli::geometry::run(&gpu, a),
     };
     match result {

@@ -224,6 +224,8 @@ fn info_and_bench_json_work() {
         "volume_render (+ backward)",
         "adam",
         "field_train_step",
+        "mvs_sweep",
+        "mvs_consistency",
         "iota",
     ] {
         assert!(names.contains(&k), "{k} missing from bench: {names:?}");
@@ -494,11 +496,13 @@ fn geometry_trains_on_ground_truth_poses_writes_a_mesh_and_resumes() {
             .output()
             .unwrap()
     };
-    let o = run("4", &["--depth-priors", cap.join("depth").to_str().unwrap(), "--checkpoint-every", "3"]);
+    // The capture's own depth/ and normals/ are priors in the documented layout.
+    let o = run("4", &["--priors", cap.to_str().unwrap(), "--checkpoint-every", "3"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("geometry/report.json")).unwrap()).unwrap();
     assert_eq!(report["iterations"], 6, "{report}");
     assert!(report["final_depth_l1"].as_f64().unwrap() > 0.0, "{report}");
+    assert!(report["final_normal"].as_f64().unwrap() > 0.0, "{report}");
     assert!(im360::export::ply::read(&out.join("geometry/mesh.ply")).is_ok());
     // A longer run resumes from the checkpoint at step 6.
     let o = bin()
@@ -524,17 +528,73 @@ fn geometry_trains_on_ground_truth_poses_writes_a_mesh_and_resumes() {
             "--voxel",
             "0.1",
         ])
-        .args(["--depth-priors", cap.join("depth").to_str().unwrap()])
+        .args(["--priors", cap.to_str().unwrap()])
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("resuming from step 6"), "{}", stderr(&o));
     // Another configuration does not resume silently.
-    let e = error_line(&run("3", &[]));
+    let e = error_line(&run("3", &["--no-priors"]));
     assert!(e.contains("cannot resume") && e.contains("--force"), "{e}");
     // Without a model or with a missing prior: one clear line each.
     let e = error_line(&bin().arg("geometry").arg(d.join("none")).arg("--capture").arg(&cap).output().unwrap());
     assert!(e.contains("run `im360-gpu sfm` first, or pass --gt"), "{e}");
-    let e = error_line(&run("4", &["--force", "--depth-priors", d.to_str().unwrap()]));
+    let e = error_line(&run("4", &["--force", "--priors", d.to_str().unwrap()]));
     assert!(e.contains("no depth prior for"), "{e}");
+}
+
+#[test]
+fn priors_by_multi_view_stereo_are_written_scored_and_used_by_geometry() {
+    let d = tmp("priors");
+    let cap = d.join("tiny");
+    let o = bin().args(["scene", "--preset", "tiny", "--width", "128", "-o"]).arg(&cap).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = d.join("out");
+    let o = bin().arg("priors").arg(&out).arg("--capture").arg(&cap).arg("--gt").output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("priors/report.json")).unwrap()).unwrap();
+    let views = report["views"].as_array().unwrap();
+    assert!(!views.is_empty(), "{report}");
+    for v in views {
+        let stem = v["name"].as_str().unwrap().trim_end_matches(".png");
+        let (w, h, z) = im360::export::exr::read_channel(&out.join("priors/depth").join(format!("{stem}.exr")), "Z").unwrap();
+        assert_eq!((w, h), (128, 64));
+        assert_eq!(
+            z.iter().filter(|d| **d > 0.0).count(),
+            (v["stereo_pixels"].as_u64().unwrap() + v["planar_pixels"].as_u64().unwrap() + v["sparse_pixels"].as_u64().unwrap()) as usize
+        );
+        assert!(out.join("priors/normals").join(format!("{stem}.exr")).is_file());
+    }
+    let acc = &report["mean_accuracy"];
+    assert!(acc["completeness"].as_f64().unwrap() > 0.1, "{acc}");
+    assert!(acc["within_2pct"].as_f64().unwrap() > 0.5, "{acc}");
+    // geometry finds them in OUT/priors and does not make them again.
+    let o = bin()
+        .arg("geometry")
+        .arg(&out)
+        .arg("--capture")
+        .arg(&cap)
+        .arg("--gt")
+        .args([
+            "--iterations",
+            "2",
+            "--rays",
+            "32",
+            "--samples",
+            "8",
+            "--ray-width",
+            "32",
+            "--levels",
+            "2",
+            "--log2-table",
+            "10",
+            "--voxel",
+            "0.2",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("priors of"), "{}", stderr(&o));
+    let g: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("geometry/report.json")).unwrap()).unwrap();
+    assert!(g["priors"].as_str().unwrap().ends_with("priors"), "{g}");
 }

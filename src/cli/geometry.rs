@@ -3,13 +3,13 @@
 //! `OUT/geometry/mesh.ply`. Checkpoints in `OUT/geometry/checkpoint.bin`
 //! let an interrupted run resume.
 
+use super::posed::Posed;
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use glam::{DVec3, Vec3};
+use glam::Vec3;
 use im360::camera::{Erp, Pose};
-use im360::capture::gt::GroundTruth;
 use im360::capture::Capture;
-use im360::export::{colmap, ply};
+use im360::export::ply;
 use im360::geometry::field::{Field, FieldConfig, Prior, RaySet, TrainOptions, Trainer};
 use im360::geometry::hash_grid::{Bounds, HashGridConfig};
 use im360::geometry::marching_cubes::{self, Grid, McOptions};
@@ -62,15 +62,29 @@ pub struct GeometryArgs {
     /// Bounds: the cameras' box grown by this much, metres, when there are no SfM points to bound the scene
     #[arg(long, default_value_t = 3.0)]
     pub margin: f32,
-    /// Depth priors: DIR/<image stem>.exr per panorama, channel Z (or the only
-    /// channel), an ERP of any 2:1 size holding the distance along each ray in
-    /// scene units (0, inf or NaN: none). From a monocular network run
-    /// elsewhere, or a capture's depth/ for a check with exact depth
-    #[arg(long, value_name = "DIR")]
-    pub depth_priors: Option<PathBuf>,
-    /// Weight of the depth term
+    /// Imported priors instead of the built-in ones: DIR/depth/<image stem>.exr
+    /// per panorama (channel Z, or the only channel: distance along each ray
+    /// in scene units; 0, inf or NaN: none) and optionally
+    /// DIR/normals/<image stem>.exr (R G B: world-space unit normal; zero:
+    /// none), each a 2:1 ERP of any size. From a monocular network run
+    /// elsewhere, or a synthetic capture's own folder for a check with exact
+    /// priors. Without it: OUT/priors, made by `priors` first when missing
+    #[arg(long, value_name = "DIR", conflicts_with = "no_priors")]
+    pub priors: Option<PathBuf>,
+    /// Train on colour alone (no depth or normal priors)
+    #[arg(long)]
+    pub no_priors: bool,
+    #[command(flatten)]
+    pub prior_settings: super::priors::PriorSettings,
+    /// Weight of the depth term (L1 between rendered and prior depth)
     #[arg(long, default_value_t = 0.1)]
     pub depth_weight: f32,
+    /// Weight of the normal term (L1 + 1 - cos between the SDF's normal at the prior's surface point and the prior normal)
+    #[arg(long, default_value_t = 0.05)]
+    pub normal_weight: f32,
+    /// Weight of |SDF| at the prior's surface point
+    #[arg(long, default_value_t = 0.1)]
+    pub surface_weight: f32,
     /// Drop mesh components with fewer faces than this
     #[arg(long, default_value_t = 200)]
     pub min_component: usize,
@@ -84,80 +98,62 @@ pub struct GeometryArgs {
     pub seed: u64,
 }
 
-/// Poses by image name, and the bounds to train in.
-fn poses_and_bounds(a: &GeometryArgs, cap: &Capture) -> Result<(Vec<(usize, Pose)>, Bounds)> {
-    let mut poses = vec![];
-    let mut points: Vec<DVec3> = vec![];
-    if a.gt {
-        let path = cap.root.join("gt.json");
-        let gt = GroundTruth::load(&path)?;
-        for im in &gt.images {
-            if let Some(i) = cap.names.iter().position(|n| *n == im.name) {
-                poses.push((i, im.pose()));
-            }
+/// A prior map read back: depth per pixel and, optionally, normals.
+struct PriorImage {
+    width: u32,
+    height: u32,
+    depth: Vec<f32>,
+    normals: Option<Vec<[f32; 3]>>,
+}
+
+impl PriorImage {
+    fn load(dir: &Path, stem: &str, name: &str) -> Result<Self> {
+        let path = dir.join("depth").join(format!("{stem}.exr"));
+        if !path.is_file() {
+            bail!("{}: no depth prior for {name} (expected DIR/depth/<image stem>.exr)", path.display());
         }
-    } else {
-        let dir = a.out.join("sfm");
-        let model = colmap::read_text(&dir).with_context(|| format!("{}: run `im360-gpu sfm` first, or pass --gt", dir.display()))?;
-        for im in &model.images {
-            match cap.names.iter().position(|n| *n == im.name) {
-                Some(i) => poses.push((i, im.pose)),
-                None => bail!("{}: image {} is not in {}", dir.display(), im.name, cap.root.display()),
-            }
+        let (width, height, depth) = im360::export::exr::read_channel(&path, "Z")?;
+        if width != 2 * height || width == 0 {
+            bail!("{}: depth is {width}x{height}; it must be a 2:1 ERP", path.display());
         }
-        points = model.points.iter().map(|p| DVec3::from_array(p.xyz)).collect();
-    }
-    if poses.is_empty() {
-        bail!("no posed images: the model and {} share no image names", cap.root.display());
-    }
-    let centres: Vec<Vec3> = poses.iter().map(|(_, p)| p.center().as_vec3()).collect();
-    let (mut lo, mut hi) = (Vec3::splat(f32::MAX), Vec3::splat(f32::MIN));
-    for c in &centres {
-        lo = lo.min(*c);
-        hi = hi.max(*c);
-    }
-    if points.len() >= 50 {
-        // The 1st to 99th percentile of the sparse points per axis, grown
-        // by 10%: stray points do not blow the box up.
-        let pct = |axis: usize| {
-            let mut v: Vec<f64> = points.iter().map(|p| p[axis]).collect();
-            v.sort_by(|a, b| a.total_cmp(b));
-            (v[v.len() / 100] as f32, v[v.len() - 1 - v.len() / 100] as f32)
+        let np = dir.join("normals").join(format!("{stem}.exr"));
+        let normals = if np.is_file() {
+            let ch = |c: &str| -> Result<Vec<f32>> {
+                let (w, h, v) = im360::export::exr::read_channel(&np, c)?;
+                if (w, h) != (width, height) {
+                    bail!("{}: normals are {w}x{h} but the depth is {width}x{height}", np.display());
+                }
+                Ok(v)
+            };
+            let (r, g, b) = (ch("R")?, ch("G")?, ch("B")?);
+            Some((0..r.len()).map(|i| [r[i], g[i], b[i]]).collect())
+        } else {
+            None
         };
-        for axis in 0..3 {
-            let (a0, a1) = pct(axis);
-            let pad = 0.1 * (a1 - a0);
-            lo[axis] = lo[axis].min(a0 - pad);
-            hi[axis] = hi[axis].max(a1 + pad);
-        }
-    } else {
-        lo -= Vec3::splat(a.margin);
-        hi += Vec3::splat(a.margin);
+        Ok(Self { width, height, depth, normals })
     }
-    Ok((poses, Bounds { min: lo, size: hi - lo }))
+
+    /// The prior under pixel (x, y) of a `w` x `h` panorama.
+    fn at(&self, x: u32, y: u32, w: u32, h: u32) -> (f32, [f32; 3]) {
+        let (px, py) = (
+            (x as u64 * self.width as u64 + self.width as u64 / 2) / w as u64,
+            (y as u64 * self.height as u64 + self.height as u64 / 2) / h as u64,
+        );
+        let i = (py * self.width as u64 + px) as usize;
+        let d = self.depth[i];
+        let d = if d.is_finite() && d > 0.0 { d } else { f32::NAN };
+        let n = self.normals.as_ref().map(|n| n[i]).filter(|n| n.iter().all(|v| v.is_finite()) && Vec3::from(*n).length() > 0.5);
+        (d, n.map_or([f32::NAN; 3], |n| Vec3::from(n).normalize().to_array()))
+    }
 }
 
 /// Every unmasked pixel of every posed panorama, at `width`, as a ray.
-fn rays(ctx: &GpuContext, cap: &Capture, poses: &[(usize, Pose)], width: u32, depth_dir: Option<&Path>) -> Result<RaySet> {
+fn rays(ctx: &GpuContext, cap: &Capture, poses: &[(usize, Pose)], width: u32, prior_dir: Option<&Path>) -> Result<RaySet> {
     let mut set = RaySet::default();
     for (i, pose) in poses {
         let (img, masked) = cap.load(*i)?;
         let small = im360::sfm::matcher::working_image(ctx, &img, masked, width)?;
-        let depth = match depth_dir {
-            Some(d) => {
-                let stem = Path::new(&cap.names[*i]).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-                let path = d.join(format!("{stem}.exr"));
-                if !path.is_file() {
-                    bail!("{}: no depth prior for {} (expected DIR/<image stem>.exr)", path.display(), cap.names[*i]);
-                }
-                let (w, h, z) = im360::export::exr::read_channel(&path, "Z")?;
-                if w != 2 * h || w < small.width {
-                    bail!("{}: depth is {w}x{h}; it must be a 2:1 ERP at least {} wide", path.display(), small.width);
-                }
-                Some((w, h, z))
-            }
-            None => None,
-        };
+        let prior = prior_dir.map(|d| PriorImage::load(d, &Posed::stem(cap, *i), &cap.names[*i])).transpose()?;
         let erp = Erp::new(small.width, small.height);
         let centre = pose.center().as_vec3();
         let world_from_cam = pose.rotation.transpose();
@@ -170,14 +166,10 @@ fn rays(ctx: &GpuContext, cap: &Capture, poses: &[(usize, Pose)], width: u32, de
                 set.origins.push(centre);
                 set.dirs.push((world_from_cam * erp.pixel_center_bearing(x, y)).as_vec3().normalize());
                 set.colors.push([px[0], px[1], px[2]]);
-                if let Some((w, h, z)) = &depth {
-                    // The depth pixel under this ray's pixel centre.
-                    let (dx, dy) = (
-                        (x as u64 * *w as u64 + *w as u64 / 2) / small.width as u64,
-                        (y as u64 * *h as u64 + *h as u64 / 2) / small.height as u64,
-                    );
-                    let d = z[(dy * *w as u64 + dx) as usize];
-                    set.depths.push(if d.is_finite() && d > 0.0 { d } else { f32::NAN });
+                if let Some(p) = &prior {
+                    let (d, n) = p.at(x, y, small.width, small.height);
+                    set.depths.push(d);
+                    set.normals.push(n);
                 }
             }
         }
@@ -188,11 +180,25 @@ fn rays(ctx: &GpuContext, cap: &Capture, poses: &[(usize, Pose)], width: u32, de
 pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
     let started = Instant::now();
     let cap = Capture::open(&a.capture)?;
-    let (poses, bounds) = poses_and_bounds(&a, &cap)?;
+    let posed = Posed::load(&a.out, &cap, a.gt, a.margin)?;
+    let (poses, bounds) = (&posed.poses, posed.bounds);
     let dir = a.out.join("geometry");
     std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
     let ctx = GpuContext::new(gpu)?;
-    let data = rays(&ctx, &cap, &poses, a.ray_width, a.depth_priors.as_deref())?;
+    let prior_dir = match (&a.priors, a.no_priors) {
+        (_, true) => None,
+        (Some(d), false) => Some(d.clone()),
+        (None, false) => {
+            let d = a.out.join("priors");
+            let missing = poses.iter().any(|(i, _)| !d.join("depth").join(format!("{}.exr", Posed::stem(&cap, *i))).is_file());
+            if missing {
+                let line = super::priors::compute(&ctx, &cap, &posed, &a.prior_settings, &d)?;
+                eprintln!("{line}");
+            }
+            Some(d)
+        }
+    };
+    let data = rays(&ctx, &cap, poses, a.ray_width, prior_dir.as_deref())?;
     log::info!("{} rays from {} panoramas; bounds {:?} + {:?}", data.origins.len(), poses.len(), bounds.min, bounds.size);
     let centre = bounds.min + 0.5 * bounds.size;
     let config = FieldConfig {
@@ -210,7 +216,9 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
         samples_per_ray: a.samples,
         iterations: a.iterations,
         eikonal_weight: a.eikonal,
-        depth_weight: if a.depth_priors.is_some() { a.depth_weight } else { 0.0 },
+        depth_weight: if prior_dir.is_some() { a.depth_weight } else { 0.0 },
+        normal_weight: if prior_dir.is_some() { a.normal_weight } else { 0.0 },
+        surface_weight: if prior_dir.is_some() { a.surface_weight } else { 0.0 },
         eikonal_step: 0.5 * scale / a.max_resolution.min(512) as f32,
         beta: (0.01 * scale, 0.001 * scale),
         adam: im360::geometry::adam::AdamOptions { lr: a.lr, ..Default::default() },
@@ -232,7 +240,10 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
     while trainer.step < a.iterations {
         last = trainer.step(&ctx, &field, &data)?;
         bar.set_position(trainer.step as u64);
-        bar.set_message(format!("L1 {:.4} eikonal {:.4} depth {:.3}", last.color_l1, last.eikonal, last.depth_l1));
+        bar.set_message(format!(
+            "L1 {:.4} eikonal {:.4} depth {:.3} normal {:.3} surface {:.3}",
+            last.color_l1, last.eikonal, last.depth_l1, last.normal, last.surface
+        ));
         if trainer.step % a.checkpoint_every.max(1) == 0 || trainer.step == a.iterations {
             write_atomic(&ckpt, &trainer.checkpoint(&ctx, &field)?)?;
         }
@@ -250,7 +261,9 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
         "final_color_l1": last.color_l1,
         "final_eikonal": last.eikonal,
         "final_depth_l1": last.depth_l1,
-        "depth_priors": a.depth_priors.as_ref().map(|p| p.display().to_string()),
+        "final_normal": last.normal,
+        "final_surface": last.surface,
+        "priors": prior_dir.as_ref().map(|p| p.display().to_string()),
         "vertices": mesh.vertices.len(),
         "faces": mesh.faces.len(),
         "components": t.components,

@@ -4,5 +4,7 @@ pub mod eval;
 pub mod geometry;
 pub mod info;
 pub mod matches;
+pub mod posed;
+pub mod priors;
 pub mod scene;
 pub mod sfm;

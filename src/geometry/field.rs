@@ -228,6 +228,9 @@ pub struct RaySet {
     /// Depth prior per ray (distance along it), NaN where there is none;
     /// empty for no depth priors at all.
     pub depths: Vec<f32>,
+    /// World-space unit normal prior per ray, NaN where there is none;
+    /// empty for no normal priors at all.
+    pub normals: Vec<[f32; 3]>,
 }
 
 #[derive(Clone, Debug)]
@@ -238,6 +241,11 @@ pub struct TrainOptions {
     pub eikonal_weight: f32,
     /// Weight of the L1 term between rendered and prior depth (rays with a prior only).
     pub depth_weight: f32,
+    /// Weight of the normal term at each prior's surface point: L1 + (1 - cos)
+    /// between the SDF's finite-difference normal and the prior normal.
+    pub normal_weight: f32,
+    /// Weight of |SDF| at each prior's surface point.
+    pub surface_weight: f32,
     /// Finite-difference step of the eikonal normals, metres.
     pub eikonal_step: f32,
     /// VolSDF beta, decayed linearly from the first to the second over training, metres.
@@ -254,6 +262,8 @@ impl Default for TrainOptions {
             iterations: 2000,
             eikonal_weight: 0.1,
             depth_weight: 0.1,
+            normal_weight: 0.05,
+            surface_weight: 0.1,
             eikonal_step: 0.01,
             beta: (0.1, 0.01),
             adam: AdamOptions::default(),
@@ -269,6 +279,10 @@ pub struct StepStats {
     pub eikonal: f32,
     /// Mean |rendered - prior| depth over the batch's rays with a prior (0 without priors).
     pub depth_l1: f32,
+    /// Mean normal term (L1 + 1 - cos) over the rays with a normal prior.
+    pub normal: f32,
+    /// Mean |SDF| at the prior surface points.
+    pub surface: f32,
 }
 
 /// Where a ray enters and leaves the box (`None` when it misses).
@@ -300,7 +314,9 @@ impl Trainer {
             bail!("training: rays per batch and samples per ray must be positive");
         }
         let n_samples = options.rays_per_batch * options.samples_per_ray;
-        let n_eikonal = 6 * options.rays_per_batch;
+        // Six finite-difference points around a random sample of each ray,
+        // then six around each ray's prior surface point.
+        let n_eikonal = 12 * options.rays_per_batch;
         let n = n_samples + n_eikonal;
         let ranges: Vec<[u32; 2]> =
             (0..options.rays_per_batch).map(|r| [(r * options.samples_per_ray) as u32, options.samples_per_ray as u32]).collect();
@@ -339,7 +355,9 @@ impl Trainer {
         let mut samples = Vec::with_capacity(self.n_samples);
         let mut targets = Vec::with_capacity(nr);
         let mut target_depth = Vec::with_capacity(nr);
-        let mut eik_base = Vec::with_capacity(nr);
+        let mut eik_base = Vec::with_capacity(2 * nr);
+        let mut surf_base = Vec::with_capacity(nr);
+        let mut surf_normal = Vec::with_capacity(nr);
         for _ in 0..nr {
             let k = rng.random_range(0..data.origins.len());
             let (ro, rd) = (data.origins[k], data.dirs[k]);
@@ -354,6 +372,14 @@ impl Trainer {
             }
             let pick = pos.len() - ns + rng.random_range(0..ns);
             eik_base.push(pos[pick]);
+            let td = *target_depth.last().expect("pushed above");
+            surf_base.push(td.is_finite().then(|| ro + td * rd));
+            surf_normal.push(data.normals.get(k).copied().filter(|n| n[0].is_finite()).map(Vec3::from));
+        }
+        // Rays without a prior put their surface block on their random
+        // sample: an extra eikonal point.
+        for (q, b) in surf_base.iter().enumerate() {
+            eik_base.push(b.unwrap_or(eik_base[q]));
         }
         let h = o.eikonal_step;
         for x in &eik_base {
@@ -402,16 +428,33 @@ impl Trainer {
         let eik_out: Vec<f32> =
             bytemuck::pod_collect_to_vec(&buffer::readback_at(ctx, &self.batch.outputs, eik_off, (self.n_eikonal * OUTPUTS * 4) as u64)?);
         let mut d_eik = vec![0f32; self.n_eikonal * OUTPUTS];
-        let mut eik = 0.0;
-        for (q, _) in eik_base.iter().enumerate() {
+        let (mut eik, mut normal, mut surface) = (0.0, 0.0, 0.0);
+        let (mut with_normal, mut with_surface) = (0usize, 0usize);
+        for q in 0..eik_base.len() {
             let f = |j: usize| eik_out[(6 * q + j) * OUTPUTS] + pr.sdf(pos[self.n_samples + 6 * q + j]);
             let g = Vec3::new(f(0) - f(1), f(2) - f(3), f(4) - f(5)) / (2.0 * h);
             let len = g.length().max(1e-8);
             eik += (len - 1.0).powi(2);
-            let coeff = o.eikonal_weight / nr as f32 * 2.0 * (len - 1.0) / len / (2.0 * h);
+            // d loss / d g, then onto the six values.
+            let mut dg = o.eikonal_weight / (2 * nr) as f32 * 2.0 * (len - 1.0) / len * g;
+            let mut d_mean = 0.0;
+            if q >= nr && surf_base[q - nr].is_some() {
+                let mean = (0..6).map(f).sum::<f32>() / 6.0;
+                surface += mean.abs();
+                with_surface += 1;
+                d_mean = o.surface_weight / nr as f32 * mean.signum();
+                if let Some(np) = surf_normal[q - nr] {
+                    let n = g / len;
+                    let e = n - np;
+                    normal += e.x.abs() + e.y.abs() + e.z.abs() + 1.0 - n.dot(np);
+                    with_normal += 1;
+                    let dn = o.normal_weight / nr as f32 * (e.signum() - np);
+                    dg += (dn - n * n.dot(dn)) / len;
+                }
+            }
             for a in 0..3 {
-                d_eik[(6 * q + 2 * a) * OUTPUTS] = coeff * g[a];
-                d_eik[(6 * q + 2 * a + 1) * OUTPUTS] = -coeff * g[a];
+                d_eik[(6 * q + 2 * a) * OUTPUTS] = dg[a] / (2.0 * h) + d_mean / 6.0;
+                d_eik[(6 * q + 2 * a + 1) * OUTPUTS] = -dg[a] / (2.0 * h) + d_mean / 6.0;
             }
         }
         ctx.queue.write_buffer(&self.rays.d_rays, 0, bytemuck::cast_slice(&d_rays));
@@ -437,7 +480,13 @@ impl Trainer {
         self.adam_mlp.encode_step(ctx, &mut enc, &field.weights, &self.batch.d_weights, 1.0, None)?;
         ctx.submit_checked("field backward", enc)?;
         self.step += 1;
-        Ok(StepStats { color_l1: l1 / (3 * nr) as f32, eikonal: eik / nr as f32, depth_l1: dl1 / with_depth.max(1) as f32 })
+        Ok(StepStats {
+            color_l1: l1 / (3 * nr) as f32,
+            eikonal: eik / (2 * nr) as f32,
+            depth_l1: dl1 / with_depth.max(1) as f32,
+            normal: normal / with_normal.max(1) as f32,
+            surface: surface / with_surface.max(1) as f32,
+        })
     }
 }
 

@@ -14,4 +14,6 @@ pub mod marching_cubes;
 pub mod mc_table;
 pub mod mesh;
 pub mod mlp;
+pub mod mvs;
+pub mod planar;
 pub mod render;

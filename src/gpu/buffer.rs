@@ -4,7 +4,9 @@
 use super::{error::GpuError, GpuContext};
 use wgpu::util::DeviceExt;
 
-/// A storage buffer and its logical length in bytes.
+/// A storage buffer and its logical length in bytes. Cloning shares the
+/// buffer (wgpu buffers are reference-counted handles).
+#[derive(Clone)]
 pub struct GpuBuffer {
     pub buffer: wgpu::Buffer,
     pub size: u64,

@@ -203,7 +203,8 @@ fn texel(img: &Raster, c: i64, r: i64) -> (f64, f64) {
     (p[0] * LUMA[0] + p[1] * LUMA[1] + p[2] * LUMA[2], p[3])
 }
 
-fn sample_lum(img: &Raster, erp: &Erp, d: DVec3) -> (f64, f64) {
+/// Bilinear luminance and coverage of `img` in direction `d` (twin of `wgsl/common/lum_erp.wgsl`).
+pub(crate) fn sample_lum(img: &Raster, erp: &Erp, d: DVec3) -> (f64, f64) {
     let (x, y) = erp.bearing_to_pixel(d);
     let (x, y) = (x - 0.5, y - 0.5);
     let (fx, fy) = (x.floor(), y.floor());

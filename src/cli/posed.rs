@@ -1,0 +1,84 @@
+//! The posed panoramas the geometry stages work on: poses from `OUT/sfm`
+//! (or the capture's `gt.json` with `--gt`), and the box to reconstruct in.
+
+use anyhow::{bail, Context, Result};
+use glam::{DVec3, Vec3};
+use im360::camera::Pose;
+use im360::capture::gt::GroundTruth;
+use im360::capture::Capture;
+use im360::export::colmap::{self, ColmapModel};
+use im360::geometry::hash_grid::Bounds;
+use std::path::Path;
+
+pub struct Posed {
+    /// (index into the capture's images, cam_from_world).
+    pub poses: Vec<(usize, Pose)>,
+    pub bounds: Bounds,
+    /// The SfM model, when the poses come from one.
+    pub model: Option<ColmapModel>,
+}
+
+impl Posed {
+    pub fn load(out: &Path, cap: &Capture, gt: bool, margin: f32) -> Result<Self> {
+        let mut poses = vec![];
+        let mut model = None;
+        if gt {
+            let path = cap.root.join("gt.json");
+            let gt = GroundTruth::load(&path)?;
+            for im in &gt.images {
+                if let Some(i) = cap.names.iter().position(|n| *n == im.name) {
+                    poses.push((i, im.pose()));
+                }
+            }
+        } else {
+            let dir = out.join("sfm");
+            let m = colmap::read_text(&dir).with_context(|| format!("{}: run `im360-gpu sfm` first, or pass --gt", dir.display()))?;
+            for im in &m.images {
+                match cap.names.iter().position(|n| *n == im.name) {
+                    Some(i) => poses.push((i, im.pose)),
+                    None => bail!("{}: image {} is not in {}", dir.display(), im.name, cap.root.display()),
+                }
+            }
+            model = Some(m);
+        }
+        if poses.is_empty() {
+            bail!("no posed images: the model and {} share no image names", cap.root.display());
+        }
+        let points: Vec<DVec3> = model.iter().flat_map(|m| m.points.iter().map(|p| DVec3::from_array(p.xyz))).collect();
+        let bounds = bounds(&poses, &points, margin);
+        Ok(Self { poses, bounds, model })
+    }
+
+    /// The image's file stem, the name of its prior maps.
+    pub fn stem(cap: &Capture, i: usize) -> String {
+        Path::new(&cap.names[i]).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()
+    }
+}
+
+/// The cameras' box, grown to the sparse points' 1st-99th percentiles plus
+/// 10% (stray points do not blow it up), or by `margin` without points.
+fn bounds(poses: &[(usize, Pose)], points: &[DVec3], margin: f32) -> Bounds {
+    let (mut lo, mut hi) = (Vec3::splat(f32::MAX), Vec3::splat(f32::MIN));
+    for (_, p) in poses {
+        let c = p.center().as_vec3();
+        lo = lo.min(c);
+        hi = hi.max(c);
+    }
+    if points.len() >= 50 {
+        let pct = |axis: usize| {
+            let mut v: Vec<f64> = points.iter().map(|p| p[axis]).collect();
+            v.sort_by(|a, b| a.total_cmp(b));
+            (v[v.len() / 100] as f32, v[v.len() - 1 - v.len() / 100] as f32)
+        };
+        for axis in 0..3 {
+            let (a0, a1) = pct(axis);
+            let pad = 0.1 * (a1 - a0);
+            lo[axis] = lo[axis].min(a0 - pad);
+            hi[axis] = hi[axis].max(a1 + pad);
+        }
+    } else {
+        lo -= Vec3::splat(margin);
+        hi += Vec3::splat(margin);
+    }
+    Bounds { min: lo, size: hi - lo }
+}
