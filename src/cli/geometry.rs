@@ -118,15 +118,11 @@ impl PriorImage {
         }
         let np = dir.join("normals").join(format!("{stem}.exr"));
         let normals = if np.is_file() {
-            let ch = |c: &str| -> Result<Vec<f32>> {
-                let (w, h, v) = im360::export::exr::read_channel(&np, c)?;
-                if (w, h) != (width, height) {
-                    bail!("{}: normals are {w}x{h} but the depth is {width}x{height}", np.display());
-                }
-                Ok(v)
-            };
-            let (r, g, b) = (ch("R")?, ch("G")?, ch("B")?);
-            Some((0..r.len()).map(|i| [r[i], g[i], b[i]]).collect())
+            let (w, h, v) = im360::export::exr::read_vectors(&np)?;
+            if (w, h) != (width, height) {
+                bail!("{}: normals are {w}x{h} but the depth is {width}x{height}", np.display());
+            }
+            Some(v)
         } else {
             None
         };

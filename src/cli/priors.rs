@@ -144,10 +144,8 @@ fn truth(cap: &Capture, stem: &str, width: u32, height: u32) -> Result<Option<Tr
     let depth = resample_nearest(&z, w, h, width, height);
     let np = cap.root.join("normals").join(format!("{stem}.exr"));
     let normals = if np.is_file() {
-        let ch = |c| exr::read_channel(&np, c).map(|(_, _, v)| v);
-        let (r, g, b) = (ch("R")?, ch("G")?, ch("B")?);
-        let v: Vec<[f32; 3]> = (0..r.len()).map(|i| [r[i], g[i], b[i]]).collect();
-        Some(resample_nearest(&v, w, h, width, height))
+        let (nw, nh, v) = exr::read_vectors(&np)?;
+        Some(resample_nearest(&v, nw, nh, width, height))
     } else {
         None
     };

@@ -41,3 +41,10 @@ pub fn read_channel(path: &Path, name: &str) -> Result<(u32, u32, Vec<f32>)> {
     let data = ch.sample_data.values_as_f32().collect();
     Ok((size.0 as u32, size.1 as u32, data))
 }
+
+/// Channels R, G, B as a vector per pixel (what `write_vectors` writes), with their size.
+pub fn read_vectors(path: &Path) -> Result<(u32, u32, Vec<[f32; 3]>)> {
+    let (w, h, r) = read_channel(path, "R")?;
+    let (g, b) = (read_channel(path, "G")?.2, read_channel(path, "B")?.2);
+    Ok((w, h, (0..r.len()).map(|i| [r[i], g[i], b[i]]).collect()))
+}

@@ -499,18 +499,7 @@ pub fn normals_from_depth(depth: &[f32], width: u32, height: u32, pose: &Pose, r
             if pts.len() < 9 {
                 return [0.0; 3];
             }
-            let mean = pts.iter().copied().sum::<DVec3>() / pts.len() as f64;
-            let mut cov = [[0.0; 3]; 3];
-            for x in &pts {
-                let e = (*x - mean).to_array();
-                for (i, row) in cov.iter_mut().enumerate() {
-                    for (j, v) in row.iter_mut().enumerate() {
-                        *v += e[i] * e[j];
-                    }
-                }
-            }
-            // Eigenvalues ascending: the first vector is the plane's normal.
-            let mut n = DVec3::from_array(crate::sfm::linalg::sym_eigen(&cov).1[0]);
+            let mut n = super::planar::principal_axes(&pts).2;
             if n.dot(x0) > 0.0 {
                 n = -n;
             }

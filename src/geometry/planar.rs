@@ -82,18 +82,7 @@ impl Plane {
 
     /// Least-squares plane and the ratio of its points' second to first spread.
     fn fit(points: &[DVec3]) -> Option<(Self, f64)> {
-        let mean = points.iter().copied().sum::<DVec3>() / points.len() as f64;
-        let mut cov = [[0.0; 3]; 3];
-        for x in points {
-            let e = (*x - mean).to_array();
-            for (i, row) in cov.iter_mut().enumerate() {
-                for (j, v) in row.iter_mut().enumerate() {
-                    *v += e[i] * e[j];
-                }
-            }
-        }
-        let (vals, vecs) = crate::sfm::linalg::sym_eigen(&cov);
-        let n = DVec3::from_array(vecs[0]);
+        let (mean, vals, n) = principal_axes(points);
         let dist = n.dot(mean);
         let spread = (vals[1].max(0.0) / vals[2].max(1e-30)).sqrt();
         (dist.abs() > 1e-3).then(|| (if dist > 0.0 { Plane { n, dist } } else { Plane { n: -n, dist: -dist } }, spread))
@@ -107,6 +96,23 @@ impl Plane {
         let c = self.n.dot(u);
         (c > 1e-6).then(|| self.dist / c)
     }
+}
+
+/// Mean, scatter eigenvalues (ascending) and the least-spread axis (the
+/// plane normal) of `points`.
+pub(crate) fn principal_axes(points: &[DVec3]) -> (DVec3, [f64; 3], DVec3) {
+    let mean = points.iter().copied().sum::<DVec3>() / points.len() as f64;
+    let mut cov = [[0.0; 3]; 3];
+    for x in points {
+        let e = (*x - mean).to_array();
+        for (i, row) in cov.iter_mut().enumerate() {
+            for (j, v) in row.iter_mut().enumerate() {
+                *v += e[i] * e[j];
+            }
+        }
+    }
+    let (vals, vecs) = crate::sfm::linalg::sym_eigen(&cov);
+    (mean, vals, DVec3::from_array(vecs[0]))
 }
 
 /// Fill the empty pixels (depth 0) of `depth` / `normals` (world frame) of
