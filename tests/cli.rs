@@ -281,6 +281,35 @@ fn scene_preset_writes_a_capture_and_eval_scores_it() {
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["poses"]["auc"][2].as_f64().unwrap().round(), 100.0, "{v}");
     assert_eq!(v["geometry"]["fscore"].as_f64().unwrap(), 1.0, "{v}");
+    // A model and its mesh in another frame (a similarity away, as SfM's
+    // would be) score the same once --align brings the mesh back.
+    let (scale, rot, shift) = (2.5, glam::DMat3::from_rotation_y(0.7), glam::DVec3::new(1.0, -2.0, 0.5));
+    let mut moved = model.clone();
+    for im in &mut moved.images {
+        let r = im.pose.rotation * rot.transpose();
+        im.pose = im360::camera::Pose::new(r, scale * im.pose.translation - r * shift);
+    }
+    im360::export::colmap::write_text(&d.join("moved"), &moved).unwrap();
+    let mut mesh = im360::export::ply::read(&out.join("mesh_gt.ply")).unwrap();
+    for v in &mut mesh.vertices {
+        *v = (scale * (rot * v.as_dvec3()) + shift).as_vec3();
+    }
+    im360::export::ply::write(&d.join("moved.ply"), &mesh).unwrap();
+    let eval_moved = |align: bool| {
+        let mut c = bin();
+        c.arg("eval").arg("--gt").arg(&out).arg("--mesh").arg(d.join("moved.ply")).args(["--samples", "2000"]);
+        if align {
+            c.arg("--align").arg(d.join("moved"));
+        }
+        let o = c.output().unwrap();
+        assert!(o.status.success(), "{}", stderr(&o));
+        serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap()
+    };
+    let v = eval_moved(true);
+    assert!(v["geometry"]["fscore"].as_f64().unwrap() > 0.99, "{v}");
+    assert!((v["geometry"]["alignment"]["scale"].as_f64().unwrap() - 1.0 / scale).abs() < 1e-6, "{v}");
+    assert!(v["geometry"]["alignment"]["rms_centre_error_m"].as_f64().unwrap() < 1e-6, "{v}");
+    assert!(eval_moved(false)["geometry"]["fscore"].as_f64().unwrap() < 0.5);
     // Images against themselves: SSIM 1, and PSNR at the report's 100 dB cap.
     let o = bin().arg("eval").arg("--images").arg(out.join("test")).arg("--reference").arg(out.join("test")).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
@@ -482,7 +511,7 @@ fn geometry_trains_on_ground_truth_poses_writes_a_mesh_and_resumes() {
     let o = bin().args(["scene", "--preset", "tiny", "--width", "64", "-o"]).arg(&cap).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
     let out = d.join("out");
-    let small = ["--iterations", "6", "--rays", "64", "--samples", "16", "--ray-width", "32", "--log2-table", "12", "--voxel", "0.1"];
+    let small = ["--iterations", "6", "--rays", "64", "--samples", "16", "--face-size", "16", "--log2-table", "12", "--voxel", "0.1"];
     let run = |levels: &str, extra: &[&str]| {
         bin()
             .arg("geometry")
@@ -497,11 +526,35 @@ fn geometry_trains_on_ground_truth_poses_writes_a_mesh_and_resumes() {
             .unwrap()
     };
     // The capture's own depth/ and normals/ are priors in the documented layout.
-    let o = run("4", &["--priors", cap.to_str().unwrap(), "--checkpoint-every", "3"]);
+    let o = run(
+        "4",
+        &[
+            "--priors",
+            cap.to_str().unwrap(),
+            "--checkpoint-every",
+            "3",
+            "--ssi-weight",
+            "0.1",
+            "--patch",
+            "4",
+            "--occupancy-warmup",
+            "2",
+            "--occupancy-every",
+            "2",
+            "--occupancy-res",
+            "16",
+        ],
+    );
     assert!(o.status.success(), "{}", stderr(&o));
     let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("geometry/report.json")).unwrap()).unwrap();
     assert_eq!(report["iterations"], 6, "{report}");
+    // Six 16x16 faces per panorama, the paper's views.
+    assert_eq!(report["rays"].as_u64().unwrap() % (6 * 16 * 16), 0, "{report}");
+    assert!(report["views"].as_str().unwrap().starts_with("Cube"), "{report}");
     assert!(report["final_depth_l1"].as_f64().unwrap() > 0.0, "{report}");
+    assert!(report["final_depth_ssi"].as_f64().unwrap() > 0.0, "{report}");
+    let occupied = report["occupied_fraction"].as_f64().unwrap();
+    assert!(occupied > 0.0 && occupied <= 1.0, "{report}");
     assert!(report["final_normal"].as_f64().unwrap() > 0.0, "{report}");
     assert!(im360::export::ply::read(&out.join("geometry/mesh.ply")).is_ok());
     // A longer run resumes from the checkpoint at step 6.
@@ -519,8 +572,8 @@ fn geometry_trains_on_ground_truth_poses_writes_a_mesh_and_resumes() {
             "64",
             "--samples",
             "16",
-            "--ray-width",
-            "32",
+            "--face-size",
+            "16",
             "--levels",
             "4",
             "--log2-table",
@@ -585,6 +638,8 @@ fn priors_by_multi_view_stereo_are_written_scored_and_used_by_geometry() {
             "32",
             "--samples",
             "8",
+            "--views",
+            "erp",
             "--ray-width",
             "32",
             "--levels",

@@ -12,6 +12,7 @@ use glam::Vec3;
 use im360::geometry::field::{self, Field, FieldConfig, Prior, TrainOptions, Trainer};
 use im360::geometry::hash_grid::{Bounds, HashGridConfig};
 use im360::geometry::marching_cubes::{self, Grid, McOptions};
+use im360::geometry::occupancy::OccupancyOptions;
 use kernels_tests::{ctx, rng};
 use rand::Rng;
 
@@ -40,6 +41,16 @@ fn pack_and_unpack_match_cpu() {
 
 #[test]
 fn training_recovers_a_sphere() {
+    recover_sphere(None);
+}
+
+/// Samples over the occupancy grid's stretches from step 100 on.
+#[test]
+fn training_on_an_occupancy_grid_recovers_a_sphere() {
+    recover_sphere(Some(OccupancyOptions { resolution: 32, warmup: 100, every: 50, margin_cells: 2.0 }));
+}
+
+fn recover_sphere(occupancy: Option<OccupancyOptions>) {
     let ctx = ctx();
     let data = field::sphere_rays(12, 48);
     let bounds = Bounds { min: Vec3::splat(-1.0), size: Vec3::splat(2.0) };
@@ -50,7 +61,8 @@ fn training_recovers_a_sphere() {
         seed: 1,
     };
     let field = Field::new(&ctx, config, bounds).unwrap();
-    let opts = TrainOptions { rays_per_batch: 256, samples_per_ray: 48, iterations: 300, beta: (0.05, 0.01), ..Default::default() };
+    let opts =
+        TrainOptions { rays_per_batch: 256, samples_per_ray: 48, iterations: 300, beta: (0.05, 0.01), occupancy, ..Default::default() };
     let mut trainer = Trainer::new(&ctx, &field, opts.clone()).unwrap();
     let mut first = 0.0;
     let mut last = vec![];
@@ -75,7 +87,14 @@ fn training_recovers_a_sphere() {
     let mesh = marching_cubes::gpu(&ctx, &grid, &McOptions::default()).unwrap();
     assert!(!mesh.vertices.is_empty());
     let rms = (mesh.vertices.iter().map(|v| (v.length() - 0.3).powi(2)).sum::<f32>() / mesh.vertices.len() as f32).sqrt();
-    println!("training: colour L1 {first:.4} -> {end:.4}; surface {rms:.4} m RMS from the sphere ({} vertices)", mesh.vertices.len());
+    if occupancy.is_some() {
+        let f = trainer.occupancy.as_ref().expect("made at step 100").fraction();
+        assert!(f > 0.0 && f < 0.5, "occupied fraction {f}");
+    }
+    println!(
+        "training ({occupancy:?}): colour L1 {first:.4} -> {end:.4}; surface {rms:.4} m RMS from the sphere ({} vertices)",
+        mesh.vertices.len()
+    );
     assert!(rms < 0.03, "surface {rms} m RMS from the sphere ({} vertices); colour L1 {first} -> {end}", mesh.vertices.len());
 }
 
@@ -90,7 +109,10 @@ fn a_resumed_run_continues_where_it_stopped() {
         prior: Prior { centre: Vec3::ZERO, radius: 0.5, sign: 1.0 },
         seed: 4,
     };
-    let opts = TrainOptions { rays_per_batch: 64, samples_per_ray: 16, iterations: 6, ..Default::default() };
+    // With an occupancy grid made at steps 2 and 4: the resumed run must
+    // sample from the step-2 grid stored in the checkpoint.
+    let occupancy = Some(OccupancyOptions { resolution: 16, warmup: 2, every: 2, margin_cells: 1.0 });
+    let opts = TrainOptions { rays_per_batch: 64, samples_per_ray: 16, iterations: 6, occupancy, ..Default::default() };
     let probe: Vec<Vec3> =
         (0..50).map(|i| Vec3::new((i as f32 * 0.37).sin(), (i as f32 * 0.23).cos(), (i as f32 * 0.11).sin()) * 0.6).collect();
     let straight = Field::new(&ctx, config.clone(), bounds).unwrap();
@@ -108,6 +130,7 @@ fn a_resumed_run_continues_where_it_stopped() {
     let mut t = Trainer::new(&ctx, &resumed, opts.clone()).unwrap();
     t.resume(&ctx, &resumed, &bytes).unwrap();
     assert_eq!(t.step, 3);
+    assert!(t.occupancy.is_some(), "the grid travels in the checkpoint");
     for _ in 0..3 {
         t.step(&ctx, &resumed, &data).unwrap();
     }

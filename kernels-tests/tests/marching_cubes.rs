@@ -79,7 +79,8 @@ fn canonical(m: &Mesh) -> Vec<[[u32; 3]; 3]> {
 fn analytic_surfaces_match_cpu_and_are_closed() {
     let ctx = ctx();
     let o = McOptions::default();
-    let cases: [(&str, fn(Vec3) -> f32, i64); 3] = [("sphere", sphere, 2), ("box", rounded_box, 2), ("torus", torus, 0)];
+    type Case = (&'static str, fn(Vec3) -> f32, i64);
+    let cases: [Case; 3] = [("sphere", sphere, 2), ("box", rounded_box, 2), ("torus", torus, 0)];
     for (name, f, euler) in cases {
         let g = grid([37, 29, 41], f);
         let got = marching_cubes::gpu(&ctx, &g, &o).unwrap();

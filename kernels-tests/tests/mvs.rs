@@ -69,7 +69,7 @@ fn mvs_sweep_matches_cpu_and_finds_the_walls() {
     assert!(same_valid as f64 >= 0.99 * n as f64, "validity agrees on {same_valid}/{n}");
     let step = (NEAR - FAR) / (s.steps - 1) as f32;
     let (mut distinct, mut agree) = (0, 0);
-    for (p, (a, b)) in g.iter().zip(&c).enumerate() {
+    for (a, b) in g.iter().zip(&c) {
         if b.valid == 0 || b.score - b.second < 0.05 {
             continue;
         }

@@ -24,6 +24,11 @@ pub struct EvalArgs {
     /// A mesh (PLY) to score against --gt-mesh.
     #[arg(long)]
     mesh: Option<PathBuf>,
+    /// The COLMAP model whose frame --mesh is in (for example OUT/sfm): the
+    /// mesh is first moved into the ground truth's frame by the similarity
+    /// that best maps the model's camera centres onto the true ones (needs --gt).
+    #[arg(long, value_name = "MODEL")]
+    align: Option<PathBuf>,
     /// Ground-truth mesh (PLY); defaults to mesh_gt.ply beside --gt.
     #[arg(long)]
     gt_mesh: Option<PathBuf>,
@@ -47,6 +52,32 @@ fn gt_path(p: &std::path::Path) -> PathBuf {
     } else {
         p.to_path_buf()
     }
+}
+
+/// Moves `mesh` from the frame of the model in `dir` into the ground
+/// truth's, by the similarity between their camera centres; returns what
+/// was fitted, with the centres' residual.
+fn align_mesh(mesh: &mut ply::Mesh, dir: &std::path::Path, gt: &GroundTruth) -> Result<serde_json::Value> {
+    let model = colmap::read_text(dir)?;
+    let (mut x, mut y) = (vec![], vec![]);
+    for im in &model.images {
+        if let Some(g) = gt.images.iter().find(|g| g.name == im.name) {
+            x.push(im.pose.center());
+            y.push(g.pose().center());
+        }
+    }
+    let Some((s, r, t)) = pose::align_similarity(&x, &y) else {
+        bail!(
+            "{}: {} of its images are in the ground truth, with distinct centres needed for at least 3; cannot align the mesh",
+            dir.display(),
+            x.len()
+        );
+    };
+    let rms = (x.iter().zip(&y).map(|(a, b)| (s * (r * *a) + t - *b).length_squared()).sum::<f64>() / x.len() as f64).sqrt();
+    for v in &mut mesh.vertices {
+        *v = (s * (r * v.as_dvec3()) + t).as_vec3();
+    }
+    Ok(json!({"model": dir.display().to_string(), "images": x.len(), "scale": s, "rms_centre_error_m": rms}))
 }
 
 pub fn run(a: EvalArgs) -> Result<()> {
@@ -95,8 +126,20 @@ pub fn run(a: EvalArgs) -> Result<()> {
             (None, Some(g)) => gt_path(g).with_file_name("mesh_gt.ply"),
             _ => bail!("--mesh needs --gt-mesh (or --gt beside a mesh_gt.ply)"),
         };
-        let r = geometry::evaluate(&ply::read(mesh)?, &ply::read(&gt_mesh)?, a.samples, a.threshold, 1);
-        report.insert("geometry".into(), serde_json::to_value(&r)?);
+        let mut pred = ply::read(mesh)?;
+        let alignment = match &a.align {
+            Some(dir) => {
+                let gt_file = gt_path(a.gt.as_ref().context("--align needs --gt (a gt.json or its capture folder)")?);
+                Some(align_mesh(&mut pred, dir, &GroundTruth::load(&gt_file)?)?)
+            }
+            None => None,
+        };
+        let r = geometry::evaluate(&pred, &ply::read(&gt_mesh)?, a.samples, a.threshold, 1);
+        let mut v = serde_json::to_value(&r)?;
+        if let Some(al) = alignment {
+            v["alignment"] = al;
+        }
+        report.insert("geometry".into(), v);
     }
     if report.is_empty() {
         bail!("nothing to evaluate: give --model with --gt, --images with --reference, or --mesh");

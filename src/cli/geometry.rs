@@ -7,18 +7,26 @@ use super::posed::Posed;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use glam::Vec3;
-use im360::camera::{Erp, Pose};
+use im360::camera::Pose;
 use im360::capture::Capture;
 use im360::export::ply;
 use im360::geometry::field::{Field, FieldConfig, Prior, RaySet, TrainOptions, Trainer};
 use im360::geometry::hash_grid::{Bounds, HashGridConfig};
 use im360::geometry::marching_cubes::{self, Grid, McOptions};
 use im360::geometry::mesh;
+use im360::geometry::occupancy::OccupancyOptions;
+use im360::geometry::views::{self, PriorImage, ViewKind};
 use im360::gpu::{GpuContext, GpuOptions};
 use im360::io::write_atomic;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Views {
+    Cube,
+    Erp,
+}
 
 #[derive(Args)]
 pub struct GeometryArgs {
@@ -39,7 +47,13 @@ pub struct GeometryArgs {
     /// Samples per ray
     #[arg(long, default_value_t = 64)]
     pub samples: usize,
-    /// Width of the panoramas the rays are drawn from (downsampled 2x at a time)
+    /// What the rays are drawn from: the panoramas' six cube faces (as in the paper), or the ERP pixels
+    #[arg(long, value_enum, default_value_t = Views::Cube)]
+    pub views: Views,
+    /// Cube face size, pixels (with --views cube)
+    #[arg(long, default_value_t = 384)]
+    pub face_size: u32,
+    /// Width of the panoramas the rays are drawn from, downsampled 2x at a time (with --views erp)
     #[arg(long, default_value_t = 512)]
     pub ray_width: u32,
     /// Hash-grid levels (2 features each) and log2 of the entries per level
@@ -85,6 +99,25 @@ pub struct GeometryArgs {
     /// Weight of |SDF| at the prior's surface point
     #[arg(long, default_value_t = 0.1)]
     pub surface_weight: f32,
+    /// Weight of the scale-and-shift-invariant depth term, fitted per patch of
+    /// --patch x --patch rays (for imported priors of unknown scale, such as a
+    /// monocular network's; 0: off)
+    #[arg(long, default_value_t = 0.0)]
+    pub ssi_weight: f32,
+    #[arg(long, default_value_t = 8)]
+    pub patch: usize,
+    /// Sample rays uniformly across the bounds for the whole run, instead of
+    /// over an occupancy grid's stretches near the surface
+    #[arg(long)]
+    pub no_occupancy: bool,
+    /// Occupancy grid cells along the bounds' longest side
+    #[arg(long, default_value_t = 64)]
+    pub occupancy_res: u32,
+    /// Steps of uniform sampling before the first occupancy grid, and between its updates
+    #[arg(long, default_value_t = 200)]
+    pub occupancy_warmup: usize,
+    #[arg(long, default_value_t = 100)]
+    pub occupancy_every: usize,
     /// Drop mesh components with fewer faces than this
     #[arg(long, default_value_t = 200)]
     pub min_component: usize,
@@ -98,77 +131,13 @@ pub struct GeometryArgs {
     pub seed: u64,
 }
 
-/// A prior map read back: depth per pixel and, optionally, normals.
-struct PriorImage {
-    width: u32,
-    height: u32,
-    depth: Vec<f32>,
-    normals: Option<Vec<[f32; 3]>>,
-}
-
-impl PriorImage {
-    fn load(dir: &Path, stem: &str, name: &str) -> Result<Self> {
-        let path = dir.join("depth").join(format!("{stem}.exr"));
-        if !path.is_file() {
-            bail!("{}: no depth prior for {name} (expected DIR/depth/<image stem>.exr)", path.display());
-        }
-        let (width, height, depth) = im360::export::exr::read_channel(&path, "Z")?;
-        if width != 2 * height || width == 0 {
-            bail!("{}: depth is {width}x{height}; it must be a 2:1 ERP", path.display());
-        }
-        let np = dir.join("normals").join(format!("{stem}.exr"));
-        let normals = if np.is_file() {
-            let (w, h, v) = im360::export::exr::read_vectors(&np)?;
-            if (w, h) != (width, height) {
-                bail!("{}: normals are {w}x{h} but the depth is {width}x{height}", np.display());
-            }
-            Some(v)
-        } else {
-            None
-        };
-        Ok(Self { width, height, depth, normals })
-    }
-
-    /// The prior under pixel (x, y) of a `w` x `h` panorama.
-    fn at(&self, x: u32, y: u32, w: u32, h: u32) -> (f32, [f32; 3]) {
-        let (px, py) = (
-            (x as u64 * self.width as u64 + self.width as u64 / 2) / w as u64,
-            (y as u64 * self.height as u64 + self.height as u64 / 2) / h as u64,
-        );
-        let i = (py * self.width as u64 + px) as usize;
-        let d = self.depth[i];
-        let d = if d.is_finite() && d > 0.0 { d } else { f32::NAN };
-        let n = self.normals.as_ref().map(|n| n[i]).filter(|n| n.iter().all(|v| v.is_finite()) && Vec3::from(*n).length() > 0.5);
-        (d, n.map_or([f32::NAN; 3], |n| Vec3::from(n).normalize().to_array()))
-    }
-}
-
-/// Every unmasked pixel of every posed panorama, at `width`, as a ray.
-fn rays(ctx: &GpuContext, cap: &Capture, poses: &[(usize, Pose)], width: u32, prior_dir: Option<&Path>) -> Result<RaySet> {
+/// Every unmasked pixel of every posed panorama's views, as a ray.
+fn rays(ctx: &GpuContext, cap: &Capture, poses: &[(usize, Pose)], kind: ViewKind, prior_dir: Option<&Path>) -> Result<RaySet> {
     let mut set = RaySet::default();
     for (i, pose) in poses {
         let (img, masked) = cap.load(*i)?;
-        let small = im360::sfm::matcher::working_image(ctx, &img, masked, width)?;
         let prior = prior_dir.map(|d| PriorImage::load(d, &Posed::stem(cap, *i), &cap.names[*i])).transpose()?;
-        let erp = Erp::new(small.width, small.height);
-        let centre = pose.center().as_vec3();
-        let world_from_cam = pose.rotation.transpose();
-        for y in 0..small.height {
-            for x in 0..small.width {
-                let px = small.fetch(x, y);
-                if masked && px[3] < 0.5 {
-                    continue;
-                }
-                set.origins.push(centre);
-                set.dirs.push((world_from_cam * erp.pixel_center_bearing(x, y)).as_vec3().normalize());
-                set.colors.push([px[0], px[1], px[2]]);
-                if let Some(p) = &prior {
-                    let (d, n) = p.at(x, y, small.width, small.height);
-                    set.depths.push(d);
-                    set.normals.push(n);
-                }
-            }
-        }
+        views::add_panorama(ctx, &mut set, &img, masked, pose, kind, prior.as_ref())?;
     }
     Ok(set)
 }
@@ -194,7 +163,11 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
             Some(d)
         }
     };
-    let data = rays(&ctx, &cap, poses, a.ray_width, prior_dir.as_deref())?;
+    let kind = match a.views {
+        Views::Cube => ViewKind::Cube { size: a.face_size },
+        Views::Erp => ViewKind::Erp { width: a.ray_width },
+    };
+    let data = rays(&ctx, &cap, poses, kind, prior_dir.as_deref())?;
     log::info!("{} rays from {} panoramas; bounds {:?} + {:?}", data.origins.len(), poses.len(), bounds.min, bounds.size);
     let centre = bounds.min + 0.5 * bounds.size;
     let config = FieldConfig {
@@ -215,6 +188,14 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
         depth_weight: if prior_dir.is_some() { a.depth_weight } else { 0.0 },
         normal_weight: if prior_dir.is_some() { a.normal_weight } else { 0.0 },
         surface_weight: if prior_dir.is_some() { a.surface_weight } else { 0.0 },
+        ssi_weight: if prior_dir.is_some() { a.ssi_weight } else { 0.0 },
+        patch: a.patch,
+        occupancy: (!a.no_occupancy).then_some(OccupancyOptions {
+            resolution: a.occupancy_res,
+            warmup: a.occupancy_warmup,
+            every: a.occupancy_every,
+            ..Default::default()
+        }),
         eikonal_step: 0.5 * scale / a.max_resolution.min(512) as f32,
         beta: (0.01 * scale, 0.001 * scale),
         adam: im360::geometry::adam::AdamOptions { lr: a.lr, ..Default::default() },
@@ -233,19 +214,34 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
     );
     bar.set_position(trainer.step as u64);
     let mut last = Default::default();
+    let (first_step, started_training) = (trainer.step, Instant::now());
     while trainer.step < a.iterations {
         last = trainer.step(&ctx, &field, &data)?;
         bar.set_position(trainer.step as u64);
         bar.set_message(format!(
-            "L1 {:.4} eikonal {:.4} depth {:.3} normal {:.3} surface {:.3}",
-            last.color_l1, last.eikonal, last.depth_l1, last.normal, last.surface
+            "L1 {:.4} eikonal {:.4} depth {:.3} ssi {:.4} normal {:.3} surface {:.3}",
+            last.color_l1, last.eikonal, last.depth_l1, last.depth_ssi, last.normal, last.surface
         ));
         if trainer.step % a.checkpoint_every.max(1) == 0 || trainer.step == a.iterations {
             write_atomic(&ckpt, &trainer.checkpoint(&ctx, &field)?)?;
+            // A line a log file keeps (the bar is invisible without a terminal).
+            let rate = (trainer.step - first_step) as f64 * a.rays as f64 / started_training.elapsed().as_secs_f64();
+            bar.suspend(|| {
+                log::info!(
+                    "step {}/{}: colour L1 {:.4}, depth L1 {:.3}, eikonal {:.4}, {rate:.0} rays/s{}",
+                    trainer.step,
+                    a.iterations,
+                    last.color_l1,
+                    last.depth_l1,
+                    last.eikonal,
+                    trainer.occupancy.as_ref().map_or(String::new(), |o| format!(", {:.1}% of the cells occupied", 100.0 * o.fraction()))
+                )
+            });
         }
     }
     bar.finish_and_clear();
     let train_s = started.elapsed().as_secs_f64();
+    let rays_per_s = (trainer.step - first_step) as f64 * a.rays as f64 / started_training.elapsed().as_secs_f64().max(1e-9);
     let mesh = extract(&ctx, &field, bounds, a.voxel, a.min_component)?;
     let path = dir.join("mesh.ply");
     ply::write(&path, &mesh)?;
@@ -259,6 +255,9 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
         "final_depth_l1": last.depth_l1,
         "final_normal": last.normal,
         "final_surface": last.surface,
+        "final_depth_ssi": last.depth_ssi,
+        "views": format!("{kind:?}"),
+        "occupied_fraction": trainer.occupancy.as_ref().map(|o| o.fraction()),
         "priors": prior_dir.as_ref().map(|p| p.display().to_string()),
         "vertices": mesh.vertices.len(),
         "faces": mesh.faces.len(),
@@ -266,6 +265,7 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
         "boundary_edges": t.boundary_edges,
         "seconds": started.elapsed().as_secs_f64(),
         "training_seconds": train_s,
+        "training_rays_per_second": rays_per_s,
     });
     write_atomic(&dir.join("report.json"), serde_json::to_string_pretty(&report)?.as_bytes())?;
     println!(

@@ -10,12 +10,17 @@
 //! samples) and `wgsl/sdf_unpack.wgsl` (their gradients back), with CPU
 //! twins `pack_cpu` / `unpack_cpu`.
 //!
+//! Losses on priors: depth L1, the scale-and-shift-invariant depth term
+//! per patch (`depth_loss`), and |SDF| and normal terms at the prior's
+//! surface point. The rays come from `views`.
+//!
 //! Still to come (issue 6): a separate colour network on view direction,
-//! depth and normal priors, an occupancy grid, learned beta.
+//! an occupancy grid, learned beta.
 
 use super::adam::{AdamOptions, GpuAdam};
 use super::hash_grid::{self, Bounds, GpuHashGrid, HashGridConfig};
 use super::mlp::{self, Activation, GpuBatch, MlpConfig};
+use super::occupancy::{self, Occupancy, OccupancyOptions};
 use super::render::{GpuRays, RayOut, Sample};
 use crate::gpu::{buffer, Access, GpuContext, Kernel, KernelSpec, Workgroups};
 use anyhow::{bail, Result};
@@ -231,6 +236,24 @@ pub struct RaySet {
     /// World-space unit normal prior per ray, NaN where there is none;
     /// empty for no normal priors at all.
     pub normals: Vec<[f32; 3]>,
+    /// The views the rays came from, as pixel grids, for drawing patches;
+    /// may be empty (then only independent rays can be drawn).
+    pub tiles: Vec<Tile>,
+}
+
+/// One view's pixel grid: the ray of each pixel, row-major, `u32::MAX`
+/// for a masked pixel.
+#[derive(Clone, Debug, Default)]
+pub struct Tile {
+    pub width: u32,
+    pub height: u32,
+    pub rays: Vec<u32>,
+}
+
+impl Tile {
+    pub fn new(width: u32, height: u32) -> Self {
+        Self { width, height, rays: Vec::with_capacity(width as usize * height as usize) }
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -246,6 +269,13 @@ pub struct TrainOptions {
     pub normal_weight: f32,
     /// Weight of |SDF| at each prior's surface point.
     pub surface_weight: f32,
+    /// Weight of the scale-and-shift-invariant depth term (`depth_loss`),
+    /// over square patches of `patch` x `patch` neighbouring rays.
+    pub ssi_weight: f32,
+    pub patch: usize,
+    /// Sample only where the surface can be (`occupancy`); `None`: uniform
+    /// samples across the bounds.
+    pub occupancy: Option<OccupancyOptions>,
     /// Finite-difference step of the eikonal normals, metres.
     pub eikonal_step: f32,
     /// VolSDF beta, decayed linearly from the first to the second over training, metres.
@@ -264,6 +294,9 @@ impl Default for TrainOptions {
             depth_weight: 0.1,
             normal_weight: 0.05,
             surface_weight: 0.1,
+            ssi_weight: 0.0,
+            patch: 8,
+            occupancy: None,
             eikonal_step: 0.01,
             beta: (0.1, 0.01),
             adam: AdamOptions::default(),
@@ -283,6 +316,8 @@ pub struct StepStats {
     pub normal: f32,
     /// Mean |SDF| at the prior surface points.
     pub surface: f32,
+    /// Mean squared residual of the patches' scale-and-shift fits (0 when off).
+    pub depth_ssi: f32,
 }
 
 /// Where a ray enters and leaves the box (`None` when it misses).
@@ -292,6 +327,66 @@ fn box_span(b: &Bounds, o: Vec3, d: Vec3) -> Option<(f32, f32)> {
     let near = t0.min(t1).max_element().max(0.0);
     let far = t0.max(t1).min_element();
     (far > near).then_some((near, far))
+}
+
+/// The rays of one batch: `n` ray indices, each with the patch it belongs
+/// to. With `patch` > 1, as many `patch` x `patch` windows of random tiles
+/// as fit in `n`; their masked pixels, and the slots left over, take
+/// independent random rays (no patch).
+fn draw_batch(data: &RaySet, n: usize, patch: usize, rng: &mut impl Rng) -> Result<Vec<(usize, Option<usize>)>> {
+    let mut out = Vec::with_capacity(n);
+    if patch > 1 {
+        let usable: Vec<&Tile> = data.tiles.iter().filter(|t| t.width as usize >= patch && t.height as usize >= patch).collect();
+        if usable.is_empty() {
+            bail!("training: patches of {patch}x{patch} rays need views at least that large (the rays have no such tile)");
+        }
+        for p in 0..n / (patch * patch) {
+            let t = usable[rng.random_range(0..usable.len())];
+            let (x0, y0) = (rng.random_range(0..=t.width as usize - patch), rng.random_range(0..=t.height as usize - patch));
+            for y in y0..y0 + patch {
+                for x in x0..x0 + patch {
+                    out.push(match t.rays[y * t.width as usize + x] {
+                        u32::MAX => (rng.random_range(0..data.origins.len()), None),
+                        k => (k as usize, Some(p)),
+                    });
+                }
+            }
+        }
+    }
+    while out.len() < n {
+        out.push((rng.random_range(0..data.origins.len()), None));
+    }
+    Ok(out)
+}
+
+/// The scale-and-shift-invariant depth term over the batch's patches: adds
+/// its gradient to `d_rays` and returns its sum of squared residuals and
+/// the number of rays it covered.
+fn ssi_term(picks: &[(usize, Option<usize>)], rendered: &[RayOut], prior: &[f32], weight: f32, d_rays: &mut [RayOut]) -> (f64, usize) {
+    let patches = picks.iter().filter_map(|p| p.1).max().map_or(0, |m| m + 1);
+    let mut members: Vec<Vec<usize>> = vec![vec![]; patches];
+    for (q, &(_, p)) in picks.iter().enumerate() {
+        if let (Some(p), true) = (p, prior[q].is_finite()) {
+            members[p].push(q);
+        }
+    }
+    let mut fits = vec![];
+    for m in &members {
+        let r: Vec<f32> = m.iter().map(|&q| rendered[q].depth).collect();
+        let p: Vec<f32> = m.iter().map(|&q| prior[q]).collect();
+        if let Some(fit) = super::depth_loss::ssi_patch(&r, &p) {
+            fits.push((m, fit));
+        }
+    }
+    let count: usize = fits.iter().map(|(m, _)| m.len()).sum();
+    let mut sum = 0.0;
+    for (m, (loss, grad)) in fits {
+        sum += loss;
+        for (&q, g) in m.iter().zip(grad) {
+            d_rays[q].depth += weight * g / count as f32;
+        }
+    }
+    (sum, count)
 }
 
 /// Trains a `Field` on a `RaySet`, a fixed-size batch per step.
@@ -306,6 +401,8 @@ pub struct Trainer {
     adam_mlp: GpuAdam,
     n_samples: usize,
     n_eikonal: usize,
+    /// The current grid, once `options.occupancy` has made one.
+    pub occupancy: Option<Occupancy>,
 }
 
 impl Trainer {
@@ -332,6 +429,7 @@ impl Trainer {
             step: 0,
             n_samples,
             n_eikonal,
+            occupancy: None,
         })
     }
 
@@ -347,6 +445,14 @@ impl Trainer {
             bail!("training: no rays");
         }
         let o = self.options.clone();
+        if let Some(oo) = o.occupancy {
+            if self.step >= oo.warmup && (self.step - oo.warmup).is_multiple_of(oo.every.max(1)) {
+                let sdf = field.sdf(ctx, &Occupancy::centres(&field.bounds, oo.resolution))?;
+                let occ = Occupancy::from_sdf(field.bounds, oo.resolution, &sdf, oo.margin_cells);
+                log::debug!("step {}: occupancy grid {:?}, {:.1}% occupied", self.step, occ.dims, 100.0 * occ.fraction());
+                self.occupancy = Some(occ);
+            }
+        }
         let (nr, ns) = (o.rays_per_batch, o.samples_per_ray);
         // Seeded by step, so a resumed run draws what an uninterrupted one would.
         let mut rng = rand_pcg::Pcg64::seed_from_u64(o.seed ^ (self.step as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15));
@@ -358,21 +464,37 @@ impl Trainer {
         let mut eik_base = Vec::with_capacity(2 * nr);
         let mut surf_base = Vec::with_capacity(nr);
         let mut surf_normal = Vec::with_capacity(nr);
-        for _ in 0..nr {
-            let k = rng.random_range(0..data.origins.len());
+        let picks = draw_batch(data, nr, if o.ssi_weight > 0.0 { o.patch } else { 1 }, &mut rng)?;
+        for &(k, _) in &picks {
             let (ro, rd) = (data.origins[k], data.dirs[k]);
             targets.push(data.colors[k]);
             target_depth.push(data.depths.get(k).copied().unwrap_or(f32::NAN));
             let (near, far) = box_span(&field.bounds, ro, rd).unwrap_or((0.0, 0.0));
-            let delta = (far - near) / ns as f32;
+            let td = *target_depth.last().expect("pushed above");
+            // Over the occupied stretches and around the prior's depth; a ray
+            // with neither (or before the first grid) samples the whole box.
+            let support = match &self.occupancy {
+                Some(occ) if far > near => {
+                    let mut s = occ.segments(ro, rd, near, far);
+                    if td.is_finite() {
+                        s.push(((td - 2.0 * occ.cell).max(near), (td + 2.0 * occ.cell).min(far)));
+                    }
+                    occupancy::merge(s)
+                }
+                _ => vec![],
+            };
+            let placed = if support.is_empty() {
+                occupancy::stratified(&[(near, far.max(near))], ns, &mut rng)
+            } else {
+                occupancy::stratified(&support, ns, &mut rng)
+            };
             for j in 0..ns {
-                let t = near + (j as f32 + rng.random::<f32>()) * delta;
+                let (t, delta) = placed.get(j).copied().unwrap_or((near, 0.0));
                 pos.push(ro + t * rd);
                 samples.push(Sample { t, delta, ..Default::default() });
             }
             let pick = pos.len() - ns + rng.random_range(0..ns);
             eik_base.push(pos[pick]);
-            let td = *target_depth.last().expect("pushed above");
             surf_base.push(td.is_finite().then(|| ro + td * rd));
             surf_normal.push(data.normals.get(k).copied().filter(|n| n[0].is_finite()).map(Vec3::from));
         }
@@ -424,6 +546,7 @@ impl Trainer {
             }
             d_rays.push(g);
         }
+        let ssi = if o.ssi_weight > 0.0 { ssi_term(&picks, &rendered, &target_depth, o.ssi_weight, &mut d_rays) } else { (0.0, 0) };
         let eik_off = (self.n_samples * OUTPUTS * 4) as u64;
         let eik_out: Vec<f32> =
             bytemuck::pod_collect_to_vec(&buffer::readback_at(ctx, &self.batch.outputs, eik_off, (self.n_eikonal * OUTPUTS * 4) as u64)?);
@@ -486,6 +609,7 @@ impl Trainer {
             depth_l1: dl1 / with_depth.max(1) as f32,
             normal: normal / with_normal.max(1) as f32,
             surface: surface / with_surface.max(1) as f32,
+            depth_ssi: (ssi.0 / ssi.1.max(1) as f64) as f32,
         })
     }
 }
@@ -533,6 +657,9 @@ impl Trainer {
             put(&mut out, &m);
             put(&mut out, &v);
         }
+        // The grid, so that a resumed run samples what an uninterrupted one would.
+        let cells: Vec<f32> = self.occupancy.as_ref().map_or(vec![], |o| o.cells.iter().map(|&c| c as u8 as f32).collect());
+        put(&mut out, &cells);
         Ok(out)
     }
 
@@ -572,6 +699,20 @@ impl Trainer {
             let v: Vec<f32> = bytemuck::pod_collect_to_vec(take(&mut b, what)?);
             a.restore(ctx, t, &m, &v)?;
         }
+        self.occupancy = None;
+        if !b.is_empty() {
+            let cells: Vec<f32> = bytemuck::pod_collect_to_vec(take(&mut b, "the occupancy grid")?);
+            if let (Some(oo), false) = (self.options.occupancy, cells.is_empty()) {
+                let (dims, cell) = Occupancy::layout(&field.bounds, oo.resolution);
+                // Another resolution: the grid is only a sampling aid, so it is
+                // remade at the next update rather than refusing to resume.
+                if cells.len() == (dims.x * dims.y * dims.z) as usize {
+                    self.occupancy = Some(Occupancy { bounds: field.bounds, dims, cell, cells: cells.iter().map(|&c| c > 0.5).collect() });
+                } else {
+                    log::warn!("the checkpoint's occupancy grid is of another resolution; uniform samples until the next update");
+                }
+            }
+        }
         self.step = step;
         Ok(())
     }
@@ -580,6 +721,42 @@ impl Trainer {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn patches_are_windows_of_one_tile() {
+        // Two 6x5 tiles; the second has a masked column.
+        let mut data = RaySet::default();
+        for t in 0..2u32 {
+            let mut tile = Tile::new(6, 5);
+            for y in 0..5 {
+                for x in 0..6 {
+                    if t == 1 && x == 2 {
+                        tile.rays.push(u32::MAX);
+                        continue;
+                    }
+                    tile.rays.push(data.origins.len() as u32);
+                    data.origins.push(Vec3::new(x as f32, y as f32, t as f32));
+                }
+            }
+            data.tiles.push(tile);
+        }
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(3);
+        for _ in 0..20 {
+            let b = draw_batch(&data, 2 * 9 + 5, 3, &mut rng).unwrap();
+            assert_eq!(b.len(), 23);
+            assert!(b[18..].iter().all(|p| p.1.is_none()));
+            for p in 0..2 {
+                let members: Vec<Vec3> = b.iter().filter(|q| q.1 == Some(p)).map(|q| data.origins[q.0]).collect();
+                assert!(!members.is_empty() && members.len() <= 9);
+                assert!(members.iter().all(|m| m.z == members[0].z), "one tile");
+                let (lo, hi) = members.iter().fold((Vec3::splat(99.0), Vec3::splat(-1.0)), |(l, h), m| (l.min(*m), h.max(*m)));
+                assert!(hi.x - lo.x <= 2.0 && hi.y - lo.y <= 2.0, "a 3x3 window: {members:?}");
+                assert!(members.iter().all(|m| !(m.z == 1.0 && m.x == 2.0)), "masked pixels are not in a patch");
+            }
+        }
+        assert!(draw_batch(&data, 64, 7, &mut rng).is_err(), "tiles smaller than the patch");
+        assert!(draw_batch(&data, 5, 1, &mut rng).unwrap().iter().all(|p| p.1.is_none()));
+    }
 
     #[test]
     fn unpack_is_the_derivative_of_pack() {

@@ -2,12 +2,16 @@
 //! `hash_grid` is the multiresolution hash encoding and `mlp` the small
 //! networks (forward and backward on the GPU), `render` the VolSDF volume
 //! renderer (forward and backward), `adam` their optimiser, and `field` the
-//! neural SDF and its training loop built from them;
+//! neural SDF and its training loop built from them, fed by `views` (rays
+//! from cube faces or ERP pixels, with their priors), sampled through
+//! `occupancy`, with the patch depth loss of `depth_loss`; `mvs` and
+//! `planar` make the built-in priors;
 //! `marching_cubes` turns a sampled field into a welded mesh on the GPU,
 //! with its case table derived in `mc_table`; `mesh` checks and cleans the
 //! result.
 
 pub mod adam;
+pub mod depth_loss;
 pub mod field;
 pub mod hash_grid;
 pub mod marching_cubes;
@@ -15,5 +19,7 @@ pub mod mc_table;
 pub mod mesh;
 pub mod mlp;
 pub mod mvs;
+pub mod occupancy;
 pub mod planar;
 pub mod render;
+pub mod views;
