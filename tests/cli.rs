@@ -537,6 +537,7 @@ fn geometry_trains_on_ground_truth_poses_writes_a_mesh_and_resumes() {
             "0.1",
             "--patch",
             "4",
+            "--occupancy",
             "--occupancy-warmup",
             "2",
             "--occupancy-every",
@@ -553,6 +554,7 @@ fn geometry_trains_on_ground_truth_poses_writes_a_mesh_and_resumes() {
     assert!(report["views"].as_str().unwrap().starts_with("Cube"), "{report}");
     assert!(report["final_depth_l1"].as_f64().unwrap() > 0.0, "{report}");
     assert!(report["final_depth_ssi"].as_f64().unwrap() > 0.0, "{report}");
+    assert!(report["unseen_faces_removed"].as_u64().is_some(), "{report}");
     let occupied = report["occupied_fraction"].as_f64().unwrap();
     assert!(occupied > 0.0 && occupied <= 1.0, "{report}");
     assert!(report["final_normal"].as_f64().unwrap() > 0.0, "{report}");

@@ -106,10 +106,11 @@ pub struct GeometryArgs {
     pub ssi_weight: f32,
     #[arg(long, default_value_t = 8)]
     pub patch: usize,
-    /// Sample rays uniformly across the bounds for the whole run, instead of
-    /// over an occupancy grid's stretches near the surface
+    /// Sample each ray over an occupancy grid's stretches near the surface
+    /// (and around its prior depth) instead of uniformly across the bounds.
+    /// Off by default: on `apartment` it lowered the F-score (0.32 to 0.22)
     #[arg(long)]
-    pub no_occupancy: bool,
+    pub occupancy: bool,
     /// Occupancy grid cells along the bounds' longest side
     #[arg(long, default_value_t = 64)]
     pub occupancy_res: u32,
@@ -118,6 +119,10 @@ pub struct GeometryArgs {
     pub occupancy_warmup: usize,
     #[arg(long, default_value_t = 100)]
     pub occupancy_every: usize,
+    /// Keep the faces no camera sees (behind walls, outside the rooms); by
+    /// default they are removed, as they are the field's guesses
+    #[arg(long)]
+    pub keep_unseen: bool,
     /// Drop mesh components with fewer faces than this
     #[arg(long, default_value_t = 200)]
     pub min_component: usize,
@@ -190,7 +195,7 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
         surface_weight: if prior_dir.is_some() { a.surface_weight } else { 0.0 },
         ssi_weight: if prior_dir.is_some() { a.ssi_weight } else { 0.0 },
         patch: a.patch,
-        occupancy: (!a.no_occupancy).then_some(OccupancyOptions {
+        occupancy: a.occupancy.then_some(OccupancyOptions {
             resolution: a.occupancy_res,
             warmup: a.occupancy_warmup,
             every: a.occupancy_every,
@@ -242,7 +247,15 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
     bar.finish_and_clear();
     let train_s = started.elapsed().as_secs_f64();
     let rays_per_s = (trainer.step - first_step) as f64 * a.rays as f64 / started_training.elapsed().as_secs_f64().max(1e-9);
-    let mesh = extract(&ctx, &field, bounds, a.voxel, a.min_component)?;
+    let mut mesh = extract(&ctx, &field, bounds, a.voxel)?;
+    let mut unseen = 0;
+    if !a.keep_unseen {
+        let centres: Vec<Vec3> = poses.iter().map(|(_, p)| p.center().as_vec3()).collect();
+        let seen = mesh::seen_faces(&mesh, &centres);
+        unseen = seen.iter().filter(|&&s| !s).count();
+        mesh = mesh::keep_faces(&mesh, &seen);
+    }
+    let mesh = mesh::remove_small_components(&mesh, a.min_component);
     let path = dir.join("mesh.ply");
     ply::write(&path, &mesh)?;
     let t = mesh::topology(&mesh);
@@ -259,6 +272,7 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
         "views": format!("{kind:?}"),
         "occupied_fraction": trainer.occupancy.as_ref().map(|o| o.fraction()),
         "priors": prior_dir.as_ref().map(|p| p.display().to_string()),
+        "unseen_faces_removed": unseen,
         "vertices": mesh.vertices.len(),
         "faces": mesh.faces.len(),
         "components": t.components,
@@ -282,7 +296,7 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
 }
 
 /// The SDF on a grid of `voxel` over the bounds, then marching cubes.
-fn extract(ctx: &GpuContext, field: &Field, b: Bounds, voxel: f32, min_faces: usize) -> Result<ply::Mesh> {
+fn extract(ctx: &GpuContext, field: &Field, b: Bounds, voxel: f32) -> Result<ply::Mesh> {
     if voxel.is_nan() || voxel <= 0.0 {
         bail!("--voxel must be positive, got {voxel}");
     }
@@ -299,6 +313,5 @@ fn extract(ctx: &GpuContext, field: &Field, b: Bounds, voxel: f32, min_faces: us
         values.extend(field.sdf(ctx, &pts)?);
     }
     let grid = Grid { dims: dims.to_array(), origin: b.min, spacing: voxel, values };
-    let m = marching_cubes::gpu(ctx, &grid, &McOptions::default())?;
-    Ok(mesh::remove_small_components(&m, min_faces))
+    marching_cubes::gpu(ctx, &grid, &McOptions::default())
 }

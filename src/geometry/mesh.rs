@@ -3,6 +3,9 @@
 //! removal of small ones (floaters of a neural SDF).
 
 use crate::export::ply::Mesh;
+use crate::synthetic::bvh::Bvh;
+use crate::synthetic::layout::Tri;
+use glam::Vec3;
 use std::collections::HashMap;
 
 /// Edge statistics of a triangle mesh.
@@ -101,8 +104,13 @@ pub fn remove_small_components(m: &Mesh, min_faces: usize) -> Mesh {
         size[l as usize] += 1;
     }
     let keep: Vec<bool> = labels.iter().map(|&l| size[l as usize] >= min_faces).collect();
+    keep_faces(m, &keep)
+}
+
+/// The faces marked in `keep`, and the vertices they use (order kept).
+pub fn keep_faces(m: &Mesh, keep: &[bool]) -> Mesh {
     let mut used = vec![false; m.vertices.len()];
-    for (f, _) in m.faces.iter().zip(&keep).filter(|(_, &k)| k) {
+    for (f, _) in m.faces.iter().zip(keep).filter(|(_, &k)| k) {
         for &v in f {
             used[v as usize] = true;
         }
@@ -115,7 +123,40 @@ pub fn remove_small_components(m: &Mesh, min_faces: usize) -> Mesh {
             out.vertices.push(*v);
         }
     }
-    out.faces = m.faces.iter().zip(&keep).filter(|(_, &k)| k).map(|(f, _)| f.map(|i| remap[i as usize])).collect();
+    out.faces = m.faces.iter().zip(keep).filter(|(_, &k)| k).map(|(f, _)| f.map(|i| remap[i as usize])).collect();
+    out
+}
+
+/// Which faces some camera at `centres` sees: the segment from the camera
+/// to the face's centroid crosses no other face. Panoramas see all round,
+/// so a centre is all a camera needs. Surfaces no camera saw (behind
+/// walls, outside the rooms) are the field's guesses, not measurements.
+pub fn seen_faces(m: &Mesh, centres: &[Vec3]) -> Vec<bool> {
+    let tris: Vec<Tri> = m.triangles().enumerate().map(|(i, v)| Tri { v, material: i as u32 }).collect();
+    let bvh = Bvh::build(&tris);
+    let seen = |f: usize| {
+        let v = tris[f].v;
+        let p = (v[0] + v[1] + v[2]) / 3.0;
+        centres.iter().any(|c| {
+            let d = p - *c;
+            let len = d.length();
+            len > 1e-6 && !bvh.occluded(*c, d / len, 0.0, len * (1.0 - 1e-4) - 1e-4)
+        })
+    };
+    let n = m.faces.len();
+    let threads = std::thread::available_parallelism().map_or(1, |t| t.get()).min(n.max(1));
+    let chunk = n.div_ceil(threads.max(1)).max(1);
+    let mut out = vec![false; n];
+    std::thread::scope(|s| {
+        for (k, part) in out.chunks_mut(chunk).enumerate() {
+            let seen = &seen;
+            s.spawn(move || {
+                for (j, o) in part.iter_mut().enumerate() {
+                    *o = seen(k * chunk + j);
+                }
+            });
+        }
+    });
     out
 }
 
@@ -128,7 +169,33 @@ pub fn signed_volume(m: &Mesh) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use glam::Vec3;
+
+    #[test]
+    fn only_faces_a_camera_sees_are_seen() {
+        // A tetrahedron 2 m in front of a camera at the origin, and a second
+        // one hidden right behind a large wall beyond it.
+        let mut m = tetra(Vec3::new(2.0, 0.0, 0.0));
+        let wall = m.vertices.len() as u32;
+        m.vertices.extend([Vec3::new(4.0, -5.0, -5.0), Vec3::new(4.0, 5.0, -5.0), Vec3::new(4.0, 5.0, 5.0), Vec3::new(4.0, -5.0, 5.0)]);
+        m.faces.extend([[wall, wall + 1, wall + 2], [wall, wall + 2, wall + 3]]);
+        let hidden = m.vertices.len() as u32;
+        let t = tetra(Vec3::new(5.0, 0.0, 0.0));
+        m.vertices.extend(t.vertices);
+        m.faces.extend(t.faces.iter().map(|f| f.map(|i| i + hidden)));
+        let seen = seen_faces(&m, &[Vec3::ZERO]);
+        // The near tetrahedron's face in x = 2 faces the camera; its slanted
+        // face lies behind it (faces 0 and 1 are edge-on, either way); both
+        // wall triangles; nothing of the hidden tetrahedron.
+        assert!(seen[2] && !seen[3], "the near tetrahedron: {seen:?}");
+        assert!(seen[4] && seen[5], "the wall: {seen:?}");
+        assert!(seen[6..].iter().all(|s| !s), "behind the wall: {seen:?}");
+        // From a second camera behind the wall, the hidden one is seen.
+        assert!(seen_faces(&m, &[Vec3::ZERO, Vec3::new(8.0, 0.0, 0.0)])[6..].iter().any(|&s| s));
+        let kept = keep_faces(&m, &seen);
+        assert_eq!(kept.faces.len(), seen.iter().filter(|&&s| s).count());
+        assert!(kept.vertices.len() < m.vertices.len());
+        assert!(seen_faces(&Mesh::default(), &[Vec3::ZERO]).is_empty());
+    }
 
     fn tetra(offset: Vec3) -> Mesh {
         let v = [Vec3::ZERO, Vec3::X, Vec3::Y, Vec3::Z].map(|p| p + offset);
