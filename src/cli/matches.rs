@@ -10,6 +10,7 @@ use im360::sfm::features::{self, FeatureOptions, Features};
 use im360::sfm::matcher::{self, MatcherOptions, PairResult};
 use im360::sfm::matching::Descriptors;
 use im360::sfm::ransac::RansacOptions;
+use im360::sfm::upright::{self, UprightOptions};
 use im360::sfm::{external, pairs, retrieval, tracks};
 use serde_json::json;
 use std::path::PathBuf;
@@ -268,6 +269,81 @@ fn summary(scores: &[MatchScore]) -> serde_json::Value {
     })
 }
 
+/// Re-choose the pairs' poses so that triangles of pairs close (see
+/// `im360::sfm::loops`); a pair that takes a pose dense matching had
+/// rejected gets the dense matches that agree with it.
+fn close_loops(
+    ctx: &GpuContext,
+    cap: &Capture,
+    results: &mut [(usize, usize, PairResult)],
+    working: &[Option<Raster>],
+    d: &DenseOptions,
+    opts: &MatcherOptions,
+    size: (u32, u32),
+) -> Result<()> {
+    use im360::sfm::loops::{self, Candidate, LoopOptions, PairChoice};
+    let mut choices: Vec<PairChoice> = results
+        .iter()
+        .map(|(i, j, r)| PairChoice {
+            a: *i,
+            b: *j,
+            // A pure rotation has no translation to close a triangle with.
+            candidates: if r.pure_rotation {
+                vec![]
+            } else {
+                r.candidates
+                    .iter()
+                    .map(|c| Candidate { pose: c.dense.as_ref().map_or(c.start, |x| x.pose), support: c.support() })
+                    .collect()
+            },
+            chosen: r.chosen,
+        })
+        .collect();
+    if loops::choose(&mut choices, &LoopOptions::default()) == 0 {
+        return Ok(());
+    }
+    let erp = Erp::new(size.0, size.1);
+    for ((i, j, r), c) in results.iter_mut().zip(&choices) {
+        if c.chosen == r.chosen {
+            continue;
+        }
+        let (u1, u2) = matcher::bearings(&r.sparse, &erp);
+        let was = r.pose;
+        r.choose(c.chosen, &u1, &u2, opts.ransac.threshold_deg);
+        match (r.pose, &working[*i], &working[*j]) {
+            (Some(p), Some(wa), Some(wb)) => {
+                if r.candidates[c.chosen.unwrap_or(0)].dense.is_none() {
+                    // The sparse start pose is rough: refine it on what agrees with it.
+                    r.dense = im360::sfm::dense::match_fixed(ctx, wa, wb, &p, d, size.0)?.matches;
+                    let (mut b1, mut b2) = matcher::bearings(&r.dense, &erp);
+                    b1.extend(u1.iter().zip(&r.sparse_verified).filter(|(_, k)| **k).map(|(u, _)| *u));
+                    b2.extend(u2.iter().zip(&r.sparse_verified).filter(|(_, k)| **k).map(|(u, _)| *u));
+                    let refined = match d.levelled {
+                        true => {
+                            let uo = UprightOptions { threshold_deg: opts.ransac.threshold_deg, min_inliers: 5, ..Default::default() };
+                            upright::fit_levelled(&b1, &b2, upright::yaw_of(&p.rotation), 5.0, &uo).map_or(p, |f| f.0)
+                        }
+                        false => im360::sfm::relative_pose::refine(&p, &b1, &b2, opts.ransac.threshold_deg),
+                    };
+                    r.sparse_verified =
+                        im360::sfm::epipolar::inliers(&refined, &u1, &u2, opts.ransac.threshold_deg.to_radians().sin().powi(2));
+                    r.pose = Some(refined);
+                }
+                log::info!(
+                    "{} - {}: {} the pose that closes its triangles of pairs ({} sparse and {} dense matches agree)",
+                    cap.names[*i],
+                    cap.names[*j],
+                    if was.is_some() { "takes" } else { "is verified by" },
+                    r.sparse_verified.iter().filter(|k| **k).count(),
+                    r.dense.len()
+                );
+            }
+            _ => log::warn!("{} - {}: no candidate pose closes its triangles of pairs; the pair is not used", cap.names[*i], cap.names[*j]),
+        }
+    }
+    Ok(())
+}
+
 pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
     let t0 = std::time::Instant::now();
     let cap = Capture::open(&a.capture)?;
@@ -305,6 +381,7 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
                 working_width: a.dense_width,
                 min_matches: a.dense_min_matches,
                 min_inlier_ratio: a.dense_min_ratio,
+                levelled: !a.no_upright,
                 ..Default::default()
             }),
             max_tilt_deg: (!a.no_upright).then_some(a.max_tilt_deg),
@@ -333,6 +410,9 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
             bar.inc(1);
         }
         bar.finish_and_clear();
+        if let Some(d) = &opts.dense {
+            close_loops(&ctx, &cap, &mut results, &working, d, &opts, size)?;
+        }
         results.iter().filter(|(_, _, r)| r.is_verified()).map(|(i, j, r)| PairMatches { a: *i, b: *j, matches: r.verified() }).collect()
     };
     // Files of an earlier run into OUT/matches would read as this run's.

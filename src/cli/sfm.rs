@@ -63,6 +63,7 @@ pub fn run(gpu: &GpuOptions, a: SfmArgs) -> Result<()> {
     let out = a.matching.output.clone();
     let cap = Capture::open(&a.matching.capture)?;
     let t0 = Instant::now();
+    let levelled = !a.matching.no_upright;
     let (tracks_path, two_view_path) = (out.join("tracks.txt"), out.join("two_view.json"));
     if a.rematch || !tracks_path.is_file() || !two_view_path.is_file() {
         matches::run(gpu, a.matching)?;
@@ -114,7 +115,7 @@ pub fn run(gpu: &GpuOptions, a: SfmArgs) -> Result<()> {
     let bar = indicatif::ProgressBar::new(cap.names.len() as u64).with_style(
         indicatif::ProgressStyle::with_template("mapping [{bar:30}] {pos}/{len} registered, {elapsed}").unwrap().progress_chars("=> "),
     );
-    let mapper_options = MapperOptions { progress: Some(bar.clone()), ..Default::default() };
+    let mapper_options = MapperOptions { progress: Some(bar.clone()), levelled, ..Default::default() };
     let models = mapper::run_components(cap.names.len(), erp, &trk, &pairs, &matches, &mapper_options, bundle::Backend::Gpu(&ctx))?;
     bar.finish_and_clear();
     let t_map = t1.elapsed().as_secs_f64();

@@ -528,6 +528,10 @@ pub struct DenseOptions {
     pub min_matches: usize,
     /// A last pass from b's grid too (links pairs into multi-view tracks).
     pub both_ways: bool,
+    /// Levelled panoramas: the pose is re-estimated upright (yaw within 5
+    /// degrees of the current one, `upright::fit_levelled`) instead of by
+    /// free 8-point RANSAC.
+    pub levelled: bool,
 }
 
 impl Default for DenseOptions {
@@ -546,6 +550,7 @@ impl Default for DenseOptions {
             min_inlier_ratio: 0.4,
             min_matches: 60,
             both_ways: true,
+            levelled: false,
         }
     }
 }
@@ -607,17 +612,7 @@ impl Working<'_> {
 /// one pose: the initial pose was wrong.
 pub fn match_pair(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &DenseOptions, out_width: u32) -> Result<Option<DensePair>> {
     use super::ransac::{self, Backend, Problem, RansacOptions};
-    let images = ImagePair { a, b };
-    images.check()?;
-    let erp = Erp::new(a.width, a.height);
-    let g = o.grid.max(1);
-    let mut queries = vec![];
-    for r in (g / 2..a.height).step_by(g as usize) {
-        for c in (g / 2..a.width).step_by(g as usize) {
-            queries.push(erp.pixel_center_bearing(c, r));
-        }
-    }
-    let w = Working { ctx, img: images.upload(ctx)?, width: a.width, height: a.height, base_b: a.words.len() as u32 };
+    let (w, queries) = Working::new(ctx, a, b, o)?;
     let ro = RansacOptions { threshold_deg: o.threshold_deg, min_inliers: o.min_matches, ..Default::default() };
     let mut pose = *rel;
     let mut last = vec![];
@@ -627,44 +622,91 @@ pub fn match_pair(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &Dens
             log::debug!("dense: {} matches, fewer than {}", last.len(), o.min_matches);
             return Ok(None);
         }
-        let p = Problem::new(last.iter().map(|m| m.0).collect(), last.iter().map(|m| m.1).collect());
-        let Some(tv) = ransac::estimate(Backend::Gpu(ctx), &p, &ro)? else {
-            let e0 = super::epipolar::essential(&pose);
-            let th0 = o.threshold_deg.to_radians().sin().powi(2);
-            let agree = last.iter().filter(|(u1, u2, _)| super::essential::sin2_error(&e0, *u1, *u2) < th0).count();
+        let (u1, u2): (Vec<DVec3>, Vec<DVec3>) = last.iter().map(|m| (m.0, m.1)).unzip();
+        let fit = if o.levelled {
+            let uo = super::upright::UprightOptions { threshold_deg: o.threshold_deg, min_inliers: o.min_matches, ..Default::default() };
+            super::upright::fit_levelled(&u1, &u2, super::upright::yaw_of(&pose.rotation), 5.0, &uo)
+                .map(|(p, m)| (p, m.iter().filter(|k| **k).count()))
+        } else {
+            ransac::estimate(Backend::Gpu(ctx), &Problem::new(u1.clone(), u2.clone()), &ro)?.map(|tv| (tv.pose, tv.num_inliers))
+        };
+        let Some((fitted, num_inliers)) = fit else {
+            let agree =
+                super::epipolar::inliers(&pose, &u1, &u2, o.threshold_deg.to_radians().sin().powi(2)).iter().filter(|k| **k).count();
             let ncc: f32 = last.iter().map(|m| m.2).sum::<f32>() / last.len() as f32;
             log::debug!("dense: no pose from {} matches ({agree} agree with the start pose, mean ncc {ncc:.3})", last.len());
             return Ok(None);
         };
         if log::log_enabled!(log::Level::Debug) {
             let ncc: f32 = last.iter().map(|m| m.2).sum::<f32>() / last.len() as f32;
-            log::debug!("dense round: {} matches, {} inliers, mean ncc {ncc:.3}", last.len(), tv.num_inliers);
+            log::debug!("dense round: {} matches, {} inliers, mean ncc {ncc:.3}", last.len(), num_inliers);
         }
-        if (tv.num_inliers as f64) < o.min_inlier_ratio * last.len() as f64 {
-            log::debug!("dense: {} of {} matches support one pose", tv.num_inliers, last.len());
+        if (num_inliers as f64) < o.min_inlier_ratio * last.len() as f64 {
+            log::debug!("dense: {} of {} matches support one pose", num_inliers, last.len());
             return Ok(None);
         }
-        pose = tv.pose;
+        pose = fitted;
     }
-    let e = super::epipolar::essential(&pose);
-    let th2 = o.threshold_deg.to_radians().sin().powi(2);
-    let out_erp = Erp::new(out_width, out_width / 2);
-    if o.both_ways {
-        // The same grid from b: with both images' grids matched, a grid
-        // pixel of one image links its pairs into multi-view tracks.
-        let from_b = w.pass(&queries, &pose.inverse(), o, &RefineSettings::for_width(a.width), true)?;
-        last.extend(from_b.into_iter().map(|(ub, ua, ncc)| (ua, ub, ncc)));
+    Ok(Some(w.finish(&queries, pose, last, o, out_width)?))
+}
+
+/// Dense matches that agree with `rel` held fixed (no re-estimation and no
+/// acceptance test): for a pose that loops of pairs chose over the pair's
+/// own verdict.
+pub fn match_fixed(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &DenseOptions, out_width: u32) -> Result<DensePair> {
+    let (w, queries) = Working::new(ctx, a, b, o)?;
+    let first = w.pass(&queries, rel, o, &RefineSettings::for_width(a.width), false)?;
+    w.finish(&queries, *rel, first, o, out_width)
+}
+
+impl<'a> Working<'a> {
+    fn new(ctx: &'a GpuContext, a: &Raster, b: &Raster, o: &DenseOptions) -> Result<(Self, Vec<DVec3>)> {
+        let images = ImagePair { a, b };
+        images.check()?;
+        let erp = Erp::new(a.width, a.height);
+        let g = o.grid.max(1);
+        let mut queries = vec![];
+        for r in (g / 2..a.height).step_by(g as usize) {
+            for c in (g / 2..a.width).step_by(g as usize) {
+                queries.push(erp.pixel_center_bearing(c, r));
+            }
+        }
+        let w = Working { ctx, img: images.upload(ctx)?, width: a.width, height: a.height, base_b: a.words.len() as u32 };
+        Ok((w, queries))
     }
-    let matches: Vec<PixelMatch> = last
-        .iter()
-        .filter(|(u1, u2, _)| super::essential::sin2_error(&e, *u1, *u2) < th2)
-        .map(|(u1, u2, ncc)| {
-            let (xa, ya) = out_erp.bearing_to_pixel(*u1);
-            let (xb, yb) = out_erp.bearing_to_pixel(*u2);
-            PixelMatch { a: [xa as f32, ya as f32], b: [xb as f32, yb as f32], confidence: ncc.clamp(0.0, 1.0) }
-        })
-        .collect();
-    Ok(Some(DensePair { candidates: last.len(), matches, pose }))
+
+    /// The final matches of `pose`: `last` (the sweep from a), with the
+    /// sweep from b when `both_ways`, kept where they agree with `pose`.
+    fn finish(
+        &self,
+        queries: &[DVec3],
+        pose: Pose,
+        mut last: Vec<(DVec3, DVec3, f32)>,
+        o: &DenseOptions,
+        out_width: u32,
+    ) -> Result<DensePair> {
+        let th2 = o.threshold_deg.to_radians().sin().powi(2);
+        let out_erp = Erp::new(out_width, out_width / 2);
+        if o.both_ways {
+            // The same grid from b: with both images' grids matched, a grid
+            // pixel of one image links its pairs into multi-view tracks.
+            let from_b = self.pass(queries, &pose.inverse(), o, &RefineSettings::for_width(self.width), true)?;
+            last.extend(from_b.into_iter().map(|(ub, ua, ncc)| (ua, ub, ncc)));
+        }
+        let (u1, u2): (Vec<DVec3>, Vec<DVec3>) = last.iter().map(|m| (m.0, m.1)).unzip();
+        let agree = super::epipolar::inliers(&pose, &u1, &u2, th2);
+        let matches: Vec<PixelMatch> = last
+            .iter()
+            .zip(&agree)
+            .filter(|(_, k)| **k)
+            .map(|((u1, u2, ncc), _)| {
+                let (xa, ya) = out_erp.bearing_to_pixel(*u1);
+                let (xb, yb) = out_erp.bearing_to_pixel(*u2);
+                PixelMatch { a: [xa as f32, ya as f32], b: [xb as f32, yb as f32], confidence: ncc.clamp(0.0, 1.0) }
+            })
+            .collect();
+        Ok(DensePair { candidates: last.len(), matches, pose })
+    }
 }
 
 /// `b_from_a` of two `cam_from_world` poses.

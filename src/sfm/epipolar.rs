@@ -23,6 +23,13 @@ pub fn angular_error_deg(e: &DMat3, u1: DVec3, u2: DVec3) -> f64 {
     (u2.normalize().dot(l) / n).abs().clamp(0.0, 1.0).asin().to_degrees()
 }
 
+/// Which correspondences `rel` explains: squared sine of the angular
+/// epipolar error below `th2` (see `essential::sin2_error`).
+pub fn inliers(rel: &Pose, u1: &[DVec3], u2: &[DVec3], th2: f64) -> Vec<bool> {
+    let e = essential(rel);
+    u1.iter().zip(u2).map(|(a, b)| super::essential::sin2_error(&e, *a, *b) < th2).collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

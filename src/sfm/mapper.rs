@@ -54,6 +54,10 @@ pub struct MapperOptions {
     pub global_growth: f64,
     /// Off: no bundle adjustment at all (each pose refined on its own).
     pub bundle_adjust: bool,
+    /// The panoramas are levelled (+y is down in every camera): a room
+    /// reached through one doorway can take its scale from the floor
+    /// (`floor`) when it shares too few points with the map.
+    pub levelled: bool,
     /// Advanced to the number of registered images as the mapper goes.
     pub progress: Option<indicatif::ProgressBar>,
 }
@@ -70,6 +74,7 @@ impl Default for MapperOptions {
             global: BundleOptions { max_iterations: 40, ..Default::default() },
             global_growth: 1.25,
             bundle_adjust: true,
+            levelled: false,
             progress: None,
         }
     }
@@ -371,6 +376,10 @@ impl State<'_> {
     /// against the depths the map already has for the same pixels of the
     /// registered image (nearest triangulated observation within 1 degree).
     /// The fallback when too few triangulated tracks reach the image for P3P.
+    /// Pairs are tried by support; each takes its scale from its image's
+    /// triangulated tracks (`scale_from_points`), else for levelled captures
+    /// from the floor (`floor_scale`), else from 10 such depths. When no
+    /// pair has any of these, the one with the most depths, down to 5.
     fn register_from_pair(&mut self, image: usize) -> bool {
         let mut options: Vec<&PairGeometry> = self
             .pairs
@@ -378,44 +387,173 @@ impl State<'_> {
             .filter(|g| (g.a == image && self.rec.poses[g.b].is_some()) || (g.b == image && self.rec.poses[g.a].is_some()))
             .collect();
         options.sort_by_key(|g| std::cmp::Reverse(g.support));
+        let mut fallback: Option<(usize, Pose, usize)> = None;
         for g in options {
             let (known, rel) = if g.b == image { (g.a, g.rel) } else { (g.b, g.rel.inverse()) };
-            // rel: image_from_known with unit baseline.
-            let Some(pk) = self.rec.poses[known] else { continue };
-            let Some(m) = self.matches.iter().find(|m| (m.a, m.b) == (g.a, g.b)) else { continue };
-            let known_obs: Vec<(DVec3, f64)> = self.by_image[known]
-                .iter()
-                .filter_map(|&(t, k)| self.rec.points[t].map(|x| (self.bearings[t][k], pk.transform(x).length())))
-                .collect();
-            if known_obs.is_empty() {
-                continue;
+            // The image's own tracks to triangulated points, too few for
+            // P3P, fix the one unknown, the scale, exactly.
+            if let Some((pose, n)) = self.scale_from_points(image, known, &rel) {
+                self.place(image, pose, known, n);
+                return true;
             }
-            let cos_near = 1f64.to_radians().cos();
-            let mut ratios = vec![];
-            for (ua, ub) in &m.matches {
-                let (uk, ui) = if g.b == image { (*ua, *ub) } else { (*ub, *ua) };
-                let Some((dk, _)) = super::essential::triangulate_depths(&rel, uk, ui) else { continue };
-                if dk <= 0.0 {
-                    continue;
-                }
-                if let Some((_, d_map)) =
-                    known_obs.iter().filter(|(b, _)| b.dot(uk) > cos_near).max_by(|x, y| x.0.dot(uk).total_cmp(&y.0.dot(uk)))
-                {
-                    ratios.push(d_map / dk);
+            // Next the floor, which needs no shared point: on `apartment`
+            // the nearest-depth association below picked 11 depths at a
+            // doorway's edges and halved the scale of half the flat.
+            if self.opts.levelled {
+                if let Some(scale) = self.floor_scale(known, g, &rel) {
+                    let pose = self.pose_from_pair(known, &rel, &[scale]);
+                    log::debug!("image {image}: scale {scale:.3} from the floor below image {known}");
+                    self.place(image, pose, known, 0);
+                    return true;
                 }
             }
+            let Some(ratios) = self.depth_ratios(image, known, g) else { continue };
             if ratios.len() < 10 {
+                log::debug!("image {image} from its pair with {known}: {} depths in common", ratios.len());
+                if ratios.len() >= 5 && fallback.as_ref().is_none_or(|f| ratios.len() > f.2) {
+                    fallback = Some((known, self.pose_from_pair(known, &rel, &ratios), ratios.len()));
+                }
                 continue;
             }
-            ratios.sort_by(|x, y| x.total_cmp(y));
-            let scale = ratios[ratios.len() / 2];
-            let pose = Pose::new(rel.rotation * pk.rotation, rel.rotation * pk.translation + rel.translation * scale);
-            self.rec.poses[image] = Some(pose);
-            self.rec.order.push(image);
-            log::debug!("registered image {image} from its pair with {known} (scale {scale:.3} from {} depths)", ratios.len());
+            let pose = self.pose_from_pair(known, &rel, &ratios);
+            self.place(image, pose, known, ratios.len());
+            return true;
+        }
+        if let Some((known, pose, n)) = fallback {
+            self.place(image, pose, known, n);
             return true;
         }
         false
+    }
+
+    /// The pose `rel * known` with the baseline that best puts the image's
+    /// triangulated tracks on their bearings: each 2D-3D correspondence
+    /// whose bearing moves by more than the registration threshold when
+    /// the baseline changes by 20% gives one baseline (where its ray passes
+    /// closest to its point), the baseline most of them agree with (within
+    /// the threshold) wins, refined as their median. `None` with fewer than
+    /// 3 in agreement.
+    fn scale_from_points(&self, image: usize, known: usize, rel: &Pose) -> Option<(Pose, usize)> {
+        let pk = self.rec.poses[known]?;
+        let rot = rel.rotation * pk.rotation; // image_from_world
+        let ck = pk.center();
+        // Centre of the image at baseline s: ck + s d.
+        let d = -(rot.transpose() * rel.translation);
+        let seen: Vec<(DVec3, DVec3)> = self.by_image[image]
+            .iter()
+            .filter(|(t, _)| !self.rec.rejected.contains(&(*t, image)))
+            .filter_map(|&(t, k)| self.rec.points[t].map(|x| (rot.transpose() * self.bearings[t][k], x)))
+            .collect();
+        let cos_th = self.opts.absolute.threshold_deg.to_radians().cos();
+        let bearing_at = |x: DVec3, s: f64| (x - ck - d * s).normalize_or_zero();
+        // Each point's own baseline, kept only where it is measurable: a
+        // point far away or near the baseline's line (down a corridor) keeps
+        // its bearing whatever the baseline, and would agree with any.
+        let informative: Vec<((DVec3, DVec3), f64)> = seen
+            .iter()
+            .filter_map(|(w, x)| {
+                let dw = d.cross(*w);
+                let den = dw.length_squared();
+                let s = (den > 1e-12).then(|| (*x - ck).cross(*w).dot(dw) / den)?;
+                let moves = |f: f64| bearing_at(*x, s * f).dot(bearing_at(*x, s)) < cos_th;
+                (s > 0.0 && moves(0.8) && moves(1.25)).then_some(((*w, *x), s))
+            })
+            .collect();
+        let estimates: Vec<f64> = informative.iter().map(|p| p.1).collect();
+        let agreeing =
+            |s: f64| -> Vec<f64> { informative.iter().filter(|((w, x), _)| bearing_at(*x, s).dot(*w) > cos_th).map(|(_, e)| *e).collect() };
+        let best = estimates.iter().map(|&s| agreeing(s)).max_by_key(|a| a.len())?;
+        if best.len() < 3 {
+            log::debug!("image {image} from its pair with {known}: {} of {} points agree on a baseline", best.len(), seen.len());
+            return None;
+        }
+        let mut b = best.clone();
+        b.sort_by(|x, y| x.total_cmp(y));
+        let s = b[b.len() / 2];
+        Some((Pose::new(rot, rel.rotation * pk.translation + rel.translation * s), best.len()))
+    }
+
+    /// The scale of pair `g` (`rel` = `image_from_known`, unit baseline)
+    /// in the map: the floor's height below `known` in the map over its
+    /// height in the pair's own triangulation (see `floor`).
+    fn floor_scale(&self, known: usize, g: &PairGeometry, rel: &Pose) -> Option<f64> {
+        let pk = self.rec.poses[known]?;
+        let in_map: Vec<f64> = self.by_image[known]
+            .iter()
+            .filter_map(|&(t, _)| self.rec.points[t].and_then(|x| super::floor::drop_below(pk.transform(x))))
+            .collect();
+        let m = self.matches.iter().find(|m| (m.a, m.b) == (g.a, g.b))?;
+        let in_pair: Vec<f64> = m
+            .matches
+            .iter()
+            .filter_map(|(ua, ub)| {
+                let (uk, ui) = if g.a == known { (*ua, *ub) } else { (*ub, *ua) };
+                let (dk, di) = super::essential::triangulate_depths(rel, uk, ui)?;
+                (dk > 0.0 && di > 0.0).then_some(uk * dk).and_then(super::floor::drop_below)
+            })
+            .collect();
+        let (hm, hp) = (super::floor::height(&in_map), super::floor::height(&in_pair));
+        log::debug!("floor below image {known}: {hm:?} in the map ({} drops), {hp:?} in its pair ({} drops)", in_map.len(), in_pair.len());
+        Some(hm? / hp?)
+    }
+
+    /// Map depth over pair depth for the pair's matches whose bearing in
+    /// `known` has a triangulated observation within 1 degree; `None` when
+    /// `known` has no triangulated observation or the pair no matches.
+    fn depth_ratios(&self, image: usize, known: usize, g: &PairGeometry) -> Option<Vec<f64>> {
+        let rel = if g.b == image { g.rel } else { g.rel.inverse() };
+        // rel: image_from_known with unit baseline.
+        let pk = self.rec.poses[known]?;
+        let m = self.matches.iter().find(|m| (m.a, m.b) == (g.a, g.b))?;
+        let known_obs: Vec<(DVec3, f64)> = self.by_image[known]
+            .iter()
+            .filter_map(|&(t, k)| self.rec.points[t].map(|x| (self.bearings[t][k], pk.transform(x).length())))
+            .collect();
+        if known_obs.is_empty() {
+            return None;
+        }
+        let cos_near = 1f64.to_radians().cos();
+        let mut ratios = vec![];
+        for (ua, ub) in &m.matches {
+            let (uk, ui) = if g.b == image { (*ua, *ub) } else { (*ub, *ua) };
+            let Some((dk, _)) = super::essential::triangulate_depths(&rel, uk, ui) else { continue };
+            if dk <= 0.0 {
+                continue;
+            }
+            if let Some((_, d_map)) =
+                known_obs.iter().filter(|(b, _)| b.dot(uk) > cos_near).max_by(|x, y| x.0.dot(uk).total_cmp(&y.0.dot(uk)))
+            {
+                ratios.push(d_map / dk);
+            }
+        }
+        ratios.sort_by(|x, y| x.total_cmp(y));
+        Some(ratios)
+    }
+
+    /// `image_from_world` from `rel` = `image_from_known` (unit baseline)
+    /// scaled by the median of `ratios` (sorted, not empty).
+    fn pose_from_pair(&self, known: usize, rel: &Pose, ratios: &[f64]) -> Pose {
+        let pk = self.rec.poses[known].expect("known image is registered");
+        let scale = ratios[ratios.len() / 2];
+        Pose::new(rel.rotation * pk.rotation, rel.rotation * pk.translation + rel.translation * scale)
+    }
+
+    /// Register `image` at `pose`. Its observations of points the pose does
+    /// not explain are dropped, as P3P's outliers are: the few tracks that
+    /// cross a doorway are often wrong matches, and with nothing else
+    /// fixing the scale, the next bundle adjustment would follow them.
+    fn place(&mut self, image: usize, pose: Pose, known: usize, support: usize) {
+        let cos_th = self.opts.absolute.threshold_deg.to_radians().cos();
+        for &(t, k) in &self.by_image[image] {
+            if let Some(x) = self.rec.points[t] {
+                if pose.transform(x).normalize_or_zero().dot(self.bearings[t][k]) < cos_th {
+                    self.rec.rejected.insert((t, image));
+                }
+            }
+        }
+        self.rec.poses[image] = Some(pose);
+        self.rec.order.push(image);
+        log::debug!("registered image {image} from its pair with {known} (scale from {support} points or depths)");
     }
 
     fn register(&mut self, image: usize) -> Result<bool> {
@@ -607,6 +745,30 @@ mod tests {
         }
     }
 
+    /// From true poses: tracks of images 0 and 1 over `seen_01`, the
+    /// verified pairs (0, 1) and (1, 2), and the (1, 2) matches over `seen_12`.
+    fn chain_of_three(
+        erp: Erp,
+        poses: &[Pose; 3],
+        seen_01: &[DVec3],
+        seen_12: &[DVec3],
+    ) -> (Vec<Track>, Vec<PairGeometry>, Vec<PairBearings>) {
+        let px = |i: usize, x: DVec3| {
+            let (a, b) = erp.bearing_to_pixel(poses[i].transform(x));
+            [a as f32, b as f32]
+        };
+        let tracks: Vec<Track> = seen_01.iter().map(|x| Track { observations: vec![(0, px(0, *x)), (1, px(1, *x))] }).collect();
+        let rel = |a: usize, b: usize| {
+            let r = poses[b].compose(&poses[a].inverse());
+            Pose::new(r.rotation, r.translation.normalize())
+        };
+        let pairs =
+            vec![PairGeometry { a: 0, b: 1, rel: rel(0, 1), support: 120 }, PairGeometry { a: 1, b: 2, rel: rel(1, 2), support: 60 }];
+        let bearing = |i: usize, x: DVec3| poses[i].transform(x).normalize();
+        let matches = vec![PairBearings { a: 1, b: 2, matches: seen_12.iter().map(|x| (bearing(1, *x), bearing(2, *x))).collect() }];
+        (tracks, pairs, matches)
+    }
+
     #[test]
     fn registers_from_a_pair_when_no_track_reaches_the_image() {
         // Image 2 shares no track with image 0: only pair (1, 2), whose
@@ -623,19 +785,7 @@ mod tests {
                 DVec3::new((f * 1.1).sin() * 4.0 + 1.0, (f * 0.5).cos() * 1.2, (f * 2.3).cos() * 4.0 + 1.0)
             })
             .collect();
-        let px = |i: usize, x: DVec3| {
-            let (a, b) = erp.bearing_to_pixel(poses[i].transform(x));
-            [a as f32, b as f32]
-        };
-        let tracks: Vec<Track> = pts.iter().map(|x| Track { observations: vec![(0, px(0, *x)), (1, px(1, *x))] }).collect();
-        let rel = |a: usize, b: usize| {
-            let r = poses[b].compose(&poses[a].inverse());
-            Pose::new(r.rotation, r.translation.normalize())
-        };
-        let pairs =
-            vec![PairGeometry { a: 0, b: 1, rel: rel(0, 1), support: 120 }, PairGeometry { a: 1, b: 2, rel: rel(1, 2), support: 60 }];
-        let bearing = |i: usize, x: DVec3| poses[i].transform(x).normalize();
-        let matches = vec![PairBearings { a: 1, b: 2, matches: pts.iter().map(|x| (bearing(1, *x), bearing(2, *x))).collect() }];
+        let (tracks, pairs, matches) = chain_of_three(erp, &poses, &pts, &pts);
         let rec = run(3, erp, &tracks, &pairs, &matches, &MapperOptions::default(), bundle::Backend::Cpu).unwrap();
         assert_eq!(rec.registered(), 3);
         let scale = (poses[1].center() - poses[0].center()).length();
@@ -645,6 +795,33 @@ mod tests {
         // Without the pair's matches, image 2 cannot be placed.
         let rec = run(3, erp, &tracks, &pairs, &[], &MapperOptions::default(), bundle::Backend::Cpu).unwrap();
         assert_eq!(rec.registered(), 2);
+    }
+
+    #[test]
+    fn a_levelled_image_that_shares_no_point_takes_its_scale_from_the_floor() {
+        // Image 2 sees none of the floor the (0, 1) tracks triangulate (no
+        // track, no depth within a degree): only the floor's height below
+        // image 1 ties its pair (1, 2) to the map.
+        let erp = Erp::new(2048, 1024);
+        let poses = [
+            Pose::IDENTITY,
+            Pose::from_center(DMat3::from_rotation_y(0.4), DVec3::new(1.2, 0.0, 0.3)),
+            Pose::from_center(DMat3::from_rotation_y(-0.9), DVec3::new(1.5, 0.05, 3.0)),
+        ];
+        let grid = |x0: f64, z0: f64| -> Vec<DVec3> {
+            (0..30).map(|k| DVec3::new(x0 + 0.4 * (k % 6) as f64, 1.5, z0 + 0.35 * (k / 6) as f64)).collect()
+        };
+        let (behind, ahead) = (grid(-0.8, -2.0), grid(0.3, 2.2));
+        let (tracks, pairs, matches) = chain_of_three(erp, &poses, &behind, &ahead);
+        let levelled = MapperOptions { levelled: true, bundle_adjust: false, ..Default::default() };
+        let rec = run(3, erp, &tracks, &pairs, &matches, &levelled, bundle::Backend::Cpu).unwrap();
+        assert_eq!(rec.registered(), 3);
+        let scale = (poses[1].center() - poses[0].center()).length();
+        let p2 = rec.poses[2].unwrap();
+        assert!((p2.center() * scale - poses[2].center()).length() < 0.02, "{:?}", p2.center() * scale);
+        // Not levelled: nothing gives the scale.
+        let free = MapperOptions { bundle_adjust: false, ..Default::default() };
+        assert_eq!(run(3, erp, &tracks, &pairs, &matches, &free, bundle::Backend::Cpu).unwrap().registered(), 2);
     }
 
     #[test]

@@ -8,6 +8,7 @@ use super::features::Features;
 use super::homography;
 use super::matching;
 use super::ransac::{self, Backend, Problem, RansacOptions, TwoView};
+use super::upright::{self, UprightOptions};
 use crate::camera::{Erp, Pose};
 use crate::gpu::GpuContext;
 use crate::raster::Raster;
@@ -58,6 +59,10 @@ pub struct PairResult {
     pub pose: Option<Pose>,
     /// Dense matching found that the sparse pose was not supported.
     pub dense_rejected: bool,
+    /// Which sparse matches agree with `pose` (within the RANSAC threshold):
+    /// the verified sparse matches, which need not be RANSAC's inliers
+    /// when dense matching chose another candidate.
+    pub sparse_verified: Vec<bool>,
     /// The sparse inliers fit one homography: the pose from them alone is
     /// ambiguous, and dense matching chose between the candidates.
     pub planar: bool,
@@ -65,6 +70,33 @@ pub struct PairResult {
     /// moving (or moved too little), so the translation direction is noise.
     /// The pair keeps its matches but gives the mapper no relative pose.
     pub pure_rotation: bool,
+    /// Every candidate pose that went to dense matching, for `loops` to
+    /// choose among with other pairs; empty without a dense pass.
+    pub candidates: Vec<CandidateOutcome>,
+    /// The candidate that `pose` and `dense` come from.
+    pub chosen: Option<usize>,
+}
+
+/// One candidate relative pose of a pair and what it explains.
+#[derive(Clone, Debug)]
+pub struct CandidateOutcome {
+    /// The candidate from the sparse stage (`b_from_a`, unit translation).
+    pub start: Pose,
+    /// Sparse matches it explains within the RANSAC threshold.
+    pub sparse_inliers: usize,
+    /// Its dense matches and re-estimated pose; `None` when dense matching rejected it.
+    pub dense: Option<dense::DensePair>,
+}
+
+impl CandidateOutcome {
+    /// Evidence of the pair alone, for `loops`: dense matches when they
+    /// accepted the pose, else half as much per sparse inlier (log scale).
+    pub fn support(&self) -> f64 {
+        match &self.dense {
+            Some(d) => (1.0 + d.matches.len() as f64).ln(),
+            None => 0.5 * (1.0 + self.sparse_inliers as f64).ln(),
+        }
+    }
 }
 
 impl PairResult {
@@ -76,6 +108,22 @@ impl PairResult {
         }
     }
 
+    /// Make candidate `k` (or none) the pair's verdict. A candidate without
+    /// dense matches gets its start pose and only its sparse matches;
+    /// `dense::match_fixed` can add dense ones afterwards.
+    pub fn choose(&mut self, k: Option<usize>, u1: &[DVec3], u2: &[DVec3], threshold_deg: f64) {
+        self.chosen = k;
+        let Some(c) = k.and_then(|k| self.candidates.get(k)) else {
+            (self.pose, self.dense, self.dense_rejected) = (None, vec![], true);
+            self.sparse_verified = vec![false; self.sparse.len()];
+            return;
+        };
+        let pose = c.dense.as_ref().map_or(c.start, |d| d.pose);
+        self.dense = c.dense.as_ref().map_or(vec![], |d| d.matches.clone());
+        self.sparse_verified = agreeing(&pose, u1, u2, threshold_deg);
+        (self.pose, self.dense_rejected) = (Some(pose), false);
+    }
+
     pub fn is_verified(&self) -> bool {
         self.pose.is_some()
     }
@@ -85,7 +133,7 @@ impl PairResult {
         if !self.is_verified() {
             return vec![];
         }
-        let mut v = self.sparse_inliers();
+        let mut v: Vec<PixelMatch> = self.sparse.iter().zip(&self.sparse_verified).filter(|(_, &k)| k).map(|(m, _)| *m).collect();
         v.extend_from_slice(&self.dense);
         v
     }
@@ -124,6 +172,34 @@ pub fn match_pair(
         u2.push(bearing(kb));
     }
     let geometry = ransac::estimate(Backend::Gpu(ctx), &Problem::new(u1.clone(), u2.clone()), &o.ransac)?;
+    // Levelled panoramas: the three-parameter upright scan finds poses that
+    // 8-point samples miss (few inliers) or get wrong (inliers on one door
+    // frame); its peaks join the candidates, or stand in for RANSAC's.
+    let peaks = match o.max_tilt_deg {
+        Some(_) => upright::estimate(
+            &u1,
+            &u2,
+            &UprightOptions { threshold_deg: o.ransac.threshold_deg, seed: o.ransac.seed, ..Default::default() },
+        ),
+        None => vec![],
+    };
+    for p in &peaks {
+        log::debug!("upright peak: yaw {:.1} deg, {} inliers, t {:.2?}", p.yaw_deg, p.num_inliers, p.pose.translation.to_array());
+    }
+    let geometry = match geometry {
+        Some(mut g) => {
+            g.alternatives.extend(peaks.iter().map(|p| p.pose));
+            Some(g)
+        }
+        None => peaks.first().map(|best| TwoView {
+            e: super::epipolar::essential(&best.pose),
+            pose: best.pose,
+            inliers: best.inliers.clone(),
+            num_inliers: best.num_inliers,
+            hypotheses: 0,
+            alternatives: peaks[1..].iter().map(|p| p.pose).collect(),
+        }),
+    };
     let Some(g) = &geometry else {
         return Ok(PairResult { sparse, geometry, ..Default::default() });
     };
@@ -138,7 +214,17 @@ pub fn match_pair(
     alternatives.extend(g.alternatives.iter().copied());
     let candidates: Vec<Pose> = std::iter::once(g.pose).chain(alternatives).collect();
     let candidates = match o.max_tilt_deg {
-        Some(max) => upright_candidates(&candidates, max.to_radians()),
+        Some(max) => {
+            // Levelled panoramas: each candidate starts dense matching from
+            // its upright twin, so the epipolar circles swept are the true
+            // ones when the candidate's error was its tilt.
+            let uo = UprightOptions { threshold_deg: o.ransac.threshold_deg, min_inliers: 8, ..Default::default() };
+            let upright_starts: Vec<Pose> = upright_candidates(&candidates, max.to_radians())
+                .iter()
+                .map(|c| upright::fit_levelled(&u1, &u2, upright::yaw_of(&c.rotation), 5.0, &uo).map_or(*c, |f| f.0))
+                .collect();
+            upright_candidates(&upright_starts, max.to_radians())
+        }
         None => candidates,
     };
     if candidates.is_empty() {
@@ -147,12 +233,13 @@ pub fn match_pair(
     }
     // Epipolar circles need a translation: a pure rotation gets no dense pass.
     let (Some(d), Some((wa, wb)), false) = (&o.dense, working, pure_rotation) else {
+        let sparse_verified = agreeing(&candidates[0], &u1, &u2, o.ransac.threshold_deg);
         let pose = Some(candidates[0]);
-        return Ok(PairResult { sparse, geometry, pose, planar, pure_rotation, ..Default::default() });
+        return Ok(PairResult { sparse, geometry, pose, sparse_verified, planar, pure_rotation, ..Default::default() });
     };
     // Every candidate pose gets a dense pass; the one that explains the most
     // of the images wins (the wrong planar solution matches only the plane).
-    let mut best: Option<dense::DensePair> = None;
+    let mut outcomes: Vec<CandidateOutcome> = vec![];
     for start in candidates {
         if log::log_enabled!(log::Level::Debug) {
             let e = super::epipolar::essential(&start);
@@ -188,16 +275,23 @@ pub fn match_pair(
                 p.candidates
             ))
         );
-        if let Some(dp) = dp {
-            if best.as_ref().is_none_or(|b| dp.matches.len() > b.matches.len()) {
-                best = Some(dp);
-            }
-        }
+        let sparse_inliers = agreeing(&start, &u1, &u2, o.ransac.threshold_deg).iter().filter(|k| **k).count();
+        outcomes.push(CandidateOutcome { start, sparse_inliers, dense: dp });
     }
-    Ok(match best {
-        Some(dp) => PairResult { sparse, geometry, dense: dp.matches, pose: Some(dp.pose), dense_rejected: false, planar, pure_rotation },
-        None => PairResult { sparse, geometry, dense: vec![], pose: None, dense_rejected: true, planar, pure_rotation },
-    })
+    let mut r = PairResult { sparse, geometry, planar, pure_rotation, candidates: outcomes, ..Default::default() };
+    let best = r
+        .candidates
+        .iter()
+        .enumerate()
+        .filter_map(|(k, c)| Some((k, c.dense.as_ref()?.matches.len())))
+        .max_by_key(|&(k, n)| (n, std::cmp::Reverse(k)));
+    r.choose(best.map(|b| b.0), &u1, &u2, o.ransac.threshold_deg);
+    Ok(r)
+}
+
+/// Which correspondences `pose` explains within `threshold_deg`.
+fn agreeing(pose: &Pose, u1: &[DVec3], u2: &[DVec3], threshold_deg: f64) -> Vec<bool> {
+    super::epipolar::inliers(pose, u1, u2, threshold_deg.to_radians().sin().powi(2))
 }
 
 /// The upright poses among `candidates`, duplicates (within 2 degrees)
