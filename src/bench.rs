@@ -243,7 +243,7 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             u2.push(if i % 5 < 2 { DVec3::new(rnd(), rnd(), rnd() + 0.01) } else { rel.transform(x) });
         }
         let p = Problem::new(u1, u2);
-        let th2 = 0.5f64.to_radians().sin().powi(2);
+        let th2 = crate::sfm::epipolar::sin2_threshold(0.5);
         let buf = ransac::upload_bearings(ctx, &p)?;
         let out_buf = crate::gpu::buffer::storage_zeroed(ctx, "hypotheses", count as u64 * 64)?;
         let params = p.params(1, 0, count, th2);

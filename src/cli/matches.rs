@@ -325,9 +325,7 @@ fn close_loops(
                         }
                         false => im360::sfm::relative_pose::refine(&p, &b1, &b2, opts.ransac.threshold_deg),
                     };
-                    r.sparse_verified =
-                        im360::sfm::epipolar::inliers(&refined, &u1, &u2, opts.ransac.threshold_deg.to_radians().sin().powi(2));
-                    r.pose = Some(refined);
+                    r.set_pose(refined, &u1, &u2, opts.ransac.threshold_deg);
                 }
                 log::info!(
                     "{} - {}: {} the pose that closes its triangles of pairs ({} sparse and {} dense matches agree)",

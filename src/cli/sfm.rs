@@ -180,6 +180,10 @@ pub fn run(gpu: &GpuOptions, a: SfmArgs) -> Result<()> {
         "reprojection_error_deg": stats.mean_error_deg, "reprojection_error_px": stats.mean_error_deg * deg_to_px,
         "median_reprojection_error_deg": stats.median_error_deg,
         "mapper": rec.stats, "vetoed_pairs": vetoed_names, "pure_rotation_pairs": rotations,
+        // `mapper.from_pairs` by name: the doorways a model was joined across.
+        "registered_from_pairs": rec.stats.from_pairs.iter().map(|r| json!({
+            "image": cap.names[r.image], "from": cap.names[r.from], "scale_from": r.scale, "support": r.support,
+        })).collect::<Vec<_>>(),
         "seconds": {"matching": t_match, "mapping": t_map, "writing": t_write},
     });
     im360::io::write_atomic(&out.join("sfm_report.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;

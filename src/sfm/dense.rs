@@ -555,6 +555,9 @@ impl Default for DenseOptions {
     }
 }
 
+/// Fewest matches a dense round's pose may rest on, whatever the ratio.
+const MIN_FIT_INLIERS: usize = 24;
+
 /// The outcome of dense matching one pair.
 #[derive(Clone, Debug)]
 pub struct DensePair {
@@ -613,7 +616,6 @@ impl Working<'_> {
 pub fn match_pair(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &DenseOptions, out_width: u32) -> Result<Option<DensePair>> {
     use super::ransac::{self, Backend, Problem, RansacOptions};
     let (w, queries) = Working::new(ctx, a, b, o)?;
-    let ro = RansacOptions { threshold_deg: o.threshold_deg, min_inliers: o.min_matches, ..Default::default() };
     let mut pose = *rel;
     let mut last = vec![];
     for _ in 0..=o.rounds {
@@ -622,9 +624,15 @@ pub fn match_pair(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &Dens
             log::debug!("dense: {} matches, fewer than {}", last.len(), o.min_matches);
             return Ok(None);
         }
+        // The fit needs only the share of the matches the pair must agree
+        // on: asking for `min_matches` inliers as well rejected a thin
+        // doorway pair of `tiny` (73 dense matches, 59 agreeing) that the ratio
+        // test passes.
+        let min_inliers = ((o.min_inlier_ratio * last.len() as f64).ceil() as usize).max(MIN_FIT_INLIERS);
+        let ro = RansacOptions { threshold_deg: o.threshold_deg, min_inliers, ..Default::default() };
         let (u1, u2): (Vec<DVec3>, Vec<DVec3>) = last.iter().map(|m| (m.0, m.1)).unzip();
         let fit = if o.levelled {
-            let uo = super::upright::UprightOptions { threshold_deg: o.threshold_deg, min_inliers: o.min_matches, ..Default::default() };
+            let uo = super::upright::UprightOptions { threshold_deg: o.threshold_deg, min_inliers, ..Default::default() };
             super::upright::fit_levelled(&u1, &u2, super::upright::yaw_of(&pose.rotation), 5.0, &uo)
                 .map(|(p, m)| (p, m.iter().filter(|k| **k).count()))
         } else {
@@ -632,7 +640,7 @@ pub fn match_pair(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &Dens
         };
         let Some((fitted, num_inliers)) = fit else {
             let agree =
-                super::epipolar::inliers(&pose, &u1, &u2, o.threshold_deg.to_radians().sin().powi(2)).iter().filter(|k| **k).count();
+                super::epipolar::inliers(&pose, &u1, &u2, super::epipolar::sin2_threshold(o.threshold_deg)).iter().filter(|k| **k).count();
             let ncc: f32 = last.iter().map(|m| m.2).sum::<f32>() / last.len() as f32;
             log::debug!("dense: no pose from {} matches ({agree} agree with the start pose, mean ncc {ncc:.3})", last.len());
             return Ok(None);
@@ -685,7 +693,7 @@ impl<'a> Working<'a> {
         o: &DenseOptions,
         out_width: u32,
     ) -> Result<DensePair> {
-        let th2 = o.threshold_deg.to_radians().sin().powi(2);
+        let th2 = super::epipolar::sin2_threshold(o.threshold_deg);
         let out_erp = Erp::new(out_width, out_width / 2);
         if o.both_ways {
             // The same grid from b: with both images' grids matched, a grid

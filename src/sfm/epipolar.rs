@@ -23,6 +23,12 @@ pub fn angular_error_deg(e: &DMat3, u1: DVec3, u2: DVec3) -> f64 {
     (u2.normalize().dot(l) / n).abs().clamp(0.0, 1.0).asin().to_degrees()
 }
 
+/// An angular threshold in degrees as the squared sine the scorers compare
+/// against (`essential::sin2_error`, the `th2` of `inliers`).
+pub fn sin2_threshold(deg: f64) -> f64 {
+    deg.to_radians().sin().powi(2)
+}
+
 /// Which correspondences `rel` explains: squared sine of the angular
 /// epipolar error below `th2` (see `essential::sin2_error`).
 pub fn inliers(rel: &Pose, u1: &[DVec3], u2: &[DVec3], th2: f64) -> Vec<bool> {

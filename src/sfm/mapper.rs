@@ -91,6 +91,30 @@ pub struct MapperStats {
     pub retriangulated: usize,
     /// The last global adjustment's summary.
     pub last_global: Option<bundle::Summary>,
+    /// Images placed from a pair's relative pose (too few tracks for P3P),
+    /// in order, with where each took its scale from.
+    pub from_pairs: Vec<PairRegistration>,
+}
+
+/// Where an image placed from a pair took the pair's missing scale from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ScaleSource {
+    /// The image's own tracks to triangulated points (`support` of them agree).
+    Points,
+    /// The floor's height below the registered image (levelled captures).
+    Floor,
+    /// Depths the pair and the map share (`support` of them).
+    Depths,
+}
+
+#[derive(Clone, Copy, Debug, serde::Serialize)]
+pub struct PairRegistration {
+    pub image: usize,
+    /// The registered image of the pair.
+    pub from: usize,
+    pub scale: ScaleSource,
+    pub support: usize,
 }
 
 #[derive(Clone, Debug, Default)]
@@ -393,7 +417,7 @@ impl State<'_> {
             // The image's own tracks to triangulated points, too few for
             // P3P, fix the one unknown, the scale, exactly.
             if let Some((pose, n)) = self.scale_from_points(image, known, &rel) {
-                self.place(image, pose, known, n);
+                self.place(image, pose, known, ScaleSource::Points, n);
                 return true;
             }
             // Next the floor, which needs no shared point: on `apartment`
@@ -403,7 +427,7 @@ impl State<'_> {
                 if let Some(scale) = self.floor_scale(known, g, &rel) {
                     let pose = self.pose_from_pair(known, &rel, &[scale]);
                     log::debug!("image {image}: scale {scale:.3} from the floor below image {known}");
-                    self.place(image, pose, known, 0);
+                    self.place(image, pose, known, ScaleSource::Floor, 0);
                     return true;
                 }
             }
@@ -416,11 +440,11 @@ impl State<'_> {
                 continue;
             }
             let pose = self.pose_from_pair(known, &rel, &ratios);
-            self.place(image, pose, known, ratios.len());
+            self.place(image, pose, known, ScaleSource::Depths, ratios.len());
             return true;
         }
         if let Some((known, pose, n)) = fallback {
-            self.place(image, pose, known, n);
+            self.place(image, pose, known, ScaleSource::Depths, n);
             return true;
         }
         false
@@ -542,7 +566,7 @@ impl State<'_> {
     /// not explain are dropped, as P3P's outliers are: the few tracks that
     /// cross a doorway are often wrong matches, and with nothing else
     /// fixing the scale, the next bundle adjustment would follow them.
-    fn place(&mut self, image: usize, pose: Pose, known: usize, support: usize) {
+    fn place(&mut self, image: usize, pose: Pose, known: usize, scale: ScaleSource, support: usize) {
         let cos_th = self.opts.absolute.threshold_deg.to_radians().cos();
         for &(t, k) in &self.by_image[image] {
             if let Some(x) = self.rec.points[t] {
@@ -553,7 +577,8 @@ impl State<'_> {
         }
         self.rec.poses[image] = Some(pose);
         self.rec.order.push(image);
-        log::debug!("registered image {image} from its pair with {known} (scale from {support} points or depths)");
+        log::debug!("registered image {image} from its pair with {known} (scale from {scale:?}, support {support})");
+        self.rec.stats.from_pairs.push(PairRegistration { image, from: known, scale, support });
     }
 
     fn register(&mut self, image: usize) -> Result<bool> {
@@ -792,6 +817,7 @@ mod tests {
         let p2 = rec.poses[2].unwrap();
         assert!(p2.rotation_angle_to(&poses[2]).to_degrees() < 0.05);
         assert!((p2.center() * scale - poses[2].center()).length() < 0.02 * scale, "{:?}", p2.center() * scale);
+        assert!(matches!(rec.stats.from_pairs.as_slice(), [PairRegistration { image: 2, from: 1, scale: ScaleSource::Depths, .. }]));
         // Without the pair's matches, image 2 cannot be placed.
         let rec = run(3, erp, &tracks, &pairs, &[], &MapperOptions::default(), bundle::Backend::Cpu).unwrap();
         assert_eq!(rec.registered(), 2);
@@ -819,6 +845,7 @@ mod tests {
         let scale = (poses[1].center() - poses[0].center()).length();
         let p2 = rec.poses[2].unwrap();
         assert!((p2.center() * scale - poses[2].center()).length() < 0.02, "{:?}", p2.center() * scale);
+        assert!(matches!(rec.stats.from_pairs.as_slice(), [PairRegistration { image: 2, from: 1, scale: ScaleSource::Floor, .. }]));
         // Not levelled: nothing gives the scale.
         let free = MapperOptions { bundle_adjust: false, ..Default::default() };
         assert_eq!(run(3, erp, &tracks, &pairs, &matches, &free, bundle::Backend::Cpu).unwrap().registered(), 2);

@@ -120,8 +120,14 @@ impl PairResult {
         };
         let pose = c.dense.as_ref().map_or(c.start, |d| d.pose);
         self.dense = c.dense.as_ref().map_or(vec![], |d| d.matches.clone());
+        self.dense_rejected = false;
+        self.set_pose(pose, u1, u2, threshold_deg);
+    }
+
+    /// Take `pose`; the verified sparse matches become those that agree with it.
+    pub fn set_pose(&mut self, pose: Pose, u1: &[DVec3], u2: &[DVec3], threshold_deg: f64) {
         self.sparse_verified = agreeing(&pose, u1, u2, threshold_deg);
-        (self.pose, self.dense_rejected) = (Some(pose), false);
+        self.pose = Some(pose);
     }
 
     pub fn is_verified(&self) -> bool {
@@ -243,7 +249,7 @@ pub fn match_pair(
     for start in candidates {
         if log::log_enabled!(log::Level::Debug) {
             let e = super::epipolar::essential(&start);
-            let th2 = o.ransac.threshold_deg.to_radians().sin().powi(2);
+            let th2 = super::epipolar::sin2_threshold(o.ransac.threshold_deg);
             let mut errs: Vec<f64> =
                 u1.iter().zip(&u2).map(|(a, b)| super::essential::sin2_error(&e, *a, *b)).filter(|&x| x < th2).collect();
             errs.sort_by(|a, b| a.total_cmp(b));
@@ -291,7 +297,7 @@ pub fn match_pair(
 
 /// Which correspondences `pose` explains within `threshold_deg`.
 fn agreeing(pose: &Pose, u1: &[DVec3], u2: &[DVec3], threshold_deg: f64) -> Vec<bool> {
-    super::epipolar::inliers(pose, u1, u2, threshold_deg.to_radians().sin().powi(2))
+    super::epipolar::inliers(pose, u1, u2, super::epipolar::sin2_threshold(threshold_deg))
 }
 
 /// The upright poses among `candidates`, duplicates (within 2 degrees)

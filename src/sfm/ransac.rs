@@ -319,7 +319,7 @@ pub fn estimate(backend: Backend<'_>, p: &Problem, opts: &RansacOptions) -> Resu
     if p.len() < opts.min_inliers.max(8) {
         return Ok(None);
     }
-    let th2 = opts.threshold_deg.to_radians().sin().powi(2);
+    let th2 = super::epipolar::sin2_threshold(opts.threshold_deg);
     let buf = match backend {
         Backend::Gpu(ctx) => Some(upload_bearings(ctx, p)?),
         Backend::Cpu => None,

@@ -158,7 +158,7 @@ pub fn fit_levelled(u1: &[DVec3], u2: &[DVec3], yaw_centre: f64, half_width_deg:
     if u1.len() < o.min_inliers.max(2) || u1.len() != u2.len() {
         return None;
     }
-    let th2 = o.threshold_deg.to_radians().sin().powi(2);
+    let th2 = super::epipolar::sin2_threshold(o.threshold_deg);
     let step = 0.25f64.to_radians();
     let n = (half_width_deg.to_radians() / step).ceil() as i64;
     // The grid scan scores at most `SCAN_MATCHES` matches (an even stride);
@@ -211,7 +211,7 @@ pub fn estimate(u1: &[DVec3], u2: &[DVec3], o: &UprightOptions) -> Vec<UprightPo
     if u1.len() < o.min_inliers.max(2) || u1.len() != u2.len() {
         return vec![];
     }
-    let th2 = o.threshold_deg.to_radians().sin().powi(2);
+    let th2 = super::epipolar::sin2_threshold(o.threshold_deg);
     let steps = (360.0 / o.yaw_step_deg).round().max(1.0) as usize;
     let scan: Vec<(usize, DVec3)> =
         (0..steps).map(|k| best_translation(&rotation(k as f64 * o.yaw_step_deg), u1, u2, th2, o, k as u32)).collect();
