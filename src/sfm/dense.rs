@@ -629,13 +629,13 @@ pub fn match_pair(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &Dens
         // doorway pair of `tiny` (73 dense matches, 59 agreeing) that the ratio
         // test passes.
         let min_inliers = ((o.min_inlier_ratio * last.len() as f64).ceil() as usize).max(MIN_FIT_INLIERS);
-        let ro = RansacOptions { threshold_deg: o.threshold_deg, min_inliers, ..Default::default() };
         let (u1, u2): (Vec<DVec3>, Vec<DVec3>) = last.iter().map(|m| (m.0, m.1)).unzip();
         let fit = if o.levelled {
             let uo = super::upright::UprightOptions { threshold_deg: o.threshold_deg, min_inliers, ..Default::default() };
             super::upright::fit_levelled(&u1, &u2, super::upright::yaw_of(&pose.rotation), 5.0, &uo)
                 .map(|(p, m)| (p, m.iter().filter(|k| **k).count()))
         } else {
+            let ro = RansacOptions { threshold_deg: o.threshold_deg, min_inliers, ..Default::default() };
             ransac::estimate(Backend::Gpu(ctx), &Problem::new(u1.clone(), u2.clone()), &ro)?.map(|tv| (tv.pose, tv.num_inliers))
         };
         let Some((fitted, num_inliers)) = fit else {

@@ -92,7 +92,9 @@ pub struct MapperStats {
     /// The last global adjustment's summary.
     pub last_global: Option<bundle::Summary>,
     /// Images placed from a pair's relative pose (too few tracks for P3P),
-    /// in order, with where each took its scale from.
+    /// in order, with where each took its scale from. The report writes
+    /// it by name (`registered_from_pairs`), so not here by index.
+    #[serde(skip)]
     pub from_pairs: Vec<PairRegistration>,
 }
 
