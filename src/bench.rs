@@ -225,7 +225,7 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
     }
     if wants("ransac_essential") {
         progress("ransac_essential");
-        use crate::sfm::ransac::{self, Problem, RansacEssential};
+        use crate::sfm::ransac::{self, Problem};
         // 500 correspondences between two views, 40% outliers: a typical
         // sparse pair. Outliers do not change the cost; only n and the count do.
         let n = (500 / k as usize).max(16);
@@ -246,11 +246,9 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         let th2 = crate::sfm::epipolar::sin2_threshold(0.5);
         let buf = ransac::upload_bearings(ctx, &p)?;
         let out_buf = crate::gpu::buffer::storage_zeroed(ctx, "hypotheses", count as u64 * 64)?;
-        let params = p.params(1, 0, count, th2);
-        let groups = crate::gpu::Workgroups::for_items(count as u64, 64);
-        let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| {
-            ctx.dispatch::<RansacEssential>(enc, &params, &[&buf, &out_buf], groups, Some(prof))?;
-            Ok(())
+        let passes = 1 + buf.blocks() as u32;
+        let g = time_encoded(ctx, o.gpu_reps, passes, |enc, prof| {
+            ransac::encode(ctx, enc, &p, &buf, &out_buf, (1, 0, count), th2, Some(prof))
         })?;
         let c = time_cpu(o.cpu_reps, || {
             std::hint::black_box(ransac::hypotheses_cpu(&p, 1, 0, count, th2));
@@ -619,7 +617,8 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             .collect();
         let cos_th = 1f64.to_radians().cos();
         let corr = absolute_pose::GpuCorrespondences::new(ctx, &u, &x)?;
-        let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| corr.encode(ctx, enc, &poses, cos_th, Some(prof)).map(|_| ()))?;
+        let blocks = n.div_ceil(absolute_pose::SCORE_CHUNK) as u32;
+        let g = time_encoded(ctx, o.gpu_reps, blocks, |enc, prof| corr.encode(ctx, enc, &poses, cos_th, Some(prof)).map(|_| ()))?;
         let c = time_cpu(o.cpu_reps, || {
             std::hint::black_box(absolute_pose::score_cpu(&u, &x, &poses, cos_th));
             Ok(())

@@ -40,22 +40,11 @@ struct Camera {
 @group(0) @binding(1) var<storage, read> obs: array<Obs>;
 @group(0) @binding(2) var<storage, read> cameras: array<Camera>;
 @group(0) @binding(3) var<storage, read> points: array<vec4<f32>>;
-@group(0) @binding(4) var<storage, read_write> blocks: array<f32>;
+@group(0) @binding(4) var<storage, read_write> blocks: array<vec4<f32>>;
 
 // outer(a, b)[col][row] = a[row] * b[col], so m[j][i] = a_i b_j.
 fn outer(a: vec3<f32>, b: vec3<f32>) -> mat3x3<f32> {
     return mat3x3<f32>(a * b.x, a * b.y, a * b.z);
-}
-
-fn put3(at: u32, v: vec3<f32>) {
-    blocks[at] = v.x;
-    blocks[at + 1u] = v.y;
-    blocks[at + 2u] = v.z;
-}
-
-fn put2(at: u32, v: vec2<f32>) {
-    blocks[at] = v.x;
-    blocks[at + 1u] = v.y;
 }
 
 @compute @workgroup_size(64, 1, 1)
@@ -97,32 +86,30 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let tp = w * (outer(jy0, jp0) + outer(jy1, jp1)); // translation rows x point
     let pp = w * (outer(jp0, jp0) + outer(jp1, jp1));
     let abt = transpose(ab); // abt[k] is row k of B
-    let base = i * BLOCK;
-    // Upper triangle of the 6x6 by rows: row k holds columns k..5.
-    put3(base + JCC + 0u, vec3<f32>(aa[0][0], aa[1][0], aa[2][0]));
-    put3(base + JCC + 3u, abt[0]);
-    put2(base + JCC + 6u, vec2<f32>(aa[1][1], aa[2][1]));
-    put3(base + JCC + 8u, abt[1]);
-    blocks[base + JCC + 11u] = aa[2][2];
-    put3(base + JCC + 12u, abt[2]);
-    put3(base + JCC + 15u, vec3<f32>(cc[0][0], cc[1][0], cc[2][0]));
-    put2(base + JCC + 18u, vec2<f32>(cc[1][1], cc[2][1]));
-    blocks[base + JCC + 20u] = cc[2][2];
-    put3(base + GC, w * (rw0 * r.x + rw1 * r.y));
-    put3(base + GC + 3u, w * (jy0 * r.x + jy1 * r.y));
-    put3(base + JPP, vec3<f32>(pp[0][0], pp[1][0], pp[2][0]));
-    put2(base + JPP + 3u, vec2<f32>(pp[1][1], pp[2][1]));
-    blocks[base + JPP + 5u] = pp[2][2];
-    put3(base + GP, w * (jp0 * r.x + jp1 * r.y));
+    let gr = w * (rw0 * r.x + rw1 * r.y);
+    let gt = w * (jy0 * r.x + jy1 * r.y);
+    let gp = w * (jp0 * r.x + jp1 * r.y);
     // J_c^T w J_p by rows (transpose(m)[k] is row k of m).
     let wpt = transpose(wp);
     let tpt = transpose(tp);
-    put3(base + JCP + 0u, wpt[0]);
-    put3(base + JCP + 3u, wpt[1]);
-    put3(base + JCP + 6u, wpt[2]);
-    put3(base + JCP + 9u, tpt[0]);
-    put3(base + JCP + 12u, tpt[1]);
-    put3(base + JCP + 15u, tpt[2]);
-    blocks[base + COST] = cost;
-    blocks[base + BLOCK - 1u] = 0.0;
+    let b = i * BLOCK4;
+    // JCC: the upper triangle of the 6x6 by rows (row k holds columns k..5),
+    // then GC, packed four words at a time.
+    blocks[b + 0u] = vec4<f32>(aa[0][0], aa[1][0], aa[2][0], abt[0].x);
+    blocks[b + 1u] = vec4<f32>(abt[0].y, abt[0].z, aa[1][1], aa[2][1]);
+    blocks[b + 2u] = vec4<f32>(abt[1], aa[2][2]);
+    blocks[b + 3u] = vec4<f32>(abt[2], cc[0][0]);
+    blocks[b + 4u] = vec4<f32>(cc[1][0], cc[2][0], cc[1][1], cc[2][1]);
+    blocks[b + 5u] = vec4<f32>(cc[2][2], gr);
+    blocks[b + 6u] = vec4<f32>(gt, 0.0);
+    // JPP, GP, COST.
+    blocks[b + 7u] = vec4<f32>(pp[0][0], pp[1][0], pp[2][0], pp[1][1]);
+    blocks[b + 8u] = vec4<f32>(pp[2][1], pp[2][2], gp.x, gp.y);
+    blocks[b + 9u] = vec4<f32>(gp.z, cost, 0.0, 0.0);
+    // JCP.
+    blocks[b + 10u] = vec4<f32>(wpt[0], wpt[1].x);
+    blocks[b + 11u] = vec4<f32>(wpt[1].yz, wpt[2].xy);
+    blocks[b + 12u] = vec4<f32>(wpt[2].z, tpt[0]);
+    blocks[b + 13u] = vec4<f32>(tpt[1], tpt[2].x);
+    blocks[b + 14u] = vec4<f32>(tpt[2].yz, 0.0, 0.0);
 }

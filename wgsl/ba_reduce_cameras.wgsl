@@ -9,7 +9,7 @@
 #import dispatch
 #import ba_layout
 
-const WIDTH: u32 = CAMERA_WORDS; // from word JCC = 0 of a block
+const WIDTH: u32 = CAMERA4; // vec4s, from word JCC = 0 of a block
 const THREADS: u32 = 64u;
 
 struct Params {
@@ -20,12 +20,12 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> blocks: array<f32>;
+@group(0) @binding(1) var<storage, read> blocks: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> members: array<u32>;
 @group(0) @binding(3) var<storage, read> starts: array<u32>;
-@group(0) @binding(4) var<storage, read_write> sums: array<f32>;
+@group(0) @binding(4) var<storage, read_write> sums: array<vec4<f32>>;
 
-var<workgroup> partial: array<f32, THREADS * WIDTH>;
+var<workgroup> partial: array<vec4<f32>, THREADS * WIDTH>;
 
 @compute @workgroup_size(64, 1, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) l: u32) {
@@ -36,9 +36,9 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     }
     // Private accumulators (a constant-bound loop LLVM unrolls into
     // registers); workgroup memory only for the tree.
-    var acc: array<f32, WIDTH>;
+    var acc: array<vec4<f32>, WIDTH>;
     for (var k = starts[c] + l; k < starts[c + 1u]; k += THREADS) {
-        let base = members[k] * BLOCK;
+        let base = members[k] * BLOCK4;
         for (var j = 0u; j < WIDTH; j++) {
             acc[j] += blocks[base + j];
         }

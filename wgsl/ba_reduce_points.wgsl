@@ -9,8 +9,8 @@
 #import dispatch
 #import ba_layout
 
-const OFFSET: u32 = JPP;
-const WIDTH: u32 = POINT_WORDS; // JPP (6), GP (3), COST (1)
+const OFFSET: u32 = JPP4; // vec4s
+const WIDTH: u32 = POINT4; // JPP (6), GP (3), COST (1), two zeros
 
 struct Params {
     segments: u32,
@@ -20,10 +20,10 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> blocks: array<f32>;
+@group(0) @binding(1) var<storage, read> blocks: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> members: array<u32>;
 @group(0) @binding(3) var<storage, read> starts: array<u32>;
-@group(0) @binding(4) var<storage, read_write> sums: array<f32>;
+@group(0) @binding(4) var<storage, read_write> sums: array<vec4<f32>>;
 
 @compute @workgroup_size(64, 1, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
@@ -31,12 +31,12 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     if p >= params.segments {
         return;
     }
-    var acc: array<f32, WIDTH>;
+    var acc: array<vec4<f32>, WIDTH>;
     for (var j = 0u; j < WIDTH; j++) {
-        acc[j] = 0.0;
+        acc[j] = vec4<f32>(0.0);
     }
     for (var k = starts[p]; k < starts[p + 1u]; k++) {
-        let base = members[k] * BLOCK + OFFSET;
+        let base = members[k] * BLOCK4 + OFFSET;
         for (var j = 0u; j < WIDTH; j++) {
             acc[j] += blocks[base + j];
         }

@@ -160,6 +160,18 @@ fn override_with_the_wrong_interface_is_refused() {
     let ctx = context_with(&dir);
     let err = ctx.pipeline::<iota::Iota>().map(|_| ()).unwrap_err();
     assert!(matches!(err, GpuError::ShaderInterface { .. }), "{err}");
+    // Uniform and storage bindings are not interchangeable, either way round:
+    // p3p_score's correspondences are a uniform block (Access::Uniform).
+    let p3p = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../wgsl/p3p_score.wgsl")).unwrap();
+    let as_storage = p3p.replace("var<uniform> corr: array<vec4<f32>, 4096>", "var<storage, read> corr: array<vec4<f32>>");
+    let as_uniform = p3p.replace("var<storage, read> poses: array<Pose>", "var<uniform> poses: array<Pose, 4>");
+    assert!(as_storage != p3p && as_uniform != p3p);
+    for (tag, src) in [("ustor", as_storage), ("sunif", as_uniform)] {
+        let d = override_dir(tag, &[("p3p_score.wgsl", &src)]);
+        let err = context_with(&d).pipeline::<im360::sfm::absolute_pose::P3pScore>().map(|_| ()).unwrap_err();
+        assert!(matches!(err, GpuError::ShaderInterface { .. }), "{tag}: {err}");
+        std::fs::remove_dir_all(d).unwrap();
+    }
     // A tile kernel's TILE x TILE workgroup is part of its contract with the host.
     let tile = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../wgsl/erp_downsample.wgsl")).unwrap();
     let dir3 = override_dir("wg", &[("erp_downsample.wgsl", &tile.replace("@workgroup_size(TILE, TILE, 1)", "@workgroup_size(16, 4, 1)"))]);

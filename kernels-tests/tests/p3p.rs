@@ -47,11 +47,15 @@ fn problem(n: usize, seed: u64) -> (Pose, Vec<DVec3>, Vec<DVec3>) {
 fn scores_match_cpu() {
     let ctx = ctx();
     let cos_th = 1f64.to_radians().cos();
-    for (k, &n) in [0usize, 1, 63, 64, 65, 1000].iter().enumerate() {
+    // 4500 spans three uniform blocks (SCORE_CHUNK = 2048), so the carried sums are tested.
+    const _: () = assert!(absolute_pose::SCORE_CHUNK < 4500 && 4500 < 3 * absolute_pose::SCORE_CHUNK);
+    for (k, &n) in [0usize, 1, 63, 64, 65, 1000, 4500].iter().enumerate() {
         let (truth, u, x) = problem(n, 30 + k as u64);
         let mut r = rng(90 + k as u64);
-        // The truth, perturbed poses and random ones; 70 is not a multiple of anything.
-        let poses: Vec<Pose> = (0..70)
+        // The truth, perturbed poses and random ones. Each invocation scores 8, so
+        // counts that leave slots empty: 70, 1, 9, and 515 (more than one workgroup).
+        let count = [70, 1, 70, 515, 70, 9, 70][k];
+        let poses: Vec<Pose> = (0..count)
             .map(|i| {
                 let w = DVec3::new(r.random_range(-1.0..1.0), r.random_range(-1.0..1.0), r.random_range(-1.0..1.0));
                 let s = if i == 0 { 0.0 } else { 0.002 * i as f64 };

@@ -7,6 +7,9 @@
 //!   (Frobenius, unit-norm E) and inlier counts within 2% of n;
 //! * every sample: the validity flag agrees for at least 99% of them.
 //!
+//! Both solve the 8x9 system the same way (modified Gram-Schmidt on the
+//! rows, see `null_vector` in src/sfm/ransac.rs).
+//!
 //! The whole estimator (GPU scoring + host local optimisation) must give the
 //! same pose as the all-CPU run within 0.05 degrees.
 
@@ -52,7 +55,9 @@ fn frob(m: DMat3) -> f64 {
 fn ransac_essential_matches_cpu_hypothesis_by_hypothesis() {
     let ctx = ctx();
     let th2 = 0.5f64.to_radians().sin().powi(2);
-    for &(n, outliers, count) in &[(8usize, 0usize, 37u32), (13, 3, 100), (200, 60, 1000), (1000, 400, 130)] {
+    // 4500 correspondences span three uniform blocks (CHUNK = 2048): the sums carry across dispatches.
+    const _: () = assert!(ransac::CHUNK < 4500 && 4500 < 3 * ransac::CHUNK);
+    for &(n, outliers, count) in &[(8usize, 0usize, 37u32), (13, 3, 100), (200, 60, 1000), (1000, 400, 130), (4500, 900, 45)] {
         let (_, p) = problem(n, outliers, n as u64);
         let g = ransac::hypotheses_gpu(&ctx, &p, 42, 5, count, th2).unwrap();
         let c = ransac::hypotheses_cpu(&p, 42, 5, count, th2);

@@ -49,6 +49,27 @@ pub fn upload_words(ctx: &GpuContext, label: &str, words: &[u32]) -> Result<GpuB
     upload_storage(ctx, label, bytemuck::cast_slice(words))
 }
 
+/// A uniform block of `size` bytes (rounded up to 16) starting with `data`,
+/// zero after it: a WGSL uniform array has a fixed length, and its binding
+/// must cover all of it.
+pub fn upload_uniform(ctx: &GpuContext, label: &str, data: &[u8], size: u64) -> Result<GpuBuffer, GpuError> {
+    let size = size.max(data.len() as u64).max(16).next_multiple_of(16);
+    if size > ctx.limits.max_uniform_buffer_binding_size {
+        return Err(GpuError::Wgpu {
+            what: format!("uniform block {label}"),
+            message: format!("{size} bytes exceeds this adapter's uniform binding size of {}", ctx.limits.max_uniform_buffer_binding_size),
+        });
+    }
+    let mut bytes = data.to_vec();
+    bytes.resize(size as usize, 0);
+    let buffer = ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        label: Some(label),
+        contents: &bytes,
+        usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+    });
+    Ok(GpuBuffer { buffer, size })
+}
+
 /// A zeroed storage buffer of `size` bytes (rounded up to 4).
 pub fn storage_zeroed(ctx: &GpuContext, label: &str, size: u64) -> Result<GpuBuffer, GpuError> {
     ctx.check_buffer_size(label, size)?;

@@ -2,7 +2,9 @@
 //! parameter struct and its bindings in declared order.
 //!
 //! Binding convention (group 0): binding 0 is the kernel's `Params` uniform;
-//! bindings 1.. are storage buffers, in the order of `KernelSpec::storage`.
+//! bindings 1.. are buffers, in the order of `KernelSpec::storage`: storage
+//! buffers, or uniform blocks for small tables that every invocation walks
+//! in step (`Access::Uniform`).
 //! The registry checks the WGSL's own declarations against this at load, so
 //! a swapped-in shader with the wrong interface is refused with a message,
 //! not a driver crash.
@@ -13,6 +15,14 @@ use bytemuck::Pod;
 pub enum Access {
     Read,
     ReadWrite,
+    /// A read-only uniform block of at most the adapter's uniform binding
+    /// size (64 KiB on lavapipe). For tables that all invocations read at
+    /// the same index at the same time: GPUs broadcast that from their
+    /// constant cache, and llvmpipe turns it into a branch-free gather,
+    /// where every storage load inside a loop is a per-lane scalar loop
+    /// with a branch per lane (Mesa 22, `emit_load_mem`), which was 95% of
+    /// `p3p_score`'s time.
+    Uniform,
 }
 
 #[derive(Clone, Copy, Debug)]

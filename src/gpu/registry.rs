@@ -28,9 +28,13 @@ impl Pipeline {
     }
 }
 
+/// File name, entry point, constants' key.
+type PipelineKey = (&'static str, &'static str, String);
+
 pub struct KernelRegistry {
     sources: ShaderSources,
-    cache: Mutex<HashMap<(&'static str, String), Arc<Pipeline>>>,
+    /// By file, entry point and constants: one file may hold several kernels.
+    cache: Mutex<HashMap<PipelineKey, Arc<Pipeline>>>,
 }
 
 /// naga's validator configured for what the device can do.
@@ -102,14 +106,15 @@ fn check_interface(spec: &KernelSpec, module: &naga::Module, file: &str) -> Resu
             (i, naga::AddressSpace::Storage { access }) => match spec.storage.get(i as usize - 1) {
                 Some(Access::Read) => !access.contains(naga::StorageAccess::STORE),
                 Some(Access::ReadWrite) => true,
-                None => false,
+                _ => false,
             },
+            (i, naga::AddressSpace::Uniform) => spec.storage.get(i as usize - 1) == Some(&Access::Uniform),
             _ => false,
         };
         if !ok {
             return Err(err(format!(
                 "`{name}` at @binding({}) does not match the host's layout: binding 0 is the params uniform, \
-                 then {} storage buffers ({:?})",
+                 then {} buffers ({:?})",
                 b.binding,
                 spec.storage.len(),
                 spec.storage
@@ -137,7 +142,7 @@ impl KernelRegistry {
     }
 
     pub fn get(&self, ctx: &GpuContext, spec: KernelSpec, constants: &Constants) -> Result<Arc<Pipeline>> {
-        let key = (spec.name, constants.key());
+        let key = (spec.name, spec.entry, constants.key());
         if let Some(p) = self.cache.lock().unwrap().get(&key) {
             return Ok(p.clone());
         }
@@ -163,7 +168,10 @@ impl KernelRegistry {
                 binding: i as u32 + 1,
                 visibility: wgpu::ShaderStages::COMPUTE,
                 ty: wgpu::BindingType::Buffer {
-                    ty: wgpu::BufferBindingType::Storage { read_only: *a == Access::Read },
+                    ty: match a {
+                        Access::Uniform => wgpu::BufferBindingType::Uniform,
+                        _ => wgpu::BufferBindingType::Storage { read_only: *a == Access::Read },
+                    },
                     has_dynamic_offset: false,
                     min_binding_size: None,
                 },
@@ -238,8 +246,11 @@ impl GpuContext {
         if storage.len() != spec.storage.len() {
             return Err(GpuError::BindingCount { kernel: spec.name, expected: spec.storage.len(), got: storage.len() });
         }
-        let limit = self.max_binding_size();
-        for (i, b) in storage.iter().enumerate() {
+        for (i, (b, a)) in storage.iter().zip(spec.storage).enumerate() {
+            let limit = match a {
+                Access::Uniform => self.limits.max_uniform_buffer_binding_size,
+                _ => self.max_binding_size(),
+            };
             if b.size() > limit {
                 return Err(GpuError::BindingTooLarge { kernel: spec.name, binding: i as u32 + 1, size: b.size(), limit });
             }

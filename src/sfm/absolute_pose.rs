@@ -147,18 +147,25 @@ pub struct Score {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct ScoreParams {
+    /// Correspondences in this block.
     pub n: u32,
     pub hypotheses: u32,
     pub cos_threshold: f32,
-    pub _pad: u32,
+    /// 1: continue the previous block's sums.
+    pub carry: u32,
 }
+
+/// Correspondences per uniform block (`CHUNK` in `wgsl/p3p_score.wgsl`).
+pub const SCORE_CHUNK: usize = 2048;
+/// Hypotheses per invocation (the slots `a0`..`a7` in `wgsl/p3p_score.wgsl`).
+const SCORE_SLOTS: usize = 8;
 
 pub struct P3pScore;
 impl Kernel for P3pScore {
     const SPEC: KernelSpec = KernelSpec {
         name: "p3p_score",
         entry: "main",
-        storage: &[Access::Read, Access::Read, Access::ReadWrite],
+        storage: &[Access::Uniform, Access::Read, Access::ReadWrite],
         workgroup: Some([64, 1, 1]),
     };
     type Params = ScoreParams;
@@ -187,14 +194,21 @@ pub fn score_cpu(u: &[DVec3], x: &[DVec3], poses: &[Pose], cos_th: f64) -> Vec<(
 
 /// Correspondences uploaded once per RANSAC run.
 pub struct GpuCorrespondences {
-    buf: gpu::GpuBuffer,
-    n: usize,
+    /// Uniform blocks of up to `SCORE_CHUNK` correspondences, and their counts.
+    blocks: Vec<(gpu::GpuBuffer, u32)>,
 }
 
 impl GpuCorrespondences {
     pub fn new(ctx: &GpuContext, u: &[DVec3], x: &[DVec3]) -> Result<Self> {
         let data: Vec<Vec4> = u.iter().zip(x).flat_map(|(b, y)| [b.as_vec3().extend(0.0), y.as_vec3().extend(0.0)]).collect();
-        Ok(Self { buf: gpu::buffer::upload_array(ctx, "p3p correspondences", &data)?, n: u.len() })
+        let block_bytes = (SCORE_CHUNK * 2 * std::mem::size_of::<Vec4>()) as u64;
+        let blocks = data
+            .chunks(2 * SCORE_CHUNK)
+            .map(|c| {
+                Ok((gpu::buffer::upload_uniform(ctx, "p3p correspondences", bytemuck::cast_slice(c), block_bytes)?, (c.len() / 2) as u32))
+            })
+            .collect::<Result<_>>()?;
+        Ok(Self { blocks })
     }
 
     /// The kernel on `poses`.
@@ -215,13 +229,17 @@ impl GpuCorrespondences {
         enc: &mut wgpu::CommandEncoder,
         poses: &[Pose],
         cos_th: f64,
-        profiler: Option<&mut gpu::Profiler>,
+        mut profiler: Option<&mut gpu::Profiler>,
     ) -> Result<gpu::GpuBuffer> {
         let rows: Vec<[f32; 12]> = poses.iter().map(Pose::gpu_rows).collect();
         let pose_buf = gpu::buffer::upload_array(ctx, "p3p poses", &rows)?;
         let out = gpu::buffer::storage_zeroed(ctx, "p3p scores", (poses.len() * 8) as u64)?;
-        let params = ScoreParams { n: self.n as u32, hypotheses: poses.len() as u32, cos_threshold: cos_th as f32, _pad: 0 };
-        ctx.dispatch::<P3pScore>(enc, &params, &[&self.buf, &pose_buf, &out], Workgroups::for_items(poses.len() as u64, 64), profiler)?;
+        // Each invocation scores `SCORE_SLOTS` hypotheses.
+        let groups = Workgroups::for_items(poses.len().div_ceil(SCORE_SLOTS) as u64, 64);
+        for (k, (block, n)) in self.blocks.iter().enumerate() {
+            let params = ScoreParams { n: *n, hypotheses: poses.len() as u32, cos_threshold: cos_th as f32, carry: (k > 0) as u32 };
+            ctx.dispatch::<P3pScore>(enc, &params, &[block, &pose_buf, &out], groups, profiler.as_deref_mut())?;
+        }
         Ok(out)
     }
 }

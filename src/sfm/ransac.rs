@@ -48,8 +48,15 @@ pub struct Params {
     pub s2: f32,
     pub k2: f32,
     pub threshold2: f32,
-    pub _pad: [u32; 3],
+    /// `score`: correspondences in the bound uniform block.
+    pub block_n: u32,
+    pub _pad: [u32; 2],
 }
+
+/// Correspondences per uniform block (`CHUNK` in `wgsl/ransac_essential.wgsl`).
+pub const CHUNK: usize = 2048;
+/// Hypotheses per `score` invocation (its slots `s0`..`s7`).
+const SLOTS: u64 = 8;
 
 /// `Hypothesis` in the shader: E by rows, the MSAC cost and the inlier count.
 #[repr(C)]
@@ -69,12 +76,36 @@ impl Hypothesis {
     }
 }
 
-pub struct RansacEssential;
+const BINDINGS: &[Access] = &[Access::Read, Access::Uniform, Access::ReadWrite];
 
-impl Kernel for RansacEssential {
-    const SPEC: KernelSpec =
-        KernelSpec { name: "ransac_essential", entry: "main", storage: &[Access::Read, Access::ReadWrite], workgroup: Some([64, 1, 1]) };
+/// `generate` in `wgsl/ransac_essential.wgsl`: one hypothesis per invocation, zero sums.
+pub struct RansacGenerate;
+
+impl Kernel for RansacGenerate {
+    const SPEC: KernelSpec = KernelSpec { name: "ransac_essential", entry: "generate", storage: BINDINGS, workgroup: Some([64, 1, 1]) };
     type Params = Params;
+}
+
+/// `score` in `wgsl/ransac_essential.wgsl`: adds one uniform block to the sums.
+pub struct RansacScore;
+
+impl Kernel for RansacScore {
+    const SPEC: KernelSpec = KernelSpec { name: "ransac_essential", entry: "score", storage: BINDINGS, workgroup: Some([64, 1, 1]) };
+    type Params = Params;
+}
+
+/// The correspondences on the GPU: all of them in one storage buffer (for
+/// the samples) and in uniform blocks of `CHUNK` (for scoring).
+pub struct GpuBearings {
+    all: gpu::GpuBuffer,
+    blocks: Vec<(gpu::GpuBuffer, u32)>,
+}
+
+impl GpuBearings {
+    /// Uniform blocks: how many `score` dispatches (and timed passes) a batch takes.
+    pub fn blocks(&self) -> usize {
+        self.blocks.len()
+    }
 }
 
 /// Correspondences as unit bearings, with the normalisation fitted once.
@@ -113,7 +144,8 @@ impl Problem {
             s2: self.n2.s as f32,
             k2: self.n2.k as f32,
             threshold2: threshold2 as f32,
-            _pad: [0; 3],
+            block_n: 0,
+            _pad: [0; 2],
         }
     }
 
@@ -134,42 +166,52 @@ impl Problem {
     }
 }
 
-/// Null vector of the 8x9 DLT system by Gauss-Jordan with full pivoting
-/// (the kernel's `null_vector`, in f64).
-fn null_vector(m: &mut [[f64; 9]; 8]) -> Option<[f64; 9]> {
-    let mut perm: [usize; 9] = std::array::from_fn(|i| i);
-    let scale = m.iter().flatten().fold(0.0f64, |s, v| s.max(v.abs()));
-    for p in 0..8 {
-        let (mut br, mut bc, mut bv) = (p, p, -1.0);
-        for (r, row) in m.iter().enumerate().skip(p) {
-            for c in p..9 {
-                let v = row[perm[c]].abs();
-                if v > bv {
-                    (br, bc, bv) = (r, c, v);
-                }
-            }
+/// Frobenius inner product of two DLT rows.
+fn fdot(a: &[f64; 9], b: &[f64; 9]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// `r` with its component along the unit `q` removed.
+fn project_out(r: &mut [f64; 9], q: &[f64; 9]) {
+    let d = fdot(r, q);
+    r.iter_mut().zip(q).for_each(|(v, w)| *v -= d * w);
+}
+
+/// Below this share of its length left after projection, a row lies in the
+/// span of the rows before it (`DEGENERATE` in the kernel).
+const DEGENERATE: f64 = 1e-5;
+
+/// Null vector of the 8x9 DLT system, as the kernel's `generate` finds it:
+/// modified Gram-Schmidt on the rows, then the unit vector with the most of
+/// itself outside their span (the first on ties), with the span projected
+/// out twice. `None` when a row lies in the span of the ones before.
+fn null_vector(m: &[[f64; 9]; 8]) -> Option<[f64; 9]> {
+    let mut q = [[0.0; 9]; 8];
+    for k in 0..8 {
+        let mut r = m[k];
+        let floor = DEGENERATE * fdot(&r, &r).sqrt();
+        for qj in &q[..k] {
+            project_out(&mut r, qj);
         }
-        if bv <= 1e-6 * scale {
+        let l = fdot(&r, &r).sqrt();
+        if l <= floor {
             return None;
         }
-        m.swap(p, br);
-        perm.swap(p, bc);
-        let inv = 1.0 / m[p][perm[p]];
-        m[p].iter_mut().for_each(|v| *v *= inv);
-        let pivot_row = m[p];
-        for (r, row) in m.iter_mut().enumerate() {
-            if r != p {
-                let f = row[perm[p]];
-                row.iter_mut().zip(&pivot_row).for_each(|(v, pv)| *v -= f * pv);
-            }
+        q[k] = r.map(|v| v / l);
+    }
+    let left: [f64; 9] = std::array::from_fn(|j| 1.0 - q.iter().map(|qk| qk[j] * qk[j]).sum::<f64>());
+    // The kernel stores x as a column-major 3x3 of E's entries and breaks
+    // ties in that order: entry (r, c) is row-major index 3r + c.
+    let order = [0, 3, 6, 1, 4, 7, 2, 5, 8];
+    let at = order.iter().copied().fold(order[0], |best, j| if left[j] > left[best] { j } else { best });
+    let mut x = [0.0; 9];
+    x[at] = 1.0;
+    for _ in 0..2 {
+        for qk in &q {
+            project_out(&mut x, qk);
         }
     }
-    let mut x = [0.0; 9];
-    x[perm[8]] = 1.0;
-    for p in 0..8 {
-        x[perm[p]] = -m[p][perm[8]];
-    }
-    let n = x.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let n = fdot(&x, &x).sqrt();
     Some(x.map(|v| v / n))
 }
 
@@ -183,7 +225,7 @@ pub fn hypotheses_cpu(p: &Problem, seed: u32, first: u32, count: u32, threshold2
             for (row, &i) in m.iter_mut().zip(&idx) {
                 *row = essential::dlt_row(p.u1[i as usize] * d1, p.u2[i as usize] * d2);
             }
-            let Some(x) = null_vector(&mut m) else {
+            let Some(x) = null_vector(&m) else {
                 return Hypothesis { rows: [[0.0; 4]; 3], cost: 0.0, inliers: 0, valid: 0, _pad: 0 };
             };
             let e: [f64; 9] = std::array::from_fn(|i| x[i] * d2[i / 3] * d1[i % 3]);
@@ -212,22 +254,58 @@ pub fn hypotheses_gpu(ctx: &GpuContext, p: &Problem, seed: u32, first: u32, coun
     hypotheses_gpu_on(ctx, p, &buf, seed, first, count, threshold2)
 }
 
-pub fn upload_bearings(ctx: &GpuContext, p: &Problem) -> Result<gpu::GpuBuffer> {
+pub fn upload_bearings(ctx: &GpuContext, p: &Problem) -> Result<GpuBearings> {
     let data: Vec<Vec4> = p.u1.iter().zip(&p.u2).flat_map(|(a, b)| [a.as_vec3().extend(0.0), b.as_vec3().extend(0.0)]).collect();
-    Ok(gpu::buffer::upload_array(ctx, "bearings", &data)?)
+    let block_bytes = (2 * CHUNK * std::mem::size_of::<Vec4>()) as u64;
+    let blocks = data
+        .chunks(2 * CHUNK)
+        .map(|c| Ok((gpu::buffer::upload_uniform(ctx, "bearing block", bytemuck::cast_slice(c), block_bytes)?, (c.len() / 2) as u32)))
+        .collect::<Result<_>>()?;
+    Ok(GpuBearings { all: gpu::buffer::upload_array(ctx, "bearings", &data)?, blocks })
+}
+
+/// Record `generate`, then one `score` per uniform block, for hypotheses
+/// `first..first + count` (at least one) into `out` (64 bytes each).
+#[allow(clippy::too_many_arguments)]
+pub fn encode(
+    ctx: &GpuContext,
+    enc: &mut wgpu::CommandEncoder,
+    p: &Problem,
+    b: &GpuBearings,
+    out: &gpu::GpuBuffer,
+    (seed, first, count): (u32, u32, u32),
+    th2: f64,
+    mut profiler: Option<&mut gpu::Profiler>,
+) -> Result<()> {
+    let params = p.params(seed, first, count, th2);
+    let first_block = &b.blocks.first().ok_or_else(|| anyhow::anyhow!("RANSAC needs correspondences"))?.0;
+    ctx.dispatch::<RansacGenerate>(
+        enc,
+        &params,
+        &[&b.all, first_block, out],
+        Workgroups::for_items(count as u64, 64),
+        profiler.as_deref_mut(),
+    )?;
+    let groups = Workgroups::for_items((count as u64).div_ceil(SLOTS), 64);
+    for (block, n) in &b.blocks {
+        ctx.dispatch::<RansacScore>(enc, &Params { block_n: *n, ..params }, &[&b.all, block, out], groups, profiler.as_deref_mut())?;
+    }
+    Ok(())
 }
 
 fn hypotheses_gpu_on(
     ctx: &GpuContext,
     p: &Problem,
-    buf: &gpu::GpuBuffer,
+    buf: &GpuBearings,
     seed: u32,
     first: u32,
     count: u32,
     th2: f64,
 ) -> Result<Vec<Hypothesis>> {
     let out = gpu::buffer::storage_zeroed(ctx, "hypotheses", count as u64 * 64)?;
-    ctx.run::<RansacEssential>(&p.params(seed, first, count, th2), &[buf, &out], Workgroups::for_items(count as u64, 64))?;
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    encode(ctx, &mut enc, p, buf, &out, (seed, first, count), th2, None)?;
+    ctx.submit_checked("ransac_essential", enc)?;
     Ok(bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &out, out.size)?))
 }
 

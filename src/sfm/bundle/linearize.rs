@@ -7,8 +7,12 @@
 //! Block layout (words of one observation; `wgsl/common/ba_layout.wgsl`):
 //! `JCC` camera-camera upper triangle (21), `GC` camera gradient (6), `JPP`
 //! point-point upper triangle (6), `GP` point gradient (3), `COST` (1), `JCP`
-//! camera-point 6x3 by rows (18). Camera sums are words `0..27`, point sums
-//! `27..37`, each one reduction.
+//! camera-point 6x3 by rows (18). Camera sums are words `0..28`, point sums
+//! `28..40`, each one reduction. Each part starts on a 4-word boundary (the
+//! words between are zero), because the kernels move whole `vec4`s: on
+//! lavapipe every storage access is a loop over the lanes, so one `vec4`
+//! costs about what one `f32` does (56 scalar stores were most of
+//! `ba_linearize`'s time).
 
 // Index loops here read as the maths they implement.
 #![allow(clippy::needless_range_loop)]
@@ -20,14 +24,14 @@ use glam::DVec3;
 
 pub const JCC: usize = 0;
 pub const GC: usize = 21;
-pub const JPP: usize = 27;
-pub const GP: usize = 33;
-pub const COST: usize = 36;
-pub const JCP: usize = 37;
-pub const BLOCK: usize = 56;
-/// Words of a camera's sums (`JCC`, `GC`) and of a point's (`JPP`, `GP`, `COST`).
-pub const CAMERA_WORDS: usize = 27;
-pub const POINT_WORDS: usize = 10;
+pub const JPP: usize = 28;
+pub const GP: usize = 34;
+pub const COST: usize = 37;
+pub const JCP: usize = 40;
+pub const BLOCK: usize = 60;
+/// Words of a camera's sums (`JCC`, `GC`, one zero) and of a point's (`JPP`, `GP`, `COST`, two zeros).
+pub const CAMERA_WORDS: usize = 28;
+pub const POINT_WORDS: usize = 12;
 
 /// Index of entry (i, j), i <= j, of an n x n upper triangle stored by rows.
 pub fn upper(n: usize, i: usize, j: usize) -> usize {
