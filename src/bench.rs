@@ -196,7 +196,7 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
     }
     if wants("match_descriptors") {
         progress("match_descriptors");
-        use crate::sfm::matching::{self, Descriptors, MatchDescriptors};
+        use crate::sfm::matching::{self, Descriptors};
         let n = (4096 / k as usize).max(64);
         let mut seed = 0x9e37_79b9_7f4a_7c15u64;
         let mut desc = || Descriptors {
@@ -208,14 +208,10 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
                 .collect(),
         };
         let (a, b) = (desc(), desc());
-        let ab = crate::gpu::buffer::upload_array(ctx, "a", &a.words())?;
-        let bb = crate::gpu::buffer::upload_array(ctx, "b", &b.words())?;
+        let (ga, gb) = (matching::GpuDescriptors::new(ctx, &a)?, matching::GpuDescriptors::new(ctx, &b)?);
         let out_buf = crate::gpu::buffer::storage_zeroed(ctx, "nearest", n as u64 * 16)?;
-        let params = matching::Params { n_a: n as u32, n_b: n as u32, _pad: [0; 2] };
-        let groups = crate::gpu::Workgroups::for_items(n as u64, 64);
-        let g = time_encoded(ctx, o.gpu_reps.min(7), 1, |enc, prof| {
-            ctx.dispatch::<MatchDescriptors>(enc, &params, &[&ab, &bb, &out_buf], groups, Some(prof))?;
-            Ok(())
+        let g = time_encoded(ctx, o.gpu_reps.min(7), gb.blocks() as u32, |enc, prof| {
+            matching::encode_nearest(ctx, enc, &ga, &gb, &out_buf, Some(prof))
         })?;
         let c = time_cpu(o.cpu_reps.min(2), || {
             std::hint::black_box(matching::nearest_cpu(&a, &b));

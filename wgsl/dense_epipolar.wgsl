@@ -39,7 +39,7 @@ struct DenseMatch {
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> images: array<u32>;
+@group(0) @binding(1) var<storage, read> images: array<vec4<u32>>; // luminance quads (common/lum_erp.wgsl)
 @group(0) @binding(2) var<storage, read> queries: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read_write> out: array<DenseMatch>;
 

@@ -43,7 +43,7 @@ struct Depth {
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> images: array<u32>;
+@group(0) @binding(1) var<storage, read> images: array<vec4<u32>>; // luminance quads (common/lum_erp.wgsl)
 @group(0) @binding(2) var<storage, read> sources: array<Source>;
 @group(0) @binding(3) var<storage, read> range: array<vec2<f32>>;
 @group(0) @binding(4) var<storage, read_write> out: array<Depth>;
@@ -61,7 +61,8 @@ fn tangent_a(u: vec3<f32>) -> vec3<f32> {
 fn source_ncc(s: u32, ru: vec3<f32>, ra: vec3<f32>, rn: vec3<f32>, d: f32, pa: ptr<function, array<f32, 25>>) -> f32 {
     let src = sources[s];
     let t = src.trans.xyz;
-    let ref_v = sample_lum(src.base, params.width, params.height, d * ru + t).x;
+    let first = quads_base(src.base, params.width, params.height);
+    let ref_v = sample_lum(first, params.width, params.height, d * ru + t).x;
     var sb = 0.0;
     var sbb = 0.0;
     var sab = 0.0;
@@ -70,7 +71,7 @@ fn source_ncc(s: u32, ru: vec3<f32>, ra: vec3<f32>, rn: vec3<f32>, d: f32, pa: p
     for (var j = -RADIUS; j <= RADIUS; j++) {
         for (var i = -RADIUS; i <= RADIUS; i++) {
             let x = d * (ru + (f32(i) * ra + f32(j) * rn) * params.patch_step) + t;
-            let v = sample_lum(src.base, params.width, params.height, x);
+            let v = sample_lum(first, params.width, params.height, x);
             let dv = v.x - ref_v;
             cov = cov && v.y >= MIN_ALPHA;
             sb += dv;
@@ -109,9 +110,10 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     var sum = 0.0;
     var covered = true;
     var m = 0u;
+    let first = quads_base(params.base_ref, params.width, params.height);
     for (var j = -RADIUS; j <= RADIUS; j++) {
         for (var i = -RADIUS; i <= RADIUS; i++) {
-            let v = sample_lum(params.base_ref, params.width, params.height, u + (f32(i) * a + f32(j) * n) * params.patch_step);
+            let v = sample_lum(first, params.width, params.height, u + (f32(i) * a + f32(j) * n) * params.patch_step);
             covered = covered && v.y >= MIN_ALPHA;
             pa[m] = v.x;
             sum += v.x;

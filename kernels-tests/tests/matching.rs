@@ -1,6 +1,8 @@
 //! match_descriptors against its CPU reference: exact equality (distances
 //! are integers on both paths), for sizes that are not multiples of the
-//! 64-wide tile, empty sets, and ties (duplicated descriptors).
+//! 64-wide tile, empty sets, searched sets of several uniform blocks
+//! (`matching::BLOCK`) with a partial last one, and ties (duplicated
+//! descriptors), within a block and across blocks.
 
 use im360::sfm::matching::{self, Descriptors, NONE};
 use kernels_tests::{ctx, rng};
@@ -14,7 +16,9 @@ fn random(n: usize, seed: u64) -> Descriptors {
 #[test]
 fn match_descriptors_equals_cpu_on_random_sets() {
     let ctx = ctx();
-    for (k, &(na, nb)) in [(1usize, 1usize), (5, 0), (65, 130), (200, 63), (64, 64), (300, 257)].iter().enumerate() {
+    for (k, &(na, nb)) in
+        [(1usize, 1usize), (5, 0), (65, 130), (200, 63), (64, 64), (300, 257), (70, 2 * matching::BLOCK + 77)].iter().enumerate()
+    {
         let a = random(na, 10 + k as u64);
         let b = random(nb, 20 + k as u64);
         let g = matching::nearest_gpu(&ctx, &a, &b).unwrap();
@@ -51,4 +55,25 @@ fn match_descriptors_breaks_ties_to_the_lowest_index_and_finds_planted_matches()
     let m = matching::match_gpu(&ctx, &a, &bb, 0.8).unwrap();
     assert!(m.iter().all(|x| x.a != 0), "a tie is not distinctive");
     assert!(m.iter().any(|x| x.a == 1 && x.b == 99));
+}
+
+/// The carry between blocks: a tie between the first block and the third
+/// goes to the first, and a planted match in the last (partial) block wins
+/// over everything before it.
+#[test]
+fn match_descriptors_carries_the_best_two_across_blocks() {
+    let ctx = ctx();
+    let n = 2 * matching::BLOCK + 40;
+    let mut b = random(n, 31);
+    let (early, late, last) = (5usize, 2 * matching::BLOCK + 3, n - 1);
+    let copy = b.get(early).to_vec();
+    b.bytes[late * 128..(late + 1) * 128].copy_from_slice(&copy);
+    let mut a = Descriptors::default();
+    a.bytes.extend(b.get(late).iter().copied());
+    a.bytes.extend(b.get(last).iter().copied());
+    let g = matching::nearest_gpu(&ctx, &a, &b).unwrap();
+    assert_eq!(g, matching::nearest_cpu(&a, &b));
+    assert_eq!((g[0].best, g[0].d1, g[0].d2), (early as u32, 0, 0), "tie across blocks");
+    assert_eq!((g[1].best, g[1].d1), (last as u32, 0));
+    assert!(g[1].d2 > 0);
 }

@@ -1,4 +1,4 @@
-//! erp_to_cubemap, erp_to_perspective, cubemap_to_erp and erp_downsample:
+//! erp_to_cubemap, erp_to_perspective, cubemap_to_erp, erp_downsample and lum_quads:
 //! each GPU kernel against its CPU reference, on random and edge-case inputs
 //! (sizes that are not multiples of the 16x16 tile, the seam, the poles, masks,
 //! one-pixel outputs), plus checks that the references themselves are right.
@@ -6,7 +6,7 @@
 use glam::{DMat3, DVec3};
 use im360::camera::{Erp, Pinhole};
 use im360::raster::PixelFormat;
-use im360::resample::{cubemap_to_erp, erp_downsample, erp_to_cubemap, erp_to_perspective};
+use im360::resample::{cubemap_to_erp, erp_downsample, erp_to_cubemap, erp_to_perspective, lum_quads};
 use kernels_tests::*;
 
 const ERP_SIZES: &[(u32, u32)] = &[(2, 1), (18, 9), (130, 65), (256, 128), (402, 201)];
@@ -242,4 +242,55 @@ fn erp_to_cubemap_with_margin_matches_cpu_and_the_widened_pinhole() {
     assert!(posz.max_abs_diff(&persp) <= U8_TOL);
     // Margin 0 is the plain cubemap.
     assert_eq!(erp_to_cubemap::cpu_with_margin(&src, 16, 0, false).unwrap(), erp_to_cubemap::cpu(&src, 16, false).unwrap());
+}
+
+/// lum_quads against its CPU twin: every 16-bit code within one (the kernel
+/// forms luminance in f32, the twin in f64), on noise with a blob mask
+/// (alpha 0 and 255) and soft alpha, for several panoramas in one buffer;
+/// the seam column, the pole rows (-1 and h - 1) and 2x1 included. Then the
+/// topology itself: quad (c, -1)'s top pair is row 0 half a turn away.
+#[test]
+fn lum_quads_match_cpu_across_seam_and_poles() {
+    let ctx = ctx();
+    for (i, &(w, h)) in ERP_SIZES.iter().enumerate() {
+        let mut imgs =
+            [with_blob_mask(noise(w, h, PixelFormat::Rgba8, 40 + i as u64), 0.3, 7), noise(w, h, PixelFormat::Rgba8, 60 + i as u64)];
+        // Soft alpha on the second.
+        for (k, px) in imgs[1].words.iter_mut().enumerate() {
+            *px = (*px & 0x00ff_ffff) | (((k * 37) % 256) as u32) << 24;
+        }
+        let words: Vec<u32> = imgs.iter().flat_map(|r| r.words.iter().copied()).collect();
+        let buf = lum_quads::upload(&ctx, &words, w, h).unwrap();
+        let g: Vec<[u32; 4]> = im360::gpu::buffer::readback_array(&ctx, &buf).unwrap();
+        let per = lum_quads::quads_per_image(w, h) as usize;
+        assert_eq!(g.len(), 2 * per);
+        for (k, img) in imgs.iter().enumerate() {
+            let c = lum_quads::cpu(img);
+            assert_eq!(c.len(), per);
+            for (q, (a, b)) in g[k * per..(k + 1) * per].iter().zip(&c).enumerate() {
+                for lane in 0..4 {
+                    for half in [0, 16] {
+                        let (x, y) = ((a[lane] >> half) & 0xffff, (b[lane] >> half) & 0xffff);
+                        assert!(x.abs_diff(y) <= 1, "{w}x{h} image {k} quad {q} word {lane}: {x} vs {y}");
+                    }
+                }
+            }
+            // Quad (c, -1) holds texels (c + w/2, 0) and (c + 1 + w/2, 0) on top, (c, 0) and (c + 1, 0) below.
+            let (wi, hi) = (w as i64, h as i64);
+            for col in [0i64, wi / 2, wi - 1] {
+                let q = c[col as usize];
+                let top = lum_quads::lum_texel(img, (col + wi / 2) % wi, 0);
+                let below = lum_quads::lum_texel(img, col, 0);
+                assert!(
+                    ((q[0] & 0xffff) as f64 / 65535.0 - top.0).abs() < 1e-9 && ((q[1] & 0xffff) as f64 / 65535.0 - below.0).abs() < 1e-9
+                );
+                // And quad (c, h - 1)'s bottom pair is row h - 1 half a turn away.
+                let q = c[(hi * wi + col) as usize];
+                let under = lum_quads::lum_texel(img, (col + wi / 2) % wi, hi - 1);
+                assert!(((q[1] & 0xffff) as f64 / 65535.0 - under.0).abs() < 1e-9);
+            }
+        }
+    }
+    // Words that are not whole panoramas are an error, not a panic.
+    assert!(lum_quads::upload(&ctx, &[0u32; 5], 2, 2).is_err());
 }

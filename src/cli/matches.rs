@@ -400,6 +400,8 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
         let bar = progress(pair_list.len(), "matching");
         for &(i, j) in &pair_list {
             bar.set_message(format!("{} {}", cap.names[i], cap.names[j]));
+            // The debug lines that follow are this pair's (the bar is not in a log).
+            log::debug!("pair {} {}", cap.names[i], cap.names[j]);
             let w = match (&working[i], &working[j]) {
                 (Some(x), Some(y)) => Some((x, y)),
                 _ => None,

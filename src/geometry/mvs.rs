@@ -172,7 +172,7 @@ impl SweepJob {
             sources.push(GpuSource::new(rel, words.len() as u32));
             words.extend_from_slice(&img.words);
         }
-        let images = buffer::upload_array(ctx, "mvs images", &words)?;
+        let images = crate::resample::lum_quads::upload(ctx, &words, r.width, r.height)?;
         let src = buffer::upload_array(ctx, "mvs sources", &sources)?;
         let range = buffer::upload_array(ctx, "mvs range", input.range)?;
         Self::on(ctx, images, src, range, r.width, r.height, 0, sources.len(), s)
@@ -616,9 +616,10 @@ pub fn estimate(
     let total = 2 * images.len() + 1;
     let coarse: Vec<Raster> = images.iter().map(|i| crate::resample::erp_downsample::gpu(ctx, i, true)).collect::<Result<_>>()?;
     let (cw, ch) = (coarse[0].width, coarse[0].height);
+    // Luminance quads (wgsl/common/lum_erp.wgsl); bases stay image index times width * height.
     let upload = |set: &[Raster]| -> Result<buffer::GpuBuffer> {
         let words: Vec<u32> = set.iter().flat_map(|r| r.words.iter().copied()).collect();
-        Ok(buffer::upload_array(ctx, "mvs images", &words)?)
+        crate::resample::lum_quads::upload(ctx, &words, set[0].width, set[0].height)
     };
     let (coarse_buf, fine_buf) = (upload(&coarse)?, upload(images)?);
     let source_list = |i: usize, words: u32| -> Result<buffer::GpuBuffer> {

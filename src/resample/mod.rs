@@ -10,6 +10,7 @@ pub mod cubemap_to_erp;
 pub mod erp_downsample;
 pub mod erp_to_cubemap;
 pub mod erp_to_perspective;
+pub mod lum_quads;
 pub mod sample;
 
 use crate::gpu::{self, Constants, GpuBuffer, GpuContext, Kernel, Profiler, Workgroups};

@@ -9,13 +9,13 @@
 use crate::camera::{Erp, Pose};
 use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Workgroups};
 use crate::raster::{PixelFormat, Raster};
+use crate::resample::lum_quads::{self, lum_texel};
 use crate::sfm::external::PixelMatch;
 use anyhow::{bail, Result};
 use glam::{DVec3, Vec4};
 
 pub const RADIUS: i32 = 3;
 const TAPS: usize = 49;
-const LUMA: [f64; 3] = [0.299, 0.587, 0.114];
 const MIN_ALPHA: f64 = 0.99;
 
 #[repr(C)]
@@ -95,12 +95,13 @@ pub struct ImagePair<'a> {
 }
 
 impl ImagePair<'_> {
-    /// Both panoramas in one buffer, `a` then `b` (b starts at word `a.words.len()`).
+    /// The luminance quads of both panoramas, `a` then `b` (`b`'s base is
+    /// `a.words.len()`, see `wgsl/common/lum_erp.wgsl`).
     pub fn upload(&self, ctx: &GpuContext) -> Result<gpu::GpuBuffer> {
         self.check()?;
         let mut words = self.a.words.clone();
         words.extend_from_slice(&self.b.words);
-        Ok(gpu::buffer::upload_array(ctx, "dense images", &words)?)
+        lum_quads::upload(ctx, &words, self.a.width, self.a.height)
     }
 
     fn check(&self) -> Result<()> {
@@ -187,22 +188,6 @@ fn search_gpu_on(
     Ok(bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &out, out.size)?))
 }
 
-fn texel(img: &Raster, c: i64, r: i64) -> (f64, f64) {
-    let (w, h) = (img.width as i64, img.height as i64);
-    let (mut cc, mut rr) = (c, r);
-    if rr < 0 {
-        rr = -1 - rr;
-        cc += w / 2;
-    } else if rr >= h {
-        rr = 2 * h - 1 - rr;
-        cc += w / 2;
-    }
-    let cc = cc.rem_euclid(w);
-    let rr = rr.clamp(0, h - 1);
-    let p = img.words[(rr * w + cc) as usize].to_le_bytes().map(|b| b as f64 / 255.0);
-    (p[0] * LUMA[0] + p[1] * LUMA[1] + p[2] * LUMA[2], p[3])
-}
-
 /// Bilinear luminance and coverage of `img` in direction `d` (twin of `wgsl/common/lum_erp.wgsl`).
 pub(crate) fn sample_lum(img: &Raster, erp: &Erp, d: DVec3) -> (f64, f64) {
     let (x, y) = erp.bearing_to_pixel(d);
@@ -211,8 +196,8 @@ pub(crate) fn sample_lum(img: &Raster, erp: &Erp, d: DVec3) -> (f64, f64) {
     let (tx, ty) = (x - fx, y - fy);
     let (c, r) = (fx as i64, fy as i64);
     let lerp = |a: (f64, f64), b: (f64, f64), t: f64| (a.0 + (b.0 - a.0) * t, a.1 + (b.1 - a.1) * t);
-    let top = lerp(texel(img, c, r), texel(img, c + 1, r), tx);
-    let bot = lerp(texel(img, c, r + 1), texel(img, c + 1, r + 1), tx);
+    let top = lerp(lum_texel(img, c, r), lum_texel(img, c + 1, r), tx);
+    let bot = lerp(lum_texel(img, c, r + 1), lum_texel(img, c + 1, r + 1), tx);
     lerp(top, bot, ty)
 }
 

@@ -15,9 +15,15 @@ pub const NONE: u32 = u32::MAX;
 #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct Params {
     pub n_a: u32,
-    pub n_b: u32,
-    pub _pad: [u32; 2],
+    /// Descriptors in the bound block of `b`, and the index of its first.
+    pub n_block: u32,
+    pub first: u32,
+    /// 1: continue the previous block's results.
+    pub carry: u32,
 }
+
+/// Descriptors of `b` per uniform block (`BLOCK` in the kernel).
+pub const BLOCK: usize = 512;
 
 /// `Nearest` in the shader: best index and the two smallest squared distances.
 #[repr(C)]
@@ -35,10 +41,60 @@ impl Kernel for MatchDescriptors {
     const SPEC: KernelSpec = KernelSpec {
         name: "match_descriptors",
         entry: "main",
-        storage: &[Access::Read, Access::Read, Access::ReadWrite],
+        storage: &[Access::Read, Access::Uniform, Access::ReadWrite],
         workgroup: Some([64, 1, 1]),
     };
     type Params = Params;
+}
+
+/// A descriptor set on the GPU, as queries (one storage buffer) and as the
+/// searched set (uniform blocks of `BLOCK`).
+pub struct GpuDescriptors {
+    pub len: usize,
+    all: gpu::GpuBuffer,
+    blocks: Vec<(gpu::GpuBuffer, u32)>,
+}
+
+impl GpuDescriptors {
+    pub fn new(ctx: &GpuContext, d: &Descriptors) -> Result<Self> {
+        check(d)?;
+        let words = d.words();
+        let block_bytes = (BLOCK * DESC_BYTES) as u64;
+        let blocks = words
+            .chunks(BLOCK * DESC_WORDS)
+            .map(|c| {
+                Ok((
+                    gpu::buffer::upload_uniform(ctx, "descriptor block", bytemuck::cast_slice(c), block_bytes)?,
+                    (c.len() / DESC_WORDS) as u32,
+                ))
+            })
+            .collect::<Result<_>>()?;
+        Ok(Self { len: d.len(), all: gpu::buffer::upload_array(ctx, "descriptors", &words)?, blocks })
+    }
+
+    /// Uniform blocks: the dispatches (and timed passes) of a search in this set.
+    pub fn blocks(&self) -> usize {
+        self.blocks.len()
+    }
+}
+
+/// Record the search of `b` for each descriptor of `a` into `out` (16
+/// bytes per descriptor of `a`): one dispatch per block of `b`. `b` must
+/// not be empty (`nearest_gpu` answers that case itself).
+pub fn encode_nearest(
+    ctx: &GpuContext,
+    enc: &mut wgpu::CommandEncoder,
+    a: &GpuDescriptors,
+    b: &GpuDescriptors,
+    out: &gpu::GpuBuffer,
+    mut profiler: Option<&mut gpu::Profiler>,
+) -> Result<()> {
+    let groups = Workgroups::for_items(a.len as u64, 64);
+    for (k, (block, n)) in b.blocks.iter().enumerate() {
+        let params = Params { n_a: a.len as u32, n_block: *n, first: (k * BLOCK) as u32, carry: (k > 0) as u32 };
+        ctx.dispatch::<MatchDescriptors>(enc, &params, &[&a.all, block, out], groups, profiler.as_deref_mut())?;
+    }
+    Ok(())
 }
 
 /// A descriptor set: `len` descriptors of `DESC_BYTES` bytes.
@@ -98,18 +154,22 @@ fn check(d: &Descriptors) -> Result<()> {
 
 /// GPU: for each descriptor of `a`, its nearest in `b`.
 pub fn nearest_gpu(ctx: &GpuContext, a: &Descriptors, b: &Descriptors) -> Result<Vec<Nearest>> {
-    check(a)?;
-    check(b)?;
-    if a.is_empty() {
+    nearest_gpu_on(ctx, &GpuDescriptors::new(ctx, a)?, &GpuDescriptors::new(ctx, b)?)
+}
+
+/// `nearest_gpu` on sets already uploaded.
+pub fn nearest_gpu_on(ctx: &GpuContext, a: &GpuDescriptors, b: &GpuDescriptors) -> Result<Vec<Nearest>> {
+    if a.len == 0 {
         return Ok(vec![]);
     }
-    let ab = gpu::buffer::upload_array(ctx, "descriptors a", &a.words())?;
-    let bb = gpu::buffer::upload_array(ctx, "descriptors b", &b.words())?;
-    let out = gpu::buffer::storage_zeroed(ctx, "nearest", a.len() as u64 * 16)?;
-    let params = Params { n_a: a.len() as u32, n_b: b.len() as u32, _pad: [0; 2] };
-    ctx.run::<MatchDescriptors>(&params, &[&ab, &bb, &out], Workgroups::for_items(a.len() as u64, 64))?;
-    let bytes = gpu::readback(ctx, &out, out.size)?;
-    Ok(bytemuck::pod_collect_to_vec(&bytes))
+    if b.len == 0 {
+        return Ok(vec![Nearest { best: NONE, d1: u32::MAX, d2: u32::MAX, _pad: 0 }; a.len]);
+    }
+    let out = gpu::buffer::storage_zeroed(ctx, "nearest", a.len as u64 * 16)?;
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    encode_nearest(ctx, &mut enc, a, b, &out, None)?;
+    ctx.submit_checked("match_descriptors", enc)?;
+    Ok(gpu::buffer::readback_array(ctx, &out)?)
 }
 
 /// A correspondence between descriptor `a` and descriptor `b`.
@@ -140,8 +200,9 @@ pub fn filter_matches(ab: &[Nearest], ba: &[Nearest], ratio: f32) -> Vec<Match> 
 
 /// Match two sets both ways on the GPU and keep mutual, distinctive matches.
 pub fn match_gpu(ctx: &GpuContext, a: &Descriptors, b: &Descriptors, ratio: f32) -> Result<Vec<Match>> {
-    let ab = nearest_gpu(ctx, a, b)?;
-    let ba = nearest_gpu(ctx, b, a)?;
+    let (ga, gb) = (GpuDescriptors::new(ctx, a)?, GpuDescriptors::new(ctx, b)?);
+    let ab = nearest_gpu_on(ctx, &ga, &gb)?;
+    let ba = nearest_gpu_on(ctx, &gb, &ga)?;
     Ok(filter_matches(&ab, &ba, ratio))
 }
 

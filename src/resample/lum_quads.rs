@@ -1,0 +1,89 @@
+//! `wgsl/lum_quads.wgsl`: the luminance quads the patch matchers sample
+//! (`wgsl/common/lum_erp.wgsl`): per bilinear footprint of an RGBA8 ERP
+//! panorama, the luminance and alpha of its four texels at 16 bits, so a
+//! bilinear sample is one fetch. With the CPU twin of one quad's entries
+//! (`lum_texel`), which the CPU references of the matchers sample through.
+
+use crate::gpu::{self, Access, GpuBuffer, GpuContext, Kernel, KernelSpec, Workgroups};
+use crate::raster::Raster;
+use anyhow::{ensure, Result};
+
+/// Rec. 601 luma weights (`LUMA` in the kernel).
+pub const LUMA: [f64; 3] = [0.299, 0.587, 0.114];
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Params {
+    pub width: u32,
+    pub height: u32,
+    pub images: u32,
+    pub _pad: u32,
+}
+
+pub struct LumQuads;
+impl Kernel for LumQuads {
+    const SPEC: KernelSpec = KernelSpec { name: "lum_quads", entry: "main", storage: &[Access::Read, Access::ReadWrite], workgroup: None };
+    type Params = Params;
+}
+
+/// Quads per panorama: rows -1..h-1 of footprints.
+pub fn quads_per_image(width: u32, height: u32) -> u64 {
+    width as u64 * (height as u64 + 1)
+}
+
+/// The quads of `words`: RGBA8 panoramas of `width` x `height`, one after
+/// another, as one storage buffer for kernels importing `lum_erp`.
+pub fn upload(ctx: &GpuContext, words: &[u32], width: u32, height: u32) -> Result<GpuBuffer> {
+    let texels = width as usize * height as usize;
+    ensure!(
+        texels > 0 && words.len().is_multiple_of(texels),
+        "luminance quads: {} words are not whole {width}x{height} panoramas",
+        words.len()
+    );
+    let images = (words.len() / texels) as u32;
+    let src = gpu::buffer::upload_words(ctx, "rgba8 panoramas", words)?;
+    let n = images as u64 * quads_per_image(width, height);
+    let out = gpu::buffer::storage_zeroed(ctx, "luminance quads", n * 16)?;
+    ctx.run::<LumQuads>(&Params { width, height, images, _pad: 0 }, &[&src, &out], Workgroups::for_items(n, 64))?;
+    Ok(out)
+}
+
+/// The 16-bit unorm code of `x`, as `pack2x16unorm` rounds it (to nearest;
+/// luminance never falls on a half, alpha is a multiple of 257).
+fn unorm16(x: f64) -> u32 {
+    (x.clamp(0.0, 1.0) * 65535.0 + 0.5) as u32
+}
+
+/// Luminance and alpha of texel (c, r) of `img`, through the sphere's
+/// topology (`erp_texel_index`), at the 16 bits a quad stores them in.
+pub fn lum_texel(img: &Raster, c: i64, r: i64) -> (f64, f64) {
+    let (w, h) = (img.width as i64, img.height as i64);
+    let (mut cc, mut rr) = (c, r);
+    if rr < 0 {
+        rr = -1 - rr;
+        cc += w / 2;
+    } else if rr >= h {
+        rr = 2 * h - 1 - rr;
+        cc += w / 2;
+    }
+    let cc = cc.rem_euclid(w);
+    let rr = rr.clamp(0, h - 1);
+    // Multiplications by reciprocals: this is the inner loop of every
+    // matcher's CPU reference, and divisions doubled its time.
+    let p = img.words[(rr * w + cc) as usize].to_le_bytes().map(|b| b as f64 * (1.0 / 255.0));
+    let lum = p[0] * LUMA[0] + p[1] * LUMA[1] + p[2] * LUMA[2];
+    (unorm16(lum) as f64 * (1.0 / 65535.0), unorm16(p[3]) as f64 * (1.0 / 65535.0))
+}
+
+/// CPU reference of the kernel for one panorama.
+pub fn cpu(img: &Raster) -> Vec<[u32; 4]> {
+    let (w, h) = (img.width as i64, img.height as i64);
+    let pack = |a: f64, b: f64| unorm16(a) | (unorm16(b) << 16);
+    (-1..h)
+        .flat_map(|r| (0..w).map(move |c| (c, r)))
+        .map(|(c, r)| {
+            let (a, b, d, e) = (lum_texel(img, c, r), lum_texel(img, c + 1, r), lum_texel(img, c, r + 1), lum_texel(img, c + 1, r + 1));
+            [pack(a.0, b.0), pack(d.0, e.0), pack(a.1, b.1), pack(d.1, e.1)]
+        })
+        .collect()
+}
