@@ -70,6 +70,23 @@ pub fn upload_uniform(ctx: &GpuContext, label: &str, data: &[u8], size: u64) -> 
     Ok(GpuBuffer { buffer, size })
 }
 
+/// `data` as uniform blocks of `per_block` items of `item` elements each
+/// (every block sized for a full one, the last zero-padded), with the item
+/// count of each: the tables a kernel walks block by block, one dispatch per
+/// block (`Access::Uniform`).
+pub fn upload_uniform_blocks<T: bytemuck::Pod>(
+    ctx: &GpuContext,
+    label: &str,
+    data: &[T],
+    item: usize,
+    per_block: usize,
+) -> Result<Vec<(GpuBuffer, u32)>, GpuError> {
+    let block_bytes = (per_block * item * std::mem::size_of::<T>()) as u64;
+    data.chunks(per_block * item)
+        .map(|c| Ok((upload_uniform(ctx, label, bytemuck::cast_slice(c), block_bytes)?, (c.len() / item) as u32)))
+        .collect()
+}
+
 /// A zeroed storage buffer of `size` bytes (rounded up to 4).
 pub fn storage_zeroed(ctx: &GpuContext, label: &str, size: u64) -> Result<GpuBuffer, GpuError> {
     ctx.check_buffer_size(label, size)?;

@@ -57,17 +57,8 @@ fn unorm16(x: f64) -> u32 {
 /// Luminance and alpha of texel (c, r) of `img`, through the sphere's
 /// topology (`erp_texel_index`), at the 16 bits a quad stores them in.
 pub fn lum_texel(img: &Raster, c: i64, r: i64) -> (f64, f64) {
-    let (w, h) = (img.width as i64, img.height as i64);
-    let (mut cc, mut rr) = (c, r);
-    if rr < 0 {
-        rr = -1 - rr;
-        cc += w / 2;
-    } else if rr >= h {
-        rr = 2 * h - 1 - rr;
-        cc += w / 2;
-    }
-    let cc = cc.rem_euclid(w);
-    let rr = rr.clamp(0, h - 1);
+    let (cc, rr) = super::sample::erp_wrap(img.width, img.height, c, r);
+    let w = img.width as i64;
     // Multiplications by reciprocals: this is the inner loop of every
     // matcher's CPU reference, and divisions doubled its time.
     let p = img.words[(rr * w + cc) as usize].to_le_bytes().map(|b| b as f64 * (1.0 / 255.0));

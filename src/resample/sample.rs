@@ -6,7 +6,16 @@ use crate::raster::Raster;
 
 /// Texel `(c, r)` of an ERP raster, wrapping across the seam and over the poles.
 pub fn erp_texel(src: &Raster, c: i64, r: i64) -> [f32; 4] {
-    let (w, h) = (src.width as i64, src.height as i64);
+    let (c, r) = erp_wrap(src.width, src.height, c, r);
+    src.fetch(c as u32, r as u32)
+}
+
+/// Where texel `(c, r)` of a `width` x `height` ERP lies inside the image
+/// (`erp_texel_index` in `wgsl/common/erp.wgsl`): a row past a pole is the
+/// mirrored row half a turn away, and columns wrap across the seam.
+#[inline]
+pub fn erp_wrap(width: u32, height: u32, c: i64, r: i64) -> (i64, i64) {
+    let (w, h) = (width as i64, height as i64);
     let (mut c, mut r) = (c, r);
     if r < 0 {
         r = -1 - r;
@@ -15,7 +24,7 @@ pub fn erp_texel(src: &Raster, c: i64, r: i64) -> [f32; 4] {
         r = 2 * h - 1 - r;
         c += w / 2;
     }
-    src.fetch(c.rem_euclid(w) as u32, r.clamp(0, h - 1) as u32)
+    (c.rem_euclid(w), r.clamp(0, h - 1))
 }
 
 /// Bilinear weights of the four taps around `(fx, fy)` (already minus 0.5).

@@ -201,14 +201,7 @@ pub struct GpuCorrespondences {
 impl GpuCorrespondences {
     pub fn new(ctx: &GpuContext, u: &[DVec3], x: &[DVec3]) -> Result<Self> {
         let data: Vec<Vec4> = u.iter().zip(x).flat_map(|(b, y)| [b.as_vec3().extend(0.0), y.as_vec3().extend(0.0)]).collect();
-        let block_bytes = (SCORE_CHUNK * 2 * std::mem::size_of::<Vec4>()) as u64;
-        let blocks = data
-            .chunks(2 * SCORE_CHUNK)
-            .map(|c| {
-                Ok((gpu::buffer::upload_uniform(ctx, "p3p correspondences", bytemuck::cast_slice(c), block_bytes)?, (c.len() / 2) as u32))
-            })
-            .collect::<Result<_>>()?;
-        Ok(Self { blocks })
+        Ok(Self { blocks: gpu::buffer::upload_uniform_blocks(ctx, "p3p correspondences", &data, 2, SCORE_CHUNK)? })
     }
 
     /// The kernel on `poses`.

@@ -59,16 +59,7 @@ impl GpuDescriptors {
     pub fn new(ctx: &GpuContext, d: &Descriptors) -> Result<Self> {
         check(d)?;
         let words = d.words();
-        let block_bytes = (BLOCK * DESC_BYTES) as u64;
-        let blocks = words
-            .chunks(BLOCK * DESC_WORDS)
-            .map(|c| {
-                Ok((
-                    gpu::buffer::upload_uniform(ctx, "descriptor block", bytemuck::cast_slice(c), block_bytes)?,
-                    (c.len() / DESC_WORDS) as u32,
-                ))
-            })
-            .collect::<Result<_>>()?;
+        let blocks = gpu::buffer::upload_uniform_blocks(ctx, "descriptor block", &words, DESC_WORDS, BLOCK)?;
         Ok(Self { len: d.len(), all: gpu::buffer::upload_array(ctx, "descriptors", &words)?, blocks })
     }
 

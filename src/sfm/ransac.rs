@@ -256,11 +256,7 @@ pub fn hypotheses_gpu(ctx: &GpuContext, p: &Problem, seed: u32, first: u32, coun
 
 pub fn upload_bearings(ctx: &GpuContext, p: &Problem) -> Result<GpuBearings> {
     let data: Vec<Vec4> = p.u1.iter().zip(&p.u2).flat_map(|(a, b)| [a.as_vec3().extend(0.0), b.as_vec3().extend(0.0)]).collect();
-    let block_bytes = (2 * CHUNK * std::mem::size_of::<Vec4>()) as u64;
-    let blocks = data
-        .chunks(2 * CHUNK)
-        .map(|c| Ok((gpu::buffer::upload_uniform(ctx, "bearing block", bytemuck::cast_slice(c), block_bytes)?, (c.len() / 2) as u32)))
-        .collect::<Result<_>>()?;
+    let blocks = gpu::buffer::upload_uniform_blocks(ctx, "bearing block", &data, 2, CHUNK)?;
     Ok(GpuBearings { all: gpu::buffer::upload_array(ctx, "bearings", &data)?, blocks })
 }
 
