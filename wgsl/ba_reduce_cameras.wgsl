@@ -1,15 +1,14 @@
-// Bundle adjustment, per-camera sums: one workgroup per camera. Thread l
-// sums observations l, l + 64, ... of the camera's list
-// `members[starts[c]..starts[c + 1]]`, then a tree over the 64 partial
-// sums in workgroup memory: a fixed order, so deterministic without
-// atomics. A camera sees thousands of observations, so one thread per
-// camera (as ba_reduce_points does for points) would leave the GPU idle.
+// Bundle adjustment, per-camera sums: one workgroup per camera. Camera c's
+// lanes of ba_linearize wrote their partial sums to
+// `partials[starts[c]..starts[c + 1]]` (contiguous: the host sorts the
+// observations by camera). Thread l sums partials l, l + 64, ..., then a
+// tree over the 64 thread sums in workgroup memory: a fixed order, so
+// deterministic without atomics.
 // Host and CPU twin: src/sfm/bundle/linearize.rs.
 
 #import dispatch
 #import ba_layout
 
-const WIDTH: u32 = CAMERA4; // vec4s, from word JCC = 0 of a block
 const THREADS: u32 = 64u;
 
 struct Params {
@@ -20,12 +19,11 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> blocks: array<vec4<f32>>;
-@group(0) @binding(2) var<storage, read> members: array<u32>;
-@group(0) @binding(3) var<storage, read> starts: array<u32>;
-@group(0) @binding(4) var<storage, read_write> sums: array<vec4<f32>>;
+@group(0) @binding(1) var<storage, read> partials: array<vec4<f32>>;
+@group(0) @binding(2) var<storage, read> starts: array<u32>;
+@group(0) @binding(3) var<storage, read_write> sums: array<vec4<f32>>;
 
-var<workgroup> partial: array<vec4<f32>, THREADS * WIDTH>;
+var<workgroup> tree: array<vec4<f32>, THREADS * CAMERA4>;
 
 @compute @workgroup_size(64, 1, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) l: u32) {
@@ -36,26 +34,25 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     }
     // Private accumulators (a constant-bound loop LLVM unrolls into
     // registers); workgroup memory only for the tree.
-    var acc: array<vec4<f32>, WIDTH>;
+    var acc: array<vec4<f32>, CAMERA4>;
     for (var k = starts[c] + l; k < starts[c + 1u]; k += THREADS) {
-        let base = members[k] * BLOCK4;
-        for (var j = 0u; j < WIDTH; j++) {
-            acc[j] += blocks[base + j];
+        for (var j = 0u; j < CAMERA4; j++) {
+            acc[j] += partials[k * CAMERA4 + j];
         }
     }
-    for (var j = 0u; j < WIDTH; j++) {
-        partial[l * WIDTH + j] = acc[j];
+    for (var j = 0u; j < CAMERA4; j++) {
+        tree[l * CAMERA4 + j] = acc[j];
     }
     workgroupBarrier();
     for (var half = THREADS / 2u; half > 0u; half /= 2u) {
         if l < half {
-            for (var j = 0u; j < WIDTH; j++) {
-                partial[l * WIDTH + j] += partial[(l + half) * WIDTH + j];
+            for (var j = 0u; j < CAMERA4; j++) {
+                tree[l * CAMERA4 + j] += tree[(l + half) * CAMERA4 + j];
             }
         }
         workgroupBarrier();
     }
-    if l < WIDTH {
-        sums[c * WIDTH + l] = partial[l];
+    if l < CAMERA4 {
+        sums[c * CAMERA4 + l] = tree[l];
     }
 }

@@ -2,16 +2,16 @@
 //! and the bundle adjustment on the GPU against the one on the CPU.
 //!
 //! Tolerances: the GPU assembles in f32 from f32 cameras and points, the
-//! CPU in f64. Every word of an observation's block (and of a camera's or
-//! point's sums) is within 2e-5 of the CPU value, relative to the largest
-//! magnitude in that block (at least 1). The residuals are small against
+//! CPU in f64. Every word of an observation's camera-point block, and of a
+//! camera's or point's sums, is within 2e-5 of the CPU value, relative to
+//! the largest magnitude in that block (at least 1). The residuals are small against
 //! the Jacobians, so this bounds the gradients at about 1e-6 rad absolute.
 //! The solves compare results: final costs within 1% and camera rotations
 //! within 1e-3 degrees, since each step is kept or not by the f64 cost.
 
 use glam::{DMat3, DVec3};
 use im360::camera::Pose;
-use im360::sfm::bundle::linearize::{self, Structure, BLOCK};
+use im360::sfm::bundle::linearize::{self, Structure};
 use im360::sfm::bundle::{self, Backend, BundleOptions, Loss, Observation, Problem};
 use kernels_tests::{ctx, rng};
 use rand::Rng;
@@ -61,17 +61,31 @@ fn close(g: &[f64], c: &[f64], what: &str) {
 fn linearisation_matches_cpu() {
     let ctx = ctx();
     // 0 observations, 1 camera and a few, and sizes that are not multiples of 64.
-    for (k, &(cams, pts)) in [(1usize, 0usize), (2, 1), (3, 40), (7, 333)].iter().enumerate() {
+    // A camera that sees nothing (no lanes of its own, zero sums), between
+    // cameras whose runs are not multiples of RUN slots.
+    let unseen = |mut p: Problem| {
+        let last = p.cameras.len();
+        p.cameras.push(p.cameras[0]);
+        p.fixed.push(false);
+        for o in p.observations.iter_mut().filter(|o| o.camera == last - 1) {
+            o.camera = last;
+        }
+        p
+    };
+    let cases = [(1usize, 0usize), (2, 1), (3, 40), (7, 333), (5, 61)];
+    for (k, &(cams, pts)) in cases.iter().enumerate() {
         let p = problem(cams, pts, 10 + k as u64);
+        let p = if k == 4 { unseen(p) } else { p };
+        let cams = p.cameras.len();
         let s = Structure::new(&p);
         for loss in [Loss::Squared, Loss::soft_l1_deg(0.3)] {
             let g = linearize::GpuProblem::new(&ctx, &p, &s).unwrap().linearize(&ctx, &p, loss).unwrap();
             let c = linearize::linearize_cpu(&p, &s, loss);
-            assert_eq!(g.blocks.len(), p.observations.len());
+            assert_eq!(g.jcp.len(), p.observations.len());
             assert_eq!(g.cameras.len(), cams);
             assert_eq!(g.points.len(), p.points.len());
-            for (i, (a, b)) in g.blocks.iter().zip(&c.blocks).enumerate() {
-                close(&a[..BLOCK - 1], &b[..BLOCK - 1], &format!("{cams}x{pts} {loss:?} observation {i}"));
+            for (i, (a, b)) in g.jcp.iter().zip(&c.jcp).enumerate() {
+                close(a, b, &format!("{cams}x{pts} {loss:?} observation {i} camera-point block"));
             }
             for (i, (a, b)) in g.cameras.iter().zip(&c.cameras).enumerate() {
                 close(a, b, &format!("{cams}x{pts} camera {i}"));
@@ -83,6 +97,19 @@ fn linearisation_matches_cpu() {
             assert!((gc - cc).abs() <= 1e-4 * cc.max(1e-6), "cost {gc} vs {cc}");
         }
     }
+}
+
+#[test]
+fn linearisation_without_observations_is_zero() {
+    let ctx = ctx();
+    let mut p = problem(2, 0, 1);
+    p.points.clear();
+    p.observations.clear();
+    let s = Structure::new(&p);
+    let g = linearize::GpuProblem::new(&ctx, &p, &s).unwrap().linearize(&ctx, &p, Loss::Squared).unwrap();
+    assert!(g.jcp.is_empty() && g.points.is_empty());
+    assert_eq!(g.cameras.len(), 2);
+    assert!(g.cameras.iter().all(|c| c.iter().all(|&v| v == 0.0)));
 }
 
 #[test]

@@ -1,18 +1,23 @@
 //! `wgsl/ba_linearize.wgsl`, `wgsl/ba_reduce_cameras.wgsl` and
-//! `wgsl/ba_reduce_points.wgsl`: the bundle
-//! adjustment's residuals, Jacobians and normal-equation blocks, per
-//! observation, then summed per camera and per point; with the CPU twin
-//! (f64) the tests and the `Cpu` backend use.
+//! `wgsl/ba_reduce_points.wgsl`: the bundle adjustment's residuals,
+//! Jacobians and normal-equation blocks, per observation, then summed per
+//! camera and per point; with the CPU twin (f64) the tests and the `Cpu`
+//! backend use.
 //!
-//! Block layout (words of one observation; `wgsl/common/ba_layout.wgsl`):
-//! `JCC` camera-camera upper triangle (21), `GC` camera gradient (6), `JPP`
-//! point-point upper triangle (6), `GP` point gradient (3), `COST` (1), `JCP`
-//! camera-point 6x3 by rows (18). Camera sums are words `0..28`, point sums
-//! `28..40`, each one reduction. Each part starts on a 4-word boundary (the
-//! words between are zero), because the kernels move whole `vec4`s: on
-//! lavapipe every storage access is a loop over the lanes, so one `vec4`
-//! costs about what one `f32` does (56 scalar stores were most of
-//! `ba_linearize`'s time).
+//! Block layout of one observation (the CPU twin's words;
+//! `wgsl/common/ba_layout.wgsl` has the GPU's): `JCC` camera-camera upper
+//! triangle (21), `GC` camera gradient (6), `JPP` point-point upper triangle
+//! (6), `GP` point gradient (3), `COST` (1), `JCP` camera-point 6x3 by rows
+//! (18). Camera sums are words `0..28`, point sums `28..40`.
+//!
+//! On the GPU the observations are sorted by camera, and each camera's run
+//! is padded to a multiple of `RUN` slots, so that one invocation handles
+//! `RUN` observations of one camera and sums their camera terms in
+//! registers: per observation only the point terms and `JCP` are written
+//! (8 vec4s, where writing every block took 15 and the camera reduction
+//! then read 7 of them back). On lavapipe every storage access is a loop
+//! over the lanes, so a `vec4` costs about what one `f32` does, and the
+//! accesses were most of the time.
 
 // Index loops here read as the maths they implement.
 #![allow(clippy::needless_range_loop)]
@@ -29,6 +34,13 @@ pub const GP: usize = 34;
 pub const COST: usize = 37;
 pub const JCP: usize = 40;
 pub const BLOCK: usize = 60;
+/// Words of an observation's camera-point block.
+pub const JCP_WORDS: usize = 18;
+/// Observation slots per invocation of `ba_linearize`, all of one camera
+/// (`RUN` in `wgsl/common/ba_layout.wgsl`).
+pub const RUN: usize = 16;
+/// The point index of an empty slot (`PADDING` in the kernel).
+const PADDING: u32 = u32::MAX;
 /// Words of a camera's sums (`JCC`, `GC`, one zero) and of a point's (`JPP`, `GP`, `COST`, two zeros).
 pub const CAMERA_WORDS: usize = 28;
 pub const POINT_WORDS: usize = 12;
@@ -42,7 +54,8 @@ pub fn upper(n: usize, i: usize, j: usize) -> usize {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct LinearizeParams {
-    pub n: u32,
+    /// Invocations: slots / `RUN`.
+    pub lanes: u32,
     pub soft_l1: u32,
     pub scale: f32,
     pub _pad: u32,
@@ -59,7 +72,7 @@ pub struct ReduceParams {
 #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
 struct ObsGpu {
     e1: [f32; 3],
-    cam: u32,
+    _pad: u32,
     e2: [f32; 3],
     point: u32,
 }
@@ -69,7 +82,7 @@ impl Kernel for BaLinearize {
     const SPEC: KernelSpec = KernelSpec {
         name: "ba_linearize",
         entry: "main",
-        storage: &[Access::Read, Access::Read, Access::Read, Access::ReadWrite],
+        storage: &[Access::Read, Access::Read, Access::Read, Access::Read, Access::ReadWrite, Access::ReadWrite, Access::ReadWrite],
         workgroup: Some([64, 1, 1]),
     };
     type Params = LinearizeParams;
@@ -81,7 +94,7 @@ impl Kernel for BaReduceCameras {
     const SPEC: KernelSpec = KernelSpec {
         name: "ba_reduce_cameras",
         entry: "main",
-        storage: &[Access::Read, Access::Read, Access::Read, Access::ReadWrite],
+        storage: &[Access::Read, Access::Read, Access::ReadWrite],
         workgroup: Some([64, 1, 1]),
     };
     type Params = ReduceParams;
@@ -138,10 +151,12 @@ impl Structure {
     }
 }
 
-/// Everything one Gauss-Newton step needs, in f64 whichever backend made it.
+/// Everything one Gauss-Newton step needs, in f64 whichever backend made
+/// it: each observation's camera-point block (words `JCP..` of its block),
+/// and the sums per camera and per point.
 #[derive(Clone, Debug)]
 pub struct Linearization {
-    pub blocks: Vec<[f64; BLOCK]>,
+    pub jcp: Vec<[f64; JCP_WORDS]>,
     pub cameras: Vec<[f64; CAMERA_WORDS]>,
     pub points: Vec<[f64; POINT_WORDS]>,
 }
@@ -207,12 +222,45 @@ fn reduce<const W: usize>(blocks: &[[f64; BLOCK]], members: &[u32], starts: &[u3
 }
 
 /// CPU reference of the three kernels (sums in observation order; the
-/// camera kernel's tree adds in another order, within f32 rounding).
+/// GPU adds each camera's terms in runs and then a tree, within f32 rounding).
 pub fn linearize_cpu(p: &Problem, s: &Structure, loss: Loss) -> Linearization {
     let blocks: Vec<[f64; BLOCK]> = (0..p.observations.len()).map(|i| observation_block(p, i, loss)).collect();
     let cameras = reduce::<CAMERA_WORDS>(&blocks, &s.cam_members, &s.cam_starts, JCC);
     let points = reduce::<POINT_WORDS>(&blocks, &s.point_members, &s.point_starts, JPP);
-    Linearization { blocks, cameras, points }
+    let jcp = blocks.iter().map(|b| b[JCP..JCP + JCP_WORDS].try_into().unwrap()).collect();
+    Linearization { jcp, cameras, points }
+}
+
+/// The GPU's order of observation slots: by camera, each camera's run
+/// padded to a multiple of `RUN` with empty slots.
+struct Slots {
+    /// The observation in each slot (`PADDING` for an empty one).
+    obs: Vec<u32>,
+    /// Each observation's slot.
+    slot_of: Vec<u32>,
+    /// Camera c's lanes are `lane_starts[c]..lane_starts[c + 1]`.
+    lane_starts: Vec<u32>,
+    /// Each lane's camera.
+    lane_cameras: Vec<u32>,
+}
+
+impl Slots {
+    fn new(s: &Structure, n_obs: usize) -> Self {
+        let n_cams = s.cam_starts.len() - 1;
+        let (mut obs, mut slot_of, mut lane_starts, mut lane_cameras) = (vec![], vec![0u32; n_obs], vec![0u32], vec![]);
+        for c in 0..n_cams {
+            for &k in &s.cam_members[s.cam_starts[c] as usize..s.cam_starts[c + 1] as usize] {
+                slot_of[k as usize] = obs.len() as u32;
+                obs.push(k);
+            }
+            while !obs.len().is_multiple_of(RUN) {
+                obs.push(PADDING);
+            }
+            lane_cameras.resize(obs.len() / RUN, c as u32);
+            lane_starts.push((obs.len() / RUN) as u32);
+        }
+        Self { obs, slot_of, lane_starts, lane_cameras }
+    }
 }
 
 /// The problem's observations, cameras and points on the GPU, with the
@@ -221,43 +269,52 @@ pub fn linearize_cpu(p: &Problem, s: &Structure, loss: Loss) -> Linearization {
 pub struct GpuProblem {
     st: GpuState,
     obs: gpu::GpuBuffer,
-    cam_members: gpu::GpuBuffer,
-    cam_starts: gpu::GpuBuffer,
+    lane_cameras: gpu::GpuBuffer,
+    lane_starts: gpu::GpuBuffer,
     point_members: gpu::GpuBuffer,
     point_starts: gpu::GpuBuffer,
-    n_obs: usize,
+    slot_of: Vec<u32>,
+    lanes: usize,
     n_cams: usize,
     n_points: usize,
 }
 
 impl GpuProblem {
     pub fn new(ctx: &GpuContext, p: &Problem, s: &Structure) -> Result<Self> {
-        let obs: Vec<ObsGpu> = p
-            .observations
+        let slots = Slots::new(s, p.observations.len());
+        let obs: Vec<ObsGpu> = slots
+            .obs
             .iter()
-            .map(|o| ObsGpu {
-                e1: o.basis.0.as_vec3().to_array(),
-                cam: o.camera as u32,
-                e2: o.basis.1.as_vec3().to_array(),
-                point: o.point as u32,
+            .map(|&k| match p.observations.get(k as usize) {
+                Some(o) => {
+                    ObsGpu { e1: o.basis.0.as_vec3().to_array(), _pad: 0, e2: o.basis.1.as_vec3().to_array(), point: o.point as u32 }
+                }
+                None => ObsGpu { e1: [0.0; 3], _pad: 0, e2: [0.0; 3], point: PADDING },
             })
             .collect();
-        let (n_obs, n_cams, n_points) = (p.observations.len(), p.cameras.len(), p.points.len());
+        // The points' observations as slots, in the CPU twin's order.
+        let point_members: Vec<u32> = s.point_members.iter().map(|&k| slots.slot_of[k as usize]).collect();
+        let (n_slots, n_cams, n_points) = (obs.len(), p.cameras.len(), p.points.len());
+        let lanes = n_slots / RUN;
+        let vec4s = |n: usize, per: usize| (n.max(1) * per * 16) as u64;
         let st = GpuState {
-            cameras: gpu::buffer::storage_zeroed(ctx, "ba cameras", (n_cams.max(1) * 48) as u64)?,
-            points: gpu::buffer::storage_zeroed(ctx, "ba points", (n_points.max(1) * 16) as u64)?,
-            blocks: gpu::buffer::storage_zeroed(ctx, "ba blocks", (n_obs.max(1) * BLOCK * 4) as u64)?,
-            camera_sums: gpu::buffer::storage_zeroed(ctx, "ba camera sums", (n_cams.max(1) * CAMERA_WORDS * 4) as u64)?,
-            point_sums: gpu::buffer::storage_zeroed(ctx, "ba point sums", (n_points.max(1) * POINT_WORDS * 4) as u64)?,
+            cameras: gpu::buffer::storage_zeroed(ctx, "ba cameras", vec4s(n_cams, 3))?,
+            points: gpu::buffer::storage_zeroed(ctx, "ba points", vec4s(n_points, 1))?,
+            point_terms: gpu::buffer::storage_zeroed(ctx, "ba point terms", vec4s(n_slots, POINT_WORDS / 4))?,
+            jcp: gpu::buffer::storage_zeroed(ctx, "ba camera-point blocks", vec4s(n_slots, JCP4))?,
+            camera_partials: gpu::buffer::storage_zeroed(ctx, "ba camera partial sums", vec4s(lanes, CAMERA_WORDS / 4))?,
+            camera_sums: gpu::buffer::storage_zeroed(ctx, "ba camera sums", vec4s(n_cams, CAMERA_WORDS / 4))?,
+            point_sums: gpu::buffer::storage_zeroed(ctx, "ba point sums", vec4s(n_points, POINT_WORDS / 4))?,
         };
         Ok(Self {
             st,
             obs: gpu::buffer::upload_array(ctx, "ba observations", &obs)?,
-            cam_members: gpu::buffer::upload_array(ctx, "ba camera members", &s.cam_members)?,
-            cam_starts: gpu::buffer::upload_array(ctx, "ba camera starts", &s.cam_starts)?,
-            point_members: gpu::buffer::upload_array(ctx, "ba point members", &s.point_members)?,
+            lane_cameras: gpu::buffer::upload_array(ctx, "ba lane cameras", &slots.lane_cameras)?,
+            lane_starts: gpu::buffer::upload_array(ctx, "ba camera lane starts", &slots.lane_starts)?,
+            point_members: gpu::buffer::upload_array(ctx, "ba point members", &point_members)?,
             point_starts: gpu::buffer::upload_array(ctx, "ba point starts", &s.point_starts)?,
-            n_obs,
+            slot_of: slots.slot_of,
+            lanes,
             n_cams,
             n_points,
         })
@@ -283,8 +340,8 @@ impl GpuProblem {
         loss: Loss,
         mut profiler: Option<&mut gpu::Profiler>,
     ) -> Result<()> {
-        let (n, st) = (self.n_obs, &self.st);
-        if n == 0 {
+        let st = &self.st;
+        if self.lanes == 0 {
             return Ok(());
         }
         let (soft_l1, scale) = match loss {
@@ -293,26 +350,24 @@ impl GpuProblem {
         };
         ctx.dispatch::<BaLinearize>(
             enc,
-            &LinearizeParams { n: n as u32, soft_l1, scale, _pad: 0 },
-            &[&self.obs, &st.cameras, &st.points, &st.blocks],
-            Workgroups::for_items(n as u64, 64),
+            &LinearizeParams { lanes: self.lanes as u32, soft_l1, scale, _pad: 0 },
+            &[&self.obs, &self.lane_cameras, &st.cameras, &st.points, &st.point_terms, &st.jcp, &st.camera_partials],
+            Workgroups::for_items(self.lanes as u64, 64),
             profiler.as_deref_mut(),
         )?;
         let params = |segments: usize| ReduceParams { segments: segments as u32, _pad: [0; 3] };
-        if self.n_cams > 0 {
-            ctx.dispatch::<BaReduceCameras>(
-                enc,
-                &params(self.n_cams),
-                &[&st.blocks, &self.cam_members, &self.cam_starts, &st.camera_sums],
-                Workgroups(self.n_cams as u64),
-                profiler.as_deref_mut(),
-            )?;
-        }
+        ctx.dispatch::<BaReduceCameras>(
+            enc,
+            &params(self.n_cams),
+            &[&st.camera_partials, &self.lane_starts, &st.camera_sums],
+            Workgroups(self.n_cams as u64),
+            profiler.as_deref_mut(),
+        )?;
         if self.n_points > 0 {
             ctx.dispatch::<BaReducePoints>(
                 enc,
                 &params(self.n_points),
-                &[&st.blocks, &self.point_members, &self.point_starts, &st.point_sums],
+                &[&st.point_terms, &self.point_members, &self.point_starts, &st.point_sums],
                 Workgroups::for_items(self.n_points as u64, 64),
                 profiler,
             )?;
@@ -322,9 +377,9 @@ impl GpuProblem {
 
     /// The three kernels on the current cameras and points of `p`.
     pub fn linearize(&self, ctx: &GpuContext, p: &Problem, loss: Loss) -> Result<Linearization> {
-        if self.n_obs == 0 {
+        if self.lanes == 0 {
             return Ok(Linearization {
-                blocks: vec![],
+                jcp: vec![],
                 cameras: vec![[0.0; CAMERA_WORDS]; self.n_cams],
                 points: vec![[0.0; POINT_WORDS]; self.n_points],
             });
@@ -334,23 +389,30 @@ impl GpuProblem {
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         self.encode(ctx, &mut enc, loss, None)?;
         ctx.submit_checked("bundle adjustment linearisation", enc)?;
-        let to64 = |v: Vec<f32>| v.into_iter().map(|x| x as f64).collect::<Vec<f64>>();
-        let b = to64(bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &st.blocks, st.blocks.size)?));
-        let c = to64(bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &st.camera_sums, st.camera_sums.size)?));
-        let q = to64(bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &st.point_sums, st.point_sums.size)?));
+        let read = |b: &gpu::GpuBuffer| -> Result<Vec<f64>> {
+            let v: Vec<f32> = bytemuck::pod_collect_to_vec(&gpu::readback(ctx, b, b.size)?);
+            Ok(v.into_iter().map(|x| x as f64).collect())
+        };
+        let (j, c, q) = (read(&st.jcp)?, read(&st.camera_sums)?, read(&st.point_sums)?);
+        let jcp_words = JCP4 * 4;
         Ok(Linearization {
-            blocks: b.chunks_exact(BLOCK).take(self.n_obs).map(|c| c.try_into().unwrap()).collect(),
+            jcp: self.slot_of.iter().map(|&k| j[k as usize * jcp_words..][..JCP_WORDS].try_into().unwrap()).collect(),
             cameras: c.chunks_exact(CAMERA_WORDS).take(self.n_cams).map(|c| c.try_into().unwrap()).collect(),
             points: q.chunks_exact(POINT_WORDS).take(self.n_points).map(|c| c.try_into().unwrap()).collect(),
         })
     }
 }
 
+/// Vec4s of a slot's camera-point block (`JCP4` in the kernel).
+const JCP4: usize = JCP_WORDS.div_ceil(4);
+
 /// The parameters and the kernels' outputs.
 struct GpuState {
     cameras: gpu::GpuBuffer,
     points: gpu::GpuBuffer,
-    blocks: gpu::GpuBuffer,
+    point_terms: gpu::GpuBuffer,
+    jcp: gpu::GpuBuffer,
+    camera_partials: gpu::GpuBuffer,
     camera_sums: gpu::GpuBuffer,
     point_sums: gpu::GpuBuffer,
 }

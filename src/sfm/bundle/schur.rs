@@ -9,7 +9,7 @@
 // Index loops here read as the maths they implement.
 #![allow(clippy::needless_range_loop)]
 
-use super::linearize::{upper, Linearization, Structure, GC, GP, JCC, JCP, JPP};
+use super::linearize::{upper, Linearization, Structure, GC, GP, JCC, JPP};
 use super::Problem;
 use crate::camera::Pose;
 use glam::{DMat3, DVec3};
@@ -64,12 +64,12 @@ fn sym3(words: &[f64]) -> DMat3 {
     DMat3::from_cols(DVec3::new(e(0, 0), e(1, 0), e(2, 0)), DVec3::new(e(0, 1), e(1, 1), e(2, 1)), DVec3::new(e(0, 2), e(1, 2), e(2, 2)))
 }
 
-/// W (6x3) of an observation, as three columns of 6.
+/// W (6x3) of an observation from its camera-point block (6x3 by rows), as three columns of 6.
 fn w_block(b: &[f64]) -> M63 {
     let mut w = [[0.0; 6]; 3];
     for k in 0..6 {
         for m in 0..3 {
-            w[m][k] = b[JCP + 3 * k + m];
+            w[m][k] = b[3 * k + m];
         }
     }
     w
@@ -222,7 +222,7 @@ pub fn step(p: &Problem, s: &Structure, lin: &Linearization, lambda: f64, dense_
             .iter()
             .filter(|&&k| index[p.observations[k as usize].camera] != usize::MAX)
             .map(|&k| {
-                let w = w_block(&lin.blocks[k as usize]);
+                let w = w_block(&lin.jcp[k as usize]);
                 let mut wvi = [[0.0; 6]; 3];
                 for m in 0..3 {
                     for l in 0..3 {
@@ -277,7 +277,7 @@ pub fn step(p: &Problem, s: &Structure, lin: &Linearization, lambda: f64, dense_
             if index[c] == usize::MAX {
                 continue;
             }
-            let w = w_block(&lin.blocks[k as usize]);
+            let w = w_block(&lin.jcp[k as usize]);
             for m in 0..3 {
                 rhs[m] -= (0..6).map(|i| w[m][i] * out.cameras[c][i]).sum::<f64>();
             }
