@@ -681,7 +681,7 @@ pub fn estimate(
         // pixel centre, which is another surface point.
         cons.angle_tol = 2.0 * std::f64::consts::TAU / w as f64;
     }
-    let mut out = Vec::with_capacity(images.len());
+    let mut fused_depths = Vec::with_capacity(images.len());
     for i in 0..images.len() {
         let src = source_list(i, w * h)?;
         let mut c = cons;
@@ -689,14 +689,26 @@ pub fn estimate(
         let fused = ConsistencyJob::on(ctx, depths.clone(), src, w, h, i as u32 * w * h, n_src(i), &c)?.run(ctx)?;
         let depth: Vec<f32> = fused.iter().map(|f| f[0]).collect();
         log::debug!("mvs view {i}: {} pixels consistent", depth.iter().filter(|d| **d > 0.0).count());
-        let mut depth = depth;
-        let mut normals = normals_from_depth(&depth, w, h, &poses[i], o.normal_rel_tol);
+        fused_depths.push(depth);
+    }
+    let fused_normals: Vec<Vec<[f32; 3]>> =
+        fused_depths.iter().zip(poses).map(|(d, p)| normals_from_depth(d, w, h, p, o.normal_rel_tol)).collect();
+    let shared = match &o.planar {
+        Some(po) => {
+            let views: Vec<&[f32]> = fused_depths.iter().map(|d| d.as_slice()).collect();
+            let normals: Vec<&[[f32; 3]]> = fused_normals.iter().map(|n| n.as_slice()).collect();
+            super::planar::global_planes(&views, &normals, poses, w, h, po)
+        }
+        None => vec![],
+    };
+    let mut out = Vec::with_capacity(images.len());
+    for (i, (mut depth, mut normals)) in fused_depths.into_iter().zip(fused_normals).enumerate() {
         let stereo_pixels = depth.iter().filter(|d| **d > 0.0).count();
         let planar_pixels = match &o.planar {
             Some(po) => {
                 let fillable: Vec<bool> = images[i].words.iter().map(|px| px >> 24 >= 128).collect();
                 let po = super::planar::PlanarOptions { min_depth: o.min_depth, max_depth: o.max_depth, seed: i as u64, ..*po };
-                super::planar::complete(&mut depth, &mut normals, w, h, &poses[i], &fillable, &po)
+                super::planar::complete(&mut depth, &mut normals, w, h, &poses[i], &fillable, &shared, &po)
             }
             None => 0,
         };

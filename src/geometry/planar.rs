@@ -38,6 +38,38 @@ pub struct PlanarOptions {
     /// than three free points. `None`: free planes only.
     pub up: Option<DVec3>,
     pub seed: u64,
+    /// Planes found over all views' points together (`global_planes`);
+    /// `None`: each view's own planes only.
+    pub shared: Option<SharedPlaneOptions>,
+}
+
+/// The search over all views' points: more points and planes than one
+/// view's, a smaller share of them per plane (a wall seen by two views of
+/// twenty), and how far a plane reaches beyond its inliers.
+#[derive(Clone, Copy, Debug)]
+pub struct SharedPlaneOptions {
+    pub max_points: usize,
+    pub max_planes: usize,
+    pub min_share: f64,
+    pub margin: f64,
+    /// Walls too, not only floors and ceilings.
+    pub vertical: bool,
+    /// Most of a view's points behind a shared plane (of those whose rays
+    /// cross its patch) for it to bound the view's room: looser than
+    /// `max_behind`, as the plane itself rests on many views, and stereo on
+    /// a smoothly lit ceiling puts a fifth to a third of its depths beyond
+    /// it (another room's floor seen across a wall has most of the view's
+    /// points behind it).
+    pub max_behind: f64,
+    /// Most angle between a camera's vertical and the cameras' mean, degrees,
+    /// for planes to be drawn as horizontal and vertical.
+    pub max_tilt_deg: f64,
+}
+
+impl Default for SharedPlaneOptions {
+    fn default() -> Self {
+        Self { max_points: 24000, max_planes: 8, min_share: 0.01, margin: 0.3, vertical: true, max_behind: 0.5, max_tilt_deg: 5.0 }
+    }
 }
 
 impl Default for PlanarOptions {
@@ -56,6 +88,7 @@ impl Default for PlanarOptions {
             max_depth: 100.0,
             up: Some(DVec3::NEG_Y),
             seed: 0,
+            shared: Some(SharedPlaneOptions::default()),
         }
     }
 }
@@ -75,17 +108,24 @@ impl Plane {
         if len < 1e-9 {
             return None;
         }
-        let n = n / len;
-        let dist = n.dot(a);
-        (dist.abs() > 1e-3).then(|| if dist > 0.0 { Plane { n, dist } } else { Plane { n: -n, dist: -dist } })
+        Some(Self::facing_away(n / len, a))
+    }
+
+    /// The plane with unit normal `n` through `x`, `dist >= 0`.
+    fn facing_away(n: DVec3, x: DVec3) -> Self {
+        let dist = n.dot(x);
+        if dist >= 0.0 {
+            Plane { n, dist }
+        } else {
+            Plane { n: -n, dist: -dist }
+        }
     }
 
     /// Least-squares plane and the ratio of its points' second to first spread.
     fn fit(points: &[DVec3]) -> Option<(Self, f64)> {
         let (mean, vals, n) = principal_axes(points);
-        let dist = n.dot(mean);
         let spread = (vals[1].max(0.0) / vals[2].max(1e-30)).sqrt();
-        (dist.abs() > 1e-3).then(|| (if dist > 0.0 { Plane { n, dist } } else { Plane { n: -n, dist: -dist } }, spread))
+        Some((Self::facing_away(n, mean), spread))
     }
 
     fn residual(&self, x: DVec3) -> f64 {
@@ -115,9 +155,134 @@ pub(crate) fn principal_axes(points: &[DVec3]) -> (DVec3, [f64; 3], DVec3) {
     (mean, vals, DVec3::from_array(vecs[0]))
 }
 
+/// A plane found across all views, in the world frame, with the extent of
+/// its inliers: a wall of one room must not stand in for the wall of
+/// another that only its infinite extension crosses.
+#[derive(Clone, Copy, Debug)]
+pub struct PlanePatch {
+    /// `n . x = dist` in the world frame, `n` towards the cameras that saw it.
+    n: DVec3,
+    dist: f64,
+    /// In-plane axes and the inliers' range along each, grown by `margin`.
+    axes: [DVec3; 2],
+    lo: [f64; 2],
+    hi: [f64; 2],
+}
+
+impl PlanePatch {
+    /// This plane in a camera's frame, facing away from it; `None` when
+    /// the camera stands behind it (it sees the wall's other face, if any).
+    fn in_camera(&self, pose: &Pose) -> Option<Plane> {
+        let dist = self.n.dot(pose.center()) - self.dist;
+        (dist > 1e-3).then(|| Plane { n: -(pose.rotation * self.n), dist })
+    }
+
+    fn contains(&self, x_world: DVec3) -> bool {
+        (0..2).all(|k| (self.lo[k]..=self.hi[k]).contains(&self.axes[k].dot(x_world)))
+    }
+}
+
+/// A view's stereo points: its matched pixels' depths along their bearings,
+/// in the camera frame, in pixel order.
+fn camera_points(depth: &[f32], width: u32, height: u32) -> Vec<DVec3> {
+    let erp = Erp::new(width, height);
+    let w = width as usize;
+    depth
+        .iter()
+        .enumerate()
+        .filter(|(_, d)| **d > 0.0)
+        .map(|(p, d)| *d as f64 * erp.pixel_center_bearing((p % w) as u32, (p / w) as u32))
+        .collect()
+}
+
+/// Planes over the stereo points of all views together (`depths[i]` is
+/// view i's depth map, `width` x `height`, 0: none, and `normals[i]` its
+/// world-space normals, zero: none). A floor, a ceiling or
+/// a wall that one view sees too obliquely or too plainly to find is found
+/// on the points of the views that see it better. With levelled
+/// panoramas (`o.up`, the vertical in each camera's frame, the same in the
+/// world for every camera) planes are drawn as horizontal and vertical.
+pub fn global_planes(
+    depths: &[&[f32]],
+    normals: &[&[[f32; 3]]],
+    poses: &[Pose],
+    width: u32,
+    height: u32,
+    o: &PlanarOptions,
+) -> Vec<PlanePatch> {
+    let Some(so) = o.shared else { return vec![] };
+    let (mut pts, mut tol, mut eyes, mut dirs) = (vec![], vec![], vec![], vec![]);
+    for ((depth, view_normals), pose) in depths.iter().zip(normals).zip(poses) {
+        let inv = pose.inverse();
+        let with_depth = depth.iter().zip(view_normals.iter()).filter(|(d, _)| **d > 0.0).map(|(_, n)| DVec3::from(n.map(f64::from)));
+        for (x, n) in camera_points(depth, width, height).into_iter().zip(with_depth) {
+            pts.push(inv.transform(x));
+            tol.push(o.abs_tol + o.rel_tol * x.length());
+            eyes.push(pose.center());
+            dirs.push(n.normalize_or_zero());
+        }
+    }
+    if pts.is_empty() {
+        return vec![];
+    }
+    let up = o.up.and_then(|u| {
+        let ups: Vec<DVec3> = poses.iter().map(|p| p.rotation.transpose() * u).collect();
+        let mean = ups.iter().sum::<DVec3>().normalize_or_zero();
+        ups.iter().all(|v| v.angle_between(mean).to_degrees() <= so.max_tilt_deg).then_some(mean)
+    });
+    if up.is_none() && !so.vertical {
+        return vec![];
+    }
+    let stride = pts.len().div_ceil(so.max_points.max(1)).max(1);
+    let pts: Vec<DVec3> = pts.into_iter().step_by(stride).collect();
+    let tol: Vec<f64> = tol.into_iter().step_by(stride).collect();
+    let eyes: Vec<DVec3> = eyes.into_iter().step_by(stride).collect();
+    let dirs: Vec<DVec3> = dirs.into_iter().step_by(stride).collect();
+    let need = o.min_inliers.max((so.min_share * pts.len() as f64).ceil() as usize);
+    let found = sequential_ransac(
+        &pts,
+        &tol,
+        up,
+        need,
+        Frame::World { eyes: &eyes, normals: &dirs, vertical: so.vertical },
+        &PlanarOptions { max_planes: so.max_planes, ..*o },
+    );
+    found
+        .into_iter()
+        .filter(|f| f.spread >= o.min_spread)
+        .map(|f| {
+            let a0 = match up {
+                Some(u) if f.plane.n.dot(u).abs() < 0.5 => u,
+                _ => f.plane.n.any_orthonormal_vector(),
+            };
+            let a0 = (a0 - f.plane.n * a0.dot(f.plane.n)).normalize();
+            let axes = [a0, f.plane.n.cross(a0)];
+            let mut lo = [f64::INFINITY; 2];
+            let mut hi = [f64::NEG_INFINITY; 2];
+            for &i in &f.inliers {
+                for k in 0..2 {
+                    let v = axes[k].dot(pts[i]);
+                    lo[k] = lo[k].min(v - so.margin);
+                    hi[k] = hi[k].max(v + so.margin);
+                }
+            }
+            log::debug!(
+                "shared plane n {:.3?} dist {:.2}: {} inliers, extent {lo:.2?} .. {hi:.2?}",
+                f.plane.n,
+                f.plane.dist,
+                f.inliers.len()
+            );
+            PlanePatch { n: f.plane.n, dist: f.plane.dist, axes, lo, hi }
+        })
+        .collect()
+}
+
 /// Fill the empty pixels (depth 0) of `depth` / `normals` (world frame) of
 /// a `width` x `height` view with pose `pose`. `fillable[p]` says whether a
-/// pixel may be filled (e.g. not masked). Returns the number filled.
+/// pixel may be filled (e.g. not masked). The planes are the view's own
+/// and those of `shared` (from `global_planes`) that are structural for it.
+/// Returns the number filled.
+#[allow(clippy::too_many_arguments)]
 pub fn complete(
     depth: &mut [f32],
     normals: &mut [[f32; 3]],
@@ -125,24 +290,41 @@ pub fn complete(
     height: u32,
     pose: &Pose,
     fillable: &[bool],
+    shared: &[PlanePatch],
     o: &PlanarOptions,
 ) -> usize {
     let erp = Erp::new(width, height);
     let w = width as usize;
     let bearing = |p: usize| erp.pixel_center_bearing((p % w) as u32, (p / w) as u32);
-    let pts: Vec<DVec3> = depth.iter().enumerate().filter(|(_, d)| **d > 0.0).map(|(p, d)| *d as f64 * bearing(p)).collect();
-    let planes = structural_planes(&pts, o);
+    let pts = camera_points(depth, width, height);
+    // Own planes, unbounded (they are the view's own room's), then the
+    // shared ones, bounded by their patches.
+    let mut planes: Vec<(Plane, Option<&PlanePatch>)> = structural_planes(&pts, o).into_iter().map(|p| (p, None)).collect();
+    for patch in shared {
+        let loose = PlanarOptions { max_behind: o.shared.map_or(o.max_behind, |s| s.max_behind), ..*o };
+        let through_patch = |x: DVec3| patch.contains(pose.center() + pose.rotation.transpose() * x);
+        if let Some(pl) = patch.in_camera(pose).filter(|pl| is_structural(pl, &pts, &loose, through_patch)) {
+            planes.push((pl, Some(patch)));
+        }
+    }
     if planes.is_empty() {
         return 0;
     }
     let world_from_cam = pose.rotation.transpose();
+    let c = pose.center();
     let mut filled = 0;
     for p in 0..depth.len() {
         if depth[p] > 0.0 || !fillable[p] {
             continue;
         }
         let u = bearing(p);
-        let hit = planes.iter().filter_map(|pl| pl.depth(u).map(|d| (d, pl))).min_by(|a, b| a.0.total_cmp(&b.0));
+        let hit = planes
+            .iter()
+            .filter_map(|(pl, patch)| {
+                let d = pl.depth(u)?;
+                patch.is_none_or(|q| q.contains(c + world_from_cam * (d * u))).then_some((d, pl))
+            })
+            .min_by(|a, b| a.0.total_cmp(&b.0));
         if let Some((d, pl)) = hit.filter(|(d, _)| (o.min_depth..=o.max_depth).contains(d)) {
             depth[p] = d as f32;
             normals[p] = (world_from_cam * -pl.n).as_vec3().to_array();
@@ -152,17 +334,59 @@ pub fn complete(
     filled
 }
 
-/// Sequential RANSAC for planes on `pts` (camera frame), keeping the
-/// structural ones.
-fn structural_planes(all: &[DVec3], o: &PlanarOptions) -> Vec<Plane> {
-    let stride = all.len().div_ceil(o.max_points.max(1)).max(1);
-    let pts: Vec<DVec3> = all.iter().step_by(stride).copied().collect();
-    let tol = |x: DVec3| o.abs_tol + o.rel_tol * x.length();
-    let need = o.min_inliers.max((o.min_share * pts.len() as f64).ceil() as usize);
+/// Where a sequential RANSAC runs. In one camera's frame (one view's
+/// points) planes are kept off the camera and a plane is the same as one
+/// found before within 10% of its distance. Over all views in the world
+/// frame, with a vertical, only horizontal and vertical planes are drawn
+/// and refitted (the noise left on a floor after its plane took the inliers
+/// otherwise makes slightly tilted floors). There each point carries the
+/// centre of the camera that saw it (`eyes`), and a plane faces its
+/// observers: its normal points to the side they stand on, only points
+/// seen from that side are its inliers, and a plane is the same as one
+/// found before that faces the same way within `SAME_WORLD` (so the two
+/// faces of a thin wall stay two planes, and the noise around one face
+/// does not make more). Each point also carries its surface normal (zero:
+/// unknown), and a point whose normal is more than `MAX_NORMAL_DEG` off a
+/// plane's is not its inlier: a horizontal slice through four walls
+/// gathers as many points as a floor, none of them facing up.
+#[derive(Clone, Copy)]
+enum Frame<'a> {
+    Camera,
+    World { eyes: &'a [DVec3], normals: &'a [DVec3], vertical: bool },
+}
+
+/// One plane of a sequential RANSAC, with its inliers (indices).
+struct Found {
+    plane: Plane,
+    spread: f64,
+    inliers: Vec<usize>,
+}
+
+/// Sequential RANSAC for planes on `pts` (each with its tolerance `tol`).
+/// With `up`, planes are drawn as horizontal (one point) or vertical (two
+/// points) more often than free (see `Frame` for the rest).
+fn sequential_ransac(pts: &[DVec3], tol: &[f64], up: Option<DVec3>, need: usize, frame: Frame, o: &PlanarOptions) -> Vec<Found> {
     let mut rng = rand_pcg::Pcg64::seed_from_u64(o.seed);
     let mut free: Vec<usize> = (0..pts.len()).collect();
-    let mut out = vec![];
-    let mut tried: Vec<Plane> = vec![];
+    let mut out: Vec<Found> = vec![];
+    let (eyes, normals, vertical) = match frame {
+        Frame::World { eyes, normals, vertical } => (Some(eyes), Some(normals), vertical),
+        Frame::Camera => (None, None, true),
+    };
+    let min_cos = MAX_NORMAL_DEG.to_radians().cos();
+    let oriented = |pl: &Plane, k: usize| normals.is_none_or(|n| n[k] == DVec3::ZERO || n[k].dot(pl.n).abs() >= min_cos);
+    // Towards the eye of point k (world frame).
+    let facing = |pl: Plane, k: usize| match eyes {
+        Some(e) if pl.n.dot(e[k] - pts[k]) < 0.0 => Plane { n: -pl.n, dist: -pl.dist },
+        _ => pl,
+    };
+    let seen_from_front = |pl: &Plane, k: usize| eyes.is_none_or(|e| pl.n.dot(e[k]) > pl.dist);
+    let on = |pl: &Plane, k: usize, scale: f64| pl.residual(pts[k]) <= scale * tol[k] && seen_from_front(pl, k) && oriented(pl, k);
+    let through = |a: DVec3, b: DVec3, c: DVec3| {
+        let pl = Plane::through(a, b, c)?;
+        (eyes.is_some() || pl.dist > 1e-3).then_some(pl)
+    };
+    let levelled = eyes.is_some() && up.is_some();
     for _ in 0..o.max_planes {
         if free.len() < need.max(3) {
             break;
@@ -183,65 +407,110 @@ fn structural_planes(all: &[DVec3], o: &PlanarOptions) -> Vec<Plane> {
                 }
             };
             let (a, b, c) = (pts[i], other(&mut rng), other(&mut rng));
-            let pl = match o.up {
+            let pl = match up {
                 // A third horizontal, a half vertical, the rest free.
                 Some(up) => match rng.random_range(0..6) {
-                    0 | 1 => Plane::through(a, a + up.any_orthonormal_vector(), a + up.cross(up.any_orthonormal_vector())),
-                    2..=4 => Plane::through(a, b, b + up),
-                    _ => Plane::through(a, b, c),
+                    _ if !vertical => through(a, a + up.any_orthonormal_vector(), a + up.cross(up.any_orthonormal_vector())),
+                    0 | 1 => through(a, a + up.any_orthonormal_vector(), a + up.cross(up.any_orthonormal_vector())),
+                    2..=4 => through(a, b, b + up),
+                    _ if levelled => through(a, b, b + up),
+                    _ => through(a, b, c),
                 },
-                None => Plane::through(a, b, c),
+                None => through(a, b, c),
             };
             let Some(pl) = pl else { continue };
+            let pl = facing(pl, i);
             // Scored on all points, so that a wall keeps the crease it
             // shares with a plane found before it; found planes are not
             // found again.
-            if tried.iter().any(|q: &Plane| q.n.dot(pl.n) > 0.985 && (q.dist - pl.dist).abs() < 0.1 * q.dist.max(0.1)) {
+            let same = |q: &Plane| match frame {
+                Frame::Camera => q.n.dot(pl.n) > 0.985 && (q.dist - pl.dist).abs() < 0.1 * q.dist.max(0.1),
+                Frame::World { .. } => q.n.dot(pl.n) > 0.985 && q.residual(a) < SAME_WORLD,
+            };
+            if out.iter().any(|q| same(&q.plane)) {
                 continue;
             }
-            let count = pts.iter().filter(|x| pl.residual(**x) <= tol(**x)).count();
+            let count = (0..pts.len()).filter(|&k| on(&pl, k, 1.0)).count();
             if best.is_none_or(|(n, _)| count > n) {
                 best = Some((count, pl));
             }
         }
         let Some((count, pl)) = best else { break };
-        let fresh = free.iter().filter(|&&i| pl.residual(pts[i]) <= tol(pts[i])).count();
+        let fresh = free.iter().filter(|&&k| on(&pl, k, 1.0)).count();
         if count < need || 3 * fresh < need {
             break;
         }
         // Refit on every point near it (a crease point belongs to both planes).
         // Then again on the points within half the tolerance: points of a
         // neighbouring plane near the crease pull the first fit.
+        let near = |pl: &Plane, scale: f64| -> Vec<usize> { (0..pts.len()).filter(|&k| on(pl, k, scale)).collect() };
         let refit = |pl: Plane, scale: f64| {
-            let near: Vec<DVec3> = pts.iter().copied().filter(|x| pl.residual(*x) <= scale * tol(*x)).collect();
-            (near.len() >= 3).then(|| Plane::fit(&near)).flatten()
+            let idx = near(&pl, scale);
+            let inliers: Vec<DVec3> = idx.iter().map(|&k| pts[k]).collect();
+            let (fit, spread) = (idx.len() >= 3).then(|| Plane::fit(&inliers)).flatten()?;
+            match up.filter(|_| levelled) {
+                // Keep the drawn orientation: horizontal stays horizontal,
+                // vertical stays vertical.
+                Some(up) => {
+                    let n = if pl.n.dot(up).abs() > 0.5 { up } else { (fit.n - up * fit.n.dot(up)).normalize_or_zero() };
+                    let mean = inliers.iter().copied().sum::<DVec3>() / inliers.len() as f64;
+                    // Facing the way the drawn plane faced.
+                    let n = if n.dot(pl.n) < 0.0 { -n } else { n };
+                    (n.length() > 0.5).then(|| (Plane { n, dist: n.dot(mean) }, spread))
+                }
+                None if eyes.is_some() => {
+                    let n = if fit.n.dot(pl.n) < 0.0 { -fit.n } else { fit.n };
+                    let mean = inliers.iter().copied().sum::<DVec3>() / inliers.len() as f64;
+                    Some((Plane { n, dist: n.dot(mean) }, spread))
+                }
+                None => Some((fit, spread)),
+            }
         };
         let (pl, spread) = refit(pl, 1.0).and_then(|(p, _)| refit(p, 0.5)).and_then(|(p, _)| refit(p, 0.25)).unwrap_or((pl, 0.0));
-        tried.push(pl);
-        free.retain(|&i| pl.residual(pts[i]) > tol(pts[i]));
-        if spread < o.min_spread {
-            continue;
-        }
-        // Points whose rays cross the plane, and those of them behind it.
-        let (mut crossing, mut behind) = (0usize, 0usize);
-        for x in all {
-            if pl.n.dot(*x) > 0.0 {
-                crossing += 1;
-                // Beyond the plane, measured across it (robust at grazing
-                // rays), with room for the fit's own error.
-                behind += (pl.n.dot(*x) - pl.dist > 3.0 * tol(*x)) as usize;
-            }
-        }
-        log::trace!(
-            "plane n {:.3?} dist {:.2}: {count} inliers ({fresh} new), spread {spread:.2}, {behind} of {crossing} crossing points behind",
-            pl.n,
-            pl.dist
-        );
-        if (behind as f64) <= o.max_behind * crossing as f64 {
-            out.push(pl);
-        }
+        free.retain(|&k| !on(&pl, k, 1.0));
+        out.push(Found { plane: pl, spread, inliers: near(&pl, 1.0) });
     }
     out
+}
+
+/// Most angle between a point's own normal and a world plane's for it to be an inlier.
+const MAX_NORMAL_DEG: f64 = 30.0;
+
+/// Offset under which two parallel world planes facing the same way are
+/// one: the depth noise of stereo a few metres away.
+const SAME_WORLD: f64 = 0.3;
+
+/// Whether almost none of the view's points (camera frame) lie behind
+/// `pl` along their rays: a room boundary rather than a table top.
+/// `crosses_at(x)` says whether the ray to `x` counts, from where it
+/// crosses the plane (a bounded patch only counts the rays through it).
+fn is_structural(pl: &Plane, all: &[DVec3], o: &PlanarOptions, crosses_at: impl Fn(DVec3) -> bool) -> bool {
+    let tol = |x: DVec3| o.abs_tol + o.rel_tol * x.length();
+    let (mut crossing, mut behind) = (0usize, 0usize);
+    for x in all {
+        if pl.n.dot(*x) > 0.0 && crosses_at(*x * (pl.dist / pl.n.dot(*x))) {
+            crossing += 1;
+            // Beyond the plane, measured across it (robust at grazing
+            // rays), with room for the fit's own error.
+            behind += (pl.n.dot(*x) - pl.dist > 3.0 * tol(*x)) as usize;
+        }
+    }
+    log::trace!("plane n {:.3?} dist {:.2}: {behind} of {crossing} crossing points behind", pl.n, pl.dist);
+    (behind as f64) <= o.max_behind * crossing as f64
+}
+
+/// Sequential RANSAC for planes on `all` (camera frame), keeping the
+/// structural ones.
+fn structural_planes(all: &[DVec3], o: &PlanarOptions) -> Vec<Plane> {
+    let stride = all.len().div_ceil(o.max_points.max(1)).max(1);
+    let pts: Vec<DVec3> = all.iter().step_by(stride).copied().collect();
+    let tol: Vec<f64> = pts.iter().map(|x| o.abs_tol + o.rel_tol * x.length()).collect();
+    let need = o.min_inliers.max((o.min_share * pts.len() as f64).ceil() as usize);
+    sequential_ransac(&pts, &tol, o.up, need, Frame::Camera, o)
+        .into_iter()
+        .filter(|f| f.spread >= o.min_spread && is_structural(&f.plane, all, o, |_| true))
+        .map(|f| f.plane)
+        .collect()
 }
 
 #[cfg(test)]
@@ -296,7 +565,7 @@ mod tests {
         let mut normals = vec![[0.0f32; 3]; (w * h) as usize];
         let pose = Pose::from_center(DMat3::IDENTITY, c);
         let fillable = vec![true; (w * h) as usize];
-        let n = complete(&mut depth, &mut normals, w, h, &pose, &fillable, &PlanarOptions::default());
+        let n = complete(&mut depth, &mut normals, w, h, &pose, &fillable, &[], &PlanarOptions::default());
         assert!(n as f64 > 0.9 * ((w * h) as usize - before) as f64, "filled {n} of {}", (w * h) as usize - before);
         let close = depth.iter().zip(&truth).filter(|(d, t)| **d > 0.0 && (**d - **t).abs() < 0.02 * **t).count();
         let empty = depth.iter().filter(|d| **d == 0.0).count();
@@ -308,6 +577,73 @@ mod tests {
                 assert!(m > 0.99, "pixel {p}: {v:?}");
             }
         }
+    }
+
+    /// Whether the ray of pixel `p` from `c` ends on the floor of `box_depth`'s room.
+    fn on_floor(w: u32, h: u32, c: DVec3, p: u32, depth: f32) -> bool {
+        let d = Erp::new(w, h).pixel_center_bearing(p % w, p / w);
+        d.y > 1e-9 && ((1.0 - c.y) / d.y - depth as f64).abs() < 1e-4
+    }
+
+    /// View 1 sees the whole box, view 2 all but its floor: its own points
+    /// say nothing of the floor, the shared planes do.
+    #[test]
+    fn a_floor_one_view_does_not_see_is_taken_from_the_others() {
+        let (w, h) = (128u32, 64u32);
+        let centres = [DVec3::new(0.3, 0.1, -0.2), DVec3::new(-0.8, -0.1, 1.5)];
+        let poses: Vec<Pose> = centres.iter().map(|c| Pose::from_center(DMat3::IDENTITY, *c)).collect();
+        let full = box_depth(w, h, centres[0]);
+        let truth2 = box_depth(w, h, centres[1]);
+        let floor: Vec<bool> = (0..w * h).map(|p| on_floor(w, h, centres[1], p, truth2[p as usize])).collect();
+        assert!(floor.iter().filter(|f| **f).count() > (w * h / 4) as usize);
+        let walls: Vec<f32> = truth2.iter().zip(&floor).map(|(d, f)| if *f { 0.0 } else { *d }).collect();
+        let o = PlanarOptions::default();
+        let normals: Vec<Vec<[f32; 3]>> =
+            [&full, &walls].iter().zip(&poses).map(|(d, p)| crate::geometry::mvs::normals_from_depth(d, w, h, p, 0.05)).collect();
+        let shared = global_planes(&[&full, &walls], &[&normals[0], &normals[1]], &poses, w, h, &o);
+        assert!(!shared.is_empty() && shared.len() <= o.shared.unwrap().max_planes, "{} shared planes", shared.len());
+        // Each on a face of the box (not a slice through the walls), facing the cameras.
+        let (lo, hi) = (DVec3::new(-2.0, -1.5, -2.0), DVec3::new(2.0, 1.0, 3.0));
+        for q in &shared {
+            let axis = (0..3).find(|&a| q.n[a].abs() > 0.999).unwrap_or_else(|| panic!("not axis-aligned: {q:?}"));
+            let at = q.n[axis].signum() * q.dist;
+            assert!((at - lo[axis]).abs() < 0.01 || (at - hi[axis]).abs() < 0.01, "{q:?} on no face");
+            for c in &centres {
+                assert!(q.n.dot(*c) > q.dist, "camera {c} behind {q:?}");
+            }
+        }
+        let floor_close = |shared: &[PlanePatch]| {
+            let mut depth = walls.clone();
+            let mut normals = vec![[0.0f32; 3]; (w * h) as usize];
+            let fillable = vec![true; (w * h) as usize];
+            complete(&mut depth, &mut normals, w, h, &poses[1], &fillable, shared, &o);
+            let on: Vec<usize> = (0..(w * h) as usize).filter(|&p| floor[p]).collect();
+            on.iter().filter(|&&p| (depth[p] - truth2[p]).abs() < 0.02 * truth2[p]).count() as f64 / on.len() as f64
+        };
+        let (alone, together) = (floor_close(&[]), floor_close(&shared));
+        assert!(together > 0.97, "with the shared planes {together:.3} of the floor within 2%");
+        assert!(alone < 0.5, "alone {alone:.3}: the test no longer needs the shared planes");
+    }
+
+    #[test]
+    fn a_camera_behind_a_shared_plane_does_not_use_it() {
+        // The face at x = 1 seen from x < 1 (normal towards -x).
+        let patch = PlanePatch { n: DVec3::NEG_X, dist: -1.0, axes: [DVec3::Y, DVec3::Z], lo: [-5.0; 2], hi: [5.0; 2] };
+        let front = Pose::from_center(DMat3::IDENTITY, DVec3::new(0.2, 0.0, 0.0));
+        let back = Pose::from_center(DMat3::IDENTITY, DVec3::new(1.1, 0.0, 0.0));
+        let pl = patch.in_camera(&front).expect("seen from the front");
+        assert!((pl.dist - 0.8).abs() < 1e-12 && (pl.n - DVec3::X).length() < 1e-12, "{pl:?}");
+        assert!(patch.in_camera(&back).is_none());
+        assert!(patch.contains(DVec3::new(1.0, 4.9, -4.9)) && !patch.contains(DVec3::new(1.0, 5.1, 0.0)));
+    }
+
+    #[test]
+    fn no_points_no_shared_planes() {
+        let poses = [Pose::IDENTITY];
+        let empty = vec![0.0f32; 32 * 16];
+        let none = vec![[0.0f32; 3]; 32 * 16];
+        assert!(global_planes(&[&empty], &[&none], &poses, 32, 16, &PlanarOptions::default()).is_empty());
+        assert!(global_planes(&[], &[], &[], 32, 16, &PlanarOptions::default()).is_empty());
     }
 
     #[test]
@@ -327,7 +663,7 @@ mod tests {
         let pose = Pose::from_center(DMat3::IDENTITY, DVec3::ZERO);
         let fillable = vec![true; (w * h) as usize];
         let before = depth.clone();
-        complete(&mut depth, &mut normals, w, h, &pose, &fillable, &PlanarOptions::default());
+        complete(&mut depth, &mut normals, w, h, &pose, &fillable, &[], &PlanarOptions::default());
         // The band between rows 9 and 22 is bordered by random depths only.
         let band = (9 * w as usize)..(22 * w as usize);
         let filled = band.clone().filter(|&p| before[p] == 0.0 && depth[p] > 0.0).count();
