@@ -300,9 +300,11 @@ pub fn complete(
     // Own planes, unbounded (they are the view's own room's), then the
     // shared ones, bounded by their patches.
     let mut planes: Vec<(Plane, Option<&PlanePatch>)> = structural_planes(&pts, o).into_iter().map(|p| (p, None)).collect();
+    let loose = PlanarOptions { max_behind: o.shared.map_or(o.max_behind, |s| s.max_behind), ..*o };
+    let world_from_cam = pose.rotation.transpose();
+    let c = pose.center();
     for patch in shared {
-        let loose = PlanarOptions { max_behind: o.shared.map_or(o.max_behind, |s| s.max_behind), ..*o };
-        let through_patch = |x: DVec3| patch.contains(pose.center() + pose.rotation.transpose() * x);
+        let through_patch = |x: DVec3| patch.contains(c + world_from_cam * x);
         if let Some(pl) = patch.in_camera(pose).filter(|pl| is_structural(pl, &pts, &loose, through_patch)) {
             planes.push((pl, Some(patch)));
         }
@@ -310,8 +312,6 @@ pub fn complete(
     if planes.is_empty() {
         return 0;
     }
-    let world_from_cam = pose.rotation.transpose();
-    let c = pose.center();
     let mut filled = 0;
     for p in 0..depth.len() {
         if depth[p] > 0.0 || !fillable[p] {
