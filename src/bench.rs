@@ -774,8 +774,8 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         let n = (1usize << 24) / (k * k) as usize;
         let vals: Vec<f32> = (0..n).map(|i| ((i as f32) * 0.618).fract()).collect();
         let grads: Vec<f32> = (0..n).map(|i| ((i as f32) * 0.377).fract() - 0.5).collect();
-        let vbuf = crate::gpu::buffer::upload_array(ctx, "bench adam values", &vals)?;
-        let gbuf = crate::gpu::buffer::upload_array(ctx, "bench adam grads", &grads)?;
+        let vbuf = crate::gpu::buffer::upload_array(ctx, "bench adam values", &adam::pad(&vals))?;
+        let gbuf = crate::gpu::buffer::upload_array(ctx, "bench adam grads", &adam::pad(&grads))?;
         let mut opt = GpuAdam::new(ctx, AdamOptions::default(), n)?;
         let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| opt.encode_step(ctx, enc, &vbuf, &gbuf, 1.0, Some(prof)))?;
         let (mut v2, mut m, mut vv) = (vals.clone(), vec![0f32; n], vec![0f32; n]);

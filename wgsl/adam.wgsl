@@ -1,6 +1,9 @@
-// Adam (Kingma & Ba), one invocation per parameter, with bias correction
-// folded into the step size by the host. Host and CPU reference:
-// src/geometry/adam.rs.
+// Adam (Kingma & Ba), one invocation per four parameters, with bias
+// correction folded into the step size by the host. The buffers hold n
+// rounded up to four (the host pads them; padding has zero gradients and
+// stays zero). vec4 loads: on lavapipe every storage access is a per-lane
+// scalar loop, and one parameter per invocation took 1.6x as long.
+// Host and CPU reference: src/geometry/adam.rs.
 #import dispatch
 
 struct Params {
@@ -17,15 +20,15 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read_write> values: array<f32>;
-@group(0) @binding(2) var<storage, read> grads: array<f32>;
-@group(0) @binding(3) var<storage, read_write> m: array<f32>;
-@group(0) @binding(4) var<storage, read_write> v: array<f32>;
+@group(0) @binding(1) var<storage, read_write> values: array<vec4<f32>>;
+@group(0) @binding(2) var<storage, read> grads: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read_write> m: array<vec4<f32>>;
+@group(0) @binding(4) var<storage, read_write> v: array<vec4<f32>>;
 
 @compute @workgroup_size(64, 1, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
     let i = workgroup_linear(wid, nwg) * 64u + li;
-    if i >= params.n {
+    if 4u * i >= params.n {
         return;
     }
     let g = grads[i] * params.grad_scale;

@@ -6,10 +6,10 @@
 #import hash_grid
 
 @group(0) @binding(0) var<uniform> params: HashParams;
-@group(0) @binding(1) var<storage, read> levels: array<HashLevel>;
+@group(0) @binding(1) var<uniform> levels: array<HashLevel, HASH_MAX_LEVELS>;
 @group(0) @binding(2) var<storage, read> positions: array<f32>;
-@group(0) @binding(3) var<storage, read> table: array<f32>;
-@group(0) @binding(4) var<storage, read_write> features: array<f32>;
+@group(0) @binding(3) var<storage, read> table: array<vec2<f32>>;
+@group(0) @binding(4) var<storage, read_write> features: array<vec2<f32>>;
 
 @compute @workgroup_size(64, 1, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
@@ -23,9 +23,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let c = hash_corners(params, levels[level], x);
     var acc = vec2<f32>(0.0);
     for (var k = 0u; k < 8u; k++) {
-        let e = c.entry[k] * HASH_FEATURES;
-        acc += c.weight[k] * vec2<f32>(table[e], table[e + 1u]);
+        acc += c.weight[k] * table[c.entry[k]];
     }
-    features[i * HASH_FEATURES] = acc.x;
-    features[i * HASH_FEATURES + 1u] = acc.y;
+    features[i] = acc;
 }

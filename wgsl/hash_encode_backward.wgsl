@@ -7,9 +7,9 @@
 #import hash_grid
 
 @group(0) @binding(0) var<uniform> params: HashParams;
-@group(0) @binding(1) var<storage, read> levels: array<HashLevel>;
+@group(0) @binding(1) var<uniform> levels: array<HashLevel, HASH_MAX_LEVELS>;
 @group(0) @binding(2) var<storage, read> positions: array<f32>;
-@group(0) @binding(3) var<storage, read> d_features: array<f32>;
+@group(0) @binding(3) var<storage, read> d_features: array<vec2<f32>>;
 @group(0) @binding(4) var<storage, read_write> d_table: array<atomic<f32>>;
 
 @compute @workgroup_size(64, 1, 1)
@@ -21,7 +21,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let point = i / params.levels;
     let level = i % params.levels;
     let x = vec3<f32>(positions[3u * point], positions[3u * point + 1u], positions[3u * point + 2u]);
-    let g = vec2<f32>(d_features[i * HASH_FEATURES], d_features[i * HASH_FEATURES + 1u]);
+    let g = d_features[i];
     if all(g == vec2<f32>(0.0)) {
         return;
     }

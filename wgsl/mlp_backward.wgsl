@@ -5,9 +5,9 @@
 // Host and CPU reference: src/geometry/mlp.rs.
 #import dispatch
 #import mlp
+#import mlp_weights
 
 @group(0) @binding(0) var<uniform> params: MlpParams;
-@group(0) @binding(1) var<storage, read> weights: array<f32>;
 @group(0) @binding(2) var<storage, read> hidden: array<f32>;
 @group(0) @binding(3) var<storage, read> d_outputs: array<f32>;
 @group(0) @binding(4) var<storage, read_write> d_pre: array<f32>;
@@ -39,7 +39,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         for (var i = 0u; i < din; i++) {
             var s = 0.0;
             for (var o = 0u; o < dout; o++) {
-                s += weights[off + o * din + i] * g[o];
+                s += mlp_weight(off + o * din + i) * g[o];
             }
             next[i] = s;
         }

@@ -4,9 +4,9 @@
 // reference: src/geometry/mlp.rs.
 #import dispatch
 #import mlp
+#import mlp_weights
 
 @group(0) @binding(0) var<uniform> params: MlpParams;
-@group(0) @binding(1) var<storage, read> weights: array<f32>;
 @group(0) @binding(2) var<storage, read> inputs: array<f32>;
 @group(0) @binding(3) var<storage, read_write> outputs: array<f32>;
 @group(0) @binding(4) var<storage, read_write> hidden: array<f32>;
@@ -31,9 +31,9 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         let dout = mlp_dim(params, k + 1u);
         let last = k + 1u == params.layers;
         for (var o = 0u; o < dout; o++) {
-            var z = weights[off + dout * din + o];
+            var z = mlp_weight(off + dout * din + o);
             for (var i = 0u; i < din; i++) {
-                z += weights[off + o * din + i] * a[i];
+                z += mlp_weight(off + o * din + i) * a[i];
             }
             if last {
                 outputs[pt * dout + o] = z;

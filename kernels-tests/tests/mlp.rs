@@ -22,7 +22,8 @@ fn configs() -> Vec<MlpConfig> {
         // The SDF network's shape: 16 levels x 2 features + position in, SDF + 15 features out.
         MlpConfig { dims: vec![35, 64, 16], activation: Activation::Softplus { beta: 100.0 } },
         MlpConfig { dims: vec![24, 64, 64, 3], activation: Activation::Relu },
-        MlpConfig { dims: vec![64, 64, 64, 64, 64], activation: Activation::Softplus { beta: 2.0 } },
+        // Deep and wide, near the 16384 parameters the kernels' uniform block holds.
+        MlpConfig { dims: vec![64, 64, 64, 64, 39], activation: Activation::Softplus { beta: 2.0 } },
         MlpConfig { dims: vec![1, 1], activation: Activation::Relu },
     ]
 }
@@ -98,21 +99,31 @@ fn gpu_gradients_match_finite_differences_of_the_cpu_forward() {
 #[test]
 fn adam_matches_cpu() {
     let ctx = ctx();
-    for n in [0usize, 1, 63, 1000] {
+    for n in [0usize, 1, 63, 1000, 1001] {
         let o = AdamOptions { lr: 0.05, ..Default::default() };
         let mut values = random(n, 1, 1.0);
-        let vbuf = buffer::upload_array(&ctx, "values", &values).unwrap();
+        // The kernel works in vec4s: buffers hold n rounded up to four, the padding zero.
+        let vbuf = buffer::upload_array(&ctx, "values", &adam::pad(&values)).unwrap();
         let mut opt = GpuAdam::new(&ctx, o, n).unwrap();
         let (mut m, mut v) = (vec![0f32; n], vec![0f32; n]);
+        if n % 4 != 0 {
+            let short = buffer::upload_array(&ctx, "grads", &random(n, 9, 1.0)).unwrap();
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            let e = opt.encode_step(&ctx, &mut enc, &vbuf, &short, 0.5, None).unwrap_err().to_string();
+            assert!(e.contains("need buffers of"), "{e}");
+        }
         for t in 1..=5u32 {
             let g = random(n, 10 + t as u64, 2.0);
-            let gbuf = buffer::upload_array(&ctx, "grads", &g).unwrap();
+            let gbuf = buffer::upload_array(&ctx, "grads", &adam::pad(&g)).unwrap();
             let mut enc = ctx.device.create_command_encoder(&Default::default());
             opt.encode_step(&ctx, &mut enc, &vbuf, &gbuf, 0.5, None).unwrap();
             ctx.submit_checked("adam", enc).unwrap();
             adam::step_cpu(&adam::params(&o, n as u32, t, 0.5), &mut values, &g, &mut m, &mut v);
         }
-        let got: Vec<f32> = bytemuck::pod_collect_to_vec(&buffer::readback(&ctx, &vbuf, (n * 4) as u64).unwrap());
+        let got: Vec<f32> = buffer::readback_array(&ctx, &vbuf).unwrap();
+        assert!(got[n..].iter().all(|&x| x == 0.0), "n={n}: the padding moved: {:?}", &got[n..]);
+        let (_, gm, gv) = opt.state(&ctx).unwrap();
+        assert!(gm.len() == n && gv.len() == n);
         for (k, (a, b)) in got.iter().zip(&values).enumerate() {
             assert!((a - b).abs() <= 1e-6 * b.abs().max(1.0), "n={n}: value {k}: {a} vs {b}");
         }

@@ -1,5 +1,7 @@
-//! Adam on the GPU (`wgsl/adam.wgsl`), one invocation per parameter, for the
-//! hash table and the networks, with its CPU reference.
+//! Adam on the GPU (`wgsl/adam.wgsl`), one invocation per four parameters,
+//! for the hash table and the networks, with its CPU reference. Parameter
+//! and gradient buffers must hold `padded(n)` values (`GpuAdam` pads its
+//! moments itself).
 //!
 //! Bias correction is folded into the step the host passes:
 //! `step = lr * sqrt(1 - beta2^t) / (1 - beta1^t)` and
@@ -46,6 +48,19 @@ impl Kernel for Adam {
     type Params = Params;
 }
 
+/// `n` parameters rounded up to the kernel's vec4s: what every buffer it
+/// binds must hold.
+pub fn padded(n: usize) -> usize {
+    n.next_multiple_of(4)
+}
+
+/// `values` with zeros up to `padded(values.len())`.
+pub fn pad(values: &[f32]) -> Vec<f32> {
+    let mut v = values.to_vec();
+    v.resize(padded(values.len()), 0.0);
+    v
+}
+
 /// Step `t` (from 1) of Adam's bias-corrected update as kernel parameters.
 pub fn params(o: &AdamOptions, n: u32, t: u32, grad_scale: f32) -> Params {
     let (b1t, b2t) = (1.0 - (o.beta1 as f64).powi(t as i32), 1.0 - (o.beta2 as f64).powi(t as i32));
@@ -77,8 +92,8 @@ impl GpuAdam {
         Ok(Self {
             options,
             t: 0,
-            m: buffer::storage_zeroed(ctx, "adam m", n as u64 * 4)?,
-            v: buffer::storage_zeroed(ctx, "adam v", n as u64 * 4)?,
+            m: buffer::storage_zeroed(ctx, "adam m", padded(n) as u64 * 4)?,
+            v: buffer::storage_zeroed(ctx, "adam v", padded(n) as u64 * 4)?,
             n: n as u32,
         })
     }
@@ -93,9 +108,17 @@ impl GpuAdam {
         grad_scale: f32,
         prof: Option<&mut Profiler>,
     ) -> Result<()> {
+        if self.n == 0 {
+            self.t += 1;
+            return Ok(());
+        }
+        let need = padded(self.n as usize) as u64 * 4;
+        if values.size() < need || grads.size() < need {
+            bail!("adam: {} parameters need buffers of {need} bytes, not {} and {}", self.n, values.size(), grads.size());
+        }
         self.t += 1;
         let p = params(&self.options, self.n, self.t, grad_scale);
-        let groups = Workgroups::for_items(self.n as u64, ctx.pipeline::<Adam>()?.group_size());
+        let groups = Workgroups::for_items(padded(self.n as usize) as u64 / 4, ctx.pipeline::<Adam>()?.group_size());
         ctx.dispatch::<Adam>(enc, &p, &[values, grads, &self.m, &self.v], groups, prof)?;
         Ok(())
     }
@@ -104,7 +127,9 @@ impl GpuAdam {
 impl GpuAdam {
     /// Step count and both moments (for checkpoints).
     pub fn state(&self, ctx: &GpuContext) -> Result<(u32, Vec<f32>, Vec<f32>)> {
-        Ok((self.t, buffer::readback_array(ctx, &self.m)?, buffer::readback_array(ctx, &self.v)?))
+        let n = self.n as usize;
+        let read = |b| buffer::readback_array::<f32>(ctx, b).map(|v| v[..n].to_vec());
+        Ok((self.t, read(&self.m)?, read(&self.v)?))
     }
 
     /// Restore what `state` returned.

@@ -198,7 +198,7 @@ impl Field {
         }
         Ok(Self {
             grid: GpuHashGrid::new(ctx, config.hash, bounds, &table)?,
-            weights: buffer::upload_array(ctx, "field weights", &w)?,
+            weights: buffer::upload_array(ctx, "field weights", &super::adam::pad(&w))?,
             config,
             bounds,
             mlp,

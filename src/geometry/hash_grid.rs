@@ -46,8 +46,8 @@ pub struct Level {
 
 impl HashGridConfig {
     pub fn check(&self) -> Result<()> {
-        if self.levels == 0 || self.levels > 32 {
-            bail!("hash grid: {} levels; use 1 to 32", self.levels);
+        if self.levels == 0 || self.levels > MAX_LEVELS {
+            bail!("hash grid: {} levels; use 1 to {MAX_LEVELS}", self.levels);
         }
         if !(4..=24).contains(&self.log2_table) {
             bail!("hash grid: 2^{} table entries per level; use 2^4 to 2^24", self.log2_table);
@@ -113,7 +113,12 @@ pub struct HashEncode;
 pub struct HashEncodeBackward;
 pub struct HashEncodeBackwardCas;
 
-const IO: &[Access] = &[Access::Read, Access::Read, Access::Read, Access::ReadWrite];
+/// The level table, a uniform block, then positions, features or their
+/// gradients, and the table or its gradient.
+const IO: &[Access] = &[Access::Uniform, Access::Read, Access::Read, Access::ReadWrite];
+
+/// Levels the kernels' uniform level table holds (`HASH_MAX_LEVELS`).
+pub const MAX_LEVELS: u32 = 32;
 
 impl Kernel for HashEncode {
     const SPEC: KernelSpec = KernelSpec { name: "hash_encode", entry: "main", storage: IO, workgroup: None };
@@ -243,8 +248,14 @@ impl GpuHashGrid {
         Ok(Self {
             config,
             bounds,
-            levels: buffer::upload_array(ctx, "hash levels", &config.levels())?,
-            table: buffer::upload_array(ctx, "hash table", table)?,
+            levels: buffer::upload_uniform(
+                ctx,
+                "hash levels",
+                bytemuck::cast_slice(&config.levels()),
+                (MAX_LEVELS as usize * std::mem::size_of::<Level>()) as u64,
+            )?,
+            // Padded to whole vec4s for Adam (`adam::padded`); the padding is never hashed to.
+            table: buffer::upload_array(ctx, "hash table", &super::adam::pad(table))?,
         })
     }
 
@@ -329,7 +340,9 @@ impl GpuHashGrid {
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         self.encode_backward(ctx, &mut enc, n as u32, &pos, &d, &d_table, scatter, None)?;
         ctx.submit_checked("hash_encode_backward", enc)?;
-        Ok(buffer::readback_array(ctx, &d_table)?)
+        let mut d: Vec<f32> = buffer::readback_array(ctx, &d_table)?;
+        d.truncate(self.config.table_entries() * FEATURES);
+        Ok(d)
     }
 }
 

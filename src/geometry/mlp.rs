@@ -1,12 +1,13 @@
 //! Small fully connected networks on the GPU, one point per invocation:
 //! `wgsl/mlp_forward.wgsl`, `wgsl/mlp_backward.wgsl` (per-point gradients of
 //! the pre-activations and the inputs), `wgsl/mlp_weight_grad.wgsl` (the
-//! weight gradients, per segment of the points) and
+//! weight gradients, per segment of the points and block of parameters) and
 //! `wgsl/mlp_grad_reduce.wgsl` (the segments summed in order: deterministic,
 //! no atomics), with CPU references in f64. The layer layout is
 //! `wgsl/common/mlp.wgsl`.
 //!
-//! Widths are at most 64 (`MAX_WIDTH`): the SDF network (hash features plus
+//! Widths are at most 64 (`MAX_WIDTH`), and the parameters at most 16384
+//! (`MAX_PARAMS`, a 64 KiB uniform block): the SDF network (hash features plus
 //! position in, 64 hidden, SDF plus a feature vector out) and the colour
 //! network are that small, which is what makes one point per invocation,
 //! with the activations in registers, the right shape.
@@ -15,6 +16,9 @@ use crate::gpu::{buffer, Access, GpuContext, Kernel, KernelSpec, Profiler, Workg
 use anyhow::{bail, Result};
 
 pub const MAX_WIDTH: usize = 64;
+/// At most this many parameters: the uniform block the forward and backward
+/// kernels read them from (`wgsl/common/mlp_weights.wgsl`) is 64 KiB.
+pub const MAX_PARAMS: usize = 4 * 4096;
 /// At most this many layers (`dims` has one more entry).
 pub const MAX_LAYERS: usize = 7;
 
@@ -42,6 +46,9 @@ impl MlpConfig {
         if let Some(w) = self.dims.iter().find(|&&w| w == 0 || w > MAX_WIDTH) {
             bail!("mlp: width {w}; widths must be 1 to {MAX_WIDTH}");
         }
+        if self.param_count() > MAX_PARAMS {
+            bail!("mlp: {} parameters in {:?}; at most {MAX_PARAMS} fit the kernels' uniform block", self.param_count(), self.dims);
+        }
         if let Activation::Softplus { beta } = self.activation {
             if !(beta.is_finite() && beta > 0.0) {
                 bail!("mlp: softplus beta {beta} must be positive");
@@ -56,6 +63,13 @@ impl MlpConfig {
 
     pub fn param_count(&self) -> usize {
         self.dims.windows(2).map(|w| w[1] * (w[0] + 1)).sum()
+    }
+
+    /// The blocks `mlp_weight_grad` gives one invocation each (per segment):
+    /// `GRAD_BLOCK` outputs by inputs of one layer, the bias a last input.
+    pub fn weight_grad_blocks(&self) -> usize {
+        let (bo, bi) = GRAD_BLOCK;
+        self.dims.windows(2).map(|w| w[1].div_ceil(bo) * (w[0] + 1).div_ceil(bi)).sum()
     }
 
     /// Hidden activations stored per point.
@@ -116,6 +130,9 @@ pub struct MlpGradReduce;
 /// parallel; their partial sums are added in order).
 pub const SEGMENT: usize = 1024;
 
+/// (outputs, inputs) of one `mlp_weight_grad` block: its `BO` and `BI`.
+pub const GRAD_BLOCK: (usize, usize) = (8, 8);
+
 #[repr(C)]
 #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct GradParams {
@@ -137,7 +154,7 @@ impl Kernel for MlpForward {
     const SPEC: KernelSpec = KernelSpec {
         name: "mlp_forward",
         entry: "main",
-        storage: &[Access::Read, Access::Read, Access::ReadWrite, Access::ReadWrite],
+        storage: &[Access::Uniform, Access::Read, Access::ReadWrite, Access::ReadWrite],
         workgroup: None,
     };
     type Params = Params;
@@ -147,7 +164,7 @@ impl Kernel for MlpBackward {
     const SPEC: KernelSpec = KernelSpec {
         name: "mlp_backward",
         entry: "main",
-        storage: &[Access::Read, Access::Read, Access::Read, Access::ReadWrite, Access::ReadWrite],
+        storage: &[Access::Uniform, Access::Read, Access::Read, Access::ReadWrite, Access::ReadWrite],
         workgroup: None,
     };
     type Params = Params;
@@ -281,6 +298,9 @@ fn check(cfg: &MlpConfig, weights: &[f32], inputs: &[f32]) -> Result<()> {
 /// pass needs.
 pub struct GpuBatch {
     pub n: u32,
+    /// The weights as the kernels read them: a uniform copy of the storage
+    /// buffer the optimiser updates, refreshed by each pass.
+    pub weights: buffer::GpuBuffer,
     pub inputs: buffer::GpuBuffer,
     pub outputs: buffer::GpuBuffer,
     pub hidden: buffer::GpuBuffer,
@@ -298,13 +318,15 @@ impl GpuBatch {
         let z = |label: &str, words: usize| buffer::storage_zeroed(ctx, label, (words * 4) as u64);
         Ok(Self {
             n: n as u32,
+            weights: buffer::upload_uniform(ctx, "mlp weights (uniform)", &[], (MAX_PARAMS * 4) as u64)?,
             inputs: z("mlp inputs", n * cfg.input_dim())?,
             outputs: z("mlp outputs", n * cfg.output_dim())?,
             hidden: z("mlp hidden", n * cfg.hidden_total())?,
             d_outputs: z("mlp d_outputs", n * cfg.output_dim())?,
             d_pre: z("mlp d_pre", n * (cfg.hidden_total() + cfg.output_dim()))?,
             d_inputs: z("mlp d_inputs", n * cfg.input_dim())?,
-            d_weights: z("mlp d_weights", cfg.param_count())?,
+            // Padded to whole vec4s for Adam.
+            d_weights: z("mlp d_weights", super::adam::padded(cfg.param_count()))?,
             partials: z("mlp partial gradients", n.div_ceil(SEGMENT) * cfg.param_count())?,
         })
     }
@@ -312,6 +334,17 @@ impl GpuBatch {
 
 fn groups(ctx: &GpuContext, items: usize) -> Result<Workgroups> {
     Ok(Workgroups::for_items(items as u64, ctx.pipeline::<MlpForward>()?.group_size()))
+}
+
+/// Copy `weights` into the batch's uniform block (a few KiB: cheaper than
+/// the loads it saves many times over).
+fn stage_weights(enc: &mut wgpu::CommandEncoder, cfg: &MlpConfig, weights: &wgpu::Buffer, batch: &GpuBatch) -> Result<()> {
+    let bytes = (cfg.param_count() * 4) as u64;
+    if weights.size() < bytes {
+        bail!("mlp: a weight buffer of {} bytes for the {bytes} of {:?}", weights.size(), cfg.dims);
+    }
+    enc.copy_buffer_to_buffer(weights, 0, &batch.weights, 0, bytes);
+    Ok(())
 }
 
 /// Record the forward pass of `batch` with `weights`.
@@ -323,7 +356,8 @@ pub fn encode_forward(
     batch: &GpuBatch,
     prof: Option<&mut Profiler>,
 ) -> Result<()> {
-    let s: [&wgpu::Buffer; 4] = [weights, &batch.inputs, &batch.outputs, &batch.hidden];
+    stage_weights(enc, cfg, weights, batch)?;
+    let s: [&wgpu::Buffer; 4] = [&batch.weights, &batch.inputs, &batch.outputs, &batch.hidden];
     ctx.dispatch::<MlpForward>(enc, &cfg.params(batch.n), &s, groups(ctx, batch.n as usize)?, prof)?;
     Ok(())
 }
@@ -338,13 +372,14 @@ pub fn encode_backward(
     batch: &GpuBatch,
     mut prof: Option<&mut Profiler>,
 ) -> Result<()> {
+    stage_weights(enc, cfg, weights, batch)?;
     let p = cfg.params(batch.n);
-    let s: [&wgpu::Buffer; 5] = [weights, &batch.hidden, &batch.d_outputs, &batch.d_pre, &batch.d_inputs];
+    let s: [&wgpu::Buffer; 5] = [&batch.weights, &batch.hidden, &batch.d_outputs, &batch.d_pre, &batch.d_inputs];
     ctx.dispatch::<MlpBackward>(enc, &p, &s, groups(ctx, batch.n as usize)?, prof.as_deref_mut())?;
     let segments = (batch.n as usize).div_ceil(SEGMENT);
     let s: [&wgpu::Buffer; 4] = [&batch.inputs, &batch.hidden, &batch.d_pre, &batch.partials];
     let gp = GradParams { net: p, segment: SEGMENT as u32, segments: segments as u32, _pad: [0; 2] };
-    ctx.dispatch::<MlpWeightGrad>(enc, &gp, &s, groups(ctx, segments * cfg.param_count())?, prof.as_deref_mut())?;
+    ctx.dispatch::<MlpWeightGrad>(enc, &gp, &s, groups(ctx, segments * cfg.weight_grad_blocks())?, prof.as_deref_mut())?;
     let rp = ReduceParams { n_params: cfg.param_count() as u32, segments: segments as u32, _pad: [0; 2] };
     ctx.dispatch::<MlpGradReduce>(enc, &rp, &[&batch.partials, &batch.d_weights], groups(ctx, cfg.param_count())?, prof)?;
     Ok(())
@@ -391,7 +426,9 @@ pub fn gpu(
     encode_backward(ctx, &mut enc, cfg, &w, &batch, None)?;
     ctx.submit_checked("mlp", enc)?;
     let read = |b| buffer::readback_array::<f32>(ctx, b);
-    Ok((read(&batch.outputs)?, read(&batch.d_weights)?, read(&batch.d_inputs)?))
+    let mut dw = read(&batch.d_weights)?;
+    dw.truncate(cfg.param_count());
+    Ok((read(&batch.outputs)?, dw, read(&batch.d_inputs)?))
 }
 
 #[cfg(test)]
@@ -433,6 +470,8 @@ mod tests {
     fn bad_shapes_are_refused() {
         let cfg = MlpConfig { dims: vec![3, 65, 1], activation: Activation::Relu };
         assert!(cfg.check().unwrap_err().to_string().contains("width 65"));
+        let cfg = MlpConfig { dims: vec![64, 64, 64, 64, 64], activation: Activation::Relu };
+        assert!(cfg.check().unwrap_err().to_string().contains("16640 parameters"));
         let cfg = MlpConfig { dims: vec![3, 4, 1], activation: Activation::Relu };
         assert!(forward_cpu(&cfg, &[0.0; 3], &[0.0; 3]).unwrap_err().to_string().contains("parameters"));
         assert!(forward_cpu(&cfg, &cfg.init(0), &[0.0; 4]).unwrap_err().to_string().contains("whole number"));

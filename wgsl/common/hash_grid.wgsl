@@ -26,7 +26,13 @@ struct HashLevel {
     hashed: u32,
 }
 
+// Features per entry: the kernels read and write an entry as one vec2
+// (one load where two scalar ones cost twice as much on lavapipe).
 const HASH_FEATURES: u32 = 2u;
+
+// The level table is a uniform block of this many (HashGridConfig::check):
+// every invocation of a dispatch walks it.
+const HASH_MAX_LEVELS: u32 = 32u;
 
 // The 8 corners of the cell holding x at one level: table entries and
 // trilinear weights.
