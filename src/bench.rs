@@ -734,6 +734,45 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         let c = time_cpu(o.cpu_reps, || render::backward_cpu(&ranges, &samples, beta, &d).map(drop))?;
         out.push(result("volume_render (+ backward)", size, g, c, (n * per) as f64, "Msample/s", o));
     }
+    if wants("field_glue") {
+        progress("field_glue");
+        use crate::geometry::field::{self, ColourInputs, ColourInputsBackward, GlueParams, PackParams, Prior, SdfPack, SdfUnpack};
+        use crate::gpu::buffer;
+        let n = (1usize << 15) / (k * k) as usize;
+        let (so, ci) = (field::SDF_OUTPUTS, field::COLOUR_INPUTS);
+        let wave = |len: usize, a: f32| -> Vec<f32> { (0..len).map(|i| ((i as f32) * a).fract() - 0.5).collect() };
+        let (pos, dirs, sdf_out, colour, d, d_in) =
+            (wave(3 * n, 0.618), wave(3 * n, 0.377), wave(so * n, 0.291), wave(3 * n, 0.713), wave(4 * n, 0.157), wave(ci * n, 0.443));
+        let prior = Prior { centre: glam::Vec3::ZERO, radius: 0.5, sign: -1.0 };
+        let up = |v: &[f32]| buffer::upload_array(ctx, "bench glue", v);
+        let (bpos, bdirs, bout, bcol, bd, bdin) = (up(&pos)?, up(&dirs)?, up(&sdf_out)?, up(&colour)?, up(&d)?, up(&d_in)?);
+        let z = |words: usize| buffer::storage_zeroed(ctx, "bench glue out", (words * 4) as u64);
+        let (cin, samples, dcol, dout) = (z(ci * n)?, z(8 * n)?, z(3 * n)?, z(so * n)?);
+        let groups = crate::gpu::Workgroups::for_items(n as u64, ctx.pipeline::<SdfPack>()?.group_size());
+        let (glue, pack) = (GlueParams::new(n), PackParams::new(&prior, n));
+        let g = time_encoded(ctx, o.gpu_reps, 4, |enc, prof| {
+            ctx.dispatch::<ColourInputs>(enc, &glue, &[&bdirs, &bout, &cin], groups, Some(&mut *prof))?;
+            ctx.dispatch::<SdfPack>(enc, &pack, &[&bpos, &bout, &bcol, &samples], groups, Some(&mut *prof))?;
+            ctx.dispatch::<SdfUnpack>(enc, &glue, &[&bcol, &bd, &dcol], groups, Some(&mut *prof))?;
+            ctx.dispatch::<ColourInputsBackward>(enc, &glue, &[&bd, &bdin, &dout], groups, Some(prof))?;
+            Ok(())
+        })?;
+        let v3 = |v: &[f32], i: usize| glam::Vec3::from_slice(&v[3 * i..3 * i + 3]);
+        let c = time_cpu(o.cpu_reps, || {
+            let mut sink = 0f32;
+            for i in 0..n {
+                sink += field::colour_inputs_cpu(v3(&dirs, i), &sdf_out[so * i..so * (i + 1)])[3];
+                let rgb = [colour[3 * i], colour[3 * i + 1], colour[3 * i + 2]];
+                sink += field::pack_cpu(&prior, v3(&pos, i), sdf_out[so * i], rgb).0;
+                sink += field::unpack_cpu(rgb, [d[4 * i], d[4 * i + 1], d[4 * i + 2], d[4 * i + 3]])[0];
+                sink += field::colour_inputs_backward_cpu(d[4 * i + 3], &d_in[ci * i..ci * (i + 1)])[1];
+            }
+            std::hint::black_box(sink);
+            Ok(())
+        })?;
+        let size = format!("{n} samples: colour_inputs, sdf_pack, sdf_unpack, colour_inputs_backward");
+        out.push(result("field_glue", size, g, c, n as f64, "Msample/s", o));
+    }
     if wants("field_train_step") {
         progress("field_train_step");
         use crate::geometry::field::{self, Field, FieldConfig, Prior, TrainOptions, Trainer};
@@ -743,6 +782,7 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         let cfg = FieldConfig {
             hash: HashGridConfig::default(),
             hidden: 64,
+            colour_hidden: 64,
             prior: Prior { centre: glam::Vec3::ZERO, radius: 0.5, sign: 1.0 },
             seed: 1,
         };

@@ -1,10 +1,12 @@
-//! sdf_pack and sdf_unpack against their CPU twins (src/geometry/field.rs),
-//! and the whole training loop (hash encoding, network, volume rendering,
-//! losses, Adam) on a synthetic sphere: the loss falls and the zero level
+//! The glue kernels (sdf_pack, sdf_unpack, colour_inputs,
+//! colour_inputs_backward) against their CPU twins (src/geometry/field.rs),
+//! and the whole training loop (hash encoding, SDF and colour networks,
+//! volume rendering, losses, Adam) on a synthetic sphere: the loss falls and the zero level
 //! set found by marching cubes lies on the sphere.
 //!
 //! Tolerances: pack/unpack are elementwise f32 (exp in the sigmoid):
-//! 1e-6 absolute. Training: colour L1 at least halves in 300 steps; the
+//! 1e-6 absolute (1e-5 for the SDF, a length); the other two are copies:
+//! exact. Training: colour L1 at least halves in 300 steps; the
 //! mesh's vertices lie within 3 cm (RMS) of the true sphere of radius 30 cm,
 //! starting from a prior sphere of radius 50 cm.
 
@@ -17,26 +19,43 @@ use kernels_tests::{ctx, rng};
 use rand::Rng;
 
 #[test]
-fn pack_and_unpack_match_cpu() {
+fn glue_kernels_match_cpu() {
     let ctx = ctx();
     let prior = Prior { centre: Vec3::new(0.2, -0.1, 0.4), radius: 1.5, sign: -1.0 };
     let mut r = rng(3);
     for n in [0usize, 1, 65, 1000] {
-        let pos: Vec<Vec3> =
-            (0..n).map(|_| Vec3::new(r.random_range(-3.0..3.0), r.random_range(-3.0..3.0), r.random_range(-3.0..3.0))).collect();
-        let out: Vec<[f32; 4]> = (0..n).map(|_| [0; 4].map(|_| r.random_range(-4.0..4.0))).collect();
-        let d: Vec<[f32; 4]> = (0..n).map(|_| [0; 4].map(|_| r.random_range(-1.0..1.0))).collect();
-        let got = field::pack_gpu(&ctx, &prior, &pos, &out).unwrap();
-        for (i, (g, (x, o))) in got.iter().zip(pos.iter().zip(&out)).enumerate() {
-            let (s, c) = field::pack_cpu(&prior, *x, *o);
+        let mut v = |k: usize, s: f32| -> Vec<f32> { (0..k).map(|_| r.random_range(-s..s)).collect() };
+        let pos: Vec<Vec3> = v(3 * n, 3.0).chunks(3).map(Vec3::from_slice).collect();
+        let dirs: Vec<Vec3> = v(3 * n, 1.0).chunks(3).map(|c| Vec3::from_slice(c).normalize_or(Vec3::X)).collect();
+        let out = v(n * field::SDF_OUTPUTS, 4.0);
+        let colour = v(3 * n, 4.0);
+        let d: Vec<[f32; 4]> = v(4 * n, 1.0).chunks(4).map(|c| [c[0], c[1], c[2], c[3]]).collect();
+        let d_in = v(n * field::COLOUR_INPUTS, 1.0);
+        let so = |i: usize| &out[i * field::SDF_OUTPUTS..(i + 1) * field::SDF_OUTPUTS];
+        let rgb = |i: usize| [colour[3 * i], colour[3 * i + 1], colour[3 * i + 2]];
+
+        let got = field::pack_gpu(&ctx, &prior, &pos, &out, &colour).unwrap();
+        assert_eq!(got.len(), n);
+        for (i, g) in got.iter().enumerate() {
+            let (s, c) = field::pack_cpu(&prior, pos[i], so(i)[0], rgb(i));
             assert!((g.0 - s).abs() < 1e-5 && (0..3).all(|k| (g.1[k] - c[k]).abs() < 1e-6), "pack {i}: {g:?} vs {s} {c:?}");
         }
-        let got = field::unpack_gpu(&ctx, &out, &d).unwrap();
+        let got = field::unpack_gpu(&ctx, &colour, &d).unwrap();
         for i in 0..n {
-            let want = field::unpack_cpu(out[i], d[i]);
-            assert!((0..4).all(|k| (got[i][k] - want[k]).abs() < 1e-6), "unpack {i}: {:?} vs {want:?}", got[i]);
+            let want = field::unpack_cpu(rgb(i), d[i]);
+            assert!((0..3).all(|k| (got[3 * i + k] - want[k]).abs() < 1e-6), "unpack {i}: {:?} vs {want:?}", &got[3 * i..3 * i + 3]);
         }
+        // Copies: exact.
+        let got = field::colour_inputs_gpu(&ctx, &dirs, &out).unwrap();
+        let want: Vec<f32> = (0..n).flat_map(|i| field::colour_inputs_cpu(dirs[i], so(i))).collect();
+        assert_eq!(got, want, "colour_inputs, {n} samples");
+        let got = field::colour_inputs_backward_gpu(&ctx, &d, &d_in).unwrap();
+        let ci = field::COLOUR_INPUTS;
+        let want: Vec<f32> = (0..n).flat_map(|i| field::colour_inputs_backward_cpu(d[i][3], &d_in[i * ci..(i + 1) * ci])).collect();
+        assert_eq!(got, want, "colour_inputs_backward, {n} samples");
     }
+    let e = field::pack_gpu(&ctx, &prior, &[Vec3::ZERO], &[0.0; 3], &[0.0; 3]).unwrap_err().to_string();
+    assert!(e.contains("SDF-network"), "{e}");
 }
 
 #[test]
@@ -57,6 +76,7 @@ fn recover_sphere(occupancy: Option<OccupancyOptions>) {
     let config = FieldConfig {
         hash: HashGridConfig { levels: 8, log2_table: 15, base_resolution: 8, max_resolution: 128 },
         hidden: 32,
+        colour_hidden: 32,
         prior: Prior { centre: Vec3::ZERO, radius: 0.5, sign: 1.0 },
         seed: 1,
     };
@@ -106,6 +126,7 @@ fn a_resumed_run_continues_where_it_stopped() {
     let config = FieldConfig {
         hash: HashGridConfig { levels: 4, log2_table: 12, base_resolution: 4, max_resolution: 32 },
         hidden: 16,
+        colour_hidden: 16,
         prior: Prior { centre: Vec3::ZERO, radius: 0.5, sign: 1.0 },
         seed: 4,
     };

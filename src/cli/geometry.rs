@@ -178,6 +178,7 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
     let config = FieldConfig {
         hash: HashGridConfig { levels: a.levels, log2_table: a.log2_table, base_resolution: 16, max_resolution: a.max_resolution },
         hidden: 64,
+        colour_hidden: 64,
         // Cameras see the scene from inside: free space inside a sphere
         // around them, solid outside.
         prior: Prior { centre, radius: 0.5 * bounds.size.min_element(), sign: -1.0 },

@@ -1,21 +1,24 @@
 //! The neural SDF and its training loop: hash encoding (`hash_grid`) into
-//! one small network (`mlp`) giving an SDF correction and a colour per
-//! point, on top of an analytic sphere prior the field starts from; volume
-//! rendering with VolSDF density (`render`); colour L1 and an eikonal term
-//! on finite-difference normals; Adam (`adam`). Everything per point or per
+//! a small SDF network (`mlp`) giving an SDF correction and geometry
+//! features per point, on top of an analytic sphere prior the field starts
+//! from, and a colour network on the view direction and those features;
+//! volume rendering with VolSDF density (`render`); colour L1 and an
+//! eikonal term on finite-difference normals; Adam (`adam`). Everything per point or per
 //! ray runs in WGSL; the host draws rays and samples, and turns the few
 //! per-ray numbers read back into loss gradients.
 //!
-//! Glue kernels here: `wgsl/sdf_pack.wgsl` (network outputs to render
-//! samples) and `wgsl/sdf_unpack.wgsl` (their gradients back), with CPU
-//! twins `pack_cpu` / `unpack_cpu`.
+//! Glue kernels here, with CPU twins: `wgsl/colour_inputs.wgsl` (the colour
+//! network's inputs from the SDF network's outputs), `wgsl/sdf_pack.wgsl`
+//! (both networks' outputs to render samples), `wgsl/sdf_unpack.wgsl` (the
+//! colour gradients back) and `wgsl/colour_inputs_backward.wgsl` (the SDF
+//! and feature gradients back to the SDF network).
 //!
 //! Losses on priors: depth L1, the scale-and-shift-invariant depth term
 //! per patch (`depth_loss`), and |SDF| and normal terms at the prior's
 //! surface point. The rays come from `views`.
 //!
-//! Still to come (issue 6): a separate colour network on view direction,
-//! an occupancy grid, learned beta.
+//! Still to come (issue 6): a learned beta; the colour network could also
+//! take the SDF's normal, as IDR's does.
 
 use super::adam::{AdamOptions, GpuAdam};
 use super::hash_grid::{self, Bounds, GpuHashGrid, HashGridConfig};
@@ -45,13 +48,19 @@ impl Prior {
 #[derive(Clone, Debug)]
 pub struct FieldConfig {
     pub hash: HashGridConfig,
+    /// Hidden width of the SDF network and of the colour network.
     pub hidden: usize,
+    pub colour_hidden: usize,
     pub prior: Prior,
     pub seed: u64,
 }
 
-/// Network outputs per point: SDF correction, then raw RGB.
-pub const OUTPUTS: usize = 4;
+/// Outputs per point of the SDF network: the SDF correction, then the
+/// geometry features the colour network reads.
+pub const SDF_OUTPUTS: usize = 16;
+/// Inputs per sample of the colour network: the unit view direction, then
+/// the geometry features.
+pub const COLOUR_INPUTS: usize = 3 + SDF_OUTPUTS - 1;
 
 #[repr(C)]
 #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
@@ -59,83 +68,161 @@ pub struct PackParams {
     pub n: u32,
     pub prior_sign: f32,
     pub prior_radius: f32,
-    pub _pad0: u32,
+    pub sdf_outputs: u32,
     pub prior_centre: [f32; 3],
     pub _pad1: u32,
 }
 
+/// Parameters of the glue kernels that only need a count (and the SDF
+/// network's output stride).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct UnpackParams {
+pub struct GlueParams {
     pub n: u32,
-    pub _pad: [u32; 3],
+    pub sdf_outputs: u32,
+    pub _pad: [u32; 2],
+}
+
+impl GlueParams {
+    pub fn new(n: usize) -> Self {
+        Self { n: n as u32, sdf_outputs: SDF_OUTPUTS as u32, _pad: [0; 2] }
+    }
 }
 
 pub struct SdfPack;
 pub struct SdfUnpack;
+pub struct ColourInputs;
+pub struct ColourInputsBackward;
 
 impl PackParams {
     pub fn new(prior: &Prior, n: usize) -> Self {
-        Self { n: n as u32, prior_sign: prior.sign, prior_radius: prior.radius, _pad0: 0, prior_centre: prior.centre.to_array(), _pad1: 0 }
+        Self {
+            n: n as u32,
+            prior_sign: prior.sign,
+            prior_radius: prior.radius,
+            sdf_outputs: SDF_OUTPUTS as u32,
+            prior_centre: prior.centre.to_array(),
+            _pad1: 0,
+        }
     }
 }
 
+const GLUE: &[Access] = &[Access::Read, Access::Read, Access::ReadWrite];
+
 impl Kernel for SdfPack {
-    const SPEC: KernelSpec =
-        KernelSpec { name: "sdf_pack", entry: "main", storage: &[Access::Read, Access::Read, Access::ReadWrite], workgroup: None };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "sdf_pack",
+        entry: "main",
+        storage: &[Access::Read, Access::Read, Access::Read, Access::ReadWrite],
+        workgroup: None,
+    };
     type Params = PackParams;
 }
 
 impl Kernel for SdfUnpack {
-    const SPEC: KernelSpec =
-        KernelSpec { name: "sdf_unpack", entry: "main", storage: &[Access::Read, Access::Read, Access::ReadWrite], workgroup: None };
-    type Params = UnpackParams;
+    const SPEC: KernelSpec = KernelSpec { name: "sdf_unpack", entry: "main", storage: GLUE, workgroup: None };
+    type Params = GlueParams;
+}
+
+impl Kernel for ColourInputs {
+    const SPEC: KernelSpec = KernelSpec { name: "colour_inputs", entry: "main", storage: GLUE, workgroup: None };
+    type Params = GlueParams;
+}
+
+impl Kernel for ColourInputsBackward {
+    const SPEC: KernelSpec = KernelSpec { name: "colour_inputs_backward", entry: "main", storage: GLUE, workgroup: None };
+    type Params = GlueParams;
 }
 
 fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + (-x).exp())
 }
 
-/// CPU twin of `sdf_pack`: (sdf, rgb) of one point.
-pub fn pack_cpu(prior: &Prior, x: Vec3, out: [f32; 4]) -> (f32, [f32; 3]) {
-    (out[0] + prior.sdf(x), [sigmoid(out[1]), sigmoid(out[2]), sigmoid(out[3])])
+/// CPU twin of `sdf_pack`: (sdf, rgb) of one sample from the SDF network's
+/// first output and the colour network's raw outputs.
+pub fn pack_cpu(prior: &Prior, x: Vec3, sdf_out: f32, colour: [f32; 3]) -> (f32, [f32; 3]) {
+    (sdf_out + prior.sdf(x), colour.map(sigmoid))
 }
 
-/// CPU twin of `sdf_unpack`: network-output gradient from a sample's
-/// (d colour, d sdf).
-pub fn unpack_cpu(out: [f32; 4], d: [f32; 4]) -> [f32; 4] {
-    let s = |k: usize| sigmoid(out[k]);
-    [d[3], d[0] * s(1) * (1.0 - s(1)), d[1] * s(2) * (1.0 - s(2)), d[2] * s(3) * (1.0 - s(3))]
+/// CPU twin of `sdf_unpack`: the colour network's output gradient from a
+/// sample's (d colour, d sdf).
+pub fn unpack_cpu(colour: [f32; 3], d: [f32; 4]) -> [f32; 3] {
+    std::array::from_fn(|k| {
+        let s = sigmoid(colour[k]);
+        d[k] * s * (1.0 - s)
+    })
 }
 
-/// `sdf_pack` on its own (upload, run, readback): per point (sdf, rgb).
-pub fn pack_gpu(ctx: &GpuContext, prior: &Prior, positions: &[Vec3], outputs: &[[f32; 4]]) -> Result<Vec<(f32, [f32; 3])>> {
-    if positions.len() != outputs.len() {
-        bail!("sdf_pack: {} positions for {} outputs", positions.len(), outputs.len());
+/// CPU twin of `colour_inputs`: one sample's colour-network inputs from its
+/// view direction and the SDF network's outputs.
+pub fn colour_inputs_cpu(dir: Vec3, sdf_outputs: &[f32]) -> Vec<f32> {
+    dir.to_array().into_iter().chain(sdf_outputs[1..].iter().copied()).collect()
+}
+
+/// CPU twin of `colour_inputs_backward`: one sample's SDF-network output
+/// gradient from its d sdf and the colour network's input gradient.
+pub fn colour_inputs_backward_cpu(d_sdf: f32, d_colour_inputs: &[f32]) -> Vec<f32> {
+    std::iter::once(d_sdf).chain(d_colour_inputs[3..].iter().copied()).collect()
+}
+
+fn glue_groups<K: Kernel>(ctx: &GpuContext, n: usize) -> Result<Workgroups> {
+    Ok(Workgroups::for_items(n as u64, ctx.pipeline::<K>()?.group_size()))
+}
+
+fn check_lengths(what: &str, n: usize, got: &[(usize, usize, &str)]) -> Result<()> {
+    for &(len, per, name) in got {
+        if len != n * per {
+            bail!("{what}: {len} {name} values for {n} points of {per}");
+        }
     }
+    Ok(())
+}
+
+/// `sdf_pack` on its own (upload, run, readback): per sample (sdf, rgb).
+/// `sdf_outputs` holds `SDF_OUTPUTS` values per sample, `colour` three.
+pub fn pack_gpu(ctx: &GpuContext, prior: &Prior, positions: &[Vec3], sdf_outputs: &[f32], colour: &[f32]) -> Result<Vec<(f32, [f32; 3])>> {
     let n = positions.len();
+    check_lengths("sdf_pack", n, &[(sdf_outputs.len(), SDF_OUTPUTS, "SDF-network"), (colour.len(), 3, "colour")])?;
     let pos = hash_grid::upload_positions(ctx, positions)?;
-    let out = buffer::upload_array(ctx, "pack outputs", outputs)?;
+    let out = buffer::upload_array(ctx, "pack sdf outputs", sdf_outputs)?;
+    let col = buffer::upload_array(ctx, "pack colour", colour)?;
     let samples = buffer::storage_zeroed(ctx, "pack samples", (n * 32) as u64)?;
-    let p = PackParams::new(prior, n);
-    let groups = Workgroups::for_items(n as u64, ctx.pipeline::<SdfPack>()?.group_size());
-    ctx.run::<SdfPack>(&p, &[&pos, &out, &samples], groups)?;
+    ctx.run::<SdfPack>(&PackParams::new(prior, n), &[&pos, &out, &col, &samples], glue_groups::<SdfPack>(ctx, n)?)?;
     let s: Vec<Sample> = buffer::readback_array(ctx, &samples)?;
     Ok(s.iter().map(|s| (s.sdf, [s.color[0], s.color[1], s.color[2]])).collect())
 }
 
-/// `sdf_unpack` on its own: network-output gradients.
-pub fn unpack_gpu(ctx: &GpuContext, outputs: &[[f32; 4]], d_samples: &[[f32; 4]]) -> Result<Vec<[f32; 4]>> {
-    if d_samples.len() != outputs.len() {
-        bail!("sdf_unpack: {} gradients for {} outputs", d_samples.len(), outputs.len());
-    }
-    let n = outputs.len();
-    let out = buffer::upload_array(ctx, "unpack outputs", outputs)?;
-    let d = buffer::upload_array(ctx, "unpack d_samples", d_samples)?;
-    let res = buffer::storage_zeroed(ctx, "unpack d_outputs", (n * 16) as u64)?;
-    let groups = Workgroups::for_items(n as u64, ctx.pipeline::<SdfUnpack>()?.group_size());
-    ctx.run::<SdfUnpack>(&UnpackParams { n: n as u32, _pad: [0; 3] }, &[&out, &d, &res], groups)?;
-    Ok(buffer::readback_array(ctx, &res)?)
+/// Runs one of the three-binding glue kernels on `a` and `b` (each `n`
+/// items of `per_a` and `per_b`), giving `n * per_out` values.
+fn glue_gpu<K: Kernel<Params = GlueParams>>(ctx: &GpuContext, n: usize, a: &[f32], b: &[f32], per_out: usize) -> Result<Vec<f32>> {
+    let a = buffer::upload_array(ctx, "glue a", a)?;
+    let b = buffer::upload_array(ctx, "glue b", b)?;
+    let out = buffer::storage_zeroed(ctx, "glue out", (n * per_out * 4) as u64)?;
+    ctx.run::<K>(&GlueParams::new(n), &[&a, &b, &out], glue_groups::<K>(ctx, n)?)?;
+    Ok(buffer::readback_array(ctx, &out)?)
+}
+
+/// `sdf_unpack` on its own: the colour network's output gradients (three
+/// per sample) from its raw outputs and the samples' (d colour, d sdf).
+pub fn unpack_gpu(ctx: &GpuContext, colour: &[f32], d_samples: &[[f32; 4]]) -> Result<Vec<f32>> {
+    let n = d_samples.len();
+    check_lengths("sdf_unpack", n, &[(colour.len(), 3, "colour")])?;
+    glue_gpu::<SdfUnpack>(ctx, n, colour, bytemuck::cast_slice(d_samples), 3)
+}
+
+/// `colour_inputs` on its own: `COLOUR_INPUTS` values per sample.
+pub fn colour_inputs_gpu(ctx: &GpuContext, dirs: &[Vec3], sdf_outputs: &[f32]) -> Result<Vec<f32>> {
+    let n = dirs.len();
+    check_lengths("colour_inputs", n, &[(sdf_outputs.len(), SDF_OUTPUTS, "SDF-network")])?;
+    let d: Vec<f32> = dirs.iter().flat_map(|v| v.to_array()).collect();
+    glue_gpu::<ColourInputs>(ctx, n, &d, sdf_outputs, COLOUR_INPUTS)
+}
+
+/// `colour_inputs_backward` on its own: `SDF_OUTPUTS` gradients per sample.
+pub fn colour_inputs_backward_gpu(ctx: &GpuContext, d_samples: &[[f32; 4]], d_colour_inputs: &[f32]) -> Result<Vec<f32>> {
+    let n = d_samples.len();
+    check_lengths("colour_inputs_backward", n, &[(d_colour_inputs.len(), COLOUR_INPUTS, "colour-input gradient")])?;
+    glue_gpu::<ColourInputsBackward>(ctx, n, bytemuck::cast_slice(d_samples), d_colour_inputs, SDF_OUTPUTS)
 }
 
 /// A synthetic object for checking the training loop: a sphere of radius
@@ -172,13 +259,18 @@ pub fn sphere_rays(views: usize, size: usize) -> RaySet {
     set
 }
 
-/// The field's parameters on the GPU.
+/// The field's parameters on the GPU: the hash table, the SDF network
+/// (hash features to the SDF and geometry features) and the colour network
+/// (view direction and geometry features to RGB, as in IDR, NeuS and
+/// MonoSDF, so that view-dependent appearance need not bend the geometry).
 pub struct Field {
     pub config: FieldConfig,
     pub bounds: Bounds,
     pub grid: GpuHashGrid,
     pub mlp: MlpConfig,
     pub weights: buffer::GpuBuffer,
+    pub colour: MlpConfig,
+    pub colour_weights: buffer::GpuBuffer,
 }
 
 impl Field {
@@ -187,21 +279,34 @@ impl Field {
         let mut r = rand_pcg::Pcg64::seed_from_u64(config.seed);
         // Instant-NGP's table init: small uniform values.
         let table: Vec<f32> = (0..config.hash.table_entries() * hash_grid::FEATURES).map(|_| r.random_range(-1e-4..1e-4)).collect();
-        let mlp =
-            MlpConfig { dims: vec![config.hash.output_dim(), config.hidden, OUTPUTS], activation: Activation::Softplus { beta: 100.0 } };
+        let mlp = MlpConfig {
+            dims: vec![config.hash.output_dim(), config.hidden, SDF_OUTPUTS],
+            activation: Activation::Softplus { beta: 100.0 },
+        };
         mlp.check()?;
         let mut w = mlp.init(config.seed ^ 0x5eed);
-        // A near-zero last layer: the field starts as the prior, grey.
-        let last = w.len() - mlp.param_count() + (mlp.dims[0] + 1) * mlp.dims[1];
-        for v in &mut w[last..] {
+        // A near-zero SDF row in the last layer: the field starts as the
+        // prior. The feature rows keep their scale, for the colour network.
+        let last = mlp.param_count() - (mlp.dims[1] + 1) * SDF_OUTPUTS;
+        for v in &mut w[last..last + mlp.dims[1]] {
+            *v *= 0.01;
+        }
+        let colour = MlpConfig { dims: vec![COLOUR_INPUTS, config.colour_hidden, 3], activation: Activation::Relu };
+        colour.check()?;
+        let mut cw = colour.init(config.seed ^ 0xc010);
+        // A near-zero last layer: grey at first.
+        let last = colour.param_count() - (colour.dims[1] + 1) * 3;
+        for v in &mut cw[last..] {
             *v *= 0.01;
         }
         Ok(Self {
             grid: GpuHashGrid::new(ctx, config.hash, bounds, &table)?,
             weights: buffer::upload_array(ctx, "field weights", &super::adam::pad(&w))?,
+            colour_weights: buffer::upload_array(ctx, "colour weights", &super::adam::pad(&cw))?,
             config,
             bounds,
             mlp,
+            colour,
         })
     }
 
@@ -217,8 +322,8 @@ impl Field {
             self.grid.encode_forward(ctx, &mut enc, chunk.len() as u32, &pos, &batch.inputs, None)?;
             mlp::encode_forward(ctx, &mut enc, &self.mlp, &self.weights, batch, None)?;
             ctx.submit_checked("field sdf", enc)?;
-            let o: Vec<f32> = bytemuck::pod_collect_to_vec(&buffer::readback(ctx, &batch.outputs, (chunk.len() * OUTPUTS * 4) as u64)?);
-            out.extend(chunk.iter().zip(o.chunks_exact(OUTPUTS)).map(|(x, v)| v[0] + self.config.prior.sdf(*x)));
+            let o: Vec<f32> = bytemuck::pod_collect_to_vec(&buffer::readback(ctx, &batch.outputs, (chunk.len() * SDF_OUTPUTS * 4) as u64)?);
+            out.extend(chunk.iter().zip(o.chunks_exact(SDF_OUTPUTS)).map(|(x, v)| v[0] + self.config.prior.sdf(*x)));
         }
         Ok(out)
     }
@@ -395,10 +500,15 @@ pub struct Trainer {
     pub step: usize,
     positions: buffer::GpuBuffer,
     batch: GpuBatch,
+    /// The colour network's batch: one point per render sample.
+    colour_batch: GpuBatch,
+    /// The render samples' view directions (3 f32 each).
+    dirs: buffer::GpuBuffer,
     rays: GpuRays,
     d_table: buffer::GpuBuffer,
     adam_table: GpuAdam,
     adam_mlp: GpuAdam,
+    adam_colour: GpuAdam,
     n_samples: usize,
     n_eikonal: usize,
     /// The current grid, once `options.occupancy` has made one.
@@ -421,10 +531,13 @@ impl Trainer {
         Ok(Self {
             positions: buffer::storage_zeroed(ctx, "train positions", (n * 12) as u64)?,
             batch: GpuBatch::new(ctx, &field.mlp, n)?,
+            colour_batch: GpuBatch::new(ctx, &field.colour, n_samples)?,
+            dirs: buffer::storage_zeroed(ctx, "train dirs", (n_samples * 12) as u64)?,
             rays: GpuRays::new(ctx, &ranges, &samples, options.beta.0)?,
             d_table: buffer::storage_zeroed(ctx, "train d_table", field.grid.table.size)?,
             adam_table: GpuAdam::new(ctx, options.adam, field.config.hash.table_entries() * hash_grid::FEATURES)?,
             adam_mlp: GpuAdam::new(ctx, options.adam, field.mlp.param_count())?,
+            adam_colour: GpuAdam::new(ctx, options.adam, field.colour.param_count())?,
             options,
             step: 0,
             n_samples,
@@ -459,6 +572,7 @@ impl Trainer {
         let beta = self.beta();
         let mut pos = Vec::with_capacity(self.n_samples + self.n_eikonal);
         let mut samples = Vec::with_capacity(self.n_samples);
+        let mut dirs = Vec::with_capacity(3 * self.n_samples);
         let mut targets = Vec::with_capacity(nr);
         let mut target_depth = Vec::with_capacity(nr);
         let mut eik_base = Vec::with_capacity(2 * nr);
@@ -492,6 +606,7 @@ impl Trainer {
                 let (t, delta) = placed.get(j).copied().unwrap_or((near, 0.0));
                 pos.push(ro + t * rd);
                 samples.push(Sample { t, delta, ..Default::default() });
+                dirs.extend_from_slice(&rd.to_array());
             }
             let pick = pos.len() - ns + rng.random_range(0..ns);
             eik_base.push(pos[pick]);
@@ -514,15 +629,19 @@ impl Trainer {
         let flat: Vec<f32> = pos.iter().flat_map(|p| p.to_array()).collect();
         ctx.queue.write_buffer(&self.positions, 0, bytemuck::cast_slice(&flat));
         ctx.queue.write_buffer(&self.rays.samples, 0, bytemuck::cast_slice(&samples));
+        ctx.queue.write_buffer(&self.dirs, 0, bytemuck::cast_slice(&dirs));
         let n = (self.n_samples + self.n_eikonal) as u32;
         let pr = field.config.prior;
         let pack = PackParams::new(&pr, self.n_samples);
-        let group = ctx.pipeline::<SdfPack>()?.group_size();
-        let sample_groups = Workgroups::for_items(self.n_samples as u64, group);
+        let glue = GlueParams::new(self.n_samples);
+        let sample_groups = glue_groups::<SdfPack>(ctx, self.n_samples)?;
+        let (cb, sb) = (&self.colour_batch, &self.batch);
         let mut enc = ctx.device.create_command_encoder(&Default::default());
-        field.grid.encode_forward(ctx, &mut enc, n, &self.positions, &self.batch.inputs, None)?;
-        mlp::encode_forward(ctx, &mut enc, &field.mlp, &field.weights, &self.batch, None)?;
-        ctx.dispatch::<SdfPack>(&mut enc, &pack, &[&self.positions, &self.batch.outputs, &self.rays.samples], sample_groups, None)?;
+        field.grid.encode_forward(ctx, &mut enc, n, &self.positions, &sb.inputs, None)?;
+        mlp::encode_forward(ctx, &mut enc, &field.mlp, &field.weights, sb, None)?;
+        ctx.dispatch::<ColourInputs>(&mut enc, &glue, &[&self.dirs, &sb.outputs, &cb.inputs], sample_groups, None)?;
+        mlp::encode_forward(ctx, &mut enc, &field.colour, &field.colour_weights, cb, None)?;
+        ctx.dispatch::<SdfPack>(&mut enc, &pack, &[&self.positions, &sb.outputs, &cb.outputs, &self.rays.samples], sample_groups, None)?;
         self.rays.encode_forward(ctx, &mut enc, beta, None)?;
         ctx.submit_checked("field forward", enc)?;
 
@@ -547,14 +666,19 @@ impl Trainer {
             d_rays.push(g);
         }
         let ssi = if o.ssi_weight > 0.0 { ssi_term(&picks, &rendered, &target_depth, o.ssi_weight, &mut d_rays) } else { (0.0, 0) };
-        let eik_off = (self.n_samples * OUTPUTS * 4) as u64;
-        let eik_out: Vec<f32> =
-            bytemuck::pod_collect_to_vec(&buffer::readback_at(ctx, &self.batch.outputs, eik_off, (self.n_eikonal * OUTPUTS * 4) as u64)?);
-        let mut d_eik = vec![0f32; self.n_eikonal * OUTPUTS];
+        let eik_off = (self.n_samples * SDF_OUTPUTS * 4) as u64;
+        let eik_out: Vec<f32> = bytemuck::pod_collect_to_vec(&buffer::readback_at(
+            ctx,
+            &self.batch.outputs,
+            eik_off,
+            (self.n_eikonal * SDF_OUTPUTS * 4) as u64,
+        )?);
+        // The eikonal points' SDF gradients; their features get none.
+        let mut d_eik = vec![0f32; self.n_eikonal * SDF_OUTPUTS];
         let (mut eik, mut normal, mut surface) = (0.0, 0.0, 0.0);
         let (mut with_normal, mut with_surface) = (0usize, 0usize);
         for q in 0..eik_base.len() {
-            let f = |j: usize| eik_out[(6 * q + j) * OUTPUTS] + pr.sdf(pos[self.n_samples + 6 * q + j]);
+            let f = |j: usize| eik_out[(6 * q + j) * SDF_OUTPUTS] + pr.sdf(pos[self.n_samples + 6 * q + j]);
             let g = Vec3::new(f(0) - f(1), f(2) - f(3), f(4) - f(5)) / (2.0 * h);
             let len = g.length().max(1e-8);
             eik += (len - 1.0).powi(2);
@@ -576,18 +700,21 @@ impl Trainer {
                 }
             }
             for a in 0..3 {
-                d_eik[(6 * q + 2 * a) * OUTPUTS] = dg[a] / (2.0 * h) + d_mean / 6.0;
-                d_eik[(6 * q + 2 * a + 1) * OUTPUTS] = -dg[a] / (2.0 * h) + d_mean / 6.0;
+                d_eik[(6 * q + 2 * a) * SDF_OUTPUTS] = dg[a] / (2.0 * h) + d_mean / 6.0;
+                d_eik[(6 * q + 2 * a + 1) * SDF_OUTPUTS] = -dg[a] / (2.0 * h) + d_mean / 6.0;
             }
         }
         ctx.queue.write_buffer(&self.rays.d_rays, 0, bytemuck::cast_slice(&d_rays));
         ctx.queue.write_buffer(&self.batch.d_outputs, eik_off, bytemuck::cast_slice(&d_eik));
 
+        let (cb, sb) = (&self.colour_batch, &self.batch);
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         self.rays.encode_backward(ctx, &mut enc, beta, None)?;
-        let up = UnpackParams { n: self.n_samples as u32, _pad: [0; 3] };
-        ctx.dispatch::<SdfUnpack>(&mut enc, &up, &[&self.batch.outputs, &self.rays.d_samples, &self.batch.d_outputs], sample_groups, None)?;
-        mlp::encode_backward(ctx, &mut enc, &field.mlp, &field.weights, &self.batch, None)?;
+        ctx.dispatch::<SdfUnpack>(&mut enc, &glue, &[&cb.outputs, &self.rays.d_samples, &cb.d_outputs], sample_groups, None)?;
+        mlp::encode_backward(ctx, &mut enc, &field.colour, &field.colour_weights, cb, None)?;
+        let s: [&wgpu::Buffer; 3] = [&self.rays.d_samples, &cb.d_inputs, &sb.d_outputs];
+        ctx.dispatch::<ColourInputsBackward>(&mut enc, &glue, &s, sample_groups, None)?;
+        mlp::encode_backward(ctx, &mut enc, &field.mlp, &field.weights, sb, None)?;
         enc.clear_buffer(&self.d_table, 0, None);
         field.grid.encode_backward(
             ctx,
@@ -601,6 +728,7 @@ impl Trainer {
         )?;
         self.adam_table.encode_step(ctx, &mut enc, &field.grid.table, &self.d_table, 1.0, None)?;
         self.adam_mlp.encode_step(ctx, &mut enc, &field.weights, &self.batch.d_weights, 1.0, None)?;
+        self.adam_colour.encode_step(ctx, &mut enc, &field.colour_weights, &self.colour_batch.d_weights, 1.0, None)?;
         ctx.submit_checked("field backward", enc)?;
         self.step += 1;
         Ok(StepStats {
@@ -614,12 +742,14 @@ impl Trainer {
     }
 }
 
-const CHECKPOINT_MAGIC: &[u8; 8] = b"IM360SD1";
+/// Version 2: with the colour network (version 1 checkpoints are refused).
+const CHECKPOINT_MAGIC: &[u8; 8] = b"IM360SD2";
 
 impl Field {
     /// What a checkpoint must match to be resumed.
     fn fingerprint(&self) -> String {
-        format!("{:?} {} {:?} {:?} {:?}", self.config.hash, self.config.hidden, self.config.prior, self.bounds.min, self.bounds.size)
+        let c = &self.config;
+        format!("{:?} {} {} {:?} {:?} {:?}", c.hash, c.hidden, c.colour_hidden, c.prior, self.bounds.min, self.bounds.size)
     }
 }
 
@@ -651,7 +781,8 @@ impl Trainer {
         out.extend_from_slice(&(self.step as u64).to_le_bytes());
         put(&mut out, &read(&field.grid.table)?);
         put(&mut out, &read(&field.weights)?);
-        for a in [&self.adam_table, &self.adam_mlp] {
+        put(&mut out, &read(&field.colour_weights)?);
+        for a in [&self.adam_table, &self.adam_mlp, &self.adam_colour] {
             let (t, m, v) = a.state(ctx)?;
             out.extend_from_slice(&(t as u64).to_le_bytes());
             put(&mut out, &m);
@@ -667,7 +798,7 @@ impl Trainer {
     pub fn resume(&mut self, ctx: &GpuContext, field: &Field, bytes: &[u8]) -> Result<()> {
         let mut b = bytes;
         if b.len() < 16 || &b[..8] != CHECKPOINT_MAGIC {
-            bail!("not an im360 SDF checkpoint");
+            bail!("not an im360 SDF checkpoint of this version (with a colour network); start again with --force");
         }
         b = &b[8..];
         let n = u64::from_le_bytes(b[..8].try_into().expect("8 bytes")) as usize;
@@ -683,13 +814,23 @@ impl Trainer {
         let step = u64::from_le_bytes(b[..8].try_into().expect("8 bytes")) as usize;
         b = &b[8..];
         let table = take(&mut b, "the hash table")?;
-        let weights = take(&mut b, "the network")?;
-        if table.len() as u64 != field.grid.table.size || weights.len() as u64 != field.weights.size {
+        let weights = take(&mut b, "the SDF network")?;
+        let colour = take(&mut b, "the colour network")?;
+        if table.len() as u64 != field.grid.table.size
+            || weights.len() as u64 != field.weights.size
+            || colour.len() as u64 != field.colour_weights.size
+        {
             bail!("checkpoint parameters do not fit the field");
         }
         ctx.queue.write_buffer(&field.grid.table, 0, table);
         ctx.queue.write_buffer(&field.weights, 0, weights);
-        for (a, what) in [(&mut self.adam_table, "the table's optimiser"), (&mut self.adam_mlp, "the network's optimiser")] {
+        ctx.queue.write_buffer(&field.colour_weights, 0, colour);
+        let optimisers = [
+            (&mut self.adam_table, "the table's optimiser"),
+            (&mut self.adam_mlp, "the SDF network's optimiser"),
+            (&mut self.adam_colour, "the colour network's optimiser"),
+        ];
+        for (a, what) in optimisers {
             if b.len() < 8 {
                 bail!("checkpoint is truncated at {what}");
             }
@@ -759,23 +900,40 @@ mod tests {
     }
 
     #[test]
-    fn unpack_is_the_derivative_of_pack() {
+    fn the_glue_backward_passes_are_the_adjoints_of_the_forward_ones() {
+        // sdf_pack: the SDF is the network's plus the prior's.
         let prior = Prior { centre: Vec3::new(0.1, 0.2, 0.3), radius: 0.5, sign: -1.0 };
         let x = Vec3::new(0.4, -0.2, 0.9);
-        let out = [0.03f32, 0.7, -1.2, 2.0];
+        let colour = [0.7f32, -1.2, 2.0];
+        assert!((pack_cpu(&prior, x, 0.03, colour).0 - (0.03 + prior.sdf(x))).abs() < 1e-6);
+        // sdf_unpack: the derivative of pack's colour.
         let d = [0.3f32, -0.5, 0.8, 1.7];
-        let loss = |o: [f32; 4]| {
-            let (s, c) = pack_cpu(&prior, x, o);
-            d[3] * s + d[0] * c[0] + d[1] * c[1] + d[2] * c[2]
+        let loss = |c: [f32; 3]| {
+            let (_, rgb) = pack_cpu(&prior, x, 0.03, c);
+            d[0] * rgb[0] + d[1] * rgb[1] + d[2] * rgb[2]
         };
-        let g = unpack_cpu(out, d);
-        for k in 0..4 {
-            let (mut up, mut dn) = (out, out);
+        let g = unpack_cpu(colour, d);
+        for k in 0..3 {
+            let (mut up, mut dn) = (colour, colour);
             up[k] += 1e-3;
             dn[k] -= 1e-3;
             let fd = (loss(up) - loss(dn)) / 2e-3;
-            assert!((fd - g[k]).abs() < 1e-3, "output {k}: {fd} vs {}", g[k]);
+            assert!((fd - g[k]).abs() < 1e-3, "colour {k}: {fd} vs {}", g[k]);
         }
+        // colour_inputs: the direction, then the features; its backward
+        // passes d sdf through and is the transpose on the features.
+        let out: Vec<f32> = (0..SDF_OUTPUTS).map(|k| (k as f32 * 0.37).sin()).collect();
+        let dir = Vec3::new(0.0, 0.6, 0.8);
+        let inp = colour_inputs_cpu(dir, &out);
+        assert_eq!(inp.len(), COLOUR_INPUTS);
+        assert_eq!(inp[..3], dir.to_array());
+        let d_in: Vec<f32> = (0..COLOUR_INPUTS).map(|k| (k as f32 * 0.71).cos()).collect();
+        let back = colour_inputs_backward_cpu(0.25, &d_in);
+        assert_eq!(back.len(), SDF_OUTPUTS);
+        assert_eq!(back[0], 0.25);
+        let lhs: f32 = inp[3..].iter().zip(&d_in[3..]).map(|(a, b)| a * b).sum();
+        let rhs: f32 = out[1..].iter().zip(&back[1..]).map(|(a, b)| a * b).sum();
+        assert!((lhs - rhs).abs() < 1e-5, "{lhs} vs {rhs}");
     }
 
     #[test]
