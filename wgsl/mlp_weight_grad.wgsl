@@ -4,7 +4,7 @@
 // column, i = din), in point order. A block reads BO + BI values per point
 // for BO * BI products: on llvmpipe every storage load in a loop is a
 // per-lane scalar loop, and one parameter per invocation (two loads per
-// product) spent 90% of the backward pass loading. (A 16 x 16 tile staged
+// product) took four times as long. (A 16 x 16 tile staged
 // in workgroup memory was slower still: barriers are dear there.)
 // mlp_grad_reduce.wgsl sums the segments in order: the result is
 // deterministic, with no atomics. Host and CPU reference:
