@@ -14,6 +14,7 @@ use im360::camera::Pose;
 use im360::capture::Capture;
 use im360::export::{colmap::ColmapModel, exr};
 use im360::geometry::mvs::{self, DepthAccuracy, MvsOptions, PriorMap};
+use im360::geometry::planar::{PlanarOptions, SharedPlaneOptions};
 use im360::gpu::{GpuContext, GpuOptions};
 use im360::io::write_atomic;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -54,6 +55,15 @@ pub struct PriorSettings {
     /// Leave out the SfM track points as sparse depth
     #[arg(long)]
     pub no_sparse: bool,
+    /// Most planes found over all views' points together (floors, ceilings
+    /// and walls shared by the views; 0: each view's own planes only)
+    #[arg(long = "prior-shared-planes", default_value_t = SharedPlaneOptions::default().max_planes)]
+    pub shared_planes: usize,
+    /// Do not look for walls along the building's two horizontal axes (a
+    /// Manhattan layout); the search also stays off by itself where the
+    /// stereo normals do not follow two perpendicular axes
+    #[arg(long = "prior-no-manhattan")]
+    pub no_manhattan: bool,
 }
 
 pub fn run(gpu: &GpuOptions, a: PriorsArgs) -> Result<()> {
@@ -170,6 +180,14 @@ pub fn compute(ctx: &GpuContext, cap: &Capture, posed: &Posed, s: &PriorSettings
         min_depth: s.min_depth,
         max_depth: s.max_depth.unwrap_or(diag).max(2.0 * s.min_depth),
         min_score: s.min_score,
+        planar: Some(PlanarOptions {
+            shared: (s.shared_planes > 0).then(|| SharedPlaneOptions {
+                max_planes: s.shared_planes,
+                manhattan: !s.no_manhattan,
+                ..Default::default()
+            }),
+            ..Default::default()
+        }),
         ..Default::default()
     };
     let src = sources(posed, s.sources);

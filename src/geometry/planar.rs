@@ -64,11 +64,23 @@ pub struct SharedPlaneOptions {
     /// Most angle between a camera's vertical and the cameras' mean, degrees,
     /// for planes to be drawn as horizontal and vertical.
     pub max_tilt_deg: f64,
+    /// Also look for walls along the building's two horizontal axes
+    /// (`manhattan_walls`), when most wall normals follow them.
+    pub manhattan: bool,
 }
 
 impl Default for SharedPlaneOptions {
     fn default() -> Self {
-        Self { max_points: 24000, max_planes: 8, min_share: 0.01, margin: 0.3, vertical: true, max_behind: 0.5, max_tilt_deg: 5.0 }
+        Self {
+            max_points: 24000,
+            max_planes: 8,
+            min_share: 0.01,
+            margin: 0.3,
+            vertical: true,
+            max_behind: 0.5,
+            max_tilt_deg: 5.0,
+            manhattan: true,
+        }
     }
 }
 
@@ -247,34 +259,167 @@ pub fn global_planes(
         Frame::World { eyes: &eyes, normals: &dirs, vertical: so.vertical },
         &PlanarOptions { max_planes: so.max_planes, ..*o },
     );
-    found
+    let mut patches: Vec<PlanePatch> = found
         .into_iter()
         .filter(|f| f.spread >= o.min_spread)
         .map(|f| {
-            let a0 = match up {
-                Some(u) if f.plane.n.dot(u).abs() < 0.5 => u,
-                _ => f.plane.n.any_orthonormal_vector(),
-            };
-            let a0 = (a0 - f.plane.n * a0.dot(f.plane.n)).normalize();
-            let axes = [a0, f.plane.n.cross(a0)];
-            let mut lo = [f64::INFINITY; 2];
-            let mut hi = [f64::NEG_INFINITY; 2];
-            for &i in &f.inliers {
-                for k in 0..2 {
-                    let v = axes[k].dot(pts[i]);
-                    lo[k] = lo[k].min(v - so.margin);
-                    hi[k] = hi[k].max(v + so.margin);
-                }
-            }
+            let patch = patch_of(f.plane.n, f.plane.dist, f.inliers.iter().map(|&i| pts[i]), up, so.margin);
             log::debug!(
-                "shared plane n {:.3?} dist {:.2}: {} inliers, extent {lo:.2?} .. {hi:.2?}",
+                "shared plane n {:.3?} dist {:.2}: {} inliers, extent {:.2?} .. {:.2?}",
                 f.plane.n,
                 f.plane.dist,
-                f.inliers.len()
+                f.inliers.len(),
+                patch.lo,
+                patch.hi
             );
-            PlanePatch { n: f.plane.n, dist: f.plane.dist, axes, lo, hi }
+            patch
         })
-        .collect()
+        .collect();
+    if let Some(up) = up.filter(|_| so.manhattan && so.vertical) {
+        let walls = manhattan_walls(&pts, &tol, &eyes, &dirs, up, &patches, o);
+        log::debug!("{} Manhattan walls", walls.len());
+        patches.extend(walls);
+    }
+    patches
+}
+
+/// The patch of `inliers` on the plane `n . x = dist` (world frame), grown
+/// by `margin`: its in-plane axes are the vertical's projection (when the
+/// plane is not horizontal) and the one across.
+fn patch_of(n: DVec3, dist: f64, inliers: impl Iterator<Item = DVec3>, up: Option<DVec3>, margin: f64) -> PlanePatch {
+    let a0 = match up {
+        Some(u) if n.dot(u).abs() < 0.5 => u,
+        _ => n.any_orthonormal_vector(),
+    };
+    let a0 = (a0 - n * a0.dot(n)).normalize();
+    let axes = [a0, n.cross(a0)];
+    let mut lo = [f64::INFINITY; 2];
+    let mut hi = [f64::NEG_INFINITY; 2];
+    for x in inliers {
+        for k in 0..2 {
+            let v = axes[k].dot(x);
+            lo[k] = lo[k].min(v - margin);
+            hi[k] = hi[k].max(v + margin);
+        }
+    }
+    PlanePatch { n, dist, axes, lo, hi }
+}
+
+/// Histogram bin of the wall search, metres.
+const WALL_BIN: f64 = 0.02;
+/// How many times more of the points with a horizontal normal must follow
+/// the axes (within `WALL_AXIS_DEG`) than would if their directions were
+/// uniform, for the building to count as Manhattan. Stereo normals are
+/// noisy: on `apartment` a third of them are within 5 degrees, three times
+/// the uniform share, and the rest spread evenly.
+const MANHATTAN_RATIO: f64 = 2.0;
+const WALL_AXIS_DEG: f64 = 5.0;
+/// Gap along a wall between inliers that splits it into two patches, metres.
+const WALL_GAP: f64 = 1.0;
+/// Least inliers of a wall as a share of the points: on `apartment` (with
+/// ground-truth poses, 256x128 priors) 0.2% let furniture faces in (73.9%
+/// of the pixels within 5 cm), 0.3% gave 77.4%, 0.4% 75.6%, 0.6% 69.0%.
+const WALL_MIN_SHARE: f64 = 0.003;
+/// How far a wall reaches beyond its inliers, metres: less than a free
+/// plane's (`SharedPlaneOptions::margin`), as a wall patch here may be a
+/// cupboard's front, which must not stand in for the wall above it.
+const WALL_MARGIN: f64 = 0.1;
+
+/// Walls along the building's two horizontal axes. Sequential RANSAC over
+/// free vertical planes needs two points on the same wall, and finds the
+/// few walls with many points; a plain wall has few (its corners, its
+/// lines at the floor and ceiling, a frame), too few to stand out among
+/// the furniture's. Most buildings are Manhattan: taking the axes from the
+/// strongest wall already found, a wall is a peak in a histogram of the
+/// points' offsets along one of four normals, counting only points that
+/// face that way, as seen from their camera. The peaks become patches
+/// split where their inliers leave a gap of a metre. Nothing is added when
+/// the points' normals do not follow the axes (a building that is not
+/// Manhattan) or when no wall was found to take them from.
+#[allow(clippy::too_many_arguments)]
+fn manhattan_walls(
+    pts: &[DVec3],
+    tol: &[f64],
+    eyes: &[DVec3],
+    normals: &[DVec3],
+    up: DVec3,
+    found: &[PlanePatch],
+    o: &PlanarOptions,
+) -> Vec<PlanePatch> {
+    let horizontal = |v: DVec3| (v - up * v.dot(up)).normalize_or_zero();
+    let Some(axis) = found
+        .iter()
+        .filter(|p| p.n.dot(up).abs() < 0.1)
+        .max_by(|a, b| (a.hi[1] - a.lo[1]).total_cmp(&(b.hi[1] - b.lo[1])))
+        .map(|p| horizontal(p.n))
+    else {
+        return vec![];
+    };
+    let dirs = [axis, -axis, up.cross(axis), -up.cross(axis)];
+    let (cos_axis, min_cos) = (WALL_AXIS_DEG.to_radians().cos(), MAX_NORMAL_DEG.to_radians().cos());
+    let flat: Vec<DVec3> = normals.iter().filter(|n| **n != DVec3::ZERO && n.dot(up).abs() < 0.5).map(|n| horizontal(*n)).collect();
+    let along = flat.iter().filter(|n| dirs.iter().any(|d| d.dot(**n) >= cos_axis)).count();
+    let uniform = WALL_AXIS_DEG / 45.0;
+    if flat.is_empty() || (along as f64) < MANHATTAN_RATIO * uniform * flat.len() as f64 {
+        log::debug!("no Manhattan walls: {along} of {} horizontal normals follow the axes", flat.len());
+        return vec![];
+    }
+    let need = o.min_inliers.max((WALL_MIN_SHARE * pts.len() as f64).ceil() as usize);
+    let mut out = vec![];
+    for n in dirs {
+        // Points on a wall facing n: their normal agrees (or is unknown: a
+        // wall's points are mostly its creases and edges) and their camera
+        // stands in front.
+        let cand: Vec<usize> = (0..pts.len())
+            .filter(|&k| normals[k] == DVec3::ZERO || normals[k].dot(n) >= min_cos)
+            .filter(|&k| n.dot(eyes[k] - pts[k]) > 0.0)
+            .collect();
+        if cand.len() < need {
+            continue;
+        }
+        let off = |k: usize| n.dot(pts[k]);
+        let lo = cand.iter().map(|&k| off(k)).fold(f64::INFINITY, f64::min);
+        let bins = ((cand.iter().map(|&k| off(k)).fold(f64::NEG_INFINITY, f64::max) - lo) / WALL_BIN) as usize + 1;
+        let mut hist = vec![0usize; bins];
+        for &k in &cand {
+            hist[((off(k) - lo) / WALL_BIN) as usize] += 1;
+        }
+        let mut used = vec![false; bins];
+        loop {
+            // Three bins together, so a wall on a bin edge still counts whole.
+            let window = |b: usize| (b.saturating_sub(1)..(b + 2).min(bins)).map(|i| hist[i]).sum::<usize>();
+            let Some(peak) = (0..bins).filter(|&b| !used[b]).max_by_key(|&b| (window(b), std::cmp::Reverse(b))) else { break };
+            if window(peak) < need {
+                break;
+            }
+            let centre = lo + (peak as f64 + 0.5) * WALL_BIN;
+            // A wall's other peaks within 10 cm are its frames and noise.
+            used[peak.saturating_sub(5)..(peak + 6).min(bins)].fill(true);
+            let inliers: Vec<usize> = cand.iter().copied().filter(|&k| (off(k) - centre).abs() <= WALL_BIN * 1.5 + tol[k]).collect();
+            // A third of them must face the wall's way: a stripe of
+            // unknown normals across a floor is no wall.
+            if 3 * inliers.iter().filter(|&&k| normals[k] != DVec3::ZERO).count() < need {
+                continue;
+            }
+            let dist = inliers.iter().map(|&k| off(k)).sum::<f64>() / inliers.len() as f64;
+            if found.iter().any(|p| p.n.dot(n) > 0.985 && (p.dist - dist).abs() < 2.0 * WALL_BIN) {
+                continue;
+            }
+            // Split along the wall's horizontal axis where the inliers leave a gap.
+            let across = n.cross(up);
+            let mut order = inliers.clone();
+            order.sort_by(|a, b| across.dot(pts[*a]).total_cmp(&across.dot(pts[*b])));
+            for run in order.chunk_by(|a, b| across.dot(pts[*b]) - across.dot(pts[*a]) < WALL_GAP) {
+                let run_pts: Vec<DVec3> = run.iter().map(|&k| pts[k]).collect();
+                if run.len() < need || Plane::fit(&run_pts).is_none_or(|(_, spread)| spread < o.min_spread) {
+                    continue;
+                }
+                log::debug!("Manhattan wall n {n:.3?} dist {dist:.2}: {} inliers", run.len());
+                out.push(patch_of(n, dist, run_pts.iter().copied(), Some(up), WALL_MARGIN));
+            }
+        }
+    }
+    out
 }
 
 /// Fill the empty pixels (depth 0) of `depth` / `normals` (world frame) of
@@ -668,5 +813,71 @@ mod tests {
         let band = (9 * w as usize)..(22 * w as usize);
         let filled = band.clone().filter(|&p| before[p] == 0.0 && depth[p] > 0.0).count();
         assert!(filled < band.len() / 10, "{filled} filled");
+    }
+
+    /// Points on the four walls of a box room around the origin (normals
+    /// facing in, as stereo gives them), a shelf's front 1 m from one wall,
+    /// and clutter with random normals; `turn` rotates every wall normal
+    /// about the vertical by a random angle of its own (not Manhattan).
+    fn room_points(turn: bool) -> (Vec<DVec3>, Vec<DVec3>) {
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(5);
+        let (mut pts, mut normals) = (vec![], vec![]);
+        // (inward normal, offset n . x): walls at x = +-2, z = -2 and z = 3.
+        let walls = [(DVec3::NEG_X, -2.0), (DVec3::X, -2.0), (DVec3::Z, -2.0), (DVec3::NEG_Z, -3.0)];
+        for (n, dist) in walls {
+            let along = n.cross(DVec3::NEG_Y);
+            for _ in 0..200 {
+                let x = n * dist
+                    + along * rng.random_range(-1.9..1.9)
+                    + DVec3::Y * rng.random_range(-1.4..0.9)
+                    + n * rng.random_range(-0.005..0.005);
+                let m = if turn { DMat3::from_rotation_y(rng.random_range(0.3..1.2)) * n } else { n };
+                pts.push(x);
+                normals.push(m);
+            }
+        }
+        for _ in 0..60 {
+            pts.push(DVec3::new(rng.random_range(-1.0..1.0), rng.random_range(0.0..0.9), 2.0));
+            normals.push(if turn { DVec3::new(0.6, 0.0, -0.8) } else { DVec3::NEG_Z });
+        }
+        for _ in 0..400 {
+            pts.push(DVec3::new(rng.random_range(-1.9..1.9), rng.random_range(-1.4..0.9), rng.random_range(-1.9..2.9)));
+            let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+            normals.push(DVec3::new(a.cos(), 0.0, a.sin()));
+        }
+        (pts, normals)
+    }
+
+    fn find_walls(turn: bool) -> Vec<PlanePatch> {
+        let (pts, normals) = room_points(turn);
+        let eyes = vec![DVec3::ZERO; pts.len()];
+        let tol: Vec<f64> = pts.iter().map(|x| 0.01 + 0.01 * x.length()).collect();
+        // The strongest wall, as the RANSAC would have found it.
+        let first = patch_of(DVec3::NEG_X, -2.0, pts[..200].iter().copied(), Some(DVec3::NEG_Y), 0.3);
+        manhattan_walls(&pts, &tol, &eyes, &normals, DVec3::NEG_Y, &[first], &PlanarOptions::default())
+    }
+
+    #[test]
+    fn manhattan_walls_are_found_from_few_points_each() {
+        let walls = find_walls(false);
+        let expect = [(DVec3::X, -2.0), (DVec3::Z, -2.0), (DVec3::NEG_Z, -3.0), (DVec3::NEG_Z, -2.0)];
+        for (n, dist) in expect {
+            assert!(
+                walls.iter().any(|w| w.n.dot(n) > 0.999 && (w.dist - dist).abs() < 0.01),
+                "no wall n {n} dist {dist} among {:?}",
+                walls.iter().map(|w| (w.n, w.dist)).collect::<Vec<_>>()
+            );
+        }
+        // Not the wall it was given again, nor a wall from the clutter.
+        assert_eq!(walls.len(), expect.len(), "{:?}", walls.iter().map(|w| (w.n, w.dist)).collect::<Vec<_>>());
+        // The shelf's front reaches only a little beyond its points.
+        let shelf = walls.iter().find(|w| w.n.dot(DVec3::NEG_Z) > 0.999 && (w.dist + 2.0).abs() < 0.01).unwrap();
+        assert!(!shelf.contains(DVec3::new(0.0, -1.0, 2.0)), "the shelf's patch covers the wall above it");
+        assert!(shelf.contains(DVec3::new(0.0, 0.5, 2.0)));
+    }
+
+    #[test]
+    fn no_manhattan_walls_when_the_normals_do_not_follow_the_axes() {
+        assert!(find_walls(true).is_empty());
     }
 }
