@@ -111,6 +111,13 @@ pub struct GeometryArgs {
     /// Off by default: on `apartment` it lowered the F-score (0.32 to 0.22)
     #[arg(long)]
     pub occupancy: bool,
+    /// Of each ray's samples, this many within --focus-width of its prior
+    /// depth, the rest across the bounds (0: all across the bounds)
+    #[arg(long, default_value_t = 0, conflicts_with = "occupancy")]
+    pub focus_samples: usize,
+    /// Half-width of the stretch around the prior depth, metres (scene units with SfM poses)
+    #[arg(long, default_value_t = 0.2)]
+    pub focus_width: f32,
     /// Occupancy grid cells along the bounds' longest side
     #[arg(long, default_value_t = 64)]
     pub occupancy_res: u32,
@@ -202,6 +209,8 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
             every: a.occupancy_every,
             ..Default::default()
         }),
+        focus_samples: a.focus_samples.min(a.samples),
+        focus_width: a.focus_width,
         eikonal_step: 0.5 * scale / a.max_resolution.min(512) as f32,
         beta: (0.01 * scale, 0.001 * scale),
         adam: im360::geometry::adam::AdamOptions { lr: a.lr, ..Default::default() },

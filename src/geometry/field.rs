@@ -381,6 +381,11 @@ pub struct TrainOptions {
     /// Sample only where the surface can be (`occupancy`); `None`: uniform
     /// samples across the bounds.
     pub occupancy: Option<OccupancyOptions>,
+    /// Of each ray's samples with a prior depth, this many go within
+    /// `focus_width` of it (`stratified_with_focus`); 0: none. Not with
+    /// `occupancy`, which samples around the prior depth its own way.
+    pub focus_samples: usize,
+    pub focus_width: f32,
     /// Finite-difference step of the eikonal normals, metres.
     pub eikonal_step: f32,
     /// VolSDF beta, decayed linearly from the first to the second over training, metres.
@@ -402,6 +407,8 @@ impl Default for TrainOptions {
             ssi_weight: 0.0,
             patch: 8,
             occupancy: None,
+            focus_samples: 0,
+            focus_width: 0.2,
             eikonal_step: 0.01,
             beta: (0.1, 0.01),
             adam: AdamOptions::default(),
@@ -597,7 +604,10 @@ impl Trainer {
                 }
                 _ => vec![],
             };
-            let placed = if support.is_empty() {
+            let placed = if support.is_empty() && td.is_finite() && o.focus_samples > 0 {
+                let focus = (td - o.focus_width, td + o.focus_width);
+                occupancy::stratified_with_focus(near, far, focus, ns, o.focus_samples, &mut rng)
+            } else if support.is_empty() {
                 occupancy::stratified(&[(near, far.max(near))], ns, &mut rng)
             } else {
                 occupancy::stratified(&support, ns, &mut rng)

@@ -136,6 +136,22 @@ pub fn stratified(support: &[(f32, f32)], n: usize, rng: &mut impl Rng) -> Vec<(
     out
 }
 
+/// `n` samples over `[near, far]`, `k` of them stratified over `focus` (a
+/// stretch around the ray's prior depth) and the rest over the whole span,
+/// in increasing t, each delta the gap to the next sample (the last one's
+/// to `far`). With 64 samples over 10 m a sample stands every 16 cm, while
+/// the density's width beta ends near a centimetre: the rendered depth is
+/// then the first sample past the surface more than the surface.
+pub fn stratified_with_focus(near: f32, far: f32, focus: (f32, f32), n: usize, k: usize, rng: &mut impl Rng) -> Vec<(f32, f32)> {
+    let (a, b) = (focus.0.max(near), focus.1.min(far));
+    let k = if b > a { k.min(n) } else { 0 };
+    let mut t: Vec<f32> = stratified(&[(near, far.max(near))], n - k, rng).into_iter().map(|s| s.0).collect();
+    t.extend(stratified(&[(a, b)], k, rng).into_iter().map(|s| s.0));
+    t.sort_by(f32::total_cmp);
+    let next = t.iter().skip(1).copied().chain(std::iter::once(far.max(near)));
+    t.iter().zip(next).map(|(&ti, tn)| (ti, (tn - ti).max(0.0))).collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -177,5 +193,23 @@ mod tests {
         let first = s.iter().filter(|x| x.0 <= 2.5).count();
         assert!((29..=31).contains(&first), "{first}");
         assert!(stratified(&[], 8, &mut rng).is_empty());
+    }
+
+    #[test]
+    fn focused_samples_are_sorted_dense_in_the_focus_and_tile_the_span() {
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(2);
+        let s = stratified_with_focus(0.5, 10.5, (4.0, 4.4), 64, 32, &mut rng);
+        assert_eq!(s.len(), 64);
+        assert!(s.windows(2).all(|w| w[0].0 <= w[1].0 && (w[0].0 + w[0].1 - w[1].0).abs() < 1e-5), "{s:?}");
+        let last = s[63];
+        assert!((last.0 + last.1 - 10.5).abs() < 1e-5);
+        let inside = s.iter().filter(|x| (4.0..=4.4).contains(&x.0)).count();
+        assert!((32..=34).contains(&inside), "{inside} in the focus");
+        // A focus outside the span leaves the uniform samples.
+        let u = stratified_with_focus(0.5, 10.5, (11.0, 12.0), 64, 32, &mut rng);
+        assert_eq!(u.len(), 64);
+        assert!(u.iter().all(|x| (0.5..=10.5).contains(&x.0)));
+        assert!(u.windows(2).all(|w| w[1].0 - w[0].0 < 2.0 * 10.0 / 64.0));
+        assert!(stratified_with_focus(1.0, 1.0, (0.0, 2.0), 0, 0, &mut rng).is_empty());
     }
 }
