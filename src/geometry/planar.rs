@@ -395,7 +395,19 @@ fn manhattan_walls(
             let centre = lo + (peak as f64 + 0.5) * WALL_BIN;
             // A wall's other peaks within 10 cm are its frames and noise.
             used[peak.saturating_sub(5)..(peak + 6).min(bins)].fill(true);
-            let inliers: Vec<usize> = cand.iter().copied().filter(|&k| (off(k) - centre).abs() <= WALL_BIN * 1.5 + tol[k]).collect();
+            // The window follows the inliers' mean: a bin's centre may be a
+            // centimetre off the wall, and the mean of a window off centre
+            // leans towards it.
+            let within =
+                |c: f64| -> Vec<usize> { cand.iter().copied().filter(|&k| (off(k) - c).abs() <= WALL_BIN * 1.5 + tol[k]).collect() };
+            let mut inliers = within(centre);
+            for _ in 0..3 {
+                let mean = inliers.iter().map(|&k| off(k)).sum::<f64>() / inliers.len().max(1) as f64;
+                inliers = within(mean);
+            }
+            if inliers.is_empty() {
+                continue;
+            }
             // A third of them must face the wall's way: a stripe of
             // unknown normals across a floor is no wall.
             if 3 * inliers.iter().filter(|&&k| normals[k] != DVec3::ZERO).count() < need {
