@@ -39,8 +39,17 @@ pub struct GeometryArgs {
     #[arg(long)]
     pub gt: bool,
     /// Training steps
-    #[arg(long, default_value_t = 2000)]
+    #[arg(long, default_value_t = 1000)]
     pub iterations: usize,
+    /// VolSDF beta at the first and at the last step (linear between), as
+    /// fractions of the bounds' longest side. On `apartment`, 2000 steps
+    /// of a decay to 0.001 gave a mesh of F 0.63 at 5 cm, while the same
+    /// run's mesh at step 1000, where beta had reached 0.0055, scored 0.69
+    /// (these defaults repeat that run's first 1000 steps)
+    #[arg(long, default_value_t = 0.01)]
+    pub beta_start: f32,
+    #[arg(long, default_value_t = 0.0055)]
+    pub beta_end: f32,
     /// Rays per step
     #[arg(long, default_value_t = 512)]
     pub rays: usize,
@@ -156,6 +165,13 @@ fn rays(ctx: &GpuContext, cap: &Capture, poses: &[(usize, Pose)], kind: ViewKind
 
 pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
     let started = Instant::now();
+    if !(a.beta_start > 0.0 && a.beta_end > 0.0 && a.beta_start.is_finite() && a.beta_end.is_finite()) {
+        bail!(
+            "--beta-start {} and --beta-end {} must both be positive (fractions of the scene's size, such as 0.01 and 0.0055)",
+            a.beta_start,
+            a.beta_end
+        );
+    }
     let cap = Capture::open(&a.capture)?;
     let posed = Posed::load(&a.out, &cap, a.gt, a.margin)?;
     let (poses, bounds) = (&posed.poses, posed.bounds);
@@ -212,7 +228,7 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
         focus_samples: a.focus_samples.min(a.samples),
         focus_width: a.focus_width,
         eikonal_step: 0.5 * scale / a.max_resolution.min(512) as f32,
-        beta: (0.01 * scale, 0.001 * scale),
+        beta: (a.beta_start * scale, a.beta_end * scale),
         adam: im360::geometry::adam::AdamOptions { lr: a.lr, ..Default::default() },
         seed: a.seed,
     };
