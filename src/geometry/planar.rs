@@ -419,9 +419,8 @@ fn manhattan_walls(
             }
             // Split along the wall's horizontal axis where the inliers leave a gap.
             let across = n.cross(up);
-            let mut order = inliers.clone();
-            order.sort_by(|a, b| across.dot(pts[*a]).total_cmp(&across.dot(pts[*b])));
-            for run in order.chunk_by(|a, b| across.dot(pts[*b]) - across.dot(pts[*a]) < WALL_GAP) {
+            inliers.sort_by(|a, b| across.dot(pts[*a]).total_cmp(&across.dot(pts[*b])));
+            for run in inliers.chunk_by(|a, b| across.dot(pts[*b]) - across.dot(pts[*a]) < WALL_GAP) {
                 let run_pts: Vec<DVec3> = run.iter().map(|&k| pts[k]).collect();
                 if run.len() < need || Plane::fit(&run_pts).is_none_or(|(_, spread)| spread < o.min_spread) {
                     continue;
