@@ -596,6 +596,16 @@ fn geometry_trains_on_ground_truth_poses_writes_a_mesh_and_resumes() {
     assert!(e.contains("run `im360-gpu sfm` first, or pass --gt"), "{e}");
     let e = error_line(&run("4", &["--force", "--priors", d.to_str().unwrap()]));
     assert!(e.contains("no depth prior for"), "{e}");
+    // Numbers that would only fail after the training are refused first.
+    for (flag, value, says) in [
+        ("--beta-end", "0", "must both be positive"),
+        ("--focus-width", "-1", "--focus-width must be a positive number"),
+        ("--voxel", "NaN", "--voxel must be a positive number"),
+        ("--normal-weight", "-0.5", "--normal-weight must be zero or positive"),
+    ] {
+        let e = error_line(&run("4", &["--force", &format!("{flag}={value}")]));
+        assert!(e.contains(says), "{flag} {value}: {e}");
+    }
 }
 
 #[test]

@@ -165,13 +165,7 @@ fn rays(ctx: &GpuContext, cap: &Capture, poses: &[(usize, Pose)], kind: ViewKind
 
 pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
     let started = Instant::now();
-    if !(a.beta_start > 0.0 && a.beta_end > 0.0 && a.beta_start.is_finite() && a.beta_end.is_finite()) {
-        bail!(
-            "--beta-start {} and --beta-end {} must both be positive (fractions of the scene's size, such as 0.01 and 0.0055)",
-            a.beta_start,
-            a.beta_end
-        );
-    }
+    validate(&a)?;
     let cap = Capture::open(&a.capture)?;
     let posed = Posed::load(&a.out, &cap, a.gt, a.margin)?;
     let (poses, bounds) = (&posed.poses, posed.bounds);
@@ -285,16 +279,19 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
     let path = dir.join("mesh.ply");
     ply::write(&path, &mesh)?;
     let t = mesh::topology(&mesh);
+    // A resumed run that only meshes has no losses or rate of its own.
+    let trained = trainer.step > first_step;
+    let of_this_run = |v: f64| trained.then_some(v);
     let report = serde_json::json!({
         "poses": if a.gt { "gt" } else { "sfm" },
         "rays": data.origins.len(),
         "iterations": trainer.step,
-        "final_color_l1": last.color_l1,
-        "final_eikonal": last.eikonal,
-        "final_depth_l1": last.depth_l1,
-        "final_normal": last.normal,
-        "final_surface": last.surface,
-        "final_depth_ssi": last.depth_ssi,
+        "final_color_l1": of_this_run(last.color_l1 as f64),
+        "final_eikonal": of_this_run(last.eikonal as f64),
+        "final_depth_l1": of_this_run(last.depth_l1 as f64),
+        "final_normal": of_this_run(last.normal as f64),
+        "final_surface": of_this_run(last.surface as f64),
+        "final_depth_ssi": of_this_run(last.depth_ssi as f64),
         "views": format!("{kind:?}"),
         "occupied_fraction": trainer.occupancy.as_ref().map(|o| o.fraction()),
         "priors": prior_dir.as_ref().map(|p| p.display().to_string()),
@@ -305,7 +302,7 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
         "boundary_edges": t.boundary_edges,
         "seconds": started.elapsed().as_secs_f64(),
         "training_seconds": train_s,
-        "training_rays_per_second": rays_per_s,
+        "training_rays_per_second": of_this_run(rays_per_s),
     });
     write_atomic(&dir.join("report.json"), serde_json::to_string_pretty(&report)?.as_bytes())?;
     println!(
@@ -321,11 +318,42 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
     Ok(())
 }
 
+/// Refuses numbers that would fail or mislead only after the training, so
+/// that a typo costs a second rather than the run.
+fn validate(a: &GeometryArgs) -> Result<()> {
+    if !(a.beta_start > 0.0 && a.beta_end > 0.0 && a.beta_start.is_finite() && a.beta_end.is_finite()) {
+        bail!(
+            "--beta-start {} and --beta-end {} must both be positive (fractions of the scene's size, such as 0.01 and 0.0055)",
+            a.beta_start,
+            a.beta_end
+        );
+    }
+    let positive = [("--voxel", a.voxel), ("--lr", a.lr), ("--focus-width", a.focus_width)];
+    for (flag, v) in positive {
+        if !(v > 0.0 && v.is_finite()) {
+            bail!("{flag} must be a positive number, got {v}");
+        }
+    }
+    let weights = [
+        ("--eikonal", a.eikonal),
+        ("--depth-weight", a.depth_weight),
+        ("--normal-weight", a.normal_weight),
+        ("--surface-weight", a.surface_weight),
+        ("--ssi-weight", a.ssi_weight),
+    ];
+    for (flag, v) in weights {
+        if !(v >= 0.0 && v.is_finite()) {
+            bail!("{flag} must be zero or positive, got {v}");
+        }
+    }
+    if a.iterations == 0 {
+        bail!("--iterations must be at least 1");
+    }
+    Ok(())
+}
+
 /// The SDF on a grid of `voxel` over the bounds, then marching cubes.
 fn extract(ctx: &GpuContext, field: &Field, b: Bounds, voxel: f32) -> Result<ply::Mesh> {
-    if voxel.is_nan() || voxel <= 0.0 {
-        bail!("--voxel must be positive, got {voxel}");
-    }
     let dims = (b.size / voxel).ceil().as_uvec3() + 1;
     let n = dims.x as u64 * dims.y as u64 * dims.z as u64;
     if n > 1 << 28 {
