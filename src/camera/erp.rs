@@ -47,6 +47,17 @@ impl Erp {
     }
 }
 
+/// `erp_bearing` of `wgsl/common/erp.wgsl` with the same f32 operations, for
+/// the CPU twins of kernels that cast rays per ERP pixel (continuous pixel
+/// coordinates in a `w x h` image).
+pub fn bearing_f32(x: f32, y: f32, w: f32, h: f32) -> glam::Vec3 {
+    use std::f32::consts::{FRAC_PI_2, PI, TAU};
+    let theta = TAU * x / w - PI;
+    let phi = PI * y / h - FRAC_PI_2;
+    let cp = phi.cos();
+    glam::Vec3::new(theta.sin() * cp, phi.sin(), theta.cos() * cp)
+}
+
 pub fn angles_to_bearing(theta: f64, phi: f64) -> DVec3 {
     let (st, ct) = theta.sin_cos();
     let (sp, cp) = phi.sin_cos();

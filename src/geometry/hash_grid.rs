@@ -109,6 +109,8 @@ pub struct Params {
     pub _pad2: u32,
 }
 
+pub use crate::gpu::Scatter;
+
 pub struct HashEncode;
 pub struct HashEncodeBackward;
 pub struct HashEncodeBackwardCas;
@@ -133,26 +135,6 @@ impl Kernel for HashEncodeBackward {
 impl Kernel for HashEncodeBackwardCas {
     const SPEC: KernelSpec = KernelSpec { name: "hash_encode_backward_cas", entry: "main", storage: IO, workgroup: None };
     type Params = Params;
-}
-
-/// How the backward pass adds into the table.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Scatter {
-    /// `atomicAdd` on `atomic<f32>` (SHADER_FLOAT32_ATOMIC).
-    FloatAtomics,
-    /// A compare-and-swap loop on the f32's bits: any adapter.
-    CompareAndSwap,
-}
-
-impl Scatter {
-    /// Float atomics where the adapter has them.
-    pub fn best(ctx: &GpuContext) -> Self {
-        if ctx.features.contains(wgpu::Features::SHADER_FLOAT32_ATOMIC) {
-            Scatter::FloatAtomics
-        } else {
-            Scatter::CompareAndSwap
-        }
-    }
 }
 
 /// Table entries and trilinear weights of the 8 corners around `x` at one

@@ -1,7 +1,8 @@
 //! The thin GPU host: adapter and device (`context`), shader sources with
 //! `#import` and overrides (`source`), naga validation and the pipeline cache
 //! (`registry`), typed kernels and dispatch (`kernel`), buffers (`buffer`)
-//! timestamp profiling (`profiler`), and the shared prefix sum (`scan`).
+//! timestamp profiling (`profiler`), the shared prefix sum (`scan`), and
+//! the choice of atomics for gradient scatters (`scatter`).
 
 pub mod buffer;
 pub mod context;
@@ -11,6 +12,7 @@ pub mod kernel;
 pub mod profiler;
 pub mod registry;
 pub mod scan;
+pub mod scatter;
 pub mod source;
 
 pub use buffer::{readback, readback_words, upload_storage, upload_words, GpuBuffer};
@@ -18,3 +20,4 @@ pub use context::{GpuContext, GpuOptions};
 pub use error::GpuError;
 pub use kernel::{Access, Constants, Kernel, KernelSpec, Workgroups};
 pub use profiler::{Profiler, Timing};
+pub use scatter::Scatter;

@@ -5,6 +5,7 @@
 use super::bvh::{Bvh, GpuTri};
 use super::layout::Light;
 use super::materials::{self, Material};
+use crate::camera::erp::bearing_f32 as erp_bearing;
 use crate::camera::Pose;
 use crate::gpu::{self, Access, GpuBuffer, GpuContext, Kernel, KernelSpec, Profiler, Workgroups};
 use crate::raster::{pack_rgba8, PixelFormat, Raster};
@@ -168,15 +169,6 @@ fn check_size(width: u32, supersample: u32) -> Result<u32> {
         bail!("trace_erp: supersample {supersample} must be 1 to 8");
     }
     Ok(width / 2)
-}
-
-/// The shader's `erp_bearing`, in f32.
-fn erp_bearing(x: f32, y: f32, w: f32, h: f32) -> Vec3 {
-    use std::f32::consts::{FRAC_PI_2, PI, TAU};
-    let theta = TAU * x / w - PI;
-    let phi = PI * y / h - FRAC_PI_2;
-    let cp = phi.cos();
-    Vec3::new(theta.sin() * cp, phi.sin(), theta.cos() * cp)
 }
 
 fn oriented_normal(t: &GpuTri, d: Vec3) -> Vec3 {
