@@ -194,6 +194,95 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             o,
         ));
     }
+    // "texture_sample_backward_cas" holds the names of both backward kernels.
+    let (sample_fwd, sample_bwd) = (wants("texture_sample"), wants("texture_sample_backward_cas"));
+    let (score_k, bake_k) = (wants("face_view_score"), wants("texture_bake"));
+    if wants("raster_mesh") || sample_fwd || sample_bwd || score_k || bake_k {
+        progress("raster_mesh, texture_sample");
+        use crate::texture::raster::{self, GpuMesh, Lens};
+        use crate::texture::sample::{self, Texture};
+        let scene = crate::synthetic::generate::Scene::build(crate::synthetic::spec::SceneSpec::preset("tiny")?)?;
+        let mesh = crate::export::ply::Mesh::from_triangles(scene.layout.tris.iter().map(|t| t.v));
+        let bvh = raster::mesh_bvh(&mesh)?;
+        let gpu = GpuMesh::upload(ctx, &bvh)?;
+        let pose = scene.views[0].pose();
+        let lens = Lens::Pinhole(Pinhole::from_fov(512 / k, 512 / k, std::f64::consts::FRAC_PI_2));
+        let (pw, ph) = lens.size();
+        let n = pw * ph;
+        let frags = crate::gpu::buffer::storage_zeroed(ctx, "bench fragments", n as u64 * 16)?;
+        if wants("raster_mesh") {
+            let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| gpu.encode(ctx, enc, &pose, &lens, &frags, Some(prof)))?;
+            let c = time_cpu(o.cpu_reps, || raster::cpu(&bvh, &pose, &lens).map(drop))?;
+            let size = format!("tiny scene, {pw}x{ph} pinhole, {} tris", bvh.tris.len());
+            out.push(result("raster_mesh", size, g, c, n as f64, "Mpix/s", o));
+        }
+        if score_k {
+            use crate::texture::score;
+            let erp_lens = Lens::Erp { width: 1024 / k };
+            let (ew, eh) = erp_lens.size();
+            let fr = raster::cpu(&bvh, &pose, &erp_lens)?.frags;
+            let img = noise_rgba8(ew, eh, 5);
+            let fb = crate::gpu::buffer::upload_array(ctx, "bench fragments", &fr)?;
+            let pix = crate::gpu::upload_words(ctx, "bench panorama", &img.words)?;
+            let scores = crate::gpu::buffer::storage_zeroed(ctx, "bench scores", mesh.faces.len() as u64 * 4)?;
+            let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| score::encode(ctx, enc, &img, false, &fb, &pix, &scores, Some(prof)))?;
+            let c = time_cpu(o.cpu_reps, || score::cpu(&fr, &img, false, mesh.faces.len()).map(drop))?;
+            out.push(result("face_view_score", format!("tiny scene, {ew}x{eh} panorama"), g, c, (ew * eh) as f64, "Mpix/s", o));
+        }
+        if bake_k {
+            use crate::texture::{atlas, bake};
+            let at = atlas::build(&mesh, &atlas::AtlasOptions { max_size: 1024 / k, ..Default::default() })?;
+            let tf = at.texel_fragments();
+            let labels = vec![0u32; mesh.faces.len()];
+            let img = noise_rgba8(1024 / k, 512 / k, 6);
+            let view = bake::BakeView { pose, image: &img, masked: false };
+            let baker = bake::GpuBaker::new(ctx, &mesh, &bvh, &tf)?;
+            let lb = crate::gpu::buffer::upload_array(ctx, "bench labels", &labels)?;
+            let pix = crate::gpu::upload_words(ctx, "bench panorama", &img.words)?;
+            let dst = crate::gpu::buffer::storage_zeroed(ctx, "bench baked", tf.len() as u64 * 16)?;
+            // The kernel skips texels an earlier pass wrote, so each timed run starts from zero.
+            let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| {
+                enc.clear_buffer(&dst, 0, None);
+                baker.encode_view(ctx, enc, 0, &view, &lb, &pix, &dst, Some(prof))
+            })?;
+            let c = time_cpu(o.cpu_reps, || bake::cpu(&mesh, &bvh, &tf, std::slice::from_ref(&labels), &[view]).map(drop))?;
+            let size = format!("tiny scene, {}x{} atlas, one {}x{} view", at.width, at.height, img.width, img.height);
+            out.push(result("texture_bake", size, g, c, tf.len() as f64, "Mtexel/s", o));
+        }
+        if sample_fwd || sample_bwd {
+            let fr = raster::cpu(&bvh, &pose, &lens)?.frags;
+            let frag_buf = crate::gpu::buffer::upload_array(ctx, "bench fragments", &fr)?;
+            let face_uv: Vec<f32> = (0..6 * mesh.faces.len()).map(|i| ((i as f32) * 0.618).fract()).collect();
+            let mut tex = Texture::new(1024 / k, 1024 / k, 3);
+            tex.data.iter_mut().enumerate().for_each(|(i, v)| *v = ((i as f32) * 0.377).fract());
+            let uvb = crate::gpu::buffer::upload_array(ctx, "bench face uvs", &face_uv)?;
+            let tb = crate::gpu::buffer::upload_array(ctx, "bench texels", &tex.data)?;
+            let sampled = crate::gpu::buffer::storage_zeroed(ctx, "bench sampled", n as u64 * 12)?;
+            let size = format!("{pw}x{ph} fragments, {}x{}x3 texture", tex.width, tex.height);
+            let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| {
+                sample::encode_forward(ctx, enc, n, &tex, &frag_buf, &uvb, &tb, &sampled, Some(prof))
+            })?;
+            let c = time_cpu(o.cpu_reps, || sample::cpu_forward(&fr, &face_uv, &tex).map(drop))?;
+            if sample_fwd {
+                out.push(result("texture_sample", size.clone(), g, c, n as f64, "Mpix/s", o));
+            }
+            let d: Vec<f32> = (0..n as usize * 3).map(|i| ((i as f32) * 0.377).fract() - 0.5).collect();
+            let db = crate::gpu::buffer::upload_array(ctx, "bench d sampled", &d)?;
+            let d_tex = crate::gpu::buffer::storage_zeroed(ctx, "bench d texels", tex.data.len() as u64 * 4)?;
+            let c = time_cpu(o.cpu_reps, || sample::cpu_backward(&fr, &face_uv, &tex, &d).map(drop))?;
+            use crate::gpu::Scatter;
+            for (name, s) in [("texture_sample_backward", Scatter::FloatAtomics), ("texture_sample_backward_cas", Scatter::CompareAndSwap)]
+            {
+                if !wants(name) || (s == Scatter::FloatAtomics && Scatter::best(ctx) != s) {
+                    continue;
+                }
+                let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| {
+                    sample::encode_backward(ctx, enc, n, &tex, &frag_buf, &uvb, &db, &d_tex, s, Some(prof))
+                })?;
+                out.push(result(name, size.clone(), g, c, n as f64, "Mpix/s", o));
+            }
+        }
+    }
     if wants("match_descriptors") {
         progress("match_descriptors");
         use crate::sfm::matching::{self, Descriptors};
@@ -661,7 +750,8 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
     }
     if wants("hash_encode") {
         progress("hash_encode");
-        use crate::geometry::hash_grid::{self, Bounds, GpuHashGrid, HashGridConfig, Scatter};
+        use crate::geometry::hash_grid::{self, Bounds, GpuHashGrid, HashGridConfig};
+        use crate::gpu::Scatter;
         let cfg = HashGridConfig::default();
         let b = Bounds { min: glam::Vec3::splat(-4.0), size: glam::Vec3::splat(8.0) };
         let table: Vec<f32> = (0..cfg.table_entries() * hash_grid::FEATURES).map(|i| ((i as f32) * 0.618).fract() - 0.5).collect();

@@ -17,3 +17,4 @@ pub mod raster;
 pub mod resample;
 pub mod sfm;
 pub mod synthetic;
+pub mod texture;

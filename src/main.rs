@@ -41,6 +41,8 @@ enum Command {
     Priors(cli::priors::PriorsArgs),
     /// Train the neural SDF on the posed panoramas, then marching cubes: OUT/geometry/mesh.ply.
     Geometry(cli::geometry::GeometryArgs),
+    /// The TexRecon-style texture of the mesh from the posed panoramas: OUT/texture/mesh.obj and atlas.png.
+    Texture(cli::texture::TextureArgs),
 }
 
 fn init_logging(verbose: u8) {
@@ -75,6 +77,7 @@ fn main() -> ExitCode {
         Command::Sfm(a) => cli::sfm::run(&gpu, a),
         Command::Priors(a) => cli::priors::run(&gpu, a),
         Command::Geometry(a) => cli::geometry::run(&gpu, a),
+        Command::Texture(a) => cli::texture::run(&gpu, a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -668,3 +668,38 @@ fn priors_by_multi_view_stereo_are_written_scored_and_used_by_geometry() {
     let g: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("geometry/report.json")).unwrap()).unwrap();
     assert!(g["priors"].as_str().unwrap().ends_with("priors"), "{g}");
 }
+
+#[test]
+fn texture_bakes_the_ground_truth_mesh_scores_held_out_views_and_refuses_bad_input() {
+    let d = tmp("texture");
+    let cap = d.join("tiny");
+    let o = bin().args(["scene", "--preset", "tiny", "--width", "128", "-o"]).arg(&cap).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = d.join("out");
+    let run = |extra: &[&str]| bin().arg("texture").arg(&out).arg("--capture").arg(&cap).args(extra).output().unwrap();
+    let mesh = cap.join("mesh_gt.ply");
+    let o = run(&["--gt", "--mesh", mesh.to_str().unwrap(), "--atlas-size", "256", "--level"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("texture/report.json")).unwrap()).unwrap();
+    assert!(report["charts"].as_u64().unwrap() >= 6, "{report}");
+    assert_eq!(report["faces_without_view"], 0, "{report}");
+    assert!(report["seam_levelling"]["variables"].as_u64().unwrap() > 0, "{report}");
+    // Both held-out views rendered and scored: the exact mesh and poses
+    // give a close likeness even at 128 x 64.
+    let tests = report["test_views"].as_array().unwrap();
+    assert_eq!(tests.len(), 2, "{report}");
+    let psnr = report["test_psnr"].as_f64().unwrap();
+    assert!(psnr > 20.0, "held-out PSNR {psnr}: {report}");
+    for f in ["mesh.obj", "mesh.mtl", "atlas.png", "renders/test_000.png"] {
+        assert!(out.join("texture").join(f).is_file(), "{f} missing");
+    }
+    let atlas = image::open(out.join("texture/atlas.png")).unwrap();
+    assert_eq!(atlas.width(), 256);
+    // Without a mesh, a bad weight, or SfM poses that do not exist: one clear line each.
+    let e = error_line(&run(&["--gt"]));
+    assert!(e.contains("no mesh to texture") && e.contains("geometry"), "{e}");
+    let e = error_line(&run(&["--gt", "--mesh", mesh.to_str().unwrap(), "--lambda=-1"]));
+    assert!(e.contains("--lambda must be zero or positive"), "{e}");
+    let e = error_line(&run(&["--mesh", mesh.to_str().unwrap()]));
+    assert!(e.contains("run `im360-gpu sfm` first, or pass --gt"), "{e}");
+}

@@ -8,3 +8,4 @@ pub mod posed;
 pub mod priors;
 pub mod scene;
 pub mod sfm;
+pub mod texture;

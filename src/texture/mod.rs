@@ -1,0 +1,15 @@
+//! The texture stage: the UV atlas (`atlas`), which face each pixel of a
+//! view sees (`raster`), and the bilinear texture lookup with its adjoint
+//! (`sample`), the two halves of the differentiable rasteriser that the
+//! texture optimisation runs on, and the bake of an atlas from the
+//! panoramas (`bake`). Each kernel's module sits beside its WGSL
+//! file and holds its CPU reference.
+
+pub mod atlas;
+pub mod bake;
+pub mod init;
+pub mod level;
+pub mod raster;
+pub mod sample;
+pub mod score;
+pub mod select;

@@ -1,0 +1,234 @@
+//! `wgsl/raster_mesh.wgsl`: which mesh face each pixel of a view sees, with
+//! the hit's barycentrics and distance (nvdiffrast's `rasterize` output).
+//! `cpu` is the reference: the same BVH traversal (`synthetic::bvh`) and
+//! Moller-Trumbore arithmetic in f32.
+//!
+//! Pixels are cast as rays rather than triangles scanned, because an ERP
+//! view's edges are curves. The texture is what gets optimised, not the
+//! mesh, so no gradient flows through the visibility and a ray cast loses
+//! nothing against a rasteriser with antialiasing gradients.
+
+use crate::camera::{erp, Pinhole, Pose};
+use crate::export::ply::Mesh;
+use crate::gpu::{self, Access, GpuBuffer, GpuContext, Kernel, KernelSpec, Profiler, Workgroups};
+use crate::resample::{tiles, TILE};
+use crate::synthetic::bvh::{Bvh, GpuTri};
+use crate::synthetic::layout::Tri;
+use anyhow::{bail, Result};
+use glam::{Mat3, Vec3};
+
+/// A pixel's face, for none.
+pub const NO_FACE: u32 = u32::MAX;
+
+/// What a pixel sees: `face` (`NO_FACE` for nothing) and the hit point
+/// `(1 - b1 - b2) * v0 + b1 * v1 + b2 * v2` at distance `t` along the unit ray.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Fragment {
+    pub face: u32,
+    pub b1: f32,
+    pub b2: f32,
+    pub t: f32,
+}
+
+impl Fragment {
+    pub const EMPTY: Fragment = Fragment { face: NO_FACE, b1: 0.0, b2: 0.0, t: 0.0 };
+
+    pub fn hit(&self) -> bool {
+        self.face != NO_FACE
+    }
+}
+
+/// How a view's pixels map to rays in its camera frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Lens {
+    /// A full panorama, `width x width / 2`.
+    Erp {
+        width: u32,
+    },
+    Pinhole(Pinhole),
+}
+
+impl Lens {
+    pub fn size(&self) -> (u32, u32) {
+        match *self {
+            Lens::Erp { width } => (width, width / 2),
+            Lens::Pinhole(p) => (p.width, p.height),
+        }
+    }
+
+    fn check(&self) -> Result<()> {
+        let (w, h) = self.size();
+        if let Lens::Erp { width } = self {
+            if *width < 2 || !width.is_multiple_of(2) {
+                bail!("raster_mesh: ERP width {width} must be even and at least 2");
+            }
+        }
+        if w == 0 || h == 0 {
+            bail!("raster_mesh: a {w}x{h} view has no pixels");
+        }
+        if let Lens::Pinhole(p) = self {
+            if !(p.fx.is_finite() && p.fy.is_finite() && p.fx != 0.0 && p.fy != 0.0) {
+                bail!("raster_mesh: focal lengths {} and {} must be finite and non-zero", p.fx, p.fy);
+            }
+        }
+        Ok(())
+    }
+
+    /// The shader's camera-frame ray through the centre of pixel `(x, y)`.
+    fn ray(&self, x: u32, y: u32) -> Vec3 {
+        let (px, py) = (x as f32 + 0.5, y as f32 + 0.5);
+        match *self {
+            Lens::Erp { width } => erp::bearing_f32(px, py, width as f32, (width / 2) as f32),
+            Lens::Pinhole(p) => Vec3::new((px - p.cx as f32) / p.fx as f32, (py - p.cy as f32) / p.fy as f32, 1.0).normalize(),
+        }
+    }
+}
+
+/// A view's fragments, row-major.
+pub struct Fragments {
+    pub width: u32,
+    pub height: u32,
+    pub frags: Vec<Fragment>,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Params {
+    pub world_from_cam: [[f32; 4]; 3],
+    pub center: [f32; 3],
+    pub lens: u32,
+    pub intrinsics: [f32; 4],
+    pub width: u32,
+    pub height: u32,
+    pub n_tris: u32,
+    pub tiles_x: u32,
+    pub tiles_per_layer: u32,
+    pub _pad: [u32; 3],
+}
+
+pub struct RasterMesh;
+
+impl Kernel for RasterMesh {
+    const SPEC: KernelSpec = KernelSpec {
+        name: "raster_mesh",
+        entry: "main",
+        storage: &[Access::Read, Access::Read, Access::ReadWrite],
+        workgroup: Some([TILE, TILE, 1]),
+    };
+    type Params = Params;
+}
+
+/// The mesh's BVH, each triangle carrying its face index where the scene
+/// tracer keeps a material.
+pub fn mesh_bvh(mesh: &Mesh) -> Result<Bvh> {
+    let n = mesh.vertices.len();
+    if let Some(f) = mesh.faces.iter().find(|f| f.iter().any(|&v| v as usize >= n)) {
+        bail!("raster_mesh: face {f:?} refers to a vertex past the {n} the mesh has");
+    }
+    if mesh.faces.len() >= NO_FACE as usize {
+        bail!("raster_mesh: {} faces are more than a u32 face id can name", mesh.faces.len());
+    }
+    let tris: Vec<Tri> =
+        mesh.faces.iter().enumerate().map(|(i, f)| Tri { v: f.map(|v| mesh.vertices[v as usize]), material: i as u32 }).collect();
+    Ok(Bvh::build(&tris))
+}
+
+/// The mesh uploaded once, rasterised from many views.
+pub struct GpuMesh {
+    nodes: GpuBuffer,
+    tris: GpuBuffer,
+    n_tris: u32,
+}
+
+impl GpuMesh {
+    pub fn upload(ctx: &GpuContext, bvh: &Bvh) -> Result<Self> {
+        Ok(Self {
+            nodes: gpu::buffer::upload_array(ctx, "mesh bvh nodes", &bvh.nodes)?,
+            tris: gpu::buffer::upload_array(ctx, "mesh bvh tris", &bvh.tris)?,
+            n_tris: bvh.tris.len() as u32,
+        })
+    }
+
+    fn params(&self, pose: &Pose, lens: &Lens) -> Params {
+        let wc = pose.rotation.transpose().as_mat3();
+        let col = |v: Vec3| [v.x, v.y, v.z, 0.0];
+        let (width, height) = lens.size();
+        let (tiles_x, tiles_per_layer) = tiles(width, height);
+        let (code, intrinsics) = match lens {
+            Lens::Erp { .. } => (0, [0.0; 4]),
+            Lens::Pinhole(p) => (1, [p.fx as f32, p.fy as f32, p.cx as f32, p.cy as f32]),
+        };
+        Params {
+            world_from_cam: [col(wc.x_axis), col(wc.y_axis), col(wc.z_axis)],
+            center: pose.center().as_vec3().to_array(),
+            lens: code,
+            intrinsics,
+            width,
+            height,
+            n_tris: self.n_tris,
+            tiles_x,
+            tiles_per_layer,
+            _pad: [0; 3],
+        }
+    }
+
+    /// Record the rasterisation into `frags` (a `Fragment` per pixel).
+    pub fn encode(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        pose: &Pose,
+        lens: &Lens,
+        frags: &wgpu::Buffer,
+        prof: Option<&mut Profiler>,
+    ) -> Result<()> {
+        lens.check()?;
+        let p = self.params(pose, lens);
+        ctx.dispatch::<RasterMesh>(enc, &p, &[&self.nodes, &self.tris, frags], Workgroups(p.tiles_per_layer as u64), prof)?;
+        Ok(())
+    }
+
+    /// Rasterise one view, with upload and readback.
+    pub fn rasterize(&self, ctx: &GpuContext, pose: &Pose, lens: &Lens) -> Result<Fragments> {
+        lens.check()?;
+        let (width, height) = lens.size();
+        let out = gpu::buffer::storage_zeroed(ctx, "fragments", width as u64 * height as u64 * 16)?;
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        self.encode(ctx, &mut enc, pose, lens, &out, None)?;
+        ctx.submit_checked("raster_mesh", enc)?;
+        Ok(Fragments { width, height, frags: gpu::buffer::readback_array(ctx, &out)? })
+    }
+}
+
+/// Barycentrics of the hit of `o + t d` on `tri`, as the shader computes them.
+fn barycentrics(o: Vec3, d: Vec3, tri: &GpuTri) -> (f32, f32) {
+    let (e1, e2) = (Vec3::from(tri.e1), Vec3::from(tri.e2));
+    let p = d.cross(e2);
+    let inv = 1.0 / e1.dot(p);
+    let s = o - Vec3::from(tri.v0);
+    (s.dot(p) * inv, d.dot(s.cross(e1)) * inv)
+}
+
+/// CPU reference, single-threaded.
+pub fn cpu(bvh: &Bvh, pose: &Pose, lens: &Lens) -> Result<Fragments> {
+    lens.check()?;
+    let (width, height) = lens.size();
+    let wc: Mat3 = pose.rotation.transpose().as_mat3();
+    let o = pose.center().as_vec3();
+    let mut frags = Vec::with_capacity(width as usize * height as usize);
+    for y in 0..height {
+        for x in 0..width {
+            let d = wc * lens.ray(x, y);
+            frags.push(match bvh.closest(o, d, 1e-4, 1e30) {
+                None => Fragment::EMPTY,
+                Some(hit) => {
+                    let tri = &bvh.tris[hit.tri as usize];
+                    let (b1, b2) = barycentrics(o, d, tri);
+                    Fragment { face: tri.material, b1, b2, t: hit.t }
+                }
+            });
+        }
+    }
+    Ok(Fragments { width, height, frags })
+}

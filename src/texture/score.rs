@@ -1,0 +1,105 @@
+//! `wgsl/face_view_score.wgsl`: the view selection's data term, the
+//! solid-angle-weighted Sobel gradient magnitude over the pixels of a
+//! panorama that see each face (TexRecon's GMI), in fixed point. `cpu` is
+//! the reference; sums agree with it to a unit per pixel (the shader's
+//! `sqrt` and `cos` may round differently).
+
+use super::raster::Fragment;
+use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Profiler, Workgroups};
+use crate::raster::{PixelFormat, Raster};
+use crate::resample::{sample::erp_wrap, tiles, TILE};
+use anyhow::{bail, Result};
+
+/// Fixed-point units per unit of gradient magnitude times steradian-ish weight.
+pub const SCORE_SCALE: f32 = 1024.0;
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Params {
+    pub width: u32,
+    pub height: u32,
+    pub masked: u32,
+    pub tiles_x: u32,
+    pub tiles_per_layer: u32,
+    pub _pad: [u32; 3],
+}
+
+pub struct FaceViewScore;
+
+impl Kernel for FaceViewScore {
+    const SPEC: KernelSpec = KernelSpec {
+        name: "face_view_score",
+        entry: "main",
+        storage: &[Access::Read, Access::Read, Access::ReadWrite],
+        workgroup: Some([TILE, TILE, 1]),
+    };
+    type Params = Params;
+}
+
+fn check(frags: &[Fragment], image: &Raster, n_faces: usize) -> Result<()> {
+    if image.format != PixelFormat::Rgba8 || image.width != 2 * image.height {
+        bail!("face_view_score: needs a 2:1 RGBA8 panorama, got {}x{} {}", image.width, image.height, image.format);
+    }
+    if frags.len() != image.words.len() {
+        bail!("face_view_score: {} fragments for a {}x{} panorama", frags.len(), image.width, image.height);
+    }
+    if let Some(f) = frags.iter().find(|f| f.hit() && f.face as usize >= n_faces) {
+        bail!("face_view_score: a pixel sees face {} of {n_faces}", f.face);
+    }
+    Ok(())
+}
+
+/// CPU reference: the fixed-point score of every face in this view.
+pub fn cpu(frags: &[Fragment], image: &Raster, masked: bool, n_faces: usize) -> Result<Vec<u32>> {
+    check(frags, image, n_faces)?;
+    let (w, h) = (image.width, image.height);
+    let lum = |c: i64, r: i64| {
+        let (c, r) = erp_wrap(w, h, c, r);
+        let p = image.words[(r as u32 * w + c as u32) as usize];
+        77 * (p & 0xff) as i32 + 150 * ((p >> 8) & 0xff) as i32 + 29 * ((p >> 16) & 0xff) as i32
+    };
+    let mut scores = vec![0u32; n_faces];
+    for (i, f) in frags.iter().enumerate() {
+        if !f.hit() || (masked && (image.words[i] >> 24) < 128) {
+            continue;
+        }
+        let (c, r) = ((i as u32 % w) as i64, (i as u32 / w) as i64);
+        let gx = (lum(c + 1, r - 1) + 2 * lum(c + 1, r) + lum(c + 1, r + 1)) - (lum(c - 1, r - 1) + 2 * lum(c - 1, r) + lum(c - 1, r + 1));
+        let gy = (lum(c - 1, r + 1) + 2 * lum(c, r + 1) + lum(c + 1, r + 1)) - (lum(c - 1, r - 1) + 2 * lum(c, r - 1) + lum(c + 1, r - 1));
+        let (gx, gy) = (gx as f32 / (4.0 * 65280.0), gy as f32 / (4.0 * 65280.0));
+        let mag = (gx * gx + gy * gy).sqrt();
+        let phi = std::f32::consts::PI * (r as f32 + 0.5) / h as f32 - std::f32::consts::FRAC_PI_2;
+        scores[f.face as usize] += (mag * phi.cos() * SCORE_SCALE + 0.5) as u32;
+    }
+    Ok(scores)
+}
+
+/// Record one panorama's scores, added into `scores` (`n_faces` u32).
+#[allow(clippy::too_many_arguments)]
+pub fn encode(
+    ctx: &GpuContext,
+    enc: &mut wgpu::CommandEncoder,
+    image: &Raster,
+    masked: bool,
+    frags: &wgpu::Buffer,
+    pixels: &wgpu::Buffer,
+    scores: &wgpu::Buffer,
+    prof: Option<&mut Profiler>,
+) -> Result<()> {
+    let (tiles_x, tiles_per_layer) = tiles(image.width, image.height);
+    let p = Params { width: image.width, height: image.height, masked: masked as u32, tiles_x, tiles_per_layer, _pad: [0; 3] };
+    ctx.dispatch::<FaceViewScore>(enc, &p, &[frags, pixels, scores], Workgroups(tiles_per_layer as u64), prof)?;
+    Ok(())
+}
+
+/// One panorama's scores, with upload and readback.
+pub fn gpu(ctx: &GpuContext, frags: &[Fragment], image: &Raster, masked: bool, n_faces: usize) -> Result<Vec<u32>> {
+    check(frags, image, n_faces)?;
+    let fb = gpu::buffer::upload_array(ctx, "score fragments", frags)?;
+    let pix = gpu::upload_words(ctx, "score panorama", &image.words)?;
+    let out = gpu::buffer::storage_zeroed(ctx, "face scores", n_faces as u64 * 4)?;
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    encode(ctx, &mut enc, image, masked, &fb, &pix, &out, None)?;
+    ctx.submit_checked("face_view_score", enc)?;
+    Ok(gpu::buffer::readback_array(ctx, &out)?)
+}

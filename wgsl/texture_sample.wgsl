@@ -1,0 +1,39 @@
+// Texture lookup per fragment: the hit's uv, then a bilinear sample of every
+// channel (nvdiffrast's `interpolate` and `texture`). Pixels that see no
+// face get zeros. Host and CPU reference: src/texture/sample.rs.
+#import dispatch
+#import texel
+
+struct Params {
+    n_pixels: u32,
+    width: u32,
+    height: u32,
+    channels: u32,
+}
+
+@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(1) var<storage, read> frags: array<vec4<u32>>;
+@group(0) @binding(2) var<storage, read> face_uv: array<f32>;
+@group(0) @binding(3) var<storage, read> texels: array<f32>;
+@group(0) @binding(4) var<storage, read_write> out: array<f32>;
+
+@compute @workgroup_size(64, 1, 1)
+fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
+    let i = workgroup_linear(wid, nwg) * 64u + li;
+    if i >= params.n_pixels {
+        return;
+    }
+    let f = frags[i];
+    let c = params.channels;
+    if f.x == 0xffffffffu {
+        for (var k = 0u; k < c; k++) {
+            out[i * c + k] = 0.0;
+        }
+        return;
+    }
+    let t = bilinear_taps(fragment_uv(f.x, bitcast<f32>(f.y), bitcast<f32>(f.z)), params.width, params.height);
+    for (var k = 0u; k < c; k++) {
+        out[i * c + k] = t.weight.x * texels[t.idx.x * c + k] + t.weight.y * texels[t.idx.y * c + k]
+            + t.weight.z * texels[t.idx.z * c + k] + t.weight.w * texels[t.idx.w * c + k];
+    }
+}

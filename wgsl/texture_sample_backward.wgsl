@@ -1,0 +1,43 @@
+// Texture lookup, backward: each fragment's output gradient scattered to its
+// four bilinear texels with float atomics (SHADER_FLOAT32_ATOMIC). The
+// fallback is texture_sample_backward_cas.wgsl. Host and CPU reference:
+// src/texture/sample.rs.
+#import dispatch
+#import texel
+
+struct Params {
+    n_pixels: u32,
+    width: u32,
+    height: u32,
+    channels: u32,
+}
+
+@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(1) var<storage, read> frags: array<vec4<u32>>;
+@group(0) @binding(2) var<storage, read> face_uv: array<f32>;
+@group(0) @binding(3) var<storage, read> d_out: array<f32>;
+@group(0) @binding(4) var<storage, read_write> d_texels: array<atomic<f32>>;
+
+@compute @workgroup_size(64, 1, 1)
+fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
+    let i = workgroup_linear(wid, nwg) * 64u + li;
+    if i >= params.n_pixels {
+        return;
+    }
+    let f = frags[i];
+    if f.x == 0xffffffffu {
+        return;
+    }
+    let c = params.channels;
+    let t = bilinear_taps(fragment_uv(f.x, bitcast<f32>(f.y), bitcast<f32>(f.z)), params.width, params.height);
+    for (var k = 0u; k < c; k++) {
+        let g = d_out[i * c + k];
+        if g == 0.0 {
+            continue;
+        }
+        atomicAdd(&d_texels[t.idx.x * c + k], t.weight.x * g);
+        atomicAdd(&d_texels[t.idx.y * c + k], t.weight.y * g);
+        atomicAdd(&d_texels[t.idx.z * c + k], t.weight.z * g);
+        atomicAdd(&d_texels[t.idx.w * c + k], t.weight.w * g);
+    }
+}
