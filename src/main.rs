@@ -41,7 +41,7 @@ enum Command {
     Priors(cli::priors::PriorsArgs),
     /// Train the neural SDF on the posed panoramas, then marching cubes: OUT/geometry/mesh.ply.
     Geometry(cli::geometry::GeometryArgs),
-    /// The TexRecon-style texture of the mesh from the posed panoramas: OUT/texture/mesh.obj and atlas.png.
+    /// The TexRecon-style texture of the mesh from the posed panoramas: OUT/texture/mesh.glb (and .obj).
     Texture(cli::texture::TextureArgs),
 }
 

@@ -690,8 +690,22 @@ fn texture_bakes_the_ground_truth_mesh_scores_held_out_views_and_refuses_bad_inp
     assert_eq!(tests.len(), 2, "{report}");
     let psnr = report["test_psnr"].as_f64().unwrap();
     assert!(psnr > 20.0, "held-out PSNR {psnr}: {report}");
-    for f in ["mesh.obj", "mesh.mtl", "atlas.png", "renders/test_000.png"] {
+    for f in ["mesh.glb", "mesh.obj", "mesh.mtl", "atlas.png", "renders/test_000.png"] {
         assert!(out.join("texture").join(f).is_file(), "{f} missing");
+    }
+    // The GLB: read back by the gltf crate, and by the Khronos validator
+    // when .ci/run (or `npm install --prefix tools gltf-validator`) set it up.
+    let glb_path = out.join("texture/mesh.glb");
+    let g = gltf::Gltf::open(&glb_path).unwrap();
+    assert!(g.materials().next().unwrap().pbr_metallic_roughness().base_color_texture().is_some());
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    if root.join("tools/node_modules/gltf-validator").is_dir() {
+        let v = Command::new("node").arg(root.join("tools/validate_gltf.cjs")).arg(&glb_path).output().unwrap();
+        assert!(v.status.success(), "the glTF validator reports errors: {}", String::from_utf8_lossy(&v.stdout));
+        let report: serde_json::Value = serde_json::from_slice(&v.stdout).unwrap();
+        assert_eq!(report["errors"], 0, "{report}");
+    } else {
+        eprintln!("gltf-validator is not installed: mesh.glb checked by the gltf crate only");
     }
     let atlas = image::open(out.join("texture/atlas.png")).unwrap();
     assert_eq!(atlas.width(), 256);

@@ -1,5 +1,6 @@
 //! `im360-gpu texture OUT --capture CAPTURE`: the TexRecon-style initial
 //! texture of `OUT/geometry/mesh.ply` from the posed panoramas:
+//! `OUT/texture/mesh.glb` (the atlas embedded as `baseColor`),
 //! `OUT/texture/mesh.obj` + `mesh.mtl` + `atlas.png`, and
 //! `OUT/texture/report.json`. When the capture has held-out views with
 //! ground-truth poses (gt.json's `test`), it renders them and scores PSNR
@@ -12,9 +13,10 @@ use clap::Args;
 use im360::capture::gt::GroundTruth;
 use im360::capture::{load_erp, Capture};
 use im360::eval::image::{psnr, ssim};
-use im360::export::{obj, ply};
+use im360::export::{glb, obj, ply};
 use im360::gpu::{GpuContext, GpuOptions};
 use im360::io::{save_png, write_atomic};
+
 use im360::raster::{PixelFormat, Raster};
 use im360::texture::atlas::AtlasOptions;
 use im360::texture::bake::{BakeView, NO_VIEW};
@@ -111,8 +113,12 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
         let t = &init.texture.data[3 * i..3 * i + 3];
         *w = im360::raster::pack_rgba8([t[0], t[1], t[2], 1.0]);
     }
-    save_png(&dir.join("atlas.png"), &atlas_img.to_rgba8())?;
+    let mut png = Vec::new();
+    atlas_img.to_rgba8().write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).context("atlas: cannot encode PNG")?;
+    write_atomic(&dir.join("atlas.png"), &png)?;
     obj::write(&dir, "mesh", &mesh, &init.atlas.face_uv, "atlas.png")?;
+    let extras = serde_json::json!({"im360": {"texel": init.atlas.texel, "charts": init.atlas.charts.len(), "stage": "texrecon"}});
+    glb::write(&dir.join("mesh.glb"), &mesh, &init.atlas.face_uv, &png, Some(&extras))?;
     let unseen = init.labels.iter().filter(|&&l| l == NO_VIEW).count();
     let mut per_view = vec![0usize; views.len()];
     init.labels.iter().filter(|&&l| l != NO_VIEW).for_each(|&l| per_view[l as usize] += 1);
@@ -190,7 +196,7 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
         unseen,
         mean("psnr").map_or(String::new(), |p| format!("; held-out views PSNR {p:.2} dB, SSIM {:.3}", mean("ssim").unwrap_or(f64::NAN))),
         started.elapsed().as_secs_f64(),
-        dir.join("mesh.obj").display()
+        dir.join("mesh.glb").display()
     );
     Ok(())
 }
