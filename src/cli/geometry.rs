@@ -50,8 +50,11 @@ pub struct GeometryArgs {
     pub beta_start: f32,
     #[arg(long, default_value_t = 0.0055)]
     pub beta_end: f32,
-    /// Rays per step
-    #[arg(long, default_value_t = 512)]
+    /// Rays per step. On `apartment` with ground-truth poses 1024 gave F
+    /// 0.71 at 5 cm against 0.69 with 512, for twice the time: a step sees
+    /// a few thousandths of a percent of the rays, and the finest hash
+    /// levels are noise where few rays reached them
+    #[arg(long, default_value_t = 1024)]
     pub rays: usize,
     /// Samples per ray
     #[arg(long, default_value_t = 64)]

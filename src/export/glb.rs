@@ -135,7 +135,7 @@ pub fn encode(mesh: &Mesh, face_uv: &[f32], png: &[u8], extras: Option<&serde_js
         ..Default::default()
     });
     let texture = root.push(json::Texture { name: None, sampler: Some(sampler), source: image, extensions: None, extras: None });
-    let extras = extras.map(|e| serde_json::value::to_raw_value(e)).transpose().context("glb: extras")?;
+    let extras = extras.map(serde_json::value::to_raw_value).transpose().context("glb: extras")?;
     let material = root.push(json::Material {
         name: Some("atlas".into()),
         pbr_metallic_roughness: json::material::PbrMetallicRoughness {
