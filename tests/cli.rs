@@ -600,7 +600,7 @@ fn geometry_trains_on_ground_truth_poses_writes_a_mesh_and_resumes() {
     for (flag, value, says) in [
         ("--beta-end", "0", "must both be positive"),
         ("--focus-width", "-1", "--focus-width must be a positive number"),
-        ("--voxel", "NaN", "--voxel must be a positive number"),
+        ("--lr", "NaN", "--lr must be a positive number"),
         ("--normal-weight", "-0.5", "--normal-weight must be zero or positive"),
     ] {
         let e = error_line(&run("4", &["--force", &format!("{flag}={value}")]));
