@@ -45,7 +45,8 @@ pub struct GeometryArgs {
     /// fractions of the bounds' longest side. On `apartment`, 2000 steps
     /// of a decay to 0.001 gave a mesh of F 0.63 at 5 cm, while the same
     /// run's mesh at step 1000, where beta had reached 0.0055, scored 0.69
-    /// (these defaults repeat that run's first 1000 steps)
+    /// (these defaults are that run's schedule over its first 1000 steps;
+    /// it drew 512 rays per step)
     #[arg(long, default_value_t = 0.01)]
     pub beta_start: f32,
     #[arg(long, default_value_t = 0.0055)]
