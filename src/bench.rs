@@ -260,16 +260,16 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             let sampled = crate::gpu::buffer::storage_zeroed(ctx, "bench sampled", n as u64 * 12)?;
             let size = format!("{pw}x{ph} fragments, {}x{}x3 texture", tex.width, tex.height);
             let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| {
-                sample::encode_forward(ctx, enc, n, &tex, &frag_buf, &uvb, &tb, &sampled, Some(prof))
+                sample::encode_forward(ctx, enc, n, &tex, &frag_buf, &uvb, &tb, &sampled, 3, Some(prof))
             })?;
-            let c = time_cpu(o.cpu_reps, || sample::cpu_forward(&fr, &face_uv, &tex).map(drop))?;
+            let c = time_cpu(o.cpu_reps, || sample::cpu_forward(&fr, &face_uv, &tex, 3).map(drop))?;
             if sample_fwd {
                 out.push(result("texture_sample", size.clone(), g, c, n as f64, "Mpix/s", o));
             }
             let d: Vec<f32> = (0..n as usize * 3).map(|i| ((i as f32) * 0.377).fract() - 0.5).collect();
             let db = crate::gpu::buffer::upload_array(ctx, "bench d sampled", &d)?;
             let d_tex = crate::gpu::buffer::storage_zeroed(ctx, "bench d texels", tex.data.len() as u64 * 4)?;
-            let c = time_cpu(o.cpu_reps, || sample::cpu_backward(&fr, &face_uv, &tex, &d).map(drop))?;
+            let c = time_cpu(o.cpu_reps, || sample::cpu_backward(&fr, &face_uv, &tex, &d, 3).map(drop))?;
             use crate::gpu::Scatter;
             for (name, s) in [("texture_sample_backward", Scatter::FloatAtomics), ("texture_sample_backward_cas", Scatter::CompareAndSwap)]
             {
@@ -277,11 +277,78 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
                     continue;
                 }
                 let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| {
-                    sample::encode_backward(ctx, enc, n, &tex, &frag_buf, &uvb, &db, &d_tex, s, Some(prof))
+                    sample::encode_backward(ctx, enc, n, &tex, &frag_buf, &uvb, &db, &d_tex, 3, s, Some(prof))
                 })?;
                 out.push(result(name, size.clone(), g, c, n as f64, "Mpix/s", o));
             }
         }
+    }
+    if wants("texture_optimise_step") {
+        progress("texture_optimise_step");
+        use crate::camera::cube::CubeFace;
+        use crate::texture::bake::BakeView;
+        use crate::texture::optimise::{self, OptimiseOptions};
+        use crate::texture::raster::{self, GpuMesh, Lens};
+        use crate::texture::sample::Texture;
+        use crate::texture::{atlas, photo, specular};
+        let scene = crate::synthetic::generate::Scene::build(crate::synthetic::spec::SceneSpec::preset("tiny")?)?;
+        let mesh = crate::export::ply::Mesh::from_triangles(scene.layout.tris.iter().map(|t| t.v));
+        let bvh = raster::mesh_bvh(&mesh)?;
+        let gpu = GpuMesh::upload(ctx, &bvh)?;
+        let at = atlas::build(&mesh, &atlas::AtlasOptions { max_size: 1024 / k, ..Default::default() })?;
+        let mut init = Texture::new(at.width, at.height, 3);
+        init.data.iter_mut().enumerate().for_each(|(i, v)| *v = ((i as f32) * 0.377).fract());
+        let pose = scene.views[0].pose();
+        let img = noise_rgba8(1024 / k, 512 / k, 7);
+        let views = [BakeView { pose, image: &img, masked: false }];
+        let size = 512 / k;
+        let opts = OptimiseOptions { iterations: usize::MAX, size, ..Default::default() };
+        let mut opt = optimise::Optimiser::new(ctx, &gpu, &at.face_uv, &init, &views, &opts)?;
+        let mut t = 0;
+        let g = time_encoded(ctx, o.gpu_reps, 32, |enc, prof| {
+            t += 1;
+            opt.encode_step(enc, t - 1, Some(prof))
+        })?;
+        // The CPU reference of one iteration on one of those views.
+        let face = CubeFace::PosZ;
+        let rf = face.rotation();
+        let fpose = crate::camera::Pose::new(rf * pose.rotation, rf * pose.translation);
+        let pin = CubeFace::pinhole(size);
+        let lens = Lens::Pinhole(pin);
+        let frags = raster::cpu(&bvh, &fpose, &lens)?.frags;
+        let target = crate::resample::erp_to_perspective::cpu(&img, &pin, rf.transpose(), false)?.words;
+        let cfg = specular::network(opts.hidden, opts.hidden_layers);
+        let mut wts = specular::init_weights(&cfg, 0);
+        let mut ks = Texture::new(at.width, at.height, 3);
+        let mut kd = init.clone();
+        let c = time_cpu(o.cpu_reps.min(3), || {
+            let s = optimise::cpu_step(
+                &frags,
+                &target,
+                &at.face_uv,
+                &kd,
+                Some((&ks, &cfg, &wts)),
+                &fpose,
+                &lens,
+                &photo::LossWeights::default(),
+            )?;
+            let p = crate::geometry::adam::params(
+                &crate::geometry::adam::AdamOptions { lr: opts.lr, beta1: 0.9, beta2: 0.99, eps: 1e-8 },
+                0,
+                1,
+                1.0,
+            );
+            let mut m = vec![0f32; kd.data.len()];
+            let mut v = m.clone();
+            crate::geometry::adam::step_cpu(&p, &mut kd.data, &s.d_kd, &mut m, &mut v);
+            crate::geometry::adam::step_cpu(&p, &mut ks.data, &s.d_ks, &mut m, &mut v);
+            let (mut m, mut v) = (vec![0f32; wts.len()], vec![0f32; wts.len()]);
+            crate::geometry::adam::step_cpu(&p, &mut wts, &s.d_weights, &mut m, &mut v);
+            Ok(())
+        })?;
+        // One item per iteration, scaled so that the throughput column reads iterations/s.
+        let size = format!("{size}x{size} view, {}x{} atlas, diffuse + specular ({} training views)", at.width, at.height, opt.views());
+        out.push(result("texture_optimise_step", size, g, c, 1e6, "it/s", o));
     }
     if wants("match_descriptors") {
         progress("match_descriptors");

@@ -41,8 +41,10 @@ enum Command {
     Priors(cli::priors::PriorsArgs),
     /// Train the neural SDF on the posed panoramas, then marching cubes: OUT/geometry/mesh.ply.
     Geometry(cli::geometry::GeometryArgs),
-    /// The TexRecon-style texture of the mesh from the posed panoramas: OUT/texture/mesh.glb (and .obj).
+    /// Texture the mesh from the posed panoramas (TexRecon-style, then diffuse + specular optimisation): OUT/texture/mesh.glb (and .obj).
     Texture(cli::texture::TextureArgs),
+    /// Render the textured model of OUT/texture from a pose, as a panorama or a pinhole view.
+    Render(cli::render::RenderArgs),
 }
 
 fn init_logging(verbose: u8) {
@@ -78,6 +80,7 @@ fn main() -> ExitCode {
         Command::Priors(a) => cli::priors::run(&gpu, a),
         Command::Geometry(a) => cli::geometry::run(&gpu, a),
         Command::Texture(a) => cli::texture::run(&gpu, a),
+        Command::Render(a) => cli::render::run(&gpu, a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -678,7 +678,19 @@ fn texture_bakes_the_ground_truth_mesh_scores_held_out_views_and_refuses_bad_inp
     let out = d.join("out");
     let run = |extra: &[&str]| bin().arg("texture").arg(&out).arg("--capture").arg(&cap).args(extra).output().unwrap();
     let mesh = cap.join("mesh_gt.ply");
-    let o = run(&["--gt", "--mesh", mesh.to_str().unwrap(), "--atlas-size", "256", "--level"]);
+    let o = run(&[
+        "--gt",
+        "--mesh",
+        mesh.to_str().unwrap(),
+        "--atlas-size",
+        "256",
+        "--level",
+        "--iterations",
+        "24",
+        "--view-size",
+        "32",
+        "--ablation",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("texture/report.json")).unwrap()).unwrap();
     assert!(report["charts"].as_u64().unwrap() >= 6, "{report}");
@@ -690,9 +702,40 @@ fn texture_bakes_the_ground_truth_mesh_scores_held_out_views_and_refuses_bad_inp
     assert_eq!(tests.len(), 2, "{report}");
     let psnr = report["test_psnr"].as_f64().unwrap();
     assert!(psnr > 20.0, "held-out PSNR {psnr}: {report}");
-    for f in ["mesh.glb", "mesh.obj", "mesh.mtl", "atlas.png", "renders/test_000.png"] {
+    for f in ["mesh.glb", "mesh.obj", "mesh.mtl", "atlas.png", "renders/test_000.png", "appearance.json", "diffuse.exr", "specular.exr"] {
         assert!(out.join("texture").join(f).is_file(), "{f} missing");
     }
+    // The ablation: the initial texture, diffuse-only and diffuse + specular
+    // optimisations, each scored; the last is the model written.
+    assert_eq!(report["model"], "diffuse_specular", "{report}");
+    for stage in ["texrecon", "diffuse", "diffuse_specular"] {
+        assert!(report["stages"][stage]["test_psnr"].as_f64().unwrap() > 15.0, "{stage}: {report}");
+    }
+    let opt = &report["stages"]["diffuse_specular"]["optimisation"];
+    assert_eq!(opt["iterations"], 24, "{report}");
+    assert!(opt["iterations_per_second"].as_f64().unwrap() > 0.0 && opt["loss"].as_array().unwrap().len() == 1, "{report}");
+    // `render` reads the model back and draws it from a test view's pose,
+    // as a panorama and as a pinhole view.
+    let gt = im360::capture::gt::GroundTruth::load(&cap.join("gt.json")).unwrap();
+    let p = gt.test[0].pose();
+    let pose: Vec<String> = p.quaternion_wxyz().iter().chain(&p.translation.to_array()).map(|v| v.to_string()).collect();
+    let png = d.join("render.png");
+    let r = bin().arg("render").arg(&out).args(["--pose", &pose.join(","), "--erp-width", "128", "-o"]).arg(&png).output().unwrap();
+    assert!(r.status.success(), "{}", stderr(&r));
+    let img = image::open(&png).unwrap().to_rgba8();
+    assert_eq!((img.width(), img.height()), (128, 64));
+    // The same pose and size as the scored render: the same image.
+    let scored = image::open(out.join("texture/renders/test_000.png")).unwrap().to_rgba8();
+    let diff =
+        img.pixels().zip(scored.pixels()).map(|(a, b)| (0..3).map(|k| (a[k] as i32 - b[k] as i32).abs()).max().unwrap()).max().unwrap();
+    assert!(diff <= 1, "render differs from the scored view by {diff}/255");
+    let r = bin().arg("render").arg(&out).args(["--pose", &pose.join(","), "--pinhole", "40x30", "-o"]).arg(&png).output().unwrap();
+    assert!(r.status.success(), "{}", stderr(&r));
+    assert_eq!(image::open(&png).unwrap().width(), 40);
+    let e = error_line(&bin().arg("render").arg(&out).args(["--pose", "1,0,0"]).output().unwrap());
+    assert!(e.contains("seven"), "{e}");
+    let e = error_line(&bin().arg("render").arg(d.join("nowhere")).args(["--pose", "1,0,0,0,0,0,0"]).output().unwrap());
+    assert!(e.contains("run `im360-gpu texture` first"), "{e}");
     // The GLB: read back by the gltf crate, and by the Khronos validator
     // when .ci/run (or `npm install --prefix tools gltf-validator`) set it up.
     let glb_path = out.join("texture/mesh.glb");
@@ -714,6 +757,8 @@ fn texture_bakes_the_ground_truth_mesh_scores_held_out_views_and_refuses_bad_inp
     assert!(e.contains("no mesh to texture") && e.contains("geometry"), "{e}");
     let e = error_line(&run(&["--gt", "--mesh", mesh.to_str().unwrap(), "--lambda=-1"]));
     assert!(e.contains("--lambda must be zero or positive"), "{e}");
+    let e = error_line(&run(&["--gt", "--mesh", mesh.to_str().unwrap(), "--mlp-lr=0"]));
+    assert!(e.contains("--mlp-lr must be positive"), "{e}");
     let e = error_line(&run(&["--mesh", mesh.to_str().unwrap()]));
     assert!(e.contains("run `im360-gpu sfm` first, or pass --gt"), "{e}");
 }

@@ -9,6 +9,11 @@
 // mlp_grad_reduce.wgsl sums the segments in order: the result is
 // deterministic, with no atomics. Host and CPU reference:
 // src/geometry/mlp.rs.
+//
+// With a point stride k > 1 the sums run over every k-th point only (the
+// segments over those): an estimate of the full sum over k, for batches
+// so large that a subsample of them fixes a small network's gradient (the
+// texture optimisation's specular network sees every pixel of a view).
 #import dispatch
 #import mlp
 
@@ -17,7 +22,8 @@ struct GradParams {
     // Points per segment.
     segment: u32,
     segments: u32,
-    _pad0: u32,
+    // Every point_stride-th point is summed (0 or 1: all of them).
+    point_stride: u32,
     _pad1: u32,
 }
 
@@ -78,9 +84,11 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let hstride = mlp_hidden_total(net);
     let pstride = hstride + mlp_dim(net, net.layers);
     let d0 = mlp_dim(net, 0u);
-    let p_end = min((seg + 1u) * params.segment, net.n_points);
+    let ps = max(params.point_stride, 1u);
+    let q_end = min((seg + 1u) * params.segment, (net.n_points + ps - 1u) / ps);
     var s: array<array<f32, BI>, BO>;
-    for (var p = seg * params.segment; p < p_end; p++) {
+    for (var q = seg * params.segment; q < q_end; q++) {
+        let p = q * ps;
         var g: array<f32, BO>;
         var x: array<f32, BI>;
         for (var a = 0u; a < BO; a++) {

@@ -9,6 +9,11 @@ struct Params {
     width: u32,
     height: u32,
     channels: u32,
+    // values per fragment in out / d_out, the channels first
+    stride: u32,
+    _p0: u32,
+    _p1: u32,
+    _p2: u32,
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
@@ -27,13 +32,13 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let c = params.channels;
     if f.x == 0xffffffffu {
         for (var k = 0u; k < c; k++) {
-            out[i * c + k] = 0.0;
+            out[i * params.stride + k] = 0.0;
         }
         return;
     }
     let t = bilinear_taps(fragment_uv(f.x, bitcast<f32>(f.y), bitcast<f32>(f.z)), params.width, params.height);
     for (var k = 0u; k < c; k++) {
-        out[i * c + k] = t.weight.x * texels[t.idx.x * c + k] + t.weight.y * texels[t.idx.y * c + k]
+        out[i * params.stride + k] = t.weight.x * texels[t.idx.x * c + k] + t.weight.y * texels[t.idx.y * c + k]
             + t.weight.z * texels[t.idx.z * c + k] + t.weight.w * texels[t.idx.w * c + k];
     }
 }

@@ -10,6 +10,11 @@ struct Params {
     width: u32,
     height: u32,
     channels: u32,
+    // values per fragment in out / d_out, the channels first
+    stride: u32,
+    _p0: u32,
+    _p1: u32,
+    _p2: u32,
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
@@ -31,7 +36,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let c = params.channels;
     let t = bilinear_taps(fragment_uv(f.x, bitcast<f32>(f.y), bitcast<f32>(f.z)), params.width, params.height);
     for (var k = 0u; k < c; k++) {
-        let g = d_out[i * c + k];
+        let g = d_out[i * params.stride + k];
         if g == 0.0 {
             continue;
         }

@@ -1,4 +1,6 @@
-//! mlp_forward, mlp_backward, mlp_weight_grad and mlp_grad_reduce against
+//! mlp_forward, mlp_backward (and their fixed-shape twins for the specular
+//! network, specular_forward and specular_backward), mlp_weight_grad and
+//! mlp_grad_reduce against
 //! the CPU references (src/geometry/mlp.rs), the GPU gradients against finite
 //! differences of the CPU forward, and adam against its CPU twin
 //! (src/geometry/adam.rs).
@@ -25,6 +27,8 @@ fn configs() -> Vec<MlpConfig> {
         // Deep and wide, near the 16384 parameters the kernels' uniform block holds.
         MlpConfig { dims: vec![64, 64, 64, 64, 39], activation: Activation::Softplus { beta: 2.0 } },
         MlpConfig { dims: vec![1, 1], activation: Activation::Relu },
+        // The specular network: its own fixed-shape kernels.
+        MlpConfig { dims: vec![6, 32, 32, 3], activation: Activation::Relu },
     ]
 }
 
@@ -62,6 +66,39 @@ fn forward_and_backward_match_cpu() {
             }
         }
     }
+}
+
+#[test]
+fn sampled_weight_gradients_sum_every_kth_point() {
+    // The specular network's shape; 2500 points at strides that do and do
+    // not divide them, with a partial last segment (1024 per segment).
+    let ctx = ctx();
+    let cfg = MlpConfig { dims: vec![6, 32, 32, 3], activation: Activation::Relu };
+    let n = 2500;
+    let w = cfg.init(4);
+    let x = random(n * 6, 6, 1.0);
+    let d = random(n * 3, 7, 1.0);
+    let (_, full_dx) = {
+        let (_, tr) = mlp::forward_cpu(&cfg, &w, &x).unwrap();
+        mlp::backward_cpu(&cfg, &w, &tr, &d).unwrap()
+    };
+    for k in [1usize, 3, 8] {
+        let (_, dw, dx) = mlp::gpu_sampled(&ctx, &cfg, &w, &x, &d, k as u32).unwrap();
+        // The CPU reference on the subsample alone.
+        let xs: Vec<f32> = (0..n).step_by(k).flat_map(|p| x[6 * p..6 * p + 6].to_vec()).collect();
+        let ds: Vec<f32> = (0..n).step_by(k).flat_map(|p| d[3 * p..3 * p + 3].to_vec()).collect();
+        let (_, tr) = mlp::forward_cpu(&cfg, &w, &xs).unwrap();
+        let (want_dw, _) = mlp::backward_cpu(&cfg, &w, &tr, &ds).unwrap();
+        let big = want_dw.iter().fold(0f64, |m, v| m.max(v.abs()));
+        for (j, (a, b)) in dw.iter().zip(&want_dw).enumerate() {
+            assert!(close(*a, *b, 1e-4 * big + 1e-4 * b.abs()), "stride {k}: weight gradient {j}: {a} vs {b}");
+        }
+        // Input gradients stay every point's.
+        for (j, (a, b)) in dx.iter().zip(&full_dx).enumerate() {
+            assert!(close(*a, *b, 1e-4 * b.abs().max(1.0)), "stride {k}: input gradient {j}: {a} vs {b}");
+        }
+    }
+    assert!(mlp::gpu_sampled(&ctx, &cfg, &w, &x, &d, 0).is_err());
 }
 
 #[test]

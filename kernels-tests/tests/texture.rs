@@ -158,19 +158,26 @@ fn random_inputs(n: usize, faces: usize, tex: (u32, u32, u32), seed: u64) -> (Ve
 #[test]
 fn texture_sample_matches_cpu_and_texel_centres_return_texels() {
     let ctx = ctx();
-    for (seed, dims, n) in [(2u64, (37u32, 23u32, 3u32), 1000usize), (3, (1, 1, 1), 65), (4, (64, 16, 5), 4097)] {
+    // The last case fills the front of wider records, as the specular
+    // network's inputs are filled; the slots past the channels stay zero.
+    for (seed, dims, n, stride) in
+        [(2u64, (37u32, 23u32, 3u32), 1000usize, 3u32), (3, (1, 1, 1), 65, 1), (4, (64, 16, 5), 4097, 5), (8, (19, 7, 3), 777, 6)]
+    {
         let (frags, face_uv, tex) = random_inputs(n, 50, dims, seed);
-        let g = sample::gpu_forward(&ctx, &frags, &face_uv, &tex).unwrap();
-        let c = sample::cpu_forward(&frags, &face_uv, &tex).unwrap();
-        assert_eq!(g.len(), n * dims.2 as usize);
+        let g = sample::gpu_forward(&ctx, &frags, &face_uv, &tex, stride).unwrap();
+        let c = sample::cpu_forward(&frags, &face_uv, &tex, stride).unwrap();
+        assert_eq!(g.len(), n * stride as usize);
         for (i, (a, b)) in g.iter().zip(&c).enumerate() {
             assert!((a - b).abs() <= 1e-5, "{dims:?} value {i}: {a} vs {b}");
         }
-        let c = dims.2 as usize;
+        let (c, s) = (dims.2 as usize, stride as usize);
         for (i, f) in frags.iter().enumerate().filter(|(_, f)| !f.hit()) {
-            assert!(g[i * c..(i + 1) * c].iter().all(|&v| v == 0.0), "empty fragment {i} {f:?} was given a colour");
+            assert!(g[i * s..i * s + c].iter().all(|&v| v == 0.0), "empty fragment {i} {f:?} was given a colour");
         }
+        assert!((0..n).all(|i| g[i * s + c..(i + 1) * s].iter().all(|&v| v == 0.0)), "stride {s}: a slot past the channels was written");
+        assert!(g.iter().any(|&v| v != 0.0));
     }
+    assert!(sample::gpu_forward(&ctx, &[], &[], &Texture::new(2, 2, 3), 2).is_err(), "a stride under the channels must be refused");
     // One face whose three corners sit on texel centres: each returns its texel.
     let (w, h) = (7u32, 5u32);
     let mut tex = Texture::new(w, h, 1);
@@ -182,14 +189,14 @@ fn texture_sample_matches_cpu_and_texel_centres_return_texels() {
     let centre = |x: u32, y: u32| [(x as f32 + 0.5) / w as f32, (y as f32 + 0.5) / h as f32];
     let face_uv: Vec<f32> = [centre(0, 0), centre(6, 0), centre(2, 4)].concat();
     let corners = [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0)].map(|(b1, b2)| Fragment { face: 0, b1, b2, t: 1.0 });
-    let g = sample::gpu_forward(&ctx, &corners, &face_uv, &tex).unwrap();
+    let g = sample::gpu_forward(&ctx, &corners, &face_uv, &tex, 1).unwrap();
     assert_eq!(g, vec![0.0, 6.0, 402.0]);
     // Empty input, and uvs of a face that does not exist.
-    assert!(sample::gpu_forward(&ctx, &[], &face_uv, &tex).unwrap().is_empty());
+    assert!(sample::gpu_forward(&ctx, &[], &face_uv, &tex, 1).unwrap().is_empty());
     let stray = [Fragment { face: 3, ..corners[0] }];
-    let e = sample::gpu_forward(&ctx, &stray, &face_uv, &tex).err().unwrap().to_string();
+    let e = sample::gpu_forward(&ctx, &stray, &face_uv, &tex, 1).err().unwrap().to_string();
     assert!(e.contains("only 1 faces have uvs"), "{e}");
-    assert!(sample::gpu_forward(&ctx, &[], &face_uv, &Texture::new(0, 4, 3)).is_err());
+    assert!(sample::gpu_forward(&ctx, &[], &face_uv, &Texture::new(0, 4, 3), 3).is_err());
 }
 
 #[test]
@@ -199,23 +206,30 @@ fn texture_sample_backward_matches_cpu_and_finite_differences() {
     let (frags, face_uv, tex) = random_inputs(3000, 40, (13, 9, 3), 5);
     let mut r = rng(6);
     let d_out: Vec<f32> = (0..frags.len() * 3).map(|_| r.random_range(-1.0..1.0)).collect();
-    let c = sample::cpu_backward(&frags, &face_uv, &tex, &d_out).unwrap();
+    let c = sample::cpu_backward(&frags, &face_uv, &tex, &d_out, 3).unwrap();
     // The bound per texel: the sum of its absolute contributions.
     let abs_out: Vec<f32> = d_out.iter().map(|v| v.abs()).collect();
-    let bound = sample::cpu_backward(&frags, &face_uv, &tex, &abs_out).unwrap();
+    let bound = sample::cpu_backward(&frags, &face_uv, &tex, &abs_out, 3).unwrap();
     for scatter in [Scatter::FloatAtomics, Scatter::CompareAndSwap] {
         if scatter == Scatter::FloatAtomics && Scatter::best(&ctx) != Scatter::FloatAtomics {
             continue;
         }
-        let g = sample::gpu_backward(&ctx, &frags, &face_uv, &tex, &d_out, scatter).unwrap();
+        let g = sample::gpu_backward(&ctx, &frags, &face_uv, &tex, &d_out, 3, scatter).unwrap();
         for i in 0..c.len() {
             assert!((g[i] - c[i]).abs() <= 1e-5 * bound[i] + 1e-7, "{scatter:?} texel value {i}: {} vs {}", g[i], c[i]);
         }
         assert!(bound.iter().any(|&b| b > 10.0), "the test lost its collisions");
+        // Gradients read from the front of wider records (the specular
+        // network's input gradients): the same texel gradient.
+        let wide: Vec<f32> = d_out.chunks(3).flat_map(|g| [g[0], g[1], g[2], 9.0, -9.0]).collect();
+        let gw = sample::gpu_backward(&ctx, &frags, &face_uv, &tex, &wide, 5, scatter).unwrap();
+        for i in 0..c.len() {
+            assert!((gw[i] - c[i]).abs() <= 1e-5 * bound[i] + 1e-7, "{scatter:?} stride 5, texel value {i}: {} vs {}", gw[i], c[i]);
+        }
     }
     // L = sum(d_out * forward(texels)), in f64.
     let loss = |t: &Texture| -> f64 {
-        let out = sample::cpu_forward(&frags, &face_uv, t).unwrap();
+        let out = sample::cpu_forward(&frags, &face_uv, t, 3).unwrap();
         out.iter().zip(&d_out).map(|(a, b)| *a as f64 * *b as f64).sum()
     };
     let eps = 1e-2;
@@ -227,10 +241,10 @@ fn texture_sample_backward_matches_cpu_and_finite_differences() {
         assert!((fd - c[k] as f64).abs() <= 1e-3 * fd.abs().max(1.0), "texel value {k}: finite difference {fd} vs {}", c[k]);
     }
     // Nothing to scatter: a zero gradient, no dispatch error.
-    let g = sample::gpu_backward(&ctx, &[], &face_uv, &tex, &[], Scatter::best(&ctx)).unwrap();
+    let g = sample::gpu_backward(&ctx, &[], &face_uv, &tex, &[], 3, Scatter::best(&ctx)).unwrap();
     assert!(g.iter().all(|&v| v == 0.0) && g.len() == tex.data.len());
     let none = vec![Fragment { face: NO_FACE, ..Fragment::EMPTY }; 5];
-    let g = sample::gpu_backward(&ctx, &none, &face_uv, &tex, &[1.0; 15], Scatter::best(&ctx)).unwrap();
+    let g = sample::gpu_backward(&ctx, &none, &face_uv, &tex, &[1.0; 15], 3, Scatter::best(&ctx)).unwrap();
     assert!(g.iter().all(|&v| v == 0.0));
 }
 
@@ -308,7 +322,7 @@ fn a_texture_rendered_into_a_panorama_bakes_back() {
     let pose = Pose::from_center(glam::DMat3::from_rotation_y(0.3), DVec3::new(0.2, 0.1, -0.1));
     let gpu = GpuMesh::upload(&ctx, &raster::mesh_bvh(&mesh).unwrap()).unwrap();
     let view = gpu.rasterize(&ctx, &pose, &Lens::Erp { width: 1024 }).unwrap();
-    let rgb = sample::gpu_forward(&ctx, &view.frags, &a.face_uv, &tex).unwrap();
+    let rgb = sample::gpu_forward(&ctx, &view.frags, &a.face_uv, &tex, 3).unwrap();
     let mut pano = Raster::new(1024, 512, PixelFormat::Rgba8);
     for (i, w) in pano.words.iter_mut().enumerate() {
         *w = im360::raster::pack_rgba8([rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2], 1.0]);

@@ -6,6 +6,7 @@ pub mod info;
 pub mod matches;
 pub mod posed;
 pub mod priors;
+pub mod render;
 pub mod scene;
 pub mod sfm;
 pub mod texture;

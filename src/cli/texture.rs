@@ -1,7 +1,10 @@
 //! `im360-gpu texture OUT --capture CAPTURE`: the TexRecon-style initial
-//! texture of `OUT/geometry/mesh.ply` from the posed panoramas:
-//! `OUT/texture/mesh.glb` (the atlas embedded as `baseColor`),
-//! `OUT/texture/mesh.obj` + `mesh.mtl` + `atlas.png`, and
+//! texture of `OUT/geometry/mesh.ply` from the posed panoramas, then the
+//! optimisation of the diffuse texture, the specular features and their
+//! network on the panoramas' cube faces: `OUT/texture/mesh.glb` (the
+//! diffuse atlas embedded as `baseColor`), `OUT/texture/mesh.obj` +
+//! `mesh.mtl` + `atlas.png`, the appearance model for `render`
+//! (`appearance.json`, `diffuse.exr`, `specular.exr`), and
 //! `OUT/texture/report.json`. When the capture has held-out views with
 //! ground-truth poses (gt.json's `test`), it renders them and scores PSNR
 //! and SSIM: with `--gt` as they are, with SfM poses carried into the
@@ -13,18 +16,21 @@ use clap::Args;
 use im360::capture::gt::GroundTruth;
 use im360::capture::{load_erp, Capture};
 use im360::eval::image::{psnr, ssim};
-use im360::export::{glb, obj, ply};
+use im360::export::ply;
 use im360::gpu::{GpuContext, GpuOptions};
 use im360::io::{save_png, write_atomic};
 
-use im360::raster::{PixelFormat, Raster};
+use im360::raster::Raster;
 use im360::texture::atlas::AtlasOptions;
 use im360::texture::bake::{BakeView, NO_VIEW};
 use im360::texture::init::{self, InitOptions};
 use im360::texture::level::LevelOptions;
+use im360::texture::model;
+use im360::texture::optimise::{optimise, Appearance, OptimiseOptions};
+use im360::texture::photo::LossWeights;
 use im360::texture::raster::{self, GpuMesh, Lens};
 use indicatif::{ProgressBar, ProgressStyle};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 #[derive(Args)]
@@ -69,6 +75,39 @@ pub struct TextureArgs {
     /// Weight of the levelling's smoothness within a patch, against its seam terms
     #[arg(long, default_value_t = 10.0)]
     pub level_smooth: f64,
+    /// Texture optimisation iterations after the initialisation, one
+    /// training view each (0: keep the initial texture)
+    #[arg(long, default_value_t = 7000)]
+    pub iterations: usize,
+    /// Side of the square training views (the panoramas' cube faces),
+    /// pixels [default: a quarter of the panoramas' width, at most 512
+    /// (IM360's): the faces' own resolution]
+    #[arg(long)]
+    pub view_size: Option<u32>,
+    /// Adam's step for the textures; it decays exponentially to
+    /// lr * lr-final by the last iteration
+    #[arg(long, default_value_t = 5e-3)]
+    pub lr: f32,
+    #[arg(long, default_value_t = 0.1)]
+    pub lr_final: f32,
+    /// Adam's step for the specular network
+    #[arg(long, default_value_t = 5e-3)]
+    pub mlp_lr: f32,
+    /// Fit the diffuse texture alone: no specular features or network
+    #[arg(long)]
+    pub diffuse_only: bool,
+    /// Also fit the diffuse-only model and score all three on the held-out
+    /// views: IM360's ablation (initial, diffuse-only, diffuse + specular)
+    #[arg(long, conflicts_with = "diffuse_only")]
+    pub ablation: bool,
+    /// Weights of the loss's L1 and 1 - SSIM terms
+    #[arg(long, default_value_t = 0.8)]
+    pub l1_weight: f32,
+    #[arg(long, default_value_t = 0.2)]
+    pub ssim_weight: f32,
+    /// Seed of the network's initial weights and the order of the views
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
 }
 
 pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
@@ -79,6 +118,18 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
     if !(a.level_smooth > 0.0 && a.level_smooth.is_finite()) {
         bail!("--level-smooth must be positive, got {}", a.level_smooth);
     }
+    let mut oo = OptimiseOptions {
+        iterations: a.iterations,
+        size: a.view_size.unwrap_or(512),
+        lr: a.lr,
+        lr_final: a.lr_final,
+        mlp_lr: a.mlp_lr,
+        specular: !a.diffuse_only,
+        weights: LossWeights { l1: a.l1_weight, ssim: a.ssim_weight },
+        seed: a.seed,
+        ..Default::default()
+    };
+    oo.check()?;
     let cap = Capture::open(&a.capture)?;
     let posed = Posed::load(&a.out, &cap, a.gt, 0.0)?;
     let mesh_path = a.mesh.clone().unwrap_or_else(|| a.out.join("geometry/mesh.ply"));
@@ -91,6 +142,10 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
     std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
     let ctx = GpuContext::new(gpu)?;
     let images: Vec<(Raster, bool)> = posed.poses.iter().map(|(i, _)| cap.load(*i)).collect::<Result<_>>()?;
+    if a.view_size.is_none() {
+        let width = images.iter().map(|(img, _)| img.width).max().unwrap_or(2048);
+        oo.size = (width / 4).clamp(16, 512);
+    }
     let views: Vec<BakeView> =
         posed.poses.iter().zip(&images).map(|((_, pose), (img, masked))| BakeView { pose: *pose, image: img, masked: *masked }).collect();
     let opts = InitOptions {
@@ -108,65 +163,58 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
     })?;
     bar.finish_and_clear();
     let init_s = started.elapsed().as_secs_f64();
-    let mut atlas_img = Raster::new(init.atlas.width, init.atlas.height, PixelFormat::Rgba8);
-    for (i, w) in atlas_img.words.iter_mut().enumerate() {
-        let t = &init.texture.data[3 * i..3 * i + 3];
-        *w = im360::raster::pack_rgba8([t[0], t[1], t[2], 1.0]);
+    let gpu_mesh = GpuMesh::upload(&ctx, &raster::mesh_bvh(&mesh)?)?;
+    let face_uv = &init.atlas.face_uv;
+    // The models to score: the initial texture, then what the optimisation
+    // makes of it (with --ablation, both the diffuse-only and the full one).
+    let mut models = vec![("texrecon", Appearance { diffuse: init.texture.clone(), specular: None }, serde_json::Value::Null)];
+    let mut runs = Vec::new();
+    if a.iterations > 0 {
+        if a.ablation {
+            runs.push(("diffuse", OptimiseOptions { specular: false, ..oo.clone() }));
+        }
+        runs.push((if a.diffuse_only { "diffuse" } else { "diffuse_specular" }, oo.clone()));
     }
-    let mut png = Vec::new();
-    atlas_img.to_rgba8().write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).context("atlas: cannot encode PNG")?;
-    write_atomic(&dir.join("atlas.png"), &png)?;
-    obj::write(&dir, "mesh", &mesh, &init.atlas.face_uv, "atlas.png")?;
-    let extras = serde_json::json!({"im360": {"texel": init.atlas.texel, "charts": init.atlas.charts.len(), "stage": "texrecon"}});
-    glb::write(&dir.join("mesh.glb"), &mesh, &init.atlas.face_uv, &png, Some(&extras))?;
+    for (name, o) in runs {
+        let t0 = Instant::now();
+        let bar = ProgressBar::new(o.iterations as u64);
+        bar.set_style(
+            ProgressStyle::with_template("optimising {prefix} {bar:30} {pos}/{len} loss {msg} [{elapsed_precise}<{eta_precise}]")
+                .expect("template"),
+        );
+        bar.set_prefix(name);
+        let (model, history) = optimise(&ctx, &gpu_mesh, face_uv, &init.texture, &views, &o, |t, l| {
+            bar.set_position(t as u64);
+            bar.set_message(format!("{l:.4}"));
+        })?;
+        bar.finish_and_clear();
+        let secs = t0.elapsed().as_secs_f64();
+        let info = serde_json::json!({
+            "iterations": o.iterations,
+            "view_size": o.size,
+            "lr": o.lr, "lr_final": o.lr_final, "mlp_lr": o.mlp_lr,
+            "l1_weight": o.weights.l1, "ssim_weight": o.weights.ssim,
+            "seed": o.seed,
+            "loss": history.iter().map(|(t, l)| serde_json::json!([t, l])).collect::<Vec<_>>(),
+            "seconds": secs,
+            "iterations_per_second": o.iterations as f64 / secs,
+        });
+        models.push((name, model, info));
+    }
+    let (final_name, model, _) = models.last().expect("the initial texture at least");
+    let extras = serde_json::json!({"texel": init.atlas.texel, "charts": init.atlas.charts.len()});
+    model::save(&dir, &mesh, face_uv, model, final_name, extras)?;
     let unseen = init.labels.iter().filter(|&&l| l == NO_VIEW).count();
     let mut per_view = vec![0usize; views.len()];
     init.labels.iter().filter(|&&l| l != NO_VIEW).for_each(|&l| per_view[l as usize] += 1);
-    // Held-out views: rendered and scored where ground truth gives their
-    // poses; with SfM poses, carried into the model's frame by the
-    // similarity that best maps the training cameras' true centres onto
-    // the model's.
-    let mut test = Vec::new();
-    let gt_path = cap.root.join("gt.json");
-    let gt = if gt_path.is_file() { Some(GroundTruth::load(&gt_path)?) } else { None };
-    let to_model = match (&gt, a.gt) {
-        (Some(_), true) => Some((1.0, glam::DMat3::IDENTITY, glam::DVec3::ZERO)),
-        (Some(g), false) => {
-            let (mut x, mut y) = (Vec::new(), Vec::new());
-            for im in &g.images {
-                if let Some((_, p)) = posed.poses.iter().find(|(i, _)| cap.names[*i] == im.name) {
-                    x.push(im.pose().center());
-                    y.push(p.center());
-                }
-            }
-            im360::eval::pose::align_similarity(&x, &y)
-        }
-        (None, _) => None,
-    };
-    if let (Some(gt), Some((scale, rot_m, shift))) = (&gt, to_model) {
-        let gpu_mesh = GpuMesh::upload(&ctx, &raster::mesh_bvh(&mesh)?)?;
-        let renders = dir.join("renders");
-        for t in &gt.test {
-            let path = cap.root.join("test").join(&t.name);
-            if !path.is_file() {
-                log::warn!("{}: held-out view listed in gt.json is missing; skipped", path.display());
-                continue;
-            }
-            let truth = load_erp(&path)?;
-            // x_model = s R x_true + t; the camera frame scaled by s, which
-            // a panorama does not see.
-            let p = t.pose();
-            let rot = p.rotation * rot_m.transpose();
-            let pose = im360::camera::Pose::new(rot, scale * p.translation - rot * shift);
-            let img = init::render(&ctx, &gpu_mesh, &init.atlas.face_uv, &init.texture, &pose, &Lens::Erp { width: truth.width })?;
-            let (p, s) = (psnr(&img, &truth, None)?, ssim(&img, &truth, None)?);
-            std::fs::create_dir_all(&renders).with_context(|| format!("{}: cannot create", renders.display()))?;
-            save_png(&renders.join(&t.name).with_extension("png"), &img.to_rgba8())?;
-            test.push(serde_json::json!({"name": t.name, "psnr": p, "ssim": s}));
-        }
-    }
-    let mean =
-        |k: &str| (!test.is_empty()).then(|| test.iter().map(|t| t[k].as_f64().unwrap_or(f64::NAN)).sum::<f64>() / test.len() as f64);
+    let scores = score_held_out(&ctx, &a, &cap, &posed, &gpu_mesh, face_uv, &models, &dir)?;
+    let summary = |name: &str, k: &str| scores.get(name).and_then(|s| s[k].as_f64());
+    let stages: serde_json::Map<String, serde_json::Value> = models
+        .iter()
+        .map(|(name, _, info)| {
+            (name.to_string(), serde_json::json!({"optimisation": info, "test_psnr": summary(name, "psnr"), "test_ssim": summary(name, "ssim"), "test_views": scores.get(*name).map(|s| s["views"].clone())}))
+        })
+        .collect();
     let report = serde_json::json!({
         "mesh": mesh_path.display().to_string(),
         "poses": if a.gt { "gt" } else { "sfm" },
@@ -179,13 +227,17 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
         "selection_energy": init.energy,
         "seam_levelling": init.level,
         "baked_texels": init.baked.iter().filter(|&&b| b).count(),
-        "test_views": test,
-        "test_psnr": mean("psnr"),
-        "test_ssim": mean("ssim"),
+        "model": final_name,
+        "stages": stages,
+        "test_views": scores.get(*final_name).map(|s| s["views"].clone()).unwrap_or(serde_json::json!([])),
+        "test_psnr": summary(final_name, "psnr"),
+        "test_ssim": summary(final_name, "ssim"),
         "init_seconds": init_s,
         "seconds": started.elapsed().as_secs_f64(),
     });
     write_atomic(&dir.join("report.json"), serde_json::to_string_pretty(&report)?.as_bytes())?;
+    let scored: Vec<String> =
+        models.iter().filter_map(|(n, _, _)| Some(format!("{n} {:.2} dB / {:.3}", summary(n, "psnr")?, summary(n, "ssim")?))).collect();
     println!(
         "{} faces in {} charts on a {}x{} atlas ({:.1} mm texels), {} faces unseen{}; {:.0} s -> {}",
         mesh.faces.len(),
@@ -194,9 +246,78 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
         init.atlas.height,
         1e3 * init.atlas.texel,
         unseen,
-        mean("psnr").map_or(String::new(), |p| format!("; held-out views PSNR {p:.2} dB, SSIM {:.3}", mean("ssim").unwrap_or(f64::NAN))),
+        if scored.is_empty() { String::new() } else { format!("; held-out PSNR / SSIM: {}", scored.join(", ")) },
         started.elapsed().as_secs_f64(),
         dir.join("mesh.glb").display()
     );
     Ok(())
+}
+
+/// Each model's PSNR and SSIM on the held-out views (gt.json's `test`),
+/// rendered where ground truth gives their poses; with SfM poses, carried
+/// into the model's frame by the similarity that best maps the training
+/// cameras' true centres onto the model's. The last model's renders go to
+/// `renders/`.
+#[allow(clippy::too_many_arguments)]
+fn score_held_out(
+    ctx: &GpuContext,
+    a: &TextureArgs,
+    cap: &Capture,
+    posed: &Posed,
+    gpu_mesh: &GpuMesh,
+    face_uv: &[f32],
+    models: &[(&str, Appearance, serde_json::Value)],
+    dir: &Path,
+) -> Result<std::collections::HashMap<String, serde_json::Value>> {
+    let mut out = std::collections::HashMap::new();
+    let gt_path = cap.root.join("gt.json");
+    if !gt_path.is_file() {
+        return Ok(out);
+    }
+    let gt = GroundTruth::load(&gt_path)?;
+    let to_model = if a.gt {
+        Some((1.0, glam::DMat3::IDENTITY, glam::DVec3::ZERO))
+    } else {
+        let (mut x, mut y) = (Vec::new(), Vec::new());
+        for im in &gt.images {
+            if let Some((_, p)) = posed.poses.iter().find(|(i, _)| cap.names[*i] == im.name) {
+                x.push(im.pose().center());
+                y.push(p.center());
+            }
+        }
+        im360::eval::pose::align_similarity(&x, &y)
+    };
+    let Some((scale, rot_m, shift)) = to_model else { return Ok(out) };
+    let renders = dir.join("renders");
+    let mut views = Vec::new();
+    for t in &gt.test {
+        let path = cap.root.join("test").join(&t.name);
+        if !path.is_file() {
+            log::warn!("{}: held-out view listed in gt.json is missing; skipped", path.display());
+            continue;
+        }
+        // x_model = s R x_true + t; the camera frame scaled by s, which a
+        // panorama does not see.
+        let p = t.pose();
+        let rot = p.rotation * rot_m.transpose();
+        views.push((t.name.clone(), load_erp(&path)?, im360::camera::Pose::new(rot, scale * p.translation - rot * shift)));
+    }
+    for (k, (name, model, _)) in models.iter().enumerate() {
+        let mut scored = Vec::new();
+        for (vname, truth, pose) in &views {
+            let img = model.render(ctx, gpu_mesh, face_uv, pose, &Lens::Erp { width: truth.width })?;
+            let (p, s) = (psnr(&img, truth, None)?, ssim(&img, truth, None)?);
+            if k + 1 == models.len() {
+                std::fs::create_dir_all(&renders).with_context(|| format!("{}: cannot create", renders.display()))?;
+                save_png(&renders.join(vname).with_extension("png"), &img.to_rgba8())?;
+            }
+            scored.push(serde_json::json!({"name": vname, "psnr": p, "ssim": s}));
+        }
+        if scored.is_empty() {
+            continue;
+        }
+        let mean = |key: &str| scored.iter().map(|t| t[key].as_f64().unwrap_or(f64::NAN)).sum::<f64>() / scored.len() as f64;
+        out.insert(name.to_string(), serde_json::json!({"psnr": mean("psnr"), "ssim": mean("ssim"), "views": scored}));
+    }
+    Ok(out)
 }

@@ -139,7 +139,9 @@ pub struct GradParams {
     pub net: Params,
     pub segment: u32,
     pub segments: u32,
-    pub _pad: [u32; 2],
+    /// Every `point_stride`-th point is summed (0 or 1: all).
+    pub point_stride: u32,
+    pub _pad: u32,
 }
 
 #[repr(C)]
@@ -158,6 +160,38 @@ impl Kernel for MlpForward {
         workgroup: None,
     };
     type Params = Params;
+}
+
+/// The texture optimisation's specular network, `(K_s, v)` -> 32 -> 32 ->
+/// RGB with ReLU, evaluated for every pixel of a view: it has kernels of
+/// its own at that fixed shape (`wgsl/specular_forward.wgsl`,
+/// `wgsl/specular_backward.wgsl`), which `encode_forward` and
+/// `encode_backward` pick for it. With constant widths llvmpipe unrolls the
+/// loops and keeps activations in registers.
+pub const FIXED_DIMS: [usize; 4] = [6, 32, 32, 3];
+
+fn fixed_shape(cfg: &MlpConfig) -> bool {
+    cfg.activation == Activation::Relu && cfg.dims == FIXED_DIMS
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct FixedParams {
+    pub n_points: u32,
+    pub _pad: [u32; 3],
+}
+
+pub struct SpecularForward;
+pub struct SpecularBackward;
+
+impl Kernel for SpecularForward {
+    const SPEC: KernelSpec = KernelSpec { name: "specular_forward", ..MlpForward::SPEC };
+    type Params = FixedParams;
+}
+
+impl Kernel for SpecularBackward {
+    const SPEC: KernelSpec = KernelSpec { name: "specular_backward", ..MlpBackward::SPEC };
+    type Params = FixedParams;
 }
 
 impl Kernel for MlpBackward {
@@ -358,7 +392,12 @@ pub fn encode_forward(
 ) -> Result<()> {
     stage_weights(enc, cfg, weights, batch)?;
     let s: [&wgpu::Buffer; 4] = [&batch.weights, &batch.inputs, &batch.outputs, &batch.hidden];
-    ctx.dispatch::<MlpForward>(enc, &cfg.params(batch.n), &s, groups(ctx, batch.n as usize)?, prof)?;
+    if fixed_shape(cfg) {
+        let fp = FixedParams { n_points: batch.n, _pad: [0; 3] };
+        ctx.dispatch::<SpecularForward>(enc, &fp, &s, groups(ctx, batch.n as usize)?, prof)?;
+    } else {
+        ctx.dispatch::<MlpForward>(enc, &cfg.params(batch.n), &s, groups(ctx, batch.n as usize)?, prof)?;
+    }
     Ok(())
 }
 
@@ -370,15 +409,38 @@ pub fn encode_backward(
     cfg: &MlpConfig,
     weights: &wgpu::Buffer,
     batch: &GpuBatch,
+    prof: Option<&mut Profiler>,
+) -> Result<()> {
+    encode_backward_sampled(ctx, enc, cfg, weights, batch, 1, prof)
+}
+
+/// `encode_backward` with the weight gradients summed over every
+/// `point_stride`-th point only (`d_inputs` is still every point's):
+/// `point_stride` times it estimates the full sum.
+pub fn encode_backward_sampled(
+    ctx: &GpuContext,
+    enc: &mut wgpu::CommandEncoder,
+    cfg: &MlpConfig,
+    weights: &wgpu::Buffer,
+    batch: &GpuBatch,
+    point_stride: u32,
     mut prof: Option<&mut Profiler>,
 ) -> Result<()> {
+    if point_stride == 0 {
+        bail!("mlp: a point stride of 0");
+    }
     stage_weights(enc, cfg, weights, batch)?;
     let p = cfg.params(batch.n);
     let s: [&wgpu::Buffer; 5] = [&batch.weights, &batch.hidden, &batch.d_outputs, &batch.d_pre, &batch.d_inputs];
-    ctx.dispatch::<MlpBackward>(enc, &p, &s, groups(ctx, batch.n as usize)?, prof.as_deref_mut())?;
-    let segments = (batch.n as usize).div_ceil(SEGMENT);
+    if fixed_shape(cfg) {
+        let fp = FixedParams { n_points: batch.n, _pad: [0; 3] };
+        ctx.dispatch::<SpecularBackward>(enc, &fp, &s, groups(ctx, batch.n as usize)?, prof.as_deref_mut())?;
+    } else {
+        ctx.dispatch::<MlpBackward>(enc, &p, &s, groups(ctx, batch.n as usize)?, prof.as_deref_mut())?;
+    }
+    let segments = (batch.n as usize).div_ceil(point_stride as usize).div_ceil(SEGMENT);
     let s: [&wgpu::Buffer; 4] = [&batch.inputs, &batch.hidden, &batch.d_pre, &batch.partials];
-    let gp = GradParams { net: p, segment: SEGMENT as u32, segments: segments as u32, _pad: [0; 2] };
+    let gp = GradParams { net: p, segment: SEGMENT as u32, segments: segments as u32, point_stride, _pad: 0 };
     ctx.dispatch::<MlpWeightGrad>(enc, &gp, &s, groups(ctx, segments * cfg.weight_grad_blocks())?, prof.as_deref_mut())?;
     let rp = ReduceParams { n_params: cfg.param_count() as u32, segments: segments as u32, _pad: [0; 2] };
     ctx.dispatch::<MlpGradReduce>(enc, &rp, &[&batch.partials, &batch.d_weights], groups(ctx, cfg.param_count())?, prof)?;
@@ -412,6 +474,18 @@ pub fn gpu(
     inputs: &[f32],
     d_outputs: &[f32],
 ) -> Result<(Vec<f32>, Vec<f32>, Vec<f32>)> {
+    gpu_sampled(ctx, cfg, weights, inputs, d_outputs, 1)
+}
+
+/// `gpu` with the weight gradients over every `point_stride`-th point.
+pub fn gpu_sampled(
+    ctx: &GpuContext,
+    cfg: &MlpConfig,
+    weights: &[f32],
+    inputs: &[f32],
+    d_outputs: &[f32],
+    point_stride: u32,
+) -> Result<(Vec<f32>, Vec<f32>, Vec<f32>)> {
     check(cfg, weights, inputs)?;
     let n = inputs.len() / cfg.input_dim();
     if d_outputs.len() != n * cfg.output_dim() {
@@ -423,7 +497,7 @@ pub fn gpu(
     ctx.queue.write_buffer(&batch.d_outputs, 0, bytemuck::cast_slice(d_outputs));
     let mut enc = ctx.device.create_command_encoder(&Default::default());
     encode_forward(ctx, &mut enc, cfg, &w, &batch, None)?;
-    encode_backward(ctx, &mut enc, cfg, &w, &batch, None)?;
+    encode_backward_sampled(ctx, &mut enc, cfg, &w, &batch, point_stride, None)?;
     ctx.submit_checked("mlp", enc)?;
     let read = |b| buffer::readback_array::<f32>(ctx, b);
     let mut dw = read(&batch.d_weights)?;

@@ -110,7 +110,7 @@ pub fn render(
     lens: &Lens,
 ) -> Result<Raster> {
     let view = gpu.rasterize(ctx, pose, lens)?;
-    let rgb = sample::gpu_forward(ctx, &view.frags, face_uv, texture)?;
+    let rgb = sample::gpu_forward(ctx, &view.frags, face_uv, texture, texture.channels)?;
     let c = texture.channels as usize;
     let mut out = Raster::new(view.width, view.height, PixelFormat::Rgba8);
     for (i, w) in out.words.iter_mut().enumerate() {

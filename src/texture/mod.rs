@@ -2,14 +2,21 @@
 //! view sees (`raster`), and the bilinear texture lookup with its adjoint
 //! (`sample`), the two halves of the differentiable rasteriser that the
 //! texture optimisation runs on, and the bake of an atlas from the
-//! panoramas (`bake`). Each kernel's module sits beside its WGSL
-//! file and holds its CPU reference.
+//! panoramas (`bake`); then the optimisation (`optimise`) of the diffuse
+//! texture, the specular features and their network (`specular`) under the
+//! photometric loss (`photo`, with `ssim`). Each kernel's module sits
+//! beside its WGSL file and holds its CPU reference.
 
 pub mod atlas;
 pub mod bake;
 pub mod init;
 pub mod level;
+pub mod model;
+pub mod optimise;
+pub mod photo;
 pub mod raster;
 pub mod sample;
 pub mod score;
 pub mod select;
+pub mod specular;
+pub mod ssim;

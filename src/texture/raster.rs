@@ -57,7 +57,7 @@ impl Lens {
         }
     }
 
-    fn check(&self) -> Result<()> {
+    pub(crate) fn check(&self) -> Result<()> {
         let (w, h) = self.size();
         if let Lens::Erp { width } = self {
             if *width < 2 || !width.is_multiple_of(2) {
@@ -76,7 +76,7 @@ impl Lens {
     }
 
     /// The shader's camera-frame ray through the centre of pixel `(x, y)`.
-    fn ray(&self, x: u32, y: u32) -> Vec3 {
+    pub(crate) fn ray(&self, x: u32, y: u32) -> Vec3 {
         let (px, py) = (x as f32 + 0.5, y as f32 + 0.5);
         match *self {
             Lens::Erp { width } => erp::bearing_f32(px, py, width as f32, (width / 2) as f32),

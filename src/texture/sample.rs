@@ -44,6 +44,12 @@ pub struct Params {
     pub width: u32,
     pub height: u32,
     pub channels: u32,
+    /// Values per fragment in the output (forward) or its gradient
+    /// (backward), the texture's channels first: a stride past `channels`
+    /// lets the lookup fill the front of a wider record, such as the
+    /// specular network's inputs.
+    pub stride: u32,
+    pub _pad: [u32; 3],
 }
 
 const IO: &[Access] = &[Access::Read, Access::Read, Access::Read, Access::ReadWrite];
@@ -102,35 +108,45 @@ fn check(frags: &[Fragment], face_uv: &[f32], tex: &Texture) -> Result<()> {
     Ok(())
 }
 
-/// CPU reference of `texture_sample`: `channels` values per fragment, zero
-/// where it sees no face.
-pub fn cpu_forward(frags: &[Fragment], face_uv: &[f32], tex: &Texture) -> Result<Vec<f32>> {
+fn check_stride(tex: &Texture, stride: u32) -> Result<()> {
+    if stride < tex.channels {
+        bail!("texture_sample: a stride of {stride} values per fragment cannot hold {} channels", tex.channels);
+    }
+    Ok(())
+}
+
+/// CPU reference of `texture_sample`: `stride` values per fragment, the
+/// first `channels` the lookup (zero where it sees no face), the rest zero.
+pub fn cpu_forward(frags: &[Fragment], face_uv: &[f32], tex: &Texture, stride: u32) -> Result<Vec<f32>> {
     check(frags, face_uv, tex)?;
-    let c = tex.channels as usize;
-    let mut out = vec![0.0; frags.len() * c];
+    check_stride(tex, stride)?;
+    let (c, s) = (tex.channels as usize, stride as usize);
+    let mut out = vec![0.0; frags.len() * s];
     for (i, f) in frags.iter().enumerate().filter(|(_, f)| f.hit()) {
         let (idx, w) = taps(fragment_uv(face_uv, f), tex.width, tex.height);
         for k in 0..c {
             let t = |j: usize| tex.data[idx[j] as usize * c + k];
-            out[i * c + k] = w[0] * t(0) + w[1] * t(1) + w[2] * t(2) + w[3] * t(3);
+            out[i * s + k] = w[0] * t(0) + w[1] * t(1) + w[2] * t(2) + w[3] * t(3);
         }
     }
     Ok(out)
 }
 
 /// CPU reference of the backward pass: the texel gradient of
-/// `sum(d_out * forward(texels))`, accumulated in fragment order.
-pub fn cpu_backward(frags: &[Fragment], face_uv: &[f32], tex: &Texture, d_out: &[f32]) -> Result<Vec<f32>> {
+/// `sum(d_out * forward(texels))`, accumulated in fragment order; `d_out`
+/// holds `stride` values per fragment, the first `channels` read.
+pub fn cpu_backward(frags: &[Fragment], face_uv: &[f32], tex: &Texture, d_out: &[f32], stride: u32) -> Result<Vec<f32>> {
     check(frags, face_uv, tex)?;
-    let c = tex.channels as usize;
-    if d_out.len() != frags.len() * c {
-        bail!("texture_sample backward: {} gradients for {} fragments of {c} channels", d_out.len(), frags.len());
+    check_stride(tex, stride)?;
+    let (c, s) = (tex.channels as usize, stride as usize);
+    if d_out.len() != frags.len() * s {
+        bail!("texture_sample backward: {} gradients for {} fragments of {s} values", d_out.len(), frags.len());
     }
     let mut d = vec![0.0; tex.data.len()];
     for (i, f) in frags.iter().enumerate().filter(|(_, f)| f.hit()) {
         let (idx, w) = taps(fragment_uv(face_uv, f), tex.width, tex.height);
         for k in 0..c {
-            let g = d_out[i * c + k];
+            let g = d_out[i * s + k];
             for j in 0..4 {
                 d[idx[j] as usize * c + k] += w[j] * g;
             }
@@ -139,11 +155,13 @@ pub fn cpu_backward(frags: &[Fragment], face_uv: &[f32], tex: &Texture, d_out: &
     Ok(d)
 }
 
-fn params(n_pixels: u32, tex: &Texture) -> Params {
-    Params { n_pixels, width: tex.width, height: tex.height, channels: tex.channels }
+fn params(n_pixels: u32, tex: &Texture, stride: u32) -> Result<Params> {
+    check_stride(tex, stride)?;
+    Ok(Params { n_pixels, width: tex.width, height: tex.height, channels: tex.channels, stride, _pad: [0; 3] })
 }
 
-/// Record the forward lookup of `n_pixels` fragments into `out`.
+/// Record the forward lookup of `n_pixels` fragments into `out`, `stride`
+/// values per fragment.
 #[allow(clippy::too_many_arguments)]
 pub fn encode_forward(
     ctx: &GpuContext,
@@ -154,15 +172,17 @@ pub fn encode_forward(
     face_uv: &wgpu::Buffer,
     texels: &wgpu::Buffer,
     out: &wgpu::Buffer,
+    stride: u32,
     prof: Option<&mut Profiler>,
 ) -> Result<()> {
     let g = Workgroups::for_items(n_pixels as u64, 64);
-    ctx.dispatch::<TextureSample>(enc, &params(n_pixels, tex), &[frags, face_uv, texels, out], g, prof)?;
+    ctx.dispatch::<TextureSample>(enc, &params(n_pixels, tex, stride)?, &[frags, face_uv, texels, out], g, prof)?;
     Ok(())
 }
 
 /// Record the backward scatter, adding into `d_texels` (zero it first for
-/// a fresh gradient). `tex` gives only the texture's dimensions.
+/// a fresh gradient). `tex` gives only the texture's dimensions; `d_out`
+/// holds `stride` values per fragment.
 #[allow(clippy::too_many_arguments)]
 pub fn encode_backward(
     ctx: &GpuContext,
@@ -173,11 +193,12 @@ pub fn encode_backward(
     face_uv: &wgpu::Buffer,
     d_out: &wgpu::Buffer,
     d_texels: &wgpu::Buffer,
+    stride: u32,
     scatter: Scatter,
     prof: Option<&mut Profiler>,
 ) -> Result<()> {
     let g = Workgroups::for_items(n_pixels as u64, 64);
-    let (p, s) = (params(n_pixels, tex), [frags, face_uv, d_out, d_texels]);
+    let (p, s) = (params(n_pixels, tex, stride)?, [frags, face_uv, d_out, d_texels]);
     match scatter {
         Scatter::FloatAtomics => ctx.dispatch::<TextureSampleBackward>(enc, &p, &s, g, prof)?,
         Scatter::CompareAndSwap => ctx.dispatch::<TextureSampleBackwardCas>(enc, &p, &s, g, prof)?,
@@ -186,15 +207,16 @@ pub fn encode_backward(
 }
 
 /// `texture_sample` with upload and readback.
-pub fn gpu_forward(ctx: &GpuContext, frags: &[Fragment], face_uv: &[f32], tex: &Texture) -> Result<Vec<f32>> {
+pub fn gpu_forward(ctx: &GpuContext, frags: &[Fragment], face_uv: &[f32], tex: &Texture, stride: u32) -> Result<Vec<f32>> {
     check(frags, face_uv, tex)?;
+    check_stride(tex, stride)?;
     let n = frags.len();
     let fb = gpu::buffer::upload_array(ctx, "fragments", frags)?;
     let uvb = gpu::buffer::upload_array(ctx, "face uvs", face_uv)?;
     let tb = gpu::buffer::upload_array(ctx, "texels", &tex.data)?;
-    let out = gpu::buffer::storage_zeroed(ctx, "sampled", (n * tex.channels as usize * 4) as u64)?;
+    let out = gpu::buffer::storage_zeroed(ctx, "sampled", (n * stride as usize * 4) as u64)?;
     let mut enc = ctx.device.create_command_encoder(&Default::default());
-    encode_forward(ctx, &mut enc, n as u32, tex, &fb, &uvb, &tb, &out, None)?;
+    encode_forward(ctx, &mut enc, n as u32, tex, &fb, &uvb, &tb, &out, stride, None)?;
     ctx.submit_checked("texture_sample", enc)?;
     Ok(gpu::buffer::readback_array(ctx, &out)?)
 }
@@ -206,18 +228,20 @@ pub fn gpu_backward(
     face_uv: &[f32],
     tex: &Texture,
     d_out: &[f32],
+    stride: u32,
     scatter: Scatter,
 ) -> Result<Vec<f32>> {
     check(frags, face_uv, tex)?;
-    if d_out.len() != frags.len() * tex.channels as usize {
-        bail!("texture_sample backward: {} gradients for {} fragments of {} channels", d_out.len(), frags.len(), tex.channels);
+    check_stride(tex, stride)?;
+    if d_out.len() != frags.len() * stride as usize {
+        bail!("texture_sample backward: {} gradients for {} fragments of {stride} values", d_out.len(), frags.len());
     }
     let fb = gpu::buffer::upload_array(ctx, "fragments", frags)?;
     let uvb = gpu::buffer::upload_array(ctx, "face uvs", face_uv)?;
     let gb = gpu::buffer::upload_array(ctx, "d sampled", d_out)?;
     let d = gpu::buffer::storage_zeroed(ctx, "d texels", (tex.data.len() * 4) as u64)?;
     let mut enc = ctx.device.create_command_encoder(&Default::default());
-    encode_backward(ctx, &mut enc, frags.len() as u32, tex, &fb, &uvb, &gb, &d, scatter, None)?;
+    encode_backward(ctx, &mut enc, frags.len() as u32, tex, &fb, &uvb, &gb, &d, stride, scatter, None)?;
     ctx.submit_checked("texture_sample_backward", enc)?;
     Ok(gpu::buffer::readback_array(ctx, &d)?)
 }

@@ -1,0 +1,329 @@
+//! The texture optimisation's kernels against their CPU references
+//! (src/texture/ssim.rs, photo.rs, specular.rs): ssim_blur, ssim_map,
+//! photo_compose + photo_grad (the loss chain), view_dirs; the chain's
+//! gradient against finite differences of the loss in f64; and the whole
+//! optimisation on a small room, where it must bring a corrupted texture
+//! back towards the truth.
+//!
+//! Tolerances:
+//! * ssim_blur: the same f32 taps in the same order, so within 1e-6 of the
+//!   largest input (the shader may fuse a multiply-add).
+//! * ssim_map: a quotient of products of values in [0, 1] and stabilisers
+//!   of 1e-4: within 1e-4 relative of SSIM and of each coefficient's
+//!   largest magnitude in the plane.
+//! * the chain: the loss within 1e-5 relative; each gradient within 1e-3
+//!   of the largest gradient (blurring sums of products of f32 rounding).
+//! * finite differences: central, step 1e-3 in f64 on a loss with L1 kinks
+//!   away from the pixels probed; within 2% of the derivative plus 1e-3 of
+//!   the largest gradient.
+//! * view_dirs: unit vectors from the same f32 arithmetic, within 1e-5.
+
+use glam::{DMat3, DVec3, Vec3};
+use im360::camera::{Pinhole, Pose};
+use im360::export::ply::Mesh;
+use im360::raster::{pack_rgba8, PixelFormat, Raster};
+use im360::texture::atlas::{self, AtlasOptions};
+use im360::texture::bake::BakeView;
+use im360::texture::optimise::{self, OptimiseOptions};
+use im360::texture::photo::{self, LossWeights};
+use im360::texture::raster::{self, Fragment, GpuMesh, Lens};
+use im360::texture::sample::{self, Texture};
+use im360::texture::{specular, ssim};
+use kernels_tests::{ctx, rng};
+use rand::Rng;
+
+fn max_abs(v: &[f32]) -> f32 {
+    v.iter().fold(0.0, |m, x| m.max(x.abs()))
+}
+
+#[test]
+fn ssim_blur_matches_cpu_on_both_axes() {
+    let ctx = ctx();
+    let mut r = rng(1);
+    // 37 x 23 and 70 x 5 are no multiple of 64; 1 x 1 is all border; a
+    // 3-wide image is narrower than the window. Groups of four planes.
+    for (w, h, groups) in [(37u32, 23u32, 3u32), (70, 5, 2), (1, 1, 1), (3, 40, 4)] {
+        let src: Vec<f32> = (0..(w * h * groups * 4) as usize).map(|_| r.random_range(-1.0..1.0)).collect();
+        for axis in [0, 1] {
+            let g = ssim::gpu_blur(&ctx, &src, w, h, groups, axis).unwrap();
+            let c = ssim::cpu_blur(&src, w, h, groups, axis).unwrap();
+            let tol = 1e-6 * max_abs(&src);
+            for (i, (a, b)) in g.iter().zip(&c).enumerate() {
+                assert!((a - b).abs() <= tol, "{w}x{h}x{groups} axis {axis} value {i}: {a} vs {b}");
+            }
+        }
+    }
+    // A constant image keeps its value inside and loses weight at the
+    // border (zero padding), by exactly the taps that fall off.
+    let one = vec![1.0f32; 30 * 20 * 4];
+    let g = ssim::gpu_blur(&ctx, &one, 30, 20, 1, 0).unwrap();
+    let wts = ssim::weights();
+    assert!((g[ssim::at(2, 10 * 30 + 15, 600)] - 1.0).abs() < 1e-6);
+    let edge: f32 = wts[ssim::RADIUS..].iter().sum();
+    let e = g[ssim::at(3, 10 * 30, 600)];
+    assert!((e - edge).abs() < 1e-6, "{e} vs {edge}");
+    assert!((wts.iter().sum::<f32>() - 1.0).abs() < 1e-6);
+    assert!(ssim::gpu_blur(&ctx, &[], 0, 0, 3, 0).unwrap().is_empty());
+    assert!(ssim::gpu_blur(&ctx, &one, 30, 20, 1, 2).is_err(), "axis 2 must be refused");
+    assert!(ssim::gpu_blur(&ctx, &one, 31, 20, 1, 0).is_err(), "a size mismatch must be refused");
+}
+
+/// Random rendered and target planes as photo_compose lays them out, with
+/// a random loss weight per pixel.
+fn random_planes(n: usize, seed: u64) -> Vec<f32> {
+    let mut r = rng(seed);
+    let mut p = vec![0f32; ssim::packed_len(photo::PLANES, n)];
+    for c in 0..3 {
+        for i in 0..n {
+            let (x, y): (f32, f32) = (r.random_range(0.0..1.0), r.random_range(0.0..1.0));
+            for (j, v) in [x, y, x * x, y * y, x * y].into_iter().enumerate() {
+                p[ssim::at(5 * c + j, i, n)] = v;
+            }
+        }
+    }
+    for i in 0..n {
+        p[ssim::at(15, i, n)] = if r.random_bool(0.8) { 1.0 } else { 0.0 };
+    }
+    p
+}
+
+#[test]
+fn ssim_map_matches_cpu() {
+    let ctx = ctx();
+    for (w, h, seed) in [(29u32, 17u32, 2u64), (1, 1, 3), (64, 2, 4)] {
+        let n = (w * h) as usize;
+        let planes = random_planes(n, seed);
+        let stats = ssim::cpu_blur(&ssim::cpu_blur(&planes, w, h, 4, 0).unwrap(), w, h, 4, 1).unwrap();
+        let scale = -0.2 / (3.0 * n as f32);
+        let (gs, gc) = ssim::gpu_map(&ctx, &stats, &planes, n, scale).unwrap();
+        let (cs, cc) = ssim::cpu_map(&stats, &planes, n, scale).unwrap();
+        for (i, (a, b)) in gs.iter().zip(&cs).enumerate() {
+            assert!((a - b).abs() <= 1e-4 * b.abs().max(1.0), "{w}x{h} SSIM {i}: {a} vs {b}");
+            assert!(*b <= 1.0 + 1e-5 && *b >= -1.0 - 1e-5, "SSIM {b} out of [-1, 1]");
+        }
+        for k in 0..9 {
+            let plane = |v: &[f32]| (0..n).map(|i| v[ssim::at(k, i, n)]).collect::<Vec<f32>>();
+            let (g, c) = (plane(&gc), plane(&cc));
+            let tol = 1e-4 * max_abs(&c) + 1e-12;
+            for (i, (a, b)) in g.iter().zip(&c).enumerate() {
+                assert!((a - b).abs() <= tol, "{w}x{h} coefficient plane {k} pixel {i}: {a} vs {b}");
+            }
+        }
+        // Windows that do not count carry no gradient.
+        for i in (0..n).filter(|&i| planes[ssim::at(15, i, n)] == 0.0) {
+            assert!((0..9).all(|k| gc[ssim::at(k, i, n)] == 0.0), "pixel {i} does not count but has coefficients");
+        }
+    }
+    assert!(ssim::gpu_map(&ctx, &[], &[], 0, 1.0).unwrap().0.is_empty());
+}
+
+/// A view of `w x h` pixels: fragments (some empty), a target (some
+/// masked), and rendered diffuse and specular colours.
+struct View {
+    frags: Vec<Fragment>,
+    target: Vec<u32>,
+    diffuse: Vec<f32>,
+    spec: Vec<f32>,
+}
+
+fn random_view(w: u32, h: u32, seed: u64) -> View {
+    let mut r = rng(seed);
+    let n = (w * h) as usize;
+    let frags = (0..n).map(|_| if r.random_bool(0.1) { Fragment::EMPTY } else { Fragment { face: 0, b1: 0.2, b2: 0.3, t: 1.0 } }).collect();
+    // A smooth target, so that SSIM's windows have structure to compare.
+    let target = (0..n)
+        .map(|i| {
+            let (x, y) = ((i as u32 % w) as f32, (i as u32 / w) as f32);
+            let a = if r.random_bool(0.08) { 0.0 } else { 1.0 };
+            pack_rgba8([0.5 + 0.4 * (0.3 * x).sin(), 0.5 + 0.4 * (0.2 * y).cos(), 0.5 + 0.3 * (0.1 * (x + y)).sin(), a])
+        })
+        .collect();
+    let diffuse = (0..3 * n).map(|_| r.random_range(0.05..0.95)).collect();
+    let spec = (0..3 * n).map(|_| r.random_range(-0.05..0.05)).collect();
+    View { frags, target, diffuse, spec }
+}
+
+#[test]
+fn photo_loss_chain_matches_cpu_and_finite_differences() {
+    let ctx = ctx();
+    let w8 = LossWeights::default();
+    for (w, h, seed, with_spec) in [(23u32, 19u32, 5u64, true), (40, 7, 6, false)] {
+        let v = random_view(w, h, seed);
+        let spec = with_spec.then_some(&v.spec[..]);
+        let g = photo::gpu(&ctx, w, h, &v.frags, &v.target, &v.diffuse, spec, &w8).unwrap();
+        let c = photo::cpu(w, h, &v.frags, &v.target, &v.diffuse, spec, &w8).unwrap();
+        assert!((g.loss - c.loss).abs() <= 1e-5 * c.loss.abs(), "{w}x{h}: loss {} vs {}", g.loss, c.loss);
+        let tol = 1e-3 * max_abs(&c.d_rgb);
+        for (i, (a, b)) in g.d_rgb.iter().zip(&c.d_rgb).enumerate() {
+            assert!((a - b).abs() <= tol, "{w}x{h} gradient {i}: {a} vs {b}");
+        }
+        // Pixels that do not count get no gradient.
+        let valid: Vec<bool> = v.frags.iter().zip(&v.target).map(|(f, &t)| photo::counts(f, t)).collect();
+        assert!(valid.iter().any(|&b| !b) && valid.iter().filter(|&&b| b).count() > (w * h / 2) as usize);
+        for (i, _) in valid.iter().enumerate().filter(|(_, &b)| !b) {
+            assert!(g.d_rgb[3 * i..3 * i + 3].iter().all(|&d| d == 0.0), "pixel {i} does not count");
+        }
+        // The loss itself in f64, and central differences of it.
+        let x: Vec<f64> = (0..v.diffuse.len()).map(|k| v.diffuse[k] as f64 + spec.map_or(0.0, |s| s[k] as f64)).collect();
+        let l0 = photo::loss_f64(w, h, &x, &v.target, &valid, &w8);
+        assert!((l0 - c.loss).abs() <= 1e-4 * l0, "f64 loss {l0} vs the chain's {}", c.loss);
+        let gmax = max_abs(&c.d_rgb) as f64;
+        let eps = 1e-3;
+        let mut probed = 0;
+        for k in (0..x.len()).step_by(37) {
+            let i = k / 3;
+            let y = im360::raster::unpack_rgba8(v.target[i])[k % 3] as f64;
+            if !valid[i] || (x[k] - y).abs() < 2.0 * eps {
+                continue;
+            }
+            let (mut up, mut dn) = (x.clone(), x.clone());
+            up[k] += eps;
+            dn[k] -= eps;
+            let fd =
+                (photo::loss_f64(w, h, &up, &v.target, &valid, &w8) - photo::loss_f64(w, h, &dn, &v.target, &valid, &w8)) / (2.0 * eps);
+            let an = c.d_rgb[k] as f64;
+            assert!((fd - an).abs() <= 0.02 * fd.abs() + 1e-3 * gmax, "{w}x{h} value {k}: finite difference {fd} vs {an}");
+            probed += 1;
+        }
+        assert!(probed > 20, "only {probed} values probed");
+    }
+    // SSIM alone (no L1) still has a gradient that finite differences
+    // confirm: the L1 term cannot be carrying the check above.
+    let v = random_view(16, 16, 7);
+    let w_ssim = LossWeights { l1: 0.0, ssim: 1.0 };
+    let c = photo::cpu(16, 16, &v.frags, &v.target, &v.diffuse, None, &w_ssim).unwrap();
+    let valid: Vec<bool> = v.frags.iter().zip(&v.target).map(|(f, &t)| photo::counts(f, t)).collect();
+    let x: Vec<f64> = v.diffuse.iter().map(|&d| d as f64).collect();
+    let k = (0..x.len()).find(|&k| valid[k / 3] && c.d_rgb[k].abs() > 0.3 * max_abs(&c.d_rgb)).unwrap();
+    let (mut up, mut dn) = (x.clone(), x.clone());
+    up[k] += 1e-3;
+    dn[k] -= 1e-3;
+    let fd = (photo::loss_f64(16, 16, &up, &v.target, &valid, &w_ssim) - photo::loss_f64(16, 16, &dn, &v.target, &valid, &w_ssim)) / 2e-3;
+    assert!((fd - c.d_rgb[k] as f64).abs() <= 0.02 * fd.abs(), "SSIM only: {fd} vs {}", c.d_rgb[k]);
+    // A view where nothing counts has zero loss and gradient.
+    let none = vec![Fragment::EMPTY; 64];
+    let g = photo::gpu(&ctx, 8, 8, &none, &v.target[..64], &v.diffuse[..192], None, &w8).unwrap();
+    assert_eq!(g.loss, 0.0);
+    assert!(g.d_rgb.iter().all(|&d| d == 0.0));
+    assert!(photo::gpu(&ctx, 8, 8, &none, &v.target[..63], &v.diffuse[..192], None, &w8).is_err());
+}
+
+#[test]
+fn view_dirs_match_cpu_on_erp_and_pinhole_views() {
+    let ctx = ctx();
+    let pose = Pose::from_center(DMat3::from_euler(glam::EulerRot::YXZ, 0.7, 0.3, -0.2), DVec3::new(0.3, -0.1, 0.4));
+    // An ERP view's rows reach both poles and its columns straddle the seam;
+    // 50 x 25 and 13 x 11 are no multiple of 64.
+    let lenses = [Lens::Erp { width: 50 }, Lens::Pinhole(Pinhole { width: 13, height: 11, fx: 9.0, fy: 8.0, cx: 6.1, cy: 5.3 })];
+    for lens in lenses {
+        for (stride, offset) in [(3u32, 0u32), (6, 3), (7, 2)] {
+            let g = specular::gpu_view_dirs(&ctx, &pose, &lens, stride, offset).unwrap();
+            let c = specular::cpu_view_dirs(&pose, &lens, stride, offset).unwrap();
+            assert_eq!(g.len(), c.len());
+            for (i, (a, b)) in g.iter().zip(&c).enumerate() {
+                assert!((a - b).abs() <= 1e-5, "{lens:?} stride {stride} value {i}: {a} vs {b}");
+            }
+            let s = stride as usize;
+            for px in g.chunks(s) {
+                let d = Vec3::from_slice(&px[offset as usize..offset as usize + 3]);
+                assert!((d.length() - 1.0).abs() < 1e-5);
+                assert!(px.iter().enumerate().all(|(k, &v)| (offset as usize..offset as usize + 3).contains(&k) || v == 0.0));
+            }
+        }
+    }
+    // The top row of a panorama looks up (-y, the pole), whatever the column.
+    let g = specular::gpu_view_dirs(&ctx, &Pose::IDENTITY, &Lens::Erp { width: 50 }, 3, 0).unwrap();
+    assert!(g[1] < -0.99 && g[3 * 49 + 1] < -0.99);
+    assert!(specular::gpu_view_dirs(&ctx, &pose, &lenses[0], 4, 2).is_err(), "a direction past the record must be refused");
+}
+
+/// A box room 4 x 2.6 x 5 m, seen from inside.
+fn box_room() -> Mesh {
+    let (lo, hi) = (Vec3::new(-2.0, -1.3, -2.5), Vec3::new(2.0, 1.3, 2.5));
+    let c = |i: u32| {
+        Vec3::new(if i & 1 == 0 { lo.x } else { hi.x }, if i & 2 == 0 { lo.y } else { hi.y }, if i & 4 == 0 { lo.z } else { hi.z })
+    };
+    let vertices: Vec<Vec3> = (0..8).map(c).collect();
+    let quads = [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]];
+    Mesh { vertices, faces: quads.iter().flat_map(|q| [[q[0], q[1], q[2]], [q[0], q[2], q[3]]]).collect() }
+}
+
+fn render_erp(ctx: &im360::gpu::GpuContext, gpu: &GpuMesh, face_uv: &[f32], tex: &Texture, pose: &Pose, width: u32) -> Raster {
+    let view = gpu.rasterize(ctx, pose, &Lens::Erp { width }).unwrap();
+    let rgb = sample::gpu_forward(ctx, &view.frags, face_uv, tex, 3).unwrap();
+    let mut img = Raster::new(width, width / 2, PixelFormat::Rgba8);
+    for (i, w) in img.words.iter_mut().enumerate() {
+        *w = pack_rgba8([rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2], 1.0]);
+    }
+    img
+}
+
+fn mean_abs_err(a: &Raster, b: &Raster) -> f64 {
+    let px = |w: u32| im360::raster::unpack_rgba8(w);
+    let s: f64 = a.words.iter().zip(&b.words).map(|(&x, &y)| (0..3).map(|k| (px(x)[k] - px(y)[k]).abs() as f64).sum::<f64>()).sum();
+    s / (3 * a.words.len()) as f64
+}
+
+#[test]
+fn the_optimisation_brings_a_corrupted_texture_back() {
+    let ctx = ctx();
+    let mesh = box_room();
+    let a = atlas::build(&mesh, &AtlasOptions { max_size: 128, gutter: 2, texel: None }).unwrap();
+    let mut truth = Texture::new(a.width, a.height, 3);
+    for y in 0..a.height {
+        for x in 0..a.width {
+            let (u, v) = (x as f32 * 0.4, y as f32 * 0.3);
+            let i = 3 * (y * a.width + x) as usize;
+            truth.data[i..i + 3].copy_from_slice(&[0.5 + 0.35 * u.sin(), 0.5 + 0.3 * (u + v).cos(), 0.4 + 0.2 * v.sin()]);
+        }
+    }
+    let gpu = GpuMesh::upload(&ctx, &raster::mesh_bvh(&mesh).unwrap()).unwrap();
+    let poses: Vec<Pose> = [(-0.6, 0.0, -0.8), (0.7, 0.2, 0.5), (0.0, -0.3, 1.2)]
+        .iter()
+        .enumerate()
+        .map(|(k, &(x, y, z))| Pose::from_center(DMat3::from_rotation_y(0.9 * k as f64), DVec3::new(x, y, z)))
+        .collect();
+    let images: Vec<Raster> = poses.iter().map(|p| render_erp(&ctx, &gpu, &a.face_uv, &truth, p, 256)).collect();
+    let views: Vec<BakeView> = poses.iter().zip(&images).map(|(p, img)| BakeView { pose: *p, image: img, masked: false }).collect();
+    // The initial texture: the truth darkened and noisy.
+    let mut r = rng(9);
+    let mut init = truth.clone();
+    init.data.iter_mut().for_each(|v| *v = 0.7 * *v + r.random_range(-0.1..0.1));
+    let held_out = Pose::from_center(DMat3::from_rotation_y(2.0), DVec3::new(0.3, 0.1, -0.2));
+    let want = render_erp(&ctx, &gpu, &a.face_uv, &truth, &held_out, 256);
+    let before = mean_abs_err(&render_erp(&ctx, &gpu, &a.face_uv, &init, &held_out, 256), &want);
+    for spec in [false, true] {
+        let o = OptimiseOptions { iterations: 90, size: 48, lr: 2e-2, mlp_lr: 5e-3, specular: spec, log_every: 10, ..Default::default() };
+        let (model, history) = optimise::optimise(&ctx, &gpu, &a.face_uv, &init, &views, &o, |_, _| {}).unwrap();
+        assert_eq!(history.len(), 9);
+        let (first, last) = (history[0].1, history[history.len() - 1].1);
+        let img = model.render(&ctx, &gpu, &a.face_uv, &held_out, &Lens::Erp { width: 256 }).unwrap();
+        let after = mean_abs_err(&img, &want);
+        assert!(after < 0.5 * before, "specular {spec}: held-out error {before:.4} -> {after:.4}, loss {first:.4} -> {last:.4}");
+        assert!(model.specular.is_some() == spec);
+        // The same seed gives the same model, up to the order in which the
+        // texel gradients' atomics add: Adam's normalised step turns that
+        // rounding into whole steps where a gradient is near zero (K_s's,
+        // early), so the bound is on the mean, with a few texels apart.
+        let (again, _) = optimise::optimise(&ctx, &gpu, &a.face_uv, &init, &views, &o, |_, _| {}).unwrap();
+        let diffs: Vec<f32> = again.diffuse.data.iter().zip(&model.diffuse.data).map(|(x, y)| (x - y).abs()).collect();
+        let mean = diffs.iter().sum::<f32>() / diffs.len() as f32;
+        let apart = diffs.iter().filter(|&&d| d > 1e-3).count();
+        eprintln!("specular {spec}: mean {mean:e}, {apart} of {} apart", diffs.len());
+        assert!(
+            mean < 2e-5 && apart * 1000 < diffs.len(),
+            "specular {spec}: two runs of one seed differ by {mean} on average, {apart} texels by 1e-3"
+        );
+    }
+    // Bad options are refused before any work.
+    let bad = OptimiseOptions { lr: -1.0, ..Default::default() };
+    let e = optimise::optimise(&ctx, &gpu, &a.face_uv, &init, &views, &bad, |_, _| {}).unwrap_err().to_string();
+    assert!(e.contains("--lr"), "{e}");
+    // Panoramas masked whole: no pixel counts.
+    let hidden: Vec<Raster> =
+        images.iter().map(|img| Raster { words: img.words.iter().map(|w| w & 0x00ff_ffff).collect(), ..img.clone() }).collect();
+    let blind: Vec<BakeView> = poses.iter().zip(&hidden).map(|(p, img)| BakeView { pose: *p, image: img, masked: true }).collect();
+    let o = OptimiseOptions { iterations: 5, size: 16, ..Default::default() };
+    let e = optimise::optimise(&ctx, &gpu, &a.face_uv, &init, &blind, &o, |_, _| {}).unwrap_err().to_string();
+    assert!(e.contains("no training view"), "{e}");
+}

@@ -1,0 +1,443 @@
+//! The texture optimisation (IM360 section 3.3): from the TexRecon-style
+//! initial texture, the diffuse texture K_d, the specular feature texture
+//! K_s and the specular network are fitted to the training views through
+//! the differentiable rasteriser, with `0.8 L1 + 0.2 (1 - SSIM)` and Adam,
+//! every step on the GPU.
+//!
+//! The training views are the panoramas' cube faces at `size x size`
+//! (IM360 renders at 512x512), each rasterised once: the mesh and the poses
+//! do not move, so a view's fragments are fixed and only the lookups,
+//! the network and the loss run per iteration. One view per iteration, in
+//! an order shuffled each epoch from the seed.
+
+use super::bake::BakeView;
+use super::photo::{self, GpuPhotoLoss, LossWeights};
+use super::raster::{Fragment, GpuMesh, Lens};
+use super::sample::{self, Texture};
+use super::specular::{self, FEATURES, INPUTS};
+use crate::camera::cube::{CubeFace, CUBE_FACES};
+use crate::camera::Pose;
+use crate::geometry::adam::{self, AdamOptions, GpuAdam};
+use crate::geometry::mlp::{self, GpuBatch, MlpConfig};
+use crate::gpu::{self, GpuBuffer, GpuContext, Profiler, Scatter};
+use crate::raster::{pack_rgba8, PixelFormat, Raster};
+use anyhow::{bail, Result};
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct OptimiseOptions {
+    pub iterations: usize,
+    /// Side of the square training views (cube faces), pixels.
+    pub size: u32,
+    /// Adam's step for the textures at the start; it decays exponentially
+    /// to `lr * lr_final` at the last iteration.
+    pub lr: f32,
+    pub lr_final: f32,
+    /// Adam's step for the specular network, on the same schedule.
+    pub mlp_lr: f32,
+    /// K_s and the network; `false` fits K_d alone (IM360's diffuse-only
+    /// ablation).
+    pub specular: bool,
+    pub weights: LossWeights,
+    pub hidden: usize,
+    pub hidden_layers: usize,
+    pub seed: u64,
+    /// Iterations between loss readbacks (each one waits for the GPU).
+    pub log_every: usize,
+    /// The network's weight gradient sums every `network_stride`-th pixel
+    /// of a view (times the stride): a 512 x 512 view's 262k pixels fix 1.4k
+    /// weights many times over, and the sum was two thirds of an iteration.
+    /// 7 is coprime with the power-of-two widths, so the samples run
+    /// diagonally rather than down columns.
+    pub network_stride: u32,
+}
+
+impl Default for OptimiseOptions {
+    fn default() -> Self {
+        Self {
+            iterations: 7000,
+            size: 512,
+            lr: 5e-3,
+            lr_final: 0.1,
+            mlp_lr: 5e-3,
+            specular: true,
+            weights: LossWeights::default(),
+            hidden: 32,
+            hidden_layers: 2,
+            seed: 0,
+            log_every: 50,
+            network_stride: 7,
+        }
+    }
+}
+
+impl OptimiseOptions {
+    pub fn check(&self) -> Result<()> {
+        if self.size == 0 {
+            bail!("texture optimisation: training views of 0x0 pixels");
+        }
+        for (name, v) in [("lr", self.lr), ("lr-final", self.lr_final), ("mlp-lr", self.mlp_lr)] {
+            if !(v.is_finite() && v > 0.0) {
+                bail!("texture optimisation: --{name} must be positive, got {v}");
+            }
+        }
+        let w = self.weights;
+        if !(w.l1.is_finite() && w.ssim.is_finite() && w.l1 >= 0.0 && w.ssim >= 0.0 && w.l1 + w.ssim > 0.0) {
+            bail!("texture optimisation: loss weights L1 {} and SSIM {} must be zero or positive, not both zero", w.l1, w.ssim);
+        }
+        if self.network_stride == 0 {
+            bail!("texture optimisation: a network stride of 0 samples no pixel");
+        }
+        if self.hidden == 0 || self.hidden_layers == 0 {
+            bail!("texture optimisation: the specular network needs at least one hidden layer of one unit");
+        }
+        specular::network(self.hidden, self.hidden_layers).check()
+    }
+
+    /// The step's multiplier at iteration `t` of `iterations`.
+    fn decay(&self, t: usize) -> f32 {
+        let f = t as f64 / self.iterations.max(1) as f64;
+        (self.lr_final as f64).powf(f) as f32
+    }
+}
+
+/// The fitted appearance: diffuse + f_s(K_s, v).
+#[derive(Clone, Debug)]
+pub struct Appearance {
+    pub diffuse: Texture,
+    /// `None` for a diffuse-only model.
+    pub specular: Option<(Texture, MlpConfig, Vec<f32>)>,
+}
+
+/// One training view: a cube face of a panorama, rasterised once.
+struct TrainView {
+    pose: Pose,
+    frags: GpuBuffer,
+    target: GpuBuffer,
+    count: usize,
+}
+
+/// The loss along the way: (iteration, that iteration's view loss).
+pub type LossHistory = Vec<(usize, f64)>;
+
+fn rgba8_words(r: Raster) -> Vec<u32> {
+    match r.format {
+        PixelFormat::Rgba8 => r.words,
+        _ => Raster::from_rgba8(&r.to_rgba8()).words,
+    }
+}
+
+fn train_views(ctx: &GpuContext, mesh: &GpuMesh, views: &[BakeView], size: u32) -> Result<Vec<TrainView>> {
+    let pin = CubeFace::pinhole(size);
+    let lens = Lens::Pinhole(pin);
+    let mut out = Vec::new();
+    for v in views {
+        for face in CUBE_FACES {
+            let rf = face.rotation();
+            let pose = Pose::new(rf * v.pose.rotation, rf * v.pose.translation);
+            let target = rgba8_words(crate::resample::erp_to_perspective::gpu(ctx, v.image, &pin, rf.transpose(), v.masked)?);
+            let frags = mesh.rasterize(ctx, &pose, &lens)?.frags;
+            let count = photo::count(&frags, &target);
+            if count == 0 {
+                continue;
+            }
+            out.push(TrainView {
+                pose,
+                frags: gpu::buffer::upload_array(ctx, "train fragments", &frags)?,
+                target: gpu::buffer::upload_array(ctx, "train target", &target)?,
+                count,
+            });
+        }
+    }
+    Ok(out)
+}
+
+fn dims(width: u32, height: u32) -> Texture {
+    // The encoders read only a texture's dimensions.
+    Texture { width, height, channels: 3, data: Vec::new() }
+}
+
+/// The optimisation's state on the GPU: the textures, the network, their
+/// gradients and Adam moments, the training views and the loss buffers.
+pub struct Optimiser<'a> {
+    ctx: &'a GpuContext,
+    o: OptimiseOptions,
+    train: Vec<TrainView>,
+    lens: Lens,
+    td: Texture,
+    texels: usize,
+    uv: GpuBuffer,
+    kd: GpuBuffer,
+    ks: GpuBuffer,
+    d_kd: GpuBuffer,
+    d_ks: GpuBuffer,
+    cfg: MlpConfig,
+    weights: GpuBuffer,
+    batch: GpuBatch,
+    kd_px: GpuBuffer,
+    loss: GpuPhotoLoss,
+    adam_kd: GpuAdam,
+    adam_ks: GpuAdam,
+    adam_w: GpuAdam,
+    scatter: Scatter,
+    rng: rand_pcg::Pcg64,
+    order: Vec<usize>,
+}
+
+impl<'a> Optimiser<'a> {
+    /// Everything set up from `init` (RGB, the initial texture) on `mesh`
+    /// with `face_uv`, the training views rasterised.
+    pub fn new(
+        ctx: &'a GpuContext,
+        mesh: &GpuMesh,
+        face_uv: &[f32],
+        init: &Texture,
+        views: &[BakeView],
+        o: &OptimiseOptions,
+    ) -> Result<Self> {
+        o.check()?;
+        if init.channels != 3 || init.data.len() != init.width as usize * init.height as usize * 3 {
+            bail!("texture optimisation: the initial texture must be RGB, {}x{}", init.width, init.height);
+        }
+        let train = train_views(ctx, mesh, views, o.size)?;
+        if train.is_empty() {
+            bail!("texture optimisation: no training view sees the mesh (check the poses against the mesh)");
+        }
+        let n = o.size * o.size;
+        let texels = init.data.len();
+        let zeros = |label: &str| gpu::buffer::storage_zeroed(ctx, label, adam::padded(texels) as u64 * 4);
+        let cfg = specular::network(o.hidden, o.hidden_layers);
+        let opts = |lr: f32| AdamOptions { lr, beta1: 0.9, beta2: 0.99, eps: 1e-8 };
+        Ok(Self {
+            ctx,
+            train,
+            lens: Lens::Pinhole(CubeFace::pinhole(o.size)),
+            td: dims(init.width, init.height),
+            texels,
+            uv: gpu::buffer::upload_array(ctx, "face uvs", face_uv)?,
+            kd: gpu::buffer::upload_array(ctx, "K_d", &adam::pad(&init.data))?,
+            ks: zeros("K_s")?,
+            d_kd: zeros("d K_d")?,
+            d_ks: zeros("d K_s")?,
+            weights: gpu::buffer::upload_array(ctx, "specular network", &adam::pad(&specular::init_weights(&cfg, o.seed)))?,
+            batch: GpuBatch::new(ctx, &cfg, n as usize)?,
+            kd_px: gpu::buffer::storage_zeroed(ctx, "K_d per pixel", 3 * n as u64 * 4)?,
+            loss: GpuPhotoLoss::new(ctx, o.size, o.size)?,
+            adam_kd: GpuAdam::new(ctx, opts(o.lr), texels)?,
+            adam_ks: GpuAdam::new(ctx, opts(o.lr), texels)?,
+            adam_w: GpuAdam::new(ctx, opts(o.mlp_lr), cfg.param_count())?,
+            cfg,
+            scatter: Scatter::best(ctx),
+            rng: rand_pcg::Pcg64::seed_from_u64(o.seed),
+            order: Vec::new(),
+            o: o.clone(),
+        })
+    }
+
+    pub fn views(&self) -> usize {
+        self.train.len()
+    }
+
+    /// Record iteration `t`: the next view's forward pass, loss, backward
+    /// pass and Adam steps.
+    pub fn encode_step(&mut self, enc: &mut wgpu::CommandEncoder, t: usize, mut prof: Option<&mut Profiler>) -> Result<()> {
+        if self.order.is_empty() {
+            self.order = (0..self.train.len()).collect();
+            self.order.shuffle(&mut self.rng);
+        }
+        let v = &self.train[self.order.pop().expect("refilled above")];
+        let (ctx, o) = (self.ctx, &self.o);
+        let decay = o.decay(t);
+        self.adam_kd.options.lr = o.lr * decay;
+        self.adam_ks.options.lr = o.lr * decay;
+        self.adam_w.options.lr = o.mlp_lr * decay;
+        let (n, td, uv, batch) = (self.batch.n, &self.td, &self.uv, &self.batch);
+        sample::encode_forward(ctx, enc, n, td, &v.frags, uv, &self.kd, &self.kd_px, 3, prof.as_deref_mut())?;
+        if o.specular {
+            let inputs = &batch.inputs;
+            sample::encode_forward(ctx, enc, n, td, &v.frags, uv, &self.ks, inputs, INPUTS as u32, prof.as_deref_mut())?;
+            specular::encode_view_dirs(ctx, enc, &v.pose, &self.lens, inputs, INPUTS as u32, FEATURES as u32, prof.as_deref_mut())?;
+            mlp::encode_forward(ctx, enc, &self.cfg, &self.weights, batch, prof.as_deref_mut())?;
+        }
+        let spec = o.specular.then_some(&*batch.outputs);
+        let d_rgb = &batch.d_outputs;
+        self.loss.encode(ctx, enc, &v.frags, &v.target, &self.kd_px, spec, v.count, &o.weights, d_rgb, prof.as_deref_mut())?;
+        enc.clear_buffer(&self.d_kd, 0, None);
+        sample::encode_backward(ctx, enc, n, td, &v.frags, uv, d_rgb, &self.d_kd, 3, self.scatter, prof.as_deref_mut())?;
+        self.adam_kd.encode_step(ctx, enc, &self.kd, &self.d_kd, 1.0, prof.as_deref_mut())?;
+        if o.specular {
+            enc.clear_buffer(&self.d_ks, 0, None);
+            mlp::encode_backward_sampled(ctx, enc, &self.cfg, &self.weights, batch, o.network_stride, prof.as_deref_mut())?;
+            let d_in = &batch.d_inputs;
+            sample::encode_backward(ctx, enc, n, td, &v.frags, uv, d_in, &self.d_ks, INPUTS as u32, self.scatter, prof.as_deref_mut())?;
+            self.adam_ks.encode_step(ctx, enc, &self.ks, &self.d_ks, 1.0, prof.as_deref_mut())?;
+            self.adam_w.encode_step(ctx, enc, &self.weights, &batch.d_weights, o.network_stride as f32, prof)?;
+        }
+        Ok(())
+    }
+
+    /// The loss of the view of the last submitted iteration.
+    pub fn read_loss(&self) -> Result<f64> {
+        self.loss.read_loss(self.ctx)
+    }
+
+    /// Run every iteration; `progress` hears (iteration, loss) at each
+    /// readback.
+    pub fn run(&mut self, mut progress: impl FnMut(usize, f64)) -> Result<LossHistory> {
+        let mut history = Vec::new();
+        let iterations = self.o.iterations;
+        for t in 0..iterations {
+            let mut enc = self.ctx.device.create_command_encoder(&Default::default());
+            self.encode_step(&mut enc, t, None)?;
+            self.ctx.submit_checked("texture optimisation step", enc)?;
+            if (t + 1) % self.o.log_every.max(1) == 0 || t + 1 == iterations {
+                let l = self.read_loss()?;
+                if !l.is_finite() {
+                    bail!("texture optimisation: the loss became {l} at iteration {} (lower --lr or --mlp-lr)", t + 1);
+                }
+                history.push((t + 1, l));
+                progress(t + 1, l);
+            }
+        }
+        Ok(history)
+    }
+
+    /// The fitted model.
+    pub fn appearance(&self) -> Result<Appearance> {
+        let read = |b: &GpuBuffer| -> Result<Vec<f32>> {
+            let mut v = gpu::buffer::readback_array::<f32>(self.ctx, b)?;
+            v.truncate(self.texels);
+            Ok(v)
+        };
+        let tex = |data| Texture { width: self.td.width, height: self.td.height, channels: 3, data };
+        let specular = if self.o.specular {
+            let mut w = gpu::buffer::readback_array::<f32>(self.ctx, &self.weights)?;
+            w.truncate(self.cfg.param_count());
+            Some((tex(read(&self.ks)?), self.cfg.clone(), w))
+        } else {
+            None
+        };
+        Ok(Appearance { diffuse: tex(read(&self.kd)?), specular })
+    }
+}
+
+/// Fit the appearance to `views` from `init` (see `Optimiser`); no
+/// iterations give the initial texture back as a diffuse-only model.
+pub fn optimise(
+    ctx: &GpuContext,
+    mesh: &GpuMesh,
+    face_uv: &[f32],
+    init: &Texture,
+    views: &[BakeView],
+    o: &OptimiseOptions,
+    progress: impl FnMut(usize, f64),
+) -> Result<(Appearance, LossHistory)> {
+    if o.iterations == 0 {
+        o.check()?;
+        return Ok((Appearance { diffuse: init.clone(), specular: None }, Vec::new()));
+    }
+    let mut opt = Optimiser::new(ctx, mesh, face_uv, init, views, o)?;
+    let history = opt.run(progress)?;
+    Ok((opt.appearance()?, history))
+}
+
+impl Appearance {
+    /// The model seen from `pose`: RGBA8, alpha 0 where no face is seen.
+    pub fn render(&self, ctx: &GpuContext, mesh: &GpuMesh, face_uv: &[f32], pose: &Pose, lens: &Lens) -> Result<Raster> {
+        let view = mesh.rasterize(ctx, pose, lens)?;
+        let mut rgb = sample::gpu_forward(ctx, &view.frags, face_uv, &self.diffuse, 3)?;
+        if let Some((ks, cfg, w)) = &self.specular {
+            let s = specular_rgb(ctx, &view.frags, face_uv, ks, cfg, w, pose, lens)?;
+            rgb.iter_mut().zip(&s).for_each(|(a, b)| *a += b);
+        }
+        let mut out = Raster::new(view.width, view.height, PixelFormat::Rgba8);
+        for (i, px) in out.words.iter_mut().enumerate() {
+            let a = if view.frags[i].hit() { 1.0 } else { 0.0 };
+            *px = pack_rgba8([rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2], a]);
+        }
+        Ok(out)
+    }
+}
+
+/// The specular colour per fragment (three each; zero where no face).
+#[allow(clippy::too_many_arguments)]
+pub fn specular_rgb(
+    ctx: &GpuContext,
+    frags: &[Fragment],
+    face_uv: &[f32],
+    ks: &Texture,
+    cfg: &MlpConfig,
+    weights: &[f32],
+    pose: &Pose,
+    lens: &Lens,
+) -> Result<Vec<f32>> {
+    let n = frags.len();
+    if n == 0 {
+        return Ok(Vec::new());
+    }
+    let fb = gpu::buffer::upload_array(ctx, "fragments", frags)?;
+    let uvb = gpu::buffer::upload_array(ctx, "face uvs", face_uv)?;
+    let kb = gpu::buffer::upload_array(ctx, "K_s", &ks.data)?;
+    let wb = gpu::buffer::upload_array(ctx, "specular network", weights)?;
+    let batch = GpuBatch::new(ctx, cfg, n)?;
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    sample::encode_forward(ctx, &mut enc, n as u32, ks, &fb, &uvb, &kb, &batch.inputs, INPUTS as u32, None)?;
+    specular::encode_view_dirs(ctx, &mut enc, pose, lens, &batch.inputs, INPUTS as u32, FEATURES as u32, None)?;
+    mlp::encode_forward(ctx, &mut enc, cfg, &wb, &batch, None)?;
+    ctx.submit_checked("specular", enc)?;
+    let mut s: Vec<f32> = gpu::buffer::readback_array(ctx, &batch.outputs)?;
+    for (i, f) in frags.iter().enumerate() {
+        if !f.hit() {
+            s[3 * i..3 * i + 3].fill(0.0);
+        }
+    }
+    Ok(s)
+}
+
+/// One iteration's loss and gradients.
+pub struct StepGrads {
+    pub loss: f64,
+    pub d_kd: Vec<f32>,
+    /// Empty without the specular part.
+    pub d_ks: Vec<f32>,
+    pub d_weights: Vec<f32>,
+}
+
+/// CPU reference of one iteration's forward and backward passes, the
+/// shaders' references chained as `Optimiser::encode_step` chains the
+/// kernels (Adam's step is `geometry::adam::step_cpu`).
+#[allow(clippy::too_many_arguments)]
+pub fn cpu_step(
+    frags: &[Fragment],
+    target: &[u32],
+    face_uv: &[f32],
+    kd: &Texture,
+    spec: Option<(&Texture, &MlpConfig, &[f32])>,
+    pose: &Pose,
+    lens: &Lens,
+    w: &LossWeights,
+) -> Result<StepGrads> {
+    let (width, height) = lens.size();
+    let kd_px = sample::cpu_forward(frags, face_uv, kd, 3)?;
+    let mut trace = None;
+    let mut spec_px = None;
+    if let Some((ks, cfg, weights)) = spec {
+        let mut inputs = sample::cpu_forward(frags, face_uv, ks, INPUTS as u32)?;
+        let dirs = specular::cpu_view_dirs(pose, lens, INPUTS as u32, FEATURES as u32)?;
+        inputs.iter_mut().zip(&dirs).for_each(|(a, d)| *a += d);
+        let (out, tr) = mlp::forward_cpu(cfg, weights, &inputs)?;
+        spec_px = Some(out.iter().map(|&v| v as f32).collect::<Vec<f32>>());
+        trace = Some(tr);
+    }
+    let r = photo::cpu(width, height, frags, target, &kd_px, spec_px.as_deref(), w)?;
+    let d_kd = sample::cpu_backward(frags, face_uv, kd, &r.d_rgb, 3)?;
+    let (mut d_ks, mut d_weights) = (Vec::new(), Vec::new());
+    if let (Some((ks, cfg, weights)), Some(tr)) = (spec, trace) {
+        let (dw, dx) = mlp::backward_cpu(cfg, weights, &tr, &r.d_rgb)?;
+        let dx: Vec<f32> = dx.iter().map(|&v| v as f32).collect();
+        d_ks = sample::cpu_backward(frags, face_uv, ks, &dx, INPUTS as u32)?;
+        d_weights = dw.iter().map(|&v| v as f32).collect();
+    }
+    Ok(StepGrads { loss: r.loss, d_kd, d_ks, d_weights })
+}
