@@ -2,34 +2,17 @@
 // specular_forward.wgsl): from d_outputs and the stored hidden activations,
 // d_pre per pixel (the layout mlp_weight_grad.wgsl reduces: hidden 1,
 // hidden 2, output) and the input gradient. mlp_backward.wgsl's arithmetic
-// with constant widths. Host: src/texture/specular.rs; CPU reference:
+// with constant widths. Host: src/geometry/mlp.rs (FIXED_DIMS); CPU reference:
 // geometry::mlp::backward_cpu.
 #import dispatch
 #import mlp_weights
+#import specular_net
 
-struct Params {
-    n_points: u32,
-    _p0: u32,
-    _p1: u32,
-    _p2: u32,
-}
-
-@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(0) var<uniform> params: SpecularParams;
 @group(0) @binding(2) var<storage, read> hidden: array<f32>;
 @group(0) @binding(3) var<storage, read> d_outputs: array<f32>;
 @group(0) @binding(4) var<storage, read_write> d_pre: array<f32>;
 @group(0) @binding(5) var<storage, read_write> d_inputs: array<f32>;
-
-const D0: u32 = 6u;
-const H: u32 = 32u;
-const D3: u32 = 3u;
-const W1: u32 = 0u;
-const B1: u32 = W1 + H * D0;
-const W2: u32 = B1 + H;
-const B2: u32 = W2 + H * H;
-const W3: u32 = B2 + H;
-// d_pre per point: hidden 1 (H), hidden 2 (H), output (D3).
-const PS: u32 = 2u * H + D3;
 
 @compute @workgroup_size(64, 1, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
@@ -48,7 +31,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         for (var o = 0u; o < D3; o++) {
             s += mlp_weight(W3 + o * H + i) * g3[o];
         }
-        let h = hidden[pt * 2u * H + H + i];
+        let h = hidden[pt * HS + H + i];
         g2[i] = select(0.0, s, h > 0.0);
         d_pre[pt * PS + H + i] = g2[i];
     }
@@ -58,7 +41,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         for (var o = 0u; o < H; o++) {
             s += mlp_weight(W2 + o * H + i) * g2[o];
         }
-        let h = hidden[pt * 2u * H + i];
+        let h = hidden[pt * HS + i];
         g1[i] = select(0.0, s, h > 0.0);
         d_pre[pt * PS + i] = g1[i];
     }

@@ -3,32 +3,15 @@
 // arithmetic and layouts (common/mlp.wgsl) with every width a constant, so
 // that llvmpipe unrolls the loops and keeps the activations in registers
 // rather than in per-lane arrays indexed at run time. Host:
-// src/texture/specular.rs; CPU reference: geometry::mlp::forward_cpu.
+// src/geometry/mlp.rs (FIXED_DIMS); CPU reference: geometry::mlp::forward_cpu.
 #import dispatch
 #import mlp_weights
+#import specular_net
 
-struct Params {
-    n_points: u32,
-    _p0: u32,
-    _p1: u32,
-    _p2: u32,
-}
-
-@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(0) var<uniform> params: SpecularParams;
 @group(0) @binding(2) var<storage, read> inputs: array<f32>;
 @group(0) @binding(3) var<storage, read_write> outputs: array<f32>;
 @group(0) @binding(4) var<storage, read_write> hidden: array<f32>;
-
-const D0: u32 = 6u;
-const H: u32 = 32u;
-const D3: u32 = 3u;
-// Parameter offsets: W1, b1, W2, b2, W3, b3.
-const W1: u32 = 0u;
-const B1: u32 = W1 + H * D0;
-const W2: u32 = B1 + H;
-const B2: u32 = W2 + H * H;
-const W3: u32 = B2 + H;
-const B3: u32 = W3 + D3 * H;
 
 @compute @workgroup_size(64, 1, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
@@ -47,7 +30,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             z += mlp_weight(W1 + o * D0 + i) * x[i];
         }
         h1[o] = max(z, 0.0);
-        hidden[pt * 2u * H + o] = h1[o];
+        hidden[pt * HS + o] = h1[o];
     }
     var h2: array<f32, H>;
     for (var o = 0u; o < H; o++) {
@@ -56,7 +39,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             z += mlp_weight(W2 + o * H + i) * h1[i];
         }
         h2[o] = max(z, 0.0);
-        hidden[pt * 2u * H + H + o] = h2[o];
+        hidden[pt * HS + H + o] = h2[o];
     }
     for (var o = 0u; o < D3; o++) {
         var z = mlp_weight(B3 + o);

@@ -1,0 +1,25 @@
+// The specular network's fixed shape, (K_s, v) (6) -> 32 -> 32 -> RGB (3)
+// with ReLU, for specular_forward.wgsl and specular_backward.wgsl: the
+// parameter offsets of common/mlp.wgsl's layout (each layer W row-major
+// [out][in], then b) and the per-point strides of its hidden activations
+// and pre-activation gradients. Twin: src/geometry/mlp.rs FIXED_DIMS.
+struct SpecularParams {
+    n_points: u32,
+    _p0: u32,
+    _p1: u32,
+    _p2: u32,
+}
+
+const D0: u32 = 6u;
+const H: u32 = 32u;
+const D3: u32 = 3u;
+const W1: u32 = 0u;
+const B1: u32 = W1 + H * D0;
+const W2: u32 = B1 + H;
+const B2: u32 = W2 + H * H;
+const W3: u32 = B2 + H;
+const B3: u32 = W3 + D3 * H;
+// Hidden activations per point: layer 1, then layer 2.
+const HS: u32 = 2u * H;
+// Pre-activation gradients per point: hidden 1, hidden 2, output.
+const PS: u32 = 2u * H + D3;
