@@ -302,16 +302,21 @@ fn the_optimisation_brings_a_corrupted_texture_back() {
         assert!(after < 0.5 * before, "specular {spec}: held-out error {before:.4} -> {after:.4}, loss {first:.4} -> {last:.4}");
         assert!(model.specular.is_some() == spec);
         // The same seed gives the same model, up to the order in which the
-        // texel gradients' atomics add: Adam's normalised step turns that
-        // rounding into whole steps where a gradient is near zero (K_s's,
-        // early), so the bound is on the mean, with a few texels apart.
+        // texel gradients' atomics add, which the scheduler decides: Adam's
+        // normalised step turns that rounding into whole steps where a
+        // gradient is near zero (K_s's, early), so the bound is on the mean,
+        // with some texels apart. Measured: diffuse-only identical on an
+        // idle machine and 2.5e-8 apart under CI's parallel tests; with the
+        // specular model 5.6e-7 and 3.4e-5, with 5 and 403 of 44544 texel
+        // values more than 1e-3 apart.
         let (again, _) = optimise::optimise(&ctx, &gpu, &a.face_uv, &init, &views, &o, |_, _| {}).unwrap();
         let diffs: Vec<f32> = again.diffuse.data.iter().zip(&model.diffuse.data).map(|(x, y)| (x - y).abs()).collect();
         let mean = diffs.iter().sum::<f32>() / diffs.len() as f32;
         let apart = diffs.iter().filter(|&&d| d > 1e-3).count();
         eprintln!("specular {spec}: mean {mean:e}, {apart} of {} apart", diffs.len());
+        let (mean_bound, apart_bound) = if spec { (3e-4, diffs.len() / 20) } else { (1e-6, 0) };
         assert!(
-            mean < 2e-5 && apart * 1000 < diffs.len(),
+            mean < mean_bound && apart <= apart_bound,
             "specular {spec}: two runs of one seed differ by {mean} on average, {apart} texels by 1e-3"
         );
     }
