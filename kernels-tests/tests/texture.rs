@@ -210,13 +210,16 @@ fn texture_sample_backward_matches_cpu_and_finite_differences() {
     // The bound per texel: the sum of its absolute contributions.
     let abs_out: Vec<f32> = d_out.iter().map(|v| v.abs()).collect();
     let bound = sample::cpu_backward(&frags, &face_uv, &tex, &abs_out, 3).unwrap();
-    for scatter in [Scatter::FloatAtomics, Scatter::CompareAndSwap] {
+    // Both kernels: texture_sample_backward (float atomics, where the
+    // adapter has them) and texture_sample_backward_cas (the fallback).
+    for (kernel, scatter) in [("texture_sample_backward", Scatter::FloatAtomics), ("texture_sample_backward_cas", Scatter::CompareAndSwap)]
+    {
         if scatter == Scatter::FloatAtomics && Scatter::best(&ctx) != Scatter::FloatAtomics {
             continue;
         }
         let g = sample::gpu_backward(&ctx, &frags, &face_uv, &tex, &d_out, 3, scatter).unwrap();
         for i in 0..c.len() {
-            assert!((g[i] - c[i]).abs() <= 1e-5 * bound[i] + 1e-7, "{scatter:?} texel value {i}: {} vs {}", g[i], c[i]);
+            assert!((g[i] - c[i]).abs() <= 1e-5 * bound[i] + 1e-7, "{kernel} texel value {i}: {} vs {}", g[i], c[i]);
         }
         assert!(bound.iter().any(|&b| b > 10.0), "the test lost its collisions");
         // Gradients read from the front of wider records (the specular
@@ -224,7 +227,7 @@ fn texture_sample_backward_matches_cpu_and_finite_differences() {
         let wide: Vec<f32> = d_out.chunks(3).flat_map(|g| [g[0], g[1], g[2], 9.0, -9.0]).collect();
         let gw = sample::gpu_backward(&ctx, &frags, &face_uv, &tex, &wide, 5, scatter).unwrap();
         for i in 0..c.len() {
-            assert!((gw[i] - c[i]).abs() <= 1e-5 * bound[i] + 1e-7, "{scatter:?} stride 5, texel value {i}: {} vs {}", gw[i], c[i]);
+            assert!((gw[i] - c[i]).abs() <= 1e-5 * bound[i] + 1e-7, "{kernel} stride 5, texel value {i}: {} vs {}", gw[i], c[i]);
         }
     }
     // L = sum(d_out * forward(texels)), in f64.

@@ -154,6 +154,15 @@ pub struct PhotoResult {
     pub d_rgb: Vec<f32>,
 }
 
+/// The view's pixel count, checked against its fragments.
+fn view_pixels(width: u32, height: u32, frags: &[Fragment]) -> Result<usize> {
+    let n = width as usize * height as usize;
+    if frags.len() != n {
+        bail!("photo loss: {} fragments for a {width}x{height} view", frags.len());
+    }
+    Ok(n)
+}
+
 /// CPU reference of the whole chain for one `width x height` view.
 pub fn cpu(
     width: u32,
@@ -164,10 +173,7 @@ pub fn cpu(
     spec: Option<&[f32]>,
     w: &LossWeights,
 ) -> Result<PhotoResult> {
-    let n = width as usize * height as usize;
-    if frags.len() != n {
-        bail!("photo loss: {} fragments for a {width}x{height} view", frags.len());
-    }
+    let n = view_pixels(width, height, frags)?;
     let planes = cpu_compose(frags, target, diffuse, spec)?;
     let (l1s, ss) = scales(w, count(frags, target));
     // The weight plane rides along in the statistics' last vec4, unused.
@@ -315,10 +321,7 @@ pub fn gpu(
     spec: Option<&[f32]>,
     w: &LossWeights,
 ) -> Result<PhotoResult> {
-    let n = width as usize * height as usize;
-    if frags.len() != n {
-        bail!("photo loss: {} fragments for a {width}x{height} view", frags.len());
-    }
+    let n = view_pixels(width, height, frags)?;
     check_inputs(n, target, diffuse, spec)?;
     let loss = GpuPhotoLoss::new(ctx, width, height)?;
     let fb = gpu::buffer::upload_array(ctx, "photo fragments", frags)?;
