@@ -197,7 +197,8 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
     // "texture_sample_backward_cas" holds the names of both backward kernels.
     let (sample_fwd, sample_bwd) = (wants("texture_sample"), wants("texture_sample_backward_cas"));
     let (score_k, bake_k) = (wants("face_view_score"), wants("texture_bake"));
-    if wants("raster_mesh") || sample_fwd || sample_bwd || score_k || bake_k {
+    let mip_k = wants("texture_lod") || wants("mip_build") || wants("mip_adjoint");
+    if wants("raster_mesh") || sample_fwd || sample_bwd || score_k || bake_k || mip_k {
         progress("raster_mesh, texture_sample");
         use crate::texture::raster::{self, GpuMesh, Lens};
         use crate::texture::sample::{self, Texture};
@@ -260,7 +261,7 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             let sampled = crate::gpu::buffer::storage_zeroed(ctx, "bench sampled", n as u64 * 12)?;
             let size = format!("{pw}x{ph} fragments, {}x{}x3 texture", tex.width, tex.height);
             let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| {
-                sample::encode_forward(ctx, enc, n, &tex, &frag_buf, &uvb, &tb, &sampled, 3, Some(prof))
+                sample::encode_forward(ctx, enc, n, &tex, &frag_buf, &uvb, &tb, &sampled, 3, None, Some(prof))
             })?;
             let c = time_cpu(o.cpu_reps, || sample::cpu_forward(&fr, &face_uv, &tex, 3).map(drop))?;
             if sample_fwd {
@@ -277,9 +278,55 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
                     continue;
                 }
                 let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| {
-                    sample::encode_backward(ctx, enc, n, &tex, &frag_buf, &uvb, &db, &d_tex, 3, s, Some(prof))
+                    sample::encode_backward(ctx, enc, n, &tex, &frag_buf, &uvb, &db, &d_tex, 3, None, s, Some(prof))
                 })?;
                 out.push(result(name, size.clone(), g, c, n as f64, "Mpix/s", o));
+            }
+        }
+        let (lod_k, build_k, adjoint_k) = (wants("texture_lod"), wants("mip_build"), wants("mip_adjoint"));
+        if lod_k || build_k || adjoint_k || sample_fwd {
+            use crate::texture::{atlas, lod, mip};
+            let at = atlas::build(&mesh, &atlas::AtlasOptions { max_size: 1024 / k, ..Default::default() })?;
+            let fp = lod::face_footprints(&mesh, &at.face_uv, at.width, at.height)?;
+            let fr = raster::cpu(&bvh, &pose, &lens)?.frags;
+            let fb = crate::gpu::buffer::upload_array(ctx, "bench fragments", &fr)?;
+            let fpb = crate::gpu::buffer::upload_array(ctx, "bench footprints", &fp)?;
+            let lod_b = crate::gpu::buffer::storage_zeroed(ctx, "bench lod", n as u64 * 4)?;
+            let g =
+                time_encoded(ctx, o.gpu_reps, 1, |enc, prof| lod::encode(ctx, enc, &pose, &lens, &fb, &fpb, fp.len(), &lod_b, Some(prof)))?;
+            let c = time_cpu(o.cpu_reps, || lod::cpu(&fr, &fp, &pose, &lens).map(drop))?;
+            if lod_k {
+                out.push(result("texture_lod", format!("tiny scene, {pw}x{ph} pinhole"), g, c, n as f64, "Mpix/s", o));
+            }
+            let chain = mip::MipChain::new(1024 / k, 1024 / k, 3, 4);
+            let mut data: Vec<f32> = (0..chain.values()).map(|i| ((i as f32) * 0.377).fract()).collect();
+            let cb = crate::gpu::buffer::upload_array(ctx, "bench mip chain", &data)?;
+            let size = format!("{}x{}x3 texture, {} levels", chain.width, chain.height, chain.levels);
+            let texels = (chain.texels() - (chain.width * chain.height) as usize) as f64;
+            if build_k {
+                let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| mip::encode_build(ctx, enc, &chain, &cb, Some(prof)))?;
+                let c = time_cpu(o.cpu_reps, || mip::cpu_build(&chain, &mut data))?;
+                out.push(result("mip_build", size.clone(), g, c, texels, "Mtexel/s", o));
+            }
+            if adjoint_k {
+                let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| mip::encode_adjoint(ctx, enc, &chain, &cb, Some(prof)))?;
+                let c = time_cpu(o.cpu_reps, || mip::cpu_adjoint(&chain, &mut data))?;
+                out.push(result("mip_adjoint", size.clone(), g, c, texels, "Mtexel/s", o));
+            }
+            if sample_fwd {
+                let lodv = lod::cpu(&fr, &fp, &pose, &lens)?;
+                let uvb = crate::gpu::buffer::upload_array(ctx, "bench face uvs", &at.face_uv)?;
+                let ac = mip::MipChain::new(at.width, at.height, 3, 4);
+                let ad: Vec<f32> = (0..ac.values()).map(|i| ((i as f32) * 0.377).fract()).collect();
+                let ab = crate::gpu::buffer::upload_array(ctx, "bench atlas chain", &ad)?;
+                let sampled = crate::gpu::buffer::storage_zeroed(ctx, "bench sampled", n as u64 * 12)?;
+                let m = Some(sample::Mip { levels: ac.levels, lod: &lod_b });
+                let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| {
+                    sample::encode_forward(ctx, enc, n, &ac.dims(), &fb, &uvb, &ab, &sampled, 3, m, Some(prof))
+                })?;
+                let c = time_cpu(o.cpu_reps, || sample::cpu_forward_mip(&fr, &at.face_uv, &ac, &ad, &lodv, 3).map(drop))?;
+                let size = format!("{pw}x{ph} fragments, {}x{}x3 atlas, trilinear over {} levels", at.width, at.height, ac.levels);
+                out.push(result("texture_sample_trilinear", size, g, c, n as f64, "Mpix/s", o));
             }
         }
     }
@@ -303,7 +350,8 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         let views = [BakeView { pose, image: &img, masked: false }];
         let size = 512 / k;
         let opts = OptimiseOptions { iterations: usize::MAX, size, ..Default::default() };
-        let mut opt = optimise::Optimiser::new(ctx, &gpu, &at.face_uv, &init, &views, &opts)?;
+        let footprints = crate::texture::lod::face_footprints(&mesh, &at.face_uv, at.width, at.height)?;
+        let mut opt = optimise::Optimiser::new(ctx, &gpu, &at.face_uv, &footprints, &init, &views, &opts)?;
         let mut t = 0;
         let g = time_encoded(ctx, o.gpu_reps, 32, |enc, prof| {
             t += 1;
@@ -316,6 +364,7 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         let pin = CubeFace::pinhole(size);
         let lens = Lens::Pinhole(pin);
         let frags = raster::cpu(&bvh, &fpose, &lens)?.frags;
+        let lod = crate::texture::lod::cpu(&frags, &footprints, &fpose, &lens)?;
         let target = crate::resample::erp_to_perspective::cpu(&img, &pin, rf.transpose(), false)?.words;
         let cfg = specular::network(opts.hidden, opts.hidden_layers);
         let mut wts = specular::init_weights(&cfg, 0);
@@ -328,6 +377,7 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
                 &at.face_uv,
                 &kd,
                 Some((&ks, &cfg, &wts)),
+                Some((opts.mip_levels, &lod)),
                 &fpose,
                 &lens,
                 &photo::LossWeights::default(),
@@ -347,7 +397,13 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             Ok(())
         })?;
         // One item per iteration, scaled so that the throughput column reads iterations/s.
-        let size = format!("{size}x{size} view, {}x{} atlas, diffuse + specular ({} training views)", at.width, at.height, opt.views());
+        let size = format!(
+            "{size}x{size} view, {}x{} atlas of {} mip levels, diffuse + specular ({} training views)",
+            at.width,
+            at.height,
+            opts.mip_levels,
+            opt.views()
+        );
         out.push(result("texture_optimise_step", size, g, c, 1e6, "it/s", o));
     }
     if wants("match_descriptors") {

@@ -4,7 +4,7 @@
 // an ERP view's triangles have curved edges; for a pinhole view the result is
 // the same as a rasteriser's. Host and CPU reference: src/texture/raster.rs.
 #import dispatch
-#import erp
+#import lens
 #import bvh
 
 struct Params {
@@ -38,13 +38,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     }
     let x = f32(px.x) + 0.5;
     let y = f32(px.y) + 0.5;
-    var ray: vec3<f32>;
-    if params.lens == 0u {
-        ray = erp_bearing(x, y, f32(params.width), f32(params.height));
-    } else {
-        let k = params.intrinsics;
-        ray = normalize(vec3<f32>((x - k.z) / k.x, (y - k.w) / k.y, 1.0));
-    }
+    let ray = lens_ray(params.lens, params.intrinsics, x, y, params.width, params.height);
     let o = params.center;
     let d = params.world_from_cam * ray;
     let hit = trace(o, d, 1e-4, 1e30, false, params.n_tris);

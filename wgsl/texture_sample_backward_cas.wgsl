@@ -11,7 +11,8 @@ struct Params {
     channels: u32,
     // values per fragment in out / d_out, the channels first
     stride: u32,
-    _p0: u32,
+    // mip levels in `texels` / `d_texels` (texel.wgsl's chain); 1: bilinear
+    levels: u32,
     _p1: u32,
     _p2: u32,
 }
@@ -21,6 +22,8 @@ struct Params {
 @group(0) @binding(2) var<storage, read> face_uv: array<f32>;
 @group(0) @binding(3) var<storage, read> d_out: array<f32>;
 @group(0) @binding(4) var<storage, read_write> d_texels: array<atomic<u32>>;
+// level of detail per fragment (texture_lod.wgsl), read when levels > 1
+@group(0) @binding(5) var<storage, read> lod: array<f32>;
 
 fn add_f32(i: u32, v: f32) {
     var old = atomicLoad(&d_texels[i]);
@@ -44,7 +47,12 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         return;
     }
     let c = params.channels;
-    let t = bilinear_taps(fragment_uv(f.x, bitcast<f32>(f.y), bitcast<f32>(f.z)), params.width, params.height);
+    var l = 0.0;
+    if params.levels > 1u {
+        l = lod[i];
+    }
+    let m = mip_taps(fragment_uv(f.x, bitcast<f32>(f.y), bitcast<f32>(f.z)), params.width, params.height, params.levels, l);
+    let t = m.lo;
     for (var k = 0u; k < c; k++) {
         let g = d_out[i * params.stride + k];
         if g == 0.0 {
@@ -54,5 +62,11 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         add_f32(t.idx.y * c + k, t.weight.y * g);
         add_f32(t.idx.z * c + k, t.weight.z * g);
         add_f32(t.idx.w * c + k, t.weight.w * g);
+        if m.two {
+            add_f32(m.hi.idx.x * c + k, m.hi.weight.x * g);
+            add_f32(m.hi.idx.y * c + k, m.hi.weight.y * g);
+            add_f32(m.hi.idx.z * c + k, m.hi.weight.z * g);
+            add_f32(m.hi.idx.w * c + k, m.hi.weight.w * g);
+        }
     }
 }

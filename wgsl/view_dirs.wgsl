@@ -4,7 +4,7 @@
 // conventions of raster_mesh.wgsl. Host and CPU reference:
 // src/texture/specular.rs.
 #import dispatch
-#import erp
+#import lens
 
 struct Params {
     world_from_cam: mat3x3<f32>,
@@ -32,13 +32,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     }
     let x = f32(i % params.width) + 0.5;
     let y = f32(i / params.width) + 0.5;
-    var ray: vec3<f32>;
-    if params.lens == 0u {
-        ray = erp_bearing(x, y, f32(params.width), f32(params.height));
-    } else {
-        let k = params.intrinsics;
-        ray = normalize(vec3<f32>((x - k.z) / k.x, (y - k.w) / k.y, 1.0));
-    }
+    let ray = lens_ray(params.lens, params.intrinsics, x, y, params.width, params.height);
     let d = normalize(params.world_from_cam * ray);
     let o = i * params.stride + params.offset;
     out[o] = d.x;

@@ -278,6 +278,7 @@ fn the_optimisation_brings_a_corrupted_texture_back() {
         }
     }
     let gpu = GpuMesh::upload(&ctx, &raster::mesh_bvh(&mesh).unwrap()).unwrap();
+    let fp = im360::texture::lod::face_footprints(&mesh, &a.face_uv, a.width, a.height).unwrap();
     let poses: Vec<Pose> = [(-0.6, 0.0, -0.8), (0.7, 0.2, 0.5), (0.0, -0.3, 1.2)]
         .iter()
         .enumerate()
@@ -294,10 +295,12 @@ fn the_optimisation_brings_a_corrupted_texture_back() {
     let before = mean_abs_err(&render_erp(&ctx, &gpu, &a.face_uv, &init, &held_out, 256), &want);
     for spec in [false, true] {
         let o = OptimiseOptions { iterations: 90, size: 48, lr: 2e-2, mlp_lr: 5e-3, specular: spec, log_every: 10, ..Default::default() };
-        let (model, history) = optimise::optimise(&ctx, &gpu, &a.face_uv, &init, &views, &o, |_, _| {}).unwrap();
+        let (model, history, lods) = optimise::optimise(&ctx, &gpu, &a.face_uv, &fp, &init, &views, &o, |_, _| {}).unwrap();
         assert_eq!(history.len(), 9);
+        assert_eq!(lods.len(), o.mip_levels as usize, "a histogram bin per mip level");
+        assert!(lods.iter().sum::<usize>() > 0);
         let (first, last) = (history[0].1, history[history.len() - 1].1);
-        let img = model.render(&ctx, &gpu, &a.face_uv, &held_out, &Lens::Erp { width: 256 }).unwrap();
+        let img = model.render(&ctx, &gpu, &a.face_uv, &fp, &held_out, &Lens::Erp { width: 256 }).unwrap();
         let after = mean_abs_err(&img, &want);
         assert!(after < 0.5 * before, "specular {spec}: held-out error {before:.4} -> {after:.4}, loss {first:.4} -> {last:.4}");
         assert!(model.specular.is_some() == spec);
@@ -309,7 +312,7 @@ fn the_optimisation_brings_a_corrupted_texture_back() {
         // idle machine and 2.5e-8 apart under CI's parallel tests; with the
         // specular model 5.6e-7 and 3.4e-5, with 5 and 403 of 44544 texel
         // values more than 1e-3 apart.
-        let (again, _) = optimise::optimise(&ctx, &gpu, &a.face_uv, &init, &views, &o, |_, _| {}).unwrap();
+        let (again, _, _) = optimise::optimise(&ctx, &gpu, &a.face_uv, &fp, &init, &views, &o, |_, _| {}).unwrap();
         let diffs: Vec<f32> = again.diffuse.data.iter().zip(&model.diffuse.data).map(|(x, y)| (x - y).abs()).collect();
         let mean = diffs.iter().sum::<f32>() / diffs.len() as f32;
         let apart = diffs.iter().filter(|&&d| d > 1e-3).count();
@@ -322,13 +325,13 @@ fn the_optimisation_brings_a_corrupted_texture_back() {
     }
     // Bad options are refused before any work.
     let bad = OptimiseOptions { lr: -1.0, ..Default::default() };
-    let e = optimise::optimise(&ctx, &gpu, &a.face_uv, &init, &views, &bad, |_, _| {}).unwrap_err().to_string();
+    let e = optimise::optimise(&ctx, &gpu, &a.face_uv, &fp, &init, &views, &bad, |_, _| {}).unwrap_err().to_string();
     assert!(e.contains("--lr"), "{e}");
     // Panoramas masked whole: no pixel counts.
     let hidden: Vec<Raster> =
         images.iter().map(|img| Raster { words: img.words.iter().map(|w| w & 0x00ff_ffff).collect(), ..img.clone() }).collect();
     let blind: Vec<BakeView> = poses.iter().zip(&hidden).map(|(p, img)| BakeView { pose: *p, image: img, masked: true }).collect();
     let o = OptimiseOptions { iterations: 5, size: 16, ..Default::default() };
-    let e = optimise::optimise(&ctx, &gpu, &a.face_uv, &init, &blind, &o, |_, _| {}).unwrap_err().to_string();
+    let e = optimise::optimise(&ctx, &gpu, &a.face_uv, &fp, &init, &blind, &o, |_, _| {}).unwrap_err().to_string();
     assert!(e.contains("no training view"), "{e}");
 }

@@ -85,7 +85,8 @@ pub fn run(gpu: &GpuOptions, a: RenderArgs) -> Result<()> {
     }
     let ctx = GpuContext::new(gpu)?;
     let gm = GpuMesh::upload(&ctx, &raster::mesh_bvh(&mesh)?)?;
-    let img = appearance.render(&ctx, &gm, &face_uv, &pose, &lens)?;
+    let footprints = im360::texture::lod::face_footprints(&mesh, &face_uv, appearance.diffuse.width, appearance.diffuse.height)?;
+    let img = appearance.render(&ctx, &gm, &face_uv, &footprints, &pose, &lens)?;
     save_png(&a.output, &img.to_rgba8())?;
     let (w, h) = lens.size();
     println!(

@@ -108,6 +108,11 @@ pub struct TextureArgs {
     /// Seed of the network's initial weights and the order of the views
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Mip levels of the textures: 1 looks them up bilinearly, more
+    /// trilinearly at each pixel's level of detail, in training and in
+    /// every render (the initial texture's scores included)
+    #[arg(long, default_value_t = im360::texture::optimise::DEFAULT_MIP_LEVELS)]
+    pub mip_levels: u32,
 }
 
 pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
@@ -127,6 +132,7 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
         specular: !a.diffuse_only,
         weights: LossWeights { l1: a.l1_weight, ssim: a.ssim_weight },
         seed: a.seed,
+        mip_levels: a.mip_levels,
         ..Default::default()
     };
     oo.check()?;
@@ -165,9 +171,11 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
     let init_s = started.elapsed().as_secs_f64();
     let gpu_mesh = GpuMesh::upload(&ctx, &raster::mesh_bvh(&mesh)?)?;
     let face_uv = &init.atlas.face_uv;
+    let footprints = im360::texture::lod::face_footprints(&mesh, face_uv, init.texture.width, init.texture.height)?;
+    let mip_levels = im360::texture::mip::MipChain::new(init.texture.width, init.texture.height, 3, oo.mip_levels).levels;
     // The models to score: the initial texture, then what the optimisation
     // makes of it (with --ablation, both the diffuse-only and the full one).
-    let mut models = vec![("texrecon", Appearance { diffuse: init.texture.clone(), specular: None }, serde_json::Value::Null)];
+    let mut models = vec![("texrecon", Appearance { diffuse: init.texture.clone(), specular: None, mip_levels }, serde_json::Value::Null)];
     let mut runs = Vec::new();
     if a.iterations > 0 {
         if a.ablation {
@@ -183,7 +191,7 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
                 .expect("template"),
         );
         bar.set_prefix(name);
-        let (model, history) = optimise(&ctx, &gpu_mesh, face_uv, &init.texture, &views, &o, |t, l| {
+        let (model, history, lods) = optimise(&ctx, &gpu_mesh, face_uv, &footprints, &init.texture, &views, &o, |t, l| {
             bar.set_position(t as u64);
             bar.set_message(format!("{l:.4}"));
         })?;
@@ -195,6 +203,8 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
             "lr": o.lr, "lr_final": o.lr_final, "mlp_lr": o.mlp_lr,
             "l1_weight": o.weights.l1, "ssim_weight": o.weights.ssim,
             "seed": o.seed,
+            "mip_levels": mip_levels,
+            "training_pixels_per_lod": lods,
             "loss": history.iter().map(|(t, l)| serde_json::json!([t, l])).collect::<Vec<_>>(),
             "seconds": secs,
             "iterations_per_second": o.iterations as f64 / secs,
@@ -207,7 +217,7 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
     let unseen = init.labels.iter().filter(|&&l| l == NO_VIEW).count();
     let mut per_view = vec![0usize; views.len()];
     init.labels.iter().filter(|&&l| l != NO_VIEW).for_each(|&l| per_view[l as usize] += 1);
-    let scores = score_held_out(&ctx, &a, &cap, &posed, &gpu_mesh, face_uv, &models, &dir)?;
+    let scores = score_held_out(&ctx, &a, &cap, &posed, &gpu_mesh, face_uv, &footprints, &models, &dir)?;
     let summary = |name: &str, k: &str| scores.get(name).and_then(|s| s[k].as_f64());
     let stages: serde_json::Map<String, serde_json::Value> = models
         .iter()
@@ -266,6 +276,7 @@ fn score_held_out(
     posed: &Posed,
     gpu_mesh: &GpuMesh,
     face_uv: &[f32],
+    footprints: &[[f32; 4]],
     models: &[(&str, Appearance, serde_json::Value)],
     dir: &Path,
 ) -> Result<std::collections::HashMap<String, serde_json::Value>> {
@@ -305,7 +316,7 @@ fn score_held_out(
     for (k, (name, model, _)) in models.iter().enumerate() {
         let mut scored = Vec::new();
         for (vname, truth, pose) in &views {
-            let img = model.render(ctx, gpu_mesh, face_uv, pose, &Lens::Erp { width: truth.width })?;
+            let img = model.render(ctx, gpu_mesh, face_uv, footprints, pose, &Lens::Erp { width: truth.width })?;
             let (p, s) = (psnr(&img, truth, None)?, ssim(&img, truth, None)?);
             if k + 1 == models.len() {
                 std::fs::create_dir_all(&renders).with_context(|| format!("{}: cannot create", renders.display()))?;

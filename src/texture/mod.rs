@@ -1,6 +1,7 @@
 //! The texture stage: the UV atlas (`atlas`), which face each pixel of a
-//! view sees (`raster`), and the bilinear texture lookup with its adjoint
-//! (`sample`), the two halves of the differentiable rasteriser that the
+//! view sees (`raster`), and the bilinear or trilinear texture lookup with
+//! its adjoint (`sample`, on mip chains from `mip` at levels of detail from
+//! `lod`), the two halves of the differentiable rasteriser that the
 //! texture optimisation runs on, and the bake of an atlas from the
 //! panoramas (`bake`); then the optimisation (`optimise`) of the diffuse
 //! texture, the specular features and their network (`specular`) under the
@@ -11,6 +12,8 @@ pub mod atlas;
 pub mod bake;
 pub mod init;
 pub mod level;
+pub mod lod;
+pub mod mip;
 pub mod model;
 pub mod optimise;
 pub mod photo;

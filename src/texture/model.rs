@@ -41,6 +41,12 @@ pub fn save(dir: &Path, mesh: &Mesh, face_uv: &[f32], model: &Appearance, stage:
         "mesh": "mesh.obj",
         "diffuse": "diffuse.exr",
         "colour": "diffuse(uv) + network(specular(uv), v), v the unit world-space direction from the camera centre to the surface",
+        "mip_levels": model.mip_levels,
+        "lookup": if model.mip_levels > 1 {
+            "trilinear across mip_levels levels (each the 2x2 mean of the last, sizes rounded up), at the level log2 of the texels one pixel covers (src/texture/lod.rs)"
+        } else {
+            "bilinear, texel centres at (i + 0.5) / size, clamped to the edge"
+        },
     });
     match &model.specular {
         Some((ks, cfg, w)) => {
@@ -111,5 +117,13 @@ pub fn load(dir: &Path) -> Result<(Mesh, Vec<f32>, Appearance)> {
     if face_uv.len() != 6 * mesh.faces.len() {
         bail!("{}: {} uvs for {} faces", mesh_path.display(), face_uv.len(), mesh.faces.len());
     }
-    Ok((mesh, face_uv, Appearance { diffuse, specular }))
+    let mip_levels = match j.get("mip_levels") {
+        None => 1,
+        Some(v) => v
+            .as_u64()
+            .filter(|&n| n >= 1)
+            .ok_or_else(|| anyhow::anyhow!("{}: \"mip_levels\" must be a whole number of at least 1, got {v}", ap.display()))?
+            as u32,
+    };
+    Ok((mesh, face_uv, Appearance { diffuse, specular, mip_levels }))
 }

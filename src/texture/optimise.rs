@@ -11,9 +11,11 @@
 //! an order shuffled each epoch from the seed.
 
 use super::bake::BakeView;
+use super::lod;
+use super::mip::{self, MipChain};
 use super::photo::{self, GpuPhotoLoss, LossWeights};
 use super::raster::{Fragment, GpuMesh, Lens};
-use super::sample::{self, Texture};
+use super::sample::{self, Mip, Texture};
 use super::specular::{self, FEATURES, INPUTS};
 use crate::camera::cube::{CubeFace, CUBE_FACES};
 use crate::camera::Pose;
@@ -24,6 +26,9 @@ use crate::raster::{pack_rgba8, PixelFormat, Raster};
 use anyhow::{bail, Result};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
+
+/// Mip levels of the fitted textures unless told otherwise.
+pub const DEFAULT_MIP_LEVELS: u32 = 4;
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct OptimiseOptions {
@@ -51,6 +56,10 @@ pub struct OptimiseOptions {
     /// 7 is coprime with the power-of-two widths, so the samples run
     /// diagonally rather than down columns.
     pub network_stride: u32,
+    /// Mip levels of K_d and K_s: 1 looks them up bilinearly, more
+    /// trilinearly at each pixel's level of detail (`lod.rs`), the
+    /// gradients folded back to level 0 by the mip adjoint.
+    pub mip_levels: u32,
 }
 
 impl Default for OptimiseOptions {
@@ -68,6 +77,7 @@ impl Default for OptimiseOptions {
             seed: 0,
             log_every: 50,
             network_stride: 7,
+            mip_levels: DEFAULT_MIP_LEVELS,
         }
     }
 }
@@ -85,6 +95,9 @@ impl OptimiseOptions {
         let w = self.weights;
         if !(w.l1.is_finite() && w.ssim.is_finite() && w.l1 >= 0.0 && w.ssim >= 0.0 && w.l1 + w.ssim > 0.0) {
             bail!("texture optimisation: loss weights L1 {} and SSIM {} must be zero or positive, not both zero", w.l1, w.ssim);
+        }
+        if self.mip_levels == 0 {
+            bail!("texture optimisation: --mip-levels must be at least 1 (1: bilinear lookups)");
         }
         if self.network_stride == 0 {
             bail!("texture optimisation: a network stride of 0 samples no pixel");
@@ -108,6 +121,9 @@ pub struct Appearance {
     pub diffuse: Texture,
     /// `None` for a diffuse-only model.
     pub specular: Option<(Texture, MlpConfig, Vec<f32>)>,
+    /// Mip levels the textures are looked up across (1: bilinear), as they
+    /// were fitted.
+    pub mip_levels: u32,
 }
 
 /// One training view: a cube face of a panorama, rasterised once.
@@ -115,6 +131,8 @@ struct TrainView {
     pose: Pose,
     frags: GpuBuffer,
     target: GpuBuffer,
+    /// Level of detail per pixel, with more than one mip level.
+    lod: Option<GpuBuffer>,
     count: usize,
 }
 
@@ -128,7 +146,19 @@ fn rgba8_words(r: Raster) -> Vec<u32> {
     }
 }
 
-fn train_views(ctx: &GpuContext, mesh: &GpuMesh, views: &[BakeView], size: u32) -> Result<Vec<TrainView>> {
+/// Training pixels whose level of detail falls in [k, k + 1), per k (the
+/// last bin holds the rest): how much of the chain the training views use.
+pub type LodHistogram = Vec<usize>;
+
+fn train_views(
+    ctx: &GpuContext,
+    mesh: &GpuMesh,
+    footprints: Option<&[[f32; 4]]>,
+    levels: u32,
+    views: &[BakeView],
+    size: u32,
+) -> Result<(Vec<TrainView>, LodHistogram)> {
+    let mut hist = vec![0usize; levels as usize];
     let pin = CubeFace::pinhole(size);
     let lens = Lens::Pinhole(pin);
     let mut out = Vec::new();
@@ -142,15 +172,26 @@ fn train_views(ctx: &GpuContext, mesh: &GpuMesh, views: &[BakeView], size: u32) 
             if count == 0 {
                 continue;
             }
+            let lod = match footprints {
+                Some(fp) => {
+                    let l = lod::gpu(ctx, &frags, fp, &pose, &lens)?;
+                    for (_, &v) in frags.iter().zip(&l).filter(|(f, _)| f.hit()) {
+                        hist[(v.max(0.0) as usize).min(levels as usize - 1)] += 1;
+                    }
+                    Some(gpu::buffer::upload_array(ctx, "train lod", &l)?)
+                }
+                None => None,
+            };
             out.push(TrainView {
                 pose,
                 frags: gpu::buffer::upload_array(ctx, "train fragments", &frags)?,
                 target: gpu::buffer::upload_array(ctx, "train target", &target)?,
+                lod,
                 count,
             });
         }
     }
-    Ok(out)
+    Ok((out, if footprints.is_some() { hist } else { Vec::new() }))
 }
 
 fn dims(width: u32, height: u32) -> Texture {
@@ -166,6 +207,8 @@ pub struct Optimiser<'a> {
     train: Vec<TrainView>,
     lens: Lens,
     td: Texture,
+    chain: MipChain,
+    lod_histogram: LodHistogram,
     texels: usize,
     uv: GpuBuffer,
     kd: GpuBuffer,
@@ -187,11 +230,14 @@ pub struct Optimiser<'a> {
 
 impl<'a> Optimiser<'a> {
     /// Everything set up from `init` (RGB, the initial texture) on `mesh`
-    /// with `face_uv`, the training views rasterised.
+    /// with `face_uv` and its `footprints` (`lod::face_footprints`, read
+    /// with more than one mip level), the training views rasterised.
+    #[allow(clippy::too_many_arguments)]
     pub fn new(
         ctx: &'a GpuContext,
         mesh: &GpuMesh,
         face_uv: &[f32],
+        footprints: &[[f32; 4]],
         init: &Texture,
         views: &[BakeView],
         o: &OptimiseOptions,
@@ -200,13 +246,25 @@ impl<'a> Optimiser<'a> {
         if init.channels != 3 || init.data.len() != init.width as usize * init.height as usize * 3 {
             bail!("texture optimisation: the initial texture must be RGB, {}x{}", init.width, init.height);
         }
-        let train = train_views(ctx, mesh, views, o.size)?;
+        let chain = MipChain::new(init.width, init.height, 3, o.mip_levels);
+        if chain.levels > 1 && footprints.len() * 6 != face_uv.len() {
+            bail!("texture optimisation: {} face footprints for {} faces", footprints.len(), face_uv.len() / 6);
+        }
+        let (train, lod_histogram) = train_views(ctx, mesh, (chain.levels > 1).then_some(footprints), chain.levels, views, o.size)?;
         if train.is_empty() {
             bail!("texture optimisation: no training view sees the mesh (check the poses against the mesh)");
         }
         let n = o.size * o.size;
         let texels = init.data.len();
-        let zeros = |label: &str| gpu::buffer::storage_zeroed(ctx, label, adam::padded(texels) as u64 * 4);
+        // Level 0 first, the coarser levels after it; Adam steps level 0.
+        let values = adam::padded(chain.values().max(texels));
+        let zeros = |label: &str| gpu::buffer::storage_zeroed(ctx, label, values as u64 * 4);
+        let mut kd = init.data.clone();
+        kd.resize(values, 0.0);
+        let kd = gpu::buffer::upload_array(ctx, "K_d", &kd)?;
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        mip::encode_build(ctx, &mut enc, &chain, &kd, None)?;
+        ctx.submit_checked("K_d mip chain", enc)?;
         let cfg = specular::network(o.hidden, o.hidden_layers);
         let opts = |lr: f32| AdamOptions { lr, beta1: 0.9, beta2: 0.99, eps: 1e-8 };
         Ok(Self {
@@ -214,9 +272,11 @@ impl<'a> Optimiser<'a> {
             train,
             lens: Lens::Pinhole(CubeFace::pinhole(o.size)),
             td: dims(init.width, init.height),
+            chain,
+            lod_histogram,
             texels,
             uv: gpu::buffer::upload_array(ctx, "face uvs", face_uv)?,
-            kd: gpu::buffer::upload_array(ctx, "K_d", &adam::pad(&init.data))?,
+            kd,
             ks: zeros("K_s")?,
             d_kd: zeros("d K_d")?,
             d_ks: zeros("d K_s")?,
@@ -239,6 +299,11 @@ impl<'a> Optimiser<'a> {
         self.train.len()
     }
 
+    /// The training pixels per level of detail (empty with one level).
+    pub fn lod_histogram(&self) -> &LodHistogram {
+        &self.lod_histogram
+    }
+
     /// Record iteration `t`: the next view's forward pass, loss, backward
     /// pass and Adam steps.
     pub fn encode_step(&mut self, enc: &mut wgpu::CommandEncoder, t: usize, mut prof: Option<&mut Profiler>) -> Result<()> {
@@ -252,11 +317,12 @@ impl<'a> Optimiser<'a> {
         self.adam_kd.options.lr = o.lr * decay;
         self.adam_ks.options.lr = o.lr * decay;
         self.adam_w.options.lr = o.mlp_lr * decay;
-        let (n, td, uv, batch) = (self.batch.n, &self.td, &self.uv, &self.batch);
-        sample::encode_forward(ctx, enc, n, td, &v.frags, uv, &self.kd, &self.kd_px, 3, prof.as_deref_mut())?;
+        let (n, td, uv, batch, chain) = (self.batch.n, &self.td, &self.uv, &self.batch, &self.chain);
+        let mip = v.lod.as_ref().map(|l| Mip { levels: chain.levels, lod: l });
+        sample::encode_forward(ctx, enc, n, td, &v.frags, uv, &self.kd, &self.kd_px, 3, mip, prof.as_deref_mut())?;
         if o.specular {
             let inputs = &batch.inputs;
-            sample::encode_forward(ctx, enc, n, td, &v.frags, uv, &self.ks, inputs, INPUTS as u32, prof.as_deref_mut())?;
+            sample::encode_forward(ctx, enc, n, td, &v.frags, uv, &self.ks, inputs, INPUTS as u32, mip, prof.as_deref_mut())?;
             specular::encode_view_dirs(ctx, enc, &v.pose, &self.lens, inputs, INPUTS as u32, FEATURES as u32, prof.as_deref_mut())?;
             mlp::encode_forward(ctx, enc, &self.cfg, &self.weights, batch, prof.as_deref_mut())?;
         }
@@ -264,14 +330,31 @@ impl<'a> Optimiser<'a> {
         let d_rgb = &batch.d_outputs;
         self.loss.encode(ctx, enc, &v.frags, &v.target, &self.kd_px, spec, v.count, &o.weights, d_rgb, prof.as_deref_mut())?;
         enc.clear_buffer(&self.d_kd, 0, None);
-        sample::encode_backward(ctx, enc, n, td, &v.frags, uv, d_rgb, &self.d_kd, 3, self.scatter, prof.as_deref_mut())?;
+        sample::encode_backward(ctx, enc, n, td, &v.frags, uv, d_rgb, &self.d_kd, 3, mip, self.scatter, prof.as_deref_mut())?;
+        mip::encode_adjoint(ctx, enc, chain, &self.d_kd, prof.as_deref_mut())?;
         self.adam_kd.encode_step(ctx, enc, &self.kd, &self.d_kd, 1.0, prof.as_deref_mut())?;
+        mip::encode_build(ctx, enc, chain, &self.kd, prof.as_deref_mut())?;
         if o.specular {
             enc.clear_buffer(&self.d_ks, 0, None);
             mlp::encode_backward_sampled(ctx, enc, &self.cfg, &self.weights, batch, o.network_stride, prof.as_deref_mut())?;
             let d_in = &batch.d_inputs;
-            sample::encode_backward(ctx, enc, n, td, &v.frags, uv, d_in, &self.d_ks, INPUTS as u32, self.scatter, prof.as_deref_mut())?;
+            sample::encode_backward(
+                ctx,
+                enc,
+                n,
+                td,
+                &v.frags,
+                uv,
+                d_in,
+                &self.d_ks,
+                INPUTS as u32,
+                mip,
+                self.scatter,
+                prof.as_deref_mut(),
+            )?;
+            mip::encode_adjoint(ctx, enc, chain, &self.d_ks, prof.as_deref_mut())?;
             self.adam_ks.encode_step(ctx, enc, &self.ks, &self.d_ks, 1.0, prof.as_deref_mut())?;
+            mip::encode_build(ctx, enc, chain, &self.ks, prof.as_deref_mut())?;
             self.adam_w.encode_step(ctx, enc, &self.weights, &batch.d_weights, o.network_stride as f32, prof)?;
         }
         Ok(())
@@ -318,37 +401,59 @@ impl<'a> Optimiser<'a> {
         } else {
             None
         };
-        Ok(Appearance { diffuse: tex(read(&self.kd)?), specular })
+        Ok(Appearance { diffuse: tex(read(&self.kd)?), specular, mip_levels: self.chain.levels })
     }
 }
 
 /// Fit the appearance to `views` from `init` (see `Optimiser`); no
-/// iterations give the initial texture back as a diffuse-only model.
+/// iterations give the initial texture back as a diffuse-only model. Also
+/// the loss along the way and the training pixels per level of detail.
+#[allow(clippy::too_many_arguments)]
 pub fn optimise(
     ctx: &GpuContext,
     mesh: &GpuMesh,
     face_uv: &[f32],
+    footprints: &[[f32; 4]],
     init: &Texture,
     views: &[BakeView],
     o: &OptimiseOptions,
     progress: impl FnMut(usize, f64),
-) -> Result<(Appearance, LossHistory)> {
+) -> Result<(Appearance, LossHistory, LodHistogram)> {
     if o.iterations == 0 {
         o.check()?;
-        return Ok((Appearance { diffuse: init.clone(), specular: None }, Vec::new()));
+        return Ok((Appearance { diffuse: init.clone(), specular: None, mip_levels: 1 }, Vec::new(), Vec::new()));
     }
-    let mut opt = Optimiser::new(ctx, mesh, face_uv, init, views, o)?;
+    let mut opt = Optimiser::new(ctx, mesh, face_uv, footprints, init, views, o)?;
     let history = opt.run(progress)?;
-    Ok((opt.appearance()?, history))
+    Ok((opt.appearance()?, history, opt.lod_histogram.clone()))
 }
 
 impl Appearance {
+    /// The mip chain the textures are looked up in.
+    pub fn chain(&self) -> MipChain {
+        MipChain::new(self.diffuse.width, self.diffuse.height, 3, self.mip_levels)
+    }
+
     /// The model seen from `pose`: RGBA8, alpha 0 where no face is seen.
-    pub fn render(&self, ctx: &GpuContext, mesh: &GpuMesh, face_uv: &[f32], pose: &Pose, lens: &Lens) -> Result<Raster> {
+    /// `footprints` (`lod::face_footprints`) is read with more than one mip
+    /// level.
+    pub fn render(
+        &self,
+        ctx: &GpuContext,
+        mesh: &GpuMesh,
+        face_uv: &[f32],
+        footprints: &[[f32; 4]],
+        pose: &Pose,
+        lens: &Lens,
+    ) -> Result<Raster> {
         let view = mesh.rasterize(ctx, pose, lens)?;
-        let mut rgb = sample::gpu_forward(ctx, &view.frags, face_uv, &self.diffuse, 3)?;
+        let chain = self.chain();
+        let lod = if chain.levels > 1 { lod::gpu(ctx, &view.frags, footprints, pose, lens)? } else { Vec::new() };
+        let kd = mip::gpu_build(ctx, &chain, &self.diffuse.data)?;
+        let mut rgb = sample::gpu_forward_mip(ctx, &view.frags, face_uv, &chain, &kd, &lod, 3)?;
         if let Some((ks, cfg, w)) = &self.specular {
-            let s = specular_rgb(ctx, &view.frags, face_uv, ks, cfg, w, pose, lens)?;
+            let ks = mip::gpu_build(ctx, &chain, &ks.data)?;
+            let s = specular_rgb(ctx, &view.frags, face_uv, &chain, &ks, &lod, cfg, w, pose, lens)?;
             rgb.iter_mut().zip(&s).for_each(|(a, b)| *a += b);
         }
         let mut out = Raster::new(view.width, view.height, PixelFormat::Rgba8);
@@ -360,13 +465,16 @@ impl Appearance {
     }
 }
 
-/// The specular colour per fragment (three each; zero where no face).
+/// The specular colour per fragment (three each; zero where no face), K_s
+/// in `chain` (its whole chain in `ks`), at `lod` with more than one level.
 #[allow(clippy::too_many_arguments)]
 pub fn specular_rgb(
     ctx: &GpuContext,
     frags: &[Fragment],
     face_uv: &[f32],
-    ks: &Texture,
+    chain: &MipChain,
+    ks: &[f32],
+    lod: &[f32],
     cfg: &MlpConfig,
     weights: &[f32],
     pose: &Pose,
@@ -376,13 +484,18 @@ pub fn specular_rgb(
     if n == 0 {
         return Ok(Vec::new());
     }
+    if ks.len() != chain.values() || (chain.levels > 1 && lod.len() != n) {
+        bail!("specular: {} K_s values and {} levels of detail for a {chain} and {n} fragments", ks.len(), lod.len());
+    }
     let fb = gpu::buffer::upload_array(ctx, "fragments", frags)?;
     let uvb = gpu::buffer::upload_array(ctx, "face uvs", face_uv)?;
-    let kb = gpu::buffer::upload_array(ctx, "K_s", &ks.data)?;
+    let kb = gpu::buffer::upload_array(ctx, "K_s", ks)?;
+    let lb = gpu::buffer::upload_array(ctx, "lod", lod)?;
+    let mip = (chain.levels > 1).then_some(Mip { levels: chain.levels, lod: &lb });
     let wb = gpu::buffer::upload_array(ctx, "specular network", weights)?;
     let batch = GpuBatch::new(ctx, cfg, n)?;
     let mut enc = ctx.device.create_command_encoder(&Default::default());
-    sample::encode_forward(ctx, &mut enc, n as u32, ks, &fb, &uvb, &kb, &batch.inputs, INPUTS as u32, None)?;
+    sample::encode_forward(ctx, &mut enc, n as u32, &chain.dims(), &fb, &uvb, &kb, &batch.inputs, INPUTS as u32, mip, None)?;
     specular::encode_view_dirs(ctx, &mut enc, pose, lens, &batch.inputs, INPUTS as u32, FEATURES as u32, None)?;
     mlp::encode_forward(ctx, &mut enc, cfg, &wb, &batch, None)?;
     ctx.submit_checked("specular", enc)?;
@@ -406,7 +519,9 @@ pub struct StepGrads {
 
 /// CPU reference of one iteration's forward and backward passes, the
 /// shaders' references chained as `Optimiser::encode_step` chains the
-/// kernels (Adam's step is `geometry::adam::step_cpu`).
+/// kernels (Adam's step is `geometry::adam::step_cpu`); `mip` is (levels,
+/// level of detail per fragment) for trilinear lookups. The texture
+/// gradients are level 0's, after the mip adjoint.
 #[allow(clippy::too_many_arguments)]
 pub fn cpu_step(
     frags: &[Fragment],
@@ -414,16 +529,30 @@ pub fn cpu_step(
     face_uv: &[f32],
     kd: &Texture,
     spec: Option<(&Texture, &MlpConfig, &[f32])>,
+    mip: Option<(u32, &[f32])>,
     pose: &Pose,
     lens: &Lens,
     w: &LossWeights,
 ) -> Result<StepGrads> {
     let (width, height) = lens.size();
-    let kd_px = sample::cpu_forward(frags, face_uv, kd, 3)?;
+    let (levels, lod) = mip.unwrap_or((1, &[]));
+    let chain = MipChain::new(kd.width, kd.height, 3, levels);
+    let built = |t: &Texture| -> Result<Vec<f32>> {
+        let mut data = t.data.clone();
+        data.resize(chain.values(), 0.0);
+        mip::cpu_build(&chain, &mut data)?;
+        Ok(data)
+    };
+    let level0 = |mut d: Vec<f32>| -> Result<Vec<f32>> {
+        mip::cpu_adjoint(&chain, &mut d)?;
+        d.truncate(kd.data.len());
+        Ok(d)
+    };
+    let kd_px = sample::cpu_forward_mip(frags, face_uv, &chain, &built(kd)?, lod, 3)?;
     let mut trace = None;
     let mut spec_px = None;
     if let Some((ks, cfg, weights)) = spec {
-        let mut inputs = sample::cpu_forward(frags, face_uv, ks, INPUTS as u32)?;
+        let mut inputs = sample::cpu_forward_mip(frags, face_uv, &chain, &built(ks)?, lod, INPUTS as u32)?;
         let dirs = specular::cpu_view_dirs(pose, lens, INPUTS as u32, FEATURES as u32)?;
         inputs.iter_mut().zip(&dirs).for_each(|(a, d)| *a += d);
         let (out, tr) = mlp::forward_cpu(cfg, weights, &inputs)?;
@@ -431,12 +560,12 @@ pub fn cpu_step(
         trace = Some(tr);
     }
     let r = photo::cpu(width, height, frags, target, &kd_px, spec_px.as_deref(), w)?;
-    let d_kd = sample::cpu_backward(frags, face_uv, kd, &r.d_rgb, 3)?;
+    let d_kd = level0(sample::cpu_backward_mip(frags, face_uv, &chain, lod, &r.d_rgb, 3)?)?;
     let (mut d_ks, mut d_weights) = (Vec::new(), Vec::new());
-    if let (Some((ks, cfg, weights)), Some(tr)) = (spec, trace) {
+    if let (Some((_, cfg, weights)), Some(tr)) = (spec, trace) {
         let (dw, dx) = mlp::backward_cpu(cfg, weights, &tr, &r.d_rgb)?;
         let dx: Vec<f32> = dx.iter().map(|&v| v as f32).collect();
-        d_ks = sample::cpu_backward(frags, face_uv, ks, &dx, INPUTS as u32)?;
+        d_ks = level0(sample::cpu_backward_mip(frags, face_uv, &chain, lod, &dx, INPUTS as u32)?)?;
         d_weights = dw.iter().map(|&v| v as f32).collect();
     }
     Ok(StepGrads { loss: r.loss, d_kd, d_ks, d_weights })

@@ -1,10 +1,14 @@
 //! `wgsl/texture_sample.wgsl` and its backward pair
 //! (`texture_sample_backward.wgsl`, `texture_sample_backward_cas.wgsl`): a
-//! bilinear lookup of every channel at each fragment's uv, and the adjoint
-//! that scatters output gradients to the texels. The uv convention and the
-//! taps live in `wgsl/common/texel.wgsl`; `taps` and `fragment_uv` here are
-//! their f32 twins, and `cpu_forward` / `cpu_backward` the references.
+//! bilinear lookup of every channel at each fragment's uv, or a trilinear
+//! one across a mip chain (`mip.rs`) at each fragment's level of detail
+//! (`lod.rs`), and the adjoint that scatters output gradients to the
+//! texels of every level. The uv convention and the taps live in
+//! `wgsl/common/texel.wgsl`; `taps`, `mip_taps` and `fragment_uv` here are
+//! their f32 twins, and `cpu_forward_mip` / `cpu_backward_mip` the
+//! references (`cpu_forward` / `cpu_backward` their one-level case).
 
+use super::mip::MipChain;
 use super::raster::{Fragment, NO_FACE};
 use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Profiler, Scatter, Workgroups};
 use anyhow::{bail, Result};
@@ -49,10 +53,13 @@ pub struct Params {
     /// lets the lookup fill the front of a wider record, such as the
     /// specular network's inputs.
     pub stride: u32,
-    pub _pad: [u32; 3],
+    /// Mip levels in the texel buffer (1: bilinear, and no level of detail
+    /// is read).
+    pub levels: u32,
+    pub _pad: [u32; 2],
 }
 
-const IO: &[Access] = &[Access::Read, Access::Read, Access::Read, Access::ReadWrite];
+const IO: &[Access] = &[Access::Read, Access::Read, Access::Read, Access::ReadWrite, Access::Read];
 
 pub struct TextureSample;
 pub struct TextureSampleBackward;
@@ -96,8 +103,28 @@ pub fn taps(uv: Vec2, width: u32, height: u32) -> ([u32; 4], [f32; 4]) {
     (idx, w)
 }
 
-fn check(frags: &[Fragment], face_uv: &[f32], tex: &Texture) -> Result<()> {
-    tex.check()?;
+/// The shader's `mip_taps`: (texel index into the chain, weight) of the
+/// four bilinear taps at level floor(lod), and four more at the next level
+/// when lod has a fraction; `levels` 1 ignores `lod`.
+pub fn mip_taps(uv: Vec2, chain: &MipChain, lod: f32) -> Vec<(u32, f32)> {
+    let level = |k: u32, scale: f32| {
+        let l = chain.level(k);
+        let (idx, w) = taps(uv, l.width, l.height);
+        (0..4).map(move |j| (idx[j] + l.offset, w[j] * scale))
+    };
+    if chain.levels <= 1 {
+        return level(0, 1.0).collect();
+    }
+    let l = if lod >= 0.0 { lod.clamp(0.0, (chain.levels - 1) as f32) } else { 0.0 };
+    let k0 = (l.floor() as u32).min(chain.levels - 1);
+    let f = l - k0 as f32;
+    if k0 + 1 >= chain.levels || f == 0.0 {
+        return level(k0, 1.0).collect();
+    }
+    level(k0, 1.0 - f).chain(level(k0 + 1, f)).collect()
+}
+
+fn check(frags: &[Fragment], face_uv: &[f32]) -> Result<()> {
     if !face_uv.len().is_multiple_of(6) {
         bail!("texture_sample: {} uv values are not six per face", face_uv.len());
     }
@@ -108,60 +135,102 @@ fn check(frags: &[Fragment], face_uv: &[f32], tex: &Texture) -> Result<()> {
     Ok(())
 }
 
-fn check_stride(tex: &Texture, stride: u32) -> Result<()> {
-    if stride < tex.channels {
-        bail!("texture_sample: a stride of {stride} values per fragment cannot hold {} channels", tex.channels);
+fn check_stride(channels: u32, stride: u32) -> Result<()> {
+    if stride < channels {
+        bail!("texture_sample: a stride of {stride} values per fragment cannot hold {channels} channels");
     }
     Ok(())
 }
 
-/// CPU reference of `texture_sample`: `stride` values per fragment, the
-/// first `channels` the lookup (zero where it sees no face), the rest zero.
-pub fn cpu_forward(frags: &[Fragment], face_uv: &[f32], tex: &Texture, stride: u32) -> Result<Vec<f32>> {
-    check(frags, face_uv, tex)?;
-    check_stride(tex, stride)?;
-    let (c, s) = (tex.channels as usize, stride as usize);
+/// The checks of a lookup in `chain` holding `data`, with `lod` per
+/// fragment where it has more than one level.
+fn check_mip(frags: &[Fragment], face_uv: &[f32], chain: &MipChain, data_len: usize, lod: &[f32], stride: u32) -> Result<()> {
+    chain.check()?;
+    check(frags, face_uv)?;
+    check_stride(chain.channels, stride)?;
+    if data_len != chain.values() {
+        bail!("texture_sample: {data_len} values for a {} mip chain of {} values", chain, chain.values());
+    }
+    if chain.levels > 1 && lod.len() != frags.len() {
+        bail!("texture_sample: {} levels of detail for {} fragments", lod.len(), frags.len());
+    }
+    Ok(())
+}
+
+/// CPU reference of `texture_sample` on a mip chain: `stride` values per
+/// fragment, the first `channels` the lookup (zero where it sees no face),
+/// the rest zero.
+pub fn cpu_forward_mip(frags: &[Fragment], face_uv: &[f32], chain: &MipChain, data: &[f32], lod: &[f32], stride: u32) -> Result<Vec<f32>> {
+    check_mip(frags, face_uv, chain, data.len(), lod, stride)?;
+    let (c, s) = (chain.channels as usize, stride as usize);
     let mut out = vec![0.0; frags.len() * s];
     for (i, f) in frags.iter().enumerate().filter(|(_, f)| f.hit()) {
-        let (idx, w) = taps(fragment_uv(face_uv, f), tex.width, tex.height);
+        let t = mip_taps(fragment_uv(face_uv, f), chain, lod.get(i).copied().unwrap_or(0.0));
         for k in 0..c {
-            let t = |j: usize| tex.data[idx[j] as usize * c + k];
-            out[i * s + k] = w[0] * t(0) + w[1] * t(1) + w[2] * t(2) + w[3] * t(3);
+            out[i * s + k] = t.iter().map(|&(j, w)| w * data[j as usize * c + k]).sum();
         }
     }
     Ok(out)
 }
 
-/// CPU reference of the backward pass: the texel gradient of
-/// `sum(d_out * forward(texels))`, accumulated in fragment order; `d_out`
+/// CPU reference of the backward pass on a mip chain: the gradient of
+/// `sum(d_out * forward(chain))` to every level's texels, accumulated in
+/// fragment order (`mip::cpu_adjoint` then carries it to level 0); `d_out`
 /// holds `stride` values per fragment, the first `channels` read.
-pub fn cpu_backward(frags: &[Fragment], face_uv: &[f32], tex: &Texture, d_out: &[f32], stride: u32) -> Result<Vec<f32>> {
-    check(frags, face_uv, tex)?;
-    check_stride(tex, stride)?;
-    let (c, s) = (tex.channels as usize, stride as usize);
+pub fn cpu_backward_mip(
+    frags: &[Fragment],
+    face_uv: &[f32],
+    chain: &MipChain,
+    lod: &[f32],
+    d_out: &[f32],
+    stride: u32,
+) -> Result<Vec<f32>> {
+    check_mip(frags, face_uv, chain, chain.values(), lod, stride)?;
+    let (c, s) = (chain.channels as usize, stride as usize);
     if d_out.len() != frags.len() * s {
         bail!("texture_sample backward: {} gradients for {} fragments of {s} values", d_out.len(), frags.len());
     }
-    let mut d = vec![0.0; tex.data.len()];
+    let mut d = vec![0.0; chain.values()];
     for (i, f) in frags.iter().enumerate().filter(|(_, f)| f.hit()) {
-        let (idx, w) = taps(fragment_uv(face_uv, f), tex.width, tex.height);
+        let t = mip_taps(fragment_uv(face_uv, f), chain, lod.get(i).copied().unwrap_or(0.0));
         for k in 0..c {
             let g = d_out[i * s + k];
-            for j in 0..4 {
-                d[idx[j] as usize * c + k] += w[j] * g;
+            for &(j, w) in &t {
+                d[j as usize * c + k] += w * g;
             }
         }
     }
     Ok(d)
 }
 
-fn params(n_pixels: u32, tex: &Texture, stride: u32) -> Result<Params> {
-    check_stride(tex, stride)?;
-    Ok(Params { n_pixels, width: tex.width, height: tex.height, channels: tex.channels, stride, _pad: [0; 3] })
+/// CPU reference of the bilinear `texture_sample` (one level).
+pub fn cpu_forward(frags: &[Fragment], face_uv: &[f32], tex: &Texture, stride: u32) -> Result<Vec<f32>> {
+    tex.check()?;
+    cpu_forward_mip(frags, face_uv, &MipChain::single(tex), &tex.data, &[], stride)
+}
+
+/// CPU reference of the bilinear backward pass: the texel gradient.
+pub fn cpu_backward(frags: &[Fragment], face_uv: &[f32], tex: &Texture, d_out: &[f32], stride: u32) -> Result<Vec<f32>> {
+    tex.check()?;
+    cpu_backward_mip(frags, face_uv, &MipChain::single(tex), &[], d_out, stride)
+}
+
+/// A mip chain and the level of detail per fragment to look it up at.
+#[derive(Clone, Copy)]
+pub struct Mip<'a> {
+    pub levels: u32,
+    /// f32 per fragment (`lod.rs`).
+    pub lod: &'a wgpu::Buffer,
+}
+
+fn params(n_pixels: u32, tex: &Texture, stride: u32, mip: Option<Mip>) -> Result<Params> {
+    check_stride(tex.channels, stride)?;
+    let levels = mip.map_or(1, |m| m.levels.max(1));
+    Ok(Params { n_pixels, width: tex.width, height: tex.height, channels: tex.channels, stride, levels, _pad: [0; 2] })
 }
 
 /// Record the forward lookup of `n_pixels` fragments into `out`, `stride`
-/// values per fragment.
+/// values per fragment; with `mip`, `texels` holds the whole chain.
 #[allow(clippy::too_many_arguments)]
 pub fn encode_forward(
     ctx: &GpuContext,
@@ -173,16 +242,20 @@ pub fn encode_forward(
     texels: &wgpu::Buffer,
     out: &wgpu::Buffer,
     stride: u32,
+    mip: Option<Mip>,
     prof: Option<&mut Profiler>,
 ) -> Result<()> {
     let g = Workgroups::for_items(n_pixels as u64, 64);
-    ctx.dispatch::<TextureSample>(enc, &params(n_pixels, tex, stride)?, &[frags, face_uv, texels, out], g, prof)?;
+    // Without a chain no level of detail is read; any buffer binds.
+    let lod = mip.map_or(frags, |m| m.lod);
+    ctx.dispatch::<TextureSample>(enc, &params(n_pixels, tex, stride, mip)?, &[frags, face_uv, texels, out, lod], g, prof)?;
     Ok(())
 }
 
 /// Record the backward scatter, adding into `d_texels` (zero it first for
-/// a fresh gradient). `tex` gives only the texture's dimensions; `d_out`
-/// holds `stride` values per fragment.
+/// a fresh gradient; with `mip`, it holds the whole chain, and
+/// `mip::encode_adjoint` carries it to level 0). `tex` gives only the
+/// texture's dimensions; `d_out` holds `stride` values per fragment.
 #[allow(clippy::too_many_arguments)]
 pub fn encode_backward(
     ctx: &GpuContext,
@@ -194,11 +267,13 @@ pub fn encode_backward(
     d_out: &wgpu::Buffer,
     d_texels: &wgpu::Buffer,
     stride: u32,
+    mip: Option<Mip>,
     scatter: Scatter,
     prof: Option<&mut Profiler>,
 ) -> Result<()> {
     let g = Workgroups::for_items(n_pixels as u64, 64);
-    let (p, s) = (params(n_pixels, tex, stride)?, [frags, face_uv, d_out, d_texels]);
+    let lod = mip.map_or(frags, |m| m.lod);
+    let (p, s) = (params(n_pixels, tex, stride, mip)?, [frags, face_uv, d_out, d_texels, lod]);
     match scatter {
         Scatter::FloatAtomics => ctx.dispatch::<TextureSampleBackward>(enc, &p, &s, g, prof)?,
         Scatter::CompareAndSwap => ctx.dispatch::<TextureSampleBackwardCas>(enc, &p, &s, g, prof)?,
@@ -206,22 +281,66 @@ pub fn encode_backward(
     Ok(())
 }
 
-/// `texture_sample` with upload and readback.
-pub fn gpu_forward(ctx: &GpuContext, frags: &[Fragment], face_uv: &[f32], tex: &Texture, stride: u32) -> Result<Vec<f32>> {
-    check(frags, face_uv, tex)?;
-    check_stride(tex, stride)?;
+/// `texture_sample` on a mip chain with upload and readback.
+pub fn gpu_forward_mip(
+    ctx: &GpuContext,
+    frags: &[Fragment],
+    face_uv: &[f32],
+    chain: &MipChain,
+    data: &[f32],
+    lod: &[f32],
+    stride: u32,
+) -> Result<Vec<f32>> {
+    check_mip(frags, face_uv, chain, data.len(), lod, stride)?;
     let n = frags.len();
     let fb = gpu::buffer::upload_array(ctx, "fragments", frags)?;
     let uvb = gpu::buffer::upload_array(ctx, "face uvs", face_uv)?;
-    let tb = gpu::buffer::upload_array(ctx, "texels", &tex.data)?;
+    let tb = gpu::buffer::upload_array(ctx, "texels", data)?;
+    let lb = (chain.levels > 1).then(|| gpu::buffer::upload_array(ctx, "lod", lod)).transpose()?;
     let out = gpu::buffer::storage_zeroed(ctx, "sampled", (n * stride as usize * 4) as u64)?;
+    let mip = lb.as_ref().map(|l| Mip { levels: chain.levels, lod: l });
     let mut enc = ctx.device.create_command_encoder(&Default::default());
-    encode_forward(ctx, &mut enc, n as u32, tex, &fb, &uvb, &tb, &out, stride, None)?;
+    encode_forward(ctx, &mut enc, n as u32, &chain.dims(), &fb, &uvb, &tb, &out, stride, mip, None)?;
     ctx.submit_checked("texture_sample", enc)?;
     Ok(gpu::buffer::readback_array(ctx, &out)?)
 }
 
-/// The backward pass with upload and readback: the texel gradient.
+/// The bilinear `texture_sample` with upload and readback.
+pub fn gpu_forward(ctx: &GpuContext, frags: &[Fragment], face_uv: &[f32], tex: &Texture, stride: u32) -> Result<Vec<f32>> {
+    tex.check()?;
+    gpu_forward_mip(ctx, frags, face_uv, &MipChain::single(tex), &tex.data, &[], stride)
+}
+
+/// The backward pass on a mip chain with upload and readback: the gradient
+/// to every level's texels (before the adjoint).
+#[allow(clippy::too_many_arguments)]
+pub fn gpu_backward_mip(
+    ctx: &GpuContext,
+    frags: &[Fragment],
+    face_uv: &[f32],
+    chain: &MipChain,
+    lod: &[f32],
+    d_out: &[f32],
+    stride: u32,
+    scatter: Scatter,
+) -> Result<Vec<f32>> {
+    check_mip(frags, face_uv, chain, chain.values(), lod, stride)?;
+    if d_out.len() != frags.len() * stride as usize {
+        bail!("texture_sample backward: {} gradients for {} fragments of {stride} values", d_out.len(), frags.len());
+    }
+    let fb = gpu::buffer::upload_array(ctx, "fragments", frags)?;
+    let uvb = gpu::buffer::upload_array(ctx, "face uvs", face_uv)?;
+    let gb = gpu::buffer::upload_array(ctx, "d sampled", d_out)?;
+    let lb = (chain.levels > 1).then(|| gpu::buffer::upload_array(ctx, "lod", lod)).transpose()?;
+    let d = gpu::buffer::storage_zeroed(ctx, "d texels", (chain.values() * 4) as u64)?;
+    let mip = lb.as_ref().map(|l| Mip { levels: chain.levels, lod: l });
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    encode_backward(ctx, &mut enc, frags.len() as u32, &chain.dims(), &fb, &uvb, &gb, &d, stride, mip, scatter, None)?;
+    ctx.submit_checked("texture_sample_backward", enc)?;
+    Ok(gpu::buffer::readback_array(ctx, &d)?)
+}
+
+/// The bilinear backward pass with upload and readback: the texel gradient.
 pub fn gpu_backward(
     ctx: &GpuContext,
     frags: &[Fragment],
@@ -231,17 +350,6 @@ pub fn gpu_backward(
     stride: u32,
     scatter: Scatter,
 ) -> Result<Vec<f32>> {
-    check(frags, face_uv, tex)?;
-    check_stride(tex, stride)?;
-    if d_out.len() != frags.len() * stride as usize {
-        bail!("texture_sample backward: {} gradients for {} fragments of {stride} values", d_out.len(), frags.len());
-    }
-    let fb = gpu::buffer::upload_array(ctx, "fragments", frags)?;
-    let uvb = gpu::buffer::upload_array(ctx, "face uvs", face_uv)?;
-    let gb = gpu::buffer::upload_array(ctx, "d sampled", d_out)?;
-    let d = gpu::buffer::storage_zeroed(ctx, "d texels", (tex.data.len() * 4) as u64)?;
-    let mut enc = ctx.device.create_command_encoder(&Default::default());
-    encode_backward(ctx, &mut enc, frags.len() as u32, tex, &fb, &uvb, &gb, &d, stride, scatter, None)?;
-    ctx.submit_checked("texture_sample_backward", enc)?;
-    Ok(gpu::buffer::readback_array(ctx, &d)?)
+    tex.check()?;
+    gpu_backward_mip(ctx, frags, face_uv, &MipChain::single(tex), &[], d_out, stride, scatter)
 }

@@ -1,0 +1,12 @@
+// A view's pixel rays, the texture stage's convention (src/texture/raster.rs,
+// Lens::ray): the unit camera-frame ray through the pixel centre (x, y)
+// (already +0.5) of an ERP view (lens 0) or a pinhole one (lens 1, k = fx,
+// fy, cx, cy).
+#import erp
+
+fn lens_ray(lens: u32, k: vec4<f32>, x: f32, y: f32, width: u32, height: u32) -> vec3<f32> {
+    if lens == 0u {
+        return erp_bearing(x, y, f32(width), f32(height));
+    }
+    return normalize(vec3<f32>((x - k.z) / k.x, (y - k.w) / k.y, 1.0));
+}
