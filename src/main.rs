@@ -23,6 +23,9 @@ struct Args {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The whole pipeline into one folder: sfm, geometry (with its priors),
+    /// texture; a stage whose outputs exist is skipped (--force redoes it).
+    Run(cli::run::RunArgs),
     /// Adapter, driver, limits and features.
     Info(cli::info::InfoArgs),
     /// Write the six cube faces of an ERP panorama.
@@ -70,6 +73,7 @@ fn main() -> ExitCode {
     init_logging(args.verbose);
     let gpu = im360::gpu::GpuOptions { wgsl_dir: args.wgsl_dir };
     let result = match args.command {
+        Command::Run(a) => cli::run::run(&gpu, a),
         Command::Info(a) => cli::info::run(&gpu, a),
         Command::Cubemap(a) => cli::cubemap::run(&gpu, a),
         Command::Bench(a) => cli::bench::run(&gpu, a),

@@ -762,3 +762,62 @@ fn texture_bakes_the_ground_truth_mesh_scores_held_out_views_and_refuses_bad_inp
     let e = error_line(&run(&["--mesh", mesh.to_str().unwrap()]));
     assert!(e.contains("run `im360-gpu sfm` first, or pass --gt"), "{e}");
 }
+
+#[test]
+fn run_maps_a_generated_capture_skips_what_is_done_and_refuses_bad_configs() {
+    let d = tmp("run");
+    let out = d.join("out");
+    let cfg = d.join("small.toml");
+    // Small enough for a test: ground-truth poses (no sfm), a 64-wide
+    // capture, a few geometry steps and texture iterations.
+    std::fs::write(
+        &cfg,
+        "[scene]\nwidth = 64\n\n[geometry]\niterations = 6\nrays = 64\nsamples = 16\nface-size = 16\nlog2-table = 12\nvoxel = 0.1\n\n\
+         [texture]\niterations = 4\nview-size = 16\natlas-size = 128\nmip-levels = 2\n",
+    )
+    .unwrap();
+    let run = |extra: &[&str]| {
+        bin().args(["run", "--preset", "tiny", "--gt", "--config"]).arg(&cfg).arg("-o").arg(&out).args(extra).output().unwrap()
+    };
+    let o = run(&[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for f in ["capture/gt.json", "geometry/mesh.ply", "texture/mesh.glb", "texture/appearance.json", "report.json"] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    let report = |_: ()| -> serde_json::Value { serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap() };
+    let r = report(());
+    let status: Vec<&str> = r["stages"].as_array().unwrap().iter().map(|s| s["status"].as_str().unwrap()).collect();
+    assert_eq!(status, ["ran", "ran", "ran"], "{r}");
+    assert_eq!(r["stages"][1]["report"]["iterations"], 6, "the config's geometry flags were not used: {r}");
+    assert_eq!(r["stages"][2]["report"]["stages"]["diffuse_specular"]["optimisation"]["mip_levels"], 2, "{r}");
+    // Again: everything is there, so nothing runs, and the outputs stay.
+    let before = std::fs::metadata(out.join("texture/mesh.glb")).unwrap().modified().unwrap();
+    let o = run(&[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r = report(());
+    assert!(r["stages"].as_array().unwrap().iter().all(|s| s["status"] == "skipped"), "{r}");
+    assert_eq!(std::fs::metadata(out.join("texture/mesh.glb")).unwrap().modified().unwrap(), before);
+    // A stage whose outputs are gone is the one redone.
+    std::fs::remove_file(out.join("texture/appearance.json")).unwrap();
+    let o = run(&[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let status: Vec<String> = report(())["stages"].as_array().unwrap().iter().map(|s| s["status"].as_str().unwrap().to_string()).collect();
+    assert_eq!(status, ["skipped", "skipped", "ran"]);
+    // Bad configs: an unknown flag, a table that is no stage, a flag run
+    // sets itself, and not TOML; each named with the file, before any work.
+    for (text, want) in [
+        ("[texture]\niteratons = 5\n", "iteratons"),
+        ("[textures]\niterations = 5\n", "no stage"),
+        ("[geometry]\ncapture = \"x\"\n", "sets this itself"),
+        ("[geometry\n", "not TOML"),
+    ] {
+        let bad = d.join("bad.toml");
+        std::fs::write(&bad, text).unwrap();
+        let o = bin().args(["run", "--preset", "tiny", "--gt", "--config"]).arg(&bad).arg("-o").arg(d.join("bad")).output().unwrap();
+        let e = error_line(&o);
+        assert!(e.contains("bad.toml") && e.contains(want), "{text:?}: {e}");
+        assert!(!d.join("bad/capture").exists(), "{text:?}: work started before the config was checked");
+    }
+    let e = error_line(&bin().args(["run"]).arg(d.join("nope")).arg("-o").arg(d.join("o2")).output().unwrap());
+    assert!(e.contains("no such capture"), "{e}");
+}

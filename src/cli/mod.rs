@@ -7,6 +7,7 @@ pub mod matches;
 pub mod posed;
 pub mod priors;
 pub mod render;
+pub mod run;
 pub mod scene;
 pub mod sfm;
 pub mod texture;
