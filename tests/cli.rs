@@ -803,6 +803,13 @@ fn run_maps_a_generated_capture_skips_what_is_done_and_refuses_bad_configs() {
     assert!(o.status.success(), "{}", stderr(&o));
     let status: Vec<String> = report(())["stages"].as_array().unwrap().iter().map(|s| s["status"].as_str().unwrap().to_string()).collect();
     assert_eq!(status, ["skipped", "skipped", "ran"]);
+    // --force redoes every stage, geometry from scratch rather than from its checkpoint.
+    let o = run(&["--force"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r = report(());
+    assert!(r["stages"].as_array().unwrap().iter().all(|s| s["status"] == "ran"), "{r}");
+    // A resumed run whose checkpoint is at the last step trains nothing and reports no loss.
+    assert!(r["stages"][1]["report"]["final_color_l1"].is_number(), "geometry resumed under --force: {r}");
     // Bad configs: an unknown flag, a table that is no stage, a flag run
     // sets itself, and not TOML; each named with the file, before any work.
     for (text, want) in [

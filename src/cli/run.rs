@@ -3,7 +3,8 @@
 //! `geometry` (which makes its priors) and `texture`, each with its own
 //! defaults. A stage whose outputs are already there is skipped, so an
 //! interrupted run picks up at the stage it was in (and `geometry` resumes
-//! from its checkpoint); `--force` redoes them all.
+//! from its checkpoint); `--force` redoes them all from scratch (matching
+//! and geometry's checkpoint included).
 //!
 //! The config file mirrors every stage's flags: a TOML table per stage
 //! (`[scene]`, `[sfm]`, `[geometry]`, `[texture]`) whose keys are that
@@ -160,7 +161,17 @@ pub fn run(gpu: &GpuOptions, a: RunArgs) -> Result<()> {
         v.extend(gt_flag.iter().cloned());
         v
     };
-    let mut geometry_args = Some(parse_stage::<geometry::GeometryArgs>("geometry", stage_argv(), flags("geometry")?, cfg)?);
+    let mut geometry_args = parse_stage::<geometry::GeometryArgs>("geometry", stage_argv(), flags("geometry")?, cfg)?;
+    let mut sfm_args = sfm_args;
+    if a.force {
+        // Redo means from scratch: not from geometry's checkpoint, nor
+        // from the matches an earlier sfm left.
+        geometry_args.force = true;
+        if let Some(s) = sfm_args.as_mut() {
+            s.rematch = true;
+        }
+    }
+    let mut geometry_args = Some(geometry_args);
     let mut texture_args = Some(parse_stage::<texture::TextureArgs>("texture", stage_argv(), flags("texture")?, cfg)?);
     if let Some(s) = scene_args {
         let mut s = Some(s);
