@@ -66,21 +66,9 @@ impl Kernel for TextureLod {
 
 fn params(pose: &Pose, lens: &Lens, n_faces: usize) -> Result<Params> {
     lens.check()?;
-    let wc = pose.rotation.transpose().as_mat3();
-    let col = |v: Vec3| [v.x, v.y, v.z, 0.0];
     let (width, height) = lens.size();
-    let (code, intrinsics) = match lens {
-        Lens::Erp { .. } => (0, [0.0; 4]),
-        Lens::Pinhole(p) => (1, [p.fx as f32, p.fy as f32, p.cx as f32, p.cy as f32]),
-    };
-    Ok(Params {
-        world_from_cam: [col(wc.x_axis), col(wc.y_axis), col(wc.z_axis)],
-        lens: code,
-        width,
-        height,
-        n_faces: n_faces as u32,
-        intrinsics,
-    })
+    let (world_from_cam, code, intrinsics) = lens.shader_params(pose);
+    Ok(Params { world_from_cam, lens: code, width, height, n_faces: n_faces as u32, intrinsics })
 }
 
 fn check(frags: &[Fragment], lens: &Lens) -> Result<()> {

@@ -75,6 +75,19 @@ impl Lens {
         Ok(())
     }
 
+    /// What `wgsl/common/lens.wgsl` reads, as the kernels' params lay it
+    /// out: world_from_cam's columns (each padded to four), the lens code
+    /// (0 ERP, 1 pinhole) and the pinhole's fx, fy, cx, cy.
+    pub(crate) fn shader_params(&self, pose: &Pose) -> ([[f32; 4]; 3], u32, [f32; 4]) {
+        let wc = pose.rotation.transpose().as_mat3();
+        let col = |v: Vec3| [v.x, v.y, v.z, 0.0];
+        let (code, intrinsics) = match self {
+            Lens::Erp { .. } => (0, [0.0; 4]),
+            Lens::Pinhole(p) => (1, [p.fx as f32, p.fy as f32, p.cx as f32, p.cy as f32]),
+        };
+        ([col(wc.x_axis), col(wc.y_axis), col(wc.z_axis)], code, intrinsics)
+    }
+
     /// The shader's camera-frame ray through the centre of pixel `(x, y)`.
     pub(crate) fn ray(&self, x: u32, y: u32) -> Vec3 {
         let (px, py) = (x as f32 + 0.5, y as f32 + 0.5);
@@ -151,16 +164,11 @@ impl GpuMesh {
     }
 
     fn params(&self, pose: &Pose, lens: &Lens) -> Params {
-        let wc = pose.rotation.transpose().as_mat3();
-        let col = |v: Vec3| [v.x, v.y, v.z, 0.0];
         let (width, height) = lens.size();
         let (tiles_x, tiles_per_layer) = tiles(width, height);
-        let (code, intrinsics) = match lens {
-            Lens::Erp { .. } => (0, [0.0; 4]),
-            Lens::Pinhole(p) => (1, [p.fx as f32, p.fy as f32, p.cx as f32, p.cy as f32]),
-        };
+        let (world_from_cam, code, intrinsics) = lens.shader_params(pose);
         Params {
-            world_from_cam: [col(wc.x_axis), col(wc.y_axis), col(wc.z_axis)],
+            world_from_cam,
             center: pose.center().as_vec3().to_array(),
             lens: code,
             intrinsics,

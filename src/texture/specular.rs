@@ -12,7 +12,7 @@ use crate::camera::Pose;
 use crate::geometry::mlp::{Activation, MlpConfig};
 use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Profiler, Workgroups};
 use anyhow::{bail, Result};
-use glam::{Mat3, Vec3};
+use glam::Mat3;
 
 /// Channels of K_s.
 pub const FEATURES: usize = 3;
@@ -66,23 +66,9 @@ fn params(pose: &Pose, lens: &Lens, stride: u32, offset: u32) -> Result<Params> 
     if offset + 3 > stride {
         bail!("view_dirs: three values at offset {offset} do not fit a record of {stride}");
     }
-    let wc = pose.rotation.transpose().as_mat3();
-    let col = |v: Vec3| [v.x, v.y, v.z, 0.0];
     let (width, height) = lens.size();
-    let (code, intrinsics) = match lens {
-        Lens::Erp { .. } => (0, [0.0; 4]),
-        Lens::Pinhole(p) => (1, [p.fx as f32, p.fy as f32, p.cx as f32, p.cy as f32]),
-    };
-    Ok(Params {
-        world_from_cam: [col(wc.x_axis), col(wc.y_axis), col(wc.z_axis)],
-        lens: code,
-        width,
-        height,
-        stride,
-        intrinsics,
-        offset,
-        _pad: [0; 3],
-    })
+    let (world_from_cam, code, intrinsics) = lens.shader_params(pose);
+    Ok(Params { world_from_cam, lens: code, width, height, stride, intrinsics, offset, _pad: [0; 3] })
 }
 
 /// CPU reference: `stride` values per pixel, the direction at `offset`,
