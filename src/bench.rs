@@ -244,7 +244,7 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             // The kernel skips texels an earlier pass wrote, so each timed run starts from zero.
             let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| {
                 enc.clear_buffer(&dst, 0, None);
-                baker.encode_view(ctx, enc, 0, &view, &lb, &pix, &dst, Some(prof))
+                baker.encode_view(ctx, enc, 0, &view, &lb, &pix, [0, 0], &dst, Some(prof))
             })?;
             let c = time_cpu(o.cpu_reps, || bake::cpu(&mesh, &bvh, &tf, std::slice::from_ref(&labels), &[view]).map(drop))?;
             let size = format!("tiny scene, {}x{} atlas, one {}x{} view", at.width, at.height, img.width, img.height);

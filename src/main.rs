@@ -71,6 +71,7 @@ fn main() -> ExitCode {
     }
     let args = Args::parse();
     init_logging(args.verbose);
+    cli::interrupt::install();
     let gpu = im360::gpu::GpuOptions { wgsl_dir: args.wgsl_dir };
     let result = match args.command {
         Command::Run(a) => cli::run::run(&gpu, a),
@@ -91,6 +92,9 @@ fn main() -> ExitCode {
         Err(e) => {
             // One line: the context chain joined, as `error: file: what: why`.
             eprintln!("error: {e:#}");
+            if e.chain().any(|c| c.is::<cli::interrupt::Interrupted>()) {
+                return ExitCode::from(cli::interrupt::EXIT_INTERRUPTED as u8);
+            }
             ExitCode::FAILURE
         }
     }

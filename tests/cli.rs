@@ -763,6 +763,47 @@ fn texture_bakes_the_ground_truth_mesh_scores_held_out_views_and_refuses_bad_inp
     assert!(e.contains("run `im360-gpu sfm` first, or pass --gt"), "{e}");
 }
 
+/// A headless browser, where one is installed (.ci/run installs Debian's
+/// `chromium` and sets IM360_REQUIRE_BROWSER, so that CI cannot skip it).
+fn browser() -> Option<&'static str> {
+    let found = ["chromium", "chromium-browser", "google-chrome"]
+        .into_iter()
+        .find(|b| Command::new(b).arg("--version").output().is_ok_and(|o| o.status.success()));
+    if found.is_none() {
+        assert!(std::env::var_os("IM360_REQUIRE_BROWSER").is_none(), "IM360_REQUIRE_BROWSER is set but no chromium runs");
+        eprintln!("no chromium: report.html is checked as text only");
+    }
+    found
+}
+
+/// report.html is one self-contained file (no scripts, nothing fetched)
+/// with the top view, the stages and renders; in a headless browser it
+/// renders to a page that is not blank, with the red camera markers drawn.
+fn check_report_html(path: &Path, cameras: usize) {
+    let html = std::fs::read_to_string(path).unwrap();
+    assert!(html.contains("<svg id=\"topview\"") && html.contains("<h2>Stages</h2>"), "{html:.400}");
+    assert_eq!(html.matches(r##"fill="#d33a2c""##).count(), cameras, "one marker per camera");
+    assert!(html.contains("src=\"data:image/jpeg;base64,"), "renders are inline");
+    assert!(!html.contains("<script") && !html.contains("src=\"http") && !html.contains("href="), "not self-contained");
+    let Some(b) = browser() else { return };
+    let shot = path.with_file_name("screenshot.png");
+    let o = Command::new(b)
+        .args(["--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars", "--window-size=1000,1200"])
+        .arg(format!("--screenshot={}", shot.display()))
+        .arg(format!("file://{}", path.display()))
+        .output()
+        .unwrap();
+    assert!(shot.is_file(), "{b} wrote no screenshot: {}", stderr(&o));
+    let img = image::open(&shot).unwrap().to_rgb8();
+    let n = (img.width() * img.height()) as usize;
+    let inked = img.pixels().filter(|p| p.0.iter().any(|&c| c < 230)).count();
+    let red = img.pixels().filter(|p| p.0[0] > 180 && p.0[1] < 100 && p.0[2] < 90).count();
+    let colours: std::collections::HashSet<[u8; 3]> = img.pixels().map(|p| p.0).collect();
+    assert!(inked > n / 50, "blank page: {inked} of {n} pixels inked");
+    assert!(red > 20 * cameras, "the camera markers are not drawn: {red} red pixels");
+    assert!(colours.len() > 200, "{} colours: the renders are not shown", colours.len());
+}
+
 #[test]
 fn run_maps_a_generated_capture_skips_what_is_done_and_refuses_bad_configs() {
     let d = tmp("run");
@@ -786,6 +827,9 @@ fn run_maps_a_generated_capture_skips_what_is_done_and_refuses_bad_configs() {
     }
     let report = |_: ()| -> serde_json::Value { serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap() };
     let r = report(());
+    check_report_html(&out.join("report.html"), 7);
+    assert!(r["metrics"]["geometry"]["fscore"].is_number(), "metrics against mesh_gt.ply: {r}");
+    assert!(r["stages"].as_array().unwrap().iter().all(|s| s["peak_rss_bytes"].as_u64().is_some_and(|b| b > 1 << 20)), "{r}");
     let status: Vec<&str> = r["stages"].as_array().unwrap().iter().map(|s| s["status"].as_str().unwrap()).collect();
     assert_eq!(status, ["ran", "ran", "ran"], "{r}");
     assert_eq!(r["stages"][1]["report"]["iterations"], 6, "the config's geometry flags were not used: {r}");
@@ -827,4 +871,199 @@ fn run_maps_a_generated_capture_skips_what_is_done_and_refuses_bad_configs() {
     }
     let e = error_line(&bin().args(["run"]).arg(d.join("nope")).arg("-o").arg(d.join("o2")).output().unwrap());
     assert!(e.contains("no such capture"), "{e}");
+}
+
+/// A smooth 2:1 test panorama in 16-bit RGB, from which the 8-bit, grey
+/// and alpha variants are made.
+fn panorama16(w: u32, h: u32) -> image::ImageBuffer<image::Rgb<u16>, Vec<u16>> {
+    image::ImageBuffer::from_fn(w, h, |x, y| image::Rgb([(x * 65535 / w) as u16, (y * 65535 / h) as u16, (((x + y) % 17) * 3855) as u16]))
+}
+
+fn faces(dir: &Path, stem: &str) -> Vec<image::RgbaImage> {
+    ["posx", "negx", "posy", "negy", "posz", "negz"]
+        .iter()
+        .map(|f| image::open(dir.join(format!("{stem}_{f}.png"))).unwrap().to_rgba8())
+        .collect()
+}
+
+fn worst_difference(a: &[image::RgbaImage], b: &[image::RgbaImage], channels: usize) -> i32 {
+    a.iter()
+        .zip(b)
+        .flat_map(|(p, q)| {
+            p.pixels().zip(q.pixels()).flat_map(move |(p, q)| (0..channels).map(move |i| (p.0[i] as i32 - q.0[i] as i32).abs()))
+        })
+        .max()
+        .unwrap()
+}
+
+#[test]
+fn grey_16_bit_and_alpha_panoramas_load_as_their_8_bit_rgb_twin() {
+    let d = tmp("formats");
+    let (w, h) = (96, 48);
+    let rgb16 = panorama16(w, h);
+    let rgb8 = image::DynamicImage::ImageRgb16(rgb16.clone()).to_rgb8();
+    rgb8.save(d.join("rgb8.png")).unwrap();
+    rgb16.save(d.join("rgb16.png")).unwrap();
+    // Alpha is not a mask: half the panorama transparent changes nothing.
+    let rgba = image::RgbaImage::from_fn(w, h, |x, y| {
+        let p = rgb8.get_pixel(x, y).0;
+        image::Rgba([p[0], p[1], p[2], if x < w / 2 { 0 } else { 255 }])
+    });
+    rgba.save(d.join("rgba8.png")).unwrap();
+    let grey16 = image::DynamicImage::ImageRgb16(rgb16).to_luma16();
+    grey16.save(d.join("grey16.png")).unwrap();
+    let grey8 = image::DynamicImage::ImageLuma16(grey16).to_luma8();
+    grey8.save(d.join("grey8.png")).unwrap();
+    let run = |stem: &str| {
+        let o = cubemap(&d.join(format!("{stem}.png")), &d.join("out"));
+        assert!(o.status.success(), "{stem}: {}", stderr(&o));
+        faces(&d.join("out"), stem)
+    };
+    let base = run("rgb8");
+    for stem in ["rgb16", "rgba8"] {
+        let worst = worst_difference(&base, &run(stem), 4);
+        assert!(worst <= 1, "{stem} differs from its 8-bit RGB twin by {worst} levels");
+    }
+    let grey = run("grey8");
+    let worst = worst_difference(&grey, &run("grey16"), 4);
+    assert!(worst <= 1, "16-bit grey differs from 8-bit grey by {worst} levels");
+    // Grey loads as R = G = B.
+    assert!(grey[0].pixels().all(|p| p.0[0] == p.0[1] && p.0[1] == p.0[2] && p.0[3] == 255));
+}
+
+/// A capture folder of `n` distinct 64x32 panoramas.
+fn small_capture(d: &Path, n: usize) -> PathBuf {
+    let cap = d.join("cap");
+    std::fs::create_dir_all(cap.join("images")).unwrap();
+    for k in 0..n {
+        let img = image::RgbImage::from_fn(64, 32, |x, y| {
+            image::Rgb([(x * 4 + k as u32 * 40) as u8, (y * 8) as u8, ((x ^ y) * 3 + k as u32) as u8])
+        });
+        img.save(cap.join(format!("images/p{k}.png"))).unwrap();
+    }
+    cap
+}
+
+fn match_capture(cap: &Path, out: &Path, extra: &[&str]) -> Output {
+    bin().arg("match").arg(cap).arg("-o").arg(out).args(extra).output().unwrap()
+}
+
+#[test]
+fn captures_with_duplicates_empty_folders_odd_sizes_and_bad_pairs_are_handled() {
+    let d = tmp("captures");
+    let cap = small_capture(&d, 3);
+    // A byte-for-byte copy is left out with a warning; its pairs are skipped.
+    std::fs::copy(cap.join("images/p1.png"), cap.join("images/p1_copy.png")).unwrap();
+    std::fs::write(cap.join("pairs.txt"), "p0.png p1.png\np1.png p1_copy.png\np0.png p2.png\n").unwrap();
+    let o = match_capture(&cap, &d.join("m"), &[]);
+    let err = stderr(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("p1_copy.png") && err.contains("copy of") && err.contains("p1.png"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    // A pairs file naming an image the capture does not have: the line and the name.
+    std::fs::write(cap.join("pairs.txt"), "p0.png p1.png\np0.png zebra.png\n").unwrap();
+    let e = error_line(&match_capture(&cap, &d.join("m"), &[]));
+    assert!(e.contains("pairs.txt:2") && e.contains("zebra.png"), "{e}");
+    std::fs::remove_file(cap.join("pairs.txt")).unwrap();
+    // Two images of one stem would share a mask and outputs.
+    std::fs::copy(cap.join("images/p2.png"), cap.join("images/p2.jpg")).unwrap();
+    let e = error_line(&match_capture(&cap, &d.join("m"), &[]));
+    assert!(e.contains("p2.jpg") && e.contains("p2.png") && e.contains("rename or remove"), "{e}");
+    std::fs::remove_file(cap.join("images/p2.jpg")).unwrap();
+    // Panoramas of two sizes, and one that is not 2:1, fail before any work.
+    image::RgbImage::new(128, 64).save(cap.join("images/p3.png")).unwrap();
+    let e = error_line(&match_capture(&cap, &d.join("m"), &[]));
+    assert!(e.contains("p3.png") && e.contains("128x64") && e.contains("64x32") && e.contains("one size"), "{e}");
+    image::RgbImage::new(64, 64).save(cap.join("images/p3.png")).unwrap();
+    let e = error_line(&match_capture(&cap, &d.join("m"), &[]));
+    assert!(e.contains("p3.png") && e.contains("2:1"), "{e}");
+    // A corrupt image in the folder is named before any work, as is a truncated one.
+    std::fs::write(cap.join("images/p3.png"), b"not a png at all").unwrap();
+    let e = error_line(&match_capture(&cap, &d.join("m"), &[]));
+    assert!(e.contains("p3.png") && e.contains("cannot decode"), "{e}");
+    std::fs::remove_file(cap.join("images/p3.png")).unwrap();
+    // An empty images/ folder, and a folder with no images/ at all, for
+    // every stage that opens a capture.
+    let empty = d.join("empty");
+    std::fs::create_dir_all(empty.join("images")).unwrap();
+    for stage in ["match", "sfm", "run"] {
+        let e = error_line(&bin().arg(stage).arg(&empty).arg("-o").arg(d.join("o")).output().unwrap());
+        assert!(e.contains("images") && e.contains("no JPEG or PNG"), "{stage}: {e}");
+    }
+    let e = error_line(&bin().arg("sfm").arg(&d).arg("-o").arg(d.join("o")).output().unwrap());
+    assert!(e.contains("no images/ folder"), "{e}");
+}
+
+#[test]
+fn run_refuses_an_output_it_cannot_write() {
+    let d = tmp("run-unwritable");
+    let cap = small_capture(&d, 2);
+    let blocker = d.join("blocker");
+    std::fs::write(&blocker, b"x").unwrap();
+    let e = error_line(&bin().arg("run").arg(&cap).arg("-o").arg(blocker.join("out")).output().unwrap());
+    assert!(e.contains("blocker") && e.contains("cannot create"), "{e}");
+    // A read-only output folder (root ignores permissions, so only where they bite).
+    let ro = d.join("ro");
+    std::fs::create_dir_all(&ro).unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&ro, std::fs::Permissions::from_mode(0o555)).unwrap();
+    if std::fs::write(ro.join("probe"), b"x").is_err() {
+        let e = error_line(&bin().arg("run").arg(&cap).arg("-o").arg(ro.join("out")).output().unwrap());
+        assert!(e.contains("ro") && e.contains("cannot"), "{e}");
+    }
+    std::fs::set_permissions(&ro, std::fs::Permissions::from_mode(0o755)).unwrap();
+}
+
+#[test]
+fn ctrl_c_in_geometry_checkpoints_and_the_same_command_resumes() {
+    let d = tmp("ctrl-c");
+    let out = d.join("out");
+    let config = |iterations: usize| {
+        let cfg = d.join(format!("c{iterations}.toml"));
+        std::fs::write(
+            &cfg,
+            format!(
+                "[scene]\nwidth = 64\n\n[geometry]\niterations = {iterations}\ncheckpoint-every = 2\nrays = 64\nsamples = 16\nface-size = 16\n\
+                 log2-table = 12\nvoxel = 0.1\n\n[texture]\niterations = 2\nview-size = 16\natlas-size = 128\n"
+            ),
+        )
+        .unwrap();
+        cfg
+    };
+    let run = |cfg: &Path| {
+        let mut c = bin();
+        c.args(["run", "--preset", "tiny", "--gt", "--config"]).arg(cfg).arg("-o").arg(&out);
+        c
+    };
+    // Far more steps than a test waits for: only Ctrl-C ends this one.
+    let mut child = run(&config(1_000_000)).stderr(std::process::Stdio::piped()).stdout(std::process::Stdio::null()).spawn().unwrap();
+    let ckpt = out.join("geometry/checkpoint.bin");
+    let t0 = std::time::Instant::now();
+    while !ckpt.is_file() {
+        assert!(t0.elapsed().as_secs() < 600, "no checkpoint after 10 minutes");
+        assert!(child.try_wait().unwrap().is_none(), "run ended before its first checkpoint");
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+    let k = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    assert!(k.success());
+    let o = child.wait_with_output().unwrap();
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(130), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    let line = err.lines().find(|l| l.starts_with("error:")).unwrap_or_else(|| panic!("no error line: {err}"));
+    assert!(line.contains("interrupted at step") && line.contains("checkpoint.bin") && line.contains("again to resume"), "{line}");
+    assert!(!out.join("geometry/mesh.ply").exists() && !out.join("report.json").exists());
+    // The step it stopped at, from "interrupted at step N of ...".
+    let step: usize = line.split("at step ").nth(1).and_then(|t| t.split_whitespace().next()).and_then(|n| n.parse().ok()).unwrap();
+    assert!(step >= 2, "{line}");
+    // The same run again (with an end in reach) skips the capture and
+    // picks geometry up at that step.
+    let o = run(&config(step + 4)).output().unwrap();
+    let err = stderr(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains(&format!("resuming from step {step}")), "{err}");
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    let status: Vec<&str> = r["stages"].as_array().unwrap().iter().map(|s| s["status"].as_str().unwrap()).collect();
+    assert_eq!(status, ["skipped", "ran", "ran"], "{r}");
+    assert_eq!(r["stages"][1]["report"]["iterations"], step + 4, "{r}");
 }

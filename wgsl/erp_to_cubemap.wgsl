@@ -16,7 +16,8 @@ struct Params {
     tiles_per_face: u32,
     margin: u32,
     view: u32,
-    _pad0: u32,
+    // the first face of this dispatch (a banded run goes a face at a time)
+    first_face: u32,
     _pad1: u32,
 }
 
@@ -33,8 +34,11 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         return;
     }
     let m = f32(params.margin);
-    let d = face_pixel_dir(t.layer, f32(t.x) - m + 0.5, f32(t.y) - m + 0.5, f32(s));
+    let d = face_pixel_dir(params.first_face + t.layer, f32(t.x) - m + 0.5, f32(t.y) - m + 0.5, f32(s));
     let p = erp_project(d, f32(params.src_desc.width), f32(params.src_desc.height));
+    if !erp_band_owns(params.src_desc, p) {
+        return;
+    }
     let v = sample_erp(params.src_desc, p, params.masked != 0u);
     store_dst((t.layer * n + t.y) * n + t.x, v);
 }

@@ -54,6 +54,15 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let b1 = bitcast<f32>(f.y);
     let b2 = bitcast<f32>(f.z);
     let p = (1.0 - b1 - b2) * vertex(faces[3u * f.x]) + b1 * vertex(faces[3u * f.x + 1u]) + b2 * vertex(faces[3u * f.x + 2u]);
+    let q = vec4<f32>(p, 1.0);
+    let c = vec3<f32>(dot(params.pose[0], q), dot(params.pose[1], q), dot(params.pose[2], q));
+    let d = params.src_desc;
+    let px = erp_project(c, f32(d.width), f32(d.height));
+    // A panorama bound in row bands: another band's texel (before the
+    // shadow ray, which each band would otherwise trace again).
+    if !erp_band_owns(d, px) {
+        return;
+    }
     // Hidden: something lies between the camera and the point (the last
     // millimetre, and 0.1%, spared for the point's own face).
     let to_p = p - params.center;
@@ -61,10 +70,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     if trace(params.center, to_p / dist, 1e-4, dist * 0.999 - 1e-3, true, params.n_tris).tri != NO_HIT {
         return;
     }
-    let q = vec4<f32>(p, 1.0);
-    let c = vec3<f32>(dot(params.pose[0], q), dot(params.pose[1], q), dot(params.pose[2], q));
-    let d = params.src_desc;
-    let s = sample_erp(d, erp_project(c, f32(d.width), f32(d.height)), params.masked != 0u);
+    let s = sample_erp(d, px, params.masked != 0u);
     let a = select(1.0, s.w, params.masked != 0u);
     dst[4u * i] = bitcast<u32>(s.x);
     dst[4u * i + 1u] = bitcast<u32>(s.y);

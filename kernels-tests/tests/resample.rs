@@ -52,6 +52,37 @@ fn erp_to_cubemap_masked_matches_cpu_and_hides_masked_pixels() {
     assert_matches_masked("erp_to_cubemap masked f32", &g, &c);
 }
 
+/// A panorama past the binding limit goes a face and a band of rows at a
+/// time: forced here with small limits, the result is the unbanded one bit
+/// for bit (each sample is taken once, by the band that holds both its
+/// tap rows), on odd sizes, the poles, the seam and masks.
+#[test]
+fn erp_to_cubemap_in_row_bands_is_the_unbanded_result_exactly() {
+    let ctx = ctx();
+    let cases = [
+        (noise(130, 65, PixelFormat::Rgba8, 40), 13u32, false),
+        (with_blob_mask(noise(200, 100, PixelFormat::Rgba8, 41), 0.2, 42), 45, true),
+        (SmoothField::new(43).erp(66, 33, 3), 17, false),
+    ];
+    for (src, size, masked) in &cases {
+        let whole = erp_to_cubemap::gpu(&ctx, src, *size, *masked).unwrap();
+        let row = 4 * src.width as u64 * src.format.words_per_pixel() as u64;
+        let face = 4 * (*size as u64).pow(2) * src.format.words_per_pixel() as u64;
+        // Two rows a band (the fewest), a few, and most of the image: and
+        // a limit the faces alone pass (one band, faces one at a time).
+        for rows in [2u64, 5, 7, src.height as u64 - 1] {
+            // A face must fit whatever the bands: the limit is at least one.
+            let limit = (row * rows).max(face);
+            let banded = erp_to_cubemap::gpu_within(&ctx, src, *size, *masked, limit).unwrap();
+            assert_eq!(banded.words, whole.words, "{}x{} in bands of {rows} rows, faces of {size}", src.width, src.height);
+        }
+    }
+    // A face that alone passes the limit is refused, naming the limit.
+    let src = noise(64, 32, PixelFormat::Rgba8, 44);
+    let e = erp_to_cubemap::gpu_within(&ctx, &src, 16, false, 512).unwrap_err().to_string();
+    assert!(e.contains("binding limit") && e.contains("smaller faces"), "{e}");
+}
+
 #[test]
 fn erp_to_cubemap_samples_the_right_directions() {
     // On a smooth field, each face pixel must equal the field in its direction.

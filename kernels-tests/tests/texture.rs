@@ -288,6 +288,15 @@ fn texture_bake_matches_cpu_with_masks_occlusion_and_fallbacks() {
         }
     }
     assert!(close as f64 >= 0.99 * g.len() as f64, "{close}/{} texels agree", g.len());
+    // Panoramas bound in bands of rows (past the binding limit; forced here
+    // with small limits, down to two rows of the widest view) bake the
+    // same texels bit for bit.
+    for rows in [2u64, 3, 10] {
+        let banded = baker.bake_within(&ctx, &passes, &views, rows * 130 * 4).unwrap();
+        assert!(banded == g, "bands of {rows} rows differ from the whole panoramas");
+    }
+    let e = baker.bake_within(&ctx, &passes, &views, 100).unwrap_err().to_string();
+    assert!(e.contains("binding limit"), "{e}");
     // The floating triangles hide part of the room from each view: the
     // first pass alone leaves texels the second pass fills.
     let only_first = bake::cpu(&mesh, &bvh, &frags, &passes[..1], &views).unwrap();

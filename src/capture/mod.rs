@@ -65,10 +65,13 @@ pub fn check_erp_size(path: &Path, w: u32, h: u32) -> Result<()> {
     Ok(())
 }
 
-/// An ERP panorama as an RGBA8 raster.
+/// An ERP panorama as an RGBA8 raster, opaque: an image's own alpha is
+/// not a mask (stitchers write it for their own reasons); masks come from
+/// `masks/`, and [`apply_mask`] writes them into alpha.
 pub fn load_erp(path: &Path) -> Result<Raster> {
-    let img = load_image(path)?;
+    let mut img = load_image(path)?;
     check_erp_size(path, img.width(), img.height())?;
+    img.pixels_mut().for_each(|p| p.0[3] = 255);
     Ok(Raster::from_rgba8(&img))
 }
 
@@ -118,6 +121,81 @@ pub struct Capture {
     pub names: Vec<String>,
     pub images: Vec<std::path::PathBuf>,
     pub masks: Vec<Option<std::path::PathBuf>>,
+    /// Images left out as byte-for-byte copies of another: (copy, kept).
+    pub duplicates: Duplicates,
+}
+
+/// (copy, kept) file names.
+type Duplicates = Vec<(String, String)>;
+
+fn file_name(p: &Path) -> String {
+    p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
+}
+
+/// Leaves out byte-for-byte copies (a panorama exported twice would be a
+/// zero-baseline pair that poisons the mapper), keeping the first by
+/// name, with a warning; refuses two images of one stem (a.jpg, a.png),
+/// whose masks and outputs would collide.
+fn drop_duplicates(images: Vec<std::path::PathBuf>) -> Result<(Vec<std::path::PathBuf>, Duplicates)> {
+    use std::collections::hash_map::{DefaultHasher, HashMap};
+    use std::hash::Hasher;
+    let mut stems: HashMap<String, &Path> = HashMap::new();
+    for p in &images {
+        let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        if let Some(other) = stems.insert(stem.clone(), p) {
+            bail!(
+                "{} and {}: two images named {stem:?}; masks and outputs are named by stem, so rename or remove one",
+                other.display(),
+                p.display()
+            );
+        }
+    }
+    let mut seen: HashMap<(u64, u64), usize> = HashMap::new();
+    let (mut kept, mut duplicates) = (Vec::new(), Vec::new());
+    for p in images {
+        let bytes = std::fs::read(&p).with_context(|| format!("{}: cannot read", p.display()))?;
+        let mut h = DefaultHasher::new();
+        h.write(&bytes);
+        let key = (bytes.len() as u64, h.finish());
+        match seen.get(&key) {
+            // A hash match is confirmed byte for byte before anything is left out.
+            Some(&k) if std::fs::read(&kept[k]).ok().as_deref() == Some(&bytes[..]) => {
+                let first: &std::path::PathBuf = &kept[k];
+                log::warn!("{}: a byte-for-byte copy of {}; left out", p.display(), first.display());
+                duplicates.push((file_name(&p), file_name(first)));
+            }
+            _ => {
+                seen.insert(key, kept.len());
+                kept.push(p);
+            }
+        }
+    }
+    Ok((kept, duplicates))
+}
+
+/// Every image's header (not its pixels): each must be a 2:1 panorama of
+/// the first one's size, so that a bad file fails the run at once, not an
+/// hour into it.
+fn check_sizes(images: &[std::path::PathBuf]) -> Result<()> {
+    let mut first: Option<(u32, u32, &Path)> = None;
+    for p in images {
+        let (w, h) = image::ImageReader::open(p)
+            .and_then(|r| r.with_guessed_format())
+            .map_err(|e| anyhow::anyhow!("{}: cannot read: {e}", p.display()))?
+            .into_dimensions()
+            .map_err(|e| anyhow::anyhow!("{}: cannot decode image: {e}; the file may be corrupt, or not a JPEG/PNG", p.display()))?;
+        check_erp_size(p, w, h)?;
+        match first {
+            None => first = Some((w, h, p)),
+            Some((w0, h0, p0)) if (w0, h0) != (w, h) => bail!(
+                "{}: image is {w}x{h}, but {} is {w0}x{h0}; a capture's panoramas must all have one size (resize them to one)",
+                p.display(),
+                p0.display()
+            ),
+            _ => {}
+        }
+    }
+    Ok(())
 }
 
 impl Capture {
@@ -144,6 +222,8 @@ impl Capture {
         if images.is_empty() {
             bail!("{}: no JPEG or PNG panoramas", dir.display());
         }
+        let (images, duplicates) = drop_duplicates(images)?;
+        check_sizes(&images)?;
         let names = images.iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
         let masks = images
             .iter()
@@ -152,7 +232,12 @@ impl Capture {
                 m.is_file().then_some(m)
             })
             .collect();
-        Ok(Self { root: root.to_path_buf(), names, images, masks })
+        Ok(Self { root: root.to_path_buf(), names, images, masks, duplicates })
+    }
+
+    /// The names of the images left out as copies.
+    pub fn left_out(&self) -> Vec<String> {
+        self.duplicates.iter().map(|(copy, _)| copy.clone()).collect()
     }
 
     /// Image `i` as RGBA8 with its mask in alpha; `true` when it has a mask.

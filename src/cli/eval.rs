@@ -5,7 +5,7 @@ use im360::eval::{geometry, image, pose};
 use im360::export::{colmap, ply};
 use serde_json::json;
 use std::collections::HashMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(clap::Args)]
 pub struct EvalArgs {
@@ -80,26 +80,55 @@ fn align_mesh(mesh: &mut ply::Mesh, dir: &std::path::Path, gt: &GroundTruth) -> 
     Ok(json!({"model": dir.display().to_string(), "images": x.len(), "scale": s, "rms_centre_error_m": rms}))
 }
 
+/// The model's poses against the ground truth: rotation and position
+/// errors, AUC, and per room pair where gt.json names rooms.
+pub fn score_model(gt_file: &Path, model: &Path) -> Result<serde_json::Value> {
+    let gt = GroundTruth::load(gt_file)?;
+    let m = colmap::read_text(model)?;
+    let est: HashMap<String, Pose> = m.images.iter().map(|i| (i.name.clone(), i.pose)).collect();
+    let truth: Vec<(String, Pose)> = gt.images.iter().map(|i| (i.name.clone(), i.pose())).collect();
+    let unknown: Vec<&String> = est.keys().filter(|n| !truth.iter().any(|(t, _)| t == *n)).collect();
+    if !unknown.is_empty() {
+        log::warn!("{} model images are not in {}: {:?}", unknown.len(), gt_file.display(), unknown);
+    }
+    let r = pose::evaluate(&truth, &est);
+    let mut v = serde_json::to_value(&r)?;
+    let named: Vec<(String, Pose, Option<String>)> = gt.images.iter().map(|i| (i.name.clone(), i.pose(), i.room.clone())).collect();
+    let rooms = pose::by_room_pair(&named, &est);
+    if !rooms.is_empty() {
+        v["by_room_pair"] = serde_json::to_value(&rooms)?;
+    }
+    Ok(v)
+}
+
+/// Accuracy, completeness and F-score of `mesh` against `gt_mesh`; with
+/// `align` (a model folder and its gt.json), the mesh is first moved from
+/// the model's frame into the ground truth's.
+pub fn score_mesh(
+    mesh: &Path,
+    gt_mesh: &Path,
+    align: Option<(&Path, PathBuf)>,
+    samples: usize,
+    threshold: f32,
+) -> Result<serde_json::Value> {
+    let mut pred = ply::read(mesh)?;
+    let alignment = match align {
+        Some((dir, gt_file)) => Some(align_mesh(&mut pred, dir, &GroundTruth::load(&gt_file)?)?),
+        None => None,
+    };
+    let r = geometry::evaluate(&pred, &ply::read(gt_mesh)?, samples, threshold, 1);
+    let mut v = serde_json::to_value(&r)?;
+    if let Some(al) = alignment {
+        v["alignment"] = al;
+    }
+    Ok(v)
+}
+
 pub fn run(a: EvalArgs) -> Result<()> {
     let mut report = serde_json::Map::new();
     if let Some(model) = &a.model {
         let gt_file = gt_path(a.gt.as_ref().context("--model needs --gt (a gt.json or its capture folder)")?);
-        let gt = GroundTruth::load(&gt_file)?;
-        let m = colmap::read_text(model)?;
-        let est: HashMap<String, Pose> = m.images.iter().map(|i| (i.name.clone(), i.pose)).collect();
-        let truth: Vec<(String, Pose)> = gt.images.iter().map(|i| (i.name.clone(), i.pose())).collect();
-        let unknown: Vec<&String> = est.keys().filter(|n| !truth.iter().any(|(t, _)| t == *n)).collect();
-        if !unknown.is_empty() {
-            log::warn!("{} model images are not in {}: {:?}", unknown.len(), gt_file.display(), unknown);
-        }
-        let r = pose::evaluate(&truth, &est);
-        let mut v = serde_json::to_value(&r)?;
-        let named: Vec<(String, Pose, Option<String>)> = gt.images.iter().map(|i| (i.name.clone(), i.pose(), i.room.clone())).collect();
-        let rooms = pose::by_room_pair(&named, &est);
-        if !rooms.is_empty() {
-            v["by_room_pair"] = serde_json::to_value(&rooms)?;
-        }
-        report.insert("poses".into(), v);
+        report.insert("poses".into(), score_model(&gt_file, model)?);
     }
     if let Some(dir) = &a.images {
         let refdir = a.reference.as_ref().context("--images needs --reference (the ground-truth images folder)")?;
@@ -126,19 +155,11 @@ pub fn run(a: EvalArgs) -> Result<()> {
             (None, Some(g)) => gt_path(g).with_file_name("mesh_gt.ply"),
             _ => bail!("--mesh needs --gt-mesh (or --gt beside a mesh_gt.ply)"),
         };
-        let mut pred = ply::read(mesh)?;
-        let alignment = match &a.align {
-            Some(dir) => {
-                let gt_file = gt_path(a.gt.as_ref().context("--align needs --gt (a gt.json or its capture folder)")?);
-                Some(align_mesh(&mut pred, dir, &GroundTruth::load(&gt_file)?)?)
-            }
+        let align = match &a.align {
+            Some(dir) => Some((dir.as_path(), gt_path(a.gt.as_ref().context("--align needs --gt (a gt.json or its capture folder)")?))),
             None => None,
         };
-        let r = geometry::evaluate(&pred, &ply::read(&gt_mesh)?, a.samples, a.threshold, 1);
-        let mut v = serde_json::to_value(&r)?;
-        if let Some(al) = alignment {
-            v["alignment"] = al;
-        }
+        let v = score_mesh(mesh, &gt_mesh, align, a.samples, a.threshold)?;
         report.insert("geometry".into(), v);
     }
     if report.is_empty() {

@@ -244,7 +244,15 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
     bar.set_position(trainer.step as u64);
     let mut last = Default::default();
     let (first_step, started_training) = (trainer.step, Instant::now());
+    let stop = super::interrupt::Graceful::begin();
     while trainer.step < a.iterations {
+        if stop.requested() {
+            write_atomic(&ckpt, &trainer.checkpoint(&ctx, &field)?)?;
+            bar.abandon();
+            return Err(
+                super::interrupt::Interrupted(format!("at step {} of {}; {} written", trainer.step, a.iterations, ckpt.display())).into()
+            );
+        }
         last = trainer.step(&ctx, &field, &data)?;
         bar.set_position(trainer.step as u64);
         bar.set_message(format!(
@@ -269,6 +277,7 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
         }
     }
     bar.finish_and_clear();
+    drop(stop);
     let train_s = started.elapsed().as_secs_f64();
     let rays_per_s = (trainer.step - first_step) as f64 * a.rays as f64 / started_training.elapsed().as_secs_f64().max(1e-9);
     let mut mesh = extract(&ctx, &field, bounds, a.voxel)?;

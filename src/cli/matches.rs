@@ -208,7 +208,8 @@ fn retrieval_scores(
     };
     let protocol = cap.root.join("pairs.txt");
     if protocol.is_file() {
-        let p: BTreeSet<(usize, usize)> = pairs::load(&protocol, &cap.names)?.into_iter().map(|(i, j)| (i.min(j), i.max(j))).collect();
+        let p: BTreeSet<(usize, usize)> =
+            pairs::load(&protocol, &cap.names, &cap.left_out())?.into_iter().map(|(i, j)| (i.min(j), i.max(j))).collect();
         out["protocol_pairs"] = json!(p.len());
         out["protocol_recall_candidates"] = recall(&p, &cand);
         out["protocol_recall_verified"] = recall(&p, &ver);
@@ -350,12 +351,12 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
     im360::io::create_dir(&a.output.join("matches"))?;
     im360::io::create_dir(&a.output.join("features"))?;
     let truth = Truth::load(&cap, size)?;
-    let explicit = |f: &str| pairs::load(&PathBuf::from(f), &cap.names);
+    let explicit = |f: &str| pairs::load(&PathBuf::from(f), &cap.names, &cap.left_out());
     let mut pair_list = match a.pairs.as_deref() {
         Some("auto") => vec![],
         Some("exhaustive") => pairs::exhaustive(cap.names.len()),
         Some(f) => explicit(f)?,
-        None if cap.root.join("pairs.txt").is_file() => pairs::load(&cap.root.join("pairs.txt"), &cap.names)?,
+        None if cap.root.join("pairs.txt").is_file() => pairs::load(&cap.root.join("pairs.txt"), &cap.names, &cap.left_out())?,
         None => pairs::exhaustive(cap.names.len()),
     };
     let mut feature_counts: Vec<usize> = vec![];

@@ -96,7 +96,21 @@ struct StageRun {
     name: &'static str,
     ran: bool,
     seconds: f64,
+    peak_rss: Option<u64>,
     report: Option<PathBuf>,
+}
+
+/// Starts a new peak-memory window (Linux: VmHWM restarts from the
+/// current resident size); false where the kernel does not offer it.
+fn reset_peak_rss() -> bool {
+    std::fs::write("/proc/self/clear_refs", "5").is_ok()
+}
+
+/// The process's peak resident memory since the last reset, in bytes.
+fn peak_rss() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let kb: u64 = status.lines().find_map(|l| l.strip_prefix("VmHWM:"))?.trim().trim_end_matches("kB").trim().parse().ok()?;
+    Some(kb * 1024)
 }
 
 fn read_report(path: &Option<PathBuf>) -> serde_json::Value {
@@ -124,16 +138,20 @@ pub fn run(gpu: &GpuOptions, a: RunArgs) -> Result<()> {
     let out = a.output.clone();
     std::fs::create_dir_all(&out).with_context(|| format!("{}: cannot create the output folder", out.display()))?;
     let mut stages = Vec::new();
+    let count = usize::from(a.preset.is_some()) + usize::from(!a.gt) + 2;
     let mut step = |name: &'static str, done: bool, report: Option<PathBuf>, f: &mut dyn FnMut() -> Result<()>| -> Result<()> {
         let t0 = Instant::now();
         let ran = a.force || !done;
+        let k = stages.len() + 1;
+        let windowed = reset_peak_rss();
         if ran {
-            eprintln!("== {name}");
+            eprintln!("== [{k}/{count}] {name} ({:.0} s into the run)", started.elapsed().as_secs_f64());
             f().with_context(|| format!("`run` stopped in its {name} stage (run it again to resume there)"))?;
         } else {
-            eprintln!("== {name}: outputs present, skipped (--force redoes it)");
+            eprintln!("== [{k}/{count}] {name}: outputs present, skipped (--force redoes it)");
         }
-        stages.push(StageRun { name, ran, seconds: t0.elapsed().as_secs_f64(), report });
+        let peak_rss = if ran && windowed { peak_rss() } else { None };
+        stages.push(StageRun { name, ran, seconds: t0.elapsed().as_secs_f64(), peak_rss, report });
         Ok(())
     };
     // Parse every stage's flags before the first runs: a config error
@@ -179,6 +197,10 @@ pub fn run(gpu: &GpuOptions, a: RunArgs) -> Result<()> {
         step("scene", done, None, &mut || scene::run(gpu, s.take().expect("runs once")))?;
     } else if !capture.is_dir() {
         bail!("{}: no such capture folder", capture.display());
+    } else {
+        // Every image's header, before the first stage: a bad file fails
+        // the run now, not hours in.
+        im360::capture::Capture::open(&capture)?;
     }
     if let Some(s) = sfm_args {
         let mut s = Some(s);
@@ -191,6 +213,7 @@ pub fn run(gpu: &GpuOptions, a: RunArgs) -> Result<()> {
     let t_report = out.join("texture/report.json");
     let done = ["texture/mesh.glb", "texture/appearance.json", "texture/report.json"].iter().all(|f| out.join(f).is_file());
     step("texture", done, Some(t_report), &mut || texture::run(gpu, texture_args.take().expect("runs once")))?;
+    let metrics = score(&capture, &out, a.gt)?;
     let report = serde_json::json!({
         "capture": capture,
         "output": out,
@@ -201,15 +224,19 @@ pub fn run(gpu: &GpuOptions, a: RunArgs) -> Result<()> {
             "name": s.name,
             "status": if s.ran { "ran" } else { "skipped" },
             "seconds": s.seconds,
+            "peak_rss_bytes": s.peak_rss,
             "report": read_report(&s.report),
         })).collect::<Vec<_>>(),
         "artifacts": {
             "model": if a.gt { serde_json::Value::Null } else { out.join("sfm").display().to_string().into() },
             "mesh": out.join("geometry/mesh.ply"),
             "textured_mesh": out.join("texture/mesh.glb"),
+            "report": out.join("report.html"),
         },
+        "metrics": metrics,
     });
     write_atomic(&out.join("report.json"), serde_json::to_string_pretty(&report)?.as_bytes())?;
+    super::report::write_html(&out, &capture, &report)?;
     let ran: Vec<&str> = stages.iter().filter(|s| s.ran).map(|s| s.name).collect();
     println!(
         "{} in {:.0} s (ran: {}) -> {}",
@@ -218,5 +245,41 @@ pub fn run(gpu: &GpuOptions, a: RunArgs) -> Result<()> {
         if ran.is_empty() { "nothing, all outputs present".to_string() } else { ran.join(", ") },
         out.join("texture/mesh.glb").display()
     );
+    println!("report: {}", out.join("report.html").display());
     Ok(())
+}
+
+/// Points sampled per mesh when `run` scores its mesh (eval's default is
+/// 200 000; half keeps this a few seconds on two cores).
+const SCORE_SAMPLES: usize = 100_000;
+
+/// The run's outputs against the capture's ground truth (gt.json, and
+/// mesh_gt.ply beside it), where it has them: the SfM poses, and the mesh
+/// (moved into the true frame by the SfM cameras). The texture's held-out
+/// scores are in its own report.
+fn score(capture: &Path, out: &Path, gt_poses: bool) -> Result<serde_json::Value> {
+    let gt = capture.join("gt.json");
+    if !gt.is_file() {
+        return Ok(serde_json::Value::Null);
+    }
+    // A score that cannot be made (a model of two images cannot be
+    // aligned) is reported as such: the run's outputs stand regardless.
+    let scored = |what: &str, r: Result<serde_json::Value>| {
+        r.unwrap_or_else(|e| {
+            log::warn!("cannot score the {what}: {e:#}");
+            serde_json::json!({ "error": format!("{e:#}") })
+        })
+    };
+    let mut m = serde_json::Map::new();
+    let model = out.join("sfm");
+    if !gt_poses {
+        m.insert("poses".into(), scored("poses", super::eval::score_model(&gt, &model)));
+    }
+    let gt_mesh = capture.join("mesh_gt.ply");
+    if gt_mesh.is_file() {
+        let align = (!gt_poses).then(|| (model.as_path(), gt.clone()));
+        let r = super::eval::score_mesh(&out.join("geometry/mesh.ply"), &gt_mesh, align, SCORE_SAMPLES, 0.05);
+        m.insert("geometry".into(), scored("mesh", r));
+    }
+    Ok(m.into())
 }

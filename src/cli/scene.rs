@@ -20,6 +20,10 @@ pub struct SceneArgs {
     /// Override the spec's seed.
     #[arg(long)]
     seed: Option<u64>,
+    /// Override the spec's rays per pixel along each axis (1 renders 4x
+    /// faster than the presets' 2, with aliased edges).
+    #[arg(long)]
+    supersample: Option<u32>,
     /// Render with the CPU reference tracer instead of the GPU.
     #[arg(long)]
     cpu: bool,
@@ -39,6 +43,12 @@ pub fn run(gpu: &GpuOptions, a: SceneArgs) -> Result<()> {
     }
     if let Some(s) = a.seed {
         spec.seed = s;
+    }
+    if let Some(k) = a.supersample {
+        if !(1..=8).contains(&k) {
+            bail!("--supersample {k}: give 1 to 8 rays per pixel along each axis");
+        }
+        spec.supersample = k;
     }
     let scene = Scene::build(spec)?;
     let ctx = if a.cpu { None } else { Some(GpuContext::new(gpu)?) };

@@ -218,6 +218,20 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
     let mut per_view = vec![0usize; views.len()];
     init.labels.iter().filter(|&&l| l != NO_VIEW).for_each(|&l| per_view[l as usize] += 1);
     let scores = score_held_out(&ctx, &a, &cap, &posed, &gpu_mesh, face_uv, &footprints, &models, &dir)?;
+    if scores.is_empty() {
+        // No held-out views to show: a few training views instead, so that
+        // report.html shows what the texture looks like.
+        let k = posed.poses.len();
+        let picks: Vec<usize> = (0..TRAINING_RENDERS.min(k)).map(|j| j * k / TRAINING_RENDERS.min(k)).collect();
+        let renders = dir.join("renders");
+        std::fs::create_dir_all(&renders).with_context(|| format!("{}: cannot create", renders.display()))?;
+        for j in picks {
+            let (i, pose) = &posed.poses[j];
+            let img = model.render(&ctx, &gpu_mesh, face_uv, &footprints, pose, &Lens::Erp { width: images[j].0.width })?;
+            let stem = cap.images[*i].file_stem().and_then(|s| s.to_str()).unwrap_or("view");
+            save_png(&renders.join(format!("{stem}.png")), &img.to_rgba8())?;
+        }
+    }
     let summary = |name: &str, k: &str| scores.get(name).and_then(|s| s[k].as_f64());
     let stages: serde_json::Map<String, serde_json::Value> = models
         .iter()
@@ -262,6 +276,9 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
     );
     Ok(())
 }
+
+/// Training views rendered where the capture has no held-out ones.
+const TRAINING_RENDERS: usize = 3;
 
 /// Each model's PSNR and SSIM on the held-out views (gt.json's `test`),
 /// rendered where ground truth gives their poses; with SfM poses, carried

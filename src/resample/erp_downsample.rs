@@ -65,7 +65,14 @@ pub fn job(ctx: &GpuContext, src: &Raster, masked: bool) -> Result<ImageJob<ErpD
     ImageJob::new(ctx, params, src, w, h, 1)
 }
 
+/// GPU; a level whose source passes the GPU's binding limit (a panorama
+/// past 8192x4096 on lavapipe) is made by the CPU twin instead, so that a
+/// capture of any size reaches the working sizes the GPU stages bind.
 pub fn gpu(ctx: &GpuContext, src: &Raster, masked: bool) -> Result<Raster> {
+    if src.words.len() as u64 * 4 > ctx.max_binding_size() {
+        log::debug!("erp_downsample: a {}x{} panorama passes the binding limit; this level on the CPU", src.width, src.height);
+        return cpu(src, masked);
+    }
     job(ctx, src, masked)?.run(ctx)
 }
 

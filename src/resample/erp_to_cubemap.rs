@@ -3,7 +3,7 @@
 
 use super::{check_masked, sample, tiles, ImageJob, RasterDesc, TILE};
 use crate::camera::{Erp, CUBE_FACES};
-use crate::gpu::{Access, GpuContext, Kernel, KernelSpec};
+use crate::gpu::{self, Access, GpuBuffer, GpuContext, Kernel, KernelSpec, Workgroups};
 use crate::raster::Raster;
 use anyhow::{bail, Result};
 
@@ -18,7 +18,8 @@ pub struct Params {
     pub tiles_per_face: u32,
     pub margin: u32,
     pub view: u32,
-    pub _pad: [u32; 2],
+    pub first_face: u32,
+    pub _pad: u32,
 }
 
 pub struct ErpToCubemap;
@@ -47,8 +48,13 @@ pub fn job(ctx: &GpuContext, src: &Raster, size: u32, masked: bool) -> Result<Im
 pub fn job_with_margin(ctx: &GpuContext, src: &Raster, size: u32, margin: u32, masked: bool) -> Result<ImageJob<ErpToCubemap>> {
     validate(src, size, masked)?;
     let view = size + 2 * margin;
+    ImageJob::new(ctx, job_params(src, size, margin, masked), src, view, view, 6)
+}
+
+fn job_params(src: &Raster, size: u32, margin: u32, masked: bool) -> Params {
+    let view = size + 2 * margin;
     let (tiles_x, tiles_per_face) = tiles(view, view);
-    let params = Params {
+    Params {
         src_desc: RasterDesc::new(src.width, src.height),
         dst_desc: RasterDesc::new(view, 6 * view),
         size,
@@ -57,14 +63,60 @@ pub fn job_with_margin(ctx: &GpuContext, src: &Raster, size: u32, margin: u32, m
         tiles_per_face,
         margin,
         view,
-        _pad: [0; 2],
-    };
-    ImageJob::new(ctx, params, src, view, view, 6)
+        first_face: 0,
+        _pad: 0,
+    }
 }
 
-/// GPU: the six faces stacked.
+/// GPU: the six faces stacked. A panorama or faces past the GPU's binding
+/// limit go a face and a band of the panorama's rows at a time.
 pub fn gpu(ctx: &GpuContext, src: &Raster, size: u32, masked: bool) -> Result<Raster> {
-    job(ctx, src, size, masked)?.run(ctx)
+    gpu_within(ctx, src, size, masked, ctx.max_binding_size())
+}
+
+/// [`gpu`] with bindings of at most `limit` bytes (tests force the bands with a small one).
+pub fn gpu_within(ctx: &GpuContext, src: &Raster, size: u32, masked: bool, limit: u64) -> Result<Raster> {
+    validate(src, size, masked)?;
+    let wpp = src.format.words_per_pixel() as u64;
+    let face_words = size as u64 * size as u64 * wpp;
+    if src.words.len() as u64 * 4 <= limit && 6 * face_words * 4 <= limit {
+        return job(ctx, src, size, masked)?.run(ctx);
+    }
+    if face_words * 4 > limit {
+        bail!(
+            "erp_to_cubemap: one {size}x{size} face ({} MiB) passes the GPU's {} MiB binding limit; use smaller faces",
+            (face_words * 4) >> 20,
+            limit >> 20
+        );
+    }
+    let row_words = src.width as u64 * wpp;
+    let max_rows = u32::try_from(limit / (4 * row_words)).unwrap_or(u32::MAX);
+    if max_rows < 2 {
+        bail!("erp_to_cubemap: two rows of a {}-wide panorama pass the GPU's {limit}-byte binding limit", src.width);
+    }
+    let bands: Vec<([u32; 2], GpuBuffer)> = super::row_bands(src.height, max_rows)
+        .into_iter()
+        .map(|b| {
+            let words = &src.words[(b[0] as u64 * row_words) as usize..((b[0] + b[1]) as u64 * row_words) as usize];
+            Ok((b, gpu::upload_words(ctx, "erp_to_cubemap band", words)?))
+        })
+        .collect::<Result<_>>()?;
+    let mut params = job_params(src, size, 0, masked);
+    let constants = super::pixel_constants(src.format);
+    let mut out = Raster::new(size, 6 * size, src.format);
+    for face in 0..6u32 {
+        let dst = gpu::buffer::storage_zeroed(ctx, "erp_to_cubemap face", face_words * 4)?;
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        for (band, buf) in &bands {
+            params.src_desc.band = *band;
+            params.first_face = face;
+            ctx.dispatch_with::<ErpToCubemap>(&mut enc, &constants, &params, &[buf, &dst], Workgroups(params.tiles_per_face as u64), None)?;
+        }
+        ctx.submit_checked("erp_to_cubemap", enc)?;
+        let words = gpu::readback_words(ctx, &dst)?;
+        out.words[(face as u64 * face_words) as usize..((face as u64 + 1) * face_words) as usize].copy_from_slice(&words);
+    }
+    Ok(out)
 }
 
 /// CPU reference, single-threaded.

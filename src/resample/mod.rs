@@ -24,12 +24,30 @@ use anyhow::{bail, Result};
 pub struct RasterDesc {
     pub width: u32,
     pub height: u32,
-    pub _pad: [u32; 2],
+    /// `[first row, rows]` of a source bound a band at a time; `[0, 0]`: whole.
+    pub band: [u32; 2],
 }
 
 impl RasterDesc {
     pub fn new(width: u32, height: u32) -> Self {
-        Self { width, height, _pad: [0; 2] }
+        Self { width, height, band: [0; 2] }
+    }
+}
+
+/// Row bands `[first, rows]` of an image of `height` rows, each at most
+/// `max_rows` (>= 2), overlapping by one row, as `erp_band_owns` in
+/// wgsl/common/sample_erp.wgsl expects.
+pub fn row_bands(height: u32, max_rows: u32) -> Vec<[u32; 2]> {
+    let max_rows = max_rows.max(2);
+    let mut out = Vec::new();
+    let mut start = 0;
+    loop {
+        let n = max_rows.min(height - start);
+        out.push([start, n]);
+        if start + n >= height {
+            return out;
+        }
+        start += n - 1;
     }
 }
 
@@ -124,4 +142,35 @@ pub fn stack_faces(faces: &[Raster]) -> Result<Raster> {
         bail!("cube faces must all be square, of one size and one pixel format");
     }
     Ok(Raster { width: s, height: 6 * s, format, words: faces.iter().flat_map(|f| f.words.iter().copied()).collect() })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::row_bands;
+
+    /// The host's side of `erp_band_owns`: every upper tap row has one
+    /// owning band, which also holds the row below it.
+    #[test]
+    fn row_bands_own_every_row_once_and_hold_its_neighbour() {
+        for height in 1..40u32 {
+            for max_rows in 2..9u32 {
+                let bands = row_bands(height, max_rows);
+                assert_eq!(bands[0][0], 0);
+                assert!(bands.iter().all(|b| b[1] <= max_rows && b[1] >= 1));
+                for r0 in 0..height {
+                    let owners: Vec<&[u32; 2]> = bands
+                        .iter()
+                        .filter(|b| {
+                            let end = b[0] + b[1];
+                            let owned_end = if end >= height { end } else { end - 1 };
+                            r0 >= b[0] && r0 < owned_end
+                        })
+                        .collect();
+                    assert_eq!(owners.len(), 1, "row {r0} of {height} in bands of {max_rows}: {bands:?}");
+                    let r1 = (r0 + 1).min(height - 1);
+                    assert!(r1 < owners[0][0] + owners[0][1], "row {r1} is not in {:?}", owners[0]);
+                }
+            }
+        }
+    }
 }

@@ -161,6 +161,7 @@ impl GpuBaker {
         view: &BakeView,
         labels: &wgpu::Buffer,
         image: &wgpu::Buffer,
+        band: [u32; 2],
         dst: &wgpu::Buffer,
         prof: Option<&mut Profiler>,
     ) -> Result<()> {
@@ -168,7 +169,7 @@ impl GpuBaker {
             pose: view.pose.gpu_rows(),
             center: view.pose.center().as_vec3().to_array(),
             n_tris: self.n_tris,
-            src_desc: RasterDesc::new(view.image.width, view.image.height),
+            src_desc: RasterDesc { band, ..RasterDesc::new(view.image.width, view.image.height) },
             n_texels: self.n_texels,
             view: index,
             masked: view.masked as u32,
@@ -181,6 +182,12 @@ impl GpuBaker {
 
     /// Every pass and view in turn, with upload and readback: RGBA per texel.
     pub fn bake(&self, ctx: &GpuContext, passes: &[Vec<u32>], views: &[BakeView]) -> Result<Vec<[f32; 4]>> {
+        self.bake_within(ctx, passes, views, ctx.max_binding_size())
+    }
+
+    /// [`Self::bake`] with panoramas bound at most `limit` bytes at a time:
+    /// past it, in bands of rows (tests force them with a small limit).
+    pub fn bake_within(&self, ctx: &GpuContext, passes: &[Vec<u32>], views: &[BakeView], limit: u64) -> Result<Vec<[f32; 4]>> {
         for labels in passes {
             if labels.len() != self.n_faces {
                 bail!("texture_bake: {} labels for {} faces", labels.len(), self.n_faces);
@@ -193,10 +200,24 @@ impl GpuBaker {
         for labels in passes {
             let lb = gpu::buffer::upload_array(ctx, "face labels", labels)?;
             for (k, v) in views.iter().enumerate().filter(|(k, _)| labels.contains(&(*k as u32))) {
-                let img = gpu::upload_words(ctx, "bake panorama", &v.image.words)?;
-                let mut enc = ctx.device.create_command_encoder(&Default::default());
-                self.encode_view(ctx, &mut enc, k as u32, v, &lb, &img, &dst, None)?;
-                ctx.submit_checked("texture_bake", enc)?;
+                let row_words = v.image.width as u64 * v.image.format.words_per_pixel() as u64;
+                let bands = if v.image.words.len() as u64 * 4 <= limit {
+                    vec![[0, 0]]
+                } else {
+                    let rows = u32::try_from(limit / (4 * row_words)).unwrap_or(u32::MAX);
+                    if rows < 2 {
+                        bail!("texture_bake: two rows of a {}-wide panorama pass the GPU's {limit}-byte binding limit", v.image.width);
+                    }
+                    crate::resample::row_bands(v.image.height, rows)
+                };
+                for band in bands {
+                    let (first, n) = if band[1] == 0 { (0, v.image.height) } else { (band[0], band[1]) };
+                    let words = &v.image.words[(first as u64 * row_words) as usize..((first + n) as u64 * row_words) as usize];
+                    let img = gpu::upload_words(ctx, "bake panorama", words)?;
+                    let mut enc = ctx.device.create_command_encoder(&Default::default());
+                    self.encode_view(ctx, &mut enc, k as u32, v, &lb, &img, band, &dst, None)?;
+                    ctx.submit_checked("texture_bake", enc)?;
+                }
             }
         }
         Ok(gpu::buffer::readback_array(ctx, &dst)?)

@@ -11,11 +11,14 @@
 override PIXEL_FORMAT: u32 = 0u;
 override PIXEL_CHANNELS: u32 = 4u;
 
+// A source image may be bound a band of rows at a time, where the whole
+// would pass the binding limit: `src` then holds rows [band_start,
+// band_start + band_rows) and band_rows > 0 (0: the whole image).
 struct RasterDesc {
     width: u32,
     height: u32,
-    _pad0: u32,
-    _pad1: u32,
+    band_start: u32,
+    band_rows: u32,
 }
 
 const FORMAT_RGBA8: u32 = 0u;

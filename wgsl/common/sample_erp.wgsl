@@ -4,6 +4,21 @@
 #import pixel
 #import erp
 
+// Bands overlap by one row (the bilinear footprint less one), and a sample
+// belongs to the band that holds its upper tap row without being that
+// band's overlap row (the last band keeps its last row): every sample has
+// exactly one owner, whose band holds both its tap rows, so a banded pass
+// writes what the unbanded one does, bit for bit. Twin: sample::band_owns.
+fn erp_band_owns(d: RasterDesc, p: vec2<f32>) -> bool {
+    if d.band_rows == 0u {
+        return true;
+    }
+    let r0 = u32(clamp(i32(floor(p.y - 0.5)), 0, i32(d.height) - 1));
+    let end = d.band_start + d.band_rows;
+    let owned_end = select(end - 1u, end, end >= d.height);
+    return r0 >= d.band_start && r0 < owned_end;
+}
+
 fn erp_texel(d: RasterDesc, c: i32, r: i32) -> vec4<f32> {
     return fetch_src(erp_texel_index(c, r, d.width, d.height));
 }
@@ -38,8 +53,8 @@ fn sample_erp(d: RasterDesc, p: vec2<f32>, masked: bool) -> vec4<f32> {
         c0b = select(c0 + half, c0 + half - w, c0 + half >= w);
         c1b = select(c1 + half, c1 + half - w, c1 + half >= w);
     }
-    let row0 = u32(r0) * d.width;
-    let row1 = u32(r1) * d.width;
+    let row0 = (u32(r0) - d.band_start) * d.width;
+    let row1 = (u32(r1) - d.band_start) * d.width;
     let wt = vec4<f32>((1.0 - t.x) * (1.0 - t.y), t.x * (1.0 - t.y), (1.0 - t.x) * t.y, t.x * t.y);
     return blend4(
         fetch_src(row0 + u32(c0a)),
