@@ -89,17 +89,9 @@ pub fn gpu_within(ctx: &GpuContext, src: &Raster, size: u32, masked: bool, limit
             limit >> 20
         );
     }
-    let row_words = src.width as u64 * wpp;
-    let max_rows = u32::try_from(limit / (4 * row_words)).unwrap_or(u32::MAX);
-    if max_rows < 2 {
-        bail!("erp_to_cubemap: two rows of a {}-wide panorama pass the GPU's {limit}-byte binding limit", src.width);
-    }
-    let bands: Vec<([u32; 2], GpuBuffer)> = super::row_bands(src.height, max_rows)
+    let bands: Vec<([u32; 2], GpuBuffer)> = super::banded("erp_to_cubemap", src, limit)?
         .into_iter()
-        .map(|b| {
-            let words = &src.words[(b[0] as u64 * row_words) as usize..((b[0] + b[1]) as u64 * row_words) as usize];
-            Ok((b, gpu::upload_words(ctx, "erp_to_cubemap band", words)?))
-        })
+        .map(|(b, words)| Ok((b, gpu::upload_words(ctx, "erp_to_cubemap band", words)?)))
         .collect::<Result<_>>()?;
     let mut params = job_params(src, size, 0, masked);
     let constants = super::pixel_constants(src.format);

@@ -34,6 +34,22 @@ impl RasterDesc {
     }
 }
 
+/// `src` bound in bindings of at most `limit` bytes: its row bands
+/// ([`row_bands`]) with their words, or `[0, 0]` (whole) with all of them
+/// when it fits. `what` names the kernel in the error.
+pub fn banded<'a>(what: &str, src: &'a Raster, limit: u64) -> Result<Vec<([u32; 2], &'a [u32])>> {
+    if src.words.len() as u64 * 4 <= limit {
+        return Ok(vec![([0, 0], &src.words[..])]);
+    }
+    let row_words = src.width as u64 * src.format.words_per_pixel() as u64;
+    let max_rows = u32::try_from(limit / (4 * row_words)).unwrap_or(u32::MAX);
+    if max_rows < 2 {
+        bail!("{what}: two rows of a {}-wide panorama pass the GPU's {limit}-byte binding limit", src.width);
+    }
+    let words = |b: [u32; 2]| &src.words[(b[0] as u64 * row_words) as usize..((b[0] + b[1]) as u64 * row_words) as usize];
+    Ok(row_bands(src.height, max_rows).into_iter().map(|b| (b, words(b))).collect())
+}
+
 /// Row bands `[first, rows]` of an image of `height` rows, each at most
 /// `max_rows` (>= 2), overlapping by one row, as `erp_band_owns` in
 /// wgsl/common/sample_erp.wgsl expects.

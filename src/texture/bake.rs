@@ -200,19 +200,7 @@ impl GpuBaker {
         for labels in passes {
             let lb = gpu::buffer::upload_array(ctx, "face labels", labels)?;
             for (k, v) in views.iter().enumerate().filter(|(k, _)| labels.contains(&(*k as u32))) {
-                let row_words = v.image.width as u64 * v.image.format.words_per_pixel() as u64;
-                let bands = if v.image.words.len() as u64 * 4 <= limit {
-                    vec![[0, 0]]
-                } else {
-                    let rows = u32::try_from(limit / (4 * row_words)).unwrap_or(u32::MAX);
-                    if rows < 2 {
-                        bail!("texture_bake: two rows of a {}-wide panorama pass the GPU's {limit}-byte binding limit", v.image.width);
-                    }
-                    crate::resample::row_bands(v.image.height, rows)
-                };
-                for band in bands {
-                    let (first, n) = if band[1] == 0 { (0, v.image.height) } else { (band[0], band[1]) };
-                    let words = &v.image.words[(first as u64 * row_words) as usize..((first + n) as u64 * row_words) as usize];
+                for (band, words) in crate::resample::banded("texture_bake", v.image, limit)? {
                     let img = gpu::upload_words(ctx, "bake panorama", words)?;
                     let mut enc = ctx.device.create_command_encoder(&Default::default());
                     self.encode_view(ctx, &mut enc, k as u32, v, &lb, &img, band, &dst, None)?;
