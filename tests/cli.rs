@@ -359,6 +359,44 @@ fn match_reports_ground_truth_consistency_and_handles_bad_input() {
     assert!(gt["dense"]["consistent"].as_u64().unwrap() > 3 * gt["sparse"]["consistent"].as_u64().unwrap(), "{r}");
     assert!(gt["dense"]["inlier_ratio"].as_f64().unwrap() > 0.7, "{r}");
     assert!(d.join("m/tracks.txt").is_file() && d.join("m/pairs_verified.txt").is_file());
+    // Each pair is kept in OUT/pair_cache as it is matched: a run that
+    // finds them (one stopped part way) matches only the others, and ends
+    // with exactly the outputs of a run that matched them all.
+    let outputs = || -> Vec<(String, Vec<u8>)> {
+        let mut files: Vec<PathBuf> = ["tracks.txt", "two_view.json", "pairs_verified.txt"].iter().map(|f| d.join("m").join(f)).collect();
+        files.extend(std::fs::read_dir(d.join("m/matches")).unwrap().map(|e| e.unwrap().path()));
+        files.sort();
+        files.iter().map(|f| (f.display().to_string(), std::fs::read(f).unwrap())).collect()
+    };
+    let cached = || -> Vec<PathBuf> {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(d.join("m/pair_cache"))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|x| x == "bin"))
+            .collect();
+        v.sort();
+        v
+    };
+    let pairs = r["pairs"].as_u64().unwrap() as usize;
+    assert_eq!(cached().len(), pairs, "one cache entry per pair");
+    let first = outputs();
+    std::fs::remove_file(&cached()[pairs / 2]).unwrap();
+    let o = bin().arg("match").arg(&cap).arg("-o").arg(d.join("m")).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains(&format!("{} of {pairs} pairs taken from", pairs - 1)), "{}", stderr(&o));
+    assert!(outputs() == first, "a resumed match differs from an uninterrupted one");
+    // Other options make other pairs: the cache is emptied, not misread.
+    let other = d.join("m_other");
+    std::fs::create_dir_all(other.join("pair_cache")).unwrap();
+    for f in std::fs::read_dir(d.join("m/pair_cache")).unwrap() {
+        let f = f.unwrap().path();
+        std::fs::copy(&f, other.join("pair_cache").join(f.file_name().unwrap())).unwrap();
+    }
+    let o = bin().arg("match").arg(&cap).arg("-o").arg(&other).args(["--ratio", "0.7", "--no-dense"]).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("pairs taken from"), "{}", stderr(&o));
+    let key = std::fs::read_to_string(other.join("pair_cache/key.txt")).unwrap();
+    assert!(key.contains("ratio: 0.7") && key != std::fs::read_to_string(d.join("m/pair_cache/key.txt")).unwrap(), "{key}");
     // The written matches re-import as external matches, with the same tracks.
     let o = bin().arg("match").arg(&cap).arg("-o").arg(d.join("m2")).arg("--matches").arg(d.join("m/matches")).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
@@ -814,7 +852,7 @@ fn run_maps_a_generated_capture_skips_what_is_done_and_refuses_bad_configs() {
     std::fs::write(
         &cfg,
         "[scene]\nwidth = 64\n\n[geometry]\niterations = 6\nrays = 64\nsamples = 16\nface-size = 16\nlog2-table = 12\nvoxel = 0.1\n\n\
-         [texture]\niterations = 4\nview-size = 16\natlas-size = 128\nmip-levels = 2\n",
+         [texture]\niterations = 4\nview-size = 16\natlas-size = 128\nmip-levels = 2\nmax-faces = 400\n",
     )
     .unwrap();
     let run = |extra: &[&str]| {
@@ -834,12 +872,24 @@ fn run_maps_a_generated_capture_skips_what_is_done_and_refuses_bad_configs() {
     assert_eq!(status, ["ran", "ran", "ran"], "{r}");
     assert_eq!(r["stages"][1]["report"]["iterations"], 6, "the config's geometry flags were not used: {r}");
     assert_eq!(r["stages"][2]["report"]["stages"]["diffuse_specular"]["optimisation"]["mip_levels"], 2, "{r}");
-    // Again: everything is there, so nothing runs, and the outputs stay.
+    // The mesh was simplified to the config's face budget before texturing
+    // (geometry's own mesh.ply keeps every face).
+    let simplified = &r["stages"][2]["report"]["simplified"];
+    assert!(simplified["from_faces"].as_u64().unwrap() > 400 && simplified["faces"].as_u64().unwrap() <= 400, "{r}");
+    assert_eq!(r["stages"][2]["report"]["faces"], simplified["faces"]);
+    assert_eq!(simplified["from_faces"], r["stages"][1]["report"]["faces"]);
+    let first = r.clone();
+    // Again: everything is there, so nothing runs, and the outputs stay;
+    // the report keeps what each stage cost when it ran.
     let before = std::fs::metadata(out.join("texture/mesh.glb")).unwrap().modified().unwrap();
     let o = run(&[]);
     assert!(o.status.success(), "{}", stderr(&o));
     let r = report(());
     assert!(r["stages"].as_array().unwrap().iter().all(|s| s["status"] == "skipped"), "{r}");
+    for (now, then) in r["stages"].as_array().unwrap().iter().zip(first["stages"].as_array().unwrap()) {
+        assert_eq!(now["measured_in"], "an earlier run", "{r}");
+        assert_eq!((&now["seconds"], &now["peak_rss_bytes"]), (&then["seconds"], &then["peak_rss_bytes"]), "{r}");
+    }
     assert_eq!(std::fs::metadata(out.join("texture/mesh.glb")).unwrap().modified().unwrap(), before);
     // A stage whose outputs are gone is the one redone.
     std::fs::remove_file(out.join("texture/appearance.json")).unwrap();

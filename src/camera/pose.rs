@@ -3,7 +3,7 @@
 
 use glam::{DMat3, DQuat, DVec3};
 
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Pose {
     pub rotation: DMat3,
     pub translation: DVec3,

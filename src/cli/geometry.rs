@@ -319,12 +319,12 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
     });
     write_atomic(&dir.join("report.json"), serde_json::to_string_pretty(&report)?.as_bytes())?;
     println!(
-        "{} vertices, {} faces ({} components) after {} steps (colour L1 {:.4}); {:.0} s -> {}",
+        "{} vertices, {} faces ({} components) after {} steps ({}); {:.0} s -> {}",
         mesh.vertices.len(),
         mesh.faces.len(),
         t.components,
         trainer.step,
-        last.color_l1,
+        if trained { format!("colour L1 {:.4}", last.color_l1) } else { "resumed from the checkpoint; no step trained".into() },
         started.elapsed().as_secs_f64(),
         path.display()
     );

@@ -9,13 +9,14 @@ use im360::sfm::external::{PairMatches, PixelMatch};
 use im360::sfm::features::{self, FeatureOptions, Features};
 use im360::sfm::matcher::{self, MatcherOptions, PairResult};
 use im360::sfm::matching::Descriptors;
+use im360::sfm::pair_cache::{file_identity, PairCache};
 use im360::sfm::ransac::RansacOptions;
 use im360::sfm::upright::{self, UprightOptions};
 use im360::sfm::{external, pairs, retrieval, tracks};
 use serde_json::json;
 use std::path::PathBuf;
 
-#[derive(clap::Args)]
+#[derive(clap::Args, Clone, Debug)]
 pub struct MatchArgs {
     /// A capture folder (images/, optional masks/, pairs.txt, gt.json).
     pub capture: PathBuf,
@@ -89,6 +90,26 @@ pub struct MatchArgs {
     /// No upright prior: for captures that were not levelled (a hand-held camera tilted freely)
     #[arg(long)]
     pub no_upright: bool,
+    /// Match every pair again, rather than take the pairs OUT/pair_cache
+    /// holds (each pair is stored there as it is matched, so a stopped run
+    /// resumes at the next pair)
+    #[arg(long)]
+    pub fresh: bool,
+}
+
+/// What a pair's outcome depends on besides its two images: every option
+/// but where outputs go and which pairs are matched.
+fn cache_key(a: &MatchArgs) -> String {
+    let mut k = a.clone();
+    k.output = PathBuf::new();
+    k.pairs = None;
+    k.fresh = false;
+    format!("{k:?}")
+}
+
+fn image_identity(cap: &Capture, k: usize) -> String {
+    let mask = cap.masks[k].as_ref().map(|m| format!(", mask {}", file_identity(m))).unwrap_or_default();
+    format!("{}{mask}", file_identity(&cap.images[k]))
 }
 
 fn write_pair(path: &std::path::Path, a: &str, b: &str, m: &[PixelMatch]) -> Result<()> {
@@ -398,19 +419,38 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
             im360::io::write_atomic(&a.output.join("pairs_candidates.txt"), txt.as_bytes())?;
             pair_list = cands.iter().map(|c| (c.0, c.1)).collect();
         }
+        let cache_dir = a.output.join("pair_cache");
+        let (cache, _) = PairCache::open(&cache_dir, &cache_key(&a), a.fresh)?;
         let bar = progress(pair_list.len(), "matching");
+        let mut reused = 0;
         for &(i, j) in &pair_list {
             bar.set_message(format!("{} {}", cap.names[i], cap.names[j]));
+            let (sa, sb, ids) = (stem(&cap, i), stem(&cap, j), [image_identity(&cap, i), image_identity(&cap, j)]);
+            if let Some(r) = cache.get(&sa, &sb, &ids) {
+                reused += 1;
+                results.push((i, j, r));
+                bar.inc(1);
+                continue;
+            }
             // The debug lines that follow are this pair's (the bar is not in a log).
             log::debug!("pair {} {}", cap.names[i], cap.names[j]);
             let w = match (&working[i], &working[j]) {
                 (Some(x), Some(y)) => Some((x, y)),
                 _ => None,
             };
-            results.push((i, j, matcher::match_pair(&ctx, &feats[i], &feats[j], w, &opts)?));
+            let r = matcher::match_pair(&ctx, &feats[i], &feats[j], w, &opts)?;
+            cache.put(&sa, &sb, &ids, &r)?;
+            results.push((i, j, r));
             bar.inc(1);
         }
         bar.finish_and_clear();
+        if reused > 0 {
+            eprintln!(
+                "matching: {reused} of {} pairs taken from {} (matched by an earlier run; --fresh matches them again)",
+                pair_list.len(),
+                cache_dir.display()
+            );
+        }
         if let Some(d) = &opts.dense {
             close_loops(&ctx, &cap, &mut results, &working, d, &opts, size)?;
         }

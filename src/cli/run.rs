@@ -214,19 +214,32 @@ pub fn run(gpu: &GpuOptions, a: RunArgs) -> Result<()> {
     let done = ["texture/mesh.glb", "texture/appearance.json", "texture/report.json"].iter().all(|f| out.join(f).is_file());
     step("texture", done, Some(t_report), &mut || texture::run(gpu, texture_args.take().expect("runs once")))?;
     let metrics = score(&capture, &out, a.gt)?;
+    // A skipped stage keeps the time and memory of the run that made its
+    // outputs, so a report rewritten by a later run still says what each
+    // stage cost.
+    let previous = read_report(&Some(out.join("report.json")));
+    let earlier = |name: &str| {
+        previous["stages"].as_array()?.iter().find(|p| p["name"] == name && p["measured_in"] != serde_json::Value::Null).cloned()
+    };
     let report = serde_json::json!({
         "capture": capture,
         "output": out,
         "poses": if a.gt { "gt" } else { "sfm" },
         "config": a.config,
         "seconds": started.elapsed().as_secs_f64(),
-        "stages": stages.iter().map(|s| serde_json::json!({
-            "name": s.name,
-            "status": if s.ran { "ran" } else { "skipped" },
-            "seconds": s.seconds,
-            "peak_rss_bytes": s.peak_rss,
-            "report": read_report(&s.report),
-        })).collect::<Vec<_>>(),
+        "stages": stages.iter().map(|s| {
+            let before = if s.ran { None } else { earlier(s.name) };
+            serde_json::json!({
+                "name": s.name,
+                "status": if s.ran { "ran" } else { "skipped" },
+                "seconds": before.as_ref().map_or(s.seconds.into(), |p| p["seconds"].clone()),
+                "peak_rss_bytes": before.as_ref().map_or(s.peak_rss.into(), |p| p["peak_rss_bytes"].clone()),
+                // "this run", "an earlier run" (a skipped stage's figures,
+                // carried), or null (skipped, and no report said what it cost).
+                "measured_in": if s.ran { "this run".into() } else { before.as_ref().map_or(serde_json::Value::Null, |_| "an earlier run".into()) },
+                "report": read_report(&s.report),
+            })
+        }).collect::<Vec<_>>(),
         "artifacts": {
             "model": if a.gt { serde_json::Value::Null } else { out.join("sfm").display().to_string().into() },
             "mesh": out.join("geometry/mesh.ply"),

@@ -14,7 +14,8 @@ use std::time::Instant;
 pub struct SfmArgs {
     #[command(flatten)]
     pub matching: MatchArgs,
-    /// Match again even when OUT already holds tracks.txt and two_view.json.
+    /// Match every pair again even when OUT already holds tracks.txt and
+    /// two_view.json (and not from OUT/pair_cache: implies --fresh).
     #[arg(long)]
     pub rematch: bool,
     /// Cube face size of the PINHOLE rig export in OUT/sfm/cubemap (0: no export) [default: width / 4].
@@ -66,7 +67,9 @@ pub fn run(gpu: &GpuOptions, a: SfmArgs) -> Result<()> {
     let levelled = !a.matching.no_upright;
     let (tracks_path, two_view_path) = (out.join("tracks.txt"), out.join("two_view.json"));
     if a.rematch || !tracks_path.is_file() || !two_view_path.is_file() {
-        matches::run(gpu, a.matching)?;
+        let mut m = a.matching;
+        m.fresh |= a.rematch;
+        matches::run(gpu, m)?;
     } else {
         log::info!("reusing the matches in {} (--rematch to redo them)", out.display());
     }

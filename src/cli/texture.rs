@@ -17,6 +17,7 @@ use im360::capture::gt::GroundTruth;
 use im360::capture::{load_erp, Capture};
 use im360::eval::image::{psnr, ssim};
 use im360::export::ply;
+use im360::geometry::simplify::simplify;
 use im360::gpu::{GpuContext, GpuOptions};
 use im360::io::{save_png, write_atomic};
 
@@ -47,6 +48,11 @@ pub struct TextureArgs {
     /// synthetic capture's mesh_gt.ply, with --gt)
     #[arg(long)]
     pub mesh: Option<PathBuf>,
+    /// Most faces to texture: a larger mesh is simplified first (quadric
+    /// edge collapses; OUT/geometry/mesh.ply stays as it is), and never past
+    /// what the GPU's storage bindings hold (48 bytes a face)
+    #[arg(long, default_value_t = 1_000_000)]
+    pub max_faces: usize,
     /// The atlas's largest side, texels
     #[arg(long, default_value_t = 2048)]
     pub atlas_size: u32,
@@ -144,9 +150,28 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
     if mesh.faces.is_empty() {
         bail!("{}: the mesh has no faces", mesh_path.display());
     }
+    if a.max_faces == 0 {
+        bail!("--max-faces must be at least 1");
+    }
     let dir = a.out.join("texture");
     std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
     let ctx = GpuContext::new(gpu)?;
+    // The BVH's triangles are one storage binding.
+    let fit = (ctx.max_binding_size() / std::mem::size_of::<im360::synthetic::bvh::GpuTri>() as u64) as usize;
+    let t0 = Instant::now();
+    let simplified = simplify(&mesh, a.max_faces.min(fit))?;
+    let simplification = (simplified.mesh.faces.len() < simplified.from_faces).then(|| {
+        println!(
+            "simplified {} -> {} faces in {:.1} s (error about {:.1} mm){}",
+            simplified.from_faces,
+            simplified.mesh.faces.len(),
+            t0.elapsed().as_secs_f64(),
+            1e3 * simplified.error,
+            if fit < a.max_faces { format!("; {fit} faces is what one storage binding of this GPU holds") } else { String::new() }
+        );
+        serde_json::json!({"from_faces": simplified.from_faces, "faces": simplified.mesh.faces.len(), "error": simplified.error, "seconds": t0.elapsed().as_secs_f64()})
+    });
+    let mesh = simplified.mesh;
     let images: Vec<(Raster, bool)> = posed.poses.iter().map(|(i, _)| cap.load(*i)).collect::<Result<_>>()?;
     if a.view_size.is_none() {
         let width = images.iter().map(|(img, _)| img.width).max().unwrap_or(2048);
@@ -243,6 +268,7 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
         "mesh": mesh_path.display().to_string(),
         "poses": if a.gt { "gt" } else { "sfm" },
         "faces": mesh.faces.len(),
+        "simplified": simplification,
         "charts": init.atlas.charts.len(),
         "atlas": [init.atlas.width, init.atlas.height],
         "texel": init.atlas.texel,

@@ -8,7 +8,7 @@
 //! `planar` make the built-in priors;
 //! `marching_cubes` turns a sampled field into a welded mesh on the GPU,
 //! with its case table derived in `mc_table`; `mesh` checks and cleans the
-//! result.
+//! result, and `simplify` collapses it to a face budget before texturing.
 
 pub mod adam;
 pub mod depth_loss;
@@ -22,4 +22,5 @@ pub mod mvs;
 pub mod occupancy;
 pub mod planar;
 pub mod render;
+pub mod simplify;
 pub mod views;

@@ -544,7 +544,7 @@ impl Default for DenseOptions {
 const MIN_FIT_INLIERS: usize = 24;
 
 /// The outcome of dense matching one pair.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct DensePair {
     /// Refined matches that agree with `pose`, in pixels of the output ERP.
     pub matches: Vec<PixelMatch>,

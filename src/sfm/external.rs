@@ -15,7 +15,7 @@
 use anyhow::{bail, Context, Result};
 use std::path::Path;
 
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PixelMatch {
     pub a: [f32; 2],
     pub b: [f32; 2],

@@ -45,7 +45,7 @@ impl Default for MatcherOptions {
 }
 
 /// What one pair produced.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct PairResult {
     /// Mutual, distinctive descriptor matches.
     pub sparse: Vec<PixelMatch>,
@@ -78,7 +78,7 @@ pub struct PairResult {
 }
 
 /// One candidate relative pose of a pair and what it explains.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct CandidateOutcome {
     /// The candidate from the sparse stage (`b_from_a`, unit translation).
     pub start: Pose,

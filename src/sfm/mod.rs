@@ -17,6 +17,7 @@ pub mod loops;
 pub mod mapper;
 pub mod matcher;
 pub mod matching;
+pub mod pair_cache;
 pub mod pairs;
 pub mod ransac;
 pub mod relative_pose;

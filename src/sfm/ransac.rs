@@ -325,7 +325,7 @@ impl Default for RansacOptions {
 }
 
 /// A verified two-view geometry.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct TwoView {
     pub e: DMat3,
     /// `cam2_from_cam1` with unit translation.
