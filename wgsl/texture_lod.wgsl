@@ -45,7 +45,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let ray = lens_ray(params.lens, params.intrinsics, x, y, params.width, params.height);
     var omega: f32;
     if params.lens == 0u {
-        omega = (TAU / f32(params.width)) * (PI / f32(params.height)) * sqrt(max(0.0, 1.0 - ray.y * ray.y));
+        omega = (TAU / f32(params.width)) * (PI / params.intrinsics.y) * sqrt(max(0.0, 1.0 - ray.y * ray.y));
     } else {
         omega = ray.z * ray.z * ray.z / abs(params.intrinsics.x * params.intrinsics.y);
     }

@@ -380,6 +380,17 @@ fn face_view_score_matches_cpu_across_the_seam_and_poles() {
             assert!(g[f].abs_diff(c[f]) <= pixels[f], "face {f}: {} vs {} over {} pixels", g[f], c[f], pixels[f]);
         }
         assert!(c.iter().filter(|&&s| s > 0).count() > 10, "few faces scored");
+        // A panorama past the binding limit goes in bands of rows: the
+        // rasterised bands are the whole view's rows, and the scores of
+        // the bands add up to the whole's exactly (bands of 1, 2, 7 and 74
+        // rows: the poles' and the band edges' Sobel taps included).
+        let band = gpu.rasterize(&ctx, &pose, &Lens::ErpRows { width: 150, first: 37, rows: 5 }).unwrap().frags;
+        assert!(band == frags[37 * 150..42 * 150], "a band's fragments are not the whole view's rows");
+        assert_eq!(score::view_scores(&ctx, &gpu, &pose, &img, masked, mesh.faces.len(), u64::MAX).unwrap(), g);
+        for rows in [1u64, 2, 7, 74] {
+            let banded = score::view_scores(&ctx, &gpu, &pose, &img, masked, mesh.faces.len(), 150 * 16 * rows).unwrap();
+            assert!(banded == g, "scores in bands of {rows} rows differ from the whole panorama's");
+        }
         // The walls, seen by the most pixels, score the most.
         let wall_best = c[..12].iter().max().unwrap();
         assert!(c[12..].iter().all(|s| s <= wall_best));
@@ -390,4 +401,7 @@ fn face_view_score_matches_cpu_across_the_seam_and_poles() {
     flat.words.iter_mut().for_each(|w| *w = 0xff80_8080);
     assert!(score::gpu(&ctx, &frags, &flat, false, mesh.faces.len()).unwrap().iter().all(|&s| s == 0));
     assert!(score::gpu(&ctx, &frags[1..], &flat, false, mesh.faces.len()).is_err());
+    assert!(gpu.rasterize(&ctx, &pose, &Lens::ErpRows { width: 64, first: 30, rows: 3 }).is_err(), "rows past the panorama");
+    let e = score::view_scores(&ctx, &gpu, &pose, &flat, false, mesh.faces.len(), 64 * 16 - 1).unwrap_err().to_string();
+    assert!(e.contains("storage binding"), "{e}");
 }

@@ -302,6 +302,18 @@ fn the_optimisation_brings_a_corrupted_texture_back() {
         let (first, last) = (history[0].1, history[history.len() - 1].1);
         let img = model.render(&ctx, &gpu, &a.face_uv, &fp, &held_out, &Lens::Erp { width: 256 }).unwrap();
         let after = mean_abs_err(&img, &want);
+        // A panorama past the binding limit is rendered in bands of rows
+        // (1, 7 and 40 of 75; 150 wide, no multiple of the tile): the same
+        // image exactly. The widest per-pixel buffer is a fragment, or the
+        // specular network's pre-activation gradients.
+        let whole = model.render(&ctx, &gpu, &a.face_uv, &fp, &held_out, &Lens::Erp { width: 150 }).unwrap();
+        let per_pixel = model.specular.as_ref().map_or(16, |(_, cfg, _)| 4 * (cfg.hidden_total() + cfg.output_dim()) as u64).max(16);
+        for rows in [1u64, 7, 40] {
+            let banded =
+                model.render_within(&ctx, &gpu, &a.face_uv, &fp, &held_out, &Lens::Erp { width: 150 }, 150 * per_pixel * rows).unwrap();
+            assert!(banded.words == whole.words, "specular {spec}: rendered in bands of {rows} rows, the image differs");
+        }
+        assert!(model.render_within(&ctx, &gpu, &a.face_uv, &fp, &held_out, &Lens::Erp { width: 150 }, 150 * per_pixel - 1).is_err());
         assert!(after < 0.5 * before, "specular {spec}: held-out error {before:.4} -> {after:.4}, loss {first:.4} -> {last:.4}");
         assert!(model.specular.is_some() == spec);
         // The same seed gives the same model, up to the order in which the

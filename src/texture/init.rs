@@ -65,8 +65,7 @@ pub fn texrecon(
     let gpu = GpuMesh::upload(ctx, &bvh)?;
     let mut scores = Vec::with_capacity(views.len());
     for (k, v) in views.iter().enumerate() {
-        let frags = gpu.rasterize(ctx, &v.pose, &Lens::Erp { width: v.image.width })?.frags;
-        scores.push(score::gpu(ctx, &frags, v.image, v.masked, mesh.faces.len())?);
+        scores.push(score::view_scores(ctx, &gpu, &v.pose, v.image, v.masked, mesh.faces.len(), ctx.max_binding_size())?);
         progress("scoring", k + 1);
     }
     let cands = select::candidates(&scores, mesh.faces.len());

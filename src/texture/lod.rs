@@ -84,7 +84,7 @@ fn check(frags: &[Fragment], lens: &Lens) -> Result<()> {
 /// face past `faces`, is seen).
 pub fn cpu(frags: &[Fragment], faces: &[[f32; 4]], pose: &Pose, lens: &Lens) -> Result<Vec<f32>> {
     check(frags, lens)?;
-    let (width, height) = lens.size();
+    let (width, _) = lens.size();
     let wc: Mat3 = pose.rotation.transpose().as_mat3();
     Ok(frags
         .iter()
@@ -95,7 +95,10 @@ pub fn cpu(frags: &[Fragment], faces: &[[f32; 4]], pose: &Pose, lens: &Lens) -> 
             }
             let ray = lens.ray(i as u32 % width, i as u32 / width);
             let omega = match lens {
-                Lens::Erp { .. } => (TAU / width as f32) * (PI / height as f32) * (1.0 - ray.y * ray.y).max(0.0).sqrt(),
+                Lens::Erp { .. } | Lens::ErpRows { .. } => {
+                    let full = lens.erp_rows().expect("a panorama").1;
+                    (TAU / width as f32) * (PI / full as f32) * (1.0 - ray.y * ray.y).max(0.0).sqrt()
+                }
                 Lens::Pinhole(p) => ray.z * ray.z * ray.z / (p.fx as f32 * p.fy as f32).abs(),
             };
             let face = faces[f.face as usize];

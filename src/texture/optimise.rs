@@ -446,20 +446,48 @@ impl Appearance {
         pose: &Pose,
         lens: &Lens,
     ) -> Result<Raster> {
-        let view = mesh.rasterize(ctx, pose, lens)?;
+        self.render_within(ctx, mesh, face_uv, footprints, pose, lens, ctx.max_binding_size())
+    }
+
+    /// `render` with per-pixel buffers of at most `limit` bytes: a panorama
+    /// past it is rendered a band of rows at a time (pixels are
+    /// independent, so the bands make the whole image exactly).
+    #[allow(clippy::too_many_arguments)]
+    pub fn render_within(
+        &self,
+        ctx: &GpuContext,
+        mesh: &GpuMesh,
+        face_uv: &[f32],
+        footprints: &[[f32; 4]],
+        pose: &Pose,
+        lens: &Lens,
+        limit: u64,
+    ) -> Result<Raster> {
+        lens.check()?;
         let chain = self.chain();
-        let lod = if chain.levels > 1 { lod::gpu(ctx, &view.frags, footprints, pose, lens)? } else { Vec::new() };
         let kd = mip::gpu_build(ctx, &chain, &self.diffuse.data)?;
-        let mut rgb = sample::gpu_forward_mip(ctx, &view.frags, face_uv, &chain, &kd, &lod, 3)?;
-        if let Some((ks, cfg, w)) = &self.specular {
-            let ks = mip::gpu_build(ctx, &chain, &ks.data)?;
-            let s = specular_rgb(ctx, &view.frags, face_uv, &chain, &ks, &lod, cfg, w, pose, lens)?;
-            rgb.iter_mut().zip(&s).for_each(|(a, b)| *a += b);
-        }
-        let mut out = Raster::new(view.width, view.height, PixelFormat::Rgba8);
-        for (i, px) in out.words.iter_mut().enumerate() {
-            let a = if view.frags[i].hit() { 1.0 } else { 0.0 };
-            *px = pack_rgba8([rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2], a]);
+        let ks = match &self.specular {
+            Some((ks, cfg, w)) => Some((mip::gpu_build(ctx, &chain, &ks.data)?, cfg, w)),
+            None => None,
+        };
+        // The widest per-pixel buffer: a fragment, or the specular
+        // network's pre-activation gradients (allocated with its batch).
+        let per_pixel = ks.as_ref().map_or(0, |(_, cfg, _)| 4 * (cfg.hidden_total() + cfg.output_dim()) as u64).max(16);
+        let (width, height) = lens.size();
+        let mut out = Raster::new(width, height, PixelFormat::Rgba8);
+        for (first, band) in lens.row_bands(per_pixel, limit)? {
+            let view = mesh.rasterize(ctx, pose, &band)?;
+            let lod = if chain.levels > 1 { lod::gpu(ctx, &view.frags, footprints, pose, &band)? } else { Vec::new() };
+            let mut rgb = sample::gpu_forward_mip(ctx, &view.frags, face_uv, &chain, &kd, &lod, 3)?;
+            if let Some((ks, cfg, w)) = &ks {
+                let s = specular_rgb(ctx, &view.frags, face_uv, &chain, ks, &lod, cfg, w, pose, &band)?;
+                rgb.iter_mut().zip(&s).for_each(|(a, b)| *a += b);
+            }
+            let start = (first * width) as usize;
+            for (i, px) in out.words[start..start + view.frags.len()].iter_mut().enumerate() {
+                let a = if view.frags[i].hit() { 1.0 } else { 0.0 };
+                *px = pack_rgba8([rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2], a]);
+            }
         }
         Ok(out)
     }

@@ -46,6 +46,13 @@ pub enum Lens {
     Erp {
         width: u32,
     },
+    /// Rows `first .. first + rows` of a `width x width / 2` panorama: a
+    /// band of one too large for a storage binding (`Lens::row_bands`).
+    ErpRows {
+        width: u32,
+        first: u32,
+        rows: u32,
+    },
     Pinhole(Pinhole),
 }
 
@@ -53,15 +60,49 @@ impl Lens {
     pub fn size(&self) -> (u32, u32) {
         match *self {
             Lens::Erp { width } => (width, width / 2),
+            Lens::ErpRows { width, rows, .. } => (width, rows),
             Lens::Pinhole(p) => (p.width, p.height),
         }
     }
 
+    /// A panorama's (or band's) first row and the whole panorama's height;
+    /// `None` for a pinhole view.
+    pub fn erp_rows(&self) -> Option<(u32, u32)> {
+        match *self {
+            Lens::Erp { width } => Some((0, width / 2)),
+            Lens::ErpRows { width, first, .. } => Some((first, width / 2)),
+            Lens::Pinhole(_) => None,
+        }
+    }
+
+    /// The view as bands of whole rows whose per-pixel buffers of
+    /// `bytes_per_pixel` stay within `limit` bytes, each with its first
+    /// row: the view itself when it fits (a pinhole view always does: its
+    /// size is the caller's), else `ErpRows` bands of a panorama.
+    pub fn row_bands(&self, bytes_per_pixel: u64, limit: u64) -> Result<Vec<(u32, Lens)>> {
+        let (w, h) = self.size();
+        let Lens::Erp { width } = *self else { return Ok(vec![(0, *self)]) };
+        if w as u64 * h as u64 * bytes_per_pixel <= limit {
+            return Ok(vec![(0, *self)]);
+        }
+        let rows = limit / (w as u64 * bytes_per_pixel);
+        if rows == 0 {
+            bail!("a row of a {w}-wide panorama at {bytes_per_pixel} bytes a pixel is more than this GPU's {limit}-byte storage binding");
+        }
+        let rows = rows.min(h as u64) as u32;
+        Ok((0..h).step_by(rows as usize).map(|first| (first, Lens::ErpRows { width, first, rows: rows.min(h - first) })).collect())
+    }
+
     pub(crate) fn check(&self) -> Result<()> {
         let (w, h) = self.size();
-        if let Lens::Erp { width } = self {
+        if let Lens::Erp { width } | Lens::ErpRows { width, .. } = self {
             if *width < 2 || !width.is_multiple_of(2) {
                 bail!("raster_mesh: ERP width {width} must be even and at least 2");
+            }
+        }
+        if let Lens::ErpRows { width, first, rows } = *self {
+            if first as u64 + rows as u64 > (width / 2) as u64 {
+                bail!("raster_mesh: rows {first}..{} are past the {} of a {width}-wide panorama", first as u64 + rows as u64, width / 2);
             }
         }
         if w == 0 || h == 0 {
@@ -77,12 +118,16 @@ impl Lens {
 
     /// What `wgsl/common/lens.wgsl` reads, as the kernels' params lay it
     /// out: world_from_cam's columns (each padded to four), the lens code
-    /// (0 ERP, 1 pinhole) and the pinhole's fx, fy, cx, cy.
+    /// (0 ERP, 1 pinhole) and its intrinsics: the panorama's first row and
+    /// whole height, or the pinhole's fx, fy, cx, cy.
     pub(crate) fn shader_params(&self, pose: &Pose) -> ([[f32; 4]; 3], u32, [f32; 4]) {
         let wc = pose.rotation.transpose().as_mat3();
         let col = |v: Vec3| [v.x, v.y, v.z, 0.0];
         let (code, intrinsics) = match self {
-            Lens::Erp { .. } => (0, [0.0; 4]),
+            Lens::Erp { .. } | Lens::ErpRows { .. } => {
+                let (first, height) = self.erp_rows().expect("a panorama");
+                (0, [first as f32, height as f32, 0.0, 0.0])
+            }
             Lens::Pinhole(p) => (1, [p.fx as f32, p.fy as f32, p.cx as f32, p.cy as f32]),
         };
         ([col(wc.x_axis), col(wc.y_axis), col(wc.z_axis)], code, intrinsics)
@@ -92,7 +137,10 @@ impl Lens {
     pub(crate) fn ray(&self, x: u32, y: u32) -> Vec3 {
         let (px, py) = (x as f32 + 0.5, y as f32 + 0.5);
         match *self {
-            Lens::Erp { width } => erp::bearing_f32(px, py, width as f32, (width / 2) as f32),
+            Lens::Erp { width } | Lens::ErpRows { width, .. } => {
+                let (first, height) = self.erp_rows().expect("a panorama");
+                erp::bearing_f32(px, py + first as f32, width as f32, height as f32)
+            }
             Lens::Pinhole(p) => Vec3::new((px - p.cx as f32) / p.fx as f32, (py - p.cy as f32) / p.fy as f32, 1.0).normalize(),
         }
     }

@@ -4,7 +4,8 @@
 //! the reference; sums agree with it to a unit per pixel (the shader's
 //! `sqrt` and `cos` may round differently).
 
-use super::raster::Fragment;
+use super::raster::{Fragment, GpuMesh, Lens};
+use crate::camera::Pose;
 use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Profiler, Workgroups};
 use crate::raster::{PixelFormat, Raster};
 use crate::resample::{sample::erp_wrap, tiles, TILE};
@@ -17,11 +18,16 @@ pub const SCORE_SCALE: f32 = 1024.0;
 #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct Params {
     pub width: u32,
+    /// The whole panorama's.
     pub height: u32,
     pub masked: u32,
     pub tiles_x: u32,
     pub tiles_per_layer: u32,
-    pub _pad: [u32; 3],
+    /// The band of rows the fragments are (all of them, unbanded).
+    pub first: u32,
+    pub rows: u32,
+    /// The first row of the panorama uploaded.
+    pub src_first: u32,
 }
 
 pub struct FaceViewScore;
@@ -86,8 +92,26 @@ pub fn encode(
     scores: &wgpu::Buffer,
     prof: Option<&mut Profiler>,
 ) -> Result<()> {
-    let (tiles_x, tiles_per_layer) = tiles(image.width, image.height);
-    let p = Params { width: image.width, height: image.height, masked: masked as u32, tiles_x, tiles_per_layer, _pad: [0; 3] };
+    encode_rows(ctx, enc, image, masked, (0, image.height), 0, frags, pixels, scores, prof)
+}
+
+/// `encode` for the fragments of rows `first .. first + rows` of `image`,
+/// `pixels` holding its rows from `src_first` on.
+#[allow(clippy::too_many_arguments)]
+fn encode_rows(
+    ctx: &GpuContext,
+    enc: &mut wgpu::CommandEncoder,
+    image: &Raster,
+    masked: bool,
+    (first, rows): (u32, u32),
+    src_first: u32,
+    frags: &wgpu::Buffer,
+    pixels: &wgpu::Buffer,
+    scores: &wgpu::Buffer,
+    prof: Option<&mut Profiler>,
+) -> Result<()> {
+    let (tiles_x, tiles_per_layer) = tiles(image.width, rows);
+    let p = Params { width: image.width, height: image.height, masked: masked as u32, tiles_x, tiles_per_layer, first, rows, src_first };
     ctx.dispatch::<FaceViewScore>(enc, &p, &[frags, pixels, scores], Workgroups(tiles_per_layer as u64), prof)?;
     Ok(())
 }
@@ -95,11 +119,61 @@ pub fn encode(
 /// One panorama's scores, with upload and readback.
 pub fn gpu(ctx: &GpuContext, frags: &[Fragment], image: &Raster, masked: bool, n_faces: usize) -> Result<Vec<u32>> {
     check(frags, image, n_faces)?;
+    let mut scores = vec![0u32; n_faces];
+    add_rows(ctx, &mut scores, frags, image, 0, masked)?;
+    Ok(scores)
+}
+
+/// Adds to `scores` those of the fragments `frags` of rows `first ..` of
+/// `image` (a band of a panorama too large to bind whole: the bands' sums
+/// add up to the whole's exactly). Uploads the band's rows and the row on
+/// each side its Sobel taps read.
+pub fn add_rows(ctx: &GpuContext, scores: &mut [u32], frags: &[Fragment], image: &Raster, first: u32, masked: bool) -> Result<()> {
+    let (w, h) = (image.width, image.height);
+    if image.format != PixelFormat::Rgba8 || w != 2 * h {
+        bail!("face_view_score: needs a 2:1 RGBA8 panorama, got {w}x{h} {}", image.format);
+    }
+    let rows = (frags.len() / w.max(1) as usize) as u32;
+    if frags.len() != (rows * w) as usize || first + rows > h {
+        bail!("face_view_score: {} fragments are not whole rows from row {first} of a {w}x{h} panorama", frags.len());
+    }
+    if rows == 0 {
+        return Ok(());
+    }
+    let n_faces = scores.len();
+    if let Some(f) = frags.iter().find(|f| f.hit() && f.face as usize >= n_faces) {
+        bail!("face_view_score: a pixel sees face {} of {n_faces}", f.face);
+    }
+    let (src_first, src_end) = (first.saturating_sub(1), (first + rows + 1).min(h));
     let fb = gpu::buffer::upload_array(ctx, "score fragments", frags)?;
-    let pix = gpu::upload_words(ctx, "score panorama", &image.words)?;
+    let pix = gpu::upload_words(ctx, "score panorama", &image.words[(src_first * w) as usize..(src_end * w) as usize])?;
     let out = gpu::buffer::storage_zeroed(ctx, "face scores", n_faces as u64 * 4)?;
     let mut enc = ctx.device.create_command_encoder(&Default::default());
-    encode(ctx, &mut enc, image, masked, &fb, &pix, &out, None)?;
+    encode_rows(ctx, &mut enc, image, masked, (first, rows), src_first, &fb, &pix, &out, None)?;
     ctx.submit_checked("face_view_score", enc)?;
-    Ok(gpu::buffer::readback_array(ctx, &out)?)
+    let band: Vec<u32> = gpu::buffer::readback_array(ctx, &out)?;
+    scores.iter_mut().zip(band).for_each(|(s, b)| *s = s.wrapping_add(b));
+    Ok(())
+}
+
+/// A panorama's scores from the pose it was taken at: the mesh rasterised
+/// into it and scored, in bands of rows when its fragments (16 bytes a
+/// pixel) would pass `limit` bytes (the GPU's binding limit; smaller in
+/// tests). Equal to the unbanded scores exactly.
+pub fn view_scores(
+    ctx: &GpuContext,
+    mesh: &GpuMesh,
+    pose: &Pose,
+    image: &Raster,
+    masked: bool,
+    n_faces: usize,
+    limit: u64,
+) -> Result<Vec<u32>> {
+    let mut scores = vec![0u32; n_faces];
+    let whole = Lens::Erp { width: image.width };
+    for (first, band) in whole.row_bands(std::mem::size_of::<Fragment>() as u64, limit)? {
+        let frags = mesh.rasterize(ctx, pose, &band)?.frags;
+        add_rows(ctx, &mut scores, &frags, image, first, masked)?;
+    }
+    Ok(scores)
 }
