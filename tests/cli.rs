@@ -797,6 +797,11 @@ fn texture_bakes_the_ground_truth_mesh_scores_held_out_views_and_refuses_bad_inp
     assert!(e.contains("--lambda must be zero or positive"), "{e}");
     let e = error_line(&run(&["--gt", "--mesh", mesh.to_str().unwrap(), "--mlp-lr=0"]));
     assert!(e.contains("--mlp-lr must be positive"), "{e}");
+    // An atlas whose texels no binding holds (lavapipe: 128 MiB, 2896 a side).
+    let e = error_line(&run(&["--gt", "--mesh", mesh.to_str().unwrap(), "--atlas-size", "65536"]));
+    assert!(e.contains("--atlas-size 65536") && e.contains("at most"), "{e}");
+    let e = error_line(&run(&["--gt", "--mesh", mesh.to_str().unwrap(), "--max-faces", "0"]));
+    assert!(e.contains("--max-faces must be at least 1"), "{e}");
     let e = error_line(&run(&["--mesh", mesh.to_str().unwrap()]));
     assert!(e.contains("run `im360-gpu sfm` first, or pass --gt"), "{e}");
 }

@@ -204,7 +204,7 @@ fn metrics(report: &Value) -> String {
         ));
         rows.push(("mesh chamfer distance".into(), format!("{} m", num(&g["chamfer"], 3))));
     }
-    let tex = report["stages"].as_array().and_then(|s| s.iter().find(|s| s["name"] == "texture")).map(|s| &s["report"]["stages"]);
+    let tex = texture_models(report);
     if let Some(Value::Object(models)) = tex {
         for (name, v) in models {
             if v["test_psnr"].is_number() {
@@ -268,9 +268,14 @@ fn renders(out: &Path, capture: &Path) -> Result<String> {
     Ok(html)
 }
 
+/// The texture stage's models (its report's `stages`: texrecon, diffuse, ...).
+fn texture_models(report: &serde_json::Value) -> Option<&serde_json::Value> {
+    report["stages"].as_array()?.iter().find(|s| s["name"] == "texture").map(|s| &s["report"]["stages"])
+}
+
 /// A line of the texture optimisation's loss per model.
 fn loss_curves(report: &Value) -> String {
-    let tex = report["stages"].as_array().and_then(|s| s.iter().find(|s| s["name"] == "texture")).map(|s| &s["report"]["stages"]);
+    let tex = texture_models(report);
     let Some(Value::Object(models)) = tex else { return String::new() };
     let curves: Vec<(&String, Vec<(f64, f64)>)> = models
         .iter()

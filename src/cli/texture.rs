@@ -156,6 +156,16 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
     let dir = a.out.join("texture");
     std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
     let ctx = GpuContext::new(gpu)?;
+    // The atlas's texels (16 bytes each as baked, RGBA f32) are bound
+    // whole: say so before the view selection rather than after it.
+    let side = ((ctx.max_binding_size() / 16) as f64).sqrt() as u32;
+    if a.atlas_size > side {
+        bail!(
+            "--atlas-size {}: its texels are more than this GPU's {} MiB storage binding holds; at most {side} here",
+            a.atlas_size,
+            ctx.max_binding_size() >> 20
+        );
+    }
     // The BVH's triangles are one storage binding.
     let fit = (ctx.max_binding_size() / std::mem::size_of::<im360::synthetic::bvh::GpuTri>() as u64) as usize;
     let t0 = Instant::now();
