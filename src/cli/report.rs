@@ -177,11 +177,14 @@ fn timings(report: &Value) -> String {
             t,
             r##"<tr><td>{}</td><td>{}</td><td class="n">{secs:.1}</td><td><svg width="240" height="12"><rect width="{:.1}" height="12" fill="#3b7dd8"/></svg></td><td class="n">{mem}</td></tr>"##,
             esc(s["name"].as_str().unwrap_or("?")),
-            esc(s["status"].as_str().unwrap_or("?")),
+            match (s["status"].as_str(), s["measured_in"].as_str()) {
+                (Some("skipped"), Some("an earlier run")) => "skipped (figures of the run that made it)".to_string(),
+                (status, _) => esc(status.unwrap_or("?")),
+            },
             240.0 * secs / total
         );
     }
-    let _ = write!(t, r#"<tr><td>all</td><td></td><td class="n">{}</td><td></td><td></td></tr></table>"#, num(&report["seconds"], 1));
+    let _ = write!(t, r#"<tr><td>this run</td><td></td><td class="n">{}</td><td></td><td></td></tr></table>"#, num(&report["seconds"], 1));
     t
 }
 
@@ -292,7 +295,12 @@ fn loss_curves(report: &Value) -> String {
     let tmax = curves.iter().flat_map(|(_, p)| p.iter().map(|q| q.0)).fold(1.0, f64::max);
     let lmax = curves.iter().flat_map(|(_, p)| p.iter().map(|q| q.1)).fold(1e-9, f64::max);
     let colours = ["#3b7dd8", "#d8793b", "#2c9c5a"];
-    let mut svg = format!(r##"<h2>Texture loss</h2><svg width="{w}" height="{h}"><rect width="100%" height="100%" fill="#fcfcfa"/>"##);
+    // Each logged point is the loss of that iteration's one training view
+    // (the optimisation reads back no more), so views of different
+    // coverage make the curve jump.
+    let mut svg = format!(
+        r##"<h2>Texture loss</h2><p class="muted">0.8 L1 + 0.2 (1 - SSIM) of the iteration's training view, at each logged iteration (one view each: not a mean)</p><svg width="{w}" height="{h}"><rect width="100%" height="100%" fill="#fcfcfa"/>"##
+    );
     for (k, (name, pts)) in curves.iter().enumerate() {
         let line: Vec<String> = pts.iter().map(|(t, l)| format!("{:.1},{:.1}", w * t / tmax, h - 8.0 - (h - 16.0) * l / lmax)).collect();
         let c = colours[k % colours.len()];
