@@ -385,6 +385,15 @@ fn match_reports_ground_truth_consistency_and_handles_bad_input() {
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains(&format!("{} of {pairs} pairs taken from", pairs - 1)), "{}", stderr(&o));
     assert!(outputs() == first, "a resumed match differs from an uninterrupted one");
+    // A capture moved with `mv` keeps its cache: names, sizes and times
+    // identify the images, not their paths.
+    let moved = d.join("cap_moved");
+    std::fs::rename(&cap, &moved).unwrap();
+    let o = bin().arg("match").arg(&moved).arg("-o").arg(d.join("m")).output().unwrap();
+    std::fs::rename(&moved, &cap).unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains(&format!("{pairs} of {pairs} pairs taken from")), "{}", stderr(&o));
+    assert!(outputs() == first);
     // Other options make other pairs: the cache is emptied, not misread.
     let other = d.join("m_other");
     std::fs::create_dir_all(other.join("pair_cache")).unwrap();

@@ -98,9 +98,10 @@ pub struct MatchArgs {
 }
 
 /// What a pair's outcome depends on besides its two images: every option
-/// but where outputs go and which pairs are matched.
+/// but where the capture and the outputs are and which pairs are matched.
 fn cache_key(a: &MatchArgs) -> String {
     let mut k = a.clone();
+    k.capture = PathBuf::new();
     k.output = PathBuf::new();
     k.pairs = None;
     k.fresh = false;

@@ -92,14 +92,16 @@ impl PairCache {
 }
 
 /// What identifies an image file's content for the cache without reading
-/// it: its path, length and modification time (as `make` would).
+/// it: its name, length and modification time (as `make` would; the name
+/// and not the path, so that a capture moved with `mv` keeps its cache).
 pub fn file_identity(path: &Path) -> String {
+    let name = path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned());
     match std::fs::metadata(path) {
         Ok(m) => {
             let modified = m.modified().ok().and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok()).map_or(0, |d| d.as_nanos());
-            format!("{} {} {modified}", path.display(), m.len())
+            format!("{name} {} {modified}", m.len())
         }
-        Err(_) => format!("{} missing", path.display()),
+        Err(_) => format!("{name} missing"),
     }
 }
 
