@@ -424,9 +424,10 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
         let (cache, _) = PairCache::open(&cache_dir, &cache_key(&a), a.fresh)?;
         let bar = progress(pair_list.len(), "matching");
         let mut reused = 0;
+        let identities: Vec<String> = (0..cap.names.len()).map(|k| image_identity(&cap, k)).collect();
         for &(i, j) in &pair_list {
             bar.set_message(format!("{} {}", cap.names[i], cap.names[j]));
-            let (sa, sb, ids) = (stem(&cap, i), stem(&cap, j), [image_identity(&cap, i), image_identity(&cap, j)]);
+            let (sa, sb, ids) = (stem(&cap, i), stem(&cap, j), [identities[i].clone(), identities[j].clone()]);
             if let Some(r) = cache.get(&sa, &sb, &ids) {
                 reused += 1;
                 results.push((i, j, r));

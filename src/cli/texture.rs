@@ -169,7 +169,7 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
     // The BVH's triangles are one storage binding.
     let fit = (ctx.max_binding_size() / std::mem::size_of::<im360::synthetic::bvh::GpuTri>() as u64) as usize;
     let t0 = Instant::now();
-    let simplified = simplify(&mesh, a.max_faces.min(fit))?;
+    let simplified = simplify(mesh, a.max_faces.min(fit))?;
     let simplification = (simplified.mesh.faces.len() < simplified.from_faces).then(|| {
         println!(
             "simplified {} -> {} faces in {:.1} s (error about {:.1} mm){}",

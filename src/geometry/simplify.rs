@@ -24,13 +24,13 @@ pub struct Simplified {
 /// no more, otherwise edge-collapsed until it has, and without the vertices
 /// no face uses. Deterministic. Where collapses stall (tiny disconnected
 /// pieces hold their last faces), the smallest pieces are pruned too.
-pub fn simplify(mesh: &Mesh, max_faces: usize) -> Result<Simplified> {
+pub fn simplify(mesh: Mesh, max_faces: usize) -> Result<Simplified> {
     let from_faces = mesh.faces.len();
     if max_faces == 0 {
         bail!("simplify: a mesh needs at least one face (max_faces = 0)");
     }
     if from_faces <= max_faces {
-        return Ok(Simplified { mesh: Mesh { vertices: mesh.vertices.clone(), faces: mesh.faces.clone() }, from_faces, error: 0.0 });
+        return Ok(Simplified { mesh, from_faces, error: 0.0 });
     }
     let n = mesh.vertices.len();
     if let Some(f) = mesh.faces.iter().find(|f| f.iter().any(|&v| v as usize >= n)) {
@@ -52,7 +52,7 @@ pub fn simplify(mesh: &Mesh, max_faces: usize) -> Result<Simplified> {
     if faces.len() > max_faces {
         log::warn!("simplify: collapses stopped at {} faces, above the {max_faces} asked for", faces.len());
     }
-    let simplified = Mesh { vertices: mesh.vertices.clone(), faces };
+    let simplified = Mesh { vertices: mesh.vertices, faces };
     let keep = vec![true; simplified.faces.len()];
     Ok(Simplified { mesh: keep_faces(&simplified, &keep), from_faces, error })
 }
@@ -97,7 +97,7 @@ mod tests {
     fn a_flat_tessellation_collapses_to_the_budget_and_keeps_its_shape() {
         let m = tessellated_box(20);
         assert_eq!(m.faces.len(), 6 * 20 * 20 * 2);
-        let s = simplify(&m, 500).unwrap();
+        let s = simplify(m.clone(), 500).unwrap();
         assert_eq!(s.from_faces, 4800);
         assert!(s.mesh.faces.len() <= 500 && s.mesh.faces.len() >= 12, "{} faces", s.mesh.faces.len());
         // A box's faces are planes: collapsing within them moves nothing
@@ -109,7 +109,7 @@ mod tests {
         let volume = crate::geometry::mesh::signed_volume(&s.mesh);
         assert!((volume - 8.0).abs() < 1e-3, "volume {volume}");
         // The same input gives the same output.
-        let again = simplify(&m, 500).unwrap();
+        let again = simplify(m.clone(), 500).unwrap();
         assert_eq!(again.mesh.faces, s.mesh.faces);
         assert_eq!(again.mesh.vertices, s.mesh.vertices);
     }
@@ -117,12 +117,12 @@ mod tests {
     #[test]
     fn a_mesh_within_the_budget_is_returned_as_it_is_and_zero_is_refused() {
         let m = tessellated_box(3);
-        let s = simplify(&m, m.faces.len()).unwrap();
+        let s = simplify(m.clone(), m.faces.len()).unwrap();
         assert_eq!(s.mesh.faces, m.faces);
         assert_eq!(s.error, 0.0);
-        assert!(simplify(&m, 0).is_err());
+        assert!(simplify(m.clone(), 0).is_err());
         let bad = Mesh { vertices: vec![Vec3::ZERO; 3], faces: vec![[0, 1, 2], [0, 1, 7], [1, 2, 0], [2, 0, 1]] };
-        let e = simplify(&bad, 1).err().unwrap().to_string();
+        let e = simplify(bad, 1).err().unwrap().to_string();
         assert!(e.contains("past the 3"), "{e}");
     }
 
@@ -134,7 +134,7 @@ mod tests {
         for v in &mut m.vertices {
             *v = v.normalize();
         }
-        let s = simplify(&m, 200).unwrap();
+        let s = simplify(m, 200).unwrap();
         assert!(s.mesh.faces.len() <= 200);
         assert!(s.error > 1e-3 && s.error < 0.3, "error {}", s.error);
         let worst = s.mesh.vertices.iter().map(|v| (v.length() - 1.0).abs()).fold(0.0f32, f32::max);

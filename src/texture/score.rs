@@ -42,17 +42,28 @@ impl Kernel for FaceViewScore {
     type Params = Params;
 }
 
+/// Fragments for the whole panorama.
 fn check(frags: &[Fragment], image: &Raster, n_faces: usize) -> Result<()> {
-    if image.format != PixelFormat::Rgba8 || image.width != 2 * image.height {
-        bail!("face_view_score: needs a 2:1 RGBA8 panorama, got {}x{} {}", image.width, image.height, image.format);
-    }
-    if frags.len() != image.words.len() {
+    if check_rows(frags, image, 0, n_faces)? != image.height {
         bail!("face_view_score: {} fragments for a {}x{} panorama", frags.len(), image.width, image.height);
+    }
+    Ok(())
+}
+
+/// Fragments for whole rows from row `first` of the panorama: how many rows.
+fn check_rows(frags: &[Fragment], image: &Raster, first: u32, n_faces: usize) -> Result<u32> {
+    let (w, h) = (image.width, image.height);
+    if image.format != PixelFormat::Rgba8 || w != 2 * h {
+        bail!("face_view_score: needs a 2:1 RGBA8 panorama, got {w}x{h} {}", image.format);
+    }
+    let rows = (frags.len() / w.max(1) as usize) as u32;
+    if frags.len() != (rows * w) as usize || first + rows > h {
+        bail!("face_view_score: {} fragments are not whole rows from row {first} of a {w}x{h} panorama", frags.len());
     }
     if let Some(f) = frags.iter().find(|f| f.hit() && f.face as usize >= n_faces) {
         bail!("face_view_score: a pixel sees face {} of {n_faces}", f.face);
     }
-    Ok(())
+    Ok(rows)
 }
 
 /// CPU reference: the fixed-point score of every face in this view.
@@ -120,7 +131,7 @@ fn encode_rows(
 pub fn gpu(ctx: &GpuContext, frags: &[Fragment], image: &Raster, masked: bool, n_faces: usize) -> Result<Vec<u32>> {
     check(frags, image, n_faces)?;
     let mut scores = vec![0u32; n_faces];
-    add_rows(ctx, &mut scores, frags, image, 0, masked)?;
+    dispatch_rows(ctx, &mut scores, frags, image, (0, image.height), masked)?;
     Ok(scores)
 }
 
@@ -129,21 +140,23 @@ pub fn gpu(ctx: &GpuContext, frags: &[Fragment], image: &Raster, masked: bool, n
 /// add up to the whole's exactly). Uploads the band's rows and the row on
 /// each side its Sobel taps read.
 pub fn add_rows(ctx: &GpuContext, scores: &mut [u32], frags: &[Fragment], image: &Raster, first: u32, masked: bool) -> Result<()> {
-    let (w, h) = (image.width, image.height);
-    if image.format != PixelFormat::Rgba8 || w != 2 * h {
-        bail!("face_view_score: needs a 2:1 RGBA8 panorama, got {w}x{h} {}", image.format);
-    }
-    let rows = (frags.len() / w.max(1) as usize) as u32;
-    if frags.len() != (rows * w) as usize || first + rows > h {
-        bail!("face_view_score: {} fragments are not whole rows from row {first} of a {w}x{h} panorama", frags.len());
-    }
+    let rows = check_rows(frags, image, first, scores.len())?;
+    dispatch_rows(ctx, scores, frags, image, (first, rows), masked)
+}
+
+/// `add_rows` on checked fragments.
+fn dispatch_rows(
+    ctx: &GpuContext,
+    scores: &mut [u32],
+    frags: &[Fragment],
+    image: &Raster,
+    (first, rows): (u32, u32),
+    masked: bool,
+) -> Result<()> {
     if rows == 0 {
         return Ok(());
     }
-    let n_faces = scores.len();
-    if let Some(f) = frags.iter().find(|f| f.hit() && f.face as usize >= n_faces) {
-        bail!("face_view_score: a pixel sees face {} of {n_faces}", f.face);
-    }
+    let (w, h, n_faces) = (image.width, image.height, scores.len());
     let (src_first, src_end) = (first.saturating_sub(1), (first + rows + 1).min(h));
     let fb = gpu::buffer::upload_array(ctx, "score fragments", frags)?;
     let pix = gpu::upload_words(ctx, "score panorama", &image.words[(src_first * w) as usize..(src_end * w) as usize])?;
