@@ -1131,3 +1131,42 @@ fn ctrl_c_in_geometry_checkpoints_and_the_same_command_resumes() {
     assert_eq!(status, ["skipped", "ran", "ran"], "{r}");
     assert_eq!(r["stages"][1]["report"]["iterations"], step + 4, "{r}");
 }
+
+/// The real ZInD pair of `../shared/data/real` (or `$IM360_REAL_DATA`):
+/// two levelled photos of a home 5 m apart, mostly white walls, whose
+/// half-turn mirror pose out-matches the truth on sparse and dense counts.
+/// `sfm` must find the true relative pose within the data's own targets
+/// (rotation 2 degrees, translation direction 5). Skipped where the data is
+/// not there, unless `IM360_REQUIRE_REAL_DATA` is set.
+#[test]
+fn sfm_finds_the_true_relative_pose_of_the_real_zind_pair() {
+    let data = std::env::var_os("IM360_REAL_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/real"))
+        .join("zind_pair");
+    if !data.join("gt.json").is_file() {
+        assert!(std::env::var_os("IM360_REQUIRE_REAL_DATA").is_none(), "IM360_REQUIRE_REAL_DATA is set but {} is missing", data.display());
+        eprintln!("{}: not there, the real pair is not tested", data.display());
+        return;
+    }
+    let out = tmp("zind");
+    let o = bin().args(["sfm", data.to_str().unwrap(), "-o"]).arg(&out).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let gt = im360::capture::gt::GroundTruth::load(&data.join("gt.json")).unwrap();
+    let pose_of = |name: &str| gt.images.iter().find(|i| i.name == name).unwrap_or_else(|| panic!("{name} not in gt.json")).pose();
+    let two_view: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("two_view.json")).unwrap()).unwrap();
+    let pairs = two_view.as_array().unwrap();
+    assert_eq!(pairs.len(), 1, "{two_view}");
+    let p = &pairs[0];
+    let floats = |v: &serde_json::Value| -> Vec<f64> { v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect() };
+    let (q, t) = (floats(&p["b_from_a"]["qvec_wxyz"]), floats(&p["b_from_a"]["t"]));
+    let est = im360::camera::Pose::from_wxyz([q[0], q[1], q[2], q[3]], [t[0], t[1], t[2]]);
+    let (a, b) = (pose_of(p["a"].as_str().unwrap()), pose_of(p["b"].as_str().unwrap()));
+    let truth = b.compose(&a.inverse());
+    let rotation = est.rotation_angle_to(&truth).to_degrees();
+    let direction = est.translation.angle_between(truth.translation).to_degrees();
+    assert!(rotation < 2.0 && direction < 5.0, "rotation off by {rotation:.2} deg, direction by {direction:.2} deg");
+    // Both images end in one model.
+    let images = std::fs::read_to_string(out.join("sfm/images.txt")).unwrap();
+    assert_eq!(images.lines().filter(|l| l.contains(".jpg")).count(), 2, "{images}");
+}

@@ -90,6 +90,13 @@ pub struct MatchArgs {
     /// No upright prior: for captures that were not levelled (a hand-held camera tilted freely)
     #[arg(long)]
     pub no_upright: bool,
+    /// At most this many peaks of the upright scan (yaw) become candidate poses
+    #[arg(long, default_value_t = MatcherOptions::default().upright_peaks)]
+    pub upright_peaks: usize,
+    /// Parallax at which a dense match counts fully for its candidate pose,
+    /// degrees (less counts in proportion; 0: every match counts as one)
+    #[arg(long, default_value_t = MatcherOptions::default().full_parallax_deg)]
+    pub full_parallax_deg: f64,
     /// Match every pair again, rather than take the pairs OUT/pair_cache
     /// holds (each pair is stored there as it is matched, so a stopped run
     /// resumes at the next pair)
@@ -406,6 +413,8 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
                 ..Default::default()
             }),
             max_tilt_deg: (!a.no_upright).then_some(a.max_tilt_deg),
+            upright_peaks: a.upright_peaks,
+            full_parallax_deg: a.full_parallax_deg,
             ..Default::default()
         };
         if a.pairs.as_deref() == Some("auto") {

@@ -554,6 +554,30 @@ pub struct DensePair {
     pub candidates: usize,
 }
 
+impl DensePair {
+    /// The matches counted by parallax under `pose` (the angle between
+    /// `R u1` and `u2`): a match with `full_deg` or more counts as one, one
+    /// with less in proportion; `full_deg` 0 counts every match as one. A
+    /// symmetric room's mirror pose is nearly a pure rotation: its matches
+    /// pair each surface with its twin at a similar bearing, with little
+    /// parallax, where the true pose's have the baseline's.
+    pub fn parallax_support(&self, width: u32, full_deg: f64) -> f64 {
+        if full_deg <= 0.0 {
+            return self.matches.len() as f64;
+        }
+        let erp = Erp::new(width, width / 2);
+        let full = full_deg.to_radians();
+        self.matches
+            .iter()
+            .map(|m| {
+                let u1 = erp.pixel_to_bearing(m.a[0] as f64, m.a[1] as f64);
+                let u2 = erp.pixel_to_bearing(m.b[0] as f64, m.b[1] as f64);
+                ((self.pose.rotation * u1).angle_between(u2) / full).min(1.0)
+            })
+            .sum()
+    }
+}
+
 struct Working<'a> {
     ctx: &'a GpuContext,
     img: gpu::GpuBuffer,
@@ -712,6 +736,31 @@ mod tests {
     use super::*;
     use crate::synthetic::demo::textured_box_erp;
     use glam::DMat3;
+
+    #[test]
+    fn parallax_support_counts_matches_by_their_parallax() {
+        let pose = Pose::new(DMat3::from_rotation_y(0.7), DVec3::X);
+        let erp = Erp::new(512, 256);
+        let u1 = DVec3::new(0.3, 0.2, 0.9).normalize();
+        // u2 at 20, 5 and 0 degrees from R u1, turned about an axis across it.
+        let r_u1 = pose.rotation * u1;
+        let axis = r_u1.cross(DVec3::Y).normalize();
+        let matches: Vec<PixelMatch> = [20.0f64, 5.0, 0.0]
+            .iter()
+            .map(|deg| {
+                let u2 = glam::DQuat::from_axis_angle(axis, deg.to_radians()) * r_u1;
+                let (xa, ya) = erp.bearing_to_pixel(u1);
+                let (xb, yb) = erp.bearing_to_pixel(u2);
+                PixelMatch { a: [xa as f32, ya as f32], b: [xb as f32, yb as f32], confidence: 1.0 }
+            })
+            .collect();
+        let d = DensePair { matches, pose, candidates: 3 };
+        // Pixels are f32: a few thousandths of a degree either way.
+        assert!((d.parallax_support(512, 10.0) - 1.5).abs() < 1e-3, "{}", d.parallax_support(512, 10.0));
+        assert_eq!(d.parallax_support(512, 0.0), 3.0);
+        assert!((d.parallax_support(512, 40.0) - 25.0 / 40.0).abs() < 1e-3);
+        assert_eq!(DensePair { matches: vec![], pose, candidates: 0 }.parallax_support(512, 10.0), 0.0);
+    }
 
     #[test]
     fn cpu_sweep_finds_true_correspondences_in_a_textured_room() {

@@ -30,6 +30,17 @@ pub struct MatcherOptions {
     /// most this much, degrees (see `Pose::tilt`); `None` for captures that
     /// were not levelled.
     pub max_tilt_deg: Option<f64>,
+    /// At most this many peaks of the upright scan become candidates. On
+    /// the real ZInD pair the true yaw's peak ranks 8th on sparse support
+    /// (20 inliers against 29 for mirror-image yaws), so 3 never offered it.
+    pub upright_peaks: usize,
+    /// A dense match counts fully towards its candidate only with at least
+    /// this much parallax under it, degrees (less counts in proportion);
+    /// 0 counts every match as one. On the ZInD pair the half-turn mirror
+    /// pose has more dense matches than the truth (148 against 135) but at
+    /// a median parallax of 6.5 degrees against 36: by parallax the truth
+    /// wins, 125.6 to 105.3.
+    pub full_parallax_deg: f64,
 }
 
 impl Default for MatcherOptions {
@@ -40,6 +51,8 @@ impl Default for MatcherOptions {
             dense: Some(DenseOptions::default()),
             pure_rotation_ratio: 0.9,
             max_tilt_deg: Some(45.0),
+            upright_peaks: 8,
+            full_parallax_deg: 10.0,
         }
     }
 }
@@ -86,6 +99,8 @@ pub struct CandidateOutcome {
     pub sparse_inliers: usize,
     /// Its dense matches and re-estimated pose; `None` when dense matching rejected it.
     pub dense: Option<dense::DensePair>,
+    /// Its dense matches weighted by parallax (`MatcherOptions::full_parallax_deg`).
+    pub dense_support: f64,
 }
 
 impl CandidateOutcome {
@@ -93,7 +108,7 @@ impl CandidateOutcome {
     /// accepted the pose, else half as much per sparse inlier (log scale).
     pub fn support(&self) -> f64 {
         match &self.dense {
-            Some(d) => (1.0 + d.matches.len() as f64).ln(),
+            Some(_) => (1.0 + self.dense_support).ln(),
             None => 0.5 * (1.0 + self.sparse_inliers as f64).ln(),
         }
     }
@@ -185,7 +200,12 @@ pub fn match_pair(
         Some(_) => upright::estimate(
             &u1,
             &u2,
-            &UprightOptions { threshold_deg: o.ransac.threshold_deg, seed: o.ransac.seed, ..Default::default() },
+            &UprightOptions {
+                threshold_deg: o.ransac.threshold_deg,
+                seed: o.ransac.seed,
+                max_peaks: o.upright_peaks,
+                ..Default::default()
+            },
         ),
         None => vec![],
     };
@@ -244,7 +264,8 @@ pub fn match_pair(
         return Ok(PairResult { sparse, geometry, pose, sparse_verified, planar, pure_rotation, ..Default::default() });
     };
     // Every candidate pose gets a dense pass; the one that explains the most
-    // of the images wins (the wrong planar solution matches only the plane).
+    // of the images, counted by parallax, wins (the wrong planar solution
+    // matches only the plane, a mirror pose only at low parallax).
     let mut outcomes: Vec<CandidateOutcome> = vec![];
     for start in candidates {
         if log::log_enabled!(log::Level::Debug) {
@@ -282,15 +303,23 @@ pub fn match_pair(
             ))
         );
         let sparse_inliers = agreeing(&start, &u1, &u2, o.ransac.threshold_deg).iter().filter(|k| **k).count();
-        outcomes.push(CandidateOutcome { start, sparse_inliers, dense: dp });
+        let dense_support = dp.as_ref().map_or(0.0, |p| p.parallax_support(fa.width, o.full_parallax_deg));
+        if let Some(p) = &dp {
+            log::debug!(
+                "candidate dense support {dense_support:.1} of {} matches (full at {} deg of parallax)",
+                p.matches.len(),
+                o.full_parallax_deg
+            );
+        }
+        outcomes.push(CandidateOutcome { start, sparse_inliers, dense: dp, dense_support });
     }
     let mut r = PairResult { sparse, geometry, planar, pure_rotation, candidates: outcomes, ..Default::default() };
     let best = r
         .candidates
         .iter()
         .enumerate()
-        .filter_map(|(k, c)| Some((k, c.dense.as_ref()?.matches.len())))
-        .max_by_key(|&(k, n)| (n, std::cmp::Reverse(k)));
+        .filter(|(_, c)| c.dense.is_some())
+        .max_by(|(i, x), (j, y)| x.dense_support.total_cmp(&y.dense_support).then(j.cmp(i)));
     r.choose(best.map(|b| b.0), &u1, &u2, o.ransac.threshold_deg);
     Ok(r)
 }

@@ -17,7 +17,7 @@ use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
 
 /// Bumped when `PairResult` or the matcher changes what a pair gives.
-const FORMAT: u32 = 1;
+const FORMAT: u32 = 2;
 
 #[derive(serde::Serialize, serde::Deserialize)]
 struct Entry {
