@@ -1162,7 +1162,7 @@ fn sfm_finds_the_true_relative_pose_of_the_real_zind_pair() {
     let (q, t) = (floats(&p["b_from_a"]["qvec_wxyz"]), floats(&p["b_from_a"]["t"]));
     let est = im360::camera::Pose::from_wxyz([q[0], q[1], q[2], q[3]], [t[0], t[1], t[2]]);
     let (a, b) = (pose_of(p["a"].as_str().unwrap()), pose_of(p["b"].as_str().unwrap()));
-    let truth = b.compose(&a.inverse());
+    let truth = im360::sfm::dense::relative(&a, &b);
     let rotation = est.rotation_angle_to(&truth).to_degrees();
     let direction = est.translation.angle_between(truth.translation).to_degrees();
     assert!(rotation < 2.0 && direction < 5.0, "rotation off by {rotation:.2} deg, direction by {direction:.2} deg");
