@@ -247,6 +247,25 @@ fn scene_preset_writes_a_capture_and_eval_scores_it() {
     let o = bin().args(["scene", "--preset", "tiny", "--width", "64", "-o"]).arg(&out).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(String::from_utf8_lossy(&o.stdout).contains("panoramas"));
+    // Two of its views alone: the same poses and pixels, and gt.json and
+    // pairs.txt of those two only.
+    let two = d.join("two");
+    let o =
+        bin().args(["scene", "--preset", "tiny", "--width", "64", "--views", "pano_002,pano_005.png", "-o"]).arg(&two).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (all, some) = (
+        im360::capture::gt::GroundTruth::load(&out.join("gt.json")).unwrap(),
+        im360::capture::gt::GroundTruth::load(&two.join("gt.json")).unwrap(),
+    );
+    let names: Vec<&str> = some.images.iter().map(|i| i.name.as_str()).collect();
+    assert_eq!(names, ["pano_002.png", "pano_005.png"]);
+    for i in &some.images {
+        let full = all.images.iter().find(|j| j.name == i.name).unwrap();
+        assert!(full.pose().rotation_angle_to(&i.pose()) < 1e-12 && (full.pose().translation - i.pose().translation).length() < 1e-12);
+        let png = |root: &Path| std::fs::read(root.join("images").join(&i.name)).unwrap();
+        assert!(png(&out) == png(&two), "{} differs from the full scene's render", i.name);
+    }
+    assert!(std::fs::read_to_string(two.join("pairs.txt")).unwrap().lines().all(|l| l.split(' ').all(|n| names.contains(&n))));
     // The ground truth as a COLMAP model scores 100 against itself.
     let gt = im360::capture::gt::GroundTruth::load(&out.join("gt.json")).unwrap();
     let model = im360::export::colmap::ColmapModel {
@@ -323,6 +342,10 @@ fn bad_scene_specs_and_eval_inputs_are_refused() {
     let d = tmp("badscene");
     let e = error_line(&bin().args(["scene", "--preset", "castle", "-o"]).arg(d.join("o")).output().unwrap());
     assert!(e.contains("unknown preset") && e.contains("tiny"), "{e}");
+    let e = error_line(&bin().args(["scene", "--preset", "tiny", "--views", "pano_002,pano_99", "-o"]).arg(d.join("o")).output().unwrap());
+    assert!(e.contains("no view \"pano_99\"") && e.contains("pano_000"), "{e}");
+    let e = error_line(&bin().arg("match").arg(&d).args(["-o"]).arg(d.join("m")).args(["--full-parallax-deg", "nan"]).output().unwrap());
+    assert!(e.contains("--full-parallax-deg NaN") && e.contains("finite angle"), "{e}");
     let spec = d.join("s.toml");
     std::fs::write(&spec, "name = 'x'\n[[rooms]]\nname = 'a'\nmin = [0, 0]\nsize = [0.5, 3]\n").unwrap();
     let e = error_line(&bin().arg("scene").arg(&spec).arg("-o").arg(d.join("o")).output().unwrap());
@@ -384,6 +407,9 @@ fn match_reports_ground_truth_consistency_and_handles_bad_input() {
     let o = bin().arg("match").arg(&cap).arg("-o").arg(d.join("m")).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains(&format!("{} of {pairs} pairs taken from", pairs - 1)), "{}", stderr(&o));
+    // Features come from OUT/feature_cache (the blank image's empty set too).
+    assert!(stderr(&o).contains("features of 8 of 8 images from"), "{}", stderr(&o));
+    assert!(stderr(&o).contains("zz_blank.png: no features"), "{}", stderr(&o));
     assert!(outputs() == first, "a resumed match differs from an uninterrupted one");
     // A capture moved with `mv` keeps its cache: names, sizes and times
     // identify the images, not their paths.
@@ -1152,7 +1178,17 @@ fn sfm_finds_the_true_relative_pose_of_the_real_zind_pair() {
     let out = tmp("zind");
     let o = bin().args(["sfm", data.to_str().unwrap(), "-o"]).arg(&out).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
-    let gt = im360::capture::gt::GroundTruth::load(&data.join("gt.json")).unwrap();
+    let (rotation, direction) = only_pair_error(&data, &out);
+    assert!(rotation < 2.0 && direction < 5.0, "rotation off by {rotation:.2} deg, direction by {direction:.2} deg");
+    // Both images end in one model.
+    let images = std::fs::read_to_string(out.join("sfm/images.txt")).unwrap();
+    assert_eq!(images.lines().filter(|l| l.contains(".jpg")).count(), 2, "{images}");
+}
+
+/// The rotation and translation-direction errors, degrees, of the one
+/// verified pair in `out/two_view.json` against `capture/gt.json`.
+fn only_pair_error(capture: &Path, out: &Path) -> (f64, f64) {
+    let gt = im360::capture::gt::GroundTruth::load(&capture.join("gt.json")).unwrap();
     let pose_of = |name: &str| gt.images.iter().find(|i| i.name == name).unwrap_or_else(|| panic!("{name} not in gt.json")).pose();
     let two_view: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("two_view.json")).unwrap()).unwrap();
     let pairs = two_view.as_array().unwrap();
@@ -1163,10 +1199,29 @@ fn sfm_finds_the_true_relative_pose_of_the_real_zind_pair() {
     let est = im360::camera::Pose::from_wxyz([q[0], q[1], q[2], q[3]], [t[0], t[1], t[2]]);
     let (a, b) = (pose_of(p["a"].as_str().unwrap()), pose_of(p["b"].as_str().unwrap()));
     let truth = im360::sfm::dense::relative(&a, &b);
-    let rotation = est.rotation_angle_to(&truth).to_degrees();
-    let direction = est.translation.angle_between(truth.translation).to_degrees();
-    assert!(rotation < 2.0 && direction < 5.0, "rotation off by {rotation:.2} deg, direction by {direction:.2} deg");
-    // Both images end in one model.
-    let images = std::fs::read_to_string(out.join("sfm/images.txt")).unwrap();
-    assert_eq!(images.lines().filter(|l| l.contains(".jpg")).count(), 2, "{images}");
+    (est.rotation_angle_to(&truth).to_degrees(), est.translation.angle_between(truth.translation).to_degrees())
+}
+
+/// `office`'s doorway into office_w2 (pano_006 in the corridor, pano_017
+/// inside; 9 sparse inliers): the sparse start pose is 0.9 degrees of
+/// rotation and 5 of direction off, too far for the dense matches it sweeps
+/// to fit one pose within 0.5 degrees, and without the pair the office is
+/// a separate model. The dense matcher's 1.5-degree first-round fallback
+/// verifies it; with the fallback off it is not verified. Its direction
+/// stays 4.8 degrees off (the baseline's elevation: the door frames what
+/// the two share), so the bound is 8 degrees, far from a mirror pose's.
+#[test]
+fn sfm_verifies_a_thin_doorway_pair_whose_sparse_pose_is_rough() {
+    let d = tmp("doorway");
+    let cap = d.join("cap");
+    let o = bin().args(["scene", "--preset", "office", "--views", "pano_006,pano_017", "-o"]).arg(&cap).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = bin().arg("sfm").arg(&cap).arg("-o").arg(d.join("off")).args(["--dense-fallback-deg", "0"]).output().unwrap();
+    let e = error_line(&o);
+    assert!(e.contains("no pair of images was verified"), "{e}");
+    let out = d.join("on");
+    let o = bin().arg("sfm").arg(&cap).arg("-o").arg(&out).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (rotation, direction) = only_pair_error(&cap, &out);
+    assert!(rotation < 2.0 && direction < 8.0, "rotation off by {rotation:.2} deg, direction by {direction:.2} deg");
 }

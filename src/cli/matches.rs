@@ -9,7 +9,7 @@ use im360::sfm::external::{PairMatches, PixelMatch};
 use im360::sfm::features::{self, FeatureOptions, Features};
 use im360::sfm::matcher::{self, MatcherOptions, PairResult};
 use im360::sfm::matching::Descriptors;
-use im360::sfm::pair_cache::{file_identity, PairCache};
+use im360::sfm::pair_cache::{file_identity, FeatureCache, PairCache};
 use im360::sfm::ransac::RansacOptions;
 use im360::sfm::upright::{self, UprightOptions};
 use im360::sfm::{external, pairs, retrieval, tracks};
@@ -72,6 +72,11 @@ pub struct MatchArgs {
     /// `--pairs auto`: visual words of the VLAD vocabulary.
     #[arg(long, default_value_t = 128)]
     pub vocabulary: usize,
+    /// Inlier threshold of the first dense round's pose fit when none fits
+    /// within 0.5 degrees (the first round's matches inherit the sparse
+    /// start pose's error); 0: no fallback
+    #[arg(long, default_value_t = DenseOptions::default().fallback_threshold_deg)]
+    pub dense_fallback_deg: f64,
     /// Least NCC of a dense match.
     #[arg(long, default_value_t = 0.85)]
     pub dense_ncc: f32,
@@ -99,20 +104,44 @@ pub struct MatchArgs {
     pub full_parallax_deg: f64,
     /// Match every pair again, rather than take the pairs OUT/pair_cache
     /// holds (each pair is stored there as it is matched, so a stopped run
-    /// resumes at the next pair)
+    /// resumes at the next pair), and extract every image's features again
+    /// rather than take OUT/feature_cache's
     #[arg(long)]
     pub fresh: bool,
 }
 
+/// Angles that must be finite and not negative (clap parses "nan").
+fn check_angles(a: &MatchArgs) -> Result<()> {
+    for (flag, v) in
+        [("--full-parallax-deg", a.full_parallax_deg), ("--dense-fallback-deg", a.dense_fallback_deg), ("--ransac-deg", a.ransac_deg)]
+    {
+        if !v.is_finite() || v < 0.0 {
+            bail!("{flag} {v}: give a finite angle of 0 degrees or more");
+        }
+    }
+    Ok(())
+}
+
 /// What a pair's outcome depends on besides its two images: every option
 /// but where the capture and the outputs are and which pairs are matched.
-fn cache_key(a: &MatchArgs) -> String {
+fn cache_key(a: &MatchArgs, ctx: &GpuContext) -> String {
     let mut k = a.clone();
     k.capture = PathBuf::new();
     k.output = PathBuf::new();
     k.pairs = None;
     k.fresh = false;
-    format!("{k:?}")
+    format!("{k:?}\n{}", device_key(ctx))
+}
+
+/// The device, in cache keys: kernels' float results differ between devices.
+fn device_key(ctx: &GpuContext) -> String {
+    format!("device {} ({:?}, driver {} {})", ctx.info.name, ctx.info.backend, ctx.info.driver, ctx.info.driver_info)
+}
+
+/// Caches are not used under --wgsl-dir: a swapped kernel can change
+/// without its path changing, and its results are what is being tried.
+fn fresh(a: &MatchArgs, gpu: &GpuOptions) -> bool {
+    a.fresh || gpu.wgsl_dir.is_some()
 }
 
 fn image_identity(cap: &Capture, k: usize) -> String {
@@ -138,11 +167,24 @@ fn progress(len: usize, what: &str) -> indicatif::ProgressBar {
     )
 }
 
-/// Features of every image (written to OUT/features/), and the dense working images.
-fn extract_all(ctx: &GpuContext, cap: &Capture, a: &MatchArgs, size: (u32, u32)) -> Result<(Vec<Features>, Vec<Option<Raster>>)> {
+/// Features of every image (written to OUT/features/; taken from
+/// OUT/feature_cache where an entry of the same image and options is
+/// there), and the dense working images.
+fn extract_all(
+    ctx: &GpuContext,
+    cap: &Capture,
+    a: &MatchArgs,
+    fresh: bool,
+    size: (u32, u32),
+) -> Result<(Vec<Features>, Vec<Option<Raster>>)> {
+    let mut fo = FeatureOptions::default();
+    fo.detect.contrast = a.contrast;
+    fo.upsample = !a.no_upsample;
+    let (cache, _) = FeatureCache::open(&a.output.join("feature_cache"), &format!("{fo:?}\n{}", device_key(ctx)), fresh)?;
     let bar = progress(cap.names.len(), "features");
     let mut feats = vec![];
     let mut working = vec![];
+    let mut reused = 0;
     for i in 0..cap.names.len() {
         bar.set_message(cap.names[i].clone());
         let (img, masked) = cap.load(i)?;
@@ -157,10 +199,14 @@ fn extract_all(ctx: &GpuContext, cap: &Capture, a: &MatchArgs, size: (u32, u32))
                 size.1
             );
         }
-        let mut fo = FeatureOptions::default();
-        fo.detect.contrast = a.contrast;
-        fo.upsample = !a.no_upsample;
-        let f = features::extract_gpu(ctx, &img, masked, &fo)?;
+        let (name, identity) = (stem(cap, i), image_identity(cap, i));
+        let f = match cache.get(&name, &identity) {
+            Some(f) => {
+                reused += 1;
+                f
+            }
+            None => cache.put(&name, &identity, features::extract_gpu(ctx, &img, masked, &fo)?)?,
+        };
         if f.features.is_empty() {
             log::warn!("{}: no features found; it is left out of matching", cap.names[i]);
         }
@@ -168,12 +214,15 @@ fn extract_all(ctx: &GpuContext, cap: &Capture, a: &MatchArgs, size: (u32, u32))
         for k in &f.features {
             txt.push_str(&format!("{} {} {} {} {} {}\n", k.x, k.y, k.scale, k.angle, k.face, k.octave));
         }
-        im360::io::write_atomic(&a.output.join("features").join(format!("{}.txt", stem(cap, i))), txt.as_bytes())?;
+        im360::io::write_atomic(&a.output.join("features").join(format!("{name}.txt")), txt.as_bytes())?;
         feats.push(f);
         working.push(if a.no_dense { None } else { Some(matcher::working_image(ctx, &img, masked, a.dense_width)?) });
         bar.inc(1);
     }
     bar.finish_and_clear();
+    if reused > 0 {
+        log::info!("features of {reused} of {} images from {}", cap.names.len(), a.output.join("feature_cache").display());
+    }
     Ok((feats, working))
 }
 
@@ -374,6 +423,7 @@ fn close_loops(
 
 pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
     let t0 = std::time::Instant::now();
+    check_angles(&a)?;
     let cap = Capture::open(&a.capture)?;
     let (first, _) = cap.load(0)?;
     let size = (first.width, first.height);
@@ -397,7 +447,7 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
         external::load_dir(dir, &cap.names, size)?
     } else {
         let ctx = GpuContext::new(gpu)?;
-        let (feats, working) = extract_all(&ctx, &cap, &a, size)?;
+        let (feats, working) = extract_all(&ctx, &cap, &a, fresh(&a, gpu), size)?;
         feature_counts = feats.iter().map(|f| f.features.len()).collect();
         let opts = MatcherOptions {
             ratio: a.ratio,
@@ -409,6 +459,7 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
                 working_width: a.dense_width,
                 min_matches: a.dense_min_matches,
                 min_inlier_ratio: a.dense_min_ratio,
+                fallback_threshold_deg: a.dense_fallback_deg,
                 levelled: !a.no_upright,
                 ..Default::default()
             }),
@@ -430,7 +481,7 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
             pair_list = cands.iter().map(|c| (c.0, c.1)).collect();
         }
         let cache_dir = a.output.join("pair_cache");
-        let (cache, _) = PairCache::open(&cache_dir, &cache_key(&a), a.fresh)?;
+        let (cache, _) = PairCache::open(&cache_dir, &cache_key(&a, &ctx), fresh(&a, gpu))?;
         let bar = progress(pair_list.len(), "matching");
         let mut reused = 0;
         let identities: Vec<String> = (0..cap.names.len()).map(|k| image_identity(&cap, k)).collect();

@@ -24,6 +24,11 @@ pub struct SceneArgs {
     /// faster than the presets' 2, with aliased edges).
     #[arg(long)]
     supersample: Option<u32>,
+    /// Render only these views (comma-separated names, e.g.
+    /// pano_006,pano_017): poses, layout and lighting stay the whole
+    /// scene's, and gt.json and pairs.txt cover the kept views.
+    #[arg(long, value_delimiter = ',')]
+    views: Vec<String>,
     /// Render with the CPU reference tracer instead of the GPU.
     #[arg(long)]
     cpu: bool,
@@ -50,7 +55,10 @@ pub fn run(gpu: &GpuOptions, a: SceneArgs) -> Result<()> {
         }
         spec.supersample = k;
     }
-    let scene = Scene::build(spec)?;
+    let mut scene = Scene::build(spec)?;
+    if !a.views.is_empty() {
+        scene.retain_views(&a.views)?;
+    }
     let ctx = if a.cpu { None } else { Some(GpuContext::new(gpu)?) };
     let n = scene.views.len() as u64;
     let bar = indicatif::ProgressBar::new(n).with_style(

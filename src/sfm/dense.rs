@@ -506,6 +506,16 @@ pub struct DenseOptions {
     pub lr_tolerance: f64,
     /// Inlier threshold of the re-estimated pose, degrees.
     pub threshold_deg: f64,
+    /// The first round's threshold when no pose fits within
+    /// `threshold_deg`, degrees: its matches lie on the epipolar circles of
+    /// the sparse start pose, whose error they inherit. A doorway pair of
+    /// `office` (9 sparse inliers, start pose 0.9 degrees of rotation and 5
+    /// of direction off) had 54 of 161 matches within 0.5 degrees and no
+    /// fit; within 1.5 it had 136, and the next round at 0.5 degrees
+    /// accepted the refitted pose. Only a fallback: fitting every first
+    /// round at 1.5 degrees turned `apartment`'s true doorway pose into one
+    /// the next round could not confirm, and its mirror won.
+    pub fallback_threshold_deg: f64,
     /// Rounds of sweep, 2D refinement and pose re-estimation before the last sweep.
     pub rounds: u32,
     /// A pair whose refined matches agree with one pose less often than this is rejected.
@@ -528,6 +538,7 @@ impl Default for DenseOptions {
             min_margin: 0.05,
             lr_tolerance: 1.5,
             threshold_deg: 0.5,
+            fallback_threshold_deg: 1.5,
             rounds: 1,
             // Doorway pairs see little of each other: on `apartment` the
             // three that join rooms have 81 to 371 dense matches with 47-48%
@@ -627,7 +638,7 @@ pub fn match_pair(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &Dens
     let (w, queries) = Working::new(ctx, a, b, o)?;
     let mut pose = *rel;
     let mut last = vec![];
-    for _ in 0..=o.rounds {
+    for round in 0..=o.rounds {
         last = w.pass(&queries, &pose, o, &RefineSettings::for_width(a.width), false)?;
         if last.len() < o.min_matches {
             log::debug!("dense: {} matches, fewer than {}", last.len(), o.min_matches);
@@ -639,15 +650,24 @@ pub fn match_pair(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &Dens
         // test passes.
         let min_inliers = ((o.min_inlier_ratio * last.len() as f64).ceil() as usize).max(MIN_FIT_INLIERS);
         let (u1, u2): (Vec<DVec3>, Vec<DVec3>) = last.iter().map(|m| (m.0, m.1)).unzip();
-        let fit = if o.levelled {
-            let uo = super::upright::UprightOptions { threshold_deg: o.threshold_deg, min_inliers, ..Default::default() };
-            super::upright::fit_levelled(&u1, &u2, super::upright::yaw_of(&pose.rotation), 5.0, &uo)
-                .map(|(p, m)| (p, m.iter().filter(|k| **k).count()))
-        } else {
-            let ro = RansacOptions { threshold_deg: o.threshold_deg, min_inliers, ..Default::default() };
-            ransac::estimate(Backend::Gpu(ctx), &Problem::new(u1.clone(), u2.clone()), &ro)?.map(|tv| (tv.pose, tv.num_inliers))
+        let fit = |th: f64| -> Result<Option<(Pose, usize)>> {
+            Ok(if o.levelled {
+                let uo = super::upright::UprightOptions { threshold_deg: th, min_inliers, ..Default::default() };
+                super::upright::fit_levelled(&u1, &u2, super::upright::yaw_of(&pose.rotation), 5.0, &uo)
+                    .map(|(p, m)| (p, m.iter().filter(|k| **k).count()))
+            } else {
+                let ro = RansacOptions { threshold_deg: th, min_inliers, ..Default::default() };
+                ransac::estimate(Backend::Gpu(ctx), &Problem::new(u1.clone(), u2.clone()), &ro)?.map(|tv| (tv.pose, tv.num_inliers))
+            })
         };
-        let Some((fitted, num_inliers)) = fit else {
+        let mut fitted = fit(o.threshold_deg)?;
+        if fitted.is_none() && round == 0 && round < o.rounds && o.fallback_threshold_deg > o.threshold_deg {
+            fitted = fit(o.fallback_threshold_deg)?;
+            if fitted.is_some() {
+                log::debug!("dense: the start pose's matches fit one pose within {} degrees only", o.fallback_threshold_deg);
+            }
+        }
+        let Some((fitted, num_inliers)) = fitted else {
             let agree =
                 super::epipolar::inliers(&pose, &u1, &u2, super::epipolar::sin2_threshold(o.threshold_deg)).iter().filter(|k| **k).count();
             let ncc: f32 = last.iter().map(|m| m.2).sum::<f32>() / last.len() as f32;

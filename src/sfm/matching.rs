@@ -89,7 +89,7 @@ pub fn encode_nearest(
 }
 
 /// A descriptor set: `len` descriptors of `DESC_BYTES` bytes.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Descriptors {
     pub bytes: Vec<u8>,
 }

@@ -1,48 +1,58 @@
-//! Each pair's matching outcome, written as soon as the pair is matched, so
-//! that an interrupted `match` (and the `sfm` or `run` around it) picks up
-//! at the next pair: on a Matterport-scale capture matching is the hour of
-//! the pipeline, and a stop near its end would otherwise redo all of it.
+//! Outcomes written as soon as they are made, so that an interrupted
+//! `match` (and the `sfm` or `run` around it) picks up where it stopped: on
+//! a Matterport-scale capture matching is the hour of the pipeline, and a
+//! stop near its end would otherwise redo all of it. Two caches share this:
+//! each pair's matching outcome (`PairCache`), and each image's features
+//! (`FeatureCache`: extraction is minutes on a large capture, and every
+//! run, even one whose pairs are all cached, needs them).
 //!
 //! An entry is valid for the options it was made with (the cache's key, in
-//! `key.txt`: another key empties the cache) and for the two images it was
+//! `key.txt`: another key empties the cache) and for the images it was
 //! made from (their identities, stored in the entry: an image replaced or
-//! re-masked since is matched again, and images added to a capture leave the
-//! other pairs' entries valid). Entries are compact binary (postcard: floats
-//! as their bits, so a resumed run equals an uninterrupted one exactly),
-//! each written atomically.
+//! re-masked since is done again, and images added to a capture leave the
+//! other entries valid). Entries are compact binary (postcard: floats as
+//! their bits, so a resumed run equals an uninterrupted one exactly), each
+//! written atomically.
 
+use super::features::Features;
 use super::matcher::PairResult;
 use crate::io::write_atomic;
 use anyhow::{Context, Result};
+use serde::{de::DeserializeOwned, Serialize};
+use std::marker::PhantomData;
 use std::path::{Path, PathBuf};
 
 /// Bumped when `PairResult` or the matcher changes what a pair gives.
-const FORMAT: u32 = 2;
+const PAIR_FORMAT: u32 = 3;
+/// Bumped when `Features` or the extractor changes what an image gives.
+const FEATURE_FORMAT: u32 = 1;
 
 #[derive(serde::Serialize, serde::Deserialize)]
-struct Entry {
-    images: [String; 2],
-    result: PairResult,
+struct Entry<T> {
+    images: Vec<String>,
+    value: T,
 }
 
-pub struct PairCache {
+/// A directory of entries of `T`, one file per name.
+pub struct Cache<T> {
     dir: PathBuf,
+    _entries: PhantomData<T>,
 }
 
-impl PairCache {
-    /// The cache in `dir` for results made under `key` (the options that
-    /// change a pair's outcome). With `fresh`, or when the cache was made
-    /// under another key, its entries are removed first. Also returns how
-    /// many entries it holds.
-    pub fn open(dir: &Path, key: &str, fresh: bool) -> Result<(Self, usize)> {
+impl<T: Serialize + DeserializeOwned> Cache<T> {
+    /// The cache in `dir` for entries of `kind` (its name in messages and
+    /// key) made under `key` (the options that change an entry). With
+    /// `fresh`, or when the cache was made under another key, its entries
+    /// are removed first. Also returns how many entries it holds.
+    fn open_kind(dir: &Path, kind: &str, format: u32, key: &str, fresh: bool) -> Result<(Self, usize)> {
         crate::io::create_dir(dir)?;
-        let key = format!("im360-gpu pair cache, format {FORMAT}, version {}\n{key}\n", env!("CARGO_PKG_VERSION"));
+        let key = format!("im360-gpu {kind} cache, format {format}, version {}\n{key}\n", env!("CARGO_PKG_VERSION"));
         let key_path = dir.join("key.txt");
         let same = std::fs::read_to_string(&key_path).is_ok_and(|k| k == key);
-        let cache = Self { dir: dir.to_path_buf() };
+        let cache = Self { dir: dir.to_path_buf(), _entries: PhantomData };
         if fresh || !same {
             if !fresh && key_path.is_file() {
-                log::info!("{}: made with other matching options; matching every pair again", dir.display());
+                log::info!("{}: made with other options; every {kind} is done again", dir.display());
             }
             for e in cache.entries()? {
                 std::fs::remove_file(&e).with_context(|| format!("{}: cannot remove", e.display()))?;
@@ -61,33 +71,70 @@ impl PairCache {
         Ok(out)
     }
 
-    fn path(&self, a: &str, b: &str) -> PathBuf {
-        self.dir.join(format!("{a}--{b}.bin"))
+    fn path(&self, name: &str) -> PathBuf {
+        self.dir.join(format!("{name}.bin"))
     }
 
-    /// The pair's result, when an entry made from these two images is there.
-    /// An entry that does not read (another build's, a damaged disk) is a
-    /// miss: the pair is matched again.
-    pub fn get(&self, a: &str, b: &str, images: &[String; 2]) -> Option<PairResult> {
-        let path = self.path(a, b);
+    /// The entry `name`, when one made from these images is there. An
+    /// entry that does not read (another build's, a damaged disk) is a
+    /// miss: it is made again.
+    pub fn get_named(&self, name: &str, images: &[String]) -> Option<T> {
+        let path = self.path(name);
         let bytes = std::fs::read(&path).ok()?;
-        match postcard::from_bytes::<Entry>(&bytes) {
-            Ok(e) if &e.images == images => Some(e.result),
+        match postcard::from_bytes::<Entry<T>>(&bytes) {
+            Ok(e) if e.images == images => Some(e.value),
             Ok(_) => {
-                log::info!("{}: an image of the pair changed; matching it again", path.display());
+                log::info!("{}: an image changed since; it is done again", path.display());
                 None
             }
             Err(err) => {
-                log::warn!("{}: unreadable ({err}); matching the pair again", path.display());
+                log::warn!("{}: unreadable ({err}); it is done again", path.display());
                 None
             }
         }
     }
 
+    pub fn put_named(&self, name: &str, images: &[String], value: T) -> Result<T> {
+        let entry = Entry { images: images.to_vec(), value };
+        let bytes = postcard::to_stdvec(&entry).with_context(|| format!("{}: encoding an entry", self.dir.display()))?;
+        write_atomic(&self.path(name), &bytes)?;
+        Ok(entry.value)
+    }
+}
+
+/// Each pair's matching outcome, named `a--b` by the images' stems.
+pub struct PairCache(Cache<PairResult>);
+
+impl PairCache {
+    pub fn open(dir: &Path, key: &str, fresh: bool) -> Result<(Self, usize)> {
+        Cache::open_kind(dir, "pair", PAIR_FORMAT, key, fresh).map(|(c, n)| (Self(c), n))
+    }
+
+    /// The pair's result, when an entry made from these two images is there.
+    pub fn get(&self, a: &str, b: &str, images: &[String; 2]) -> Option<PairResult> {
+        self.0.get_named(&format!("{a}--{b}"), images)
+    }
+
     pub fn put(&self, a: &str, b: &str, images: &[String; 2], result: &PairResult) -> Result<()> {
-        let entry = Entry { images: images.clone(), result: result.clone() };
-        let bytes = postcard::to_stdvec(&entry).context("pair cache: encoding an entry")?;
-        write_atomic(&self.path(a, b), &bytes)
+        self.0.put_named(&format!("{a}--{b}"), images, result.clone()).map(|_| ())
+    }
+}
+
+/// Each image's features, named by its stem.
+pub struct FeatureCache(Cache<Features>);
+
+impl FeatureCache {
+    pub fn open(dir: &Path, key: &str, fresh: bool) -> Result<(Self, usize)> {
+        Cache::open_kind(dir, "feature", FEATURE_FORMAT, key, fresh).map(|(c, n)| (Self(c), n))
+    }
+
+    pub fn get(&self, stem: &str, image: &str) -> Option<Features> {
+        self.0.get_named(stem, &[image.to_string()])
+    }
+
+    /// Store `f` and give it back.
+    pub fn put(&self, stem: &str, image: &str, f: Features) -> Result<Features> {
+        self.0.put_named(stem, &[image.to_string()], f)
     }
 }
 
@@ -151,6 +198,36 @@ mod tests {
         assert_eq!(n, 0);
         c.put("a", "b", &ids, &r).unwrap();
         assert_eq!(PairCache::open(&dir, "ratio 0.7", true).unwrap().1, 0);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn features_read_back_exactly_and_only_for_their_image() {
+        use crate::sfm::features::Feature;
+        let dir = std::env::temp_dir().join(format!("im360-feature-cache-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let f = Features {
+            width: 64,
+            height: 32,
+            features: vec![Feature {
+                x: 1.0 / 3.0,
+                y: 7.5,
+                bearing: [0.6, -0.0, 0.8],
+                scale: 2.25,
+                angle: -1.0,
+                face: 5,
+                octave: 2,
+                response: 1e-3,
+            }],
+            descriptors: crate::sfm::matching::Descriptors { bytes: (0..128).map(|k| (k * 7) as u8).collect() },
+        };
+        let (c, n) = FeatureCache::open(&dir, "contrast 0.01", false).unwrap();
+        assert_eq!(n, 0);
+        let f = c.put("pano_000", "pano_000.png 10 1", f).unwrap();
+        let back = c.get("pano_000", "pano_000.png 10 1").expect("the entry");
+        assert_eq!((back.width, back.height, &back.features, &back.descriptors), (64, 32, &f.features, &f.descriptors));
+        assert!(c.get("pano_000", "pano_000.png 10 2").is_none(), "another image behind the name");
+        assert_eq!(FeatureCache::open(&dir, "contrast 0.02", false).unwrap().1, 0, "other options empty it");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -33,6 +33,25 @@ impl Scene {
         Ok(Self { spec, layout, bvh, views })
     }
 
+    /// Keep only the views named in `names` (file names, with or without
+    /// `.png`), for renders of a few views of a large scene: its layout,
+    /// lighting and the kept views' poses are those of the whole scene.
+    pub fn retain_views(&mut self, names: &[String]) -> Result<()> {
+        let stem = |n: &str| n.trim_end_matches(".png").to_string();
+        let wanted: Vec<String> = names.iter().map(|n| stem(n.trim())).collect();
+        if let Some(missing) = wanted.iter().find(|w| !self.views.iter().any(|v| stem(&v.name) == **w)) {
+            let known: Vec<String> = self.views.iter().take(6).map(|v| stem(&v.name)).collect();
+            anyhow::bail!(
+                "--views: scene {} has no view {missing:?} (it has {} views: {}, ...)",
+                self.spec.name,
+                self.views.len(),
+                known.join(", ")
+            );
+        }
+        self.views.retain(|v| wanted.contains(&stem(&v.name)));
+        Ok(())
+    }
+
     pub fn data(&self) -> SceneData<'_> {
         SceneData { bvh: &self.bvh, materials: &self.layout.materials, lights: &self.layout.lights }
     }

@@ -24,7 +24,7 @@ use describe::NO_ANGLE;
 use detect::{DetectOptions, Keypoint};
 use planes::Planes;
 
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Feature {
     /// Continuous ERP pixel coordinates (DESIGN.md convention).
     pub x: f32,
@@ -40,7 +40,7 @@ pub struct Feature {
     pub response: f32,
 }
 
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct Features {
     pub width: u32,
     pub height: u32,
