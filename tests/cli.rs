@@ -481,6 +481,17 @@ fn match_reports_ground_truth_consistency_and_handles_bad_input() {
     } else {
         eprintln!("pycolmap is not installed: the COLMAP model was checked by format only");
     }
+    // sfm with other pairs matches again (each pair from the cache) rather
+    // than map the old ones; with the same pairs again it reuses them.
+    let sub = d.join("pairs_sub.txt");
+    let protocol = std::fs::read_to_string(cap.join("pairs.txt")).unwrap();
+    std::fs::write(&sub, protocol.lines().take(3).map(|l| format!("{l}\n")).collect::<String>()).unwrap();
+    for expect in ["were made with other options, pairs or images", "reusing the matches"] {
+        let o = bin().arg("sfm").arg(&cap).arg("-o").arg(d.join("m")).arg("--pairs").arg(&sub).output().unwrap();
+        assert!(o.status.success() && stderr(&o).contains(expect), "{expect}: {}", stderr(&o));
+    }
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("m/match_report.json")).unwrap()).unwrap();
+    assert_eq!(v["pairs"].as_u64().unwrap(), 3, "{v}");
     // All-black panoramas: warnings, then one error saying nothing could be mapped.
     let black = d.join("black");
     std::fs::create_dir_all(black.join("images")).unwrap();

@@ -652,5 +652,32 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
         line("dense", &dense_s);
         line("imported", &imported_s);
     }
+    // Last, so that a stopped run leaves no key for outputs it did not finish.
+    im360::io::write_atomic(&a.output.join(OUTPUTS_KEY), outputs_key(&a, &cap).as_bytes())?;
     Ok(())
+}
+
+/// The file in OUT that says what its matches were made from.
+const OUTPUTS_KEY: &str = "match_key.txt";
+
+/// What the outputs of `match` depend on: the options, the pairs asked for
+/// (a pairs file by its identity) and the images' identities.
+fn outputs_key(a: &MatchArgs, cap: &Capture) -> String {
+    let mut k = a.clone();
+    k.capture = PathBuf::new();
+    k.output = PathBuf::new();
+    k.fresh = false;
+    let pairs_file = match a.pairs.as_deref() {
+        Some("auto") | Some("exhaustive") => None,
+        Some(f) => Some(PathBuf::from(f)),
+        None => Some(cap.root.join("pairs.txt")),
+    };
+    let images: Vec<String> = (0..cap.names.len()).map(|i| image_identity(cap, i)).collect();
+    format!("{k:?}\npairs file: {}\nimages: {}\n", pairs_file.map_or("none".into(), |p| file_identity(&p)), images.join(", "))
+}
+
+/// Whether OUT holds the outputs of a finished `match` with these options,
+/// pairs and images.
+pub fn outputs_current(a: &MatchArgs, cap: &Capture) -> bool {
+    std::fs::read_to_string(a.output.join(OUTPUTS_KEY)).is_ok_and(|k| k == outputs_key(a, cap))
 }

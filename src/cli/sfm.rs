@@ -14,8 +14,9 @@ use std::time::Instant;
 pub struct SfmArgs {
     #[command(flatten)]
     pub matching: MatchArgs,
-    /// Match every pair again even when OUT already holds tracks.txt and
-    /// two_view.json (and not from OUT/pair_cache: implies --fresh).
+    /// Match every pair again even when OUT already holds the matches of
+    /// these options, pairs and images (and not from OUT/pair_cache or
+    /// OUT/feature_cache: implies --fresh).
     #[arg(long)]
     pub rematch: bool,
     /// Cube face size of the PINHOLE rig export in OUT/sfm/cubemap (0: no export) [default: width / 4].
@@ -66,7 +67,14 @@ pub fn run(gpu: &GpuOptions, a: SfmArgs) -> Result<()> {
     let t0 = Instant::now();
     let levelled = !a.matching.no_upright;
     let (tracks_path, two_view_path) = (out.join("tracks.txt"), out.join("two_view.json"));
-    if a.rematch || !tracks_path.is_file() || !two_view_path.is_file() {
+    let have = tracks_path.is_file() && two_view_path.is_file();
+    if a.rematch || !have || !matches::outputs_current(&a.matching, &cap) {
+        if have && !a.rematch {
+            log::info!(
+                "the matches in {} were made with other options, pairs or images: matching (pairs and features from its caches where they still hold)",
+                out.display()
+            );
+        }
         let mut m = a.matching;
         m.fresh |= a.rematch;
         matches::run(gpu, m)?;
