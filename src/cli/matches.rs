@@ -125,12 +125,19 @@ fn check_angles(a: &MatchArgs) -> Result<()> {
 /// What a pair's outcome depends on besides its two images: every option
 /// but where the capture and the outputs are and which pairs are matched.
 fn cache_key(a: &MatchArgs, ctx: &GpuContext) -> String {
+    let mut k = options(a);
+    k.pairs = None;
+    format!("{k:?}\n{}", device_key(ctx))
+}
+
+/// `a` without what does not change a result: where the capture and the
+/// outputs are, and `--fresh`.
+fn options(a: &MatchArgs) -> MatchArgs {
     let mut k = a.clone();
     k.capture = PathBuf::new();
     k.output = PathBuf::new();
-    k.pairs = None;
     k.fresh = false;
-    format!("{k:?}\n{}", device_key(ctx))
+    k
 }
 
 /// The device, in cache keys: kernels' float results differ between devices.
@@ -205,7 +212,11 @@ fn extract_all(
                 reused += 1;
                 f
             }
-            None => cache.put(&name, &identity, features::extract_gpu(ctx, &img, masked, &fo)?)?,
+            None => {
+                let f = features::extract_gpu(ctx, &img, masked, &fo)?;
+                cache.put(&name, &identity, &f)?;
+                f
+            }
         };
         if f.features.is_empty() {
             log::warn!("{}: no features found; it is left out of matching", cap.names[i]);
@@ -663,10 +674,7 @@ const OUTPUTS_KEY: &str = "match_key.txt";
 /// What the outputs of `match` depend on: the options, the pairs asked for
 /// (a pairs file by its identity) and the images' identities.
 fn outputs_key(a: &MatchArgs, cap: &Capture) -> String {
-    let mut k = a.clone();
-    k.capture = PathBuf::new();
-    k.output = PathBuf::new();
-    k.fresh = false;
+    let k = options(a);
     let pairs_file = match a.pairs.as_deref() {
         Some("auto") | Some("exhaustive") => None,
         Some(f) => Some(PathBuf::from(f)),

@@ -27,10 +27,18 @@ const PAIR_FORMAT: u32 = 3;
 /// Bumped when `Features` or the extractor changes what an image gives.
 const FEATURE_FORMAT: u32 = 1;
 
-#[derive(serde::Serialize, serde::Deserialize)]
+/// An entry as read; written as `EntryRef`, the same encoding by reference
+/// (postcard writes a slice and a `Vec` alike), so storing needs no copy.
+#[derive(serde::Deserialize)]
 struct Entry<T> {
     images: Vec<String>,
     value: T,
+}
+
+#[derive(serde::Serialize)]
+struct EntryRef<'a, T> {
+    images: &'a [String],
+    value: &'a T,
 }
 
 /// A directory of entries of `T`, one file per name.
@@ -94,11 +102,10 @@ impl<T: Serialize + DeserializeOwned> Cache<T> {
         }
     }
 
-    pub fn put_named(&self, name: &str, images: &[String], value: T) -> Result<T> {
-        let entry = Entry { images: images.to_vec(), value };
-        let bytes = postcard::to_stdvec(&entry).with_context(|| format!("{}: encoding an entry", self.dir.display()))?;
-        write_atomic(&self.path(name), &bytes)?;
-        Ok(entry.value)
+    pub fn put_named(&self, name: &str, images: &[String], value: &T) -> Result<()> {
+        let bytes =
+            postcard::to_stdvec(&EntryRef { images, value }).with_context(|| format!("{}: encoding an entry", self.dir.display()))?;
+        write_atomic(&self.path(name), &bytes)
     }
 }
 
@@ -116,7 +123,7 @@ impl PairCache {
     }
 
     pub fn put(&self, a: &str, b: &str, images: &[String; 2], result: &PairResult) -> Result<()> {
-        self.0.put_named(&format!("{a}--{b}"), images, result.clone()).map(|_| ())
+        self.0.put_named(&format!("{a}--{b}"), images, result)
     }
 }
 
@@ -132,8 +139,7 @@ impl FeatureCache {
         self.0.get_named(stem, &[image.to_string()])
     }
 
-    /// Store `f` and give it back.
-    pub fn put(&self, stem: &str, image: &str, f: Features) -> Result<Features> {
+    pub fn put(&self, stem: &str, image: &str, f: &Features) -> Result<()> {
         self.0.put_named(stem, &[image.to_string()], f)
     }
 }
@@ -223,7 +229,7 @@ mod tests {
         };
         let (c, n) = FeatureCache::open(&dir, "contrast 0.01", false).unwrap();
         assert_eq!(n, 0);
-        let f = c.put("pano_000", "pano_000.png 10 1", f).unwrap();
+        c.put("pano_000", "pano_000.png 10 1", &f).unwrap();
         let back = c.get("pano_000", "pano_000.png 10 1").expect("the entry");
         assert_eq!((back.width, back.height, &back.features, &back.descriptors), (64, 32, &f.features, &f.descriptors));
         assert!(c.get("pano_000", "pano_000.png 10 2").is_none(), "another image behind the name");
