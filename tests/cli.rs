@@ -1236,3 +1236,32 @@ fn sfm_verifies_a_thin_doorway_pair_whose_sparse_pose_is_rough() {
     let (rotation, direction) = only_pair_error(&cap, &out);
     assert!(rotation < 2.0 && direction < 8.0, "rotation off by {rotation:.2} deg, direction by {direction:.2} deg");
 }
+
+/// `office_w4`'s only link to the corridor (pano_011 in the corridor,
+/// pano_029 inside): 8 of its 44 sparse matches are true, so no upright
+/// peak reaches the scan's 10 inliers and the first try offers no
+/// candidate; without the pair office_w4 is a separate model. The pair
+/// joins two parts of the pair graph, so it gets the second try (peaks of
+/// 8, dense threshold 0.7 degrees), which verifies it: the true pose's
+/// dense support is 2.0 times the next candidate's (a pose 109 degrees
+/// away). Its pose is 2.1 degrees of rotation and 8.0 of direction off
+/// (the matches crowd the door frame), so the bounds are 4 and 12, far
+/// from every other candidate.
+#[test]
+fn sfm_verifies_a_doorway_pair_with_eight_true_sparse_matches_on_a_second_try() {
+    let d = tmp("thin_doorway");
+    let cap = d.join("cap");
+    let o = bin().args(["scene", "--preset", "office", "--views", "pano_011,pano_029", "-o"]).arg(&cap).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = bin().arg("sfm").arg(&cap).arg("-o").arg(d.join("off")).args(["--thin-scan-min", "0"]).output().unwrap();
+    let e = error_line(&o);
+    assert!(e.contains("no pair of images was verified"), "{e}");
+    let out = d.join("on");
+    let o = bin().arg("sfm").arg(&cap).arg("-o").arg(&out).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("1 on a second try"), "{}", String::from_utf8_lossy(&o.stdout));
+    let two_view: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("two_view.json")).unwrap()).unwrap();
+    assert_eq!(two_view[0]["second_try"], true, "{two_view}");
+    let (rotation, direction) = only_pair_error(&cap, &out);
+    assert!(rotation < 4.0 && direction < 12.0, "rotation off by {rotation:.2} deg, direction by {direction:.2} deg");
+}

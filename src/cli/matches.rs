@@ -7,7 +7,7 @@ use im360::raster::Raster;
 use im360::sfm::dense::DenseOptions;
 use im360::sfm::external::{PairMatches, PixelMatch};
 use im360::sfm::features::{self, FeatureOptions, Features};
-use im360::sfm::matcher::{self, MatcherOptions, PairResult};
+use im360::sfm::matcher::{self, MatcherOptions, PairResult, ThinPairOptions};
 use im360::sfm::matching::Descriptors;
 use im360::sfm::pair_cache::{file_identity, FeatureCache, PairCache};
 use im360::sfm::ransac::RansacOptions;
@@ -102,6 +102,17 @@ pub struct MatchArgs {
     /// degrees (less counts in proportion; 0: every match counts as one)
     #[arg(long, default_value_t = MatcherOptions::default().full_parallax_deg)]
     pub full_parallax_deg: f64,
+    /// Second try for a levelled pair that failed: the fewest sparse inliers
+    /// of an upright peak (the first try asks for 10); 0: no second try
+    #[arg(long, default_value_t = ThinPairOptions::default().scan_min_inliers)]
+    pub thin_scan_min: usize,
+    /// Second try: the dense inlier threshold, degrees (the first try uses 0.5)
+    #[arg(long, default_value_t = ThinPairOptions::default().dense_threshold_deg)]
+    pub thin_dense_deg: f64,
+    /// Second try: the winning candidate's dense support must be at least
+    /// this multiple of every other candidate's
+    #[arg(long, default_value_t = ThinPairOptions::default().margin)]
+    pub thin_margin: f64,
     /// Match every pair again, rather than take the pairs OUT/pair_cache
     /// holds (each pair is stored there as it is matched, so a stopped run
     /// resumes at the next pair), and extract every image's features again
@@ -112,9 +123,13 @@ pub struct MatchArgs {
 
 /// Angles that must be finite and not negative (clap parses "nan").
 fn check_angles(a: &MatchArgs) -> Result<()> {
-    for (flag, v) in
-        [("--full-parallax-deg", a.full_parallax_deg), ("--dense-fallback-deg", a.dense_fallback_deg), ("--ransac-deg", a.ransac_deg)]
-    {
+    for (flag, v) in [
+        ("--full-parallax-deg", a.full_parallax_deg),
+        ("--dense-fallback-deg", a.dense_fallback_deg),
+        ("--ransac-deg", a.ransac_deg),
+        ("--thin-dense-deg", a.thin_dense_deg),
+        ("--thin-margin", a.thin_margin),
+    ] {
         if !v.is_finite() || v < 0.0 {
             bail!("{flag} {v}: give a finite angle of 0 degrees or more");
         }
@@ -432,6 +447,72 @@ fn close_loops(
     Ok(())
 }
 
+/// The two images' dense working panoramas, when dense matching is on.
+fn working_pair(working: &[Option<Raster>], i: usize, j: usize) -> Option<(&Raster, &Raster)> {
+    working[i].as_ref().zip(working[j].as_ref())
+}
+
+/// The second try (`matcher::second_try`) for each failed pair whose images
+/// lie in different components of the verified pairs' graph, in pair order;
+/// a pair it verifies joins them before the next pair is judged. Results
+/// are cached beside the first tries' (a failed second try too).
+#[allow(clippy::too_many_arguments)]
+fn second_tries(
+    ctx: &GpuContext,
+    cap: &Capture,
+    results: &mut [(usize, usize, PairResult)],
+    working: &[Option<Raster>],
+    opts: &MatcherOptions,
+    cache: &PairCache,
+    identities: &[String],
+    width: u32,
+) -> Result<()> {
+    if opts.thin.is_none() || opts.dense.is_none() {
+        return Ok(());
+    }
+    let component = |results: &[(usize, usize, PairResult)]| {
+        let edges = results.iter().filter(|(_, _, r)| r.is_verified() && !r.pure_rotation).map(|(i, j, _)| (*i, *j));
+        let mut label = vec![0; cap.names.len()];
+        for (c, members) in im360::sfm::mapper::components_of(cap.names.len(), edges).iter().enumerate() {
+            for &m in members {
+                label[m] = c;
+            }
+        }
+        label
+    };
+    let mut label = component(results);
+    for k in 0..results.len() {
+        let (i, j) = (results[k].0, results[k].1);
+        let r = &results[k].2;
+        if r.is_verified() || r.pure_rotation || label[i] == label[j] {
+            continue;
+        }
+        let (sa, sb) = (stem(cap, i), stem(cap, j));
+        let name_b = format!("{sb}--second-try");
+        let ids = [identities[i].clone(), identities[j].clone()];
+        let second = match cache.get(&sa, &name_b, &ids) {
+            Some(s) => s,
+            None => {
+                log::debug!("second try: pair {} {}", cap.names[i], cap.names[j]);
+                let s = matcher::second_try(ctx, r, width, working_pair(working, i, j), opts)?.unwrap_or_default();
+                cache.put(&sa, &name_b, &ids, &s)?;
+                s
+            }
+        };
+        if second.is_verified() {
+            log::info!(
+                "{} - {}: verified on a second try (thin pair; {} dense matches); it joins two parts of the pair graph",
+                cap.names[i],
+                cap.names[j],
+                second.dense.len()
+            );
+            results[k].2 = second;
+            label = component(results);
+        }
+    }
+    Ok(())
+}
+
 pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
     let t0 = std::time::Instant::now();
     check_angles(&a)?;
@@ -477,6 +558,11 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
             max_tilt_deg: (!a.no_upright).then_some(a.max_tilt_deg),
             upright_peaks: a.upright_peaks,
             full_parallax_deg: a.full_parallax_deg,
+            thin: (a.thin_scan_min > 0).then_some(ThinPairOptions {
+                scan_min_inliers: a.thin_scan_min,
+                dense_threshold_deg: a.thin_dense_deg,
+                margin: a.thin_margin,
+            }),
             ..Default::default()
         };
         if a.pairs.as_deref() == Some("auto") {
@@ -507,11 +593,7 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
             }
             // The debug lines that follow are this pair's (the bar is not in a log).
             log::debug!("pair {} {}", cap.names[i], cap.names[j]);
-            let w = match (&working[i], &working[j]) {
-                (Some(x), Some(y)) => Some((x, y)),
-                _ => None,
-            };
-            let r = matcher::match_pair(&ctx, &feats[i], &feats[j], w, &opts)?;
+            let r = matcher::match_pair(&ctx, &feats[i], &feats[j], working_pair(&working, i, j), &opts)?;
             cache.put(&sa, &sb, &ids, &r)?;
             results.push((i, j, r));
             bar.inc(1);
@@ -527,6 +609,7 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
         if let Some(d) = &opts.dense {
             close_loops(&ctx, &cap, &mut results, &working, d, &opts, size)?;
         }
+        second_tries(&ctx, &cap, &mut results, &working, &opts, &cache, &identities, size.0)?;
         results.iter().filter(|(_, _, r)| r.is_verified()).map(|(i, j, r)| PairMatches { a: *i, b: *j, matches: r.verified() }).collect()
     };
     // Files of an earlier run into OUT/matches would read as this run's.
@@ -565,7 +648,7 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
             let p = r.pose?;
             Some(json!({
                 "a": cap.names[*i], "b": cap.names[*j], "b_from_a": pose_json(&p), "support": r.verified().len(),
-                "pure_rotation": r.pure_rotation,
+                "pure_rotation": r.pure_rotation, "second_try": r.thin,
             }))
         })
         .collect();
@@ -580,7 +663,7 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
             let (sp, inl, de) = (pt.score(&r.sparse), pt.score(&r.sparse_inliers()), pt.score(&r.dense));
             per_pair.push(json!({
                 "a": cap.names[*i], "b": cap.names[*j], "sparse": sp, "verified": r.is_verified(), "dense_rejected": r.dense_rejected, "planar": r.planar, "pure_rotation": r.pure_rotation,
-                "ransac_inliers": inl, "dense": de,
+                "second_try": r.thin, "ransac_inliers": inl, "dense": de,
                 "sparse_pose_error_deg": r.geometry.as_ref().map(|g| pt.pose_error_deg(&g.pose)),
                 "pose_error_deg": r.pose.as_ref().map(|p| pt.pose_error_deg(p)),
                 "rotation_error_deg": r.pose.as_ref().map(|p| pt.b.compose(&pt.a.inverse()).rotation_angle_to(p).to_degrees()),
@@ -608,6 +691,7 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
         }
     }
     let verified = results.iter().filter(|(_, _, r)| r.is_verified()).count();
+    let second_try = results.iter().filter(|(_, _, r)| r.thin).count();
     let retrieval_report = match (&truth, a.pairs.as_deref()) {
         (Some(tr), Some("auto")) => Some(retrieval_scores(&cap, tr, &pair_list, &pair_matches, size)?),
         _ => None,
@@ -618,7 +702,7 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
     let report = json!({
         "retrieval": retrieval_report,
         "images": cap.names.len(), "features_per_image": feature_counts, "pairs": pair_list.len(),
-        "verified_pairs": verified, "matched_pairs": pair_matches.len(),
+        "verified_pairs": verified, "verified_on_second_try": second_try, "matched_pairs": pair_matches.len(),
         "tracks": stats.tracks, "mean_track_length": stats.mean_length, "track_conflicts": stats.conflicts,
         "seconds": t0.elapsed().as_secs_f64(),
         "gt": if truth.is_none() { serde_json::Value::Null } else { json!({
@@ -628,10 +712,11 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
     });
     im360::io::write_atomic(&a.output.join("match_report.json"), serde_json::to_string_pretty(&report)?.as_bytes())?;
     println!(
-        "{} images, {} pairs ({} verified): {} tracks (mean length {:.2}) in {:.1} s -> {}",
+        "{} images, {} pairs ({} verified{}): {} tracks (mean length {:.2}) in {:.1} s -> {}",
         cap.names.len(),
         pair_list.len(),
         verified,
+        if second_try > 0 { format!(", {second_try} on a second try") } else { String::new() },
         stats.tracks,
         stats.mean_length,
         t0.elapsed().as_secs_f64(),

@@ -153,6 +153,12 @@ impl Reconstruction {
 
 /// Connected components of the pair graph, largest first.
 pub fn components(n: usize, pairs: &[PairGeometry]) -> Vec<Vec<usize>> {
+    components_of(n, pairs.iter().map(|g| (g.a, g.b)))
+}
+
+/// Connected components of `n` images joined by `edges`, largest first
+/// (ties by first image).
+pub fn components_of(n: usize, edges: impl IntoIterator<Item = (usize, usize)>) -> Vec<Vec<usize>> {
     let mut parent: Vec<usize> = (0..n).collect();
     fn find(p: &mut [usize], x: usize) -> usize {
         let mut r = x;
@@ -167,8 +173,8 @@ pub fn components(n: usize, pairs: &[PairGeometry]) -> Vec<Vec<usize>> {
         }
         r
     }
-    for g in pairs {
-        let (ra, rb) = (find(&mut parent, g.a), find(&mut parent, g.b));
+    for (a, b) in edges {
+        let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
         if ra != rb {
             parent[ra.max(rb)] = ra.min(rb);
         }

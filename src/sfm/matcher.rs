@@ -41,6 +41,27 @@ pub struct MatcherOptions {
     /// a median parallax of 6.5 degrees against 36: by parallax the truth
     /// wins, 125.6 to 105.3.
     pub full_parallax_deg: f64,
+    /// A second try, with relaxed settings, for a levelled pair that failed
+    /// (`ThinPairOptions`); `None` for none.
+    pub thin: Option<ThinPairOptions>,
+}
+
+/// Relaxed settings for a levelled pair that failed verification.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ThinPairOptions {
+    /// Fewest sparse inliers of an upright peak (the first try asks for 10).
+    pub scan_min_inliers: usize,
+    /// Dense inlier threshold, degrees (the first try uses `DenseOptions::threshold_deg`).
+    pub dense_threshold_deg: f64,
+    /// The winner's dense support must be at least this multiple of every
+    /// other candidate's.
+    pub margin: f64,
+}
+
+impl Default for ThinPairOptions {
+    fn default() -> Self {
+        Self { scan_min_inliers: 8, dense_threshold_deg: 0.7, margin: 1.5 }
+    }
 }
 
 impl Default for MatcherOptions {
@@ -53,6 +74,7 @@ impl Default for MatcherOptions {
             max_tilt_deg: Some(45.0),
             upright_peaks: 8,
             full_parallax_deg: 10.0,
+            thin: Some(ThinPairOptions::default()),
         }
     }
 }
@@ -88,6 +110,8 @@ pub struct PairResult {
     pub candidates: Vec<CandidateOutcome>,
     /// The candidate that `pose` and `dense` come from.
     pub chosen: Option<usize>,
+    /// Verified by the second, relaxed try (`ThinPairOptions`).
+    pub thin: bool,
 }
 
 /// One candidate relative pose of a pair and what it explains.
@@ -217,111 +241,205 @@ pub fn match_pair(
             g.alternatives.extend(peaks.iter().map(|p| p.pose));
             Some(g)
         }
-        None => peaks.first().map(|best| TwoView {
-            e: super::epipolar::essential(&best.pose),
-            pose: best.pose,
-            inliers: best.inliers.clone(),
-            num_inliers: best.num_inliers,
-            hypotheses: 0,
-            alternatives: peaks[1..].iter().map(|p| p.pose).collect(),
-        }),
+        None => from_peaks(&peaks),
     };
-    let Some(g) = &geometry else {
-        return Ok(PairResult { sparse, geometry, ..Default::default() });
+    Pair { ctx, width: fa.width, u1: &u1, u2: &u2, working }.verify(sparse, geometry, o, o.dense.as_ref())
+}
+
+/// A second try, with relaxed settings (`MatcherOptions::thin`), for a
+/// levelled pair whose first try (`match_pair`, giving `first`) failed: the
+/// verified pair, or `None`. `width` is the feature images' width.
+///
+/// Thin pairs: a doorway that shows each camera a sliver of the other's
+/// room. `office_w4`'s only link (pano_011-029) has 8 true sparse matches
+/// of 44, so its true yaw peaks under the scan's usual 10 inliers, and its
+/// true pose's dense matches fit within 0.7 degrees but not 0.5 (they crowd
+/// the door frame). Relaxed for every pair, both settings offered wrong
+/// candidates elsewhere, and on `tiny` they verified two rough pairs that
+/// the first try had rightly left out (AUC@3 fell from 81.6 to 46.9), so
+/// the caller tries only pairs that would join two otherwise separate
+/// parts of the pair graph, and the winner must clearly beat the other
+/// candidates.
+pub fn second_try(
+    ctx: &GpuContext,
+    first: &PairResult,
+    width: u32,
+    working: Option<(&Raster, &Raster)>,
+    o: &MatcherOptions,
+) -> Result<Option<PairResult>> {
+    let (Some(thin), Some(d), Some(_), true) = (&o.thin, &o.dense, working, o.max_tilt_deg.is_some()) else {
+        return Ok(None);
     };
-    let (i1, i2): (Vec<DVec3>, Vec<DVec3>) = u1.iter().zip(&u2).zip(&g.inliers).filter(|(_, k)| **k).map(|((a, b), _)| (*a, *b)).unzip();
-    let rotation_ratio = super::degenerate::rotation_ratio(&i1, &i2, o.ransac.threshold_deg);
-    let pure_rotation = rotation_ratio > o.pure_rotation_ratio;
-    if pure_rotation {
-        log::debug!("pure rotation: one rotation explains {:.0}% of the inliers", 100.0 * rotation_ratio);
+    if first.is_verified() || first.pure_rotation || first.sparse.is_empty() {
+        return Ok(None);
     }
-    let mut alternatives = planar_alternatives(&u1, &u2, g, o.ransac.threshold_deg);
-    let planar = !alternatives.is_empty();
-    alternatives.extend(g.alternatives.iter().copied());
-    let candidates: Vec<Pose> = std::iter::once(g.pose).chain(alternatives).collect();
-    let candidates = match o.max_tilt_deg {
-        Some(max) => {
-            // Levelled panoramas: each candidate starts dense matching from
-            // its upright twin, so the epipolar circles swept are the true
-            // ones when the candidate's error was its tilt.
-            let uo = UprightOptions { threshold_deg: o.ransac.threshold_deg, min_inliers: 8, ..Default::default() };
-            let upright_starts: Vec<Pose> = upright_candidates(&candidates, max.to_radians())
-                .iter()
-                .map(|c| upright::fit_levelled(&u1, &u2, upright::yaw_of(&c.rotation), 5.0, &uo).map_or(*c, |f| f.0))
-                .collect();
-            upright_candidates(&upright_starts, max.to_radians())
+    let (u1, u2) = bearings(&first.sparse, &Erp::new(width, width / 2));
+    let peaks = upright::estimate(
+        &u1,
+        &u2,
+        &UprightOptions {
+            threshold_deg: o.ransac.threshold_deg,
+            seed: o.ransac.seed,
+            max_peaks: o.upright_peaks,
+            min_inliers: thin.scan_min_inliers,
+            ..Default::default()
+        },
+    );
+    if peaks.is_empty() {
+        log::debug!("second try: no upright peak with {} inliers", thin.scan_min_inliers);
+        return Ok(None);
+    }
+    log::debug!(
+        "second try: {} upright peaks with at least {} inliers; dense threshold {} deg",
+        peaks.len(),
+        thin.scan_min_inliers,
+        thin.dense_threshold_deg
+    );
+    let td = DenseOptions { threshold_deg: thin.dense_threshold_deg, ..*d };
+    let pair = Pair { ctx, width, u1: &u1, u2: &u2, working };
+    let mut t = pair.verify(first.sparse.clone(), from_peaks(&peaks), o, Some(&td))?;
+    let Some(chosen) = t.chosen else { return Ok(None) };
+    let best = t.candidates[chosen].dense_support;
+    let runner_up = t.candidates.iter().enumerate().filter(|(k, _)| *k != chosen).map(|(_, c)| c.dense_support).fold(0.0, f64::max);
+    if best < thin.margin * runner_up {
+        log::debug!("second try: the best dense support, {best:.1}, is not {}x the next, {runner_up:.1}", thin.margin);
+        return Ok(None);
+    }
+    log::debug!("second try verified the pair: dense support {best:.1} against {runner_up:.1}");
+    t.thin = true;
+    Ok(Some(t))
+}
+
+/// The sparse geometry the upright scan's peaks stand for, best first.
+fn from_peaks(peaks: &[upright::UprightPose]) -> Option<TwoView> {
+    peaks.first().map(|best| TwoView {
+        e: super::epipolar::essential(&best.pose),
+        pose: best.pose,
+        inliers: best.inliers.clone(),
+        num_inliers: best.num_inliers,
+        hypotheses: 0,
+        alternatives: peaks[1..].iter().map(|p| p.pose).collect(),
+    })
+}
+
+/// One pair's bearings and working images, for verification.
+struct Pair<'a> {
+    ctx: &'a GpuContext,
+    /// Width of the feature images (dense matches are given in its pixels).
+    width: u32,
+    u1: &'a [DVec3],
+    u2: &'a [DVec3],
+    working: Option<(&'a Raster, &'a Raster)>,
+}
+
+impl Pair<'_> {
+    /// Verify the sparse geometry's candidate poses (dense matching with
+    /// `dense`, when on, chooses between them).
+    fn verify(
+        &self,
+        sparse: Vec<PixelMatch>,
+        geometry: Option<TwoView>,
+        o: &MatcherOptions,
+        dense: Option<&DenseOptions>,
+    ) -> Result<PairResult> {
+        let (ctx, u1, u2, working) = (self.ctx, self.u1, self.u2, self.working);
+        let Some(g) = &geometry else {
+            return Ok(PairResult { sparse, geometry, ..Default::default() });
+        };
+        let (i1, i2): (Vec<DVec3>, Vec<DVec3>) = u1.iter().zip(u2).zip(&g.inliers).filter(|(_, k)| **k).map(|((a, b), _)| (*a, *b)).unzip();
+        let rotation_ratio = super::degenerate::rotation_ratio(&i1, &i2, o.ransac.threshold_deg);
+        let pure_rotation = rotation_ratio > o.pure_rotation_ratio;
+        if pure_rotation {
+            log::debug!("pure rotation: one rotation explains {:.0}% of the inliers", 100.0 * rotation_ratio);
         }
-        None => candidates,
-    };
-    if candidates.is_empty() {
-        log::debug!("no candidate pose is upright within {:?} degrees", o.max_tilt_deg);
-        return Ok(PairResult { sparse, geometry, dense_rejected: true, planar, pure_rotation, ..Default::default() });
-    }
-    // Epipolar circles need a translation: a pure rotation gets no dense pass.
-    let (Some(d), Some((wa, wb)), false) = (&o.dense, working, pure_rotation) else {
-        let sparse_verified = agreeing(&candidates[0], &u1, &u2, o.ransac.threshold_deg);
-        let pose = Some(candidates[0]);
-        return Ok(PairResult { sparse, geometry, pose, sparse_verified, planar, pure_rotation, ..Default::default() });
-    };
-    // Every candidate pose gets a dense pass; the one that explains the most
-    // of the images, counted by parallax, wins (the wrong planar solution
-    // matches only the plane, a mirror pose only at low parallax).
-    let mut outcomes: Vec<CandidateOutcome> = vec![];
-    for start in candidates {
-        if log::log_enabled!(log::Level::Debug) {
-            let e = super::epipolar::essential(&start);
-            let th2 = super::epipolar::sin2_threshold(o.ransac.threshold_deg);
-            let mut errs: Vec<f64> =
-                u1.iter().zip(&u2).map(|(a, b)| super::essential::sin2_error(&e, *a, *b)).filter(|&x| x < th2).collect();
-            errs.sort_by(|a, b| a.total_cmp(b));
-            let msac: f64 = errs.iter().sum::<f64>() + (u1.len() - errs.len()) as f64 * th2;
-            let ep1 = -(start.rotation.transpose() * start.translation).normalize();
-            let ep2 = start.translation.normalize();
-            let far = u1
-                .iter()
-                .zip(&u2)
-                .filter(|(a, b)| super::essential::sin2_error(&e, **a, **b) < th2)
-                .filter(|(a, b)| a.dot(ep1).abs() < 15f64.to_radians().cos() && b.dot(ep2).abs() < 15f64.to_radians().cos())
-                .count();
-            let front = super::essential::count_in_front(&start, &i1, &i2);
+        let mut alternatives = planar_alternatives(u1, u2, g, o.ransac.threshold_deg);
+        let planar = !alternatives.is_empty();
+        alternatives.extend(g.alternatives.iter().copied());
+        let candidates: Vec<Pose> = std::iter::once(g.pose).chain(alternatives).collect();
+        let candidates = match o.max_tilt_deg {
+            Some(max) => {
+                // Levelled panoramas: each candidate starts dense matching from
+                // its upright twin, so the epipolar circles swept are the true
+                // ones when the candidate's error was its tilt.
+                let uo = UprightOptions { threshold_deg: o.ransac.threshold_deg, min_inliers: 8, ..Default::default() };
+                let upright_starts: Vec<Pose> = upright_candidates(&candidates, max.to_radians())
+                    .iter()
+                    .map(|c| upright::fit_levelled(u1, u2, upright::yaw_of(&c.rotation), 5.0, &uo).map_or(*c, |f| f.0))
+                    .collect();
+                upright_candidates(&upright_starts, max.to_radians())
+            }
+            None => candidates,
+        };
+        if candidates.is_empty() {
+            log::debug!("no candidate pose is upright within {:?} degrees", o.max_tilt_deg);
+            return Ok(PairResult { sparse, geometry, dense_rejected: true, planar, pure_rotation, ..Default::default() });
+        }
+        // Epipolar circles need a translation: a pure rotation gets no dense pass.
+        let (Some(d), Some((wa, wb)), false) = (dense, working, pure_rotation) else {
+            let sparse_verified = agreeing(&candidates[0], u1, u2, o.ransac.threshold_deg);
+            let pose = Some(candidates[0]);
+            return Ok(PairResult { sparse, geometry, pose, sparse_verified, planar, pure_rotation, ..Default::default() });
+        };
+        // Every candidate pose gets a dense pass; the one that explains the most
+        // of the images, counted by parallax, wins (the wrong planar solution
+        // matches only the plane, a mirror pose only at low parallax).
+        let mut outcomes: Vec<CandidateOutcome> = vec![];
+        for start in candidates {
+            if log::log_enabled!(log::Level::Debug) {
+                let e = super::epipolar::essential(&start);
+                let th2 = super::epipolar::sin2_threshold(o.ransac.threshold_deg);
+                let mut errs: Vec<f64> =
+                    u1.iter().zip(u2).map(|(a, b)| super::essential::sin2_error(&e, *a, *b)).filter(|&x| x < th2).collect();
+                errs.sort_by(|a, b| a.total_cmp(b));
+                let msac: f64 = errs.iter().sum::<f64>() + (u1.len() - errs.len()) as f64 * th2;
+                let ep1 = -(start.rotation.transpose() * start.translation).normalize();
+                let ep2 = start.translation.normalize();
+                let far = u1
+                    .iter()
+                    .zip(u2)
+                    .filter(|(a, b)| super::essential::sin2_error(&e, **a, **b) < th2)
+                    .filter(|(a, b)| a.dot(ep1).abs() < 15f64.to_radians().cos() && b.dot(ep2).abs() < 15f64.to_radians().cos())
+                    .count();
+                let front = super::essential::count_in_front(&start, &i1, &i2);
+                log::debug!(
+                    "candidate sparse support: {} inliers ({far} over 15 deg from the epipoles, {front} of the RANSAC inliers in front), median error {:.3} deg, MSAC {:.1} thresholds",
+                    errs.len(),
+                    errs.get(errs.len() / 2).map_or(0.0, |x| x.sqrt().asin().to_degrees()),
+                    msac / th2
+                );
+            }
+            let dp = dense::match_pair(ctx, wa, wb, &start, d, self.width)?;
             log::debug!(
-                "candidate sparse support: {} inliers ({far} over 15 deg from the epipoles, {front} of the RANSAC inliers in front), median error {:.3} deg, MSAC {:.1} thresholds",
-                errs.len(),
-                errs.get(errs.len() / 2).map_or(0.0, |x| x.sqrt().asin().to_degrees()),
-                msac / th2
+                "candidate pose (rotation {:.1} deg, t {:.2?}): {}",
+                start.rotation_angle_to(&Pose::IDENTITY).to_degrees(),
+                start.translation.to_array(),
+                dp.as_ref().map_or("rejected by dense matching".to_string(), |p| format!(
+                    "{} dense matches of {}",
+                    p.matches.len(),
+                    p.candidates
+                ))
             );
+            let sparse_inliers = agreeing(&start, u1, u2, o.ransac.threshold_deg).iter().filter(|k| **k).count();
+            let dense_support = dp.as_ref().map_or(0.0, |p| p.parallax_support(self.width, o.full_parallax_deg));
+            if let Some(p) = &dp {
+                log::debug!(
+                    "candidate dense support {dense_support:.1} of {} matches (full at {} deg of parallax)",
+                    p.matches.len(),
+                    o.full_parallax_deg
+                );
+            }
+            outcomes.push(CandidateOutcome { start, sparse_inliers, dense: dp, dense_support });
         }
-        let dp = dense::match_pair(ctx, wa, wb, &start, d, fa.width)?;
-        log::debug!(
-            "candidate pose (rotation {:.1} deg, t {:.2?}): {}",
-            start.rotation_angle_to(&Pose::IDENTITY).to_degrees(),
-            start.translation.to_array(),
-            dp.as_ref().map_or("rejected by dense matching".to_string(), |p| format!(
-                "{} dense matches of {}",
-                p.matches.len(),
-                p.candidates
-            ))
-        );
-        let sparse_inliers = agreeing(&start, &u1, &u2, o.ransac.threshold_deg).iter().filter(|k| **k).count();
-        let dense_support = dp.as_ref().map_or(0.0, |p| p.parallax_support(fa.width, o.full_parallax_deg));
-        if let Some(p) = &dp {
-            log::debug!(
-                "candidate dense support {dense_support:.1} of {} matches (full at {} deg of parallax)",
-                p.matches.len(),
-                o.full_parallax_deg
-            );
-        }
-        outcomes.push(CandidateOutcome { start, sparse_inliers, dense: dp, dense_support });
+        let mut r = PairResult { sparse, geometry, planar, pure_rotation, candidates: outcomes, ..Default::default() };
+        let best = r
+            .candidates
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| c.dense.is_some())
+            .max_by(|(i, x), (j, y)| x.dense_support.total_cmp(&y.dense_support).then(j.cmp(i)));
+        r.choose(best.map(|b| b.0), u1, u2, o.ransac.threshold_deg);
+        Ok(r)
     }
-    let mut r = PairResult { sparse, geometry, planar, pure_rotation, candidates: outcomes, ..Default::default() };
-    let best = r
-        .candidates
-        .iter()
-        .enumerate()
-        .filter(|(_, c)| c.dense.is_some())
-        .max_by(|(i, x), (j, y)| x.dense_support.total_cmp(&y.dense_support).then(j.cmp(i)));
-    r.choose(best.map(|b| b.0), &u1, &u2, o.ransac.threshold_deg);
-    Ok(r)
 }
 
 /// Which correspondences `pose` explains within `threshold_deg`.
