@@ -1227,7 +1227,16 @@ fn sfm_verifies_a_thin_doorway_pair_whose_sparse_pose_is_rough() {
     let cap = d.join("cap");
     let o = bin().args(["scene", "--preset", "office", "--views", "pano_006,pano_017", "-o"]).arg(&cap).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
-    let o = bin().arg("sfm").arg(&cap).arg("-o").arg(d.join("off")).args(["--dense-fallback-deg", "0"]).output().unwrap();
+    // The second try for thin pairs verifies this pair too; it is off here
+    // so that the test is the fallback's.
+    let o = bin()
+        .arg("sfm")
+        .arg(&cap)
+        .arg("-o")
+        .arg(d.join("off"))
+        .args(["--dense-fallback-deg", "0", "--thin-scan-min", "0"])
+        .output()
+        .unwrap();
     let e = error_line(&o);
     assert!(e.contains("no pair of images was verified"), "{e}");
     let out = d.join("on");
