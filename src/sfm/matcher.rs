@@ -221,16 +221,7 @@ pub fn match_pair(
     // 8-point samples miss (few inliers) or get wrong (inliers on one door
     // frame); its peaks join the candidates, or stand in for RANSAC's.
     let peaks = match o.max_tilt_deg {
-        Some(_) => upright::estimate(
-            &u1,
-            &u2,
-            &UprightOptions {
-                threshold_deg: o.ransac.threshold_deg,
-                seed: o.ransac.seed,
-                max_peaks: o.upright_peaks,
-                ..Default::default()
-            },
-        ),
+        Some(_) => upright_peaks(&u1, &u2, o, UprightOptions::default().min_inliers),
         None => vec![],
     };
     for p in &peaks {
@@ -274,17 +265,7 @@ pub fn second_try(
         return Ok(None);
     }
     let (u1, u2) = bearings(&first.sparse, &Erp::new(width, width / 2));
-    let peaks = upright::estimate(
-        &u1,
-        &u2,
-        &UprightOptions {
-            threshold_deg: o.ransac.threshold_deg,
-            seed: o.ransac.seed,
-            max_peaks: o.upright_peaks,
-            min_inliers: thin.scan_min_inliers,
-            ..Default::default()
-        },
-    );
+    let peaks = upright_peaks(&u1, &u2, o, thin.scan_min_inliers);
     if peaks.is_empty() {
         log::debug!("second try: no upright peak with {} inliers", thin.scan_min_inliers);
         return Ok(None);
@@ -308,6 +289,18 @@ pub fn second_try(
     log::debug!("second try verified the pair: dense support {best:.1} against {runner_up:.1}");
     t.thin = true;
     Ok(Some(t))
+}
+
+/// The upright scan's peaks of at least `min_inliers` sparse inliers, with the matcher's threshold, seed and peak count.
+fn upright_peaks(u1: &[DVec3], u2: &[DVec3], o: &MatcherOptions, min_inliers: usize) -> Vec<upright::UprightPose> {
+    let uo = UprightOptions {
+        threshold_deg: o.ransac.threshold_deg,
+        seed: o.ransac.seed,
+        max_peaks: o.upright_peaks,
+        min_inliers,
+        ..Default::default()
+    };
+    upright::estimate(u1, u2, &uo)
 }
 
 /// The sparse geometry the upright scan's peaks stand for, best first.
