@@ -1,13 +1,15 @@
 // Sums mlp_weight_grad.wgsl's per-segment partial gradients in segment
-// order (deterministic), one invocation per parameter. Host and CPU
+// order (deterministic), one invocation per parameter, onto what
+// d_weights holds when `accumulate` is set (a batch of several point sets,
+// such as the texture optimisation's views, one after another). Host and CPU
 // reference: src/geometry/mlp.rs.
 #import dispatch
 
 struct Params {
     n_params: u32,
     segments: u32,
-    _pad0: u32,
-    _pad1: u32,
+    accumulate: u32,
+    _pad: u32,
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
@@ -23,6 +25,9 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     var s = 0.0;
     for (var k = 0u; k < params.segments; k++) {
         s += partials[k * params.n_params + j];
+    }
+    if params.accumulate != 0u {
+        s = d_weights[j] + s;
     }
     d_weights[j] = s;
 }

@@ -2,7 +2,10 @@
 // 32 -> 32 -> RGB (3), ReLU, one pixel per invocation: mlp_forward.wgsl's
 // arithmetic and layouts (common/mlp.wgsl) with every width a constant, so
 // that llvmpipe unrolls the loops and keeps the activations in registers
-// rather than in per-lane arrays indexed at run time. Host:
+// rather than in per-lane arrays indexed at run time. The hidden
+// activations are stored only for the points kept, and every point's ReLU
+// masks (common/specular_net.wgsl).
+// Host:
 // src/geometry/mlp.rs (FIXED_DIMS); CPU reference: geometry::mlp::forward_cpu.
 #import dispatch
 #import mlp_weights
@@ -12,6 +15,7 @@
 @group(0) @binding(2) var<storage, read> inputs: array<f32>;
 @group(0) @binding(3) var<storage, read_write> outputs: array<f32>;
 @group(0) @binding(4) var<storage, read_write> hidden: array<f32>;
+@group(0) @binding(5) var<storage, read_write> masks: array<u32>;
 
 @compute @workgroup_size(64, 1, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
@@ -23,6 +27,9 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     for (var i = 0u; i < D0; i++) {
         x[i] = inputs[pt * D0 + i];
     }
+    let keep = kept(pt);
+    var m1 = 0u;
+    var m2 = 0u;
     var h1: array<f32, H>;
     for (var o = 0u; o < H; o++) {
         var z = mlp_weight(B1 + o);
@@ -30,7 +37,10 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             z += mlp_weight(W1 + o * D0 + i) * x[i];
         }
         h1[o] = max(z, 0.0);
-        hidden[pt * HS + o] = h1[o];
+        m1 |= select(0u, 1u << o, h1[o] > 0.0);
+        if keep {
+            hidden[pt * HS + o] = h1[o];
+        }
     }
     var h2: array<f32, H>;
     for (var o = 0u; o < H; o++) {
@@ -39,8 +49,13 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             z += mlp_weight(W2 + o * H + i) * h1[i];
         }
         h2[o] = max(z, 0.0);
-        hidden[pt * HS + H + o] = h2[o];
+        m2 |= select(0u, 1u << o, h2[o] > 0.0);
+        if keep {
+            hidden[pt * HS + H + o] = h2[o];
+        }
     }
+    masks[pt * MASK_WORDS] = m1;
+    masks[pt * MASK_WORDS + 1u] = m2;
     for (var o = 0u; o < D3; o++) {
         var z = mlp_weight(B3 + o);
         for (var i = 0u; i < H; i++) {

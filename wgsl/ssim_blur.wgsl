@@ -4,6 +4,12 @@
 // border. Zero padding keeps the blur its own adjoint (the weights are
 // symmetric), so the same two passes carry the SSIM gradient back to the
 // pixels. Host and CPU reference: src/texture/ssim.rs.
+//
+// Each invocation writes a run of RUN consecutive pixels along the axis
+// from RUN + 10 loads held in registers: on lavapipe a storage load is a
+// per-lane scalar loop, and one pixel per invocation (11 loads each) made
+// this pass 40% of an optimisation step. The taps are summed in the CPU
+// reference's order.
 #import dispatch
 
 struct Params {
@@ -20,33 +26,57 @@ struct Params {
 @group(0) @binding(2) var<storage, read_write> dst: array<vec4<f32>>;
 
 const RADIUS: i32 = 5;
+// Keep in step with RUN in src/texture/ssim.rs (the host's dispatch size).
+const RUN: i32 = 8;
+const SPAN: i32 = 18; // RUN + 2 * RADIUS
 
 @compute @workgroup_size(64, 1, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
     let i = workgroup_linear(wid, nwg) * 64u + li;
-    let n = params.width * params.height;
-    if i >= n * params.groups {
+    let w = params.width;
+    let h = params.height;
+    let along = select(w, h, params.axis == 1u);
+    let runs = (along + u32(RUN) - 1u) / u32(RUN);
+    // Neighbouring invocations take neighbouring runs of a row, or
+    // neighbouring columns of a run of rows, so their loads stay close.
+    var run: u32;
+    var line: u32;
+    var group: u32;
+    if params.axis == 0u {
+        run = i % runs;
+        line = (i / runs) % h;
+        group = i / (runs * h);
+    } else {
+        line = i % w;
+        run = (i / w) % runs;
+        group = i / (w * runs);
+    }
+    if group >= params.groups {
         return;
     }
-    let group = i / n;
-    let pix = i % n;
-    let x = i32(pix % params.width);
-    let y = i32(pix / params.width);
-    let base = group * n;
-    var s = vec4<f32>(0.0);
-    for (var k = -RADIUS; k <= RADIUS; k++) {
-        let w = params.weights[u32(k + RADIUS) / 4u][u32(k + RADIUS) % 4u];
-        if params.axis == 0u {
-            let xx = x + k;
-            if xx >= 0 && xx < i32(params.width) {
-                s += w * src[base + u32(y) * params.width + u32(xx)];
-            }
-        } else {
-            let yy = y + k;
-            if yy >= 0 && yy < i32(params.height) {
-                s += w * src[base + u32(yy) * params.width + u32(x)];
-            }
+    let base = group * w * h;
+    // pixel p along the axis: base + line * w + p (rows), base + p * w + line (columns)
+    let first = base + select(line * w, line, params.axis == 1u);
+    let step = select(1u, w, params.axis == 1u);
+    let start = i32(run) * RUN - RADIUS;
+    var win: array<vec4<f32>, SPAN>;
+    for (var j = 0; j < SPAN; j++) {
+        let p = start + j;
+        var v = vec4<f32>(0.0);
+        if p >= 0 && p < i32(along) {
+            v = src[first + u32(p) * step];
         }
+        win[j] = v;
     }
-    dst[i] = s;
+    for (var o = 0; o < RUN; o++) {
+        let p = start + RADIUS + o;
+        if p >= i32(along) {
+            break;
+        }
+        var s = vec4<f32>(0.0);
+        for (var k = 0; k <= 2 * RADIUS; k++) {
+            s += params.weights[u32(k) / 4u][u32(k) % 4u] * win[o + k];
+        }
+        dst[first + u32(p) * step] = s;
+    }
 }

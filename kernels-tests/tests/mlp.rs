@@ -170,12 +170,17 @@ fn adam_matches_cpu() {
 #[test]
 fn grad_reduce_matches_cpu_exactly() {
     let ctx = ctx();
-    // 0 segments (an empty batch), one, and counts with awkward sizes.
+    // 0 segments (an empty batch), one, and counts with awkward sizes, each
+    // overwriting and adding onto earlier gradients (a batch of views).
     for (n_params, segments) in [(1usize, 0usize), (1, 1), (65, 3), (3344, 37), (4160, 2)] {
         let partials = random(n_params * segments, (n_params + segments) as u64, 10.0);
-        let got = mlp::grad_reduce_gpu(&ctx, &partials, n_params, segments).unwrap();
-        let want = mlp::grad_reduce_cpu(&partials, n_params, segments);
-        assert_eq!(got, want, "{n_params} parameters, {segments} segments");
+        let earlier = random(n_params, 7 + n_params as u64, 3.0);
+        for onto in [None, Some(&earlier[..])] {
+            let got = mlp::grad_reduce_gpu(&ctx, &partials, n_params, segments, onto).unwrap();
+            let want = mlp::grad_reduce_cpu(&partials, n_params, segments, onto);
+            assert_eq!(got, want, "{n_params} parameters, {segments} segments, adding: {}", onto.is_some());
+        }
     }
-    assert!(mlp::grad_reduce_gpu(&ctx, &[0.0; 5], 2, 2).unwrap_err().to_string().contains("5 partial gradients"));
+    assert!(mlp::grad_reduce_gpu(&ctx, &[0.0; 5], 2, 2, None).unwrap_err().to_string().contains("5 partial gradients"));
+    assert!(mlp::grad_reduce_gpu(&ctx, &[0.0; 4], 2, 2, Some(&[0.0; 3])).unwrap_err().to_string().contains("3 gradients to add"));
 }

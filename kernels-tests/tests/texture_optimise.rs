@@ -24,7 +24,7 @@ use im360::export::ply::Mesh;
 use im360::raster::{pack_rgba8, PixelFormat, Raster};
 use im360::texture::atlas::{self, AtlasOptions};
 use im360::texture::bake::BakeView;
-use im360::texture::optimise::{self, OptimiseOptions};
+use im360::texture::optimise::{self, Appearance, OptimiseOptions};
 use im360::texture::photo::{self, LossWeights};
 use im360::texture::raster::{self, Fragment, GpuMesh, Lens};
 use im360::texture::sample::{self, Texture};
@@ -258,6 +258,19 @@ fn render_erp(ctx: &im360::gpu::GpuContext, gpu: &GpuMesh, face_uv: &[f32], tex:
     img
 }
 
+/// `tex` on `mesh` from `pose` with `k x k` rays per pixel, box-filtered.
+fn box_filter_render(
+    ctx: &im360::gpu::GpuContext,
+    gpu: &GpuMesh,
+    face_uv: &[f32],
+    tex: &Texture,
+    pose: &Pose,
+    width: u32,
+    k: u32,
+) -> Raster {
+    optimise::box_filter(&render_erp(ctx, gpu, face_uv, tex, pose, width * k), k)
+}
+
 fn mean_abs_err(a: &Raster, b: &Raster) -> f64 {
     let px = |w: u32| im360::raster::unpack_rgba8(w);
     let s: f64 = a.words.iter().zip(&b.words).map(|(&x, &y)| (0..3).map(|k| (px(x)[k] - px(y)[k]).abs() as f64).sum::<f64>()).sum();
@@ -335,6 +348,38 @@ fn the_optimisation_brings_a_corrupted_texture_back() {
             "specular {spec}: two runs of one seed differ by {mean} on average, {apart} texels by 1e-3"
         );
     }
+    // A batch of views per step (their gradients summed, the network's
+    // through mlp_grad_reduce's accumulation): a third of the steps on
+    // three views each do the same work as well.
+    let o = OptimiseOptions { iterations: 30, batch: 3, size: 48, lr: 2e-2, mlp_lr: 5e-3, log_every: 10, ..Default::default() };
+    let (model, history, _) = optimise::optimise(&ctx, &gpu, &a.face_uv, &fp, &init, &views, &o, |_, _| {}).unwrap();
+    assert_eq!(history.len(), 3);
+    let after = mean_abs_err(&model.render(&ctx, &gpu, &a.face_uv, &fp, &held_out, &Lens::Erp { width: 256 }).unwrap(), &want);
+    assert!(after < 0.5 * before, "batches of 3: held-out error {before:.4} -> {after:.4}");
+    // The true texture rendered with 2 x 2 rays per pixel, box-filtered:
+    // its fine pattern and the room's corners (where charts meet) alias
+    // less, so it is nearer a reference of 4 x 4 rays than one ray is; and
+    // 2 x 2 is that reference's own filter at half its rays.
+    let exact = Appearance { diffuse: truth.clone(), specular: None, mip_levels: 1 };
+    let lens = Lens::Erp { width: 256 };
+    let fine = box_filter_render(&ctx, &gpu, &a.face_uv, &truth, &held_out, 256, 4);
+    let one = mean_abs_err(&exact.render_supersampled(&ctx, &gpu, &a.face_uv, &fp, &held_out, &lens, 1).unwrap(), &fine);
+    let two = mean_abs_err(&exact.render_supersampled(&ctx, &gpu, &a.face_uv, &fp, &held_out, &lens, 2).unwrap(), &fine);
+    eprintln!("against 4 x 4 rays: one ray {one:.5}, 2 x 2 {two:.5}");
+    assert!(two < 0.7 * one, "2 x 2 rays per pixel: error {two:.5} against {one:.5} with one");
+    assert_eq!(exact.render_supersampled(&ctx, &gpu, &a.face_uv, &fp, &held_out, &lens, 2).unwrap().width, 256);
+    // Trained on the panoramas' own rows (bands of 8 of their 128 rows, as
+    // 48 x 48 asks for about 9) rather than on resampled cube faces.
+    assert_eq!(optimise::band_rows(256, 128, 48), 8);
+    assert_eq!(optimise::band_rows(1024, 512, 256), 64);
+    assert_eq!(optimise::band_rows(1000, 500, 256), 50, "the largest divisor of the height under 65");
+    let o = OptimiseOptions { iterations: 30, batch: 4, erp_views: true, size: 48, lr: 2e-2, log_every: 10, ..Default::default() };
+    let (model, _, _) = optimise::optimise(&ctx, &gpu, &a.face_uv, &fp, &init, &views, &o, |_, _| {}).unwrap();
+    let after = mean_abs_err(&model.render(&ctx, &gpu, &a.face_uv, &fp, &held_out, &Lens::Erp { width: 256 }).unwrap(), &want);
+    assert!(after < 0.5 * before, "panorama bands: held-out error {before:.4} -> {after:.4}");
+    let bad = OptimiseOptions { batch: 0, ..Default::default() };
+    let e = optimise::optimise(&ctx, &gpu, &a.face_uv, &fp, &init, &views, &bad, |_, _| {}).unwrap_err().to_string();
+    assert!(e.contains("--batch"), "{e}");
     // Bad options are refused before any work.
     let bad = OptimiseOptions { lr: -1.0, ..Default::default() };
     let e = optimise::optimise(&ctx, &gpu, &a.face_uv, &fp, &init, &views, &bad, |_, _| {}).unwrap_err().to_string();

@@ -34,6 +34,10 @@ pub struct RenderArgs {
     /// Leave out the specular term
     #[arg(long)]
     pub diffuse_only: bool,
+    /// Rays per pixel along each side, box-filtered (1 to 4; 1 aliases
+    /// the mesh's edges)
+    #[arg(long, default_value_t = 2)]
+    pub supersample: u32,
 }
 
 fn parse_pose(s: &str) -> Result<Pose> {
@@ -78,6 +82,9 @@ pub fn run(gpu: &GpuOptions, a: RenderArgs) -> Result<()> {
             Lens::Erp { width: a.erp_width }
         }
     };
+    if !(1..=4).contains(&a.supersample) {
+        bail!("--supersample {}: give 1 to 4 rays per pixel along each side", a.supersample);
+    }
     let dir = a.out.join("texture");
     let (mesh, face_uv, mut appearance) = model::load(&dir)?;
     if a.diffuse_only {
@@ -86,7 +93,7 @@ pub fn run(gpu: &GpuOptions, a: RenderArgs) -> Result<()> {
     let ctx = GpuContext::new(gpu)?;
     let gm = GpuMesh::upload(&ctx, &raster::mesh_bvh(&mesh)?)?;
     let footprints = im360::texture::lod::face_footprints(&mesh, &face_uv, appearance.diffuse.width, appearance.diffuse.height)?;
-    let img = appearance.render(&ctx, &gm, &face_uv, &footprints, &pose, &lens)?;
+    let img = appearance.render_supersampled(&ctx, &gm, &face_uv, &footprints, &pose, &lens, a.supersample)?;
     save_png(&a.output, &img.to_rgba8())?;
     let (w, h) = lens.size();
     println!(

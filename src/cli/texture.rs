@@ -81,10 +81,18 @@ pub struct TextureArgs {
     /// Weight of the levelling's smoothness within a patch, against its seam terms
     #[arg(long, default_value_t = 10.0)]
     pub level_smooth: f64,
-    /// Texture optimisation iterations after the initialisation, one
-    /// training view each (0: keep the initial texture)
+    /// Texture optimisation iterations after the initialisation, each one
+    /// Adam step on `--batch` training views (0: keep the initial texture)
     #[arg(long, default_value_t = 7000)]
     pub iterations: usize,
+    /// Training views (cube faces) per iteration, their gradients summed
+    #[arg(long, default_value_t = 1)]
+    pub batch: usize,
+    /// Train on the panoramas themselves, in bands of rows of about
+    /// --view-size squared pixels, instead of on cube faces resampled from
+    /// them (the resampling blurs the targets)
+    #[arg(long)]
+    pub erp_views: bool,
     /// Side of the square training views (the panoramas' cube faces),
     /// pixels [default: a quarter of the panoramas' width, at most 512
     /// (IM360's): the faces' own resolution]
@@ -119,6 +127,10 @@ pub struct TextureArgs {
     /// every render (the initial texture's scores included)
     #[arg(long, default_value_t = im360::texture::optimise::DEFAULT_MIP_LEVELS)]
     pub mip_levels: u32,
+    /// Rays per pixel along each side of the held-out renders, box-filtered
+    /// (the synthetic captures' own `supersample`; 1: one ray per pixel)
+    #[arg(long, default_value_t = 2)]
+    pub supersample: u32,
 }
 
 pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
@@ -126,11 +138,16 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
     if !(a.lambda >= 0.0 && a.lambda.is_finite()) {
         bail!("--lambda must be zero or positive, got {}", a.lambda);
     }
+    if !(1..=4).contains(&a.supersample) {
+        bail!("--supersample {}: give 1 to 4 rays per pixel along each side", a.supersample);
+    }
     if !(a.level_smooth > 0.0 && a.level_smooth.is_finite()) {
         bail!("--level-smooth must be positive, got {}", a.level_smooth);
     }
     let mut oo = OptimiseOptions {
         iterations: a.iterations,
+        batch: a.batch,
+        erp_views: a.erp_views,
         size: a.view_size.unwrap_or(512),
         lr: a.lr,
         lr_final: a.lr_final,
@@ -234,7 +251,9 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
         let secs = t0.elapsed().as_secs_f64();
         let info = serde_json::json!({
             "iterations": o.iterations,
+            "batch": o.batch,
             "view_size": o.size,
+            "training_views": if o.erp_views { "panorama bands" } else { "cube faces" },
             "lr": o.lr, "lr_final": o.lr_final, "mlp_lr": o.mlp_lr,
             "l1_weight": o.weights.l1, "ssim_weight": o.weights.ssim,
             "seed": o.seed,
@@ -369,7 +388,8 @@ fn score_held_out(
     for (k, (name, model, _)) in models.iter().enumerate() {
         let mut scored = Vec::new();
         for (vname, truth, pose) in &views {
-            let img = model.render(ctx, gpu_mesh, face_uv, footprints, pose, &Lens::Erp { width: truth.width })?;
+            let lens = Lens::Erp { width: truth.width };
+            let img = model.render_supersampled(ctx, gpu_mesh, face_uv, footprints, pose, &lens, a.supersample)?;
             let (p, s) = (psnr(&img, truth, None)?, ssim(&img, truth, None)?);
             if k + 1 == models.len() {
                 std::fs::create_dir_all(&renders).with_context(|| format!("{}: cannot create", renders.display()))?;

@@ -149,7 +149,9 @@ pub struct GradParams {
 pub struct ReduceParams {
     pub n_params: u32,
     pub segments: u32,
-    pub _pad: [u32; 2],
+    /// Non-zero: add the sums to `d_weights` rather than overwrite it.
+    pub accumulate: u32,
+    pub _pad: u32,
 }
 
 impl Kernel for MlpForward {
@@ -170,6 +172,10 @@ impl Kernel for MlpForward {
 /// loops and keeps activations in registers.
 pub const FIXED_DIMS: [usize; 4] = [6, 32, 32, 3];
 
+/// u32 words of ReLU mask bits per point of the fixed-shape kernels (64
+/// hidden units).
+pub const MASK_WORDS: usize = 2;
+
 fn fixed_shape(cfg: &MlpConfig) -> bool {
     cfg.activation == Activation::Relu && cfg.dims == FIXED_DIMS
 }
@@ -178,14 +184,23 @@ fn fixed_shape(cfg: &MlpConfig) -> bool {
 #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct FixedParams {
     pub n_points: u32,
-    pub _pad: [u32; 3],
+    /// Activations and pre-activation gradients are stored for every
+    /// `point_stride`-th point only (0 or 1: all), the points the sampled
+    /// weight gradient reads.
+    pub point_stride: u32,
+    pub _pad: [u32; 2],
 }
 
 pub struct SpecularForward;
 pub struct SpecularBackward;
 
 impl Kernel for SpecularForward {
-    const SPEC: KernelSpec = KernelSpec { name: "specular_forward", ..MlpForward::SPEC };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "specular_forward",
+        entry: "main",
+        storage: &[Access::Uniform, Access::Read, Access::ReadWrite, Access::ReadWrite, Access::ReadWrite],
+        workgroup: None,
+    };
     type Params = FixedParams;
 }
 
@@ -344,6 +359,9 @@ pub struct GpuBatch {
     pub d_weights: buffer::GpuBuffer,
     /// Per-segment partial weight gradients.
     pub partials: buffer::GpuBuffer,
+    /// The specular network's ReLU masks, a bit per hidden unit
+    /// (`MASK_WORDS` per point; one word for other networks, unused).
+    pub masks: buffer::GpuBuffer,
 }
 
 impl GpuBatch {
@@ -362,6 +380,7 @@ impl GpuBatch {
             // Padded to whole vec4s for Adam.
             d_weights: z("mlp d_weights", super::adam::padded(cfg.param_count()))?,
             partials: z("mlp partial gradients", n.div_ceil(SEGMENT) * cfg.param_count())?,
+            masks: z("mlp relu masks", if fixed_shape(cfg) { n * MASK_WORDS } else { 1 })?,
         })
     }
 }
@@ -390,10 +409,26 @@ pub fn encode_forward(
     batch: &GpuBatch,
     prof: Option<&mut Profiler>,
 ) -> Result<()> {
+    encode_forward_sampled(ctx, enc, cfg, weights, batch, 1, prof)
+}
+
+/// `encode_forward` for an `encode_backward_sampled` of the same
+/// `point_stride`: the specular network's kernels store its activations
+/// for the points that pass sums only (the others' are not needed).
+pub fn encode_forward_sampled(
+    ctx: &GpuContext,
+    enc: &mut wgpu::CommandEncoder,
+    cfg: &MlpConfig,
+    weights: &wgpu::Buffer,
+    batch: &GpuBatch,
+    point_stride: u32,
+    prof: Option<&mut Profiler>,
+) -> Result<()> {
     stage_weights(enc, cfg, weights, batch)?;
     let s: [&wgpu::Buffer; 4] = [&batch.weights, &batch.inputs, &batch.outputs, &batch.hidden];
     if fixed_shape(cfg) {
-        let fp = FixedParams { n_points: batch.n, _pad: [0; 3] };
+        let fp = FixedParams { n_points: batch.n, point_stride, _pad: [0; 2] };
+        let s: [&wgpu::Buffer; 5] = [&batch.weights, &batch.inputs, &batch.outputs, &batch.hidden, &batch.masks];
         ctx.dispatch::<SpecularForward>(enc, &fp, &s, groups(ctx, batch.n as usize)?, prof)?;
     } else {
         ctx.dispatch::<MlpForward>(enc, &cfg.params(batch.n), &s, groups(ctx, batch.n as usize)?, prof)?;
@@ -411,12 +446,15 @@ pub fn encode_backward(
     batch: &GpuBatch,
     prof: Option<&mut Profiler>,
 ) -> Result<()> {
-    encode_backward_sampled(ctx, enc, cfg, weights, batch, 1, prof)
+    encode_backward_sampled(ctx, enc, cfg, weights, batch, 1, false, prof)
 }
 
 /// `encode_backward` with the weight gradients summed over every
 /// `point_stride`-th point only (`d_inputs` is still every point's):
-/// `point_stride` times it estimates the full sum.
+/// `point_stride` times it estimates the full sum. With `accumulate` the
+/// weight gradients are added to what `d_weights` holds (a batch of point
+/// sets run one after another through the same `batch`).
+#[allow(clippy::too_many_arguments)]
 pub fn encode_backward_sampled(
     ctx: &GpuContext,
     enc: &mut wgpu::CommandEncoder,
@@ -424,6 +462,7 @@ pub fn encode_backward_sampled(
     weights: &wgpu::Buffer,
     batch: &GpuBatch,
     point_stride: u32,
+    accumulate: bool,
     mut prof: Option<&mut Profiler>,
 ) -> Result<()> {
     if point_stride == 0 {
@@ -431,38 +470,54 @@ pub fn encode_backward_sampled(
     }
     stage_weights(enc, cfg, weights, batch)?;
     let p = cfg.params(batch.n);
-    let s: [&wgpu::Buffer; 5] = [&batch.weights, &batch.hidden, &batch.d_outputs, &batch.d_pre, &batch.d_inputs];
     if fixed_shape(cfg) {
-        let fp = FixedParams { n_points: batch.n, _pad: [0; 3] };
+        // It reads the forward pass's ReLU masks (see
+        // wgsl/specular_backward.wgsl).
+        let s: [&wgpu::Buffer; 5] = [&batch.weights, &batch.masks, &batch.d_outputs, &batch.d_pre, &batch.d_inputs];
+        let fp = FixedParams { n_points: batch.n, point_stride, _pad: [0; 2] };
         ctx.dispatch::<SpecularBackward>(enc, &fp, &s, groups(ctx, batch.n as usize)?, prof.as_deref_mut())?;
     } else {
+        let s: [&wgpu::Buffer; 5] = [&batch.weights, &batch.hidden, &batch.d_outputs, &batch.d_pre, &batch.d_inputs];
         ctx.dispatch::<MlpBackward>(enc, &p, &s, groups(ctx, batch.n as usize)?, prof.as_deref_mut())?;
     }
     let segments = (batch.n as usize).div_ceil(point_stride as usize).div_ceil(SEGMENT);
     let s: [&wgpu::Buffer; 4] = [&batch.inputs, &batch.hidden, &batch.d_pre, &batch.partials];
     let gp = GradParams { net: p, segment: SEGMENT as u32, segments: segments as u32, point_stride, _pad: 0 };
     ctx.dispatch::<MlpWeightGrad>(enc, &gp, &s, groups(ctx, segments * cfg.weight_grad_blocks())?, prof.as_deref_mut())?;
-    let rp = ReduceParams { n_params: cfg.param_count() as u32, segments: segments as u32, _pad: [0; 2] };
+    let rp = ReduceParams { n_params: cfg.param_count() as u32, segments: segments as u32, accumulate: accumulate as u32, _pad: 0 };
     ctx.dispatch::<MlpGradReduce>(enc, &rp, &[&batch.partials, &batch.d_weights], groups(ctx, cfg.param_count())?, prof)?;
     Ok(())
 }
 
 /// `mlp_grad_reduce` on its own: `partials[segment][param]` summed over
-/// segments in order.
-pub fn grad_reduce_gpu(ctx: &GpuContext, partials: &[f32], n_params: usize, segments: usize) -> Result<Vec<f32>> {
+/// segments in order, onto `onto` where it is given (one value per
+/// parameter; `None` overwrites).
+pub fn grad_reduce_gpu(ctx: &GpuContext, partials: &[f32], n_params: usize, segments: usize, onto: Option<&[f32]>) -> Result<Vec<f32>> {
     if partials.len() != n_params * segments {
         bail!("mlp: {} partial gradients for {segments} segments of {n_params}", partials.len());
     }
     let p = buffer::upload_array(ctx, "mlp partials", partials)?;
-    let out = buffer::storage_zeroed(ctx, "mlp d_weights", (n_params * 4) as u64)?;
-    let rp = ReduceParams { n_params: n_params as u32, segments: segments as u32, _pad: [0; 2] };
+    let out = match onto {
+        Some(a) if a.len() != n_params => bail!("mlp: {} gradients to add to for {n_params} parameters", a.len()),
+        Some(a) if n_params > 0 => buffer::upload_array(ctx, "mlp d_weights", a)?,
+        _ => buffer::storage_zeroed(ctx, "mlp d_weights", (n_params.max(1) * 4) as u64)?,
+    };
+    let rp = ReduceParams { n_params: n_params as u32, segments: segments as u32, accumulate: onto.is_some() as u32, _pad: 0 };
     ctx.run::<MlpGradReduce>(&rp, &[&p, &out], groups(ctx, n_params)?)?;
-    Ok(buffer::readback_array(ctx, &out)?)
+    let mut v: Vec<f32> = buffer::readback_array(ctx, &out)?;
+    v.truncate(n_params);
+    Ok(v)
 }
 
-/// CPU reference of `mlp_grad_reduce`: the same f32 sums in the same order.
-pub fn grad_reduce_cpu(partials: &[f32], n_params: usize, segments: usize) -> Vec<f32> {
-    (0..n_params).map(|j| (0..segments).fold(0f32, |s, k| s + partials[k * n_params + j])).collect()
+/// CPU reference of `mlp_grad_reduce`: the same f32 sums in the same order,
+/// added to `onto` last, as the shader adds them.
+pub fn grad_reduce_cpu(partials: &[f32], n_params: usize, segments: usize, onto: Option<&[f32]>) -> Vec<f32> {
+    (0..n_params)
+        .map(|j| {
+            let s = (0..segments).fold(0f32, |s, k| s + partials[k * n_params + j]);
+            onto.map_or(s, |a| a[j] + s)
+        })
+        .collect()
 }
 
 /// Forward and backward with upload and readback: (outputs, weight
@@ -496,8 +551,8 @@ pub fn gpu_sampled(
     ctx.queue.write_buffer(&batch.inputs, 0, bytemuck::cast_slice(inputs));
     ctx.queue.write_buffer(&batch.d_outputs, 0, bytemuck::cast_slice(d_outputs));
     let mut enc = ctx.device.create_command_encoder(&Default::default());
-    encode_forward(ctx, &mut enc, cfg, &w, &batch, None)?;
-    encode_backward_sampled(ctx, &mut enc, cfg, &w, &batch, point_stride, None)?;
+    encode_forward_sampled(ctx, &mut enc, cfg, &w, &batch, point_stride, None)?;
+    encode_backward_sampled(ctx, &mut enc, cfg, &w, &batch, point_stride, false, None)?;
     ctx.submit_checked("mlp", enc)?;
     let read = |b| buffer::readback_array::<f32>(ctx, b);
     let mut dw = read(&batch.d_weights)?;

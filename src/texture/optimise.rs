@@ -22,8 +22,9 @@ use crate::camera::Pose;
 use crate::geometry::adam::{self, AdamOptions, GpuAdam};
 use crate::geometry::mlp::{self, GpuBatch, MlpConfig};
 use crate::gpu::{self, GpuBuffer, GpuContext, Profiler, Scatter};
-use crate::raster::{pack_rgba8, PixelFormat, Raster};
+use crate::raster::{pack_rgba8, unpack_rgba8, PixelFormat, Raster};
 use anyhow::{bail, Result};
+use glam::DMat3;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 
@@ -32,9 +33,20 @@ pub const DEFAULT_MIP_LEVELS: u32 = 4;
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct OptimiseOptions {
+    /// Adam steps; each takes the gradients of `batch` views.
     pub iterations: usize,
-    /// Side of the square training views (cube faces), pixels.
+    /// Training views per iteration, their gradients summed before one
+    /// Adam step: the steps over the whole atlas (Adam and the mip chain)
+    /// cost as much as a 256 x 256 view's passes on lavapipe, so a batch
+    /// shares them out.
+    pub batch: usize,
+    /// Side of the square training views (cube faces), pixels; with
+    /// `erp_views`, the bands hold about as many pixels as such a face.
     pub size: u32,
+    /// Train on the panoramas themselves, in bands of rows (`Lens::ErpRows`),
+    /// rather than on cube faces resampled from them: the targets are the
+    /// captured pixels, with no bilinear resampling to blur them.
+    pub erp_views: bool,
     /// Adam's step for the textures at the start; it decays exponentially
     /// to `lr * lr_final` at the last iteration.
     pub lr: f32,
@@ -66,7 +78,9 @@ impl Default for OptimiseOptions {
     fn default() -> Self {
         Self {
             iterations: 7000,
+            batch: 1,
             size: 512,
+            erp_views: false,
             lr: 5e-3,
             lr_final: 0.1,
             mlp_lr: 5e-3,
@@ -86,6 +100,9 @@ impl OptimiseOptions {
     pub fn check(&self) -> Result<()> {
         if self.size == 0 {
             bail!("texture optimisation: training views of 0x0 pixels");
+        }
+        if self.batch == 0 {
+            bail!("texture optimisation: a batch of 0 views (--batch must be at least 1)");
         }
         for (name, v) in [("lr", self.lr), ("lr-final", self.lr_final), ("mlp-lr", self.mlp_lr)] {
             if !(v.is_finite() && v > 0.0) {
@@ -126,9 +143,11 @@ pub struct Appearance {
     pub mip_levels: u32,
 }
 
-/// One training view: a cube face of a panorama, rasterised once.
+/// One training view: a cube face of a panorama, or a band of its rows,
+/// rasterised once.
 struct TrainView {
     pose: Pose,
+    lens: Lens,
     frags: GpuBuffer,
     target: GpuBuffer,
     /// Level of detail per pixel, with more than one mip level.
@@ -150,46 +169,87 @@ fn rgba8_words(r: Raster) -> Vec<u32> {
 /// last bin holds the rest): how much of the chain the training views use.
 pub type LodHistogram = Vec<usize>;
 
+/// Rows per band of a `width x height` panorama for bands of about
+/// `size * size` pixels: the largest divisor of the height that fits, so
+/// that every band has one size.
+pub fn band_rows(width: u32, height: u32, size: u32) -> u32 {
+    let want = ((size as u64 * size as u64) / width.max(1) as u64).clamp(1, height.max(1) as u64) as u32;
+    (1..=want).rev().find(|r| height % r == 0).unwrap_or(1)
+}
+
+/// The training views' lenses, all of one size: each panorama's six cube
+/// faces (as rotations of its pose), or its bands of rows.
+fn view_lenses(views: &[BakeView], o: &OptimiseOptions) -> Result<Vec<(Pose, Lens, Option<DMat3>)>> {
+    let mut out = Vec::new();
+    if !o.erp_views {
+        let lens = Lens::Pinhole(CubeFace::pinhole(o.size));
+        for v in views {
+            for face in CUBE_FACES {
+                let rf = face.rotation();
+                out.push((Pose::new(rf * v.pose.rotation, rf * v.pose.translation), lens, Some(rf.transpose())));
+            }
+        }
+        return Ok(out);
+    }
+    let Some(first) = views.first() else { return Ok(out) };
+    let (w, h) = (first.image.width, first.image.height);
+    if let Some(v) = views.iter().find(|v| (v.image.width, v.image.height) != (w, h)) {
+        bail!("texture optimisation on the panoramas: they must share one size, not {w}x{h} and {}x{}", v.image.width, v.image.height);
+    }
+    let rows = band_rows(w, h, o.size);
+    for v in views {
+        for first in (0..h).step_by(rows as usize) {
+            out.push((v.pose, Lens::ErpRows { width: w, first, rows }, None));
+        }
+    }
+    Ok(out)
+}
+
 fn train_views(
     ctx: &GpuContext,
     mesh: &GpuMesh,
     footprints: Option<&[[f32; 4]]>,
     levels: u32,
     views: &[BakeView],
-    size: u32,
+    o: &OptimiseOptions,
 ) -> Result<(Vec<TrainView>, LodHistogram)> {
     let mut hist = vec![0usize; levels as usize];
-    let pin = CubeFace::pinhole(size);
-    let lens = Lens::Pinhole(pin);
+    let lenses = view_lenses(views, o)?;
+    let per_view = lenses.len() / views.len().max(1);
     let mut out = Vec::new();
-    for v in views {
-        for face in CUBE_FACES {
-            let rf = face.rotation();
-            let pose = Pose::new(rf * v.pose.rotation, rf * v.pose.translation);
-            let target = rgba8_words(crate::resample::erp_to_perspective::gpu(ctx, v.image, &pin, rf.transpose(), v.masked)?);
-            let frags = mesh.rasterize(ctx, &pose, &lens)?.frags;
-            let count = photo::count(&frags, &target);
-            if count == 0 {
-                continue;
+    for (k, (pose, lens, pano_from_cam)) in lenses.into_iter().enumerate() {
+        let v = &views[k / per_view];
+        let target = match (pano_from_cam, lens) {
+            (Some(r), Lens::Pinhole(pin)) => rgba8_words(crate::resample::erp_to_perspective::gpu(ctx, v.image, &pin, r, v.masked)?),
+            (_, Lens::ErpRows { width, first, rows }) => {
+                let words = rgba8_words(v.image.clone());
+                words[(first * width) as usize..((first + rows) * width) as usize].to_vec()
             }
-            let lod = match footprints {
-                Some(fp) => {
-                    let l = lod::gpu(ctx, &frags, fp, &pose, &lens)?;
-                    for (_, &v) in frags.iter().zip(&l).filter(|(f, _)| f.hit()) {
-                        hist[(v.max(0.0) as usize).min(levels as usize - 1)] += 1;
-                    }
-                    Some(gpu::buffer::upload_array(ctx, "train lod", &l)?)
-                }
-                None => None,
-            };
-            out.push(TrainView {
-                pose,
-                frags: gpu::buffer::upload_array(ctx, "train fragments", &frags)?,
-                target: gpu::buffer::upload_array(ctx, "train target", &target)?,
-                lod,
-                count,
-            });
+            _ => unreachable!("view_lenses makes cube faces and bands only"),
+        };
+        let frags = mesh.rasterize(ctx, &pose, &lens)?.frags;
+        let count = photo::count(&frags, &target);
+        if count == 0 {
+            continue;
         }
+        let lod = match footprints {
+            Some(fp) => {
+                let l = lod::gpu(ctx, &frags, fp, &pose, &lens)?;
+                for (_, &v) in frags.iter().zip(&l).filter(|(f, _)| f.hit()) {
+                    hist[(v.max(0.0) as usize).min(levels as usize - 1)] += 1;
+                }
+                Some(gpu::buffer::upload_array(ctx, "train lod", &l)?)
+            }
+            None => None,
+        };
+        out.push(TrainView {
+            pose,
+            lens,
+            frags: gpu::buffer::upload_array(ctx, "train fragments", &frags)?,
+            target: gpu::buffer::upload_array(ctx, "train target", &target)?,
+            lod,
+            count,
+        });
     }
     Ok((out, if footprints.is_some() { hist } else { Vec::new() }))
 }
@@ -205,7 +265,6 @@ pub struct Optimiser<'a> {
     ctx: &'a GpuContext,
     o: OptimiseOptions,
     train: Vec<TrainView>,
-    lens: Lens,
     td: Texture,
     chain: MipChain,
     lod_histogram: LodHistogram,
@@ -250,11 +309,13 @@ impl<'a> Optimiser<'a> {
         if chain.levels > 1 && footprints.len() * 6 != face_uv.len() {
             bail!("texture optimisation: {} face footprints for {} faces", footprints.len(), face_uv.len() / 6);
         }
-        let (train, lod_histogram) = train_views(ctx, mesh, (chain.levels > 1).then_some(footprints), chain.levels, views, o.size)?;
+        let (train, lod_histogram) = train_views(ctx, mesh, (chain.levels > 1).then_some(footprints), chain.levels, views, o)?;
         if train.is_empty() {
             bail!("texture optimisation: no training view sees the mesh (check the poses against the mesh)");
         }
-        let n = o.size * o.size;
+        // Every view has one size (view_lenses).
+        let (vw, vh) = train[0].lens.size();
+        let n = vw * vh;
         let texels = init.data.len();
         // Level 0 first, the coarser levels after it; Adam steps level 0.
         let values = adam::padded(chain.values().max(texels));
@@ -270,7 +331,6 @@ impl<'a> Optimiser<'a> {
         Ok(Self {
             ctx,
             train,
-            lens: Lens::Pinhole(CubeFace::pinhole(o.size)),
             td: dims(init.width, init.height),
             chain,
             lod_histogram,
@@ -283,7 +343,7 @@ impl<'a> Optimiser<'a> {
             weights: gpu::buffer::upload_array(ctx, "specular network", &adam::pad(&specular::init_weights(&cfg, o.seed)))?,
             batch: GpuBatch::new(ctx, &cfg, n as usize)?,
             kd_px: gpu::buffer::storage_zeroed(ctx, "K_d per pixel", 3 * n as u64 * 4)?,
-            loss: GpuPhotoLoss::new(ctx, o.size, o.size)?,
+            loss: GpuPhotoLoss::new(ctx, vw, vh)?,
             adam_kd: GpuAdam::new(ctx, opts(o.lr), texels)?,
             adam_ks: GpuAdam::new(ctx, opts(o.lr), texels)?,
             adam_w: GpuAdam::new(ctx, opts(o.mlp_lr), cfg.param_count())?,
@@ -304,58 +364,73 @@ impl<'a> Optimiser<'a> {
         &self.lod_histogram
     }
 
-    /// Record iteration `t`: the next view's forward pass, loss, backward
-    /// pass and Adam steps.
+    /// Record iteration `t`: the next `batch` views' forward passes, losses
+    /// and backward passes, their gradients summed, then the Adam steps.
     pub fn encode_step(&mut self, enc: &mut wgpu::CommandEncoder, t: usize, mut prof: Option<&mut Profiler>) -> Result<()> {
-        if self.order.is_empty() {
-            self.order = (0..self.train.len()).collect();
-            self.order.shuffle(&mut self.rng);
+        let mut picked = Vec::with_capacity(self.o.batch);
+        for _ in 0..self.o.batch {
+            if self.order.is_empty() {
+                self.order = (0..self.train.len()).collect();
+                self.order.shuffle(&mut self.rng);
+            }
+            picked.push(self.order.pop().expect("refilled above"));
         }
-        let v = &self.train[self.order.pop().expect("refilled above")];
         let (ctx, o) = (self.ctx, &self.o);
         let decay = o.decay(t);
         self.adam_kd.options.lr = o.lr * decay;
         self.adam_ks.options.lr = o.lr * decay;
         self.adam_w.options.lr = o.mlp_lr * decay;
         let (n, td, uv, batch, chain) = (self.batch.n, &self.td, &self.uv, &self.batch, &self.chain);
-        let mip = v.lod.as_ref().map(|l| Mip { levels: chain.levels, lod: l });
-        sample::encode_forward(ctx, enc, n, td, &v.frags, uv, &self.kd, &self.kd_px, 3, mip, prof.as_deref_mut())?;
-        if o.specular {
-            let inputs = &batch.inputs;
-            sample::encode_forward(ctx, enc, n, td, &v.frags, uv, &self.ks, inputs, INPUTS as u32, mip, prof.as_deref_mut())?;
-            specular::encode_view_dirs(ctx, enc, &v.pose, &self.lens, inputs, INPUTS as u32, FEATURES as u32, prof.as_deref_mut())?;
-            mlp::encode_forward(ctx, enc, &self.cfg, &self.weights, batch, prof.as_deref_mut())?;
-        }
-        let spec = o.specular.then_some(&*batch.outputs);
-        let d_rgb = &batch.d_outputs;
-        self.loss.encode(ctx, enc, &v.frags, &v.target, &self.kd_px, spec, v.count, &o.weights, d_rgb, prof.as_deref_mut())?;
         enc.clear_buffer(&self.d_kd, 0, None);
-        sample::encode_backward(ctx, enc, n, td, &v.frags, uv, d_rgb, &self.d_kd, 3, mip, self.scatter, prof.as_deref_mut())?;
-        mip::encode_adjoint(ctx, enc, chain, &self.d_kd, prof.as_deref_mut())?;
-        self.adam_kd.encode_step(ctx, enc, &self.kd, &self.d_kd, 1.0, prof.as_deref_mut())?;
-        mip::encode_build(ctx, enc, chain, &self.kd, prof.as_deref_mut())?;
         if o.specular {
             enc.clear_buffer(&self.d_ks, 0, None);
-            mlp::encode_backward_sampled(ctx, enc, &self.cfg, &self.weights, batch, o.network_stride, prof.as_deref_mut())?;
-            let d_in = &batch.d_inputs;
-            sample::encode_backward(
-                ctx,
-                enc,
-                n,
-                td,
-                &v.frags,
-                uv,
-                d_in,
-                &self.d_ks,
-                INPUTS as u32,
-                mip,
-                self.scatter,
-                prof.as_deref_mut(),
-            )?;
+        }
+        for (b, &vi) in picked.iter().enumerate() {
+            let v = &self.train[vi];
+            let mip = v.lod.as_ref().map(|l| Mip { levels: chain.levels, lod: l });
+            sample::encode_forward(ctx, enc, n, td, &v.frags, uv, &self.kd, &self.kd_px, 3, mip, prof.as_deref_mut())?;
+            if o.specular {
+                let inputs = &batch.inputs;
+                sample::encode_forward(ctx, enc, n, td, &v.frags, uv, &self.ks, inputs, INPUTS as u32, mip, prof.as_deref_mut())?;
+                specular::encode_view_dirs(ctx, enc, &v.pose, &v.lens, inputs, INPUTS as u32, FEATURES as u32, prof.as_deref_mut())?;
+                mlp::encode_forward_sampled(ctx, enc, &self.cfg, &self.weights, batch, o.network_stride, prof.as_deref_mut())?;
+            }
+            let spec = o.specular.then_some(&*batch.outputs);
+            let d_rgb = &batch.d_outputs;
+            self.loss.encode(ctx, enc, &v.frags, &v.target, &self.kd_px, spec, v.count, &o.weights, d_rgb, prof.as_deref_mut())?;
+            // The scatters add into the gradients, so the batch's views sum.
+            sample::encode_backward(ctx, enc, n, td, &v.frags, uv, d_rgb, &self.d_kd, 3, mip, self.scatter, prof.as_deref_mut())?;
+            if o.specular {
+                let (cfg, w, stride) = (&self.cfg, &self.weights, o.network_stride);
+                mlp::encode_backward_sampled(ctx, enc, cfg, w, batch, stride, b > 0, prof.as_deref_mut())?;
+                let d_in = &batch.d_inputs;
+                let ks_grad = &self.d_ks;
+                sample::encode_backward(
+                    ctx,
+                    enc,
+                    n,
+                    td,
+                    &v.frags,
+                    uv,
+                    d_in,
+                    ks_grad,
+                    INPUTS as u32,
+                    mip,
+                    self.scatter,
+                    prof.as_deref_mut(),
+                )?;
+            }
+        }
+        // The mean over the batch: each view's loss is its own pixels' mean.
+        let per_view = 1.0 / picked.len() as f32;
+        mip::encode_adjoint(ctx, enc, chain, &self.d_kd, prof.as_deref_mut())?;
+        self.adam_kd.encode_step(ctx, enc, &self.kd, &self.d_kd, per_view, prof.as_deref_mut())?;
+        mip::encode_build(ctx, enc, chain, &self.kd, prof.as_deref_mut())?;
+        if o.specular {
             mip::encode_adjoint(ctx, enc, chain, &self.d_ks, prof.as_deref_mut())?;
-            self.adam_ks.encode_step(ctx, enc, &self.ks, &self.d_ks, 1.0, prof.as_deref_mut())?;
+            self.adam_ks.encode_step(ctx, enc, &self.ks, &self.d_ks, per_view, prof.as_deref_mut())?;
             mip::encode_build(ctx, enc, chain, &self.ks, prof.as_deref_mut())?;
-            self.adam_w.encode_step(ctx, enc, &self.weights, &batch.d_weights, o.network_stride as f32, prof)?;
+            self.adam_w.encode_step(ctx, enc, &self.weights, &batch.d_weights, o.network_stride as f32 * per_view, prof)?;
         }
         Ok(())
     }
@@ -372,8 +447,16 @@ impl<'a> Optimiser<'a> {
         let iterations = self.o.iterations;
         for t in 0..iterations {
             let mut enc = self.ctx.device.create_command_encoder(&Default::default());
-            self.encode_step(&mut enc, t, None)?;
-            self.ctx.submit_checked("texture optimisation step", enc)?;
+            // With debug logging, the second iteration (the first pays for
+            // pipeline compilation) is timed kernel by kernel.
+            if t == 1 && log::log_enabled!(log::Level::Debug) {
+                let mut prof = Profiler::new(self.ctx, 256);
+                self.encode_step(&mut enc, t, Some(&mut prof))?;
+                log::debug!("texture optimisation step: {}", profile_summary(&prof.submit_and_read(self.ctx, enc)?));
+            } else {
+                self.encode_step(&mut enc, t, None)?;
+                self.ctx.submit_checked("texture optimisation step", enc)?;
+            }
             if (t + 1) % self.o.log_every.max(1) == 0 || t + 1 == iterations {
                 let l = self.read_loss()?;
                 if !l.is_finite() {
@@ -403,6 +486,21 @@ impl<'a> Optimiser<'a> {
         };
         Ok(Appearance { diffuse: tex(read(&self.kd)?), specular, mip_levels: self.chain.levels })
     }
+}
+
+/// Milliseconds per kernel (summed over its passes), largest first.
+fn profile_summary(passes: &[(&'static str, std::time::Duration)]) -> String {
+    let mut by: Vec<(&str, f64)> = Vec::new();
+    for (label, d) in passes {
+        match by.iter_mut().find(|(l, _)| l == label) {
+            Some((_, ms)) => *ms += d.as_secs_f64() * 1e3,
+            None => by.push((label, d.as_secs_f64() * 1e3)),
+        }
+    }
+    by.sort_by(|a, b| b.1.total_cmp(&a.1));
+    let total: f64 = by.iter().map(|(_, ms)| ms).sum();
+    let parts: Vec<String> = by.iter().map(|(l, ms)| format!("{l} {ms:.1}")).collect();
+    format!("{total:.1} ms: {}", parts.join(", "))
 }
 
 /// Fit the appearance to `views` from `init` (see `Optimiser`); no
@@ -449,6 +547,29 @@ impl Appearance {
         self.render_within(ctx, mesh, face_uv, footprints, pose, lens, ctx.max_binding_size())
     }
 
+    /// `render` with `k x k` rays per pixel, box-filtered (the synthetic
+    /// captures are rendered so, with `supersample`): a ray per pixel
+    /// aliases the mesh's edges and fine texture, and a held-out score
+    /// would measure that rather than the texture. Alpha is the coverage,
+    /// and a missed ray adds black, as a missed pixel is at `k = 1`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn render_supersampled(
+        &self,
+        ctx: &GpuContext,
+        mesh: &GpuMesh,
+        face_uv: &[f32],
+        footprints: &[[f32; 4]],
+        pose: &Pose,
+        lens: &Lens,
+        k: u32,
+    ) -> Result<Raster> {
+        if k <= 1 {
+            return self.render(ctx, mesh, face_uv, footprints, pose, lens);
+        }
+        let fine = self.render(ctx, mesh, face_uv, footprints, pose, &lens.scaled(k)?)?;
+        Ok(box_filter(&fine, k))
+    }
+
     /// `render` with per-pixel buffers of at most `limit` bytes: a panorama
     /// past it is rendered a band of rows at a time (pixels are
     /// independent, so the bands make the whole image exactly).
@@ -491,6 +612,27 @@ impl Appearance {
         }
         Ok(out)
     }
+}
+
+/// The mean of each `k x k` block of an RGBA8 image whose sides are
+/// multiples of `k`.
+pub fn box_filter(fine: &Raster, k: u32) -> Raster {
+    let (w, h) = (fine.width / k, fine.height / k);
+    let mut out = Raster::new(w, h, PixelFormat::Rgba8);
+    let norm = 1.0 / (k * k) as f32;
+    for y in 0..h {
+        for x in 0..w {
+            let mut acc = [0f32; 4];
+            for sy in 0..k {
+                for sx in 0..k {
+                    let v = unpack_rgba8(fine.words[((y * k + sy) * fine.width + x * k + sx) as usize]);
+                    acc.iter_mut().zip(v).for_each(|(a, b)| *a += b);
+                }
+            }
+            out.words[(y * w + x) as usize] = pack_rgba8(acc.map(|a| a * norm));
+        }
+    }
+    out
 }
 
 /// The specular colour per fragment (three each; zero where no face), K_s
@@ -597,4 +739,34 @@ pub fn cpu_step(
         d_weights = dw.iter().map(|&v| v as f32).collect();
     }
     Ok(StepGrads { loss: r.loss, d_kd, d_ks, d_weights })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn box_filter_averages_each_block_with_misses_as_black() {
+        // 4 x 2 of RGBA8 into 2 x 1: a block of four colours, and a block
+        // half missed (alpha 0, black) whose alpha becomes its coverage.
+        let mut fine = Raster::new(4, 2, PixelFormat::Rgba8);
+        let px = |r: f32, g: f32, b: f32, a: f32| pack_rgba8([r, g, b, a]);
+        fine.words = vec![
+            px(1.0, 0.0, 0.0, 1.0),
+            px(0.0, 1.0, 0.0, 1.0),
+            px(0.2, 0.2, 0.2, 1.0),
+            0,
+            px(0.0, 0.0, 1.0, 1.0),
+            px(1.0, 1.0, 1.0, 1.0),
+            px(0.6, 0.6, 0.6, 1.0),
+            0,
+        ];
+        let out = box_filter(&fine, 2);
+        assert_eq!((out.width, out.height), (2, 1));
+        assert_eq!(out.words[0], pack_rgba8([0.5, 0.5, 0.5, 1.0]));
+        let b = unpack_rgba8(out.words[1]);
+        let want = [0.2, 0.2, 0.2, 0.5];
+        assert!(b.iter().zip(want).all(|(x, y)| (x - y).abs() <= 1.0 / 255.0), "{b:?} vs {want:?}");
+        assert_eq!(box_filter(&fine, 1).words, fine.words);
+    }
 }

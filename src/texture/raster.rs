@@ -93,6 +93,27 @@ impl Lens {
         Ok((0..h).step_by(rows as usize).map(|first| (first, Lens::ErpRows { width, first, rows: rows.min(h - first) })).collect())
     }
 
+    /// The same view with `k` times the pixels along each side, pixel
+    /// `(x, y)` of this one covering `k x k` pixels of that one.
+    pub fn scaled(&self, k: u32) -> Result<Lens> {
+        let big = |v: u32| v.checked_mul(k).ok_or_else(|| anyhow::anyhow!("a {v}-pixel side times {k} overflows"));
+        Ok(match *self {
+            Lens::Erp { width } => Lens::Erp { width: big(width)? },
+            Lens::ErpRows { width, first, rows } => Lens::ErpRows { width: big(width)?, first: big(first)?, rows: big(rows)? },
+            Lens::Pinhole(p) => {
+                let f = k as f64;
+                Lens::Pinhole(Pinhole {
+                    width: big(p.width)?,
+                    height: big(p.height)?,
+                    fx: p.fx * f,
+                    fy: p.fy * f,
+                    cx: p.cx * f,
+                    cy: p.cy * f,
+                })
+            }
+        })
+    }
+
     pub(crate) fn check(&self) -> Result<()> {
         let (w, h) = self.size();
         if let Lens::Erp { width } | Lens::ErpRows { width, .. } = self {
@@ -287,4 +308,39 @@ pub fn cpu(bvh: &Bvh, pose: &Pose, lens: &Lens) -> Result<Fragments> {
         }
     }
     Ok(Fragments { width, height, frags })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_scaled_lens_covers_each_pixel_with_k_by_k_finer_ones() {
+        // A pinhole's ray through pixel (x, y)'s centre is the mean of the
+        // rays through its k x k finer pixels' centres (the map from pixel
+        // to z = 1 plane is affine); an ERP panorama is a linear map of
+        // angles, so the same holds for longitude and latitude.
+        let p = Pinhole::from_fov(7, 5, 1.3);
+        for k in [2u32, 3] {
+            let Lens::Pinhole(f) = Lens::Pinhole(p).scaled(k).unwrap() else { panic!("a pinhole stays one") };
+            assert_eq!((f.width, f.height), (7 * k, 5 * k));
+            for (x, y) in [(0u32, 0u32), (6, 4), (3, 2)] {
+                let want = p.unproject(x as f64 + 0.5, y as f64 + 0.5);
+                let mut mean = glam::DVec3::ZERO;
+                for sy in 0..k {
+                    for sx in 0..k {
+                        mean += f.unproject((x * k + sx) as f64 + 0.5, (y * k + sy) as f64 + 0.5);
+                    }
+                }
+                mean /= (k * k) as f64;
+                assert!((mean - want).length() < 1e-12, "k {k}, pixel ({x}, {y}): {mean} vs {want}");
+            }
+        }
+        assert_eq!(Lens::Erp { width: 64 }.scaled(2).unwrap().size(), (128, 64));
+        assert!(matches!(
+            Lens::ErpRows { width: 64, first: 3, rows: 5 }.scaled(2).unwrap(),
+            Lens::ErpRows { width: 128, first: 6, rows: 10 }
+        ));
+        assert!(Lens::Erp { width: u32::MAX - 1 }.scaled(2).is_err());
+    }
 }

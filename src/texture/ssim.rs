@@ -19,6 +19,8 @@ use anyhow::{bail, Result};
 
 /// Taps each side of the window's centre.
 pub const RADIUS: usize = 5;
+/// Pixels along the axis per `ssim_blur` invocation (RUN in the shader).
+pub const RUN: u32 = 8;
 pub const SIGMA: f64 = 1.5;
 /// SSIM's stabilisers for values in [0, 1]: (0.01)^2 and (0.03)^2.
 pub const C1: f32 = 1e-4;
@@ -149,7 +151,9 @@ pub fn encode_blur(
         bail!("ssim_blur: {groups} vec4s per pixel of {width}x{height} need {} bytes, not {} and {}", items * 16, src.size(), dst.size());
     }
     let p = blur_params(width, height, groups, axis);
-    ctx.dispatch::<SsimBlur>(enc, &p, &[src, dst], Workgroups::for_items(items, 64), prof)?;
+    let (along, across) = if axis == 0 { (width, height) } else { (height, width) };
+    let invocations = along.div_ceil(RUN) as u64 * across as u64 * groups as u64;
+    ctx.dispatch::<SsimBlur>(enc, &p, &[src, dst], Workgroups::for_items(invocations, 64), prof)?;
     Ok(())
 }
 

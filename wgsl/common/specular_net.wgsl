@@ -5,9 +5,22 @@
 // and pre-activation gradients. Twin: src/geometry/mlp.rs FIXED_DIMS.
 struct SpecularParams {
     n_points: u32,
-    _p0: u32,
+    // Hidden activations (forward) and pre-activation gradients (backward)
+    // are stored for every point_stride-th point only (0 or 1: all): the
+    // points mlp_weight_grad.wgsl sums at that stride. The backward pass
+    // needs only which units are active, which the forward pass stores as
+    // MASK_WORDS words of bits per point: on lavapipe each storage access
+    // is a per-lane scalar loop, and 64 floats per pixel each way were
+    // half of the network's time.
+    point_stride: u32,
     _p1: u32,
     _p2: u32,
+}
+
+const MASK_WORDS: u32 = 2u; // H * 2 / 32; src/geometry/mlp.rs MASK_WORDS
+
+fn kept(pt: u32) -> bool {
+    return pt % max(params.point_stride, 1u) == 0u;
 }
 
 const D0: u32 = 6u;
