@@ -174,7 +174,7 @@ pub type LodHistogram = Vec<usize>;
 /// that every band has one size.
 pub fn band_rows(width: u32, height: u32, size: u32) -> u32 {
     let want = ((size as u64 * size as u64) / width.max(1) as u64).clamp(1, height.max(1) as u64) as u32;
-    (1..=want).rev().find(|r| height % r == 0).unwrap_or(1)
+    (1..=want).rev().find(|r| height.is_multiple_of(*r)).unwrap_or(1)
 }
 
 /// The training views' lenses, all of one size: each panorama's six cube
