@@ -311,6 +311,7 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
         "test_views": scores.get(*final_name).map(|s| s["views"].clone()).unwrap_or(serde_json::json!([])),
         "test_psnr": summary(final_name, "psnr"),
         "test_ssim": summary(final_name, "ssim"),
+        "test_supersample": a.supersample,
         "init_seconds": init_s,
         "seconds": started.elapsed().as_secs_f64(),
     });
