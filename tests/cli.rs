@@ -843,6 +843,12 @@ fn texture_bakes_the_ground_truth_mesh_scores_held_out_views_and_refuses_bad_inp
     assert!(e.contains("--lambda must be zero or positive"), "{e}");
     let e = error_line(&run(&["--gt", "--mesh", mesh.to_str().unwrap(), "--mlp-lr=0"]));
     assert!(e.contains("--mlp-lr must be positive"), "{e}");
+    let e = error_line(&run(&["--gt", "--mesh", mesh.to_str().unwrap(), "--batch", "0"]));
+    assert!(e.contains("--batch must be at least 1"), "{e}");
+    let e = error_line(&run(&["--gt", "--mesh", mesh.to_str().unwrap(), "--supersample", "0"]));
+    assert!(e.contains("--supersample 0") && e.contains("1 to 4"), "{e}");
+    let e = error_line(&bin().arg("render").arg(&out).args(["--pose", &pose.join(","), "--supersample", "9"]).output().unwrap());
+    assert!(e.contains("--supersample 9"), "{e}");
     // An atlas whose texels no binding holds (lavapipe: 128 MiB, 2896 a side).
     let e = error_line(&run(&["--gt", "--mesh", mesh.to_str().unwrap(), "--atlas-size", "65536"]));
     assert!(e.contains("--atlas-size 65536") && e.contains("at most"), "{e}");
