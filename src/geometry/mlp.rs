@@ -425,12 +425,12 @@ pub fn encode_forward_sampled(
     prof: Option<&mut Profiler>,
 ) -> Result<()> {
     stage_weights(enc, cfg, weights, batch)?;
-    let s: [&wgpu::Buffer; 4] = [&batch.weights, &batch.inputs, &batch.outputs, &batch.hidden];
     if fixed_shape(cfg) {
         let fp = FixedParams { n_points: batch.n, point_stride, _pad: [0; 2] };
         let s: [&wgpu::Buffer; 5] = [&batch.weights, &batch.inputs, &batch.outputs, &batch.hidden, &batch.masks];
         ctx.dispatch::<SpecularForward>(enc, &fp, &s, groups(ctx, batch.n as usize)?, prof)?;
     } else {
+        let s: [&wgpu::Buffer; 4] = [&batch.weights, &batch.inputs, &batch.outputs, &batch.hidden];
         ctx.dispatch::<MlpForward>(enc, &cfg.params(batch.n), &s, groups(ctx, batch.n as usize)?, prof)?;
     }
     Ok(())
