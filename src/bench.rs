@@ -194,8 +194,9 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             o,
         ));
     }
-    // "texture_sample_backward_cas" holds the names of both backward kernels.
-    let (sample_fwd, sample_bwd) = (wants("texture_sample"), wants("texture_sample_backward_cas"));
+    // These two names hold those of all three backward kernels.
+    let sample_bwd = ["texture_sample_backward_fixed", "texture_sample_backward_cas"].iter().any(|n| wants(n));
+    let sample_fwd = wants("texture_sample");
     let (score_k, bake_k) = (wants("face_view_score"), wants("texture_bake"));
     let mip_k = wants("texture_lod") || wants("mip_build") || wants("mip_adjoint");
     if wants("raster_mesh") || sample_fwd || sample_bwd || score_k || bake_k || mip_k {
@@ -269,18 +270,20 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             }
             let d: Vec<f32> = (0..n as usize * 3).map(|i| ((i as f32) * 0.377).fract() - 0.5).collect();
             let db = crate::gpu::buffer::upload_array(ctx, "bench d sampled", &d)?;
-            let d_tex = crate::gpu::buffer::storage_zeroed(ctx, "bench d texels", tex.data.len() as u64 * 4)?;
             let c = time_cpu(o.cpu_reps, || sample::cpu_backward(&fr, &face_uv, &tex, &d, 3).map(drop))?;
-            use crate::gpu::Scatter;
-            for (name, s) in [("texture_sample_backward", Scatter::FloatAtomics), ("texture_sample_backward_cas", Scatter::CompareAndSwap)]
-            {
-                if !wants(name) || (s == Scatter::FloatAtomics && Scatter::best(ctx) != s) {
+            for s in crate::gpu::Scatter::available(ctx) {
+                let name = format!("texture_sample_backward{}", s.suffix());
+                if !wants(&name) {
                     continue;
                 }
+                let len = tex.data.len() as u32;
+                let d_tex = crate::gpu::ScatterTarget::new(ctx, "bench d texels", len, len as u64 * 4, s)?;
+                // With the fixed-point scatter's resolve to f32.
                 let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| {
-                    sample::encode_backward(ctx, enc, n, &tex, &frag_buf, &uvb, &db, &d_tex, 3, None, s, Some(prof))
+                    sample::encode_backward(ctx, enc, n, &tex, &frag_buf, &uvb, &db, &d_tex, 3, None, Some(&mut *prof))?;
+                    Ok(d_tex.encode_resolve(ctx, enc, Some(prof))?)
                 })?;
-                out.push(result(name, size.clone(), g, c, n as f64, "Mpix/s", o));
+                out.push(result(&name, size.clone(), g, c, n as f64, "Mpix/s", o));
             }
         }
         let (lod_k, build_k, adjoint_k) = (wants("texture_lod"), wants("mip_build"), wants("mip_adjoint"));
@@ -892,14 +895,28 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         out.push(result("hash_encode", size.clone(), g, c, n as f64, "Mpoint/s", o));
         let d: Vec<f32> = (0..n as usize * dim).map(|i| ((i as f32) * 0.377).fract() - 0.5).collect();
         let dbuf = crate::gpu::buffer::upload_array(ctx, "bench d_features", &d)?;
-        let d_table = crate::gpu::buffer::storage_zeroed(ctx, "bench d_table", grid.table.size)?;
         let c = time_cpu(o.cpu_reps, || hash_grid::backward_cpu(&cfg, &b, &pts, &d).map(drop))?;
-        for (name, s) in [("hash_encode_backward", Scatter::FloatAtomics), ("hash_encode_backward_cas", Scatter::CompareAndSwap)] {
-            if s == Scatter::FloatAtomics && Scatter::best(ctx) != s {
-                continue;
+        // The fixed-point scatter's time includes its resolve of the whole
+        // table to f32: that is what determinism costs a training step.
+        for s in Scatter::available(ctx) {
+            let d_table = grid.gradient(ctx, s)?;
+            let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| {
+                grid.encode_backward(ctx, enc, n, &pos, &dbuf, &d_table, Some(&mut *prof))?;
+                Ok(d_table.encode_resolve(ctx, enc, Some(prof))?)
+            })?;
+            out.push(result(&format!("hash_encode_backward{}", s.suffix()), size.clone(), g, c, n as f64, "Mpoint/s", o));
+            if s == Scatter::FixedPoint {
+                // The resolve alone, of the whole table: the part of the
+                // above that does not shrink with the batch.
+                let values = d_table.n as usize;
+                let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| Ok(d_table.encode_resolve(ctx, enc, Some(prof))?))?;
+                let words: Vec<u64> = (0..values).map(|i| (i as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15)).collect();
+                let c = time_cpu(o.cpu_reps, || {
+                    std::hint::black_box(words.iter().map(|&w| crate::gpu::scatter::fixed_decode(w)).collect::<Vec<f32>>());
+                    Ok(())
+                })?;
+                out.push(result("fixed_resolve", format!("{values} values (the hash table)"), g, c, values as f64, "Mvalue/s", o));
             }
-            let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| grid.encode_backward(ctx, enc, n, &pos, &dbuf, &d_table, s, Some(prof)))?;
-            out.push(result(name, size.clone(), g, c, n as f64, "Mpoint/s", o));
         }
     }
     if wants("mlp") {
@@ -1038,6 +1055,18 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             Ok(())
         })?;
         out.push(result("adam", format!("{n} parameters (the default hash table)"), g, c, n as f64, "Mparam/s", o));
+        // From fixed-point sums, decoded in the step: what training runs.
+        use crate::gpu::{scatter, Scatter, ScatterTarget};
+        let fixed = ScatterTarget::new(ctx, "bench adam sums", adam::padded(n) as u32, adam::padded(n) as u64 * 4, Scatter::FixedPoint)?;
+        let sums: Vec<u64> = grads.iter().map(|&x| scatter::fixed_encode(x)).collect();
+        fixed.write_sums(ctx, &sums)?;
+        let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| opt.encode_step_scattered(ctx, enc, &vbuf, &fixed, 1.0, Some(prof)))?;
+        let c = time_cpu(o.cpu_reps, || {
+            let decoded: Vec<f32> = sums.iter().map(|&s| scatter::fixed_decode(s)).collect();
+            adam::step_cpu(&p, &mut v2, &decoded, &mut m, &mut vv);
+            Ok(())
+        })?;
+        out.push(result("adam_fixed", format!("{n} parameters from fixed-point sums"), g, c, n as f64, "Mparam/s", o));
     }
     if wants("scan") {
         progress("scan");

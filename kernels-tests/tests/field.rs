@@ -115,12 +115,12 @@ fn recover_sphere(occupancy: Option<OccupancyOptions>) {
         "training ({occupancy:?}): colour L1 {first:.4} -> {end:.4}; surface {rms:.4} m RMS from the sphere ({} vertices)",
         mesh.vertices.len()
     );
-    // Float atomics add the hash-table gradients in the order the scheduler
-    // picks, so runs of one seed differ: with the occupancy grid this
-    // measured 0.016, 0.020 and (once, in a loaded CI run) 0.034 m, against
-    // 0.3 m of radius; the untrained prior sphere is 0.2 m off.
-    let bound = if occupancy.is_some() { 0.05 } else { 0.03 };
-    assert!(rms < bound, "surface {rms} m RMS from the sphere ({} vertices); colour L1 {first} -> {end}", mesh.vertices.len());
+    // The table's gradient is a fixed-point scatter, so a run is the same
+    // bit for bit every time on one adapter: 0.027 m without the occupancy
+    // grid and 0.014 m with it on lavapipe (against 0.3 m of radius; the
+    // untrained prior sphere is 0.2 m off). With float atomics it had
+    // varied run to run, 0.016 to 0.050 m.
+    assert!(rms < 0.03, "surface {rms} m RMS from the sphere ({} vertices); colour L1 {first} -> {end}", mesh.vertices.len());
 }
 
 #[test]
@@ -146,6 +146,15 @@ fn a_resumed_run_continues_where_it_stopped() {
     for _ in 0..6 {
         t.step(&ctx, &straight, &data).unwrap();
     }
+    // Deterministic: a second run of the same seed is the same, bit for
+    // bit (the table's gradient is a fixed-point scatter).
+    let straight_bytes = t.checkpoint(&ctx, &straight).unwrap();
+    let again = Field::new(&ctx, config.clone(), bounds).unwrap();
+    let mut t = Trainer::new(&ctx, &again, opts.clone()).unwrap();
+    for _ in 0..6 {
+        t.step(&ctx, &again, &data).unwrap();
+    }
+    assert!(t.checkpoint(&ctx, &again).unwrap() == straight_bytes, "two runs of one seed trained different fields");
     let first = Field::new(&ctx, config.clone(), bounds).unwrap();
     let mut t = Trainer::new(&ctx, &first, opts.clone()).unwrap();
     for _ in 0..3 {
@@ -162,7 +171,7 @@ fn a_resumed_run_continues_where_it_stopped() {
     }
     let (a, b) = (straight.sdf(&ctx, &probe).unwrap(), resumed.sdf(&ctx, &probe).unwrap());
     for (k, (x, y)) in a.iter().zip(&b).enumerate() {
-        assert!((x - y).abs() < 1e-4, "probe {k}: {x} straight vs {y} resumed");
+        assert_eq!(x.to_bits(), y.to_bits(), "probe {k}: {x} straight vs {y} resumed");
     }
     // A checkpoint of another configuration, or a truncated one, is refused.
     let other = Field::new(&ctx, FieldConfig { hidden: 8, ..config }, bounds).unwrap();

@@ -1,13 +1,16 @@
-//! hash_encode, hash_encode_backward (float atomics) and
-//! hash_encode_backward_cas (compare-and-swap fallback) against their CPU
-//! references (src/geometry/hash_grid.rs), and the backward pass against
-//! finite differences of an f64 forward.
+//! hash_encode and its three backward scatters, hash_encode_backward_fixed
+//! (deterministic fixed point), hash_encode_backward (float atomics) and
+//! hash_encode_backward_cas (compare-and-swap), against their CPU
+//! references (src/geometry/hash_grid.rs); the backward pass against
+//! finite differences of an f64 forward; and the fixed-point scatter's
+//! result bit for bit the same whatever the order of the points.
 //!
 //! Tolerances: the forward pass is the same f32 arithmetic in the same
 //! order, so features agree within 1e-6 plus 1e-6 relative (FMA
 //! contraction). Backward sums arrive in any order under atomics: each
 //! table gradient agrees with the f64 reference within 1e-4 of the sum of
-//! the absolute contributions to that entry, plus 1e-7. Finite differences
+//! the absolute contributions to that entry, plus 1e-7 (the fixed point's
+//! rounding is 2^-41 per add, far inside it). Finite differences
 //! of a loss that is linear in the table agree within 1e-4 relative.
 
 use glam::Vec3;
@@ -69,11 +72,7 @@ fn check_backward(cfg: HashGridConfig, p: &[Vec3], seed: u64) {
     let want = hash_grid::backward_cpu(&cfg, &bounds(), p, &d).unwrap();
     let scale = hash_grid::backward_cpu(&cfg, &bounds(), p, &abs_d).unwrap();
     let g = GpuHashGrid::new(&ctx, cfg, bounds(), &t).unwrap();
-    let mut scatters = vec![Scatter::CompareAndSwap];
-    if Scatter::best(&ctx) == Scatter::FloatAtomics {
-        scatters.push(Scatter::FloatAtomics);
-    }
-    for s in scatters {
+    for s in Scatter::available(&ctx) {
         let got = g.backward(&ctx, p, &d, s).unwrap();
         assert_eq!(got.len(), want.len());
         for k in 0..got.len() {
@@ -84,10 +83,31 @@ fn check_backward(cfg: HashGridConfig, p: &[Vec3], seed: u64) {
 }
 
 #[test]
-fn backward_matches_cpu_with_both_scatters() {
+fn backward_matches_cpu_with_every_scatter() {
     for n in [0, 1, 63, 4000] {
         check_backward(small(), &points(n, 7 + n as u64), n as u64);
     }
+}
+
+#[test]
+fn fixed_point_backward_does_not_depend_on_the_order_of_the_points() {
+    let ctx = ctx();
+    let cfg = small();
+    let g = GpuHashGrid::new(&ctx, cfg, bounds(), &table(&cfg, 1)).unwrap();
+    // Points crowded into one corner so that every entry takes many adds.
+    let b = bounds();
+    let mut r = rng(21);
+    let p: Vec<Vec3> = (0..3000).map(|_| b.min + b.size * (0.3 + 0.05 * Vec3::new(r.random(), r.random(), r.random()))).collect();
+    let dim = cfg.output_dim();
+    let d: Vec<f32> = (0..p.len() * dim).map(|_| r.random_range(-1.0..1.0)).collect();
+    let first = g.backward(&ctx, &p, &d, Scatter::FixedPoint).unwrap();
+    // The same points and gradients, reversed.
+    let rp: Vec<Vec3> = p.iter().rev().copied().collect();
+    let rd: Vec<f32> = d.chunks(dim).rev().flatten().copied().collect();
+    let second = g.backward(&ctx, &rp, &rd, Scatter::FixedPoint).unwrap();
+    assert!(first.iter().any(|&v| v.abs() > 1.0), "the test lost its collisions");
+    let differ = first.iter().zip(&second).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
+    assert_eq!(differ, 0, "{differ} of {} table gradients changed with the order of the points", first.len());
 }
 
 #[test]
@@ -126,7 +146,7 @@ fn backward_matches_finite_differences() {
     let mut rr = rng(8);
     let r: Vec<f32> = (0..p.len() * cfg.output_dim()).map(|_| rr.random_range(-1.0..1.0)).collect();
     let g = GpuHashGrid::new(&ctx, cfg, bounds(), &t).unwrap();
-    let grad = g.backward(&ctx, &p, &r, Scatter::best(&ctx)).unwrap();
+    let grad = g.backward(&ctx, &p, &r, Scatter::FixedPoint).unwrap();
     // Entries that points touch, on every level (dense and hashed).
     let levels = cfg.levels();
     let mut probe = vec![];

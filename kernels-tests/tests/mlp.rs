@@ -2,7 +2,8 @@
 //! network, specular_forward and specular_backward), mlp_weight_grad and
 //! mlp_grad_reduce against
 //! the CPU references (src/geometry/mlp.rs), the GPU gradients against finite
-//! differences of the CPU forward, and adam against its CPU twin
+//! differences of the CPU forward, and adam and adam_fixed (gradients from
+//! fixed-point sums) against their CPU twin
 //! (src/geometry/adam.rs).
 //!
 //! Tolerances: outputs and input gradients within 1e-4 of max(1, |value|)
@@ -16,6 +17,7 @@
 use im360::geometry::adam::{self, AdamOptions, GpuAdam};
 use im360::geometry::mlp::{self, Activation, MlpConfig};
 use im360::gpu::buffer;
+use im360::gpu::scatter::{self, Scatter, ScatterTarget};
 use kernels_tests::{ctx, rng};
 use rand::Rng;
 
@@ -156,6 +158,19 @@ fn adam_matches_cpu() {
             opt.encode_step(&ctx, &mut enc, &vbuf, &gbuf, 0.5, None).unwrap();
             ctx.submit_checked("adam", enc).unwrap();
             adam::step_cpu(&adam::params(&o, n as u32, t, 0.5), &mut values, &g, &mut m, &mut v);
+        }
+        // adam_fixed: the gradient as a fixed-point scatter's sums, decoded
+        // in the step (the CPU decodes with fixed_decode).
+        let fixed = ScatterTarget::new(&ctx, "grads", adam::padded(n) as u32, adam::padded(n) as u64 * 4, Scatter::FixedPoint).unwrap();
+        for t in 6..=8u32 {
+            let g = random(n, 10 + t as u64, 2.0);
+            let sums: Vec<u64> = g.iter().map(|&x| scatter::fixed_encode(x)).collect();
+            fixed.write_sums(&ctx, &sums).unwrap();
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            opt.encode_step_scattered(&ctx, &mut enc, &vbuf, &fixed, 0.5, None).unwrap();
+            ctx.submit_checked("adam_fixed", enc).unwrap();
+            let decoded: Vec<f32> = sums.iter().map(|&s| scatter::fixed_decode(s)).collect();
+            adam::step_cpu(&adam::params(&o, n as u32, t, 0.5), &mut values, &decoded, &mut m, &mut v);
         }
         let got: Vec<f32> = buffer::readback_array(&ctx, &vbuf).unwrap();
         assert!(got[n..].iter().all(|&x| x == 0.0), "n={n}: the padding moved: {:?}", &got[n..]);

@@ -1,7 +1,7 @@
 //! The texture stage's differentiable rasteriser against its CPU references
 //! (src/texture/raster.rs, src/texture/sample.rs): raster_mesh (face,
 //! barycentrics and distance per pixel, ERP and pinhole views),
-//! texture_sample (bilinear lookup) and texture_sample_backward with both
+//! texture_sample (bilinear lookup) and texture_sample_backward with all three
 //! scatters, plus finite differences of the CPU forward pass; texture_bake
 //! (atlas texels from panoramas), and a round trip: a texture rendered into
 //! a panorama by raster_mesh and texture_sample, then baked back;
@@ -15,10 +15,11 @@
 //!   of the camera's f64 ray at the distance.
 //! * texture_sample: same f32 operations, so within 1e-5 absolute on texels
 //!   in [0, 1].
-//! * backward: atomics add in any order, so each texel's gradient agrees
+//! * backward: float atomics add in any order, so each texel's gradient agrees
 //!   with the CPU's within 1e-5 of the sum of its absolute contributions.
 //!   The lookup is linear in the texels, so central differences agree
 //!   within 1e-3 relative.
+//!   The fixed-point scatter gives the same bits with the fragments reversed.
 //! * texture_bake: the GPU projects in f32 and the CPU in f64, so a texel's
 //!   sample moves by ~1e-4 px; on white-noise panoramas 99% of texels agree
 //!   within 1/255 per channel, and every one within 0.1 (or a grazing
@@ -210,13 +211,11 @@ fn texture_sample_backward_matches_cpu_and_finite_differences() {
     // The bound per texel: the sum of its absolute contributions.
     let abs_out: Vec<f32> = d_out.iter().map(|v| v.abs()).collect();
     let bound = sample::cpu_backward(&frags, &face_uv, &tex, &abs_out, 3).unwrap();
-    // Both kernels: texture_sample_backward (float atomics, where the
-    // adapter has them) and texture_sample_backward_cas (the fallback).
-    for (kernel, scatter) in [("texture_sample_backward", Scatter::FloatAtomics), ("texture_sample_backward_cas", Scatter::CompareAndSwap)]
-    {
-        if scatter == Scatter::FloatAtomics && Scatter::best(&ctx) != Scatter::FloatAtomics {
-            continue;
-        }
+    // Every kernel: texture_sample_backward_fixed (deterministic),
+    // texture_sample_backward (float atomics, where the adapter has them)
+    // and texture_sample_backward_cas.
+    for scatter in Scatter::available(&ctx) {
+        let kernel = format!("texture_sample_backward{}", scatter.suffix());
         let g = sample::gpu_backward(&ctx, &frags, &face_uv, &tex, &d_out, 3, scatter).unwrap();
         for i in 0..c.len() {
             assert!((g[i] - c[i]).abs() <= 1e-5 * bound[i] + 1e-7, "{kernel} texel value {i}: {} vs {}", g[i], c[i]);
@@ -243,12 +242,21 @@ fn texture_sample_backward_matches_cpu_and_finite_differences() {
         let fd = (loss(&plus) - loss(&minus)) / (2.0 * eps as f64);
         assert!((fd - c[k] as f64).abs() <= 1e-3 * fd.abs().max(1.0), "texel value {k}: finite difference {fd} vs {}", c[k]);
     }
+    // The fixed-point scatter: the same bits with the fragments reversed.
+    let first = sample::gpu_backward(&ctx, &frags, &face_uv, &tex, &d_out, 3, Scatter::FixedPoint).unwrap();
+    let rf: Vec<Fragment> = frags.iter().rev().copied().collect();
+    let rd: Vec<f32> = d_out.chunks(3).rev().flatten().copied().collect();
+    let second = sample::gpu_backward(&ctx, &rf, &face_uv, &tex, &rd, 3, Scatter::FixedPoint).unwrap();
+    let differ = first.iter().zip(&second).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
+    assert_eq!(differ, 0, "{differ} of {} texel gradients changed with the order of the fragments", first.len());
     // Nothing to scatter: a zero gradient, no dispatch error.
-    let g = sample::gpu_backward(&ctx, &[], &face_uv, &tex, &[], 3, Scatter::best(&ctx)).unwrap();
-    assert!(g.iter().all(|&v| v == 0.0) && g.len() == tex.data.len());
-    let none = vec![Fragment { face: NO_FACE, ..Fragment::EMPTY }; 5];
-    let g = sample::gpu_backward(&ctx, &none, &face_uv, &tex, &[1.0; 15], 3, Scatter::best(&ctx)).unwrap();
-    assert!(g.iter().all(|&v| v == 0.0));
+    for scatter in Scatter::available(&ctx) {
+        let g = sample::gpu_backward(&ctx, &[], &face_uv, &tex, &[], 3, scatter).unwrap();
+        assert!(g.iter().all(|&v| v == 0.0) && g.len() == tex.data.len(), "{scatter:?}");
+        let none = vec![Fragment { face: NO_FACE, ..Fragment::EMPTY }; 5];
+        let g = sample::gpu_backward(&ctx, &none, &face_uv, &tex, &[1.0; 15], 3, scatter).unwrap();
+        assert!(g.iter().all(|&v| v == 0.0), "{scatter:?}");
+    }
 }
 
 #[test]

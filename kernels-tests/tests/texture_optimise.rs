@@ -329,23 +329,17 @@ fn the_optimisation_brings_a_corrupted_texture_back() {
         assert!(model.render_within(&ctx, &gpu, &a.face_uv, &fp, &held_out, &Lens::Erp { width: 150 }, 150 * per_pixel - 1).is_err());
         assert!(after < 0.5 * before, "specular {spec}: held-out error {before:.4} -> {after:.4}, loss {first:.4} -> {last:.4}");
         assert!(model.specular.is_some() == spec);
-        // The same seed gives the same model, up to the order in which the
-        // texel gradients' atomics add, which the scheduler decides: Adam's
-        // normalised step turns that rounding into whole steps where a
-        // gradient is near zero (K_s's, early), so the bound is on the mean,
-        // with some texels apart. Measured: diffuse-only identical on an
-        // idle machine and 2.5e-8 apart under CI's parallel tests; with the
-        // specular model 5.6e-7 and 3.4e-5, with 5 and 403 of 44544 texel
-        // values more than 1e-3 apart.
+        // The same seed gives the same model, bit for bit: the texel
+        // gradients are fixed-point scatters. (With float atomics the
+        // rounding followed the scheduler, and Adam's normalised step made
+        // whole steps of it where K_s's gradient was near zero: up to 403
+        // of 44544 texel values came out more than 1e-3 apart.)
         let (again, _, _) = optimise::optimise(&ctx, &gpu, &a.face_uv, &fp, &init, &views, &o, |_, _| {}).unwrap();
-        let diffs: Vec<f32> = again.diffuse.data.iter().zip(&model.diffuse.data).map(|(x, y)| (x - y).abs()).collect();
-        let mean = diffs.iter().sum::<f32>() / diffs.len() as f32;
-        let apart = diffs.iter().filter(|&&d| d > 1e-3).count();
-        eprintln!("specular {spec}: mean {mean:e}, {apart} of {} apart", diffs.len());
-        let (mean_bound, apart_bound) = if spec { (3e-4, diffs.len() / 20) } else { (1e-6, 0) };
+        let differ = again.diffuse.data.iter().zip(&model.diffuse.data).filter(|(x, y)| x.to_bits() != y.to_bits()).count();
+        assert_eq!(differ, 0, "specular {spec}: two runs of one seed differ in {differ} of {} texel values", model.diffuse.data.len());
         assert!(
-            mean < mean_bound && apart <= apart_bound,
-            "specular {spec}: two runs of one seed differ by {mean} on average, {apart} texels by 1e-3"
+            again.specular.as_ref().map(|s| (&s.0, &s.2)) == model.specular.as_ref().map(|s| (&s.0, &s.2)),
+            "specular {spec}: K_s or weights differ"
         );
     }
     // A batch of views per step (their gradients summed, the network's

@@ -1,4 +1,6 @@
-//! Adam on the GPU (`wgsl/adam.wgsl`), one invocation per four parameters,
+//! Adam on the GPU (`wgsl/adam.wgsl`, and `wgsl/adam_fixed.wgsl` reading a
+//! fixed-point scatter's sums; the update is `wgsl/common/adam.wgsl`), one
+//! invocation per four parameters,
 //! for the hash table and the networks, with its CPU reference. Parameter
 //! and gradient buffers must hold `padded(n)` values (`GpuAdam` pads its
 //! moments itself).
@@ -7,7 +9,7 @@
 //! `step = lr * sqrt(1 - beta2^t) / (1 - beta1^t)` and
 //! `eps_hat = eps * sqrt(1 - beta2^t)`, which is Adam's update exactly.
 
-use crate::gpu::{buffer, Access, GpuContext, Kernel, KernelSpec, Profiler, Workgroups};
+use crate::gpu::{buffer, Access, GpuContext, Kernel, KernelSpec, Profiler, ScatterTarget, Workgroups};
 use anyhow::{bail, Result};
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -41,6 +43,18 @@ pub struct Adam;
 impl Kernel for Adam {
     const SPEC: KernelSpec = KernelSpec {
         name: "adam",
+        entry: "main",
+        storage: &[Access::ReadWrite, Access::Read, Access::ReadWrite, Access::ReadWrite],
+        workgroup: None,
+    };
+    type Params = Params;
+}
+
+pub struct AdamFixed;
+
+impl Kernel for AdamFixed {
+    const SPEC: KernelSpec = KernelSpec {
+        name: "adam_fixed",
         entry: "main",
         storage: &[Access::ReadWrite, Access::Read, Access::ReadWrite, Access::ReadWrite],
         workgroup: None,
@@ -120,6 +134,41 @@ impl GpuAdam {
         let p = params(&self.options, self.n, self.t, grad_scale);
         let groups = Workgroups::for_items(padded(self.n as usize) as u64 / 4, ctx.pipeline::<Adam>()?.group_size());
         ctx.dispatch::<Adam>(enc, &p, &[values, grads, &self.m, &self.v], groups, prof)?;
+        Ok(())
+    }
+
+    /// Record one step from a scatter's gradient: a fixed-point one's sums
+    /// are decoded in the step itself (no resolve pass), a float one's
+    /// values read as `encode_step` does.
+    pub fn encode_step_scattered(
+        &mut self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        values: &wgpu::Buffer,
+        grads: &ScatterTarget,
+        grad_scale: f32,
+        prof: Option<&mut Profiler>,
+    ) -> Result<()> {
+        let Some(sums) = grads.sums() else {
+            return self.encode_step(ctx, enc, values, &grads.values, grad_scale, prof);
+        };
+        if self.n == 0 {
+            self.t += 1;
+            return Ok(());
+        }
+        let need = padded(self.n as usize) as u64 * 4;
+        if values.size() < need || sums.size < 2 * need {
+            bail!(
+                "adam: {} parameters need {need} bytes of values and twice that of sums, not {} and {}",
+                self.n,
+                values.size(),
+                sums.size
+            );
+        }
+        self.t += 1;
+        let p = params(&self.options, self.n, self.t, grad_scale);
+        let groups = Workgroups::for_items(padded(self.n as usize) as u64 / 4, ctx.pipeline::<AdamFixed>()?.group_size());
+        ctx.dispatch::<AdamFixed>(enc, &p, &[values, sums, &self.m, &self.v], groups, prof)?;
         Ok(())
     }
 }

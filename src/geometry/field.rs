@@ -512,7 +512,7 @@ pub struct Trainer {
     /// The render samples' view directions (3 f32 each).
     dirs: buffer::GpuBuffer,
     rays: GpuRays,
-    d_table: buffer::GpuBuffer,
+    d_table: crate::gpu::ScatterTarget,
     adam_table: GpuAdam,
     adam_mlp: GpuAdam,
     adam_colour: GpuAdam,
@@ -541,7 +541,8 @@ impl Trainer {
             colour_batch: GpuBatch::new(ctx, &field.colour, n_samples)?,
             dirs: buffer::storage_zeroed(ctx, "train dirs", (n_samples * 12) as u64)?,
             rays: GpuRays::new(ctx, &ranges, &samples, options.beta.0)?,
-            d_table: buffer::storage_zeroed(ctx, "train d_table", field.grid.table.size)?,
+            // Fixed point: the same seed trains the same field, bit for bit.
+            d_table: field.grid.gradient(ctx, hash_grid::Scatter::FixedPoint)?,
             adam_table: GpuAdam::new(ctx, options.adam, field.config.hash.table_entries() * hash_grid::FEATURES)?,
             adam_mlp: GpuAdam::new(ctx, options.adam, field.mlp.param_count())?,
             adam_colour: GpuAdam::new(ctx, options.adam, field.colour.param_count())?,
@@ -725,18 +726,9 @@ impl Trainer {
         let s: [&wgpu::Buffer; 3] = [&self.rays.d_samples, &cb.d_inputs, &sb.d_outputs];
         ctx.dispatch::<ColourInputsBackward>(&mut enc, &glue, &s, sample_groups, None)?;
         mlp::encode_backward(ctx, &mut enc, &field.mlp, &field.weights, sb, None)?;
-        enc.clear_buffer(&self.d_table, 0, None);
-        field.grid.encode_backward(
-            ctx,
-            &mut enc,
-            n,
-            &self.positions,
-            &self.batch.d_inputs,
-            &self.d_table,
-            hash_grid::Scatter::best(ctx),
-            None,
-        )?;
-        self.adam_table.encode_step(ctx, &mut enc, &field.grid.table, &self.d_table, 1.0, None)?;
+        self.d_table.encode_clear(&mut enc);
+        field.grid.encode_backward(ctx, &mut enc, n, &self.positions, &self.batch.d_inputs, &self.d_table, None)?;
+        self.adam_table.encode_step_scattered(ctx, &mut enc, &field.grid.table, &self.d_table, 1.0, None)?;
         self.adam_mlp.encode_step(ctx, &mut enc, &field.weights, &self.batch.d_weights, 1.0, None)?;
         self.adam_colour.encode_step(ctx, &mut enc, &field.colour_weights, &self.colour_batch.d_weights, 1.0, None)?;
         ctx.submit_checked("field backward", enc)?;

@@ -1,8 +1,9 @@
 //! Multiresolution hash encoding (Instant-NGP) of points in the scene's
-//! bounds: `wgsl/hash_encode.wgsl` (forward), `wgsl/hash_encode_backward.wgsl`
-//! (gradients into the table with native float atomics) and
-//! `wgsl/hash_encode_backward_cas.wgsl` (the compare-and-swap fallback),
-//! with their CPU references. The shared indexing is
+//! bounds: `wgsl/hash_encode.wgsl` (forward) and the backward scatter of
+//! gradients into the table, `wgsl/hash_encode_backward_fixed.wgsl`
+//! (deterministic fixed point, what training uses), `_backward.wgsl` (float
+//! atomics) and `_backward_cas.wgsl` (compare-and-swap; see
+//! `gpu::scatter`), with their CPU references. The shared indexing is
 //! `wgsl/common/hash_grid.wgsl`.
 //!
 //! Levels grow geometrically from `base_resolution` to `max_resolution`
@@ -10,7 +11,7 @@
 //! indexed densely (no collisions), finer ones through the spatial hash
 //! `x ^ 2654435761 y ^ 805459861 z` modulo the table size.
 
-use crate::gpu::{buffer, Access, GpuContext, Kernel, KernelSpec, Profiler, Workgroups};
+use crate::gpu::{buffer, Access, GpuContext, Kernel, KernelSpec, Profiler, ScatterTarget, Workgroups};
 use anyhow::{bail, Result};
 use glam::Vec3;
 
@@ -114,6 +115,7 @@ pub use crate::gpu::Scatter;
 pub struct HashEncode;
 pub struct HashEncodeBackward;
 pub struct HashEncodeBackwardCas;
+pub struct HashEncodeBackwardFixed;
 
 /// The level table, a uniform block, then positions, features or their
 /// gradients, and the table or its gradient.
@@ -134,6 +136,11 @@ impl Kernel for HashEncodeBackward {
 
 impl Kernel for HashEncodeBackwardCas {
     const SPEC: KernelSpec = KernelSpec { name: "hash_encode_backward_cas", entry: "main", storage: IO, workgroup: None };
+    type Params = Params;
+}
+
+impl Kernel for HashEncodeBackwardFixed {
+    const SPEC: KernelSpec = KernelSpec { name: "hash_encode_backward_fixed", entry: "main", storage: IO, workgroup: None };
     type Params = Params;
 }
 
@@ -274,9 +281,15 @@ impl GpuHashGrid {
         Ok(())
     }
 
+    /// A table gradient for `scatter` to add into.
+    pub fn gradient(&self, ctx: &GpuContext, scatter: Scatter) -> Result<ScatterTarget> {
+        let n = (self.config.table_entries() * FEATURES) as u32;
+        Ok(ScatterTarget::new(ctx, "hash d_table", n, self.table.size, scatter)?)
+    }
+
     /// Record the backward pass: adds the table gradient of
-    /// `sum(d_features * features)` into `d_table` (zero it first for a
-    /// fresh gradient).
+    /// `sum(d_features * features)` into `d_table` (clear it first for a
+    /// fresh gradient, resolve it after for its f32 values).
     #[allow(clippy::too_many_arguments)]
     pub fn encode_backward(
         &self,
@@ -285,14 +298,14 @@ impl GpuHashGrid {
         n: u32,
         positions: &wgpu::Buffer,
         d_features: &wgpu::Buffer,
-        d_table: &wgpu::Buffer,
-        scatter: Scatter,
+        d_table: &ScatterTarget,
         prof: Option<&mut Profiler>,
     ) -> Result<()> {
         let g = self.groups(ctx, n)?;
         let p = self.params(n);
-        let s: [&wgpu::Buffer; 4] = [&self.levels, positions, d_features, d_table];
-        match scatter {
+        let s: [&wgpu::Buffer; 4] = [&self.levels, positions, d_features, d_table.target()];
+        match d_table.scatter {
+            Scatter::FixedPoint => ctx.dispatch::<HashEncodeBackwardFixed>(enc, &p, &s, g, prof)?,
             Scatter::FloatAtomics => ctx.dispatch::<HashEncodeBackward>(enc, &p, &s, g, prof)?,
             Scatter::CompareAndSwap => ctx.dispatch::<HashEncodeBackwardCas>(enc, &p, &s, g, prof)?,
         }
@@ -318,11 +331,12 @@ impl GpuHashGrid {
         }
         let pos = upload_positions(ctx, positions)?;
         let d = buffer::upload_array(ctx, "hash d_features", d_features)?;
-        let d_table = buffer::storage_zeroed(ctx, "hash d_table", self.table.size)?;
+        let d_table = self.gradient(ctx, scatter)?;
         let mut enc = ctx.device.create_command_encoder(&Default::default());
-        self.encode_backward(ctx, &mut enc, n as u32, &pos, &d, &d_table, scatter, None)?;
+        self.encode_backward(ctx, &mut enc, n as u32, &pos, &d, &d_table, None)?;
+        d_table.encode_resolve(ctx, &mut enc, None)?;
         ctx.submit_checked("hash_encode_backward", enc)?;
-        let mut d: Vec<f32> = buffer::readback_array(ctx, &d_table)?;
+        let mut d: Vec<f32> = buffer::readback_array(ctx, &d_table.values)?;
         d.truncate(self.config.table_entries() * FEATURES);
         Ok(d)
     }

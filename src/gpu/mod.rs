@@ -2,7 +2,7 @@
 //! `#import` and overrides (`source`), naga validation and the pipeline cache
 //! (`registry`), typed kernels and dispatch (`kernel`), buffers (`buffer`)
 //! timestamp profiling (`profiler`), the shared prefix sum (`scan`), and
-//! the choice of atomics for gradient scatters (`scatter`).
+//! the gradient scatters, deterministic or not (`scatter`).
 
 pub mod buffer;
 pub mod context;
@@ -20,4 +20,4 @@ pub use context::{GpuContext, GpuOptions};
 pub use error::GpuError;
 pub use kernel::{Access, Constants, Kernel, KernelSpec, Workgroups};
 pub use profiler::{Profiler, Timing};
-pub use scatter::Scatter;
+pub use scatter::{Scatter, ScatterTarget};

@@ -21,7 +21,7 @@ use crate::camera::cube::{CubeFace, CUBE_FACES};
 use crate::camera::Pose;
 use crate::geometry::adam::{self, AdamOptions, GpuAdam};
 use crate::geometry::mlp::{self, GpuBatch, MlpConfig};
-use crate::gpu::{self, GpuBuffer, GpuContext, Profiler, Scatter};
+use crate::gpu::{self, GpuBuffer, GpuContext, Profiler, Scatter, ScatterTarget};
 use crate::raster::{pack_rgba8, unpack_rgba8, PixelFormat, Raster};
 use anyhow::{bail, Result};
 use glam::DMat3;
@@ -272,8 +272,8 @@ pub struct Optimiser<'a> {
     uv: GpuBuffer,
     kd: GpuBuffer,
     ks: GpuBuffer,
-    d_kd: GpuBuffer,
-    d_ks: GpuBuffer,
+    d_kd: ScatterTarget,
+    d_ks: ScatterTarget,
     cfg: MlpConfig,
     weights: GpuBuffer,
     batch: GpuBatch,
@@ -282,7 +282,6 @@ pub struct Optimiser<'a> {
     adam_kd: GpuAdam,
     adam_ks: GpuAdam,
     adam_w: GpuAdam,
-    scatter: Scatter,
     rng: rand_pcg::Pcg64,
     order: Vec<usize>,
 }
@@ -320,6 +319,8 @@ impl<'a> Optimiser<'a> {
         // Level 0 first, the coarser levels after it; Adam steps level 0.
         let values = adam::padded(chain.values().max(texels));
         let zeros = |label: &str| gpu::buffer::storage_zeroed(ctx, label, values as u64 * 4);
+        // Fixed point: the same seed gives the same texture, bit for bit.
+        let grad = |label: &str| ScatterTarget::new(ctx, label, values as u32, values as u64 * 4, Scatter::FixedPoint);
         let mut kd = init.data.clone();
         kd.resize(values, 0.0);
         let kd = gpu::buffer::upload_array(ctx, "K_d", &kd)?;
@@ -338,8 +339,8 @@ impl<'a> Optimiser<'a> {
             uv: gpu::buffer::upload_array(ctx, "face uvs", face_uv)?,
             kd,
             ks: zeros("K_s")?,
-            d_kd: zeros("d K_d")?,
-            d_ks: zeros("d K_s")?,
+            d_kd: grad("d K_d")?,
+            d_ks: grad("d K_s")?,
             weights: gpu::buffer::upload_array(ctx, "specular network", &adam::pad(&specular::init_weights(&cfg, o.seed)))?,
             batch: GpuBatch::new(ctx, &cfg, n as usize)?,
             kd_px: gpu::buffer::storage_zeroed(ctx, "K_d per pixel", 3 * n as u64 * 4)?,
@@ -348,7 +349,6 @@ impl<'a> Optimiser<'a> {
             adam_ks: GpuAdam::new(ctx, opts(o.lr), texels)?,
             adam_w: GpuAdam::new(ctx, opts(o.mlp_lr), cfg.param_count())?,
             cfg,
-            scatter: Scatter::best(ctx),
             rng: rand_pcg::Pcg64::seed_from_u64(o.seed),
             order: Vec::new(),
             o: o.clone(),
@@ -381,9 +381,9 @@ impl<'a> Optimiser<'a> {
         self.adam_ks.options.lr = o.lr * decay;
         self.adam_w.options.lr = o.mlp_lr * decay;
         let (n, td, uv, batch, chain) = (self.batch.n, &self.td, &self.uv, &self.batch, &self.chain);
-        enc.clear_buffer(&self.d_kd, 0, None);
+        self.d_kd.encode_clear(enc);
         if o.specular {
-            enc.clear_buffer(&self.d_ks, 0, None);
+            self.d_ks.encode_clear(enc);
         }
         for (b, &vi) in picked.iter().enumerate() {
             let v = &self.train[vi];
@@ -399,36 +399,24 @@ impl<'a> Optimiser<'a> {
             let d_rgb = &batch.d_outputs;
             self.loss.encode(ctx, enc, &v.frags, &v.target, &self.kd_px, spec, v.count, &o.weights, d_rgb, prof.as_deref_mut())?;
             // The scatters add into the gradients, so the batch's views sum.
-            sample::encode_backward(ctx, enc, n, td, &v.frags, uv, d_rgb, &self.d_kd, 3, mip, self.scatter, prof.as_deref_mut())?;
+            sample::encode_backward(ctx, enc, n, td, &v.frags, uv, d_rgb, &self.d_kd, 3, mip, prof.as_deref_mut())?;
             if o.specular {
                 let (cfg, w, stride) = (&self.cfg, &self.weights, o.network_stride);
                 mlp::encode_backward_sampled(ctx, enc, cfg, w, batch, stride, b > 0, prof.as_deref_mut())?;
-                let d_in = &batch.d_inputs;
-                let ks_grad = &self.d_ks;
-                sample::encode_backward(
-                    ctx,
-                    enc,
-                    n,
-                    td,
-                    &v.frags,
-                    uv,
-                    d_in,
-                    ks_grad,
-                    INPUTS as u32,
-                    mip,
-                    self.scatter,
-                    prof.as_deref_mut(),
-                )?;
+                let (d_in, ks_grad) = (&batch.d_inputs, &self.d_ks);
+                sample::encode_backward(ctx, enc, n, td, &v.frags, uv, d_in, ks_grad, INPUTS as u32, mip, prof.as_deref_mut())?;
             }
         }
         // The mean over the batch: each view's loss is its own pixels' mean.
         let per_view = 1.0 / picked.len() as f32;
-        mip::encode_adjoint(ctx, enc, chain, &self.d_kd, prof.as_deref_mut())?;
-        self.adam_kd.encode_step(ctx, enc, &self.kd, &self.d_kd, per_view, prof.as_deref_mut())?;
+        self.d_kd.encode_resolve(ctx, enc, prof.as_deref_mut())?;
+        mip::encode_adjoint(ctx, enc, chain, &self.d_kd.values, prof.as_deref_mut())?;
+        self.adam_kd.encode_step(ctx, enc, &self.kd, &self.d_kd.values, per_view, prof.as_deref_mut())?;
         mip::encode_build(ctx, enc, chain, &self.kd, prof.as_deref_mut())?;
         if o.specular {
-            mip::encode_adjoint(ctx, enc, chain, &self.d_ks, prof.as_deref_mut())?;
-            self.adam_ks.encode_step(ctx, enc, &self.ks, &self.d_ks, per_view, prof.as_deref_mut())?;
+            self.d_ks.encode_resolve(ctx, enc, prof.as_deref_mut())?;
+            mip::encode_adjoint(ctx, enc, chain, &self.d_ks.values, prof.as_deref_mut())?;
+            self.adam_ks.encode_step(ctx, enc, &self.ks, &self.d_ks.values, per_view, prof.as_deref_mut())?;
             mip::encode_build(ctx, enc, chain, &self.ks, prof.as_deref_mut())?;
             self.adam_w.encode_step(ctx, enc, &self.weights, &batch.d_weights, o.network_stride as f32 * per_view, prof)?;
         }

@@ -1,5 +1,7 @@
-//! `wgsl/texture_sample.wgsl` and its backward pair
-//! (`texture_sample_backward.wgsl`, `texture_sample_backward_cas.wgsl`): a
+//! `wgsl/texture_sample.wgsl` and its backward scatters
+//! (`texture_sample_backward_fixed.wgsl`, deterministic, what training
+//! uses; `texture_sample_backward.wgsl` and `_cas.wgsl`, float; see
+//! `gpu::scatter`): a
 //! bilinear lookup of every channel at each fragment's uv, or a trilinear
 //! one across a mip chain (`mip.rs`) at each fragment's level of detail
 //! (`lod.rs`), and the adjoint that scatters output gradients to the
@@ -10,7 +12,7 @@
 
 use super::mip::MipChain;
 use super::raster::{Fragment, NO_FACE};
-use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Profiler, Scatter, Workgroups};
+use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Profiler, Scatter, ScatterTarget, Workgroups};
 use anyhow::{bail, Result};
 use glam::Vec2;
 
@@ -64,6 +66,7 @@ const IO: &[Access] = &[Access::Read, Access::Read, Access::Read, Access::ReadWr
 pub struct TextureSample;
 pub struct TextureSampleBackward;
 pub struct TextureSampleBackwardCas;
+pub struct TextureSampleBackwardFixed;
 
 impl Kernel for TextureSample {
     const SPEC: KernelSpec = KernelSpec { name: "texture_sample", entry: "main", storage: IO, workgroup: None };
@@ -77,6 +80,12 @@ impl Kernel for TextureSampleBackward {
 
 impl Kernel for TextureSampleBackwardCas {
     const SPEC: KernelSpec = KernelSpec { name: "texture_sample_backward_cas", entry: "main", storage: IO, workgroup: None };
+    type Params = Params;
+}
+
+impl Kernel for TextureSampleBackwardFixed {
+    /// `IO` with the gradient as fixed-point sums.
+    const SPEC: KernelSpec = KernelSpec { name: "texture_sample_backward_fixed", entry: "main", storage: IO, workgroup: None };
     type Params = Params;
 }
 
@@ -252,10 +261,11 @@ pub fn encode_forward(
     Ok(())
 }
 
-/// Record the backward scatter, adding into `d_texels` (zero it first for
-/// a fresh gradient; with `mip`, it holds the whole chain, and
-/// `mip::encode_adjoint` carries it to level 0). `tex` gives only the
-/// texture's dimensions; `d_out` holds `stride` values per fragment.
+/// Record the backward scatter, adding into `d_texels` (clear it first for
+/// a fresh gradient and resolve it after; with `mip`, it holds the whole
+/// chain, and `mip::encode_adjoint` carries it to level 0). `tex` gives
+/// only the texture's dimensions; `d_out` holds `stride` values per
+/// fragment.
 #[allow(clippy::too_many_arguments)]
 pub fn encode_backward(
     ctx: &GpuContext,
@@ -265,16 +275,17 @@ pub fn encode_backward(
     frags: &wgpu::Buffer,
     face_uv: &wgpu::Buffer,
     d_out: &wgpu::Buffer,
-    d_texels: &wgpu::Buffer,
+    d_texels: &ScatterTarget,
     stride: u32,
     mip: Option<Mip>,
-    scatter: Scatter,
     prof: Option<&mut Profiler>,
 ) -> Result<()> {
     let g = Workgroups::for_items(n_pixels as u64, 64);
     let lod = mip.map_or(frags, |m| m.lod);
-    let (p, s) = (params(n_pixels, tex, stride, mip)?, [frags, face_uv, d_out, d_texels, lod]);
-    match scatter {
+    let p = params(n_pixels, tex, stride, mip)?;
+    let s = [frags, face_uv, d_out, d_texels.target(), lod];
+    match d_texels.scatter {
+        Scatter::FixedPoint => ctx.dispatch::<TextureSampleBackwardFixed>(enc, &p, &s, g, prof)?,
         Scatter::FloatAtomics => ctx.dispatch::<TextureSampleBackward>(enc, &p, &s, g, prof)?,
         Scatter::CompareAndSwap => ctx.dispatch::<TextureSampleBackwardCas>(enc, &p, &s, g, prof)?,
     }
@@ -332,12 +343,13 @@ pub fn gpu_backward_mip(
     let uvb = gpu::buffer::upload_array(ctx, "face uvs", face_uv)?;
     let gb = gpu::buffer::upload_array(ctx, "d sampled", d_out)?;
     let lb = (chain.levels > 1).then(|| gpu::buffer::upload_array(ctx, "lod", lod)).transpose()?;
-    let d = gpu::buffer::storage_zeroed(ctx, "d texels", (chain.values() * 4) as u64)?;
+    let d = ScatterTarget::new(ctx, "d texels", chain.values() as u32, (chain.values() * 4) as u64, scatter)?;
     let mip = lb.as_ref().map(|l| Mip { levels: chain.levels, lod: l });
     let mut enc = ctx.device.create_command_encoder(&Default::default());
-    encode_backward(ctx, &mut enc, frags.len() as u32, &chain.dims(), &fb, &uvb, &gb, &d, stride, mip, scatter, None)?;
+    encode_backward(ctx, &mut enc, frags.len() as u32, &chain.dims(), &fb, &uvb, &gb, &d, stride, mip, None)?;
+    d.encode_resolve(ctx, &mut enc, None)?;
     ctx.submit_checked("texture_sample_backward", enc)?;
-    Ok(gpu::buffer::readback_array(ctx, &d)?)
+    Ok(gpu::buffer::readback_array(ctx, &d.values)?)
 }
 
 /// The bilinear backward pass with upload and readback: the texel gradient.
