@@ -1,34 +1,12 @@
-// Hash encoding, backward, with native float atomics (SHADER_FLOAT32_ATOMIC):
-// one invocation per (point, level) scatters weight * d_features into the
-// 8 corner entries' gradients. hash_encode_backward_cas.wgsl is the
-// fallback for adapters without them. Host and CPU reference:
+// Hash encoding, backward, with native float atomics
+// (SHADER_FLOAT32_ATOMIC): common/hash_scatter.wgsl with each add an
+// atomicAdd on an f32. Not deterministic; training uses
+// hash_encode_backward_fixed.wgsl. Host and CPU reference:
 // src/geometry/hash_grid.rs.
-#import dispatch
-#import hash_grid
+#import hash_scatter
 
-@group(0) @binding(0) var<uniform> params: HashParams;
-@group(0) @binding(1) var<uniform> levels: array<HashLevel, HASH_MAX_LEVELS>;
-@group(0) @binding(2) var<storage, read> positions: array<f32>;
-@group(0) @binding(3) var<storage, read> d_features: array<vec2<f32>>;
 @group(0) @binding(4) var<storage, read_write> d_table: array<atomic<f32>>;
 
-@compute @workgroup_size(64, 1, 1)
-fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
-    let i = workgroup_linear(wid, nwg) * 64u + li;
-    if i >= params.n_points * params.levels {
-        return;
-    }
-    let point = i / params.levels;
-    let level = i % params.levels;
-    let x = vec3<f32>(positions[3u * point], positions[3u * point + 1u], positions[3u * point + 2u]);
-    let g = d_features[i];
-    if all(g == vec2<f32>(0.0)) {
-        return;
-    }
-    let c = hash_corners(params, levels[level], x);
-    for (var k = 0u; k < 8u; k++) {
-        let e = c.entry[k] * HASH_FEATURES;
-        atomicAdd(&d_table[e], c.weight[k] * g.x);
-        atomicAdd(&d_table[e + 1u], c.weight[k] * g.y);
-    }
+fn scatter_add(i: u32, v: f32) {
+    atomicAdd(&d_table[i], v);
 }

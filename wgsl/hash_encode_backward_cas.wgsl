@@ -1,43 +1,13 @@
-// Hash encoding, backward, for adapters without float atomics: the same
-// scatter as hash_encode_backward.wgsl, each add a compare-and-swap loop on
-// the f32's bits. Host and CPU reference: src/geometry/hash_grid.rs.
-#import dispatch
-#import hash_grid
+// Hash encoding, backward, for adapters without float atomics:
+// common/hash_scatter.wgsl with each add a compare-and-swap loop on the
+// f32's bits (common/cas_add.wgsl). Host and CPU reference:
+// src/geometry/hash_grid.rs.
+#import cas_add
+#import hash_scatter
 
-@group(0) @binding(0) var<uniform> params: HashParams;
-@group(0) @binding(1) var<uniform> levels: array<HashLevel, HASH_MAX_LEVELS>;
-@group(0) @binding(2) var<storage, read> positions: array<f32>;
-@group(0) @binding(3) var<storage, read> d_features: array<vec2<f32>>;
-@group(0) @binding(4) var<storage, read_write> d_table: array<atomic<u32>>;
+// f32 bits
+@group(0) @binding(4) var<storage, read_write> cas_sums: array<atomic<u32>>;
 
-fn add_f32(i: u32, v: f32) {
-    var old = atomicLoad(&d_table[i]);
-    loop {
-        let r = atomicCompareExchangeWeak(&d_table[i], old, bitcast<u32>(bitcast<f32>(old) + v));
-        if r.exchanged {
-            break;
-        }
-        old = r.old_value;
-    }
-}
-
-@compute @workgroup_size(64, 1, 1)
-fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
-    let i = workgroup_linear(wid, nwg) * 64u + li;
-    if i >= params.n_points * params.levels {
-        return;
-    }
-    let point = i / params.levels;
-    let level = i % params.levels;
-    let x = vec3<f32>(positions[3u * point], positions[3u * point + 1u], positions[3u * point + 2u]);
-    let g = d_features[i];
-    if all(g == vec2<f32>(0.0)) {
-        return;
-    }
-    let c = hash_corners(params, levels[level], x);
-    for (var k = 0u; k < 8u; k++) {
-        let e = c.entry[k] * HASH_FEATURES;
-        add_f32(e, c.weight[k] * g.x);
-        add_f32(e + 1u, c.weight[k] * g.y);
-    }
+fn scatter_add(i: u32, v: f32) {
+    cas_add(i, v);
 }

@@ -1,72 +1,13 @@
-// Texture lookup, backward, for adapters without float atomics: the scatter
-// of texture_sample_backward.wgsl, each add a compare-and-swap loop on the
-// f32's bits. Host and CPU reference: src/texture/sample.rs.
-#import dispatch
-#import texel
+// Texture lookup, backward, for adapters without float atomics:
+// common/texel_scatter.wgsl with each add a compare-and-swap loop on the
+// f32's bits (common/cas_add.wgsl). Host and CPU reference:
+// src/texture/sample.rs.
+#import cas_add
+#import texel_scatter
 
-struct Params {
-    n_pixels: u32,
-    width: u32,
-    height: u32,
-    channels: u32,
-    // values per fragment in out / d_out, the channels first
-    stride: u32,
-    // mip levels in `texels` / `d_texels` (texel.wgsl's chain); 1: bilinear
-    levels: u32,
-    _p1: u32,
-    _p2: u32,
-}
+// f32 bits
+@group(0) @binding(4) var<storage, read_write> cas_sums: array<atomic<u32>>;
 
-@group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> frags: array<vec4<u32>>;
-@group(0) @binding(2) var<storage, read> face_uv: array<f32>;
-@group(0) @binding(3) var<storage, read> d_out: array<f32>;
-@group(0) @binding(4) var<storage, read_write> d_texels: array<atomic<u32>>;
-// level of detail per fragment (texture_lod.wgsl), read when levels > 1
-@group(0) @binding(5) var<storage, read> lod: array<f32>;
-
-fn add_f32(i: u32, v: f32) {
-    var old = atomicLoad(&d_texels[i]);
-    loop {
-        let r = atomicCompareExchangeWeak(&d_texels[i], old, bitcast<u32>(bitcast<f32>(old) + v));
-        if r.exchanged {
-            break;
-        }
-        old = r.old_value;
-    }
-}
-
-@compute @workgroup_size(64, 1, 1)
-fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
-    let i = workgroup_linear(wid, nwg) * 64u + li;
-    if i >= params.n_pixels {
-        return;
-    }
-    let f = frags[i];
-    if f.x == 0xffffffffu {
-        return;
-    }
-    let c = params.channels;
-    var l = 0.0;
-    if params.levels > 1u {
-        l = lod[i];
-    }
-    let m = mip_taps(fragment_uv(f.x, bitcast<f32>(f.y), bitcast<f32>(f.z)), params.width, params.height, params.levels, l);
-    let t = m.lo;
-    for (var k = 0u; k < c; k++) {
-        let g = d_out[i * params.stride + k];
-        if g == 0.0 {
-            continue;
-        }
-        add_f32(t.idx.x * c + k, t.weight.x * g);
-        add_f32(t.idx.y * c + k, t.weight.y * g);
-        add_f32(t.idx.z * c + k, t.weight.z * g);
-        add_f32(t.idx.w * c + k, t.weight.w * g);
-        if m.two {
-            add_f32(m.hi.idx.x * c + k, m.hi.weight.x * g);
-            add_f32(m.hi.idx.y * c + k, m.hi.weight.y * g);
-            add_f32(m.hi.idx.z * c + k, m.hi.weight.z * g);
-            add_f32(m.hi.idx.w * c + k, m.hi.weight.w * g);
-        }
-    }
+fn scatter_add(i: u32, v: f32) {
+    cas_add(i, v);
 }

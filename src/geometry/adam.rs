@@ -122,19 +122,11 @@ impl GpuAdam {
         grad_scale: f32,
         prof: Option<&mut Profiler>,
     ) -> Result<()> {
-        if self.n == 0 {
-            self.t += 1;
-            return Ok(());
-        }
         let need = padded(self.n as usize) as u64 * 4;
-        if values.size() < need || grads.size() < need {
+        if grads.size() < need && self.n > 0 {
             bail!("adam: {} parameters need buffers of {need} bytes, not {} and {}", self.n, values.size(), grads.size());
         }
-        self.t += 1;
-        let p = params(&self.options, self.n, self.t, grad_scale);
-        let groups = Workgroups::for_items(padded(self.n as usize) as u64 / 4, ctx.pipeline::<Adam>()?.group_size());
-        ctx.dispatch::<Adam>(enc, &p, &[values, grads, &self.m, &self.v], groups, prof)?;
-        Ok(())
+        self.encode::<Adam>(ctx, enc, values, grads, grad_scale, prof)
     }
 
     /// Record one step from a scatter's gradient: a fixed-point one's sums
@@ -152,12 +144,8 @@ impl GpuAdam {
         let Some(sums) = grads.sums() else {
             return self.encode_step(ctx, enc, values, &grads.values, grad_scale, prof);
         };
-        if self.n == 0 {
-            self.t += 1;
-            return Ok(());
-        }
         let need = padded(self.n as usize) as u64 * 4;
-        if values.size() < need || sums.size < 2 * need {
+        if sums.size < 2 * need && self.n > 0 {
             bail!(
                 "adam: {} parameters need {need} bytes of values and twice that of sums, not {} and {}",
                 self.n,
@@ -165,10 +153,31 @@ impl GpuAdam {
                 sums.size
             );
         }
+        self.encode::<AdamFixed>(ctx, enc, values, sums, grad_scale, prof)
+    }
+
+    /// The step both kernels share: `K` binds values, gradients, m and v.
+    fn encode<K: Kernel<Params = Params>>(
+        &mut self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        values: &wgpu::Buffer,
+        grads: &wgpu::Buffer,
+        grad_scale: f32,
+        prof: Option<&mut Profiler>,
+    ) -> Result<()> {
+        if self.n == 0 {
+            self.t += 1;
+            return Ok(());
+        }
+        let need = padded(self.n as usize) as u64 * 4;
+        if values.size() < need {
+            bail!("adam: {} parameters need buffers of {need} bytes, not {} and {}", self.n, values.size(), grads.size());
+        }
         self.t += 1;
         let p = params(&self.options, self.n, self.t, grad_scale);
-        let groups = Workgroups::for_items(padded(self.n as usize) as u64 / 4, ctx.pipeline::<AdamFixed>()?.group_size());
-        ctx.dispatch::<AdamFixed>(enc, &p, &[values, sums, &self.m, &self.v], groups, prof)?;
+        let groups = Workgroups::for_items(padded(self.n as usize) as u64 / 4, ctx.pipeline::<K>()?.group_size());
+        ctx.dispatch::<K>(enc, &p, &[values, grads, &self.m, &self.v], groups, prof)?;
         Ok(())
     }
 }
