@@ -124,6 +124,32 @@ fn recover_sphere(occupancy: Option<OccupancyOptions>) {
 }
 
 #[test]
+fn a_non_finite_loss_stops_training_before_any_weight_moves() {
+    let ctx = ctx();
+    let mut data = field::sphere_rays(4, 16);
+    let bounds = Bounds { min: Vec3::splat(-1.0), size: Vec3::splat(2.0) };
+    let config = FieldConfig {
+        hash: HashGridConfig { levels: 4, log2_table: 12, base_resolution: 4, max_resolution: 32 },
+        hidden: 16,
+        colour_hidden: 16,
+        prior: Prior { centre: Vec3::ZERO, radius: 0.5, sign: 1.0 },
+        seed: 4,
+    };
+    let opts = TrainOptions { rays_per_batch: 64, samples_per_ray: 16, iterations: 4, ..Default::default() };
+    let f = Field::new(&ctx, config, bounds).unwrap();
+    let mut t = Trainer::new(&ctx, &f, opts).unwrap();
+    t.step(&ctx, &f, &data).unwrap();
+    let before = t.checkpoint(&ctx, &f).unwrap();
+    for c in &mut data.colors {
+        *c = [f32::NAN; 3];
+    }
+    let err = t.step(&ctx, &f, &data).expect_err("a NaN colour target must stop training").to_string();
+    assert!(err.contains("diverged at step 1") && err.contains("colour L1"), "{err}");
+    assert_eq!(t.step, 1, "the failed step is not counted");
+    assert!(t.checkpoint(&ctx, &f).unwrap() == before, "a failed step changed the field or the optimiser");
+}
+
+#[test]
 fn a_resumed_run_continues_where_it_stopped() {
     let ctx = ctx();
     let data = field::sphere_rays(4, 16);

@@ -161,13 +161,21 @@ fn adam_matches_cpu() {
         }
         // adam_fixed: the gradient as a fixed-point scatter's sums, decoded
         // in the step (the CPU decodes with fixed_decode).
-        let fixed = ScatterTarget::new(&ctx, "grads", adam::padded(n) as u32, adam::padded(n) as u64 * 4, Scatter::FixedPoint).unwrap();
+        // Step 8 reads a sums-only target (as geometry training does), which
+        // has no f32 values to resolve into.
+        let (len, bytes) = (adam::padded(n) as u32, adam::padded(n) as u64 * 4);
+        let with_values = ScatterTarget::new(&ctx, "grads", len, bytes, Scatter::FixedPoint).unwrap();
+        let sums_only = ScatterTarget::sums_only(&ctx, "grads", len, bytes).unwrap();
+        assert!(sums_only.values().is_err());
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        assert!(sums_only.encode_resolve(&ctx, &mut enc, None).is_err(), "resolving needs values");
         for t in 6..=8u32 {
+            let fixed = if t < 8 { &with_values } else { &sums_only };
             let g = random(n, 10 + t as u64, 2.0);
             let sums: Vec<u64> = g.iter().map(|&x| scatter::fixed_encode(x)).collect();
             fixed.write_sums(&ctx, &sums).unwrap();
             let mut enc = ctx.device.create_command_encoder(&Default::default());
-            opt.encode_step_scattered(&ctx, &mut enc, &vbuf, &fixed, 0.5, None).unwrap();
+            opt.encode_step_scattered(&ctx, &mut enc, &vbuf, fixed, 0.5, None).unwrap();
             ctx.submit_checked("adam_fixed", enc).unwrap();
             let decoded: Vec<f32> = sums.iter().map(|&s| scatter::fixed_decode(s)).collect();
             adam::step_cpu(&adam::params(&o, n as u32, t, 0.5), &mut values, &decoded, &mut m, &mut v);

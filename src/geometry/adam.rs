@@ -142,7 +142,7 @@ impl GpuAdam {
         prof: Option<&mut Profiler>,
     ) -> Result<()> {
         let Some(sums) = grads.sums() else {
-            return self.encode_step(ctx, enc, values, &grads.values, grad_scale, prof);
+            return self.encode_step(ctx, enc, values, grads.values()?, grad_scale, prof);
         };
         let need = padded(self.n as usize) as u64 * 4;
         if sums.size < 2 * need && self.n > 0 {

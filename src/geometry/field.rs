@@ -542,7 +542,7 @@ impl Trainer {
             dirs: buffer::storage_zeroed(ctx, "train dirs", (n_samples * 12) as u64)?,
             rays: GpuRays::new(ctx, &ranges, &samples, options.beta.0)?,
             // Fixed point: the same seed trains the same field, bit for bit.
-            d_table: field.grid.gradient(ctx, hash_grid::Scatter::FixedPoint)?,
+            d_table: field.grid.gradient_sums(ctx)?,
             adam_table: GpuAdam::new(ctx, options.adam, field.config.hash.table_entries() * hash_grid::FEATURES)?,
             adam_mlp: GpuAdam::new(ctx, options.adam, field.mlp.param_count())?,
             adam_colour: GpuAdam::new(ctx, options.adam, field.colour.param_count())?,
@@ -714,6 +714,24 @@ impl Trainer {
                 d_eik[(6 * q + 2 * a) * SDF_OUTPUTS] = dg[a] / (2.0 * h) + d_mean / 6.0;
                 d_eik[(6 * q + 2 * a + 1) * SDF_OUTPUTS] = -dg[a] / (2.0 * h) + d_mean / 6.0;
             }
+        }
+        // A non-finite loss would reach the fixed-point scatter, which turns NaN
+        // into arbitrary (if deterministic) integers: stop before any weight moves,
+        // so the last checkpoint and the field in memory stay usable.
+        let terms = [
+            ("colour L1", l1 as f64),
+            ("depth L1", dl1 as f64),
+            ("depth SSI", ssi.0),
+            ("eikonal", eik as f64),
+            ("normal", normal as f64),
+            ("surface", surface as f64),
+        ];
+        if let Some((name, v)) = terms.iter().find(|(_, v)| !v.is_finite()) {
+            bail!(
+                "geometry training diverged at step {}: the {name} loss is {v}; no weights were updated. \
+                 Check the capture's images and priors for NaN or infinite values, or resume from the last checkpoint with a lower --lr",
+                self.step
+            );
         }
         ctx.queue.write_buffer(&self.rays.d_rays, 0, bytemuck::cast_slice(&d_rays));
         ctx.queue.write_buffer(&self.batch.d_outputs, eik_off, bytemuck::cast_slice(&d_eik));

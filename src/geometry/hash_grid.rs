@@ -287,6 +287,13 @@ impl GpuHashGrid {
         Ok(ScatterTarget::new(ctx, "hash d_table", n, self.table.size, scatter)?)
     }
 
+    /// A fixed-point table gradient with no f32 copy, for training, where
+    /// `adam_fixed` reads the sums.
+    pub fn gradient_sums(&self, ctx: &GpuContext) -> Result<ScatterTarget> {
+        let n = (self.config.table_entries() * FEATURES) as u32;
+        Ok(ScatterTarget::sums_only(ctx, "hash d_table", n, self.table.size)?)
+    }
+
     /// Record the backward pass: adds the table gradient of
     /// `sum(d_features * features)` into `d_table` (clear it first for a
     /// fresh gradient, resolve it after for its f32 values).
@@ -336,7 +343,7 @@ impl GpuHashGrid {
         self.encode_backward(ctx, &mut enc, n as u32, &pos, &d, &d_table, None)?;
         d_table.encode_resolve(ctx, &mut enc, None)?;
         ctx.submit_checked("hash_encode_backward", enc)?;
-        let mut d: Vec<f32> = buffer::readback_array(ctx, &d_table.values)?;
+        let mut d: Vec<f32> = buffer::readback_array(ctx, d_table.values()?)?;
         d.truncate(self.config.table_entries() * FEATURES);
         Ok(d)
     }

@@ -113,11 +113,13 @@ impl Kernel for FixedResolve {
 /// what the next stage reads (the optimiser, a gather), and for
 /// `Scatter::FixedPoint` the kernels add into `sums` (the low and high
 /// words of each value side by side: twice the values' size), which
-/// `encode_resolve` turns into `values` (or Adam reads directly).
+/// `encode_resolve` turns into `values` (or Adam reads directly, and then
+/// `sums_only` saves the f32 copy).
 pub struct ScatterTarget {
     pub scatter: Scatter,
     pub n: u32,
-    pub values: GpuBuffer,
+    /// `None` only for `sums_only`.
+    values: Option<GpuBuffer>,
     sums: Option<GpuBuffer>,
 }
 
@@ -127,11 +129,33 @@ impl ScatterTarget {
     pub fn new(ctx: &GpuContext, label: &str, n: u32, bytes: u64, scatter: Scatter) -> Result<Self, GpuError> {
         let values = buffer::storage_zeroed(ctx, label, bytes.max(4 * n as u64))?;
         let sums = match scatter {
-            // Twice `values`, padding included, so that Adam can read them as vec4s.
-            Scatter::FixedPoint => Some(buffer::storage_zeroed(ctx, &format!("{label} (fixed point)"), 2 * values.size)?),
+            Scatter::FixedPoint => Some(Self::fixed_sums(ctx, label, values.size)?),
             _ => None,
         };
-        Ok(Self { scatter, n, values, sums })
+        Ok(Self { scatter, n, values: Some(values), sums })
+    }
+
+    /// Fixed-point sums without the f32 values, for a consumer that decodes
+    /// the sums itself (`adam_fixed`): the hash table's gradient would
+    /// otherwise carry an f32 copy nothing reads (49 MB at the default table).
+    pub fn sums_only(ctx: &GpuContext, label: &str, n: u32, bytes: u64) -> Result<Self, GpuError> {
+        let sums = Self::fixed_sums(ctx, label, bytes.max(4 * n as u64))?;
+        Ok(Self { scatter: Scatter::FixedPoint, n, values: None, sums: Some(sums) })
+    }
+
+    /// Twice the values' size, padding included, so that Adam can read them as vec4s.
+    fn fixed_sums(ctx: &GpuContext, label: &str, value_bytes: u64) -> Result<GpuBuffer, GpuError> {
+        buffer::storage_zeroed(ctx, &format!("{label} (fixed point)"), 2 * value_bytes)
+    }
+
+    /// The f32 gradient: the float scatters' target, or where
+    /// `encode_resolve` puts the fixed-point sums. An error for `sums_only`.
+    pub fn values(&self) -> Result<&GpuBuffer, GpuError> {
+        self.values.as_ref().ok_or_else(|| GpuError::Wgpu {
+            what: "scatter target".into(),
+            message: "this gradient holds only fixed-point sums (ScatterTarget::sums_only); read them with a kernel that decodes them"
+                .into(),
+        })
     }
 
     /// The fixed-point sums (`None` for the float scatters).
@@ -142,7 +166,11 @@ impl ScatterTarget {
     /// The buffer the scatter kernels add into: the fixed-point sums, or
     /// the f32 values.
     pub fn target(&self) -> &wgpu::Buffer {
-        self.sums.as_ref().unwrap_or(&self.values)
+        match (&self.sums, &self.values) {
+            (Some(sums), _) => sums,
+            (None, Some(values)) => values,
+            (None, None) => unreachable!("a float scatter target always has values"),
+        }
     }
 
     /// Write fixed-point sums (`fixed_encode`'s integers) directly, for
@@ -170,7 +198,7 @@ impl ScatterTarget {
         if let Some(sums) = &self.sums {
             let group = ctx.pipeline::<FixedResolve>()?.group_size();
             let p = ResolveParams { n: self.n, _pad: [0; 3] };
-            ctx.dispatch::<FixedResolve>(enc, &p, &[sums, &self.values], Workgroups::for_items(self.n as u64, group), prof)?;
+            ctx.dispatch::<FixedResolve>(enc, &p, &[sums, self.values()?], Workgroups::for_items(self.n as u64, group), prof)?;
         }
         Ok(())
     }

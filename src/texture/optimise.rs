@@ -410,13 +410,13 @@ impl<'a> Optimiser<'a> {
         // The mean over the batch: each view's loss is its own pixels' mean.
         let per_view = 1.0 / picked.len() as f32;
         self.d_kd.encode_resolve(ctx, enc, prof.as_deref_mut())?;
-        mip::encode_adjoint(ctx, enc, chain, &self.d_kd.values, prof.as_deref_mut())?;
-        self.adam_kd.encode_step(ctx, enc, &self.kd, &self.d_kd.values, per_view, prof.as_deref_mut())?;
+        mip::encode_adjoint(ctx, enc, chain, self.d_kd.values()?, prof.as_deref_mut())?;
+        self.adam_kd.encode_step(ctx, enc, &self.kd, self.d_kd.values()?, per_view, prof.as_deref_mut())?;
         mip::encode_build(ctx, enc, chain, &self.kd, prof.as_deref_mut())?;
         if o.specular {
             self.d_ks.encode_resolve(ctx, enc, prof.as_deref_mut())?;
-            mip::encode_adjoint(ctx, enc, chain, &self.d_ks.values, prof.as_deref_mut())?;
-            self.adam_ks.encode_step(ctx, enc, &self.ks, &self.d_ks.values, per_view, prof.as_deref_mut())?;
+            mip::encode_adjoint(ctx, enc, chain, self.d_ks.values()?, prof.as_deref_mut())?;
+            self.adam_ks.encode_step(ctx, enc, &self.ks, self.d_ks.values()?, per_view, prof.as_deref_mut())?;
             mip::encode_build(ctx, enc, chain, &self.ks, prof.as_deref_mut())?;
             self.adam_w.encode_step(ctx, enc, &self.weights, &batch.d_weights, o.network_stride as f32 * per_view, prof)?;
         }

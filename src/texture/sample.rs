@@ -349,7 +349,7 @@ pub fn gpu_backward_mip(
     encode_backward(ctx, &mut enc, frags.len() as u32, &chain.dims(), &fb, &uvb, &gb, &d, stride, mip, None)?;
     d.encode_resolve(ctx, &mut enc, None)?;
     ctx.submit_checked("texture_sample_backward", enc)?;
-    Ok(gpu::buffer::readback_array(ctx, &d.values)?)
+    Ok(gpu::buffer::readback_array(ctx, d.values()?)?)
 }
 
 /// The bilinear backward pass with upload and readback: the texel gradient.
