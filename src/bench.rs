@@ -896,14 +896,11 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         let d: Vec<f32> = (0..n as usize * dim).map(|i| ((i as f32) * 0.377).fract() - 0.5).collect();
         let dbuf = crate::gpu::buffer::upload_array(ctx, "bench d_features", &d)?;
         let c = time_cpu(o.cpu_reps, || hash_grid::backward_cpu(&cfg, &b, &pts, &d).map(drop))?;
-        // The fixed-point scatter's time includes its resolve of the whole
-        // table to f32: that is what determinism costs a training step.
+        // The scatter alone, as training runs it: the fixed-point sums go
+        // straight to `adam_fixed`, so no resolve (its own row below).
         for s in Scatter::available(ctx) {
             let d_table = grid.gradient(ctx, s)?;
-            let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| {
-                grid.encode_backward(ctx, enc, n, &pos, &dbuf, &d_table, Some(&mut *prof))?;
-                Ok(d_table.encode_resolve(ctx, enc, Some(prof))?)
-            })?;
+            let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| grid.encode_backward(ctx, enc, n, &pos, &dbuf, &d_table, Some(prof)))?;
             out.push(result(&format!("hash_encode_backward{}", s.suffix()), size.clone(), g, c, n as f64, "Mpoint/s", o));
             if s == Scatter::FixedPoint {
                 // The resolve alone, of the whole table: the part of the

@@ -104,10 +104,14 @@ fn fixed_point_backward_does_not_depend_on_the_order_of_the_points() {
     // The same points and gradients, reversed.
     let rp: Vec<Vec3> = p.iter().rev().copied().collect();
     let rd: Vec<f32> = d.chunks(dim).rev().flatten().copied().collect();
-    let second = g.backward(&ctx, &rp, &rd, Scatter::FixedPoint).unwrap();
     assert!(first.iter().any(|&v| v.abs() > 1.0), "the test lost its collisions");
-    let differ = first.iter().zip(&second).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
-    assert_eq!(differ, 0, "{differ} of {} table gradients changed with the order of the points", first.len());
+    // Both fixed-point scatters (two u32 atomics, one u64 where the adapter
+    // has them) leave the same bits, in either order.
+    for s in Scatter::available(&ctx).into_iter().filter(|s| s.is_fixed_point()) {
+        let second = g.backward(&ctx, &rp, &rd, s).unwrap();
+        let differ = first.iter().zip(&second).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
+        assert_eq!(differ, 0, "{s:?}: {differ} of {} table gradients changed with the order of the points", first.len());
+    }
 }
 
 #[test]

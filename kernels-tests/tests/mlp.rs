@@ -165,7 +165,7 @@ fn adam_matches_cpu() {
         // has no f32 values to resolve into.
         let (len, bytes) = (adam::padded(n) as u32, adam::padded(n) as u64 * 4);
         let with_values = ScatterTarget::new(&ctx, "grads", len, bytes, Scatter::FixedPoint).unwrap();
-        let sums_only = ScatterTarget::sums_only(&ctx, "grads", len, bytes).unwrap();
+        let sums_only = ScatterTarget::sums_only(&ctx, "grads", len, bytes, Scatter::deterministic(&ctx)).unwrap();
         assert!(sums_only.values().is_err());
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         assert!(sums_only.encode_resolve(&ctx, &mut enc, None).is_err(), "resolving needs values");

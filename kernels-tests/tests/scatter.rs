@@ -1,5 +1,6 @@
-//! The deterministic fixed-point scatter (wgsl/common/fixed_point.wgsl,
-//! fixed_add.wgsl, fixed_resolve.wgsl) against its CPU twin
+//! The deterministic fixed-point scatters (wgsl/common/fixed_point.wgsl,
+//! fixed_add.wgsl with two u32 atomics, fixed_add64.wgsl with one u64,
+//! fixed_resolve.wgsl) against their CPU twin
 //! (src/gpu/scatter.rs, `fixed_sum`): every point of a hash grid's
 //! backward pass sits on a grid vertex, so each add lands in one entry with
 //! weight exactly 1 and the GPU's f32 result must equal the CPU's bit for
@@ -36,17 +37,20 @@ fn fixed_point_sums_match_cpu_exactly() {
                 m * r.random_range(-1.0f32..1.0)
             })
             .collect();
-        let got = g.backward(&ctx, &p, &d, Scatter::FixedPoint).unwrap();
         // Vertex 0 of level l is entry levels[l].offset; the rest get nothing.
-        let mut want = vec![0.0f32; got.len()];
+        let mut want = vec![0.0f32; cfg.table_entries() * FEATURES];
         for (l, lv) in cfg.levels().iter().enumerate() {
             for f in 0..FEATURES {
                 let adds = (0..n).map(|i| d[(i * cfg.levels as usize + l) * FEATURES + f]);
                 want[lv.offset as usize * FEATURES + f] = fixed_sum(adds);
             }
         }
-        for (k, (a, w)) in got.iter().zip(&want).enumerate() {
-            assert_eq!(a.to_bits(), w.to_bits(), "{n} adds: value {k}: GPU {a} vs CPU {w}");
+        for s in fixed_scatters(&ctx) {
+            let got = g.backward(&ctx, &p, &d, s).unwrap();
+            assert_eq!(got.len(), want.len());
+            for (k, (a, w)) in got.iter().zip(&want).enumerate() {
+                assert_eq!(a.to_bits(), w.to_bits(), "{s:?}, {n} adds: value {k}: GPU {a} vs CPU {w}");
+            }
         }
     }
     // Sums that cancel to exactly zero and ones that cross zero (the high
@@ -59,6 +63,20 @@ fn fixed_point_sums_match_cpu_exactly() {
         d.extend([-v; 4]);
     }
     let p = vec![b.min; d.len() / cfg.output_dim()];
-    let got = g.backward(&ctx, &p, &d, Scatter::FixedPoint).unwrap();
-    assert!(got.iter().all(|&v| v == 0.0), "cancelling adds left {:?}", got.iter().find(|v| **v != 0.0));
+    for s in fixed_scatters(&ctx) {
+        let got = g.backward(&ctx, &p, &d, s).unwrap();
+        assert!(got.iter().all(|&v| v == 0.0), "{s:?}: cancelling adds left {:?}", got.iter().find(|v| **v != 0.0));
+    }
+}
+
+/// The two-u32 scatter, and the one-u64 one where the adapter has 64-bit
+/// atomics (lavapipe does); at least the first.
+fn fixed_scatters(ctx: &im360::gpu::GpuContext) -> Vec<Scatter> {
+    let s: Vec<Scatter> = Scatter::available(ctx).into_iter().filter(|s| s.is_fixed_point()).collect();
+    assert_eq!(s[0], Scatter::FixedPoint);
+    // CI runs on lavapipe: there the u64 path must be tested, not skipped.
+    if ctx.info.name.contains("llvmpipe") {
+        assert!(s.contains(&Scatter::FixedPoint64), "lavapipe has SHADER_INT64_ATOMIC_ALL_OPS; features {:?}", ctx.features);
+    }
+    s
 }

@@ -242,13 +242,16 @@ fn texture_sample_backward_matches_cpu_and_finite_differences() {
         let fd = (loss(&plus) - loss(&minus)) / (2.0 * eps as f64);
         assert!((fd - c[k] as f64).abs() <= 1e-3 * fd.abs().max(1.0), "texel value {k}: finite difference {fd} vs {}", c[k]);
     }
-    // The fixed-point scatter: the same bits with the fragments reversed.
+    // The fixed-point scatters: the same bits with the fragments reversed.
     let first = sample::gpu_backward(&ctx, &frags, &face_uv, &tex, &d_out, 3, Scatter::FixedPoint).unwrap();
     let rf: Vec<Fragment> = frags.iter().rev().copied().collect();
     let rd: Vec<f32> = d_out.chunks(3).rev().flatten().copied().collect();
-    let second = sample::gpu_backward(&ctx, &rf, &face_uv, &tex, &rd, 3, Scatter::FixedPoint).unwrap();
-    let differ = first.iter().zip(&second).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
-    assert_eq!(differ, 0, "{differ} of {} texel gradients changed with the order of the fragments", first.len());
+    // Both fixed-point scatters (two u32 atomics, one u64) give these bits.
+    for scatter in Scatter::available(&ctx).into_iter().filter(|s| s.is_fixed_point()) {
+        let second = sample::gpu_backward(&ctx, &rf, &face_uv, &tex, &rd, 3, scatter).unwrap();
+        let differ = first.iter().zip(&second).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
+        assert_eq!(differ, 0, "{scatter:?}: {differ} of {} texel gradients changed with the order of the fragments", first.len());
+    }
     // Nothing to scatter: a zero gradient, no dispatch error.
     for scatter in Scatter::available(&ctx) {
         let g = sample::gpu_backward(&ctx, &[], &face_uv, &tex, &[], 3, scatter).unwrap();

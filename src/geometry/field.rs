@@ -542,7 +542,7 @@ impl Trainer {
             dirs: buffer::storage_zeroed(ctx, "train dirs", (n_samples * 12) as u64)?,
             rays: GpuRays::new(ctx, &ranges, &samples, options.beta.0)?,
             // Fixed point: the same seed trains the same field, bit for bit.
-            d_table: field.grid.gradient_sums(ctx)?,
+            d_table: field.grid.gradient_sums(ctx, hash_grid::Scatter::deterministic(ctx))?,
             adam_table: GpuAdam::new(ctx, options.adam, field.config.hash.table_entries() * hash_grid::FEATURES)?,
             adam_mlp: GpuAdam::new(ctx, options.adam, field.mlp.param_count())?,
             adam_colour: GpuAdam::new(ctx, options.adam, field.colour.param_count())?,

@@ -116,6 +116,7 @@ pub struct HashEncode;
 pub struct HashEncodeBackward;
 pub struct HashEncodeBackwardCas;
 pub struct HashEncodeBackwardFixed;
+pub struct HashEncodeBackwardFixed64;
 
 /// The level table, a uniform block, then positions, features or their
 /// gradients, and the table or its gradient.
@@ -141,6 +142,11 @@ impl Kernel for HashEncodeBackwardCas {
 
 impl Kernel for HashEncodeBackwardFixed {
     const SPEC: KernelSpec = KernelSpec { name: "hash_encode_backward_fixed", entry: "main", storage: IO, workgroup: None };
+    type Params = Params;
+}
+
+impl Kernel for HashEncodeBackwardFixed64 {
+    const SPEC: KernelSpec = KernelSpec { name: "hash_encode_backward_fixed64", entry: "main", storage: IO, workgroup: None };
     type Params = Params;
 }
 
@@ -289,9 +295,9 @@ impl GpuHashGrid {
 
     /// A fixed-point table gradient with no f32 copy, for training, where
     /// `adam_fixed` reads the sums.
-    pub fn gradient_sums(&self, ctx: &GpuContext) -> Result<ScatterTarget> {
+    pub fn gradient_sums(&self, ctx: &GpuContext, scatter: Scatter) -> Result<ScatterTarget> {
         let n = (self.config.table_entries() * FEATURES) as u32;
-        Ok(ScatterTarget::sums_only(ctx, "hash d_table", n, self.table.size)?)
+        Ok(ScatterTarget::sums_only(ctx, "hash d_table", n, self.table.size, scatter)?)
     }
 
     /// Record the backward pass: adds the table gradient of
@@ -313,6 +319,7 @@ impl GpuHashGrid {
         let s: [&wgpu::Buffer; 4] = [&self.levels, positions, d_features, d_table.target()];
         match d_table.scatter {
             Scatter::FixedPoint => ctx.dispatch::<HashEncodeBackwardFixed>(enc, &p, &s, g, prof)?,
+            Scatter::FixedPoint64 => ctx.dispatch::<HashEncodeBackwardFixed64>(enc, &p, &s, g, prof)?,
             Scatter::FloatAtomics => ctx.dispatch::<HashEncodeBackward>(enc, &p, &s, g, prof)?,
             Scatter::CompareAndSwap => ctx.dispatch::<HashEncodeBackwardCas>(enc, &p, &s, g, prof)?,
         }

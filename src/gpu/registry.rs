@@ -50,6 +50,12 @@ pub fn validator_for(features: wgpu::Features) -> naga::valid::Validator {
     if features.contains(wgpu::Features::SUBGROUP_BARRIER) {
         caps |= Capabilities::SUBGROUP_BARRIER;
     }
+    if features.contains(wgpu::Features::SHADER_INT64) {
+        caps |= Capabilities::SHADER_INT64;
+    }
+    if features.contains(wgpu::Features::SHADER_INT64_ATOMIC_ALL_OPS) {
+        caps |= Capabilities::SHADER_INT64_ATOMIC_ALL_OPS;
+    }
     let mut v = Validator::new(ValidationFlags::all(), caps);
     if features.contains(wgpu::Features::SUBGROUP) {
         v.subgroup_stages(ShaderStages::COMPUTE);

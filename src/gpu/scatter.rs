@@ -1,13 +1,18 @@
 //! How a backward kernel adds gradients into a shared buffer (a hash table,
-//! a texture). Three ways, each its own WGSL file:
+//! a texture). Four ways, each its own WGSL file:
 //!
-//! - `NAME_fixed.wgsl`: a 64-bit fixed-point integer add in two u32 atomics
-//!   (`wgsl/common/fixed_point.wgsl`), then `wgsl/fixed_resolve.wgsl` back
-//!   to f32. Integer adds commute, so the result does not depend on the
+//! - `NAME_fixed64.wgsl`: a 64-bit fixed-point integer add
+//!   (`wgsl/common/fixed_point.wgsl`) in one `atomic<u64>` add
+//!   (SHADER_INT64_ATOMIC_ALL_OPS; lavapipe and recent desktop GPUs have it).
+//! - `NAME_fixed.wgsl`: the same integers added in two u32 atomics with a
+//!   carry, on any adapter. Both leave the same bits in the same layout
+//!   (each value's low word, then its high word), which
+//!   `wgsl/fixed_resolve.wgsl` turns back into f32 or `adam_fixed` reads
+//!   directly. Integer adds commute, so the result does not depend on the
 //!   order the invocations run in: training is bit-for-bit repeatable,
 //!   which the float adds are not (their rounding follows the scheduler,
 //!   and over hundreds of Adam steps that grows into different meshes).
-//!   What training uses.
+//!   What training uses (`Scatter::deterministic`).
 //! - `NAME.wgsl`: `atomicAdd` on `atomic<f32>` (SHADER_FLOAT32_ATOMIC).
 //! - `NAME_cas.wgsl`: a compare-and-swap loop on the f32's bits, any adapter.
 //!
@@ -17,8 +22,11 @@ use super::{buffer, Access, GpuBuffer, GpuContext, GpuError, Kernel, KernelSpec,
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Scatter {
-    /// Fixed-point integer atomics: deterministic, any adapter.
+    /// Fixed-point integers in two u32 atomics: deterministic, any adapter.
     FixedPoint,
+    /// The same integers in one u64 atomic (SHADER_INT64_ATOMIC_ALL_OPS):
+    /// the same bits as `FixedPoint`, in one operation.
+    FixedPoint64,
     /// `atomicAdd` on `atomic<f32>` (SHADER_FLOAT32_ATOMIC).
     FloatAtomics,
     /// A compare-and-swap loop on the f32's bits: any adapter.
@@ -26,6 +34,16 @@ pub enum Scatter {
 }
 
 impl Scatter {
+    /// The deterministic scatter training uses: one u64 atomic where the
+    /// adapter has them, else two u32 ones. The sums are the same bits.
+    pub fn deterministic(ctx: &GpuContext) -> Self {
+        if ctx.features.contains(wgpu::Features::SHADER_INT64 | wgpu::Features::SHADER_INT64_ATOMIC_ALL_OPS) {
+            Scatter::FixedPoint64
+        } else {
+            Scatter::FixedPoint
+        }
+    }
+
     /// The fastest float scatter the adapter has (not deterministic).
     pub fn fastest_float(ctx: &GpuContext) -> Self {
         if ctx.features.contains(wgpu::Features::SHADER_FLOAT32_ATOMIC) {
@@ -37,17 +55,27 @@ impl Scatter {
 
     /// Every scatter this adapter runs.
     pub fn available(ctx: &GpuContext) -> Vec<Self> {
-        let mut v = vec![Scatter::FixedPoint, Scatter::CompareAndSwap];
+        let mut v = vec![Scatter::FixedPoint];
+        if Self::deterministic(ctx) == Scatter::FixedPoint64 {
+            v.push(Scatter::FixedPoint64);
+        }
+        v.push(Scatter::CompareAndSwap);
         if Self::fastest_float(ctx) == Scatter::FloatAtomics {
             v.push(Scatter::FloatAtomics);
         }
         v
     }
 
+    /// Whether the kernels add fixed-point integers (into `ScatterTarget`'s sums).
+    pub fn is_fixed_point(self) -> bool {
+        matches!(self, Scatter::FixedPoint | Scatter::FixedPoint64)
+    }
+
     /// The file-name suffix of this scatter's kernels.
     pub fn suffix(self) -> &'static str {
         match self {
             Scatter::FixedPoint => "_fixed",
+            Scatter::FixedPoint64 => "_fixed64",
             Scatter::FloatAtomics => "",
             Scatter::CompareAndSwap => "_cas",
         }
@@ -111,7 +139,7 @@ impl Kernel for FixedResolve {
 
 /// A gradient of `n` f32 that backward kernels scatter into: `values` is
 /// what the next stage reads (the optimiser, a gather), and for
-/// `Scatter::FixedPoint` the kernels add into `sums` (the low and high
+/// the fixed-point scatters the kernels add into `sums` (the low and high
 /// words of each value side by side: twice the values' size), which
 /// `encode_resolve` turns into `values` (or Adam reads directly, and then
 /// `sums_only` saves the f32 copy).
@@ -128,19 +156,22 @@ impl ScatterTarget {
     /// padded vec4s, and the padding stays zero).
     pub fn new(ctx: &GpuContext, label: &str, n: u32, bytes: u64, scatter: Scatter) -> Result<Self, GpuError> {
         let values = buffer::storage_zeroed(ctx, label, bytes.max(4 * n as u64))?;
-        let sums = match scatter {
-            Scatter::FixedPoint => Some(Self::fixed_sums(ctx, label, values.size)?),
-            _ => None,
-        };
+        let sums = if scatter.is_fixed_point() { Some(Self::fixed_sums(ctx, label, values.size)?) } else { None };
         Ok(Self { scatter, n, values: Some(values), sums })
     }
 
     /// Fixed-point sums without the f32 values, for a consumer that decodes
     /// the sums itself (`adam_fixed`): the hash table's gradient would
     /// otherwise carry an f32 copy nothing reads (49 MB at the default table).
-    pub fn sums_only(ctx: &GpuContext, label: &str, n: u32, bytes: u64) -> Result<Self, GpuError> {
+    pub fn sums_only(ctx: &GpuContext, label: &str, n: u32, bytes: u64, scatter: Scatter) -> Result<Self, GpuError> {
+        if !scatter.is_fixed_point() {
+            return Err(GpuError::Wgpu {
+                what: label.into(),
+                message: format!("{scatter:?} adds f32s; only a fixed-point scatter holds sums"),
+            });
+        }
         let sums = Self::fixed_sums(ctx, label, bytes.max(4 * n as u64))?;
-        Ok(Self { scatter: Scatter::FixedPoint, n, values: None, sums: Some(sums) })
+        Ok(Self { scatter, n, values: None, sums: Some(sums) })
     }
 
     /// Twice the values' size, padding included, so that Adam can read them as vec4s.

@@ -320,7 +320,8 @@ impl<'a> Optimiser<'a> {
         let values = adam::padded(chain.values().max(texels));
         let zeros = |label: &str| gpu::buffer::storage_zeroed(ctx, label, values as u64 * 4);
         // Fixed point: the same seed gives the same texture, bit for bit.
-        let grad = |label: &str| ScatterTarget::new(ctx, label, values as u32, values as u64 * 4, Scatter::FixedPoint);
+        let scatter = Scatter::deterministic(ctx);
+        let grad = |label: &str| ScatterTarget::new(ctx, label, values as u32, values as u64 * 4, scatter);
         let mut kd = init.data.clone();
         kd.resize(values, 0.0);
         let kd = gpu::buffer::upload_array(ctx, "K_d", &kd)?;

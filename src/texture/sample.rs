@@ -67,6 +67,7 @@ pub struct TextureSample;
 pub struct TextureSampleBackward;
 pub struct TextureSampleBackwardCas;
 pub struct TextureSampleBackwardFixed;
+pub struct TextureSampleBackwardFixed64;
 
 impl Kernel for TextureSample {
     const SPEC: KernelSpec = KernelSpec { name: "texture_sample", entry: "main", storage: IO, workgroup: None };
@@ -86,6 +87,12 @@ impl Kernel for TextureSampleBackwardCas {
 impl Kernel for TextureSampleBackwardFixed {
     /// `IO` with the gradient as fixed-point sums.
     const SPEC: KernelSpec = KernelSpec { name: "texture_sample_backward_fixed", entry: "main", storage: IO, workgroup: None };
+    type Params = Params;
+}
+
+impl Kernel for TextureSampleBackwardFixed64 {
+    /// `IO` with the gradient as fixed-point sums, added as u64s.
+    const SPEC: KernelSpec = KernelSpec { name: "texture_sample_backward_fixed64", entry: "main", storage: IO, workgroup: None };
     type Params = Params;
 }
 
@@ -286,6 +293,7 @@ pub fn encode_backward(
     let s = [frags, face_uv, d_out, d_texels.target(), lod];
     match d_texels.scatter {
         Scatter::FixedPoint => ctx.dispatch::<TextureSampleBackwardFixed>(enc, &p, &s, g, prof)?,
+        Scatter::FixedPoint64 => ctx.dispatch::<TextureSampleBackwardFixed64>(enc, &p, &s, g, prof)?,
         Scatter::FloatAtomics => ctx.dispatch::<TextureSampleBackward>(enc, &p, &s, g, prof)?,
         Scatter::CompareAndSwap => ctx.dispatch::<TextureSampleBackwardCas>(enc, &p, &s, g, prof)?,
     }

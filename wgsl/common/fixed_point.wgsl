@@ -1,14 +1,15 @@
 // Deterministic gradient scatters: each value is added as a signed 64-bit
-// fixed-point number (FIXED_FRAC_BITS fraction bits) in two u32 atomics,
-// low word then high word with the low word's carry. Integer adds commute,
-// so the sum is the same bits whatever order the invocations run in, where
-// float atomicAdd rounds in scheduler order and training drifts apart run
-// to run. 40 fraction bits resolve 9.1e-13 (below an f32 of magnitude 1e-5's
-// rounding) and leave sums of magnitude below 2^23; one add saturates at
-// 2^22.
+// fixed-point number (FIXED_FRAC_BITS fraction bits), in two u32 atomics
+// (low word, then high word with the low word's carry) or in one u64
+// atomic. Integer adds commute, so the sum is the same bits whatever order
+// the invocations run in, where float atomicAdd rounds in scheduler order
+// and training drifts apart run to run. 40 fraction bits resolve 9.1e-13
+// (below an f32 of magnitude 1e-5's rounding) and leave sums of magnitude
+// below 2^23; one add saturates at 2^22.
 //
-// The adds are common/fixed_add.wgsl; fixed_resolve.wgsl turns the sums
-// back into f32.
+// The adds are common/fixed_add.wgsl (two u32 atomics, any adapter) and
+// common/fixed_add64.wgsl (one u64 atomic, the same bits);
+// fixed_resolve.wgsl turns the sums back into f32.
 // CPU twins: src/gpu/scatter.rs (`fixed_encode`, `fixed_decode`).
 
 // 2^FIXED_FRAC_BITS, FIXED_FRAC_BITS = 40 (powers of two: every scaling is exact)
