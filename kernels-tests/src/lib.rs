@@ -10,7 +10,7 @@
 
 use glam::DVec3;
 use im360::camera::{CubeFace, Erp, CUBE_FACES};
-use im360::gpu::{GpuContext, GpuOptions};
+use im360::gpu::{GpuContext, GpuOptions, Scatter};
 use im360::raster::{PixelFormat, Raster};
 use rand::{Rng, SeedableRng};
 use std::sync::{Arc, OnceLock};
@@ -34,6 +34,25 @@ pub fn ctx() -> Arc<GpuContext> {
         Err(e) => panic!("kernels-tests need a GPU adapter: {e}"),
     })
     .clone()
+}
+
+/// Every gradient scatter the adapter runs (`Scatter::available`). CI runs
+/// on lavapipe, which has 64-bit atomics: there the `_fixed64` kernels must
+/// be among them, so their tests cannot pass by skipping them.
+pub fn scatters(ctx: &GpuContext) -> Vec<Scatter> {
+    let s = Scatter::available(ctx);
+    if ctx.info.name.contains("llvmpipe") {
+        assert!(s.contains(&Scatter::FixedPoint64), "lavapipe has SHADER_INT64_ATOMIC_ALL_OPS; features {:?}", ctx.features);
+    }
+    s
+}
+
+/// The deterministic scatters: two u32 atomics first, then one u64 where
+/// the adapter has them (always on lavapipe, see `scatters`).
+pub fn fixed_scatters(ctx: &GpuContext) -> Vec<Scatter> {
+    let s: Vec<Scatter> = scatters(ctx).into_iter().filter(|s| s.is_fixed_point()).collect();
+    assert_eq!(s[0], Scatter::FixedPoint);
+    s
 }
 
 pub fn rng(seed: u64) -> rand_pcg::Pcg64 {

@@ -15,7 +15,7 @@
 
 use glam::Vec3;
 use im360::geometry::hash_grid::{self, corners, Bounds, GpuHashGrid, HashGridConfig, Scatter, FEATURES};
-use kernels_tests::{ctx, rng};
+use kernels_tests::{ctx, fixed_scatters, rng, scatters};
 use rand::Rng;
 
 /// Dense coarse levels and hashed fine ones in a small table.
@@ -72,13 +72,23 @@ fn check_backward(cfg: HashGridConfig, p: &[Vec3], seed: u64) {
     let want = hash_grid::backward_cpu(&cfg, &bounds(), p, &d).unwrap();
     let scale = hash_grid::backward_cpu(&cfg, &bounds(), p, &abs_d).unwrap();
     let g = GpuHashGrid::new(&ctx, cfg, bounds(), &t).unwrap();
-    for s in Scatter::available(&ctx) {
+    // hash_encode_backward_fixed, hash_encode_backward_fixed64 (one u64
+    // atomic; required on lavapipe), hash_encode_backward_cas and
+    // hash_encode_backward (float atomics, where the adapter has them).
+    let mut tested = vec![];
+    for s in scatters(&ctx) {
+        let kernel = format!("hash_encode_backward{}", s.suffix());
         let got = g.backward(&ctx, p, &d, s).unwrap();
         assert_eq!(got.len(), want.len());
         for k in 0..got.len() {
             let tol = 1e-4 * scale[k] + 1e-7;
-            assert!((got[k] - want[k]).abs() <= tol, "{s:?} n={}: entry {k}: {} vs {} (tol {tol})", p.len(), got[k], want[k]);
+            assert!((got[k] - want[k]).abs() <= tol, "{kernel} n={}: entry {k}: {} vs {} (tol {tol})", p.len(), got[k], want[k]);
         }
+        tested.push(kernel);
+    }
+    assert!(tested.iter().any(|k| k == "hash_encode_backward_fixed"), "{tested:?}");
+    if Scatter::deterministic(&ctx) == Scatter::FixedPoint64 {
+        assert!(tested.iter().any(|k| k == "hash_encode_backward_fixed64"), "{tested:?}");
     }
 }
 
@@ -107,7 +117,7 @@ fn fixed_point_backward_does_not_depend_on_the_order_of_the_points() {
     assert!(first.iter().any(|&v| v.abs() > 1.0), "the test lost its collisions");
     // Both fixed-point scatters (two u32 atomics, one u64 where the adapter
     // has them) leave the same bits, in either order.
-    for s in Scatter::available(&ctx).into_iter().filter(|s| s.is_fixed_point()) {
+    for s in fixed_scatters(&ctx) {
         let second = g.backward(&ctx, &rp, &rd, s).unwrap();
         let differ = first.iter().zip(&second).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
         assert_eq!(differ, 0, "{s:?}: {differ} of {} table gradients changed with the order of the points", first.len());

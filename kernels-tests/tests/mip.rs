@@ -21,12 +21,11 @@
 use glam::Vec3;
 use im360::camera::{Pinhole, Pose};
 use im360::export::ply::Mesh;
-use im360::gpu::Scatter;
 use im360::texture::lod;
 use im360::texture::mip::{self, MipChain};
 use im360::texture::raster::{self, Fragment, GpuMesh, Lens, NO_FACE};
 use im360::texture::sample;
-use kernels_tests::{ctx, rng};
+use kernels_tests::{ctx, rng, scatters};
 use rand::Rng;
 
 fn random_level0(chain: &MipChain, seed: u64) -> Vec<f32> {
@@ -200,7 +199,7 @@ fn trilinear_sample_and_backward_match_cpu_and_finite_differences() {
     let abs: Vec<f32> = d_out.iter().map(|v| v.abs()).collect();
     let bound = sample::cpu_backward_mip(&frags, &face_uv, &chain, &lod, &abs, 3).unwrap();
     assert!(bound[chain.level(3).offset as usize * 3..].iter().any(|&b| b > 1.0), "the coarsest level got no gradient");
-    for scatter in Scatter::available(&ctx) {
+    for scatter in scatters(&ctx) {
         let g = sample::gpu_backward_mip(&ctx, &frags, &face_uv, &chain, &lod, &d_out, 3, scatter).unwrap();
         for i in 0..c.len() {
             assert!((g[i] - c[i]).abs() <= 1e-5 * bound[i] + 1e-7, "{scatter:?} value {i}: {} vs {}", g[i], c[i]);

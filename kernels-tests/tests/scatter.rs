@@ -15,8 +15,7 @@
 use glam::Vec3;
 use im360::geometry::hash_grid::{Bounds, GpuHashGrid, HashGridConfig, FEATURES};
 use im360::gpu::scatter::fixed_sum;
-use im360::gpu::Scatter;
-use kernels_tests::{ctx, rng};
+use kernels_tests::{ctx, fixed_scatters, rng};
 use rand::Rng;
 
 #[test]
@@ -67,16 +66,4 @@ fn fixed_point_sums_match_cpu_exactly() {
         let got = g.backward(&ctx, &p, &d, s).unwrap();
         assert!(got.iter().all(|&v| v == 0.0), "{s:?}: cancelling adds left {:?}", got.iter().find(|v| **v != 0.0));
     }
-}
-
-/// The two-u32 scatter, and the one-u64 one where the adapter has 64-bit
-/// atomics (lavapipe does); at least the first.
-fn fixed_scatters(ctx: &im360::gpu::GpuContext) -> Vec<Scatter> {
-    let s: Vec<Scatter> = Scatter::available(ctx).into_iter().filter(|s| s.is_fixed_point()).collect();
-    assert_eq!(s[0], Scatter::FixedPoint);
-    // CI runs on lavapipe: there the u64 path must be tested, not skipped.
-    if ctx.info.name.contains("llvmpipe") {
-        assert!(s.contains(&Scatter::FixedPoint64), "lavapipe has SHADER_INT64_ATOMIC_ALL_OPS; features {:?}", ctx.features);
-    }
-    s
 }

@@ -40,7 +40,7 @@ use im360::texture::bake::{self, BakeView, GpuBaker, NO_VIEW};
 use im360::texture::raster::{self, Fragment, GpuMesh, Lens, NO_FACE};
 use im360::texture::sample::{self, Texture};
 use im360::texture::score;
-use kernels_tests::{ctx, noise, rng, with_blob_mask};
+use kernels_tests::{ctx, fixed_scatters, noise, rng, scatters, with_blob_mask};
 use rand::Rng;
 
 /// A closed box room seen from inside, with random triangles floating in it.
@@ -211,11 +211,14 @@ fn texture_sample_backward_matches_cpu_and_finite_differences() {
     // The bound per texel: the sum of its absolute contributions.
     let abs_out: Vec<f32> = d_out.iter().map(|v| v.abs()).collect();
     let bound = sample::cpu_backward(&frags, &face_uv, &tex, &abs_out, 3).unwrap();
-    // Every kernel: texture_sample_backward_fixed (deterministic),
-    // texture_sample_backward (float atomics, where the adapter has them)
-    // and texture_sample_backward_cas.
-    for scatter in Scatter::available(&ctx) {
+    // Every kernel: texture_sample_backward_fixed and
+    // texture_sample_backward_fixed64 (deterministic; one u64 atomic,
+    // required on lavapipe), texture_sample_backward (float atomics, where
+    // the adapter has them) and texture_sample_backward_cas.
+    let mut tested = vec![];
+    for scatter in scatters(&ctx) {
         let kernel = format!("texture_sample_backward{}", scatter.suffix());
+        tested.push(kernel.clone());
         let g = sample::gpu_backward(&ctx, &frags, &face_uv, &tex, &d_out, 3, scatter).unwrap();
         for i in 0..c.len() {
             assert!((g[i] - c[i]).abs() <= 1e-5 * bound[i] + 1e-7, "{kernel} texel value {i}: {} vs {}", g[i], c[i]);
@@ -228,6 +231,9 @@ fn texture_sample_backward_matches_cpu_and_finite_differences() {
         for i in 0..c.len() {
             assert!((gw[i] - c[i]).abs() <= 1e-5 * bound[i] + 1e-7, "{kernel} stride 5, texel value {i}: {} vs {}", gw[i], c[i]);
         }
+    }
+    if Scatter::deterministic(&ctx) == Scatter::FixedPoint64 {
+        assert!(tested.iter().any(|k| k == "texture_sample_backward_fixed64"), "{tested:?}");
     }
     // L = sum(d_out * forward(texels)), in f64.
     let loss = |t: &Texture| -> f64 {
@@ -247,13 +253,13 @@ fn texture_sample_backward_matches_cpu_and_finite_differences() {
     let rf: Vec<Fragment> = frags.iter().rev().copied().collect();
     let rd: Vec<f32> = d_out.chunks(3).rev().flatten().copied().collect();
     // Both fixed-point scatters (two u32 atomics, one u64) give these bits.
-    for scatter in Scatter::available(&ctx).into_iter().filter(|s| s.is_fixed_point()) {
+    for scatter in fixed_scatters(&ctx) {
         let second = sample::gpu_backward(&ctx, &rf, &face_uv, &tex, &rd, 3, scatter).unwrap();
         let differ = first.iter().zip(&second).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
         assert_eq!(differ, 0, "{scatter:?}: {differ} of {} texel gradients changed with the order of the fragments", first.len());
     }
     // Nothing to scatter: a zero gradient, no dispatch error.
-    for scatter in Scatter::available(&ctx) {
+    for scatter in scatters(&ctx) {
         let g = sample::gpu_backward(&ctx, &[], &face_uv, &tex, &[], 3, scatter).unwrap();
         assert!(g.iter().all(|&v| v == 0.0) && g.len() == tex.data.len(), "{scatter:?}");
         let none = vec![Fragment { face: NO_FACE, ..Fragment::EMPTY }; 5];
