@@ -123,10 +123,8 @@ fn recover_sphere(occupancy: Option<OccupancyOptions>) {
     assert!(rms < 0.03, "surface {rms} m RMS from the sphere ({} vertices); colour L1 {first} -> {end}", mesh.vertices.len());
 }
 
-#[test]
-fn a_non_finite_loss_stops_training_before_any_weight_moves() {
-    let ctx = ctx();
-    let mut data = field::sphere_rays(4, 16);
+/// A small field in a 2 m box, for tests of the training loop's mechanics.
+fn tiny_field() -> (Bounds, FieldConfig) {
     let bounds = Bounds { min: Vec3::splat(-1.0), size: Vec3::splat(2.0) };
     let config = FieldConfig {
         hash: HashGridConfig { levels: 4, log2_table: 12, base_resolution: 4, max_resolution: 32 },
@@ -135,6 +133,14 @@ fn a_non_finite_loss_stops_training_before_any_weight_moves() {
         prior: Prior { centre: Vec3::ZERO, radius: 0.5, sign: 1.0 },
         seed: 4,
     };
+    (bounds, config)
+}
+
+#[test]
+fn a_non_finite_loss_stops_training_before_any_weight_moves() {
+    let ctx = ctx();
+    let mut data = field::sphere_rays(4, 16);
+    let (bounds, config) = tiny_field();
     let opts = TrainOptions { rays_per_batch: 64, samples_per_ray: 16, iterations: 4, ..Default::default() };
     let f = Field::new(&ctx, config, bounds).unwrap();
     let mut t = Trainer::new(&ctx, &f, opts).unwrap();
@@ -153,14 +159,7 @@ fn a_non_finite_loss_stops_training_before_any_weight_moves() {
 fn a_resumed_run_continues_where_it_stopped() {
     let ctx = ctx();
     let data = field::sphere_rays(4, 16);
-    let bounds = Bounds { min: Vec3::splat(-1.0), size: Vec3::splat(2.0) };
-    let config = FieldConfig {
-        hash: HashGridConfig { levels: 4, log2_table: 12, base_resolution: 4, max_resolution: 32 },
-        hidden: 16,
-        colour_hidden: 16,
-        prior: Prior { centre: Vec3::ZERO, radius: 0.5, sign: 1.0 },
-        seed: 4,
-    };
+    let (bounds, config) = tiny_field();
     // With an occupancy grid made at steps 2 and 4: the resumed run must
     // sample from the step-2 grid stored in the checkpoint.
     let occupancy = Some(OccupancyOptions { resolution: 16, warmup: 2, every: 2, margin_cells: 1.0 });

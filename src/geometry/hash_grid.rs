@@ -1,7 +1,8 @@
 //! Multiresolution hash encoding (Instant-NGP) of points in the scene's
 //! bounds: `wgsl/hash_encode.wgsl` (forward) and the backward scatter of
-//! gradients into the table, `wgsl/hash_encode_backward_fixed.wgsl`
-//! (deterministic fixed point, what training uses), `_backward.wgsl` (float
+//! gradients into the table, `wgsl/hash_encode_backward_fixed64.wgsl` and
+//! `_fixed.wgsl` (deterministic fixed point in one u64 atomic or two u32
+//! ones, what training uses), `_backward.wgsl` (float
 //! atomics) and `_backward_cas.wgsl` (compare-and-swap; see
 //! `gpu::scatter`), with their CPU references. The shared indexing is
 //! `wgsl/common/hash_grid.wgsl`.

@@ -1,7 +1,7 @@
 //! `wgsl/texture_sample.wgsl` and its backward scatters
-//! (`texture_sample_backward_fixed.wgsl`, deterministic, what training
-//! uses; `texture_sample_backward.wgsl` and `_cas.wgsl`, float; see
-//! `gpu::scatter`): a
+//! (`texture_sample_backward_fixed64.wgsl` and `_fixed.wgsl`,
+//! deterministic, what training uses; `texture_sample_backward.wgsl` and
+//! `_cas.wgsl`, float; see `gpu::scatter`): a
 //! bilinear lookup of every channel at each fragment's uv, or a trilinear
 //! one across a mip chain (`mip.rs`) at each fragment's level of detail
 //! (`lod.rs`), and the adjoint that scatters output gradients to the
