@@ -494,9 +494,14 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             .collect();
         let images = dense::ImagePair { a: &a, b: &b };
         let img = images.upload(ctx)?;
-        if wants("dense_epipolar") {
+        // Stride 2 scores every other step of the arc: its throughput counts
+        // the steps of the arc it covers, so the two rows compare directly.
+        for stride in [1, 2] {
+            if !wants("dense_epipolar") {
+                break;
+            }
             progress("dense_epipolar");
-            let s = dense::SweepSettings::for_width(w);
+            let s = dense::SweepSettings { stride, ..dense::SweepSettings::for_width(w) };
             let (params, qb, out_buf) = dense::sweep_buffers(ctx, &rel, w, w / 2, &queries, &s, 0, a.words.len() as u32)?;
             let groups = crate::gpu::Workgroups::for_items(queries.len() as u64, 64);
             let g = time_encoded(ctx, o.gpu_reps.min(7), 1, |enc, prof| {
@@ -510,7 +515,7 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             let steps = std::f64::consts::PI / s.sweep_step;
             out.push(result(
                 "dense_epipolar",
-                format!("{} queries, {w}x{} ERP, 7x7 NCC", queries.len(), w / 2),
+                format!("{} queries, {w}x{} ERP, 7x7 NCC, stride {stride}", queries.len(), w / 2),
                 g,
                 c,
                 queries.len() as f64 * steps,

@@ -18,3 +18,4 @@ pub mod resample;
 pub mod sfm;
 pub mod synthetic;
 pub mod texture;
+pub mod timing;

@@ -1280,3 +1280,74 @@ fn sfm_verifies_a_doorway_pair_with_eight_true_sparse_matches_on_a_second_try() 
     let (rotation, direction) = only_pair_error(&cap, &out);
     assert!(rotation < 4.0 && direction < 12.0, "rotation off by {rotation:.2} deg, direction by {direction:.2} deg");
 }
+
+/// Every file of `dir` (recursively) by its path under `dir`, with its bytes.
+fn tree_bytes(dir: &Path) -> std::collections::BTreeMap<PathBuf, Vec<u8>> {
+    let mut out = std::collections::BTreeMap::new();
+    let mut todo = vec![dir.to_path_buf()];
+    while let Some(d) = todo.pop() {
+        for e in std::fs::read_dir(&d).unwrap().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                todo.push(p);
+            } else {
+                out.insert(p.strip_prefix(dir).unwrap().to_path_buf(), std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn match_in_three_shards_then_one_run_equals_an_unsharded_run_byte_for_byte() {
+    let d = tmp("shards");
+    let cap = d.join("cap");
+    let o = bin().args(["scene", "--preset", "tiny", "--width", "256", "-o"]).arg(&cap).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let whole = d.join("whole");
+    let o = match_capture(&cap, &whole, &[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let sharded = d.join("sharded");
+    for i in 0..3 {
+        let o = match_capture(&cap, &sharded, &["--shard", &format!("{i}/3")]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let said = String::from_utf8_lossy(&o.stdout).into_owned();
+        assert!(said.contains(&format!("shard {i}/3:")) && said.contains("without --shard"), "{said}");
+        assert!(!sharded.join("match_report.json").exists(), "a shard writes only its cache entries");
+    }
+    // The tiny capture's pairs.txt has 10 pairs: shards of 4, 3 and 3.
+    assert_eq!(std::fs::read_dir(sharded.join("pair_cache")).unwrap().count(), 10 + 1, "10 entries and key.txt");
+    let o = match_capture(&cap, &sharded, &[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("10 of 10 pairs taken from"), "{}", stderr(&o));
+    let (a, b) = (tree_bytes(&whole), tree_bytes(&sharded));
+    let outputs = |t: &std::collections::BTreeMap<PathBuf, Vec<u8>>| -> Vec<PathBuf> {
+        t.keys()
+            .filter(|p| !p.starts_with("pair_cache") && !p.starts_with("feature_cache") && !p.ends_with("match_report.json"))
+            .cloned()
+            .collect()
+    };
+    assert_eq!(outputs(&a), outputs(&b));
+    for p in outputs(&a) {
+        assert!(a[&p] == b[&p], "{} differs between the sharded and the unsharded run", p.display());
+    }
+    let verified = std::fs::read_to_string(whole.join("pairs_verified.txt")).unwrap();
+    assert!(verified.lines().filter(|l| !l.starts_with('#')).count() >= 4, "{verified}");
+    // Bad shards, and shards that could not keep their work, are refused before any work.
+    for (args, says) in
+        [(vec!["--shard", "3/3"], "INDEX/COUNT"), (vec!["--shard", "x"], "INDEX/COUNT"), (vec!["--shard", "0/2", "--fresh"], "--fresh")]
+    {
+        let o = match_capture(&cap, &d.join("bad"), &args);
+        assert!(!o.status.success());
+        assert!(stderr(&o).contains(says), "{args:?}: {}", stderr(&o));
+    }
+    // (The unsharded run added its second tries' entries.)
+    let entries = || std::fs::read_dir(sharded.join("pair_cache")).unwrap().count();
+    let before = entries();
+    let o = match_capture(&cap, &sharded, &["--shard", "0/2", "--ratio", "0.7"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("made with other options"), "{}", stderr(&o));
+    assert_eq!(entries(), before, "the refusal removed nothing");
+    let o = bin().arg("sfm").arg(&cap).arg("-o").arg(&sharded).args(["--shard", "0/2"]).output().unwrap();
+    assert!(!o.status.success() && stderr(&o).contains("sharding is for `im360-gpu match`"), "{}", stderr(&o));
+}

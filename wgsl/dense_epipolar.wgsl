@@ -27,7 +27,11 @@ struct Params {
     min_std: f32,      // least luminance std of a query patch
     epipole_margin: f32, // radians kept clear of both epipoles
     exclusion: u32,    // steps around the best that the second best ignores
-    _pad: u32,
+    probe: u32,        // 1: only say which queries a sweep would search (valid) and how far (steps)
+    stride: u32,       // 1: score every step; 2: every other step, then the peak's two neighbours
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 struct DenseMatch {
@@ -42,6 +46,15 @@ struct DenseMatch {
 @group(0) @binding(1) var<storage, read> images: array<vec4<u32>>; // luminance quads (common/lum_erp.wgsl)
 @group(0) @binding(2) var<storage, read> queries: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read_write> out: array<DenseMatch>;
+
+// The image-2 patch's NCC at step `s` of the arc.
+fn step_ncc(s: u32, ru1: vec3<f32>, w: vec3<f32>, n2: vec3<f32>, total: f32, sin_total: f32, pa: ptr<function, array<f32, 49>>) -> f32 {
+    let alpha = f32(s) * params.sweep_step;
+    let u2 = cos(alpha) * ru1 + sin(alpha) * w;
+    let scale = params.patch_step * sin(total - alpha) / sin_total;
+    let a2 = normalize(cross(n2, u2));
+    return patch_ncc(params.base2, params.width, params.height, u2, a2, n2, scale, pa);
+}
 
 fn invalid(q: u32) {
     out[q] = DenseMatch(vec4<f32>(0.0), -1.0, 0.0, 0u, 0u);
@@ -80,20 +93,25 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let n2 = rot * n1;
     let sin_total = sin(total);
     let steps = min(params.max_steps, u32(max((total - params.epipole_margin) / params.sweep_step, 0.0)));
+    // The host sweeps only the queries a probe found, so that no lane of a
+    // SIMD group idles on a flat patch while its neighbours sweep.
+    if params.probe == 1u {
+        out[q] = DenseMatch(vec4<f32>(0.0), -1.0, 0.0, 1u, steps);
+        return;
+    }
     var best = -2.0;
     var best_s = 0u;
     var second = -2.0;
     var prev = -2.0;
     var before = -2.0;
     var after = -2.0;
-    for (var s = 1u; s <= steps; s++) {
-        let alpha = f32(s) * params.sweep_step;
-        let u2 = cos(alpha) * ru1 + sin(alpha) * w;
-        let scale = params.patch_step * sin(total - alpha) / sin_total;
-        let a2 = normalize(cross(n2, u2));
-        let ncc = patch_ncc(params.base2, params.width, params.height, u2, a2, n2, scale, &pa);
+    // A coarse sweep scores every `stride`-th step (all of them when the
+    // arc is shorter than a stride).
+    let stride = select(params.stride, 1u, steps < params.stride);
+    for (var s = stride; s <= steps; s += stride) {
+        let ncc = step_ncc(s, ru1, w, n2, total, sin_total, &pa);
         // Online peak tracking; the twin in src/sfm/dense.rs follows the same rules.
-        if s == best_s + 1u {
+        if s == best_s + stride {
             after = ncc;
         }
         if ncc > best {
@@ -112,6 +130,24 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     if best_s == 0u {
         invalid(q);
         return;
+    }
+    // Stride 2: the coarse peak's fine neighbours. The peak moves to one of
+    // them when it scores higher; its own neighbours are then coarse samples.
+    if stride == 2u {
+        let lo = select(-2.0, step_ncc(best_s - 1u, ru1, w, n2, total, sin_total, &pa), best_s > 1u);
+        let hi = select(-2.0, step_ncc(best_s + 1u, ru1, w, n2, total, sin_total, &pa), best_s + 1u <= steps);
+        if lo > best && lo >= hi {
+            after = best;
+            best = lo;
+            best_s -= 1u;
+        } else if hi > best {
+            before = best;
+            best = hi;
+            best_s += 1u;
+        } else {
+            before = lo;
+            after = hi;
+        }
     }
     // Parabolic refinement of the peak between its neighbours.
     var delta = 0.0;

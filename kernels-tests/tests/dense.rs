@@ -9,6 +9,14 @@
 //!   of queries, and the NCC within 1e-3;
 //! * empty query lists give empty results; masked (alpha 0) regions give no
 //!   matches.
+//! * The probe (which queries a sweep searches, and how far) agrees with its
+//!   reference on validity and step count for at least 99% of queries, and
+//!   the compacted sweep (`search_gpu`) equals one dispatch over every
+//!   query bit for bit.
+//! * Stride 2 (every other step, then the peak's neighbours) has the same
+//!   tolerances against its reference as stride 1, and of the peaks that
+//!   pass the matcher's NCC and margin tests, at least 97% lie within one
+//!   sweep step of stride 1's (98% measured on this room).
 
 use glam::{DMat3, DVec3};
 use im360::camera::{Erp, Pose};
@@ -172,4 +180,65 @@ fn patch_refine_matches_cpu_and_recovers_displaced_matches() {
     }
     assert!(n > 100 && after < 0.4 * before, "mean error {} -> {} px over {n}", before / n as f64 / px, after / n as f64 / px);
     assert!(dense::refine_gpu(&ctx, &images, &rel, &[], &r).unwrap().is_empty());
+}
+
+#[test]
+fn dense_epipolar_probe_matches_cpu_and_compaction_changes_no_result() {
+    let ctx = ctx();
+    let (a, b, rel) = pair(192);
+    let erp = Erp::new(192, 96);
+    let q = queries(&erp);
+    let s = SweepSettings::for_width(192);
+    let images = ImagePair { a: &a, b: &b };
+    let img = images.upload(&ctx).unwrap();
+    let bases = (0, a.words.len() as u32);
+    let probe = dense::dispatch_all(&ctx, &img, (192, 96), &rel, &q, &s, bases, true).unwrap();
+    let probe_cpu = dense::probe_cpu(&images, &rel, &q, &s).unwrap();
+    let agree = probe.iter().zip(&probe_cpu).filter(|(g, c)| g.valid == c.valid && g.steps == c.steps).count();
+    assert!(agree as f64 >= 0.99 * q.len() as f64, "probe agrees on {agree}/{}", q.len());
+    let searched = probe.iter().filter(|p| p.valid == 1 && p.steps > 0).count();
+    assert!(searched > q.len() / 3 && searched < q.len(), "{searched} of {} queries searched", q.len());
+    let all = dense::dispatch_all(&ctx, &img, (192, 96), &rel, &q, &s, bases, false).unwrap();
+    let compacted = dense::search_gpu(&ctx, &images, &rel, &q, &s).unwrap();
+    assert_eq!(bytemuck::cast_slice::<_, u8>(&all), bytemuck::cast_slice::<_, u8>(&compacted), "compaction changed a result");
+    for (p, r) in probe.iter().zip(&all) {
+        assert!(r.valid == 0 || (p.valid == 1 && p.steps == r.steps), "a query the probe ruled out matched");
+    }
+    assert!(dense::dispatch_all(&ctx, &img, (192, 96), &rel, &[], &s, bases, true).unwrap().is_empty());
+}
+
+#[test]
+fn dense_epipolar_at_stride_two_matches_cpu_and_stride_one() {
+    let ctx = ctx();
+    let (a, b, rel) = pair(192);
+    let erp = Erp::new(192, 96);
+    let q = queries(&erp);
+    let s1 = SweepSettings::for_width(192);
+    let s2 = SweepSettings { stride: 2, ..s1 };
+    let images = ImagePair { a: &a, b: &b };
+    let g = dense::search_gpu(&ctx, &images, &rel, &q, &s2).unwrap();
+    let c = dense::search_cpu(&images, &rel, &q, &s2).unwrap();
+    let one = dense::search_cpu(&images, &rel, &q, &s1).unwrap();
+    let same_valid = g.iter().zip(&c).filter(|(x, y)| x.valid == y.valid && x.steps == y.steps).count();
+    assert!(same_valid as f64 >= 0.99 * q.len() as f64, "validity/steps agree on {same_valid}/{}", q.len());
+    let (mut distinct, mut agree, mut kept, mut near_one) = (0, 0, 0, 0);
+    let defaults = dense::DenseOptions::default();
+    for ((x, y), z) in g.iter().zip(&c).zip(&one) {
+        if x.valid == 1 && y.valid == 1 && y.ncc() - y.second >= 0.02 {
+            distinct += 1;
+            agree += (x.bearing().angle_between(y.bearing()) <= 0.25 * s2.sweep_step && (x.ncc() - y.ncc()).abs() <= 1e-3) as usize;
+        }
+        // The peaks the matcher keeps (its NCC and margin tests).
+        if y.valid == 1 && y.ncc() >= defaults.min_ncc && y.ncc() - y.second >= defaults.min_margin {
+            kept += 1;
+            near_one += (z.valid == 1 && y.bearing().angle_between(z.bearing()) <= s1.sweep_step) as usize;
+        }
+    }
+    assert!(distinct > q.len() / 3, "only {distinct} distinct peaks");
+    assert!(agree as f64 >= 0.98 * distinct as f64, "{agree}/{distinct} agree with the reference");
+    eprintln!("stride 2: {near_one}/{kept} kept peaks within a step of stride 1's");
+    assert!(kept > q.len() / 10 && near_one as f64 >= 0.97 * kept as f64, "{near_one}/{kept} kept peaks within a step of stride 1's");
+    let s3 = SweepSettings { stride: 3, ..s1 };
+    let e = dense::search_gpu(&ctx, &images, &rel, &q, &s3).unwrap_err().to_string();
+    assert!(e.contains("stride 3"), "{e}");
 }

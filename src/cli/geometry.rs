@@ -244,6 +244,7 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
     bar.set_position(trainer.step as u64);
     let mut last = Default::default();
     let (first_step, started_training) = (trainer.step, Instant::now());
+    im360::timing::take();
     let stop = super::interrupt::Graceful::begin();
     while trainer.step < a.iterations {
         if stop.requested() {
@@ -278,6 +279,10 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
     }
     bar.finish_and_clear();
     drop(stop);
+    let timings = im360::timing::take();
+    for line in im360::timing::lines(&timings) {
+        log::debug!("geometry time: {line}");
+    }
     let train_s = started.elapsed().as_secs_f64();
     let rays_per_s = (trainer.step - first_step) as f64 * a.rays as f64 / started_training.elapsed().as_secs_f64().max(1e-9);
     let mut mesh = extract(&ctx, &field, bounds, a.voxel)?;
@@ -315,6 +320,8 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
         "boundary_edges": t.boundary_edges,
         "seconds": started.elapsed().as_secs_f64(),
         "training_seconds": train_s,
+        // Per training step's parts, summed over the run's steps.
+        "timings": timings,
         "training_rays_per_second": of_this_run(rays_per_s),
     });
     write_atomic(&dir.join("report.json"), serde_json::to_string_pretty(&report)?.as_bytes())?;

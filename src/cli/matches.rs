@@ -9,7 +9,7 @@ use im360::sfm::external::{PairMatches, PixelMatch};
 use im360::sfm::features::{self, FeatureOptions, Features};
 use im360::sfm::matcher::{self, MatcherOptions, PairResult, ThinPairOptions};
 use im360::sfm::matching::Descriptors;
-use im360::sfm::pair_cache::{file_identity, FeatureCache, PairCache};
+use im360::sfm::pair_cache::{file_identity, FeatureCache, Mode, PairCache};
 use im360::sfm::ransac::RansacOptions;
 use im360::sfm::upright::{self, UprightOptions};
 use im360::sfm::{external, pairs, retrieval, tracks};
@@ -113,6 +113,28 @@ pub struct MatchArgs {
     /// this multiple of every other candidate's
     #[arg(long, default_value_t = ThinPairOptions::default().margin)]
     pub thin_margin: f64,
+    /// Candidate poses whose first dense round explains less than this
+    /// share of the best candidate's first round (matches counted by
+    /// parallax) are stopped there instead of matched to the end; 0 matches
+    /// every candidate to the end
+    #[arg(long, default_value_t = MatcherOptions::default().triage_ratio)]
+    pub dense_triage: f64,
+    /// A dense round is skipped when the fit before it moved the pose by
+    /// less than this, degrees (it would sweep nearly the same epipolar
+    /// circles again); 0 runs every round
+    #[arg(long, default_value_t = DenseOptions::default().skip_round_deg)]
+    pub dense_skip_round_deg: f64,
+    /// Dense sweeps score every step of an epipolar arc (1), or every other
+    /// step and then the best one's two neighbours (2: about half the work)
+    #[arg(long, default_value_t = DenseOptions::default().sweep_stride, value_parser = clap::value_parser!(u32).range(1..=2))]
+    pub dense_stride: u32,
+    /// Match only the INDEX-th of COUNT deterministic slices of the pairs
+    /// (0 <= INDEX < COUNT) into OUT/pair_cache, and stop: COUNT such jobs,
+    /// on as many machines, share one OUT, then one run without --shard
+    /// (`match`, `sfm` or `run`) takes every pair from the cache and writes
+    /// what an unsharded run writes
+    #[arg(long, value_name = "INDEX/COUNT")]
+    pub shard: Option<im360::sfm::pairs::Shard>,
     /// Match every pair again, rather than take the pairs OUT/pair_cache
     /// holds (each pair is stored there as it is matched, so a stopped run
     /// resumes at the next pair), and extract every image's features again
@@ -129,10 +151,14 @@ fn check_angles(a: &MatchArgs) -> Result<()> {
         ("--ransac-deg", a.ransac_deg),
         ("--thin-dense-deg", a.thin_dense_deg),
         ("--thin-margin", a.thin_margin),
+        ("--dense-skip-round-deg", a.dense_skip_round_deg),
     ] {
         if !v.is_finite() || v < 0.0 {
             bail!("{flag} {v}: give a finite angle of 0 degrees or more");
         }
+    }
+    if !(0.0..=1.0).contains(&a.dense_triage) {
+        bail!("--dense-triage {}: give a share between 0 (every candidate matched to the end) and 1", a.dense_triage);
     }
     Ok(())
 }
@@ -152,7 +178,37 @@ fn options(a: &MatchArgs) -> MatchArgs {
     k.capture = PathBuf::new();
     k.output = PathBuf::new();
     k.fresh = false;
+    k.shard = None;
     k
+}
+
+/// How this run opens its caches: shards share them with each other.
+fn cache_mode(a: &MatchArgs, gpu: &GpuOptions) -> Mode {
+    if a.shard.is_some() {
+        Mode::Shared
+    } else {
+        Mode::fresh(fresh(a, gpu))
+    }
+}
+
+/// Options that a shard cannot honour, refused before any work.
+fn check_shard(a: &MatchArgs, gpu: &GpuOptions) -> Result<()> {
+    let Some(s) = a.shard else { return Ok(()) };
+    let shard = format!("--shard {}/{}", s.index, s.count);
+    if a.matches.is_some() {
+        bail!("{shard}: with --matches DIR the matches are imported, so there is nothing to split; leave --shard out");
+    }
+    if a.fresh {
+        bail!(
+            "{shard} with --fresh would empty caches that other shards are writing: remove {} and {} once, before starting the shards",
+            a.output.join("pair_cache").display(),
+            a.output.join("feature_cache").display()
+        );
+    }
+    if gpu.wgsl_dir.is_some() {
+        bail!("{shard}: kernels from --wgsl-dir are never cached, so a shard's matches would be lost; leave one of them out");
+    }
+    Ok(())
 }
 
 /// The device, in cache keys: kernels' float results differ between devices.
@@ -196,18 +252,24 @@ fn extract_all(
     ctx: &GpuContext,
     cap: &Capture,
     a: &MatchArgs,
-    fresh: bool,
+    mode: Mode,
     size: (u32, u32),
+    needed: &[bool],
 ) -> Result<(Vec<Features>, Vec<Option<Raster>>)> {
     let mut fo = FeatureOptions::default();
     fo.detect.contrast = a.contrast;
     fo.upsample = !a.no_upsample;
-    let (cache, _) = FeatureCache::open(&a.output.join("feature_cache"), &format!("{fo:?}\n{}", device_key(ctx)), fresh)?;
-    let bar = progress(cap.names.len(), "features");
+    let (cache, _) = FeatureCache::open(&a.output.join("feature_cache"), &format!("{fo:?}\n{}", device_key(ctx)), mode)?;
+    let bar = progress(needed.iter().filter(|n| **n).count(), "features");
     let mut feats = vec![];
     let mut working = vec![];
     let mut reused = 0;
-    for i in 0..cap.names.len() {
+    for (i, &need) in needed.iter().enumerate() {
+        if !need {
+            feats.push(Features::default());
+            working.push(None);
+            continue;
+        }
         bar.set_message(cap.names[i].clone());
         let (img, masked) = cap.load(i)?;
         if (img.width, img.height) != size {
@@ -228,7 +290,7 @@ fn extract_all(
                 f
             }
             None => {
-                let f = features::extract_gpu(ctx, &img, masked, &fo)?;
+                let f = im360::timing::time("features", || features::extract_gpu(ctx, &img, masked, &fo))?;
                 cache.put(&name, &identity, &f)?;
                 f
             }
@@ -242,6 +304,7 @@ fn extract_all(
         }
         im360::io::write_atomic(&a.output.join("features").join(format!("{name}.txt")), txt.as_bytes())?;
         feats.push(f);
+        let _w = im360::timing::span("working_images");
         working.push(if a.no_dense { None } else { Some(matcher::working_image(ctx, &img, masked, a.dense_width)?) });
         bar.inc(1);
     }
@@ -414,6 +477,9 @@ fn close_loops(
         }
         let (u1, u2) = matcher::bearings(&r.sparse, &erp);
         let was = r.pose;
+        if let (Some(k), Some(w)) = (c.chosen, working_pair(working, *i, *j)) {
+            r.finish_stopped(ctx, k, w, d, opts.full_parallax_deg, size.0)?;
+        }
         r.choose(c.chosen, &u1, &u2, opts.ransac.threshold_deg);
         match (r.pose, &working[*i], &working[*j]) {
             (Some(p), Some(wa), Some(wb)) => {
@@ -515,7 +581,9 @@ fn second_tries(
 
 pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
     let t0 = std::time::Instant::now();
+    im360::timing::take();
     check_angles(&a)?;
+    check_shard(&a, gpu)?;
     let cap = Capture::open(&a.capture)?;
     let (first, _) = cap.load(0)?;
     let size = (first.width, first.height);
@@ -539,7 +607,18 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
         external::load_dir(dir, &cap.names, size)?
     } else {
         let ctx = GpuContext::new(gpu)?;
-        let (feats, working) = extract_all(&ctx, &cap, &a, fresh(&a, gpu), size)?;
+        // A shard of known pairs needs only its own images; retrieval needs all.
+        let needed: Vec<bool> = match (a.shard, a.pairs.as_deref()) {
+            (Some(s), p) if p != Some("auto") => {
+                let mut n = vec![false; cap.names.len()];
+                for (i, j) in s.take(&pair_list) {
+                    (n[i], n[j]) = (true, true);
+                }
+                n
+            }
+            _ => vec![true; cap.names.len()],
+        };
+        let (feats, working) = extract_all(&ctx, &cap, &a, cache_mode(&a, gpu), size, &needed)?;
         feature_counts = feats.iter().map(|f| f.features.len()).collect();
         let opts = MatcherOptions {
             ratio: a.ratio,
@@ -553,8 +632,11 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
                 min_inlier_ratio: a.dense_min_ratio,
                 fallback_threshold_deg: a.dense_fallback_deg,
                 levelled: !a.no_upright,
+                skip_round_deg: a.dense_skip_round_deg,
+                sweep_stride: a.dense_stride,
                 ..Default::default()
             }),
+            triage_ratio: a.dense_triage,
             max_tilt_deg: (!a.no_upright).then_some(a.max_tilt_deg),
             upright_peaks: a.upright_peaks,
             full_parallax_deg: a.full_parallax_deg,
@@ -567,6 +649,7 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
         };
         if a.pairs.as_deref() == Some("auto") {
             let sets: Vec<&Descriptors> = feats.iter().map(|f| &f.descriptors).collect();
+            let _retrieval = im360::timing::span("retrieval");
             let vocab = retrieval::vocabulary(&ctx, &sets, a.vocabulary, 8, a.seed)?;
             let global = retrieval::global_descriptors(&ctx, &sets, &vocab)?;
             let cands = retrieval::candidates(&global, a.retrieval_k);
@@ -578,11 +661,12 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
             pair_list = cands.iter().map(|c| (c.0, c.1)).collect();
         }
         let cache_dir = a.output.join("pair_cache");
-        let (cache, _) = PairCache::open(&cache_dir, &cache_key(&a, &ctx), fresh(&a, gpu))?;
-        let bar = progress(pair_list.len(), "matching");
+        let (cache, _) = PairCache::open(&cache_dir, &cache_key(&a, &ctx), cache_mode(&a, gpu))?;
+        let todo = a.shard.map_or_else(|| pair_list.clone(), |s| s.take(&pair_list));
+        let bar = progress(todo.len(), "matching");
         let mut reused = 0;
         let identities: Vec<String> = (0..cap.names.len()).map(|k| image_identity(&cap, k)).collect();
-        for &(i, j) in &pair_list {
+        for &(i, j) in &todo {
             bar.set_message(format!("{} {}", cap.names[i], cap.names[j]));
             let (sa, sb, ids) = (stem(&cap, i), stem(&cap, j), [identities[i].clone(), identities[j].clone()]);
             if let Some(r) = cache.get(&sa, &sb, &ids) {
@@ -602,14 +686,27 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
         if reused > 0 {
             eprintln!(
                 "matching: {reused} of {} pairs taken from {} (matched by an earlier run; --fresh matches them again)",
-                pair_list.len(),
+                todo.len(),
                 cache_dir.display()
             );
         }
-        if let Some(d) = &opts.dense {
-            close_loops(&ctx, &cap, &mut results, &working, d, &opts, size)?;
+        if let Some(s) = a.shard {
+            println!(
+                "shard {}/{}: {} of {} pairs matched into {} ({reused} were there already) in {:.1} s; when every shard is done, \
+                 `match`, `sfm` or `run` without --shard on this output takes them from there",
+                s.index,
+                s.count,
+                todo.len(),
+                pair_list.len(),
+                cache_dir.display(),
+                t0.elapsed().as_secs_f64()
+            );
+            return Ok(());
         }
-        second_tries(&ctx, &cap, &mut results, &working, &opts, &cache, &identities, size.0)?;
+        if let Some(d) = &opts.dense {
+            im360::timing::time("loops", || close_loops(&ctx, &cap, &mut results, &working, d, &opts, size))?;
+        }
+        im360::timing::time("second_try", || second_tries(&ctx, &cap, &mut results, &working, &opts, &cache, &identities, size.0))?;
         results.iter().filter(|(_, _, r)| r.is_verified()).map(|(i, j, r)| PairMatches { a: *i, b: *j, matches: r.verified() }).collect()
     };
     // Files of an earlier run into OUT/matches would read as this run's.
@@ -699,12 +796,18 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
     if let Some(r) = &retrieval_report {
         println!("  retrieval: {}", serde_json::to_string(r)?);
     }
+    let timings = im360::timing::take();
+    for line in im360::timing::lines(&timings) {
+        log::debug!("match time: {line}");
+    }
     let report = json!({
         "retrieval": retrieval_report,
         "images": cap.names.len(), "features_per_image": feature_counts, "pairs": pair_list.len(),
         "verified_pairs": verified, "verified_on_second_try": second_try, "matched_pairs": pair_matches.len(),
         "tracks": stats.tracks, "mean_track_length": stats.mean_length, "track_conflicts": stats.conflicts,
         "seconds": t0.elapsed().as_secs_f64(),
+        // Sub-stages by wall time; nested ones overlap (`dense` holds `dense.round_0`).
+        "timings": timings,
         "gt": if truth.is_none() { serde_json::Value::Null } else { json!({
             "sparse": summary(&sparse_s), "ransac_inliers": summary(&inlier_s), "dense": summary(&dense_s),
             "imported": summary(&imported_s), "per_pair": per_pair,

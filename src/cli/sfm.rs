@@ -62,6 +62,13 @@ fn load_two_view(path: &std::path::Path, names: &[String]) -> Result<(Vec<PairGe
 }
 
 pub fn run(gpu: &GpuOptions, a: SfmArgs) -> Result<()> {
+    if let Some(s) = a.matching.shard {
+        bail!(
+            "--shard {}/{}: sharding is for `im360-gpu match`; run the shards with `match`, then `sfm` (or `run`) without --shard",
+            s.index,
+            s.count
+        );
+    }
     let out = a.matching.output.clone();
     let cap = Capture::open(&a.matching.capture)?;
     let t0 = Instant::now();
@@ -130,6 +137,19 @@ pub fn run(gpu: &GpuOptions, a: SfmArgs) -> Result<()> {
     let models = mapper::run_components(cap.names.len(), erp, &trk, &pairs, &matches, &mapper_options, bundle::Backend::Gpu(&ctx))?;
     bar.finish_and_clear();
     let t_map = t1.elapsed().as_secs_f64();
+    for m in &models {
+        for r in &m.stats.adjustments {
+            log::debug!(
+                "{} bundle adjustment: {} cameras, {} points, {} observations, {} iterations in {:.3} s",
+                if r.global { "global" } else { "local" },
+                r.cameras,
+                r.points,
+                r.observations,
+                r.iterations,
+                r.seconds
+            );
+        }
+    }
     let Some(rec) = models.first() else {
         bail!("no component of the pair graph could be mapped");
     };
@@ -195,7 +215,10 @@ pub fn run(gpu: &GpuOptions, a: SfmArgs) -> Result<()> {
         "registered_from_pairs": rec.stats.from_pairs.iter().map(|r| json!({
             "image": cap.names[r.image], "from": cap.names[r.from], "scale_from": r.scale, "support": r.support,
         })).collect::<Vec<_>>(),
-        "seconds": {"matching": t_match, "mapping": t_map, "writing": t_write},
+        "seconds": {
+            "matching": t_match, "mapping": t_map, "writing": t_write,
+            "local_adjustments": adjustment_seconds(rec, false), "global_adjustments": adjustment_seconds(rec, true),
+        },
     });
     im360::io::write_atomic(&out.join("sfm_report.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;
     println!(
@@ -214,6 +237,12 @@ pub fn run(gpu: &GpuOptions, a: SfmArgs) -> Result<()> {
         out.join("sfm").display()
     );
     Ok(())
+}
+
+/// Wall time of the mapper's local (or global) bundle adjustments, summed
+/// (each one is in the report's `mapper.adjustments`).
+fn adjustment_seconds(rec: &mapper::Reconstruction, global: bool) -> f64 {
+    rec.stats.adjustments.iter().filter(|r| r.global == global).map(|r| r.seconds).sum()
 }
 
 /// Colour each point from the panorama of its first observation, loading

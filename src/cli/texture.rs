@@ -135,6 +135,7 @@ pub struct TextureArgs {
 
 pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
     let started = Instant::now();
+    im360::timing::take();
     if !(a.lambda >= 0.0 && a.lambda.is_finite()) {
         bail!("--lambda must be zero or positive, got {}", a.lambda);
     }
@@ -314,6 +315,8 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
         "test_supersample": a.supersample,
         "init_seconds": init_s,
         "seconds": started.elapsed().as_secs_f64(),
+        // Optimisation iterations (each one submit and wait) and loss readbacks, summed over the runs.
+        "timings": im360::timing::take(),
     });
     write_atomic(&dir.join("report.json"), serde_json::to_string_pretty(&report)?.as_bytes())?;
     let scored: Vec<String> =

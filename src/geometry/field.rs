@@ -566,8 +566,10 @@ impl Trainer {
             bail!("training: no rays");
         }
         let o = self.options.clone();
+        let sampling = crate::timing::span("geometry.ray_sampling");
         if let Some(oo) = o.occupancy {
             if self.step >= oo.warmup && (self.step - oo.warmup).is_multiple_of(oo.every.max(1)) {
+                let _occupancy = crate::timing::span("geometry.occupancy_grid");
                 let sdf = field.sdf(ctx, &Occupancy::centres(&field.bounds, oo.resolution))?;
                 let occ = Occupancy::from_sdf(field.bounds, oo.resolution, &sdf, oo.margin_cells);
                 log::debug!("step {}: occupancy grid {:?}, {:.1}% occupied", self.step, occ.dims, 100.0 * occ.fraction());
@@ -638,6 +640,8 @@ impl Trainer {
             }
         }
         let flat: Vec<f32> = pos.iter().flat_map(|p| p.to_array()).collect();
+        drop(sampling);
+        let forward = crate::timing::span("geometry.sdf_forward");
         ctx.queue.write_buffer(&self.positions, 0, bytemuck::cast_slice(&flat));
         ctx.queue.write_buffer(&self.rays.samples, 0, bytemuck::cast_slice(&samples));
         ctx.queue.write_buffer(&self.dirs, 0, bytemuck::cast_slice(&dirs));
@@ -655,8 +659,10 @@ impl Trainer {
         ctx.dispatch::<SdfPack>(&mut enc, &pack, &[&self.positions, &sb.outputs, &cb.outputs, &self.rays.samples], sample_groups, None)?;
         self.rays.encode_forward(ctx, &mut enc, beta, None)?;
         ctx.submit_checked("field forward", enc)?;
+        drop(forward);
 
         // Losses on the host: a few numbers per ray.
+        let losses = crate::timing::span("geometry.readback_and_losses");
         let rendered: Vec<RayOut> = bytemuck::pod_collect_to_vec(&buffer::readback(ctx, &self.rays.rays, (nr * 32) as u64)?);
         let mut d_rays = Vec::with_capacity(nr);
         let mut l1 = 0.0;
@@ -733,6 +739,9 @@ impl Trainer {
                 self.step
             );
         }
+        drop(losses);
+        // Backward and Adam share one submit: timing Adam apart would cost a wait.
+        let _backward = crate::timing::span("geometry.sdf_backward_and_adam");
         ctx.queue.write_buffer(&self.rays.d_rays, 0, bytemuck::cast_slice(&d_rays));
         ctx.queue.write_buffer(&self.batch.d_outputs, eik_off, bytemuck::cast_slice(&d_eik));
 

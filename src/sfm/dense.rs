@@ -34,7 +34,11 @@ pub struct Params {
     pub min_std: f32,
     pub epipole_margin: f32,
     pub exclusion: u32,
-    pub _pad: u32,
+    /// 1: the kernel only says which queries a sweep would search (`valid`) and how far (`steps`).
+    pub probe: u32,
+    /// `SweepSettings::stride`.
+    pub stride: u32,
+    pub _pad: [u32; 3],
 }
 
 /// `DenseMatch` in the shader.
@@ -78,13 +82,18 @@ pub struct SweepSettings {
     pub min_std: f64,
     pub epipole_margin: f64,
     pub exclusion: u32,
+    /// 1 scores every step of the arc. 2 scores every other step, then the
+    /// best one's two neighbours (the peak may move to one of them): about
+    /// half the work, with the best away from the peak taken over the
+    /// coarse steps only.
+    pub stride: u32,
 }
 
 impl SweepSettings {
     /// One ERP pixel of a `width`-wide image per patch tap and per step.
     pub fn for_width(width: u32) -> Self {
         let px = std::f64::consts::TAU / width as f64;
-        Self { patch_step: px, sweep_step: px, min_std: 0.02, epipole_margin: 3f64.to_radians(), exclusion: 3 }
+        Self { patch_step: px, sweep_step: px, min_std: 0.02, epipole_margin: 3f64.to_radians(), exclusion: 3, stride: 1 }
     }
 }
 
@@ -139,7 +148,9 @@ fn params(rel: &Pose, width: u32, height: u32, n: usize, s: &SweepSettings, base
         min_std: s.min_std as f32,
         epipole_margin: s.epipole_margin as f32,
         exclusion: s.exclusion,
-        _pad: 0,
+        probe: 0,
+        stride: s.stride,
+        _pad: [0; 3],
     }
 }
 
@@ -171,6 +182,37 @@ pub fn sweep_buffers(
     Ok((params(rel, width, height, queries.len(), s, base1, base2), qb, out))
 }
 
+/// The sweep of every query in one dispatch, `probe` as in `Params`; `search_gpu_on` sweeps only the queries a probe keeps.
+#[allow(clippy::too_many_arguments)]
+pub fn dispatch_all(
+    ctx: &GpuContext,
+    img: &gpu::GpuBuffer,
+    (width, height): (u32, u32),
+    rel: &Pose,
+    queries: &[DVec3],
+    s: &SweepSettings,
+    (base1, base2): (u32, u32),
+    probe: bool,
+) -> Result<Vec<SweepResult>> {
+    if !(1..=2).contains(&s.stride) {
+        bail!("dense sweep stride {}: give 1 (every step) or 2 (every other step, then the peak's neighbours)", s.stride);
+    }
+    if queries.is_empty() {
+        return Ok(vec![]);
+    }
+    let (mut p, qb, out) = sweep_buffers(ctx, rel, width, height, queries, s, base1, base2)?;
+    p.probe = probe as u32;
+    ctx.run::<DenseEpipolar>(&p, &[img, &qb, &out], Workgroups::for_items(queries.len() as u64, 64))?;
+    Ok(bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &out, out.size)?))
+}
+
+/// What the kernel writes for a query it does not match.
+const NO_MATCH: SweepResult = SweepResult { dir: [0.0; 4], second: -1.0, alpha: 0.0, valid: 0, steps: 0 };
+
+/// The sweep, compacted: a probe finds the queries with a textured patch
+/// and an arc to search, and only those are swept, longest arcs first, so
+/// that the lanes of a SIMD group loop alike. Each query's result is the
+/// one `dispatch_all` gives it, bit for bit (queries are independent).
 #[allow(clippy::too_many_arguments)]
 fn search_gpu_on(
     ctx: &GpuContext,
@@ -183,9 +225,18 @@ fn search_gpu_on(
     base1: u32,
     base2: u32,
 ) -> Result<Vec<SweepResult>> {
-    let (p, qb, out) = sweep_buffers(ctx, rel, width, height, queries, s, base1, base2)?;
-    ctx.run::<DenseEpipolar>(&p, &[img, &qb, &out], Workgroups::for_items(queries.len() as u64, 64))?;
-    Ok(bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &out, out.size)?))
+    let probe = dispatch_all(ctx, img, (width, height), rel, queries, s, (base1, base2), true)?;
+    let mut order: Vec<usize> = (0..queries.len()).filter(|&i| probe[i].valid == 1 && probe[i].steps > 0).collect();
+    order.sort_by_key(|&i| std::cmp::Reverse(probe[i].steps));
+    crate::timing::count("dense.queries_swept", order.len() as u64);
+    crate::timing::count("dense.queries_probed", queries.len() as u64);
+    let active: Vec<DVec3> = order.iter().map(|&i| queries[i]).collect();
+    let swept = dispatch_all(ctx, img, (width, height), rel, &active, s, (base1, base2), false)?;
+    let mut out = vec![NO_MATCH; queries.len()];
+    for (&i, r) in order.iter().zip(swept) {
+        out[i] = r;
+    }
+    Ok(out)
 }
 
 /// Bilinear luminance and coverage of `img` in direction `d` (twin of `wgsl/common/lum_erp.wgsl`).
@@ -250,41 +301,74 @@ fn ncc_cpu(pa: &[f64; TAPS], img: &Raster, erp: &Erp, u: DVec3, a: DVec3, n: DVe
     }
 }
 
+/// A query's sweep set-up, as the kernel makes it before its loop (f64).
+struct QuerySetup {
+    pa: [f64; TAPS],
+    ru1: DVec3,
+    w: DVec3,
+    n2: DVec3,
+    total: f64,
+    steps: u32,
+}
+
+/// `None` where the kernel gives up on the query before sweeping: too near
+/// an epipole, or a patch that is masked or flat.
+fn setup_cpu(images: &ImagePair, erp: &Erp, rel: &Pose, q: DVec3, s: &SweepSettings) -> Option<QuerySetup> {
+    let max_steps = (std::f64::consts::PI / s.sweep_step).ceil() as u32;
+    let (rot, t) = (rel.rotation, rel.translation);
+    let u1 = q.normalize();
+    let c2 = -(rot.transpose() * t);
+    let tn = t.length();
+    let cr = u1.cross(c2);
+    if tn <= 0.0 || cr.length() < s.epipole_margin.sin() * tn {
+        return None;
+    }
+    let n1 = cr.normalize();
+    let a1 = n1.cross(u1);
+    let pa = patch_cpu(images.a, erp, u1, a1, n1, s.patch_step, s.min_std)?;
+    let ru1 = rot * u1;
+    let that = t / tn;
+    let total = ru1.dot(that).clamp(-1.0, 1.0).acos();
+    let w = (that - ru1 * that.dot(ru1)).normalize();
+    let steps = max_steps.min(((total - s.epipole_margin) / s.sweep_step).max(0.0) as u32);
+    Some(QuerySetup { pa, ru1, w, n2: rot * n1, total, steps })
+}
+
+/// CPU reference of the kernel's probe: `valid` and `steps` of the queries a sweep would search.
+pub fn probe_cpu(images: &ImagePair, rel: &Pose, queries: &[DVec3], s: &SweepSettings) -> Result<Vec<SweepResult>> {
+    images.check()?;
+    let erp = Erp::new(images.a.width, images.a.height);
+    Ok(queries
+        .iter()
+        .map(|q| match setup_cpu(images, &erp, rel, *q, s) {
+            Some(u) => SweepResult { valid: 1, steps: u.steps, ..NO_MATCH },
+            None => NO_MATCH,
+        })
+        .collect())
+}
+
 /// CPU reference of the kernel (f64).
 pub fn search_cpu(images: &ImagePair, rel: &Pose, queries: &[DVec3], s: &SweepSettings) -> Result<Vec<SweepResult>> {
     images.check()?;
     let erp = Erp::new(images.a.width, images.a.height);
-    let max_steps = (std::f64::consts::PI / s.sweep_step).ceil() as u32;
-    let (rot, t) = (rel.rotation, rel.translation);
     Ok(queries
         .iter()
         .map(|q| {
-            let u1 = q.normalize();
-            let c2 = -(rot.transpose() * t);
-            let tn = t.length();
-            let cr = u1.cross(c2);
-            if tn <= 0.0 || cr.length() < s.epipole_margin.sin() * tn {
-                return SweepResult { second: -1.0, ..Default::default() };
-            }
-            let n1 = cr.normalize();
-            let a1 = n1.cross(u1);
-            let Some(pa) = patch_cpu(images.a, &erp, u1, a1, n1, s.patch_step, s.min_std) else {
-                return SweepResult { second: -1.0, ..Default::default() };
+            let Some(QuerySetup { pa, ru1, w, n2, total, steps }) = setup_cpu(images, &erp, rel, *q, s) else {
+                return NO_MATCH;
             };
-            let ru1 = rot * u1;
-            let that = t / tn;
-            let total = ru1.dot(that).clamp(-1.0, 1.0).acos();
-            let w = (that - ru1 * that.dot(ru1)).normalize();
-            let n2 = rot * n1;
-            let steps = max_steps.min(((total - s.epipole_margin) / s.sweep_step).max(0.0) as u32);
-            let (mut best, mut best_s, mut second, mut prev, mut before, mut after) = (-2.0, 0u32, -2.0f64, -2.0, -2.0, -2.0);
-            for st in 1..=steps {
+            let step_ncc = |st: u32| {
                 let alpha = st as f64 * s.sweep_step;
                 let u2 = ru1 * alpha.cos() + w * alpha.sin();
                 let scale = s.patch_step * (total - alpha).sin() / total.sin();
                 let a2 = n2.cross(u2).normalize();
-                let ncc = ncc_cpu(&pa, images.b, &erp, u2, a2, n2, scale);
-                if st == best_s + 1 {
+                ncc_cpu(&pa, images.b, &erp, u2, a2, n2, scale)
+            };
+            let (mut best, mut best_s, mut second, mut prev, mut before, mut after) = (-2.0, 0u32, -2.0f64, -2.0, -2.0, -2.0);
+            let stride = if steps < s.stride { 1 } else { s.stride };
+            for st in (stride..=steps).step_by(stride as usize) {
+                let ncc = step_ncc(st);
+                if st == best_s + stride {
                     after = ncc;
                 }
                 if ncc > best {
@@ -298,7 +382,18 @@ pub fn search_cpu(images: &ImagePair, rel: &Pose, queries: &[DVec3], s: &SweepSe
                 prev = ncc;
             }
             if best_s == 0 {
-                return SweepResult { second: -1.0, ..Default::default() };
+                return NO_MATCH;
+            }
+            if stride == 2 {
+                let lo = if best_s > 1 { step_ncc(best_s - 1) } else { -2.0 };
+                let hi = if best_s < steps { step_ncc(best_s + 1) } else { -2.0 };
+                if lo > best && lo >= hi {
+                    (after, best, best_s) = (best, lo, best_s - 1);
+                } else if hi > best {
+                    (before, best, best_s) = (best, hi, best_s + 1);
+                } else {
+                    (before, after) = (lo, hi);
+                }
             }
             let den = before - 2.0 * best + after;
             let delta = if before > -2.0 && after > -2.0 && den < 0.0 { (0.5 * (before - after) / den).clamp(-0.5, 0.5) } else { 0.0 };
@@ -527,6 +622,12 @@ pub struct DenseOptions {
     /// degrees of the current one, `upright::fit_levelled`) instead of by
     /// free 8-point RANSAC.
     pub levelled: bool,
+    /// A round is skipped when the fit before it moved the pose (rotation
+    /// or direction) by less than this, degrees: it would sweep nearly the
+    /// same circles again. 0: every round runs.
+    pub skip_round_deg: f64,
+    /// `SweepSettings::stride` of every sweep.
+    pub sweep_stride: u32,
 }
 
 impl Default for DenseOptions {
@@ -547,6 +648,8 @@ impl Default for DenseOptions {
             min_matches: 60,
             both_ways: true,
             levelled: false,
+            skip_round_deg: 0.0,
+            sweep_stride: 1,
         }
     }
 }
@@ -577,32 +680,36 @@ impl DensePair {
             return self.matches.len() as f64;
         }
         let erp = Erp::new(width, width / 2);
-        let full = full_deg.to_radians();
         self.matches
             .iter()
             .map(|m| {
                 let u1 = erp.pixel_to_bearing(m.a[0] as f64, m.a[1] as f64);
                 let u2 = erp.pixel_to_bearing(m.b[0] as f64, m.b[1] as f64);
-                ((self.pose.rotation * u1).angle_between(u2) / full).min(1.0)
+                parallax_weight(&self.pose, u1, u2, full_deg)
             })
             .sum()
     }
 }
 
-struct Working<'a> {
+/// A pair's two working panoramas on the GPU and the query grid, shared
+/// by all of the pair's candidate poses.
+pub struct Working<'a> {
     ctx: &'a GpuContext,
     img: gpu::GpuBuffer,
     width: u32,
     height: u32,
     base_b: u32,
+    queries: Vec<DVec3>,
 }
 
 impl Working<'_> {
     /// Sweep from a, left-right check from b, then 2D refinement: `(u1, refined u2, ncc)`.
     /// With `from_b` the roles swap: queries are in b and `rel` is `a_from_b`.
-    fn pass(&self, queries: &[DVec3], rel: &Pose, o: &DenseOptions, r: &RefineSettings, from_b: bool) -> Result<Vec<(DVec3, DVec3, f32)>> {
-        let s = SweepSettings::for_width(self.width);
+    fn pass(&self, rel: &Pose, o: &DenseOptions, r: &RefineSettings, from_b: bool) -> Result<Vec<(DVec3, DVec3, f32)>> {
+        let queries = &self.queries;
+        let s = SweepSettings { stride: o.sweep_stride, ..SweepSettings::for_width(self.width) };
         let (b1, b2) = if from_b { (self.base_b, 0) } else { (0, self.base_b) };
+        let sweep = crate::timing::span("dense.sweep");
         let fwd = search_gpu_on(self.ctx, &self.img, self.width, self.height, rel, queries, &s, b1, b2)?;
         let keep: Vec<usize> = (0..queries.len())
             .filter(|&i| fwd[i].valid == 1 && fwd[i].ncc() >= o.min_ncc && fwd[i].ncc() - fwd[i].second >= o.min_margin)
@@ -616,6 +723,8 @@ impl Working<'_> {
             .filter(|(&i, bk)| bk.valid == 1 && bk.bearing().angle_between(queries[i]) <= tol)
             .map(|(&i, _)| (queries[i], fwd[i].bearing()))
             .collect();
+        drop(sweep);
+        let _refine = crate::timing::span("dense.refine");
         let refined = refine_gpu_on(self.ctx, &self.img, self.width, self.height, rel, &consistent, r, b1, b2)?;
         Ok(consistent
             .iter()
@@ -632,17 +741,76 @@ impl Working<'_> {
 /// circles of the current pose, refines the winners in 2D, and re-estimates
 /// the pose from them (GPU RANSAC); the last sweep keeps the refined matches
 /// that agree with the final pose. `None` when the matches do not support
-/// one pose: the initial pose was wrong.
+/// one pose: the initial pose was wrong. `start` and `complete` are its two
+/// halves, for a caller that drops some candidates after their first round.
 pub fn match_pair(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &DenseOptions, out_width: u32) -> Result<Option<DensePair>> {
-    use super::ransac::{self, Backend, Problem, RansacOptions};
-    let (w, queries) = Working::new(ctx, a, b, o)?;
-    let mut pose = *rel;
-    let mut last = vec![];
-    for round in 0..=o.rounds {
-        last = w.pass(&queries, &pose, o, &RefineSettings::for_width(a.width), false)?;
+    let w = Working::new(ctx, a, b, o)?;
+    match start(&w, rel, o)? {
+        Some(p) => complete(p, o, out_width),
+        None => Ok(None),
+    }
+}
+
+/// A candidate pose part way through `match_pair`: the rounds it has had.
+pub struct Progress<'w> {
+    w: &'w Working<'w>,
+    /// The pose the next round sweeps: the last round's fit.
+    pub pose: Pose,
+    /// The last round's refined matches, `(u1, u2, ncc)`.
+    last: Vec<(DVec3, DVec3, f32)>,
+    /// Rounds done.
+    pub rounds: u32,
+    /// How far the last fit moved the pose, degrees (infinite after a
+    /// fallback fit: its matches inherit the start pose's error).
+    pub moved_deg: f64,
+}
+
+/// The first round of `match_pair`; `None` when it rejects the pose.
+pub fn start<'w>(w: &'w Working<'w>, rel: &Pose, o: &DenseOptions) -> Result<Option<Progress<'w>>> {
+    let mut p = Progress { w, pose: *rel, last: vec![], rounds: 0, moved_deg: f64::INFINITY };
+    Ok(p.round(o)?.then_some(p))
+}
+
+/// The rounds of `match_pair` after `start`, and its final pass. A round
+/// is skipped when the last fit moved the pose by less than
+/// `DenseOptions::skip_round_deg`: it would sweep the same circles again.
+pub fn complete(mut p: Progress, o: &DenseOptions, out_width: u32) -> Result<Option<DensePair>> {
+    while p.rounds <= o.rounds {
+        if p.moved_deg < o.skip_round_deg {
+            log::debug!("dense: round {} skipped: the last fit moved the pose {:.4} deg", p.rounds, p.moved_deg);
+            crate::timing::count("dense.rounds_skipped", 1);
+            break;
+        }
+        if !p.round(o)? {
+            return Ok(None);
+        }
+    }
+    let Progress { w, pose, last, .. } = p;
+    Ok(Some(crate::timing::time("dense.final", || w.finish(pose, last, o, out_width))?))
+}
+
+impl Progress<'_> {
+    /// The last round's matches that agree with `pose`, counted by parallax
+    /// as `DensePair::parallax_support` counts the final ones: the cheap
+    /// score by which a caller can drop candidates that cannot win.
+    pub fn support(&self, threshold_deg: f64, full_parallax_deg: f64) -> f64 {
+        let (u1, u2): (Vec<DVec3>, Vec<DVec3>) = self.last.iter().map(|m| (m.0, m.1)).unzip();
+        let agree = super::epipolar::inliers(&self.pose, &u1, &u2, super::epipolar::sin2_threshold(threshold_deg));
+        u1.iter().zip(&u2).zip(&agree).filter(|(_, k)| **k).map(|((a, b), _)| parallax_weight(&self.pose, *a, *b, full_parallax_deg)).sum()
+    }
+
+    /// One round: sweep `pose`'s circles, then fit a pose to the matches.
+    /// False when the matches do not support one pose.
+    fn round(&mut self, o: &DenseOptions) -> Result<bool> {
+        use super::ransac::{self, Backend, Problem, RansacOptions};
+        let round = self.rounds;
+        self.rounds += 1;
+        let _timer = RoundTimer(std::time::Instant::now(), round);
+        self.last = self.w.pass(&self.pose, o, &RefineSettings::for_width(self.w.width), false)?;
+        let last = &self.last;
         if last.len() < o.min_matches {
             log::debug!("dense: {} matches, fewer than {}", last.len(), o.min_matches);
-            return Ok(None);
+            return Ok(false);
         }
         // The fit needs only the share of the matches the pair must agree
         // on: asking for `min_matches` inliers as well rejected a thin
@@ -650,6 +818,7 @@ pub fn match_pair(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &Dens
         // test passes.
         let min_inliers = ((o.min_inlier_ratio * last.len() as f64).ceil() as usize).max(MIN_FIT_INLIERS);
         let (u1, u2): (Vec<DVec3>, Vec<DVec3>) = last.iter().map(|m| (m.0, m.1)).unzip();
+        let (ctx, pose) = (self.w.ctx, self.pose);
         let fit = |th: f64| -> Result<Option<(Pose, usize)>> {
             Ok(if o.levelled {
                 let uo = super::upright::UprightOptions { threshold_deg: th, min_inliers, ..Default::default() };
@@ -660,44 +829,73 @@ pub fn match_pair(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &Dens
                 ransac::estimate(Backend::Gpu(ctx), &Problem::new(u1.clone(), u2.clone()), &ro)?.map(|tv| (tv.pose, tv.num_inliers))
             })
         };
+        let fit_span = crate::timing::span("dense.fit");
         let mut fitted = fit(o.threshold_deg)?;
+        let mut fallback = false;
         if fitted.is_none() && round == 0 && round < o.rounds && o.fallback_threshold_deg > o.threshold_deg {
             fitted = fit(o.fallback_threshold_deg)?;
-            if fitted.is_some() {
+            fallback = fitted.is_some();
+            if fallback {
                 log::debug!("dense: the start pose's matches fit one pose within {} degrees only", o.fallback_threshold_deg);
             }
         }
+        drop(fit_span);
         let Some((fitted, num_inliers)) = fitted else {
             let agree =
                 super::epipolar::inliers(&pose, &u1, &u2, super::epipolar::sin2_threshold(o.threshold_deg)).iter().filter(|k| **k).count();
             let ncc: f32 = last.iter().map(|m| m.2).sum::<f32>() / last.len() as f32;
             log::debug!("dense: no pose from {} matches ({agree} agree with the start pose, mean ncc {ncc:.3})", last.len());
-            return Ok(None);
+            return Ok(false);
         };
+        let moved_deg = if fallback { f64::INFINITY } else { pose.relative_pose_difference_deg(&fitted) };
         if log::log_enabled!(log::Level::Debug) {
             let ncc: f32 = last.iter().map(|m| m.2).sum::<f32>() / last.len() as f32;
-            log::debug!("dense round: {} matches, {} inliers, mean ncc {ncc:.3}", last.len(), num_inliers);
+            log::debug!(
+                "dense round: {} matches, {} inliers, mean ncc {ncc:.3}; the fit moved the pose {moved_deg:.4} deg",
+                last.len(),
+                num_inliers
+            );
         }
         if (num_inliers as f64) < o.min_inlier_ratio * last.len() as f64 {
             log::debug!("dense: {} of {} matches support one pose", num_inliers, last.len());
-            return Ok(None);
+            return Ok(false);
         }
-        pose = fitted;
+        (self.pose, self.moved_deg) = (fitted, moved_deg);
+        Ok(true)
     }
-    Ok(Some(w.finish(&queries, pose, last, o, out_width)?))
+}
+
+/// A match's weight in a parallax count under `pose`: the angle between
+/// `R u1` and `u2` over `full_deg`, at most one; one when `full_deg` is 0.
+pub fn parallax_weight(pose: &Pose, u1: DVec3, u2: DVec3, full_deg: f64) -> f64 {
+    if full_deg <= 0.0 {
+        return 1.0;
+    }
+    ((pose.rotation * u1).angle_between(u2) / full_deg.to_radians()).min(1.0)
+}
+
+/// Adds a dense round's wall time to `dense.round_K` when the round ends,
+/// however it ends (a rejected pair returns from inside it).
+struct RoundTimer(std::time::Instant, u32);
+
+impl Drop for RoundTimer {
+    fn drop(&mut self) {
+        crate::timing::add(&format!("dense.round_{}", self.1), self.0.elapsed().as_secs_f64());
+    }
 }
 
 /// Dense matches that agree with `rel` held fixed (no re-estimation and no
 /// acceptance test): for a pose that loops of pairs chose over the pair's
 /// own verdict.
 pub fn match_fixed(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &DenseOptions, out_width: u32) -> Result<DensePair> {
-    let (w, queries) = Working::new(ctx, a, b, o)?;
-    let first = w.pass(&queries, rel, o, &RefineSettings::for_width(a.width), false)?;
-    w.finish(&queries, *rel, first, o, out_width)
+    let w = Working::new(ctx, a, b, o)?;
+    let first = w.pass(rel, o, &RefineSettings::for_width(a.width), false)?;
+    w.finish(*rel, first, o, out_width)
 }
 
 impl<'a> Working<'a> {
-    fn new(ctx: &'a GpuContext, a: &Raster, b: &Raster, o: &DenseOptions) -> Result<(Self, Vec<DVec3>)> {
+    /// `a` and `b` at the working size, and `o`'s query grid over `a` (and `b`).
+    pub fn new(ctx: &'a GpuContext, a: &Raster, b: &Raster, o: &DenseOptions) -> Result<Self> {
         let images = ImagePair { a, b };
         images.check()?;
         let erp = Erp::new(a.width, a.height);
@@ -708,26 +906,18 @@ impl<'a> Working<'a> {
                 queries.push(erp.pixel_center_bearing(c, r));
             }
         }
-        let w = Working { ctx, img: images.upload(ctx)?, width: a.width, height: a.height, base_b: a.words.len() as u32 };
-        Ok((w, queries))
+        Ok(Working { ctx, img: images.upload(ctx)?, width: a.width, height: a.height, base_b: a.words.len() as u32, queries })
     }
 
     /// The final matches of `pose`: `last` (the sweep from a), with the
     /// sweep from b when `both_ways`, kept where they agree with `pose`.
-    fn finish(
-        &self,
-        queries: &[DVec3],
-        pose: Pose,
-        mut last: Vec<(DVec3, DVec3, f32)>,
-        o: &DenseOptions,
-        out_width: u32,
-    ) -> Result<DensePair> {
+    fn finish(&self, pose: Pose, mut last: Vec<(DVec3, DVec3, f32)>, o: &DenseOptions, out_width: u32) -> Result<DensePair> {
         let th2 = super::epipolar::sin2_threshold(o.threshold_deg);
         let out_erp = Erp::new(out_width, out_width / 2);
         if o.both_ways {
             // The same grid from b: with both images' grids matched, a grid
             // pixel of one image links its pairs into multi-view tracks.
-            let from_b = self.pass(queries, &pose.inverse(), o, &RefineSettings::for_width(self.width), true)?;
+            let from_b = self.pass(&pose.inverse(), o, &RefineSettings::for_width(self.width), true)?;
             last.extend(from_b.into_iter().map(|(ub, ua, ncc)| (ua, ub, ncc)));
         }
         let (u1, u2): (Vec<DVec3>, Vec<DVec3>) = last.iter().map(|m| (m.0, m.1)).unzip();

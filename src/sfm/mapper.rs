@@ -96,6 +96,19 @@ pub struct MapperStats {
     /// it by name (`registered_from_pairs`), so not here by index.
     #[serde(skip)]
     pub from_pairs: Vec<PairRegistration>,
+    /// Every bundle adjustment, in the order it ran, with its size and wall time.
+    pub adjustments: Vec<AdjustmentRun>,
+}
+
+/// One bundle adjustment as it ran, for the report's time breakdown.
+#[derive(Clone, Copy, Debug, serde::Serialize)]
+pub struct AdjustmentRun {
+    pub global: bool,
+    pub cameras: usize,
+    pub points: usize,
+    pub observations: usize,
+    pub iterations: usize,
+    pub seconds: f64,
 }
 
 /// Where an image placed from a pair took the pair's missing scale from.
@@ -325,7 +338,7 @@ impl State<'_> {
     /// Bundle adjustment of the `free` images (and every point they see);
     /// other registered images that see those points take part, fixed. The
     /// first registered image is always fixed: it holds the frame.
-    fn adjust(&mut self, free: &BTreeSet<usize>, o: &BundleOptions) -> Result<Option<bundle::Summary>> {
+    fn adjust(&mut self, free: &BTreeSet<usize>, o: &BundleOptions, global: bool) -> Result<Option<bundle::Summary>> {
         let mut point_of: BTreeMap<usize, usize> = BTreeMap::new();
         for &img in free {
             for &(t, _) in &self.by_image[img] {
@@ -354,7 +367,16 @@ impl State<'_> {
         if problem.observations.is_empty() || problem.fixed.iter().all(|&f| f) {
             return Ok(None);
         }
+        let started = std::time::Instant::now();
         let summary = bundle::solve(&mut problem, o, self.backend)?;
+        self.rec.stats.adjustments.push(AdjustmentRun {
+            global,
+            cameras: problem.cameras.len(),
+            points: problem.points.len(),
+            observations: problem.observations.len(),
+            iterations: summary.iterations,
+            seconds: started.elapsed().as_secs_f64(),
+        });
         for (&img, &c) in &cam_of {
             self.rec.poses[img] = Some(problem.cameras[c]);
         }
@@ -382,7 +404,7 @@ impl State<'_> {
         let mut free: BTreeSet<usize> = by_count.iter().take(self.opts.local_neighbours).map(|x| x.0).collect();
         free.insert(image);
         let o = BundleOptions { loss: Loss::soft_l1_deg(self.opts.local_loss_deg), ..self.opts.local.clone() };
-        if self.adjust(&free, &o)?.is_some() {
+        if self.adjust(&free, &o, false)?.is_some() {
             self.rec.stats.local_adjustments += 1;
         }
         self.filter();
@@ -392,7 +414,7 @@ impl State<'_> {
     fn adjust_global(&mut self) -> Result<()> {
         self.filter();
         let free: BTreeSet<usize> = (0..self.rec.poses.len()).filter(|&i| self.rec.poses[i].is_some()).collect();
-        if let Some(s) = self.adjust(&free, &self.opts.global.clone())? {
+        if let Some(s) = self.adjust(&free, &self.opts.global.clone(), true)? {
             self.rec.stats.global_adjustments += 1;
             self.rec.stats.last_global = Some(s);
         }

@@ -44,6 +44,10 @@ pub struct MatcherOptions {
     /// A second try, with relaxed settings, for a levelled pair that failed
     /// (`ThinPairOptions`); `None` for none.
     pub thin: Option<ThinPairOptions>,
+    /// Candidates whose first dense round explains less than this share of
+    /// the best first round (by parallax support) are stopped there rather
+    /// than matched to the end; 0: every candidate is matched to the end.
+    pub triage_ratio: f64,
 }
 
 /// Relaxed settings for a levelled pair that failed verification.
@@ -75,6 +79,11 @@ impl Default for MatcherOptions {
             upright_peaks: 8,
             full_parallax_deg: 10.0,
             thin: Some(ThinPairOptions::default()),
+            // On `tiny` and `apartment` every stopped candidate was a loser
+            // (outputs byte-identical to matching all to the end). Close
+            // calls stay in: the real ZInD pair's half-turn mirror ends with
+            // 0.84 of the truth's support.
+            triage_ratio: 0.5,
         }
     }
 }
@@ -123,17 +132,21 @@ pub struct CandidateOutcome {
     pub sparse_inliers: usize,
     /// Its dense matches and re-estimated pose; `None` when dense matching rejected it.
     pub dense: Option<dense::DensePair>,
-    /// Its dense matches weighted by parallax (`MatcherOptions::full_parallax_deg`).
+    /// Its dense matches weighted by parallax (`MatcherOptions::full_parallax_deg`);
+    /// for a candidate `stopped` after its first round, that round's.
     pub dense_support: f64,
+    /// Stopped after its first dense round, which explained far less than
+    /// the best candidate's (`MatcherOptions::triage_ratio`).
+    pub stopped: bool,
 }
 
 impl CandidateOutcome {
     /// Evidence of the pair alone, for `loops`: dense matches when they
     /// accepted the pose, else half as much per sparse inlier (log scale).
     pub fn support(&self) -> f64 {
-        match &self.dense {
-            Some(_) => (1.0 + self.dense_support).ln(),
-            None => 0.5 * (1.0 + self.sparse_inliers as f64).ln(),
+        match (&self.dense, self.stopped) {
+            (Some(_), _) | (None, true) => (1.0 + self.dense_support).ln(),
+            (None, false) => 0.5 * (1.0 + self.sparse_inliers as f64).ln(),
         }
     }
 }
@@ -167,6 +180,26 @@ impl PairResult {
     pub fn set_pose(&mut self, pose: Pose, u1: &[DVec3], u2: &[DVec3], threshold_deg: f64) {
         self.sparse_verified = agreeing(&pose, u1, u2, threshold_deg);
         self.pose = Some(pose);
+    }
+
+    /// Match candidate `k` to the end when triage stopped it after its
+    /// first round (`MatcherOptions::triage_ratio`), so that a caller that
+    /// chooses it (loops of pairs) gets what an untriaged run gives. `width`
+    /// is the feature images' width.
+    pub fn finish_stopped(
+        &mut self,
+        ctx: &GpuContext,
+        k: usize,
+        (wa, wb): (&Raster, &Raster),
+        d: &DenseOptions,
+        full_parallax_deg: f64,
+        width: u32,
+    ) -> Result<()> {
+        let Some(c) = self.candidates.get_mut(k).filter(|c| c.stopped) else { return Ok(()) };
+        let dp = crate::timing::time("dense", || dense::match_pair(ctx, wa, wb, &c.start, d, width))?;
+        c.dense_support = dp.as_ref().map_or(0.0, |p| p.parallax_support(width, full_parallax_deg));
+        (c.dense, c.stopped) = (dp, false);
+        Ok(())
     }
 
     pub fn is_verified(&self) -> bool {
@@ -206,7 +239,7 @@ pub fn match_pair(
     if fa.features.is_empty() || fb.features.is_empty() {
         return Ok(PairResult::default());
     }
-    let m = matching::match_gpu(ctx, &fa.descriptors, &fb.descriptors, o.ratio)?;
+    let m = crate::timing::time("descriptor_matching", || matching::match_gpu(ctx, &fa.descriptors, &fb.descriptors, o.ratio))?;
     let bearing = |f: &super::features::Feature| DVec3::new(f.bearing[0] as f64, f.bearing[1] as f64, f.bearing[2] as f64);
     let mut sparse = Vec::with_capacity(m.len());
     let (mut u1, mut u2) = (vec![], vec![]);
@@ -216,12 +249,12 @@ pub fn match_pair(
         u1.push(bearing(ka));
         u2.push(bearing(kb));
     }
-    let geometry = ransac::estimate(Backend::Gpu(ctx), &Problem::new(u1.clone(), u2.clone()), &o.ransac)?;
+    let geometry = crate::timing::time("ransac", || ransac::estimate(Backend::Gpu(ctx), &Problem::new(u1.clone(), u2.clone()), &o.ransac))?;
     // Levelled panoramas: the three-parameter upright scan finds poses that
     // 8-point samples miss (few inliers) or get wrong (inliers on one door
     // frame); its peaks join the candidates, or stand in for RANSAC's.
     let peaks = match o.max_tilt_deg {
-        Some(_) => upright_peaks(&u1, &u2, o, UprightOptions::default().min_inliers),
+        Some(_) => crate::timing::time("upright_scan", || upright_peaks(&u1, &u2, o, UprightOptions::default().min_inliers)),
         None => vec![],
     };
     for p in &peaks {
@@ -234,6 +267,7 @@ pub fn match_pair(
         }
         None => from_peaks(&peaks),
     };
+    let _verify = crate::timing::span("verification");
     Pair { ctx, width: fa.width, u1: &u1, u2: &u2, working }.verify(sparse, geometry, o, o.dense.as_ref())
 }
 
@@ -373,35 +407,39 @@ impl Pair<'_> {
             let pose = Some(candidates[0]);
             return Ok(PairResult { sparse, geometry, pose, sparse_verified, planar, pure_rotation, ..Default::default() });
         };
-        // Every candidate pose gets a dense pass; the one that explains the most
-        // of the images, counted by parallax, wins (the wrong planar solution
-        // matches only the plane, a mirror pose only at low parallax).
-        let mut outcomes: Vec<CandidateOutcome> = vec![];
-        for start in candidates {
+        // Every candidate pose gets a first dense round; those whose first
+        // round explains far less than the best's are stopped there, and
+        // the rest are matched to the end. The one that explains the most
+        // of the images, counted by parallax, wins (the wrong planar
+        // solution matches only the plane, a mirror pose only at low parallax).
+        let images = dense::Working::new(ctx, wa, wb, d)?;
+        let mut started = vec![];
+        for start in &candidates {
             if log::log_enabled!(log::Level::Debug) {
-                let e = super::epipolar::essential(&start);
-                let th2 = super::epipolar::sin2_threshold(o.ransac.threshold_deg);
-                let mut errs: Vec<f64> =
-                    u1.iter().zip(u2).map(|(a, b)| super::essential::sin2_error(&e, *a, *b)).filter(|&x| x < th2).collect();
-                errs.sort_by(|a, b| a.total_cmp(b));
-                let msac: f64 = errs.iter().sum::<f64>() + (u1.len() - errs.len()) as f64 * th2;
-                let ep1 = -(start.rotation.transpose() * start.translation).normalize();
-                let ep2 = start.translation.normalize();
-                let far = u1
-                    .iter()
-                    .zip(u2)
-                    .filter(|(a, b)| super::essential::sin2_error(&e, **a, **b) < th2)
-                    .filter(|(a, b)| a.dot(ep1).abs() < 15f64.to_radians().cos() && b.dot(ep2).abs() < 15f64.to_radians().cos())
-                    .count();
-                let front = super::essential::count_in_front(&start, &i1, &i2);
-                log::debug!(
-                    "candidate sparse support: {} inliers ({far} over 15 deg from the epipoles, {front} of the RANSAC inliers in front), median error {:.3} deg, MSAC {:.1} thresholds",
-                    errs.len(),
-                    errs.get(errs.len() / 2).map_or(0.0, |x| x.sqrt().asin().to_degrees()),
-                    msac / th2
-                );
+                log_sparse_support(start, u1, u2, &i1, &i2, o.ransac.threshold_deg);
             }
-            let dp = dense::match_pair(ctx, wa, wb, &start, d, self.width)?;
+            let p = crate::timing::time("dense", || dense::start(&images, start, d))?;
+            let first = p.as_ref().map_or(0.0, |p| p.support(d.threshold_deg, o.full_parallax_deg));
+            started.push((p, first));
+        }
+        let best_first = started.iter().map(|s| s.1).fold(0.0, f64::max);
+        let mut outcomes: Vec<CandidateOutcome> = vec![];
+        for (start, (progress, first)) in candidates.into_iter().zip(started) {
+            let sparse_inliers = agreeing(&start, u1, u2, o.ransac.threshold_deg).iter().filter(|k| **k).count();
+            let stopped = progress.is_some() && first < o.triage_ratio * best_first;
+            if stopped {
+                log::debug!(
+                    "candidate pose (rotation {:.1} deg): stopped after its first dense round (support {first:.1}, the best's {best_first:.1})",
+                    start.rotation_angle_to(&Pose::IDENTITY).to_degrees()
+                );
+                crate::timing::count("dense.candidates_stopped", 1);
+                outcomes.push(CandidateOutcome { start, sparse_inliers, dense: None, dense_support: first, stopped: true });
+                continue;
+            }
+            let dp = match progress {
+                Some(p) => crate::timing::time("dense", || dense::complete(p, d, self.width))?,
+                None => None,
+            };
             log::debug!(
                 "candidate pose (rotation {:.1} deg, t {:.2?}): {}",
                 start.rotation_angle_to(&Pose::IDENTITY).to_degrees(),
@@ -412,7 +450,6 @@ impl Pair<'_> {
                     p.candidates
                 ))
             );
-            let sparse_inliers = agreeing(&start, u1, u2, o.ransac.threshold_deg).iter().filter(|k| **k).count();
             let dense_support = dp.as_ref().map_or(0.0, |p| p.parallax_support(self.width, o.full_parallax_deg));
             if let Some(p) = &dp {
                 log::debug!(
@@ -421,7 +458,7 @@ impl Pair<'_> {
                     o.full_parallax_deg
                 );
             }
-            outcomes.push(CandidateOutcome { start, sparse_inliers, dense: dp, dense_support });
+            outcomes.push(CandidateOutcome { start, sparse_inliers, dense: dp, dense_support, stopped: false });
         }
         let mut r = PairResult { sparse, geometry, planar, pure_rotation, candidates: outcomes, ..Default::default() };
         let best = r
@@ -433,6 +470,30 @@ impl Pair<'_> {
         r.choose(best.map(|b| b.0), u1, u2, o.ransac.threshold_deg);
         Ok(r)
     }
+}
+
+/// The debug line of a candidate's sparse support.
+fn log_sparse_support(start: &Pose, u1: &[DVec3], u2: &[DVec3], i1: &[DVec3], i2: &[DVec3], threshold_deg: f64) {
+    let e = super::epipolar::essential(start);
+    let th2 = super::epipolar::sin2_threshold(threshold_deg);
+    let mut errs: Vec<f64> = u1.iter().zip(u2).map(|(a, b)| super::essential::sin2_error(&e, *a, *b)).filter(|&x| x < th2).collect();
+    errs.sort_by(|a, b| a.total_cmp(b));
+    let msac: f64 = errs.iter().sum::<f64>() + (u1.len() - errs.len()) as f64 * th2;
+    let ep1 = -(start.rotation.transpose() * start.translation).normalize();
+    let ep2 = start.translation.normalize();
+    let far = u1
+        .iter()
+        .zip(u2)
+        .filter(|(a, b)| super::essential::sin2_error(&e, **a, **b) < th2)
+        .filter(|(a, b)| a.dot(ep1).abs() < 15f64.to_radians().cos() && b.dot(ep2).abs() < 15f64.to_radians().cos())
+        .count();
+    let front = super::essential::count_in_front(start, i1, i2);
+    log::debug!(
+        "candidate sparse support: {} inliers ({far} over 15 deg from the epipoles, {front} of the RANSAC inliers in front), median error {:.3} deg, MSAC {:.1} thresholds",
+        errs.len(),
+        errs.get(errs.len() / 2).map_or(0.0, |x| x.sqrt().asin().to_degrees()),
+        msac / th2
+    );
 }
 
 /// Which correspondences `pose` explains within `threshold_deg`.

@@ -23,7 +23,7 @@ use std::marker::PhantomData;
 use std::path::{Path, PathBuf};
 
 /// Bumped when `PairResult` or the matcher changes what a pair gives.
-const PAIR_FORMAT: u32 = 4;
+const PAIR_FORMAT: u32 = 5;
 /// Bumped when `Features` or the extractor changes what an image gives.
 const FEATURE_FORMAT: u32 = 1;
 
@@ -41,6 +41,28 @@ struct EntryRef<'a, T> {
     value: &'a T,
 }
 
+/// How a cache is opened.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    /// Keep the entries made under the same key; another key empties it.
+    Reuse,
+    /// Empty it.
+    Fresh,
+    /// Written by several jobs at once (`match --shard`): keep the entries
+    /// of the same key, and refuse a cache of another key rather than empty it.
+    Shared,
+}
+
+impl Mode {
+    pub fn fresh(fresh: bool) -> Self {
+        if fresh {
+            Mode::Fresh
+        } else {
+            Mode::Reuse
+        }
+    }
+}
+
 /// A directory of entries of `T`, one file per name.
 pub struct Cache<T> {
     dir: PathBuf,
@@ -52,13 +74,29 @@ impl<T: Serialize + DeserializeOwned> Cache<T> {
     /// key) made under `key` (the options that change an entry). With
     /// `fresh`, or when the cache was made under another key, its entries
     /// are removed first. Also returns how many entries it holds.
-    fn open_kind(dir: &Path, kind: &str, format: u32, key: &str, fresh: bool) -> Result<(Self, usize)> {
+    fn open_kind(dir: &Path, kind: &str, format: u32, key: &str, mode: Mode) -> Result<(Self, usize)> {
         crate::io::create_dir(dir)?;
         let key = format!("im360-gpu {kind} cache, format {format}, version {}\n{key}\n", env!("CARGO_PKG_VERSION"));
         let key_path = dir.join("key.txt");
-        let same = std::fs::read_to_string(&key_path).is_ok_and(|k| k == key);
+        let old = std::fs::read_to_string(&key_path).ok();
+        let same = old.as_deref() == Some(key.as_str());
         let cache = Self { dir: dir.to_path_buf(), _entries: PhantomData };
-        if fresh || !same {
+        if mode == Mode::Shared && !same {
+            // Another job may be writing entries under the right key right
+            // now: removing entries here could remove its work.
+            let n = cache.entries()?.len();
+            if n > 0 || old.is_some() {
+                anyhow::bail!(
+                    "{}: holds {n} {kind} entries made with other options or on another device ({}); a shard never empties a \
+                     shared cache, so remove the folder (or run once without --shard and with --fresh) before starting the shards",
+                    dir.display(),
+                    key_path.display()
+                );
+            }
+            write_atomic(&key_path, key.as_bytes())?;
+        }
+        if mode == Mode::Fresh || (mode == Mode::Reuse && !same) {
+            let fresh = mode == Mode::Fresh;
             if !fresh && key_path.is_file() {
                 log::info!("{}: made with other options; every {kind} is done again", dir.display());
             }
@@ -113,8 +151,8 @@ impl<T: Serialize + DeserializeOwned> Cache<T> {
 pub struct PairCache(Cache<PairResult>);
 
 impl PairCache {
-    pub fn open(dir: &Path, key: &str, fresh: bool) -> Result<(Self, usize)> {
-        Cache::open_kind(dir, "pair", PAIR_FORMAT, key, fresh).map(|(c, n)| (Self(c), n))
+    pub fn open(dir: &Path, key: &str, mode: Mode) -> Result<(Self, usize)> {
+        Cache::open_kind(dir, "pair", PAIR_FORMAT, key, mode).map(|(c, n)| (Self(c), n))
     }
 
     /// The pair's result, when an entry made from these two images is there.
@@ -131,8 +169,8 @@ impl PairCache {
 pub struct FeatureCache(Cache<Features>);
 
 impl FeatureCache {
-    pub fn open(dir: &Path, key: &str, fresh: bool) -> Result<(Self, usize)> {
-        Cache::open_kind(dir, "feature", FEATURE_FORMAT, key, fresh).map(|(c, n)| (Self(c), n))
+    pub fn open(dir: &Path, key: &str, mode: Mode) -> Result<(Self, usize)> {
+        Cache::open_kind(dir, "feature", FEATURE_FORMAT, key, mode).map(|(c, n)| (Self(c), n))
     }
 
     pub fn get(&self, stem: &str, image: &str) -> Option<Features> {
@@ -180,7 +218,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("im360-pair-cache-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         let ids = ["a.png 10 1".to_string(), "b.png 20 2".to_string()];
-        let (c, n) = PairCache::open(&dir, "ratio 0.8", false).unwrap();
+        let (c, n) = PairCache::open(&dir, "ratio 0.8", Mode::Reuse).unwrap();
         assert_eq!(n, 0);
         assert!(c.get("a", "b", &ids).is_none());
         let r = result(std::f32::consts::PI);
@@ -199,11 +237,28 @@ mod tests {
         assert!(c.get("a", "c", &ids).is_none());
         // Reopened with the same key, the entries stay; with another, or
         // fresh, they go.
-        assert_eq!(PairCache::open(&dir, "ratio 0.8", false).unwrap().1, 2);
-        let (c, n) = PairCache::open(&dir, "ratio 0.7", false).unwrap();
+        assert_eq!(PairCache::open(&dir, "ratio 0.8", Mode::Reuse).unwrap().1, 2);
+        let (c, n) = PairCache::open(&dir, "ratio 0.7", Mode::Reuse).unwrap();
         assert_eq!(n, 0);
         c.put("a", "b", &ids, &r).unwrap();
-        assert_eq!(PairCache::open(&dir, "ratio 0.7", true).unwrap().1, 0);
+        assert_eq!(PairCache::open(&dir, "ratio 0.7", Mode::Fresh).unwrap().1, 0);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_shared_cache_keeps_its_entries_and_refuses_another_key_without_emptying() {
+        let dir = std::env::temp_dir().join(format!("im360-shared-cache-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let ids = ["a.png 10 1".to_string(), "b.png 20 2".to_string()];
+        // Shards open a new folder one after another (or at once): each keeps the others' entries.
+        let (c, _) = PairCache::open(&dir, "ratio 0.8", Mode::Shared).unwrap();
+        c.put("a", "b", &ids, &result(1.0)).unwrap();
+        let (c, n) = PairCache::open(&dir, "ratio 0.8", Mode::Shared).unwrap();
+        assert_eq!(n, 1);
+        c.put("a", "c", &ids, &result(2.0)).unwrap();
+        let e = PairCache::open(&dir, "ratio 0.7", Mode::Shared).err().expect("another key is refused").to_string();
+        assert!(e.contains("2 pair entries") && e.contains("remove the folder"), "{e}");
+        assert_eq!(PairCache::open(&dir, "ratio 0.8", Mode::Reuse).unwrap().1, 2, "the refusal removed nothing");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
@@ -227,13 +282,13 @@ mod tests {
             }],
             descriptors: crate::sfm::matching::Descriptors { bytes: (0..128).map(|k| (k * 7) as u8).collect() },
         };
-        let (c, n) = FeatureCache::open(&dir, "contrast 0.01", false).unwrap();
+        let (c, n) = FeatureCache::open(&dir, "contrast 0.01", Mode::Reuse).unwrap();
         assert_eq!(n, 0);
         c.put("pano_000", "pano_000.png 10 1", &f).unwrap();
         let back = c.get("pano_000", "pano_000.png 10 1").expect("the entry");
         assert_eq!((back.width, back.height, &back.features, &back.descriptors), (64, 32, &f.features, &f.descriptors));
         assert!(c.get("pano_000", "pano_000.png 10 2").is_none(), "another image behind the name");
-        assert_eq!(FeatureCache::open(&dir, "contrast 0.02", false).unwrap().1, 0, "other options empty it");
+        assert_eq!(FeatureCache::open(&dir, "contrast 0.02", Mode::Reuse).unwrap().1, 0, "other options empty it");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

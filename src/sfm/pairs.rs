@@ -55,9 +55,58 @@ pub fn exhaustive(n: usize) -> Vec<(usize, usize)> {
     (0..n).flat_map(|i| (i + 1..n).map(move |j| (i, j))).collect()
 }
 
+/// One of `count` deterministic slices of a pair list (`match --shard
+/// INDEX/COUNT`): pair `k` of the list belongs to shard `k % count`, so
+/// every shard gets pairs from all over the capture and the slices have
+/// sizes within one of each other.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Shard {
+    /// 0 to `count - 1` (Kubernetes' `JOB_COMPLETION_INDEX`, or a Slurm
+    /// array of `0-(count-1)`).
+    pub index: usize,
+    pub count: usize,
+}
+
+impl Shard {
+    /// This shard's pairs of `pairs`, in list order.
+    pub fn take<T: Copy>(&self, pairs: &[T]) -> Vec<T> {
+        pairs.iter().skip(self.index).step_by(self.count).copied().collect()
+    }
+}
+
+impl std::str::FromStr for Shard {
+    type Err = String;
+
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        let bad = || format!("{s:?}: give INDEX/COUNT with 0 <= INDEX < COUNT, for example 0/4 for the first of four shards");
+        let (i, n) = s.split_once('/').ok_or_else(bad)?;
+        let (index, count): (usize, usize) = (i.trim().parse().map_err(|_| bad())?, n.trim().parse().map_err(|_| bad())?);
+        if count == 0 || index >= count {
+            return Err(bad());
+        }
+        Ok(Shard { index, count })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn shards_partition_the_pairs_in_order() {
+        let pairs: Vec<(usize, usize)> = (0..10).map(|k| (k, k + 1)).collect();
+        let shards: Vec<Vec<(usize, usize)>> = (0..3).map(|i| Shard { index: i, count: 3 }.take(&pairs)).collect();
+        assert_eq!(shards.iter().map(Vec::len).collect::<Vec<_>>(), [4, 3, 3]);
+        let mut all: Vec<(usize, usize)> = shards.concat();
+        all.sort();
+        assert_eq!(all, pairs);
+        assert_eq!(shards[1][..2], [(1, 2), (4, 5)]);
+        assert_eq!("2/3".parse::<Shard>(), Ok(Shard { index: 2, count: 3 }));
+        for bad in ["3/3", "0/0", "1", "a/b", "-1/2", "1/2/3"] {
+            assert!(bad.parse::<Shard>().unwrap_err().contains("INDEX/COUNT"), "{bad}");
+        }
+        assert!(Shard { index: 5, count: 9 }.take(&pairs[..3]).is_empty());
+    }
 
     fn names() -> Vec<String> {
         ["a.png", "b.png", "c.png"].map(String::from).to_vec()

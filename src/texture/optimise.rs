@@ -443,10 +443,12 @@ impl<'a> Optimiser<'a> {
                 self.encode_step(&mut enc, t, Some(&mut prof))?;
                 log::debug!("texture optimisation step: {}", profile_summary(&prof.submit_and_read(self.ctx, enc)?));
             } else {
+                let _step = crate::timing::span("texture.iteration");
                 self.encode_step(&mut enc, t, None)?;
                 self.ctx.submit_checked("texture optimisation step", enc)?;
             }
             if (t + 1) % self.o.log_every.max(1) == 0 || t + 1 == iterations {
+                let _read = crate::timing::span("texture.loss_readback");
                 let l = self.read_loss()?;
                 if !l.is_finite() {
                     bail!("texture optimisation: the loss became {l} at iteration {} (lower --lr or --mlp-lr)", t + 1);

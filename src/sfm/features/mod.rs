@@ -157,6 +157,7 @@ fn per_keypoint(kps: Vec<Keypoint>, d: describe::Described) -> Vec<(Keypoint, de
 /// Features of a panorama (alpha is the mask when `masked`), on the GPU.
 pub fn extract_gpu(ctx: &GpuContext, erp: &Raster, masked: bool, o: &FeatureOptions) -> Result<Features> {
     let (s, m, cam) = views(erp, o)?;
+    let views_span = crate::timing::span("features.views");
     // All six widened faces in one dispatch, kept on the GPU.
     let faces = erp_to_cubemap::job_with_margin(ctx, erp, s, m, masked)?;
     let mut enc = ctx.device.create_command_encoder(&Default::default());
@@ -165,10 +166,12 @@ pub fn extract_gpu(ctx: &GpuContext, erp: &Raster, masked: bool, o: &FeatureOpti
     let mut level0 = planes::blur_gpu(ctx, &mut enc, &gray, initial_blur(o))?;
     let mut valid_o = planes::blur_gpu(ctx, &mut enc, &valid, 2.0)?;
     ctx.submit_checked("feature views", enc)?;
+    drop(views_span);
     let mut found = vec![];
     for oct in 0..octaves(cam.width, o) {
-        let levels = detect::octave_gpu(ctx, level0, &o.detect)?;
+        let levels = crate::timing::time("features.blur", || detect::octave_gpu(ctx, level0, &o.detect))?;
         for lv in 1..=o.detect.scales as usize {
+            let detect_span = crate::timing::span("features.detect");
             let kps = detect::detect_gpu(
                 ctx,
                 [&levels[lv - 1], &levels[lv], &levels[lv + 1], &levels[lv + 2]],
@@ -177,7 +180,8 @@ pub fn extract_gpu(ctx: &GpuContext, erp: &Raster, masked: bool, o: &FeatureOpti
                 lv as u32,
                 &o.detect,
             )?;
-            let d = describe::describe_gpu(ctx, &levels[lv], &kps)?;
+            drop(detect_span);
+            let d = crate::timing::time("features.describe", || describe::describe_gpu(ctx, &levels[lv], &kps))?;
             found.extend(per_keypoint(kps, d));
         }
         let mut enc = ctx.device.create_command_encoder(&Default::default());
