@@ -25,7 +25,7 @@ use super::hash_grid::{self, Bounds, GpuHashGrid, HashGridConfig};
 use super::mlp::{self, Activation, GpuBatch, MlpConfig};
 use super::occupancy::{self, Occupancy, OccupancyOptions};
 use super::render::{GpuRays, RayOut, Sample};
-use crate::gpu::{buffer, Access, GpuContext, Kernel, KernelSpec, Workgroups};
+use crate::gpu::{buffer, Access, GpuContext, Kernel, KernelSpec, Profiler, Workgroups};
 use anyhow::{bail, Result};
 use glam::Vec3;
 use rand::{Rng, SeedableRng};
@@ -650,15 +650,24 @@ impl Trainer {
         let pack = PackParams::new(&pr, self.n_samples);
         let glue = GlueParams::new(self.n_samples);
         let sample_groups = glue_groups::<SdfPack>(ctx, self.n_samples)?;
+        // With debug logging, the second step of a run (the first pays for
+        // pipeline compilation) is timed kernel by kernel.
+        let mut prof = (self.step == 1 && log::log_enabled!(log::Level::Debug)).then(|| Profiler::new(ctx, 512));
         let (cb, sb) = (&self.colour_batch, &self.batch);
         let mut enc = ctx.device.create_command_encoder(&Default::default());
-        field.grid.encode_forward(ctx, &mut enc, n, &self.positions, &sb.inputs, None)?;
-        mlp::encode_forward(ctx, &mut enc, &field.mlp, &field.weights, sb, None)?;
-        ctx.dispatch::<ColourInputs>(&mut enc, &glue, &[&self.dirs, &sb.outputs, &cb.inputs], sample_groups, None)?;
-        mlp::encode_forward(ctx, &mut enc, &field.colour, &field.colour_weights, cb, None)?;
-        ctx.dispatch::<SdfPack>(&mut enc, &pack, &[&self.positions, &sb.outputs, &cb.outputs, &self.rays.samples], sample_groups, None)?;
-        self.rays.encode_forward(ctx, &mut enc, beta, None)?;
-        ctx.submit_checked("field forward", enc)?;
+        field.grid.encode_forward(ctx, &mut enc, n, &self.positions, &sb.inputs, prof.as_mut())?;
+        mlp::encode_forward(ctx, &mut enc, &field.mlp, &field.weights, sb, prof.as_mut())?;
+        ctx.dispatch::<ColourInputs>(&mut enc, &glue, &[&self.dirs, &sb.outputs, &cb.inputs], sample_groups, prof.as_mut())?;
+        mlp::encode_forward(ctx, &mut enc, &field.colour, &field.colour_weights, cb, prof.as_mut())?;
+        ctx.dispatch::<SdfPack>(
+            &mut enc,
+            &pack,
+            &[&self.positions, &sb.outputs, &cb.outputs, &self.rays.samples],
+            sample_groups,
+            prof.as_mut(),
+        )?;
+        self.rays.encode_forward(ctx, &mut enc, beta, prof.as_mut())?;
+        submit_profiled(ctx, "field forward", enc, prof.as_mut())?;
         drop(forward);
 
         // Losses on the host: a few numbers per ray.
@@ -747,18 +756,18 @@ impl Trainer {
 
         let (cb, sb) = (&self.colour_batch, &self.batch);
         let mut enc = ctx.device.create_command_encoder(&Default::default());
-        self.rays.encode_backward(ctx, &mut enc, beta, None)?;
-        ctx.dispatch::<SdfUnpack>(&mut enc, &glue, &[&cb.outputs, &self.rays.d_samples, &cb.d_outputs], sample_groups, None)?;
-        mlp::encode_backward(ctx, &mut enc, &field.colour, &field.colour_weights, cb, None)?;
+        self.rays.encode_backward(ctx, &mut enc, beta, prof.as_mut())?;
+        ctx.dispatch::<SdfUnpack>(&mut enc, &glue, &[&cb.outputs, &self.rays.d_samples, &cb.d_outputs], sample_groups, prof.as_mut())?;
+        mlp::encode_backward(ctx, &mut enc, &field.colour, &field.colour_weights, cb, prof.as_mut())?;
         let s: [&wgpu::Buffer; 3] = [&self.rays.d_samples, &cb.d_inputs, &sb.d_outputs];
-        ctx.dispatch::<ColourInputsBackward>(&mut enc, &glue, &s, sample_groups, None)?;
-        mlp::encode_backward(ctx, &mut enc, &field.mlp, &field.weights, sb, None)?;
+        ctx.dispatch::<ColourInputsBackward>(&mut enc, &glue, &s, sample_groups, prof.as_mut())?;
+        mlp::encode_backward(ctx, &mut enc, &field.mlp, &field.weights, sb, prof.as_mut())?;
         self.d_table.encode_clear(&mut enc);
-        field.grid.encode_backward(ctx, &mut enc, n, &self.positions, &self.batch.d_inputs, &self.d_table, None)?;
-        self.adam_table.encode_step_scattered(ctx, &mut enc, &field.grid.table, &self.d_table, 1.0, None)?;
-        self.adam_mlp.encode_step(ctx, &mut enc, &field.weights, &self.batch.d_weights, 1.0, None)?;
-        self.adam_colour.encode_step(ctx, &mut enc, &field.colour_weights, &self.colour_batch.d_weights, 1.0, None)?;
-        ctx.submit_checked("field backward", enc)?;
+        field.grid.encode_backward(ctx, &mut enc, n, &self.positions, &self.batch.d_inputs, &self.d_table, prof.as_mut())?;
+        self.adam_table.encode_step_scattered(ctx, &mut enc, &field.grid.table, &self.d_table, 1.0, prof.as_mut())?;
+        self.adam_mlp.encode_step(ctx, &mut enc, &field.weights, &self.batch.d_weights, 1.0, prof.as_mut())?;
+        self.adam_colour.encode_step(ctx, &mut enc, &field.colour_weights, &self.colour_batch.d_weights, 1.0, prof.as_mut())?;
+        submit_profiled(ctx, "field backward", enc, prof.as_mut())?;
         self.step += 1;
         Ok(StepStats {
             color_l1: l1 / (3 * nr) as f32,
@@ -769,6 +778,18 @@ impl Trainer {
             depth_ssi: (ssi.0 / ssi.1.max(1) as f64) as f32,
         })
     }
+}
+
+/// Submit `enc` and wait; with a profiler, log its passes' GPU times.
+fn submit_profiled(ctx: &GpuContext, what: &str, enc: wgpu::CommandEncoder, prof: Option<&mut Profiler>) -> Result<()> {
+    match prof {
+        Some(p) => {
+            let passes = p.submit_and_read(ctx, enc)?;
+            log::debug!("{what} step: {}", crate::gpu::profiler::summary(&passes));
+        }
+        None => ctx.submit_checked(what, enc)?,
+    }
+    Ok(())
 }
 
 /// Version 2: with the colour network (version 1 checkpoints are refused).

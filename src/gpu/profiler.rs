@@ -100,3 +100,18 @@ impl Profiler {
         }
     }
 }
+
+/// Milliseconds per kernel (summed over its passes), largest first: `total ms: label ms, ...`.
+pub fn summary(passes: &[(&'static str, std::time::Duration)]) -> String {
+    let mut by: Vec<(&str, f64)> = Vec::new();
+    for (label, d) in passes {
+        match by.iter_mut().find(|(l, _)| l == label) {
+            Some((_, ms)) => *ms += d.as_secs_f64() * 1e3,
+            None => by.push((label, d.as_secs_f64() * 1e3)),
+        }
+    }
+    by.sort_by(|a, b| b.1.total_cmp(&a.1));
+    let total: f64 = by.iter().map(|(_, ms)| ms).sum();
+    let parts: Vec<String> = by.iter().map(|(l, ms)| format!("{l} {ms:.1}")).collect();
+    format!("{total:.1} ms: {}", parts.join(", "))
+}

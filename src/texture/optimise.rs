@@ -441,7 +441,7 @@ impl<'a> Optimiser<'a> {
             if t == 1 && log::log_enabled!(log::Level::Debug) {
                 let mut prof = Profiler::new(self.ctx, 256);
                 self.encode_step(&mut enc, t, Some(&mut prof))?;
-                log::debug!("texture optimisation step: {}", profile_summary(&prof.submit_and_read(self.ctx, enc)?));
+                log::debug!("texture optimisation step: {}", gpu::profiler::summary(&prof.submit_and_read(self.ctx, enc)?));
             } else {
                 let _step = crate::timing::span("texture.iteration");
                 self.encode_step(&mut enc, t, None)?;
@@ -477,21 +477,6 @@ impl<'a> Optimiser<'a> {
         };
         Ok(Appearance { diffuse: tex(read(&self.kd)?), specular, mip_levels: self.chain.levels })
     }
-}
-
-/// Milliseconds per kernel (summed over its passes), largest first.
-fn profile_summary(passes: &[(&'static str, std::time::Duration)]) -> String {
-    let mut by: Vec<(&str, f64)> = Vec::new();
-    for (label, d) in passes {
-        match by.iter_mut().find(|(l, _)| l == label) {
-            Some((_, ms)) => *ms += d.as_secs_f64() * 1e3,
-            None => by.push((label, d.as_secs_f64() * 1e3)),
-        }
-    }
-    by.sort_by(|a, b| b.1.total_cmp(&a.1));
-    let total: f64 = by.iter().map(|(_, ms)| ms).sum();
-    let parts: Vec<String> = by.iter().map(|(l, ms)| format!("{l} {ms:.1}")).collect();
-    format!("{total:.1} ms: {}", parts.join(", "))
 }
 
 /// Fit the appearance to `views` from `init` (see `Optimiser`); no
