@@ -86,11 +86,6 @@ pub fn take() -> Table {
     TABLE.with(|t| std::mem::take(&mut *t.borrow_mut()))
 }
 
-/// A copy of this thread's table, left in place.
-pub fn snapshot() -> Table {
-    TABLE.with(|t| t.borrow().clone())
-}
-
 /// One line per row, for the log: `name  calls  seconds`.
 pub fn lines(table: &Table) -> Vec<String> {
     let width = table.keys().map(|k| k.len()).max().unwrap_or(0);

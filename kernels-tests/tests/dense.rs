@@ -34,6 +34,26 @@ fn pair(width: u32) -> (im360::raster::Raster, im360::raster::Raster, Pose) {
     (a, b, dense::relative(&pa, &pb))
 }
 
+/// The GPU sweep `g` against its reference `c` (the module's tolerances):
+/// validity and steps for 99% of queries; where the reference's peak is
+/// distinct, bearing and NCC for 98% of them, and over a third of queries
+/// distinct.
+fn assert_matches_reference(g: &[dense::SweepResult], c: &[dense::SweepResult], s: &SweepSettings) {
+    let n = g.len();
+    let same_valid = g.iter().zip(c).filter(|(x, y)| x.valid == y.valid && x.steps == y.steps).count();
+    assert!(same_valid as f64 >= 0.99 * n as f64, "validity/steps agree on {same_valid}/{n}");
+    let (mut distinct, mut agree) = (0, 0);
+    for (x, y) in g.iter().zip(c) {
+        if x.valid == 1 && y.valid == 1 && y.ncc() - y.second >= 0.02 {
+            distinct += 1;
+            let ok = x.bearing().angle_between(y.bearing()) <= 0.25 * s.sweep_step && (x.ncc() - y.ncc()).abs() <= 1e-3;
+            agree += ok as usize;
+        }
+    }
+    assert!(distinct > n / 3, "only {distinct} distinct peaks");
+    assert!(agree as f64 >= 0.98 * distinct as f64, "{agree}/{distinct} agree");
+}
+
 /// Queries over the whole sphere: a grid including the poles' rows and the
 /// seam column, and a count that is not a multiple of 64.
 fn queries(erp: &Erp) -> Vec<DVec3> {
@@ -62,18 +82,7 @@ fn dense_epipolar_matches_cpu() {
     let g = dense::search_gpu(&ctx, &images, &rel, &q, &s).unwrap();
     let c = dense::search_cpu(&images, &rel, &q, &s).unwrap();
     assert_eq!(g.len(), q.len());
-    let same_valid = g.iter().zip(&c).filter(|(x, y)| x.valid == y.valid && x.steps == y.steps).count();
-    assert!(same_valid as f64 >= 0.99 * q.len() as f64, "validity/steps agree on {same_valid}/{}", q.len());
-    let (mut distinct, mut agree) = (0, 0);
-    for (x, y) in g.iter().zip(&c) {
-        if x.valid == 1 && y.valid == 1 && y.ncc() - y.second >= 0.02 {
-            distinct += 1;
-            let ok = x.bearing().angle_between(y.bearing()) <= 0.25 * s.sweep_step && (x.ncc() - y.ncc()).abs() <= 1e-3;
-            agree += ok as usize;
-        }
-    }
-    assert!(distinct > q.len() / 3, "only {distinct} distinct peaks");
-    assert!(agree as f64 >= 0.98 * distinct as f64, "{agree}/{distinct} agree");
+    assert_matches_reference(&g, &c, &s);
     assert!(dense::search_gpu(&ctx, &images, &rel, &[], &s).unwrap().is_empty());
 }
 
@@ -219,23 +228,16 @@ fn dense_epipolar_at_stride_two_matches_cpu_and_stride_one() {
     let g = dense::search_gpu(&ctx, &images, &rel, &q, &s2).unwrap();
     let c = dense::search_cpu(&images, &rel, &q, &s2).unwrap();
     let one = dense::search_cpu(&images, &rel, &q, &s1).unwrap();
-    let same_valid = g.iter().zip(&c).filter(|(x, y)| x.valid == y.valid && x.steps == y.steps).count();
-    assert!(same_valid as f64 >= 0.99 * q.len() as f64, "validity/steps agree on {same_valid}/{}", q.len());
-    let (mut distinct, mut agree, mut kept, mut near_one) = (0, 0, 0, 0);
+    assert_matches_reference(&g, &c, &s2);
+    let (mut kept, mut near_one) = (0, 0);
     let defaults = dense::DenseOptions::default();
-    for ((x, y), z) in g.iter().zip(&c).zip(&one) {
-        if x.valid == 1 && y.valid == 1 && y.ncc() - y.second >= 0.02 {
-            distinct += 1;
-            agree += (x.bearing().angle_between(y.bearing()) <= 0.25 * s2.sweep_step && (x.ncc() - y.ncc()).abs() <= 1e-3) as usize;
-        }
+    for (y, z) in c.iter().zip(&one) {
         // The peaks the matcher keeps (its NCC and margin tests).
         if y.valid == 1 && y.ncc() >= defaults.min_ncc && y.ncc() - y.second >= defaults.min_margin {
             kept += 1;
             near_one += (z.valid == 1 && y.bearing().angle_between(z.bearing()) <= s1.sweep_step) as usize;
         }
     }
-    assert!(distinct > q.len() / 3, "only {distinct} distinct peaks");
-    assert!(agree as f64 >= 0.98 * distinct as f64, "{agree}/{distinct} agree with the reference");
     eprintln!("stride 2: {near_one}/{kept} kept peaks within a step of stride 1's");
     assert!(kept > q.len() / 10 && near_one as f64 >= 0.97 * kept as f64, "{near_one}/{kept} kept peaks within a step of stride 1's");
     let s3 = SweepSettings { stride: 3, ..s1 };
