@@ -8,7 +8,7 @@ use crate::gpu::Kernel;
 use crate::gpu::{iota, GpuContext, Profiler, Timing};
 use crate::raster::{PixelFormat, Raster};
 use crate::resample::{cubemap_to_erp, erp_downsample, erp_to_cubemap, erp_to_perspective, ImageJob};
-use anyhow::Result;
+use anyhow::{Context, Result};
 use glam::{DMat3, DVec3};
 use serde::Serialize;
 use std::time::{Duration, Instant};
@@ -640,26 +640,10 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             let w = planes::gaussian_weights(1.6)?;
             let tmp = planes::GpuPlanes::zeroed(ctx, side, side, 6)?;
             let out_p = planes::GpuPlanes::zeroed(ctx, side, side, 6)?;
-            let (tx, per) = crate::resample::tiles(side, side);
-            let mk = |axis: u32| {
-                let mut weights = [0.0; 32];
-                weights[..w.len()].copy_from_slice(&w);
-                planes::BlurParams {
-                    width: side,
-                    height: side,
-                    layers: 6,
-                    axis,
-                    radius: w.len() as u32 - 1,
-                    tiles_x: tx,
-                    tiles_per_layer: per,
-                    _pad: 0,
-                    weights,
-                }
-            };
-            let groups = crate::gpu::Workgroups(per as u64 * 6);
+            let (px, py) = (planes::blur_params(&gp, 0, &w), planes::blur_params(&gp, 1, &w));
             let g = time_encoded(ctx, o.gpu_reps, 2, |enc, prof| {
-                ctx.dispatch::<planes::GaussianBlur>(enc, &mk(0), &[&gp.buf, &tmp.buf], groups, Some(prof))?;
-                ctx.dispatch::<planes::GaussianBlur>(enc, &mk(1), &[&tmp.buf, &out_p.buf], groups, Some(prof))?;
+                ctx.dispatch::<planes::GaussianBlur>(enc, &px, &[&gp.buf, &tmp.buf], planes::blur_groups(&px), Some(prof))?;
+                ctx.dispatch::<planes::GaussianBlur>(enc, &py, &[&tmp.buf, &out_p.buf], planes::blur_groups(&py), Some(prof))?;
                 Ok(())
             })?;
             let c = time_cpu(o.cpu_reps, || planes::blur_cpu(&smooth, 1.6).map(drop))?;
@@ -727,33 +711,19 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         if wants("dog_extrema") {
             progress("dog_extrema");
             let kp_buf = crate::gpu::buffer::storage_zeroed(ctx, "keypoints", opts.max_keypoints as u64 * 32)?;
-            let counter = crate::gpu::buffer::storage_zeroed(ctx, "count", 4)?;
-            let (tx, per) = crate::resample::tiles(side, side);
-            let params = detect::Params {
-                width: side,
-                height: side,
-                layers: 6,
-                octave: 0,
-                level: 2,
-                scales: opts.scales,
-                border: opts.border,
-                max_keypoints: opts.max_keypoints,
-                sigma0: opts.sigma0,
-                contrast: opts.contrast,
-                edge: opts.edge,
-                tiles_x: tx,
-                tiles_per_layer: per,
-                _pad: [0; 3],
-            };
-            let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| {
-                ctx.dispatch::<detect::DogExtrema>(
-                    enc,
-                    &params,
-                    &[&levels[1].buf, &levels[2].buf, &levels[3].buf, &levels[4].buf, &valid.buf, &kp_buf, &counter],
-                    crate::gpu::Workgroups(per as u64 * 6),
-                    Some(prof),
-                )?;
-                Ok(())
+            let counter = crate::gpu::buffer::storage_zeroed(ctx, "counts", 8)?;
+            let cand = crate::gpu::buffer::storage_zeroed(ctx, "candidates", 6 * side as u64 * side as u64 * 4)?;
+            let mut params = detect::params(side, side, 6, 0, 2, &opts).context("bench planes inside the border")?;
+            let bufs = [&levels[1].buf, &levels[2].buf, &levels[3].buf, &levels[4].buf, &valid.buf, &kp_buf, &counter, &cand].map(|b| &**b);
+            let all = detect::candidate_groups(&params);
+            // The second dispatch's size is the first's count: one untimed run finds it.
+            ctx.run::<detect::DogCandidates>(&params, &bufs, all)?;
+            params.candidates = crate::gpu::readback_words(ctx, &counter)?[1];
+            let g = time_encoded(ctx, o.gpu_reps, 2, |enc, prof| {
+                enc.clear_buffer(&counter, 0, None);
+                ctx.dispatch::<detect::DogCandidates>(enc, &params, &bufs, all, Some(&mut *prof))?;
+                let refine = crate::gpu::Workgroups::for_items(params.candidates as u64, 64);
+                Ok(ctx.dispatch::<detect::DogExtrema>(enc, &params, &bufs, refine, Some(prof))?)
             })?;
             let c = time_cpu(o.cpu_reps, || {
                 std::hint::black_box(detect::detect_cpu(

@@ -4,6 +4,14 @@
 // appended to `keypoints` through an atomic counter. The order of appends
 // is not deterministic; the host sorts them. Host and CPU reference:
 // src/sfm/features/detect.rs.
+//
+// Two entry points: `candidates` lists the pixels that pass the cheap
+// contrast and validity test (counter[1] of them), a run of RUN pixels of
+// a row per invocation with one atomic per run, and `main` tests and
+// refines only those, one per invocation. In one pass over every pixel the
+// neighbour tests ran in nearly every SIMD group, for the one or two lanes
+// that passed: SIMD drivers, lavapipe's most of all, pay for a group's
+// loop while any lane is in it.
 #import dispatch
 #import keypoint
 
@@ -20,12 +28,16 @@ struct Params {
     sigma0: f32,
     contrast: f32,
     edge: f32,
-    tiles_x: u32,
-    tiles_per_layer: u32,
+    // `candidates`: runs per row of the interior (inside the border)
+    runs: u32,
+    // `main`: how many pixels `candidates` listed
+    candidates: u32,
     _pad0: u32,
     _pad1: u32,
     _pad2: u32,
 }
+
+const RUN: u32 = 32u;
 
 @group(0) @binding(0) var<uniform> params: Params;
 // Gaussian levels level-1 .. level+2 of this octave.
@@ -35,7 +47,10 @@ struct Params {
 @group(0) @binding(4) var<storage, read> g3: array<f32>;
 @group(0) @binding(5) var<storage, read> valid: array<f32>;
 @group(0) @binding(6) var<storage, read_write> keypoints: array<Keypoint>;
+// [0]: keypoints appended, [1]: candidates listed
 @group(0) @binding(7) var<storage, read_write> counter: array<atomic<u32>>;
+// pixel indices, one per candidate
+@group(0) @binding(8) var<storage, read_write> cand: array<u32>;
 
 // `valid` is a blurred validity mask: a keypoint needs its neighbourhood
 // valid, not just its own pixel, or mask borders (a tripod) become features.
@@ -56,38 +71,80 @@ fn d2(i: u32) -> f32 {
     return g3[i] - g2[i];
 }
 
-@compute @workgroup_size(TILE, TILE, 1)
-fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
-    let t = tile_pixel(wid, nwg, lid, params.tiles_x, params.tiles_per_layer);
+fn passes(i: u32) -> bool {
+    return abs(d1(i)) >= 0.5 * params.contrast && valid[i] >= VALID_MIN;
+}
+
+@compute @workgroup_size(64, 1, 1)
+fn candidates(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
+    let item = workgroup_linear(wid, nwg) * 64u + li;
     let w = params.width;
     let h = params.height;
     let b = params.border;
-    if t.layer >= params.layers || t.x < b || t.y < b || t.x + b >= w || t.y + b >= h {
+    let rows = h - 2u * b;
+    let row = item / params.runs;
+    if row >= params.layers * rows {
         return;
     }
-    let i = (t.layer * h + t.y) * w + t.x;
-    let v = d1(i);
-    if abs(v) < 0.5 * params.contrast || valid[i] < VALID_MIN {
-        return;
-    }
-    var is_max = true;
-    var is_min = true;
-    for (var dy = -1; dy <= 1; dy++) {
-        for (var dx = -1; dx <= 1; dx++) {
-            let j = u32(i32(i) + dy * i32(w) + dx);
-            let a = d0(j);
-            let c = d2(j);
-            is_max = is_max && v > a && v > c;
-            is_min = is_min && v < a && v < c;
-            if dx != 0 || dy != 0 {
-                let b = d1(j);
-                is_max = is_max && v > b;
-                is_min = is_min && v < b;
-            }
+    let x0 = b + (item % params.runs) * RUN;
+    let n = min(RUN, w - b - x0);
+    let base = ((row / rows) * h + b + row % rows) * w + x0;
+    var bits = 0u;
+    for (var k = 0u; k < n; k++) {
+        if passes(base + k) {
+            bits |= 1u << k;
         }
     }
-    if !(is_max || is_min) {
+    if bits == 0u {
         return;
+    }
+    var at = atomicAdd(&counter[1], countOneBits(bits));
+    for (var k = 0u; k < n; k++) {
+        if (bits & (1u << k)) != 0u {
+            cand[at] = base + k;
+            at++;
+        }
+    }
+}
+
+@compute @workgroup_size(64, 1, 1)
+fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
+    let item = workgroup_linear(wid, nwg) * 64u + li;
+    if item >= params.candidates {
+        return;
+    }
+    let i = cand[item];
+    let w = params.width;
+    let h = params.height;
+    let t = Tile(i / (w * h), i % w, (i / w) % h);
+    let v = d1(i);
+    // The level's own neighbours first, then the levels below and above,
+    // leaving as soon as neither extremum is possible: nearly every pixel
+    // fails within the first few comparisons.
+    // The first neighbour decides which of the two the pixel can be.
+    let wi = i32(w);
+    let first = d1(u32(i32(i) - wi - 1));
+    if !(v > first) && !(v < first) {
+        return;
+    }
+    let is_max = v > first;
+    for (var k = 1; k < 9; k++) {
+        if k == 4 {
+            continue;
+        }
+        let j = u32(i32(i) + (k / 3 - 1) * wi + (k % 3 - 1));
+        let b = d1(j);
+        if (is_max && !(v > b)) || (!is_max && !(v < b)) {
+            return;
+        }
+    }
+    for (var k = 0; k < 9; k++) {
+        let j = u32(i32(i) + (k / 3 - 1) * wi + (k % 3 - 1));
+        let a = d0(j);
+        let c = d2(j);
+        if (is_max && !(v > a && v > c)) || (!is_max && !(v < a && v < c)) {
+            return;
+        }
     }
     let iw = w;
     let dx = 0.5 * (d1(i + 1u) - d1(i - 1u));

@@ -2,7 +2,21 @@
 // at the borders. `axis` 0 blurs along x, 1 along y. The normalised weights
 // (centre first) come from the host. Host and CPU reference:
 // src/sfm/features/planes.rs.
+//
+// Each invocation writes a run of SEG outputs along the axis from one
+// window of SEG + 2 radius inputs held in a private array, so that every
+// input is loaded once per run rather than once per tap: loads, not
+// arithmetic, bound this kernel (on lavapipe each one is a per-lane
+// gather, and one load per tap ran slower than a single CPU core). The
+// window's indices are the same in every lane, so on SIMD drivers it
+// stays in vector registers or one vector load away. Each output sums its
+// taps in the CPU reference's order, centre first, then the pairs.
 #import dispatch
+
+const SEG: u32 = 32u;
+const GROUP: u32 = 64u;
+// SEG + 2 * the host's largest radius (planes.rs, MAX_RADIUS).
+const WINDOW: u32 = 94u;
 
 struct Params {
     width: u32,
@@ -10,9 +24,10 @@ struct Params {
     layers: u32,
     axis: u32,
     radius: u32,
-    tiles_x: u32,
-    tiles_per_layer: u32,
-    _pad: u32,
+    // runs along the axis: ceil(axis length / SEG)
+    runs: u32,
+    _pad0: u32,
+    _pad1: u32,
     // weights[k] for offsets 0..=radius, four per vec4
     weights: array<vec4<f32>, 8>,
 }
@@ -25,32 +40,55 @@ fn weight(k: u32) -> f32 {
     return params.weights[k / 4u][k % 4u];
 }
 
-@compute @workgroup_size(TILE, TILE, 1)
+@compute @workgroup_size(GROUP, 1, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
-    let t = tile_pixel(wid, nwg, lid, params.tiles_x, params.tiles_per_layer);
+    let i = workgroup_linear(wid, nwg) * GROUP + lid.x;
     let w = params.width;
     let h = params.height;
-    if t.layer >= params.layers || t.x >= w || t.y >= h {
-        return;
-    }
-    let base = t.layer * w * h;
-    let r = i32(params.radius);
-    var acc = weight(0u) * src[base + t.y * w + t.x];
-    // The axis test stays outside the tap loops: a branch inside them costs
-    // several times over on SIMD drivers that do not hoist it.
+    let runs = params.runs;
+    // Along x, neighbouring lanes take neighbouring runs of one row; along
+    // y, neighbouring columns, so that each load is one contiguous row.
+    var base: u32;
+    var start: u32;
+    var len: u32;
+    var stride: u32;
     if params.axis == 0u {
-        let row = base + t.y * w;
-        for (var k = 1; k <= r; k++) {
-            let x0 = u32(clamp(i32(t.x) - k, 0, i32(w) - 1));
-            let x1 = u32(clamp(i32(t.x) + k, 0, i32(w) - 1));
-            acc += weight(u32(k)) * (src[row + x0] + src[row + x1]);
+        let row = i / runs;
+        if row >= params.layers * h {
+            return;
         }
+        base = row * w;
+        start = (i % runs) * SEG;
+        len = w;
+        stride = 1u;
     } else {
-        for (var k = 1; k <= r; k++) {
-            let y0 = u32(clamp(i32(t.y) - k, 0, i32(h) - 1));
-            let y1 = u32(clamp(i32(t.y) + k, 0, i32(h) - 1));
-            acc += weight(u32(k)) * (src[base + y0 * w + t.x] + src[base + y1 * w + t.x]);
+        let x = i % w;
+        let rest = i / w;
+        let layer = rest / runs;
+        if layer >= params.layers {
+            return;
+        }
+        base = layer * w * h + x;
+        start = (rest % runs) * SEG;
+        len = h;
+        stride = w;
+    }
+    let r = params.radius;
+    let first = i32(start) - i32(r);
+    let last = i32(len) - 1;
+    var win: array<f32, WINDOW>;
+    for (var j = 0u; j < SEG + 2u * r; j++) {
+        win[j] = src[base + u32(clamp(first + i32(j), 0, last)) * stride];
+    }
+    let n = min(SEG, len - start);
+    for (var o = 0u; o < SEG; o++) {
+        let c = o + r;
+        var acc = weight(0u) * win[c];
+        for (var k = 1u; k <= r; k++) {
+            acc += weight(k) * (win[c - k] + win[c + k]);
+        }
+        if o < n {
+            dst[base + (start + o) * stride] = acc;
         }
     }
-    dst[base + t.y * w + t.x] = acc;
 }

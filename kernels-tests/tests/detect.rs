@@ -71,6 +71,40 @@ fn dog_extrema_matches_cpu() {
     assert!(total > 20, "too few keypoints to compare: {total}");
 }
 
+/// Levels quantised to steps of 1/256 have plateaus: equal neighbours, which
+/// make a pixel neither a maximum nor a minimum. The kernel decides the
+/// kind of extremum by the first neighbour and leaves at the first one that
+/// rules it out; the reference tests all 26. Both must keep the same
+/// keypoints, and some pixels must have met a tie.
+#[test]
+fn dog_extrema_agrees_with_cpu_on_plateaus() {
+    let ctx = ctx();
+    let o = DetectOptions { contrast: 0.002, ..Default::default() };
+    let (img, _) = blobs(77, 59, 2, 30, 9);
+    let mut levels = detect::octave_cpu(img, &o).unwrap();
+    for p in levels.iter_mut() {
+        p.data.iter_mut().for_each(|v| *v = (*v * 256.0).round() / 256.0);
+    }
+    let d = |l: usize, i: usize| levels[l + 1].data[i] - levels[l].data[i];
+    let ties = (0..levels[0].data.len() - 1).filter(|&i| d(1, i) != 0.0 && d(1, i) == d(1, i + 1)).count();
+    assert!(ties > 20, "only {ties} ties");
+    let gpu_levels: Vec<GpuPlanes> = levels.iter().map(|p| GpuPlanes::upload(&ctx, p).unwrap()).collect();
+    let valid = ones(77, 59, 2);
+    let gvalid = GpuPlanes::upload(&ctx, &valid).unwrap();
+    let mut total = 0;
+    for level in 1..=o.scales {
+        let l = level as usize;
+        let c = detect::detect_cpu([&levels[l - 1], &levels[l], &levels[l + 1], &levels[l + 2]], &valid, 0, level, &o);
+        let g =
+            detect::detect_gpu(&ctx, [&gpu_levels[l - 1], &gpu_levels[l], &gpu_levels[l + 1], &gpu_levels[l + 2]], &gvalid, 0, level, &o)
+                .unwrap();
+        assert_eq!(c.len(), g.len(), "level {level}");
+        assert!(c.iter().zip(&g).all(|(a, b)| close(a, b)), "level {level}: the keypoints differ");
+        total += c.len();
+    }
+    assert!(total > 5, "too few keypoints to compare: {total}");
+}
+
 #[test]
 fn a_gaussian_blob_is_detected_at_its_centre_and_masks_hide_it() {
     let ctx = ctx();

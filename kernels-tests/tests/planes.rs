@@ -1,5 +1,6 @@
 //! gray_from_rgba8, gaussian_blur and downsample2 against their CPU
-//! references on stacked planes of odd sizes (not multiples of the tile),
+//! references on stacked planes of odd sizes (not multiples of the tile or
+//! of the blur's runs; a radius longer than the plane),
 //! one-pixel planes and the largest supported radius. Tolerance: relative
 //! 1e-5 for the blur (same operation order on both paths), exact for the
 //! others.
@@ -42,7 +43,7 @@ fn gray_from_rgba8_matches_cpu() {
 #[test]
 fn gaussian_blur_matches_cpu() {
     let ctx = ctx();
-    for (k, &(w, h, l, sigma)) in [(1u32, 1u32, 1u32, 1.0f32), (37, 21, 6, 1.6), (64, 48, 2, 3.2), (19, 70, 1, 10.0)].iter().enumerate() {
+    for (k, &(w, h, l, sigma)) in [(1u32, 1u32, 1u32, 1.0f32), (37, 21, 6, 1.6), (64, 48, 2, 3.2), (19, 70, 1, 10.0), (101, 67, 3, 2.5)].iter().enumerate() {
         let src = random_planes(w, h, l, 10 + k as u64);
         let g = GpuPlanes::upload(&ctx, &src).unwrap();
         let out = run(&ctx, |enc| planes::blur_gpu(&ctx, enc, &g, sigma).unwrap()).read(&ctx).unwrap();
@@ -56,6 +57,16 @@ fn gaussian_blur_matches_cpu() {
     let b = planes::blur_cpu(&c, 2.0).unwrap();
     assert!(b.data.iter().all(|v| (v - 0.25).abs() < 1e-6));
     assert!(planes::gaussian_weights(11.0).is_err(), "radius beyond the kernel's limit");
+    // A shared scratch stack gives the same blur, and one of another size is refused.
+    let src = random_planes(45, 33, 2, 3);
+    let g = GpuPlanes::upload(&ctx, &src).unwrap();
+    let tmp = GpuPlanes::zeroed(&ctx, 45, 33, 2).unwrap();
+    let via = run(&ctx, |enc| planes::blur_gpu_via(&ctx, enc, &g, &tmp, 1.3).unwrap()).read(&ctx).unwrap();
+    let own = run(&ctx, |enc| planes::blur_gpu(&ctx, enc, &g, 1.3).unwrap()).read(&ctx).unwrap();
+    assert_eq!(via, own);
+    let wrong = GpuPlanes::zeroed(&ctx, 44, 33, 2).unwrap();
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    assert!(planes::blur_gpu_via(&ctx, &mut enc, &g, &wrong, 1.3).is_err(), "a scratch stack of another size must be refused");
 }
 
 #[test]

@@ -1,11 +1,12 @@
 //! `wgsl/dog_extrema.wgsl`: DoG extrema at one level of one octave, with
 //! one sub-pixel refinement step and contrast and edge tests. The CPU
 //! reference repeats the shader's arithmetic; the GPU appends in arbitrary
-//! order, so both outputs are sorted (`sort_keypoints`) before use.
+//! order, so both outputs are sorted (`sort_keypoints`) before use. On the
+//! GPU it is two dispatches: `DogCandidates` lists the pixels that pass the
+//! contrast prefilter, and `DogExtrema` tests and refines those.
 
 use super::planes::{GpuPlanes, Planes};
 use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Workgroups};
-use crate::resample::{tiles, TILE};
 use anyhow::{bail, Result};
 
 #[repr(C)]
@@ -22,10 +23,15 @@ pub struct Params {
     pub sigma0: f32,
     pub contrast: f32,
     pub edge: f32,
-    pub tiles_x: u32,
-    pub tiles_per_layer: u32,
+    /// `DogCandidates`: runs of `CANDIDATE_RUN` pixels per row inside the border.
+    pub runs: u32,
+    /// `DogExtrema`: how many pixels `DogCandidates` listed.
+    pub candidates: u32,
     pub _pad: [u32; 3],
 }
+
+/// Pixels per `DogCandidates` invocation (`RUN` in the shader).
+pub const CANDIDATE_RUN: u32 = 32;
 
 /// `Keypoint` in the shader: position in octave pixels (pixel centres at
 /// integers), absolute scale in octave pixels, DoG response, face, octave, level.
@@ -45,15 +51,24 @@ pub struct Keypoint {
 /// A keypoint's (blurred) validity must reach this, as in the shader.
 pub const VALID_MIN: f32 = 0.999;
 
+/// Four Gaussian levels and the validity mask, then the keypoints, the two
+/// counters (keypoints, candidates) and the candidates' pixel indices.
+const STORAGE: &[Access] =
+    &[Access::Read, Access::Read, Access::Read, Access::Read, Access::Read, Access::ReadWrite, Access::ReadWrite, Access::ReadWrite];
+
+/// Pixels that pass the contrast and validity prefilter, one per pixel.
+pub struct DogCandidates;
+
+impl Kernel for DogCandidates {
+    const SPEC: KernelSpec = KernelSpec { name: "dog_extrema", entry: "candidates", storage: STORAGE, workgroup: Some([64, 1, 1]) };
+    type Params = Params;
+}
+
+/// The extremum test and refinement, one per candidate.
 pub struct DogExtrema;
 
 impl Kernel for DogExtrema {
-    const SPEC: KernelSpec = KernelSpec {
-        name: "dog_extrema",
-        entry: "main",
-        storage: &[Access::Read, Access::Read, Access::Read, Access::Read, Access::Read, Access::ReadWrite, Access::ReadWrite],
-        workgroup: Some([TILE, TILE, 1]),
-    };
+    const SPEC: KernelSpec = KernelSpec { name: "dog_extrema", entry: "main", storage: STORAGE, workgroup: Some([64, 1, 1]) };
     type Params = Params;
 }
 
@@ -82,24 +97,33 @@ pub fn sort_keypoints(k: &mut [Keypoint]) {
     k.sort_by(|a, b| (a.layer, a.octave, a.level).cmp(&(b.layer, b.octave, b.level)).then(a.y.total_cmp(&b.y)).then(a.x.total_cmp(&b.x)));
 }
 
-fn params(w: u32, h: u32, layers: u32, octave: u32, level: u32, o: &DetectOptions) -> Params {
-    let (tiles_x, tiles_per_layer) = tiles(w, h);
-    Params {
+/// The parameters of both dispatches; `None` when no pixel lies inside the border.
+pub fn params(w: u32, h: u32, layers: u32, octave: u32, level: u32, o: &DetectOptions) -> Option<Params> {
+    let border = o.border.max(1);
+    if w <= 2 * border || h <= 2 * border || layers == 0 {
+        return None;
+    }
+    Some(Params {
         width: w,
         height: h,
         layers,
         octave,
         level,
         scales: o.scales,
-        border: o.border.max(1),
+        border,
         max_keypoints: o.max_keypoints,
         sigma0: o.sigma0,
         contrast: o.contrast,
         edge: o.edge,
-        tiles_x,
-        tiles_per_layer,
+        runs: (w - 2 * border).div_ceil(CANDIDATE_RUN),
+        candidates: 0,
         _pad: [0; 3],
-    }
+    })
+}
+
+/// `DogCandidates`' workgroups: one invocation per run.
+pub fn candidate_groups(p: &Params) -> Workgroups {
+    Workgroups::for_items(p.runs as u64 * (p.height - 2 * p.border) as u64 * p.layers as u64, 64)
 }
 
 /// Extrema of DoG `level` from Gaussian levels `g[level-1 ..= level+2]` (four planes).
@@ -116,10 +140,16 @@ pub fn detect_gpu(
         bail!("dog_extrema: levels and mask must have one size");
     }
     let out = gpu::buffer::storage_zeroed(ctx, "keypoints", o.max_keypoints as u64 * 32)?;
-    let counter = gpu::buffer::storage_zeroed(ctx, "keypoint count", 4)?;
-    let p = params(w, h, l, octave, level, o);
-    let groups = Workgroups(p.tiles_per_layer as u64 * l as u64);
-    ctx.run::<DogExtrema>(&p, &[&g[0].buf, &g[1].buf, &g[2].buf, &g[3].buf, &valid.buf, &out, &counter], groups)?;
+    let counter = gpu::buffer::storage_zeroed(ctx, "keypoint counts", 8)?;
+    let cand = gpu::buffer::storage_zeroed(ctx, "keypoint candidates", w as u64 * h as u64 * l as u64 * 4)?;
+    let bufs = [&g[0].buf, &g[1].buf, &g[2].buf, &g[3].buf, &valid.buf, &out, &counter, &cand];
+    let Some(mut p) = params(w, h, l, octave, level, o) else { return Ok(vec![]) };
+    ctx.run::<DogCandidates>(&p, &bufs.map(|b| &**b), candidate_groups(&p))?;
+    p.candidates = gpu::readback_words(ctx, &counter)?[1];
+    if p.candidates == 0 {
+        return Ok(vec![]);
+    }
+    ctx.run::<DogExtrema>(&p, &bufs.map(|b| &**b), Workgroups::for_items(p.candidates as u64, 64))?;
     let n = (gpu::readback_words(ctx, &counter)?[0]).min(o.max_keypoints);
     if n == 0 {
         return Ok(vec![]);
@@ -215,9 +245,10 @@ pub fn octave_cpu(level0: Planes, o: &DetectOptions) -> Result<Vec<Planes>> {
 
 pub fn octave_gpu(ctx: &GpuContext, level0: GpuPlanes, o: &DetectOptions) -> Result<Vec<GpuPlanes>> {
     let mut enc = ctx.device.create_command_encoder(&Default::default());
+    let tmp = GpuPlanes::zeroed(ctx, level0.width, level0.height, level0.layers)?;
     let mut levels = vec![level0];
     for inc in level_increments(o) {
-        let next = super::planes::blur_gpu(ctx, &mut enc, levels.last().unwrap(), inc)?;
+        let next = super::planes::blur_gpu_via(ctx, &mut enc, levels.last().unwrap(), &tmp, inc)?;
         levels.push(next);
     }
     ctx.submit_checked("octave", enc)?;

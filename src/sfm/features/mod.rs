@@ -22,7 +22,7 @@ use crate::sfm::matching::Descriptors;
 use anyhow::{bail, Result};
 use describe::NO_ANGLE;
 use detect::{DetectOptions, Keypoint};
-use planes::Planes;
+use planes::{GpuPlanes, Planes};
 
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Feature {
@@ -154,6 +154,10 @@ fn per_keypoint(kps: Vec<Keypoint>, d: describe::Described) -> Vec<(Keypoint, de
         .collect()
 }
 
+fn opaque(erp: &Raster) -> bool {
+    erp.words.iter().all(|w| w >> 24 == 0xff)
+}
+
 /// Features of a panorama (alpha is the mask when `masked`), on the GPU.
 pub fn extract_gpu(ctx: &GpuContext, erp: &Raster, masked: bool, o: &FeatureOptions) -> Result<Features> {
     let (s, m, cam) = views(erp, o)?;
@@ -163,8 +167,11 @@ pub fn extract_gpu(ctx: &GpuContext, erp: &Raster, masked: bool, o: &FeatureOpti
     let mut enc = ctx.device.create_command_encoder(&Default::default());
     faces.encode(ctx, &mut enc, None)?;
     let (gray, valid) = planes::gray_gpu(ctx, &mut enc, &faces.dst, cam.width, cam.height, 6)?;
-    let mut level0 = planes::blur_gpu(ctx, &mut enc, &gray, initial_blur(o))?;
-    let mut valid_o = planes::blur_gpu(ctx, &mut enc, &valid, 2.0)?;
+    let tmp = GpuPlanes::zeroed(ctx, cam.width, cam.height, 6)?;
+    let mut level0 = planes::blur_gpu_via(ctx, &mut enc, &gray, &tmp, initial_blur(o))?;
+    // An opaque, unmasked panorama is valid everywhere, blurred or not
+    // (the blurred ones stay within rounding of one, far above VALID_MIN).
+    let mut valid_o = if masked || !opaque(erp) { planes::blur_gpu_via(ctx, &mut enc, &valid, &tmp, 2.0)? } else { valid };
     ctx.submit_checked("feature views", enc)?;
     drop(views_span);
     let mut found = vec![];

@@ -119,6 +119,9 @@ pub fn gray_cpu(rgba: &[u32], width: u32, height: u32, layers: u32) -> (Planes, 
 // ---- gaussian_blur ---------------------------------------------------------
 
 pub const MAX_RADIUS: usize = 31;
+/// Outputs per invocation along the blur axis (`SEG` in the shader).
+pub const BLUR_RUN: usize = 32;
+const BLUR_GROUP: u32 = 64;
 
 #[repr(C)]
 #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
@@ -128,9 +131,8 @@ pub struct BlurParams {
     pub layers: u32,
     pub axis: u32,
     pub radius: u32,
-    pub tiles_x: u32,
-    pub tiles_per_layer: u32,
-    pub _pad: u32,
+    pub runs: u32,
+    pub _pad: [u32; 2],
     pub weights: [f32; 32],
 }
 
@@ -138,7 +140,7 @@ pub struct GaussianBlur;
 
 impl Kernel for GaussianBlur {
     const SPEC: KernelSpec =
-        KernelSpec { name: "gaussian_blur", entry: "main", storage: &[Access::Read, Access::ReadWrite], workgroup: Some([TILE, TILE, 1]) };
+        KernelSpec { name: "gaussian_blur", entry: "main", storage: &[Access::Read, Access::ReadWrite], workgroup: Some([BLUR_GROUP, 1, 1]) };
     type Params = BlurParams;
 }
 
@@ -156,31 +158,48 @@ pub fn gaussian_weights(sigma: f32) -> Result<Vec<f32>> {
     Ok(w.iter().map(|v| (v / sum) as f32).collect())
 }
 
-fn blur_params(p: &GpuPlanes, axis: u32, w: &[f32]) -> BlurParams {
-    let (tiles_x, tiles_per_layer, _) = p.groups();
+/// One pass's parameters.
+pub fn blur_params(p: &GpuPlanes, axis: u32, w: &[f32]) -> BlurParams {
     let mut weights = [0.0; 32];
     weights[..w.len()].copy_from_slice(w);
+    let len = if axis == 0 { p.width } else { p.height };
     BlurParams {
         width: p.width,
         height: p.height,
         layers: p.layers,
         axis,
         radius: w.len() as u32 - 1,
-        tiles_x,
-        tiles_per_layer,
-        _pad: 0,
+        runs: len.div_ceil(BLUR_RUN as u32),
+        _pad: [0; 2],
         weights,
     }
 }
 
+/// Workgroups of one pass: one invocation per run.
+pub fn blur_groups(p: &BlurParams) -> Workgroups {
+    let lines = if p.axis == 0 { p.height as u64 } else { p.width as u64 };
+    Workgroups::for_items(lines * p.layers as u64 * p.runs as u64, BLUR_GROUP)
+}
+
 /// Both passes, into a new plane stack.
 pub fn blur_gpu(ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, src: &GpuPlanes, sigma: f32) -> Result<GpuPlanes> {
-    let w = gaussian_weights(sigma)?;
     let tmp = GpuPlanes::zeroed(ctx, src.width, src.height, src.layers)?;
+    blur_gpu_via(ctx, enc, src, &tmp, sigma)
+}
+
+/// [`blur_gpu`] through a caller's scratch stack of `src`'s size: a run of
+/// blurs shares one, which saves a large buffer's allocation and clearing
+/// per blur.
+pub fn blur_gpu_via(ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, src: &GpuPlanes, tmp: &GpuPlanes, sigma: f32) -> Result<GpuPlanes> {
+    if (tmp.width, tmp.height, tmp.layers) != (src.width, src.height, src.layers) {
+        bail!("gaussian_blur: the scratch planes are {}x{}x{}, the source {}x{}x{}", tmp.width, tmp.height, tmp.layers, src.width, src.height, src.layers);
+    }
+    let w = gaussian_weights(sigma)?;
     let out = GpuPlanes::zeroed(ctx, src.width, src.height, src.layers)?;
-    let (_, _, groups) = src.groups();
-    ctx.dispatch::<GaussianBlur>(enc, &blur_params(src, 0, &w), &[&src.buf, &tmp.buf], groups, None)?;
-    ctx.dispatch::<GaussianBlur>(enc, &blur_params(src, 1, &w), &[&tmp.buf, &out.buf], groups, None)?;
+    for (axis, from, to) in [(0, src, tmp), (1, tmp, &out)] {
+        let p = blur_params(src, axis, &w);
+        ctx.dispatch::<GaussianBlur>(enc, &p, &[&from.buf, &to.buf], blur_groups(&p), None)?;
+    }
     Ok(out)
 }
 
