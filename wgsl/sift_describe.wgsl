@@ -13,7 +13,8 @@ struct Params {
     width: u32,
     height: u32,
     count: u32,
-    _pad: u32,
+    // 1: the descriptor window's whole bounding square (tests)
+    whole_window: u32,
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
@@ -38,6 +39,17 @@ fn grad(layer: u32, x: i32, y: i32) -> vec2<f32> {
     return vec2<f32>(px(layer, x + 1, y) - px(layer, x - 1, y), px(layer, x, y + 1) - px(layer, x, y - 1));
 }
 
+// The dx for which |a dx + b| < h, widened by a pixel each way; all of
+// them when a is too small to bound it.
+fn slab_span(a: f32, b: f32, h: f32) -> vec2<f32> {
+    if abs(a) < 1e-3 {
+        return vec2<f32>(-1e9, 1e9);
+    }
+    let u0 = (-h - b) / a;
+    let u1 = (h - b) / a;
+    return vec2<f32>(min(u0, u1) - 1.0, max(u0, u1) + 1.0);
+}
+
 fn describe(k: Keypoint, theta: f32, slot: u32) {
     var d: array<f32, 128>;
     for (var i = 0u; i < 128u; i++) {
@@ -49,13 +61,25 @@ fn describe(k: Keypoint, theta: f32, slot: u32) {
     let s = sin(theta);
     let cx = i32(round(k.x));
     let cy = i32(round(k.y));
+    // The window is a turned square of 5 x 5 bins; its bounding square is
+    // twice its area. Each row visits only the span that can fall inside
+    // (widened, and tested as before), so the sums are the same.
+    let h = 2.5 * bin_w;
     for (var yy = cy - radius; yy <= cy + radius; yy++) {
-        for (var xx = cx - radius; xx <= cx + radius; xx++) {
+        let dy = f32(yy) - k.y;
+        let a = slab_span(c, s * dy, h);
+        let b = slab_span(-s, c * dy, h);
+        var lo = max(cx - radius, i32(floor(k.x + max(a.x, b.x))));
+        var hi = min(cx + radius, i32(ceil(k.x + min(a.y, b.y))));
+        if params.whole_window != 0u {
+            lo = cx - radius;
+            hi = cx + radius;
+        }
+        for (var xx = lo; xx <= hi; xx++) {
             if !inside(xx, yy) {
                 continue;
             }
             let dx = f32(xx) - k.x;
-            let dy = f32(yy) - k.y;
             let rx = (c * dx + s * dy) / bin_w;
             let ry = (-s * dx + c * dy) / bin_w;
             let bx = rx + 1.5;

@@ -1,7 +1,9 @@
 //! sift_describe against its CPU reference on the same keypoints and level:
 //! 99% of orientations within 1e-3 rad and 99% of descriptors within 2 per
-//! byte (a vote that lands on a bin edge may go either way); plus rotation
-//! invariance of the descriptor on an image turned by 90 degrees.
+//! byte (a vote that lands on a bin edge may go either way); the window
+//! visited by rows' spans gives the same bits as its whole bounding square;
+//! plus rotation invariance of the descriptor on an image turned by 90
+//! degrees.
 
 use im360::sfm::features::describe::{self, NO_ANGLE};
 use im360::sfm::features::detect::{self, DetectOptions, Keypoint};
@@ -45,6 +47,8 @@ fn sift_describe_matches_cpu() {
             detect::detect_cpu([&levels[lv - 1], &levels[lv], &levels[lv + 1], &levels[lv + 2]], &valid, 0, lv as u32, &o);
         let g_level = GpuPlanes::upload(&ctx, &levels[lv]).unwrap();
         let g = describe::describe_gpu(&ctx, &g_level, &kps).unwrap();
+        // Visiting only each row's span of the turned window changes no bit.
+        assert_eq!(g, describe::describe_gpu_with(&ctx, &g_level, &kps, true).unwrap(), "level {lv}: the spans lost votes");
         let c = describe::describe_cpu(&levels[lv], &kps);
         assert_eq!(g.angles.len(), c.angles.len());
         for i in 0..g.angles.len() {

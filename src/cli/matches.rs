@@ -41,8 +41,8 @@ pub struct MatchArgs {
     /// DoG contrast threshold of the feature detector (intensities in [0, 1]).
     #[arg(long, default_value_t = im360::sfm::features::detect::DetectOptions::default().contrast)]
     pub contrast: f32,
-    /// No upsampled first octave: fewer, coarser features, about 3x faster
-    /// extraction (on `apartment` RANSAC verifies 24 of the 32 protocol pairs instead of 31).
+    /// No upsampled first octave: fewer, coarser features from about a
+    /// quarter of the pixels; fewer pairs verify (docs/performance.md).
     #[arg(long)]
     pub no_upsample: bool,
     /// Fewest RANSAC inliers for a pair to count as verified.

@@ -17,7 +17,10 @@ pub struct Params {
     pub width: u32,
     pub height: u32,
     pub count: u32,
-    pub _pad: u32,
+    /// 1: every pixel of the descriptor window's bounding square, as the
+    /// CPU reference visits them; 0: only each row's span that can fall in
+    /// the turned window (the same sums, half the pixels).
+    pub whole_window: u32,
 }
 
 pub struct SiftDescribe;
@@ -40,6 +43,12 @@ pub struct Described {
 }
 
 pub fn describe_gpu(ctx: &GpuContext, level: &GpuPlanes, keypoints: &[Keypoint]) -> Result<Described> {
+    describe_gpu_with(ctx, level, keypoints, false)
+}
+
+/// [`describe_gpu`], optionally over the window's whole bounding square
+/// (`Params::whole_window`): tests check that the spans change nothing.
+pub fn describe_gpu_with(ctx: &GpuContext, level: &GpuPlanes, keypoints: &[Keypoint], whole_window: bool) -> Result<Described> {
     if keypoints.is_empty() {
         return Ok(Described::default());
     }
@@ -47,7 +56,7 @@ pub fn describe_gpu(ctx: &GpuContext, level: &GpuPlanes, keypoints: &[Keypoint])
     let kb = gpu::buffer::upload_array(ctx, "keypoints", keypoints)?;
     let ab = gpu::buffer::storage_zeroed(ctx, "angles", n * 8)?;
     let db = gpu::buffer::storage_zeroed(ctx, "descriptors", n * 256)?;
-    let p = Params { width: level.width, height: level.height, count: n as u32, _pad: 0 };
+    let p = Params { width: level.width, height: level.height, count: n as u32, whole_window: whole_window as u32 };
     ctx.run::<SiftDescribe>(&p, &[&level.buf, &kb, &ab, &db], Workgroups::for_items(n, 64))?;
     Ok(Described {
         angles: bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &ab, ab.size)?),
