@@ -37,6 +37,7 @@ struct Params {
     _pad2: u32,
 }
 
+// detect.rs's CANDIDATE_RUN (a kernels test holds the two equal)
 const RUN: u32 = 32u;
 
 @group(0) @binding(0) var<uniform> params: Params;

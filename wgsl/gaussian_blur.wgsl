@@ -8,9 +8,10 @@
 // input is loaded once per run rather than once per tap: loads, not
 // arithmetic, bound this kernel (on lavapipe each one is a per-lane
 // gather, and one load per tap ran slower than a single CPU core). The
-// window's indices are the same in every lane, so on SIMD drivers it
-// stays in vector registers or one vector load away. Each output sums its
-// taps in the CPU reference's order, centre first, then the pairs.
+// window's indices are the same in every lane, so reading it needs no
+// gather. Each output sums its taps in the CPU reference's
+// order, centre first, then the pairs. SEG is planes.rs's BLUR_RUN (a
+// kernels test holds the two equal).
 #import dispatch
 
 const SEG: u32 = 32u;

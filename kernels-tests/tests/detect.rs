@@ -85,9 +85,18 @@ fn dog_extrema_agrees_with_cpu_on_plateaus() {
     for p in levels.iter_mut() {
         p.data.iter_mut().for_each(|v| *v = (*v * 256.0).round() / 256.0);
     }
+    // Ties where the kernel meets them: a pixel past the prefilter whose
+    // first neighbour (up and left) has its value.
     let d = |l: usize, i: usize| levels[l + 1].data[i] - levels[l].data[i];
-    let ties = (0..levels[0].data.len() - 1).filter(|&i| d(1, i) != 0.0 && d(1, i) == d(1, i + 1)).count();
-    assert!(ties > 20, "only {ties} ties");
+    let (w, h) = (77usize, 59usize);
+    let b = o.border as usize;
+    let ties = (0..2 * h * w)
+        .filter(|&i| {
+            let (x, y) = (i % w, (i / w) % h);
+            x >= b && y >= b && x + b < w && y + b < h && d(1, i).abs() >= 0.5 * o.contrast && d(1, i) == d(1, i - w - 1)
+        })
+        .count();
+    assert!(ties > 20, "only {ties} ties past the prefilter");
     let gpu_levels: Vec<GpuPlanes> = levels.iter().map(|p| GpuPlanes::upload(&ctx, p).unwrap()).collect();
     let valid = ones(77, 59, 2);
     let gvalid = GpuPlanes::upload(&ctx, &valid).unwrap();
@@ -131,4 +140,17 @@ fn a_gaussian_blob_is_detected_at_its_centre_and_masks_hide_it() {
         .map(|l| detect::detect_gpu(&ctx, [&g[l - 1], &g[l], &g[l + 1], &g[l + 2]], &none, 0, l as u32, &o).unwrap().len())
         .sum();
     assert_eq!(hidden, 0);
+}
+
+/// Planes with no pixel inside the border give no keypoints and no error;
+/// the shader's run length is the host's.
+#[test]
+fn dog_extrema_on_planes_within_the_border_finds_nothing() {
+    let ctx = ctx();
+    let o = DetectOptions::default();
+    let p = GpuPlanes::upload(&ctx, &ones(2 * o.border, 40, 1)).unwrap();
+    assert!(detect::params(2 * o.border, 40, 1, 0, 1, &o).is_none());
+    assert!(detect::detect_gpu(&ctx, [&p, &p, &p, &p], &p, 0, 1, &o).unwrap().is_empty());
+    let src = include_str!("../../wgsl/dog_extrema.wgsl");
+    assert!(src.contains(&format!("const RUN: u32 = {}u;", detect::CANDIDATE_RUN)), "RUN differs from detect::CANDIDATE_RUN");
 }

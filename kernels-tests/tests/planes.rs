@@ -80,3 +80,13 @@ fn downsample2_matches_cpu() {
         assert_eq!((out.width, out.height), (w.div_ceil(2), h.div_ceil(2)));
     }
 }
+
+/// The shader's run length and window are the host's, which sizes the
+/// dispatch by them.
+#[test]
+fn gaussian_blur_shader_constants_are_the_hosts() {
+    let src = include_str!("../../wgsl/gaussian_blur.wgsl");
+    assert!(src.contains(&format!("const SEG: u32 = {}u;", planes::BLUR_RUN)), "SEG differs from planes::BLUR_RUN");
+    let window = planes::BLUR_RUN + 2 * planes::MAX_RADIUS;
+    assert!(src.contains(&format!("const WINDOW: u32 = {window}u;")), "WINDOW differs from BLUR_RUN + 2 MAX_RADIUS");
+}
