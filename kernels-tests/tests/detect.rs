@@ -46,22 +46,33 @@ fn close(a: &Keypoint, b: &Keypoint) -> bool {
     a.layer == b.layer && a.level == b.level && (a.x - b.x).abs() < 1e-3 && (a.y - b.y).abs() < 1e-3 && (a.sigma - b.sigma).abs() < 1e-3
 }
 
+/// Per DoG level: the CPU reference's keypoints and the GPU's, on the same
+/// uploaded levels and a validity mask of ones.
+fn both_per_level(ctx: &im360::gpu::GpuContext, levels: &[Planes], o: &DetectOptions) -> Vec<(Vec<Keypoint>, Vec<Keypoint>)> {
+    let gpu_levels: Vec<GpuPlanes> = levels.iter().map(|p| GpuPlanes::upload(ctx, p).unwrap()).collect();
+    let valid = ones(levels[0].width, levels[0].height, levels[0].layers);
+    let gvalid = GpuPlanes::upload(ctx, &valid).unwrap();
+    (1..=o.scales)
+        .map(|level| {
+            let l = level as usize;
+            let c = detect::detect_cpu([&levels[l - 1], &levels[l], &levels[l + 1], &levels[l + 2]], &valid, 0, level, o);
+            let g =
+                detect::detect_gpu(ctx, [&gpu_levels[l - 1], &gpu_levels[l], &gpu_levels[l + 1], &gpu_levels[l + 2]], &gvalid, 0, level, o)
+                    .unwrap();
+            (c, g)
+        })
+        .collect()
+}
+
 #[test]
 fn dog_extrema_matches_cpu() {
     let ctx = ctx();
     let o = DetectOptions::default();
     let (img, _) = blobs(91, 67, 3, 25, 3);
     let levels = detect::octave_cpu(img, &o).unwrap();
-    let gpu_levels: Vec<GpuPlanes> = levels.iter().map(|p| GpuPlanes::upload(&ctx, p).unwrap()).collect();
-    let valid = ones(91, 67, 3);
-    let gvalid = GpuPlanes::upload(&ctx, &valid).unwrap();
     let mut total = 0;
-    for level in 1..=o.scales {
-        let l = level as usize;
-        let c = detect::detect_cpu([&levels[l - 1], &levels[l], &levels[l + 1], &levels[l + 2]], &valid, 0, level, &o);
-        let g =
-            detect::detect_gpu(&ctx, [&gpu_levels[l - 1], &gpu_levels[l], &gpu_levels[l + 1], &gpu_levels[l + 2]], &gvalid, 0, level, &o)
-                .unwrap();
+    for (i, (c, g)) in both_per_level(&ctx, &levels, &o).into_iter().enumerate() {
+        let level = i + 1;
         let diff = (c.len() as i64 - g.len() as i64).unsigned_abs() as usize;
         assert!(diff * 100 <= c.len().max(1), "level {level}: cpu {} vs gpu {} keypoints", c.len(), g.len());
         let matched = c.iter().filter(|k| g.iter().any(|m| close(k, m))).count();
@@ -97,16 +108,9 @@ fn dog_extrema_agrees_with_cpu_on_plateaus() {
         })
         .count();
     assert!(ties > 20, "only {ties} ties past the prefilter");
-    let gpu_levels: Vec<GpuPlanes> = levels.iter().map(|p| GpuPlanes::upload(&ctx, p).unwrap()).collect();
-    let valid = ones(77, 59, 2);
-    let gvalid = GpuPlanes::upload(&ctx, &valid).unwrap();
     let mut total = 0;
-    for level in 1..=o.scales {
-        let l = level as usize;
-        let c = detect::detect_cpu([&levels[l - 1], &levels[l], &levels[l + 1], &levels[l + 2]], &valid, 0, level, &o);
-        let g =
-            detect::detect_gpu(&ctx, [&gpu_levels[l - 1], &gpu_levels[l], &gpu_levels[l + 1], &gpu_levels[l + 2]], &gvalid, 0, level, &o)
-                .unwrap();
+    for (i, (c, g)) in both_per_level(&ctx, &levels, &o).into_iter().enumerate() {
+        let level = i + 1;
         assert_eq!(c.len(), g.len(), "level {level}");
         assert!(c.iter().zip(&g).all(|(a, b)| close(a, b)), "level {level}: the keypoints differ");
         total += c.len();

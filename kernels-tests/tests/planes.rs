@@ -43,7 +43,9 @@ fn gray_from_rgba8_matches_cpu() {
 #[test]
 fn gaussian_blur_matches_cpu() {
     let ctx = ctx();
-    for (k, &(w, h, l, sigma)) in [(1u32, 1u32, 1u32, 1.0f32), (37, 21, 6, 1.6), (64, 48, 2, 3.2), (19, 70, 1, 10.0), (101, 67, 3, 2.5)].iter().enumerate() {
+    for (k, &(w, h, l, sigma)) in
+        [(1u32, 1u32, 1u32, 1.0f32), (37, 21, 6, 1.6), (64, 48, 2, 3.2), (19, 70, 1, 10.0), (101, 67, 3, 2.5)].iter().enumerate()
+    {
         let src = random_planes(w, h, l, 10 + k as u64);
         let g = GpuPlanes::upload(&ctx, &src).unwrap();
         let out = run(&ctx, |enc| planes::blur_gpu(&ctx, enc, &g, sigma).unwrap()).read(&ctx).unwrap();

@@ -139,8 +139,12 @@ pub struct BlurParams {
 pub struct GaussianBlur;
 
 impl Kernel for GaussianBlur {
-    const SPEC: KernelSpec =
-        KernelSpec { name: "gaussian_blur", entry: "main", storage: &[Access::Read, Access::ReadWrite], workgroup: Some([BLUR_GROUP, 1, 1]) };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "gaussian_blur",
+        entry: "main",
+        storage: &[Access::Read, Access::ReadWrite],
+        workgroup: Some([BLUR_GROUP, 1, 1]),
+    };
     type Params = BlurParams;
 }
 
@@ -192,7 +196,15 @@ pub fn blur_gpu(ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, src: &GpuPlane
 /// per blur.
 pub fn blur_gpu_via(ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, src: &GpuPlanes, tmp: &GpuPlanes, sigma: f32) -> Result<GpuPlanes> {
     if (tmp.width, tmp.height, tmp.layers) != (src.width, src.height, src.layers) {
-        bail!("gaussian_blur: the scratch planes are {}x{}x{}, the source {}x{}x{}", tmp.width, tmp.height, tmp.layers, src.width, src.height, src.layers);
+        bail!(
+            "gaussian_blur: the scratch planes are {}x{}x{}, the source {}x{}x{}",
+            tmp.width,
+            tmp.height,
+            tmp.layers,
+            src.width,
+            src.height,
+            src.layers
+        );
     }
     let w = gaussian_weights(sigma)?;
     let out = GpuPlanes::zeroed(ctx, src.width, src.height, src.layers)?;
