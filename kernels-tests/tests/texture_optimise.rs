@@ -308,7 +308,8 @@ fn the_optimisation_brings_a_corrupted_texture_back() {
     let before = mean_abs_err(&render_erp(&ctx, &gpu, &a.face_uv, &init, &held_out, 256), &want);
     for spec in [false, true] {
         let o = OptimiseOptions { iterations: 90, size: 48, lr: 2e-2, mlp_lr: 5e-3, specular: spec, log_every: 10, ..Default::default() };
-        let (model, history, lods) = optimise::optimise(&ctx, &gpu, &a.face_uv, &fp, &init, &views, &o, |_, _| {}).unwrap();
+        let optimise::Fitted { appearance: model, history, lod_histogram: lods, view_memory: mem } =
+            optimise::optimise(&ctx, &gpu, &a.face_uv, &fp, &init, &views, &o, |_, _| {}).unwrap();
         assert_eq!(history.len(), 9);
         assert_eq!(lods.len(), o.mip_levels as usize, "a histogram bin per mip level");
         assert!(lods.iter().sum::<usize>() > 0);
@@ -334,20 +335,43 @@ fn the_optimisation_brings_a_corrupted_texture_back() {
         // rounding followed the scheduler, and Adam's normalised step made
         // whole steps of it where K_s's gradient was near zero: up to 403
         // of 44544 texel values came out more than 1e-3 apart.)
-        let (again, _, _) = optimise::optimise(&ctx, &gpu, &a.face_uv, &fp, &init, &views, &o, |_, _| {}).unwrap();
+        let again = optimise::optimise(&ctx, &gpu, &a.face_uv, &fp, &init, &views, &o, |_, _| {}).unwrap().appearance;
         let differ = again.diffuse.data.iter().zip(&model.diffuse.data).filter(|(x, y)| x.to_bits() != y.to_bits()).count();
         assert_eq!(differ, 0, "specular {spec}: two runs of one seed differ in {differ} of {} texel values", model.diffuse.data.len());
         assert!(
             again.specular.as_ref().map(|s| (&s.0, &s.2)) == model.specular.as_ref().map(|s| (&s.0, &s.2)),
             "specular {spec}: K_s or weights differ"
         );
+        // Every view stays under the default budget. Under a budget of 4
+        // views the others are dropped and made again as the schedule comes
+        // to them: the same model, bit for bit, for more rasterisation.
+        assert_eq!((mem.views, mem.capacity, mem.remade), (18, 18, 0), "three panoramas' cube faces, all kept");
+        assert_eq!(mem.bytes_per_view, 48 * 48 * (16 + 4 + 4), "a fragment, a target texel and a level of detail a pixel");
+        let tight = OptimiseOptions { view_budget: 4 * mem.bytes_per_view + 1, ..o.clone() };
+        let streamed = optimise::optimise(&ctx, &gpu, &a.face_uv, &fp, &init, &views, &tight, |_, _| {}).unwrap();
+        // Five epochs of 18 views, 4 held: at least 14 made again in each,
+        // at most one a step.
+        assert_eq!(streamed.view_memory.capacity, 4);
+        assert!((70..=90).contains(&streamed.view_memory.remade), "90 steps, 4 of 18 views held: {:?}", streamed.view_memory);
+        assert!(streamed.appearance.diffuse.data == model.diffuse.data, "specular {spec}: streaming the views changed K_d");
+        assert!(
+            streamed.appearance.specular.as_ref().map(|s| (&s.0, &s.2)) == model.specular.as_ref().map(|s| (&s.0, &s.2)),
+            "specular {spec}: streaming the views changed K_s or the weights"
+        );
+        assert_eq!(streamed.history, history, "specular {spec}: the losses differ when streamed");
     }
     // A batch of views per step (their gradients summed, the network's
     // through mlp_grad_reduce's accumulation): a third of the steps on
     // three views each do the same work as well.
     let o = OptimiseOptions { iterations: 30, batch: 3, size: 48, lr: 2e-2, mlp_lr: 5e-3, log_every: 10, ..Default::default() };
-    let (model, history, _) = optimise::optimise(&ctx, &gpu, &a.face_uv, &fp, &init, &views, &o, |_, _| {}).unwrap();
+    let optimise::Fitted { appearance: model, history, .. } =
+        optimise::optimise(&ctx, &gpu, &a.face_uv, &fp, &init, &views, &o, |_, _| {}).unwrap();
     assert_eq!(history.len(), 3);
+    // Streamed with room for one batch only: the same model.
+    let one_batch = OptimiseOptions { view_budget: 3 * 48 * 48 * 24, ..o.clone() };
+    let streamed = optimise::optimise(&ctx, &gpu, &a.face_uv, &fp, &init, &views, &one_batch, |_, _| {}).unwrap();
+    assert_eq!(streamed.view_memory.capacity, 3);
+    assert!(streamed.appearance.diffuse.data == model.diffuse.data && streamed.history == history, "batches of 3, 3 views held");
     let after = mean_abs_err(&model.render(&ctx, &gpu, &a.face_uv, &fp, &held_out, &Lens::Erp { width: 256 }).unwrap(), &want);
     assert!(after < 0.5 * before, "batches of 3: held-out error {before:.4} -> {after:.4}");
     // The true texture rendered with 2 x 2 rays per pixel, box-filtered:
@@ -368,9 +392,13 @@ fn the_optimisation_brings_a_corrupted_texture_back() {
     assert_eq!(optimise::band_rows(1024, 512, 256), 64);
     assert_eq!(optimise::band_rows(1000, 500, 256), 50, "the largest divisor of the height under 65");
     let o = OptimiseOptions { iterations: 30, batch: 4, erp_views: true, size: 48, lr: 2e-2, log_every: 10, ..Default::default() };
-    let (model, _, _) = optimise::optimise(&ctx, &gpu, &a.face_uv, &fp, &init, &views, &o, |_, _| {}).unwrap();
+    let model = optimise::optimise(&ctx, &gpu, &a.face_uv, &fp, &init, &views, &o, |_, _| {}).unwrap().appearance;
     let after = mean_abs_err(&model.render(&ctx, &gpu, &a.face_uv, &fp, &held_out, &Lens::Erp { width: 256 }).unwrap(), &want);
     assert!(after < 0.5 * before, "panorama bands: held-out error {before:.4} -> {after:.4}");
+    // A budget that cannot hold one batch of views is refused.
+    let small = OptimiseOptions { iterations: 5, batch: 3, size: 48, view_budget: 2 * 48 * 48 * 24, ..Default::default() };
+    let e = optimise::optimise(&ctx, &gpu, &a.face_uv, &fp, &init, &views, &small, |_, _| {}).unwrap_err().to_string();
+    assert!(e.contains("--view-budget-mb") && e.contains("holds 2 training views"), "{e}");
     let bad = OptimiseOptions { batch: 0, ..Default::default() };
     let e = optimise::optimise(&ctx, &gpu, &a.face_uv, &fp, &init, &views, &bad, |_, _| {}).unwrap_err().to_string();
     assert!(e.contains("--batch"), "{e}");

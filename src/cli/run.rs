@@ -25,7 +25,8 @@ pub struct RunArgs {
     /// A capture folder (images/, optional masks/, pairs.txt, gt.json)
     #[arg(required_unless_present = "preset", conflicts_with = "preset")]
     pub capture: Option<PathBuf>,
-    /// Generate a built-in synthetic capture (tiny, apartment, office) into
+    /// Generate a built-in synthetic capture (tiny, apartment, office,
+    /// corridor8 to corridor64; see `scene --help`) into
     /// OUT/capture first, and map that
     #[arg(long)]
     pub preset: Option<String>,

@@ -8,7 +8,8 @@ use std::path::PathBuf;
 pub struct SceneArgs {
     /// A scene spec (TOML); see scenes/*.toml.
     spec: Option<PathBuf>,
-    /// A built-in preset instead of a file: tiny, apartment or office.
+    /// A built-in preset instead of a file: tiny, apartment, office, or
+    /// corridor8, corridor16, corridor32 and corridor64 (the scaling buildings).
     #[arg(long, conflicts_with = "spec")]
     preset: Option<String>,
     /// Output capture folder.

@@ -127,6 +127,11 @@ pub struct TextureArgs {
     /// every render (the initial texture's scores included)
     #[arg(long, default_value_t = im360::texture::optimise::DEFAULT_MIP_LEVELS)]
     pub mip_levels: u32,
+    /// GPU memory for the training views' fragments and targets, MB: past
+    /// it, views are dropped and rasterised again when their turn comes
+    /// (the same result, more time), so that a large building fits
+    #[arg(long, default_value_t = im360::texture::optimise::DEFAULT_VIEW_BUDGET >> 20)]
+    pub view_budget_mb: u64,
     /// Rays per pixel along each side of the held-out renders, box-filtered
     /// (the synthetic captures' own `supersample`; 1: one ray per pixel)
     #[arg(long, default_value_t = 2)]
@@ -157,6 +162,7 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
         weights: LossWeights { l1: a.l1_weight, ssim: a.ssim_weight },
         seed: a.seed,
         mip_levels: a.mip_levels,
+        view_budget: a.view_budget_mb.saturating_mul(1 << 20),
         ..Default::default()
     };
     oo.check()?;
@@ -244,7 +250,7 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
                 .expect("template"),
         );
         bar.set_prefix(name);
-        let (model, history, lods) = optimise(&ctx, &gpu_mesh, face_uv, &footprints, &init.texture, &views, &o, |t, l| {
+        let fit = optimise(&ctx, &gpu_mesh, face_uv, &footprints, &init.texture, &views, &o, |t, l| {
             bar.set_position(t as u64);
             bar.set_message(format!("{l:.4}"));
         })?;
@@ -259,12 +265,13 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
             "l1_weight": o.weights.l1, "ssim_weight": o.weights.ssim,
             "seed": o.seed,
             "mip_levels": mip_levels,
-            "training_pixels_per_lod": lods,
-            "loss": history.iter().map(|(t, l)| serde_json::json!([t, l])).collect::<Vec<_>>(),
+            "training_pixels_per_lod": fit.lod_histogram,
+            "view_memory": fit.view_memory,
+            "loss": fit.history.iter().map(|(t, l)| serde_json::json!([t, l])).collect::<Vec<_>>(),
             "seconds": secs,
             "iterations_per_second": o.iterations as f64 / secs,
         });
-        models.push((name, model, info));
+        models.push((name, fit.appearance, info));
     }
     let (final_name, model, _) = models.last().expect("the initial texture at least");
     let extras = serde_json::json!({"texel": init.atlas.texel, "charts": init.atlas.charts.len()});

@@ -154,6 +154,10 @@ pub const PRESETS: &[(&str, &str)] = &[
     ("tiny", include_str!("../../scenes/tiny.toml")),
     ("apartment", include_str!("../../scenes/apartment.toml")),
     ("office", include_str!("../../scenes/office.toml")),
+    ("corridor8", include_str!("../../scenes/corridor8.toml")),
+    ("corridor16", include_str!("../../scenes/corridor16.toml")),
+    ("corridor32", include_str!("../../scenes/corridor32.toml")),
+    ("corridor64", include_str!("../../scenes/corridor64.toml")),
 ];
 
 impl SceneSpec {
@@ -237,6 +241,18 @@ mod tests {
         let office = SceneSpec::preset("office").unwrap();
         assert!(office.rooms.len() >= 8);
         assert!(office.floor_area() * office.views_per_m2 >= 60.0);
+    }
+
+    #[test]
+    fn the_corridor_presets_hold_the_panoramas_their_names_say() {
+        for n in [8u32, 16, 32, 64] {
+            let spec = SceneSpec::preset(&format!("corridor{n}")).unwrap();
+            // As the camera placement counts them: each room's area times
+            // the density, rounded, at least the minimum per room.
+            let views: u32 =
+                spec.rooms.iter().map(|r| ((r.size[0] * r.size[1] * spec.views_per_m2).round() as u32).max(spec.min_views_per_room)).sum();
+            assert_eq!((views, spec.width), (n, 1024), "corridor{n}");
+        }
     }
 
     #[test]

@@ -9,6 +9,11 @@
 //! do not move, so a view's fragments are fixed and only the lookups,
 //! the network and the loss run per iteration. One view per iteration, in
 //! an order shuffled each epoch from the seed.
+//!
+//! The views' fragments and targets stay on the GPU up to a memory budget
+//! (`OptimiseOptions::view_budget`). Past it, a view that was dropped is
+//! rasterised again when the schedule comes to it: the same bits as
+//! before, so the result does not depend on the budget, only the time does.
 
 use super::bake::BakeView;
 use super::lod;
@@ -72,7 +77,15 @@ pub struct OptimiseOptions {
     /// trilinearly at each pixel's level of detail (`lod.rs`), the
     /// gradients folded back to level 0 by the mip adjoint.
     pub mip_levels: u32,
+    /// Bytes of GPU memory the training views' fragments, targets and
+    /// levels of detail may take together (`u64::MAX`: no limit).
+    pub view_budget: u64,
 }
+
+/// The training views' memory unless told otherwise: 2 GiB, 341 cube
+/// faces of 512 x 512 with their levels of detail (56 panoramas), or 1,365
+/// of 256 x 256 (227).
+pub const DEFAULT_VIEW_BUDGET: u64 = 2 << 30;
 
 impl Default for OptimiseOptions {
     fn default() -> Self {
@@ -92,6 +105,7 @@ impl Default for OptimiseOptions {
             log_every: 50,
             network_stride: 7,
             mip_levels: DEFAULT_MIP_LEVELS,
+            view_budget: DEFAULT_VIEW_BUDGET,
         }
     }
 }
@@ -205,53 +219,217 @@ fn view_lenses(views: &[BakeView], o: &OptimiseOptions) -> Result<Vec<(Pose, Len
     Ok(out)
 }
 
-fn train_views(
+/// Where a training view comes from: enough to make it again, exactly.
+#[derive(Clone, Copy)]
+struct ViewSource {
+    pose: Pose,
+    lens: Lens,
+    /// The cube face's rotation into its panorama (`None` for a band).
+    pano_from_cam: Option<DMat3>,
+    image: usize,
+}
+
+/// How the training views fitted their memory budget.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct ViewMemory {
+    /// Training views that see the mesh.
+    pub views: usize,
+    /// Bytes of one view on the GPU.
+    pub bytes_per_view: u64,
+    /// Views the budget holds at once (at most `views`).
+    pub capacity: usize,
+    /// Views rasterised again after the budget had dropped them.
+    pub remade: usize,
+}
+
+/// The training views on the GPU, at most `capacity` at a time, in the
+/// order of the schedule: each epoch's views shuffled from the seed.
+struct TrainViews<'a> {
+    ctx: &'a GpuContext,
+    mesh: &'a GpuMesh,
+    images: &'a [BakeView<'a>],
+    footprints: Option<&'a [[f32; 4]]>,
+    sources: Vec<ViewSource>,
+    resident: Vec<Option<TrainView>>,
+    capacity: usize,
+    remade: usize,
+    bytes_per_view: u64,
+    rng: rand_pcg::Pcg64,
+    /// The views to come, in order, at least to the end of this epoch.
+    upcoming: std::collections::VecDeque<usize>,
+}
+
+/// A view rasterised, its target resampled and its level of detail found
+/// (`None` when no pixel of it counts); its pixels' levels go into `hist`.
+fn make_view(
     ctx: &GpuContext,
     mesh: &GpuMesh,
+    v: &BakeView,
+    src: &ViewSource,
     footprints: Option<&[[f32; 4]]>,
-    levels: u32,
-    views: &[BakeView],
-    o: &OptimiseOptions,
-) -> Result<(Vec<TrainView>, LodHistogram)> {
-    let mut hist = vec![0usize; levels as usize];
-    let lenses = view_lenses(views, o)?;
-    let per_view = lenses.len() / views.len().max(1);
-    let mut out = Vec::new();
-    for (k, (pose, lens, pano_from_cam)) in lenses.into_iter().enumerate() {
-        let v = &views[k / per_view];
-        let target = match (pano_from_cam, lens) {
-            (Some(r), Lens::Pinhole(pin)) => rgba8_words(crate::resample::erp_to_perspective::gpu(ctx, v.image, &pin, r, v.masked)?),
-            (_, Lens::ErpRows { width, first, rows }) => {
-                let words = rgba8_words(v.image.clone());
-                words[(first * width) as usize..((first + rows) * width) as usize].to_vec()
-            }
-            _ => unreachable!("view_lenses makes cube faces and bands only"),
-        };
-        let frags = mesh.rasterize(ctx, &pose, &lens)?.frags;
-        let count = photo::count(&frags, &target);
-        if count == 0 {
-            continue;
+    hist: Option<&mut LodHistogram>,
+) -> Result<Option<TrainView>> {
+    let target = match (src.pano_from_cam, src.lens) {
+        (Some(r), Lens::Pinhole(pin)) => rgba8_words(crate::resample::erp_to_perspective::gpu(ctx, v.image, &pin, r, v.masked)?),
+        (_, Lens::ErpRows { width, first, rows }) => {
+            let words = rgba8_words(v.image.clone());
+            words[(first * width) as usize..((first + rows) * width) as usize].to_vec()
         }
-        let lod = match footprints {
-            Some(fp) => {
-                let l = lod::gpu(ctx, &frags, fp, &pose, &lens)?;
-                for (_, &v) in frags.iter().zip(&l).filter(|(f, _)| f.hit()) {
-                    hist[(v.max(0.0) as usize).min(levels as usize - 1)] += 1;
-                }
-                Some(gpu::buffer::upload_array(ctx, "train lod", &l)?)
-            }
-            None => None,
-        };
-        out.push(TrainView {
-            pose,
-            lens,
-            frags: gpu::buffer::upload_array(ctx, "train fragments", &frags)?,
-            target: gpu::buffer::upload_array(ctx, "train target", &target)?,
-            lod,
-            count,
-        });
+        _ => unreachable!("view_lenses makes cube faces and bands only"),
+    };
+    let frags = mesh.rasterize(ctx, &src.pose, &src.lens)?.frags;
+    let count = photo::count(&frags, &target);
+    if count == 0 {
+        return Ok(None);
     }
-    Ok((out, if footprints.is_some() { hist } else { Vec::new() }))
+    let lod = match footprints {
+        Some(fp) => {
+            let l = lod::gpu(ctx, &frags, fp, &src.pose, &src.lens)?;
+            if let Some(hist) = hist {
+                let top = hist.len() - 1;
+                for (_, &v) in frags.iter().zip(&l).filter(|(f, _)| f.hit()) {
+                    hist[(v.max(0.0) as usize).min(top)] += 1;
+                }
+            }
+            Some(gpu::buffer::upload_array(ctx, "train lod", &l)?)
+        }
+        None => None,
+    };
+    Ok(Some(TrainView {
+        pose: src.pose,
+        lens: src.lens,
+        frags: gpu::buffer::upload_array(ctx, "train fragments", &frags)?,
+        target: gpu::buffer::upload_array(ctx, "train target", &target)?,
+        lod,
+        count,
+    }))
+}
+
+impl<'a> TrainViews<'a> {
+    /// Every view made once (for the level-of-detail histogram and to drop
+    /// those that see nothing); the first ones that fit the budget stay.
+    fn new(
+        ctx: &'a GpuContext,
+        mesh: &'a GpuMesh,
+        footprints: Option<&'a [[f32; 4]]>,
+        levels: u32,
+        images: &'a [BakeView<'a>],
+        o: &OptimiseOptions,
+    ) -> Result<(Self, LodHistogram)> {
+        let mut hist = vec![0usize; levels as usize];
+        let lenses = view_lenses(images, o)?;
+        let per_image = lenses.len() / images.len().max(1);
+        let (w, h) = lenses.first().map_or((0, 0), |(_, l, _)| l.size());
+        let per_pixel = (std::mem::size_of::<Fragment>() + 4 + if footprints.is_some() { 4 } else { 0 }) as u64;
+        let bytes_per_view = (w as u64 * h as u64 * per_pixel).max(1);
+        let capacity = (o.view_budget / bytes_per_view).min(usize::MAX as u64) as usize;
+        let mut set = Self {
+            ctx,
+            mesh,
+            images,
+            footprints,
+            sources: Vec::new(),
+            resident: Vec::new(),
+            capacity,
+            remade: 0,
+            bytes_per_view,
+            rng: rand_pcg::Pcg64::seed_from_u64(o.seed),
+            upcoming: Default::default(),
+        };
+        for (k, (pose, lens, pano_from_cam)) in lenses.into_iter().enumerate() {
+            let src = ViewSource { pose, lens, pano_from_cam, image: k / per_image };
+            let Some(view) = make_view(ctx, mesh, &images[src.image], &src, footprints, Some(&mut hist))? else { continue };
+            let keep = set.sources.len() < capacity;
+            set.sources.push(src);
+            set.resident.push(keep.then_some(view));
+        }
+        if capacity < o.batch.min(set.len()) {
+            let mb = |b: u64| b as f64 / (1u64 << 20) as f64;
+            bail!(
+                "texture optimisation: a view budget of {:.1} MB holds {capacity} training views of {w}x{h} ({:.2} MB each), fewer than a batch of {} (raise --view-budget-mb)",
+                mb(o.view_budget),
+                mb(bytes_per_view),
+                o.batch
+            );
+        }
+        Ok((set, if footprints.is_some() { hist } else { Vec::new() }))
+    }
+
+    fn len(&self) -> usize {
+        self.sources.len()
+    }
+
+    fn memory(&self) -> ViewMemory {
+        ViewMemory { views: self.len(), bytes_per_view: self.bytes_per_view, capacity: self.capacity.min(self.len()), remade: self.remade }
+    }
+
+    /// Queue the next epoch: the views shuffled, taken from the back.
+    fn queue_epoch(&mut self) {
+        let mut order: Vec<usize> = (0..self.len()).collect();
+        order.shuffle(&mut self.rng);
+        self.upcoming.extend(order.into_iter().rev());
+    }
+
+    /// The next `n` views of the schedule, made resident.
+    fn next(&mut self, n: usize) -> Result<Vec<usize>> {
+        while self.upcoming.len() < n {
+            self.queue_epoch();
+        }
+        let picked: Vec<usize> = self.upcoming.drain(..n).collect();
+        if picked.iter().any(|&i| self.resident[i].is_none()) {
+            self.refill(&picked)?;
+        }
+        Ok(picked)
+    }
+
+    /// Keep the views that the schedule comes to first, from `picked` on,
+    /// as many as the budget holds; drop the rest. A view is made again at
+    /// most once each time the schedule comes to it (an epoch shows each
+    /// view once). The first refill also drops the views made first that
+    /// the schedule does not come to soon: the views that see the mesh, and
+    /// so the epochs, are known only once every view has been made.
+    fn refill(&mut self, picked: &[usize]) -> Result<()> {
+        let capacity = self.capacity.min(self.len());
+        let mut wanted = vec![false; self.len()];
+        let mut count = 0;
+        let mut at = 0;
+        for k in 0.. {
+            if count == capacity {
+                break;
+            }
+            let i = match picked.get(k) {
+                Some(&i) => i,
+                None => {
+                    if at == self.upcoming.len() {
+                        self.queue_epoch();
+                    }
+                    at += 1;
+                    self.upcoming[at - 1]
+                }
+            };
+            if !wanted[i] {
+                wanted[i] = true;
+                count += 1;
+            }
+        }
+        for (slot, _) in self.resident.iter_mut().zip(&wanted).filter(|(_, &w)| !w) {
+            *slot = None;
+        }
+        let _remake = crate::timing::span("texture.view_remake");
+        for i in 0..self.len() {
+            if wanted[i] && self.resident[i].is_none() {
+                let src = self.sources[i];
+                let view = make_view(self.ctx, self.mesh, &self.images[src.image], &src, self.footprints, None)?;
+                self.resident[i] = Some(view.expect("the view saw the mesh when it was first made"));
+                self.remade += 1;
+            }
+        }
+        Ok(())
+    }
+
+    fn get(&self, i: usize) -> &TrainView {
+        self.resident[i].as_ref().expect("made resident by next")
+    }
 }
 
 fn dims(width: u32, height: u32) -> Texture {
@@ -264,7 +442,7 @@ fn dims(width: u32, height: u32) -> Texture {
 pub struct Optimiser<'a> {
     ctx: &'a GpuContext,
     o: OptimiseOptions,
-    train: Vec<TrainView>,
+    train: TrainViews<'a>,
     td: Texture,
     chain: MipChain,
     lod_histogram: LodHistogram,
@@ -282,8 +460,6 @@ pub struct Optimiser<'a> {
     adam_kd: GpuAdam,
     adam_ks: GpuAdam,
     adam_w: GpuAdam,
-    rng: rand_pcg::Pcg64,
-    order: Vec<usize>,
 }
 
 impl<'a> Optimiser<'a> {
@@ -293,11 +469,11 @@ impl<'a> Optimiser<'a> {
     #[allow(clippy::too_many_arguments)]
     pub fn new(
         ctx: &'a GpuContext,
-        mesh: &GpuMesh,
+        mesh: &'a GpuMesh,
         face_uv: &[f32],
-        footprints: &[[f32; 4]],
+        footprints: &'a [[f32; 4]],
         init: &Texture,
-        views: &[BakeView],
+        views: &'a [BakeView<'a>],
         o: &OptimiseOptions,
     ) -> Result<Self> {
         o.check()?;
@@ -308,12 +484,12 @@ impl<'a> Optimiser<'a> {
         if chain.levels > 1 && footprints.len() * 6 != face_uv.len() {
             bail!("texture optimisation: {} face footprints for {} faces", footprints.len(), face_uv.len() / 6);
         }
-        let (train, lod_histogram) = train_views(ctx, mesh, (chain.levels > 1).then_some(footprints), chain.levels, views, o)?;
-        if train.is_empty() {
+        let (train, lod_histogram) = TrainViews::new(ctx, mesh, (chain.levels > 1).then_some(footprints), chain.levels, views, o)?;
+        if train.len() == 0 {
             bail!("texture optimisation: no training view sees the mesh (check the poses against the mesh)");
         }
         // Every view has one size (view_lenses).
-        let (vw, vh) = train[0].lens.size();
+        let (vw, vh) = train.sources[0].lens.size();
         let n = vw * vh;
         let texels = init.data.len();
         // Level 0 first, the coarser levels after it; Adam steps level 0.
@@ -350,14 +526,17 @@ impl<'a> Optimiser<'a> {
             adam_ks: GpuAdam::new(ctx, opts(o.lr), texels)?,
             adam_w: GpuAdam::new(ctx, opts(o.mlp_lr), cfg.param_count())?,
             cfg,
-            rng: rand_pcg::Pcg64::seed_from_u64(o.seed),
-            order: Vec::new(),
             o: o.clone(),
         })
     }
 
     pub fn views(&self) -> usize {
         self.train.len()
+    }
+
+    /// How the training views fit their budget so far.
+    pub fn view_memory(&self) -> ViewMemory {
+        self.train.memory()
     }
 
     /// The training pixels per level of detail (empty with one level).
@@ -368,14 +547,7 @@ impl<'a> Optimiser<'a> {
     /// Record iteration `t`: the next `batch` views' forward passes, losses
     /// and backward passes, their gradients summed, then the Adam steps.
     pub fn encode_step(&mut self, enc: &mut wgpu::CommandEncoder, t: usize, mut prof: Option<&mut Profiler>) -> Result<()> {
-        let mut picked = Vec::with_capacity(self.o.batch);
-        for _ in 0..self.o.batch {
-            if self.order.is_empty() {
-                self.order = (0..self.train.len()).collect();
-                self.order.shuffle(&mut self.rng);
-            }
-            picked.push(self.order.pop().expect("refilled above"));
-        }
+        let picked = self.train.next(self.o.batch)?;
         let (ctx, o) = (self.ctx, &self.o);
         let decay = o.decay(t);
         self.adam_kd.options.lr = o.lr * decay;
@@ -387,7 +559,7 @@ impl<'a> Optimiser<'a> {
             self.d_ks.encode_clear(enc);
         }
         for (b, &vi) in picked.iter().enumerate() {
-            let v = &self.train[vi];
+            let v = self.train.get(vi);
             let mip = v.lod.as_ref().map(|l| Mip { levels: chain.levels, lod: l });
             sample::encode_forward(ctx, enc, n, td, &v.frags, uv, &self.kd, &self.kd_px, 3, mip, prof.as_deref_mut())?;
             if o.specular {
@@ -479,9 +651,19 @@ impl<'a> Optimiser<'a> {
     }
 }
 
+/// What `optimise` makes.
+#[derive(Clone, Debug)]
+pub struct Fitted {
+    pub appearance: Appearance,
+    /// The loss along the way.
+    pub history: LossHistory,
+    /// The training pixels per level of detail.
+    pub lod_histogram: LodHistogram,
+    pub view_memory: ViewMemory,
+}
+
 /// Fit the appearance to `views` from `init` (see `Optimiser`); no
-/// iterations give the initial texture back as a diffuse-only model. Also
-/// the loss along the way and the training pixels per level of detail.
+/// iterations give the initial texture back as a diffuse-only model.
 #[allow(clippy::too_many_arguments)]
 pub fn optimise(
     ctx: &GpuContext,
@@ -492,14 +674,16 @@ pub fn optimise(
     views: &[BakeView],
     o: &OptimiseOptions,
     progress: impl FnMut(usize, f64),
-) -> Result<(Appearance, LossHistory, LodHistogram)> {
+) -> Result<Fitted> {
     if o.iterations == 0 {
         o.check()?;
-        return Ok((Appearance { diffuse: init.clone(), specular: None, mip_levels: 1 }, Vec::new(), Vec::new()));
+        let appearance = Appearance { diffuse: init.clone(), specular: None, mip_levels: 1 };
+        return Ok(Fitted { appearance, history: Vec::new(), lod_histogram: Vec::new(), view_memory: ViewMemory::default() });
     }
     let mut opt = Optimiser::new(ctx, mesh, face_uv, footprints, init, views, o)?;
     let history = opt.run(progress)?;
-    Ok((opt.appearance()?, history, opt.lod_histogram.clone()))
+    let (appearance, view_memory) = (opt.appearance()?, opt.view_memory());
+    Ok(Fitted { appearance, history, lod_histogram: opt.lod_histogram.clone(), view_memory })
 }
 
 impl Appearance {
