@@ -13,6 +13,7 @@ pub mod export;
 pub mod geometry;
 pub mod gpu;
 pub mod io;
+pub mod memory;
 pub mod raster;
 pub mod resample;
 pub mod sfm;

@@ -925,6 +925,14 @@ fn run_maps_a_generated_capture_skips_what_is_done_and_refuses_bad_configs() {
     check_report_html(&out.join("report.html"), 7);
     assert!(r["metrics"]["geometry"]["fscore"].is_number(), "metrics against mesh_gt.ply: {r}");
     assert!(r["stages"].as_array().unwrap().iter().all(|s| s["peak_rss_bytes"].as_u64().is_some_and(|b| b > 1 << 20)), "{r}");
+    assert!(
+        r["stages"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|s| s["start_rss_bytes"].as_u64().is_some_and(|b| b > 1 << 20 && b <= s["peak_rss_bytes"].as_u64().unwrap())),
+        "each stage began with some memory resident, and at most its peak: {r}"
+    );
     let status: Vec<&str> = r["stages"].as_array().unwrap().iter().map(|s| s["status"].as_str().unwrap()).collect();
     assert_eq!(status, ["ran", "ran", "ran"], "{r}");
     assert_eq!(r["stages"][1]["report"]["iterations"], 6, "the config's geometry flags were not used: {r}");
@@ -946,6 +954,7 @@ fn run_maps_a_generated_capture_skips_what_is_done_and_refuses_bad_configs() {
     for (now, then) in r["stages"].as_array().unwrap().iter().zip(first["stages"].as_array().unwrap()) {
         assert_eq!(now["measured_in"], "an earlier run", "{r}");
         assert_eq!((&now["seconds"], &now["peak_rss_bytes"]), (&then["seconds"], &then["peak_rss_bytes"]), "{r}");
+        assert_eq!(now["start_rss_bytes"], then["start_rss_bytes"], "{r}");
     }
     assert_eq!(std::fs::metadata(out.join("texture/mesh.glb")).unwrap().modified().unwrap(), before);
     // A stage whose outputs are gone is the one redone.

@@ -10,12 +10,12 @@ use glam::Vec3;
 use im360::camera::Pose;
 use im360::capture::Capture;
 use im360::export::ply;
-use im360::geometry::field::{Field, FieldConfig, Prior, RaySet, TrainOptions, Trainer};
+use im360::geometry::field::{Field, FieldConfig, Prior, Rays, TrainOptions, Trainer};
 use im360::geometry::hash_grid::{Bounds, HashGridConfig};
 use im360::geometry::marching_cubes::{self, Grid, McOptions};
 use im360::geometry::mesh;
 use im360::geometry::occupancy::OccupancyOptions;
-use im360::geometry::views::{self, PriorImage, ViewKind};
+use im360::geometry::views::{PanoramaRays, PriorImage, ViewKind};
 use im360::gpu::{GpuContext, GpuOptions};
 use im360::io::write_atomic;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -157,12 +157,12 @@ pub struct GeometryArgs {
 }
 
 /// Every unmasked pixel of every posed panorama's views, as a ray.
-fn rays(ctx: &GpuContext, cap: &Capture, poses: &[(usize, Pose)], kind: ViewKind, prior_dir: Option<&Path>) -> Result<RaySet> {
-    let mut set = RaySet::default();
+fn rays(ctx: &GpuContext, cap: &Capture, poses: &[(usize, Pose)], kind: ViewKind, prior_dir: Option<&Path>) -> Result<PanoramaRays> {
+    let mut set = PanoramaRays::new(poses.len());
     for (i, pose) in poses {
         let (img, masked) = cap.load(*i)?;
         let prior = prior_dir.map(|d| PriorImage::load(d, &Posed::stem(cap, *i), &cap.names[*i])).transpose()?;
-        views::add_panorama(ctx, &mut set, &img, masked, pose, kind, prior.as_ref())?;
+        set.add_panorama(ctx, &img, masked, pose, kind, prior)?;
     }
     Ok(set)
 }
@@ -194,7 +194,7 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
         Views::Erp => ViewKind::Erp { width: a.ray_width },
     };
     let data = rays(&ctx, &cap, poses, kind, prior_dir.as_deref())?;
-    log::info!("{} rays from {} panoramas; bounds {:?} + {:?}", data.origins.len(), poses.len(), bounds.min, bounds.size);
+    log::info!("{} rays from {} panoramas; bounds {:?} + {:?}", data.len(), poses.len(), bounds.min, bounds.size);
     let centre = bounds.min + 0.5 * bounds.size;
     let config = FieldConfig {
         hash: HashGridConfig { levels: a.levels, log2_table: a.log2_table, base_resolution: 16, max_resolution: a.max_resolution },
@@ -302,7 +302,7 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
     let of_this_run = |v: f64| trained.then_some(v);
     let report = serde_json::json!({
         "poses": if a.gt { "gt" } else { "sfm" },
-        "rays": data.origins.len(),
+        "rays": data.len(),
         "iterations": trainer.step,
         "final_color_l1": of_this_run(last.color_l1 as f64),
         "final_eikonal": of_this_run(last.eikonal as f64),

@@ -16,6 +16,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, CommandFactory, FromArgMatches, Parser};
 use im360::gpu::GpuOptions;
 use im360::io::write_atomic;
+use im360::memory;
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -98,20 +99,9 @@ struct StageRun {
     ran: bool,
     seconds: f64,
     peak_rss: Option<u64>,
+    /// Resident memory when the stage began, after freed heap went back.
+    start_rss: Option<u64>,
     report: Option<PathBuf>,
-}
-
-/// Starts a new peak-memory window (Linux: VmHWM restarts from the
-/// current resident size); false where the kernel does not offer it.
-fn reset_peak_rss() -> bool {
-    std::fs::write("/proc/self/clear_refs", "5").is_ok()
-}
-
-/// The process's peak resident memory since the last reset, in bytes.
-fn peak_rss() -> Option<u64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let kb: u64 = status.lines().find_map(|l| l.strip_prefix("VmHWM:"))?.trim().trim_end_matches("kB").trim().parse().ok()?;
-    Some(kb * 1024)
 }
 
 fn read_report(path: &Option<PathBuf>) -> serde_json::Value {
@@ -144,15 +134,20 @@ pub fn run(gpu: &GpuOptions, a: RunArgs) -> Result<()> {
         let t0 = Instant::now();
         let ran = a.force || !done;
         let k = stages.len() + 1;
-        let windowed = reset_peak_rss();
+        // Each stage's peak stands on what the earlier ones still hold, not
+        // on what they freed.
+        memory::release_freed_heap();
+        let windowed = memory::reset_peak_rss();
+        let start_rss = memory::rss();
         if ran {
             eprintln!("== [{k}/{count}] {name} ({:.0} s into the run)", started.elapsed().as_secs_f64());
             f().with_context(|| format!("`run` stopped in its {name} stage (run it again to resume there)"))?;
         } else {
             eprintln!("== [{k}/{count}] {name}: outputs present, skipped (--force redoes it)");
         }
-        let peak_rss = if ran && windowed { peak_rss() } else { None };
-        stages.push(StageRun { name, ran, seconds: t0.elapsed().as_secs_f64(), peak_rss, report });
+        let peak_rss = if ran && windowed { memory::peak_rss() } else { None };
+        let start_rss = if ran { start_rss } else { None };
+        stages.push(StageRun { name, ran, seconds: t0.elapsed().as_secs_f64(), peak_rss, start_rss, report });
         Ok(())
     };
     // Parse every stage's flags before the first runs: a config error
@@ -235,6 +230,7 @@ pub fn run(gpu: &GpuOptions, a: RunArgs) -> Result<()> {
                 "status": if s.ran { "ran" } else { "skipped" },
                 "seconds": before.as_ref().map_or(s.seconds.into(), |p| p["seconds"].clone()),
                 "peak_rss_bytes": before.as_ref().map_or(s.peak_rss.into(), |p| p["peak_rss_bytes"].clone()),
+                "start_rss_bytes": before.as_ref().map_or(s.start_rss.into(), |p| p["start_rss_bytes"].clone()),
                 // "this run", "an earlier run" (a skipped stage's figures,
                 // carried), or null (skipped, and no report said what it cost).
                 "measured_in": if s.ran { "this run".into() } else { before.as_ref().map_or(serde_json::Value::Null, |_| "an earlier run".into()) },

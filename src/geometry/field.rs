@@ -329,7 +329,33 @@ impl Field {
     }
 }
 
-/// Training rays: origin, unit direction and target colour.
+/// One training ray: where it starts, where it goes, what it should see.
+#[derive(Clone, Copy, Debug)]
+pub struct Ray {
+    pub origin: Vec3,
+    pub dir: Vec3,
+    pub colour: [f32; 3],
+    /// Depth prior (distance along the ray), NaN where there is none.
+    pub depth: f32,
+    /// World-space unit normal prior.
+    pub normal: Option<Vec3>,
+}
+
+/// What the trainer draws its batches from: rays by index, and the views
+/// they tile (for the depth loss's patches).
+pub trait Rays {
+    fn len(&self) -> usize;
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    fn ray(&self, k: usize) -> Ray;
+    /// The views the rays came from, as pixel grids; may be empty (then
+    /// only independent rays can be drawn).
+    fn tiles(&self) -> &[Tile];
+}
+
+/// Training rays stored one by one: for synthetic sets and tests. The
+/// panoramas' rays, which are many, are `views::PanoramaRays`.
 #[derive(Clone, Debug, Default)]
 pub struct RaySet {
     pub origins: Vec<Vec3>,
@@ -341,9 +367,27 @@ pub struct RaySet {
     /// World-space unit normal prior per ray, NaN where there is none;
     /// empty for no normal priors at all.
     pub normals: Vec<[f32; 3]>,
-    /// The views the rays came from, as pixel grids, for drawing patches;
-    /// may be empty (then only independent rays can be drawn).
     pub tiles: Vec<Tile>,
+}
+
+impl Rays for RaySet {
+    fn len(&self) -> usize {
+        self.origins.len()
+    }
+
+    fn ray(&self, k: usize) -> Ray {
+        Ray {
+            origin: self.origins[k],
+            dir: self.dirs[k],
+            colour: self.colors[k],
+            depth: self.depths.get(k).copied().unwrap_or(f32::NAN),
+            normal: self.normals.get(k).copied().filter(|n| n[0].is_finite()).map(Vec3::from),
+        }
+    }
+
+    fn tiles(&self) -> &[Tile] {
+        &self.tiles
+    }
 }
 
 /// One view's pixel grid: the ray of each pixel, row-major, `u32::MAX`
@@ -445,10 +489,10 @@ fn box_span(b: &Bounds, o: Vec3, d: Vec3) -> Option<(f32, f32)> {
 /// to. With `patch` > 1, as many `patch` x `patch` windows of random tiles
 /// as fit in `n`; their masked pixels, and the slots left over, take
 /// independent random rays (no patch).
-fn draw_batch(data: &RaySet, n: usize, patch: usize, rng: &mut impl Rng) -> Result<Vec<(usize, Option<usize>)>> {
+fn draw_batch(data: &dyn Rays, n: usize, patch: usize, rng: &mut impl Rng) -> Result<Vec<(usize, Option<usize>)>> {
     let mut out = Vec::with_capacity(n);
     if patch > 1 {
-        let usable: Vec<&Tile> = data.tiles.iter().filter(|t| t.width as usize >= patch && t.height as usize >= patch).collect();
+        let usable: Vec<&Tile> = data.tiles().iter().filter(|t| t.width as usize >= patch && t.height as usize >= patch).collect();
         if usable.is_empty() {
             bail!("training: patches of {patch}x{patch} rays need views at least that large (the rays have no such tile)");
         }
@@ -458,7 +502,7 @@ fn draw_batch(data: &RaySet, n: usize, patch: usize, rng: &mut impl Rng) -> Resu
             for y in y0..y0 + patch {
                 for x in x0..x0 + patch {
                     out.push(match t.rays[y * t.width as usize + x] {
-                        u32::MAX => (rng.random_range(0..data.origins.len()), None),
+                        u32::MAX => (rng.random_range(0..data.len()), None),
                         k => (k as usize, Some(p)),
                     });
                 }
@@ -466,7 +510,7 @@ fn draw_batch(data: &RaySet, n: usize, patch: usize, rng: &mut impl Rng) -> Resu
         }
     }
     while out.len() < n {
-        out.push((rng.random_range(0..data.origins.len()), None));
+        out.push((rng.random_range(0..data.len()), None));
     }
     Ok(out)
 }
@@ -501,7 +545,7 @@ fn ssi_term(picks: &[(usize, Option<usize>)], rendered: &[RayOut], prior: &[f32]
     (sum, count)
 }
 
-/// Trains a `Field` on a `RaySet`, a fixed-size batch per step.
+/// Trains a `Field` on `Rays`, a fixed-size batch per step.
 pub struct Trainer {
     pub options: TrainOptions,
     pub step: usize,
@@ -561,8 +605,8 @@ impl Trainer {
     }
 
     /// One optimisation step on a random batch of `data`.
-    pub fn step(&mut self, ctx: &GpuContext, field: &Field, data: &RaySet) -> Result<StepStats> {
-        if data.origins.is_empty() {
+    pub fn step(&mut self, ctx: &GpuContext, field: &Field, data: &dyn Rays) -> Result<StepStats> {
+        if data.is_empty() {
             bail!("training: no rays");
         }
         let o = self.options.clone();
@@ -590,9 +634,10 @@ impl Trainer {
         let mut surf_normal = Vec::with_capacity(nr);
         let picks = draw_batch(data, nr, if o.ssi_weight > 0.0 { o.patch } else { 1 }, &mut rng)?;
         for &(k, _) in &picks {
-            let (ro, rd) = (data.origins[k], data.dirs[k]);
-            targets.push(data.colors[k]);
-            target_depth.push(data.depths.get(k).copied().unwrap_or(f32::NAN));
+            let ray = data.ray(k);
+            let (ro, rd) = (ray.origin, ray.dir);
+            targets.push(ray.colour);
+            target_depth.push(ray.depth);
             let (near, far) = box_span(&field.bounds, ro, rd).unwrap_or((0.0, 0.0));
             let td = *target_depth.last().expect("pushed above");
             // Over the occupied stretches and around the prior's depth; a ray
@@ -624,7 +669,7 @@ impl Trainer {
             let pick = pos.len() - ns + rng.random_range(0..ns);
             eik_base.push(pos[pick]);
             surf_base.push(td.is_finite().then(|| ro + td * rd));
-            surf_normal.push(data.normals.get(k).copied().filter(|n| n[0].is_finite()).map(Vec3::from));
+            surf_normal.push(ray.normal);
         }
         // Rays without a prior put their surface block on their random
         // sample: an extra eikonal point.

@@ -1,7 +1,7 @@
 //! Training views: the rays the neural SDF is fitted to, one per pixel of
 //! each posed panorama, either on its six cube faces (the paper's views,
 //! 384x384 by default) or on the ERP itself. Each view is also a `Tile`
-//! of the `RaySet`, so that the trainer can draw square patches of
+//! of the `PanoramaRays`, so that the trainer can draw square patches of
 //! neighbouring rays for the scale-and-shift-invariant depth loss.
 //!
 //! Priors are read in one layout, `DIR/depth/<stem>.exr` (distance along
@@ -9,10 +9,10 @@
 //! normals), each a 2:1 ERP of any size; a ray takes the prior pixel its
 //! bearing falls in, so the prior's size need not match the views'.
 
-use super::field::{RaySet, Tile};
+use super::field::{Ray, Rays, Tile};
 use crate::camera::{CubeFace, Erp, Pose, CUBE_FACES};
 use crate::gpu::GpuContext;
-use crate::raster::Raster;
+use crate::raster::{unpack_rgba8, PixelFormat, Raster};
 use crate::resample::{erp_to_cubemap, split_faces};
 use anyhow::{bail, Result};
 use glam::{DVec3, Vec3};
@@ -74,68 +74,145 @@ impl PriorImage {
     }
 }
 
-/// Appends the rays of one posed panorama (`img`, alpha is the mask when
-/// `masked`) to `set`, one tile per face (or one for the ERP).
-pub fn add_panorama(
-    ctx: &GpuContext,
-    set: &mut RaySet,
-    img: &Raster,
-    masked: bool,
-    pose: &Pose,
-    kind: ViewKind,
-    prior: Option<&PriorImage>,
-) -> Result<()> {
-    let centre = pose.center().as_vec3();
-    let world_from_cam = pose.rotation.transpose();
-    let push = |set: &mut RaySet, tile: &mut Tile, px: [f32; 4], bearing: DVec3| {
-        if masked && px[3] < 0.5 {
-            tile.rays.push(u32::MAX);
-            return;
-        }
-        tile.rays.push(set.origins.len() as u32);
-        set.origins.push(centre);
-        set.dirs.push((world_from_cam * bearing).as_vec3().normalize());
-        set.colors.push([px[0], px[1], px[2]]);
-        if let Some(p) = prior {
-            let (d, n) = p.along(bearing);
-            set.depths.push(d);
-            set.normals.push(n);
-        }
-    };
-    match kind {
-        ViewKind::Erp { width } => {
-            let small = crate::sfm::matcher::working_image(ctx, img, masked, width)?;
-            let erp = Erp::new(small.width, small.height);
-            let mut tile = Tile::new(small.width, small.height);
-            for y in 0..small.height {
-                for x in 0..small.width {
-                    push(set, &mut tile, small.fetch(x, y), erp.pixel_center_bearing(x, y));
-                }
-            }
-            set.tiles.push(tile);
-        }
-        ViewKind::Cube { size } => {
-            if size == 0 {
-                bail!("cube faces need a positive size");
-            }
-            // A face spans a quarter of the ERP's width: resample from a
-            // panorama no more than 4x the face, so the bilinear taps are
-            // not much finer than the face pixels.
-            let small = crate::sfm::matcher::working_image(ctx, img, masked, 4 * size)?;
-            let faces = split_faces(&erp_to_cubemap::gpu(ctx, &small, size, masked)?);
-            for (face, raster) in CUBE_FACES.iter().zip(&faces) {
-                let mut tile = Tile::new(size, size);
-                for y in 0..size {
-                    for x in 0..size {
-                        let d = face_bearing(*face, size, x, y);
-                        push(set, &mut tile, raster.fetch(x, y), d);
-                    }
-                }
-                set.tiles.push(tile);
-            }
-        }
+/// The rays of posed panoramas: per ray the pixel it comes from and its
+/// RGBA8 colour, and per pixel its ray in the tile, 12 bytes in all. Its
+/// origin, direction and priors are looked up from its view when a batch
+/// draws it, with the arithmetic that would have stored them, so they are
+/// the same bits. A 64-panorama building's 48.7 M rays take 0.58 GB here
+/// instead of 2.7 GB stored one by one (56 bytes a ray). The views keep
+/// their prior images (16 bytes a prior pixel), which is less than the
+/// per-ray priors while the priors are no larger than the views.
+#[derive(Clone, Debug, Default)]
+pub struct PanoramaRays {
+    views: Vec<PanoramaView>,
+    /// Per tile: its view, its face (cube views) and its first ray.
+    tile_views: Vec<(u32, Option<CubeFace>)>,
+    tile_first: Vec<u32>,
+    tiles: Vec<Tile>,
+    /// Per ray: its pixel's index in its tile (row-major).
+    pixels: Vec<u32>,
+    colours: Vec<u32>,
+    expected_views: usize,
+}
+
+#[derive(Clone, Debug)]
+struct PanoramaView {
+    centre: Vec3,
+    world_from_cam: glam::DMat3,
+    prior: Option<PriorImage>,
+}
+
+impl PanoramaRays {
+    /// Rays for `panoramas` views: once the first is in, room for the
+    /// others like it is reserved, so that the arrays are not grown by
+    /// doubling (which would leave up to half of them unused).
+    pub fn new(panoramas: usize) -> Self {
+        Self { expected_views: panoramas, ..Default::default() }
     }
-    Ok(())
+
+    /// Appends the rays of one posed panorama (`img`, alpha is the mask when
+    /// `masked`), one tile per face (or one for the ERP).
+    pub fn add_panorama(
+        &mut self,
+        ctx: &GpuContext,
+        img: &Raster,
+        masked: bool,
+        pose: &Pose,
+        kind: ViewKind,
+        prior: Option<PriorImage>,
+    ) -> Result<()> {
+        let view = self.push_view(pose, prior);
+        match kind {
+            ViewKind::Erp { width } => {
+                let small = crate::sfm::matcher::working_image(ctx, img, masked, width)?;
+                self.add_tile(view, None, &small, masked)?;
+            }
+            ViewKind::Cube { size } => {
+                if size == 0 {
+                    bail!("cube faces need a positive size");
+                }
+                // A face spans a quarter of the ERP's width: resample from a
+                // panorama no more than 4x the face, so the bilinear taps are
+                // not much finer than the face pixels.
+                let small = crate::sfm::matcher::working_image(ctx, img, masked, 4 * size)?;
+                let faces = split_faces(&erp_to_cubemap::gpu(ctx, &small, size, masked)?);
+                for (face, raster) in CUBE_FACES.iter().zip(&faces) {
+                    self.add_tile(view, Some(*face), raster, masked)?;
+                }
+            }
+        }
+        if self.views.len() == 1 {
+            // An estimate: a failure only means growing as usual.
+            let more = self.expected_views.saturating_sub(1).saturating_mul(self.pixels.len());
+            let _ = self.pixels.try_reserve_exact(more);
+            let _ = self.colours.try_reserve_exact(more);
+        }
+        Ok(())
+    }
+
+    fn push_view(&mut self, pose: &Pose, prior: Option<PriorImage>) -> u32 {
+        self.views.push(PanoramaView { centre: pose.center().as_vec3(), world_from_cam: pose.rotation.transpose(), prior });
+        self.views.len() as u32 - 1
+    }
+
+    fn add_tile(&mut self, view: u32, face: Option<CubeFace>, raster: &Raster, masked: bool) -> Result<()> {
+        if raster.format != PixelFormat::Rgba8 {
+            bail!("training views are RGBA8 rasters, not {:?}", raster.format);
+        }
+        // u32::MAX marks a masked pixel in the tiles.
+        if self.pixels.len() + raster.words.len() >= u32::MAX as usize {
+            bail!("training: {} rays or more; use fewer or smaller views (--face-size, --ray-width)", u32::MAX);
+        }
+        let first = self.pixels.len() as u32;
+        let mut tile = Tile::new(raster.width, raster.height);
+        for (i, &word) in raster.words.iter().enumerate() {
+            if masked && unpack_rgba8(word)[3] < 0.5 {
+                tile.rays.push(u32::MAX);
+                continue;
+            }
+            tile.rays.push(self.pixels.len() as u32);
+            self.pixels.push(i as u32);
+            self.colours.push(word);
+        }
+        self.tile_views.push((view, face));
+        self.tile_first.push(first);
+        self.tiles.push(tile);
+        Ok(())
+    }
+
+    /// Camera-frame bearing of ray `k`, and its view.
+    fn bearing(&self, k: usize) -> (DVec3, &PanoramaView) {
+        let t = self.tile_first.partition_point(|&f| f as usize <= k) - 1;
+        let (view, face) = self.tile_views[t];
+        let tile = &self.tiles[t];
+        let (x, y) = (self.pixels[k] % tile.width, self.pixels[k] / tile.width);
+        let v = &self.views[view as usize];
+        let d = match face {
+            Some(face) => face_bearing(face, tile.width, x, y),
+            None => Erp::new(tile.width, tile.height).pixel_center_bearing(x, y),
+        };
+        (d, v)
+    }
+}
+
+impl Rays for PanoramaRays {
+    fn len(&self) -> usize {
+        self.pixels.len()
+    }
+
+    fn ray(&self, k: usize) -> Ray {
+        let (bearing, v) = self.bearing(k);
+        let [r, g, b, _] = unpack_rgba8(self.colours[k]);
+        let (depth, normal) = v.prior.as_ref().map_or((f32::NAN, None), |p| {
+            let (d, n) = p.along(bearing);
+            (d, n[0].is_finite().then(|| Vec3::from(n)))
+        });
+        Ray { origin: v.centre, dir: (v.world_from_cam * bearing).as_vec3().normalize(), colour: [r, g, b], depth, normal }
+    }
+
+    fn tiles(&self) -> &[Tile] {
+        &self.tiles
+    }
 }
 
 /// Camera-frame unit bearing of a face pixel's centre.
@@ -171,6 +248,79 @@ mod tests {
         let mut holes = p.clone();
         holes.depth.iter_mut().for_each(|d| *d = 0.0);
         assert!(holes.along(DVec3::Z).0.is_nan());
+    }
+
+    #[test]
+    fn a_panorama_ray_is_what_its_pixel_and_view_give() {
+        let mut p = prior(16);
+        p.normals = Some((0..16 * 8).map(|i| if i % 5 == 0 { [f32::NAN; 3] } else { [0.0, 1.0, 0.0] }).collect());
+        let pose = Pose {
+            rotation: glam::DMat3::from_rotation_y(0.7) * glam::DMat3::from_rotation_x(0.1),
+            translation: DVec3::new(0.3, -1.0, 2.0),
+        };
+        let (erp, face) = (Raster::new(8, 4, PixelFormat::Rgba8), Raster::new(3, 3, PixelFormat::Rgba8));
+        let paint = |mut r: Raster| {
+            // Every seventh pixel masked; colours from the index.
+            r.words
+                .iter_mut()
+                .enumerate()
+                .for_each(|(i, w)| *w = u32::from_le_bytes([i as u8, 3 * i as u8, 255 - i as u8, if i % 7 == 3 { 0 } else { 255 }]));
+            r
+        };
+        let (erp, face) = (paint(erp), paint(face));
+        let other = Pose { rotation: glam::DMat3::from_rotation_z(-0.4), translation: DVec3::new(-2.0, 0.5, 0.0) };
+        let hidden = Raster::new(3, 3, PixelFormat::Rgba8); // alpha 0: no rays
+        let mut set = PanoramaRays::default();
+        let v = set.push_view(&pose, Some(p.clone()));
+        set.add_tile(v, None, &erp, true).unwrap();
+        set.add_tile(v, Some(CubeFace::PosX), &hidden, true).unwrap();
+        set.add_tile(v, Some(CubeFace::NegZ), &face, true).unwrap();
+        let w = set.push_view(&other, None);
+        set.add_tile(w, Some(CubeFace::PosY), &face, false).unwrap();
+        set.add_tile(w, Some(CubeFace::NegY), &hidden, true).unwrap();
+        let mut expected = vec![];
+        let views = [
+            (&erp, None, &pose, Some(&p), true),
+            (&face, Some(CubeFace::NegZ), &pose, Some(&p), true),
+            (&face, Some(CubeFace::PosY), &other, None, false),
+        ];
+        for (raster, face, pose, prior, masked) in views {
+            for y in 0..raster.height {
+                for x in 0..raster.width {
+                    let px = raster.fetch(x, y);
+                    if masked && px[3] < 0.5 {
+                        continue;
+                    }
+                    let b = face.map_or_else(
+                        || Erp::new(raster.width, raster.height).pixel_center_bearing(x, y),
+                        |f| face_bearing(f, raster.width, x, y),
+                    );
+                    let (depth, n) = prior.map_or((f32::NAN, [f32::NAN; 3]), |p| p.along(b));
+                    expected.push((px, pose.center().as_vec3(), (pose.rotation.transpose() * b).as_vec3().normalize(), depth, n));
+                }
+            }
+        }
+        assert_eq!(set.len(), expected.len());
+        assert_eq!(set.tiles().len(), 5);
+        assert_eq!(set.tiles()[0].rays.iter().filter(|&&r| r == u32::MAX).count(), 5, "32 pixels, every seventh from the fourth masked");
+        assert!(set.tiles()[1].rays.iter().chain(&set.tiles()[4].rays).all(|&r| r == u32::MAX));
+        for (t, tile) in set.tiles().iter().enumerate() {
+            for (i, &k) in tile.rays.iter().enumerate().filter(|(_, &k)| k != u32::MAX) {
+                assert_eq!(set.pixels[k as usize] as usize, i, "tile {t}, pixel {i}");
+            }
+        }
+        for (k, (px, origin, dir, depth, n)) in expected.into_iter().enumerate() {
+            let r = set.ray(k);
+            assert_eq!(r.origin, origin, "ray {k}");
+            assert_eq!(r.colour, [px[0], px[1], px[2]], "ray {k}");
+            assert_eq!(r.dir, dir, "ray {k}");
+            assert_eq!(r.depth.to_bits(), depth.to_bits(), "ray {k}");
+            assert_eq!(r.normal, n[0].is_finite().then(|| Vec3::from(n)), "ray {k}");
+        }
+        // Tiles map pixels back to those rays.
+        let t = &set.tiles()[1];
+        assert!(t.rays.iter().filter(|&&r| r != u32::MAX).all(|&r| set.bearing(r as usize).0.z < 0.0), "the -Z face");
+        assert!(set.add_tile(w, None, &Raster::new(2, 1, PixelFormat::F32 { channels: 4 }), false).is_err());
     }
 
     #[test]

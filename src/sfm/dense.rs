@@ -230,6 +230,8 @@ fn search_gpu_on(
     order.sort_by_key(|&i| std::cmp::Reverse(probe[i].steps));
     crate::timing::count("dense.queries_swept", order.len() as u64);
     crate::timing::count("dense.queries_probed", queries.len() as u64);
+    // NCC evaluations of the sweep (steps of the arcs, before any stride).
+    crate::timing::count("dense.sweep_steps", order.iter().map(|&i| probe[i].steps as u64).sum());
     let active: Vec<DVec3> = order.iter().map(|&i| queries[i]).collect();
     let swept = dispatch_all(ctx, img, (width, height), rel, &active, s, (base1, base2), false)?;
     let mut out = vec![NO_MATCH; queries.len()];
@@ -523,9 +525,13 @@ fn refine_gpu_on(
     if pairs.is_empty() {
         return Ok(vec![]);
     }
+    crate::timing::count("dense.refined_matches", pairs.len() as u64);
+    let t0 = std::time::Instant::now();
     let (p, pb, out) = refine_buffers(ctx, rel, width, height, pairs, r, base1, base2)?;
     ctx.run::<PatchRefine>(&p, &[img, &pb, &out], Workgroups::for_items(pairs.len() as u64, 64))?;
-    Ok(bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &out, out.size)?))
+    let refined = bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &out, out.size)?);
+    log::debug!("refined {} matches in {:.4} s", pairs.len(), t0.elapsed().as_secs_f64());
+    Ok(refined)
 }
 
 /// GPU 2D refinement of matches `(u1 in a, u2 in b)`, with `rel` = `b_from_a` framing the patches.

@@ -165,6 +165,15 @@ mod tests {
     use crate::synthetic::layout;
 
     #[test]
+    fn the_corridor_presets_hold_the_panoramas_their_names_say() {
+        for n in [8u32, 16, 32, 64] {
+            let spec = SceneSpec::preset(&format!("corridor{n}")).unwrap();
+            let (train, _) = counts(&spec, &layout::build(&spec).unwrap());
+            assert_eq!((train.iter().sum::<u32>(), spec.width), (n, 1024), "corridor{n}");
+        }
+    }
+
+    #[test]
     fn tiny_cameras_are_free_upright_and_paired() {
         let spec = SceneSpec::preset("tiny").unwrap();
         let lay = layout::build(&spec).unwrap();

@@ -244,18 +244,6 @@ mod tests {
     }
 
     #[test]
-    fn the_corridor_presets_hold_the_panoramas_their_names_say() {
-        for n in [8u32, 16, 32, 64] {
-            let spec = SceneSpec::preset(&format!("corridor{n}")).unwrap();
-            // As the camera placement counts them: each room's area times
-            // the density, rounded, at least the minimum per room.
-            let views: u32 =
-                spec.rooms.iter().map(|r| ((r.size[0] * r.size[1] * spec.views_per_m2).round() as u32).max(spec.min_views_per_room)).sum();
-            assert_eq!((views, spec.width), (n, 1024), "corridor{n}");
-        }
-    }
-
-    #[test]
     fn bad_specs_say_what_is_wrong() {
         let e = SceneSpec::parse("name = \"x\"\nrooms = []\n", "s.toml").unwrap_err();
         assert!(format!("{e:#}").contains("no [[rooms]]"), "{e:#}");

@@ -272,8 +272,11 @@ fn make_view(
     let target = match (src.pano_from_cam, src.lens) {
         (Some(r), Lens::Pinhole(pin)) => rgba8_words(crate::resample::erp_to_perspective::gpu(ctx, v.image, &pin, r, v.masked)?),
         (_, Lens::ErpRows { width, first, rows }) => {
-            let words = rgba8_words(v.image.clone());
-            words[(first * width) as usize..((first + rows) * width) as usize].to_vec()
+            let band = (first * width) as usize..((first + rows) * width) as usize;
+            match v.image.format {
+                PixelFormat::Rgba8 => v.image.words[band].to_vec(),
+                _ => rgba8_words(v.image.clone())[band].to_vec(),
+            }
         }
         _ => unreachable!("view_lenses makes cube faces and bands only"),
     };
@@ -322,7 +325,7 @@ impl<'a> TrainViews<'a> {
         let (w, h) = lenses.first().map_or((0, 0), |(_, l, _)| l.size());
         let per_pixel = (std::mem::size_of::<Fragment>() + 4 + if footprints.is_some() { 4 } else { 0 }) as u64;
         let bytes_per_view = (w as u64 * h as u64 * per_pixel).max(1);
-        let capacity = (o.view_budget / bytes_per_view).min(usize::MAX as u64) as usize;
+        let capacity = usize::try_from(o.view_budget / bytes_per_view).unwrap_or(usize::MAX);
         let mut set = Self {
             ctx,
             mesh,
