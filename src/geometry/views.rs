@@ -85,14 +85,21 @@ impl PriorImage {
 #[derive(Clone, Debug, Default)]
 pub struct PanoramaRays {
     views: Vec<PanoramaView>,
-    /// Per tile: its view, its face (cube views) and its first ray.
-    tile_views: Vec<(u32, Option<CubeFace>)>,
-    tile_first: Vec<u32>,
+    /// Per tile, in ray order: where its rays come from.
+    tile_views: Vec<TileView>,
     tiles: Vec<Tile>,
     /// Per ray: its pixel's index in its tile (row-major).
     pixels: Vec<u32>,
     colours: Vec<u32>,
     expected_views: usize,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct TileView {
+    first_ray: u32,
+    view: u32,
+    /// `None` for an ERP view.
+    face: Option<CubeFace>,
 }
 
 #[derive(Clone, Debug)]
@@ -121,6 +128,9 @@ impl PanoramaRays {
         kind: ViewKind,
         prior: Option<PriorImage>,
     ) -> Result<()> {
+        if kind == (ViewKind::Cube { size: 0 }) {
+            bail!("cube faces need a positive size");
+        }
         let view = self.push_view(pose, prior);
         match kind {
             ViewKind::Erp { width } => {
@@ -128,9 +138,6 @@ impl PanoramaRays {
                 self.add_tile(view, None, &small, masked)?;
             }
             ViewKind::Cube { size } => {
-                if size == 0 {
-                    bail!("cube faces need a positive size");
-                }
                 // A face spans a quarter of the ERP's width: resample from a
                 // panorama no more than 4x the face, so the bilinear taps are
                 // not much finer than the face pixels.
@@ -174,20 +181,19 @@ impl PanoramaRays {
             self.pixels.push(i as u32);
             self.colours.push(word);
         }
-        self.tile_views.push((view, face));
-        self.tile_first.push(first);
+        self.tile_views.push(TileView { first_ray: first, view, face });
         self.tiles.push(tile);
         Ok(())
     }
 
     /// Camera-frame bearing of ray `k`, and its view.
     fn bearing(&self, k: usize) -> (DVec3, &PanoramaView) {
-        let t = self.tile_first.partition_point(|&f| f as usize <= k) - 1;
-        let (view, face) = self.tile_views[t];
+        let t = self.tile_views.partition_point(|tv| tv.first_ray as usize <= k) - 1;
+        let tv = self.tile_views[t];
         let tile = &self.tiles[t];
         let (x, y) = (self.pixels[k] % tile.width, self.pixels[k] / tile.width);
-        let v = &self.views[view as usize];
-        let d = match face {
+        let v = &self.views[tv.view as usize];
+        let d = match tv.face {
             Some(face) => face_bearing(face, tile.width, x, y),
             None => Erp::new(tile.width, tile.height).pixel_center_bearing(x, y),
         };
