@@ -505,7 +505,14 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             let (params, qb, out_buf) = dense::sweep_buffers(ctx, &rel, w, w / 2, &queries, &s, 0, a.words.len() as u32)?;
             let groups = crate::gpu::Workgroups::for_items(queries.len() as u64, 64);
             let g = time_encoded(ctx, o.gpu_reps.min(7), 1, |enc, prof| {
-                ctx.dispatch::<DenseEpipolar>(enc, &params, &[&img, &qb, &out_buf], groups, Some(prof))?;
+                ctx.dispatch_bound::<DenseEpipolar>(
+                    enc,
+                    &Default::default(),
+                    &params,
+                    &[(&img).into(), (&qb).into(), (&out_buf).into()],
+                    groups,
+                    Some(prof),
+                )?;
                 Ok(())
             })?;
             let c = time_cpu(o.cpu_reps.min(2), || {
@@ -531,7 +538,14 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             let (params, pbuf, out_buf) = dense::refine_buffers(ctx, &rel, w, w / 2, &pairs, &r, 0, a.words.len() as u32)?;
             let groups = crate::gpu::Workgroups::for_items(pairs.len() as u64, 64);
             let g = time_encoded(ctx, o.gpu_reps.min(7), 1, |enc, prof| {
-                ctx.dispatch::<PatchRefine>(enc, &params, &[&img, &pbuf, &out_buf], groups, Some(prof))?;
+                ctx.dispatch_bound::<PatchRefine>(
+                    enc,
+                    &Default::default(),
+                    &params,
+                    &[(&img).into(), (&pbuf).into(), (&out_buf).into()],
+                    groups,
+                    Some(prof),
+                )?;
                 Ok(())
             })?;
             let c = time_cpu(o.cpu_reps.min(2), || {

@@ -20,7 +20,7 @@ struct Params {
     height: u32,
     n_queries: u32,
     max_steps: u32,
-    base1: u32,        // first word of image 1 and image 2 in `images`
+    base1: u32,        // image 1's and image 2's first texel in the RGBA8 panoramas `images` was made from (their layers: quads_base)
     base2: u32,
     patch_step: f32,   // radians between patch taps in image 1
     sweep_step: f32,   // radians between steps along the arc
@@ -43,7 +43,7 @@ struct DenseMatch {
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> images: array<vec4<u32>>; // luminance quads (common/lum_erp.wgsl)
+@group(0) @binding(1) var images: texture_2d_array<u32>; // luminance quads (common/lum_erp.wgsl)
 @group(0) @binding(2) var<storage, read> queries: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read_write> out: array<DenseMatch>;
 

@@ -1,9 +1,9 @@
 // Luminance quads: for every bilinear footprint of an RGBA8 ERP panorama,
 // the luminance and alpha of its four texels, 16 bits each, in one vec4.
-// The patch matchers (wgsl/common/lum_erp.wgsl) then fetch one vec4 per
-// bilinear sample instead of four words: on lavapipe each storage load is a
-// loop over the lanes, and the four loads were 72% of dense_epipolar's time
-// (one fetch per sample measured 2.6x faster).
+// The patch matchers (wgsl/common/lum_erp.wgsl) then fetch one texel per
+// bilinear sample instead of four words. The host copies the quads into a
+// texture, one layer per panorama, so rows here are `pitch` quads apart
+// (wgpu copies rows at multiples of 256 bytes).
 //
 // Quad (c, r) of an image, r in -1..h-1 (stored at row r + 1, so h + 1
 // rows per image), holds texels (c, r), (c + 1, r), (c, r + 1),
@@ -20,7 +20,7 @@ struct Params {
     width: u32,
     height: u32,
     images: u32,  // panoramas one after another in `src`, width * height words each
-    _pad: u32,
+    pitch: u32,   // quads from one row to the next in `quads` (>= width)
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
@@ -44,11 +44,12 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let c = i32(k % params.width);
     let r = i32(k / params.width) - 1;
     let base = image * params.width * params.height;
+    let at = (image * (params.height + 1u) + u32(r + 1)) * params.pitch + u32(c);
     let a = lum_alpha(base, c, r);
     let b = lum_alpha(base, c + 1, r);
     let d = lum_alpha(base, c, r + 1);
     let e = lum_alpha(base, c + 1, r + 1);
-    quads[i] = vec4<u32>(
+    quads[at] = vec4<u32>(
         pack2x16unorm(vec2<f32>(a.x, b.x)),
         pack2x16unorm(vec2<f32>(d.x, e.x)),
         pack2x16unorm(vec2<f32>(a.y, b.y)),

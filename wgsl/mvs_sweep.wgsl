@@ -43,7 +43,7 @@ struct Depth {
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> images: array<vec4<u32>>; // luminance quads (common/lum_erp.wgsl)
+@group(0) @binding(1) var images: texture_2d_array<u32>; // luminance quads (common/lum_erp.wgsl)
 @group(0) @binding(2) var<storage, read> sources: array<Source>;
 @group(0) @binding(3) var<storage, read> range: array<vec2<f32>>;
 @group(0) @binding(4) var<storage, read_write> out: array<Depth>;

@@ -34,7 +34,7 @@ struct Refined {
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> images: array<vec4<u32>>; // luminance quads (common/lum_erp.wgsl)
+@group(0) @binding(1) var images: texture_2d_array<u32>; // luminance quads (common/lum_erp.wgsl)
 // 2i: u1 (xyz), 2i+1: u2 (xyz)
 @group(0) @binding(2) var<storage, read> pairs: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read_write> out: array<Refined>;

@@ -25,8 +25,8 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> nodes: array<Node>;
-@group(0) @binding(2) var<storage, read> tris: array<Tri>;
+@group(0) @binding(1) var nodes: texture_2d_array<u32>;
+@group(0) @binding(2) var tris: texture_2d_array<u32>;
 // face (NO_HIT for none), then the bits of b1, b2 and the distance
 @group(0) @binding(3) var<storage, read_write> frags: array<vec4<u32>>;
 
@@ -45,7 +45,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     var out = vec4<u32>(NO_HIT, 0u, 0u, 0u);
     if hit.tri != NO_HIT {
         // Moller-Trumbore's u and v again, for the winning triangle only.
-        let tri = tris[hit.tri];
+        let tri = load_tri(hit.tri);
         let p = cross(d, tri.e2);
         let inv = 1.0 / dot(tri.e1, p);
         let s = o - tri.v0;

@@ -30,8 +30,8 @@ struct Params {
 @group(0) @binding(3) var<storage, read> vertices: array<f32>;
 // the view each face takes its colour from
 @group(0) @binding(4) var<storage, read> labels: array<u32>;
-@group(0) @binding(5) var<storage, read> nodes: array<Node>;
-@group(0) @binding(6) var<storage, read> tris: array<Tri>;
+@group(0) @binding(5) var nodes: texture_2d_array<u32>;
+@group(0) @binding(6) var tris: texture_2d_array<u32>;
 @group(0) @binding(7) var<storage, read> src: array<u32>;
 // r, g, b, coverage per texel, as f32 bits; texels of other views, and
 // texels with a coverage already, are left as they are

@@ -30,8 +30,8 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> nodes: array<Node>;
-@group(0) @binding(2) var<storage, read> tris: array<Tri>;
+@group(0) @binding(1) var nodes: texture_2d_array<u32>;
+@group(0) @binding(2) var tris: texture_2d_array<u32>;
 @group(0) @binding(3) var<storage, read> materials: array<Material>;
 @group(0) @binding(4) var<storage, read> lights: array<Light>;
 @group(0) @binding(5) var<storage, read_write> color: array<u32>;
@@ -51,7 +51,7 @@ fn shade(o: vec3<f32>, d: vec3<f32>) -> vec3<f32> {
     if hit.tri == NO_HIT {
         return vec3<f32>(0.0);
     }
-    let tri = tris[hit.tri];
+    let tri = load_tri(hit.tri);
     let p = o + d * hit.t;
     let n = oriented_normal(tri, d);
     let m = materials[tri.material];
@@ -115,7 +115,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     var nrm = vec3<f32>(0.0);
     if hit.tri != NO_HIT {
         dist = hit.t;
-        nrm = oriented_normal(tris[hit.tri], d);
+        nrm = oriented_normal(load_tri(hit.tri), d);
     }
     depth[i] = dist;
     normal[3u * i] = nrm.x;

@@ -172,6 +172,23 @@ fn override_with_the_wrong_interface_is_refused() {
         assert!(matches!(err, GpuError::ShaderInterface { .. }), "{tag}: {err}");
         std::fs::remove_dir_all(d).unwrap();
     }
+    // The patch matchers' images are a u32 texture array (Access::Texture):
+    // a storage buffer or a float texture in its place is refused.
+    let rest = "@group(0) @binding(2) var<storage, read> queries: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read_write> out: array<vec4<f32>>;
+@compute @workgroup_size(64, 1, 1)
+fn main() { out[0] = vec4<f32>(IMAGE + queries[0].x); }
+";
+    for (tag, decl, read) in [
+        ("tstor", "var<storage, read> images: array<vec4<u32>>;", "f32(images[0].x)"),
+        ("tf32", "var images: texture_2d_array<f32>;", "textureLoad(images, vec2<i32>(0), 0, 0).x"),
+    ] {
+        let src = format!("@group(0) @binding(1) {decl}\n{}", rest.replace("IMAGE", read));
+        let d = override_dir(tag, &[("dense_epipolar.wgsl", &src)]);
+        let err = context_with(&d).pipeline::<im360::sfm::dense::DenseEpipolar>().map(|_| ()).unwrap_err();
+        assert!(matches!(err, GpuError::ShaderInterface { .. }), "{tag}: {err}");
+        std::fs::remove_dir_all(d).unwrap();
+    }
     // A tile kernel's TILE x TILE workgroup is part of its contract with the host.
     let tile = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../wgsl/erp_downsample.wgsl")).unwrap();
     let dir3 = override_dir("wg", &[("erp_downsample.wgsl", &tile.replace("@workgroup_size(TILE, TILE, 1)", "@workgroup_size(16, 4, 1)"))]);
@@ -184,6 +201,22 @@ fn override_with_the_wrong_interface_is_refused() {
     assert!(err.to_string().contains("entry point"), "{err}");
     std::fs::remove_dir_all(dir).unwrap();
     std::fs::remove_dir_all(dir2).unwrap();
+}
+
+/// A buffer where the kernel reads a texture (and the reverse) is an
+/// error naming the binding, not a wgpu panic.
+#[test]
+fn a_binding_of_the_wrong_kind_is_refused() {
+    use im360::gpu::Bind;
+    use im360::sfm::dense::{DenseEpipolar, Params};
+    let ctx = ctx();
+    let buf = buffer::storage_zeroed(&ctx, "b", 64).unwrap();
+    let params: Params = bytemuck::Zeroable::zeroed();
+    let err = ctx.run_bound::<DenseEpipolar>(&params, &[(&buf).into(), (&buf).into(), (&buf).into()], Workgroups(1)).unwrap_err();
+    assert!(err.to_string().contains("binding 1 is Texture"), "{err}");
+    let tex = im360::resample::lum_quads::upload(&ctx, &[0u32; 8], 4, 2).unwrap();
+    let err = ctx.run_bound::<DenseEpipolar>(&params, &[(&tex).into(), Bind::from(&tex), (&buf).into()], Workgroups(1)).unwrap_err();
+    assert!(err.to_string().contains("binding 2 is Read"), "{err}");
 }
 
 #[test]

@@ -291,8 +291,13 @@ fn lum_quads_match_cpu_across_seam_and_poles() {
             *px = (*px & 0x00ff_ffff) | (((k * 37) % 256) as u32) << 24;
         }
         let words: Vec<u32> = imgs.iter().flat_map(|r| r.words.iter().copied()).collect();
-        let buf = lum_quads::upload(&ctx, &words, w, h).unwrap();
-        let g: Vec<[u32; 4]> = im360::gpu::buffer::readback_array(&ctx, &buf).unwrap();
+        let (buf, images) = lum_quads::quads(&ctx, &words, w, h).unwrap();
+        assert_eq!(images, 2);
+        // Rows are a texture copy's pitch apart; the padding is never read.
+        let padded: Vec<[u32; 4]> = im360::gpu::buffer::readback_array(&ctx, &buf).unwrap();
+        let pitch = im360::gpu::buffer::texture_row_pitch(w) as usize;
+        assert_eq!(padded.len(), 2 * (h as usize + 1) * pitch);
+        let g: Vec<[u32; 4]> = padded.chunks(pitch).flat_map(|row| row[..w as usize].iter().copied()).collect();
         let per = lum_quads::quads_per_image(w, h) as usize;
         assert_eq!(g.len(), 2 * per);
         for (k, img) in imgs.iter().enumerate() {
@@ -324,4 +329,5 @@ fn lum_quads_match_cpu_across_seam_and_poles() {
     }
     // Words that are not whole panoramas are an error, not a panic.
     assert!(lum_quads::upload(&ctx, &[0u32; 5], 2, 2).is_err());
+    assert!(lum_quads::upload(&ctx, &[], 2, 2).is_err());
 }

@@ -50,7 +50,7 @@ pub struct TextureArgs {
     pub mesh: Option<PathBuf>,
     /// Most faces to texture: a larger mesh is simplified first (quadric
     /// edge collapses; OUT/geometry/mesh.ply stays as it is), and never past
-    /// what the GPU's storage bindings hold (48 bytes a face)
+    /// what the GPU's bindings hold (24 bytes of uvs a face)
     #[arg(long, default_value_t = 1_000_000)]
     pub max_faces: usize,
     /// The atlas's largest side, texels
@@ -190,8 +190,9 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
             ctx.max_binding_size() >> 20
         );
     }
-    // The BVH's triangles are one storage binding.
-    let fit = (ctx.max_binding_size() / std::mem::size_of::<im360::synthetic::bvh::GpuTri>() as u64) as usize;
+    // The faces' uvs (six f32 a face) are the largest per-face storage
+    // binding; the BVH is textures of its own capacity.
+    let fit = ((ctx.max_binding_size() / 24) as usize).min(im360::synthetic::bvh::gpu_capacity(&ctx));
     let t0 = Instant::now();
     let simplified = simplify(mesh, a.max_faces.min(fit))?;
     let simplification = (simplified.mesh.faces.len() < simplified.from_faces).then(|| {
@@ -201,7 +202,7 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
             simplified.mesh.faces.len(),
             t0.elapsed().as_secs_f64(),
             1e3 * simplified.error,
-            if fit < a.max_faces { format!("; {fit} faces is what one storage binding of this GPU holds") } else { String::new() }
+            if fit < a.max_faces { format!("; {fit} faces is what this GPU's per-face bindings and BVH textures hold") } else { String::new() }
         );
         serde_json::json!({"from_faces": simplified.from_faces, "faces": simplified.mesh.faces.len(), "error": simplified.error, "seconds": t0.elapsed().as_secs_f64()})
     });

@@ -93,7 +93,7 @@ impl Kernel for MvsSweep {
     const SPEC: KernelSpec = KernelSpec {
         name: "mvs_sweep",
         entry: "main",
-        storage: &[Access::Read, Access::Read, Access::Read, Access::ReadWrite],
+        storage: &[Access::Texture, Access::Read, Access::Read, Access::ReadWrite],
         workgroup: Some([64, 1, 1]),
     };
     type Params = SweepParams;
@@ -155,7 +155,7 @@ fn tangent_a(u: DVec3) -> DVec3 {
 /// One sweep dispatch with its buffers (the bench times `encode` alone).
 pub struct SweepJob {
     params: SweepParams,
-    images: buffer::GpuBuffer,
+    images: buffer::GpuTexture,
     sources: buffer::GpuBuffer,
     range: buffer::GpuBuffer,
     out: buffer::GpuBuffer,
@@ -181,7 +181,7 @@ impl SweepJob {
     #[allow(clippy::too_many_arguments)]
     fn on(
         ctx: &GpuContext,
-        images: buffer::GpuBuffer,
+        images: buffer::GpuTexture,
         sources: buffer::GpuBuffer,
         range: buffer::GpuBuffer,
         width: u32,
@@ -210,7 +210,8 @@ impl SweepJob {
 
     pub fn encode(&self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, prof: Option<&mut Profiler>) -> Result<()> {
         let groups = Workgroups::for_items(self.params.n_pixels as u64, 64);
-        ctx.dispatch::<MvsSweep>(enc, &self.params, &[&self.images, &self.sources, &self.range, &self.out], groups, prof)?;
+        let binds = [(&self.images).into(), (&self.sources).into(), (&self.range).into(), (&self.out).into()];
+        ctx.dispatch_bound::<MvsSweep>(enc, &Default::default(), &self.params, &binds, groups, prof)?;
         Ok(())
     }
 
@@ -617,7 +618,7 @@ pub fn estimate(
     let coarse: Vec<Raster> = images.iter().map(|i| crate::resample::erp_downsample::gpu(ctx, i, true)).collect::<Result<_>>()?;
     let (cw, ch) = (coarse[0].width, coarse[0].height);
     // Luminance quads (wgsl/common/lum_erp.wgsl); bases stay image index times width * height.
-    let upload = |set: &[Raster]| -> Result<buffer::GpuBuffer> {
+    let upload = |set: &[Raster]| -> Result<buffer::GpuTexture> {
         let words: Vec<u32> = set.iter().flat_map(|r| r.words.iter().copied()).collect();
         crate::resample::lum_quads::upload(ctx, &words, set[0].width, set[0].height)
     };

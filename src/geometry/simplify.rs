@@ -1,8 +1,8 @@
 //! Mesh simplification before texturing. Marching cubes tessellates a flat
 //! wall as finely as a chair leg, so an office at a 4 cm voxel is 3 M
 //! faces, most of them coplanar. Texturing time, the atlas's chart count and
-//! the GPU's BVH binding (48 bytes a triangle, one storage binding) all grow
-//! with faces, not with detail; quadric edge collapses (meshoptimizer's,
+//! the GPU's per-face bindings (the face uvs, 24 bytes a face, in one
+//! storage binding) all grow with faces, not with detail; quadric edge collapses (meshoptimizer's,
 //! through the `meshopt` crate) remove the faces that carry no shape first.
 
 use crate::export::ply::Mesh;

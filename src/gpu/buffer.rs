@@ -1,5 +1,6 @@
-//! Upload and readback. Storage buffers larger than the adapter's binding
-//! limit are refused at bind time (`registry::bind`), with the kernel named.
+//! Upload and readback, and the read-only textures of `Access::Texture`.
+//! Storage buffers larger than the adapter's binding limit are refused at
+//! bind time (`GpuContext::dispatch_bound`), with the kernel named.
 
 use super::{error::GpuError, GpuContext};
 use wgpu::util::DeviceExt;
@@ -138,4 +139,119 @@ pub fn readback_words(ctx: &GpuContext, buf: &GpuBuffer) -> Result<Vec<u32>, Gpu
 /// The whole logical length of `buf` as an array of `T`.
 pub fn readback_array<T: bytemuck::Pod>(ctx: &GpuContext, buf: &GpuBuffer) -> Result<Vec<T>, GpuError> {
     Ok(bytemuck::pod_collect_to_vec(&readback(ctx, buf, buf.size)?))
+}
+
+/// A read-only 2D array texture of `Rgba32Uint` texels, bound as
+/// `Access::Texture`.
+#[derive(Clone)]
+pub struct GpuTexture {
+    pub texture: wgpu::Texture,
+    pub view: wgpu::TextureView,
+}
+
+/// Bytes per texel of a `GpuTexture`.
+const TEXEL_BYTES: u32 = 16;
+
+/// Texels per row a buffer must hold for `texture_from_buffer`: wgpu copies
+/// rows at a pitch that is a multiple of 256 bytes.
+pub fn texture_row_pitch(width: u32) -> u32 {
+    width.next_multiple_of(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT / TEXEL_BYTES)
+}
+
+/// `layers` images of `width` x `height` `vec4<u32>` texels from `src`,
+/// whose rows are `texture_row_pitch(width)` texels apart, layer after layer.
+pub fn texture_from_buffer(
+    ctx: &GpuContext,
+    label: &str,
+    src: &wgpu::Buffer,
+    width: u32,
+    height: u32,
+    layers: u32,
+) -> Result<GpuTexture, GpuError> {
+    let (max_side, max_layers) = (ctx.limits.max_texture_dimension_2d, ctx.limits.max_texture_array_layers);
+    if width == 0 || height == 0 || layers == 0 || width > max_side || height > max_side || layers > max_layers {
+        return Err(GpuError::Wgpu {
+            what: format!("texture {label}"),
+            message: format!(
+                "{layers} images of {width}x{height}: this adapter takes 1 to {max_side} texels a side and 1 to {max_layers} images; use smaller or fewer images"
+            ),
+        });
+    }
+    let size = wgpu::Extent3d { width, height, depth_or_array_layers: layers };
+    let texture = ctx.device.create_texture(&wgpu::TextureDescriptor {
+        label: Some(label),
+        size,
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format: wgpu::TextureFormat::Rgba32Uint,
+        usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+        view_formats: &[],
+    });
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    enc.copy_buffer_to_texture(
+        wgpu::TexelCopyBufferInfo {
+            buffer: src,
+            layout: wgpu::TexelCopyBufferLayout {
+                offset: 0,
+                bytes_per_row: Some(texture_row_pitch(width) * TEXEL_BYTES),
+                rows_per_image: Some(height),
+            },
+        },
+        texture.as_image_copy(),
+        size,
+    );
+    ctx.submit_checked(label, enc)?;
+    let view =
+        texture.create_view(&wgpu::TextureViewDescriptor { dimension: Some(wgpu::TextureViewDimension::D2Array), ..Default::default() });
+    Ok(GpuTexture { texture, view })
+}
+
+/// Texels per row of `upload_texels`' textures (`TEXEL_ROW` in the kernels
+/// that read them, e.g. `wgsl/common/bvh.wgsl`).
+pub const TEXEL_ROW: u32 = 4096;
+
+/// `words`, four to a texel, as a one-layer texture of `TEXEL_ROW`-wide
+/// rows (texel `i` at column `i % TEXEL_ROW`, row `i / TEXEL_ROW`): tables
+/// that lanes read at scattered places, as `Access::Texture`. An empty
+/// table gets one zero texel, since a texture cannot be empty.
+pub fn upload_texels(ctx: &GpuContext, label: &str, words: &[u32]) -> Result<GpuTexture, GpuError> {
+    if !words.len().is_multiple_of(4) {
+        return Err(GpuError::Wgpu {
+            what: format!("texture {label}"),
+            message: format!("{} words are not whole texels of four", words.len()),
+        });
+    }
+    let n = (words.len() / 4).max(1) as u64;
+    let width = n.min(TEXEL_ROW as u64) as u32;
+    let height = u32::try_from(n.div_ceil(TEXEL_ROW as u64)).unwrap_or(u32::MAX);
+    let max_side = ctx.limits.max_texture_dimension_2d;
+    if height > max_side || width > max_side {
+        return Err(GpuError::Wgpu {
+            what: format!("texture {label}"),
+            message: format!("{n} texels in rows of {width}: {height} rows; this adapter's textures take {max_side} texels a side"),
+        });
+    }
+    let mut data = words.to_vec();
+    data.resize(width as usize * height as usize * 4, 0);
+    let size = wgpu::Extent3d { width, height, depth_or_array_layers: 1 };
+    let texture = ctx.device.create_texture(&wgpu::TextureDescriptor {
+        label: Some(label),
+        size,
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format: wgpu::TextureFormat::Rgba32Uint,
+        usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+        view_formats: &[],
+    });
+    ctx.queue.write_texture(
+        texture.as_image_copy(),
+        bytemuck::cast_slice(&data),
+        wgpu::TexelCopyBufferLayout { offset: 0, bytes_per_row: Some(width * TEXEL_BYTES), rows_per_image: Some(height) },
+        size,
+    );
+    let view =
+        texture.create_view(&wgpu::TextureViewDescriptor { dimension: Some(wgpu::TextureViewDimension::D2Array), ..Default::default() });
+    Ok(GpuTexture { texture, view })
 }

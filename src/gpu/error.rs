@@ -41,7 +41,7 @@ pub enum GpuError {
     )]
     BindingTooLarge { kernel: &'static str, binding: u32, size: u64, limit: u64 },
 
-    #[error("{kernel}: expected {expected} storage buffers, got {got}")]
+    #[error("{kernel}: expected {expected} bindings after the params uniform, got {got}")]
     BindingCount { kernel: &'static str, expected: usize, got: usize },
 
     #[error("{what}: {message}")]

@@ -2,9 +2,10 @@
 //! parameter struct and its bindings in declared order.
 //!
 //! Binding convention (group 0): binding 0 is the kernel's `Params` uniform;
-//! bindings 1.. are buffers, in the order of `KernelSpec::storage`: storage
-//! buffers, or uniform blocks for small tables that every invocation walks
-//! in step (`Access::Uniform`).
+//! bindings 1.. follow `KernelSpec::storage`: storage buffers, uniform
+//! blocks for small tables that every invocation walks in step
+//! (`Access::Uniform`), or read-only textures for images sampled at
+//! scattered places (`Access::Texture`).
 //! The registry checks the WGSL's own declarations against this at load, so
 //! a swapped-in shader with the wrong interface is refused with a message,
 //! not a driver crash.
@@ -23,6 +24,38 @@ pub enum Access {
     /// with a branch per lane (Mesa 22, `emit_load_mem`), which was 95% of
     /// `p3p_score`'s time.
     Uniform,
+    /// A read-only `texture_2d_array<u32>` (`Rgba32Uint` texels, see
+    /// `buffer::GpuTexture`), read with `textureLoad`. For images that every
+    /// lane samples somewhere else: llvmpipe fetches texels with a
+    /// branch-free gather, where a storage load is the per-lane loop above
+    /// (the patch matchers' images: 94% of `dense_epipolar`'s time was its
+    /// storage loads). GPUs cache textures for 2D locality too.
+    Texture,
+}
+
+/// What a dispatch binds at one of `KernelSpec::storage`'s slots.
+#[derive(Clone, Copy)]
+pub enum Bind<'a> {
+    Buffer(&'a wgpu::Buffer),
+    Texture(&'a wgpu::TextureView),
+}
+
+impl<'a> From<&'a wgpu::Buffer> for Bind<'a> {
+    fn from(b: &'a wgpu::Buffer) -> Self {
+        Bind::Buffer(b)
+    }
+}
+
+impl<'a> From<&'a super::GpuBuffer> for Bind<'a> {
+    fn from(b: &'a super::GpuBuffer) -> Self {
+        Bind::Buffer(&b.buffer)
+    }
+}
+
+impl<'a> From<&'a super::buffer::GpuTexture> for Bind<'a> {
+    fn from(t: &'a super::buffer::GpuTexture) -> Self {
+        Bind::Texture(&t.view)
+    }
 }
 
 #[derive(Clone, Copy, Debug)]

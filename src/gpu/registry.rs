@@ -6,7 +6,7 @@
 //! wgpu panic.
 
 use super::error::{GpuError, Result};
-use super::kernel::{Access, Constants, Kernel, KernelSpec, Workgroups};
+use super::kernel::{Access, Bind, Constants, Kernel, KernelSpec, Workgroups};
 use super::profiler::Profiler;
 use super::source::{Preprocessed, ShaderSources};
 use super::GpuContext;
@@ -115,12 +115,15 @@ fn check_interface(spec: &KernelSpec, module: &naga::Module, file: &str) -> Resu
                 _ => false,
             },
             (i, naga::AddressSpace::Uniform) => spec.storage.get(i as usize - 1) == Some(&Access::Uniform),
+            (i, naga::AddressSpace::Handle) => {
+                spec.storage.get(i as usize - 1) == Some(&Access::Texture) && is_u32_texture_array(&module.types[var.ty].inner)
+            }
             _ => false,
         };
         if !ok {
             return Err(err(format!(
                 "`{name}` at @binding({}) does not match the host's layout: binding 0 is the params uniform, \
-                 then {} buffers ({:?})",
+                 then {} bindings ({:?})",
                 b.binding,
                 spec.storage.len(),
                 spec.storage
@@ -136,6 +139,33 @@ fn check_interface(spec: &KernelSpec, module: &naga::Module, file: &str) -> Resu
         }
     }
     Ok(ep.workgroup_size)
+}
+
+/// `texture_2d_array<u32>`, the one texture type `Access::Texture` binds.
+fn is_u32_texture_array(t: &naga::TypeInner) -> bool {
+    matches!(
+        t,
+        naga::TypeInner::Image {
+            dim: naga::ImageDimension::D2,
+            arrayed: true,
+            class: naga::ImageClass::Sampled { kind: naga::ScalarKind::Uint, multi: false }
+        }
+    )
+}
+
+/// The layout entry of `KernelSpec::storage[i]`.
+fn layout_entry(i: usize, a: Access) -> wgpu::BindGroupLayoutEntry {
+    let buffer = |ty| wgpu::BindingType::Buffer { ty, has_dynamic_offset: false, min_binding_size: None };
+    let ty = match a {
+        Access::Uniform => buffer(wgpu::BufferBindingType::Uniform),
+        Access::Read | Access::ReadWrite => buffer(wgpu::BufferBindingType::Storage { read_only: a == Access::Read }),
+        Access::Texture => wgpu::BindingType::Texture {
+            sample_type: wgpu::TextureSampleType::Uint,
+            view_dimension: wgpu::TextureViewDimension::D2Array,
+            multisampled: false,
+        },
+    };
+    wgpu::BindGroupLayoutEntry { binding: i as u32 + 1, visibility: wgpu::ShaderStages::COMPUTE, ty, count: None }
 }
 
 impl KernelRegistry {
@@ -169,21 +199,7 @@ impl KernelRegistry {
             ty: wgpu::BindingType::Buffer { ty: wgpu::BufferBindingType::Uniform, has_dynamic_offset: false, min_binding_size: None },
             count: None,
         }];
-        for (i, a) in spec.storage.iter().enumerate() {
-            entries.push(wgpu::BindGroupLayoutEntry {
-                binding: i as u32 + 1,
-                visibility: wgpu::ShaderStages::COMPUTE,
-                ty: wgpu::BindingType::Buffer {
-                    ty: match a {
-                        Access::Uniform => wgpu::BufferBindingType::Uniform,
-                        _ => wgpu::BufferBindingType::Storage { read_only: *a == Access::Read },
-                    },
-                    has_dynamic_offset: false,
-                    min_binding_size: None,
-                },
-                count: None,
-            });
-        }
+        entries.extend(spec.storage.iter().enumerate().map(|(i, a)| layout_entry(i, *a)));
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(spec.name), entries: &entries });
         let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
@@ -247,20 +263,23 @@ impl GpuContext {
         groups: Workgroups,
         profiler: Option<&mut Profiler>,
     ) -> Result<()> {
+        let binds: Vec<Bind> = storage.iter().map(|b| Bind::Buffer(b)).collect();
+        self.dispatch_bound::<K>(encoder, constants, params, &binds, groups, profiler)
+    }
+
+    /// `dispatch_with` for kernels that bind textures as well as buffers.
+    pub fn dispatch_bound<K: Kernel>(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        constants: &Constants,
+        params: &K::Params,
+        binds: &[Bind],
+        groups: Workgroups,
+        profiler: Option<&mut Profiler>,
+    ) -> Result<()> {
         let spec = K::SPEC;
         let p = self.pipeline_with::<K>(constants)?;
-        if storage.len() != spec.storage.len() {
-            return Err(GpuError::BindingCount { kernel: spec.name, expected: spec.storage.len(), got: storage.len() });
-        }
-        for (i, (b, a)) in storage.iter().zip(spec.storage).enumerate() {
-            let limit = match a {
-                Access::Uniform => self.limits.max_uniform_buffer_binding_size,
-                _ => self.max_binding_size(),
-            };
-            if b.size() > limit {
-                return Err(GpuError::BindingTooLarge { kernel: spec.name, binding: i as u32 + 1, size: b.size(), limit });
-            }
-        }
+        self.check_binds(spec, binds)?;
         let max = self.limits.max_compute_workgroups_per_dimension;
         let [x, y, z] = groups.fold(max).ok_or_else(|| GpuError::Wgpu {
             what: spec.name.to_string(),
@@ -273,8 +292,12 @@ impl GpuContext {
             usage: wgpu::BufferUsages::UNIFORM,
         });
         let mut entries = vec![wgpu::BindGroupEntry { binding: 0, resource: ubuf.as_entire_binding() }];
-        for (i, b) in storage.iter().enumerate() {
-            entries.push(wgpu::BindGroupEntry { binding: i as u32 + 1, resource: b.as_entire_binding() });
+        for (i, b) in binds.iter().enumerate() {
+            let resource = match b {
+                Bind::Buffer(b) => b.as_entire_binding(),
+                Bind::Texture(v) => wgpu::BindingResource::TextureView(v),
+            };
+            entries.push(wgpu::BindGroupEntry { binding: i as u32 + 1, resource });
         }
         let bind =
             self.device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some(spec.name), layout: &p.layout, entries: &entries });
@@ -288,10 +311,46 @@ impl GpuContext {
         Ok(())
     }
 
+    /// Counts, kinds and sizes of `binds` against `spec`.
+    fn check_binds(&self, spec: KernelSpec, binds: &[Bind]) -> Result<()> {
+        if binds.len() != spec.storage.len() {
+            return Err(GpuError::BindingCount { kernel: spec.name, expected: spec.storage.len(), got: binds.len() });
+        }
+        for (i, (b, a)) in binds.iter().zip(spec.storage).enumerate() {
+            let limit = match a {
+                Access::Uniform => self.limits.max_uniform_buffer_binding_size,
+                _ => self.max_binding_size(),
+            };
+            match (b, a) {
+                (Bind::Buffer(b), Access::Read | Access::ReadWrite | Access::Uniform) if b.size() > limit => {
+                    return Err(GpuError::BindingTooLarge { kernel: spec.name, binding: i as u32 + 1, size: b.size(), limit });
+                }
+                (Bind::Buffer(_), Access::Read | Access::ReadWrite | Access::Uniform) | (Bind::Texture(_), Access::Texture) => {}
+                _ => {
+                    return Err(GpuError::Wgpu {
+                        what: spec.name.to_string(),
+                        message: format!(
+                            "binding {} is {a:?}, and a {} was given",
+                            i + 1,
+                            if let Bind::Texture(_) = b { "texture" } else { "buffer" }
+                        ),
+                    })
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// Dispatch one kernel, submit and wait.
     pub fn run<K: Kernel>(&self, params: &K::Params, storage: &[&wgpu::Buffer], groups: Workgroups) -> Result<()> {
+        let binds: Vec<Bind> = storage.iter().map(|b| Bind::Buffer(b)).collect();
+        self.run_bound::<K>(params, &binds, groups)
+    }
+
+    /// `run` for kernels that bind textures as well as buffers.
+    pub fn run_bound<K: Kernel>(&self, params: &K::Params, binds: &[Bind], groups: Workgroups) -> Result<()> {
         let mut enc = self.device.create_command_encoder(&Default::default());
-        self.dispatch::<K>(&mut enc, params, storage, groups, None)?;
+        self.dispatch_bound::<K>(&mut enc, &Constants::default(), params, binds, groups, None)?;
         self.submit_checked(K::SPEC.name, enc)
     }
 

@@ -4,7 +4,7 @@
 //! bilinear sample is one fetch. With the CPU twin of one quad's entries
 //! (`lum_texel`), which the CPU references of the matchers sample through.
 
-use crate::gpu::{self, Access, GpuBuffer, GpuContext, Kernel, KernelSpec, Workgroups};
+use crate::gpu::{self, Access, GpuBuffer, GpuContext, GpuTexture, Kernel, KernelSpec, Workgroups};
 use crate::raster::Raster;
 use anyhow::{ensure, Result};
 
@@ -17,7 +17,8 @@ pub struct Params {
     pub width: u32,
     pub height: u32,
     pub images: u32,
-    pub _pad: u32,
+    /// Quads from one row to the next in the output (`gpu::buffer::texture_row_pitch`).
+    pub pitch: u32,
 }
 
 pub struct LumQuads;
@@ -32,20 +33,35 @@ pub fn quads_per_image(width: u32, height: u32) -> u64 {
 }
 
 /// The quads of `words`: RGBA8 panoramas of `width` x `height`, one after
-/// another, as one storage buffer for kernels importing `lum_erp`.
-pub fn upload(ctx: &GpuContext, words: &[u32], width: u32, height: u32) -> Result<GpuBuffer> {
+/// another, as a texture for kernels importing `lum_erp`, one layer per panorama.
+pub fn upload(ctx: &GpuContext, words: &[u32], width: u32, height: u32) -> Result<GpuTexture> {
+    let (buf, images) = quads(ctx, words, width, height)?;
+    Ok(gpu::buffer::texture_from_buffer(ctx, "luminance quads", &buf, width, height + 1, images)?)
+}
+
+/// The quads of `words` in a storage buffer, `height + 1` rows of
+/// `gpu::buffer::texture_row_pitch(width)` quads per panorama, and the
+/// number of panoramas.
+pub fn quads(ctx: &GpuContext, words: &[u32], width: u32, height: u32) -> Result<(GpuBuffer, u32)> {
     let texels = width as usize * height as usize;
     ensure!(
-        texels > 0 && words.len().is_multiple_of(texels),
+        texels > 0 && !words.is_empty() && words.len().is_multiple_of(texels),
         "luminance quads: {} words are not whole {width}x{height} panoramas",
         words.len()
     );
     let images = (words.len() / texels) as u32;
+    let (side, layers) = (ctx.limits.max_texture_dimension_2d, ctx.limits.max_texture_array_layers);
+    ensure!(
+        width <= side && height < side,
+        "luminance quads: {width}x{height} panoramas are larger than this GPU's textures ({side} texels a side); use a smaller working width"
+    );
+    ensure!(images <= layers, "luminance quads: {images} panoramas at once, and this GPU's textures hold {layers}; use fewer at a time");
     let src = gpu::buffer::upload_words(ctx, "rgba8 panoramas", words)?;
+    let pitch = gpu::buffer::texture_row_pitch(width);
     let n = images as u64 * quads_per_image(width, height);
-    let out = gpu::buffer::storage_zeroed(ctx, "luminance quads", n * 16)?;
-    ctx.run::<LumQuads>(&Params { width, height, images, _pad: 0 }, &[&src, &out], Workgroups::for_items(n, 64))?;
-    Ok(out)
+    let out = gpu::buffer::storage_zeroed(ctx, "luminance quads", n / width as u64 * pitch as u64 * 16)?;
+    ctx.run::<LumQuads>(&Params { width, height, images, pitch }, &[&src, &out], Workgroups::for_items(n, 64))?;
+    Ok((out, images))
 }
 
 /// The 16-bit unorm code of `x`, as `pack2x16unorm` rounds it (to nearest;

@@ -68,7 +68,7 @@ impl Kernel for DenseEpipolar {
     const SPEC: KernelSpec = KernelSpec {
         name: "dense_epipolar",
         entry: "main",
-        storage: &[Access::Read, Access::Read, Access::ReadWrite],
+        storage: &[Access::Texture, Access::Read, Access::ReadWrite],
         workgroup: Some([64, 1, 1]),
     };
     type Params = Params;
@@ -106,7 +106,7 @@ pub struct ImagePair<'a> {
 impl ImagePair<'_> {
     /// The luminance quads of both panoramas, `a` then `b` (`b`'s base is
     /// `a.words.len()`, see `wgsl/common/lum_erp.wgsl`).
-    pub fn upload(&self, ctx: &GpuContext) -> Result<gpu::GpuBuffer> {
+    pub fn upload(&self, ctx: &GpuContext) -> Result<gpu::GpuTexture> {
         self.check()?;
         let mut words = self.a.words.clone();
         words.extend_from_slice(&self.b.words);
@@ -186,7 +186,7 @@ pub fn sweep_buffers(
 #[allow(clippy::too_many_arguments)]
 pub fn dispatch_all(
     ctx: &GpuContext,
-    img: &gpu::GpuBuffer,
+    img: &gpu::GpuTexture,
     (width, height): (u32, u32),
     rel: &Pose,
     queries: &[DVec3],
@@ -202,7 +202,7 @@ pub fn dispatch_all(
     }
     let (mut p, qb, out) = sweep_buffers(ctx, rel, width, height, queries, s, base1, base2)?;
     p.probe = probe as u32;
-    ctx.run::<DenseEpipolar>(&p, &[img, &qb, &out], Workgroups::for_items(queries.len() as u64, 64))?;
+    ctx.run_bound::<DenseEpipolar>(&p, &[img.into(), (&qb).into(), (&out).into()], Workgroups::for_items(queries.len() as u64, 64))?;
     Ok(bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &out, out.size)?))
 }
 
@@ -216,7 +216,7 @@ const NO_MATCH: SweepResult = SweepResult { dir: [0.0; 4], second: -1.0, alpha: 
 #[allow(clippy::too_many_arguments)]
 fn search_gpu_on(
     ctx: &GpuContext,
-    img: &gpu::GpuBuffer,
+    img: &gpu::GpuTexture,
     width: u32,
     height: u32,
     rel: &Pose,
@@ -451,7 +451,7 @@ impl Kernel for PatchRefine {
     const SPEC: KernelSpec = KernelSpec {
         name: "patch_refine",
         entry: "main",
-        storage: &[Access::Read, Access::Read, Access::ReadWrite],
+        storage: &[Access::Texture, Access::Read, Access::ReadWrite],
         workgroup: Some([64, 1, 1]),
     };
     type Params = RefineParams;
@@ -513,7 +513,7 @@ pub fn refine_buffers(
 #[allow(clippy::too_many_arguments)]
 fn refine_gpu_on(
     ctx: &GpuContext,
-    img: &gpu::GpuBuffer,
+    img: &gpu::GpuTexture,
     width: u32,
     height: u32,
     rel: &Pose,
@@ -528,7 +528,7 @@ fn refine_gpu_on(
     crate::timing::count("dense.refined_matches", pairs.len() as u64);
     let t0 = std::time::Instant::now();
     let (p, pb, out) = refine_buffers(ctx, rel, width, height, pairs, r, base1, base2)?;
-    ctx.run::<PatchRefine>(&p, &[img, &pb, &out], Workgroups::for_items(pairs.len() as u64, 64))?;
+    ctx.run_bound::<PatchRefine>(&p, &[img.into(), (&pb).into(), (&out).into()], Workgroups::for_items(pairs.len() as u64, 64))?;
     let refined = bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &out, out.size)?);
     log::debug!("refined {} matches in {:.4} s", pairs.len(), t0.elapsed().as_secs_f64());
     Ok(refined)
@@ -701,7 +701,7 @@ impl DensePair {
 /// by all of the pair's candidate poses.
 pub struct Working<'a> {
     ctx: &'a GpuContext,
-    img: gpu::GpuBuffer,
+    img: gpu::GpuTexture,
     width: u32,
     height: u32,
     base_b: u32,

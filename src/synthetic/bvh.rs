@@ -36,6 +36,32 @@ pub struct Bvh {
     pub tris: Vec<GpuTri>,
 }
 
+/// A `Bvh` as the kernels read it (`wgsl/common/bvh.wgsl`): nodes and
+/// triangles as textures (`Access::Texture`), since the lanes of a group
+/// walk different nodes.
+#[derive(Clone)]
+pub struct GpuBvh {
+    pub nodes: crate::gpu::GpuTexture,
+    pub tris: crate::gpu::GpuTexture,
+}
+
+/// Most triangles a `GpuBvh` holds on `ctx`: its nodes (up to two a
+/// triangle, two texels each) fill `TEXEL_ROW`-wide rows up to the
+/// adapter's texture side.
+pub fn gpu_capacity(ctx: &crate::gpu::GpuContext) -> usize {
+    (crate::gpu::buffer::TEXEL_ROW as u64 * ctx.limits.max_texture_dimension_2d as u64 / 4) as usize
+}
+
+impl Bvh {
+    pub fn upload(&self, ctx: &crate::gpu::GpuContext) -> Result<GpuBvh, crate::gpu::GpuError> {
+        use crate::gpu::buffer::upload_texels;
+        Ok(GpuBvh {
+            nodes: upload_texels(ctx, "bvh nodes", bytemuck::cast_slice(&self.nodes))?,
+            tris: upload_texels(ctx, "bvh triangles", bytemuck::cast_slice(&self.tris))?,
+        })
+    }
+}
+
 /// Traversal stack depth of the shader; `build` checks the tree fits.
 pub const STACK: usize = 64;
 

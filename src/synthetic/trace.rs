@@ -2,7 +2,7 @@
 //! ray's distance and world normal. `cpu` is the reference: the same BVH
 //! traversal (`bvh.rs`), materials (`materials.rs`) and shading, in f32.
 
-use super::bvh::{Bvh, GpuTri};
+use super::bvh::{Bvh, GpuBvh, GpuTri};
 use super::layout::Light;
 use super::materials::{self, Material};
 use crate::camera::erp::bearing_f32 as erp_bearing;
@@ -49,7 +49,7 @@ impl Kernel for TraceErp {
     const SPEC: KernelSpec = KernelSpec {
         name: "trace_erp",
         entry: "main",
-        storage: &[Access::Read, Access::Read, Access::Read, Access::Read, Access::ReadWrite, Access::ReadWrite, Access::ReadWrite],
+        storage: &[Access::Texture, Access::Texture, Access::Read, Access::Read, Access::ReadWrite, Access::ReadWrite, Access::ReadWrite],
         workgroup: Some([TILE, TILE, 1]),
     };
     type Params = Params;
@@ -73,8 +73,7 @@ pub struct SceneData<'a> {
 
 /// The scene uploaded once, rendered from many poses.
 pub struct GpuScene {
-    nodes: GpuBuffer,
-    tris: GpuBuffer,
+    bvh: GpuBvh,
     materials: GpuBuffer,
     lights: GpuBuffer,
     n_lights: u32,
@@ -91,8 +90,7 @@ impl GpuScene {
             bail!("trace_erp: a triangle refers to a material that does not exist");
         }
         Ok(Self {
-            nodes: gpu::buffer::upload_array(ctx, "bvh nodes", &s.bvh.nodes)?,
-            tris: gpu::buffer::upload_array(ctx, "bvh tris", &s.bvh.tris)?,
+            bvh: s.bvh.upload(ctx)?,
             materials: gpu::buffer::upload_array(ctx, "materials", s.materials)?,
             lights: gpu::buffer::upload_array(ctx, "lights", &gpu_lights(s.lights))?,
             n_lights: s.lights.len() as u32,
@@ -135,10 +133,19 @@ impl GpuScene {
         let depth = gpu::buffer::storage_zeroed(ctx, "depth", n * 4)?;
         let normal = gpu::buffer::storage_zeroed(ctx, "normal", n * 12)?;
         let mut enc = ctx.device.create_command_encoder(&Default::default());
-        ctx.dispatch::<TraceErp>(
+        ctx.dispatch_bound::<TraceErp>(
             &mut enc,
+            &Default::default(),
             &params,
-            &[&self.nodes, &self.tris, &self.materials, &self.lights, &color, &depth, &normal],
+            &[
+                (&self.bvh.nodes).into(),
+                (&self.bvh.tris).into(),
+                (&self.materials).into(),
+                (&self.lights).into(),
+                (&color).into(),
+                (&depth).into(),
+                (&normal).into(),
+            ],
             Workgroups(tiles_per_layer as u64),
             None,
         )?;

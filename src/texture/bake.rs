@@ -12,7 +12,7 @@ use crate::export::ply::Mesh;
 use crate::gpu::{self, Access, GpuBuffer, GpuContext, Kernel, KernelSpec, Profiler, Workgroups};
 use crate::raster::{PixelFormat, Raster};
 use crate::resample::{sample, RasterDesc};
-use crate::synthetic::bvh::Bvh;
+use crate::synthetic::bvh::{Bvh, GpuBvh};
 use anyhow::{bail, Result};
 
 /// A face's label when no view sees it.
@@ -46,7 +46,16 @@ impl Kernel for TextureBake {
     const SPEC: KernelSpec = KernelSpec {
         name: "texture_bake",
         entry: "main",
-        storage: &[Access::Read, Access::Read, Access::Read, Access::Read, Access::Read, Access::Read, Access::Read, Access::ReadWrite],
+        storage: &[
+            Access::Read,
+            Access::Read,
+            Access::Read,
+            Access::Read,
+            Access::Texture,
+            Access::Texture,
+            Access::Read,
+            Access::ReadWrite,
+        ],
         workgroup: None,
     };
     type Params = Params;
@@ -127,8 +136,7 @@ pub struct GpuBaker {
     frags: GpuBuffer,
     faces: GpuBuffer,
     vertices: GpuBuffer,
-    nodes: GpuBuffer,
-    tris: GpuBuffer,
+    bvh: GpuBvh,
     n_tris: u32,
     n_texels: u32,
     n_faces: usize,
@@ -142,8 +150,7 @@ impl GpuBaker {
             frags: gpu::buffer::upload_array(ctx, "texel fragments", frags)?,
             faces: gpu::buffer::upload_array(ctx, "faces", &mesh.faces.iter().flatten().copied().collect::<Vec<u32>>())?,
             vertices: gpu::buffer::upload_array(ctx, "vertices", &verts)?,
-            nodes: gpu::buffer::upload_array(ctx, "bake bvh nodes", &bvh.nodes)?,
-            tris: gpu::buffer::upload_array(ctx, "bake bvh tris", &bvh.tris)?,
+            bvh: bvh.upload(ctx)?,
             n_tris: bvh.tris.len() as u32,
             n_texels: frags.len() as u32,
             n_faces: mesh.faces.len(),
@@ -175,8 +182,17 @@ impl GpuBaker {
             masked: view.masked as u32,
             _pad: 0,
         };
-        let s: [&wgpu::Buffer; 8] = [&self.frags, &self.faces, &self.vertices, labels, &self.nodes, &self.tris, image, dst];
-        ctx.dispatch::<TextureBake>(enc, &p, &s, Workgroups::for_items(self.n_texels as u64, 64), prof)?;
+        let s = [
+            (&self.frags).into(),
+            (&self.faces).into(),
+            (&self.vertices).into(),
+            labels.into(),
+            (&self.bvh.nodes).into(),
+            (&self.bvh.tris).into(),
+            image.into(),
+            dst.into(),
+        ];
+        ctx.dispatch_bound::<TextureBake>(enc, &Default::default(), &p, &s, Workgroups::for_items(self.n_texels as u64, 64), prof)?;
         Ok(())
     }
 

@@ -10,9 +10,9 @@
 
 use crate::camera::{erp, Pinhole, Pose};
 use crate::export::ply::Mesh;
-use crate::gpu::{self, Access, GpuBuffer, GpuContext, Kernel, KernelSpec, Profiler, Workgroups};
+use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Profiler, Workgroups};
 use crate::resample::{tiles, TILE};
-use crate::synthetic::bvh::{Bvh, GpuTri};
+use crate::synthetic::bvh::{Bvh, GpuBvh, GpuTri};
 use crate::synthetic::layout::Tri;
 use anyhow::{bail, Result};
 use glam::{Mat3, Vec3};
@@ -195,7 +195,7 @@ impl Kernel for RasterMesh {
     const SPEC: KernelSpec = KernelSpec {
         name: "raster_mesh",
         entry: "main",
-        storage: &[Access::Read, Access::Read, Access::ReadWrite],
+        storage: &[Access::Texture, Access::Texture, Access::ReadWrite],
         workgroup: Some([TILE, TILE, 1]),
     };
     type Params = Params;
@@ -218,18 +218,13 @@ pub fn mesh_bvh(mesh: &Mesh) -> Result<Bvh> {
 
 /// The mesh uploaded once, rasterised from many views.
 pub struct GpuMesh {
-    nodes: GpuBuffer,
-    tris: GpuBuffer,
+    bvh: GpuBvh,
     n_tris: u32,
 }
 
 impl GpuMesh {
     pub fn upload(ctx: &GpuContext, bvh: &Bvh) -> Result<Self> {
-        Ok(Self {
-            nodes: gpu::buffer::upload_array(ctx, "mesh bvh nodes", &bvh.nodes)?,
-            tris: gpu::buffer::upload_array(ctx, "mesh bvh tris", &bvh.tris)?,
-            n_tris: bvh.tris.len() as u32,
-        })
+        Ok(Self { bvh: bvh.upload(ctx)?, n_tris: bvh.tris.len() as u32 })
     }
 
     fn params(&self, pose: &Pose, lens: &Lens) -> Params {
@@ -262,7 +257,8 @@ impl GpuMesh {
     ) -> Result<()> {
         lens.check()?;
         let p = self.params(pose, lens);
-        ctx.dispatch::<RasterMesh>(enc, &p, &[&self.nodes, &self.tris, frags], Workgroups(p.tiles_per_layer as u64), prof)?;
+        let binds = [(&self.bvh.nodes).into(), (&self.bvh.tris).into(), frags.into()];
+        ctx.dispatch_bound::<RasterMesh>(enc, &Default::default(), &p, &binds, Workgroups(p.tiles_per_layer as u64), prof)?;
         Ok(())
     }
 

@@ -1,7 +1,11 @@
-// BVH traversal over `nodes: array<Node>` and `tris: array<Tri>` declared
-// by the importing kernel. Twin: src/synthetic/bvh.rs (same node order and
-// arithmetic). Inner nodes: count == 0, children first and first + 1;
-// leaves: triangles first .. first + count.
+// BVH traversal over `nodes` and `tris`, each a `texture_2d_array<u32>`
+// declared by the importing kernel: a node is two texels and a triangle
+// three, row-major in rows of TEXEL_ROW texels (`gpu::buffer::upload_texels`).
+// Textures, not storage buffers: the lanes of a group visit different
+// nodes, and on lavapipe such a storage load is a loop over the lanes with
+// a branch each, a texel fetch a gather. Twin: src/synthetic/bvh.rs (same
+// node order and arithmetic). Inner nodes: count == 0, children first and
+// first + 1; leaves: triangles first .. first + count.
 
 struct Node {
     min: vec3<f32>,
@@ -26,6 +30,28 @@ struct Hit {
 }
 
 const NO_HIT: u32 = 0xffffffffu;
+const TEXEL_ROW: u32 = 4096u;
+
+fn node_texel(i: u32) -> vec4<u32> {
+    return textureLoad(nodes, vec2<u32>(i % TEXEL_ROW, i / TEXEL_ROW), 0, 0);
+}
+
+fn tri_texel(i: u32) -> vec4<u32> {
+    return textureLoad(tris, vec2<u32>(i % TEXEL_ROW, i / TEXEL_ROW), 0, 0);
+}
+
+fn load_node(i: u32) -> Node {
+    let a = node_texel(2u * i);
+    let b = node_texel(2u * i + 1u);
+    return Node(bitcast<vec3<f32>>(a.xyz), a.w, bitcast<vec3<f32>>(b.xyz), b.w);
+}
+
+fn load_tri(k: u32) -> Tri {
+    let a = tri_texel(3u * k);
+    let b = tri_texel(3u * k + 1u);
+    let c = tri_texel(3u * k + 2u);
+    return Tri(bitcast<vec3<f32>>(a.xyz), a.w, bitcast<vec3<f32>>(b.xyz), b.w, bitcast<vec3<f32>>(c.xyz), c.w);
+}
 const STACK: u32 = 64u;
 
 fn safe_inverse(d: vec3<f32>) -> vec3<f32> {
@@ -75,16 +101,16 @@ fn trace(o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32, any: bool, n_tris: 
     let inv = safe_inverse(d);
     var stack: array<u32, STACK>;
     var sp = 0u;
-    if slab(o, inv, nodes[0], t_max) >= 0.0 {
+    if slab(o, inv, load_node(0u), t_max) >= 0.0 {
         stack[0] = 0u;
         sp = 1u;
     }
     while sp > 0u {
         sp -= 1u;
-        let n = nodes[stack[sp]];
+        let n = load_node(stack[sp]);
         if n.count > 0u {
             for (var k = n.first; k < n.first + n.count; k++) {
-                let t = intersect_tri(o, d, tris[k], t_min, best.t);
+                let t = intersect_tri(o, d, load_tri(k), t_min, best.t);
                 if t >= 0.0 {
                     best = Hit(t, k);
                     if any {
@@ -96,8 +122,8 @@ fn trace(o: vec3<f32>, d: vec3<f32>, t_min: f32, t_max: f32, any: bool, n_tris: 
         }
         let l = n.first;
         let r = n.first + 1u;
-        let tl = slab(o, inv, nodes[l], best.t);
-        let tr = slab(o, inv, nodes[r], best.t);
+        let tl = slab(o, inv, load_node(l), best.t);
+        let tr = slab(o, inv, load_node(r), best.t);
         if tl >= 0.0 && tr >= 0.0 {
             // Far child first, so the near one pops next.
             let near_is_l = tl <= tr;

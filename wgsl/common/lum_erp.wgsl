@@ -1,20 +1,21 @@
 // Bilinear luminance sampling of ERP panoramas for the patch matchers. A
-// kernel that imports this declares `images: array<vec4<u32>>`: the
-// luminance quads of wgsl/lum_quads.wgsl, built by
+// kernel that imports this declares `images: texture_2d_array<u32>`: the
+// luminance quads of wgsl/lum_quads.wgsl, one layer per panorama, built by
 // `resample::lum_quads::upload` from panoramas one after another. Hosts
 // give a panorama as its first texel in that sequence of RGBA8 panoramas
-// (image index times width * height); `quads_base` turns that into where
-// its quads start (image index times width * (height + 1)), once per patch,
-// since a per-lane integer division on every tap is slow on CPUs.
+// (image index times width * height); `quads_base` turns that into its
+// layer, once per patch, since a per-lane integer division on every tap is
+// slow on CPUs. A texture, not a storage buffer: on lavapipe a storage load
+// is a loop over the lanes with a branch each, a texel fetch a gather.
 // Twin: `sample_lum` in src/sfm/dense.rs.
 #import erp
 
 fn quads_base(base: u32, width: u32, height: u32) -> u32 {
-    return (base / (width * height)) * width * (height + 1u);
+    return base / (width * height);
 }
 
 // Bilinear luminance and coverage in direction d of the panorama whose
-// quads start at `first`: one fetch.
+// quads are layer `first`: one fetch.
 fn sample_lum(first: u32, width: u32, height: u32, d: vec3<f32>) -> vec2<f32> {
     let p = erp_project(d, f32(width), f32(height)) - vec2<f32>(0.5);
     let f0 = floor(p);
@@ -24,7 +25,7 @@ fn sample_lum(first: u32, width: u32, height: u32, d: vec3<f32>) -> vec2<f32> {
     c = select(c, c + w, c < 0);
     c = select(c, c - w, c >= w);
     let r = clamp(i32(f0.y), -1, i32(height) - 1);
-    let q = images[first + u32(r + 1) * width + u32(c)];
+    let q = textureLoad(images, vec2<i32>(c, r + 1), first, 0);
     let top = unpack2x16unorm(q.x);
     let bottom = unpack2x16unorm(q.y);
     let alpha_top = unpack2x16unorm(q.z);
