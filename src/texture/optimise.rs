@@ -419,8 +419,8 @@ impl<'a> TrainViews<'a> {
             *slot = None;
         }
         let _remake = crate::timing::span("texture.view_remake");
-        for i in 0..self.len() {
-            if wanted[i] && self.resident[i].is_none() {
+        for (i, &w) in wanted.iter().enumerate() {
+            if w && self.resident[i].is_none() {
                 let src = self.sources[i];
                 let view = make_view(self.ctx, self.mesh, &self.images[src.image], &src, self.footprints, None)?;
                 self.resident[i] = Some(view.expect("the view saw the mesh when it was first made"));
