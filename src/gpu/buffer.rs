@@ -149,6 +149,29 @@ pub struct GpuTexture {
     pub view: wgpu::TextureView,
 }
 
+impl GpuTexture {
+    /// The texture with its whole-array view, as kernels bind it.
+    fn new(texture: wgpu::Texture) -> Self {
+        let view = texture
+            .create_view(&wgpu::TextureViewDescriptor { dimension: Some(wgpu::TextureViewDimension::D2Array), ..Default::default() });
+        Self { texture, view }
+    }
+}
+
+/// An `Rgba32Uint` texture that kernels read and copies fill.
+fn rgba32uint_texture(ctx: &GpuContext, label: &str, size: wgpu::Extent3d) -> wgpu::Texture {
+    ctx.device.create_texture(&wgpu::TextureDescriptor {
+        label: Some(label),
+        size,
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format: wgpu::TextureFormat::Rgba32Uint,
+        usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+        view_formats: &[],
+    })
+}
+
 /// Bytes per texel of a `GpuTexture`.
 const TEXEL_BYTES: u32 = 16;
 
@@ -178,16 +201,7 @@ pub fn texture_from_buffer(
         });
     }
     let size = wgpu::Extent3d { width, height, depth_or_array_layers: layers };
-    let texture = ctx.device.create_texture(&wgpu::TextureDescriptor {
-        label: Some(label),
-        size,
-        mip_level_count: 1,
-        sample_count: 1,
-        dimension: wgpu::TextureDimension::D2,
-        format: wgpu::TextureFormat::Rgba32Uint,
-        usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
-        view_formats: &[],
-    });
+    let texture = rgba32uint_texture(ctx, label, size);
     let mut enc = ctx.device.create_command_encoder(&Default::default());
     enc.copy_buffer_to_texture(
         wgpu::TexelCopyBufferInfo {
@@ -202,9 +216,7 @@ pub fn texture_from_buffer(
         size,
     );
     ctx.submit_checked(label, enc)?;
-    let view =
-        texture.create_view(&wgpu::TextureViewDescriptor { dimension: Some(wgpu::TextureViewDimension::D2Array), ..Default::default() });
-    Ok(GpuTexture { texture, view })
+    Ok(GpuTexture::new(texture))
 }
 
 /// Texels per row of `upload_texels`' textures (`TEXEL_ROW` in the kernels
@@ -235,23 +247,12 @@ pub fn upload_texels(ctx: &GpuContext, label: &str, words: &[u32]) -> Result<Gpu
     let mut data = words.to_vec();
     data.resize(width as usize * height as usize * 4, 0);
     let size = wgpu::Extent3d { width, height, depth_or_array_layers: 1 };
-    let texture = ctx.device.create_texture(&wgpu::TextureDescriptor {
-        label: Some(label),
-        size,
-        mip_level_count: 1,
-        sample_count: 1,
-        dimension: wgpu::TextureDimension::D2,
-        format: wgpu::TextureFormat::Rgba32Uint,
-        usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
-        view_formats: &[],
-    });
+    let texture = rgba32uint_texture(ctx, label, size);
     ctx.queue.write_texture(
         texture.as_image_copy(),
         bytemuck::cast_slice(&data),
         wgpu::TexelCopyBufferLayout { offset: 0, bytes_per_row: Some(width * TEXEL_BYTES), rows_per_image: Some(height) },
         size,
     );
-    let view =
-        texture.create_view(&wgpu::TextureViewDescriptor { dimension: Some(wgpu::TextureViewDimension::D2Array), ..Default::default() });
-    Ok(GpuTexture { texture, view })
+    Ok(GpuTexture::new(texture))
 }
