@@ -502,17 +502,11 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             }
             progress("dense_epipolar");
             let s = dense::SweepSettings { stride, ..dense::SweepSettings::for_width(w) };
-            let (params, qb, out_buf) = dense::sweep_buffers(ctx, &rel, w, w / 2, &queries, &s, 0, a.words.len() as u32)?;
+            let job = dense::Job { rel, layers: (0, 1), items: &queries[..] };
+            let b = dense::SweepBuffers::for_jobs(ctx, (w, w / 2), &[job], &s)?;
             let groups = crate::gpu::Workgroups::for_items(queries.len() as u64, 64);
             let g = time_encoded(ctx, o.gpu_reps.min(7), 1, |enc, prof| {
-                ctx.dispatch_bound::<DenseEpipolar>(
-                    enc,
-                    &Default::default(),
-                    &params,
-                    &[(&img).into(), (&qb).into(), (&out_buf).into()],
-                    groups,
-                    Some(prof),
-                )?;
+                ctx.dispatch_bound::<DenseEpipolar>(enc, &Default::default(), &b.params, &b.binds(&img), groups, Some(prof))?;
                 Ok(())
             })?;
             let c = time_cpu(o.cpu_reps.min(2), || {
@@ -535,17 +529,11 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             let r = dense::RefineSettings::for_width(w);
             let pairs: Vec<(DVec3, DVec3)> =
                 queries.iter().map(|u| (*u, pb.transform(crate::synthetic::demo::textured_box_hit(ca, *u)).normalize())).collect();
-            let (params, pbuf, out_buf) = dense::refine_buffers(ctx, &rel, w, w / 2, &pairs, &r, 0, a.words.len() as u32)?;
+            let job = dense::Job { rel, layers: (0, 1), items: &pairs[..] };
+            let b = dense::RefineBuffers::for_jobs(ctx, (w, w / 2), &[job], &r)?;
             let groups = crate::gpu::Workgroups::for_items(pairs.len() as u64, 64);
             let g = time_encoded(ctx, o.gpu_reps.min(7), 1, |enc, prof| {
-                ctx.dispatch_bound::<PatchRefine>(
-                    enc,
-                    &Default::default(),
-                    &params,
-                    &[(&img).into(), (&pbuf).into(), (&out_buf).into()],
-                    groups,
-                    Some(prof),
-                )?;
+                ctx.dispatch_bound::<PatchRefine>(enc, &Default::default(), &b.params, &b.binds(&img), groups, Some(prof))?;
                 Ok(())
             })?;
             let c = time_cpu(o.cpu_reps.min(2), || {

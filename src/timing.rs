@@ -81,6 +81,11 @@ pub fn count(name: &str, items: u64) {
     record(name, 0.0, items);
 }
 
+/// What `name` has counted on this thread so far.
+pub fn counted(name: &str) -> u64 {
+    TABLE.with(|t| t.borrow().get(name).map_or(0, |r| r.items))
+}
+
 /// This thread's table, emptied.
 pub fn take() -> Table {
     TABLE.with(|t| std::mem::take(&mut *t.borrow_mut()))

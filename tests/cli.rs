@@ -1308,7 +1308,7 @@ fn tree_bytes(dir: &Path) -> std::collections::BTreeMap<PathBuf, Vec<u8>> {
 }
 
 #[test]
-fn match_in_three_shards_then_one_run_equals_an_unsharded_run_byte_for_byte() {
+fn match_in_three_shards_and_other_pair_batches_then_one_run_equals_an_unsharded_run_byte_for_byte() {
     let d = tmp("shards");
     let cap = d.join("cap");
     let o = bin().args(["scene", "--preset", "tiny", "--width", "256", "-o"]).arg(&cap).output().unwrap();
@@ -1317,8 +1317,10 @@ fn match_in_three_shards_then_one_run_equals_an_unsharded_run_byte_for_byte() {
     let o = match_capture(&cap, &whole, &[]);
     assert!(o.status.success(), "{}", stderr(&o));
     let sharded = d.join("sharded");
-    for i in 0..3 {
-        let o = match_capture(&cap, &sharded, &["--shard", &format!("{i}/3")]);
+    // Each shard with its own batch of pairs per dispatch (the whole run's
+    // is 8): a pair's result does not depend on the pairs matched with it.
+    for (i, batch) in ["1", "3", "2"].iter().enumerate() {
+        let o = match_capture(&cap, &sharded, &["--shard", &format!("{i}/3"), "--pair-batch", batch]);
         assert!(o.status.success(), "{}", stderr(&o));
         let said = String::from_utf8_lossy(&o.stdout).into_owned();
         assert!(said.contains(&format!("shard {i}/3:")) && said.contains("without --shard"), "{said}");

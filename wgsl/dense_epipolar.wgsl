@@ -10,18 +10,13 @@
 #import dispatch
 #import erp
 #import patch_ncc
+#import pose_job
 
 struct Params {
-    rot0: vec4<f32>,   // rows of R of cam2_from_cam1
-    rot1: vec4<f32>,
-    rot2: vec4<f32>,
-    trans: vec4<f32>,  // t of cam2_from_cam1 (any scale)
     width: u32,
     height: u32,
     n_queries: u32,
     max_steps: u32,
-    base1: u32,        // image 1's and image 2's first texel in the RGBA8 panoramas `images` was made from (their layers: quads_base)
-    base2: u32,
     patch_step: f32,   // radians between patch taps in image 1
     sweep_step: f32,   // radians between steps along the arc
     min_std: f32,      // least luminance std of a query patch
@@ -30,8 +25,6 @@ struct Params {
     probe: u32,        // 1: only say which queries a sweep would search (valid) and how far (steps)
     stride: u32,       // 1: score every step; 2: every other step, then the peak's two neighbours
     _pad0: u32,
-    _pad1: u32,
-    _pad2: u32,
 }
 
 struct DenseMatch {
@@ -44,16 +37,18 @@ struct DenseMatch {
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var images: texture_2d_array<u32>; // luminance quads (common/lum_erp.wgsl)
-@group(0) @binding(2) var<storage, read> queries: array<vec4<f32>>;
-@group(0) @binding(3) var<storage, read_write> out: array<DenseMatch>;
+@group(0) @binding(2) var<storage, read> jobs: array<PoseJob>;
+// xyz: the query's bearing in image 1; w: its job's index in `jobs`
+@group(0) @binding(3) var<storage, read> queries: array<vec4<f32>>;
+@group(0) @binding(4) var<storage, read_write> out: array<DenseMatch>;
 
 // The image-2 patch's NCC at step `s` of the arc.
-fn step_ncc(s: u32, ru1: vec3<f32>, w: vec3<f32>, n2: vec3<f32>, total: f32, sin_total: f32, pa: ptr<function, array<f32, 49>>) -> f32 {
+fn step_ncc(layer2: u32, s: u32, ru1: vec3<f32>, w: vec3<f32>, n2: vec3<f32>, total: f32, sin_total: f32, pa: ptr<function, array<f32, 49>>) -> f32 {
     let alpha = f32(s) * params.sweep_step;
     let u2 = cos(alpha) * ru1 + sin(alpha) * w;
     let scale = params.patch_step * sin(total - alpha) / sin_total;
     let a2 = normalize(cross(n2, u2));
-    return patch_ncc(params.base2, params.width, params.height, u2, a2, n2, scale, pa);
+    return patch_ncc(layer2, params.width, params.height, u2, a2, n2, scale, pa);
 }
 
 fn invalid(q: u32) {
@@ -66,10 +61,17 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     if q >= params.n_queries {
         return;
     }
-    let rt = mat3x3<f32>(params.rot0.xyz, params.rot1.xyz, params.rot2.xyz); // R^T (rows as columns)
+    let query = queries[q];
+    let ji = u32(max(query.w, 0.0));
+    if query.w < 0.0 || ji >= arrayLength(&jobs) {
+        invalid(q);
+        return;
+    }
+    let job = jobs[ji];
+    let rt = mat3x3<f32>(job.rot0.xyz, job.rot1.xyz, job.rot2.xyz); // R^T (rows as columns)
     let rot = transpose(rt);
-    let t = params.trans.xyz;
-    let u1 = normalize(queries[q].xyz);
+    let t = job.trans.xyz;
+    let u1 = normalize(query.xyz);
     let c2 = -(rt * t); // centre of camera 2 in camera 1
     let tn = length(t);
     let cr = cross(u1, c2);
@@ -81,7 +83,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let a1 = cross(n1, u1);
     // The query patch, normalised to zero mean and unit norm.
     var pa: array<f32, 49>;
-    let ss = query_patch(params.base1, params.width, params.height, u1, a1, n1, params.patch_step, &pa);
+    let ss = query_patch(job.layers.x, params.width, params.height, u1, a1, n1, params.patch_step, &pa);
     if ss < 0.0 || sqrt(ss / f32(TAPS)) < params.min_std {
         invalid(q);
         return;
@@ -109,7 +111,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     // arc is shorter than a stride).
     let stride = select(params.stride, 1u, steps < params.stride);
     for (var s = stride; s <= steps; s += stride) {
-        let ncc = step_ncc(s, ru1, w, n2, total, sin_total, &pa);
+        let ncc = step_ncc(job.layers.y, s, ru1, w, n2, total, sin_total, &pa);
         // Online peak tracking; the twin in src/sfm/dense.rs follows the same rules.
         if s == best_s + stride {
             after = ncc;
@@ -134,8 +136,8 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     // Stride 2: the coarse peak's fine neighbours. The peak moves to one of
     // them when it scores higher; its own neighbours are then coarse samples.
     if stride == 2u {
-        let lo = select(-2.0, step_ncc(best_s - 1u, ru1, w, n2, total, sin_total, &pa), best_s > 1u);
-        let hi = select(-2.0, step_ncc(best_s + 1u, ru1, w, n2, total, sin_total, &pa), best_s + 1u <= steps);
+        let lo = select(-2.0, step_ncc(job.layers.y, best_s - 1u, ru1, w, n2, total, sin_total, &pa), best_s > 1u);
+        let hi = select(-2.0, step_ncc(job.layers.y, best_s + 1u, ru1, w, n2, total, sin_total, &pa), best_s + 1u <= steps);
         if lo > best && lo >= hi {
             after = best;
             best = lo;

@@ -9,21 +9,18 @@
 #import dispatch
 #import erp
 #import patch_ncc
+#import pose_job
 
 
 struct Params {
-    rot0: vec4<f32>,
-    rot1: vec4<f32>,
-    rot2: vec4<f32>,
-    trans: vec4<f32>,
     width: u32,
     height: u32,
     n: u32,
     search: i32,      // S: offsets -S..S on each axis
-    base1: u32,
-    base2: u32,
     patch_step: f32,  // radians between patch taps in image 1
     offset_step: f32, // radians between search offsets
+    _pad0: u32,
+    _pad1: u32,
 }
 
 struct Refined {
@@ -35,9 +32,10 @@ struct Refined {
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var images: texture_2d_array<u32>; // luminance quads (common/lum_erp.wgsl)
-// 2i: u1 (xyz), 2i+1: u2 (xyz)
-@group(0) @binding(2) var<storage, read> pairs: array<vec4<f32>>;
-@group(0) @binding(3) var<storage, read_write> out: array<Refined>;
+@group(0) @binding(2) var<storage, read> jobs: array<PoseJob>;
+// 2i: u1 (xyz) and its job's index in `jobs` (w), 2i+1: u2 (xyz)
+@group(0) @binding(3) var<storage, read> pairs: array<vec4<f32>>;
+@group(0) @binding(4) var<storage, read_write> out: array<Refined>;
 
 @compute @workgroup_size(64, 1, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
@@ -45,11 +43,18 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     if q >= params.n {
         return;
     }
-    let rt = mat3x3<f32>(params.rot0.xyz, params.rot1.xyz, params.rot2.xyz);
-    let rot = transpose(rt);
-    let t = params.trans.xyz;
-    let u1 = normalize(pairs[2u * q].xyz);
+    let first = pairs[2u * q];
     let u2 = normalize(pairs[2u * q + 1u].xyz);
+    let ji = u32(max(first.w, 0.0));
+    if first.w < 0.0 || ji >= arrayLength(&jobs) {
+        out[q] = Refined(vec4<f32>(u2, -1.0), vec2<f32>(0.0), 0u, 0u);
+        return;
+    }
+    let job = jobs[ji];
+    let rt = mat3x3<f32>(job.rot0.xyz, job.rot1.xyz, job.rot2.xyz);
+    let rot = transpose(rt);
+    let t = job.trans.xyz;
+    let u1 = normalize(first.xyz);
     let c2 = -(rt * t);
     let cr = cross(u1, c2);
     let ru1 = rot * u1;
@@ -69,7 +74,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let a2 = normalize(cross(n2, u2));
     let scale = params.patch_step * d1 / d2;
     var pa: array<f32, 49>;
-    if query_patch(params.base1, params.width, params.height, u1, a1, n1, params.patch_step, &pa) < 1e-10 {
+    if query_patch(job.layers.x, params.width, params.height, u1, a1, n1, params.patch_step, &pa) < 1e-10 {
         out[q] = Refined(vec4<f32>(u2, -1.0), vec2<f32>(0.0), 0u, 0u);
         return;
     }
@@ -82,7 +87,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     for (var oy = -params.search; oy <= params.search; oy++) {
         for (var ox = -params.search; ox <= params.search; ox++) {
             let c = u2 + (f32(ox) * a2 + f32(oy) * n2) * params.offset_step;
-            let ncc = patch_ncc(params.base2, params.width, params.height, c, a2, n2, scale, &pa);
+            let ncc = patch_ncc(job.layers.y, params.width, params.height, c, a2, n2, scale, &pa);
             scores[u32((oy + params.search) * side + ox + params.search)] = ncc;
             if ncc > best {
                 best = ncc;

@@ -13,6 +13,10 @@
 //!   reference on validity and step count for at least 99% of queries, and
 //!   the compacted sweep (`search_gpu`) equals one dispatch over every
 //!   query bit for bit.
+//! * Batches: the sweeps and refinements of many poses over the layers of
+//!   many panoramas, in one dispatch, equal each pose's own dispatch bit
+//!   for bit, whatever the jobs' order; a query that names no job is
+//!   unmatched.
 //! * Stride 2 (every other step, then the peak's neighbours) has the same
 //!   tolerances against its reference as stride 1, and of the peaks that
 //!   pass the matcher's NCC and margin tests, at least 97% lie within one
@@ -20,7 +24,7 @@
 
 use glam::{DMat3, DVec3};
 use im360::camera::{Erp, Pose};
-use im360::sfm::dense::{self, ImagePair, SweepSettings};
+use im360::sfm::dense::{self, ImagePair, Job, SweepSettings};
 use im360::synthetic::demo::textured_box_erp;
 use kernels_tests::ctx;
 
@@ -200,20 +204,21 @@ fn dense_epipolar_probe_matches_cpu_and_compaction_changes_no_result() {
     let s = SweepSettings::for_width(192);
     let images = ImagePair { a: &a, b: &b };
     let img = images.upload(&ctx).unwrap();
-    let bases = (0, a.words.len() as u32);
-    let probe = dense::dispatch_all(&ctx, &img, (192, 96), &rel, &q, &s, bases, true).unwrap();
+    let job = [Job { rel, layers: (0, 1), items: &q[..] }];
+    let probe = dense::dispatch_all(&ctx, &img, (192, 96), &job, &s, true).unwrap();
     let probe_cpu = dense::probe_cpu(&images, &rel, &q, &s).unwrap();
     let agree = probe.iter().zip(&probe_cpu).filter(|(g, c)| g.valid == c.valid && g.steps == c.steps).count();
     assert!(agree as f64 >= 0.99 * q.len() as f64, "probe agrees on {agree}/{}", q.len());
     let searched = probe.iter().filter(|p| p.valid == 1 && p.steps > 0).count();
     assert!(searched > q.len() / 3 && searched < q.len(), "{searched} of {} queries searched", q.len());
-    let all = dense::dispatch_all(&ctx, &img, (192, 96), &rel, &q, &s, bases, false).unwrap();
+    let all = dense::dispatch_all(&ctx, &img, (192, 96), &job, &s, false).unwrap();
     let compacted = dense::search_gpu(&ctx, &images, &rel, &q, &s).unwrap();
     assert_eq!(bytemuck::cast_slice::<_, u8>(&all), bytemuck::cast_slice::<_, u8>(&compacted), "compaction changed a result");
     for (p, r) in probe.iter().zip(&all) {
         assert!(r.valid == 0 || (p.valid == 1 && p.steps == r.steps), "a query the probe ruled out matched");
     }
-    assert!(dense::dispatch_all(&ctx, &img, (192, 96), &rel, &[], &s, bases, true).unwrap().is_empty());
+    let none = [Job { rel, layers: (0, 1), items: &[][..] }];
+    assert!(dense::dispatch_all(&ctx, &img, (192, 96), &none, &s, true).unwrap().is_empty());
 }
 
 #[test]
@@ -243,4 +248,100 @@ fn dense_epipolar_at_stride_two_matches_cpu_and_stride_one() {
     let s3 = SweepSettings { stride: 3, ..s1 };
     let e = dense::search_gpu(&ctx, &images, &rel, &q, &s3).unwrap_err().to_string();
     assert!(e.contains("stride 3"), "{e}");
+}
+
+/// A pose and the layers of its two panoramas.
+type PoseOnLayers = (Pose, (u32, u32));
+
+/// Two pairs of the room in one four-layer texture (a0, b0, b1, a1: the
+/// second pair's layers swapped), and jobs over both pairs in both
+/// directions.
+fn two_pairs() -> (Vec<im360::raster::Raster>, Vec<PoseOnLayers>) {
+    let (a0, b0, rel0) = pair(192);
+    let (ca, cb) = (DVec3::new(-0.2, 0.1, 0.6), DVec3::new(0.5, -0.1, -0.3));
+    let pa = Pose::from_center(DMat3::from_rotation_y(-1.1), ca);
+    let pb = Pose::from_center(DMat3::from_rotation_y(2.0) * DMat3::from_rotation_z(0.05), cb);
+    let (a1, _) = textured_box_erp(192, &pa);
+    let (b1, _) = textured_box_erp(192, &pb);
+    let rel1 = dense::relative(&pa, &pb);
+    let jobs = vec![(rel0, (0, 1)), (rel1, (3, 2)), (rel0.inverse(), (1, 0)), (rel1.inverse(), (2, 3))];
+    (vec![a0, b0, b1, a1], jobs)
+}
+
+#[test]
+fn a_batch_of_sweeps_equals_each_sweep_alone() {
+    let ctx = ctx();
+    let (panoramas, poses) = two_pairs();
+    let erp = Erp::new(192, 96);
+    let q = queries(&erp);
+    let s = SweepSettings::for_width(192);
+    let words: Vec<u32> = panoramas.iter().flat_map(|p| p.words.iter().copied()).collect();
+    let img = im360::resample::lum_quads::upload(&ctx, &words, 192, 96).unwrap();
+    // Each job over its own share of the queries, so that lengths differ.
+    let shares: Vec<Vec<DVec3>> = (0..poses.len()).map(|k| q.iter().skip(k).step_by(k + 1).copied().collect()).collect();
+    let jobs: Vec<Job<DVec3>> = poses.iter().zip(&shares).map(|(&(rel, layers), items)| Job { rel, layers, items }).collect();
+    let batch = dense::search_batch(&ctx, &img, (192, 96), &jobs, &s).unwrap();
+    let mut reversed = jobs.clone();
+    reversed.reverse();
+    let backwards = dense::search_batch(&ctx, &img, (192, 96), &reversed, &s).unwrap();
+    for (k, job) in jobs.iter().enumerate() {
+        let alone = dense::search_batch(&ctx, &img, (192, 96), std::slice::from_ref(job), &s).unwrap().remove(0);
+        assert_eq!(batch[k].len(), job.items.len());
+        assert_eq!(bytemuck::cast_slice::<_, u8>(&batch[k]), bytemuck::cast_slice::<_, u8>(&alone), "job {k} in a batch");
+        assert_eq!(
+            bytemuck::cast_slice::<_, u8>(&backwards[jobs.len() - 1 - k]),
+            bytemuck::cast_slice::<_, u8>(&alone),
+            "job {k} reordered"
+        );
+        // The job alone against the CPU reference of its two panoramas.
+        let (pa, pb) = (&panoramas[job.layers.0 as usize], &panoramas[job.layers.1 as usize]);
+        let c = dense::search_cpu(&ImagePair { a: pa, b: pb }, &job.rel, job.items, &s).unwrap();
+        if k == 0 {
+            assert_matches_reference(&alone, &c, &s);
+        }
+        let agree = alone.iter().zip(&c).filter(|(g, c)| g.valid == c.valid).count();
+        assert!(agree as f64 >= 0.99 * c.len() as f64, "job {k}: validity agrees on {agree}/{}", c.len());
+        assert!(alone.iter().filter(|r| r.valid == 1).count() > job.items.len() / 4, "job {k} matched too little");
+    }
+    // A query naming no job (w past the jobs, or negative) is unmatched.
+    let poses_gpu: Vec<dense::PoseJob> = poses.iter().map(|(rel, l)| dense::PoseJob::new(rel, *l)).collect();
+    let stray: Vec<glam::Vec4> = [4.0, -1.0, 0.0].iter().map(|&w| q[40].as_vec3().extend(w)).collect();
+    let b = dense::SweepBuffers::new(&ctx, (192, 96), &poses_gpu, &stray, &s).unwrap();
+    ctx.run_bound::<dense::DenseEpipolar>(&b.params, &b.binds(&img), im360::gpu::Workgroups(1)).unwrap();
+    let out: Vec<dense::SweepResult> = im360::gpu::buffer::readback_array(&ctx, &b.out).unwrap();
+    assert_eq!((out[0].valid, out[1].valid), (0, 0), "a query without a job matched");
+    assert_eq!(out[2].valid, batch[0][40].valid, "job 0 named by its index");
+}
+
+#[test]
+fn a_batch_of_refinements_equals_each_alone() {
+    let ctx = ctx();
+    let (panoramas, poses) = two_pairs();
+    let erp = Erp::new(192, 96);
+    let words: Vec<u32> = panoramas.iter().flat_map(|p| p.words.iter().copied()).collect();
+    let img = im360::resample::lum_quads::upload(&ctx, &words, 192, 96).unwrap();
+    let s = SweepSettings::for_width(192);
+    let r = dense::RefineSettings::for_width(192);
+    // Each job refines its own sweep's matches.
+    let q = queries(&erp);
+    let sweeps: Vec<Vec<(DVec3, DVec3)>> = poses
+        .iter()
+        .map(|&(rel, layers)| {
+            let m = dense::search_batch(&ctx, &img, (192, 96), &[Job { rel, layers, items: &q[..] }], &s).unwrap().remove(0);
+            q.iter().zip(m).filter(|(_, m)| m.valid == 1).map(|(u, m)| (*u, m.bearing())).collect()
+        })
+        .collect();
+    let jobs: Vec<Job<(DVec3, DVec3)>> = poses.iter().zip(&sweeps).map(|(&(rel, layers), items)| Job { rel, layers, items }).collect();
+    let batch = dense::refine_batch(&ctx, &img, (192, 96), &jobs, &r).unwrap();
+    for (k, job) in jobs.iter().enumerate() {
+        assert!(job.items.len() > 100, "job {k}: {} matches to refine", job.items.len());
+        let alone = dense::refine_batch(&ctx, &img, (192, 96), std::slice::from_ref(job), &r).unwrap().remove(0);
+        assert_eq!(bytemuck::cast_slice::<_, u8>(&batch[k]), bytemuck::cast_slice::<_, u8>(&alone), "job {k} in a batch");
+        let (pa, pb) = (&panoramas[job.layers.0 as usize], &panoramas[job.layers.1 as usize]);
+        let c = dense::refine_cpu(&ImagePair { a: pa, b: pb }, &job.rel, job.items, &r).unwrap();
+        let agree = alone.iter().zip(&c).filter(|(g, c)| g.valid == c.valid).count();
+        assert!(agree as f64 >= 0.97 * c.len() as f64, "job {k}: validity agrees on {agree}/{}", c.len());
+    }
+    let empty: Vec<Job<(DVec3, DVec3)>> = poses.iter().map(|&(rel, layers)| Job { rel, layers, items: &[][..] }).collect();
+    assert!(dense::refine_batch(&ctx, &img, (192, 96), &empty, &r).unwrap().iter().all(|v| v.is_empty()));
 }

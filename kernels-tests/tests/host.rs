@@ -174,10 +174,11 @@ fn override_with_the_wrong_interface_is_refused() {
     }
     // The patch matchers' images are a u32 texture array (Access::Texture):
     // a storage buffer or a float texture in its place is refused.
-    let rest = "@group(0) @binding(2) var<storage, read> queries: array<vec4<f32>>;
-@group(0) @binding(3) var<storage, read_write> out: array<vec4<f32>>;
+    let rest = "@group(0) @binding(2) var<storage, read> jobs: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read> queries: array<vec4<f32>>;
+@group(0) @binding(4) var<storage, read_write> out: array<vec4<f32>>;
 @compute @workgroup_size(64, 1, 1)
-fn main() { out[0] = vec4<f32>(IMAGE + queries[0].x); }
+fn main() { out[0] = vec4<f32>(IMAGE + queries[0].x + jobs[0].x); }
 ";
     for (tag, decl, read) in [
         ("tstor", "var<storage, read> images: array<vec4<u32>>;", "f32(images[0].x)"),
@@ -212,10 +213,13 @@ fn a_binding_of_the_wrong_kind_is_refused() {
     let ctx = ctx();
     let buf = buffer::storage_zeroed(&ctx, "b", 64).unwrap();
     let params: Params = bytemuck::Zeroable::zeroed();
-    let err = ctx.run_bound::<DenseEpipolar>(&params, &[(&buf).into(), (&buf).into(), (&buf).into()], Workgroups(1)).unwrap_err();
+    let err =
+        ctx.run_bound::<DenseEpipolar>(&params, &[(&buf).into(), (&buf).into(), (&buf).into(), (&buf).into()], Workgroups(1)).unwrap_err();
     assert!(err.to_string().contains("binding 1 is Texture"), "{err}");
     let tex = im360::resample::lum_quads::upload(&ctx, &[0u32; 8], 4, 2).unwrap();
-    let err = ctx.run_bound::<DenseEpipolar>(&params, &[(&tex).into(), Bind::from(&tex), (&buf).into()], Workgroups(1)).unwrap_err();
+    let err = ctx
+        .run_bound::<DenseEpipolar>(&params, &[(&tex).into(), Bind::from(&tex), (&buf).into(), (&buf).into()], Workgroups(1))
+        .unwrap_err();
     assert!(err.to_string().contains("binding 2 is Read"), "{err}");
 }
 

@@ -2,7 +2,8 @@
 //! are integers on both paths), for sizes that are not multiples of the
 //! 64-wide tile, empty sets, searched sets of several uniform blocks
 //! (`matching::BLOCK`) with a partial last one, and ties (duplicated
-//! descriptors), within a block and across blocks.
+//! descriptors), within a block and across blocks. A batch of pairs in
+//! one submission gives each pair exactly what it gets alone.
 
 use im360::sfm::matching::{self, Descriptors, NONE};
 use kernels_tests::{ctx, rng};
@@ -76,4 +77,42 @@ fn match_descriptors_carries_the_best_two_across_blocks() {
     assert_eq!((g[0].best, g[0].d1, g[0].d2), (early as u32, 0, 0), "tie across blocks");
     assert_eq!((g[1].best, g[1].d1), (last as u32, 0));
     assert!(g[1].d2 > 0);
+}
+
+/// Sets that share descriptors (so that mutual matches exist), an empty
+/// set, and a set of several blocks; pairs in both orders, a repeated
+/// pair and pairs with the empty set.
+#[test]
+fn a_batch_of_pairs_matches_each_pair_alone() {
+    let ctx = ctx();
+    let base = random(600, 40);
+    let shared = |seed: u64, n: usize| {
+        let mut d = random(n, seed);
+        // Every third descriptor is one of base's, nudged.
+        for i in (0..n).step_by(3) {
+            let mut x = base.get((i * 7) % 600).to_vec();
+            x[i % 128] = x[i % 128].wrapping_add(2);
+            d.bytes[i * 128..(i + 1) * 128].copy_from_slice(&x);
+        }
+        d
+    };
+    let sets = [shared(41, 130), Descriptors::default(), shared(42, matching::BLOCK + 99), base.clone(), shared(43, 63)];
+    let refs: Vec<&Descriptors> = sets.iter().collect();
+    let pairs = [(0, 2), (2, 0), (3, 4), (0, 1), (1, 3), (4, 2), (0, 2), (3, 0)];
+    let batch = matching::match_batch(&ctx, &refs, &pairs, 0.8).unwrap();
+    assert_eq!(batch.len(), pairs.len());
+    for (k, &(i, j)) in pairs.iter().enumerate() {
+        let alone = matching::match_gpu(&ctx, &sets[i], &sets[j], 0.8).unwrap();
+        let cpu = matching::filter_matches(&matching::nearest_cpu(&sets[i], &sets[j]), &matching::nearest_cpu(&sets[j], &sets[i]), 0.8);
+        assert_eq!(batch[k], alone, "pair {k} ({i}, {j}) in a batch");
+        assert_eq!(alone, cpu, "pair {k} ({i}, {j}) against the CPU");
+        if i == 1 || j == 1 {
+            assert!(batch[k].is_empty());
+        } else {
+            assert!(batch[k].len() > 10, "pair {k}: {} matches", batch[k].len());
+        }
+    }
+    assert!(matching::match_batch(&ctx, &refs, &[], 0.8).unwrap().is_empty());
+    let err = matching::match_batch(&ctx, &refs, &[(0, 5)], 0.8).unwrap_err().to_string();
+    assert!(err.contains("pair (0, 5) of 5"), "{err}");
 }

@@ -7,7 +7,7 @@ use im360::raster::Raster;
 use im360::sfm::dense::DenseOptions;
 use im360::sfm::external::{PairMatches, PixelMatch};
 use im360::sfm::features::{self, FeatureOptions, Features};
-use im360::sfm::matcher::{self, MatcherOptions, PairResult, ThinPairOptions};
+use im360::sfm::matcher::{self, MatcherOptions, PairInput, PairResult, ThinPairOptions};
 use im360::sfm::matching::Descriptors;
 use im360::sfm::pair_cache::{file_identity, FeatureCache, Mode, PairCache};
 use im360::sfm::ransac::RansacOptions;
@@ -135,9 +135,14 @@ pub struct MatchArgs {
     /// what an unsharded run writes
     #[arg(long, value_name = "INDEX/COUNT")]
     pub shard: Option<im360::sfm::pairs::Shard>,
+    /// Pairs whose dense rounds share one batch of GPU dispatches (each
+    /// round of every candidate pose of every pair in the batch at once);
+    /// the results do not depend on it, the GPU's load and memory do
+    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=64))]
+    pub pair_batch: u32,
     /// Match every pair again, rather than take the pairs OUT/pair_cache
-    /// holds (each pair is stored there as it is matched, so a stopped run
-    /// resumes at the next pair), and extract every image's features again
+    /// holds (each batch of pairs is stored there as it is matched, so a
+    /// stopped run resumes at the next batch), and extract every image's features again
     /// rather than take OUT/feature_cache's
     #[arg(long)]
     pub fresh: bool,
@@ -179,6 +184,7 @@ fn options(a: &MatchArgs) -> MatchArgs {
     k.output = PathBuf::new();
     k.fresh = false;
     k.shard = None;
+    k.pair_batch = 1;
     k
 }
 
@@ -666,22 +672,37 @@ pub fn run(gpu: &GpuOptions, a: MatchArgs) -> Result<()> {
         let bar = progress(todo.len(), "matching");
         let mut reused = 0;
         let identities: Vec<String> = (0..cap.names.len()).map(|k| image_identity(&cap, k)).collect();
-        for &(i, j) in &todo {
-            bar.set_message(format!("{} {}", cap.names[i], cap.names[j]));
-            let (sa, sb, ids) = (stem(&cap, i), stem(&cap, j), [identities[i].clone(), identities[j].clone()]);
-            if let Some(r) = cache.get(&sa, &sb, &ids) {
+        // Results in the order of `todo`, whether cached or matched now.
+        let mut slots: Vec<Option<PairResult>> = vec![None; todo.len()];
+        let mut batch: Vec<usize> = vec![];
+        for (k, &(i, j)) in todo.iter().enumerate() {
+            if let Some(r) = cache.get(&stem(&cap, i), &stem(&cap, j), &[identities[i].clone(), identities[j].clone()]) {
                 reused += 1;
-                results.push((i, j, r));
+                slots[k] = Some(r);
                 bar.inc(1);
-                continue;
+            } else {
+                batch.push(k);
             }
-            // The debug lines that follow are this pair's (the bar is not in a log).
-            log::debug!("pair {} {}", cap.names[i], cap.names[j]);
-            let r = matcher::match_pair(&ctx, &feats[i], &feats[j], working_pair(&working, i, j), &opts)?;
-            cache.put(&sa, &sb, &ids, &r)?;
-            results.push((i, j, r));
-            bar.inc(1);
+            if batch.len() == a.pair_batch as usize || (k + 1 == todo.len() && !batch.is_empty()) {
+                let names: Vec<String> = batch.iter().map(|&k| format!("{} {}", cap.names[todo[k].0], cap.names[todo[k].1])).collect();
+                bar.set_message(names.join(", "));
+                // The debug lines that follow are these pairs' (the bar is not in a log).
+                log::debug!("pairs {}", names.join(", "));
+                let inputs: Vec<PairInput> = batch
+                    .iter()
+                    .map(|&k| todo[k])
+                    .map(|(i, j)| PairInput { fa: &feats[i], fb: &feats[j], working: working_pair(&working, i, j) })
+                    .collect();
+                for (&k, r) in batch.iter().zip(matcher::match_pairs(&ctx, &inputs, &opts)?) {
+                    let (i, j) = todo[k];
+                    cache.put(&stem(&cap, i), &stem(&cap, j), &[identities[i].clone(), identities[j].clone()], &r)?;
+                    slots[k] = Some(r);
+                    bar.inc(1);
+                }
+                batch.clear();
+            }
         }
+        results.extend(todo.iter().zip(slots).map(|(&(i, j), r)| (i, j, r.expect("every pair matched or cached"))));
         bar.finish_and_clear();
         if reused > 0 {
             eprintln!(

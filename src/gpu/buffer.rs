@@ -111,14 +111,57 @@ pub fn readback_at(ctx: &GpuContext, src: &wgpu::Buffer, offset: u64, size: u64)
         return Ok(Vec::new());
     }
     let padded = size.next_multiple_of(wgpu::COPY_BUFFER_ALIGNMENT);
-    let staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some("readback"),
-        size: padded,
-        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-        mapped_at_creation: false,
-    });
+    let staging = staging_buffer(ctx, padded);
     let mut enc = ctx.device.create_command_encoder(&Default::default());
     enc.copy_buffer_to_buffer(src, offset, &staging, 0, padded);
+    let mut bytes = read_staging(ctx, enc, &staging)?;
+    bytes.truncate(size as usize);
+    Ok(bytes)
+}
+
+/// Every buffer of `bufs`, whole, back to the host in one submission and
+/// one wait: a batch's outputs cost one round trip, not one each.
+pub fn readback_many(ctx: &GpuContext, bufs: &[&GpuBuffer]) -> Result<Vec<Vec<u8>>, GpuError> {
+    let padded: Vec<u64> = bufs.iter().map(|b| b.size.next_multiple_of(wgpu::COPY_BUFFER_ALIGNMENT)).collect();
+    let total: u64 = padded.iter().sum();
+    if total == 0 {
+        return Ok(bufs.iter().map(|_| vec![]).collect());
+    }
+    let staging = staging_buffer(ctx, total);
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    let mut at = 0;
+    for (b, &n) in bufs.iter().zip(&padded) {
+        if n > 0 {
+            enc.copy_buffer_to_buffer(b, 0, &staging, at, n);
+        }
+        at += n;
+    }
+    let bytes = read_staging(ctx, enc, &staging)?;
+    let mut at = 0;
+    Ok(bufs
+        .iter()
+        .zip(&padded)
+        .map(|(b, &n)| {
+            let part = bytes[at as usize..(at + b.size) as usize].to_vec();
+            at += n;
+            part
+        })
+        .collect())
+}
+
+fn staging_buffer(ctx: &GpuContext, size: u64) -> wgpu::Buffer {
+    ctx.device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("readback"),
+        size,
+        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    })
+}
+
+/// Submit `enc` (which fills `staging`), wait, and copy `staging` out.
+fn read_staging(ctx: &GpuContext, enc: wgpu::CommandEncoder, staging: &wgpu::Buffer) -> Result<Vec<u8>, GpuError> {
+    crate::timing::count("gpu.submits", 1);
+    crate::timing::count("gpu.readbacks", 1);
     ctx.queue.submit([enc.finish()]);
     let slice = staging.slice(..);
     let (tx, rx) = std::sync::mpsc::channel();
@@ -127,7 +170,7 @@ pub fn readback_at(ctx: &GpuContext, src: &wgpu::Buffer, offset: u64, size: u64)
     });
     ctx.wait()?;
     rx.recv().map_err(|e| GpuError::Readback(e.to_string()))?.map_err(|e| GpuError::Readback(e.to_string()))?;
-    let bytes = slice.get_mapped_range().map_err(|e| GpuError::Readback(e.to_string()))?[..size as usize].to_vec();
+    let bytes = slice.get_mapped_range().map_err(|e| GpuError::Readback(e.to_string()))?.to_vec();
     staging.unmap();
     Ok(bytes)
 }

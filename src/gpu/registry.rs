@@ -357,6 +357,7 @@ impl GpuContext {
     /// Submit and wait, turning validation errors into `GpuError`s.
     pub fn submit_checked(&self, what: &str, enc: wgpu::CommandEncoder) -> Result<()> {
         let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        crate::timing::count("gpu.submits", 1);
         self.queue.submit([enc.finish()]);
         let err = pollster::block_on(scope.pop());
         self.wait()?;

@@ -32,6 +32,17 @@ pub fn quads_per_image(width: u32, height: u32) -> u64 {
     width as u64 * (height as u64 + 1)
 }
 
+/// The most `width` x `height` panoramas one `upload` takes on this GPU:
+/// its texture layers, and the buffers the quads are built in (the
+/// panoramas' words and the quads, each one storage binding).
+pub fn max_images(ctx: &GpuContext, width: u32, height: u32) -> u32 {
+    let quad_bytes = (height as u64 + 1) * gpu::buffer::texture_row_pitch(width) as u64 * 16;
+    let word_bytes = width as u64 * height as u64 * 4;
+    let binding = ctx.max_binding_size().min(ctx.limits.max_buffer_size);
+    let by_buffers = binding / quad_bytes.max(word_bytes).max(1);
+    (by_buffers.min(ctx.limits.max_texture_array_layers as u64)) as u32
+}
+
 /// The quads of `words`: RGBA8 panoramas of `width` x `height`, one after
 /// another, as a texture for kernels importing `lum_erp`, one layer per panorama.
 pub fn upload(ctx: &GpuContext, words: &[u32], width: u32, height: u32) -> Result<GpuTexture> {

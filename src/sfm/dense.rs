@@ -21,14 +21,10 @@ const MIN_ALPHA: f64 = 0.99;
 #[repr(C)]
 #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct Params {
-    pub rot: [[f32; 4]; 3],
-    pub trans: [f32; 4],
     pub width: u32,
     pub height: u32,
     pub n_queries: u32,
     pub max_steps: u32,
-    pub base1: u32,
-    pub base2: u32,
     pub patch_step: f32,
     pub sweep_step: f32,
     pub min_std: f32,
@@ -38,7 +34,65 @@ pub struct Params {
     pub probe: u32,
     /// `SweepSettings::stride`.
     pub stride: u32,
-    pub _pad: [u32; 3],
+    pub _pad: u32,
+}
+
+/// `PoseJob` in `wgsl/common/pose_job.wgsl`: one pose of a batch, and the
+/// layers of its two panoramas in the images texture.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct PoseJob {
+    pub rot: [[f32; 4]; 3],
+    pub trans: [f32; 4],
+    pub layers: [u32; 4],
+}
+
+impl PoseJob {
+    /// Queries in layer `from`, searched in layer `to`; `rel` is `to`'s camera from `from`'s.
+    pub fn new(rel: &Pose, (from, to): (u32, u32)) -> Self {
+        let r = rel.rotation.transpose(); // rows of R as columns
+        let row = |v: DVec3| [v.x as f32, v.y as f32, v.z as f32, 0.0];
+        let t = rel.translation;
+        Self {
+            rot: [row(r.x_axis), row(r.y_axis), row(r.z_axis)],
+            trans: [t.x as f32, t.y as f32, t.z as f32, 0.0],
+            layers: [from, to, 0, 0],
+        }
+    }
+}
+
+/// One pose's share of a batched dispatch: `items` (query bearings, or
+/// matches to refine) in the panorama of layer `layers.0`, searched in
+/// layer `layers.1`, with `rel` = the second's camera from the first's.
+#[derive(Clone, Copy, Debug)]
+pub struct Job<'a, T> {
+    pub rel: Pose,
+    pub layers: (u32, u32),
+    pub items: &'a [T],
+}
+
+/// The jobs' poses, and every item with its job's index.
+fn flatten<'a, T>(jobs: &[Job<'a, T>]) -> (Vec<PoseJob>, Vec<(f32, &'a T)>) {
+    let poses = jobs.iter().map(|j| PoseJob::new(&j.rel, j.layers)).collect();
+    let items = jobs.iter().enumerate().flat_map(|(k, j)| j.items.iter().map(move |x| (k as f32, x))).collect();
+    (poses, items)
+}
+
+/// The jobs' poses, and every query with its job's index in w.
+fn flat_queries(jobs: &[Job<DVec3>]) -> (Vec<PoseJob>, Vec<Vec4>) {
+    let (poses, items) = flatten(jobs);
+    (poses, items.iter().map(|(k, u)| u.as_vec3().extend(*k)).collect())
+}
+
+/// Per-job slices of results given in the jobs' order.
+fn split<T: Clone, U>(flat: &[T], jobs: &[Job<U>]) -> Vec<Vec<T>> {
+    let mut at = 0;
+    jobs.iter()
+        .map(|j| {
+            at += j.items.len();
+            flat[at - j.items.len()..at].to_vec()
+        })
+        .collect()
 }
 
 /// `DenseMatch` in the shader.
@@ -68,7 +122,7 @@ impl Kernel for DenseEpipolar {
     const SPEC: KernelSpec = KernelSpec {
         name: "dense_epipolar",
         entry: "main",
-        storage: &[Access::Texture, Access::Read, Access::ReadWrite],
+        storage: &[Access::Texture, Access::Read, Access::Read, Access::ReadWrite],
         workgroup: Some([64, 1, 1]),
     };
     type Params = Params;
@@ -97,15 +151,14 @@ impl SweepSettings {
     }
 }
 
-/// Two same-sized RGBA8 panoramas, one after the other, as the kernel reads them.
+/// Two same-sized RGBA8 panoramas: layers 0 and 1 of the texture the kernels read.
 pub struct ImagePair<'a> {
     pub a: &'a Raster,
     pub b: &'a Raster,
 }
 
 impl ImagePair<'_> {
-    /// The luminance quads of both panoramas, `a` then `b` (`b`'s base is
-    /// `a.words.len()`, see `wgsl/common/lum_erp.wgsl`).
+    /// The luminance quads of both panoramas: `a` in layer 0, `b` in layer 1.
     pub fn upload(&self, ctx: &GpuContext) -> Result<gpu::GpuTexture> {
         self.check()?;
         let mut words = self.a.words.clone();
@@ -130,19 +183,12 @@ impl ImagePair<'_> {
     }
 }
 
-fn params(rel: &Pose, width: u32, height: u32, n: usize, s: &SweepSettings, base1: u32, base2: u32) -> Params {
-    let r = rel.rotation.transpose(); // rows of R as columns
-    let row = |v: DVec3| [v.x as f32, v.y as f32, v.z as f32, 0.0];
-    let t = rel.translation;
+fn params(width: u32, height: u32, n: usize, s: &SweepSettings) -> Params {
     Params {
-        rot: [row(r.x_axis), row(r.y_axis), row(r.z_axis)],
-        trans: [t.x as f32, t.y as f32, t.z as f32, 0.0],
         width,
         height,
         n_queries: n as u32,
         max_steps: (std::f64::consts::PI / s.sweep_step).ceil() as u32,
-        base1,
-        base2,
         patch_step: s.patch_step as f32,
         sweep_step: s.sweep_step as f32,
         min_std: s.min_std as f32,
@@ -150,7 +196,7 @@ fn params(rel: &Pose, width: u32, height: u32, n: usize, s: &SweepSettings, base
         exclusion: s.exclusion,
         probe: 0,
         stride: s.stride,
-        _pad: [0; 3],
+        _pad: 0,
     }
 }
 
@@ -161,84 +207,116 @@ pub fn search_gpu(ctx: &GpuContext, images: &ImagePair, rel: &Pose, queries: &[D
         return Ok(vec![]);
     }
     let img = images.upload(ctx)?;
-    search_gpu_on(ctx, &img, images.a.width, images.a.height, rel, queries, s, 0, images.a.words.len() as u32)
+    let job = Job { rel: *rel, layers: (0, 1), items: queries };
+    Ok(search_batch(ctx, &img, (images.a.width, images.a.height), &[job], s)?.remove(0))
 }
 
-/// Parameters, query buffer and output buffer of one sweep dispatch.
-#[allow(clippy::too_many_arguments)]
-pub fn sweep_buffers(
-    ctx: &GpuContext,
-    rel: &Pose,
-    width: u32,
-    height: u32,
-    queries: &[DVec3],
-    s: &SweepSettings,
-    base1: u32,
-    base2: u32,
-) -> Result<(Params, gpu::GpuBuffer, gpu::GpuBuffer)> {
-    let q: Vec<Vec4> = queries.iter().map(|u| u.as_vec3().extend(0.0)).collect();
-    let qb = gpu::buffer::upload_array(ctx, "dense queries", &q)?;
-    let out = gpu::buffer::storage_zeroed(ctx, "dense matches", queries.len() as u64 * 32)?;
-    Ok((params(rel, width, height, queries.len(), s, base1, base2), qb, out))
+/// Buffers of one sweep dispatch: the parameters, the jobs' poses, the
+/// queries (each with its job's index) and the output.
+pub struct SweepBuffers {
+    pub params: Params,
+    pub poses: gpu::GpuBuffer,
+    pub queries: gpu::GpuBuffer,
+    pub out: gpu::GpuBuffer,
 }
 
-/// The sweep of every query in one dispatch, `probe` as in `Params`; `search_gpu_on` sweeps only the queries a probe keeps.
-#[allow(clippy::too_many_arguments)]
-pub fn dispatch_all(
-    ctx: &GpuContext,
-    img: &gpu::GpuTexture,
-    (width, height): (u32, u32),
-    rel: &Pose,
-    queries: &[DVec3],
-    s: &SweepSettings,
-    (base1, base2): (u32, u32),
-    probe: bool,
-) -> Result<Vec<SweepResult>> {
+impl SweepBuffers {
+    pub fn new(ctx: &GpuContext, (width, height): (u32, u32), poses: &[PoseJob], queries: &[Vec4], s: &SweepSettings) -> Result<Self> {
+        Ok(Self {
+            params: params(width, height, queries.len(), s),
+            poses: gpu::buffer::upload_array(ctx, "dense poses", poses)?,
+            queries: gpu::buffer::upload_array(ctx, "dense queries", queries)?,
+            out: gpu::buffer::storage_zeroed(ctx, "dense matches", queries.len() as u64 * 32)?,
+        })
+    }
+
+    /// The jobs' queries, flattened.
+    pub fn for_jobs(ctx: &GpuContext, size: (u32, u32), jobs: &[Job<DVec3>], s: &SweepSettings) -> Result<Self> {
+        let (poses, q) = flat_queries(jobs);
+        Self::new(ctx, size, &poses, &q, s)
+    }
+
+    /// The bindings after the images, in the kernel's order.
+    pub fn binds<'a>(&'a self, img: &'a gpu::GpuTexture) -> [gpu::Bind<'a>; 4] {
+        [img.into(), (&self.poses).into(), (&self.queries).into(), (&self.out).into()]
+    }
+}
+
+fn check_stride(s: &SweepSettings) -> Result<()> {
     if !(1..=2).contains(&s.stride) {
         bail!("dense sweep stride {}: give 1 (every step) or 2 (every other step, then the peak's neighbours)", s.stride);
     }
+    Ok(())
+}
+
+/// One dispatch over `queries` (xyz: bearing, w: job index), `probe` as in `Params`.
+fn dispatch_flat(
+    ctx: &GpuContext,
+    img: &gpu::GpuTexture,
+    size: (u32, u32),
+    poses: &[PoseJob],
+    queries: &[Vec4],
+    s: &SweepSettings,
+    probe: bool,
+) -> Result<Vec<SweepResult>> {
+    check_stride(s)?;
     if queries.is_empty() {
         return Ok(vec![]);
     }
-    let (mut p, qb, out) = sweep_buffers(ctx, rel, width, height, queries, s, base1, base2)?;
-    p.probe = probe as u32;
-    ctx.run_bound::<DenseEpipolar>(&p, &[img.into(), (&qb).into(), (&out).into()], Workgroups::for_items(queries.len() as u64, 64))?;
-    Ok(bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &out, out.size)?))
+    let mut b = SweepBuffers::new(ctx, size, poses, queries, s)?;
+    b.params.probe = probe as u32;
+    ctx.run_bound::<DenseEpipolar>(&b.params, &b.binds(img), Workgroups::for_items(queries.len() as u64, 64))?;
+    Ok(bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &b.out, b.out.size)?))
+}
+
+/// The sweep of every query of every job in one dispatch, `probe` as in
+/// `Params`, results in the jobs' order; `search_batch` sweeps only the
+/// queries a probe keeps.
+pub fn dispatch_all(
+    ctx: &GpuContext,
+    img: &gpu::GpuTexture,
+    size: (u32, u32),
+    jobs: &[Job<DVec3>],
+    s: &SweepSettings,
+    probe: bool,
+) -> Result<Vec<SweepResult>> {
+    let (poses, q) = flat_queries(jobs);
+    dispatch_flat(ctx, img, size, &poses, &q, s, probe)
 }
 
 /// What the kernel writes for a query it does not match.
 const NO_MATCH: SweepResult = SweepResult { dir: [0.0; 4], second: -1.0, alpha: 0.0, valid: 0, steps: 0 };
 
-/// The sweep, compacted: a probe finds the queries with a textured patch
-/// and an arc to search, and only those are swept, longest arcs first, so
-/// that the lanes of a SIMD group loop alike. Each query's result is the
-/// one `dispatch_all` gives it, bit for bit (queries are independent).
-#[allow(clippy::too_many_arguments)]
-fn search_gpu_on(
+/// The sweeps of many poses (of one pair or of many) in two dispatches,
+/// compacted: a probe finds the queries with a textured patch and an arc
+/// to search, and only those are swept, each job's longest arcs first, so
+/// that the lanes of a SIMD group loop alike. Each query's result is the one a
+/// dispatch of its job alone gives it, bit for bit (queries are
+/// independent). Results per job, in the jobs' order.
+pub fn search_batch(
     ctx: &GpuContext,
     img: &gpu::GpuTexture,
-    width: u32,
-    height: u32,
-    rel: &Pose,
-    queries: &[DVec3],
+    size: (u32, u32),
+    jobs: &[Job<DVec3>],
     s: &SweepSettings,
-    base1: u32,
-    base2: u32,
-) -> Result<Vec<SweepResult>> {
-    let probe = dispatch_all(ctx, img, (width, height), rel, queries, s, (base1, base2), true)?;
+) -> Result<Vec<Vec<SweepResult>>> {
+    let (poses, queries) = flat_queries(jobs);
+    let probe = dispatch_flat(ctx, img, size, &poses, &queries, s, true)?;
+    // Longest arcs first within each job; jobs stay apart, so that a SIMD
+    // group's lanes read one pair's panoramas near each other.
     let mut order: Vec<usize> = (0..queries.len()).filter(|&i| probe[i].valid == 1 && probe[i].steps > 0).collect();
-    order.sort_by_key(|&i| std::cmp::Reverse(probe[i].steps));
+    order.sort_by_key(|&i| (queries[i].w as u32, std::cmp::Reverse(probe[i].steps)));
     crate::timing::count("dense.queries_swept", order.len() as u64);
     crate::timing::count("dense.queries_probed", queries.len() as u64);
     // NCC evaluations of the sweep (steps of the arcs, before any stride).
     crate::timing::count("dense.sweep_steps", order.iter().map(|&i| probe[i].steps as u64).sum());
-    let active: Vec<DVec3> = order.iter().map(|&i| queries[i]).collect();
-    let swept = dispatch_all(ctx, img, (width, height), rel, &active, s, (base1, base2), false)?;
+    let active: Vec<Vec4> = order.iter().map(|&i| queries[i]).collect();
+    let swept = dispatch_flat(ctx, img, size, &poses, &active, s, false)?;
     let mut out = vec![NO_MATCH; queries.len()];
     for (&i, r) in order.iter().zip(swept) {
         out[i] = r;
     }
-    Ok(out)
+    Ok(split(&out, jobs))
 }
 
 /// Bilinear luminance and coverage of `img` in direction `d` (twin of `wgsl/common/lum_erp.wgsl`).
@@ -415,16 +493,13 @@ pub fn search_cpu(images: &ImagePair, rel: &Pose, queries: &[DVec3], s: &SweepSe
 #[repr(C)]
 #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct RefineParams {
-    pub rot: [[f32; 4]; 3],
-    pub trans: [f32; 4],
     pub width: u32,
     pub height: u32,
     pub n: u32,
     pub search: i32,
-    pub base1: u32,
-    pub base2: u32,
     pub patch_step: f32,
     pub offset_step: f32,
+    pub _pad: [u32; 2],
 }
 
 /// `Refined` in `wgsl/patch_refine.wgsl`.
@@ -451,7 +526,7 @@ impl Kernel for PatchRefine {
     const SPEC: KernelSpec = KernelSpec {
         name: "patch_refine",
         entry: "main",
-        storage: &[Access::Texture, Access::Read, Access::ReadWrite],
+        storage: &[Access::Texture, Access::Read, Access::Read, Access::ReadWrite],
         workgroup: Some([64, 1, 1]),
     };
     type Params = RefineParams;
@@ -476,68 +551,72 @@ impl RefineSettings {
 /// Most offsets per axis the kernel's score array holds.
 pub const MAX_REFINE_SEARCH: i32 = 6;
 
-fn refine_params(rel: &Pose, width: u32, height: u32, n: usize, r: &RefineSettings, base1: u32, base2: u32) -> RefineParams {
-    let p = params(rel, width, height, n, &SweepSettings::for_width(width), base1, base2);
+fn refine_params(width: u32, height: u32, n: usize, r: &RefineSettings) -> RefineParams {
     RefineParams {
-        rot: p.rot,
-        trans: p.trans,
         width,
         height,
         n: n as u32,
         search: r.search.clamp(1, MAX_REFINE_SEARCH),
-        base1,
-        base2,
         patch_step: r.patch_step as f32,
         offset_step: r.offset_step as f32,
+        _pad: [0; 2],
     }
 }
 
-/// Parameters, match buffer and output buffer of one refinement dispatch.
-#[allow(clippy::too_many_arguments)]
-pub fn refine_buffers(
-    ctx: &GpuContext,
-    rel: &Pose,
-    width: u32,
-    height: u32,
-    pairs: &[(DVec3, DVec3)],
-    r: &RefineSettings,
-    base1: u32,
-    base2: u32,
-) -> Result<(RefineParams, gpu::GpuBuffer, gpu::GpuBuffer)> {
-    let data: Vec<Vec4> = pairs.iter().flat_map(|(a, b)| [a.as_vec3().extend(0.0), b.as_vec3().extend(0.0)]).collect();
-    let pb = gpu::buffer::upload_array(ctx, "refine pairs", &data)?;
-    let out = gpu::buffer::storage_zeroed(ctx, "refined", pairs.len() as u64 * 32)?;
-    Ok((refine_params(rel, width, height, pairs.len(), r, base1, base2), pb, out))
+/// Buffers of one refinement dispatch: the parameters, the jobs' poses,
+/// the matches (u1 with its job's index, then u2) and the output.
+pub struct RefineBuffers {
+    pub params: RefineParams,
+    pub poses: gpu::GpuBuffer,
+    pub pairs: gpu::GpuBuffer,
+    pub out: gpu::GpuBuffer,
 }
 
-#[allow(clippy::too_many_arguments)]
-fn refine_gpu_on(
+impl RefineBuffers {
+    pub fn for_jobs(ctx: &GpuContext, (width, height): (u32, u32), jobs: &[Job<(DVec3, DVec3)>], r: &RefineSettings) -> Result<Self> {
+        let (poses, items) = flatten(jobs);
+        let data: Vec<Vec4> = items.iter().flat_map(|(k, (a, b))| [a.as_vec3().extend(*k), b.as_vec3().extend(0.0)]).collect();
+        Ok(Self {
+            params: refine_params(width, height, items.len(), r),
+            poses: gpu::buffer::upload_array(ctx, "refine poses", &poses)?,
+            pairs: gpu::buffer::upload_array(ctx, "refine pairs", &data)?,
+            out: gpu::buffer::storage_zeroed(ctx, "refined", items.len() as u64 * 32)?,
+        })
+    }
+
+    /// The bindings after the images, in the kernel's order.
+    pub fn binds<'a>(&'a self, img: &'a gpu::GpuTexture) -> [gpu::Bind<'a>; 4] {
+        [img.into(), (&self.poses).into(), (&self.pairs).into(), (&self.out).into()]
+    }
+}
+
+/// The refinement of many poses' matches in one dispatch; results per job,
+/// in the jobs' order, each the one a dispatch of its job alone gives.
+pub fn refine_batch(
     ctx: &GpuContext,
     img: &gpu::GpuTexture,
-    width: u32,
-    height: u32,
-    rel: &Pose,
-    pairs: &[(DVec3, DVec3)],
+    size: (u32, u32),
+    jobs: &[Job<(DVec3, DVec3)>],
     r: &RefineSettings,
-    base1: u32,
-    base2: u32,
-) -> Result<Vec<Refined>> {
-    if pairs.is_empty() {
-        return Ok(vec![]);
+) -> Result<Vec<Vec<Refined>>> {
+    let n: usize = jobs.iter().map(|j| j.items.len()).sum();
+    if n == 0 {
+        return Ok(jobs.iter().map(|_| vec![]).collect());
     }
-    crate::timing::count("dense.refined_matches", pairs.len() as u64);
+    crate::timing::count("dense.refined_matches", n as u64);
     let t0 = std::time::Instant::now();
-    let (p, pb, out) = refine_buffers(ctx, rel, width, height, pairs, r, base1, base2)?;
-    ctx.run_bound::<PatchRefine>(&p, &[img.into(), (&pb).into(), (&out).into()], Workgroups::for_items(pairs.len() as u64, 64))?;
-    let refined = bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &out, out.size)?);
-    log::debug!("refined {} matches in {:.4} s", pairs.len(), t0.elapsed().as_secs_f64());
-    Ok(refined)
+    let b = RefineBuffers::for_jobs(ctx, size, jobs, r)?;
+    ctx.run_bound::<PatchRefine>(&b.params, &b.binds(img), Workgroups::for_items(n as u64, 64))?;
+    let refined: Vec<Refined> = bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &b.out, b.out.size)?);
+    log::debug!("refined {n} matches of {} poses in {:.4} s", jobs.len(), t0.elapsed().as_secs_f64());
+    Ok(split(&refined, jobs))
 }
 
 /// GPU 2D refinement of matches `(u1 in a, u2 in b)`, with `rel` = `b_from_a` framing the patches.
 pub fn refine_gpu(ctx: &GpuContext, images: &ImagePair, rel: &Pose, pairs: &[(DVec3, DVec3)], r: &RefineSettings) -> Result<Vec<Refined>> {
     let img = images.upload(ctx)?;
-    refine_gpu_on(ctx, &img, images.a.width, images.a.height, rel, pairs, r, 0, images.a.words.len() as u32)
+    let job = Job { rel: *rel, layers: (0, 1), items: pairs };
+    Ok(refine_batch(ctx, &img, (images.a.width, images.a.height), &[job], r)?.remove(0))
 }
 
 /// CPU reference of `patch_refine` (f64).
@@ -697,48 +776,132 @@ impl DensePair {
     }
 }
 
-/// A pair's two working panoramas on the GPU and the query grid, shared
-/// by all of the pair's candidate poses.
+/// Working panoramas on the GPU (one layer each: those of one pair, or of
+/// a batch of pairs) and the query grid, shared by every candidate pose
+/// matched against them.
 pub struct Working<'a> {
     ctx: &'a GpuContext,
     img: gpu::GpuTexture,
     width: u32,
     height: u32,
-    base_b: u32,
     queries: Vec<DVec3>,
 }
 
-impl Working<'_> {
-    /// Sweep from a, left-right check from b, then 2D refinement: `(u1, refined u2, ncc)`.
-    /// With `from_b` the roles swap: queries are in b and `rel` is `a_from_b`.
-    fn pass(&self, rel: &Pose, o: &DenseOptions, r: &RefineSettings, from_b: bool) -> Result<Vec<(DVec3, DVec3, f32)>> {
+/// A pass's matches `(u1, refined u2, ncc)`.
+type Matches = Vec<(DVec3, DVec3, f32)>;
+
+impl<'a> Working<'a> {
+    /// `panoramas` (RGBA8, one size: the working size) as layers `0..`,
+    /// and `o`'s query grid over that size.
+    pub fn new(ctx: &'a GpuContext, panoramas: &[&Raster], o: &DenseOptions) -> Result<Self> {
+        let Some(first) = panoramas.first() else { bail!("dense matching: no panoramas to match") };
+        for p in panoramas {
+            ImagePair { a: first, b: p }.check()?;
+        }
+        let erp = Erp::new(first.width, first.height);
+        let g = o.grid.max(1);
+        let mut queries = vec![];
+        for r in (g / 2..first.height).step_by(g as usize) {
+            for c in (g / 2..first.width).step_by(g as usize) {
+                queries.push(erp.pixel_center_bearing(c, r));
+            }
+        }
+        let words: Vec<u32> = panoramas.iter().flat_map(|p| p.words.iter().copied()).collect();
+        let img = lum_quads::upload(ctx, &words, first.width, first.height)?;
+        Ok(Working { ctx, img, width: first.width, height: first.height, queries })
+    }
+
+    /// One pass per job `(rel, (from, to))`, all in the same five
+    /// dispatches: the sweep from the grid of `from` into `to` (`rel` =
+    /// `to`'s camera from `from`'s), the left-right check back, then 2D
+    /// refinement. Each job's matches `(u1 in from, refined u2 in to, ncc)`.
+    fn passes(&self, jobs: &[(Pose, (u32, u32))], o: &DenseOptions) -> Result<Vec<Matches>> {
+        let size = (self.width, self.height);
         let queries = &self.queries;
         let s = SweepSettings { stride: o.sweep_stride, ..SweepSettings::for_width(self.width) };
-        let (b1, b2) = if from_b { (self.base_b, 0) } else { (0, self.base_b) };
         let sweep = crate::timing::span("dense.sweep");
-        let fwd = search_gpu_on(self.ctx, &self.img, self.width, self.height, rel, queries, &s, b1, b2)?;
-        let keep: Vec<usize> = (0..queries.len())
-            .filter(|&i| fwd[i].valid == 1 && fwd[i].ncc() >= o.min_ncc && fwd[i].ncc() - fwd[i].second >= o.min_margin)
+        let fwd_jobs: Vec<Job<DVec3>> = jobs.iter().map(|&(rel, layers)| Job { rel, layers, items: queries }).collect();
+        let fwd = search_batch(self.ctx, &self.img, size, &fwd_jobs, &s)?;
+        let keep: Vec<Vec<usize>> = fwd
+            .iter()
+            .map(|f| {
+                (0..queries.len())
+                    .filter(|&i| f[i].valid == 1 && f[i].ncc() >= o.min_ncc && f[i].ncc() - f[i].second >= o.min_margin)
+                    .collect()
+            })
             .collect();
-        let back_q: Vec<DVec3> = keep.iter().map(|&i| fwd[i].bearing()).collect();
-        let back = search_gpu_on(self.ctx, &self.img, self.width, self.height, &rel.inverse(), &back_q, &s, b2, b1)?;
+        let back_q: Vec<Vec<DVec3>> = keep.iter().zip(&fwd).map(|(k, f)| k.iter().map(|&i| f[i].bearing()).collect()).collect();
+        let back_jobs: Vec<Job<DVec3>> =
+            jobs.iter().zip(&back_q).map(|(&(rel, (from, to)), q)| Job { rel: rel.inverse(), layers: (to, from), items: q }).collect();
+        let back = search_batch(self.ctx, &self.img, size, &back_jobs, &s)?;
         let tol = o.lr_tolerance * s.sweep_step;
-        let consistent: Vec<(DVec3, DVec3)> = keep
+        let consistent: Vec<Vec<(DVec3, DVec3)>> = keep
             .iter()
             .zip(&back)
-            .filter(|(&i, bk)| bk.valid == 1 && bk.bearing().angle_between(queries[i]) <= tol)
-            .map(|(&i, _)| (queries[i], fwd[i].bearing()))
+            .zip(&fwd)
+            .map(|((k, bk), f)| {
+                k.iter()
+                    .zip(bk)
+                    .filter(|(&i, b)| b.valid == 1 && b.bearing().angle_between(queries[i]) <= tol)
+                    .map(|(&i, _)| (queries[i], f[i].bearing()))
+                    .collect()
+            })
             .collect();
         drop(sweep);
         let _refine = crate::timing::span("dense.refine");
-        let refined = refine_gpu_on(self.ctx, &self.img, self.width, self.height, rel, &consistent, r, b1, b2)?;
+        let refine_jobs: Vec<Job<(DVec3, DVec3)>> =
+            jobs.iter().zip(&consistent).map(|(&(rel, layers), c)| Job { rel, layers, items: c }).collect();
+        let refined = refine_batch(self.ctx, &self.img, size, &refine_jobs, &RefineSettings::for_width(self.width))?;
         Ok(consistent
             .iter()
             .zip(&refined)
-            .filter(|(_, f)| f.valid == 1 && f.dir[3] >= o.min_ncc)
-            .map(|((u1, _), f)| (*u1, f.bearing(), f.dir[3]))
+            .map(|(c, r)| {
+                c.iter()
+                    .zip(r)
+                    .filter(|(_, f)| f.valid == 1 && f.dir[3] >= o.min_ncc)
+                    .map(|((u1, _), f)| (*u1, f.bearing(), f.dir[3]))
+                    .collect()
+            })
             .collect())
     }
+
+    /// The final matches of each `(progress's pose and layers, last)`:
+    /// `last` (the sweep from the first panorama), with the sweep from the
+    /// second when `both_ways` (all in one batch of passes), kept where they
+    /// agree with the pose.
+    fn finish_all(&self, done: Vec<(Pose, (u32, u32), Matches)>, o: &DenseOptions, out_width: u32) -> Result<Vec<DensePair>> {
+        let _final = crate::timing::span("dense.final");
+        // The same grid from the second panorama: with both images' grids
+        // matched, a grid pixel of one image links its pairs into multi-view tracks.
+        let from_b = if o.both_ways && !done.is_empty() {
+            let jobs: Vec<(Pose, (u32, u32))> = done.iter().map(|(pose, (a, b), _)| (pose.inverse(), (*b, *a))).collect();
+            self.passes(&jobs, o)?
+        } else {
+            done.iter().map(|_| vec![]).collect()
+        };
+        Ok(done.into_iter().zip(from_b).map(|((pose, _, last), back)| finish(pose, last, back, o, out_width)).collect())
+    }
+}
+
+/// A pair's dense matches under `pose`: `last` (from a) and `from_b` (from
+/// b, as `(ub, ua, ncc)`), kept where they agree with `pose`.
+fn finish(pose: Pose, mut last: Matches, from_b: Matches, o: &DenseOptions, out_width: u32) -> DensePair {
+    let th2 = super::epipolar::sin2_threshold(o.threshold_deg);
+    let out_erp = Erp::new(out_width, out_width / 2);
+    last.extend(from_b.into_iter().map(|(ub, ua, ncc)| (ua, ub, ncc)));
+    let (u1, u2): (Vec<DVec3>, Vec<DVec3>) = last.iter().map(|m| (m.0, m.1)).unzip();
+    let agree = super::epipolar::inliers(&pose, &u1, &u2, th2);
+    let matches: Vec<PixelMatch> = last
+        .iter()
+        .zip(&agree)
+        .filter(|(_, k)| **k)
+        .map(|((u1, u2, ncc), _)| {
+            let (xa, ya) = out_erp.bearing_to_pixel(*u1);
+            let (xb, yb) = out_erp.bearing_to_pixel(*u2);
+            PixelMatch { a: [xa as f32, ya as f32], b: [xb as f32, yb as f32], confidence: ncc.clamp(0.0, 1.0) }
+        })
+        .collect();
+    DensePair { candidates: last.len(), matches, pose }
 }
 
 /// Dense matches of a pair from an initial relative pose `b_from_a` (the
@@ -748,22 +911,23 @@ impl Working<'_> {
 /// the pose from them (GPU RANSAC); the last sweep keeps the refined matches
 /// that agree with the final pose. `None` when the matches do not support
 /// one pose: the initial pose was wrong. `start` and `complete` are its two
-/// halves, for a caller that drops some candidates after their first round.
+/// halves, for a caller that drops some candidates after their first round;
+/// they take many candidates at once, of one pair or of many, and match
+/// them in lockstep, each round of all of them in one batch of dispatches.
 pub fn match_pair(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &DenseOptions, out_width: u32) -> Result<Option<DensePair>> {
-    let w = Working::new(ctx, a, b, o)?;
-    match start(&w, rel, o)? {
-        Some(p) => complete(p, o, out_width),
-        None => Ok(None),
-    }
+    let w = Working::new(ctx, &[a, b], o)?;
+    let Some(p) = start(&w, &[(*rel, (0, 1))], o)?.remove(0) else { return Ok(None) };
+    Ok(complete(&w, vec![p], o, out_width)?.remove(0))
 }
 
 /// A candidate pose part way through `match_pair`: the rounds it has had.
-pub struct Progress<'w> {
-    w: &'w Working<'w>,
+pub struct Progress {
+    /// Layers of the pair's two panoramas, a then b, in the `Working`.
+    pub layers: (u32, u32),
     /// The pose the next round sweeps: the last round's fit.
     pub pose: Pose,
     /// The last round's refined matches, `(u1, u2, ncc)`.
-    last: Vec<(DVec3, DVec3, f32)>,
+    last: Matches,
     /// Rounds done.
     pub rounds: u32,
     /// How far the last fit moved the pose, degrees (infinite after a
@@ -771,31 +935,70 @@ pub struct Progress<'w> {
     pub moved_deg: f64,
 }
 
-/// The first round of `match_pair`; `None` when it rejects the pose.
-pub fn start<'w>(w: &'w Working<'w>, rel: &Pose, o: &DenseOptions) -> Result<Option<Progress<'w>>> {
-    let mut p = Progress { w, pose: *rel, last: vec![], rounds: 0, moved_deg: f64::INFINITY };
-    Ok(p.round(o)?.then_some(p))
+/// The first round of `match_pair` for each start `(b_from_a, (a's layer,
+/// b's layer))`; `None` where it rejects the pose.
+pub fn start(w: &Working, starts: &[(Pose, (u32, u32))], o: &DenseOptions) -> Result<Vec<Option<Progress>>> {
+    let mut ps: Vec<Progress> =
+        starts.iter().map(|&(pose, layers)| Progress { layers, pose, last: vec![], rounds: 0, moved_deg: f64::INFINITY }).collect();
+    let ok = rounds(w, &mut ps.iter_mut().collect::<Vec<_>>(), o)?;
+    Ok(ps.into_iter().zip(ok).map(|(p, ok)| ok.then_some(p)).collect())
 }
 
-/// The rounds of `match_pair` after `start`, and its final pass. A round
-/// is skipped when the last fit moved the pose by less than
-/// `DenseOptions::skip_round_deg`: it would sweep the same circles again.
-pub fn complete(mut p: Progress, o: &DenseOptions, out_width: u32) -> Result<Option<DensePair>> {
-    while p.rounds <= o.rounds {
-        if p.moved_deg < o.skip_round_deg {
-            log::debug!("dense: round {} skipped: the last fit moved the pose {:.4} deg", p.rounds, p.moved_deg);
-            crate::timing::count("dense.rounds_skipped", 1);
+/// The rounds of `match_pair` after `start`, and its final pass, for each
+/// progress. A round is skipped when the last fit moved the pose by less
+/// than `DenseOptions::skip_round_deg`: it would sweep the same circles again.
+pub fn complete(w: &Working, ps: Vec<Progress>, o: &DenseOptions, out_width: u32) -> Result<Vec<Option<DensePair>>> {
+    let mut alive: Vec<Option<Progress>> = ps.into_iter().map(Some).collect();
+    let mut settled = vec![false; alive.len()];
+    loop {
+        for (p, done) in alive.iter().zip(settled.iter_mut()) {
+            let Some(p) = p.as_ref().filter(|_| !*done) else { continue };
+            if p.rounds > o.rounds {
+                *done = true;
+            } else if p.moved_deg < o.skip_round_deg {
+                log::debug!("dense: round {} skipped: the last fit moved the pose {:.4} deg", p.rounds, p.moved_deg);
+                crate::timing::count("dense.rounds_skipped", 1);
+                *done = true;
+            }
+        }
+        let mut due: Vec<(usize, &mut Progress)> =
+            alive.iter_mut().enumerate().zip(&settled).filter(|(_, d)| !**d).filter_map(|((k, p), _)| p.as_mut().map(|p| (k, p))).collect();
+        if due.is_empty() {
             break;
         }
-        if !p.round(o)? {
-            return Ok(None);
+        let ok = rounds(w, &mut due.iter_mut().map(|(_, p)| &mut **p).collect::<Vec<_>>(), o)?;
+        let rejected: Vec<usize> = due.iter().zip(ok).filter(|(_, ok)| !ok).map(|((k, _), _)| *k).collect();
+        for k in rejected {
+            alive[k] = None;
         }
     }
-    let Progress { w, pose, last, .. } = p;
-    Ok(Some(crate::timing::time("dense.final", || w.finish(pose, last, o, out_width))?))
+    let done: Vec<(Pose, (u32, u32), Matches)> =
+        alive.iter_mut().flatten().map(|p| (p.pose, p.layers, std::mem::take(&mut p.last))).collect();
+    let mut finished = w.finish_all(done, o, out_width)?.into_iter();
+    Ok(alive.iter().map(|p| p.as_ref().and_then(|_| finished.next())).collect())
 }
 
-impl Progress<'_> {
+/// One round of each progress, all at the same round: one batch of passes
+/// over their poses' circles, then a pose fit each. False where the
+/// matches do not support one pose.
+fn rounds(w: &Working, ps: &mut [&mut Progress], o: &DenseOptions) -> Result<Vec<bool>> {
+    let Some(first) = ps.first().map(|p| p.rounds) else { return Ok(vec![]) };
+    debug_assert!(ps.iter().all(|p| p.rounds == first), "a batch's progresses are at one round");
+    let _timer = RoundTimer(std::time::Instant::now(), first);
+    let jobs: Vec<(Pose, (u32, u32))> = ps.iter().map(|p| (p.pose, p.layers)).collect();
+    let lasts = w.passes(&jobs, o)?;
+    ps.iter_mut()
+        .zip(lasts)
+        .map(|(p, last)| {
+            let round = p.rounds;
+            p.rounds += 1;
+            p.last = last;
+            p.fit(w.ctx, round, o)
+        })
+        .collect()
+}
+
+impl Progress {
     /// The last round's matches that agree with `pose`, counted by parallax
     /// as `DensePair::parallax_support` counts the final ones: the cheap
     /// score by which a caller can drop candidates that cannot win.
@@ -805,14 +1008,10 @@ impl Progress<'_> {
         u1.iter().zip(&u2).zip(&agree).filter(|(_, k)| **k).map(|((a, b), _)| parallax_weight(&self.pose, *a, *b, full_parallax_deg)).sum()
     }
 
-    /// One round: sweep `pose`'s circles, then fit a pose to the matches.
-    /// False when the matches do not support one pose.
-    fn round(&mut self, o: &DenseOptions) -> Result<bool> {
+    /// Fit a pose to round `round`'s matches (`last`). False when they do
+    /// not support one pose.
+    fn fit(&mut self, ctx: &GpuContext, round: u32, o: &DenseOptions) -> Result<bool> {
         use super::ransac::{self, Backend, Problem, RansacOptions};
-        let round = self.rounds;
-        self.rounds += 1;
-        let _timer = RoundTimer(std::time::Instant::now(), round);
-        self.last = self.w.pass(&self.pose, o, &RefineSettings::for_width(self.w.width), false)?;
         let last = &self.last;
         if last.len() < o.min_matches {
             log::debug!("dense: {} matches, fewer than {}", last.len(), o.min_matches);
@@ -824,7 +1023,7 @@ impl Progress<'_> {
         // test passes.
         let min_inliers = ((o.min_inlier_ratio * last.len() as f64).ceil() as usize).max(MIN_FIT_INLIERS);
         let (u1, u2): (Vec<DVec3>, Vec<DVec3>) = last.iter().map(|m| (m.0, m.1)).unzip();
-        let (ctx, pose) = (self.w.ctx, self.pose);
+        let pose = self.pose;
         let fit = |th: f64| -> Result<Option<(Pose, usize)>> {
             Ok(if o.levelled {
                 let uo = super::upright::UprightOptions { threshold_deg: th, min_inliers, ..Default::default() };
@@ -894,52 +1093,9 @@ impl Drop for RoundTimer {
 /// acceptance test): for a pose that loops of pairs chose over the pair's
 /// own verdict.
 pub fn match_fixed(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &DenseOptions, out_width: u32) -> Result<DensePair> {
-    let w = Working::new(ctx, a, b, o)?;
-    let first = w.pass(rel, o, &RefineSettings::for_width(a.width), false)?;
-    w.finish(*rel, first, o, out_width)
-}
-
-impl<'a> Working<'a> {
-    /// `a` and `b` at the working size, and `o`'s query grid over `a` (and `b`).
-    pub fn new(ctx: &'a GpuContext, a: &Raster, b: &Raster, o: &DenseOptions) -> Result<Self> {
-        let images = ImagePair { a, b };
-        images.check()?;
-        let erp = Erp::new(a.width, a.height);
-        let g = o.grid.max(1);
-        let mut queries = vec![];
-        for r in (g / 2..a.height).step_by(g as usize) {
-            for c in (g / 2..a.width).step_by(g as usize) {
-                queries.push(erp.pixel_center_bearing(c, r));
-            }
-        }
-        Ok(Working { ctx, img: images.upload(ctx)?, width: a.width, height: a.height, base_b: a.words.len() as u32, queries })
-    }
-
-    /// The final matches of `pose`: `last` (the sweep from a), with the
-    /// sweep from b when `both_ways`, kept where they agree with `pose`.
-    fn finish(&self, pose: Pose, mut last: Vec<(DVec3, DVec3, f32)>, o: &DenseOptions, out_width: u32) -> Result<DensePair> {
-        let th2 = super::epipolar::sin2_threshold(o.threshold_deg);
-        let out_erp = Erp::new(out_width, out_width / 2);
-        if o.both_ways {
-            // The same grid from b: with both images' grids matched, a grid
-            // pixel of one image links its pairs into multi-view tracks.
-            let from_b = self.pass(&pose.inverse(), o, &RefineSettings::for_width(self.width), true)?;
-            last.extend(from_b.into_iter().map(|(ub, ua, ncc)| (ua, ub, ncc)));
-        }
-        let (u1, u2): (Vec<DVec3>, Vec<DVec3>) = last.iter().map(|m| (m.0, m.1)).unzip();
-        let agree = super::epipolar::inliers(&pose, &u1, &u2, th2);
-        let matches: Vec<PixelMatch> = last
-            .iter()
-            .zip(&agree)
-            .filter(|(_, k)| **k)
-            .map(|((u1, u2, ncc), _)| {
-                let (xa, ya) = out_erp.bearing_to_pixel(*u1);
-                let (xb, yb) = out_erp.bearing_to_pixel(*u2);
-                PixelMatch { a: [xa as f32, ya as f32], b: [xb as f32, yb as f32], confidence: ncc.clamp(0.0, 1.0) }
-            })
-            .collect();
-        Ok(DensePair { candidates: last.len(), matches, pose })
-    }
+    let w = Working::new(ctx, &[a, b], o)?;
+    let first = w.passes(&[(*rel, (0, 1))], o)?.remove(0);
+    Ok(w.finish_all(vec![(*rel, (0, 1), first)], o, out_width)?.remove(0))
 }
 
 /// `b_from_a` of two `cam_from_world` poses.

@@ -150,17 +150,21 @@ pub fn nearest_gpu(ctx: &GpuContext, a: &Descriptors, b: &Descriptors) -> Result
 
 /// `nearest_gpu` on sets already uploaded.
 pub fn nearest_gpu_on(ctx: &GpuContext, a: &GpuDescriptors, b: &GpuDescriptors) -> Result<Vec<Nearest>> {
-    if a.len == 0 {
-        return Ok(vec![]);
-    }
-    if b.len == 0 {
-        return Ok(vec![Nearest { best: NONE, d1: u32::MAX, d2: u32::MAX, _pad: 0 }; a.len]);
+    if let Some(n) = trivial(a, b) {
+        return Ok(n);
     }
     let out = gpu::buffer::storage_zeroed(ctx, "nearest", a.len as u64 * 16)?;
     let mut enc = ctx.device.create_command_encoder(&Default::default());
     encode_nearest(ctx, &mut enc, a, b, &out, None)?;
     ctx.submit_checked("match_descriptors", enc)?;
     Ok(gpu::buffer::readback_array(ctx, &out)?)
+}
+
+/// The search's answer when there is nothing to search: none for an empty
+/// `a`, no neighbour for each of `a` in an empty `b`.
+fn trivial(a: &GpuDescriptors, b: &GpuDescriptors) -> Option<Vec<Nearest>> {
+    (a.len == 0 || b.len == 0)
+        .then(|| vec![Nearest { best: NONE, d1: u32::MAX, d2: u32::MAX, _pad: 0 }; if b.len == 0 { a.len } else { 0 }])
 }
 
 /// A correspondence between descriptor `a` and descriptor `b`.
@@ -191,10 +195,53 @@ pub fn filter_matches(ab: &[Nearest], ba: &[Nearest], ratio: f32) -> Vec<Match> 
 
 /// Match two sets both ways on the GPU and keep mutual, distinctive matches.
 pub fn match_gpu(ctx: &GpuContext, a: &Descriptors, b: &Descriptors, ratio: f32) -> Result<Vec<Match>> {
-    let (ga, gb) = (GpuDescriptors::new(ctx, a)?, GpuDescriptors::new(ctx, b)?);
-    let ab = nearest_gpu_on(ctx, &ga, &gb)?;
-    let ba = nearest_gpu_on(ctx, &gb, &ga)?;
-    Ok(filter_matches(&ab, &ba, ratio))
+    Ok(match_batch(ctx, &[a, b], &[(0, 1)], ratio)?.remove(0))
+}
+
+/// `match_gpu` for many pairs `(i, j)` of `sets`: each set is uploaded
+/// once, and every pair's two searches go into one submission with one
+/// readback, so that a batch of pairs costs one round trip to the GPU.
+pub fn match_batch(ctx: &GpuContext, sets: &[&Descriptors], pairs: &[(usize, usize)], ratio: f32) -> Result<Vec<Vec<Match>>> {
+    if let Some(&(i, j)) = pairs.iter().find(|(i, j)| *i >= sets.len() || *j >= sets.len()) {
+        bail!("descriptor matching: pair ({i}, {j}) of {} descriptor sets", sets.len());
+    }
+    let mut gpu_sets: Vec<Option<GpuDescriptors>> = sets.iter().map(|_| None).collect();
+    for &(i, j) in pairs {
+        for k in [i, j] {
+            if gpu_sets[k].is_none() {
+                gpu_sets[k] = Some(GpuDescriptors::new(ctx, sets[k])?);
+            }
+        }
+    }
+    let set = |k: usize| gpu_sets[k].as_ref().expect("uploaded above");
+    // Every search's result: answered here, or the index of its output buffer.
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    let mut outs = vec![];
+    let mut searches: Vec<Result<usize, Vec<Nearest>>> = vec![];
+    for &(i, j) in pairs {
+        for (a, b) in [(set(i), set(j)), (set(j), set(i))] {
+            if let Some(n) = trivial(a, b) {
+                searches.push(Err(n));
+                continue;
+            }
+            let out = gpu::buffer::storage_zeroed(ctx, "nearest", a.len as u64 * 16)?;
+            encode_nearest(ctx, &mut enc, a, b, &out, None)?;
+            searches.push(Ok(outs.len()));
+            outs.push(out);
+        }
+    }
+    if !outs.is_empty() {
+        ctx.submit_checked("match_descriptors", enc)?;
+    }
+    let mut bytes = gpu::buffer::readback_many(ctx, &outs.iter().collect::<Vec<_>>())?;
+    let mut nearest: Vec<Vec<Nearest>> = searches
+        .into_iter()
+        .map(|s| match s {
+            Ok(k) => bytemuck::pod_collect_to_vec(&std::mem::take(&mut bytes[k])),
+            Err(n) => n,
+        })
+        .collect();
+    Ok((0..pairs.len()).map(|p| filter_matches(&std::mem::take(&mut nearest[2 * p]), &nearest[2 * p + 1], ratio)).collect())
 }
 
 #[cfg(test)]

@@ -1,12 +1,13 @@
 // Bilinear luminance sampling of ERP panoramas for the patch matchers. A
 // kernel that imports this declares `images: texture_2d_array<u32>`: the
 // luminance quads of wgsl/lum_quads.wgsl, one layer per panorama, built by
-// `resample::lum_quads::upload` from panoramas one after another. Hosts
-// give a panorama as its first texel in that sequence of RGBA8 panoramas
-// (image index times width * height); `quads_base` turns that into its
-// layer, once per patch, since a per-lane integer division on every tap is
-// slow on CPUs. A texture, not a storage buffer: on lavapipe a storage load
-// is a loop over the lanes with a branch each, a texel fetch a gather.
+// `resample::lum_quads::upload` from panoramas one after another. The
+// pair matchers name a panorama by its layer; `mvs_sweep`'s host gives
+// its first texel in that sequence of RGBA8 panoramas (image index times
+// width * height), which `quads_base` turns into the layer once per
+// patch, since a per-lane integer division on every tap is slow on CPUs.
+// A texture, not a storage buffer: on lavapipe a storage load is a loop
+// over the lanes with a branch each, a texel fetch a gather.
 // Twin: `sample_lum` in src/sfm/dense.rs.
 #import erp
 

@@ -2,11 +2,13 @@
 //! (`matching`), geometric verification by GPU RANSAC (`ransac`), then dense
 //! matches along the verified epipolar geometry (`dense`).
 
+mod batch;
+
 use super::dense::{self, DenseOptions};
 use super::external::PixelMatch;
 use super::features::Features;
 use super::homography;
-use super::matching;
+use super::matching::{self, Descriptors};
 use super::ransac::{self, Backend, Problem, RansacOptions, TwoView};
 use super::upright::{self, UprightOptions};
 use crate::camera::{Erp, Pose};
@@ -236,14 +238,84 @@ pub fn match_pair(
     working: Option<(&Raster, &Raster)>,
     o: &MatcherOptions,
 ) -> Result<PairResult> {
-    if fa.features.is_empty() || fb.features.is_empty() {
-        return Ok(PairResult::default());
+    Ok(match_pairs(ctx, &[PairInput { fa, fb, working }], o)?.remove(0))
+}
+
+/// One pair of a batch: both panoramas' features, and their working
+/// images when dense matching is on.
+#[derive(Clone, Copy)]
+pub struct PairInput<'a> {
+    pub fa: &'a Features,
+    pub fb: &'a Features,
+    pub working: Option<(&'a Raster, &'a Raster)>,
+}
+
+/// Match a batch of pairs: every pair's descriptor searches in one
+/// submission, RANSAC and the upright scan of each, then the dense rounds
+/// of every pair's candidate poses together, each round of all of them in
+/// one batch of dispatches (so that a large GPU gets work the size of the
+/// batch, not of one candidate). Each pair's result is the one
+/// `match_pair` gives it alone, bit for bit.
+pub fn match_pairs(ctx: &GpuContext, pairs: &[PairInput], o: &MatcherOptions) -> Result<Vec<PairResult>> {
+    let (sets, set_pairs) = descriptor_sets(pairs);
+    let found = crate::timing::time("descriptor_matching", || matching::match_batch(ctx, &sets, &set_pairs, o.ratio))?;
+    let mut stages: Vec<Option<Sparse>> =
+        pairs.iter().zip(found).map(|(p, m)| sparse_stage(ctx, p.fa, p.fb, &m, o)).collect::<Result<_>>()?;
+    let _verify = crate::timing::span("verification");
+    let mut out: Vec<Option<PairResult>> = vec![None; pairs.len()];
+    let mut pending = vec![];
+    for (k, (p, st)) in pairs.iter().zip(stages.iter_mut()).enumerate() {
+        let Some(Sparse { sparse, u1, u2, geometry }) = st else {
+            out[k] = Some(PairResult::default());
+            continue;
+        };
+        let pair = Pair { ctx, width: p.fa.width, u1, u2, working: p.working };
+        match pair.plan(std::mem::take(sparse), geometry.take(), o, o.dense.as_ref())? {
+            Plan::Done(r) => out[k] = Some(r),
+            Plan::Dense(d) => pending.push((k, d)),
+        }
     }
-    let m = crate::timing::time("descriptor_matching", || matching::match_gpu(ctx, &fa.descriptors, &fb.descriptors, o.ratio))?;
+    if let Some(d) = &o.dense {
+        let (slots, plans): (Vec<usize>, Vec<batch::Pending>) = pending.into_iter().unzip();
+        for (k, r) in slots.into_iter().zip(batch::dense_verify(ctx, plans, o, d)?) {
+            out[k] = Some(r);
+        }
+    }
+    Ok(out.into_iter().map(|r| r.expect("every pair has a result")).collect())
+}
+
+/// A pair's sparse matches, their bearings, and the sparse geometry.
+struct Sparse {
+    sparse: Vec<PixelMatch>,
+    u1: Vec<DVec3>,
+    u2: Vec<DVec3>,
+    geometry: Option<TwoView>,
+}
+
+/// The batch's descriptor sets, each once, and each pair's two indices.
+fn descriptor_sets<'a>(pairs: &[PairInput<'a>]) -> (Vec<&'a Descriptors>, Vec<(usize, usize)>) {
+    let mut sets: Vec<&Descriptors> = vec![];
+    let mut index = |d: &'a Descriptors| match sets.iter().position(|s| std::ptr::eq(*s, d)) {
+        Some(k) => k,
+        None => {
+            sets.push(d);
+            sets.len() - 1
+        }
+    };
+    let pairs = pairs.iter().map(|p| (index(&p.fa.descriptors), index(&p.fb.descriptors))).collect();
+    (sets, pairs)
+}
+
+/// RANSAC and the upright scan of one pair's descriptor matches `m`;
+/// `None` when either panorama has no features.
+fn sparse_stage(ctx: &GpuContext, fa: &Features, fb: &Features, m: &[matching::Match], o: &MatcherOptions) -> Result<Option<Sparse>> {
+    if fa.features.is_empty() || fb.features.is_empty() {
+        return Ok(None);
+    }
     let bearing = |f: &super::features::Feature| DVec3::new(f.bearing[0] as f64, f.bearing[1] as f64, f.bearing[2] as f64);
     let mut sparse = Vec::with_capacity(m.len());
     let (mut u1, mut u2) = (vec![], vec![]);
-    for x in &m {
+    for x in m {
         let (ka, kb) = (&fa.features[x.a as usize], &fb.features[x.b as usize]);
         sparse.push(PixelMatch { a: [ka.x, ka.y], b: [kb.x, kb.y], confidence: 1.0 - x.ratio });
         u1.push(bearing(ka));
@@ -267,8 +339,7 @@ pub fn match_pair(
         }
         None => from_peaks(&peaks),
     };
-    let _verify = crate::timing::span("verification");
-    Pair { ctx, width: fa.width, u1: &u1, u2: &u2, working }.verify(sparse, geometry, o, o.dense.as_ref())
+    Ok(Some(Sparse { sparse, u1, u2, geometry }))
 }
 
 /// A second try, with relaxed settings (`MatcherOptions::thin`), for a
@@ -359,7 +430,7 @@ struct Pair<'a> {
     working: Option<(&'a Raster, &'a Raster)>,
 }
 
-impl Pair<'_> {
+impl<'a> Pair<'a> {
     /// Verify the sparse geometry's candidate poses (dense matching with
     /// `dense`, when on, chooses between them).
     fn verify(
@@ -369,9 +440,25 @@ impl Pair<'_> {
         o: &MatcherOptions,
         dense: Option<&DenseOptions>,
     ) -> Result<PairResult> {
-        let (ctx, u1, u2, working) = (self.ctx, self.u1, self.u2, self.working);
+        match (self.plan(sparse, geometry, o, dense)?, dense) {
+            (Plan::Dense(p), Some(d)) => Ok(batch::dense_verify(self.ctx, vec![p], o, d)?.remove(0)),
+            (Plan::Done(r), _) => Ok(r),
+            (Plan::Dense(_), None) => unreachable!("a plan needs dense matching only when it is on"),
+        }
+    }
+
+    /// The sparse geometry's candidate poses, and whether dense matching
+    /// (with `dense`, when on) is to choose between them.
+    fn plan(
+        &self,
+        sparse: Vec<PixelMatch>,
+        geometry: Option<TwoView>,
+        o: &MatcherOptions,
+        dense: Option<&DenseOptions>,
+    ) -> Result<Plan<'a>> {
+        let (u1, u2, working) = (self.u1, self.u2, self.working);
         let Some(g) = &geometry else {
-            return Ok(PairResult { sparse, geometry, ..Default::default() });
+            return Ok(Plan::Done(PairResult { sparse, geometry, ..Default::default() }));
         };
         let (i1, i2): (Vec<DVec3>, Vec<DVec3>) = u1.iter().zip(u2).zip(&g.inliers).filter(|(_, k)| **k).map(|((a, b), _)| (*a, *b)).unzip();
         let rotation_ratio = super::degenerate::rotation_ratio(&i1, &i2, o.ransac.threshold_deg);
@@ -399,77 +486,30 @@ impl Pair<'_> {
         };
         if candidates.is_empty() {
             log::debug!("no candidate pose is upright within {:?} degrees", o.max_tilt_deg);
-            return Ok(PairResult { sparse, geometry, dense_rejected: true, planar, pure_rotation, ..Default::default() });
+            return Ok(Plan::Done(PairResult { sparse, geometry, dense_rejected: true, planar, pure_rotation, ..Default::default() }));
         }
         // Epipolar circles need a translation: a pure rotation gets no dense pass.
-        let (Some(d), Some((wa, wb)), false) = (dense, working, pure_rotation) else {
+        let (Some(_), Some(working), false) = (dense, working, pure_rotation) else {
             let sparse_verified = agreeing(&candidates[0], u1, u2, o.ransac.threshold_deg);
             let pose = Some(candidates[0]);
-            return Ok(PairResult { sparse, geometry, pose, sparse_verified, planar, pure_rotation, ..Default::default() });
+            return Ok(Plan::Done(PairResult { sparse, geometry, pose, sparse_verified, planar, pure_rotation, ..Default::default() }));
         };
-        // Every candidate pose gets a first dense round; those whose first
-        // round explains far less than the best's are stopped there, and
-        // the rest are matched to the end. The one that explains the most
-        // of the images, counted by parallax, wins (the wrong planar
-        // solution matches only the plane, a mirror pose only at low parallax).
-        let images = dense::Working::new(ctx, wa, wb, d)?;
-        let mut started = vec![];
-        for start in &candidates {
-            if log::log_enabled!(log::Level::Debug) {
+        if log::log_enabled!(log::Level::Debug) {
+            for start in &candidates {
                 log_sparse_support(start, u1, u2, &i1, &i2, o.ransac.threshold_deg);
             }
-            let p = crate::timing::time("dense", || dense::start(&images, start, d))?;
-            let first = p.as_ref().map_or(0.0, |p| p.support(d.threshold_deg, o.full_parallax_deg));
-            started.push((p, first));
         }
-        let best_first = started.iter().map(|s| s.1).fold(0.0, f64::max);
-        let mut outcomes: Vec<CandidateOutcome> = vec![];
-        for (start, (progress, first)) in candidates.into_iter().zip(started) {
-            let sparse_inliers = agreeing(&start, u1, u2, o.ransac.threshold_deg).iter().filter(|k| **k).count();
-            let stopped = progress.is_some() && first < o.triage_ratio * best_first;
-            if stopped {
-                log::debug!(
-                    "candidate pose (rotation {:.1} deg): stopped after its first dense round (support {first:.1}, the best's {best_first:.1})",
-                    start.rotation_angle_to(&Pose::IDENTITY).to_degrees()
-                );
-                crate::timing::count("dense.candidates_stopped", 1);
-                outcomes.push(CandidateOutcome { start, sparse_inliers, dense: None, dense_support: first, stopped: true });
-                continue;
-            }
-            let dp = match progress {
-                Some(p) => crate::timing::time("dense", || dense::complete(p, d, self.width))?,
-                None => None,
-            };
-            log::debug!(
-                "candidate pose (rotation {:.1} deg, t {:.2?}): {}",
-                start.rotation_angle_to(&Pose::IDENTITY).to_degrees(),
-                start.translation.to_array(),
-                dp.as_ref().map_or("rejected by dense matching".to_string(), |p| format!(
-                    "{} dense matches of {}",
-                    p.matches.len(),
-                    p.candidates
-                ))
-            );
-            let dense_support = dp.as_ref().map_or(0.0, |p| p.parallax_support(self.width, o.full_parallax_deg));
-            if let Some(p) = &dp {
-                log::debug!(
-                    "candidate dense support {dense_support:.1} of {} matches (full at {} deg of parallax)",
-                    p.matches.len(),
-                    o.full_parallax_deg
-                );
-            }
-            outcomes.push(CandidateOutcome { start, sparse_inliers, dense: dp, dense_support, stopped: false });
-        }
-        let mut r = PairResult { sparse, geometry, planar, pure_rotation, candidates: outcomes, ..Default::default() };
-        let best = r
-            .candidates
-            .iter()
-            .enumerate()
-            .filter(|(_, c)| c.dense.is_some())
-            .max_by(|(i, x), (j, y)| x.dense_support.total_cmp(&y.dense_support).then(j.cmp(i)));
-        r.choose(best.map(|b| b.0), u1, u2, o.ransac.threshold_deg);
-        Ok(r)
+        let partial = PairResult { sparse, geometry, planar, pure_rotation, ..Default::default() };
+        Ok(Plan::Dense(batch::Pending { partial, candidates, working, width: self.width, u1, u2 }))
     }
+}
+
+/// What a pair's verification needs next.
+enum Plan<'a> {
+    /// Nothing: the result.
+    Done(PairResult),
+    /// Dense matching of its candidate poses.
+    Dense(batch::Pending<'a>),
 }
 
 /// The debug line of a candidate's sparse support.
