@@ -3,11 +3,11 @@
 //! adapter has none); the CPU time is the median of the single-threaded
 //! reference on the same input. Ratio = CPU / GPU.
 
-use crate::camera::Pinhole;
 use crate::gpu::Kernel;
 use crate::gpu::{iota, GpuContext, Profiler, Timing};
 use crate::raster::{PixelFormat, Raster};
 use crate::resample::{cubemap_to_erp, erp_downsample, erp_to_cubemap, erp_to_perspective, ImageJob};
+use crate::scene::camera::Pinhole;
 use anyhow::{Context, Result};
 use glam::{DMat3, DVec3};
 use serde::Serialize;
@@ -204,7 +204,7 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         use crate::texture::raster::{self, GpuMesh, Lens};
         use crate::texture::sample::{self, Texture};
         let scene = crate::synthetic::generate::Scene::build(crate::synthetic::spec::SceneSpec::preset("tiny")?)?;
-        let mesh = crate::export::ply::Mesh::from_triangles(scene.layout.tris.iter().map(|t| t.v));
+        let mesh = crate::scene::Mesh::from_triangles(scene.layout.tris.iter().map(|t| t.v));
         let bvh = raster::mesh_bvh(&mesh)?;
         let gpu = GpuMesh::upload(ctx, &bvh)?;
         let pose = scene.views[0].pose();
@@ -335,14 +335,14 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
     }
     if wants("texture_optimise_step") {
         progress("texture_optimise_step");
-        use crate::camera::cube::CubeFace;
+        use crate::scene::camera::cube::CubeFace;
         use crate::texture::bake::BakeView;
         use crate::texture::optimise::{self, OptimiseOptions};
         use crate::texture::raster::{self, GpuMesh, Lens};
         use crate::texture::sample::Texture;
         use crate::texture::{atlas, photo, specular};
         let scene = crate::synthetic::generate::Scene::build(crate::synthetic::spec::SceneSpec::preset("tiny")?)?;
-        let mesh = crate::export::ply::Mesh::from_triangles(scene.layout.tris.iter().map(|t| t.v));
+        let mesh = crate::scene::Mesh::from_triangles(scene.layout.tris.iter().map(|t| t.v));
         let bvh = raster::mesh_bvh(&mesh)?;
         let gpu = GpuMesh::upload(ctx, &bvh)?;
         let at = atlas::build(&mesh, &atlas::AtlasOptions { max_size: 1024 / k, ..Default::default() })?;
@@ -363,7 +363,7 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         // The CPU reference of one iteration on one of those views.
         let face = CubeFace::PosZ;
         let rf = face.rotation();
-        let fpose = crate::camera::Pose::new(rf * pose.rotation, rf * pose.translation);
+        let fpose = crate::scene::camera::Pose::new(rf * pose.rotation, rf * pose.translation);
         let pin = CubeFace::pinhole(size);
         let lens = Lens::Pinhole(pin);
         let frags = raster::cpu(&bvh, &fpose, &lens)?.frags;
@@ -441,7 +441,7 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         // sparse pair. Outliers do not change the cost; only n and the count do.
         let n = (500 / k as usize).max(16);
         let count = (8192 / k).max(64);
-        let rel = crate::camera::Pose::from_center(DMat3::from_rotation_y(0.5), DVec3::new(1.0, 0.1, 0.4));
+        let rel = crate::scene::camera::Pose::from_center(DMat3::from_rotation_y(0.5), DVec3::new(1.0, 0.1, 0.4));
         let mut seed = 77u32;
         let mut rnd = || {
             seed = ransac::pcg_hash(seed);
@@ -476,7 +476,7 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         ));
     }
     if wants("dense_epipolar") || wants("patch_refine") {
-        use crate::camera::{Erp, Pose};
+        use crate::scene::camera::{Erp, Pose};
         use crate::sfm::dense::{self, DenseEpipolar, PatchRefine};
         // Two panoramas of the textured box room at the dense working width.
         let w = (512 / k).max(64);
@@ -553,8 +553,8 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         }
     }
     if wants("mvs_sweep") || wants("mvs_consistency") {
-        use crate::camera::Pose;
         use crate::geometry::mvs::{self, ConsistencyInput, ConsistencyJob, ConsistencySettings, SweepInput, SweepJob, SweepSettings};
+        use crate::scene::camera::Pose;
         // Three panoramas of the textured box room; the reference swept
         // against two sources over the whole depth range.
         let w = (128 / k).max(32);
@@ -795,12 +795,12 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         let x: Vec<glam::DVec3> = (0..n)
             .map(|i| glam::DVec3::new((i as f64 * 1.3).sin() * 4.0, (i as f64 * 0.7).cos() * 1.5, (i as f64 * 2.9).cos() * 4.0))
             .collect();
-        let truth = crate::camera::Pose::from_center(glam::DMat3::from_rotation_y(0.8), glam::DVec3::new(0.2, 0.0, 0.5));
+        let truth = crate::scene::camera::Pose::from_center(glam::DMat3::from_rotation_y(0.8), glam::DVec3::new(0.2, 0.0, 0.5));
         let u: Vec<glam::DVec3> = x.iter().map(|p| truth.transform(*p).normalize()).collect();
-        let poses: Vec<crate::camera::Pose> = (0..1024)
+        let poses: Vec<crate::scene::camera::Pose> = (0..1024)
             .map(|i| {
                 let w = glam::DVec3::new((i as f64).sin(), (i as f64 * 0.3).cos(), 0.2) * 0.001 * (i % 50) as f64;
-                crate::camera::Pose::new(crate::sfm::linalg::exp_so3(w) * truth.rotation, truth.translation + w)
+                crate::scene::camera::Pose::new(crate::sfm::linalg::exp_so3(w) * truth.rotation, truth.translation + w)
             })
             .collect();
         let cos_th = 1f64.to_radians().cos();

@@ -1,13 +1,11 @@
 //! im360: GPU-first indoor mapping from sparse 360-degree panoramas.
 //!
 //! The host is thin: `gpu` runs WGSL kernels (in `wgsl/`, one file each),
-//! `camera` holds every convention, `raster` is the pixel layout the kernels
+//! `scene` holds the core types (`scene::camera` every convention), `raster` is the pixel layout the kernels
 //! share, and each kernel's host wrapper sits beside its CPU reference
 //! (for example `resample::erp_to_cubemap` and `wgsl/erp_to_cubemap.wgsl`).
 
 pub mod bench;
-pub mod camera;
-pub mod capture;
 pub mod eval;
 pub mod export;
 pub mod geometry;
@@ -16,6 +14,7 @@ pub mod io;
 pub mod memory;
 pub mod raster;
 pub mod resample;
+pub mod scene;
 pub mod sfm;
 pub mod synthetic;
 pub mod texture;

@@ -254,8 +254,8 @@ fn scene_preset_writes_a_capture_and_eval_scores_it() {
         bin().args(["scene", "--preset", "tiny", "--width", "64", "--views", "pano_002,pano_005.png", "-o"]).arg(&two).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
     let (all, some) = (
-        im360::capture::gt::GroundTruth::load(&out.join("gt.json")).unwrap(),
-        im360::capture::gt::GroundTruth::load(&two.join("gt.json")).unwrap(),
+        im360::scene::capture::gt::GroundTruth::load(&out.join("gt.json")).unwrap(),
+        im360::scene::capture::gt::GroundTruth::load(&two.join("gt.json")).unwrap(),
     );
     let names: Vec<&str> = some.images.iter().map(|i| i.name.as_str()).collect();
     assert_eq!(names, ["pano_002.png", "pano_005.png"]);
@@ -267,7 +267,7 @@ fn scene_preset_writes_a_capture_and_eval_scores_it() {
     }
     assert!(std::fs::read_to_string(two.join("pairs.txt")).unwrap().lines().all(|l| l.split(' ').all(|n| names.contains(&n))));
     // The ground truth as a COLMAP model scores 100 against itself.
-    let gt = im360::capture::gt::GroundTruth::load(&out.join("gt.json")).unwrap();
+    let gt = im360::scene::capture::gt::GroundTruth::load(&out.join("gt.json")).unwrap();
     let model = im360::export::colmap::ColmapModel {
         cameras: vec![im360::export::colmap::ColmapCamera::erp(1, 64, 32)],
         images: gt
@@ -306,7 +306,7 @@ fn scene_preset_writes_a_capture_and_eval_scores_it() {
     let mut moved = model.clone();
     for im in &mut moved.images {
         let r = im.pose.rotation * rot.transpose();
-        im.pose = im360::camera::Pose::new(r, scale * im.pose.translation - r * shift);
+        im.pose = im360::scene::camera::Pose::new(r, scale * im.pose.translation - r * shift);
     }
     im360::export::colmap::write_text(&d.join("moved"), &moved).unwrap();
     let mut mesh = im360::export::ply::read(&out.join("mesh_gt.ply")).unwrap();
@@ -800,7 +800,7 @@ fn texture_bakes_the_ground_truth_mesh_scores_held_out_views_and_refuses_bad_inp
     assert!(opt["iterations_per_second"].as_f64().unwrap() > 0.0 && opt["loss"].as_array().unwrap().len() == 1, "{report}");
     // `render` reads the model back and draws it from a test view's pose,
     // as a panorama and as a pinhole view.
-    let gt = im360::capture::gt::GroundTruth::load(&cap.join("gt.json")).unwrap();
+    let gt = im360::scene::capture::gt::GroundTruth::load(&cap.join("gt.json")).unwrap();
     let p = gt.test[0].pose();
     let pose: Vec<String> = p.quaternion_wxyz().iter().chain(&p.translation.to_array()).map(|v| v.to_string()).collect();
     let png = d.join("render.png");
@@ -1214,7 +1214,7 @@ fn sfm_finds_the_true_relative_pose_of_the_real_zind_pair() {
 /// The rotation and translation-direction errors, degrees, of the one
 /// verified pair in `out/two_view.json` against `capture/gt.json`.
 fn only_pair_error(capture: &Path, out: &Path) -> (f64, f64) {
-    let gt = im360::capture::gt::GroundTruth::load(&capture.join("gt.json")).unwrap();
+    let gt = im360::scene::capture::gt::GroundTruth::load(&capture.join("gt.json")).unwrap();
     let pose_of = |name: &str| gt.images.iter().find(|i| i.name == name).unwrap_or_else(|| panic!("{name} not in gt.json")).pose();
     let two_view: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("two_view.json")).unwrap()).unwrap();
     let pairs = two_view.as_array().unwrap();
@@ -1222,7 +1222,7 @@ fn only_pair_error(capture: &Path, out: &Path) -> (f64, f64) {
     let p = &pairs[0];
     let floats = |v: &serde_json::Value| -> Vec<f64> { v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect() };
     let (q, t) = (floats(&p["b_from_a"]["qvec_wxyz"]), floats(&p["b_from_a"]["t"]));
-    let est = im360::camera::Pose::from_wxyz([q[0], q[1], q[2], q[3]], [t[0], t[1], t[2]]);
+    let est = im360::scene::camera::Pose::from_wxyz([q[0], q[1], q[2], q[3]], [t[0], t[1], t[2]]);
     let (a, b) = (pose_of(p["a"].as_str().unwrap()), pose_of(p["b"].as_str().unwrap()));
     let truth = im360::sfm::dense::relative(&a, &b);
     (est.rotation_angle_to(&truth).to_degrees(), est.translation.angle_between(truth.translation).to_degrees())

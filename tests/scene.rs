@@ -2,10 +2,10 @@
 //! poses from the files on disk agree, across views, to a fraction of a pixel.
 
 use glam::DVec3;
-use im360::camera::{Erp, Pose};
-use im360::capture::gt::GroundTruth;
 use im360::export::exr;
 use im360::gpu::{GpuContext, GpuOptions};
+use im360::scene::camera::{Erp, Pose};
+use im360::scene::capture::gt::GroundTruth;
 use im360::synthetic::generate::{self, Scene};
 use im360::synthetic::spec::SceneSpec;
 use rand::{Rng, SeedableRng};

@@ -9,9 +9,9 @@
 //!   (where one ulp of a coordinate moves the result by a full value).
 
 use glam::DVec3;
-use im360::camera::{CubeFace, Erp, CUBE_FACES};
 use im360::gpu::{GpuContext, GpuOptions, Scatter};
 use im360::raster::{PixelFormat, Raster};
+use im360::scene::camera::{CubeFace, Erp, CUBE_FACES};
 use rand::{Rng, SeedableRng};
 use std::sync::{Arc, OnceLock};
 

@@ -10,7 +10,7 @@
 //! within 1e-3 degrees, since each step is kept or not by the f64 cost.
 
 use glam::{DMat3, DVec3};
-use im360::camera::Pose;
+use im360::scene::camera::Pose;
 use im360::sfm::bundle::linearize::{self, Structure};
 use im360::sfm::bundle::{self, Backend, BundleOptions, Loss, Observation, Problem};
 use kernels_tests::{ctx, rng};

@@ -23,7 +23,7 @@
 //!   sweep step of stride 1's (98% measured on this room).
 
 use glam::{DMat3, DVec3};
-use im360::camera::{Erp, Pose};
+use im360::scene::camera::{Erp, Pose};
 use im360::sfm::dense::{self, ImagePair, Job, SweepSettings};
 use im360::synthetic::demo::textured_box_erp;
 use kernels_tests::ctx;

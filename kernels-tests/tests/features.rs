@@ -35,7 +35,7 @@ fn feature_pipeline_gpu_matches_cpu() {
         assert!(matched * 100 >= 95 * c.features.len(), "{matched}/{} features agree", c.features.len());
         assert_eq!(g.descriptors.len(), g.features.len());
         // Bearings are unit vectors consistent with the ERP coordinates.
-        let erp = im360::camera::Erp::new(img.width, img.height);
+        let erp = im360::scene::camera::Erp::new(img.width, img.height);
         for f in &g.features {
             let b = erp.pixel_to_bearing(f.x as f64, f.y as f64);
             let d = glam::DVec3::new(f.bearing[0] as f64, f.bearing[1] as f64, f.bearing[2] as f64);

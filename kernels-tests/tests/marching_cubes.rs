@@ -10,10 +10,10 @@
 //! grid is Cartesian.)
 
 use glam::Vec3;
-use im360::export::ply::Mesh;
 use im360::geometry::marching_cubes::{self, Grid, McOptions};
 use im360::geometry::mesh;
 use im360::gpu::scan;
+use im360::scene::Mesh;
 use kernels_tests::{ctx, rng};
 use rand::Rng;
 

@@ -19,8 +19,8 @@
 //!   adjoint within 1e-3 relative.
 
 use glam::Vec3;
-use im360::camera::{Pinhole, Pose};
-use im360::export::ply::Mesh;
+use im360::scene::camera::{Pinhole, Pose};
+use im360::scene::Mesh;
 use im360::texture::lod;
 use im360::texture::mip::{self, MipChain};
 use im360::texture::raster::{self, Fragment, GpuMesh, Lens, NO_FACE};

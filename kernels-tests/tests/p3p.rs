@@ -8,7 +8,7 @@
 //! same samples, so the refined poses agree within 0.01 degrees.
 
 use glam::{DMat3, DVec3};
-use im360::camera::Pose;
+use im360::scene::camera::Pose;
 use im360::sfm::absolute_pose::{self, AbsoluteOptions, GpuCorrespondences};
 use im360::sfm::ransac::Backend;
 use kernels_tests::{ctx, rng};

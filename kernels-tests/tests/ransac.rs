@@ -14,7 +14,7 @@
 //! same pose as the all-CPU run within 0.05 degrees.
 
 use glam::{DMat3, DVec3};
-use im360::camera::Pose;
+use im360::scene::camera::Pose;
 use im360::sfm::ransac::{self, Backend, Problem, RansacOptions};
 use kernels_tests::{ctx, rng};
 use rand::Rng;

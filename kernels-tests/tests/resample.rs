@@ -4,9 +4,9 @@
 //! one-pixel outputs), plus checks that the references themselves are right.
 
 use glam::{DMat3, DVec3};
-use im360::camera::{Erp, Pinhole};
 use im360::raster::PixelFormat;
 use im360::resample::{cubemap_to_erp, erp_downsample, erp_to_cubemap, erp_to_perspective, lum_quads};
+use im360::scene::camera::{Erp, Pinhole};
 use kernels_tests::*;
 
 const ERP_SIZES: &[(u32, u32)] = &[(2, 1), (18, 9), (130, 65), (256, 128), (402, 201)];
@@ -150,8 +150,8 @@ fn erp_to_perspective_agrees_with_the_cube_face_it_reproduces() {
     // A 90-degree view along +X with the face's rotation is exactly face +X.
     let src = noise(128, 64, PixelFormat::Rgba8, 60);
     let cube = erp_to_cubemap::cpu(&src, 20, false).unwrap();
-    let face = im360::camera::CubeFace::PosX;
-    let view = erp_to_perspective::cpu(&src, &im360::camera::CubeFace::pinhole(20), face.rotation().transpose(), false).unwrap();
+    let face = im360::scene::camera::CubeFace::PosX;
+    let view = erp_to_perspective::cpu(&src, &im360::scene::camera::CubeFace::pinhole(20), face.rotation().transpose(), false).unwrap();
     let posx = &im360::resample::split_faces(&cube)[0];
     assert!(view.max_abs_diff(posx) <= U8_TOL);
 }

@@ -31,10 +31,10 @@
 //!   quantised to 8 bits; median error under 0.01 and 95% under 0.03.
 
 use glam::{DVec3, Vec3};
-use im360::camera::{Erp, Pinhole, Pose};
-use im360::export::ply::Mesh;
 use im360::gpu::Scatter;
 use im360::raster::{PixelFormat, Raster};
+use im360::scene::camera::{Erp, Pinhole, Pose};
+use im360::scene::Mesh;
 use im360::texture::atlas::{self, AtlasOptions};
 use im360::texture::bake::{self, BakeView, GpuBaker, NO_VIEW};
 use im360::texture::raster::{self, Fragment, GpuMesh, Lens, NO_FACE};

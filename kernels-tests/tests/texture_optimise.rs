@@ -19,9 +19,9 @@
 //! * view_dirs: unit vectors from the same f32 arithmetic, within 1e-5.
 
 use glam::{DMat3, DVec3, Vec3};
-use im360::camera::{Pinhole, Pose};
-use im360::export::ply::Mesh;
 use im360::raster::{pack_rgba8, PixelFormat, Raster};
+use im360::scene::camera::{Pinhole, Pose};
+use im360::scene::Mesh;
 use im360::texture::atlas::{self, AtlasOptions};
 use im360::texture::bake::BakeView;
 use im360::texture::optimise::{self, Appearance, OptimiseOptions};

@@ -9,8 +9,8 @@
 //! channel and a mean difference under 0.5/255; at least 99.5% of distances
 //! within 1e-4 relative.
 
-use im360::camera::Pose;
-use im360::synthetic::bvh::Bvh;
+use im360::scene::bvh::Bvh;
+use im360::scene::camera::Pose;
 use im360::synthetic::trace::{self, GpuScene, Render, SceneData};
 use im360::synthetic::{cameras, layout, spec::SceneSpec};
 use kernels_tests::ctx;

@@ -1,8 +1,9 @@
 use anyhow::{bail, Result};
-use im360::camera::CUBE_FACES;
 use im360::gpu::{GpuContext, GpuOptions};
 use im360::resample::{erp_to_cubemap, split_faces};
-use im360::{capture, io, synthetic};
+use im360::scene::camera::CUBE_FACES;
+use im360::scene::capture;
+use im360::{io, synthetic};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]

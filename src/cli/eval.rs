@@ -1,8 +1,8 @@
 use anyhow::{bail, Context, Result};
-use im360::camera::Pose;
-use im360::capture::{self, gt::GroundTruth};
 use im360::eval::{geometry, image, pose};
 use im360::export::{colmap, ply};
+use im360::scene::camera::Pose;
+use im360::scene::capture::{self, gt::GroundTruth};
 use serde_json::json;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -57,7 +57,7 @@ fn gt_path(p: &std::path::Path) -> PathBuf {
 /// Moves `mesh` from the frame of the model in `dir` into the ground
 /// truth's, by the similarity between their camera centres; returns what
 /// was fitted, with the centres' residual.
-fn align_mesh(mesh: &mut ply::Mesh, dir: &std::path::Path, gt: &GroundTruth) -> Result<serde_json::Value> {
+fn align_mesh(mesh: &mut im360::scene::Mesh, dir: &std::path::Path, gt: &GroundTruth) -> Result<serde_json::Value> {
     let model = colmap::read_text(dir)?;
     let (mut x, mut y) = (vec![], vec![]);
     for im in &model.images {

@@ -7,8 +7,6 @@ use super::posed::Posed;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use glam::Vec3;
-use im360::camera::Pose;
-use im360::capture::Capture;
 use im360::export::ply;
 use im360::geometry::field::{Field, FieldConfig, Prior, Rays, TrainOptions, Trainer};
 use im360::geometry::hash_grid::{Bounds, HashGridConfig};
@@ -18,6 +16,8 @@ use im360::geometry::occupancy::OccupancyOptions;
 use im360::geometry::views::{PanoramaRays, PriorImage, ViewKind};
 use im360::gpu::{GpuContext, GpuOptions};
 use im360::io::write_atomic;
+use im360::scene::camera::Pose;
+use im360::scene::capture::Capture;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -373,7 +373,7 @@ fn validate(a: &GeometryArgs) -> Result<()> {
 }
 
 /// The SDF on a grid of `voxel` over the bounds, then marching cubes.
-fn extract(ctx: &GpuContext, field: &Field, b: Bounds, voxel: f32) -> Result<ply::Mesh> {
+fn extract(ctx: &GpuContext, field: &Field, b: Bounds, voxel: f32) -> Result<im360::scene::Mesh> {
     let dims = (b.size / voxel).ceil().as_uvec3() + 1;
     let n = dims.x as u64 * dims.y as u64 * dims.z as u64;
     if n > 1 << 28 {

@@ -1,9 +1,9 @@
 use anyhow::{bail, Result};
-use im360::camera::Erp;
-use im360::capture::{gt::GroundTruth, Capture};
 use im360::eval::matches::{quartiles, MatchScore, PairTruth};
 use im360::gpu::{GpuContext, GpuOptions};
 use im360::raster::Raster;
+use im360::scene::camera::Erp;
+use im360::scene::capture::{gt::GroundTruth, Capture};
 use im360::sfm::dense::DenseOptions;
 use im360::sfm::external::{PairMatches, PixelMatch};
 use im360::sfm::features::{self, FeatureOptions, Features};
@@ -419,7 +419,7 @@ fn retrieval_scores(
     Ok(out)
 }
 
-fn pose_json(p: &im360::camera::Pose) -> serde_json::Value {
+fn pose_json(p: &im360::scene::camera::Pose) -> serde_json::Value {
     json!({"qvec_wxyz": p.quaternion_wxyz(), "t": p.translation.to_array()})
 }
 

@@ -3,11 +3,11 @@
 
 use anyhow::{bail, Context, Result};
 use glam::{DVec3, Vec3};
-use im360::camera::Pose;
-use im360::capture::gt::GroundTruth;
-use im360::capture::Capture;
 use im360::export::colmap::{self, ColmapModel};
 use im360::geometry::hash_grid::Bounds;
+use im360::scene::camera::Pose;
+use im360::scene::capture::gt::GroundTruth;
+use im360::scene::capture::Capture;
 use std::path::Path;
 
 pub struct Posed {

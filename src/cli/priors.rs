@@ -10,13 +10,13 @@
 use super::posed::Posed;
 use anyhow::{Context, Result};
 use clap::Args;
-use im360::camera::Pose;
-use im360::capture::Capture;
 use im360::export::{colmap::ColmapModel, exr};
 use im360::geometry::mvs::{self, DepthAccuracy, MvsOptions, PriorMap};
 use im360::geometry::planar::{PlanarOptions, SharedPlaneOptions};
 use im360::gpu::{GpuContext, GpuOptions};
 use im360::io::write_atomic;
+use im360::scene::camera::Pose;
+use im360::scene::capture::Capture;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::time::Instant;

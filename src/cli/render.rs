@@ -4,9 +4,9 @@
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use im360::camera::{Pinhole, Pose};
 use im360::gpu::{GpuContext, GpuOptions};
 use im360::io::save_png;
+use im360::scene::camera::{Pinhole, Pose};
 use im360::texture::model;
 use im360::texture::raster::{self, GpuMesh, Lens};
 use std::path::PathBuf;

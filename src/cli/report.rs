@@ -8,9 +8,9 @@
 use anyhow::{Context, Result};
 use base64::Engine;
 use glam::DVec3;
-use im360::camera::Pose;
-use im360::capture::gt::GroundTruth;
 use im360::export::{colmap, ply};
+use im360::scene::camera::Pose;
+use im360::scene::capture::gt::GroundTruth;
 use serde_json::Value;
 use std::fmt::Write;
 use std::path::{Path, PathBuf};

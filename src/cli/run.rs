@@ -196,7 +196,7 @@ pub fn run(gpu: &GpuOptions, a: RunArgs) -> Result<()> {
     } else {
         // Every image's header, before the first stage: a bad file fails
         // the run now, not hours in.
-        im360::capture::Capture::open(&capture)?;
+        im360::scene::capture::Capture::open(&capture)?;
     }
     if let Some(s) = sfm_args {
         let mut s = Some(s);

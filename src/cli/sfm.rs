@@ -1,9 +1,9 @@
 use super::matches::{self, MatchArgs};
 use anyhow::{bail, Context, Result};
-use im360::camera::{Erp, Pose};
-use im360::capture::Capture;
 use im360::export::colmap::{self, ColmapCamera, ColmapImage, ColmapModel, ColmapPoint};
 use im360::gpu::{GpuContext, GpuOptions};
+use im360::scene::camera::{Erp, Pose};
+use im360::scene::capture::Capture;
 use im360::sfm::external;
 use im360::sfm::mapper::{self, MapperOptions, PairBearings, PairGeometry};
 use im360::sfm::{bundle, tracks, triangulation};
@@ -184,7 +184,7 @@ pub fn run(gpu: &GpuOptions, a: SfmArgs) -> Result<()> {
     colmap::write_text(&out.join("sfm"), &model)?;
     let cloud: Vec<([f32; 3], [u8; 3])> = model.points.iter().map(|p| (p.xyz.map(|v| v as f32), p.rgb)).collect();
     im360::export::ply::write_points(&out.join("sfm").join("points3D.ply"), &cloud)?;
-    let frames: Vec<(std::path::PathBuf, im360::camera::Pose)> = model
+    let frames: Vec<(std::path::PathBuf, im360::scene::camera::Pose)> = model
         .images
         .iter()
         .map(|im| {

@@ -13,13 +13,13 @@
 use super::posed::Posed;
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use im360::capture::gt::GroundTruth;
-use im360::capture::{load_erp, Capture};
 use im360::eval::image::{psnr, ssim};
 use im360::export::ply;
 use im360::geometry::simplify::simplify;
 use im360::gpu::{GpuContext, GpuOptions};
 use im360::io::{save_png, write_atomic};
+use im360::scene::capture::gt::GroundTruth;
+use im360::scene::capture::{load_erp, Capture};
 
 use im360::raster::Raster;
 use im360::texture::atlas::AtlasOptions;
@@ -192,7 +192,7 @@ pub fn run(gpu: &GpuOptions, a: TextureArgs) -> Result<()> {
     }
     // The faces' uvs (six f32 a face) are the largest per-face storage
     // binding; the BVH is textures of its own capacity.
-    let fit = ((ctx.max_binding_size() / 24) as usize).min(im360::synthetic::bvh::gpu_capacity(&ctx));
+    let fit = ((ctx.max_binding_size() / 24) as usize).min(im360::scene::bvh::gpu_capacity(&ctx));
     let t0 = Instant::now();
     let simplified = simplify(mesh, a.max_faces.min(fit))?;
     let simplification = (simplified.mesh.faces.len() < simplified.from_faces).then(|| {
@@ -395,7 +395,7 @@ fn score_held_out(
         // panorama does not see.
         let p = t.pose();
         let rot = p.rotation * rot_m.transpose();
-        views.push((t.name.clone(), load_erp(&path)?, im360::camera::Pose::new(rot, scale * p.translation - rot * shift)));
+        views.push((t.name.clone(), load_erp(&path)?, im360::scene::camera::Pose::new(rot, scale * p.translation - rot * shift)));
     }
     for (k, (name, model, _)) in models.iter().enumerate() {
         let mut scored = Vec::new();

@@ -4,9 +4,9 @@
 //! chamfer distance (their mean) and precision, recall and F-score at a
 //! threshold (5 cm by default).
 
-use crate::export::ply::Mesh;
-use crate::synthetic::bvh::Bvh;
-use crate::synthetic::layout::Tri;
+use crate::scene::bvh::Bvh;
+use crate::scene::Mesh;
+use crate::scene::Tri;
 use glam::Vec3;
 use rand::{Rng, SeedableRng};
 use serde::Serialize;

@@ -4,7 +4,7 @@
 //! error along the epipolar circle; the depth test can, which is what makes
 //! it the honest check of a dense matcher that searches along that circle.
 
-use crate::camera::{Erp, Pose};
+use crate::scene::camera::{Erp, Pose};
 use crate::sfm::epipolar;
 use crate::sfm::external::PixelMatch;
 use serde::Serialize;

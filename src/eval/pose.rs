@@ -10,7 +10,7 @@
 // Index loops here read as the maths they implement.
 #![allow(clippy::needless_range_loop)]
 
-use crate::camera::Pose;
+use crate::scene::camera::Pose;
 use glam::{DMat3, DQuat, DVec3};
 use serde::Serialize;
 use std::collections::HashMap;

@@ -2,7 +2,7 @@
 //! `EQUIRECTANGULAR` cameras, as COLMAP 4.1+ and pycolmap 4.x read them.
 //! Poses are `cam_from_world` with quaternions (w, x, y, z).
 
-use crate::camera::Pose;
+use crate::scene::camera::Pose;
 use anyhow::{bail, Context, Result};
 use std::fmt::Write;
 use std::path::Path;

@@ -7,8 +7,8 @@
 //! on, so `points3D.txt` keeps every track.
 
 use super::colmap::{self, CameraModel, ColmapCamera, ColmapFrame, ColmapImage, ColmapModel, ColmapPoint, ColmapRig};
-use crate::camera::{CubeFace, Erp, Pose, CUBE_FACES};
 use crate::raster::Raster;
+use crate::scene::camera::{CubeFace, Erp, Pose, CUBE_FACES};
 use anyhow::{ensure, Result};
 use glam::DVec3;
 use std::path::Path;
@@ -92,7 +92,7 @@ pub fn write(dir: &Path, pano: &ColmapModel, erp: Erp, size: u32, mut faces_of: 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::camera::Pinhole;
+    use crate::scene::camera::Pinhole;
     use glam::DMat3;
 
     #[test]

@@ -27,7 +27,7 @@ pub fn write_vectors(path: &Path, width: u32, height: u32, v: &[[f32; 3]]) -> Re
 
 /// Read the first float channel named `name` (or the only one), with its size.
 pub fn read_channel(path: &Path, name: &str) -> Result<(u32, u32, Vec<f32>)> {
-    crate::capture::check_input_file(path)?;
+    crate::scene::capture::check_input_file(path)?;
     let img = read_all_flat_layers_from_file(path).map_err(|e| anyhow::anyhow!("{}: cannot read EXR: {e}", path.display()))?;
     let layer = img.layer_data.first().with_context(|| format!("{}: EXR has no layers", path.display()))?;
     let size = layer.size;

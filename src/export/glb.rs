@@ -8,7 +8,7 @@
 //! A vertex that lies on a chart border has a uv per chart, so vertices are
 //! split by (vertex, uv): glTF has one uv per vertex.
 
-use super::ply::Mesh;
+use crate::scene::Mesh;
 use anyhow::{bail, Context, Result};
 use gltf::json::{self, validation::Checked::Valid, validation::USize64};
 use std::collections::{BTreeMap, HashMap};

@@ -4,7 +4,7 @@
 //! bottom row, while our atlas's v (as glTF's) points down, so v is
 //! flipped on the way out.
 
-use super::ply::Mesh;
+use crate::scene::Mesh;
 use anyhow::{bail, Result};
 use std::fmt::Write;
 use std::path::Path;

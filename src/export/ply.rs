@@ -2,44 +2,11 @@
 //! reader for what this and common tools write (float or double vertices,
 //! triangle or polygon faces, binary little-endian or ASCII).
 
+use crate::scene::Mesh;
 use anyhow::{bail, Context, Result};
 use glam::Vec3;
 use std::collections::HashMap;
 use std::path::Path;
-
-#[derive(Clone, Debug, Default)]
-pub struct Mesh {
-    pub vertices: Vec<Vec3>,
-    pub faces: Vec<[u32; 3]>,
-}
-
-impl Mesh {
-    /// Weld identical positions (bit-exact) into shared vertices.
-    pub fn from_triangles(tris: impl IntoIterator<Item = [Vec3; 3]>) -> Self {
-        let mut index: HashMap<[u32; 3], u32> = HashMap::new();
-        let mut m = Mesh::default();
-        for t in tris {
-            let mut f = [0u32; 3];
-            for (k, v) in t.iter().enumerate() {
-                let key = v.to_array().map(f32::to_bits);
-                f[k] = *index.entry(key).or_insert_with(|| {
-                    m.vertices.push(*v);
-                    m.vertices.len() as u32 - 1
-                });
-            }
-            m.faces.push(f);
-        }
-        m
-    }
-
-    pub fn triangles(&self) -> impl Iterator<Item = [Vec3; 3]> + '_ {
-        self.faces.iter().map(|f| f.map(|i| self.vertices[i as usize]))
-    }
-
-    pub fn area(&self) -> f32 {
-        self.triangles().map(|[a, b, c]| 0.5 * (b - a).cross(c - a).length()).sum()
-    }
-}
 
 pub fn write(path: &Path, m: &Mesh) -> Result<()> {
     let mut out = format!(
@@ -111,7 +78,7 @@ fn read_scalar(b: &[u8], ty: &str) -> f64 {
 }
 
 pub fn read(path: &Path) -> Result<Mesh> {
-    crate::capture::check_input_file(path)?;
+    crate::scene::capture::check_input_file(path)?;
     let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
     let bad = |what: &str| anyhow::anyhow!("{}: not a PLY mesh this reader understands: {what}", path.display());
     let end = bytes.windows(11).position(|w| w == b"end_header\n").ok_or_else(|| bad("no end_header"))? + 11;

@@ -7,7 +7,7 @@
 //! equirectangular cameras nerfstudio maps `(x - cx) / fl_x` to the
 //! longitude in units of pi, so `fl_x = cx = W / 2` and `fl_y = cy = H / 2`.
 
-use crate::camera::Pose;
+use crate::scene::camera::Pose;
 use anyhow::Result;
 use serde_json::json;
 use std::path::{Path, PathBuf};

@@ -17,8 +17,8 @@
 //! (with vertices in another order).
 
 use super::mc_table::{self, CASE_WORDS, EDGES};
-use crate::export::ply::Mesh;
 use crate::gpu::{buffer, scan, Access, GpuContext, Kernel, KernelSpec, Profiler, Workgroups};
+use crate::scene::Mesh;
 use anyhow::{bail, Result};
 use glam::Vec3;
 

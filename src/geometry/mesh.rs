@@ -2,9 +2,9 @@
 //! (watertight, manifold, consistently oriented), connected components, and
 //! removal of small ones (floaters of a neural SDF).
 
-use crate::export::ply::Mesh;
-use crate::synthetic::bvh::Bvh;
-use crate::synthetic::layout::Tri;
+use crate::scene::bvh::Bvh;
+use crate::scene::Mesh;
+use crate::scene::Tri;
 use glam::Vec3;
 use std::collections::HashMap;
 

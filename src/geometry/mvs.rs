@@ -8,9 +8,9 @@
 //! neighbourhood of surviving points. CPU twins: `sweep_cpu`,
 //! `consistency_cpu`.
 
-use crate::camera::{Erp, Pose};
 use crate::gpu::{buffer, Access, GpuContext, Kernel, KernelSpec, Profiler, Workgroups};
 use crate::raster::{PixelFormat, Raster};
+use crate::scene::camera::{Erp, Pose};
 use crate::sfm::dense::{relative, sample_lum};
 use anyhow::{bail, Result};
 use glam::DVec3;

@@ -10,7 +10,7 @@
 //! Inverse depth on a plane is linear in the bearing: exact for planar
 //! rooms, and the normals are the planes' own.
 
-use crate::camera::{Erp, Pose};
+use crate::scene::camera::{Erp, Pose};
 use glam::DVec3;
 use rand::{Rng, SeedableRng};
 

@@ -5,8 +5,8 @@
 //! storage binding) all grow with faces, not with detail; quadric edge collapses (meshoptimizer's,
 //! through the `meshopt` crate) remove the faces that carry no shape first.
 
-use crate::export::ply::Mesh;
 use crate::geometry::mesh::keep_faces;
+use crate::scene::Mesh;
 use anyhow::{bail, Result};
 use meshopt::SimplifyOptions;
 

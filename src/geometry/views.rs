@@ -10,10 +10,10 @@
 //! bearing falls in, so the prior's size need not match the views'.
 
 use super::field::{Ray, Rays, Tile};
-use crate::camera::{CubeFace, Erp, Pose, CUBE_FACES};
 use crate::gpu::GpuContext;
 use crate::raster::{unpack_rgba8, PixelFormat, Raster};
 use crate::resample::{erp_to_cubemap, split_faces};
+use crate::scene::camera::{CubeFace, Erp, Pose, CUBE_FACES};
 use anyhow::{bail, Result};
 use glam::{DVec3, Vec3};
 use std::path::Path;

@@ -6,9 +6,9 @@
 //! of its two single-edge neighbours.
 
 use super::{check_masked, sample::blend_taps, tiles, ImageJob, RasterDesc, TILE};
-use crate::camera::{CubeFace, Erp};
 use crate::gpu::{Access, GpuContext, Kernel, KernelSpec};
 use crate::raster::Raster;
+use crate::scene::camera::{CubeFace, Erp};
 use anyhow::{bail, Result};
 
 #[repr(C)]

@@ -2,9 +2,9 @@
 //! Output: the faces stacked `size x 6*size` in `CUBE_FACES` order.
 
 use super::{check_masked, sample, tiles, ImageJob, RasterDesc, TILE};
-use crate::camera::{Erp, CUBE_FACES};
 use crate::gpu::{self, Access, GpuBuffer, GpuContext, Kernel, KernelSpec, Workgroups};
 use crate::raster::Raster;
+use crate::scene::camera::{Erp, CUBE_FACES};
 use anyhow::{bail, Result};
 
 #[repr(C)]

@@ -1,9 +1,9 @@
 //! `wgsl/erp_to_perspective.wgsl`: any pinhole view rendered from an ERP panorama.
 
 use super::{check_masked, sample, tiles, ImageJob, RasterDesc, TILE};
-use crate::camera::{Erp, Pinhole};
 use crate::gpu::{Access, GpuContext, Kernel, KernelSpec};
 use crate::raster::Raster;
+use crate::scene::camera::{Erp, Pinhole};
 use anyhow::{bail, Result};
 use glam::{DMat3, DVec3};
 

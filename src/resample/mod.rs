@@ -2,7 +2,7 @@
 //!
 //! Each kernel is one module: the WGSL file of the same name in `wgsl/`, its
 //! typed host wrapper, and its CPU reference (`cpu`), side by side.
-//! All of them share the conventions of `crate::camera` and the pixel
+//! All of them share the conventions of `crate::scene::camera` and the pixel
 //! layout of `crate::raster`; `sample` holds the CPU twins of
 //! `wgsl/common/{pixel,sample_erp}.wgsl`.
 

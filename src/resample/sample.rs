@@ -1,6 +1,6 @@
 //! CPU twins of `wgsl/common/pixel.wgsl` (`blend4`) and
 //! `wgsl/common/sample_erp.wgsl`. Coordinates arrive in f64 from
-//! `crate::camera`; weights and blends are f32, in the shader's order.
+//! `crate::scene::camera`; weights and blends are f32, in the shader's order.
 
 use crate::raster::Raster;
 

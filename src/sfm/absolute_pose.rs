@@ -12,8 +12,8 @@
 
 use super::linalg::{real_roots, rotation_from_covariance, solve};
 use super::ransac::{pcg_hash, Backend};
-use crate::camera::Pose;
 use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Workgroups};
+use crate::scene::camera::Pose;
 use anyhow::Result;
 use glam::{DMat3, DVec3, Vec4};
 

@@ -44,7 +44,7 @@ pub fn rotation_ratio(u1: &[DVec3], u2: &[DVec3], threshold_deg: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::camera::Pose;
+    use crate::scene::camera::Pose;
 
     fn points() -> Vec<DVec3> {
         (0..200).map(|i| DVec3::new((i as f64 * 1.7).sin() * 4.0, (i as f64 * 0.9).cos() * 1.5, (i as f64 * 2.3).cos() * 4.0)).collect()

@@ -6,10 +6,10 @@
 //! have a distinct peak are kept. The CPU twin (`search_cpu`) runs the same
 //! algorithm in f64.
 
-use crate::camera::{Erp, Pose};
 use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Workgroups};
 use crate::raster::{PixelFormat, Raster};
 use crate::resample::lum_quads::{self, lum_texel};
+use crate::scene::camera::{Erp, Pose};
 use crate::sfm::external::PixelMatch;
 use anyhow::{bail, Result};
 use glam::{DVec3, Vec4};

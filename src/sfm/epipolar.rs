@@ -2,7 +2,7 @@
 //! epipolar great circle of its match, used to score matches against a
 //! known relative pose (and, later, inside RANSAC).
 
-use crate::camera::Pose;
+use crate::scene::camera::Pose;
 use glam::{DMat3, DVec3};
 
 /// The essential matrix `[t]x R` of `cam2_from_cam1`.

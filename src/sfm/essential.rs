@@ -7,7 +7,7 @@
 //! The GPU twin of `eight_point` lives in `wgsl/ransac_essential.wgsl`.
 
 use super::linalg::{svd3, sym_eigen};
-use crate::camera::Pose;
+use crate::scene::camera::Pose;
 use glam::{DMat3, DVec3};
 
 /// `N = diag(S, S, K)` applied to the bearings of one image before the DLT.

@@ -10,7 +10,7 @@
 //! 3-D Vision", section 5.3.3.
 
 use super::linalg::sym_eigen;
-use crate::camera::Pose;
+use crate::scene::camera::Pose;
 use glam::{DMat3, DVec3};
 
 /// Least-squares H from `u2 x (H u1) = 0` (at least 4 correspondences),

@@ -17,7 +17,7 @@
 //! grows, so a triangle can restore a pair that dense matching rejected
 //! only when that closes more loops than it opens.
 
-use crate::camera::Pose;
+use crate::scene::camera::Pose;
 use glam::DVec3;
 use std::collections::{BTreeMap, BTreeSet};
 

@@ -15,7 +15,7 @@ use super::absolute_pose::{self, AbsoluteOptions};
 use super::bundle::{self, BundleOptions, Loss};
 use super::tracks::Track;
 use super::triangulation::{self, Observation, Rejected, TriangulationOptions};
-use crate::camera::{Erp, Pose};
+use crate::scene::camera::{Erp, Pose};
 use anyhow::Result;
 use glam::DVec3;
 use std::collections::{BTreeMap, BTreeSet};

@@ -199,7 +199,7 @@ pub fn file_identity(path: &Path) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::camera::Pose;
+    use crate::scene::camera::Pose;
     use crate::sfm::external::PixelMatch;
 
     fn result(seed: f32) -> PairResult {

@@ -45,7 +45,7 @@ pub fn parse(text: &str, origin: &str, names: &[String], left_out: &[String]) ->
 }
 
 pub fn load(path: &Path, names: &[String], left_out: &[String]) -> Result<Vec<(usize, usize)>> {
-    crate::capture::check_input_file(path)?;
+    crate::scene::capture::check_input_file(path)?;
     let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
     parse(&text, &path.display().to_string(), names, left_out)
 }

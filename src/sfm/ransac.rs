@@ -8,8 +8,8 @@
 //! by hypothesis against the CPU.
 
 use super::essential::{self, Normaliser};
-use crate::camera::Pose;
 use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Workgroups};
+use crate::scene::camera::Pose;
 use anyhow::Result;
 use glam::{DMat3, DVec3, Vec4};
 

@@ -12,7 +12,7 @@
 // Index loops here read as the maths they implement.
 #![allow(clippy::needless_range_loop)]
 
-use crate::camera::Pose;
+use crate::scene::camera::Pose;
 use glam::{DMat3, DVec3};
 
 fn residual(rot: &DMat3, t: DVec3, u1: DVec3, u2: DVec3) -> f64 {

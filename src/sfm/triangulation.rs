@@ -4,7 +4,7 @@
 //! angular error bound. For panoramas "in front" means a positive depth
 //! along the bearing, wherever on the sphere it points.
 
-use crate::camera::Pose;
+use crate::scene::camera::Pose;
 use glam::{DMat3, DVec3};
 
 /// One observation: the camera (`cam_from_world`) and the unit bearing it saw.

@@ -16,7 +16,7 @@
 
 use super::essential::{count_in_front, sin2_error};
 use super::ransac::pcg_hash;
-use crate::camera::Pose;
+use crate::scene::camera::Pose;
 use glam::{DMat3, DVec3};
 
 #[derive(Clone, Debug)]

@@ -6,10 +6,10 @@
 //! way. Pairs follow the paper: all pairs within a room, plus one per
 //! doorway between the two training views nearest to it.
 
-use super::bvh::Bvh;
 use super::layout::Layout;
 use super::spec::SceneSpec;
-use crate::camera::Pose;
+use crate::scene::bvh::Bvh;
+use crate::scene::camera::Pose;
 use anyhow::{bail, Result};
 use glam::{DMat3, DVec3, Vec2, Vec3};
 use rand::{Rng, SeedableRng};

@@ -1,8 +1,8 @@
 //! Small procedural inputs that need no files: the README's demo panorama.
 //! (The full synthetic scene generator with ground truth is a later stage.)
 
-use crate::camera::Erp;
 use crate::raster::Raster;
+use crate::scene::camera::Erp;
 use glam::DVec3;
 
 /// A panorama from inside a box room (6 x 2.7 x 8 m, camera 1.5 m up, off
@@ -103,7 +103,7 @@ fn value_noise(p: DVec3) -> f64 {
 /// whose walls carry value noise, and its depth (distance along the ray) per
 /// pixel. For testing matchers: every pixel is textured and the true
 /// correspondence of any pixel is `textured_box_hit`.
-pub fn textured_box_erp(width: u32, pose: &crate::camera::Pose) -> (Raster, Vec<f32>) {
+pub fn textured_box_erp(width: u32, pose: &crate::scene::camera::Pose) -> (Raster, Vec<f32>) {
     let centre = pose.center();
     let to_world = pose.rotation.transpose();
     let height = (width / 2).max(1);

@@ -4,15 +4,15 @@
 //! ray, 0 = nothing hit) and `normals/` (EXR, world-space normals) for both,
 //! `gt.json`, `pairs.txt`, `mesh_gt.ply` and `scene.json`.
 
-use super::bvh::Bvh;
 use super::cameras::{self, View};
 use super::layout::{self, Layout};
 use super::spec::SceneSpec;
 use super::trace::{self, GpuScene, Render, SceneData};
-use crate::capture::gt::{GroundTruth, GtImage};
 use crate::export::{exr, ply};
 use crate::gpu::GpuContext;
 use crate::io;
+use crate::scene::bvh::Bvh;
+use crate::scene::capture::gt::{GroundTruth, GtImage};
 use anyhow::Result;
 use serde_json::json;
 use std::path::Path;
@@ -101,7 +101,7 @@ pub fn generate(ctx: Option<&GpuContext>, scene: &Scene, out: &Path, mut progres
     let pairs = cameras::pairs(lay, &scene.views);
     let text: String = pairs.iter().map(|(a, b)| format!("{} {}\n", scene.views[*a].name, scene.views[*b].name)).collect();
     io::write_atomic(&out.join("pairs.txt"), text.as_bytes())?;
-    let mesh = ply::Mesh::from_triangles(lay.tris.iter().map(|t| t.v));
+    let mesh = crate::scene::Mesh::from_triangles(lay.tris.iter().map(|t| t.v));
     ply::write(&out.join("mesh_gt.ply"), &mesh)?;
 
     let n_train = gt.images.len();

@@ -7,15 +7,10 @@
 
 use super::materials::{self as mat, Material};
 use super::spec::SceneSpec;
+use crate::scene::Tri;
 use anyhow::{bail, Result};
 use glam::{Vec2, Vec3};
 use rand::{Rng, SeedableRng};
-
-#[derive(Clone, Copy, Debug)]
-pub struct Tri {
-    pub v: [Vec3; 3],
-    pub material: u32,
-}
 
 /// A point light: position and RGB intensity (radiant intensity, W/sr-like units).
 #[derive(Clone, Copy, Debug)]

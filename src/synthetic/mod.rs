@@ -7,7 +7,6 @@
 //! CPU reference), and `generate` writes a capture folder.
 //! `demo` is the tiny box-room panorama used by `cubemap --demo`.
 
-pub mod bvh;
 pub mod cameras;
 pub mod demo;
 pub mod generate;

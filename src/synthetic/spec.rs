@@ -169,7 +169,7 @@ impl SceneSpec {
     }
 
     pub fn load(path: &Path) -> Result<Self> {
-        crate::capture::check_input_file(path)?;
+        crate::scene::capture::check_input_file(path)?;
         let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
         Self::parse(&text, &path.display().to_string())
     }

@@ -2,14 +2,14 @@
 //! ray's distance and world normal. `cpu` is the reference: the same BVH
 //! traversal (`bvh.rs`), materials (`materials.rs`) and shading, in f32.
 
-use super::bvh::{Bvh, GpuBvh, GpuTri};
 use super::layout::Light;
 use super::materials::{self, Material};
-use crate::camera::erp::bearing_f32 as erp_bearing;
-use crate::camera::Pose;
 use crate::gpu::{self, Access, GpuBuffer, GpuContext, Kernel, KernelSpec, Profiler, Workgroups};
 use crate::raster::{pack_rgba8, PixelFormat, Raster};
 use crate::resample::{tiles, TILE};
+use crate::scene::bvh::{Bvh, GpuBvh, GpuTri};
+use crate::scene::camera::erp::bearing_f32 as erp_bearing;
+use crate::scene::camera::Pose;
 use anyhow::{bail, Result};
 use glam::{Mat3, Vec3};
 

@@ -13,7 +13,7 @@
 //! faces, not a per-pixel loop.
 
 use super::raster::Fragment;
-use crate::export::ply::Mesh;
+use crate::scene::Mesh;
 use anyhow::{bail, Result};
 use glam::{Vec2, Vec3};
 use std::collections::HashMap;

@@ -7,12 +7,12 @@
 //! and BVH shadow ray, then `resample::sample` on the f64 projection).
 
 use super::raster::Fragment;
-use crate::camera::{Erp, Pose};
-use crate::export::ply::Mesh;
 use crate::gpu::{self, Access, GpuBuffer, GpuContext, Kernel, KernelSpec, Profiler, Workgroups};
 use crate::raster::{PixelFormat, Raster};
 use crate::resample::{sample, RasterDesc};
-use crate::synthetic::bvh::{Bvh, GpuBvh};
+use crate::scene::bvh::{Bvh, GpuBvh};
+use crate::scene::camera::{Erp, Pose};
+use crate::scene::Mesh;
 use anyhow::{bail, Result};
 
 /// A face's label when no view sees it.

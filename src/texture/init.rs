@@ -10,9 +10,9 @@ use super::level::{self, LevelOptions, LevelReport};
 use super::raster::{GpuMesh, Lens};
 use super::sample::{self, Texture};
 use super::{score, select};
-use crate::export::ply::Mesh;
 use crate::gpu::GpuContext;
 use crate::raster::{pack_rgba8, PixelFormat, Raster};
+use crate::scene::Mesh;
 use anyhow::Result;
 
 #[derive(Clone, Copy, Debug)]
@@ -105,7 +105,7 @@ pub fn render(
     gpu: &GpuMesh,
     face_uv: &[f32],
     texture: &Texture,
-    pose: &crate::camera::Pose,
+    pose: &crate::scene::camera::Pose,
     lens: &Lens,
 ) -> Result<Raster> {
     let view = gpu.rasterize(ctx, pose, lens)?;

@@ -16,10 +16,10 @@
 use super::bake::{BakeView, NO_VIEW};
 use super::raster::Fragment;
 use super::sample::Texture;
-use crate::camera::Erp;
-use crate::export::ply::Mesh;
 use crate::resample::sample::sample_erp;
-use crate::synthetic::bvh::Bvh;
+use crate::scene::bvh::Bvh;
+use crate::scene::camera::Erp;
+use crate::scene::Mesh;
 use anyhow::{bail, Result};
 use std::collections::HashMap;
 
@@ -252,8 +252,8 @@ pub fn level(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::camera::Pose;
     use crate::raster::{pack_rgba8, PixelFormat, Raster};
+    use crate::scene::camera::Pose;
     use glam::Vec3;
 
     /// A floor strip of `n x 2` quads at y = 1 below the camera.

@@ -4,9 +4,9 @@
 //! the shader for why it is isotropic and not from uv derivatives.
 
 use super::raster::{Fragment, Lens};
-use crate::camera::Pose;
-use crate::export::ply::Mesh;
 use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Profiler, Workgroups};
+use crate::scene::camera::Pose;
+use crate::scene::Mesh;
 use anyhow::{bail, Result};
 use glam::{Mat3, Vec3};
 use std::f32::consts::{PI, TAU};

@@ -10,11 +10,11 @@
 
 use super::optimise::Appearance;
 use super::sample::Texture;
-use crate::export::ply::Mesh;
 use crate::export::{exr, glb, obj};
 use crate::geometry::mlp::{Activation, MlpConfig};
 use crate::io::write_atomic;
 use crate::raster::{PixelFormat, Raster};
+use crate::scene::Mesh;
 use anyhow::{bail, Context, Result};
 use std::path::Path;
 

@@ -1,6 +1,6 @@
 //! `wgsl/raster_mesh.wgsl`: which mesh face each pixel of a view sees, with
 //! the hit's barycentrics and distance (nvdiffrast's `rasterize` output).
-//! `cpu` is the reference: the same BVH traversal (`synthetic::bvh`) and
+//! `cpu` is the reference: the same BVH traversal (`scene::bvh`) and
 //! Moller-Trumbore arithmetic in f32.
 //!
 //! Pixels are cast as rays rather than triangles scanned, because an ERP
@@ -8,12 +8,12 @@
 //! mesh, so no gradient flows through the visibility and a ray cast loses
 //! nothing against a rasteriser with antialiasing gradients.
 
-use crate::camera::{erp, Pinhole, Pose};
-use crate::export::ply::Mesh;
 use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Profiler, Workgroups};
 use crate::resample::{tiles, TILE};
-use crate::synthetic::bvh::{Bvh, GpuBvh, GpuTri};
-use crate::synthetic::layout::Tri;
+use crate::scene::bvh::{Bvh, GpuBvh, GpuTri};
+use crate::scene::camera::{erp, Pinhole, Pose};
+use crate::scene::Mesh;
+use crate::scene::Tri;
 use anyhow::{bail, Result};
 use glam::{Mat3, Vec3};
 

@@ -5,10 +5,10 @@
 //! `sqrt` and `cos` may round differently).
 
 use super::raster::{Fragment, GpuMesh, Lens};
-use crate::camera::Pose;
 use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Profiler, Workgroups};
 use crate::raster::{PixelFormat, Raster};
 use crate::resample::{sample::erp_wrap, tiles, TILE};
+use crate::scene::camera::Pose;
 use anyhow::{bail, Result};
 
 /// Fixed-point units per unit of gradient magnitude times steradian-ish weight.

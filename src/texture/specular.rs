@@ -8,9 +8,9 @@
 //! reference.
 
 use super::raster::Lens;
-use crate::camera::Pose;
 use crate::geometry::mlp::{Activation, MlpConfig};
 use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Profiler, Workgroups};
+use crate::scene::camera::Pose;
 use anyhow::{bail, Result};
 use glam::Mat3;
 

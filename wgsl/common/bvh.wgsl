@@ -3,7 +3,7 @@
 // three, row-major in rows of TEXEL_ROW texels (`gpu::buffer::upload_texels`).
 // Textures, not storage buffers: the lanes of a group visit different
 // nodes, and on lavapipe such a storage load is a loop over the lanes with
-// a branch each, a texel fetch a gather. Twin: src/synthetic/bvh.rs (same
+// a branch each, a texel fetch a gather. Twin: src/scene/bvh.rs (same
 // node order and arithmetic). Inner nodes: count == 0, children first and
 // first + 1; leaves: triangles first .. first + count.
 

@@ -1,4 +1,4 @@
-// Cube faces, ordered +X, -X, +Y, -Y, +Z, -Z; twin: src/camera/cube.rs.
+// Cube faces, ordered +X, -X, +Y, -Y, +Z, -Z; twin: src/scene/camera/cube.rs.
 // Columns of face_axes are the face's right, down and forward in the panorama frame.
 
 fn face_axes(f: u32) -> mat3x3<f32> {
@@ -35,7 +35,7 @@ struct FacePoint {
 // The face a direction falls on (largest axis; ties to x, then y) and its
 // pixel coordinates. Written out per axis rather than through face_axes: a
 // switch on a per-pixel face diverges across SIMD lanes. The arithmetic is
-// the same as src/camera/cube.rs (dots with unit axes are exact).
+// the same as src/scene/camera/cube.rs (dots with unit axes are exact).
 fn dir_to_face(d: vec3<f32>, size: f32) -> FacePoint {
     let a = abs(d);
     var f: u32;

@@ -1,4 +1,4 @@
-// ERP conventions; the f64 twin is src/camera/erp.rs.
+// ERP conventions; the f64 twin is src/scene/camera/erp.rs.
 // theta = TAU * x / W - PI, phi = PI * y / H - PI/2 on continuous pixel coordinates.
 
 const PI: f32 = 3.14159265358979;
@@ -17,7 +17,7 @@ fn erp_bearing(x: f32, y: f32, w: f32, h: f32) -> vec3<f32> {
 // accuracy is left to the driver (Vulkan allows 4096 ulp) and on lavapipe it
 // is slow. This reduces to a = min/max in [0, 1] and evaluates the
 // Abramowitz-Stegun 4.4.49 polynomial, with one division.
-// atan2(0, 0) is 0, as in src/camera/erp.rs.
+// atan2(0, 0) is 0, as in src/scene/camera/erp.rs.
 fn atan2_accurate(y: f32, x: f32) -> f32 {
     let ax = abs(x);
     let ay = abs(y);

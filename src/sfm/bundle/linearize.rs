@@ -322,7 +322,7 @@ impl GpuProblem {
 
     /// Write the current cameras and points of `p` (the problem `new` was given, moved).
     pub fn upload(&self, ctx: &GpuContext, p: &Problem) {
-        let cams: Vec<[f32; 12]> = p.cameras.iter().map(crate::camera::Pose::gpu_rows).collect();
+        let cams: Vec<[f32; 12]> = p.cameras.iter().map(crate::scene::camera::Pose::gpu_rows).collect();
         let pts: Vec<[f32; 4]> = p.points.iter().map(|x| [x.x as f32, x.y as f32, x.z as f32, 0.0]).collect();
         if !cams.is_empty() {
             ctx.queue.write_buffer(&self.st.cameras, 0, bytemuck::cast_slice(&cams));

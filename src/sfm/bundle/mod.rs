@@ -15,7 +15,7 @@
 pub mod linearize;
 pub mod schur;
 
-use crate::camera::Pose;
+use crate::scene::camera::Pose;
 use anyhow::Result;
 use glam::{DMat3, DVec3};
 

@@ -11,7 +11,7 @@
 
 use super::linearize::{upper, Linearization, Structure, GC, GP, JCC, JPP};
 use super::Problem;
-use crate::camera::Pose;
+use crate::scene::camera::Pose;
 use glam::{DMat3, DVec3};
 use std::collections::BTreeMap;
 

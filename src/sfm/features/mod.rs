@@ -14,10 +14,10 @@ pub mod describe;
 pub mod detect;
 pub mod planes;
 
-use crate::camera::{CubeFace, Erp, Pinhole};
 use crate::gpu::GpuContext;
 use crate::raster::{PixelFormat, Raster};
 use crate::resample::erp_to_cubemap;
+use crate::scene::camera::{CubeFace, Erp, Pinhole};
 use crate::sfm::matching::Descriptors;
 use anyhow::{bail, Result};
 use describe::NO_ANGLE;

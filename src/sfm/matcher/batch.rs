@@ -7,10 +7,10 @@
 //! depend on the batch it was matched in.
 
 use super::{agreeing, CandidateOutcome, MatcherOptions, PairResult};
-use crate::camera::Pose;
 use crate::gpu::GpuContext;
 use crate::raster::Raster;
 use crate::resample::lum_quads;
+use crate::scene::camera::Pose;
 use crate::sfm::dense::{self, DenseOptions, DensePair, Progress};
 use anyhow::{bail, Result};
 use glam::DVec3;

@@ -11,10 +11,10 @@ use super::homography;
 use super::matching::{self, Descriptors};
 use super::ransac::{self, Backend, Problem, RansacOptions, TwoView};
 use super::upright::{self, UprightOptions};
-use crate::camera::{Erp, Pose};
 use crate::gpu::GpuContext;
 use crate::raster::Raster;
 use crate::resample::erp_downsample;
+use crate::scene::camera::{Erp, Pose};
 use anyhow::Result;
 use glam::DVec3;
 

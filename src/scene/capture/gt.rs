@@ -1,7 +1,7 @@
 //! `gt.json`: ground-truth poses, `cam_from_world`, as DESIGN.md fixes it:
 //! `{"images": [{"name", "R": 3x3 (rows), "t": [3]}], "test": [...]}`.
 
-use crate::camera::Pose;
+use crate::scene::camera::Pose;
 use anyhow::{bail, Context, Result};
 use glam::{DMat3, DVec3};
 use serde::{Deserialize, Serialize};

@@ -5,8 +5,15 @@
 //! `nearest` (closest point on the mesh) serves camera clearance checks and
 //! the geometry metrics.
 
-use super::layout::Tri;
 use glam::{Vec3, Vec3A};
+
+/// A triangle and its material's index (the synthetic scenes' materials;
+/// 0 where a mesh has none).
+#[derive(Clone, Copy, Debug)]
+pub struct Tri {
+    pub v: [Vec3; 3],
+    pub material: u32,
+}
 
 /// `Node` in `wgsl/common/bvh.wgsl`: inner nodes have `count == 0` and
 /// children `first` and `first + 1`; leaves hold triangles `first..first+count`.
