@@ -3,6 +3,7 @@
 //! adapter has none); the CPU time is the median of the single-threaded
 //! reference on the same input. Ratio = CPU / GPU.
 
+use crate::eval::median;
 use crate::gpu::Kernel;
 use crate::gpu::{iota, GpuContext, Profiler, Timing};
 use crate::raster::{PixelFormat, Raster};
@@ -41,19 +42,6 @@ pub struct BenchOptions {
 impl Default for BenchOptions {
     fn default() -> Self {
         Self { gpu_reps: 15, cpu_reps: 3, filter: None, shrink: 1 }
-    }
-}
-
-pub fn median(mut v: Vec<f64>) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(|a, b| a.total_cmp(b));
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
     }
 }
 
@@ -485,7 +473,7 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         let pb = Pose::from_center(DMat3::from_rotation_y(0.5), cb);
         let (a, _) = crate::synthetic::demo::textured_box_erp(w, &pa);
         let (b, _) = crate::synthetic::demo::textured_box_erp(w, &pb);
-        let rel = dense::relative(&pa, &pb);
+        let rel = crate::scene::camera::relative(&pa, &pb);
         let erp = Erp::new(w, w / 2);
         let queries: Vec<DVec3> = (0..w / 2)
             .step_by(8)
@@ -564,7 +552,7 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
             Pose::from_center(DMat3::from_rotation_y(-1.2), DVec3::new(1.1, -0.3, 0.2)),
         ];
         let views: Vec<(Raster, Vec<f32>)> = poses.iter().map(|p| crate::synthetic::demo::textured_box_erp(w, p)).collect();
-        let rel = |k: usize| crate::sfm::dense::relative(&poses[0], &poses[k]);
+        let rel = |k: usize| crate::scene::camera::relative(&poses[0], &poses[k]);
         if wants("mvs_sweep") {
             progress("mvs_sweep");
             let sources: Vec<(&Raster, Pose)> = (1..3).map(|k| (&views[k].0, rel(k))).collect();
@@ -800,7 +788,7 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
         let poses: Vec<crate::scene::camera::Pose> = (0..1024)
             .map(|i| {
                 let w = glam::DVec3::new((i as f64).sin(), (i as f64 * 0.3).cos(), 0.2) * 0.001 * (i % 50) as f64;
-                crate::scene::camera::Pose::new(crate::sfm::linalg::exp_so3(w) * truth.rotation, truth.translation + w)
+                crate::scene::camera::Pose::new(crate::linalg::exp_so3(w) * truth.rotation, truth.translation + w)
             })
             .collect();
         let cos_th = 1f64.to_radians().cos();

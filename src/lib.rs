@@ -11,6 +11,7 @@ pub mod export;
 pub mod geometry;
 pub mod gpu;
 pub mod io;
+pub mod linalg;
 pub mod memory;
 pub mod raster;
 pub mod resample;

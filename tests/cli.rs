@@ -1224,7 +1224,7 @@ fn only_pair_error(capture: &Path, out: &Path) -> (f64, f64) {
     let (q, t) = (floats(&p["b_from_a"]["qvec_wxyz"]), floats(&p["b_from_a"]["t"]));
     let est = im360::scene::camera::Pose::from_wxyz([q[0], q[1], q[2], q[3]], [t[0], t[1], t[2]]);
     let (a, b) = (pose_of(p["a"].as_str().unwrap()), pose_of(p["b"].as_str().unwrap()));
-    let truth = im360::sfm::dense::relative(&a, &b);
+    let truth = im360::scene::camera::relative(&a, &b);
     (est.rotation_angle_to(&truth).to_degrees(), est.translation.angle_between(truth.translation).to_degrees())
 }
 

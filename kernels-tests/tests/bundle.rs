@@ -121,7 +121,7 @@ fn gpu_bundle_adjustment_matches_cpu() {
     let mut r = rng(4);
     for (i, c) in start.cameras.iter_mut().enumerate().skip(1) {
         let w = DVec3::new(r.random_range(-1.0..1.0), r.random_range(-1.0..1.0), r.random_range(-1.0..1.0)) * 0.02;
-        *c = Pose::new(im360::sfm::linalg::exp_so3(w) * c.rotation, c.translation + w * (i as f64));
+        *c = Pose::new(im360::linalg::exp_so3(w) * c.rotation, c.translation + w * (i as f64));
     }
     for x in start.points.iter_mut() {
         *x += DVec3::new(r.random_range(-0.1..0.1), r.random_range(-0.1..0.1), r.random_range(-0.1..0.1));

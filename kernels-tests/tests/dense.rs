@@ -35,7 +35,7 @@ fn pair(width: u32) -> (im360::raster::Raster, im360::raster::Raster, Pose) {
     let pb = Pose::from_center(DMat3::from_rotation_y(0.5) * DMat3::from_rotation_x(0.1), cb);
     let (a, _) = textured_box_erp(width, &pa);
     let (b, _) = textured_box_erp(width, &pb);
-    (a, b, dense::relative(&pa, &pb))
+    (a, b, im360::scene::camera::relative(&pa, &pb))
 }
 
 /// The GPU sweep `g` against its reference `c` (the module's tolerances):
@@ -263,7 +263,7 @@ fn two_pairs() -> (Vec<im360::raster::Raster>, Vec<PoseOnLayers>) {
     let pb = Pose::from_center(DMat3::from_rotation_y(2.0) * DMat3::from_rotation_z(0.05), cb);
     let (a1, _) = textured_box_erp(192, &pa);
     let (b1, _) = textured_box_erp(192, &pb);
-    let rel1 = dense::relative(&pa, &pb);
+    let rel1 = im360::scene::camera::relative(&pa, &pb);
     let jobs = vec![(rel0, (0, 1)), (rel1, (3, 2)), (rel0.inverse(), (1, 0)), (rel1.inverse(), (2, 3))];
     (vec![a0, b0, b1, a1], jobs)
 }

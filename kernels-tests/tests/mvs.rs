@@ -23,8 +23,8 @@
 use glam::{DMat3, DVec3};
 use im360::geometry::mvs::{self, ConsistencyInput, ConsistencySettings, SweepInput, SweepSettings};
 use im360::raster::Raster;
+use im360::scene::camera::relative;
 use im360::scene::camera::Pose;
-use im360::sfm::dense::relative;
 use im360::synthetic::demo::textured_box_erp;
 use kernels_tests::ctx;
 

@@ -59,7 +59,7 @@ fn scores_match_cpu() {
             .map(|i| {
                 let w = DVec3::new(r.random_range(-1.0..1.0), r.random_range(-1.0..1.0), r.random_range(-1.0..1.0));
                 let s = if i == 0 { 0.0 } else { 0.002 * i as f64 };
-                Pose::new(im360::sfm::linalg::exp_so3(w * s) * truth.rotation, truth.translation + w * s)
+                Pose::new(im360::linalg::exp_so3(w * s) * truth.rotation, truth.translation + w * s)
             })
             .collect();
         let g = GpuCorrespondences::new(&ctx, &u, &x).unwrap().score(&ctx, &poses, cos_th).unwrap();

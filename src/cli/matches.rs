@@ -311,7 +311,7 @@ fn extract_all(
         im360::io::write_atomic(&a.output.join("features").join(format!("{name}.txt")), txt.as_bytes())?;
         feats.push(f);
         let _w = im360::timing::span("working_images");
-        working.push(if a.no_dense { None } else { Some(matcher::working_image(ctx, &img, masked, a.dense_width)?) });
+        working.push(if a.no_dense { None } else { Some(im360::resample::erp_downsample::to_width(ctx, &img, masked, a.dense_width)?) });
         bar.inc(1);
     }
     bar.finish_and_clear();

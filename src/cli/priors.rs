@@ -171,7 +171,7 @@ pub fn compute(ctx: &GpuContext, cap: &Capture, posed: &Posed, s: &PriorSettings
     let mut images = vec![];
     for (i, _) in &posed.poses {
         let (img, masked) = cap.load(*i)?;
-        images.push(im360::sfm::matcher::working_image(ctx, &img, masked, s.width)?);
+        images.push(im360::resample::erp_downsample::to_width(ctx, &img, masked, s.width)?);
     }
     let poses: Vec<Pose> = posed.poses.iter().map(|(_, p)| *p).collect();
     let diag = posed.bounds.size.length() as f64;

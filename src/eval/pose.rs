@@ -10,7 +10,8 @@
 // Index loops here read as the maths they implement.
 #![allow(clippy::needless_range_loop)]
 
-use crate::scene::camera::Pose;
+use super::median;
+use crate::scene::camera::{relative, Pose};
 use glam::{DMat3, DQuat, DVec3};
 use serde::Serialize;
 use std::collections::HashMap;
@@ -45,11 +46,6 @@ fn angle_deg(a: DVec3, b: DVec3) -> f64 {
     a.cross(b).length().atan2(a.dot(b)).to_degrees()
 }
 
-/// Relative pose of j with respect to i: `cam_j_from_cam_i`.
-fn relative(i: &Pose, j: &Pose) -> Pose {
-    j.compose(&i.inverse())
-}
-
 /// max(rotation error, translation direction error) of pair (i, j), in degrees.
 pub fn pair_error(gi: &Pose, gj: &Pose, ei: &Pose, ej: &Pose) -> f64 {
     let g = relative(gi, gj);
@@ -82,11 +78,6 @@ pub fn auc(errors: &[f64], thresholds: &[f64]) -> Vec<f64> {
             100.0 * area / t
         })
         .collect()
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(|a, b| a.total_cmp(b));
-    crate::bench::median(v)
 }
 
 /// Eigenvector of the largest eigenvalue of a symmetric 4x4 matrix (Jacobi).

@@ -10,8 +10,9 @@
 
 use crate::gpu::{buffer, Access, GpuContext, Kernel, KernelSpec, Profiler, Workgroups};
 use crate::raster::{PixelFormat, Raster};
+use crate::resample::lum_quads::sample_lum;
+use crate::scene::camera::relative;
 use crate::scene::camera::{Erp, Pose};
-use crate::sfm::dense::{relative, sample_lum};
 use anyhow::{bail, Result};
 use glam::DVec3;
 

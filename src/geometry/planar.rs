@@ -163,7 +163,7 @@ pub(crate) fn principal_axes(points: &[DVec3]) -> (DVec3, [f64; 3], DVec3) {
             }
         }
     }
-    let (vals, vecs) = crate::sfm::linalg::sym_eigen(&cov);
+    let (vals, vecs) = crate::linalg::sym_eigen(&cov);
     (mean, vals, DVec3::from_array(vecs[0]))
 }
 

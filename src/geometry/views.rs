@@ -134,14 +134,14 @@ impl PanoramaRays {
         let view = self.push_view(pose, prior);
         match kind {
             ViewKind::Erp { width } => {
-                let small = crate::sfm::matcher::working_image(ctx, img, masked, width)?;
+                let small = crate::resample::erp_downsample::to_width(ctx, img, masked, width)?;
                 self.add_tile(view, None, &small, masked)?;
             }
             ViewKind::Cube { size } => {
                 // A face spans a quarter of the ERP's width: resample from a
                 // panorama no more than 4x the face, so the bilinear taps are
                 // not much finer than the face pixels.
-                let small = crate::sfm::matcher::working_image(ctx, img, masked, 4 * size)?;
+                let small = crate::resample::erp_downsample::to_width(ctx, img, masked, 4 * size)?;
                 let faces = split_faces(&erp_to_cubemap::gpu(ctx, &small, size, masked)?);
                 for (face, raster) in CUBE_FACES.iter().zip(&faces) {
                     self.add_tile(view, Some(*face), raster, masked)?;

@@ -123,6 +123,17 @@ pub fn cpu(src: &Raster, masked: bool) -> Result<Raster> {
     Ok(out)
 }
 
+/// `img` halved until it is no wider than `width` (repeated 2x ERP
+/// downsampling, which keeps the mask in alpha): the dense matcher's and
+/// the priors' working panoramas.
+pub fn to_width(ctx: &GpuContext, img: &Raster, masked: bool, width: u32) -> Result<Raster> {
+    let mut r = img.clone();
+    while r.width > width && r.width >= 4 {
+        r = gpu(ctx, &r, masked)?;
+    }
+    Ok(r)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

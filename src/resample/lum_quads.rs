@@ -6,7 +6,9 @@
 
 use crate::gpu::{self, Access, GpuBuffer, GpuContext, GpuTexture, Kernel, KernelSpec, Workgroups};
 use crate::raster::Raster;
+use crate::scene::camera::Erp;
 use anyhow::{ensure, Result};
+use glam::DVec3;
 
 /// Rec. 601 luma weights (`LUMA` in the kernel).
 pub const LUMA: [f64; 3] = [0.299, 0.587, 0.114];
@@ -104,4 +106,17 @@ pub fn cpu(img: &Raster) -> Vec<[u32; 4]> {
             [pack(a.0, b.0), pack(d.0, e.0), pack(a.1, b.1), pack(d.1, e.1)]
         })
         .collect()
+}
+
+/// Bilinear luminance and coverage of `img` in direction `d` (twin of `wgsl/common/lum_erp.wgsl`), through the 16-bit quads that `lum_texel` gives.
+pub fn sample_lum(img: &Raster, erp: &Erp, d: DVec3) -> (f64, f64) {
+    let (x, y) = erp.bearing_to_pixel(d);
+    let (x, y) = (x - 0.5, y - 0.5);
+    let (fx, fy) = (x.floor(), y.floor());
+    let (tx, ty) = (x - fx, y - fy);
+    let (c, r) = (fx as i64, fy as i64);
+    let lerp = |a: (f64, f64), b: (f64, f64), t: f64| (a.0 + (b.0 - a.0) * t, a.1 + (b.1 - a.1) * t);
+    let top = lerp(lum_texel(img, c, r), lum_texel(img, c + 1, r), tx);
+    let bot = lerp(lum_texel(img, c, r + 1), lum_texel(img, c + 1, r + 1), tx);
+    lerp(top, bot, ty)
 }

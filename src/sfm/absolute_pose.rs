@@ -10,9 +10,9 @@
 // Index loops here read as the maths they implement.
 #![allow(clippy::needless_range_loop)]
 
-use super::linalg::{real_roots, rotation_from_covariance, solve};
 use super::ransac::{pcg_hash, Backend};
 use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Workgroups};
+use crate::linalg::{real_roots, rotation_from_covariance, solve};
 use crate::scene::camera::Pose;
 use anyhow::Result;
 use glam::{DMat3, DVec3, Vec4};
@@ -301,7 +301,7 @@ pub fn estimate(u: &[DVec3], x: &[DVec3], o: &AbsoluteOptions, backend: Backend)
 }
 
 fn perturb(p: &Pose, d: &[f64; 6]) -> Pose {
-    Pose::new(super::linalg::exp_so3(DVec3::new(d[0], d[1], d[2])) * p.rotation, p.translation + DVec3::new(d[3], d[4], d[5]))
+    Pose::new(crate::linalg::exp_so3(DVec3::new(d[0], d[1], d[2])) * p.rotation, p.translation + DVec3::new(d[3], d[4], d[5]))
 }
 
 /// Levenberg-Marquardt over the six pose parameters with soft-L1 (scale

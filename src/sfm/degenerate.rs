@@ -5,7 +5,7 @@
 //! directly: the rotation that best maps the first bearings onto the second
 //! (Kabsch without centring), and how many inliers it explains.
 
-use super::linalg::rotation_from_covariance;
+use crate::linalg::rotation_from_covariance;
 use glam::{DMat3, DVec3};
 
 /// The rotation `R` minimising `sum |u2 - R u1|^2`.

@@ -8,7 +8,7 @@
 
 use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Workgroups};
 use crate::raster::{PixelFormat, Raster};
-use crate::resample::lum_quads::{self, lum_texel};
+use crate::resample::lum_quads::{self, sample_lum};
 use crate::scene::camera::{Erp, Pose};
 use crate::sfm::external::PixelMatch;
 use anyhow::{bail, Result};
@@ -317,19 +317,6 @@ pub fn search_batch(
         out[i] = r;
     }
     Ok(split(&out, jobs))
-}
-
-/// Bilinear luminance and coverage of `img` in direction `d` (twin of `wgsl/common/lum_erp.wgsl`).
-pub(crate) fn sample_lum(img: &Raster, erp: &Erp, d: DVec3) -> (f64, f64) {
-    let (x, y) = erp.bearing_to_pixel(d);
-    let (x, y) = (x - 0.5, y - 0.5);
-    let (fx, fy) = (x.floor(), y.floor());
-    let (tx, ty) = (x - fx, y - fy);
-    let (c, r) = (fx as i64, fy as i64);
-    let lerp = |a: (f64, f64), b: (f64, f64), t: f64| (a.0 + (b.0 - a.0) * t, a.1 + (b.1 - a.1) * t);
-    let top = lerp(lum_texel(img, c, r), lum_texel(img, c + 1, r), tx);
-    let bot = lerp(lum_texel(img, c, r + 1), lum_texel(img, c + 1, r + 1), tx);
-    lerp(top, bot, ty)
 }
 
 /// The query patch around `u` on axes `(a, n)`, zero-mean and unit-norm;
@@ -1098,11 +1085,6 @@ pub fn match_fixed(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &Den
     Ok(w.finish_all(vec![(*rel, (0, 1), first)], o, out_width)?.remove(0))
 }
 
-/// `b_from_a` of two `cam_from_world` poses.
-pub fn relative(a: &Pose, b: &Pose) -> Pose {
-    b.compose(&a.inverse())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1140,7 +1122,7 @@ mod tests {
         let (pa, pb) = (Pose::from_center(DMat3::IDENTITY, ca), Pose::from_center(DMat3::from_rotation_y(0.4), cb));
         let (a, _) = textured_box_erp(256, &pa);
         let (b, _) = textured_box_erp(256, &pb);
-        let rel = relative(&pa, &pb);
+        let rel = crate::scene::camera::relative(&pa, &pb);
         let erp = Erp::new(256, 128);
         let qs: Vec<DVec3> = (0..40).map(|k| erp.pixel_center_bearing((k * 37 + 5) % 256, 20 + (k * 13) % 90)).collect();
         let s = SweepSettings::for_width(256);

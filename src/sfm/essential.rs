@@ -6,7 +6,7 @@
 //! Convention: `E = [t]x R` of `cam2_from_cam1`, so that `u2^T E u1 = 0`.
 //! The GPU twin of `eight_point` lives in `wgsl/ransac_essential.wgsl`.
 
-use super::linalg::{svd3, sym_eigen};
+use crate::linalg::{svd3, sym_eigen};
 use crate::scene::camera::Pose;
 use glam::{DMat3, DVec3};
 

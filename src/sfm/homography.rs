@@ -9,7 +9,7 @@
 //! Decomposition after Ma, Soatto, Kosecka and Sastry, "An Invitation to
 //! 3-D Vision", section 5.3.3.
 
-use super::linalg::sym_eigen;
+use crate::linalg::sym_eigen;
 use crate::scene::camera::Pose;
 use glam::{DMat3, DVec3};
 

@@ -12,7 +12,6 @@ pub mod external;
 pub mod features;
 pub mod floor;
 pub mod homography;
-pub mod linalg;
 pub mod loops;
 pub mod mapper;
 pub mod matcher;

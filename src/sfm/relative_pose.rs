@@ -25,7 +25,7 @@ fn residual(rot: &DMat3, t: DVec3, u1: DVec3, u2: DVec3) -> f64 {
 }
 
 fn apply(p: &Pose, x: &[f64; 5], b1: DVec3, b2: DVec3) -> (DMat3, DVec3) {
-    let rot = super::linalg::exp_so3(DVec3::new(x[0], x[1], x[2])) * p.rotation;
+    let rot = crate::linalg::exp_so3(DVec3::new(x[0], x[1], x[2])) * p.rotation;
     let t = (p.translation.normalize() + b1 * x[3] + b2 * x[4]).normalize();
     (rot, t)
 }
@@ -78,7 +78,7 @@ pub fn refine(pose: &Pose, u1: &[DVec3], u2: &[DVec3], scale_deg: f64) -> Pose {
             for (i, row) in a.iter_mut().enumerate() {
                 row[i] += lambda * (jtj[i][i] + 1e-12);
             }
-            let Some(dx) = super::linalg::solve(a, jtr.map(|v| -v)) else { break };
+            let Some(dx) = crate::linalg::solve(a, jtr.map(|v| -v)) else { break };
             let (rot, t) = apply(&p, &dx, b1, b2);
             let c2 = cost(&rot, t, u1, u2, s);
             if c2 < c {

@@ -136,7 +136,7 @@ fn translation_for(rot: &DMat3, u1: &[DVec3], u2: &[DVec3], hint: DVec3, cap: f6
             }
         }
     }
-    let (_, vecs) = super::linalg::sym_eigen(&m);
+    let (_, vecs) = crate::linalg::sym_eigen(&m);
     let mut t = DVec3::from_array(vecs[0]);
     if t.dot(hint) < 0.0 {
         t = -t;

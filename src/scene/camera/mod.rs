@@ -19,4 +19,4 @@ pub mod pose;
 pub use cube::{CubeFace, CUBE_FACES};
 pub use erp::Erp;
 pub use pinhole::Pinhole;
-pub use pose::Pose;
+pub use pose::{relative, Pose};

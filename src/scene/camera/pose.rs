@@ -99,6 +99,12 @@ impl Pose {
     }
 }
 
+/// `b_from_a` of two `cam_from_world` poses: the relative pose that takes
+/// camera `a`'s frame to camera `b`'s.
+pub fn relative(a: &Pose, b: &Pose) -> Pose {
+    b.compose(&a.inverse())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

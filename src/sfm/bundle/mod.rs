@@ -215,7 +215,7 @@ pub fn synthetic(n_cams: usize, n_points: usize, noise: f64) -> (Problem, Vec<Po
             }
             let f = i as f64;
             let w = DVec3::new(f.sin(), f.cos(), (2.0 * f).sin()) * noise;
-            Pose::new(super::linalg::exp_so3(w) * c.rotation, c.translation + DVec3::new(f.cos(), -f.sin(), 0.5) * noise)
+            Pose::new(crate::linalg::exp_so3(w) * c.rotation, c.translation + DVec3::new(f.cos(), -f.sin(), 0.5) * noise)
         })
         .collect();
     let points = pts.iter().enumerate().map(|(j, x)| *x + DVec3::new((j as f64).sin(), 0.3, (j as f64).cos()) * noise).collect();

@@ -41,7 +41,7 @@ pub fn apply(p: &Problem, s: &Step) -> Problem {
     let mut q = p.clone();
     for (c, d) in q.cameras.iter_mut().zip(&s.cameras) {
         let w = DVec3::new(d[0], d[1], d[2]);
-        *c = Pose::new(crate::sfm::linalg::exp_so3(w) * c.rotation, c.translation + DVec3::new(d[3], d[4], d[5]));
+        *c = Pose::new(crate::linalg::exp_so3(w) * c.rotation, c.translation + DVec3::new(d[3], d[4], d[5]));
     }
     for (x, d) in q.points.iter_mut().zip(&s.points) {
         *x += DVec3::from_array(*d);
@@ -123,7 +123,7 @@ impl Reduced {
         let mut precond = vec![];
         for c in 0..self.n {
             let d = self.blocks.get(&(c, c))?;
-            let (vals, vecs) = crate::sfm::linalg::sym_eigen(d);
+            let (vals, vecs) = crate::linalg::sym_eigen(d);
             let mut inv = [[0.0; 6]; 6];
             for k in 0..6 {
                 if vals[k] <= 0.0 {

@@ -13,7 +13,6 @@ use super::ransac::{self, Backend, Problem, RansacOptions, TwoView};
 use super::upright::{self, UprightOptions};
 use crate::gpu::GpuContext;
 use crate::raster::Raster;
-use crate::resample::erp_downsample;
 use crate::scene::camera::{Erp, Pose};
 use anyhow::Result;
 use glam::DVec3;
@@ -217,16 +216,6 @@ impl PairResult {
         v.extend_from_slice(&self.dense);
         v
     }
-}
-
-/// The panorama at the dense matcher's working width (repeated 2x ERP
-/// downsampling, which keeps the mask in alpha).
-pub fn working_image(ctx: &GpuContext, img: &Raster, masked: bool, width: u32) -> Result<Raster> {
-    let mut r = img.clone();
-    while r.width > width && r.width >= 4 {
-        r = erp_downsample::gpu(ctx, &r, masked)?;
-    }
-    Ok(r)
 }
 
 /// Match one pair. `working` holds the two panoramas at the dense working

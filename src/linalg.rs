@@ -1,4 +1,5 @@
-//! Small dense linear algebra for the two-view estimators: a cyclic Jacobi
+//! Small dense linear algebra on the host (the estimators, bundle
+//! adjustment, the geometry's plane fits): a cyclic Jacobi
 //! eigensolver for symmetric matrices (the 9x9 normal matrix of the 8-point
 //! algorithm, and 3x3 Gram matrices for SVDs). Jacobi is slow for big
 //! matrices but exact to working precision, deterministic, and has no
