@@ -373,18 +373,13 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
                 &lens,
                 &photo::LossWeights::default(),
             )?;
-            let p = crate::geometry::adam::params(
-                &crate::geometry::adam::AdamOptions { lr: opts.lr, beta1: 0.9, beta2: 0.99, eps: 1e-8 },
-                0,
-                1,
-                1.0,
-            );
+            let p = crate::nn::adam::params(&crate::nn::adam::AdamOptions { lr: opts.lr, beta1: 0.9, beta2: 0.99, eps: 1e-8 }, 0, 1, 1.0);
             let mut m = vec![0f32; kd.data.len()];
             let mut v = m.clone();
-            crate::geometry::adam::step_cpu(&p, &mut kd.data, &s.d_kd, &mut m, &mut v);
-            crate::geometry::adam::step_cpu(&p, &mut ks.data, &s.d_ks, &mut m, &mut v);
+            crate::nn::adam::step_cpu(&p, &mut kd.data, &s.d_kd, &mut m, &mut v);
+            crate::nn::adam::step_cpu(&p, &mut ks.data, &s.d_ks, &mut m, &mut v);
             let (mut m, mut v) = (vec![0f32; wts.len()], vec![0f32; wts.len()]);
-            crate::geometry::adam::step_cpu(&p, &mut wts, &s.d_weights, &mut m, &mut v);
+            crate::nn::adam::step_cpu(&p, &mut wts, &s.d_weights, &mut m, &mut v);
             Ok(())
         })?;
         // One item per iteration, scaled so that the throughput column reads iterations/s.
@@ -883,7 +878,7 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
     }
     if wants("mlp") {
         progress("mlp");
-        use crate::geometry::mlp::{self, Activation, GpuBatch, MlpConfig};
+        use crate::nn::mlp::{self, Activation, GpuBatch, MlpConfig};
         let cfg = MlpConfig { dims: vec![35, 64, 16], activation: Activation::Softplus { beta: 100.0 } };
         let n = (1usize << 14) / (k * k) as usize;
         let w = cfg.init(1);
@@ -1002,7 +997,7 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
     }
     if wants("adam") {
         progress("adam");
-        use crate::geometry::adam::{self, AdamOptions, GpuAdam};
+        use crate::nn::adam::{self, AdamOptions, GpuAdam};
         let n = (1usize << 24) / (k * k) as usize;
         let vals: Vec<f32> = (0..n).map(|i| ((i as f32) * 0.618).fract()).collect();
         let grads: Vec<f32> = (0..n).map(|i| ((i as f32) * 0.377).fract() - 0.5).collect();

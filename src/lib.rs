@@ -13,6 +13,7 @@ pub mod gpu;
 pub mod io;
 pub mod linalg;
 pub mod memory;
+pub mod nn;
 pub mod raster;
 pub mod resample;
 pub mod scene;

@@ -1,5 +1,5 @@
 // Adam from f32 gradients (the update: common/adam.wgsl). Host and CPU
-// reference: src/geometry/adam.rs.
+// reference: src/nn/adam.rs.
 #import dispatch
 #import adam
 

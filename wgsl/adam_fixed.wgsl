@@ -2,7 +2,7 @@
 // decoded here rather than by a separate fixed_resolve pass over the whole
 // buffer: on lavapipe that pass cost as much as the hash table's scatter
 // saves by skipping it. The update: common/adam.wgsl. Host and CPU
-// reference: src/geometry/adam.rs.
+// reference: src/nn/adam.rs.
 #import dispatch
 #import fixed_point
 #import adam

@@ -2,7 +2,7 @@
 // hidden activations, each layer's pre-activation gradient
 // d_pre[point][sum of widths after the input] (mlp_weight_grad.wgsl reduces
 // them into weight gradients) and the input gradient d_inputs[point][dims[0]].
-// Host and CPU reference: src/geometry/mlp.rs.
+// Host and CPU reference: src/nn/mlp.rs.
 #import dispatch
 #import mlp
 #import mlp_weights

@@ -1,7 +1,7 @@
 // MLP forward, one point per invocation: inputs[point][dims[0]] ->
 // outputs[point][dims[layers]], and the hidden activations (for the
 // backward pass) in hidden[point][sum of hidden widths]. Host and CPU
-// reference: src/geometry/mlp.rs.
+// reference: src/nn/mlp.rs.
 #import dispatch
 #import mlp
 #import mlp_weights

@@ -2,7 +2,7 @@
 // order (deterministic), one invocation per parameter, onto what
 // d_weights holds when `accumulate` is set (a batch of several point sets,
 // such as the texture optimisation's views, one after another). Host and CPU
-// reference: src/geometry/mlp.rs.
+// reference: src/nn/mlp.rs.
 #import dispatch
 
 struct Params {

@@ -8,7 +8,7 @@
 // in workgroup memory was slower still: barriers are dear there.)
 // mlp_grad_reduce.wgsl sums the segments in order: the result is
 // deterministic, with no atomics. Host and CPU reference:
-// src/geometry/mlp.rs.
+// src/nn/mlp.rs.
 //
 // With a point stride k > 1 the sums run over every k-th point only (the
 // segments over those): an estimate of the full sum over k, for batches

@@ -3,7 +3,7 @@
 // (2 loads rather than 64 activations), d_pre for the points kept (common/specular_net.wgsl; the layout
 // mlp_weight_grad.wgsl reduces: hidden 1, hidden 2, output) and every
 // point's input gradient. mlp_backward.wgsl's arithmetic with constant
-// widths. Host: src/geometry/mlp.rs (FIXED_DIMS); CPU reference:
+// widths. Host: src/nn/mlp.rs (FIXED_DIMS); CPU reference:
 // geometry::mlp::backward_cpu.
 #import dispatch
 #import mlp_weights

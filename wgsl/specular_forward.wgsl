@@ -6,7 +6,7 @@
 // activations are stored only for the points kept, and every point's ReLU
 // masks (common/specular_net.wgsl).
 // Host:
-// src/geometry/mlp.rs (FIXED_DIMS); CPU reference: geometry::mlp::forward_cpu.
+// src/nn/mlp.rs (FIXED_DIMS); CPU reference: geometry::mlp::forward_cpu.
 #import dispatch
 #import mlp_weights
 #import specular_net

@@ -1,10 +1,10 @@
 //! mlp_forward, mlp_backward (and their fixed-shape twins for the specular
 //! network, specular_forward and specular_backward), mlp_weight_grad and
 //! mlp_grad_reduce against
-//! the CPU references (src/geometry/mlp.rs), the GPU gradients against finite
+//! the CPU references (src/nn/mlp.rs), the GPU gradients against finite
 //! differences of the CPU forward, and adam and adam_fixed (gradients from
 //! fixed-point sums) against their CPU twin
-//! (src/geometry/adam.rs).
+//! (src/nn/adam.rs).
 //!
 //! Tolerances: outputs and input gradients within 1e-4 of max(1, |value|)
 //! (f32 dot products of at most 64 terms); weight gradients, summed over
@@ -14,10 +14,10 @@
 //! below). mlp_grad_reduce adds the same f32 values in the same order as
 //! its CPU twin: bit-exact. Adam is the same f32 arithmetic: 1e-6 relative.
 
-use im360::geometry::adam::{self, AdamOptions, GpuAdam};
-use im360::geometry::mlp::{self, Activation, MlpConfig};
 use im360::gpu::buffer;
 use im360::gpu::scatter::{self, Scatter, ScatterTarget};
+use im360::nn::adam::{self, AdamOptions, GpuAdam};
+use im360::nn::mlp::{self, Activation, MlpConfig};
 use kernels_tests::{ctx, rng};
 use rand::Rng;
 

@@ -227,7 +227,7 @@ pub fn run(gpu: &GpuOptions, a: GeometryArgs) -> Result<()> {
         focus_width: a.focus_width,
         eikonal_step: 0.5 * scale / a.max_resolution.min(512) as f32,
         beta: (a.beta_start * scale, a.beta_end * scale),
-        adam: im360::geometry::adam::AdamOptions { lr: a.lr, ..Default::default() },
+        adam: im360::nn::adam::AdamOptions { lr: a.lr, ..Default::default() },
         seed: a.seed,
     };
     let mut trainer = Trainer::new(&ctx, &field, opts)?;

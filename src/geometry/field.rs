@@ -20,12 +20,12 @@
 //! Still to come (issue 6): a learned beta; the colour network could also
 //! take the SDF's normal, as IDR's does.
 
-use super::adam::{AdamOptions, GpuAdam};
 use super::hash_grid::{self, Bounds, GpuHashGrid, HashGridConfig};
-use super::mlp::{self, Activation, GpuBatch, MlpConfig};
 use super::occupancy::{self, Occupancy, OccupancyOptions};
 use super::render::{GpuRays, RayOut, Sample};
 use crate::gpu::{buffer, Access, GpuContext, Kernel, KernelSpec, Profiler, Workgroups};
+use crate::nn::adam::{AdamOptions, GpuAdam};
+use crate::nn::mlp::{self, Activation, GpuBatch, MlpConfig};
 use anyhow::{bail, Result};
 use glam::Vec3;
 use rand::{Rng, SeedableRng};
@@ -301,8 +301,8 @@ impl Field {
         }
         Ok(Self {
             grid: GpuHashGrid::new(ctx, config.hash, bounds, &table)?,
-            weights: buffer::upload_array(ctx, "field weights", &super::adam::pad(&w))?,
-            colour_weights: buffer::upload_array(ctx, "colour weights", &super::adam::pad(&cw))?,
+            weights: buffer::upload_array(ctx, "field weights", &crate::nn::adam::pad(&w))?,
+            colour_weights: buffer::upload_array(ctx, "colour weights", &crate::nn::adam::pad(&cw))?,
             config,
             bounds,
             mlp,

@@ -251,7 +251,7 @@ impl GpuHashGrid {
                 (MAX_LEVELS as usize * std::mem::size_of::<Level>()) as u64,
             )?,
             // Padded to whole vec4s for Adam (`adam::padded`); the padding is never hashed to.
-            table: buffer::upload_array(ctx, "hash table", &super::adam::pad(table))?,
+            table: buffer::upload_array(ctx, "hash table", &crate::nn::adam::pad(table))?,
         })
     }
 

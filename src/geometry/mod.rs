@@ -10,14 +10,12 @@
 //! with its case table derived in `mc_table`; `mesh` checks and cleans the
 //! result, and `simplify` collapses it to a face budget before texturing.
 
-pub mod adam;
 pub mod depth_loss;
 pub mod field;
 pub mod hash_grid;
 pub mod marching_cubes;
 pub mod mc_table;
 pub mod mesh;
-pub mod mlp;
 pub mod mvs;
 pub mod occupancy;
 pub mod planar;

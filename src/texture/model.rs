@@ -11,8 +11,8 @@
 use super::optimise::Appearance;
 use super::sample::Texture;
 use crate::export::{exr, glb, obj};
-use crate::geometry::mlp::{Activation, MlpConfig};
 use crate::io::write_atomic;
+use crate::nn::mlp::{Activation, MlpConfig};
 use crate::raster::{PixelFormat, Raster};
 use crate::scene::Mesh;
 use anyhow::{bail, Context, Result};

@@ -2,14 +2,14 @@
 //! texture K_s (three channels, zero at the start) and a small network
 //! f_s(K_s, v) -> specular RGB evaluated per pixel, with v the world-space
 //! viewing direction (IM360, eq. 5). The network runs on the geometry
-//! stage's MLP kernels (`geometry::mlp`); this module holds its shape and
+//! stage's MLP kernels (`nn::mlp`); this module holds its shape and
 //! `wgsl/view_dirs.wgsl`, which writes v into the network's inputs beside
 //! the K_s lookup (`sample.rs` with a stride), with `cpu_view_dirs` its
 //! reference.
 
 use super::raster::Lens;
-use crate::geometry::mlp::{Activation, MlpConfig};
 use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Profiler, Workgroups};
+use crate::nn::mlp::{Activation, MlpConfig};
 use crate::scene::camera::Pose;
 use anyhow::{bail, Result};
 use glam::Mat3;

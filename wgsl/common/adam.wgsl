@@ -3,7 +3,7 @@
 // rounded up to four (the host pads them; padding has zero gradients and
 // stays zero). vec4 loads: on lavapipe every storage access is a per-lane
 // scalar loop, and one parameter per invocation took 1.6x as long.
-// Host and CPU reference: src/geometry/adam.rs. The including kernel
+// Host and CPU reference: src/nn/adam.rs. The including kernel
 // declares `params`, `values`, `m` and `v`; adam.wgsl reads f32 gradients,
 // adam_fixed.wgsl a fixed-point scatter's sums.
 

@@ -1,5 +1,5 @@
 // Small fully connected networks evaluated one point per invocation
-// (src/geometry/mlp.rs). Layer k maps dims[k] inputs to dims[k + 1]
+// (src/nn/mlp.rs). Layer k maps dims[k] inputs to dims[k + 1]
 // outputs; its parameters are W_k (row-major, [out][in]) then b_k, and the
 // layers are concatenated in one f32 buffer. Hidden layers use the
 // activation below; the last layer is linear.

@@ -1,6 +1,6 @@
 // The network's parameters as a uniform block (binding 1 of mlp_forward and
 // mlp_backward), copied there from the storage buffer Adam updates
-// (src/geometry/mlp.rs). Every invocation reads the same weight at the same
+// (src/nn/mlp.rs). Every invocation reads the same weight at the same
 // time; from a storage buffer inside a loop, llvmpipe turns each such load
 // into a per-lane scalar loop with a branch per lane, and that was 72% of
 // the forward pass. The layout is common/mlp.wgsl's, four to a vec4.

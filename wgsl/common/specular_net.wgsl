@@ -2,7 +2,7 @@
 // with ReLU, for specular_forward.wgsl and specular_backward.wgsl: the
 // parameter offsets of common/mlp.wgsl's layout (each layer W row-major
 // [out][in], then b) and the per-point strides of its hidden activations
-// and pre-activation gradients. Twin: src/geometry/mlp.rs FIXED_DIMS.
+// and pre-activation gradients. Twin: src/nn/mlp.rs FIXED_DIMS.
 struct SpecularParams {
     n_points: u32,
     // Hidden activations (forward) and pre-activation gradients (backward)
@@ -17,7 +17,7 @@ struct SpecularParams {
     _p2: u32,
 }
 
-const MASK_WORDS: u32 = 2u; // H * 2 / 32; src/geometry/mlp.rs MASK_WORDS
+const MASK_WORDS: u32 = 2u; // H * 2 / 32; src/nn/mlp.rs MASK_WORDS
 
 fn kept(pt: u32) -> bool {
     return pt % max(params.point_stride, 1u) == 0u;
