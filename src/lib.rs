@@ -14,6 +14,7 @@ pub mod io;
 pub mod linalg;
 pub mod memory;
 pub mod nn;
+pub mod pipeline;
 pub mod raster;
 pub mod resample;
 pub mod scene;

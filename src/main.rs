@@ -25,7 +25,7 @@ struct Args {
 enum Command {
     /// The whole pipeline into one folder: sfm, geometry (with its priors),
     /// texture; a stage whose outputs exist is skipped (--force redoes it).
-    Run(cli::run::RunArgs),
+    Run(cli::stages::RunArgs),
     /// Adapter, driver, limits and features.
     Info(cli::info::InfoArgs),
     /// Write the six cube faces of an ERP panorama.
@@ -33,21 +33,21 @@ enum Command {
     /// Benchmark every kernel against its CPU reference.
     Bench(cli::bench::BenchArgs),
     /// Generate a synthetic indoor capture with exact ground truth.
-    Scene(cli::scene::SceneArgs),
+    Scene(cli::stages::SceneArgs),
     /// Score poses, images or a mesh against ground truth.
     Eval(cli::eval::EvalArgs),
     /// Features, matches and tracks for a capture's pairs.
-    Match(cli::matches::MatchArgs),
+    Match(cli::stages::MatchArgs),
     /// Matching, then incremental mapping: a COLMAP model in OUT/sfm.
-    Sfm(cli::sfm::SfmArgs),
+    Sfm(cli::stages::SfmArgs),
     /// Depth and normal priors by multi-view stereo on the posed panoramas: OUT/priors.
-    Priors(cli::priors::PriorsArgs),
+    Priors(cli::stages::PriorsArgs),
     /// Train the neural SDF on the posed panoramas, then marching cubes: OUT/geometry/mesh.ply.
-    Geometry(cli::geometry::GeometryArgs),
+    Geometry(cli::stages::GeometryArgs),
     /// Texture the mesh from the posed panoramas (TexRecon-style, then diffuse + specular optimisation): OUT/texture/mesh.glb (and .obj).
-    Texture(cli::texture::TextureArgs),
+    Texture(cli::stages::TextureArgs),
     /// Render the textured model of OUT/texture from a pose, as a panorama or a pinhole view.
-    Render(cli::render::RenderArgs),
+    Render(cli::stages::RenderArgs),
 }
 
 fn init_logging(verbose: u8) {
@@ -71,29 +71,30 @@ fn main() -> ExitCode {
     }
     let args = Args::parse();
     init_logging(args.verbose);
-    cli::interrupt::install();
-    let gpu = im360::gpu::GpuOptions { wgsl_dir: args.wgsl_dir };
+    let g = cli::Globals { gpu: im360::gpu::GpuOptions { wgsl_dir: args.wgsl_dir }, interrupt: Default::default() };
+    cli::interrupt::install(g.interrupt.clone());
+    let gpu = &g.gpu;
     let result = match args.command {
-        Command::Run(a) => cli::run::run(&gpu, a),
-        Command::Info(a) => cli::info::run(&gpu, a),
-        Command::Cubemap(a) => cli::cubemap::run(&gpu, a),
-        Command::Bench(a) => cli::bench::run(&gpu, a),
-        Command::Scene(a) => cli::scene::run(&gpu, a),
+        Command::Run(a) => cli::stages::run_all(&g, a),
+        Command::Info(a) => cli::info::run(gpu, a),
+        Command::Cubemap(a) => cli::cubemap::run(gpu, a),
+        Command::Bench(a) => cli::bench::run(gpu, a),
+        Command::Scene(a) => cli::stages::run_scene(&g, a),
         Command::Eval(a) => cli::eval::run(a),
-        Command::Match(a) => cli::matches::run(&gpu, a),
-        Command::Sfm(a) => cli::sfm::run(&gpu, a),
-        Command::Priors(a) => cli::priors::run(&gpu, a),
-        Command::Geometry(a) => cli::geometry::run(&gpu, a),
-        Command::Texture(a) => cli::texture::run(&gpu, a),
-        Command::Render(a) => cli::render::run(&gpu, a),
+        Command::Match(a) => cli::stages::run_match(&g, a),
+        Command::Sfm(a) => cli::stages::run_sfm(&g, a),
+        Command::Priors(a) => cli::stages::run_priors(&g, a),
+        Command::Geometry(a) => cli::stages::run_geometry(&g, a),
+        Command::Texture(a) => cli::stages::run_texture(&g, a),
+        Command::Render(a) => cli::stages::run_render(&g, a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             // One line: the context chain joined, as `error: file: what: why`.
             eprintln!("error: {e:#}");
-            if e.chain().any(|c| c.is::<cli::interrupt::Interrupted>()) {
-                return ExitCode::from(cli::interrupt::EXIT_INTERRUPTED as u8);
+            if e.chain().any(|c| c.is::<im360::pipeline::interrupt::Interrupted>()) {
+                return ExitCode::from(im360::pipeline::interrupt::EXIT_INTERRUPTED as u8);
             }
             ExitCode::FAILURE
         }

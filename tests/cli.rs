@@ -268,13 +268,13 @@ fn scene_preset_writes_a_capture_and_eval_scores_it() {
     assert!(std::fs::read_to_string(two.join("pairs.txt")).unwrap().lines().all(|l| l.split(' ').all(|n| names.contains(&n))));
     // The ground truth as a COLMAP model scores 100 against itself.
     let gt = im360::scene::capture::gt::GroundTruth::load(&out.join("gt.json")).unwrap();
-    let model = im360::export::colmap::ColmapModel {
-        cameras: vec![im360::export::colmap::ColmapCamera::erp(1, 64, 32)],
+    let model = im360::scene::colmap::ColmapModel {
+        cameras: vec![im360::scene::colmap::ColmapCamera::erp(1, 64, 32)],
         images: gt
             .images
             .iter()
             .enumerate()
-            .map(|(k, i)| im360::export::colmap::ColmapImage {
+            .map(|(k, i)| im360::scene::colmap::ColmapImage {
                 id: k as u32 + 1,
                 camera_id: 1,
                 name: i.name.clone(),

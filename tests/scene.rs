@@ -149,14 +149,15 @@ fn the_capture_has_every_artifact_and_the_paper_pairs() {
 
 #[test]
 fn ground_truth_evaluates_to_100_through_the_colmap_files() {
-    use im360::export::colmap::{self, ColmapImage, ColmapModel};
+    use im360::export::colmap;
+    use im360::scene::colmap::{ColmapImage, ColmapModel};
     use std::collections::HashMap;
     let dir = std::env::temp_dir().join(format!("im360-evalgt-{}", std::process::id()));
     let spec = SceneSpec::preset("apartment").unwrap();
     let scene = Scene::build(spec).unwrap();
     let truth: Vec<(String, Pose)> = scene.views.iter().filter(|v| !v.test).map(|v| (v.name.clone(), v.pose())).collect();
     let model = ColmapModel {
-        cameras: vec![im360::export::colmap::ColmapCamera::erp(1, 1024, 512)],
+        cameras: vec![im360::scene::colmap::ColmapCamera::erp(1, 1024, 512)],
         images: truth
             .iter()
             .enumerate()

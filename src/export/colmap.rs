@@ -3,60 +3,10 @@
 //! Poses are `cam_from_world` with quaternions (w, x, y, z).
 
 use crate::scene::camera::Pose;
+use crate::scene::colmap::{CameraModel, ColmapCamera, ColmapFrame, ColmapImage, ColmapModel, ColmapRig};
 use anyhow::{bail, Context, Result};
 use std::fmt::Write;
 use std::path::Path;
-
-#[derive(Clone, Debug)]
-pub struct ColmapImage {
-    pub id: u32,
-    pub camera_id: u32,
-    pub name: String,
-    pub pose: Pose,
-    /// Keypoints `(x, y)` in COLMAP's pixel convention (pixel centres at
-    /// +0.5), with the index of their 3D point in `ColmapModel::points`.
-    pub points2d: Vec<([f64; 2], Option<usize>)>,
-}
-
-#[derive(Clone, Debug)]
-pub struct ColmapPoint {
-    pub xyz: [f64; 3],
-    pub rgb: [u8; 3],
-    /// Mean reprojection error in pixels.
-    pub error: f64,
-    /// `(index into ColmapModel::images, index into its points2d)`.
-    pub track: Vec<(usize, usize)>,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum CameraModel {
-    /// COLMAP's `EQUIRECTANGULAR` (our ERP convention exactly).
-    Equirectangular,
-    /// `PINHOLE fx fy cx cy`.
-    Pinhole { fx: f64, fy: f64, cx: f64, cy: f64 },
-}
-
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct ColmapCamera {
-    pub id: u32,
-    pub width: u32,
-    pub height: u32,
-    pub model: CameraModel,
-}
-
-impl ColmapCamera {
-    pub fn erp(id: u32, width: u32, height: u32) -> Self {
-        Self { id, width, height, model: CameraModel::Equirectangular }
-    }
-}
-
-#[derive(Clone, Debug, Default)]
-pub struct ColmapModel {
-    pub cameras: Vec<ColmapCamera>,
-    pub images: Vec<ColmapImage>,
-    /// Written with ids 1, 2, ... in this order.
-    pub points: Vec<ColmapPoint>,
-}
 
 pub fn write_text(dir: &Path, m: &ColmapModel) -> Result<()> {
     crate::io::create_dir(dir)?;
@@ -100,23 +50,6 @@ pub fn write_text(dir: &Path, m: &ColmapModel) -> Result<()> {
     crate::io::write_atomic(&dir.join("images.txt"), imgs.as_bytes())?;
     crate::io::write_atomic(&dir.join("points3D.txt"), pts.as_bytes())?;
     Ok(())
-}
-
-/// A COLMAP 4.x rig: a reference camera and the other sensors' `cam_from_rig`.
-#[derive(Clone, Debug)]
-pub struct ColmapRig {
-    pub id: u32,
-    pub ref_camera: u32,
-    pub sensors: Vec<(u32, Pose)>,
-}
-
-/// A frame: one capture of a rig, `rig_from_world`, and its images `(camera_id, image_id)`.
-#[derive(Clone, Debug)]
-pub struct ColmapFrame {
-    pub id: u32,
-    pub rig_id: u32,
-    pub rig_from_world: Pose,
-    pub images: Vec<(u32, u32)>,
 }
 
 /// `rigs.txt` and `frames.txt` beside a model `write_text` wrote.
@@ -208,6 +141,7 @@ pub fn read_text(dir: &Path) -> Result<ColmapModel> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::scene::colmap::ColmapPoint;
     use glam::{DMat3, DVec3};
 
     #[test]

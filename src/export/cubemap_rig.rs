@@ -6,9 +6,10 @@
 //! (`CubeFace::rotation`). Keypoints move to the face their bearing falls
 //! on, so `points3D.txt` keeps every track.
 
-use super::colmap::{self, CameraModel, ColmapCamera, ColmapFrame, ColmapImage, ColmapModel, ColmapPoint, ColmapRig};
+use super::colmap;
 use crate::raster::Raster;
 use crate::scene::camera::{CubeFace, Erp, Pose, CUBE_FACES};
+use crate::scene::colmap::{CameraModel, ColmapCamera, ColmapFrame, ColmapImage, ColmapModel, ColmapPoint, ColmapRig};
 use anyhow::{ensure, Result};
 use glam::DVec3;
 use std::path::Path;

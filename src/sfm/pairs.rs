@@ -59,7 +59,8 @@ pub fn exhaustive(n: usize) -> Vec<(usize, usize)> {
 /// INDEX/COUNT`): pair `k` of the list belongs to shard `k % count`, so
 /// every shard gets pairs from all over the capture and the slices have
 /// sizes within one of each other.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(try_from = "String", into = "String")]
 pub struct Shard {
     /// 0 to `count - 1` (Kubernetes' `JOB_COMPLETION_INDEX`, or a Slurm
     /// array of `0-(count-1)`).
@@ -71,6 +72,21 @@ impl Shard {
     /// This shard's pairs of `pairs`, in list order.
     pub fn take<T: Copy>(&self, pairs: &[T]) -> Vec<T> {
         pairs.iter().skip(self.index).step_by(self.count).copied().collect()
+    }
+}
+
+/// A config file gives a shard as the flag does, `"INDEX/COUNT"`.
+impl TryFrom<String> for Shard {
+    type Error = String;
+
+    fn try_from(s: String) -> std::result::Result<Self, String> {
+        s.parse()
+    }
+}
+
+impl From<Shard> for String {
+    fn from(s: Shard) -> String {
+        format!("{}/{}", s.index, s.count)
     }
 }
 

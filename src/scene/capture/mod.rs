@@ -240,6 +240,12 @@ impl Capture {
         self.duplicates.iter().map(|(copy, _)| copy.clone()).collect()
     }
 
+    /// The panoramas' size (each has the first one's: `open` checked).
+    pub fn size(&self) -> Result<(u32, u32)> {
+        let (r, _) = self.load(0)?;
+        Ok((r.width, r.height))
+    }
+
     /// Image `i` as RGBA8 with its mask in alpha; `true` when it has a mask.
     pub fn load(&self, i: usize) -> Result<(Raster, bool)> {
         let mut r = load_erp(&self.images[i])?;

@@ -1,14 +1,25 @@
 //! The posed panoramas the geometry stages work on: poses from `OUT/sfm`
-//! (or the capture's `gt.json` with `--gt`), and the box to reconstruct in.
+//! (or the capture's `gt.json`), and the box to reconstruct in.
 
+use crate::export::colmap;
+use crate::geometry::hash_grid::Bounds;
+use crate::scene::camera::Pose;
+use crate::scene::capture::gt::GroundTruth;
+use crate::scene::capture::Capture;
+use crate::scene::colmap::ColmapModel;
 use anyhow::{bail, Context, Result};
 use glam::{DVec3, Vec3};
-use im360::export::colmap::{self, ColmapModel};
-use im360::geometry::hash_grid::Bounds;
-use im360::scene::camera::Pose;
-use im360::scene::capture::gt::GroundTruth;
-use im360::scene::capture::Capture;
 use std::path::Path;
+
+/// Where the stages after sfm take the cameras' poses from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Poses {
+    /// The model in the output folder's `sfm/`.
+    Sfm,
+    /// The capture's `gt.json` (for evaluating the later stages alone).
+    Gt,
+}
 
 pub struct Posed {
     /// (index into the capture's images, cam_from_world).
@@ -19,10 +30,10 @@ pub struct Posed {
 }
 
 impl Posed {
-    pub fn load(out: &Path, cap: &Capture, gt: bool, margin: f32) -> Result<Self> {
+    pub fn load(out: &Path, cap: &Capture, source: Poses, margin: f32) -> Result<Self> {
         let mut poses = vec![];
         let mut model = None;
-        if gt {
+        if source == Poses::Gt {
             let path = cap.root.join("gt.json");
             let gt = GroundTruth::load(&path)?;
             for im in &gt.images {
@@ -47,6 +58,14 @@ impl Posed {
         let points: Vec<DVec3> = model.iter().flat_map(|m| m.points.iter().map(|p| DVec3::from_array(p.xyz))).collect();
         let bounds = bounds(&poses, &points, margin);
         Ok(Self { poses, bounds, model })
+    }
+
+    pub fn source(&self) -> Poses {
+        if self.model.is_some() {
+            Poses::Sfm
+        } else {
+            Poses::Gt
+        }
     }
 
     /// The image's file stem, the name of its prior maps.

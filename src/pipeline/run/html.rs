@@ -5,12 +5,12 @@
 //! truth when the capture has it, and a few renders beside their
 //! references.
 
+use crate::export::{colmap, ply};
+use crate::scene::camera::Pose;
+use crate::scene::capture::gt::GroundTruth;
 use anyhow::{Context, Result};
 use base64::Engine;
 use glam::DVec3;
-use im360::export::{colmap, ply};
-use im360::scene::camera::Pose;
-use im360::scene::capture::gt::GroundTruth;
 use serde_json::Value;
 use std::fmt::Write;
 use std::path::{Path, PathBuf};
@@ -359,7 +359,7 @@ figure {{ display: inline-block; margin: 6px; }} img.render {{ width: 320px; mar
         renders = renders(out, capture)?,
     );
     let path = out.join("report.html");
-    im360::io::write_atomic(&path, html.as_bytes())?;
+    crate::io::write_atomic(&path, html.as_bytes())?;
     Ok(path)
 }
 

@@ -1,0 +1,44 @@
+//! The trained field as a mesh: marching cubes over the bounds, then the
+//! faces no camera sees and the smallest components removed.
+
+use super::Options;
+use crate::geometry::field::Field;
+use crate::geometry::hash_grid::Bounds;
+use crate::geometry::marching_cubes::{self, Grid, McOptions};
+use crate::geometry::mesh;
+use crate::gpu::GpuContext;
+use crate::pipeline::posed::Posed;
+use crate::scene::Mesh;
+use anyhow::{bail, Result};
+use glam::Vec3;
+
+/// The cleaned mesh and how many unseen faces it lost.
+pub(super) fn extract(g: &GpuContext, field: &Field, posed: &Posed, o: &Options) -> Result<(Mesh, usize)> {
+    let mut m = sample(g, field, posed.bounds, o.voxel)?;
+    let mut unseen = 0;
+    if !o.keep_unseen {
+        let centres: Vec<Vec3> = posed.poses.iter().map(|(_, p)| p.center().as_vec3()).collect();
+        let seen = mesh::seen_faces(&m, &centres);
+        unseen = seen.iter().filter(|&&s| !s).count();
+        m = mesh::keep_faces(&m, &seen);
+    }
+    Ok((mesh::remove_small_components(&m, o.min_component), unseen))
+}
+
+/// The SDF on a grid of `voxel` over the bounds, then marching cubes.
+fn sample(ctx: &GpuContext, field: &Field, b: Bounds, voxel: f32) -> Result<Mesh> {
+    let dims = (b.size / voxel).ceil().as_uvec3() + 1;
+    let n = dims.x as u64 * dims.y as u64 * dims.z as u64;
+    if n > 1 << 28 {
+        bail!("a {voxel} m voxel over {:?} m is {n} samples; pass a larger --voxel", b.size);
+    }
+    let mut values = Vec::with_capacity(n as usize);
+    // One z layer at a time keeps the point list small.
+    for z in 0..dims.z {
+        let pts: Vec<Vec3> =
+            (0..dims.x * dims.y).map(|i| b.min + voxel * Vec3::new((i % dims.x) as f32, (i / dims.x) as f32, z as f32)).collect();
+        values.extend(field.sdf(ctx, &pts)?);
+    }
+    let grid = Grid { dims: dims.to_array(), origin: b.min, spacing: voxel, values };
+    marching_cubes::gpu(ctx, &grid, &McOptions::default())
+}

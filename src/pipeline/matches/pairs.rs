@@ -1,0 +1,162 @@
+//! The pairs to match and their matching: each batch of pairs the cache
+//! does not hold is matched on the GPU and stored as it finishes, so a
+//! stopped run (or a shard) resumes at the next batch.
+
+use super::features::{cache_mode, device_key, extract_all};
+use super::refine::{close_loops, second_tries, working_pair};
+use super::report::ShardReport;
+use super::{image_identity, stem, Options};
+use crate::pipeline::Context;
+use crate::raster::Raster;
+use crate::scene::capture::Capture;
+use crate::sfm::features::Features;
+use crate::sfm::matcher::{self, MatcherOptions, PairInput, PairResult};
+use crate::sfm::matching::Descriptors;
+use crate::sfm::pair_cache::PairCache;
+use crate::sfm::{pairs, retrieval};
+use anyhow::Result;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// A pair (indices into the capture's images) and what matching made of it.
+pub type Pair = (usize, usize, PairResult);
+
+/// The pairs asked for (empty for retrieval, which chooses them later).
+pub(super) fn list(cap: &Capture, o: &Options) -> Result<Vec<(usize, usize)>> {
+    let load = |f: &std::path::Path| pairs::load(f, &cap.names, &cap.left_out());
+    Ok(match o.pairs.as_deref() {
+        Some("auto") => vec![],
+        Some("exhaustive") => pairs::exhaustive(cap.names.len()),
+        Some(f) => load(&PathBuf::from(f))?,
+        None if cap.root.join("pairs.txt").is_file() => load(&cap.root.join("pairs.txt"))?,
+        None => pairs::exhaustive(cap.names.len()),
+    })
+}
+
+pub(super) enum Matched {
+    All { results: Vec<Pair>, feature_counts: Vec<usize> },
+    Shard(ShardReport),
+}
+
+/// Features, (retrieval,) every pair's matching, then the loops and the
+/// second tries; `list` becomes retrieval's pairs under `--pairs auto`.
+pub(super) fn match_all(
+    ctx: &Context,
+    cap: &Capture,
+    o: &Options,
+    size: (u32, u32),
+    list: &mut Vec<(usize, usize)>,
+    t0: Instant,
+) -> Result<Matched> {
+    let g = ctx.gpu()?;
+    let (feats, working) = extract_all(ctx, cap, o, size, &needed(cap, o, list))?;
+    let feature_counts = feats.iter().map(|f| f.features.len()).collect();
+    let opts = o.matcher();
+    if o.auto_pairs() {
+        *list = retrieve(ctx, cap, o, &feats)?;
+    }
+    let cache_dir = ctx.out().join("pair_cache");
+    let key = format!("{:?}\n{}", Options { pairs: None, ..o.result_options() }, device_key(g));
+    let (cache, _) = PairCache::open(&cache_dir, &key, cache_mode(ctx, o))?;
+    let identities: Vec<String> = (0..cap.names.len()).map(|k| image_identity(cap, k)).collect();
+    let todo = o.shard.map_or_else(|| list.clone(), |s| s.take(list));
+    let (mut results, reused) = match_batches(ctx, cap, o, &opts, &todo, &feats, &working, &cache, &identities)?;
+    if reused > 0 {
+        log::info!(
+            "matching: {reused} of {} pairs taken from {} (matched by an earlier run; --fresh matches them again)",
+            todo.len(),
+            cache_dir.display()
+        );
+    }
+    if let Some(shard) = o.shard {
+        let seconds = t0.elapsed().as_secs_f64();
+        return Ok(Matched::Shard(ShardReport { shard, matched: todo.len(), pairs: list.len(), reused, cache: cache_dir, seconds }));
+    }
+    if let Some(d) = &opts.dense {
+        crate::timing::time("loops", || close_loops(g, cap, &mut results, &working, d, &opts, size))?;
+    }
+    crate::timing::time("second_try", || second_tries(g, cap, &mut results, &working, &opts, &cache, &identities, size.0))?;
+    Ok(Matched::All { results, feature_counts })
+}
+
+/// The images whose features are needed: a shard of known pairs needs
+/// only its own; retrieval needs all.
+fn needed(cap: &Capture, o: &Options, list: &[(usize, usize)]) -> Vec<bool> {
+    match o.shard {
+        Some(s) if !o.auto_pairs() => {
+            let mut n = vec![false; cap.names.len()];
+            for (i, j) in s.take(list) {
+                (n[i], n[j]) = (true, true);
+            }
+            n
+        }
+        _ => vec![true; cap.names.len()],
+    }
+}
+
+/// `--pairs auto`: candidate pairs by VLAD retrieval, written to
+/// `pairs_candidates.txt`.
+fn retrieve(ctx: &Context, cap: &Capture, o: &Options, feats: &[Features]) -> Result<Vec<(usize, usize)>> {
+    let g = ctx.gpu()?;
+    let sets: Vec<&Descriptors> = feats.iter().map(|f| &f.descriptors).collect();
+    let _retrieval = crate::timing::span("retrieval");
+    let vocab = retrieval::vocabulary(g, &sets, o.vocabulary, 8, o.seed)?;
+    let global = retrieval::global_descriptors(g, &sets, &vocab)?;
+    let cands = retrieval::candidates(&global, o.retrieval_k);
+    let mut txt = String::from("# candidate pairs from VLAD retrieval: nameA nameB similarity\n");
+    for (i, j, v) in &cands {
+        txt.push_str(&format!("{} {} {v:.4}\n", cap.names[*i], cap.names[*j]));
+    }
+    crate::io::write_atomic(&ctx.out().join("pairs_candidates.txt"), txt.as_bytes())?;
+    Ok(cands.iter().map(|c| (c.0, c.1)).collect())
+}
+
+/// Every pair of `todo`, from the cache or matched in batches of
+/// `--pair-batch`, in the order of `todo`; and how many came from the cache.
+#[allow(clippy::too_many_arguments)]
+fn match_batches(
+    ctx: &Context,
+    cap: &Capture,
+    o: &Options,
+    opts: &MatcherOptions,
+    todo: &[(usize, usize)],
+    feats: &[Features],
+    working: &[Option<Raster>],
+    cache: &PairCache,
+    identities: &[String],
+) -> Result<(Vec<Pair>, usize)> {
+    let g = ctx.gpu()?;
+    let bar = ctx.bar(todo.len(), "matching [{bar:30}] {pos}/{len} {msg}");
+    let ids = |i: usize, j: usize| [identities[i].clone(), identities[j].clone()];
+    let mut slots: Vec<Option<PairResult>> = vec![None; todo.len()];
+    let (mut batch, mut reused) = (vec![], 0);
+    for (k, &(i, j)) in todo.iter().enumerate() {
+        if let Some(r) = cache.get(&stem(cap, i), &stem(cap, j), &ids(i, j)) {
+            reused += 1;
+            slots[k] = Some(r);
+            bar.inc(1);
+        } else {
+            batch.push(k);
+        }
+        if batch.len() == o.pair_batch as usize || (k + 1 == todo.len() && !batch.is_empty()) {
+            let names: Vec<String> = batch.iter().map(|&k| format!("{} {}", cap.names[todo[k].0], cap.names[todo[k].1])).collect();
+            bar.set_message(names.join(", "));
+            // The debug lines that follow are these pairs' (the bar is not in a log).
+            log::debug!("pairs {}", names.join(", "));
+            let inputs: Vec<PairInput> = batch
+                .iter()
+                .map(|&k| todo[k])
+                .map(|(i, j)| PairInput { fa: &feats[i], fb: &feats[j], working: working_pair(working, i, j) })
+                .collect();
+            for (&k, r) in batch.iter().zip(matcher::match_pairs(g, &inputs, opts)?) {
+                let (i, j) = todo[k];
+                cache.put(&stem(cap, i), &stem(cap, j), &ids(i, j), &r)?;
+                slots[k] = Some(r);
+                bar.inc(1);
+            }
+            batch.clear();
+        }
+    }
+    bar.finish_and_clear();
+    Ok((todo.iter().zip(slots).map(|(&(i, j), r)| (i, j, r.expect("every pair matched or cached"))).collect(), reused))
+}

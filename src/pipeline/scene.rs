@@ -1,0 +1,121 @@
+//! The scene stage: a synthetic indoor capture with exact ground truth
+//! (`images/`, `test/`, `depth/`, `normals/`, `gt.json`, `pairs.txt`,
+//! `mesh_gt.ply`), from a scene spec or a built-in preset, into the
+//! context's output folder.
+
+use super::Context;
+use crate::synthetic::generate::{self, Scene};
+use crate::synthetic::spec::SceneSpec;
+use anyhow::{bail, Result};
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+#[derive(clap::Args, Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(default, rename_all = "kebab-case")]
+pub struct Options {
+    /// Override the spec's panorama width.
+    #[arg(long)]
+    pub width: Option<u32>,
+    /// Override the spec's seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Override the spec's rays per pixel along each axis (1 renders 4x
+    /// faster than the presets' 2, with aliased edges).
+    #[arg(long)]
+    pub supersample: Option<u32>,
+    /// Render only these views (comma-separated names, e.g.
+    /// pano_006,pano_017): poses, layout and lighting stay the whole
+    /// scene's, and gt.json and pairs.txt cover the kept views.
+    #[arg(long, value_delimiter = ',')]
+    pub views: Vec<String>,
+    /// Render with the CPU reference tracer instead of the GPU.
+    #[arg(long)]
+    pub cpu: bool,
+}
+
+/// Where the scene comes from.
+pub enum Spec<'a> {
+    /// A scene spec (TOML); see `scenes/*.toml`.
+    File(&'a Path),
+    /// `tiny`, `apartment`, `office`, or `corridor8` to `corridor64`.
+    Preset(&'a str),
+}
+
+impl Options {
+    /// The spec with these options' overrides.
+    pub fn spec(&self, from: &Spec) -> Result<SceneSpec> {
+        let mut spec = match from {
+            Spec::File(p) => SceneSpec::load(p)?,
+            Spec::Preset(name) => SceneSpec::preset(name)?,
+        };
+        if let Some(w) = self.width {
+            if w < 16 || w % 2 != 0 {
+                bail!("--width {w}: must be even and at least 16");
+            }
+            spec.width = w;
+        }
+        if let Some(s) = self.seed {
+            spec.seed = s;
+        }
+        if let Some(k) = self.supersample {
+            if !(1..=8).contains(&k) {
+                bail!("--supersample {k}: give 1 to 8 rays per pixel along each axis");
+            }
+            spec.supersample = k;
+        }
+        Ok(spec)
+    }
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Report {
+    pub name: String,
+    pub images: usize,
+    pub test: usize,
+    pub width: u32,
+    pub height: u32,
+    pub seconds: f64,
+    pub seconds_per_image: f64,
+    pub capture: PathBuf,
+}
+
+/// Generates the capture into the context's output folder.
+pub fn run(ctx: &Context, from: &Spec, o: &Options) -> Result<Report> {
+    let mut scene = Scene::build(o.spec(from)?)?;
+    if !o.views.is_empty() {
+        scene.retain_views(&o.views)?;
+    }
+    let g = if o.cpu { None } else { Some(ctx.gpu()?) };
+    let bar = ctx.bar(scene.views.len(), "{prefix} [{bar:30}] {pos}/{len} panoramas, {elapsed} (eta {eta})");
+    bar.set_prefix(format!("scene {}", scene.spec.name));
+    let s = generate::generate(g.map(|g| &**g), &scene, ctx.out(), |done, _| bar.set_position(done as u64))?;
+    bar.finish_and_clear();
+    Ok(Report {
+        name: scene.spec.name.clone(),
+        images: s.images,
+        test: s.test,
+        width: scene.spec.width,
+        height: scene.spec.height(),
+        seconds: s.seconds,
+        seconds_per_image: s.seconds_per_image,
+        capture: ctx.out().to_path_buf(),
+    })
+}
+
+impl fmt::Display for Report {
+    fn fmt(&self, f: &mut fmt::Formatter) -> fmt::Result {
+        write!(
+            f,
+            "scene {}: {} panoramas + {} test views of {}x{} in {:.1} s ({:.2} s per image) -> {}",
+            self.name,
+            self.images,
+            self.test,
+            self.width,
+            self.height,
+            self.seconds,
+            self.seconds_per_image,
+            self.capture.display()
+        )
+    }
+}
