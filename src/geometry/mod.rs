@@ -10,6 +10,7 @@
 //! with its case table derived in `mc_table`; `mesh` checks and cleans the
 //! result, and `simplify` collapses it to a face budget before texturing.
 
+pub mod bench_cases;
 pub mod depth_loss;
 pub mod field;
 pub mod hash_grid;

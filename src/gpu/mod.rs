@@ -4,6 +4,7 @@
 //! timestamp profiling (`profiler`), the shared prefix sum (`scan`), and
 //! the gradient scatters, deterministic or not (`scatter`).
 
+pub mod bench_cases;
 pub mod buffer;
 pub mod context;
 pub mod error;

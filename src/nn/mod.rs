@@ -4,4 +4,5 @@
 //! (`mlp`), and Adam over GPU parameter buffers (`adam`).
 
 pub mod adam;
+pub mod bench_cases;
 pub mod mlp;

@@ -6,6 +6,7 @@
 //! layout of `crate::raster`; `sample` holds the CPU twins of
 //! `wgsl/common/{pixel,sample_erp}.wgsl`.
 
+pub mod bench_cases;
 pub mod cubemap_to_erp;
 pub mod erp_downsample;
 pub mod erp_to_cubemap;

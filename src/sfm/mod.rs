@@ -3,6 +3,7 @@
 //! other matchers (`external`), and quantised multi-view tracks (`tracks`).
 
 pub mod absolute_pose;
+pub mod bench_cases;
 pub mod bundle;
 pub mod degenerate;
 pub mod dense;

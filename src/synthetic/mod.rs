@@ -7,6 +7,7 @@
 //! CPU reference), and `generate` writes a capture folder.
 //! `demo` is the tiny box-room panorama used by `cubemap --demo`.
 
+pub mod bench_cases;
 pub mod cameras;
 pub mod demo;
 pub mod generate;

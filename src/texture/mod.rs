@@ -10,6 +10,7 @@
 
 pub mod atlas;
 pub mod bake;
+pub mod bench_cases;
 pub mod init;
 pub mod level;
 pub mod lod;
