@@ -15,6 +15,7 @@ pub mod linalg;
 pub mod memory;
 pub mod nn;
 pub mod pipeline;
+pub mod random;
 pub mod raster;
 pub mod resample;
 pub mod scene;

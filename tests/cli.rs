@@ -588,243 +588,73 @@ fn check_colmap_text(dir: &std::path::Path, images: usize, points: usize) {
     assert!(n > 0);
 }
 
+/// The geometry command's flags reach the stage (the stage itself is
+/// tested on the library, `tests/pipeline.rs`), and its errors are one line.
 #[test]
-fn geometry_trains_on_ground_truth_poses_writes_a_mesh_and_resumes() {
+fn geometry_command_trains_resumes_and_refuses_bad_numbers() {
     let d = tmp("geometry");
     let cap = d.join("tiny");
     let o = bin().args(["scene", "--preset", "tiny", "--width", "64", "-o"]).arg(&cap).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
     let out = d.join("out");
-    let small = ["--iterations", "6", "--rays", "64", "--samples", "16", "--face-size", "16", "--log2-table", "12", "--voxel", "0.1"];
-    let run = |levels: &str, extra: &[&str]| {
+    let small = ["--rays", "64", "--samples", "16", "--face-size", "16", "--levels", "4", "--log2-table", "12", "--voxel", "0.1"];
+    let run = |iterations: &str, extra: &[&str]| {
         bin()
+            .arg("-v")
             .arg("geometry")
             .arg(&out)
             .arg("--capture")
             .arg(&cap)
             .arg("--gt")
             .args(small)
-            .args(["--levels", levels])
+            .args(["--iterations", iterations])
             .args(extra)
             .output()
             .unwrap()
     };
-    // The capture's own depth/ and normals/ are priors in the documented layout.
-    let o = run(
-        "4",
-        &[
-            "--priors",
-            cap.to_str().unwrap(),
-            "--checkpoint-every",
-            "3",
-            "--ssi-weight",
-            "0.1",
-            "--patch",
-            "4",
-            "--occupancy",
-            "--occupancy-warmup",
-            "2",
-            "--occupancy-every",
-            "2",
-            "--occupancy-res",
-            "16",
-        ],
-    );
+    let o = run("4", &["--priors", cap.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("geometry/report.json")).unwrap()).unwrap();
-    assert_eq!(report["iterations"], 6, "{report}");
-    // Six 16x16 faces per panorama, the paper's views.
-    assert_eq!(report["rays"].as_u64().unwrap() % (6 * 16 * 16), 0, "{report}");
-    assert!(report["views"].as_str().unwrap().starts_with("Cube"), "{report}");
-    assert!(report["final_depth_l1"].as_f64().unwrap() > 0.0, "{report}");
-    assert!(report["final_depth_ssi"].as_f64().unwrap() > 0.0, "{report}");
-    assert!(report["unseen_faces_removed"].as_u64().is_some(), "{report}");
-    let occupied = report["occupied_fraction"].as_f64().unwrap();
-    assert!(occupied > 0.0 && occupied <= 1.0, "{report}");
-    assert!(report["final_normal"].as_f64().unwrap() > 0.0, "{report}");
-    assert!(im360::export::ply::read(&out.join("geometry/mesh.ply")).is_ok());
-    // A longer run resumes from the checkpoint at step 6.
-    let o = bin()
-        .arg("-v")
-        .arg("geometry")
-        .arg(&out)
-        .arg("--capture")
-        .arg(&cap)
-        .arg("--gt")
-        .args([
-            "--iterations",
-            "8",
-            "--rays",
-            "64",
-            "--samples",
-            "16",
-            "--face-size",
-            "16",
-            "--levels",
-            "4",
-            "--log2-table",
-            "12",
-            "--voxel",
-            "0.1",
-        ])
-        .args(["--priors", cap.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
-    assert!(stderr(&o).contains("resuming from step 6"), "{}", stderr(&o));
-    // Another configuration does not resume silently.
-    let e = error_line(&run("3", &["--no-priors"]));
-    assert!(e.contains("cannot resume") && e.contains("--force"), "{e}");
-    // Without a model or with a missing prior: one clear line each.
+    assert!(String::from_utf8_lossy(&o.stdout).contains("after 4 steps"), "{}", String::from_utf8_lossy(&o.stdout));
+    let o = run("6", &["--priors", cap.to_str().unwrap()]);
+    assert!(stderr(&o).contains("resuming from step 4"), "{}", stderr(&o));
+    let e = error_line(&run("6", &["--force", "--lr=NaN"]));
+    assert!(e.contains("--lr must be a positive number"), "{e}");
     let e = error_line(&bin().arg("geometry").arg(d.join("none")).arg("--capture").arg(&cap).output().unwrap());
     assert!(e.contains("run `im360-gpu sfm` first, or pass --gt"), "{e}");
-    let e = error_line(&run("4", &["--force", "--priors", d.to_str().unwrap()]));
-    assert!(e.contains("no depth prior for"), "{e}");
-    // Numbers that would only fail after the training are refused first.
-    for (flag, value, says) in [
-        ("--beta-end", "0", "must both be positive"),
-        ("--focus-width", "-1", "--focus-width must be a positive number"),
-        ("--lr", "NaN", "--lr must be a positive number"),
-        ("--normal-weight", "-0.5", "--normal-weight must be zero or positive"),
-    ] {
-        let e = error_line(&run("4", &["--force", &format!("{flag}={value}")]));
-        assert!(e.contains(says), "{flag} {value}: {e}");
-    }
 }
 
 #[test]
-fn priors_by_multi_view_stereo_are_written_scored_and_used_by_geometry() {
+fn priors_command_writes_the_priors_and_their_report() {
     let d = tmp("priors");
     let cap = d.join("tiny");
-    let o = bin().args(["scene", "--preset", "tiny", "--width", "128", "-o"]).arg(&cap).output().unwrap();
+    let o = bin().args(["scene", "--preset", "tiny", "--width", "64", "-o"]).arg(&cap).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
     let out = d.join("out");
-    let o = bin().arg("priors").arg(&out).arg("--capture").arg(&cap).arg("--gt").output().unwrap();
+    let o = bin().arg("priors").arg(&out).arg("--capture").arg(&cap).args(["--gt", "--prior-width", "32"]).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("views at 32x16"), "{}", String::from_utf8_lossy(&o.stdout));
     let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("priors/report.json")).unwrap()).unwrap();
-    let views = report["views"].as_array().unwrap();
-    assert!(!views.is_empty(), "{report}");
-    for v in views {
-        let stem = v["name"].as_str().unwrap().trim_end_matches(".png");
-        let (w, h, z) = im360::export::exr::read_channel(&out.join("priors/depth").join(format!("{stem}.exr")), "Z").unwrap();
-        assert_eq!((w, h), (128, 64));
-        assert_eq!(
-            z.iter().filter(|d| **d > 0.0).count(),
-            (v["stereo_pixels"].as_u64().unwrap() + v["planar_pixels"].as_u64().unwrap() + v["sparse_pixels"].as_u64().unwrap()) as usize
-        );
-        assert!(out.join("priors/normals").join(format!("{stem}.exr")).is_file());
-    }
-    let acc = &report["mean_accuracy"];
-    // Measured on this 128-wide scene: 45% complete, 20% within 2% (a
-    // random depth would put about 1% there).
-    assert!(acc["completeness"].as_f64().unwrap() > 0.2, "{acc}");
-    assert!(acc["within_2pct"].as_f64().unwrap() > 0.1, "{acc}");
-    assert!(acc["median_abs"].as_f64().unwrap() < 1.0, "{acc}");
-    // geometry finds them in OUT/priors and does not make them again.
-    let o = bin()
-        .arg("geometry")
-        .arg(&out)
-        .arg("--capture")
-        .arg(&cap)
-        .arg("--gt")
-        .args([
-            "--iterations",
-            "2",
-            "--rays",
-            "32",
-            "--samples",
-            "8",
-            "--views",
-            "erp",
-            "--ray-width",
-            "32",
-            "--levels",
-            "2",
-            "--log2-table",
-            "10",
-            "--voxel",
-            "0.2",
-        ])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
-    assert!(!stderr(&o).contains("priors of"), "{}", stderr(&o));
-    let g: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("geometry/report.json")).unwrap()).unwrap();
-    assert!(g["priors"].as_str().unwrap().ends_with("priors"), "{g}");
+    assert_eq!(report["poses"], "gt", "{report}");
+    let e = error_line(&bin().arg("priors").arg(d.join("none")).arg("--capture").arg(&cap).output().unwrap());
+    assert!(e.contains("run `im360-gpu sfm` first, or pass --gt"), "{e}");
 }
 
+/// The texture and render commands end to end; the GLB passes the Khronos
+/// validator where .ci/run (or `npm install --prefix tools gltf-validator`)
+/// set it up. The stages themselves are tested on the library.
 #[test]
-fn texture_bakes_the_ground_truth_mesh_scores_held_out_views_and_refuses_bad_input() {
+fn texture_and_render_commands_write_a_valid_glb_and_refuse_bad_input() {
     let d = tmp("texture");
     let cap = d.join("tiny");
-    let o = bin().args(["scene", "--preset", "tiny", "--width", "128", "-o"]).arg(&cap).output().unwrap();
+    let o = bin().args(["scene", "--preset", "tiny", "--width", "64", "-o"]).arg(&cap).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
     let out = d.join("out");
-    let run = |extra: &[&str]| bin().arg("texture").arg(&out).arg("--capture").arg(&cap).args(extra).output().unwrap();
     let mesh = cap.join("mesh_gt.ply");
-    let o = run(&[
-        "--gt",
-        "--mesh",
-        mesh.to_str().unwrap(),
-        "--atlas-size",
-        "256",
-        "--level",
-        "--iterations",
-        "24",
-        "--view-size",
-        "32",
-        "--ablation",
-    ]);
+    let run = |extra: &[&str]| bin().arg("texture").arg(&out).arg("--capture").arg(&cap).args(extra).output().unwrap();
+    let o = run(&["--gt", "--mesh", mesh.to_str().unwrap(), "--atlas-size", "128", "--iterations", "4", "--view-size", "16"]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("texture/report.json")).unwrap()).unwrap();
-    assert!(report["charts"].as_u64().unwrap() >= 6, "{report}");
-    assert_eq!(report["faces_without_view"], 0, "{report}");
-    assert!(report["seam_levelling"]["variables"].as_u64().unwrap() > 0, "{report}");
-    // Both held-out views rendered and scored: the exact mesh and poses
-    // give a close likeness even at 128 x 64.
-    let tests = report["test_views"].as_array().unwrap();
-    assert_eq!(tests.len(), 2, "{report}");
-    let psnr = report["test_psnr"].as_f64().unwrap();
-    assert!(psnr > 20.0, "held-out PSNR {psnr}: {report}");
-    for f in ["mesh.glb", "mesh.obj", "mesh.mtl", "atlas.png", "renders/test_000.png", "appearance.json", "diffuse.exr", "specular.exr"] {
-        assert!(out.join("texture").join(f).is_file(), "{f} missing");
-    }
-    // The ablation: the initial texture, diffuse-only and diffuse + specular
-    // optimisations, each scored; the last is the model written.
-    assert_eq!(report["model"], "diffuse_specular", "{report}");
-    for stage in ["texrecon", "diffuse", "diffuse_specular"] {
-        assert!(report["stages"][stage]["test_psnr"].as_f64().unwrap() > 15.0, "{stage}: {report}");
-    }
-    let opt = &report["stages"]["diffuse_specular"]["optimisation"];
-    assert_eq!(opt["iterations"], 24, "{report}");
-    assert!(opt["iterations_per_second"].as_f64().unwrap() > 0.0 && opt["loss"].as_array().unwrap().len() == 1, "{report}");
-    // `render` reads the model back and draws it from a test view's pose,
-    // as a panorama and as a pinhole view.
-    let gt = im360::scene::capture::gt::GroundTruth::load(&cap.join("gt.json")).unwrap();
-    let p = gt.test[0].pose();
-    let pose: Vec<String> = p.quaternion_wxyz().iter().chain(&p.translation.to_array()).map(|v| v.to_string()).collect();
-    let png = d.join("render.png");
-    let r = bin().arg("render").arg(&out).args(["--pose", &pose.join(","), "--erp-width", "128", "-o"]).arg(&png).output().unwrap();
-    assert!(r.status.success(), "{}", stderr(&r));
-    let img = image::open(&png).unwrap().to_rgba8();
-    assert_eq!((img.width(), img.height()), (128, 64));
-    // The same pose and size as the scored render: the same image.
-    let scored = image::open(out.join("texture/renders/test_000.png")).unwrap().to_rgba8();
-    let diff =
-        img.pixels().zip(scored.pixels()).map(|(a, b)| (0..3).map(|k| (a[k] as i32 - b[k] as i32).abs()).max().unwrap()).max().unwrap();
-    assert!(diff <= 1, "render differs from the scored view by {diff}/255");
-    let r = bin().arg("render").arg(&out).args(["--pose", &pose.join(","), "--pinhole", "40x30", "-o"]).arg(&png).output().unwrap();
-    assert!(r.status.success(), "{}", stderr(&r));
-    assert_eq!(image::open(&png).unwrap().width(), 40);
-    let e = error_line(&bin().arg("render").arg(&out).args(["--pose", "1,0,0"]).output().unwrap());
-    assert!(e.contains("seven"), "{e}");
-    let e = error_line(&bin().arg("render").arg(d.join("nowhere")).args(["--pose", "1,0,0,0,0,0,0"]).output().unwrap());
-    assert!(e.contains("run `im360-gpu texture` first"), "{e}");
-    // The GLB: read back by the gltf crate, and by the Khronos validator
-    // when .ci/run (or `npm install --prefix tools gltf-validator`) set it up.
+    assert!(String::from_utf8_lossy(&o.stdout).contains("held-out PSNR"), "{}", String::from_utf8_lossy(&o.stdout));
     let glb_path = out.join("texture/mesh.glb");
-    let g = gltf::Gltf::open(&glb_path).unwrap();
-    assert!(g.materials().next().unwrap().pbr_metallic_roughness().base_color_texture().is_some());
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     if root.join("tools/node_modules/gltf-validator").is_dir() {
         let v = Command::new("node").arg(root.join("tools/validate_gltf.cjs")).arg(&glb_path).output().unwrap();
@@ -832,30 +662,18 @@ fn texture_bakes_the_ground_truth_mesh_scores_held_out_views_and_refuses_bad_inp
         let report: serde_json::Value = serde_json::from_slice(&v.stdout).unwrap();
         assert_eq!(report["errors"], 0, "{report}");
     } else {
-        eprintln!("gltf-validator is not installed: mesh.glb checked by the gltf crate only");
+        eprintln!("gltf-validator is not installed: mesh.glb is checked by the gltf crate only");
     }
-    let atlas = image::open(out.join("texture/atlas.png")).unwrap();
-    assert_eq!(atlas.width(), 256);
-    // Without a mesh, a bad weight, or SfM poses that do not exist: one clear line each.
-    let e = error_line(&run(&["--gt"]));
-    assert!(e.contains("no mesh to texture") && e.contains("geometry"), "{e}");
+    let png = d.join("render.png");
+    let r = bin().arg("render").arg(&out).args(["--pose", "1,0,0,0,0,0,0", "--pinhole", "40x30", "-o"]).arg(&png).output().unwrap();
+    assert!(r.status.success(), "{}", stderr(&r));
+    assert_eq!(image::open(&png).unwrap().width(), 40);
+    let e = error_line(&bin().arg("render").arg(&out).args(["--pose", "1,0,0"]).output().unwrap());
+    assert!(e.contains("seven"), "{e}");
     let e = error_line(&run(&["--gt", "--mesh", mesh.to_str().unwrap(), "--lambda=-1"]));
     assert!(e.contains("--lambda must be zero or positive"), "{e}");
-    let e = error_line(&run(&["--gt", "--mesh", mesh.to_str().unwrap(), "--mlp-lr=0"]));
-    assert!(e.contains("--mlp-lr must be positive"), "{e}");
-    let e = error_line(&run(&["--gt", "--mesh", mesh.to_str().unwrap(), "--batch", "0"]));
-    assert!(e.contains("--batch must be at least 1"), "{e}");
-    let e = error_line(&run(&["--gt", "--mesh", mesh.to_str().unwrap(), "--supersample", "0"]));
-    assert!(e.contains("--supersample 0") && e.contains("1 to 4"), "{e}");
-    let e = error_line(&bin().arg("render").arg(&out).args(["--pose", &pose.join(","), "--supersample", "9"]).output().unwrap());
-    assert!(e.contains("--supersample 9"), "{e}");
-    // An atlas whose texels no binding holds (lavapipe: 128 MiB, 2896 a side).
-    let e = error_line(&run(&["--gt", "--mesh", mesh.to_str().unwrap(), "--atlas-size", "65536"]));
-    assert!(e.contains("--atlas-size 65536") && e.contains("at most"), "{e}");
-    let e = error_line(&run(&["--gt", "--mesh", mesh.to_str().unwrap(), "--max-faces", "0"]));
-    assert!(e.contains("--max-faces must be at least 1"), "{e}");
-    let e = error_line(&run(&["--mesh", mesh.to_str().unwrap()]));
-    assert!(e.contains("run `im360-gpu sfm` first, or pass --gt"), "{e}");
+    let e = error_line(&run(&["--gt"]));
+    assert!(e.contains("no mesh to texture") && e.contains("geometry"), "{e}");
 }
 
 /// A headless browser, where one is installed (.ci/run installs Debian's
@@ -1184,181 +1002,14 @@ fn ctrl_c_in_geometry_checkpoints_and_the_same_command_resumes() {
     assert_eq!(r["stages"][1]["report"]["iterations"], step + 4, "{r}");
 }
 
-/// The real ZInD pair of `../shared/data/real` (or `$IM360_REAL_DATA`):
-/// two levelled photos of a home 5 m apart, mostly white walls, whose
-/// half-turn mirror pose out-matches the truth on sparse and dense counts.
-/// `sfm` must find the true relative pose within the data's own targets
-/// (rotation 2 degrees, translation direction 5). Skipped where the data is
-/// not there, unless `IM360_REQUIRE_REAL_DATA` is set.
+/// Bad shards are refused by the flag's parser; the shards themselves are
+/// tested on the library (`tests/pipeline.rs`).
 #[test]
-fn sfm_finds_the_true_relative_pose_of_the_real_zind_pair() {
-    let data = std::env::var_os("IM360_REAL_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/real"))
-        .join("zind_pair");
-    if !data.join("gt.json").is_file() {
-        assert!(std::env::var_os("IM360_REQUIRE_REAL_DATA").is_none(), "IM360_REQUIRE_REAL_DATA is set but {} is missing", data.display());
-        eprintln!("{}: not there, the real pair is not tested", data.display());
-        return;
-    }
-    let out = tmp("zind");
-    let o = bin().args(["sfm", data.to_str().unwrap(), "-o"]).arg(&out).output().unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
-    let (rotation, direction) = only_pair_error(&data, &out);
-    assert!(rotation < 2.0 && direction < 5.0, "rotation off by {rotation:.2} deg, direction by {direction:.2} deg");
-    // Both images end in one model.
-    let images = std::fs::read_to_string(out.join("sfm/images.txt")).unwrap();
-    assert_eq!(images.lines().filter(|l| l.contains(".jpg")).count(), 2, "{images}");
-}
-
-/// The rotation and translation-direction errors, degrees, of the one
-/// verified pair in `out/two_view.json` against `capture/gt.json`.
-fn only_pair_error(capture: &Path, out: &Path) -> (f64, f64) {
-    let gt = im360::scene::capture::gt::GroundTruth::load(&capture.join("gt.json")).unwrap();
-    let pose_of = |name: &str| gt.images.iter().find(|i| i.name == name).unwrap_or_else(|| panic!("{name} not in gt.json")).pose();
-    let two_view: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("two_view.json")).unwrap()).unwrap();
-    let pairs = two_view.as_array().unwrap();
-    assert_eq!(pairs.len(), 1, "{two_view}");
-    let p = &pairs[0];
-    let floats = |v: &serde_json::Value| -> Vec<f64> { v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect() };
-    let (q, t) = (floats(&p["b_from_a"]["qvec_wxyz"]), floats(&p["b_from_a"]["t"]));
-    let est = im360::scene::camera::Pose::from_wxyz([q[0], q[1], q[2], q[3]], [t[0], t[1], t[2]]);
-    let (a, b) = (pose_of(p["a"].as_str().unwrap()), pose_of(p["b"].as_str().unwrap()));
-    let truth = im360::scene::camera::relative(&a, &b);
-    (est.rotation_angle_to(&truth).to_degrees(), est.translation.angle_between(truth.translation).to_degrees())
-}
-
-/// `office`'s doorway into office_w2 (pano_006 in the corridor, pano_017
-/// inside; 9 sparse inliers): the sparse start pose is 0.9 degrees of
-/// rotation and 5 of direction off, too far for the dense matches it sweeps
-/// to fit one pose within 0.5 degrees, and without the pair the office is
-/// a separate model. The dense matcher's 1.5-degree first-round fallback
-/// verifies it; with the fallback off it is not verified. Its direction
-/// stays 4.8 degrees off (the baseline's elevation: the door frames what
-/// the two share), so the bound is 8 degrees, far from a mirror pose's.
-#[test]
-fn sfm_verifies_a_thin_doorway_pair_whose_sparse_pose_is_rough() {
-    let d = tmp("doorway");
-    let cap = d.join("cap");
-    let o = bin().args(["scene", "--preset", "office", "--views", "pano_006,pano_017", "-o"]).arg(&cap).output().unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
-    // The second try for thin pairs verifies this pair too; it is off here
-    // so that the test is the fallback's.
-    let o = bin()
-        .arg("sfm")
-        .arg(&cap)
-        .arg("-o")
-        .arg(d.join("off"))
-        .args(["--dense-fallback-deg", "0", "--thin-scan-min", "0"])
-        .output()
-        .unwrap();
-    let e = error_line(&o);
-    assert!(e.contains("no pair of images was verified"), "{e}");
-    let out = d.join("on");
-    let o = bin().arg("sfm").arg(&cap).arg("-o").arg(&out).output().unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
-    let (rotation, direction) = only_pair_error(&cap, &out);
-    assert!(rotation < 2.0 && direction < 8.0, "rotation off by {rotation:.2} deg, direction by {direction:.2} deg");
-}
-
-/// `office_w4`'s only link to the corridor (pano_011 in the corridor,
-/// pano_029 inside): 8 of its 44 sparse matches are true, so no upright
-/// peak reaches the scan's 10 inliers and the first try offers no
-/// candidate; without the pair office_w4 is a separate model. The pair
-/// joins two parts of the pair graph, so it gets the second try (peaks of
-/// 8, dense threshold 0.7 degrees), which verifies it: the true pose's
-/// dense support is 2.0 times the next candidate's (a pose 109 degrees
-/// away). Its pose is 2.1 degrees of rotation and 8.0 of direction off
-/// (the matches crowd the door frame), so the bounds are 4 and 12, far
-/// from every other candidate.
-#[test]
-fn sfm_verifies_a_doorway_pair_with_eight_true_sparse_matches_on_a_second_try() {
-    let d = tmp("thin_doorway");
-    let cap = d.join("cap");
-    let o = bin().args(["scene", "--preset", "office", "--views", "pano_011,pano_029", "-o"]).arg(&cap).output().unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
-    let o = bin().arg("sfm").arg(&cap).arg("-o").arg(d.join("off")).args(["--thin-scan-min", "0"]).output().unwrap();
-    let e = error_line(&o);
-    assert!(e.contains("no pair of images was verified"), "{e}");
-    let out = d.join("on");
-    let o = bin().arg("sfm").arg(&cap).arg("-o").arg(&out).output().unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
-    assert!(String::from_utf8_lossy(&o.stdout).contains("1 on a second try"), "{}", String::from_utf8_lossy(&o.stdout));
-    let two_view: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("two_view.json")).unwrap()).unwrap();
-    assert_eq!(two_view[0]["second_try"], true, "{two_view}");
-    let (rotation, direction) = only_pair_error(&cap, &out);
-    assert!(rotation < 4.0 && direction < 12.0, "rotation off by {rotation:.2} deg, direction by {direction:.2} deg");
-}
-
-/// Every file of `dir` (recursively) by its path under `dir`, with its bytes.
-fn tree_bytes(dir: &Path) -> std::collections::BTreeMap<PathBuf, Vec<u8>> {
-    let mut out = std::collections::BTreeMap::new();
-    let mut todo = vec![dir.to_path_buf()];
-    while let Some(d) = todo.pop() {
-        for e in std::fs::read_dir(&d).unwrap().flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                todo.push(p);
-            } else {
-                out.insert(p.strip_prefix(dir).unwrap().to_path_buf(), std::fs::read(&p).unwrap());
-            }
-        }
-    }
-    out
-}
-
-#[test]
-fn match_in_three_shards_and_other_pair_batches_then_one_run_equals_an_unsharded_run_byte_for_byte() {
+fn bad_shard_flags_are_refused() {
     let d = tmp("shards");
-    let cap = d.join("cap");
-    let o = bin().args(["scene", "--preset", "tiny", "--width", "256", "-o"]).arg(&cap).output().unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
-    let whole = d.join("whole");
-    let o = match_capture(&cap, &whole, &[]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let sharded = d.join("sharded");
-    // Each shard with its own batch of pairs per dispatch (the whole run's
-    // is 8): a pair's result does not depend on the pairs matched with it.
-    for (i, batch) in ["1", "3", "2"].iter().enumerate() {
-        let o = match_capture(&cap, &sharded, &["--shard", &format!("{i}/3"), "--pair-batch", batch]);
-        assert!(o.status.success(), "{}", stderr(&o));
-        let said = String::from_utf8_lossy(&o.stdout).into_owned();
-        assert!(said.contains(&format!("shard {i}/3:")) && said.contains("without --shard"), "{said}");
-        assert!(!sharded.join("match_report.json").exists(), "a shard writes only its cache entries");
-    }
-    // The tiny capture's pairs.txt has 10 pairs: shards of 4, 3 and 3.
-    assert_eq!(std::fs::read_dir(sharded.join("pair_cache")).unwrap().count(), 10 + 1, "10 entries and key.txt");
-    let o = match_capture(&cap, &sharded, &[]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    assert!(stderr(&o).contains("10 of 10 pairs taken from"), "{}", stderr(&o));
-    let (a, b) = (tree_bytes(&whole), tree_bytes(&sharded));
-    let outputs = |t: &std::collections::BTreeMap<PathBuf, Vec<u8>>| -> Vec<PathBuf> {
-        t.keys()
-            .filter(|p| !p.starts_with("pair_cache") && !p.starts_with("feature_cache") && !p.ends_with("match_report.json"))
-            .cloned()
-            .collect()
-    };
-    assert_eq!(outputs(&a), outputs(&b));
-    for p in outputs(&a) {
-        assert!(a[&p] == b[&p], "{} differs between the sharded and the unsharded run", p.display());
-    }
-    let verified = std::fs::read_to_string(whole.join("pairs_verified.txt")).unwrap();
-    assert!(verified.lines().filter(|l| !l.starts_with('#')).count() >= 4, "{verified}");
-    // Bad shards, and shards that could not keep their work, are refused before any work.
-    for (args, says) in
-        [(vec!["--shard", "3/3"], "INDEX/COUNT"), (vec!["--shard", "x"], "INDEX/COUNT"), (vec!["--shard", "0/2", "--fresh"], "--fresh")]
-    {
-        let o = match_capture(&cap, &d.join("bad"), &args);
-        assert!(!o.status.success());
+    for (args, says) in [(vec!["--shard", "3/3"], "INDEX/COUNT"), (vec!["--shard", "x"], "INDEX/COUNT")] {
+        let o = match_capture(&d, &d.join("bad"), &args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
         assert!(stderr(&o).contains(says), "{args:?}: {}", stderr(&o));
     }
-    // (The unsharded run added its second tries' entries.)
-    let entries = || std::fs::read_dir(sharded.join("pair_cache")).unwrap().count();
-    let before = entries();
-    let o = match_capture(&cap, &sharded, &["--shard", "0/2", "--ratio", "0.7"]);
-    assert!(!o.status.success());
-    assert!(stderr(&o).contains("made with other options"), "{}", stderr(&o));
-    assert_eq!(entries(), before, "the refusal removed nothing");
-    let o = bin().arg("sfm").arg(&cap).arg("-o").arg(&sharded).args(["--shard", "0/2"]).output().unwrap();
-    assert!(!o.status.success() && stderr(&o).contains("sharding is for `im360-gpu match`"), "{}", stderr(&o));
 }

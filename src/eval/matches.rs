@@ -4,9 +4,9 @@
 //! error along the epipolar circle; the depth test can, which is what makes
 //! it the honest check of a dense matcher that searches along that circle.
 
+use crate::scene::camera::epipolar;
 use crate::scene::camera::{Erp, Pose};
-use crate::sfm::epipolar;
-use crate::sfm::external::PixelMatch;
+use crate::scene::matches::PixelMatch;
 use serde::Serialize;
 
 /// Epipolar consistency threshold of the protocol, degrees.

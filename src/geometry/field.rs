@@ -62,25 +62,27 @@ pub const SDF_OUTPUTS: usize = 16;
 /// the geometry features.
 pub const COLOUR_INPUTS: usize = 3 + SDF_OUTPUTS - 1;
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct PackParams {
-    pub n: u32,
-    pub prior_sign: f32,
-    pub prior_radius: f32,
-    pub sdf_outputs: u32,
-    pub prior_centre: [f32; 3],
-    pub _pad1: u32,
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct PackParams {
+        pub n: u32,
+        pub prior_sign: f32,
+        pub prior_radius: f32,
+        pub sdf_outputs: u32,
+        pub prior_centre: [f32; 3],
+        pub _pad1: u32,
+    }
 }
 
-/// Parameters of the glue kernels that only need a count (and the SDF
-/// network's output stride).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct GlueParams {
-    pub n: u32,
-    pub sdf_outputs: u32,
-    pub _pad: [u32; 2],
+crate::uniform! {
+    /// Parameters of the glue kernels that only need a count (and the SDF
+    /// network's output stride).
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct GlueParams {
+        pub n: u32,
+        pub sdf_outputs: u32,
+        pub _pad: [u32; 2],
+    }
 }
 
 impl GlueParams {

@@ -99,16 +99,17 @@ pub struct Bounds {
     pub size: Vec3,
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub n_points: u32,
-    pub levels: u32,
-    pub _pad0: [u32; 2],
-    pub bbox_min: [f32; 3],
-    pub _pad1: u32,
-    pub bbox_size: [f32; 3],
-    pub _pad2: u32,
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Params {
+        pub n_points: u32,
+        pub levels: u32,
+        pub _pad0: [u32; 2],
+        pub bbox_min: [f32; 3],
+        pub _pad1: u32,
+        pub bbox_size: [f32; 3],
+        pub _pad2: u32,
+    }
 }
 
 pub use crate::gpu::Scatter;

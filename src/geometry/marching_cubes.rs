@@ -83,18 +83,19 @@ impl Grid {
     }
 }
 
-/// The uniform shared by the three kernels (`wgsl/common/mc_grid.wgsl`).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub dims: [u32; 3],
-    pub n: u32,
-    pub origin: [f32; 3],
-    pub spacing: f32,
-    pub level: f32,
-    /// Layer of the whole grid where this slab starts.
-    pub z0: u32,
-    pub _pad: [u32; 2],
+crate::uniform! {
+    /// The uniform shared by the three kernels (`wgsl/common/mc_grid.wgsl`).
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Params {
+        pub dims: [u32; 3],
+        pub n: u32,
+        pub origin: [f32; 3],
+        pub spacing: f32,
+        pub level: f32,
+        /// Layer of the whole grid where this slab starts.
+        pub z0: u32,
+        pub _pad: [u32; 2],
+    }
 }
 
 pub struct McClassify;

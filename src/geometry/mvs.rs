@@ -24,35 +24,37 @@ pub const MAX_SOURCES: usize = 8;
 const MIN_ALPHA: f64 = 0.99;
 const EXCLUSION: usize = 2;
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct SweepParams {
-    pub width: u32,
-    pub height: u32,
-    pub n_src: u32,
-    pub steps: u32,
-    pub base_ref: u32,
-    pub best_k: u32,
-    pub n_pixels: u32,
-    pub _pad0: u32,
-    pub patch_step: f32,
-    pub min_std: f32,
-    pub _pad1: [f32; 2],
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct SweepParams {
+        pub width: u32,
+        pub height: u32,
+        pub n_src: u32,
+        pub steps: u32,
+        pub base_ref: u32,
+        pub best_k: u32,
+        pub n_pixels: u32,
+        pub _pad0: u32,
+        pub patch_step: f32,
+        pub min_std: f32,
+        pub _pad1: [f32; 2],
+    }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct ConsistencyParams {
-    pub width: u32,
-    pub height: u32,
-    pub n_src: u32,
-    pub base_ref: u32,
-    pub min_agree: u32,
-    pub n_pixels: u32,
-    pub _pad0: [u32; 2],
-    pub cos_tol: f32,
-    pub rel_tol: f32,
-    pub _pad1: [f32; 2],
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct ConsistencyParams {
+        pub width: u32,
+        pub height: u32,
+        pub n_src: u32,
+        pub base_ref: u32,
+        pub min_agree: u32,
+        pub n_pixels: u32,
+        pub _pad0: [u32; 2],
+        pub cos_tol: f32,
+        pub rel_tol: f32,
+        pub _pad1: [f32; 2],
+    }
 }
 
 /// `Source` in both shaders: cam_src_from_cam_ref and where its data starts.

@@ -34,12 +34,13 @@ pub struct RayOut {
     pub _pad: [f32; 3],
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub n_rays: u32,
-    pub beta: f32,
-    pub _pad: [u32; 2],
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Params {
+        pub n_rays: u32,
+        pub beta: f32,
+        pub _pad: [u32; 2],
+    }
 }
 
 pub struct VolumeRender;

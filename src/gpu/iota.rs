@@ -4,13 +4,14 @@
 
 use super::{buffer, Access, GpuContext, GpuError, Kernel, KernelSpec, Workgroups};
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub n: u32,
-    pub a: u32,
-    pub b: u32,
-    pub base: u32,
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Params {
+        pub n: u32,
+        pub a: u32,
+        pub b: u32,
+        pub base: u32,
+    }
 }
 
 pub struct Iota;

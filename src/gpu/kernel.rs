@@ -71,7 +71,7 @@ pub struct KernelSpec {
 
 pub trait Kernel {
     const SPEC: KernelSpec;
-    type Params: Pod;
+    type Params: Pod + super::uniform::UniformLayout;
 }
 
 /// Values for a kernel's WGSL `override` declarations. Each distinct set is

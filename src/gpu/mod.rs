@@ -2,7 +2,8 @@
 //! `#import` and overrides (`source`), naga validation and the pipeline cache
 //! (`registry`), typed kernels and dispatch (`kernel`), buffers and textures (`buffer`)
 //! timestamp profiling (`profiler`), the shared prefix sum (`scan`), and
-//! the gradient scatters, deterministic or not (`scatter`).
+//! the gradient scatters, deterministic or not (`scatter`), and kernel
+//! parameter structs checked against their shaders (`uniform`).
 
 pub mod bench_cases;
 pub mod buffer;
@@ -15,6 +16,7 @@ pub mod registry;
 pub mod scan;
 pub mod scatter;
 pub mod source;
+pub mod uniform;
 
 pub use buffer::{readback, readback_words, upload_storage, upload_words, GpuBuffer, GpuTexture};
 pub use context::{GpuContext, GpuOptions};

@@ -93,7 +93,10 @@ pub fn validate(src: &Preprocessed, features: wgpu::Features) -> Result<naga::Mo
 }
 
 /// Check the module's entry point and bindings against the Rust declaration.
-fn check_interface(spec: &KernelSpec, module: &naga::Module, file: &str) -> Result<[u32; 3]> {
+/// Where a kernel's `Params` and its shader's uniform disagree (`uniform::mismatch`).
+pub type ParamsCheck = fn(&naga::Module, naga::Handle<naga::Type>) -> Option<String>;
+
+fn check_interface(spec: &KernelSpec, params: ParamsCheck, module: &naga::Module, file: &str) -> Result<[u32; 3]> {
     let err = |message: String| GpuError::ShaderInterface { file: file.to_string(), message };
     let ep = module
         .entry_points
@@ -105,6 +108,11 @@ fn check_interface(spec: &KernelSpec, module: &naga::Module, file: &str) -> Resu
         let name = var.name.clone().unwrap_or_default();
         if b.group != 0 {
             return Err(err(format!("`{name}` uses @group({}); kernels use group 0 only", b.group)));
+        }
+        if let (0, naga::AddressSpace::Uniform) = (b.binding, var.space) {
+            if let Some(why) = params(module, var.ty) {
+                return Err(err(format!("`{name}` at @binding(0) does not match the host's parameters: {why}")));
+            }
         }
         let ok = match (b.binding, var.space) {
             (0, naga::AddressSpace::Uniform) => true,
@@ -177,21 +185,21 @@ impl KernelRegistry {
         &self.sources
     }
 
-    pub fn get(&self, ctx: &GpuContext, spec: KernelSpec, constants: &Constants) -> Result<Arc<Pipeline>> {
+    pub fn get(&self, ctx: &GpuContext, spec: KernelSpec, params: ParamsCheck, constants: &Constants) -> Result<Arc<Pipeline>> {
         let key = (spec.name, spec.entry, constants.key());
         if let Some(p) = self.cache.lock().unwrap().get(&key) {
             return Ok(p.clone());
         }
-        let p = Arc::new(self.build(ctx, spec, constants)?);
+        let p = Arc::new(self.build(ctx, spec, params, constants)?);
         self.cache.lock().unwrap().insert(key, p.clone());
         Ok(p)
     }
 
-    fn build(&self, ctx: &GpuContext, spec: KernelSpec, constants: &Constants) -> Result<Pipeline> {
+    fn build(&self, ctx: &GpuContext, spec: KernelSpec, params: ParamsCheck, constants: &Constants) -> Result<Pipeline> {
         let src = self.sources.kernel(spec.name)?;
         let module = validate(&src, ctx.features)?;
         let file = src.origin(1).0;
-        let workgroup_size = check_interface(&spec, &module, &file)?;
+        let workgroup_size = check_interface(&spec, params, &module, &file)?;
         let device = &ctx.device;
         let mut entries = vec![wgpu::BindGroupLayoutEntry {
             binding: 0,
@@ -233,12 +241,12 @@ impl KernelRegistry {
 impl GpuContext {
     /// The cached pipeline of kernel `K` with its `override`s at their defaults.
     pub fn pipeline<K: Kernel>(&self) -> Result<Arc<Pipeline>> {
-        self.registry.get(self, K::SPEC, &Constants::default())
+        self.registry.get(self, K::SPEC, super::uniform::mismatch::<K::Params>, &Constants::default())
     }
 
     /// The cached pipeline of `K` specialised by `constants`, built on first use.
     pub fn pipeline_with<K: Kernel>(&self, constants: &Constants) -> Result<Arc<Pipeline>> {
-        self.registry.get(self, K::SPEC, constants)
+        self.registry.get(self, K::SPEC, super::uniform::mismatch::<K::Params>, constants)
     }
 
     /// Record one dispatch of `K` (its own compute pass, so it can be timed).

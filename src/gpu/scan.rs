@@ -11,11 +11,12 @@ use super::{buffer, Access, GpuBuffer, GpuContext, GpuError, Kernel, KernelSpec,
 /// Words per workgroup of `scan_blocks` (256 invocations x 4 words).
 pub const BLOCK: u32 = 1024;
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub n: u32,
-    pub _pad: [u32; 3],
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Params {
+        pub n: u32,
+        pub _pad: [u32; 3],
+    }
 }
 
 pub struct ScanBlocks;

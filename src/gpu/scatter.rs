@@ -122,11 +122,12 @@ pub fn fixed_sum(adds: impl IntoIterator<Item = f32>) -> f32 {
     fixed_decode(adds.into_iter().fold(0u64, |s, v| s.wrapping_add(fixed_encode(v))))
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct ResolveParams {
-    pub n: u32,
-    pub _pad: [u32; 3],
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct ResolveParams {
+        pub n: u32,
+        pub _pad: [u32; 3],
+    }
 }
 
 pub struct FixedResolve;

@@ -26,16 +26,17 @@ impl Default for AdamOptions {
     }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub n: u32,
-    pub beta1: f32,
-    pub beta2: f32,
-    pub eps: f32,
-    pub step: f32,
-    pub grad_scale: f32,
-    pub _pad: [u32; 2],
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Params {
+        pub n: u32,
+        pub beta1: f32,
+        pub beta2: f32,
+        pub eps: f32,
+        pub step: f32,
+        pub grad_scale: f32,
+        pub _pad: [u32; 2],
+    }
 }
 
 pub struct Adam;

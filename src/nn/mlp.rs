@@ -111,14 +111,15 @@ impl MlpConfig {
     }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub n_points: u32,
-    pub layers: u32,
-    pub activation: u32,
-    pub beta: f32,
-    pub dims: [u32; 8],
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Params {
+        pub n_points: u32,
+        pub layers: u32,
+        pub activation: u32,
+        pub beta: f32,
+        pub dims: [u32; 8],
+    }
 }
 
 pub struct MlpForward;
@@ -133,25 +134,27 @@ pub const SEGMENT: usize = 1024;
 /// (outputs, inputs) of one `mlp_weight_grad` block: its `BO` and `BI`.
 pub const GRAD_BLOCK: (usize, usize) = (8, 8);
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct GradParams {
-    pub net: Params,
-    pub segment: u32,
-    pub segments: u32,
-    /// Every `point_stride`-th point is summed (0 or 1: all).
-    pub point_stride: u32,
-    pub _pad: u32,
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct GradParams {
+        pub net: Params,
+        pub segment: u32,
+        pub segments: u32,
+        /// Every `point_stride`-th point is summed (0 or 1: all).
+        pub point_stride: u32,
+        pub _pad: u32,
+    }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct ReduceParams {
-    pub n_params: u32,
-    pub segments: u32,
-    /// Non-zero: add the sums to `d_weights` rather than overwrite it.
-    pub accumulate: u32,
-    pub _pad: u32,
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct ReduceParams {
+        pub n_params: u32,
+        pub segments: u32,
+        /// Non-zero: add the sums to `d_weights` rather than overwrite it.
+        pub accumulate: u32,
+        pub _pad: u32,
+    }
 }
 
 impl Kernel for MlpForward {
@@ -180,15 +183,16 @@ fn fixed_shape(cfg: &MlpConfig) -> bool {
     cfg.activation == Activation::Relu && cfg.dims == FIXED_DIMS
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct FixedParams {
-    pub n_points: u32,
-    /// Activations and pre-activation gradients are stored for every
-    /// `point_stride`-th point only (0 or 1: all), the points the sampled
-    /// weight gradient reads.
-    pub point_stride: u32,
-    pub _pad: [u32; 2],
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct FixedParams {
+        pub n_points: u32,
+        /// Activations and pre-activation gradients are stored for every
+        /// `point_stride`-th point only (0 or 1: all), the points the sampled
+        /// weight gradient reads.
+        pub point_stride: u32,
+        pub _pad: [u32; 2],
+    }
 }
 
 pub struct SpecularForward;

@@ -29,7 +29,15 @@ pub fn from_table<T: DeserializeOwned + Serialize + Default>(table: &toml::Table
     if let Some(k) = table.keys().find(|k| !known.contains(k)) {
         bail!("unknown key `{k}`; the keys are the stage's long flags without the dashes: {}", known.join(", "));
     }
-    toml::Value::Table(table.clone()).try_into().map_err(|e: toml::de::Error| anyhow::anyhow!("{}", e.message()))
+    toml::Value::Table(table.clone()).try_into().map_err(|e: toml::de::Error| {
+        // Flattened options lose the key a value came with: find it by
+        // reading each entry alone.
+        let alone = |k: &String, v: &toml::Value| toml::Value::Table([(k.clone(), v.clone())].into_iter().collect()).try_into::<T>().err();
+        match table.iter().find_map(|(k, v)| alone(k, v).map(|e| (k, e))) {
+            Some((k, e)) => anyhow::anyhow!("{k}: {}", e.message()),
+            None => anyhow::anyhow!("{}", e.message()),
+        }
+    })
 }
 
 /// Refuses NaN, infinities and anything below `min` (or at it, unless

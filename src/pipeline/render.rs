@@ -13,6 +13,8 @@ use std::fmt;
 use std::path::PathBuf;
 
 #[derive(clap::Args, Clone, Debug, Serialize, Deserialize)]
+// Stages flatten each other's options: no clap group per struct.
+#[group(skip)]
 #[serde(default, rename_all = "kebab-case")]
 pub struct Options {
     /// Image to write

@@ -12,6 +12,8 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 #[derive(clap::Args, Clone, Debug, Default, Serialize, Deserialize)]
+// Stages flatten each other's options: no clap group per struct.
+#[group(skip)]
 #[serde(default, rename_all = "kebab-case")]
 pub struct Options {
     /// Override the spec's panorama width.

@@ -11,15 +11,16 @@ use crate::raster::Raster;
 use crate::scene::camera::{CubeFace, Erp};
 use anyhow::{bail, Result};
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub src_desc: RasterDesc,
-    pub dst_desc: RasterDesc,
-    pub size: u32,
-    pub masked: u32,
-    pub tiles_x: u32,
-    pub tiles_per_layer: u32,
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Params {
+        pub src_desc: RasterDesc,
+        pub dst_desc: RasterDesc,
+        pub size: u32,
+        pub masked: u32,
+        pub tiles_x: u32,
+        pub tiles_per_layer: u32,
+    }
 }
 
 pub struct CubemapToErp;

@@ -10,16 +10,17 @@ use crate::gpu::{Access, GpuContext, Kernel, KernelSpec};
 use crate::raster::Raster;
 use anyhow::{bail, Result};
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub src_desc: RasterDesc,
-    pub dst_desc: RasterDesc,
-    pub scale: [f32; 2],
-    pub masked: u32,
-    pub tiles_x: u32,
-    pub tiles_per_layer: u32,
-    pub _pad: [u32; 3],
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Params {
+        pub src_desc: RasterDesc,
+        pub dst_desc: RasterDesc,
+        pub scale: [f32; 2],
+        pub masked: u32,
+        pub tiles_x: u32,
+        pub tiles_per_layer: u32,
+        pub _pad: [u32; 3],
+    }
 }
 
 pub struct ErpDownsample;

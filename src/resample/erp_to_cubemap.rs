@@ -7,19 +7,20 @@ use crate::raster::Raster;
 use crate::scene::camera::{Erp, CUBE_FACES};
 use anyhow::{bail, Result};
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub src_desc: RasterDesc,
-    pub dst_desc: RasterDesc,
-    pub size: u32,
-    pub masked: u32,
-    pub tiles_x: u32,
-    pub tiles_per_face: u32,
-    pub margin: u32,
-    pub view: u32,
-    pub first_face: u32,
-    pub _pad: u32,
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Params {
+        pub src_desc: RasterDesc,
+        pub dst_desc: RasterDesc,
+        pub size: u32,
+        pub masked: u32,
+        pub tiles_x: u32,
+        pub tiles_per_face: u32,
+        pub margin: u32,
+        pub view: u32,
+        pub first_face: u32,
+        pub _pad: u32,
+    }
 }
 
 pub struct ErpToCubemap;

@@ -7,18 +7,19 @@ use crate::scene::camera::{Erp, Pinhole};
 use anyhow::{bail, Result};
 use glam::{DMat3, DVec3};
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    /// Columns of `pano_from_cam`, padded to vec4 as WGSL's `mat3x3<f32>` is.
-    pub pano_from_cam: [[f32; 4]; 3],
-    pub src_desc: RasterDesc,
-    pub dst_desc: RasterDesc,
-    pub intrinsics: [f32; 4],
-    pub masked: u32,
-    pub tiles_x: u32,
-    pub tiles_per_layer: u32,
-    pub _pad: u32,
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Params {
+        /// Columns of `pano_from_cam`, padded to vec4 as WGSL's `mat3x3<f32>` is.
+        pub pano_from_cam: [[f32; 4]; 3],
+        pub src_desc: RasterDesc,
+        pub dst_desc: RasterDesc,
+        pub intrinsics: [f32; 4],
+        pub masked: u32,
+        pub tiles_x: u32,
+        pub tiles_per_layer: u32,
+        pub _pad: u32,
+    }
 }
 
 pub struct ErpToPerspective;

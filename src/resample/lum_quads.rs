@@ -13,14 +13,15 @@ use glam::DVec3;
 /// Rec. 601 luma weights (`LUMA` in the kernel).
 pub const LUMA: [f64; 3] = [0.299, 0.587, 0.114];
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub width: u32,
-    pub height: u32,
-    pub images: u32,
-    /// Quads from one row to the next in the output (`gpu::buffer::texture_row_pitch`).
-    pub pitch: u32,
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Params {
+        pub width: u32,
+        pub height: u32,
+        pub images: u32,
+        /// Quads from one row to the next in the output (`gpu::buffer::texture_row_pitch`).
+        pub pitch: u32,
+    }
 }
 
 pub struct LumQuads;

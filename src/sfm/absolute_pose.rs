@@ -10,9 +10,10 @@
 // Index loops here read as the maths they implement.
 #![allow(clippy::needless_range_loop)]
 
-use super::ransac::{pcg_hash, Backend};
+use super::ransac::Backend;
 use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Workgroups};
 use crate::linalg::{real_roots, rotation_from_covariance, solve};
+use crate::random::pcg_hash;
 use crate::scene::camera::Pose;
 use anyhow::Result;
 use glam::{DMat3, DVec3, Vec4};
@@ -144,15 +145,16 @@ pub struct Score {
     pub inliers: u32,
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct ScoreParams {
-    /// Correspondences in this block.
-    pub n: u32,
-    pub hypotheses: u32,
-    pub cos_threshold: f32,
-    /// 1: continue the previous block's sums.
-    pub carry: u32,
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct ScoreParams {
+        /// Correspondences in this block.
+        pub n: u32,
+        pub hypotheses: u32,
+        pub cos_threshold: f32,
+        /// 1: continue the previous block's sums.
+        pub carry: u32,
+    }
 }
 
 /// Correspondences per uniform block (`CHUNK` in `wgsl/p3p_score.wgsl`).

@@ -63,7 +63,7 @@ fn ransac_essential(b: &Bench) -> Result<Vec<BenchResult>> {
     let rel = crate::scene::camera::Pose::from_center(DMat3::from_rotation_y(0.5), DVec3::new(1.0, 0.1, 0.4));
     let mut seed = 77u32;
     let mut rnd = || {
-        seed = ransac::pcg_hash(seed);
+        seed = crate::random::pcg_hash(seed);
         seed as f64 / u32::MAX as f64 * 2.0 - 1.0
     };
     let (mut u1, mut u2) = (vec![], vec![]);
@@ -73,7 +73,7 @@ fn ransac_essential(b: &Bench) -> Result<Vec<BenchResult>> {
         u2.push(if i % 5 < 2 { DVec3::new(rnd(), rnd(), rnd() + 0.01) } else { rel.transform(x) });
     }
     let p = Problem::new(u1, u2);
-    let th2 = crate::sfm::epipolar::sin2_threshold(0.5);
+    let th2 = crate::scene::camera::epipolar::sin2_threshold(0.5);
     let buf = ransac::upload_bearings(ctx, &p)?;
     let out_buf = crate::gpu::buffer::storage_zeroed(ctx, "hypotheses", count as u64 * 64)?;
     let passes = 1 + buf.blocks() as u32;
@@ -191,14 +191,14 @@ fn vlad_aggregate(b: &Bench) -> Result<Vec<BenchResult>> {
     let mut bytes = |len: usize| -> Vec<u8> {
         (0..len)
             .map(|_| {
-                seed = crate::sfm::ransac::pcg_hash(seed);
+                seed = crate::random::pcg_hash(seed);
                 (seed >> 24) as u8
             })
             .collect()
     };
     let d = Descriptors { bytes: bytes(n * 128) };
     let c = Descriptors { bytes: bytes(words * 128) };
-    let assign: Vec<u32> = (0..n as u32).map(|i| crate::sfm::ransac::pcg_hash(i) % words as u32).collect();
+    let assign: Vec<u32> = (0..n as u32).map(|i| crate::random::pcg_hash(i) % words as u32).collect();
     let (params, [db, mb, sb, cb]) = retrieval::vlad_buffers(ctx, &d, &assign, &c)?;
     let out_buf = crate::gpu::buffer::storage_zeroed(ctx, "vlad", (words * 128 * 4) as u64)?;
     let groups = crate::gpu::Workgroups::for_items(words as u64, 1);

@@ -10,7 +10,7 @@ use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Workgroups};
 use crate::raster::{PixelFormat, Raster};
 use crate::resample::lum_quads::{self, sample_lum};
 use crate::scene::camera::{Erp, Pose};
-use crate::sfm::external::PixelMatch;
+use crate::scene::matches::PixelMatch;
 use anyhow::{bail, Result};
 use glam::{DVec3, Vec4};
 
@@ -18,23 +18,24 @@ pub const RADIUS: i32 = 3;
 const TAPS: usize = 49;
 const MIN_ALPHA: f64 = 0.99;
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub width: u32,
-    pub height: u32,
-    pub n_queries: u32,
-    pub max_steps: u32,
-    pub patch_step: f32,
-    pub sweep_step: f32,
-    pub min_std: f32,
-    pub epipole_margin: f32,
-    pub exclusion: u32,
-    /// 1: the kernel only says which queries a sweep would search (`valid`) and how far (`steps`).
-    pub probe: u32,
-    /// `SweepSettings::stride`.
-    pub stride: u32,
-    pub _pad: u32,
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Params {
+        pub width: u32,
+        pub height: u32,
+        pub n_queries: u32,
+        pub max_steps: u32,
+        pub patch_step: f32,
+        pub sweep_step: f32,
+        pub min_std: f32,
+        pub epipole_margin: f32,
+        pub exclusion: u32,
+        /// 1: the kernel only says which queries a sweep would search (`valid`) and how far (`steps`).
+        pub probe: u32,
+        /// `SweepSettings::stride`.
+        pub stride: u32,
+        pub _pad: u32,
+    }
 }
 
 /// `PoseJob` in `wgsl/common/pose_job.wgsl`: one pose of a batch, and the
@@ -477,16 +478,17 @@ pub fn search_cpu(images: &ImagePair, rel: &Pose, queries: &[DVec3], s: &SweepSe
         .collect())
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct RefineParams {
-    pub width: u32,
-    pub height: u32,
-    pub n: u32,
-    pub search: i32,
-    pub patch_step: f32,
-    pub offset_step: f32,
-    pub _pad: [u32; 2],
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct RefineParams {
+        pub width: u32,
+        pub height: u32,
+        pub n: u32,
+        pub search: i32,
+        pub patch_step: f32,
+        pub offset_step: f32,
+        pub _pad: [u32; 2],
+    }
 }
 
 /// `Refined` in `wgsl/patch_refine.wgsl`.
@@ -873,11 +875,11 @@ impl<'a> Working<'a> {
 /// A pair's dense matches under `pose`: `last` (from a) and `from_b` (from
 /// b, as `(ub, ua, ncc)`), kept where they agree with `pose`.
 fn finish(pose: Pose, mut last: Matches, from_b: Matches, o: &DenseOptions, out_width: u32) -> DensePair {
-    let th2 = super::epipolar::sin2_threshold(o.threshold_deg);
+    let th2 = crate::scene::camera::epipolar::sin2_threshold(o.threshold_deg);
     let out_erp = Erp::new(out_width, out_width / 2);
     last.extend(from_b.into_iter().map(|(ub, ua, ncc)| (ua, ub, ncc)));
     let (u1, u2): (Vec<DVec3>, Vec<DVec3>) = last.iter().map(|m| (m.0, m.1)).unzip();
-    let agree = super::epipolar::inliers(&pose, &u1, &u2, th2);
+    let agree = crate::scene::camera::epipolar::inliers(&pose, &u1, &u2, th2);
     let matches: Vec<PixelMatch> = last
         .iter()
         .zip(&agree)
@@ -991,7 +993,8 @@ impl Progress {
     /// score by which a caller can drop candidates that cannot win.
     pub fn support(&self, threshold_deg: f64, full_parallax_deg: f64) -> f64 {
         let (u1, u2): (Vec<DVec3>, Vec<DVec3>) = self.last.iter().map(|m| (m.0, m.1)).unzip();
-        let agree = super::epipolar::inliers(&self.pose, &u1, &u2, super::epipolar::sin2_threshold(threshold_deg));
+        let agree =
+            crate::scene::camera::epipolar::inliers(&self.pose, &u1, &u2, crate::scene::camera::epipolar::sin2_threshold(threshold_deg));
         u1.iter().zip(&u2).zip(&agree).filter(|(_, k)| **k).map(|((a, b), _)| parallax_weight(&self.pose, *a, *b, full_parallax_deg)).sum()
     }
 
@@ -1034,7 +1037,10 @@ impl Progress {
         drop(fit_span);
         let Some((fitted, num_inliers)) = fitted else {
             let agree =
-                super::epipolar::inliers(&pose, &u1, &u2, super::epipolar::sin2_threshold(o.threshold_deg)).iter().filter(|k| **k).count();
+                crate::scene::camera::epipolar::inliers(&pose, &u1, &u2, crate::scene::camera::epipolar::sin2_threshold(o.threshold_deg))
+                    .iter()
+                    .filter(|k| **k)
+                    .count();
             let ncc: f32 = last.iter().map(|m| m.2).sum::<f32>() / last.len() as f32;
             log::debug!("dense: no pose from {} matches ({agree} agree with the start pose, mean ncc {ncc:.3})", last.len());
             return Ok(false);

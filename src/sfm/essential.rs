@@ -93,19 +93,6 @@ pub fn project_essential(m: &DMat3) -> DMat3 {
     e * std::f64::consts::FRAC_1_SQRT_2
 }
 
-/// Squared sine of the symmetric angular epipolar error: the larger of the
-/// angles of `u2` to the epipolar plane of `u1`, and of `u1` to that of `u2`.
-pub fn sin2_error(e: &DMat3, u1: DVec3, u2: DVec3) -> f64 {
-    let l2 = *e * u1;
-    let l1 = e.transpose() * u2;
-    let r = u2.dot(l2);
-    let (n2, n1) = (l2.length_squared(), l1.length_squared());
-    if n2 < 1e-300 || n1 < 1e-300 {
-        return 1.0;
-    }
-    (r * r / n2.min(n1) / (u1.length_squared() * u2.length_squared())).min(1.0)
-}
-
 /// Depths `(d1, d2)` along the two rays of the point closest to both:
 /// `d1 R u1 + t ~ d2 u2` in camera 2.
 pub fn triangulate_depths(rel: &Pose, u1: DVec3, u2: DVec3) -> Option<(f64, f64)> {
@@ -158,7 +145,7 @@ pub fn decompose(e: &DMat3, u1: &[DVec3], u2: &[DVec3]) -> (Pose, usize) {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::sfm::epipolar;
+    use crate::scene::camera::epipolar::{self, sin2_error};
 
     /// Points around two panoramas 1.3 m apart, seen from both.
     pub fn scene(n: usize, seed: u64) -> (Pose, Vec<DVec3>, Vec<DVec3>) {

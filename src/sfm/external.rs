@@ -12,23 +12,9 @@
 //!
 //! Imported matches go through the same quantisation and tracks as ours.
 
+use crate::scene::matches::{PairMatches, PixelMatch};
 use anyhow::{bail, Context, Result};
 use std::path::Path;
-
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct PixelMatch {
-    pub a: [f32; 2],
-    pub b: [f32; 2],
-    pub confidence: f32,
-}
-
-#[derive(Clone, Debug)]
-pub struct PairMatches {
-    /// Indices into the capture's image names, `a < b` not required.
-    pub a: usize,
-    pub b: usize,
-    pub matches: Vec<PixelMatch>,
-}
 
 /// Parse one file; coordinates are checked against the image size `(w, h)`.
 pub fn parse(text: &str, origin: &str, names: &[String], size: (u32, u32)) -> Result<PairMatches> {

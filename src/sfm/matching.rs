@@ -11,15 +11,16 @@ pub const DESC_BYTES: usize = 128;
 pub const DESC_WORDS: usize = DESC_BYTES / 4;
 pub const NONE: u32 = u32::MAX;
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub n_a: u32,
-    /// Descriptors in the bound block of `b`, and the index of its first.
-    pub n_block: u32,
-    pub first: u32,
-    /// 1: continue the previous block's results.
-    pub carry: u32,
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Params {
+        pub n_a: u32,
+        /// Descriptors in the bound block of `b`, and the index of its first.
+        pub n_block: u32,
+        pub first: u32,
+        /// 1: continue the previous block's results.
+        pub carry: u32,
+    }
 }
 
 /// Descriptors of `b` per uniform block (`BLOCK` in the kernel).

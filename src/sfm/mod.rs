@@ -7,7 +7,6 @@ pub mod bench_cases;
 pub mod bundle;
 pub mod degenerate;
 pub mod dense;
-pub mod epipolar;
 pub mod essential;
 pub mod external;
 pub mod features;

@@ -200,7 +200,7 @@ pub fn file_identity(path: &Path) -> String {
 mod tests {
     use super::*;
     use crate::scene::camera::Pose;
-    use crate::sfm::external::PixelMatch;
+    use crate::scene::matches::PixelMatch;
 
     fn result(seed: f32) -> PairResult {
         PairResult {

@@ -9,16 +9,10 @@
 
 use super::essential::{self, Normaliser};
 use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Workgroups};
+use crate::random::pcg_hash;
 use crate::scene::camera::Pose;
 use anyhow::Result;
 use glam::{DMat3, DVec3, Vec4};
-
-/// Twin of `pcg_hash` in `wgsl/common/random.wgsl`.
-pub fn pcg_hash(v: u32) -> u32 {
-    let state = v.wrapping_mul(747796405).wrapping_add(2891336453);
-    let word = ((state >> ((state >> 28) + 4)) ^ state).wrapping_mul(277803737);
-    (word >> 22) ^ word
-}
 
 /// The 8 distinct correspondences of hypothesis `h` (`n >= 8`), as the kernel draws them.
 pub fn sample8(seed: u32, h: u32, n: u32) -> [u32; 8] {
@@ -36,21 +30,22 @@ pub fn sample8(seed: u32, h: u32, n: u32) -> [u32; 8] {
     idx
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub n: u32,
-    pub first: u32,
-    pub count: u32,
-    pub seed: u32,
-    pub s1: f32,
-    pub k1: f32,
-    pub s2: f32,
-    pub k2: f32,
-    pub threshold2: f32,
-    /// `score`: correspondences in the bound uniform block.
-    pub block_n: u32,
-    pub _pad: [u32; 2],
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Params {
+        pub n: u32,
+        pub first: u32,
+        pub count: u32,
+        pub seed: u32,
+        pub s1: f32,
+        pub k1: f32,
+        pub s2: f32,
+        pub k2: f32,
+        pub threshold2: f32,
+        /// `score`: correspondences in the bound uniform block.
+        pub block_n: u32,
+        pub _pad: [u32; 2],
+    }
 }
 
 /// Correspondences per uniform block (`CHUNK` in `wgsl/ransac_essential.wgsl`).
@@ -154,7 +149,7 @@ impl Problem {
         let mut cost = 0.0;
         let mut n = 0;
         for (a, b) in self.u1.iter().zip(&self.u2) {
-            let err = essential::sin2_error(e, *a, *b);
+            let err = crate::scene::camera::epipolar::sin2_error(e, *a, *b);
             cost += err.min(threshold2);
             n += (err < threshold2) as usize;
         }
@@ -162,7 +157,7 @@ impl Problem {
     }
 
     pub fn inliers(&self, e: &DMat3, threshold2: f64) -> Vec<bool> {
-        self.u1.iter().zip(&self.u2).map(|(a, b)| essential::sin2_error(e, *a, *b) < threshold2).collect()
+        self.u1.iter().zip(&self.u2).map(|(a, b)| crate::scene::camera::epipolar::sin2_error(e, *a, *b) < threshold2).collect()
     }
 }
 
@@ -369,13 +364,13 @@ fn local_optimise(p: &Problem, e: DMat3, th2: f64, threshold_deg: f64) -> (DMat3
     let (mut best_e, mut best_cost) = (e, p.score(&e, th2).0);
     let mut best_pose = pose;
     for (k, widen) in [4.0, 1.0, 1.0].into_iter().enumerate() {
-        let em = super::epipolar::essential(&pose);
+        let em = crate::scene::camera::epipolar::essential(&pose);
         let (a, b) = pick(&p.inliers(if k == 0 { &e } else { &em }, widen * th2));
         if a.len() < 8 {
             break;
         }
         pose = super::relative_pose::refine(&pose, &a, &b, threshold_deg);
-        let e2 = super::epipolar::essential(&pose);
+        let e2 = crate::scene::camera::epipolar::essential(&pose);
         // The epipolar residual cannot see cheirality, so the refinement can
         // slide into a pose that puts points behind a camera: re-decompose.
         pose = essential::decompose(&e2, &a, &b).0;
@@ -393,7 +388,7 @@ pub fn estimate(backend: Backend<'_>, p: &Problem, opts: &RansacOptions) -> Resu
     if p.len() < opts.min_inliers.max(8) {
         return Ok(None);
     }
-    let th2 = super::epipolar::sin2_threshold(opts.threshold_deg);
+    let th2 = crate::scene::camera::epipolar::sin2_threshold(opts.threshold_deg);
     let buf = match backend {
         Backend::Gpu(ctx) => Some(upload_bearings(ctx, p)?),
         Backend::Cpu => None,

@@ -14,12 +14,13 @@ use anyhow::{ensure, Result};
 
 pub const DIMS: usize = DESC_BYTES;
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub n: u32,
-    pub clusters: u32,
-    pub _pad: [u32; 2],
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Params {
+        pub n: u32,
+        pub clusters: u32,
+        pub _pad: [u32; 2],
+    }
 }
 
 pub struct VladAggregate;
@@ -144,7 +145,7 @@ pub fn vocabulary(ctx: &GpuContext, sets: &[&Descriptors], k: usize, iterations:
     let dist2 = |a: &[u8], b: &[u8]| a.iter().zip(b).map(|(&x, &y)| (x as f64 - y as f64).powi(2)).sum::<f64>();
     let mut rng = seed ^ 0x9e37_79b9;
     let mut next = || {
-        rng = super::ransac::pcg_hash(rng);
+        rng = crate::random::pcg_hash(rng);
         rng as f64 / (u32::MAX as f64 + 1.0)
     };
     let mut centroids = Descriptors { bytes: sample.get((next() * n as f64) as usize).to_vec() };

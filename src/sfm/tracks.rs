@@ -8,7 +8,7 @@
 //! of one image in a track is refused, which splits such tracks at their
 //! weakest link.
 
-use super::external::PairMatches;
+use crate::scene::matches::PairMatches;
 use std::collections::HashMap;
 
 #[derive(Clone, Debug, PartialEq)]
@@ -172,7 +172,7 @@ pub fn build(pairs: &[PairMatches], size: (u32, u32), r: f32) -> (Vec<Track>, Tr
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sfm::external::PixelMatch;
+    use crate::scene::matches::PixelMatch;
 
     fn pm(a: usize, b: usize, m: &[([f32; 2], [f32; 2], f32)]) -> PairMatches {
         PairMatches { a, b, matches: m.iter().map(|&(a, b, c)| PixelMatch { a, b, confidence: c }).collect() }

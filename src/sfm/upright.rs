@@ -14,8 +14,9 @@
 //! support, and the caller decides between them with dense matching and
 //! loops of pairs.
 
-use super::essential::{count_in_front, sin2_error};
-use super::ransac::pcg_hash;
+use super::essential::count_in_front;
+use crate::random::pcg_hash;
+use crate::scene::camera::epipolar::sin2_error;
 use crate::scene::camera::Pose;
 use glam::{DMat3, DVec3};
 
@@ -82,7 +83,7 @@ fn best_translation(rot: &DMat3, u1: &[DVec3], u2: &[DVec3], th2: f64, o: &Uprig
             continue;
         }
         let pose = Pose::new(*rot, t.normalize());
-        let e = super::epipolar::essential(&pose);
+        let e = crate::scene::camera::epipolar::essential(&pose);
         let c = u1.iter().zip(u2).filter(|(a, b)| sin2_error(&e, **a, **b) < th2).count();
         if c > best.0 {
             best = (c, pose.translation);
@@ -96,14 +97,14 @@ fn best_translation(rot: &DMat3, u1: &[DVec3], u2: &[DVec3], th2: f64, o: &Uprig
 fn refine(rot: DMat3, t: DVec3, u1: &[DVec3], u2: &[DVec3], th2: f64, threshold_deg: f64) -> Pose {
     let mut pose = Pose::new(rot, t);
     for _ in 0..2 {
-        let mask = super::epipolar::inliers(&pose, u1, u2, 4.0 * th2);
+        let mask = crate::scene::camera::epipolar::inliers(&pose, u1, u2, 4.0 * th2);
         let (a, b): (Vec<DVec3>, Vec<DVec3>) = u1.iter().zip(u2).zip(&mask).filter(|(_, m)| **m).map(|((a, b), _)| (*a, *b)).unzip();
         if a.len() < 5 {
             break;
         }
         pose = super::relative_pose::refine(&pose, &a, &b, threshold_deg);
     }
-    let mask = super::epipolar::inliers(&pose, u1, u2, th2);
+    let mask = crate::scene::camera::epipolar::inliers(&pose, u1, u2, th2);
     let (a, b): (Vec<DVec3>, Vec<DVec3>) = u1.iter().zip(u2).zip(&mask).filter(|(_, m)| **m).map(|((a, b), _)| (*a, *b)).unzip();
     let flipped = Pose::new(pose.rotation, -pose.translation);
     if count_in_front(&flipped, &a, &b) > count_in_front(&pose, &a, &b) {
@@ -141,7 +142,7 @@ fn translation_for(rot: &DMat3, u1: &[DVec3], u2: &[DVec3], hint: DVec3, cap: f6
     if t.dot(hint) < 0.0 {
         t = -t;
     }
-    let e = super::epipolar::essential(&Pose::new(*rot, t));
+    let e = crate::scene::camera::epipolar::essential(&Pose::new(*rot, t));
     (u1.iter().zip(u2).map(|(a, b)| sin2_error(&e, *a, *b).min(cap)).sum(), t)
 }
 
@@ -158,7 +159,7 @@ pub fn fit_levelled(u1: &[DVec3], u2: &[DVec3], yaw_centre: f64, half_width_deg:
     if u1.len() < o.min_inliers.max(2) || u1.len() != u2.len() {
         return None;
     }
-    let th2 = super::epipolar::sin2_threshold(o.threshold_deg);
+    let th2 = crate::scene::camera::epipolar::sin2_threshold(o.threshold_deg);
     let step = 0.25f64.to_radians();
     let n = (half_width_deg.to_radians() / step).ceil() as i64;
     // The grid scan scores at most `SCAN_MATCHES` matches (an even stride);
@@ -180,7 +181,7 @@ pub fn fit_levelled(u1: &[DVec3], u2: &[DVec3], yaw_centre: f64, half_width_deg:
     let cap = 4.0 * th2;
     let mut pose = Pose::new(DMat3::from_rotation_y(best_yaw), best_t);
     for (span, fine) in [(step, 0.01f64.to_radians()), (0.01f64.to_radians(), 0.001f64.to_radians())] {
-        let mask = super::epipolar::inliers(&pose, u1, u2, cap);
+        let mask = crate::scene::camera::epipolar::inliers(&pose, u1, u2, cap);
         let (a, b): (Vec<DVec3>, Vec<DVec3>) = u1.iter().zip(u2).zip(&mask).filter(|(_, k)| **k).map(|((a, b), _)| (*a, *b)).unzip();
         let centre = yaw_of(&pose.rotation);
         let m = (span / fine).round() as i64;
@@ -195,13 +196,13 @@ pub fn fit_levelled(u1: &[DVec3], u2: &[DVec3], yaw_centre: f64, half_width_deg:
         pose = best.1;
     }
     // Cheirality picks the sign of the baseline.
-    let mask = super::epipolar::inliers(&pose, u1, u2, th2);
+    let mask = crate::scene::camera::epipolar::inliers(&pose, u1, u2, th2);
     let (a, b): (Vec<DVec3>, Vec<DVec3>) = u1.iter().zip(u2).zip(&mask).filter(|(_, k)| **k).map(|((a, b), _)| (*a, *b)).unzip();
     let flipped = Pose::new(pose.rotation, -pose.translation);
     if count_in_front(&flipped, &a, &b) > count_in_front(&pose, &a, &b) {
         pose = flipped;
     }
-    let inliers = super::epipolar::inliers(&pose, u1, u2, th2);
+    let inliers = crate::scene::camera::epipolar::inliers(&pose, u1, u2, th2);
     (inliers.iter().filter(|k| **k).count() >= o.min_inliers).then_some((pose, inliers))
 }
 
@@ -211,7 +212,7 @@ pub fn estimate(u1: &[DVec3], u2: &[DVec3], o: &UprightOptions) -> Vec<UprightPo
     if u1.len() < o.min_inliers.max(2) || u1.len() != u2.len() {
         return vec![];
     }
-    let th2 = super::epipolar::sin2_threshold(o.threshold_deg);
+    let th2 = crate::scene::camera::epipolar::sin2_threshold(o.threshold_deg);
     let steps = (360.0 / o.yaw_step_deg).round().max(1.0) as usize;
     let scan: Vec<(usize, DVec3)> =
         (0..steps).map(|k| best_translation(&rotation(k as f64 * o.yaw_step_deg), u1, u2, th2, o, k as u32)).collect();
@@ -237,7 +238,7 @@ pub fn estimate(u1: &[DVec3], u2: &[DVec3], o: &UprightOptions) -> Vec<UprightPo
         taken.push(k);
         let yaw = k as f64 * o.yaw_step_deg;
         let pose = refine(rotation(yaw), scan[k].1, u1, u2, th2, o.threshold_deg);
-        let inliers = super::epipolar::inliers(&pose, u1, u2, th2);
+        let inliers = crate::scene::camera::epipolar::inliers(&pose, u1, u2, th2);
         let num_inliers = inliers.iter().filter(|x| **x).count();
         if num_inliers >= o.min_inliers {
             peaks.push(UprightPose { pose, yaw_deg: yaw, inliers, num_inliers });

@@ -82,7 +82,7 @@ fn value_noise(p: DVec3) -> f64 {
     let f = q.floor();
     let t = q - f;
     let h = |i: i64, j: i64, k: i64| {
-        let v = crate::sfm::ransac::pcg_hash(
+        let v = crate::random::pcg_hash(
             (i as u32).wrapping_mul(73856093) ^ (j as u32).wrapping_mul(19349663) ^ (k as u32).wrapping_mul(83492791),
         );
         v as f64 / u32::MAX as f64

@@ -14,7 +14,6 @@ use crate::io;
 use crate::scene::bvh::Bvh;
 use crate::scene::capture::gt::{GroundTruth, GtImage};
 use anyhow::Result;
-use serde_json::json;
 use std::path::Path;
 use std::time::Instant;
 
@@ -64,6 +63,51 @@ pub struct Summary {
     pub seconds_per_image: f64,
 }
 
+/// `scene.json`: what was generated, and how long it took.
+#[derive(serde::Serialize)]
+struct SceneInfo<'a> {
+    name: &'a str,
+    seed: u64,
+    width: u32,
+    height: u32,
+    supersample: u32,
+    world: &'a str,
+    ceiling_height: f32,
+    floor_area_m2: f32,
+    views_per_m2: f32,
+    views_per_m2_requested: f32,
+    images: usize,
+    test_images: usize,
+    pairs: usize,
+    triangles: usize,
+    lights: usize,
+    rooms: Vec<RoomInfo>,
+    doors: Vec<DoorInfo>,
+    renderer: &'a str,
+    render_seconds_per_image: f64,
+    seconds_total: f64,
+    spec: &'a SceneSpec,
+}
+
+#[derive(serde::Serialize)]
+struct RoomInfo {
+    name: String,
+    min: [f32; 2],
+    max: [f32; 2],
+    area_m2: f32,
+    images: Vec<String>,
+    test: Vec<String>,
+}
+
+#[derive(serde::Serialize)]
+struct DoorInfo {
+    a: String,
+    b: String,
+    center: [f32; 3],
+    width: f32,
+    height: f32,
+}
+
 /// Renders with the GPU tracer, or with the CPU reference when `ctx` is `None`.
 pub fn generate(ctx: Option<&GpuContext>, scene: &Scene, out: &Path, mut progress: impl FnMut(usize, usize)) -> Result<Summary> {
     let spec = &scene.spec;
@@ -106,34 +150,59 @@ pub fn generate(ctx: Option<&GpuContext>, scene: &Scene, out: &Path, mut progres
 
     let n_train = gt.images.len();
     let area = spec.floor_area();
-    let rooms: Vec<_> = lay
+    let rooms: Vec<RoomInfo> = lay
         .rooms
         .iter()
         .enumerate()
         .map(|(i, r)| {
-            json!({
-                "name": r.name, "min": [r.min.x, r.min.y], "max": [r.max.x, r.max.y], "area_m2": r.area(),
-                "images": scene.views.iter().filter(|v| v.room == i && !v.test).map(|v| v.name.clone()).collect::<Vec<_>>(),
-                "test": scene.views.iter().filter(|v| v.room == i && v.test).map(|v| v.name.clone()).collect::<Vec<_>>(),
-            })
+            let views = |test: bool| scene.views.iter().filter(|v| v.room == i && v.test == test).map(|v| v.name.clone()).collect();
+            RoomInfo {
+                name: r.name.clone(),
+                min: [r.min.x, r.min.y],
+                max: [r.max.x, r.max.y],
+                area_m2: r.area(),
+                images: views(false),
+                test: views(true),
+            }
         })
         .collect();
-    let doors: Vec<_> = lay.doors.iter().map(|d| json!({"a": lay.rooms[d.a].name, "b": lay.rooms[d.b].name, "center": d.center.to_array(), "width": d.width, "height": d.height})).collect();
+    let doors: Vec<DoorInfo> = lay
+        .doors
+        .iter()
+        .map(|d| DoorInfo {
+            a: lay.rooms[d.a].name.clone(),
+            b: lay.rooms[d.b].name.clone(),
+            center: d.center.to_array(),
+            width: d.width,
+            height: d.height,
+        })
+        .collect();
     let seconds = start.elapsed().as_secs_f64();
     let summary =
         Summary { images: n_train, test: gt.test.len(), seconds, seconds_per_image: render_seconds / scene.views.len().max(1) as f64 };
-    let info = json!({
-        "name": spec.name, "seed": spec.seed, "width": w, "height": h, "supersample": spec.supersample,
-        "world": "x and z span the floor plan, y points down; floor y = 0, ceiling y = -ceiling_height (metres)",
-        "ceiling_height": spec.ceiling_height, "floor_area_m2": area,
-        "views_per_m2": n_train as f32 / area, "views_per_m2_requested": spec.views_per_m2,
-        "images": n_train, "test_images": gt.test.len(), "pairs": pairs.len(),
-        "triangles": lay.tris.len(), "lights": lay.lights.len(),
-        "rooms": rooms, "doors": doors,
-        "renderer": if ctx.is_some() { "gpu" } else { "cpu" },
-        "render_seconds_per_image": summary.seconds_per_image, "seconds_total": seconds,
-        "spec": spec,
-    });
+    let info = SceneInfo {
+        name: &spec.name,
+        seed: spec.seed,
+        width: w,
+        height: h,
+        supersample: spec.supersample,
+        world: "x and z span the floor plan, y points down; floor y = 0, ceiling y = -ceiling_height (metres)",
+        ceiling_height: spec.ceiling_height,
+        floor_area_m2: area,
+        views_per_m2: n_train as f32 / area,
+        views_per_m2_requested: spec.views_per_m2,
+        images: n_train,
+        test_images: gt.test.len(),
+        pairs: pairs.len(),
+        triangles: lay.tris.len(),
+        lights: lay.lights.len(),
+        rooms,
+        doors,
+        renderer: if ctx.is_some() { "gpu" } else { "cpu" },
+        render_seconds_per_image: summary.seconds_per_image,
+        seconds_total: seconds,
+        spec,
+    };
     io::write_atomic(&out.join("scene.json"), serde_json::to_string_pretty(&info)?.as_bytes())?;
     Ok(summary)
 }

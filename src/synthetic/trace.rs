@@ -27,20 +27,21 @@ pub struct GpuLight {
     pub _p1: u32,
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub world_from_cam: [[f32; 4]; 3],
-    pub center: [f32; 3],
-    pub n_lights: u32,
-    pub width: u32,
-    pub height: u32,
-    pub supersample: u32,
-    pub n_tris: u32,
-    pub tiles_x: u32,
-    pub tiles_per_layer: u32,
-    pub ambient: f32,
-    pub exposure: f32,
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Params {
+        pub world_from_cam: [[f32; 4]; 3],
+        pub center: [f32; 3],
+        pub n_lights: u32,
+        pub width: u32,
+        pub height: u32,
+        pub supersample: u32,
+        pub n_tris: u32,
+        pub tiles_x: u32,
+        pub tiles_per_layer: u32,
+        pub ambient: f32,
+        pub exposure: f32,
+    }
 }
 
 pub struct TraceErp;

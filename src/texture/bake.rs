@@ -27,17 +27,18 @@ pub struct BakeView<'a> {
     pub masked: bool,
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub pose: [f32; 12],
-    pub center: [f32; 3],
-    pub n_tris: u32,
-    pub src_desc: RasterDesc,
-    pub n_texels: u32,
-    pub view: u32,
-    pub masked: u32,
-    pub _pad: u32,
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Params {
+        pub pose: [f32; 12],
+        pub center: [f32; 3],
+        pub n_tris: u32,
+        pub src_desc: RasterDesc,
+        pub n_texels: u32,
+        pub view: u32,
+        pub masked: u32,
+        pub _pad: u32,
+    }
 }
 
 pub struct TextureBake;

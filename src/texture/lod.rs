@@ -45,15 +45,16 @@ pub fn face_footprints(mesh: &Mesh, face_uv: &[f32], width: u32, height: u32) ->
         .collect())
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub world_from_cam: [[f32; 4]; 3],
-    pub lens: u32,
-    pub width: u32,
-    pub height: u32,
-    pub n_faces: u32,
-    pub intrinsics: [f32; 4],
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Params {
+        pub world_from_cam: [[f32; 4]; 3],
+        pub lens: u32,
+        pub width: u32,
+        pub height: u32,
+        pub n_faces: u32,
+        pub intrinsics: [f32; 4],
+    }
 }
 
 pub struct TextureLod;

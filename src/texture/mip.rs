@@ -105,13 +105,14 @@ impl MipChain {
     }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub width: u32,
-    pub height: u32,
-    pub channels: u32,
-    pub level: u32,
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Params {
+        pub width: u32,
+        pub height: u32,
+        pub channels: u32,
+        pub level: u32,
+    }
 }
 
 pub struct MipBuild;

@@ -22,6 +22,30 @@ fn texels(t: &Texture) -> Vec<[f32; 3]> {
     t.data.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
 }
 
+/// `appearance.json`: the files of the model and how to evaluate it.
+#[derive(serde::Serialize)]
+struct AppearanceFile<'a> {
+    stage: &'a str,
+    mesh: &'a str,
+    diffuse: &'a str,
+    colour: &'a str,
+    mip_levels: u32,
+    lookup: &'a str,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    specular: Option<&'a str>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    network: Option<NetworkFile<'a>>,
+}
+
+#[derive(serde::Serialize)]
+struct NetworkFile<'a> {
+    dims: &'a [usize],
+    activation: &'a str,
+    layout: &'a str,
+    inputs: &'a str,
+    weights: &'a [f32],
+}
+
 /// Write `model` of `mesh` (with `face_uv`) into `dir`; `stage` names what
 /// made it, `extras` goes into the GLB's `extras.im360` with it.
 pub fn save(dir: &Path, mesh: &Mesh, face_uv: &[f32], model: &Appearance, stage: &str, mut extras: serde_json::Value) -> Result<()> {
@@ -36,28 +60,31 @@ pub fn save(dir: &Path, mesh: &Mesh, face_uv: &[f32], model: &Appearance, stage:
     write_atomic(&dir.join("atlas.png"), &png)?;
     obj::write(dir, "mesh", mesh, face_uv, "atlas.png")?;
     exr::write_vectors(&dir.join("diffuse.exr"), d.width, d.height, &texels(d))?;
-    let mut appearance = serde_json::json!({
-        "stage": stage,
-        "mesh": "mesh.obj",
-        "diffuse": "diffuse.exr",
-        "colour": "diffuse(uv) + network(specular(uv), v), v the unit world-space direction from the camera centre to the surface",
-        "mip_levels": model.mip_levels,
-        "lookup": if model.mip_levels > 1 {
-            "trilinear across mip_levels levels (each the 2x2 mean of the last, sizes rounded up), at the level log2 of the texels one pixel covers (src/texture/lod.rs)"
-        } else {
-            "bilinear, texel centres at (i + 0.5) / size, clamped to the edge"
-        },
-    });
+    let lookup = if model.mip_levels > 1 {
+        "trilinear across mip_levels levels (each the 2x2 mean of the last, sizes rounded up), at the level log2 of the texels one pixel covers (src/texture/lod.rs)"
+    } else {
+        "bilinear, texel centres at (i + 0.5) / size, clamped to the edge"
+    };
+    let mut appearance = AppearanceFile {
+        stage,
+        mesh: "mesh.obj",
+        diffuse: "diffuse.exr",
+        colour: "diffuse(uv) + network(specular(uv), v), v the unit world-space direction from the camera centre to the surface",
+        mip_levels: model.mip_levels,
+        lookup,
+        specular: None,
+        network: None,
+    };
     match &model.specular {
         Some((ks, cfg, w)) => {
             exr::write_vectors(&dir.join("specular.exr"), ks.width, ks.height, &texels(ks))?;
-            appearance["specular"] = "specular.exr".into();
-            appearance["network"] = serde_json::json!({
-                "dims": cfg.dims,
-                "activation": "relu",
-                "layout": "per layer: W row-major [out][in], then b; the last layer linear",
-                "inputs": "specular(uv) (3), then v (3)",
-                "weights": w,
+            appearance.specular = Some("specular.exr");
+            appearance.network = Some(NetworkFile {
+                dims: &cfg.dims,
+                activation: "relu",
+                layout: "per layer: W row-major [out][in], then b; the last layer linear",
+                inputs: "specular(uv) (3), then v (3)",
+                weights: w,
             });
         }
         None => {
@@ -70,7 +97,8 @@ pub fn save(dir: &Path, mesh: &Mesh, face_uv: &[f32], model: &Appearance, stage:
         o.insert("stage".into(), stage.into());
         o.insert("appearance".into(), "appearance.json".into());
     }
-    glb::write(&dir.join("mesh.glb"), mesh, face_uv, &png, Some(&serde_json::json!({ "im360": extras })))
+    let extras = serde_json::Value::Object([("im360".to_string(), extras)].into_iter().collect());
+    glb::write(&dir.join("mesh.glb"), mesh, face_uv, &png, Some(&extras))
 }
 
 /// Read back what `save` wrote: the mesh, its uvs and the appearance.

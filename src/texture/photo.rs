@@ -29,21 +29,23 @@ impl Default for LossWeights {
     }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct ComposeParams {
-    pub n_pixels: u32,
-    pub specular: u32,
-    pub _pad: [u32; 2],
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct ComposeParams {
+        pub n_pixels: u32,
+        pub specular: u32,
+        pub _pad: [u32; 2],
+    }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct GradParams {
-    pub n_pixels: u32,
-    pub l1_scale: f32,
-    pub ssim_scale: f32,
-    pub _pad: u32,
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct GradParams {
+        pub n_pixels: u32,
+        pub l1_scale: f32,
+        pub ssim_scale: f32,
+        pub _pad: u32,
+    }
 }
 
 pub struct PhotoCompose;

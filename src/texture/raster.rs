@@ -174,19 +174,20 @@ pub struct Fragments {
     pub frags: Vec<Fragment>,
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub world_from_cam: [[f32; 4]; 3],
-    pub center: [f32; 3],
-    pub lens: u32,
-    pub intrinsics: [f32; 4],
-    pub width: u32,
-    pub height: u32,
-    pub n_tris: u32,
-    pub tiles_x: u32,
-    pub tiles_per_layer: u32,
-    pub _pad: [u32; 3],
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Params {
+        pub world_from_cam: [[f32; 4]; 3],
+        pub center: [f32; 3],
+        pub lens: u32,
+        pub intrinsics: [f32; 4],
+        pub width: u32,
+        pub height: u32,
+        pub n_tris: u32,
+        pub tiles_x: u32,
+        pub tiles_per_layer: u32,
+        pub _pad: [u32; 3],
+    }
 }
 
 pub struct RasterMesh;

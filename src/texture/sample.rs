@@ -43,22 +43,23 @@ impl Texture {
     }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub n_pixels: u32,
-    pub width: u32,
-    pub height: u32,
-    pub channels: u32,
-    /// Values per fragment in the output (forward) or its gradient
-    /// (backward), the texture's channels first: a stride past `channels`
-    /// lets the lookup fill the front of a wider record, such as the
-    /// specular network's inputs.
-    pub stride: u32,
-    /// Mip levels in the texel buffer (1: bilinear, and no level of detail
-    /// is read).
-    pub levels: u32,
-    pub _pad: [u32; 2],
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Params {
+        pub n_pixels: u32,
+        pub width: u32,
+        pub height: u32,
+        pub channels: u32,
+        /// Values per fragment in the output (forward) or its gradient
+        /// (backward), the texture's channels first: a stride past `channels`
+        /// lets the lookup fill the front of a wider record, such as the
+        /// specular network's inputs.
+        pub stride: u32,
+        /// Mip levels in the texel buffer (1: bilinear, and no level of detail
+        /// is read).
+        pub levels: u32,
+        pub _pad: [u32; 2],
+    }
 }
 
 const IO: &[Access] = &[Access::Read, Access::Read, Access::Read, Access::ReadWrite, Access::Read];

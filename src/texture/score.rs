@@ -14,20 +14,21 @@ use anyhow::{bail, Result};
 /// Fixed-point units per unit of gradient magnitude times steradian-ish weight.
 pub const SCORE_SCALE: f32 = 1024.0;
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub width: u32,
-    /// The whole panorama's.
-    pub height: u32,
-    pub masked: u32,
-    pub tiles_x: u32,
-    pub tiles_per_layer: u32,
-    /// The band of rows the fragments are (all of them, unbanded).
-    pub first: u32,
-    pub rows: u32,
-    /// The first row of the panorama uploaded.
-    pub src_first: u32,
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Params {
+        pub width: u32,
+        /// The whole panorama's.
+        pub height: u32,
+        pub masked: u32,
+        pub tiles_x: u32,
+        pub tiles_per_layer: u32,
+        /// The band of rows the fragments are (all of them, unbanded).
+        pub first: u32,
+        pub rows: u32,
+        /// The first row of the panorama uploaded.
+        pub src_first: u32,
+    }
 }
 
 pub struct FaceViewScore;

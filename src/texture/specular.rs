@@ -41,17 +41,18 @@ pub fn init_weights(cfg: &MlpConfig, seed: u64) -> Vec<f32> {
     w
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub world_from_cam: [[f32; 4]; 3],
-    pub lens: u32,
-    pub width: u32,
-    pub height: u32,
-    pub stride: u32,
-    pub intrinsics: [f32; 4],
-    pub offset: u32,
-    pub _pad: [u32; 3],
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Params {
+        pub world_from_cam: [[f32; 4]; 3],
+        pub lens: u32,
+        pub width: u32,
+        pub height: u32,
+        pub stride: u32,
+        pub intrinsics: [f32; 4],
+        pub offset: u32,
+        pub _pad: [u32; 3],
+    }
 }
 
 pub struct ViewDirs;

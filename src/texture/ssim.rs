@@ -48,27 +48,29 @@ pub fn weights() -> [f32; 2 * RADIUS + 1] {
     std::array::from_fn(|k| (g[k] / s) as f32)
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct BlurParams {
-    pub width: u32,
-    pub height: u32,
-    /// vec4s per pixel (four planes each).
-    pub groups: u32,
-    /// 0: along rows, 1: along columns.
-    pub axis: u32,
-    pub weights: [[f32; 4]; 3],
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct BlurParams {
+        pub width: u32,
+        pub height: u32,
+        /// vec4s per pixel (four planes each).
+        pub groups: u32,
+        /// 0: along rows, 1: along columns.
+        pub axis: u32,
+        pub weights: [[f32; 4]; 3],
+    }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct MapParams {
-    pub n_pixels: u32,
-    pub c1: f32,
-    pub c2: f32,
-    /// The loss's weight of a counted window's SSIM, negated: SSIM enters
-    /// the loss as `w_ssim * (1 - S) / (3 * count)`.
-    pub coef_scale: f32,
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct MapParams {
+        pub n_pixels: u32,
+        pub c1: f32,
+        pub c2: f32,
+        /// The loss's weight of a counted window's SSIM, negated: SSIM enters
+        /// the loss as `w_ssim * (1 - S) / (3 * count)`.
+        pub coef_scale: f32,
+    }
 }
 
 pub struct SsimBlur;

@@ -27,6 +27,8 @@ pub enum Views {
 }
 
 #[derive(clap::Args, Clone, Debug, Serialize, Deserialize)]
+// Stages flatten each other's options: no clap group per struct.
+#[group(skip)]
 #[serde(default, rename_all = "kebab-case")]
 pub struct Options {
     /// Training steps

@@ -5,7 +5,7 @@ use super::{image_identity, pairs_file, stem, Options};
 use crate::io::write_atomic;
 use crate::scene::camera::Pose;
 use crate::scene::capture::Capture;
-use crate::sfm::external::{PairMatches, PixelMatch};
+use crate::scene::matches::{PairMatches, PixelMatch};
 use crate::sfm::matcher::PairResult;
 use crate::sfm::pair_cache::file_identity;
 use crate::sfm::tracks::{self, TrackStats};

@@ -31,6 +31,8 @@ const PAIR_BATCHES: std::ops::RangeInclusive<i64> = 1..=64;
 const STRIDES: std::ops::RangeInclusive<i64> = 1..=2;
 
 #[derive(clap::Args, Clone, Debug, Serialize, Deserialize)]
+// Stages flatten each other's options: no clap group per struct.
+#[group(skip)]
 #[serde(default, rename_all = "kebab-case")]
 pub struct Options {
     /// FILE (nameA nameB per line), `exhaustive`, or `auto` [default: CAPTURE/pairs.txt if present, else exhaustive].

@@ -7,7 +7,7 @@ use super::{stem, Options};
 use crate::eval::matches::{covisibility, quartiles, MatchScore, PairTruth};
 use crate::scene::camera::Erp;
 use crate::scene::capture::{gt::GroundTruth, Capture};
-use crate::sfm::external::PairMatches;
+use crate::scene::matches::PairMatches;
 use crate::sfm::pairs::{self, Shard};
 use crate::sfm::tracks::TrackStats;
 use crate::timing::Table;

@@ -37,13 +37,22 @@ impl Config {
         if let Some(k) = t.keys().find(|k| !STAGES.contains(&k.as_str())) {
             bail!("[{k}] is no stage of `run` (tables: {})", STAGES.join(", "));
         }
-        Ok(Config {
+        let c = Config {
             scene: table(&t, "scene")?,
             sfm: table(&t, "sfm")?,
             geometry: table(&t, "geometry")?,
             texture: table(&t, "texture")?,
             path: None,
-        })
+        };
+        c.validate()?;
+        Ok(c)
+    }
+
+    /// Every stage's values, as each stage checks them when it starts.
+    pub fn validate(&self) -> Result<()> {
+        self.sfm.validate().context("[sfm]")?;
+        self.geometry.validate().context("[geometry]")?;
+        self.texture.validate().context("[texture]")
     }
 }
 

@@ -90,9 +90,7 @@ pub fn run(ctx: &Context, source: &Source, config: &Config, o: &Options) -> Resu
     let started = Instant::now();
     let out = ctx.out();
     // Every stage's options before the first runs.
-    config.sfm.validate()?;
-    config.geometry.validate()?;
-    config.texture.validate()?;
+    config.validate()?;
     let capture = match source {
         Source::Capture(c) => c.clone(),
         Source::Preset(_) => out.join("capture"),

@@ -38,6 +38,8 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 #[derive(clap::Args, Clone, Debug, Serialize, Deserialize)]
+// Stages flatten each other's options: no clap group per struct.
+#[group(skip)]
 #[serde(default, rename_all = "kebab-case")]
 pub struct Options {
     /// The mesh to texture instead of OUT/geometry/mesh.ply (such as a

@@ -12,6 +12,7 @@
 //! `wgsl/common/erp.wgsl` and `wgsl/common/cube.wgsl`.
 
 pub mod cube;
+pub mod epipolar;
 pub mod erp;
 pub mod pinhole;
 pub mod pose;

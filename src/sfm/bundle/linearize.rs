@@ -51,21 +51,23 @@ pub fn upper(n: usize, i: usize, j: usize) -> usize {
     i * n - i * (i + 1) / 2 + j
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct LinearizeParams {
-    /// Invocations: slots / `RUN`.
-    pub lanes: u32,
-    pub soft_l1: u32,
-    pub scale: f32,
-    pub _pad: u32,
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct LinearizeParams {
+        /// Invocations: slots / `RUN`.
+        pub lanes: u32,
+        pub soft_l1: u32,
+        pub scale: f32,
+        pub _pad: u32,
+    }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct ReduceParams {
-    pub segments: u32,
-    pub _pad: [u32; 3],
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct ReduceParams {
+        pub segments: u32,
+        pub _pad: [u32; 3],
+    }
 }
 
 #[repr(C)]

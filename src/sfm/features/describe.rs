@@ -11,16 +11,17 @@ use std::f32::consts::{PI, TAU};
 
 pub const NO_ANGLE: f32 = -100.0;
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub width: u32,
-    pub height: u32,
-    pub count: u32,
-    /// 1: every pixel of the descriptor window's bounding square, as the
-    /// CPU reference visits them; 0: only each row's span that can fall in
-    /// the turned window (the same sums, half the pixels).
-    pub whole_window: u32,
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Params {
+        pub width: u32,
+        pub height: u32,
+        pub count: u32,
+        /// 1: every pixel of the descriptor window's bounding square, as the
+        /// CPU reference visits them; 0: only each row's span that can fall in
+        /// the turned window (the same sums, half the pixels).
+        pub whole_window: u32,
+    }
 }
 
 pub struct SiftDescribe;

@@ -9,25 +9,26 @@ use super::planes::{GpuPlanes, Planes};
 use crate::gpu::{self, Access, GpuContext, Kernel, KernelSpec, Workgroups};
 use anyhow::{bail, Result};
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct Params {
-    pub width: u32,
-    pub height: u32,
-    pub layers: u32,
-    pub octave: u32,
-    pub level: u32,
-    pub scales: u32,
-    pub border: u32,
-    pub max_keypoints: u32,
-    pub sigma0: f32,
-    pub contrast: f32,
-    pub edge: f32,
-    /// `DogCandidates`: runs of `CANDIDATE_RUN` pixels per row inside the border.
-    pub runs: u32,
-    /// `DogExtrema`: how many pixels `DogCandidates` listed.
-    pub candidates: u32,
-    pub _pad: [u32; 3],
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct Params {
+        pub width: u32,
+        pub height: u32,
+        pub layers: u32,
+        pub octave: u32,
+        pub level: u32,
+        pub scales: u32,
+        pub border: u32,
+        pub max_keypoints: u32,
+        pub sigma0: f32,
+        pub contrast: f32,
+        pub edge: f32,
+        /// `DogCandidates`: runs of `CANDIDATE_RUN` pixels per row inside the border.
+        pub runs: u32,
+        /// `DogExtrema`: how many pixels `DogCandidates` listed.
+        pub candidates: u32,
+        pub _pad: [u32; 3],
+    }
 }
 
 /// Pixels per `DogCandidates` invocation (`RUN` in the shader).

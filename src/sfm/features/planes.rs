@@ -65,15 +65,16 @@ impl GpuPlanes {
 
 // ---- gray_from_rgba8 -------------------------------------------------------
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct GrayParams {
-    pub width: u32,
-    pub height: u32,
-    pub layers: u32,
-    pub tiles_x: u32,
-    pub tiles_per_layer: u32,
-    pub _pad: [u32; 3],
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct GrayParams {
+        pub width: u32,
+        pub height: u32,
+        pub layers: u32,
+        pub tiles_x: u32,
+        pub tiles_per_layer: u32,
+        pub _pad: [u32; 3],
+    }
 }
 
 pub struct GrayFromRgba8;
@@ -123,17 +124,18 @@ pub const MAX_RADIUS: usize = 31;
 pub const BLUR_RUN: usize = 32;
 const BLUR_GROUP: u32 = 64;
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct BlurParams {
-    pub width: u32,
-    pub height: u32,
-    pub layers: u32,
-    pub axis: u32,
-    pub radius: u32,
-    pub runs: u32,
-    pub _pad: [u32; 2],
-    pub weights: [f32; 32],
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct BlurParams {
+        pub width: u32,
+        pub height: u32,
+        pub layers: u32,
+        pub axis: u32,
+        pub radius: u32,
+        pub runs: u32,
+        pub _pad: [u32; 2],
+        pub weights: [f32; 32],
+    }
 }
 
 pub struct GaussianBlur;
@@ -241,17 +243,18 @@ pub fn blur_cpu(src: &Planes, sigma: f32) -> Result<Planes> {
 
 // ---- downsample2 -----------------------------------------------------------
 
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct DownParams {
-    pub src_width: u32,
-    pub src_height: u32,
-    pub width: u32,
-    pub height: u32,
-    pub layers: u32,
-    pub tiles_x: u32,
-    pub tiles_per_layer: u32,
-    pub _pad: u32,
+crate::uniform! {
+    #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+    pub struct DownParams {
+        pub src_width: u32,
+        pub src_height: u32,
+        pub width: u32,
+        pub height: u32,
+        pub layers: u32,
+        pub tiles_x: u32,
+        pub tiles_per_layer: u32,
+        pub _pad: u32,
+    }
 }
 
 pub struct Downsample2;

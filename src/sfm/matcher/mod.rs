@@ -5,7 +5,6 @@
 mod batch;
 
 use super::dense::{self, DenseOptions};
-use super::external::PixelMatch;
 use super::features::Features;
 use super::homography;
 use super::matching::{self, Descriptors};
@@ -14,6 +13,7 @@ use super::upright::{self, UprightOptions};
 use crate::gpu::GpuContext;
 use crate::raster::Raster;
 use crate::scene::camera::{Erp, Pose};
+use crate::scene::matches::PixelMatch;
 use anyhow::Result;
 use glam::DVec3;
 
@@ -400,7 +400,7 @@ fn upright_peaks(u1: &[DVec3], u2: &[DVec3], o: &MatcherOptions, min_inliers: us
 /// The sparse geometry the upright scan's peaks stand for, best first.
 fn from_peaks(peaks: &[upright::UprightPose]) -> Option<TwoView> {
     peaks.first().map(|best| TwoView {
-        e: super::epipolar::essential(&best.pose),
+        e: crate::scene::camera::epipolar::essential(&best.pose),
         pose: best.pose,
         inliers: best.inliers.clone(),
         num_inliers: best.num_inliers,
@@ -503,9 +503,10 @@ enum Plan<'a> {
 
 /// The debug line of a candidate's sparse support.
 fn log_sparse_support(start: &Pose, u1: &[DVec3], u2: &[DVec3], i1: &[DVec3], i2: &[DVec3], threshold_deg: f64) {
-    let e = super::epipolar::essential(start);
-    let th2 = super::epipolar::sin2_threshold(threshold_deg);
-    let mut errs: Vec<f64> = u1.iter().zip(u2).map(|(a, b)| super::essential::sin2_error(&e, *a, *b)).filter(|&x| x < th2).collect();
+    let e = crate::scene::camera::epipolar::essential(start);
+    let th2 = crate::scene::camera::epipolar::sin2_threshold(threshold_deg);
+    let mut errs: Vec<f64> =
+        u1.iter().zip(u2).map(|(a, b)| crate::scene::camera::epipolar::sin2_error(&e, *a, *b)).filter(|&x| x < th2).collect();
     errs.sort_by(|a, b| a.total_cmp(b));
     let msac: f64 = errs.iter().sum::<f64>() + (u1.len() - errs.len()) as f64 * th2;
     let ep1 = -(start.rotation.transpose() * start.translation).normalize();
@@ -513,7 +514,7 @@ fn log_sparse_support(start: &Pose, u1: &[DVec3], u2: &[DVec3], i1: &[DVec3], i2
     let far = u1
         .iter()
         .zip(u2)
-        .filter(|(a, b)| super::essential::sin2_error(&e, **a, **b) < th2)
+        .filter(|(a, b)| crate::scene::camera::epipolar::sin2_error(&e, **a, **b) < th2)
         .filter(|(a, b)| a.dot(ep1).abs() < 15f64.to_radians().cos() && b.dot(ep2).abs() < 15f64.to_radians().cos())
         .count();
     let front = super::essential::count_in_front(start, i1, i2);
@@ -527,7 +528,7 @@ fn log_sparse_support(start: &Pose, u1: &[DVec3], u2: &[DVec3], i1: &[DVec3], i2
 
 /// Which correspondences `pose` explains within `threshold_deg`.
 fn agreeing(pose: &Pose, u1: &[DVec3], u2: &[DVec3], threshold_deg: f64) -> Vec<bool> {
-    super::epipolar::inliers(pose, u1, u2, super::epipolar::sin2_threshold(threshold_deg))
+    crate::scene::camera::epipolar::inliers(pose, u1, u2, crate::scene::camera::epipolar::sin2_threshold(threshold_deg))
 }
 
 /// The upright poses among `candidates`, duplicates (within 2 degrees)

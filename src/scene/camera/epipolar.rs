@@ -24,16 +24,29 @@ pub fn angular_error_deg(e: &DMat3, u1: DVec3, u2: DVec3) -> f64 {
 }
 
 /// An angular threshold in degrees as the squared sine the scorers compare
-/// against (`essential::sin2_error`, the `th2` of `inliers`).
+/// against (`crate::scene::camera::epipolar::sin2_error`, the `th2` of `inliers`).
 pub fn sin2_threshold(deg: f64) -> f64 {
     deg.to_radians().sin().powi(2)
 }
 
 /// Which correspondences `rel` explains: squared sine of the angular
-/// epipolar error below `th2` (see `essential::sin2_error`).
+/// epipolar error below `th2` (see `sin2_error`).
 pub fn inliers(rel: &Pose, u1: &[DVec3], u2: &[DVec3], th2: f64) -> Vec<bool> {
     let e = essential(rel);
-    u1.iter().zip(u2).map(|(a, b)| super::essential::sin2_error(&e, *a, *b) < th2).collect()
+    u1.iter().zip(u2).map(|(a, b)| sin2_error(&e, *a, *b) < th2).collect()
+}
+
+/// Squared sine of the symmetric angular epipolar error: the larger of the
+/// angles of `u2` to the epipolar plane of `u1`, and of `u1` to that of `u2`.
+pub fn sin2_error(e: &DMat3, u1: DVec3, u2: DVec3) -> f64 {
+    let l2 = *e * u1;
+    let l1 = e.transpose() * u2;
+    let r = u2.dot(l2);
+    let (n2, n1) = (l2.length_squared(), l1.length_squared());
+    if n2 < 1e-300 || n1 < 1e-300 {
+        return 1.0;
+    }
+    (r * r / n2.min(n1) / (u1.length_squared() * u2.length_squared())).min(1.0)
 }
 
 #[cfg(test)]

@@ -1,0 +1,422 @@
+//! The stages called from Rust, as a library user calls them: options from
+//! their defaults or a config table, typed reports, and errors as values.
+
+use im360::pipeline::{geometry, matches, options, run, scene, sfm, texture, Context};
+use im360::scene::capture::Capture;
+use std::path::{Path, PathBuf};
+
+/// A scratch folder for one test, removed when the test passes.
+struct Scratch(PathBuf);
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
+
+fn tmp(tag: &str) -> Scratch {
+    let d = std::env::temp_dir().join(format!("im360-pipeline-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    Scratch(d)
+}
+
+/// A preset's capture, generated into `dir`, with these views only (all when empty).
+fn generate(dir: &Path, preset: &str, views: &[&str], width: Option<u32>) -> Capture {
+    let o = scene::Options { views: views.iter().map(|v| v.to_string()).collect(), width, ..Default::default() };
+    let r = scene::run(&Context::new(dir), &scene::Spec::Preset(preset), &o).unwrap();
+    assert_eq!(r.capture, dir);
+    Capture::open(dir).unwrap()
+}
+
+/// The clap long names of `T`'s flags.
+fn flags<T: clap::Args>() -> Vec<String> {
+    let cmd = T::augment_args(clap::Command::new("t"));
+    let mut v: Vec<String> = cmd.get_arguments().filter_map(|a| a.get_long().map(String::from)).collect();
+    v.sort();
+    v
+}
+
+fn keys<T: serde::Serialize + Default>() -> Vec<String> {
+    let mut v = options::keys::<T>();
+    v.sort();
+    v
+}
+
+#[test]
+fn every_config_key_is_its_flag_and_every_default_is_the_flags() {
+    // A config key is the stage's long flag without the dashes, for every option.
+    assert_eq!(keys::<matches::Options>(), flags::<matches::Options>());
+    assert_eq!(keys::<sfm::Options>(), flags::<sfm::Options>());
+    assert_eq!(keys::<geometry::Options>(), flags::<geometry::Options>());
+    assert_eq!(keys::<texture::Options>(), flags::<texture::Options>());
+    assert_eq!(keys::<scene::Options>(), flags::<scene::Options>());
+    // An empty table is the defaults, which are the flags' own.
+    let empty = toml::Table::new();
+    let g: geometry::Options = options::from_table(&empty).unwrap();
+    assert_eq!(format!("{g:?}"), format!("{:?}", geometry::Options::default()));
+    assert_eq!((g.iterations, g.rays, g.prior_settings.width), (1000, 1024, 384));
+    let s: sfm::Options = options::from_table(&"pair-batch = 3\nratio = 0.7\nrematch = true".parse().unwrap()).unwrap();
+    assert_eq!((s.matching.pair_batch, s.matching.ratio, s.rematch), (3, 0.7, true));
+    // Integers where a float is wanted, and a shard as the flag spells it.
+    let m: matches::Options = options::from_table(&"ransac-deg = 1\nshard = \"1/4\"".parse().unwrap()).unwrap();
+    assert_eq!((m.ransac_deg, m.shard.map(|s| (s.index, s.count))), (1.0, Some((1, 4))));
+}
+
+#[test]
+fn a_config_is_checked_whole_before_any_stage() {
+    let c = run::Config::parse("[geometry]\niterations = 150\nprior-width = 128\n[texture]\ndiffuse-only = true\n").unwrap();
+    assert_eq!((c.geometry.iterations, c.geometry.prior_settings.width, c.texture.diffuse_only), (150, 128, true));
+    assert_eq!(c.sfm.matching.pair_batch, sfm::Options::default().matching.pair_batch);
+    for (text, says) in [
+        ("[texture]\niteratons = 5\n", "unknown key `iteratons`"),
+        ("[sfm]\nmin-inliers = \"many\"\n", "min-inliers"),
+        ("[textures]\niterations = 5\n", "no stage"),
+        ("[geometry]\ncapture = \"x\"\n", "sets this itself"),
+        ("[geometry]\nshard = \"0/2\"\n", "unknown key `shard`"),
+        ("[geometry\n", "not TOML"),
+        ("geometry = 3\n", "must be a table"),
+        ("[sfm]\nshard = \"2/2\"\n", "INDEX/COUNT"),
+        ("[sfm]\nshard = \"0/2\"\n", "[sfm]: --shard 0/2: sharding is for `im360-gpu match`"),
+        ("[texture]\nsupersample = 0\n", "[texture]: --supersample 0"),
+    ] {
+        let e = format!("{:#}", run::Config::parse(text).unwrap_err());
+        assert!(e.contains(says), "{text:?}: {e}");
+    }
+    // Values a stage would refuse late are refused by its options' check.
+    let g = geometry::Options { beta_end: -1.0, ..Default::default() };
+    assert!(g.validate().unwrap_err().to_string().contains("--beta-end"));
+    let m = matches::Options { pair_batch: 65, ..Default::default() };
+    assert!(m.validate().unwrap_err().to_string().contains("1 to 64"));
+    let t = texture::Options { supersample: 9, ..Default::default() };
+    assert!(t.validate().unwrap_err().to_string().contains("--supersample 9"));
+}
+
+/// The rotation and translation-direction errors, degrees, of the one
+/// verified pair in `out/two_view.json` against `capture/gt.json`.
+fn only_pair_error(capture: &Path, out: &Path) -> (f64, f64) {
+    let gt = im360::scene::capture::gt::GroundTruth::load(&capture.join("gt.json")).unwrap();
+    let pose_of = |name: &str| gt.images.iter().find(|i| i.name == name).unwrap_or_else(|| panic!("{name} not in gt.json")).pose();
+    let pairs: Vec<matches::files::TwoView> = serde_json::from_slice(&std::fs::read(out.join("two_view.json")).unwrap()).unwrap();
+    assert_eq!(pairs.len(), 1, "{pairs:?}");
+    let est = pairs[0].b_from_a.pose();
+    let truth = im360::scene::camera::relative(&pose_of(&pairs[0].a), &pose_of(&pairs[0].b));
+    (est.rotation_angle_to(&truth).to_degrees(), est.translation.angle_between(truth.translation).to_degrees())
+}
+
+/// The real ZInD pair of `../shared/data/real` (or `$IM360_REAL_DATA`):
+/// two levelled photos of a home 5 m apart, mostly white walls, whose
+/// half-turn mirror pose out-matches the truth on sparse and dense counts.
+/// `sfm` must find the true relative pose within the data's own targets
+/// (rotation 2 degrees, translation direction 5). Skipped where the data is
+/// not there, unless `IM360_REQUIRE_REAL_DATA` is set.
+#[test]
+fn sfm_finds_the_true_relative_pose_of_the_real_zind_pair() {
+    let data = std::env::var_os("IM360_REAL_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/real"))
+        .join("zind_pair");
+    if !data.join("gt.json").is_file() {
+        assert!(std::env::var_os("IM360_REQUIRE_REAL_DATA").is_none(), "IM360_REQUIRE_REAL_DATA is set but {} is missing", data.display());
+        eprintln!("{}: not there, the real pair is not tested", data.display());
+        return;
+    }
+    let out = tmp("zind");
+    let r = sfm::run(&Context::new(&out.0), &Capture::open(&data).unwrap(), &sfm::Options::default()).unwrap();
+    let (rotation, direction) = only_pair_error(&data, &out.0);
+    assert!(rotation < 2.0 && direction < 5.0, "rotation off by {rotation:.2} deg, direction by {direction:.2} deg");
+    // Both images end in one model.
+    assert_eq!((r.registered, r.images, r.models.len()), (2, 2, 1), "{r:?}");
+    assert_eq!(r.matching.as_ref().map(|m| m.verified_pairs), Some(1));
+}
+
+/// `office`'s doorway into office_w2 (pano_006 in the corridor, pano_017
+/// inside; 9 sparse inliers): the sparse start pose is 0.9 degrees of
+/// rotation and 5 of direction off, too far for the dense matches it sweeps
+/// to fit one pose within 0.5 degrees, and without the pair the office is
+/// a separate model. The dense matcher's 1.5-degree first-round fallback
+/// verifies it; with the fallback off it is not verified. Its direction
+/// stays 4.8 degrees off (the baseline's elevation: the door frames what
+/// the two share), so the bound is 8 degrees, far from a mirror pose's.
+#[test]
+fn sfm_verifies_a_thin_doorway_pair_whose_sparse_pose_is_rough() {
+    let d = tmp("doorway");
+    let cap = generate(&d.0.join("cap"), "office", &["pano_006", "pano_017"], None);
+    // The second try for thin pairs verifies this pair too; it is off here
+    // so that the test is the fallback's.
+    let mut off = sfm::Options::default();
+    (off.matching.dense_fallback_deg, off.matching.thin_scan_min) = (0.0, 0);
+    let e = sfm::run(&Context::new(d.0.join("off")), &cap, &off).unwrap_err();
+    assert!(format!("{e:#}").contains("no pair of images was verified"), "{e:#}");
+    let out = d.0.join("on");
+    let r = sfm::run(&Context::new(&out), &cap, &sfm::Options::default()).unwrap();
+    assert_eq!(r.registered, 2);
+    let (rotation, direction) = only_pair_error(&cap.root, &out);
+    assert!(rotation < 2.0 && direction < 8.0, "rotation off by {rotation:.2} deg, direction by {direction:.2} deg");
+}
+
+/// `office_w4`'s only link to the corridor (pano_011 in the corridor,
+/// pano_029 inside): 8 of its 44 sparse matches are true, so no upright
+/// peak reaches the scan's 10 inliers and the first try offers no
+/// candidate; without the pair office_w4 is a separate model. The pair
+/// joins two parts of the pair graph, so it gets the second try (peaks of
+/// 8, dense threshold 0.7 degrees), which verifies it: the true pose's
+/// dense support is 2.0 times the next candidate's (a pose 109 degrees
+/// away). Its pose is 2.1 degrees of rotation and 8.0 of direction off
+/// (the matches crowd the door frame), so the bounds are 4 and 12, far
+/// from every other candidate.
+#[test]
+fn sfm_verifies_a_doorway_pair_with_eight_true_sparse_matches_on_a_second_try() {
+    let d = tmp("thin_doorway");
+    let cap = generate(&d.0.join("cap"), "office", &["pano_011", "pano_029"], None);
+    let mut off = sfm::Options::default();
+    off.matching.thin_scan_min = 0;
+    let e = sfm::run(&Context::new(d.0.join("off")), &cap, &off).unwrap_err();
+    assert!(format!("{e:#}").contains("no pair of images was verified"), "{e:#}");
+    let out = d.0.join("on");
+    let r = sfm::run(&Context::new(&out), &cap, &sfm::Options::default()).unwrap();
+    assert_eq!(r.matching.as_ref().map(|m| m.verified_on_second_try), Some(1), "{r:?}");
+    let pairs: Vec<matches::files::TwoView> = serde_json::from_slice(&std::fs::read(out.join("two_view.json")).unwrap()).unwrap();
+    assert!(pairs[0].second_try, "{pairs:?}");
+    let (rotation, direction) = only_pair_error(&cap.root, &out);
+    assert!(rotation < 4.0 && direction < 12.0, "rotation off by {rotation:.2} deg, direction by {direction:.2} deg");
+}
+
+/// Every file of `dir` (recursively) by its path under `dir`, with its bytes.
+fn tree_bytes(dir: &Path) -> std::collections::BTreeMap<PathBuf, Vec<u8>> {
+    let mut out = std::collections::BTreeMap::new();
+    let mut todo = vec![dir.to_path_buf()];
+    while let Some(d) = todo.pop() {
+        for e in std::fs::read_dir(&d).unwrap().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                todo.push(p);
+            } else {
+                out.insert(p.strip_prefix(dir).unwrap().to_path_buf(), std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    out
+}
+
+fn matched(ctx: &Context, cap: &Capture, o: &matches::Options) -> matches::Outcome {
+    matches::run(ctx, cap, o).unwrap()
+}
+
+#[test]
+fn match_in_three_shards_and_other_pair_batches_then_one_run_equals_an_unsharded_run_byte_for_byte() {
+    let d = tmp("shards");
+    let cap = generate(&d.0.join("cap"), "tiny", &[], Some(256));
+    let whole = d.0.join("whole");
+    let defaults = matches::Options::default();
+    let matches::Outcome::Matched(w) = matched(&Context::new(&whole), &cap, &defaults) else { panic!("no shard asked for") };
+    assert!(w.verified_pairs >= 4, "{w:?}");
+    let sharded = Context::new(d.0.join("sharded"));
+    // Each shard with its own batch of pairs per dispatch (the whole run's
+    // is 8): a pair's result does not depend on the pairs matched with it.
+    for (i, batch) in [1, 3, 2].into_iter().enumerate() {
+        let o = matches::Options { shard: Some(format!("{i}/3").parse().unwrap()), pair_batch: batch, ..defaults.clone() };
+        let matches::Outcome::Shard(r) = matched(&sharded, &cap, &o) else { panic!("a shard writes only its cache entries") };
+        // The tiny capture's pairs.txt has 10 pairs: shards of 4, 3 and 3.
+        assert_eq!((r.matched, r.pairs, r.reused), ([4, 3, 3][i], 10, 0), "{r:?}");
+        assert!(!sharded.out().join("match_report.json").exists(), "a shard writes only its cache entries");
+    }
+    assert_eq!(std::fs::read_dir(sharded.out().join("pair_cache")).unwrap().count(), 10 + 1, "10 entries and key.txt");
+    let matches::Outcome::Matched(_) = matched(&sharded, &cap, &defaults) else { panic!("no shard asked for") };
+    let (a, b) = (tree_bytes(&whole), tree_bytes(sharded.out()));
+    let outputs = |t: &std::collections::BTreeMap<PathBuf, Vec<u8>>| -> Vec<PathBuf> {
+        t.keys()
+            .filter(|p| !p.starts_with("pair_cache") && !p.starts_with("feature_cache") && !p.ends_with("match_report.json"))
+            .cloned()
+            .collect()
+    };
+    assert_eq!(outputs(&a), outputs(&b));
+    for p in outputs(&a) {
+        assert!(a[&p] == b[&p], "{} differs between the sharded and the unsharded run", p.display());
+    }
+    // Shards that could not keep their work are refused before any work.
+    let fresh = matches::Options { shard: Some("0/2".parse().unwrap()), fresh: true, ..defaults.clone() };
+    assert!(matches::run(&Context::new(d.0.join("bad")), &cap, &fresh).err().unwrap().to_string().contains("--fresh"));
+    // (The unsharded run added its second tries' entries.)
+    let entries = || std::fs::read_dir(sharded.out().join("pair_cache")).unwrap().count();
+    let before = entries();
+    let other = matches::Options { shard: Some("0/2".parse().unwrap()), ratio: 0.7, ..defaults.clone() };
+    let e = matches::run(&sharded, &cap, &other).err().unwrap();
+    assert!(format!("{e:#}").contains("made with other options"), "{e:#}");
+    assert_eq!(entries(), before, "the refusal removed nothing");
+    let s = sfm::Options { matching: matches::Options { shard: Some("0/2".parse().unwrap()), ..defaults }, ..Default::default() };
+    assert!(sfm::run(&sharded, &cap, &s).unwrap_err().to_string().contains("sharding is for `im360-gpu match`"));
+}
+
+/// Small geometry options: a few steps of few rays on a coarse grid.
+fn small_geometry(iterations: usize, levels: u32) -> geometry::Options {
+    geometry::Options { iterations, rays: 64, samples: 16, face_size: 16, log2_table: 12, voxel: 0.1, levels, ..Default::default() }
+}
+
+#[test]
+fn geometry_trains_on_ground_truth_poses_writes_a_mesh_and_resumes() {
+    use im360::pipeline::posed::Poses;
+    let d = tmp("geometry");
+    let cap = generate(&d.0.join("tiny"), "tiny", &[], Some(64));
+    let ctx = Context::new(d.0.join("out"));
+    // The capture's own depth/ and normals/ are priors in the documented layout.
+    let first = geometry::Options {
+        priors: Some(cap.root.clone()),
+        checkpoint_every: 3,
+        ssi_weight: 0.1,
+        patch: 4,
+        occupancy: true,
+        occupancy_warmup: 2,
+        occupancy_every: 2,
+        occupancy_res: 16,
+        ..small_geometry(6, 4)
+    };
+    let r = geometry::run(&ctx, &cap, Poses::Gt, &first).unwrap();
+    assert_eq!(r.iterations, 6, "{r:?}");
+    // Six 16x16 faces per panorama, the paper's views.
+    assert_eq!(r.rays % (6 * 16 * 16), 0, "{r:?}");
+    assert!(r.views.starts_with("Cube"), "{r:?}");
+    for loss in [r.final_depth_l1, r.final_depth_ssi, r.final_normal] {
+        assert!(loss.unwrap() > 0.0, "{r:?}");
+    }
+    assert!(r.occupied_fraction.is_some_and(|f| f > 0.0 && f <= 1.0), "{r:?}");
+    let written: serde_json::Value = serde_json::from_slice(&std::fs::read(ctx.out().join("geometry/report.json")).unwrap()).unwrap();
+    assert_eq!(written["iterations"], 6);
+    assert_eq!(im360::export::ply::read(&r.mesh).unwrap().faces.len(), r.faces);
+    // A longer run resumes from the checkpoint at step 6: two more steps.
+    let longer = geometry::Options { priors: Some(cap.root.clone()), ..small_geometry(8, 4) };
+    let r = geometry::run(&ctx, &cap, Poses::Gt, &longer).unwrap();
+    assert_eq!(r.iterations, 8);
+    // Another configuration does not resume silently.
+    let e = geometry::run(&ctx, &cap, Poses::Gt, &geometry::Options { no_priors: true, ..small_geometry(8, 3) }).unwrap_err();
+    assert!(format!("{e:#}").contains("cannot resume") && format!("{e:#}").contains("--force"), "{e:#}");
+    // Without a model or with a missing prior: an error saying what to do.
+    let e = geometry::run(&Context::new(d.0.join("none")), &cap, Poses::Sfm, &small_geometry(8, 4)).unwrap_err();
+    assert!(format!("{e:#}").contains("run `im360-gpu sfm` first, or pass --gt"), "{e:#}");
+    let missing = geometry::Options { force: true, priors: Some(d.0.clone()), ..small_geometry(8, 4) };
+    assert!(format!("{:#}", geometry::run(&ctx, &cap, Poses::Gt, &missing).unwrap_err()).contains("no depth prior for"));
+    // Numbers that would only fail after the training are refused first.
+    for (o, says) in [
+        (geometry::Options { beta_end: 0.0, ..small_geometry(8, 4) }, "must both be positive"),
+        (geometry::Options { focus_width: -1.0, ..small_geometry(8, 4) }, "--focus-width must be a positive number"),
+        (geometry::Options { lr: f32::NAN, ..small_geometry(8, 4) }, "--lr must be a positive number"),
+        (geometry::Options { normal_weight: -0.5, ..small_geometry(8, 4) }, "--normal-weight must be zero or positive"),
+    ] {
+        let e = geometry::run(&ctx, &cap, Poses::Gt, &geometry::Options { force: true, ..o }).unwrap_err();
+        assert!(e.to_string().contains(says), "{e:#}");
+    }
+}
+
+#[test]
+fn priors_by_multi_view_stereo_are_written_scored_and_used_by_geometry() {
+    use im360::pipeline::{posed::Poses, priors};
+    let d = tmp("priors");
+    let cap = generate(&d.0.join("tiny"), "tiny", &[], Some(128));
+    let ctx = Context::new(d.0.join("out"));
+    let r = priors::run(&ctx, &cap, Poses::Gt, &priors::Options::default()).unwrap();
+    assert!(!r.views.is_empty() && (r.width, r.height) == (128, 64), "{r:?}");
+    for v in &r.views {
+        let stem = v.name.trim_end_matches(".png");
+        let (w, h, z) = im360::export::exr::read_channel(&ctx.out().join("priors/depth").join(format!("{stem}.exr")), "Z").unwrap();
+        assert_eq!((w, h), (128, 64));
+        assert_eq!(z.iter().filter(|d| **d > 0.0).count(), v.stereo_pixels + v.planar_pixels + v.sparse_pixels);
+        assert!(ctx.out().join("priors/normals").join(format!("{stem}.exr")).is_file());
+    }
+    // Measured on this 128-wide scene: 45% complete, 20% within 2% (a
+    // random depth would put about 1% there).
+    let acc = r.mean_accuracy.unwrap();
+    assert!(acc.completeness > 0.2 && acc.within_2pct > 0.1 && acc.median_abs < 1.0, "{acc:?}");
+    // geometry finds them in OUT/priors and does not make them again.
+    let before = std::fs::metadata(ctx.out().join("priors/report.json")).unwrap().modified().unwrap();
+    let o = geometry::Options {
+        iterations: 2,
+        rays: 32,
+        samples: 8,
+        views: geometry::Views::Erp,
+        ray_width: 32,
+        levels: 2,
+        log2_table: 10,
+        voxel: 0.2,
+        ..Default::default()
+    };
+    let g = geometry::run(&ctx, &cap, Poses::Gt, &o).unwrap();
+    assert!(g.priors.as_deref().unwrap().ends_with("priors"), "{g:?}");
+    assert_eq!(std::fs::metadata(ctx.out().join("priors/report.json")).unwrap().modified().unwrap(), before);
+}
+
+#[test]
+fn texture_bakes_the_ground_truth_mesh_scores_held_out_views_and_renders_it() {
+    use im360::pipeline::{posed::Poses, render};
+    let d = tmp("texture");
+    let cap = generate(&d.0.join("tiny"), "tiny", &[], Some(128));
+    let ctx = Context::new(d.0.join("out"));
+    let mesh = cap.root.join("mesh_gt.ply");
+    let o = texture::Options {
+        mesh: Some(mesh.clone()),
+        atlas_size: 256,
+        level: true,
+        iterations: 24,
+        view_size: Some(32),
+        ablation: true,
+        ..Default::default()
+    };
+    let r = texture::run(&ctx, &cap, Poses::Gt, &o).unwrap();
+    assert!(r.charts >= 6 && r.faces_without_view == 0, "{r:?}");
+    assert!(r.seam_levelling.is_some(), "{r:?}");
+    // Both held-out views rendered and scored: the exact mesh and poses
+    // give a close likeness even at 128 x 64.
+    assert_eq!(r.test_views.len(), 2, "{r:?}");
+    assert!(r.test_psnr.unwrap() > 20.0, "{r:?}");
+    let dir = ctx.out().join("texture");
+    for f in ["mesh.glb", "mesh.obj", "mesh.mtl", "atlas.png", "renders/test_000.png", "appearance.json", "diffuse.exr", "specular.exr"] {
+        assert!(dir.join(f).is_file(), "{f} missing");
+    }
+    // The ablation: the initial texture, diffuse-only and diffuse + specular
+    // optimisations, each scored; the last is the model written.
+    assert_eq!(r.model, "diffuse_specular");
+    for stage in ["texrecon", "diffuse", "diffuse_specular"] {
+        assert!(r.stages[stage].test_psnr.unwrap() > 15.0, "{stage}: {r:?}");
+    }
+    let opt = r.stages["diffuse_specular"].optimisation.as_ref().unwrap();
+    assert!(opt.iterations == 24 && opt.iterations_per_second > 0.0 && opt.loss.len() == 1, "{opt:?}");
+    assert_eq!(image::open(dir.join("atlas.png")).unwrap().width(), 256);
+    let g = gltf::Gltf::open(dir.join("mesh.glb")).unwrap();
+    assert!(g.materials().next().unwrap().pbr_metallic_roughness().base_color_texture().is_some());
+    // `render` reads the model back and draws it from a test view's pose,
+    // as a panorama and as a pinhole view.
+    let gt = im360::scene::capture::gt::GroundTruth::load(&cap.root.join("gt.json")).unwrap();
+    let pose = gt.test[0].pose();
+    let png = d.0.join("render.png");
+    let ro = render::Options { output: png.clone(), erp_width: 128, ..Default::default() };
+    let rr = render::run(&ctx, &pose, &ro).unwrap();
+    assert!((rr.width, rr.height, rr.panorama, rr.specular) == (128, 64, true, true), "{rr:?}");
+    // The same pose and size as the scored render: the same image.
+    let (img, scored) = (image::open(&png).unwrap().to_rgba8(), image::open(dir.join("renders/test_000.png")).unwrap().to_rgba8());
+    let diff =
+        img.pixels().zip(scored.pixels()).map(|(a, b)| (0..3).map(|k| (a[k] as i32 - b[k] as i32).abs()).max().unwrap()).max().unwrap();
+    assert!(diff <= 1, "render differs from the scored view by {diff}/255");
+    let pin = render::run(&ctx, &pose, &render::Options { pinhole: Some("40x30".into()), ..ro.clone() }).unwrap();
+    assert_eq!((pin.width, pin.height, pin.panorama), (40, 30, false));
+    assert!(render::run(&Context::new(d.0.join("nowhere")), &pose, &ro).unwrap_err().to_string().contains("run `im360-gpu texture` first"));
+    assert!(render::parse_pose("1,0,0").unwrap_err().to_string().contains("seven"));
+    // Without a mesh, with bad numbers, or with SfM poses that do not exist: an error saying what to do.
+    let bad = |o: texture::Options| format!("{:#}", texture::run(&ctx, &cap, Poses::Gt, &o).unwrap_err());
+    assert!(bad(texture::Options::default()).contains("no mesh to texture"));
+    let with_mesh = texture::Options { mesh: Some(mesh.clone()), ..Default::default() };
+    for (o, says) in [
+        (texture::Options { lambda: -1.0, ..with_mesh.clone() }, "--lambda must be zero or positive"),
+        (texture::Options { mlp_lr: 0.0, ..with_mesh.clone() }, "--mlp-lr must be positive"),
+        (texture::Options { batch: 0, ..with_mesh.clone() }, "--batch must be at least 1"),
+        (texture::Options { supersample: 0, ..with_mesh.clone() }, "1 to 4"),
+        // An atlas whose texels no binding holds (lavapipe: 128 MiB, 2896 a side).
+        (texture::Options { atlas_size: 65536, ..with_mesh.clone() }, "at most"),
+        (texture::Options { max_faces: 0, ..with_mesh.clone() }, "--max-faces must be at least 1"),
+    ] {
+        assert!(bad(o).contains(says), "{says}");
+    }
+    let e = texture::run(&ctx, &cap, Poses::Sfm, &with_mesh).unwrap_err();
+    assert!(format!("{e:#}").contains("run `im360-gpu sfm` first, or pass --gt"), "{e:#}");
+    assert!(render::run(&ctx, &pose, &render::Options { supersample: 9, ..ro }).unwrap_err().to_string().contains("--supersample 9"));
+}
