@@ -63,6 +63,11 @@ fn every_config_key_is_its_flag_and_every_default_is_the_flags() {
     // Integers where a float is wanted, and a shard as the flag spells it.
     let m: matches::Options = options::from_table(&"ransac-deg = 1\nshard = \"1/4\"".parse().unwrap()).unwrap();
     assert_eq!((m.ransac_deg, m.shard.map(|s| (s.index, s.count))), (1.0, Some((1, 4))));
+    // The views of a scene as the flag gives them, or as a list.
+    for t in ["views = \"pano_006, pano_017\"", "views = [\"pano_006\", \"pano_017\"]"] {
+        let s: scene::Options = options::from_table(&t.parse().unwrap()).unwrap();
+        assert_eq!(s.views, ["pano_006", "pano_017"], "{t}");
+    }
 }
 
 #[test]
@@ -81,6 +86,10 @@ fn a_config_is_checked_whole_before_any_stage() {
         ("[sfm]\nshard = \"2/2\"\n", "INDEX/COUNT"),
         ("[sfm]\nshard = \"0/2\"\n", "[sfm]: --shard 0/2: sharding is for `im360-gpu match`"),
         ("[texture]\nsupersample = 0\n", "[texture]: --supersample 0"),
+        // Pairs the flags' parser refuses together.
+        ("[texture]\nablation = true\ndiffuse-only = true\n", "give one of them"),
+        ("[geometry]\noccupancy = true\nfocus-samples = 8\n", "give one of them"),
+        ("[sfm]\nno-upright = true\nmax-tilt-deg = 30\n", "give one of them"),
     ] {
         let e = format!("{:#}", run::Config::parse(text).unwrap_err());
         assert!(e.contains(says), "{text:?}: {e}");

@@ -43,11 +43,8 @@ pub struct SfmArgs {
 pub fn run_sfm(g: &Globals, a: SfmArgs) -> Result<()> {
     a.options.validate()?;
     let cap = Capture::open(&a.capture)?;
-    let r = sfm::run(&g.context(&a.output), &cap, &a.options)?;
-    if let Some(m) = &r.matching {
-        println!("{m}");
-    }
-    println!("{r}");
+    // The match stage's summary is logged as matching finishes.
+    println!("{}", sfm::run(&g.context(&a.output), &cap, &a.options)?);
     Ok(())
 }
 

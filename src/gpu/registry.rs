@@ -241,7 +241,7 @@ impl KernelRegistry {
 impl GpuContext {
     /// The cached pipeline of kernel `K` with its `override`s at their defaults.
     pub fn pipeline<K: Kernel>(&self) -> Result<Arc<Pipeline>> {
-        self.registry.get(self, K::SPEC, super::uniform::mismatch::<K::Params>, &Constants::default())
+        self.pipeline_with::<K>(&Constants::default())
     }
 
     /// The cached pipeline of `K` specialised by `constants`, built on first use.

@@ -48,6 +48,12 @@ impl Context {
         self
     }
 
+    /// A context like this one (options, progress, interruption) writing
+    /// into `out`; it opens its own GPU when it needs one.
+    pub fn sibling(&self, out: impl Into<PathBuf>) -> Self {
+        Context::new(out).with_gpu_options(self.gpu_options.clone()).with_progress(self.progress).with_interrupt(self.interrupt.clone())
+    }
+
     pub fn out(&self) -> &Path {
         &self.out
     }

@@ -84,7 +84,7 @@ pub fn parse_pose(s: &str) -> Result<Pose> {
         .split(',')
         .map(|x| x.trim().parse::<f64>())
         .collect::<Result<_, _>>()
-        .map_err(|_| anyhow::anyhow!("--pose {s}: give seven numbers QW,QX,QY,QZ,TX,TY,TZ"))?;
+        .map_err(|e| anyhow::anyhow!("--pose {s}: give seven numbers QW,QX,QY,QZ,TX,TY,TZ ({e})"))?;
     if v.len() != 7 || v.iter().any(|x| !x.is_finite()) {
         bail!("--pose {s}: give seven finite numbers QW,QX,QY,QZ,TX,TY,TZ, not {}", v.len());
     }

@@ -30,10 +30,26 @@ pub struct Options {
     /// pano_006,pano_017): poses, layout and lighting stay the whole
     /// scene's, and gt.json and pairs.txt cover the kept views.
     #[arg(long, value_delimiter = ',')]
+    #[serde(deserialize_with = "names")]
     pub views: Vec<String>,
     /// Render with the CPU reference tracer instead of the GPU.
     #[arg(long)]
     pub cpu: bool,
+}
+
+/// A config's `views`: a list of names, or one string of them separated
+/// by commas, as the flag takes them.
+fn names<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<String>, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Names {
+        One(String),
+        Many(Vec<String>),
+    }
+    Ok(match Names::deserialize(d)? {
+        Names::One(s) => s.split(',').map(|v| v.trim().to_string()).filter(|v| !v.is_empty()).collect(),
+        Names::Many(v) => v,
+    })
 }
 
 /// Where the scene comes from.

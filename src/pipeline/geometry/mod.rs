@@ -180,6 +180,12 @@ impl Options {
                 bail!("{flag} must be zero or positive, got {v}");
             }
         }
+        if a.priors.is_some() && a.no_priors {
+            bail!("--priors DIR with --no-priors: give one of them");
+        }
+        if a.occupancy && a.focus_samples > 0 {
+            bail!("--focus-samples with --occupancy: the occupancy grid places the samples; give one of them");
+        }
         if a.iterations == 0 {
             bail!("--iterations must be at least 1");
         }

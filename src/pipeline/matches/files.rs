@@ -43,9 +43,12 @@ pub struct TwoView {
     pub b: String,
     pub b_from_a: PoseRecord,
     /// The matches that agree with it.
+    #[serde(default)]
     pub support: usize,
     /// The cameras only turned: no translation to map from.
+    #[serde(default)]
     pub pure_rotation: bool,
+    #[serde(default)]
     pub second_try: bool,
 }
 

@@ -188,6 +188,10 @@ impl Options {
         if !PAIR_BATCHES.contains(&(self.pair_batch as i64)) {
             bail!("--pair-batch {}: give {} to {} pairs", self.pair_batch, PAIR_BATCHES.start(), PAIR_BATCHES.end());
         }
+        // What the flags' parser refuses as a pair, for config tables too.
+        if self.no_upright && self.max_tilt_deg != Options::default().max_tilt_deg {
+            bail!("--max-tilt-deg {} with --no-upright: there is no upright prior to bound; give one of them", self.max_tilt_deg);
+        }
         if !STRIDES.contains(&(self.dense_stride as i64)) {
             bail!("--dense-stride {}: give 1 or 2", self.dense_stride);
         }

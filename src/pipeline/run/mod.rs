@@ -104,7 +104,7 @@ pub fn run(ctx: &Context, source: &Source, config: &Config, o: &Options) -> Resu
     let count = usize::from(matches!(source, Source::Preset(_))) + usize::from(!o.gt) + 2;
     let mut steps = Steps::new(count, o.force, started);
     if let Source::Preset(p) = source {
-        let sctx = Context::new(&capture).with_gpu_options(ctx.gpu_options().clone()).with_interrupt(ctx.interrupt().clone());
+        let sctx = ctx.sibling(&capture);
         steps.step("scene", capture.join("gt.json").is_file(), None, &mut || {
             log::info!("{}", scene::run(&sctx, &scene::Spec::Preset(p), &config.scene)?);
             Ok(())
@@ -118,11 +118,7 @@ pub fn run(ctx: &Context, source: &Source, config: &Config, o: &Options) -> Resu
         let done = out.join("sfm/images.txt").is_file() && out.join("sfm/cameras.txt").is_file();
         let s = sfm::Options { rematch: config.sfm.rematch || o.force, ..config.sfm.clone() };
         steps.step("sfm", done, None, &mut || {
-            let r = sfm::run(ctx, &cap, &s)?;
-            if let Some(m) = &r.matching {
-                log::info!("{m}");
-            }
-            log::info!("{r}");
+            log::info!("{}", sfm::run(ctx, &cap, &s)?);
             Ok(())
         })?;
     }

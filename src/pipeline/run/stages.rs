@@ -52,7 +52,8 @@ struct Earlier {
 
 #[derive(Deserialize)]
 struct EarlierReport {
-    stages: Vec<Earlier>,
+    /// Read entry by entry: one that does not parse loses only its own figures.
+    stages: Vec<serde_json::Value>,
 }
 
 struct Step {
@@ -103,7 +104,7 @@ impl Steps {
         let earlier: Vec<Earlier> = std::fs::read_to_string(previous)
             .ok()
             .and_then(|t| serde_json::from_str::<EarlierReport>(&t).ok())
-            .map_or_else(Vec::new, |r| r.stages);
+            .map_or_else(Vec::new, |r| r.stages.into_iter().filter_map(|v| serde_json::from_value(v).ok()).collect());
         self.done
             .iter()
             .map(|s| {

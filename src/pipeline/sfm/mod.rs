@@ -192,7 +192,10 @@ fn ensure_matches(ctx: &Context, cap: &Capture, o: &Options) -> Result<Option<ma
     }
     let m = matches::Options { fresh: o.matching.fresh || o.rematch, ..o.matching.clone() };
     match matches::run(ctx, cap, &m)? {
-        Outcome::Matched(r) => Ok(Some(*r)),
+        Outcome::Matched(r) => {
+            log::info!("{r}");
+            Ok(Some(*r))
+        }
         Outcome::Shard(_) => unreachable!("sfm refuses --shard"),
     }
 }

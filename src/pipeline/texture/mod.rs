@@ -152,6 +152,9 @@ impl Options {
             bail!("--level-smooth must be positive, got {}", self.level_smooth);
         }
         self.optimise(2048).check()?;
+        if self.ablation && self.diffuse_only {
+            bail!("--ablation with --diffuse-only: the ablation fits the diffuse-only model and the full one; give one of them");
+        }
         if self.max_faces == 0 {
             bail!("--max-faces must be at least 1");
         }
