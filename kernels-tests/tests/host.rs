@@ -251,3 +251,16 @@ fn profiler_reports_gpu_time_per_pass() {
         assert_eq!(times.len(), 1);
     }
 }
+
+/// Bindings are checked by name as well as by kind: a shader whose
+/// buffers were renamed or renumbered would be handed a buffer meant for
+/// another.
+#[test]
+fn a_binding_the_host_does_not_name_is_refused() {
+    let renamed = IOTA_SEVEN.replace(" out:", " result:").replace("out[", "result[");
+    assert!(renamed != IOTA_SEVEN);
+    let d = override_dir("names", &[("iota.wgsl", &renamed)]);
+    let err = context_with(&d).pipeline::<iota::Iota>().map(|_| ()).unwrap_err();
+    assert!(err.to_string().contains("`result` is at @binding(1), where the host binds `out`"), "{err}");
+    std::fs::remove_dir_all(d).unwrap();
+}

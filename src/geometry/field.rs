@@ -117,22 +117,31 @@ impl Kernel for SdfPack {
         entry: "main",
         storage: &[Access::Read, Access::Read, Access::Read, Access::ReadWrite],
         workgroup: None,
+        bindings: &["positions", "outputs", "colour", "samples"],
     };
     type Params = PackParams;
 }
 
 impl Kernel for SdfUnpack {
-    const SPEC: KernelSpec = KernelSpec { name: "sdf_unpack", entry: "main", storage: GLUE, workgroup: None };
+    const SPEC: KernelSpec =
+        KernelSpec { name: "sdf_unpack", entry: "main", storage: GLUE, workgroup: None, bindings: &["colour", "d_samples", "d_colour"] };
     type Params = GlueParams;
 }
 
 impl Kernel for ColourInputs {
-    const SPEC: KernelSpec = KernelSpec { name: "colour_inputs", entry: "main", storage: GLUE, workgroup: None };
+    const SPEC: KernelSpec =
+        KernelSpec { name: "colour_inputs", entry: "main", storage: GLUE, workgroup: None, bindings: &["dirs", "outputs", "inputs"] };
     type Params = GlueParams;
 }
 
 impl Kernel for ColourInputsBackward {
-    const SPEC: KernelSpec = KernelSpec { name: "colour_inputs_backward", entry: "main", storage: GLUE, workgroup: None };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "colour_inputs_backward",
+        entry: "main",
+        storage: GLUE,
+        workgroup: None,
+        bindings: &["d_samples", "d_inputs", "d_outputs"],
+    };
     type Params = GlueParams;
 }
 

@@ -128,27 +128,57 @@ const IO: &[Access] = &[Access::Uniform, Access::Read, Access::Read, Access::Rea
 pub const MAX_LEVELS: u32 = 32;
 
 impl Kernel for HashEncode {
-    const SPEC: KernelSpec = KernelSpec { name: "hash_encode", entry: "main", storage: IO, workgroup: None };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "hash_encode",
+        entry: "main",
+        storage: IO,
+        workgroup: None,
+        bindings: &["levels", "positions", "table", "features"],
+    };
     type Params = Params;
 }
 
 impl Kernel for HashEncodeBackward {
-    const SPEC: KernelSpec = KernelSpec { name: "hash_encode_backward", entry: "main", storage: IO, workgroup: None };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "hash_encode_backward",
+        entry: "main",
+        storage: IO,
+        workgroup: None,
+        bindings: &["levels", "positions", "d_features", "d_table"],
+    };
     type Params = Params;
 }
 
 impl Kernel for HashEncodeBackwardCas {
-    const SPEC: KernelSpec = KernelSpec { name: "hash_encode_backward_cas", entry: "main", storage: IO, workgroup: None };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "hash_encode_backward_cas",
+        entry: "main",
+        storage: IO,
+        workgroup: None,
+        bindings: &["levels", "positions", "d_features", "cas_sums"],
+    };
     type Params = Params;
 }
 
 impl Kernel for HashEncodeBackwardFixed {
-    const SPEC: KernelSpec = KernelSpec { name: "hash_encode_backward_fixed", entry: "main", storage: IO, workgroup: None };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "hash_encode_backward_fixed",
+        entry: "main",
+        storage: IO,
+        workgroup: None,
+        bindings: &["levels", "positions", "d_features", "fixed_sums"],
+    };
     type Params = Params;
 }
 
 impl Kernel for HashEncodeBackwardFixed64 {
-    const SPEC: KernelSpec = KernelSpec { name: "hash_encode_backward_fixed64", entry: "main", storage: IO, workgroup: None };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "hash_encode_backward_fixed64",
+        entry: "main",
+        storage: IO,
+        workgroup: None,
+        bindings: &["levels", "positions", "d_features", "fixed_sums"],
+    };
     type Params = Params;
 }
 

@@ -108,6 +108,7 @@ impl Kernel for McClassify {
         entry: "main",
         storage: &[Access::Read, Access::Read, Access::ReadWrite, Access::ReadWrite, Access::ReadWrite],
         workgroup: None,
+        bindings: &["values", "table", "info", "vertex_counts", "triangle_counts"],
     };
     type Params = Params;
 }
@@ -118,6 +119,7 @@ impl Kernel for McVertices {
         entry: "main",
         storage: &[Access::Read, Access::Read, Access::Read, Access::ReadWrite],
         workgroup: None,
+        bindings: &["values", "info", "vertex_offsets", "positions"],
     };
     type Params = Params;
 }
@@ -128,6 +130,7 @@ impl Kernel for McTriangles {
         entry: "main",
         storage: &[Access::Read, Access::Read, Access::Read, Access::Read, Access::ReadWrite],
         workgroup: None,
+        bindings: &["table", "info", "vertex_offsets", "triangle_offsets", "triangles"],
     };
     type Params = Params;
 }

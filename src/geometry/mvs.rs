@@ -98,6 +98,7 @@ impl Kernel for MvsSweep {
         entry: "main",
         storage: &[Access::Texture, Access::Read, Access::Read, Access::ReadWrite],
         workgroup: Some([64, 1, 1]),
+        bindings: &["images", "sources", "range", "out"],
     };
     type Params = SweepParams;
 }
@@ -108,6 +109,7 @@ impl Kernel for MvsConsistency {
         entry: "main",
         storage: &[Access::Read, Access::Read, Access::ReadWrite],
         workgroup: Some([64, 1, 1]),
+        bindings: &["depths", "sources", "out"],
     };
     type Params = ConsistencyParams;
 }

@@ -52,6 +52,7 @@ impl Kernel for VolumeRender {
         entry: "main",
         storage: &[Access::Read, Access::Read, Access::ReadWrite, Access::ReadWrite],
         workgroup: None,
+        bindings: &["ranges", "samples", "rays", "weights"],
     };
     type Params = Params;
 }
@@ -62,6 +63,7 @@ impl Kernel for VolumeRenderBackward {
         entry: "main",
         storage: &[Access::Read, Access::Read, Access::Read, Access::Read, Access::ReadWrite, Access::ReadWrite],
         workgroup: None,
+        bindings: &["ranges", "samples", "weights", "d_rays", "d_samples", "d_beta"],
     };
     type Params = Params;
 }

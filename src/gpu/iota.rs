@@ -17,7 +17,7 @@ crate::uniform! {
 pub struct Iota;
 
 impl Kernel for Iota {
-    const SPEC: KernelSpec = KernelSpec { name: "iota", entry: "main", storage: &[Access::ReadWrite], workgroup: None };
+    const SPEC: KernelSpec = KernelSpec { name: "iota", entry: "main", storage: &[Access::ReadWrite], workgroup: None, bindings: &["out"] };
     type Params = Params;
 }
 

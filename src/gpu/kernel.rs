@@ -64,6 +64,10 @@ pub struct KernelSpec {
     pub name: &'static str,
     pub entry: &'static str,
     pub storage: &'static [Access],
+    /// The WGSL names of bindings 1.. (`storage`'s), which the registry
+    /// checks, so that a shader whose bindings were renumbered is refused
+    /// rather than handed the wrong buffers.
+    pub bindings: &'static [&'static str],
     /// A workgroup size the host depends on (tile kernels map one group
     /// to one tile), or `None` when the host reads it from the shader.
     pub workgroup: Option<[u32; 3]>,

@@ -114,6 +114,14 @@ fn check_interface(spec: &KernelSpec, params: ParamsCheck, module: &naga::Module
                 return Err(err(format!("`{name}` at @binding(0) does not match the host's parameters: {why}")));
             }
         }
+        let i = b.binding as usize;
+        if i >= 1 && spec.bindings.get(i - 1).is_some_and(|want| *want != name) {
+            return Err(err(format!(
+                "`{name}` is at @binding({i}), where the host binds `{}` (the host's bindings 1..: {:?})",
+                spec.bindings[i - 1],
+                spec.bindings
+            )));
+        }
         let ok = match (b.binding, var.space) {
             (0, naga::AddressSpace::Uniform) => true,
             (0, _) => false,

@@ -22,15 +22,26 @@ crate::uniform! {
 pub struct ScanBlocks;
 
 impl Kernel for ScanBlocks {
-    const SPEC: KernelSpec =
-        KernelSpec { name: "scan_blocks", entry: "main", storage: &[Access::ReadWrite, Access::ReadWrite], workgroup: Some([256, 1, 1]) };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "scan_blocks",
+        entry: "main",
+        storage: &[Access::ReadWrite, Access::ReadWrite],
+        workgroup: Some([256, 1, 1]),
+        bindings: &["data", "block_sums"],
+    };
     type Params = Params;
 }
 
 pub struct ScanAdd;
 
 impl Kernel for ScanAdd {
-    const SPEC: KernelSpec = KernelSpec { name: "scan_add", entry: "main", storage: &[Access::ReadWrite, Access::Read], workgroup: None };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "scan_add",
+        entry: "main",
+        storage: &[Access::ReadWrite, Access::Read],
+        workgroup: None,
+        bindings: &["data", "block_offsets"],
+    };
     type Params = Params;
 }
 

@@ -133,8 +133,13 @@ crate::uniform! {
 pub struct FixedResolve;
 
 impl Kernel for FixedResolve {
-    const SPEC: KernelSpec =
-        KernelSpec { name: "fixed_resolve", entry: "main", storage: &[Access::Read, Access::ReadWrite], workgroup: None };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "fixed_resolve",
+        entry: "main",
+        storage: &[Access::Read, Access::ReadWrite],
+        workgroup: None,
+        bindings: &["sums", "values"],
+    };
     type Params = ResolveParams;
 }
 

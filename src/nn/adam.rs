@@ -47,6 +47,7 @@ impl Kernel for Adam {
         entry: "main",
         storage: &[Access::ReadWrite, Access::Read, Access::ReadWrite, Access::ReadWrite],
         workgroup: None,
+        bindings: &["values", "grads", "m", "v"],
     };
     type Params = Params;
 }
@@ -59,6 +60,7 @@ impl Kernel for AdamFixed {
         entry: "main",
         storage: &[Access::ReadWrite, Access::Read, Access::ReadWrite, Access::ReadWrite],
         workgroup: None,
+        bindings: &["values", "sums", "m", "v"],
     };
     type Params = Params;
 }

@@ -163,6 +163,7 @@ impl Kernel for MlpForward {
         entry: "main",
         storage: &[Access::Uniform, Access::Read, Access::ReadWrite, Access::ReadWrite],
         workgroup: None,
+        bindings: &["mlp_weights", "inputs", "outputs", "hidden"],
     };
     type Params = Params;
 }
@@ -204,12 +205,17 @@ impl Kernel for SpecularForward {
         entry: "main",
         storage: &[Access::Uniform, Access::Read, Access::ReadWrite, Access::ReadWrite, Access::ReadWrite],
         workgroup: None,
+        bindings: &["mlp_weights", "inputs", "outputs", "hidden", "masks"],
     };
     type Params = FixedParams;
 }
 
 impl Kernel for SpecularBackward {
-    const SPEC: KernelSpec = KernelSpec { name: "specular_backward", ..MlpBackward::SPEC };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "specular_backward",
+        bindings: &["mlp_weights", "masks", "d_outputs", "d_pre", "d_inputs"],
+        ..MlpBackward::SPEC
+    };
     type Params = FixedParams;
 }
 
@@ -219,6 +225,7 @@ impl Kernel for MlpBackward {
         entry: "main",
         storage: &[Access::Uniform, Access::Read, Access::Read, Access::ReadWrite, Access::ReadWrite],
         workgroup: None,
+        bindings: &["mlp_weights", "hidden", "d_outputs", "d_pre", "d_inputs"],
     };
     type Params = Params;
 }
@@ -229,13 +236,19 @@ impl Kernel for MlpWeightGrad {
         entry: "main",
         storage: &[Access::Read, Access::Read, Access::Read, Access::ReadWrite],
         workgroup: None,
+        bindings: &["inputs", "hidden", "d_pre", "partials"],
     };
     type Params = GradParams;
 }
 
 impl Kernel for MlpGradReduce {
-    const SPEC: KernelSpec =
-        KernelSpec { name: "mlp_grad_reduce", entry: "main", storage: &[Access::Read, Access::ReadWrite], workgroup: None };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "mlp_grad_reduce",
+        entry: "main",
+        storage: &[Access::Read, Access::ReadWrite],
+        workgroup: None,
+        bindings: &["partials", "d_weights"],
+    };
     type Params = ReduceParams;
 }
 

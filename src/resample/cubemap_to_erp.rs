@@ -26,8 +26,13 @@ crate::uniform! {
 pub struct CubemapToErp;
 
 impl Kernel for CubemapToErp {
-    const SPEC: KernelSpec =
-        KernelSpec { name: "cubemap_to_erp", entry: "main", storage: &[Access::Read, Access::ReadWrite], workgroup: Some([TILE, TILE, 1]) };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "cubemap_to_erp",
+        entry: "main",
+        storage: &[Access::Read, Access::ReadWrite],
+        workgroup: Some([TILE, TILE, 1]),
+        bindings: &["src", "dst"],
+    };
     type Params = Params;
 }
 

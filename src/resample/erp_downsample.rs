@@ -26,8 +26,13 @@ crate::uniform! {
 pub struct ErpDownsample;
 
 impl Kernel for ErpDownsample {
-    const SPEC: KernelSpec =
-        KernelSpec { name: "erp_downsample", entry: "main", storage: &[Access::Read, Access::ReadWrite], workgroup: Some([TILE, TILE, 1]) };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "erp_downsample",
+        entry: "main",
+        storage: &[Access::Read, Access::ReadWrite],
+        workgroup: Some([TILE, TILE, 1]),
+        bindings: &["src", "dst"],
+    };
     type Params = Params;
 }
 

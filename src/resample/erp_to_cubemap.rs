@@ -26,8 +26,13 @@ crate::uniform! {
 pub struct ErpToCubemap;
 
 impl Kernel for ErpToCubemap {
-    const SPEC: KernelSpec =
-        KernelSpec { name: "erp_to_cubemap", entry: "main", storage: &[Access::Read, Access::ReadWrite], workgroup: Some([TILE, TILE, 1]) };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "erp_to_cubemap",
+        entry: "main",
+        storage: &[Access::Read, Access::ReadWrite],
+        workgroup: Some([TILE, TILE, 1]),
+        bindings: &["src", "dst"],
+    };
     type Params = Params;
 }
 

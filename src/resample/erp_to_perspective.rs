@@ -30,6 +30,7 @@ impl Kernel for ErpToPerspective {
         entry: "main",
         storage: &[Access::Read, Access::ReadWrite],
         workgroup: Some([TILE, TILE, 1]),
+        bindings: &["src", "dst"],
     };
     type Params = Params;
 }

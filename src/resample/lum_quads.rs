@@ -26,7 +26,13 @@ crate::uniform! {
 
 pub struct LumQuads;
 impl Kernel for LumQuads {
-    const SPEC: KernelSpec = KernelSpec { name: "lum_quads", entry: "main", storage: &[Access::Read, Access::ReadWrite], workgroup: None };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "lum_quads",
+        entry: "main",
+        storage: &[Access::Read, Access::ReadWrite],
+        workgroup: None,
+        bindings: &["src", "quads"],
+    };
     type Params = Params;
 }
 

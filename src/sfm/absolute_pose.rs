@@ -169,6 +169,7 @@ impl Kernel for P3pScore {
         entry: "main",
         storage: &[Access::Uniform, Access::Read, Access::ReadWrite],
         workgroup: Some([64, 1, 1]),
+        bindings: &["corr", "poses", "scores"],
     };
     type Params = ScoreParams;
 }

@@ -125,6 +125,7 @@ impl Kernel for DenseEpipolar {
         entry: "main",
         storage: &[Access::Texture, Access::Read, Access::Read, Access::ReadWrite],
         workgroup: Some([64, 1, 1]),
+        bindings: &["images", "jobs", "queries", "out"],
     };
     type Params = Params;
 }
@@ -517,6 +518,7 @@ impl Kernel for PatchRefine {
         entry: "main",
         storage: &[Access::Texture, Access::Read, Access::Read, Access::ReadWrite],
         workgroup: Some([64, 1, 1]),
+        bindings: &["images", "jobs", "pairs", "out"],
     };
     type Params = RefineParams;
 }

@@ -44,6 +44,7 @@ impl Kernel for MatchDescriptors {
         entry: "main",
         storage: &[Access::Read, Access::Uniform, Access::ReadWrite],
         workgroup: Some([64, 1, 1]),
+        bindings: &["a", "block", "out"],
     };
     type Params = Params;
 }

@@ -77,7 +77,13 @@ const BINDINGS: &[Access] = &[Access::Read, Access::Uniform, Access::ReadWrite];
 pub struct RansacGenerate;
 
 impl Kernel for RansacGenerate {
-    const SPEC: KernelSpec = KernelSpec { name: "ransac_essential", entry: "generate", storage: BINDINGS, workgroup: Some([64, 1, 1]) };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "ransac_essential",
+        entry: "generate",
+        storage: BINDINGS,
+        workgroup: Some([64, 1, 1]),
+        bindings: &["bearings", "block", "out"],
+    };
     type Params = Params;
 }
 
@@ -85,7 +91,13 @@ impl Kernel for RansacGenerate {
 pub struct RansacScore;
 
 impl Kernel for RansacScore {
-    const SPEC: KernelSpec = KernelSpec { name: "ransac_essential", entry: "score", storage: BINDINGS, workgroup: Some([64, 1, 1]) };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "ransac_essential",
+        entry: "score",
+        storage: BINDINGS,
+        workgroup: Some([64, 1, 1]),
+        bindings: &["bearings", "block", "out"],
+    };
     type Params = Params;
 }
 

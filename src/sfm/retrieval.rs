@@ -31,6 +31,7 @@ impl Kernel for VladAggregate {
         entry: "main",
         storage: &[Access::Read, Access::Read, Access::Read, Access::Read, Access::ReadWrite],
         workgroup: Some([128, 1, 1]),
+        bindings: &["desc", "members", "starts", "centroids", "out"],
     };
     type Params = Params;
 }

@@ -52,6 +52,7 @@ impl Kernel for TraceErp {
         entry: "main",
         storage: &[Access::Texture, Access::Texture, Access::Read, Access::Read, Access::ReadWrite, Access::ReadWrite, Access::ReadWrite],
         workgroup: Some([TILE, TILE, 1]),
+        bindings: &["nodes", "tris", "materials", "lights", "color", "depth", "normal"],
     };
     type Params = Params;
 }

@@ -58,6 +58,7 @@ impl Kernel for TextureBake {
             Access::ReadWrite,
         ],
         workgroup: None,
+        bindings: &["texel_frags", "faces", "vertices", "labels", "nodes", "tris", "src", "dst"],
     };
     type Params = Params;
 }

@@ -60,8 +60,13 @@ crate::uniform! {
 pub struct TextureLod;
 
 impl Kernel for TextureLod {
-    const SPEC: KernelSpec =
-        KernelSpec { name: "texture_lod", entry: "main", storage: &[Access::Read, Access::Read, Access::ReadWrite], workgroup: None };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "texture_lod",
+        entry: "main",
+        storage: &[Access::Read, Access::Read, Access::ReadWrite],
+        workgroup: None,
+        bindings: &["frags", "faces", "lod"],
+    };
     type Params = Params;
 }
 

@@ -119,12 +119,14 @@ pub struct MipBuild;
 pub struct MipAdjoint;
 
 impl Kernel for MipBuild {
-    const SPEC: KernelSpec = KernelSpec { name: "mip_build", entry: "main", storage: &[Access::ReadWrite], workgroup: None };
+    const SPEC: KernelSpec =
+        KernelSpec { name: "mip_build", entry: "main", storage: &[Access::ReadWrite], workgroup: None, bindings: &["chain"] };
     type Params = Params;
 }
 
 impl Kernel for MipAdjoint {
-    const SPEC: KernelSpec = KernelSpec { name: "mip_adjoint", entry: "main", storage: &[Access::ReadWrite], workgroup: None };
+    const SPEC: KernelSpec =
+        KernelSpec { name: "mip_adjoint", entry: "main", storage: &[Access::ReadWrite], workgroup: None, bindings: &["grad"] };
     type Params = Params;
 }
 

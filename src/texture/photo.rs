@@ -57,6 +57,7 @@ impl Kernel for PhotoCompose {
         entry: "main",
         storage: &[Access::Read, Access::Read, Access::Read, Access::Read, Access::ReadWrite],
         workgroup: None,
+        bindings: &["frags", "target_px", "diffuse", "spec", "planes"],
     };
     type Params = ComposeParams;
 }
@@ -67,6 +68,7 @@ impl Kernel for PhotoGrad {
         entry: "main",
         storage: &[Access::Read, Access::Read, Access::Read, Access::ReadWrite, Access::ReadWrite],
         workgroup: None,
+        bindings: &["planes", "ssim", "bcoef", "d_rgb", "loss"],
     };
     type Params = GradParams;
 }

@@ -198,6 +198,7 @@ impl Kernel for RasterMesh {
         entry: "main",
         storage: &[Access::Texture, Access::Texture, Access::ReadWrite],
         workgroup: Some([TILE, TILE, 1]),
+        bindings: &["nodes", "tris", "frags"],
     };
     type Params = Params;
 }

@@ -71,29 +71,59 @@ pub struct TextureSampleBackwardFixed;
 pub struct TextureSampleBackwardFixed64;
 
 impl Kernel for TextureSample {
-    const SPEC: KernelSpec = KernelSpec { name: "texture_sample", entry: "main", storage: IO, workgroup: None };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "texture_sample",
+        entry: "main",
+        storage: IO,
+        workgroup: None,
+        bindings: &["frags", "face_uv", "texels", "out", "lod"],
+    };
     type Params = Params;
 }
 
 impl Kernel for TextureSampleBackward {
-    const SPEC: KernelSpec = KernelSpec { name: "texture_sample_backward", entry: "main", storage: IO, workgroup: None };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "texture_sample_backward",
+        entry: "main",
+        storage: IO,
+        workgroup: None,
+        bindings: &["frags", "face_uv", "d_out", "d_texels", "lod"],
+    };
     type Params = Params;
 }
 
 impl Kernel for TextureSampleBackwardCas {
-    const SPEC: KernelSpec = KernelSpec { name: "texture_sample_backward_cas", entry: "main", storage: IO, workgroup: None };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "texture_sample_backward_cas",
+        entry: "main",
+        storage: IO,
+        workgroup: None,
+        bindings: &["frags", "face_uv", "d_out", "cas_sums", "lod"],
+    };
     type Params = Params;
 }
 
 impl Kernel for TextureSampleBackwardFixed {
     /// `IO` with the gradient as fixed-point sums.
-    const SPEC: KernelSpec = KernelSpec { name: "texture_sample_backward_fixed", entry: "main", storage: IO, workgroup: None };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "texture_sample_backward_fixed",
+        entry: "main",
+        storage: IO,
+        workgroup: None,
+        bindings: &["frags", "face_uv", "d_out", "fixed_sums", "lod"],
+    };
     type Params = Params;
 }
 
 impl Kernel for TextureSampleBackwardFixed64 {
     /// `IO` with the gradient as fixed-point sums, added as u64s.
-    const SPEC: KernelSpec = KernelSpec { name: "texture_sample_backward_fixed64", entry: "main", storage: IO, workgroup: None };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "texture_sample_backward_fixed64",
+        entry: "main",
+        storage: IO,
+        workgroup: None,
+        bindings: &["frags", "face_uv", "d_out", "fixed_sums", "lod"],
+    };
     type Params = Params;
 }
 

@@ -39,6 +39,7 @@ impl Kernel for FaceViewScore {
         entry: "main",
         storage: &[Access::Read, Access::Read, Access::ReadWrite],
         workgroup: Some([TILE, TILE, 1]),
+        bindings: &["frags", "src", "scores"],
     };
     type Params = Params;
 }

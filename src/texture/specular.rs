@@ -58,7 +58,8 @@ crate::uniform! {
 pub struct ViewDirs;
 
 impl Kernel for ViewDirs {
-    const SPEC: KernelSpec = KernelSpec { name: "view_dirs", entry: "main", storage: &[Access::ReadWrite], workgroup: None };
+    const SPEC: KernelSpec =
+        KernelSpec { name: "view_dirs", entry: "main", storage: &[Access::ReadWrite], workgroup: None, bindings: &["out"] };
     type Params = Params;
 }
 

@@ -77,7 +77,13 @@ pub struct SsimBlur;
 pub struct SsimMap;
 
 impl Kernel for SsimBlur {
-    const SPEC: KernelSpec = KernelSpec { name: "ssim_blur", entry: "main", storage: &[Access::Read, Access::ReadWrite], workgroup: None };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "ssim_blur",
+        entry: "main",
+        storage: &[Access::Read, Access::ReadWrite],
+        workgroup: None,
+        bindings: &["src", "dst"],
+    };
     type Params = BlurParams;
 }
 
@@ -87,6 +93,7 @@ impl Kernel for SsimMap {
         entry: "main",
         storage: &[Access::Read, Access::Read, Access::ReadWrite, Access::ReadWrite],
         workgroup: None,
+        bindings: &["stats", "planes", "ssim", "coef"],
     };
     type Params = MapParams;
 }

@@ -86,6 +86,7 @@ impl Kernel for BaLinearize {
         entry: "main",
         storage: &[Access::Read, Access::Read, Access::Read, Access::Read, Access::ReadWrite, Access::ReadWrite, Access::ReadWrite],
         workgroup: Some([64, 1, 1]),
+        bindings: &["obs", "lane_cameras", "cameras", "points", "point_terms", "jcp", "camera_partials"],
     };
     type Params = LinearizeParams;
 }
@@ -98,6 +99,7 @@ impl Kernel for BaReduceCameras {
         entry: "main",
         storage: &[Access::Read, Access::Read, Access::ReadWrite],
         workgroup: Some([64, 1, 1]),
+        bindings: &["partials", "starts", "sums"],
     };
     type Params = ReduceParams;
 }
@@ -110,6 +112,7 @@ impl Kernel for BaReducePoints {
         entry: "main",
         storage: &[Access::Read, Access::Read, Access::Read, Access::ReadWrite],
         workgroup: Some([64, 1, 1]),
+        bindings: &["point_terms", "members", "starts", "sums"],
     };
     type Params = ReduceParams;
 }

@@ -32,6 +32,7 @@ impl Kernel for SiftDescribe {
         entry: "main",
         storage: &[Access::Read, Access::Read, Access::ReadWrite, Access::ReadWrite],
         workgroup: Some([64, 1, 1]),
+        bindings: &["level", "keypoints", "angles", "descriptors"],
     };
     type Params = Params;
 }

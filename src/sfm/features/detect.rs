@@ -61,7 +61,13 @@ const STORAGE: &[Access] =
 pub struct DogCandidates;
 
 impl Kernel for DogCandidates {
-    const SPEC: KernelSpec = KernelSpec { name: "dog_extrema", entry: "candidates", storage: STORAGE, workgroup: Some([64, 1, 1]) };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "dog_extrema",
+        entry: "candidates",
+        storage: STORAGE,
+        workgroup: Some([64, 1, 1]),
+        bindings: &["g0", "g1", "g2", "g3", "valid", "keypoints", "counter", "cand"],
+    };
     type Params = Params;
 }
 
@@ -69,7 +75,13 @@ impl Kernel for DogCandidates {
 pub struct DogExtrema;
 
 impl Kernel for DogExtrema {
-    const SPEC: KernelSpec = KernelSpec { name: "dog_extrema", entry: "main", storage: STORAGE, workgroup: Some([64, 1, 1]) };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "dog_extrema",
+        entry: "main",
+        storage: STORAGE,
+        workgroup: Some([64, 1, 1]),
+        bindings: &["g0", "g1", "g2", "g3", "valid", "keypoints", "counter", "cand"],
+    };
     type Params = Params;
 }
 

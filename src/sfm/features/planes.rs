@@ -85,6 +85,7 @@ impl Kernel for GrayFromRgba8 {
         entry: "main",
         storage: &[Access::Read, Access::ReadWrite, Access::ReadWrite],
         workgroup: Some([TILE, TILE, 1]),
+        bindings: &["src", "gray", "valid"],
     };
     type Params = GrayParams;
 }
@@ -146,6 +147,7 @@ impl Kernel for GaussianBlur {
         entry: "main",
         storage: &[Access::Read, Access::ReadWrite],
         workgroup: Some([BLUR_GROUP, 1, 1]),
+        bindings: &["src", "dst"],
     };
     type Params = BlurParams;
 }
@@ -260,8 +262,13 @@ crate::uniform! {
 pub struct Downsample2;
 
 impl Kernel for Downsample2 {
-    const SPEC: KernelSpec =
-        KernelSpec { name: "downsample2", entry: "main", storage: &[Access::Read, Access::ReadWrite], workgroup: Some([TILE, TILE, 1]) };
+    const SPEC: KernelSpec = KernelSpec {
+        name: "downsample2",
+        entry: "main",
+        storage: &[Access::Read, Access::ReadWrite],
+        workgroup: Some([TILE, TILE, 1]),
+        bindings: &["src", "dst"],
+    };
     type Params = DownParams;
 }
 
