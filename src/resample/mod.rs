@@ -29,6 +29,11 @@ pub struct RasterDesc {
     pub band: [u32; 2],
 }
 
+/// A nested struct of some kernels' parameters: its own fields are not compared.
+impl crate::gpu::uniform::Leaf for RasterDesc {
+    const KIND: Option<naga::ScalarKind> = None;
+}
+
 impl RasterDesc {
     pub fn new(width: u32, height: u32) -> Self {
         Self { width, height, band: [0; 2] }
