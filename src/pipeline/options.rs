@@ -39,13 +39,3 @@ pub fn from_table<T: DeserializeOwned + Serialize + Default>(table: &toml::Table
         }
     })
 }
-
-/// Refuses NaN, infinities and anything below `min` (or at it, unless
-/// `inclusive`); `flag` names the option as the command line spells it.
-pub fn check_at_least(flag: &str, v: f64, min: f64, inclusive: bool, what: &str) -> Result<()> {
-    let ok = v.is_finite() && if inclusive { v >= min } else { v > min };
-    if !ok {
-        bail!("{flag} {v}: {what}");
-    }
-    Ok(())
-}
