@@ -139,34 +139,22 @@ impl Kernel for HashEncode {
 }
 
 impl Kernel for HashEncodeBackward {
-    const SPEC: KernelSpec = KernelSpec {
-        name: "hash_encode_backward",
-        entry: "main",
-        storage: IO,
-        workgroup: None,
-        bindings: &["levels", "positions", "d_features", "d_table"],
-    };
+    const SPEC: KernelSpec =
+        KernelSpec { name: "hash_encode_backward", bindings: &["levels", "positions", "d_features", "d_table"], ..HashEncode::SPEC };
     type Params = Params;
 }
 
 impl Kernel for HashEncodeBackwardCas {
-    const SPEC: KernelSpec = KernelSpec {
-        name: "hash_encode_backward_cas",
-        entry: "main",
-        storage: IO,
-        workgroup: None,
-        bindings: &["levels", "positions", "d_features", "cas_sums"],
-    };
+    const SPEC: KernelSpec =
+        KernelSpec { name: "hash_encode_backward_cas", bindings: &["levels", "positions", "d_features", "cas_sums"], ..HashEncode::SPEC };
     type Params = Params;
 }
 
 impl Kernel for HashEncodeBackwardFixed {
     const SPEC: KernelSpec = KernelSpec {
         name: "hash_encode_backward_fixed",
-        entry: "main",
-        storage: IO,
-        workgroup: None,
         bindings: &["levels", "positions", "d_features", "fixed_sums"],
+        ..HashEncode::SPEC
     };
     type Params = Params;
 }
@@ -174,10 +162,8 @@ impl Kernel for HashEncodeBackwardFixed {
 impl Kernel for HashEncodeBackwardFixed64 {
     const SPEC: KernelSpec = KernelSpec {
         name: "hash_encode_backward_fixed64",
-        entry: "main",
-        storage: IO,
-        workgroup: None,
         bindings: &["levels", "positions", "d_features", "fixed_sums"],
+        ..HashEncode::SPEC
     };
     type Params = Params;
 }

@@ -82,23 +82,16 @@ impl Kernel for TextureSample {
 }
 
 impl Kernel for TextureSampleBackward {
-    const SPEC: KernelSpec = KernelSpec {
-        name: "texture_sample_backward",
-        entry: "main",
-        storage: IO,
-        workgroup: None,
-        bindings: &["frags", "face_uv", "d_out", "d_texels", "lod"],
-    };
+    const SPEC: KernelSpec =
+        KernelSpec { name: "texture_sample_backward", bindings: &["frags", "face_uv", "d_out", "d_texels", "lod"], ..TextureSample::SPEC };
     type Params = Params;
 }
 
 impl Kernel for TextureSampleBackwardCas {
     const SPEC: KernelSpec = KernelSpec {
         name: "texture_sample_backward_cas",
-        entry: "main",
-        storage: IO,
-        workgroup: None,
         bindings: &["frags", "face_uv", "d_out", "cas_sums", "lod"],
+        ..TextureSample::SPEC
     };
     type Params = Params;
 }
@@ -107,10 +100,8 @@ impl Kernel for TextureSampleBackwardFixed {
     /// `IO` with the gradient as fixed-point sums.
     const SPEC: KernelSpec = KernelSpec {
         name: "texture_sample_backward_fixed",
-        entry: "main",
-        storage: IO,
-        workgroup: None,
         bindings: &["frags", "face_uv", "d_out", "fixed_sums", "lod"],
+        ..TextureSample::SPEC
     };
     type Params = Params;
 }
@@ -119,10 +110,8 @@ impl Kernel for TextureSampleBackwardFixed64 {
     /// `IO` with the gradient as fixed-point sums, added as u64s.
     const SPEC: KernelSpec = KernelSpec {
         name: "texture_sample_backward_fixed64",
-        entry: "main",
-        storage: IO,
-        workgroup: None,
         bindings: &["frags", "face_uv", "d_out", "fixed_sums", "lod"],
+        ..TextureSample::SPEC
     };
     type Params = Params;
 }
