@@ -143,14 +143,31 @@ impl Bench<'_> {
 
 /// One bench case, beside its kernels: the rows it reports (by kernel
 /// name), and a run that makes its inputs, times the GPU kernels and their
-/// CPU references, and states each row's throughput.
+/// CPU references, and states each row's throughput. A module lists its
+/// cases in `BENCH`; `bench` only iterates over those lists.
+pub trait BenchCase: Sync {
+    /// The kernel names of the rows it reports (`bench --filter` matches these).
+    fn kernels(&self) -> &'static [&'static str];
+    fn run(&self, b: &Bench) -> Result<Vec<BenchResult>>;
+}
+
+/// The usual case: a list of names and a function.
 pub struct Case {
     pub kernels: &'static [&'static str],
     pub run: fn(&Bench) -> Result<Vec<BenchResult>>,
 }
 
+impl BenchCase for Case {
+    fn kernels(&self) -> &'static [&'static str] {
+        self.kernels
+    }
+    fn run(&self, b: &Bench) -> Result<Vec<BenchResult>> {
+        (self.run)(b)
+    }
+}
+
 /// Every module's cases; a new kernel adds its case to its own module's list.
-fn registry() -> impl Iterator<Item = &'static Case> {
+fn registry() -> impl Iterator<Item = &'static dyn BenchCase> {
     [
         crate::resample::bench_cases::BENCH,
         crate::synthetic::bench_cases::BENCH,
@@ -162,11 +179,12 @@ fn registry() -> impl Iterator<Item = &'static Case> {
     ]
     .into_iter()
     .flatten()
+    .copied()
 }
 
 /// The names of every kernel with a bench row.
 pub fn kernels() -> Vec<&'static str> {
-    registry().flat_map(|c| c.kernels.iter().copied()).collect()
+    registry().flat_map(|c| c.kernels().iter().copied()).collect()
 }
 
 pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<Vec<BenchResult>> {
@@ -174,9 +192,9 @@ pub fn run(ctx: &GpuContext, o: &BenchOptions, mut progress: impl FnMut(&str)) -
     let (w, h) = (2048 / k, 1024 / k);
     let b = Bench { ctx, o, k, w, h, face: 512 / k, erp: noise_rgba8(w, h, 1) };
     let mut out = Vec::new();
-    for case in registry().filter(|c| c.kernels.iter().any(|n| b.wants(n))) {
-        progress(case.kernels[0]);
-        out.extend((case.run)(&b)?);
+    for case in registry().filter(|c| c.kernels().iter().any(|n| b.wants(n))) {
+        progress(case.kernels()[0]);
+        out.extend(case.run(&b)?);
     }
     Ok(out)
 }

@@ -360,95 +360,29 @@ fn bad_scene_specs_and_eval_inputs_are_refused() {
 }
 
 #[test]
-fn match_reports_ground_truth_consistency_and_handles_bad_input() {
+fn match_and_sfm_commands_write_a_colmap_model_that_eval_and_pycolmap_read() {
     let d = tmp("match");
     let cap = d.join("cap");
     let o = bin().args(["scene", "--preset", "tiny", "--width", "512", "-o"]).arg(&cap).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
-    // A featureless panorama joins the capture: it is warned about and left out.
-    image::RgbaImage::from_pixel(512, 256, image::Rgba([128, 128, 128, 255])).save(cap.join("images/zz_blank.png")).unwrap();
     let o = bin().arg("match").arg(&cap).arg("-o").arg(d.join("m")).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
-    assert!(stderr(&o).contains("zz_blank.png: no features"), "{}", stderr(&o));
-    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("m/match_report.json")).unwrap()).unwrap();
-    let gt = &r["gt"];
-    assert!(gt["sparse"]["raw"].as_u64().unwrap() > 0, "{r}");
-    assert!(gt["sparse"]["inlier_ratio"].as_f64().unwrap() > 0.3, "{r}");
-    // Verified pairs get dense matches, most of them on the true epipolar
-    // geometry. One pixel of this 512x256 capture is 0.7 degrees, so the
-    // 0.5-degree consistency test is sub-pixel here (0.77 measured); at
-    // 1024x512 (`apartment`) the ratio is 0.94.
-    assert!(r["verified_pairs"].as_u64().unwrap() > 0, "{r}");
-    assert!(gt["dense"]["consistent"].as_u64().unwrap() > 3 * gt["sparse"]["consistent"].as_u64().unwrap(), "{r}");
-    assert!(gt["dense"]["inlier_ratio"].as_f64().unwrap() > 0.7, "{r}");
-    assert!(d.join("m/tracks.txt").is_file() && d.join("m/pairs_verified.txt").is_file());
-    // Each pair is kept in OUT/pair_cache as it is matched: a run that
-    // finds them (one stopped part way) matches only the others, and ends
-    // with exactly the outputs of a run that matched them all.
-    let outputs = || -> Vec<(String, Vec<u8>)> {
-        let mut files: Vec<PathBuf> = ["tracks.txt", "two_view.json", "pairs_verified.txt"].iter().map(|f| d.join("m").join(f)).collect();
-        files.extend(std::fs::read_dir(d.join("m/matches")).unwrap().map(|e| e.unwrap().path()));
-        files.sort();
-        files.iter().map(|f| (f.display().to_string(), std::fs::read(f).unwrap())).collect()
-    };
-    let cached = || -> Vec<PathBuf> {
-        let mut v: Vec<PathBuf> = std::fs::read_dir(d.join("m/pair_cache"))
-            .unwrap()
-            .map(|e| e.unwrap().path())
-            .filter(|p| p.extension().is_some_and(|x| x == "bin"))
-            .collect();
-        v.sort();
-        v
-    };
-    let pairs = r["pairs"].as_u64().unwrap() as usize;
-    assert_eq!(cached().len(), pairs, "one cache entry per pair");
-    let first = outputs();
-    std::fs::remove_file(&cached()[pairs / 2]).unwrap();
-    let o = bin().arg("match").arg(&cap).arg("-o").arg(d.join("m")).output().unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
-    assert!(stderr(&o).contains(&format!("{} of {pairs} pairs taken from", pairs - 1)), "{}", stderr(&o));
-    // Features come from OUT/feature_cache (the blank image's empty set too).
-    assert!(stderr(&o).contains("features of 8 of 8 images from"), "{}", stderr(&o));
-    assert!(stderr(&o).contains("zz_blank.png: no features"), "{}", stderr(&o));
-    assert!(outputs() == first, "a resumed match differs from an uninterrupted one");
-    // A capture moved with `mv` keeps its cache: names, sizes and times
-    // identify the images, not their paths.
-    let moved = d.join("cap_moved");
-    std::fs::rename(&cap, &moved).unwrap();
-    let o = bin().arg("match").arg(&moved).arg("-o").arg(d.join("m")).output().unwrap();
-    std::fs::rename(&moved, &cap).unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
-    assert!(stderr(&o).contains(&format!("{pairs} of {pairs} pairs taken from")), "{}", stderr(&o));
-    assert!(outputs() == first);
-    // Other options make other pairs: the cache is emptied, not misread.
-    let other = d.join("m_other");
-    std::fs::create_dir_all(other.join("pair_cache")).unwrap();
-    for f in std::fs::read_dir(d.join("m/pair_cache")).unwrap() {
-        let f = f.unwrap().path();
-        std::fs::copy(&f, other.join("pair_cache").join(f.file_name().unwrap())).unwrap();
-    }
-    let o = bin().arg("match").arg(&cap).arg("-o").arg(&other).args(["--ratio", "0.7", "--no-dense"]).output().unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
-    assert!(!stderr(&o).contains("pairs taken from"), "{}", stderr(&o));
-    let key = std::fs::read_to_string(other.join("pair_cache/key.txt")).unwrap();
-    assert!(key.contains("ratio: 0.7") && key != std::fs::read_to_string(d.join("m/pair_cache/key.txt")).unwrap(), "{key}");
-    // The written matches re-import as external matches, with the same tracks.
-    let o = bin().arg("match").arg(&cap).arg("-o").arg(d.join("m2")).arg("--matches").arg(d.join("m/matches")).output().unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
-    let r2: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("m2/match_report.json")).unwrap()).unwrap();
-    assert_eq!(r2["tracks"], r["tracks"]);
+    let summary = String::from_utf8_lossy(&o.stdout);
+    assert!(summary.contains("7 images, 10 pairs") && summary.contains("tracks"), "{summary}");
+    assert!(d.join("m/tracks.txt").is_file() && d.join("m/pairs_verified.txt").is_file() && d.join("m/match_report.json").is_file());
     // sfm resumes from the match outputs and writes a COLMAP model that eval reads.
-    let o_sfm = bin().arg("sfm").arg(&cap).arg("-o").arg(d.join("m")).output().unwrap();
-    assert!(o_sfm.status.success(), "{}", stderr(&o_sfm));
+    let o = bin().arg("sfm").arg(&cap).arg("-o").arg(d.join("m")).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("reusing the matches"), "{}", stderr(&o));
     let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("m/sfm_report.json")).unwrap()).unwrap();
-    assert!(s["registered"].as_u64().unwrap() >= 2, "{s}");
-    assert!(s["seconds"]["matching"].as_f64().unwrap() < 1.0, "matches were reused: {s}");
+    assert_eq!(s["matches"], "reused", "{s}");
+    let registered = s["registered"].as_u64().unwrap() as usize;
+    assert!(registered >= 2, "{s}");
     let o = bin().arg("eval").arg("--gt").arg(&cap).arg("--model").arg(d.join("m/sfm")).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
-    check_colmap_text(&d.join("m/sfm"), s["registered"].as_u64().unwrap() as usize, s["points"].as_u64().unwrap() as usize);
+    check_colmap_text(&d.join("m/sfm"), registered, s["points"].as_u64().unwrap() as usize);
     assert!(d.join("m/sfm/points3D.ply").is_file());
     // The cubemap rig: six faces per registered panorama, one frame each, and its images on disk.
-    let registered = s["registered"].as_u64().unwrap() as usize;
     let rig = d.join("m/sfm/cubemap");
     let lines = |f: &str| std::fs::read_to_string(rig.join(f)).unwrap().lines().filter(|l| !l.starts_with('#')).count();
     assert_eq!((lines("cameras.txt"), lines("rigs.txt"), lines("frames.txt")), (6, 1, registered));
@@ -457,95 +391,30 @@ fn match_reports_ground_truth_consistency_and_handles_bad_input() {
     let t: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("m/transforms.json")).unwrap()).unwrap();
     assert_eq!(t["camera_model"], "EQUIRECTANGULAR");
     assert_eq!(t["frames"].as_array().unwrap().len(), registered);
-    // The featureless image cannot be registered: named in the warning and the report.
-    assert!(stderr(&o_sfm).contains("not in the main model") && stderr(&o_sfm).contains("zz_blank.png"), "{}", stderr(&o_sfm));
-    assert!(s["unregistered"].as_array().unwrap().iter().any(|n| n == "zz_blank.png"), "{s}");
     // pycolmap 4.x, where it is installed, loads the model as it is.
     if std::process::Command::new("python3").args(["-c", "import pycolmap"]).output().is_ok_and(|o| o.status.success()) {
-        let o = std::process::Command::new("python3")
-            .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/tools/check_colmap_model.py"))
-            .arg(d.join("m/sfm"))
-            .arg("--images")
-            .arg(s["registered"].to_string())
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "pycolmap: {}{}", String::from_utf8_lossy(&o.stdout), stderr(&o));
-        let o = std::process::Command::new("python3")
-            .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/tools/check_colmap_model.py"))
-            .arg(d.join("m/sfm/cubemap"))
-            .args(["--camera-model", "PINHOLE", "--images"])
-            .arg((6 * s["registered"].as_u64().unwrap()).to_string())
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "pycolmap, cubemap rig: {}{}", String::from_utf8_lossy(&o.stdout), stderr(&o));
+        for (model, extra, images) in [("m/sfm", vec![], registered), ("m/sfm/cubemap", vec!["--camera-model", "PINHOLE"], 6 * registered)]
+        {
+            let o = std::process::Command::new("python3")
+                .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/tools/check_colmap_model.py"))
+                .arg(d.join(model))
+                .args(extra)
+                .arg("--images")
+                .arg(images.to_string())
+                .output()
+                .unwrap();
+            assert!(o.status.success(), "pycolmap, {model}: {}{}", String::from_utf8_lossy(&o.stdout), stderr(&o));
+        }
     } else {
         eprintln!("pycolmap is not installed: the COLMAP model was checked by format only");
     }
-    // sfm with other pairs matches again (each pair from the cache) rather
-    // than map the old ones; with the same pairs again it reuses them.
-    let sub = d.join("pairs_sub.txt");
-    let protocol = std::fs::read_to_string(cap.join("pairs.txt")).unwrap();
-    std::fs::write(&sub, protocol.lines().take(3).map(|l| format!("{l}\n")).collect::<String>()).unwrap();
-    for expect in ["were made with other options, pairs or images", "reusing the matches"] {
-        let o = bin().arg("sfm").arg(&cap).arg("-o").arg(d.join("m")).arg("--pairs").arg(&sub).output().unwrap();
-        assert!(o.status.success() && stderr(&o).contains(expect), "{expect}: {}", stderr(&o));
-    }
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("m/match_report.json")).unwrap()).unwrap();
-    assert_eq!(v["pairs"].as_u64().unwrap(), 3, "{v}");
-    // All-black panoramas: warnings, then one error saying nothing could be mapped.
-    let black = d.join("black");
-    std::fs::create_dir_all(black.join("images")).unwrap();
-    for n in ["a.png", "b.png"] {
-        image::RgbaImage::from_pixel(512, 256, image::Rgba([0, 0, 0, 255])).save(black.join("images").join(n)).unwrap();
-    }
-    let o = bin().arg("sfm").arg(&black).arg("-o").arg(d.join("mb")).output().unwrap();
-    let e = error_line(&o);
-    assert!(e.contains("no pair of images was verified"), "{e}");
-    assert!(stderr(&o).contains("a.png: no features"), "{}", stderr(&o));
-    // A panorama and the same panorama turned by 90 degrees (a circular
-    // shift of its columns): a pure rotation, flagged, with nothing to map.
-    let rot = d.join("rot");
-    std::fs::create_dir_all(rot.join("images")).unwrap();
-    let src = image::open(cap.join("images/pano_000.png")).unwrap().to_rgba8();
-    let turned = image::RgbaImage::from_fn(src.width(), src.height(), |x, y| *src.get_pixel((x + src.width() / 4) % src.width(), y));
-    src.save(rot.join("images/a.png")).unwrap();
-    turned.save(rot.join("images/b.png")).unwrap();
-    let o = bin().arg("sfm").arg(&rot).arg("-o").arg(d.join("mr")).output().unwrap();
-    let e = error_line(&o);
-    assert!(e.contains("pure rotations"), "{e}\n{}", stderr(&o));
-    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("mr/two_view.json")).unwrap()).unwrap();
-    assert_eq!(r[0]["pure_rotation"], true, "{r}");
-    // A pairs file naming an unknown image: the error names the line.
+    // Bad requests: one error line naming the cause, exit 1.
     let pairs = d.join("pairs.txt");
     std::fs::write(&pairs, "pano_000.png pano_001.png\npano_000.png nobody.png\n").unwrap();
-    let e = error_line(&bin().arg("match").arg(&cap).arg("-o").arg(d.join("m3")).arg("--pairs").arg(&pairs).output().unwrap());
+    let o = bin().arg("match").arg(&cap).arg("-o").arg(d.join("m3")).arg("--pairs").arg(&pairs).output().unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    let e = error_line(&o);
     assert!(e.contains("pairs.txt:2") && e.contains("nobody.png"), "{e}");
-    // Automatic pairs: retrieval candidates, then verification; scored against the protocol pairs.
-    let o = bin()
-        .arg("match")
-        .arg(&cap)
-        .arg("-o")
-        .arg(d.join("m4"))
-        .args(["--pairs", "auto", "--no-dense", "--retrieval-k", "3"])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
-    let r4: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("m4/match_report.json")).unwrap()).unwrap();
-    let rec = r4["retrieval"]["protocol_recall_candidates"].as_f64().unwrap();
-    assert!(rec > 0.5, "{r4}");
-    assert!(d.join("m4/pairs_candidates.txt").is_file());
-    let e = error_line(
-        &bin()
-            .arg("match")
-            .arg(&cap)
-            .arg("-o")
-            .arg(d.join("m6"))
-            .args(["--pairs", "auto", "--matches"])
-            .arg(d.join("m/matches"))
-            .output()
-            .unwrap(),
-    );
-    assert!(e.contains("--pairs auto") && e.contains("--matches"), "{e}");
     let e = error_line(&bin().arg("match").arg(d.join("nothing")).arg("-o").arg(d.join("m5")).output().unwrap());
     assert!(e.contains("not a capture folder"), "{e}");
 }
@@ -807,64 +676,6 @@ fn run_maps_a_generated_capture_skips_what_is_done_and_refuses_bad_configs() {
     assert!(e.contains("no such capture"), "{e}");
 }
 
-/// A smooth 2:1 test panorama in 16-bit RGB, from which the 8-bit, grey
-/// and alpha variants are made.
-fn panorama16(w: u32, h: u32) -> image::ImageBuffer<image::Rgb<u16>, Vec<u16>> {
-    image::ImageBuffer::from_fn(w, h, |x, y| image::Rgb([(x * 65535 / w) as u16, (y * 65535 / h) as u16, (((x + y) % 17) * 3855) as u16]))
-}
-
-fn faces(dir: &Path, stem: &str) -> Vec<image::RgbaImage> {
-    ["posx", "negx", "posy", "negy", "posz", "negz"]
-        .iter()
-        .map(|f| image::open(dir.join(format!("{stem}_{f}.png"))).unwrap().to_rgba8())
-        .collect()
-}
-
-fn worst_difference(a: &[image::RgbaImage], b: &[image::RgbaImage], channels: usize) -> i32 {
-    a.iter()
-        .zip(b)
-        .flat_map(|(p, q)| {
-            p.pixels().zip(q.pixels()).flat_map(move |(p, q)| (0..channels).map(move |i| (p.0[i] as i32 - q.0[i] as i32).abs()))
-        })
-        .max()
-        .unwrap()
-}
-
-#[test]
-fn grey_16_bit_and_alpha_panoramas_load_as_their_8_bit_rgb_twin() {
-    let d = tmp("formats");
-    let (w, h) = (96, 48);
-    let rgb16 = panorama16(w, h);
-    let rgb8 = image::DynamicImage::ImageRgb16(rgb16.clone()).to_rgb8();
-    rgb8.save(d.join("rgb8.png")).unwrap();
-    rgb16.save(d.join("rgb16.png")).unwrap();
-    // Alpha is not a mask: half the panorama transparent changes nothing.
-    let rgba = image::RgbaImage::from_fn(w, h, |x, y| {
-        let p = rgb8.get_pixel(x, y).0;
-        image::Rgba([p[0], p[1], p[2], if x < w / 2 { 0 } else { 255 }])
-    });
-    rgba.save(d.join("rgba8.png")).unwrap();
-    let grey16 = image::DynamicImage::ImageRgb16(rgb16).to_luma16();
-    grey16.save(d.join("grey16.png")).unwrap();
-    let grey8 = image::DynamicImage::ImageLuma16(grey16).to_luma8();
-    grey8.save(d.join("grey8.png")).unwrap();
-    let run = |stem: &str| {
-        let o = cubemap(&d.join(format!("{stem}.png")), &d.join("out"));
-        assert!(o.status.success(), "{stem}: {}", stderr(&o));
-        faces(&d.join("out"), stem)
-    };
-    let base = run("rgb8");
-    for stem in ["rgb16", "rgba8"] {
-        let worst = worst_difference(&base, &run(stem), 4);
-        assert!(worst <= 1, "{stem} differs from its 8-bit RGB twin by {worst} levels");
-    }
-    let grey = run("grey8");
-    let worst = worst_difference(&grey, &run("grey16"), 4);
-    assert!(worst <= 1, "16-bit grey differs from 8-bit grey by {worst} levels");
-    // Grey loads as R = G = B.
-    assert!(grey[0].pixels().all(|p| p.0[0] == p.0[1] && p.0[1] == p.0[2] && p.0[3] == 255));
-}
-
 /// A capture folder of `n` distinct 64x32 panoramas.
 fn small_capture(d: &Path, n: usize) -> PathBuf {
     let cap = d.join("cap");
@@ -883,45 +694,14 @@ fn match_capture(cap: &Path, out: &Path, extra: &[&str]) -> Output {
 }
 
 #[test]
-fn captures_with_duplicates_empty_folders_odd_sizes_and_bad_pairs_are_handled() {
+fn every_command_that_opens_a_capture_refuses_an_empty_or_missing_images_folder() {
     let d = tmp("captures");
-    let cap = small_capture(&d, 3);
-    // A byte-for-byte copy is left out with a warning; its pairs are skipped.
-    std::fs::copy(cap.join("images/p1.png"), cap.join("images/p1_copy.png")).unwrap();
-    std::fs::write(cap.join("pairs.txt"), "p0.png p1.png\np1.png p1_copy.png\np0.png p2.png\n").unwrap();
-    let o = match_capture(&cap, &d.join("m"), &[]);
-    let err = stderr(&o);
-    assert!(o.status.success(), "{err}");
-    assert!(err.contains("p1_copy.png") && err.contains("copy of") && err.contains("p1.png"), "{err}");
-    assert!(!err.contains("panicked"), "{err}");
-    // A pairs file naming an image the capture does not have: the line and the name.
-    std::fs::write(cap.join("pairs.txt"), "p0.png p1.png\np0.png zebra.png\n").unwrap();
-    let e = error_line(&match_capture(&cap, &d.join("m"), &[]));
-    assert!(e.contains("pairs.txt:2") && e.contains("zebra.png"), "{e}");
-    std::fs::remove_file(cap.join("pairs.txt")).unwrap();
-    // Two images of one stem would share a mask and outputs.
-    std::fs::copy(cap.join("images/p2.png"), cap.join("images/p2.jpg")).unwrap();
-    let e = error_line(&match_capture(&cap, &d.join("m"), &[]));
-    assert!(e.contains("p2.jpg") && e.contains("p2.png") && e.contains("rename or remove"), "{e}");
-    std::fs::remove_file(cap.join("images/p2.jpg")).unwrap();
-    // Panoramas of two sizes, and one that is not 2:1, fail before any work.
-    image::RgbImage::new(128, 64).save(cap.join("images/p3.png")).unwrap();
-    let e = error_line(&match_capture(&cap, &d.join("m"), &[]));
-    assert!(e.contains("p3.png") && e.contains("128x64") && e.contains("64x32") && e.contains("one size"), "{e}");
-    image::RgbImage::new(64, 64).save(cap.join("images/p3.png")).unwrap();
-    let e = error_line(&match_capture(&cap, &d.join("m"), &[]));
-    assert!(e.contains("p3.png") && e.contains("2:1"), "{e}");
-    // A corrupt image in the folder is named before any work, as is a truncated one.
-    std::fs::write(cap.join("images/p3.png"), b"not a png at all").unwrap();
-    let e = error_line(&match_capture(&cap, &d.join("m"), &[]));
-    assert!(e.contains("p3.png") && e.contains("cannot decode"), "{e}");
-    std::fs::remove_file(cap.join("images/p3.png")).unwrap();
-    // An empty images/ folder, and a folder with no images/ at all, for
-    // every stage that opens a capture.
     let empty = d.join("empty");
     std::fs::create_dir_all(empty.join("images")).unwrap();
     for stage in ["match", "sfm", "run"] {
-        let e = error_line(&bin().arg(stage).arg(&empty).arg("-o").arg(d.join("o")).output().unwrap());
+        let o = bin().arg(stage).arg(&empty).arg("-o").arg(d.join("o")).output().unwrap();
+        assert_eq!(o.status.code(), Some(1), "{stage}: {}", stderr(&o));
+        let e = error_line(&o);
         assert!(e.contains("images") && e.contains("no JPEG or PNG"), "{stage}: {e}");
     }
     let e = error_line(&bin().arg("sfm").arg(&d).arg("-o").arg(d.join("o")).output().unwrap());

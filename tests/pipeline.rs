@@ -259,6 +259,143 @@ fn match_in_three_shards_and_other_pair_batches_then_one_run_equals_an_unsharded
     assert!(sfm::run(&sharded, &cap, &s).unwrap_err().to_string().contains("sharding is for `im360-gpu match`"));
 }
 
+/// The match stage's outputs (not its caches or report), by path.
+fn match_outputs(out: &Path) -> std::collections::BTreeMap<PathBuf, Vec<u8>> {
+    let keep = |p: &Path| ["tracks.txt", "two_view.json", "pairs_verified.txt"].iter().any(|f| p.ends_with(f)) || p.starts_with("matches");
+    tree_bytes(out).into_iter().filter(|(p, _)| keep(p)).collect()
+}
+
+fn matched_report(ctx: &Context, cap: &Capture, o: &matches::Options) -> matches::Report {
+    let matches::Outcome::Matched(r) = matched(ctx, cap, o) else { panic!("no shard asked for") };
+    *r
+}
+
+#[test]
+fn match_scores_against_ground_truth_resumes_from_its_caches_and_sfm_reuses_only_current_matches() {
+    let d = tmp("match");
+    let cap_dir = d.0.join("cap");
+    generate(&cap_dir, "tiny", &[], Some(512));
+    // A featureless panorama joins the capture: it is named and left out.
+    image::RgbaImage::from_pixel(512, 256, image::Rgba([128, 128, 128, 255])).save(cap_dir.join("images/zz_blank.png")).unwrap();
+    let cap = Capture::open(&cap_dir).unwrap();
+    let ctx = Context::new(d.0.join("m"));
+    let defaults = matches::Options::default();
+    let r = matched_report(&ctx, &cap, &defaults);
+    assert_eq!(r.featureless, ["zz_blank.png"]);
+    assert_eq!(r.reused, matches::report::Reused::default(), "a first run computes everything");
+    let gt = r.gt.as_ref().expect("the generated capture has gt.json");
+    assert!(gt.sparse.raw > 0 && gt.sparse.inlier_ratio > 0.3, "{gt:?}");
+    // Verified pairs get dense matches, most of them on the true epipolar
+    // geometry. One pixel of this 512x256 capture is 0.7 degrees, so the
+    // 0.5-degree consistency test is sub-pixel here (0.77 measured); at
+    // 1024x512 (`apartment`) the ratio is 0.94.
+    assert!(r.verified_pairs > 0, "{r:?}");
+    assert!(gt.dense.consistent > 3 * gt.sparse.consistent && gt.dense.inlier_ratio > 0.7, "{gt:?}");
+    // Each pair is kept in pair_cache/ as it is matched: a run that finds
+    // them (one stopped part way) matches only the others, and ends with
+    // exactly the outputs of a run that matched them all.
+    let cached = || -> Vec<PathBuf> {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(ctx.out().join("pair_cache"))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|x| x == "bin"))
+            .collect();
+        v.sort();
+        v
+    };
+    assert_eq!(cached().len(), r.pairs, "one cache entry per pair");
+    let first = match_outputs(ctx.out());
+    std::fs::remove_file(&cached()[r.pairs / 2]).unwrap();
+    let again = matched_report(&ctx, &cap, &defaults);
+    // Features come from feature_cache/ (the blank image's empty set too).
+    assert_eq!(again.reused, matches::report::Reused { features: 8, pairs: r.pairs - 1 });
+    assert_eq!(again.featureless, ["zz_blank.png"]);
+    assert!(match_outputs(ctx.out()) == first, "a resumed match differs from an uninterrupted one");
+    // A capture moved with `mv` keeps its caches: names, sizes and times
+    // identify the images, not their paths.
+    let moved = d.0.join("cap_moved");
+    std::fs::rename(&cap_dir, &moved).unwrap();
+    let r_moved = matched_report(&ctx, &Capture::open(&moved).unwrap(), &defaults);
+    std::fs::rename(&moved, &cap_dir).unwrap();
+    assert_eq!(r_moved.reused.pairs, r.pairs);
+    assert!(match_outputs(ctx.out()) == first);
+    // Other options make other pairs: the copied cache is emptied, not misread.
+    let other = Context::new(d.0.join("m_other"));
+    std::fs::create_dir_all(other.out().join("pair_cache")).unwrap();
+    for f in std::fs::read_dir(ctx.out().join("pair_cache")).unwrap() {
+        let f = f.unwrap().path();
+        std::fs::copy(&f, other.out().join("pair_cache").join(f.file_name().unwrap())).unwrap();
+    }
+    let r_other = matched_report(&other, &cap, &matches::Options { ratio: 0.7, no_dense: true, ..defaults.clone() });
+    assert_eq!(r_other.reused.pairs, 0);
+    let key = std::fs::read_to_string(other.out().join("pair_cache/key.txt")).unwrap();
+    assert!(key.contains("ratio: 0.7") && key != std::fs::read_to_string(ctx.out().join("pair_cache/key.txt")).unwrap(), "{key}");
+    // The written matches re-import as external matches, with the same tracks.
+    let imported = matches::Options { matches: Some(ctx.out().join("matches")), ..defaults.clone() };
+    assert_eq!(matched_report(&Context::new(d.0.join("m2")), &cap, &imported).tracks, r.tracks);
+    // sfm reuses the current matches, names the image it could not register.
+    let s = sfm::run(&ctx, &cap, &sfm::Options::default()).unwrap();
+    assert_eq!(s.matches, sfm::MatchSource::Reused);
+    assert!(s.registered >= 2 && s.unregistered.iter().any(|n| n == "zz_blank.png"), "{s:?}");
+    // With other pairs it matches again (each pair from the cache) rather
+    // than map the old ones; with the same pairs again it reuses them.
+    let sub = d.0.join("pairs_sub.txt");
+    let protocol = std::fs::read_to_string(cap_dir.join("pairs.txt")).unwrap();
+    std::fs::write(&sub, protocol.lines().take(3).map(|l| format!("{l}\n")).collect::<String>()).unwrap();
+    let three =
+        sfm::Options { matching: matches::Options { pairs: Some(sub.display().to_string()), ..defaults.clone() }, ..Default::default() };
+    let s3 = sfm::run(&ctx, &cap, &three).unwrap();
+    assert_eq!(s3.matches, sfm::MatchSource::Stale);
+    let m3 = s3.matching.as_ref().expect("it matched");
+    assert_eq!((m3.pairs, m3.reused.pairs), (3, 3), "{m3:?}");
+    assert_eq!(sfm::run(&ctx, &cap, &three).unwrap().matches, sfm::MatchSource::Reused);
+    // Automatic pairs: retrieval's candidates, then verification, scored
+    // against the capture's protocol pairs.
+    let auto = matches::Options { pairs: Some("auto".into()), no_dense: true, retrieval_k: 3, ..defaults };
+    let ra = matched_report(&Context::new(d.0.join("m4")), &cap, &auto);
+    let rec = ra.retrieval.as_ref().and_then(|x| x.protocol_recall_candidates.flatten()).expect("scored against pairs.txt");
+    assert!(rec > 0.5, "{ra:?}");
+    assert!(d.0.join("m4/pairs_candidates.txt").is_file());
+}
+
+#[test]
+fn captures_with_nothing_to_map_and_bad_pair_requests_are_refused_with_the_reason() {
+    let d = tmp("nothing");
+    let tiny = generate(&d.0.join("cap"), "tiny", &["pano_000", "pano_001"], Some(512));
+    let capture = |name: &str, images: [image::RgbaImage; 2]| -> Capture {
+        let dir = d.0.join(name);
+        std::fs::create_dir_all(dir.join("images")).unwrap();
+        for (n, im) in ["a.png", "b.png"].iter().zip(images) {
+            im.save(dir.join("images").join(n)).unwrap();
+        }
+        Capture::open(&dir).unwrap()
+    };
+    let sfm_error =
+        |cap: &Capture, out: &str| format!("{:#}", sfm::run(&Context::new(d.0.join(out)), cap, &sfm::Options::default()).unwrap_err());
+    // All-black panoramas: no features, so nothing can be mapped.
+    let black = || image::RgbaImage::from_pixel(512, 256, image::Rgba([0, 0, 0, 255]));
+    let e = sfm_error(&capture("black", [black(), black()]), "mb");
+    assert!(e.contains("no pair of images was verified"), "{e}");
+    // A panorama and the same panorama turned by 90 degrees (a circular
+    // shift of its columns): a pure rotation, flagged, with nothing to map.
+    let src = image::open(&tiny.images[0]).unwrap().to_rgba8();
+    let turned = image::RgbaImage::from_fn(src.width(), src.height(), |x, y| *src.get_pixel((x + src.width() / 4) % src.width(), y));
+    let e = sfm_error(&capture("rot", [src, turned]), "mr");
+    assert!(e.contains("pure rotations"), "{e}");
+    let pairs: Vec<matches::files::TwoView> = serde_json::from_slice(&std::fs::read(d.0.join("mr/two_view.json")).unwrap()).unwrap();
+    assert!(pairs[0].pure_rotation, "{pairs:?}");
+    // A pairs file naming an unknown image: the error names the line.
+    let list = d.0.join("pairs.txt");
+    std::fs::write(&list, "pano_000.png pano_001.png\npano_000.png nobody.png\n").unwrap();
+    let o = matches::Options { pairs: Some(list.display().to_string()), ..Default::default() };
+    let e = format!("{:#}", matches::run(&Context::new(d.0.join("m3")), &tiny, &o).err().unwrap());
+    assert!(e.contains("pairs.txt:2") && e.contains("nobody.png"), "{e}");
+    // Retrieval chooses the pairs; imported matches are their own pairs.
+    let o = matches::Options { pairs: Some("auto".into()), matches: Some(d.0.join("m/matches")), ..Default::default() };
+    let e = format!("{:#}", matches::run(&Context::new(d.0.join("m6")), &tiny, &o).err().unwrap());
+    assert!(e.contains("--pairs auto") && e.contains("--matches"), "{e}");
+}
+
 /// Small geometry options: a few steps of few rays on a coarse grid.
 fn small_geometry(iterations: usize, levels: u32) -> geometry::Options {
     geometry::Options { iterations, rays: 64, samples: 16, face_size: 16, log2_table: 12, voxel: 0.1, levels, ..Default::default() }

@@ -2,7 +2,7 @@
 //! inputs, times the kernel on the GPU and its CPU reference on the same
 //! input, and reports a throughput.
 
-use crate::bench::{result, time_cpu, time_encoded, Bench, BenchResult, Case};
+use crate::bench::{result, time_cpu, time_encoded, Bench, BenchCase, BenchResult, Case};
 use crate::eval::median;
 use crate::gpu::Timing;
 use crate::raster::Raster;
@@ -11,13 +11,13 @@ use glam::{DMat3, DVec3};
 use std::time::Instant;
 
 /// Every case of this module, for the bench registry.
-pub const BENCH: &[Case] = &[
-    Case { kernels: &["mvs_sweep", "mvs_consistency"], run: mvs_sweep },
-    Case { kernels: &["marching_cubes"], run: marching_cubes },
-    Case { kernels: &["hash_encode", "fixed_resolve"], run: hash_encode },
-    Case { kernels: &["volume_render"], run: volume_render },
-    Case { kernels: &["field_glue"], run: field_glue },
-    Case { kernels: &["field_train_step"], run: field_train_step },
+pub const BENCH: &[&dyn BenchCase] = &[
+    &Case { kernels: &["mvs_sweep", "mvs_consistency"], run: mvs_sweep },
+    &Case { kernels: &["marching_cubes"], run: marching_cubes },
+    &Case { kernels: &["hash_encode", "fixed_resolve"], run: hash_encode },
+    &Case { kernels: &["volume_render"], run: volume_render },
+    &Case { kernels: &["field_glue"], run: field_glue },
+    &Case { kernels: &["field_train_step"], run: field_train_step },
 ];
 
 /// `mvs_sweep`, `mvs_consistency`.

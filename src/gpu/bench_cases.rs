@@ -2,12 +2,12 @@
 //! inputs, times the kernel on the GPU and its CPU reference on the same
 //! input, and reports a throughput.
 
-use crate::bench::{result, time_cpu, time_encoded, Bench, BenchResult, Case};
+use crate::bench::{result, time_cpu, time_encoded, Bench, BenchCase, BenchResult, Case};
 use crate::gpu::iota;
 use anyhow::Result;
 
 /// Every case of this module, for the bench registry.
-pub const BENCH: &[Case] = &[Case { kernels: &["scan"], run: scan }, Case { kernels: &["iota"], run: iota }];
+pub const BENCH: &[&dyn BenchCase] = &[&Case { kernels: &["scan"], run: scan }, &Case { kernels: &["iota"], run: iota }];
 
 /// `scan`.
 fn scan(b: &Bench) -> Result<Vec<BenchResult>> {

@@ -2,11 +2,12 @@
 //! inputs, times the kernel on the GPU and its CPU reference on the same
 //! input, and reports a throughput.
 
-use crate::bench::{result, time_cpu, time_encoded, Bench, BenchResult, Case};
+use crate::bench::{result, time_cpu, time_encoded, Bench, BenchCase, BenchResult, Case};
 use anyhow::Result;
 
 /// Every case of this module, for the bench registry.
-pub const BENCH: &[Case] = &[Case { kernels: &["mlp", "mlp_forward"], run: mlp }, Case { kernels: &["adam", "adam_fixed"], run: adam }];
+pub const BENCH: &[&dyn BenchCase] =
+    &[&Case { kernels: &["mlp", "mlp_forward"], run: mlp }, &Case { kernels: &["adam", "adam_fixed"], run: adam }];
 
 /// `mlp`, `mlp_forward`.
 fn mlp(b: &Bench) -> Result<Vec<BenchResult>> {

@@ -2,18 +2,18 @@
 //! inputs, times the kernel on the GPU and its CPU reference on the same
 //! input, and reports a throughput.
 
-use crate::bench::{noise_rgba8, result, time_cpu, time_gpu, Bench, BenchResult, Case};
+use crate::bench::{noise_rgba8, result, time_cpu, time_gpu, Bench, BenchCase, BenchResult, Case};
 use crate::resample::{cubemap_to_erp, erp_downsample, erp_to_cubemap, erp_to_perspective};
 use crate::scene::camera::Pinhole;
 use anyhow::Result;
 use glam::{DMat3, DVec3};
 
 /// Every case of this module, for the bench registry.
-pub const BENCH: &[Case] = &[
-    Case { kernels: &["erp_to_cubemap"], run: erp_to_cubemap },
-    Case { kernels: &["erp_to_perspective"], run: erp_to_perspective },
-    Case { kernels: &["cubemap_to_erp"], run: cubemap_to_erp },
-    Case { kernels: &["erp_downsample"], run: erp_downsample },
+pub const BENCH: &[&dyn BenchCase] = &[
+    &Case { kernels: &["erp_to_cubemap"], run: erp_to_cubemap },
+    &Case { kernels: &["erp_to_perspective"], run: erp_to_perspective },
+    &Case { kernels: &["cubemap_to_erp"], run: cubemap_to_erp },
+    &Case { kernels: &["erp_downsample"], run: erp_downsample },
 ];
 
 /// `erp_to_cubemap`.

@@ -2,7 +2,7 @@
 //! inputs, times the kernel on the GPU and its CPU reference on the same
 //! input, and reports a throughput.
 
-use crate::bench::{result, time_cpu, time_encoded, Bench, BenchResult, Case};
+use crate::bench::{result, time_cpu, time_encoded, Bench, BenchCase, BenchResult, Case};
 use crate::eval::median;
 use crate::gpu::Timing;
 use anyhow::{Context, Result};
@@ -10,14 +10,14 @@ use glam::{DMat3, DVec3};
 use std::time::Instant;
 
 /// Every case of this module, for the bench registry.
-pub const BENCH: &[Case] = &[
-    Case { kernels: &["match_descriptors"], run: match_descriptors },
-    Case { kernels: &["ransac_essential"], run: ransac_essential },
-    Case { kernels: &["dense_epipolar", "patch_refine"], run: dense_epipolar },
-    Case { kernels: &["vlad_aggregate"], run: vlad_aggregate },
-    Case { kernels: &["gaussian_blur", "downsample2", "gray_from_rgba8", "dog_extrema", "sift_describe"], run: gaussian_blur },
-    Case { kernels: &["ba_linearize"], run: ba_linearize },
-    Case { kernels: &["p3p_score"], run: p3p_score },
+pub const BENCH: &[&dyn BenchCase] = &[
+    &Case { kernels: &["match_descriptors"], run: match_descriptors },
+    &Case { kernels: &["ransac_essential"], run: ransac_essential },
+    &Case { kernels: &["dense_epipolar", "patch_refine"], run: dense_epipolar },
+    &Case { kernels: &["vlad_aggregate"], run: vlad_aggregate },
+    &Case { kernels: &["gaussian_blur", "downsample2", "gray_from_rgba8", "dog_extrema", "sift_describe"], run: gaussian_blur },
+    &Case { kernels: &["ba_linearize"], run: ba_linearize },
+    &Case { kernels: &["p3p_score"], run: p3p_score },
 ];
 
 /// `match_descriptors`.

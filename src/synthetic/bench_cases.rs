@@ -2,14 +2,14 @@
 //! inputs, times the kernel on the GPU and its CPU reference on the same
 //! input, and reports a throughput.
 
-use crate::bench::{result, time_cpu, Bench, BenchResult, Case};
+use crate::bench::{result, time_cpu, Bench, BenchCase, BenchResult, Case};
 use crate::eval::median;
 use crate::gpu::Profiler;
 use anyhow::Result;
 use std::time::Instant;
 
 /// Every case of this module, for the bench registry.
-pub const BENCH: &[Case] = &[Case { kernels: &["trace_erp"], run: trace_erp }];
+pub const BENCH: &[&dyn BenchCase] = &[&Case { kernels: &["trace_erp"], run: trace_erp }];
 
 /// `trace_erp`.
 fn trace_erp(b: &Bench) -> Result<Vec<BenchResult>> {

@@ -2,13 +2,13 @@
 //! inputs, times the kernel on the GPU and its CPU reference on the same
 //! input, and reports a throughput.
 
-use crate::bench::{noise_rgba8, result, time_cpu, time_encoded, Bench, BenchResult, Case};
+use crate::bench::{noise_rgba8, result, time_cpu, time_encoded, Bench, BenchCase, BenchResult, Case};
 use crate::scene::camera::Pinhole;
 use anyhow::Result;
 
 /// Every case of this module, for the bench registry.
-pub const BENCH: &[Case] = &[
-    Case {
+pub const BENCH: &[&dyn BenchCase] = &[
+    &Case {
         kernels: &[
             "raster_mesh",
             "texture_sample_backward_fixed",
@@ -23,7 +23,7 @@ pub const BENCH: &[Case] = &[
         ],
         run: raster_mesh,
     },
-    Case { kernels: &["texture_optimise_step"], run: texture_optimise_step },
+    &Case { kernels: &["texture_optimise_step"], run: texture_optimise_step },
 ];
 
 /// `raster_mesh`, `texture_sample_backward_fixed`, `texture_sample_backward_cas`, `texture_sample`, `face_view_score`, `texture_bake`, `texture_lod`, `mip_build`, `mip_adjoint`, `texture_sample_trilinear`.

@@ -35,7 +35,7 @@ pub(super) fn extract_all(
     o: &Options,
     size: (u32, u32),
     needed: &[bool],
-) -> Result<(Vec<Features>, Vec<Option<Raster>>)> {
+) -> Result<(Vec<Features>, Vec<Option<Raster>>, usize)> {
     let g = ctx.gpu()?;
     let mut fo = FeatureOptions::default();
     fo.detect.contrast = o.contrast;
@@ -88,7 +88,7 @@ pub(super) fn extract_all(
     if reused > 0 {
         log::info!("features of {reused} of {} images from {}", cap.names.len(), dir.display());
     }
-    Ok((feats, working))
+    Ok((feats, working, reused))
 }
 
 fn write_keypoints(ctx: &Context, name: &str, f: &Features) -> Result<()> {

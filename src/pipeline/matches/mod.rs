@@ -283,13 +283,13 @@ pub fn run(ctx: &Context, cap: &Capture, o: &Options) -> Result<Outcome> {
     crate::io::create_dir(&out.join("features"))?;
     let truth = report::Truth::load(cap, size)?;
     let mut list = pairs::list(cap, o)?;
-    let (pair_matches, results, feature_counts) = match &o.matches {
-        Some(dir) => (crate::sfm::external::load_dir(dir, &cap.names, size)?, vec![], vec![]),
+    let (pair_matches, results, feature_counts, reused) = match &o.matches {
+        Some(dir) => (crate::sfm::external::load_dir(dir, &cap.names, size)?, vec![], vec![], Default::default()),
         None => match pairs::match_all(ctx, cap, o, size, &mut list, t0)? {
             pairs::Matched::Shard(r) => return Ok(Outcome::Shard(r)),
-            pairs::Matched::All { results, feature_counts } => {
+            pairs::Matched::All { results, feature_counts, reused } => {
                 let verified = results.iter().filter(|(_, _, r)| r.is_verified()).map(|(i, j, r)| files::verified(*i, *j, r)).collect();
-                (verified, results, feature_counts)
+                (verified, results, feature_counts, reused)
             }
         },
     };
@@ -299,7 +299,7 @@ pub fn run(ctx: &Context, cap: &Capture, o: &Options) -> Result<Outcome> {
         log::debug!("match time: {line}");
     }
     let inputs = report::Inputs { cap, o, size, pairs: &list, results: &results, verified: &pair_matches, truth: truth.as_ref() };
-    let r = Report::new(&inputs, feature_counts, &stats, t0.elapsed().as_secs_f64(), timings, out)?;
+    let r = Report::new(&inputs, feature_counts, reused, &stats, t0.elapsed().as_secs_f64(), timings, out)?;
     crate::io::write_atomic(&out.join("match_report.json"), serde_json::to_string_pretty(&r)?.as_bytes())?;
     // Last, so that a stopped run leaves no key for outputs it did not finish.
     crate::io::write_atomic(&out.join(files::OUTPUTS_KEY), files::outputs_key(o, cap).as_bytes())?;

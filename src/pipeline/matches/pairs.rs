@@ -4,7 +4,7 @@
 
 use super::features::{cache_mode, device_key, extract_all};
 use super::refine::{close_loops, second_tries, working_pair};
-use super::report::ShardReport;
+use super::report::{Reused, ShardReport};
 use super::{image_identity, stem, Options};
 use crate::pipeline::Context;
 use crate::raster::Raster;
@@ -34,7 +34,7 @@ pub(super) fn list(cap: &Capture, o: &Options) -> Result<Vec<(usize, usize)>> {
 }
 
 pub(super) enum Matched {
-    All { results: Vec<Pair>, feature_counts: Vec<usize> },
+    All { results: Vec<Pair>, feature_counts: Vec<usize>, reused: Reused },
     Shard(ShardReport),
 }
 
@@ -49,7 +49,7 @@ pub(super) fn match_all(
     t0: Instant,
 ) -> Result<Matched> {
     let g = ctx.gpu()?;
-    let (feats, working) = extract_all(ctx, cap, o, size, &needed(cap, o, list))?;
+    let (feats, working, features_reused) = extract_all(ctx, cap, o, size, &needed(cap, o, list))?;
     let feature_counts = feats.iter().map(|f| f.features.len()).collect();
     let opts = o.matcher();
     if o.auto_pairs() {
@@ -76,7 +76,7 @@ pub(super) fn match_all(
         crate::timing::time("loops", || close_loops(g, cap, &mut results, &working, d, &opts, size))?;
     }
     crate::timing::time("second_try", || second_tries(g, cap, &mut results, &working, &opts, &cache, &identities, size.0))?;
-    Ok(Matched::All { results, feature_counts })
+    Ok(Matched::All { results, feature_counts, reused: Reused { features: features_reused, pairs: reused } })
 }
 
 /// The images whose features are needed: a shard of known pairs needs

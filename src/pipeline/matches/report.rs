@@ -23,6 +23,10 @@ pub struct Report {
     pub retrieval: Option<RetrievalScores>,
     pub images: usize,
     pub features_per_image: Vec<usize>,
+    /// Images without a feature: left out of matching.
+    pub featureless: Vec<String>,
+    /// What was taken from the caches rather than computed.
+    pub reused: Reused,
     pub pairs: usize,
     pub verified_pairs: usize,
     pub verified_on_second_try: usize,
@@ -36,6 +40,16 @@ pub struct Report {
     pub gt: Option<TruthScores>,
     #[serde(skip)]
     pub output: PathBuf,
+}
+
+/// What a run took from `feature_cache/` and `pair_cache/` (an earlier
+/// run's, a stopped run's, or shards').
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct Reused {
+    /// Images whose features were in the cache.
+    pub features: usize,
+    /// Pairs whose matching was in the cache.
+    pub pairs: usize,
 }
 
 /// A shard's pairs, matched into the pair cache.
@@ -190,6 +204,7 @@ impl Report {
     pub(super) fn new(
         x: &Inputs,
         features_per_image: Vec<usize>,
+        reused: Reused,
         stats: &TrackStats,
         seconds: f64,
         timings: Table,
@@ -202,7 +217,9 @@ impl Report {
         Ok(Report {
             retrieval,
             images: x.cap.names.len(),
+            featureless: features_per_image.iter().zip(&x.cap.names).filter(|(n, _)| **n == 0).map(|(_, name)| name.clone()).collect(),
             features_per_image,
+            reused,
             pairs: x.pairs.len(),
             verified_pairs: x.results.iter().filter(|(_, _, r)| r.is_verified()).count(),
             verified_on_second_try: x.results.iter().filter(|(_, _, r)| r.thin).count(),

@@ -83,12 +83,26 @@ pub struct Report {
     pub pure_rotation_pairs: usize,
     /// `mapper.from_pairs` by name: the doorways a model was joined across.
     pub registered_from_pairs: Vec<FromPair>,
+    /// Where the matches came from.
+    pub matches: MatchSource,
     pub seconds: Seconds,
     /// The match stage's report, when this run matched.
     #[serde(skip)]
     pub matching: Option<matches::Report>,
     #[serde(skip)]
     pub model: PathBuf,
+}
+
+/// Whether sfm matched, and why.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MatchSource {
+    /// The output folder held the match stage's outputs for these options, pairs and images.
+    Reused,
+    /// There were none (or `--rematch`): matched.
+    Matched,
+    /// The folder's matches were made with other options, pairs or images: matched again.
+    Stale,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -112,7 +126,7 @@ pub struct Seconds {
 pub fn run(ctx: &Context, cap: &Capture, o: &Options) -> Result<Report> {
     o.validate()?;
     let t0 = Instant::now();
-    let matching = ensure_matches(ctx, cap, o)?;
+    let (matches, matching) = ensure_matches(ctx, cap, o)?;
     let t_match = t0.elapsed().as_secs_f64();
     let out = ctx.out();
     let size = cap.size()?;
@@ -161,6 +175,7 @@ pub fn run(ctx: &Context, cap: &Capture, o: &Options) -> Result<Report> {
                 support: r.support,
             })
             .collect(),
+        matches,
         seconds: Seconds {
             matching: t_match,
             mapping: t_map,
@@ -177,14 +192,15 @@ pub fn run(ctx: &Context, cap: &Capture, o: &Options) -> Result<Report> {
 
 /// The match stage's outputs for these options, pairs and images: reused
 /// when the folder holds them, made (or remade) otherwise.
-fn ensure_matches(ctx: &Context, cap: &Capture, o: &Options) -> Result<Option<matches::Report>> {
+fn ensure_matches(ctx: &Context, cap: &Capture, o: &Options) -> Result<(MatchSource, Option<matches::Report>)> {
     let out = ctx.out();
     let have = out.join("tracks.txt").is_file() && out.join("two_view.json").is_file();
     if !o.rematch && have && matches::outputs_current(ctx, cap, &o.matching) {
         log::info!("reusing the matches in {} (--rematch to redo them)", out.display());
-        return Ok(None);
+        return Ok((MatchSource::Reused, None));
     }
-    if have && !o.rematch {
+    let stale = have && !o.rematch;
+    if stale {
         log::info!(
             "the matches in {} were made with other options, pairs or images: matching (pairs and features from its caches where they still hold)",
             out.display()
@@ -194,7 +210,7 @@ fn ensure_matches(ctx: &Context, cap: &Capture, o: &Options) -> Result<Option<ma
     match matches::run(ctx, cap, &m)? {
         Outcome::Matched(r) => {
             log::info!("{r}");
-            Ok(Some(*r))
+            Ok((if stale { MatchSource::Stale } else { MatchSource::Matched }, Some(*r)))
         }
         Outcome::Shard(_) => unreachable!("sfm refuses --shard"),
     }

@@ -1,0 +1,124 @@
+//! Opening a capture folder from Rust: which images are taken, which are
+//! left out and why, and the errors a bad folder gets (each names its file).
+
+use im360::pipeline::{matches, Context};
+use im360::scene::capture::{self, Capture};
+use std::path::{Path, PathBuf};
+
+struct Scratch(PathBuf);
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
+
+fn tmp(tag: &str) -> Scratch {
+    let d = std::env::temp_dir().join(format!("im360-capture-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    Scratch(d)
+}
+
+/// A capture folder of `n` distinct 64x32 panoramas.
+fn small_capture(d: &Path, n: usize) -> PathBuf {
+    let cap = d.join("cap");
+    std::fs::create_dir_all(cap.join("images")).unwrap();
+    for k in 0..n {
+        let img = image::RgbImage::from_fn(64, 32, |x, y| {
+            image::Rgb([(x * 4 + k as u32 * 40) as u8, (y * 8) as u8, ((x ^ y) * 3 + k as u32) as u8])
+        });
+        img.save(cap.join(format!("images/p{k}.png"))).unwrap();
+    }
+    cap
+}
+
+fn open_error(dir: &Path) -> String {
+    format!("{:#}", Capture::open(dir).unwrap_err())
+}
+
+#[test]
+fn copies_are_left_out_and_clashing_names_sizes_and_corrupt_files_are_refused_at_open() {
+    let d = tmp("captures");
+    let cap = small_capture(&d.0, 3);
+    // A byte-for-byte copy is left out, and named; its pairs are skipped.
+    std::fs::copy(cap.join("images/p1.png"), cap.join("images/p1_copy.png")).unwrap();
+    std::fs::write(cap.join("pairs.txt"), "p0.png p1.png\np1.png p1_copy.png\np0.png p2.png\n").unwrap();
+    let c = Capture::open(&cap).unwrap();
+    assert_eq!(c.duplicates, [("p1_copy.png".to_string(), "p1.png".to_string())]);
+    assert_eq!(c.names, ["p0.png", "p1.png", "p2.png"]);
+    let matches::Outcome::Matched(r) = matches::run(&Context::new(d.0.join("m")), &c, &Default::default()).unwrap() else {
+        panic!("no shard asked for")
+    };
+    assert_eq!(r.pairs, 2, "the copy's pair is skipped: {r:?}");
+    // A pairs file naming an image the capture does not have: the line and the name.
+    std::fs::write(cap.join("pairs.txt"), "p0.png p1.png\np0.png zebra.png\n").unwrap();
+    let e = format!("{:#}", matches::run(&Context::new(d.0.join("m")), &c, &Default::default()).err().unwrap());
+    assert!(e.contains("pairs.txt:2") && e.contains("zebra.png"), "{e}");
+    std::fs::remove_file(cap.join("pairs.txt")).unwrap();
+    // Two images of one stem would share a mask and outputs.
+    std::fs::copy(cap.join("images/p2.png"), cap.join("images/p2.jpg")).unwrap();
+    let e = open_error(&cap);
+    assert!(e.contains("p2.jpg") && e.contains("p2.png") && e.contains("rename or remove"), "{e}");
+    std::fs::remove_file(cap.join("images/p2.jpg")).unwrap();
+    // Panoramas of two sizes, and one that is not 2:1, fail at open.
+    image::RgbImage::new(128, 64).save(cap.join("images/p3.png")).unwrap();
+    let e = open_error(&cap);
+    assert!(e.contains("p3.png") && e.contains("128x64") && e.contains("64x32") && e.contains("one size"), "{e}");
+    image::RgbImage::new(64, 64).save(cap.join("images/p3.png")).unwrap();
+    let e = open_error(&cap);
+    assert!(e.contains("p3.png") && e.contains("2:1"), "{e}");
+    // A corrupt image in the folder is named at open.
+    std::fs::write(cap.join("images/p3.png"), b"not a png at all").unwrap();
+    let e = open_error(&cap);
+    assert!(e.contains("p3.png") && e.contains("cannot decode"), "{e}");
+    // An empty images/ folder, and a folder with no images/ at all.
+    let empty = d.0.join("empty");
+    std::fs::create_dir_all(empty.join("images")).unwrap();
+    let e = open_error(&empty);
+    assert!(e.contains("images") && e.contains("no JPEG or PNG"), "{e}");
+    assert!(open_error(&d.0).contains("no images/ folder"));
+}
+
+/// A smooth 2:1 test panorama in 16-bit RGB, from which the 8-bit, grey
+/// and alpha variants are made.
+fn panorama16(w: u32, h: u32) -> image::ImageBuffer<image::Rgb<u16>, Vec<u16>> {
+    image::ImageBuffer::from_fn(w, h, |x, y| image::Rgb([(x * 65535 / w) as u16, (y * 65535 / h) as u16, (((x + y) % 17) * 3855) as u16]))
+}
+
+fn worst_difference(a: &image::RgbaImage, b: &image::RgbaImage) -> i32 {
+    a.pixels().zip(b.pixels()).flat_map(|(p, q)| (0..4).map(move |i| (p.0[i] as i32 - q.0[i] as i32).abs())).max().unwrap()
+}
+
+#[test]
+fn grey_16_bit_and_alpha_panoramas_load_as_their_8_bit_rgb_twin() {
+    let d = tmp("formats");
+    let (w, h) = (96, 48);
+    let rgb16 = panorama16(w, h);
+    let rgb8 = image::DynamicImage::ImageRgb16(rgb16.clone()).to_rgb8();
+    rgb8.save(d.0.join("rgb8.png")).unwrap();
+    rgb16.save(d.0.join("rgb16.png")).unwrap();
+    // Alpha is not a mask: half the panorama transparent changes nothing.
+    let rgba = image::RgbaImage::from_fn(w, h, |x, y| {
+        let p = rgb8.get_pixel(x, y).0;
+        image::Rgba([p[0], p[1], p[2], if x < w / 2 { 0 } else { 255 }])
+    });
+    rgba.save(d.0.join("rgba8.png")).unwrap();
+    let grey16 = image::DynamicImage::ImageRgb16(rgb16).to_luma16();
+    grey16.save(d.0.join("grey16.png")).unwrap();
+    let grey8 = image::DynamicImage::ImageLuma16(grey16).to_luma8();
+    grey8.save(d.0.join("grey8.png")).unwrap();
+    let load = |stem: &str| capture::load_erp(&d.0.join(format!("{stem}.png"))).unwrap().to_rgba8();
+    let base = load("rgb8");
+    for stem in ["rgb16", "rgba8"] {
+        let worst = worst_difference(&base, &load(stem));
+        assert!(worst <= 1, "{stem} differs from its 8-bit RGB twin by {worst} levels");
+    }
+    let grey = load("grey8");
+    let worst = worst_difference(&grey, &load("grey16"));
+    assert!(worst <= 1, "16-bit grey differs from 8-bit grey by {worst} levels");
+    // Grey loads as R = G = B, opaque.
+    assert!(grey.pixels().all(|p| p.0[0] == p.0[1] && p.0[1] == p.0[2] && p.0[3] == 255));
+}
