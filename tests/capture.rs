@@ -122,3 +122,88 @@ fn grey_16_bit_and_alpha_panoramas_load_as_their_8_bit_rgb_twin() {
     // Grey loads as R = G = B, opaque.
     assert!(grey.pixels().all(|p| p.0[0] == p.0[1] && p.0[1] == p.0[2] && p.0[3] == 255));
 }
+
+#[test]
+fn a_name_the_outputs_cannot_hold_is_refused_at_open_with_the_fix() {
+    let d = tmp("names");
+    let cap = small_capture(&d.0, 2);
+    std::fs::rename(cap.join("images/p1.png"), cap.join("images/pano 001.png")).unwrap();
+    let e = open_error(&cap);
+    assert!(e.contains("pano 001.png") && e.contains("a space") && e.contains("\"pano_001.png\""), "{e}");
+}
+
+#[test]
+fn entries_that_are_not_images_or_masks_are_named_with_the_reason() {
+    let d = tmp("entries");
+    let cap = small_capture(&d.0, 3);
+    // An upper-case extension is an image like any other.
+    std::fs::rename(cap.join("images/p2.png"), cap.join("images/p2.PNG")).unwrap();
+    std::fs::create_dir_all(cap.join("images/x.jpg")).unwrap();
+    std::os::unix::fs::symlink(d.0.join("gone.png"), cap.join("images/dangling.png")).unwrap();
+    std::fs::write(cap.join("images/notes.txt"), "taken on tuesday").unwrap();
+    // Masks: one in upper case, one JPEG, one of no image, one whose stem differs in case.
+    std::fs::create_dir_all(cap.join("masks")).unwrap();
+    let mask = image::GrayImage::from_pixel(64, 32, image::Luma([255]));
+    mask.save(cap.join("masks/p0.PNG")).unwrap();
+    std::fs::write(cap.join("masks/p1.jpg"), b"jpeg bytes").unwrap();
+    mask.save(cap.join("masks/p9.png")).unwrap();
+    mask.save(cap.join("masks/P2.png")).unwrap();
+    let c = Capture::open(&cap).unwrap();
+    assert_eq!(c.names, ["p0.png", "p1.png", "p2.PNG"]);
+    assert_eq!(c.masks.iter().map(|m| m.is_some()).collect::<Vec<_>>(), [true, false, false]);
+    let why = |name: &str| -> String {
+        let e = c.skipped.iter().find(|s| s.path.ends_with(name)).unwrap_or_else(|| panic!("{name} not named: {:?}", c.skipped));
+        e.why.clone()
+    };
+    assert_eq!(why("images/x.jpg"), "a directory");
+    assert!(why("images/dangling.png").contains("gone.png") && why("images/dangling.png").contains("does not exist"));
+    assert!(why("images/notes.txt").contains("not a JPEG or PNG"));
+    assert!(why("masks/p1.jpg").contains("must be a PNG"));
+    assert!(why("masks/p9.png").contains("no image has the stem \"p9\""));
+    assert!(why("masks/P2.png").contains("differs in case"));
+    assert_eq!(c.skipped.len(), 6, "{:?}", c.skipped);
+    // A folder of nothing but such entries says what it found.
+    let only = d.0.join("only");
+    std::fs::create_dir_all(only.join("images/sub.png")).unwrap();
+    let e = open_error(&only);
+    assert!(e.contains("no JPEG or PNG") && e.contains("sub.png: a directory"), "{e}");
+}
+
+/// CRC-32 (ISO-HDLC), as PNG's chunks carry it.
+fn crc32(bytes: &[u8]) -> u32 {
+    let mut c = !0u32;
+    for &b in bytes {
+        c ^= b as u32;
+        for _ in 0..8 {
+            c = if c & 1 != 0 { 0xEDB8_8320 ^ (c >> 1) } else { c >> 1 };
+        }
+    }
+    !c
+}
+
+#[test]
+fn a_header_claiming_a_huge_image_is_refused_with_its_size_and_the_limit() {
+    let d = tmp("bombs");
+    let cap = small_capture(&d.0, 2);
+    // A PNG whose IHDR claims 100000x50000 (the CRC made to match).
+    let mut png = std::fs::read(cap.join("images/p1.png")).unwrap();
+    png[16..20].copy_from_slice(&100_000u32.to_be_bytes());
+    png[20..24].copy_from_slice(&50_000u32.to_be_bytes());
+    let crc = crc32(&png[12..29]);
+    png[29..33].copy_from_slice(&crc.to_be_bytes());
+    std::fs::write(cap.join("images/p1.png"), &png).unwrap();
+    let e = open_error(&cap);
+    assert!(e.contains("p1.png") && e.contains("100000x50000") && e.contains("5000 megapixels") && e.contains("16384x8192"), "{e}");
+    let e = format!("{:#}", capture::load_erp(&cap.join("images/p1.png")).unwrap_err());
+    assert!(e.contains("100000x50000") && !e.contains("corrupt"), "{e}");
+    // A JPEG whose frame header claims 65534x32767.
+    let jpeg = d.0.join("big.jpg");
+    image::RgbImage::from_pixel(64, 32, image::Rgb([9, 9, 9])).save(&jpeg).unwrap();
+    let mut b = std::fs::read(&jpeg).unwrap();
+    let sof = b.windows(2).position(|w| w == [0xFF, 0xC0]).expect("a baseline frame header");
+    b[sof + 5..sof + 7].copy_from_slice(&32_767u16.to_be_bytes());
+    b[sof + 7..sof + 9].copy_from_slice(&65_534u16.to_be_bytes());
+    std::fs::write(&jpeg, &b).unwrap();
+    let e = format!("{:#}", capture::load_erp(&jpeg).unwrap_err());
+    assert!(e.contains("65534x32767") && e.contains("megapixels"), "{e}");
+}

@@ -13,8 +13,21 @@ pub struct GtImage {
     #[serde(rename = "R")]
     pub r: [[f64; 3]; 3],
     pub t: [f64; 3],
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    /// Any JSON scalar (datasets write room ids as strings or integers);
+    /// kept as its text, so `3` and `"3"` name one room.
+    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "room_id")]
     pub room: Option<String>,
+}
+
+fn room_id<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<String>, D::Error> {
+    use serde_json::Value;
+    match Value::deserialize(d)? {
+        Value::Null => Ok(None),
+        Value::String(s) => Ok(Some(s)),
+        Value::Number(n) => Ok(Some(n.to_string())),
+        Value::Bool(b) => Ok(Some(b.to_string())),
+        other => Err(serde::de::Error::custom(format!("room must be a string or a number, not {other}"))),
+    }
 }
 
 impl GtImage {
@@ -71,5 +84,17 @@ mod tests {
         let g = GtImage::new("a", &pose, None);
         assert!((g.r[0][1] - pose.rotation.y_axis.x).abs() < 1e-15, "R[0][1] is row 0, column 1");
         assert!(g.pose().rotation_angle_to(&pose) < 1e-12);
+    }
+
+    #[test]
+    fn a_room_id_is_any_scalar_and_a_list_is_refused_by_name() {
+        let image = |room: &str| format!(r#"{{"images": [{{"name": "a.png", "R": [[1,0,0],[0,1,0],[0,0,1]], "t": [0,0,0]{room}}}]}}"#);
+        let room = |text: String| serde_json::from_str::<GroundTruth>(&text).map(|g| g.images[0].room.clone());
+        assert_eq!(room(image(r#", "room": "kitchen""#)).unwrap().as_deref(), Some("kitchen"));
+        assert_eq!(room(image(r#", "room": 3"#)).unwrap().as_deref(), Some("3"));
+        assert_eq!(room(image(r#", "room": null"#)).unwrap(), None);
+        assert_eq!(room(image("")).unwrap(), None);
+        let e = room(image(r#", "room": [1]"#)).unwrap_err().to_string();
+        assert!(e.contains("room must be a string or a number"), "{e}");
     }
 }

@@ -1,6 +1,7 @@
 //! Loading and validating input images. Every failure names the file and
 //! says what to do; nothing here panics on bad input.
 
+pub mod folder;
 pub mod gt;
 
 use crate::raster::Raster;
@@ -34,6 +35,35 @@ fn jpeg_is_truncated(bytes: &[u8]) -> bool {
     }
 }
 
+/// The most pixels an input image may have: 16384 x 8192, twice the
+/// widest 360 camera's output, so that a header claiming more (a corrupt
+/// file, or a decompression bomb) is refused before its pixels are decoded.
+pub const MAX_PIXELS: u64 = 16384 * 8192;
+
+/// Refuses an image whose header claims more than [`MAX_PIXELS`], naming its size and the limit.
+pub fn check_pixel_count(path: &Path, w: u32, h: u32) -> Result<()> {
+    let px = w as u64 * h as u64;
+    if px > MAX_PIXELS {
+        bail!(
+            "{}: image is {w}x{h} ({:.0} megapixels), more than the {:.0} megapixels (16384x8192) an input image may have; \
+             resize it (for example to 8192x4096)",
+            path.display(),
+            px as f64 / 1e6,
+            MAX_PIXELS as f64 / 1e6
+        );
+    }
+    Ok(())
+}
+
+/// An image's size from its header alone.
+fn header_size(path: &Path, bytes: &[u8]) -> Result<(u32, u32)> {
+    image::ImageReader::new(std::io::Cursor::new(bytes))
+        .with_guessed_format()
+        .with_context(|| format!("{}: cannot read", path.display()))?
+        .into_dimensions()
+        .map_err(|e| anyhow::anyhow!("{}: cannot decode image: {e}; the file may be corrupt, or not a JPEG/PNG", path.display()))
+}
+
 /// Decode any JPEG or PNG (grey, RGB, RGBA, 8 or 16 bit) to RGBA8.
 pub fn load_image(path: &Path) -> Result<image::RgbaImage> {
     check_input_file(path)?;
@@ -44,9 +74,16 @@ pub fn load_image(path: &Path) -> Result<image::RgbaImage> {
     if jpeg_is_truncated(&bytes) {
         bail!("{}: JPEG is truncated (no end-of-image marker); re-copy or re-export the file", path.display());
     }
-    let img = image::ImageReader::new(std::io::Cursor::new(&bytes))
+    let (w, h) = header_size(path, &bytes)?;
+    check_pixel_count(path, w, h)?;
+    let mut reader = image::ImageReader::new(std::io::Cursor::new(&bytes))
         .with_guessed_format()
-        .with_context(|| format!("{}: cannot read", path.display()))?
+        .with_context(|| format!("{}: cannot read", path.display()))?;
+    // Room for the largest image allowed, at 16 bits per channel with alpha.
+    let mut limits = image::Limits::default();
+    limits.max_alloc = Some(MAX_PIXELS * 8 + (64 << 20));
+    reader.limits(limits);
+    let img = reader
         .decode()
         .map_err(|e| {
             anyhow::anyhow!("{}: cannot decode image: {e}; the file may be corrupt or truncated, or not a JPEG/PNG", path.display())
@@ -123,6 +160,16 @@ pub struct Capture {
     pub masks: Vec<Option<std::path::PathBuf>>,
     /// Images left out as byte-for-byte copies of another: (copy, kept).
     pub duplicates: Duplicates,
+    /// Entries of `images/` and `masks/` not taken, with the reason (each also logged).
+    pub skipped: Vec<folder::Skipped>,
+}
+
+/// The entries that were not taken, for an error that found no image.
+fn skipped_summary(skipped: &[folder::Skipped]) -> String {
+    match skipped {
+        [] => String::new(),
+        [e, ..] => format!(" ({} entries not taken; {}: {})", skipped.len(), e.path.display(), e.why),
+    }
 }
 
 /// (copy, kept) file names.
@@ -184,6 +231,7 @@ fn check_sizes(images: &[std::path::PathBuf]) -> Result<()> {
             .map_err(|e| anyhow::anyhow!("{}: cannot read: {e}", p.display()))?
             .into_dimensions()
             .map_err(|e| anyhow::anyhow!("{}: cannot decode image: {e}; the file may be corrupt, or not a JPEG/PNG", p.display()))?;
+        check_pixel_count(p, w, h)?;
         check_erp_size(p, w, h)?;
         match first {
             None => first = Some((w, h, p)),
@@ -207,32 +255,19 @@ impl Capture {
         if !dir.is_dir() {
             bail!("{}: no images/ folder; a capture holds its panoramas in images/", root.display());
         }
-        let mut images: Vec<std::path::PathBuf> = std::fs::read_dir(&dir)
-            .with_context(|| format!("{}: cannot list", dir.display()))?
-            .flatten()
-            .map(|e| e.path())
-            .filter(|p| {
-                p.is_file()
-                    && p.extension()
-                        .and_then(|e| e.to_str())
-                        .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "jpg" | "jpeg" | "png"))
-            })
-            .collect();
-        images.sort();
+        let (images, mut skipped) = folder::images(&dir)?;
         if images.is_empty() {
-            bail!("{}: no JPEG or PNG panoramas", dir.display());
+            bail!("{}: no JPEG or PNG panoramas{}", dir.display(), skipped_summary(&skipped));
         }
         let (images, duplicates) = drop_duplicates(images)?;
         check_sizes(&images)?;
         let names = images.iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
-        let masks = images
-            .iter()
-            .map(|p| {
-                let m = root.join("masks").join(format!("{}.png", p.file_stem().unwrap().to_string_lossy()));
-                m.is_file().then_some(m)
-            })
-            .collect();
-        Ok(Self { root: root.to_path_buf(), names, images, masks, duplicates })
+        let (masks, not_masks) = folder::masks(root, &images)?;
+        skipped.extend(not_masks);
+        for e in &skipped {
+            log::warn!("{}: {}; not used", e.path.display(), e.why);
+        }
+        Ok(Self { root: root.to_path_buf(), names, images, masks, duplicates, skipped })
     }
 
     /// The names of the images left out as copies.
