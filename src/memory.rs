@@ -40,3 +40,40 @@ fn status_bytes(key: &str) -> Option<u64> {
     let kb: u64 = status.lines().find_map(|l| l.strip_prefix(key))?.trim().trim_end_matches("kB").trim().parse().ok()?;
     Some(kb * 1024)
 }
+
+/// Memory the system could give this process now (Linux `MemAvailable`
+/// plus free swap), in bytes; `None` where it does not say.
+pub fn available() -> Option<u64> {
+    let info = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let kb =
+        |key: &str| -> Option<u64> { info.lines().find_map(|l| l.strip_prefix(key))?.trim().trim_end_matches("kB").trim().parse().ok() };
+    Some((kb("MemAvailable:")? + kb("SwapFree:").unwrap_or(0)) * 1024)
+}
+
+/// `bytes` for people: "3.2 GB", "512 kB".
+pub fn human(bytes: u64) -> String {
+    let b = bytes as f64;
+    match bytes {
+        0..1_000_000 => format!("{:.0} kB", b / 1e3),
+        1_000_000..1_000_000_000 => format!("{:.0} MB", b / 1e6),
+        1_000_000_000..1_000_000_000_000 => format!("{:.1} GB", b / 1e9),
+        _ => format!("{:.1} TB", b / 1e12),
+    }
+}
+
+/// Refuses a host allocation for `what` that the system cannot give:
+/// `bytes` is `None` when the size overflows 64 bits. The error names the
+/// bytes needed, the bytes available, and `fix`.
+pub fn check_host(what: &str, bytes: Option<u64>, fix: &str) -> anyhow::Result<()> {
+    let Some(avail) = available() else { return Ok(()) };
+    match bytes {
+        Some(b) if b <= avail => Ok(()),
+        Some(b) => anyhow::bail!("{what} needs {} ({b} bytes) of memory, but {} are available; {fix}", human(b), human(avail)),
+        None => anyhow::bail!("{what} needs more than 2^64 bytes of memory ({} are available); {fix}", human(avail)),
+    }
+}
+
+/// The product of sizes, `None` on overflow.
+pub fn product(sizes: &[u64]) -> Option<u64> {
+    sizes.iter().try_fold(1u64, |a, &b| a.checked_mul(b))
+}

@@ -40,6 +40,8 @@ pub fn run(gpu: &GpuOptions, a: CubemapArgs) -> Result<()> {
     if size == 0 || size > 16384 {
         bail!("--size {size}: the face size must be between 1 and 16384 pixels");
     }
+    // The six faces, stacked, and each face's PNG as it is written.
+    im360::memory::check_host(&format!("--size {size}"), Some(6 * size as u64 * size as u64 * 12), "give a smaller face")?;
     io::create_dir(&a.output)?;
     if a.demo {
         io::save_png(&a.output.join("demo.png"), &erp.to_rgba8())?;

@@ -77,6 +77,7 @@ pub struct PriorsArgs {
 }
 
 pub fn run_priors(g: &Globals, a: PriorsArgs) -> Result<()> {
+    a.options.validate()?;
     let (cap, poses) = a.posed.open()?;
     println!("{}", priors::run(&g.context(&a.posed.out), &cap, poses, &a.options)?);
     Ok(())
@@ -125,6 +126,7 @@ pub struct RenderArgs {
 }
 
 pub fn run_render(g: &Globals, a: RenderArgs) -> Result<()> {
+    a.options.validate()?;
     let pose = render::parse_pose(&a.pose)?;
     println!("{}", render::run(&g.context(&a.out), &pose, &a.options)?);
     Ok(())

@@ -22,15 +22,35 @@ impl std::ops::Deref for GpuBuffer {
 
 const STORAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE.union(wgpu::BufferUsages::COPY_SRC).union(wgpu::BufferUsages::COPY_DST);
 
+/// A buffer of `size` bytes (rounded up to 4, at least 4), or the
+/// device's refusal (out of memory, a limit) as an error that names it:
+/// a failed creation would otherwise surface as a panic at first use.
+fn create(ctx: &GpuContext, label: &str, size: u64, usage: wgpu::BufferUsages) -> Result<wgpu::Buffer, GpuError> {
+    ctx.check_buffer_size(label, size)?;
+    let scope = ctx.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+    let buffer = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size: size.max(4).next_multiple_of(4),
+        usage,
+        mapped_at_creation: false,
+    });
+    match pollster::block_on(scope.pop()) {
+        Some(e) => Err(GpuError::Wgpu { what: format!("buffer {label}"), message: format!("{size} bytes: {e}") }),
+        None => Ok(buffer),
+    }
+}
+
 /// A storage buffer holding `data`. Zero-length data gets a 4-byte buffer,
 /// since wgpu refuses empty bindings.
 pub fn upload_storage(ctx: &GpuContext, label: &str, data: &[u8]) -> Result<GpuBuffer, GpuError> {
-    ctx.check_buffer_size(label, data.len() as u64)?;
-    let buffer = if data.is_empty() {
-        ctx.device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size: 4, usage: STORAGE, mapped_at_creation: false })
-    } else {
-        ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents: data, usage: STORAGE })
-    };
+    let buffer = create(ctx, label, data.len() as u64, STORAGE)?;
+    let aligned = data.len() / 4 * 4;
+    ctx.queue.write_buffer(&buffer, 0, &data[..aligned]);
+    if aligned < data.len() {
+        let mut tail = data[aligned..].to_vec();
+        tail.resize(4, 0);
+        ctx.queue.write_buffer(&buffer, aligned as u64, &tail);
+    }
     Ok(GpuBuffer { buffer, size: data.len() as u64 })
 }
 
@@ -90,14 +110,7 @@ pub fn upload_uniform_blocks<T: bytemuck::Pod>(
 
 /// A zeroed storage buffer of `size` bytes (rounded up to 4).
 pub fn storage_zeroed(ctx: &GpuContext, label: &str, size: u64) -> Result<GpuBuffer, GpuError> {
-    ctx.check_buffer_size(label, size)?;
-    let buffer = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some(label),
-        size: size.max(4).next_multiple_of(4),
-        usage: STORAGE,
-        mapped_at_creation: false,
-    });
-    Ok(GpuBuffer { buffer, size })
+    Ok(GpuBuffer { buffer: create(ctx, label, size, STORAGE)?, size })
 }
 
 /// Copy `size` bytes of `src` back to the host (waits for the queue).

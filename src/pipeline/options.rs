@@ -39,3 +39,11 @@ pub fn from_table<T: DeserializeOwned + Serialize + Default>(table: &toml::Table
         }
     })
 }
+
+/// Refuses `value` of `flag` outside `range`, naming the range and what it counts.
+pub fn in_range<T: PartialOrd + std::fmt::Display>(flag: &str, value: T, range: std::ops::RangeInclusive<T>, what: &str) -> Result<()> {
+    if !range.contains(&value) {
+        bail!("{flag} {value}: give {} to {} {what}", range.start(), range.end());
+    }
+    Ok(())
+}

@@ -16,7 +16,7 @@ use crate::io::write_atomic;
 use crate::scene::camera::Pose;
 use crate::scene::capture::Capture;
 use crate::scene::colmap::ColmapModel;
-use anyhow::{Context as _, Result};
+use anyhow::{bail, Context as _, Result};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -70,6 +70,24 @@ impl Default for Options {
 }
 
 impl Options {
+    /// Ranges the stereo matcher and its maps take, before any work.
+    pub fn validate(&self) -> Result<()> {
+        use super::options::in_range;
+        in_range("--prior-width", self.width, 16..=8192, "pixels")?;
+        in_range("--prior-sources", self.sources, 1..=8, "neighbouring panoramas")?;
+        in_range("--prior-shared-planes", self.shared_planes, 0..=64, "planes")?;
+        if !(self.min_depth.is_finite() && self.min_depth > 0.0) {
+            bail!("--prior-min-depth {}: give a positive depth", self.min_depth);
+        }
+        if let Some(d) = self.max_depth.filter(|d| !(d.is_finite() && *d > self.min_depth)) {
+            bail!("--prior-max-depth {d}: give a finite depth beyond --prior-min-depth {}", self.min_depth);
+        }
+        if !(-1.0..=1.0).contains(&self.min_score) {
+            bail!("--prior-min-score {}: give an NCC between -1 and 1", self.min_score);
+        }
+        Ok(())
+    }
+
     fn mvs(&self, posed: &Posed) -> MvsOptions {
         let diag = posed.bounds.size.length() as f64;
         MvsOptions {
@@ -122,6 +140,7 @@ pub struct ViewPriors {
 
 /// The priors of `cap`'s posed panoramas into the context's `priors/`.
 pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Report> {
+    o.validate()?;
     let posed = Posed::load(ctx.out(), cap, poses, 3.0)?;
     make(ctx, cap, &posed, o, &ctx.out().join("priors"))
 }

@@ -45,6 +45,11 @@ impl Default for Options {
 }
 
 impl Options {
+    /// Every option's range and the image's memory, before any work.
+    pub fn validate(&self) -> Result<()> {
+        self.lens().map(|_| ())
+    }
+
     /// The lens the options ask for, or why it cannot be.
     pub fn lens(&self) -> Result<Lens> {
         if !(1..=4).contains(&self.supersample) {
@@ -53,6 +58,11 @@ impl Options {
         match &self.pinhole {
             Some(s) => {
                 let (w, h) = parse_size(s)?;
+                let k = self.supersample;
+                if w.max(h) > MAX_SIDE / k {
+                    bail!("--pinhole {s}: give at most {} pixels along a side at --supersample {k}", MAX_SIDE / k);
+                }
+                self.check_memory(&format!("--pinhole {s}"), w, h)?;
                 if !(self.fov > 0.0 && self.fov < 180.0) {
                     bail!("--fov {}: give a field of view between 0 and 180 degrees", self.fov);
                 }
@@ -62,9 +72,27 @@ impl Options {
                 if self.erp_width < 2 || !self.erp_width.is_multiple_of(2) {
                     bail!("--erp-width {}: give an even width of at least 2", self.erp_width);
                 }
+                let k = self.supersample;
+                if self.erp_width > MAX_SIDE / k {
+                    bail!("--erp-width {}: give at most {} pixels at --supersample {k}", self.erp_width, MAX_SIDE / k);
+                }
+                self.check_memory(&format!("--erp-width {}", self.erp_width), self.erp_width, self.erp_width / 2)?;
                 Ok(Lens::Erp { width: self.erp_width })
             }
         }
+    }
+}
+
+/// The widest image `render` makes, supersampled: its pixel indices stay
+/// within u32 and a frame within a few GB.
+const MAX_SIDE: u32 = 32768;
+
+impl Options {
+    /// The frame, its supersampled twin and the image written, as RGBA f32.
+    fn check_memory(&self, what: &str, w: u32, h: u32) -> Result<()> {
+        let k = self.supersample as u64;
+        let px = w as u64 * h as u64 * (k * k + 2);
+        crate::memory::check_host(what, Some(px * 16), "give a smaller image or --supersample")
     }
 }
 

@@ -68,8 +68,8 @@ impl Options {
             Spec::Preset(name) => SceneSpec::preset(name)?,
         };
         if let Some(w) = self.width {
-            if w < 16 || w % 2 != 0 {
-                bail!("--width {w}: must be even and at least 16");
+            if !(16..=16384).contains(&w) || w % 2 != 0 {
+                bail!("--width {w}: give an even width of 16 to 16384 pixels");
             }
             spec.width = w;
         }

@@ -298,6 +298,15 @@ pub fn build(mesh: &Mesh, o: &AtlasOptions) -> Result<Atlas> {
                     side
                 )
             }
+            // Every chart is already its smallest (one texel and its gutter).
+            _ if sizes.iter().all(|s| *s == [1 + 2 * o.gutter; 2]) => {
+                bail!(
+                    "atlas: {} charts of at least {g}x{g} texels (a gutter of {}) do not fit {side}x{side}; give a smaller gutter or a larger atlas",
+                    flats.len(),
+                    o.gutter,
+                    g = 1 + 2 * o.gutter
+                )
+            }
             _ => texel *= 1.1,
         }
     };

@@ -25,14 +25,21 @@ pub(super) fn extract(g: &GpuContext, field: &Field, posed: &Posed, o: &Options)
     Ok((mesh::remove_small_components(&m, o.min_component), unseen))
 }
 
+/// The marching-cubes grid of `voxel` over the bounds, or why it is too
+/// large (checked before training, so a small voxel costs a second).
+pub(super) fn grid_dims(b: Bounds, voxel: f32) -> Result<glam::UVec3> {
+    let cells = (b.size.as_dvec3() / voxel as f64).ceil() + 1.0;
+    let n = cells.x * cells.y * cells.z;
+    if !(n.is_finite() && n <= (1u64 << 28) as f64) {
+        bail!("--voxel {voxel}: over bounds of {:?} m that is {n:.3e} samples, more than 2^28; pass a larger --voxel", b.size);
+    }
+    Ok(cells.as_uvec3())
+}
+
 /// The SDF on a grid of `voxel` over the bounds, then marching cubes.
 fn sample(ctx: &GpuContext, field: &Field, b: Bounds, voxel: f32) -> Result<Mesh> {
-    let dims = (b.size / voxel).ceil().as_uvec3() + 1;
-    let n = dims.x as u64 * dims.y as u64 * dims.z as u64;
-    if n > 1 << 28 {
-        bail!("a {voxel} m voxel over {:?} m is {n} samples; pass a larger --voxel", b.size);
-    }
-    let mut values = Vec::with_capacity(n as usize);
+    let dims = grid_dims(b, voxel)?;
+    let mut values = Vec::with_capacity(dims.x as usize * dims.y as usize * dims.z as usize);
     // One z layer at a time keeps the point list small.
     for z in 0..dims.z {
         let pts: Vec<Vec3> =

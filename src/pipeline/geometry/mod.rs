@@ -144,6 +144,16 @@ pub struct Options {
     pub seed: u64,
 }
 
+/// Rays per step and samples per ray that `--rays` and `--samples` may ask
+/// for: their product (about a million at most) stays far inside the u32
+/// indices and the GPU's binding limits.
+const MAX_RAYS: usize = 1 << 16;
+const MAX_SAMPLES: usize = 1 << 10;
+/// Host and (on a CPU driver, host) GPU memory per point of a training
+/// step, an upper estimate: the samples' records, positions, directions,
+/// and the activations and gradients of both MLPs.
+const STEP_BYTES_PER_POINT: u64 = 512;
+
 impl Default for Options {
     fn default() -> Self {
         super::options::defaults()
@@ -189,7 +199,40 @@ impl Options {
         if a.iterations == 0 {
             bail!("--iterations must be at least 1");
         }
-        Ok(())
+        a.prior_settings.validate()?;
+        self.check_sizes()
+    }
+
+    /// Sizes within what the kernels index (u32) and the host can hold,
+    /// before any work: a typo's billion rays is refused in a second, not
+    /// aborted after the priors.
+    fn check_sizes(&self) -> Result<()> {
+        use super::options::in_range;
+        in_range("--rays", self.rays, 1..=MAX_RAYS, "rays per step")?;
+        in_range("--samples", self.samples, 1..=MAX_SAMPLES, "samples per ray")?;
+        in_range("--face-size", self.face_size, 8..=4096, "pixels")?;
+        in_range("--ray-width", self.ray_width, 16..=16384, "pixels")?;
+        in_range("--patch", self.patch, 1..=64, "rays along a side")?;
+        in_range("--focus-samples", self.focus_samples, 0..=self.samples, "samples (at most --samples)")?;
+        in_range("--occupancy-res", self.occupancy_res, 4..=1024, "cells")?;
+        in_range("--max-resolution", self.max_resolution, 16..=1 << 16, "cells")?;
+        self.hash_grid().check().map_err(|e| anyhow::anyhow!("--levels {} --log2-table {}: {e}", self.levels, self.log2_table))?;
+        // The step's samples and eikonal points, with their MLP activations.
+        let points = (self.rays * (self.samples + 12)) as u64;
+        crate::memory::check_host(
+            &format!("--rays {} --samples {}", self.rays, self.samples),
+            Some(points * STEP_BYTES_PER_POINT),
+            "give fewer rays or samples",
+        )
+    }
+
+    pub(crate) fn hash_grid(&self) -> crate::geometry::hash_grid::HashGridConfig {
+        crate::geometry::hash_grid::HashGridConfig {
+            levels: self.levels,
+            log2_table: self.log2_table,
+            base_resolution: 16,
+            max_resolution: self.max_resolution,
+        }
     }
 
     fn view_kind(&self) -> ViewKind {
@@ -238,6 +281,7 @@ pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Re
     let started = Instant::now();
     o.validate()?;
     let posed = Posed::load(ctx.out(), cap, poses, o.margin)?;
+    mesh::grid_dims(posed.bounds, o.voxel)?;
     let dir = ctx.out().join("geometry");
     std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
     let prior_dir = priors(ctx, cap, &posed, o)?;

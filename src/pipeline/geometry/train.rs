@@ -4,7 +4,7 @@
 
 use super::Options;
 use crate::geometry::field::{Field, FieldConfig, Prior, Rays, StepStats, TrainOptions, Trainer};
-use crate::geometry::hash_grid::{Bounds, HashGridConfig};
+use crate::geometry::hash_grid::Bounds;
 use crate::geometry::occupancy::OccupancyOptions;
 use crate::geometry::views::{PanoramaRays, PriorImage, ViewKind};
 use crate::gpu::GpuContext;
@@ -45,7 +45,7 @@ fn rays(g: &GpuContext, cap: &Capture, poses: &[(usize, Pose)], kind: ViewKind, 
 fn field_config(o: &Options, bounds: Bounds) -> FieldConfig {
     let centre = bounds.min + 0.5 * bounds.size;
     FieldConfig {
-        hash: HashGridConfig { levels: o.levels, log2_table: o.log2_table, base_resolution: 16, max_resolution: o.max_resolution },
+        hash: o.hash_grid(),
         hidden: 64,
         colour_hidden: 64,
         // Cameras see the scene from inside: free space inside a sphere

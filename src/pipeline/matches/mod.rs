@@ -195,6 +195,14 @@ impl Options {
         if !STRIDES.contains(&(self.dense_stride as i64)) {
             bail!("--dense-stride {}: give 1 or 2", self.dense_stride);
         }
+        use super::options::in_range;
+        in_range("--dense-width", self.dense_width, 64..=8192, "pixels")?;
+        in_range("--dense-grid", self.dense_grid, 1..=64, "pixels")?;
+        in_range("--retrieval-k", self.retrieval_k, 1..=1000, "candidates per image")?;
+        in_range("--vocabulary", self.vocabulary, 1..=65536, "words")?;
+        if !(self.grid.is_finite() && self.grid > 0.0) {
+            bail!("--grid {}: give a positive grid spacing in ERP pixels", self.grid);
+        }
         Ok(())
     }
 

@@ -57,6 +57,11 @@ impl Options {
                 s.count
             );
         }
+        if let Some(s) = self.cubemap_size.filter(|s| *s > 0) {
+            super::options::in_range("--cubemap-size", s, 16..=16384, "pixels (0: no rig export)")?;
+            // One panorama's six faces at a time, and their PNGs.
+            crate::memory::check_host(&format!("--cubemap-size {s}"), Some(6 * s as u64 * s as u64 * 12), "give a smaller face")?;
+        }
         self.matching.validate()
     }
 }

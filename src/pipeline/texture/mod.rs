@@ -158,7 +158,27 @@ impl Options {
         if self.max_faces == 0 {
             bail!("--max-faces must be at least 1");
         }
-        Ok(())
+        self.check_sizes()
+    }
+
+    /// Sizes within what the atlas packer and the GPU's indices take, before any work.
+    fn check_sizes(&self) -> Result<()> {
+        use super::options::in_range;
+        in_range("--atlas-size", self.atlas_size, 8..=16384, "texels along the atlas's side")?;
+        in_range("--gutter", self.gutter, 0..=(self.atlas_size / 8).min(64), "texels (at most an eighth of --atlas-size, and 64)")?;
+        if let Some(v) = self.view_size {
+            in_range("--view-size", v, 16..=4096, "pixels")?;
+        }
+        if let Some(t) = self.texel {
+            if !(t.is_finite() && t >= 1e-6) {
+                bail!("--texel {t}: give a texel size of at least 1e-6 scene units");
+            }
+        }
+        in_range("--mip-levels", self.mip_levels, 1..=16, "levels")?;
+        in_range("--batch", self.batch, 0..=4096, "views per step")?;
+        // The atlas's texels, its optimiser state and its mips, as f32 features.
+        let texels = self.atlas_size as u64 * self.atlas_size as u64;
+        crate::memory::check_host(&format!("--atlas-size {}", self.atlas_size), Some(texels * 96), "give a smaller atlas")
     }
 
     /// The optimisation's options for panoramas of `width`.

@@ -143,11 +143,15 @@ pub fn masks(root: &Path, images: &[PathBuf]) -> Result<(Vec<Option<PathBuf>>, V
                     None
                 }
                 None => Some(match lower.get(&stem(&p).to_lowercase()) {
-                    Some(img) => format!("no image has the stem {:?} (names are case-sensitive: {} differs in case)", stem(&p), img.display()),
+                    Some(img) => {
+                        format!("no image has the stem {:?} (names are case-sensitive: {} differs in case)", stem(&p), img.display())
+                    }
                     None => format!("no image has the stem {:?}", stem(&p)),
                 }),
             },
-            (None, "jpg" | "jpeg") => Some("a mask must be a PNG: JPEG's compression turns 0 (ignore) into small values that keep the pixel".into()),
+            (None, "jpg" | "jpeg") => {
+                Some("a mask must be a PNG: JPEG's compression turns 0 (ignore) into small values that keep the pixel".into())
+            }
             (None, _) => Some("not a PNG by its extension".into()),
         };
         if let Some(why) = why {

@@ -83,11 +83,9 @@ pub fn load_image(path: &Path) -> Result<image::RgbaImage> {
     let mut limits = image::Limits::default();
     limits.max_alloc = Some(MAX_PIXELS * 8 + (64 << 20));
     reader.limits(limits);
-    let img = reader
-        .decode()
-        .map_err(|e| {
-            anyhow::anyhow!("{}: cannot decode image: {e}; the file may be corrupt or truncated, or not a JPEG/PNG", path.display())
-        })?;
+    let img = reader.decode().map_err(|e| {
+        anyhow::anyhow!("{}: cannot decode image: {e}; the file may be corrupt or truncated, or not a JPEG/PNG", path.display())
+    })?;
     Ok(img.to_rgba8())
 }
 
