@@ -9,12 +9,81 @@ pub fn create_dir(dir: &Path) -> Result<()> {
     Ok(())
 }
 
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+/// The temporary twin of `path` that [`write_atomic`] writes first.
+fn temporary(path: &Path) -> std::path::PathBuf {
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
-    std::fs::write(&tmp, bytes).with_context(|| format!("{}: cannot write", path.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot move {} into place", path.display(), tmp.display()))?;
-    Ok(())
+    path.with_file_name(format!(".{name}{TMP_MARK}{}", std::process::id()))
+}
+
+/// What names a temporary file (`.NAME.tmp-PID`).
+const TMP_MARK: &str = ".tmp-";
+
+/// Writes `path` whole or not at all: a failed write (a full disk, a file
+/// size limit) removes its temporary file and leaves an earlier `path` as it was.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = temporary(path);
+    let written =
+        std::fs::write(&tmp, bytes).with_context(|| format!("{}: cannot write ({} bytes)", path.display(), bytes.len())).and_then(|()| {
+            std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot move {} into place", path.display(), tmp.display()))
+        });
+    if written.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    written
+}
+
+/// An output folder's directories before a command, so that a command
+/// that fails or is refused can take back the empty folders it made and
+/// the temporary files it left: it leaves the folder as it found it, but
+/// for complete outputs.
+pub struct Tidy {
+    root: std::path::PathBuf,
+    dirs: std::collections::HashSet<std::path::PathBuf>,
+}
+
+impl Tidy {
+    pub fn snapshot(root: &Path) -> Self {
+        let dirs = walk(root).into_iter().filter(|(_, is_dir)| *is_dir).map(|(p, _)| p).collect();
+        Tidy { root: root.to_path_buf(), dirs }
+    }
+
+    /// Removes this process's temporary files, then the folders made since
+    /// the snapshot that are empty, deepest first.
+    pub fn undo(&self) {
+        let mine = format!("{TMP_MARK}{}", std::process::id());
+        let mut made = Vec::new();
+        for (p, is_dir) in walk(&self.root) {
+            if is_dir && !self.dirs.contains(&p) {
+                made.push(p);
+            } else if !is_dir && p.file_name().is_some_and(|n| n.to_string_lossy().ends_with(&mine)) {
+                let _ = std::fs::remove_file(&p);
+            }
+        }
+        made.sort_by_key(|p| std::cmp::Reverse(p.components().count()));
+        for d in made {
+            // Fails, as it should, where the folder holds anything.
+            let _ = std::fs::remove_dir(&d);
+        }
+    }
+}
+
+/// Every entry under `root` (with `root`), and whether it is a directory (links are not followed).
+fn walk(root: &Path) -> Vec<(std::path::PathBuf, bool)> {
+    let mut out = Vec::new();
+    if !root.is_dir() {
+        return out;
+    }
+    let mut todo = vec![root.to_path_buf()];
+    while let Some(d) = todo.pop() {
+        out.push((d.clone(), true));
+        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+            match e.file_type() {
+                Ok(t) if t.is_dir() => todo.push(e.path()),
+                _ => out.push((e.path(), false)),
+            }
+        }
+    }
+    out
 }
 
 pub fn save_png(path: &Path, img: &image::RgbaImage) -> Result<()> {

@@ -50,6 +50,24 @@ enum Command {
     Render(cli::stages::RenderArgs),
 }
 
+impl Command {
+    /// The folder the command writes into, which a failure leaves as it found it.
+    fn output(&self) -> Option<PathBuf> {
+        match self {
+            Command::Run(a) => Some(a.output.clone()),
+            Command::Cubemap(a) => Some(a.output.clone()),
+            Command::Scene(a) => Some(a.output.clone()),
+            Command::Match(a) => Some(a.output.clone()),
+            Command::Sfm(a) => Some(a.output.clone()),
+            Command::Priors(a) => Some(a.posed.out.clone()),
+            Command::Geometry(a) => Some(a.posed.out.clone()),
+            Command::Texture(a) => Some(a.posed.out.clone()),
+            Command::Render(a) => a.options.output.parent().map(|p| p.to_path_buf()),
+            Command::Info(_) | Command::Bench(_) | Command::Eval(_) => None,
+        }
+    }
+}
+
 fn init_logging(verbose: u8) {
     let default = match verbose {
         0 => "warn,im360=info,im360_gpu=info",
@@ -69,11 +87,19 @@ fn main() -> ExitCode {
             std::env::set_var("XDG_RUNTIME_DIR", &dir);
         }
     }
+    // A file size limit (`ulimit -f`) makes a write fail with EFBIG, which
+    // names the file, rather than kill the process mid-write.
+    #[cfg(unix)]
+    // SAFETY: setting a signal's disposition to ignore, before any thread starts.
+    unsafe {
+        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+    }
     let args = Args::parse();
     init_logging(args.verbose);
     let g = cli::Globals { gpu: im360::gpu::GpuOptions { wgsl_dir: args.wgsl_dir }, interrupt: Default::default() };
     cli::interrupt::install(g.interrupt.clone());
     let gpu = &g.gpu;
+    let tidy = args.command.output().map(|o| im360::io::Tidy::snapshot(&o));
     let result = match args.command {
         Command::Run(a) => cli::stages::run_all(&g, a),
         Command::Info(a) => cli::info::run(gpu, a),
@@ -91,6 +117,9 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
+            if let Some(t) = tidy {
+                t.undo();
+            }
             // One line: the context chain joined, as `error: file: what: why`.
             eprintln!("error: {e:#}");
             if e.chain().any(|c| c.is::<im360::pipeline::interrupt::Interrupted>()) {

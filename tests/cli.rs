@@ -728,6 +728,75 @@ fn run_refuses_an_output_it_cannot_write() {
     std::fs::set_permissions(&ro, std::fs::Permissions::from_mode(0o755)).unwrap();
 }
 
+/// Every file under `dir` with its bytes, and every folder (as an empty entry).
+fn tree(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut todo = vec![dir.to_path_buf()];
+    while let Some(d) = todo.pop() {
+        for e in std::fs::read_dir(&d).unwrap().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                out.push((p.clone(), vec![]));
+                todo.push(p);
+            } else {
+                out.push((p.clone(), std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn a_refused_or_failed_command_leaves_the_output_folder_as_it_found_it() {
+    let d = tmp("tidy");
+    let cap = small_capture(&d, 3);
+    // A refusal found after the folder would have been made: no folder.
+    std::fs::write(d.join("bad_pairs.txt"), "p0.png p1.png\np0.png zebra.png\n").unwrap();
+    let out = d.join("m");
+    let o = match_capture(&cap, &out, &["--pairs", d.join("bad_pairs.txt").to_str().unwrap()]);
+    assert!(error_line(&o).contains("zebra.png"));
+    assert!(!out.exists(), "the refused match left {}", out.display());
+    // An earlier run's outputs stay as they were, byte for byte, and no folder is added.
+    let o = match_capture(&cap, &out, &[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let before = tree(&out);
+    let o = match_capture(&cap, &out, &["--pairs", d.join("bad_pairs.txt").to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(tree(&out) == before, "the refused match changed its output folder");
+    let o = bin().arg("texture").arg(&out).arg("--capture").arg(&cap).args(["--gt"]).output().unwrap();
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(tree(&out) == before, "the failed texture changed the output folder");
+    // A bad render request writes nothing beside its image's path.
+    let o = bin().arg("render").arg(&out).args(["--pose", "1,0,0,0,0,0,0", "-o"]).arg(d.join("r/x.png")).output().unwrap();
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(!d.join("r").exists());
+}
+
+#[test]
+fn a_write_cut_short_by_a_file_size_limit_names_the_file_and_keeps_the_earlier_outputs() {
+    let d = tmp("ulimit");
+    let cap = d.join("cap");
+    let o = bin().args(["scene", "--preset", "tiny", "--width", "64", "--views", "pano_000,pano_001", "-o"]).arg(&cap).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let before = tree(&cap);
+    // Again, under a limit of 4 KiB a file: the panoramas do not fit.
+    let o = Command::new("bash")
+        .arg("-c")
+        .arg(format!(
+            "ulimit -f 4 && exec {} scene --preset tiny --width 64 --views pano_000,pano_001 -o {}",
+            env!("CARGO_BIN_EXE_im360-gpu"),
+            cap.display()
+        ))
+        .env_remove("IM360_WGSL_DIR")
+        .output()
+        .unwrap();
+    let e = error_line(&o);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(e.contains(&cap.display().to_string()) && e.contains("cannot write") && e.contains("too large"), "{e}");
+    assert!(tree(&cap) == before, "the cut write changed the earlier outputs or left a temporary file");
+}
+
 #[test]
 fn ctrl_c_in_geometry_checkpoints_and_the_same_command_resumes() {
     let d = tmp("ctrl-c");

@@ -15,7 +15,7 @@ pub struct CubemapArgs {
     demo: bool,
     /// Output directory.
     #[arg(short, long)]
-    output: PathBuf,
+    pub output: PathBuf,
     /// Face size in pixels [default: width / 4].
     #[arg(long)]
     size: Option<u32>,

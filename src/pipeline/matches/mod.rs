@@ -287,10 +287,10 @@ pub fn run(ctx: &Context, cap: &Capture, o: &Options) -> Result<Outcome> {
     }
     let out = ctx.out();
     let size = cap.size()?;
-    crate::io::create_dir(&out.join("matches"))?;
-    crate::io::create_dir(&out.join("features"))?;
     let truth = report::Truth::load(cap, size)?;
     let mut list = pairs::list(cap, o)?;
+    crate::io::create_dir(&out.join("matches"))?;
+    crate::io::create_dir(&out.join("features"))?;
     let (pair_matches, results, feature_counts, reused) = match &o.matches {
         Some(dir) => (crate::sfm::external::load_dir(dir, &cap.names, size)?, vec![], vec![], Default::default()),
         None => match pairs::match_all(ctx, cap, o, size, &mut list, t0)? {

@@ -279,10 +279,10 @@ pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Re
     if mesh.faces.is_empty() {
         bail!("{}: the mesh has no faces", mesh_path.display());
     }
-    let dir = ctx.out().join("texture");
-    std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
     let g = ctx.gpu()?;
     check_atlas(g, o)?;
+    let dir = ctx.out().join("texture");
+    std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
     let (mesh, simplified) = fit_mesh(g, mesh, o)?;
     let images: Vec<(Raster, bool)> = posed.poses.iter().map(|(i, _)| cap.load(*i)).collect::<Result<_>>()?;
     let oo = o.optimise(images.iter().map(|(img, _)| img.width).max().unwrap_or(2048));
