@@ -794,7 +794,12 @@ fn a_write_cut_short_by_a_file_size_limit_names_the_file_and_keeps_the_earlier_o
     let e = error_line(&o);
     assert_eq!(o.status.code(), Some(1), "{e}");
     assert!(e.contains(&cap.display().to_string()) && e.contains("cannot write") && e.contains("too large"), "{e}");
-    assert!(tree(&cap) == before, "the cut write changed the earlier outputs or left a temporary file");
+    // The outputs stay byte for byte; the fingerprint that vouched for them
+    // is withdrawn (the stage had begun to rewrite them), so the next run redoes it.
+    let outputs = |t: Vec<(PathBuf, Vec<u8>)>| -> Vec<(PathBuf, Vec<u8>)> {
+        t.into_iter().filter(|(p, _)| !p.ends_with("fingerprint.json")).collect()
+    };
+    assert!(outputs(tree(&cap)) == outputs(before), "the cut write changed the earlier outputs or left a temporary file");
 }
 
 #[test]

@@ -1,6 +1,7 @@
 //! The stages called from Rust, as a library user calls them: options from
 //! their defaults or a config table, typed reports, and errors as values.
 
+use im360::pipeline::posed::Poses;
 use im360::pipeline::{geometry, matches, options, run, scene, sfm, texture, Context};
 use im360::scene::capture::Capture;
 use std::path::{Path, PathBuf};
@@ -349,6 +350,10 @@ fn match_scores_against_ground_truth_resumes_from_its_caches_and_sfm_reuses_only
     let m3 = s3.matching.as_ref().expect("it matched");
     assert_eq!((m3.pairs, m3.reused.pairs), (3, 3), "{m3:?}");
     assert_eq!(sfm::run(&ctx, &cap, &three).unwrap().matches, sfm::MatchSource::Reused);
+    // The model is this capture's: a stage given another capture refuses it.
+    let other = generate(&d.0.join("other"), "tiny", &["pano_000", "pano_001"], Some(64));
+    let e = geometry::run(&ctx, &other, Poses::Sfm, &Default::default()).unwrap_err();
+    assert!(format!("{e:#}").contains("the model was made from another capture"), "{e:#}");
     // Automatic pairs: retrieval's candidates, then verification, scored
     // against the capture's protocol pairs.
     let auto = matches::Options { pairs: Some("auto".into()), no_dense: true, retrieval_k: 3, ..defaults };
@@ -403,7 +408,6 @@ fn small_geometry(iterations: usize, levels: u32) -> geometry::Options {
 
 #[test]
 fn geometry_trains_on_ground_truth_poses_writes_a_mesh_and_resumes() {
-    use im360::pipeline::posed::Poses;
     let d = tmp("geometry");
     let cap = generate(&d.0.join("tiny"), "tiny", &[], Some(64));
     let ctx = Context::new(d.0.join("out"));
@@ -432,12 +436,12 @@ fn geometry_trains_on_ground_truth_poses_writes_a_mesh_and_resumes() {
     assert_eq!(written["iterations"], 6);
     assert_eq!(im360::export::ply::read(&r.mesh).unwrap().faces.len(), r.faces);
     // A longer run resumes from the checkpoint at step 6: two more steps.
-    let longer = geometry::Options { priors: Some(cap.root.clone()), ..small_geometry(8, 4) };
+    let longer = geometry::Options { iterations: 8, ..first.clone() };
     let r = geometry::run(&ctx, &cap, Poses::Gt, &longer).unwrap();
-    assert_eq!(r.iterations, 8);
-    // Another configuration does not resume silently.
-    let e = geometry::run(&ctx, &cap, Poses::Gt, &geometry::Options { no_priors: true, ..small_geometry(8, 3) }).unwrap_err();
-    assert!(format!("{e:#}").contains("cannot resume") && format!("{e:#}").contains("--force"), "{e:#}");
+    assert_eq!((r.iterations, r.resumed_from_step), (8, Some(6)));
+    // Another configuration is not resumed: its checkpoint was made for other inputs.
+    let r = geometry::run(&ctx, &cap, Poses::Gt, &geometry::Options { no_priors: true, ..small_geometry(8, 3) }).unwrap();
+    assert_eq!((r.iterations, r.resumed_from_step), (8, None));
     // Without a model or with a missing prior: an error saying what to do.
     let e = geometry::run(&Context::new(d.0.join("none")), &cap, Poses::Sfm, &small_geometry(8, 4)).unwrap_err();
     assert!(format!("{e:#}").contains("run `im360-gpu sfm` first, or pass --gt"), "{e:#}");
@@ -557,7 +561,8 @@ fn texture_bakes_the_ground_truth_mesh_scores_held_out_views_and_renders_it() {
         (texture::Options { batch: 0, ..with_mesh.clone() }, "--batch must be at least 1"),
         (texture::Options { supersample: 0, ..with_mesh.clone() }, "1 to 4"),
         // An atlas whose texels no binding holds (lavapipe: 128 MiB, 2896 a side).
-        (texture::Options { atlas_size: 65536, ..with_mesh.clone() }, "at most"),
+        (texture::Options { atlas_size: 8192, ..with_mesh.clone() }, "at most"),
+        (texture::Options { atlas_size: 65536, ..with_mesh.clone() }, "--atlas-size 65536: give 8 to 16384"),
         (texture::Options { max_faces: 0, ..with_mesh.clone() }, "--max-faces must be at least 1"),
     ] {
         assert!(bad(o).contains(says), "{says}");
@@ -565,4 +570,48 @@ fn texture_bakes_the_ground_truth_mesh_scores_held_out_views_and_renders_it() {
     let e = texture::run(&ctx, &cap, Poses::Sfm, &with_mesh).unwrap_err();
     assert!(format!("{e:#}").contains("run `im360-gpu sfm` first, or pass --gt"), "{e:#}");
     assert!(render::run(&ctx, &pose, &render::Options { supersample: 9, ..ro }).unwrap_err().to_string().contains("--supersample 9"));
+}
+
+/// A run small enough for a test: a few geometry steps and texture iterations.
+const SMALL_RUN: &str = "[geometry]\niterations = 6\nrays = 64\nsamples = 16\nface-size = 16\nlog2-table = 12\nvoxel = 0.1\n\n\
+     [texture]\niterations = 4\nview-size = 16\natlas-size = 128\nmip-levels = 2\nmax-faces = 400\n";
+
+fn reused(r: &run::Report) -> Vec<(&'static str, bool)> {
+    r.stages.iter().map(|s| (s.name, s.reused)).collect()
+}
+
+#[test]
+fn a_run_reuses_only_outputs_made_from_its_inputs_and_a_stage_refuses_another_captures() {
+    let d = tmp("bound");
+    generate(&d.0.join("a"), "tiny", &[], Some(64));
+    // Another capture of the same names and poses: the same home rendered
+    // with one ray a pixel, so other pixels.
+    let b = scene::Options { width: Some(64), supersample: Some(1), ..Default::default() };
+    scene::run(&Context::new(d.0.join("b")), &scene::Spec::Preset("tiny"), &b).unwrap();
+    let config = run::Config::parse(SMALL_RUN).unwrap();
+    let ctx = Context::new(d.0.join("out"));
+    let gt = run::Options { gt: true, force: false };
+    let map = |capture: &str, config: &run::Config| run::run(&ctx, &run::Source::Capture(d.0.join(capture)), config, &gt).unwrap();
+    let first = map("a", &config);
+    assert_eq!(reused(&first), [("geometry", false), ("texture", false)]);
+    // The same inputs again: every stage's outputs are taken, fingerprints unchanged.
+    let again = map("a", &config);
+    assert_eq!(reused(&again), [("geometry", true), ("texture", true)]);
+    let ids = |r: &run::Report| r.stages.iter().map(|s| s.fingerprint.clone()).collect::<Vec<_>>();
+    assert_eq!(ids(&again), ids(&first));
+    // Another capture into the same folder: nothing of the first is reused.
+    let other = map("b", &config);
+    assert_eq!(reused(&other), [("geometry", false), ("texture", false)]);
+    assert!(ids(&other).iter().zip(ids(&first)).all(|(x, y)| *x != y), "{:?} {:?}", ids(&other), ids(&first));
+    // Another texture option: only texture is redone.
+    let mut more = run::Config::parse(SMALL_RUN).unwrap();
+    more.texture.iterations = 5;
+    assert_eq!(reused(&map("b", &more)), [("geometry", true), ("texture", false)]);
+    // A stage run alone refuses the mesh another capture's geometry made.
+    let e = texture::run(&ctx, &Capture::open(&d.0.join("a")).unwrap(), Poses::Gt, &Default::default()).unwrap_err();
+    assert!(format!("{e:#}").contains("the mesh was made from another capture"), "{e:#}");
+    // A geometry checkpoint of other inputs is not resumed.
+    let cap_a = Capture::open(&d.0.join("a")).unwrap();
+    let r = geometry::run(&ctx, &cap_a, Poses::Gt, &config.geometry).unwrap();
+    assert!(r.final_color_l1.is_some(), "it trained from the first step rather than resume the other capture's checkpoint: {r:?}");
 }

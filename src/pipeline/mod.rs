@@ -42,6 +42,7 @@
 
 mod context;
 pub mod eval;
+pub mod fingerprint;
 pub mod geometry;
 pub mod interrupt;
 pub mod matches;

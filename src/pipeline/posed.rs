@@ -1,6 +1,7 @@
 //! The posed panoramas the geometry stages work on: poses from `OUT/sfm`
 //! (or the capture's `gt.json`), and the box to reconstruct in.
 
+use super::fingerprint;
 use crate::export::colmap;
 use crate::geometry::hash_grid::Bounds;
 use crate::scene::camera::Pose;
@@ -27,15 +28,20 @@ pub struct Posed {
     pub bounds: Bounds,
     /// The SfM model, when the poses come from one.
     pub model: Option<ColmapModel>,
+    /// The hash of the files the poses were read from (the model's, or
+    /// `gt.json`): what the later stages' fingerprints record.
+    pub id: String,
 }
 
 impl Posed {
     pub fn load(out: &Path, cap: &Capture, source: Poses, margin: f32) -> Result<Self> {
         let mut poses = vec![];
         let mut model = None;
+        let id;
         if source == Poses::Gt {
             let path = cap.root.join("gt.json");
             let gt = GroundTruth::load(&path)?;
+            id = fingerprint::files_hash(&[&path])?;
             for im in &gt.images {
                 if let Some(i) = cap.names.iter().position(|n| *n == im.name) {
                     poses.push((i, im.pose()));
@@ -44,6 +50,15 @@ impl Posed {
         } else {
             let dir = out.join("sfm");
             let m = colmap::read_text(&dir).with_context(|| format!("{}: run `im360-gpu sfm` first, or pass --gt", dir.display()))?;
+            fingerprint::check_capture(
+                &dir.join(fingerprint::FILE),
+                cap,
+                "the model was",
+                "run `im360-gpu sfm` on this capture, or give another output folder",
+            )?;
+            id = fingerprint::files_hash(
+                &["cameras.txt", "images.txt", "points3D.txt"].map(|f| dir.join(f)).iter().map(|p| p.as_path()).collect::<Vec<_>>(),
+            )?;
             for im in &m.images {
                 match cap.names.iter().position(|n| *n == im.name) {
                     Some(i) => poses.push((i, im.pose)),
@@ -57,7 +72,7 @@ impl Posed {
         }
         let points: Vec<DVec3> = model.iter().flat_map(|m| m.points.iter().map(|p| DVec3::from_array(p.xyz))).collect();
         let bounds = bounds(&poses, &points, margin);
-        Ok(Self { poses, bounds, model })
+        Ok(Self { poses, bounds, model, id })
     }
 
     pub fn source(&self) -> Poses {

@@ -7,6 +7,7 @@
 //! their accuracy where the capture holds true `depth/` and `normals/`
 //! (synthetic scenes).
 
+use super::fingerprint::{self, Fingerprint};
 use super::posed::{Posed, Poses};
 use super::Context;
 use crate::export::exr;
@@ -145,10 +146,16 @@ pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Re
     make(ctx, cap, &posed, o, &ctx.out().join("priors"))
 }
 
+/// What the priors depend on: the capture, these options and the poses.
+pub fn fingerprint(cap: &Capture, posed: &Posed, o: &Options) -> Fingerprint {
+    Fingerprint::new(cap, fingerprint::options_hash(o, &[]), [("poses".to_string(), posed.id.clone())].into())
+}
+
 /// The priors of every posed view into `dir`.
 pub fn make(ctx: &Context, cap: &Capture, posed: &Posed, o: &Options, dir: &Path) -> Result<Report> {
     let started = Instant::now();
     let g = ctx.gpu()?;
+    fingerprint::invalidate(&dir.join(fingerprint::FILE))?;
     for sub in ["depth", "normals"] {
         crate::io::create_dir(&dir.join(sub))?;
     }
@@ -201,6 +208,7 @@ pub fn make(ctx: &Context, cap: &Capture, posed: &Posed, o: &Options, dir: &Path
     };
     write_atomic(&dir.join("report.json"), serde_json::to_string_pretty(&report)?.as_bytes())
         .with_context(|| format!("{}: cannot write the priors report", dir.display()))?;
+    fingerprint(cap, posed, o).write(&dir.join(fingerprint::FILE))?;
     Ok(report)
 }
 

@@ -3,6 +3,7 @@
 //! `mesh_gt.ply`), from a scene spec or a built-in preset, into the
 //! context's output folder.
 
+use super::fingerprint::Fingerprint;
 use super::Context;
 use crate::synthetic::generate::{self, Scene};
 use crate::synthetic::spec::SceneSpec;
@@ -98,8 +99,18 @@ pub struct Report {
     pub capture: PathBuf,
 }
 
+/// What a generated capture depends on: the spec (with the options'
+/// overrides) and the views kept. Written into the capture folder.
+pub fn fingerprint(from: &Spec, o: &Options) -> Result<Fingerprint> {
+    let spec = super::fingerprint::hash(&format!("{:?}", o.spec(from)?));
+    Ok(Fingerprint::of(spec, super::fingerprint::options_hash(o, &[]), Default::default()))
+}
+
 /// Generates the capture into the context's output folder.
 pub fn run(ctx: &Context, from: &Spec, o: &Options) -> Result<Report> {
+    let want = fingerprint(from, o)?;
+    let path = ctx.out().join(super::fingerprint::FILE);
+    super::fingerprint::invalidate(&path)?;
     let mut scene = Scene::build(o.spec(from)?)?;
     if !o.views.is_empty() {
         scene.retain_views(&o.views)?;
@@ -109,6 +120,7 @@ pub fn run(ctx: &Context, from: &Spec, o: &Options) -> Result<Report> {
     bar.set_prefix(format!("scene {}", scene.spec.name));
     let s = generate::generate(g.map(|g| &**g), &scene, ctx.out(), |done, _| bar.set_position(done as u64))?;
     bar.finish_and_clear();
+    want.write(&path)?;
     Ok(Report {
         name: scene.spec.name.clone(),
         images: s.images,

@@ -7,6 +7,7 @@
 mod mesh;
 mod train;
 
+use super::fingerprint::{self, Fingerprint, Standing};
 use super::posed::{Posed, Poses};
 use super::Context;
 use crate::geometry::views::ViewKind;
@@ -249,6 +250,8 @@ pub struct Report {
     pub rays: usize,
     /// The step training reached (a resumed run counts the earlier steps).
     pub iterations: usize,
+    /// The checkpoint's step this run resumed from (null: trained from the first).
+    pub resumed_from_step: Option<usize>,
     /// The last step's losses; null when this run trained no step (it
     /// resumed from a finished checkpoint).
     pub final_color_l1: Option<f64>,
@@ -275,6 +278,33 @@ pub struct Report {
     pub mesh: PathBuf,
 }
 
+/// What geometry's outputs depend on: the capture, the options, the poses
+/// and the priors (made here, imported, or none).
+pub fn fingerprint(out: &std::path::Path, cap: &Capture, poses: Poses, o: &Options) -> Result<Fingerprint> {
+    Ok(fingerprint_of(cap, &Posed::load(out, cap, poses, o.margin)?, o))
+}
+
+fn fingerprint_of(cap: &Capture, posed: &Posed, o: &Options) -> Fingerprint {
+    bound(cap, posed, o, &[])
+}
+
+/// What a checkpoint is bound to: the outputs' inputs but the number of
+/// steps, so that a longer run resumes a shorter one's training.
+fn checkpoint_id(cap: &Capture, posed: &Posed, o: &Options) -> String {
+    bound(cap, posed, o, &["iterations"]).id
+}
+
+fn bound(cap: &Capture, posed: &Posed, o: &Options, also_ignore: &[&str]) -> Fingerprint {
+    let priors = match (&o.priors, o.no_priors) {
+        (_, true) => "none".to_string(),
+        (Some(d), false) => format!("imported {}", fingerprint::listing_hash(d)),
+        (None, false) => super::priors::fingerprint(cap, posed, &o.prior_settings).id,
+    };
+    let ignore: Vec<&str> = ["force", "checkpoint-every", "priors"].iter().chain(also_ignore).copied().collect();
+    let options = fingerprint::options_hash(o, &ignore);
+    Fingerprint::new(cap, options, [("poses".to_string(), posed.id.clone()), ("priors".to_string(), priors)].into())
+}
+
 /// Trains the field on `cap`'s posed panoramas and meshes it into the
 /// context's `geometry/`.
 pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Report> {
@@ -282,10 +312,12 @@ pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Re
     o.validate()?;
     let posed = Posed::load(ctx.out(), cap, poses, o.margin)?;
     mesh::grid_dims(posed.bounds, o.voxel)?;
+    let want = fingerprint_of(cap, &posed, o);
     let dir = ctx.out().join("geometry");
     std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    fingerprint::invalidate(&dir.join(fingerprint::FILE))?;
     let prior_dir = priors(ctx, cap, &posed, o)?;
-    let trained = train::train(ctx, cap, &posed, o, prior_dir.as_deref(), &dir)?;
+    let trained = train::train(ctx, cap, &posed, o, prior_dir.as_deref(), &dir, &checkpoint_id(cap, &posed, o))?;
     let training_seconds = started.elapsed().as_secs_f64();
     let g = ctx.gpu()?;
     let (m, unseen) = mesh::extract(g, &trained.field, &posed, o)?;
@@ -298,6 +330,7 @@ pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Re
         poses: posed.source(),
         rays: trained.rays,
         iterations: trained.step,
+        resumed_from_step: trained.resumed_from,
         final_color_l1: of_this_run(l.color_l1),
         final_eikonal: of_this_run(l.eikonal),
         final_depth_l1: of_this_run(l.depth_l1),
@@ -319,6 +352,7 @@ pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Re
         mesh: path,
     };
     crate::io::write_atomic(&dir.join("report.json"), serde_json::to_string_pretty(&report)?.as_bytes())?;
+    want.write(&dir.join(fingerprint::FILE))?;
     Ok(report)
 }
 
@@ -330,8 +364,12 @@ fn priors(ctx: &Context, cap: &Capture, posed: &Posed, o: &Options) -> Result<Op
         (Some(d), false) => Ok(Some(d.clone())),
         (None, false) => {
             let d = ctx.out().join("priors");
-            let missing = posed.poses.iter().any(|(i, _)| !d.join("depth").join(format!("{}.exr", Posed::stem(cap, *i))).is_file());
-            if missing {
+            let want = super::priors::fingerprint(cap, posed, &o.prior_settings);
+            let standing = fingerprint::standing(&d.join(fingerprint::FILE), &want);
+            if let Standing::Stale(why) = &standing {
+                log::info!("priors: the maps in {} {why}: making them again", d.display());
+            }
+            if standing != Standing::Current {
                 let r = super::priors::make(ctx, cap, posed, &o.prior_settings, &d)?;
                 log::info!("{r}");
             }

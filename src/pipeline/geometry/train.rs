@@ -26,6 +26,8 @@ pub(super) struct Trained {
     pub last: StepStats,
     /// Whether this run trained any step (a resumed one may only mesh).
     pub steps_this_run: bool,
+    /// The checkpoint's step, when it resumed from one.
+    pub resumed_from: Option<usize>,
     pub rays_per_second: f64,
     pub occupied_fraction: Option<f32>,
     pub timings: Table,
@@ -83,7 +85,39 @@ fn train_options(o: &Options, bounds: Bounds, with_priors: bool) -> TrainOptions
     }
 }
 
-pub(super) fn train(ctx: &Context, cap: &Capture, posed: &Posed, o: &Options, prior_dir: Option<&Path>, dir: &Path) -> Result<Trained> {
+/// Whether the checkpoint `ckpt` is one to resume from: there, not
+/// `force`d away, and made for inputs `id`. Otherwise it
+/// is removed, and the checkpoints to come are bound to `id`.
+fn resumable(ckpt: &Path, id: &str, force: bool) -> Result<bool> {
+    let bound = ckpt.with_extension("fingerprint");
+    let made_for = std::fs::read_to_string(&bound).ok();
+    if ckpt.is_file() && !force && made_for.as_deref() == Some(id) {
+        return Ok(true);
+    }
+    if ckpt.is_file() {
+        if !force {
+            log::info!(
+                "{}: made for other inputs (another capture, other poses, priors or options): training from the first step",
+                ckpt.display()
+            );
+        }
+        std::fs::remove_file(ckpt).with_context(|| format!("{}: cannot remove", ckpt.display()))?;
+    }
+    write_atomic(&bound, id.as_bytes())?;
+    Ok(false)
+}
+
+/// Trains, resuming from `dir`'s checkpoint when it was made for inputs
+/// `id` (and `force` is off).
+pub(super) fn train(
+    ctx: &Context,
+    cap: &Capture,
+    posed: &Posed,
+    o: &Options,
+    prior_dir: Option<&Path>,
+    dir: &Path,
+    id: &str,
+) -> Result<Trained> {
     let g = ctx.gpu()?;
     let bounds = posed.bounds;
     let data = rays(g, cap, &posed.poses, o.view_kind(), prior_dir)?;
@@ -91,7 +125,7 @@ pub(super) fn train(ctx: &Context, cap: &Capture, posed: &Posed, o: &Options, pr
     let field = Field::new(g, field_config(o, bounds), bounds)?;
     let mut trainer = Trainer::new(g, &field, train_options(o, bounds, prior_dir.is_some()))?;
     let ckpt = dir.join("checkpoint.bin");
-    if ckpt.is_file() && !o.force {
+    if resumable(&ckpt, id, o.force)? {
         let bytes = std::fs::read(&ckpt).with_context(|| format!("{}: cannot read", ckpt.display()))?;
         trainer.resume(g, &field, &bytes).with_context(|| format!("{}: cannot resume (pass --force to start again)", ckpt.display()))?;
         log::info!("resuming from step {} ({})", trainer.step, ckpt.display());
@@ -143,6 +177,7 @@ pub(super) fn train(ctx: &Context, cap: &Capture, posed: &Posed, o: &Options, pr
         step: trainer.step,
         last,
         steps_this_run: trainer.step > first_step,
+        resumed_from: (first_step > 0).then_some(first_step),
         rays_per_second: rate(trainer.step),
         occupied_fraction: trainer.occupancy.as_ref().map(|o| o.fraction()),
         timings,

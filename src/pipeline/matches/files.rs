@@ -1,20 +1,20 @@
 //! The match stage's files, and the key that says what they were made from.
 
 use super::pairs::Pair;
-use super::{image_identity, pairs_file, stem, Options};
+use super::{pairs_file, stem, Options};
 use crate::io::write_atomic;
+use crate::pipeline::fingerprint::{self, Fingerprint};
 use crate::scene::camera::Pose;
 use crate::scene::capture::Capture;
 use crate::scene::matches::{PairMatches, PixelMatch};
 use crate::sfm::matcher::PairResult;
-use crate::sfm::pair_cache::file_identity;
 use crate::sfm::tracks::{self, TrackStats};
 use anyhow::Result;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// The file in the output folder that says what its matches were made from.
-pub const OUTPUTS_KEY: &str = "match_key.txt";
+pub const FINGERPRINT: &str = "match_fingerprint.json";
 
 /// A pose as `two_view.json` and the reports write it (cam_from_world,
 /// COLMAP's quaternion order).
@@ -116,10 +116,13 @@ fn write_pair(path: &Path, a: &str, b: &str, m: &[PixelMatch]) -> Result<()> {
     write_atomic(path, s.as_bytes())
 }
 
-/// What the outputs depend on: the options, the pairs asked for (a pairs
-/// file by its identity) and the images' identities.
-pub(super) fn outputs_key(o: &Options, cap: &Capture) -> String {
-    let images: Vec<String> = (0..cap.names.len()).map(|i| image_identity(cap, i)).collect();
-    let pairs = pairs_file(o, cap).map_or("none".into(), |p| file_identity(&p));
-    format!("{:?}\npairs file: {pairs}\nimages: {}\n", o.result_options(), images.join(", "))
+/// What the outputs depend on: the capture, the options (but where the
+/// pairs file is), and the pairs asked for (a pairs file by its content).
+pub fn fingerprint(o: &Options, cap: &Capture) -> Result<Fingerprint> {
+    let pairs = match pairs_file(o, cap) {
+        Some(p) if p.is_file() => fingerprint::files_hash(&[&p])?,
+        _ => o.pairs.clone().unwrap_or_else(|| "exhaustive".into()),
+    };
+    let options = fingerprint::options_hash(&o.result_options(), &["pairs"]);
+    Ok(Fingerprint::new(cap, options, [("pairs".to_string(), pairs)].into()))
 }

@@ -289,6 +289,10 @@ pub fn run(ctx: &Context, cap: &Capture, o: &Options) -> Result<Outcome> {
     let size = cap.size()?;
     let truth = report::Truth::load(cap, size)?;
     let mut list = pairs::list(cap, o)?;
+    // Outputs about to change stand for no inputs until the stage ends.
+    if o.shard.is_none() {
+        super::fingerprint::invalidate(&out.join(files::FINGERPRINT))?;
+    }
     crate::io::create_dir(&out.join("matches"))?;
     crate::io::create_dir(&out.join("features"))?;
     let (pair_matches, results, feature_counts, reused) = match &o.matches {
@@ -310,14 +314,14 @@ pub fn run(ctx: &Context, cap: &Capture, o: &Options) -> Result<Outcome> {
     let r = Report::new(&inputs, feature_counts, reused, &stats, t0.elapsed().as_secs_f64(), timings, out)?;
     crate::io::write_atomic(&out.join("match_report.json"), serde_json::to_string_pretty(&r)?.as_bytes())?;
     // Last, so that a stopped run leaves no key for outputs it did not finish.
-    crate::io::write_atomic(&out.join(files::OUTPUTS_KEY), files::outputs_key(o, cap).as_bytes())?;
+    files::fingerprint(o, cap)?.write(&out.join(files::FINGERPRINT))?;
     Ok(Outcome::Matched(Box::new(r)))
 }
 
 /// Whether the output folder holds the outputs of a finished match stage
-/// with these options, pairs and images.
-pub fn outputs_current(ctx: &Context, cap: &Capture, o: &Options) -> bool {
-    std::fs::read_to_string(ctx.out().join(files::OUTPUTS_KEY)).is_ok_and(|k| k == files::outputs_key(o, cap))
+/// with these options, pairs and images, or why not.
+pub fn standing(ctx: &Context, cap: &Capture, o: &Options) -> Result<super::fingerprint::Standing> {
+    Ok(super::fingerprint::standing(&ctx.out().join(files::FINGERPRINT), &files::fingerprint(o, cap)?))
 }
 
 /// The file stem of image `k`, which names its outputs.

@@ -14,12 +14,13 @@ pub use config::Config;
 pub use stages::{Measured, StageReport};
 
 use super::eval::{score_mesh, score_model, MeshScores, PoseScores};
+use super::fingerprint;
 use super::posed::Poses;
 use super::{geometry, scene, sfm, texture, Context};
 use crate::scene::capture::Capture;
 use anyhow::{bail, Context as _, Result};
 use serde::Serialize;
-use stages::Steps;
+use stages::{Stage, Steps};
 use std::fmt;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -103,10 +104,16 @@ pub fn run(ctx: &Context, source: &Source, config: &Config, o: &Options) -> Resu
     std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create the output folder", out.display()))?;
     let count = usize::from(matches!(source, Source::Preset(_))) + usize::from(!o.gt) + 2;
     let mut steps = Steps::new(count, o.force, started);
+    let there = |files: &[&str]| files.iter().all(|f| out.join(f).is_file());
     if let Source::Preset(p) = source {
         let sctx = ctx.sibling(&capture);
-        steps.step("scene", capture.join("gt.json").is_file(), None, &mut || {
-            log::info!("{}", scene::run(&sctx, &scene::Spec::Preset(p), &config.scene)?);
+        let spec = scene::Spec::Preset(p);
+        let want = scene::fingerprint(&spec, &config.scene)?;
+        let path = capture.join(fingerprint::FILE);
+        let stage = Stage { path: &path, want: &want, present: capture.join("gt.json").is_file(), report: None };
+        steps.step("scene", stage, &mut || {
+            let r = scene::run(&sctx, &spec, &config.scene)?;
+            log::info!("{r}");
             Ok(())
         })?;
     }
@@ -115,25 +122,31 @@ pub fn run(ctx: &Context, source: &Source, config: &Config, o: &Options) -> Resu
     let cap = Capture::open(&capture)?;
     let poses = if o.gt { Poses::Gt } else { Poses::Sfm };
     if !o.gt {
-        let done = out.join("sfm/images.txt").is_file() && out.join("sfm/cameras.txt").is_file();
         let s = sfm::Options { rematch: config.sfm.rematch || o.force, ..config.sfm.clone() };
-        steps.step("sfm", done, None, &mut || {
-            log::info!("{}", sfm::run(ctx, &cap, &s)?);
+        let (want, path) = (sfm::fingerprint(&cap, &s)?, sfm::fingerprint_path(out));
+        let stage = Stage { path: &path, want: &want, present: there(&["sfm/images.txt", "sfm/cameras.txt"]), report: None };
+        steps.step("sfm", stage, &mut || {
+            let r = sfm::run(ctx, &cap, &s)?;
+            log::info!("{r}");
             Ok(())
         })?;
     }
-    let g_report = out.join("geometry/report.json");
-    let done = out.join("geometry/mesh.ply").is_file() && g_report.is_file();
     // Redo means from scratch: not from geometry's checkpoint.
     let g = geometry::Options { force: config.geometry.force || o.force, ..config.geometry.clone() };
-    steps.step("geometry", done, Some(g_report), &mut || {
-        log::info!("{}", geometry::run(ctx, &cap, poses, &g)?);
+    let (want, path) = (geometry::fingerprint(out, &cap, poses, &g)?, out.join("geometry").join(fingerprint::FILE));
+    let report = Some(out.join("geometry/report.json"));
+    let stage = Stage { path: &path, want: &want, present: there(&["geometry/mesh.ply", "geometry/report.json"]), report };
+    steps.step("geometry", stage, &mut || {
+        let r = geometry::run(ctx, &cap, poses, &g)?;
+        log::info!("{r}");
         Ok(())
     })?;
-    let t_report = out.join("texture/report.json");
-    let done = ["texture/mesh.glb", "texture/appearance.json", "texture/report.json"].iter().all(|f| out.join(f).is_file());
-    steps.step("texture", done, Some(t_report), &mut || {
-        log::info!("{}", texture::run(ctx, &cap, poses, &config.texture)?);
+    let (want, path) = (texture::fingerprint(out, &cap, poses, &config.texture)?, out.join("texture").join(fingerprint::FILE));
+    let present = there(&["texture/mesh.glb", "texture/appearance.json", "texture/report.json"]);
+    let stage = Stage { path: &path, want: &want, present, report: Some(out.join("texture/report.json")) };
+    steps.step("texture", stage, &mut || {
+        let r = texture::run(ctx, &cap, poses, &config.texture)?;
+        log::info!("{r}");
         Ok(())
     })?;
     let report = Report {

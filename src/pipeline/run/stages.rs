@@ -4,6 +4,7 @@
 //! stage cost.
 
 use crate::memory;
+use crate::pipeline::fingerprint::{self, Fingerprint, Standing};
 use anyhow::{Context as _, Result};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -36,6 +37,11 @@ pub struct StageReport {
     pub start_rss_bytes: Option<u64>,
     /// Null for a skipped stage that no earlier report measured.
     pub measured_in: Option<Measured>,
+    /// The fingerprint of the stage's outputs: what made them.
+    pub fingerprint: String,
+    /// Whether the outputs there were taken as they were (made from these
+    /// inputs by an earlier run), rather than made by this one.
+    pub reused: bool,
     /// The stage's own report.json (null where it writes none here).
     pub report: serde_json::Value,
 }
@@ -58,11 +64,24 @@ struct EarlierReport {
 
 struct Step {
     name: &'static str,
+    fingerprint: String,
     ran: bool,
     seconds: f64,
     peak_rss: Option<u64>,
     start_rss: Option<u64>,
     report: Option<PathBuf>,
+}
+
+/// A stage's outputs as a run finds them.
+pub(super) struct Stage<'a> {
+    /// Its fingerprint's file.
+    pub path: &'a Path,
+    /// The fingerprint its inputs make now.
+    pub want: &'a Fingerprint,
+    /// Whether its outputs' files are all there.
+    pub present: bool,
+    /// Its own report, for `report.json`.
+    pub report: Option<PathBuf>,
 }
 
 pub(super) struct Steps {
@@ -77,10 +96,22 @@ impl Steps {
         Self { done: Vec::new(), count, force, started }
     }
 
-    /// Runs `f` unless `done` (and not forced), measuring it.
-    pub fn step(&mut self, name: &'static str, done: bool, report: Option<PathBuf>, f: &mut dyn FnMut() -> Result<()>) -> Result<()> {
+    /// Runs `f` unless the stage's outputs are there (`present`) and its
+    /// fingerprint at `path` is `want` (and not forced), measuring it; says
+    /// why outputs that are there are redone.
+    pub fn step(&mut self, name: &'static str, stage: Stage, f: &mut dyn FnMut() -> Result<()>) -> Result<()> {
         let t0 = Instant::now();
-        let ran = self.force || !done;
+        let standing = fingerprint::standing(stage.path, stage.want);
+        let ran = self.force || !stage.present || standing != Standing::Current;
+        if !self.force && stage.present {
+            match &standing {
+                Standing::Stale(why) => log::warn!("{name}: the outputs {why}: redoing"),
+                Standing::Missing => {
+                    log::warn!("{name}: the outputs there have no fingerprint (a stopped stage, or an older version made them): redoing")
+                }
+                Standing::Current => {}
+            }
+        }
         let k = self.done.len() + 1;
         // Each stage's peak stands on what the earlier ones still hold, not
         // on what they freed.
@@ -91,11 +122,12 @@ impl Steps {
             log::info!("== [{k}/{}] {name} ({:.0} s into the run)", self.count, self.started.elapsed().as_secs_f64());
             f().with_context(|| format!("`run` stopped in its {name} stage (run it again to resume there)"))?;
         } else {
-            log::info!("== [{k}/{}] {name}: outputs present, skipped (--force redoes it)", self.count);
+            log::info!("== [{k}/{}] {name}: outputs made from these inputs, reused (--force redoes it)", self.count);
         }
         let peak_rss = if ran && windowed { memory::peak_rss() } else { None };
         let start_rss = if ran { start_rss } else { None };
-        self.done.push(Step { name, ran, seconds: t0.elapsed().as_secs_f64(), peak_rss, start_rss, report });
+        let (fingerprint, report) = (stage.want.id.clone(), stage.report);
+        self.done.push(Step { name, fingerprint, ran, seconds: t0.elapsed().as_secs_f64(), peak_rss, start_rss, report });
         Ok(())
     }
 
@@ -116,6 +148,8 @@ impl Steps {
                     peak_rss_bytes: before.map_or(s.peak_rss, |p| p.peak_rss_bytes),
                     start_rss_bytes: before.map_or(s.start_rss, |p| p.start_rss_bytes),
                     measured_in: if s.ran { Some(Measured::ThisRun) } else { before.map(|_| Measured::EarlierRun) },
+                    fingerprint: s.fingerprint.clone(),
+                    reused: !s.ran,
                     report: read_json(s.report.as_deref()),
                 }
             })

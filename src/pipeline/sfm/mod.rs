@@ -7,6 +7,7 @@
 
 mod model;
 
+use super::fingerprint::{self, Fingerprint, Standing};
 use super::matches::{self, files::TwoView, Outcome};
 use super::Context;
 use crate::export::colmap;
@@ -127,13 +128,29 @@ pub struct Seconds {
     pub global_adjustments: f64,
 }
 
+/// What sfm's outputs depend on: the capture, the mapper's options and the matches'.
+pub fn fingerprint(cap: &Capture, o: &Options) -> Result<Fingerprint> {
+    let mut ignore: Vec<String> = super::options::keys::<matches::Options>();
+    ignore.push("rematch".into());
+    let options = fingerprint::options_hash(o, &ignore.iter().map(String::as_str).collect::<Vec<_>>());
+    let m = matches::files::fingerprint(&o.matching, cap)?;
+    Ok(Fingerprint::new(cap, options, [("matches".to_string(), m.id)].into()))
+}
+
+/// Where sfm writes its fingerprint.
+pub fn fingerprint_path(out: &Path) -> PathBuf {
+    out.join("sfm").join(fingerprint::FILE)
+}
+
 /// Maps `cap` into the context's output folder, matching first where needed.
 pub fn run(ctx: &Context, cap: &Capture, o: &Options) -> Result<Report> {
     o.validate()?;
     let t0 = Instant::now();
+    let want = fingerprint(cap, o)?;
     let (matches, matching) = ensure_matches(ctx, cap, o)?;
     let t_match = t0.elapsed().as_secs_f64();
     let out = ctx.out();
+    fingerprint::invalidate(&fingerprint_path(out))?;
     let size = cap.size()?;
     let erp = Erp::new(size.0, size.1);
     let trk = tracks::load(&out.join("tracks.txt"), &cap.names)?;
@@ -192,6 +209,7 @@ pub fn run(ctx: &Context, cap: &Capture, o: &Options) -> Result<Report> {
         model: out.join("sfm"),
     };
     crate::io::write_atomic(&out.join("sfm_report.json"), serde_json::to_string_pretty(&report)?.as_bytes())?;
+    want.write(&fingerprint_path(out))?;
     Ok(report)
 }
 
@@ -200,16 +218,18 @@ pub fn run(ctx: &Context, cap: &Capture, o: &Options) -> Result<Report> {
 fn ensure_matches(ctx: &Context, cap: &Capture, o: &Options) -> Result<(MatchSource, Option<matches::Report>)> {
     let out = ctx.out();
     let have = out.join("tracks.txt").is_file() && out.join("two_view.json").is_file();
-    if !o.rematch && have && matches::outputs_current(ctx, cap, &o.matching) {
+    let standing = matches::standing(ctx, cap, &o.matching)?;
+    if !o.rematch && have && standing == Standing::Current {
         log::info!("reusing the matches in {} (--rematch to redo them)", out.display());
         return Ok((MatchSource::Reused, None));
     }
     let stale = have && !o.rematch;
     if stale {
-        log::info!(
-            "the matches in {} were made with other options, pairs or images: matching (pairs and features from its caches where they still hold)",
-            out.display()
-        );
+        let why = match standing {
+            Standing::Stale(why) => why,
+            _ => "were left by a stopped run".into(),
+        };
+        log::info!("the matches in {} {why}: matching (pairs and features from its caches where they still hold)", out.display());
     }
     let m = matches::Options { fresh: o.matching.fresh || o.rematch, ..o.matching.clone() };
     match matches::run(ctx, cap, &m)? {

@@ -12,6 +12,7 @@
 mod fit;
 mod held_out;
 
+use super::fingerprint::{self, Fingerprint};
 use super::posed::{Posed, Poses};
 use super::Context;
 use crate::geometry::simplify::simplify;
@@ -34,7 +35,7 @@ use held_out::{HeldOut, ViewScore};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 #[derive(clap::Args, Clone, Debug, Serialize, Deserialize)]
@@ -273,16 +274,18 @@ pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Re
     crate::timing::take();
     o.validate()?;
     let posed = Posed::load(ctx.out(), cap, poses, 0.0)?;
-    let mesh_path = o.mesh.clone().unwrap_or_else(|| ctx.out().join("geometry/mesh.ply"));
+    let mesh_path = mesh_path(ctx.out(), o);
     let mesh = crate::export::ply::read(&mesh_path)
         .with_context(|| format!("{}: no mesh to texture (run `im360-gpu geometry` first, or pass --mesh)", mesh_path.display()))?;
     if mesh.faces.is_empty() {
         bail!("{}: the mesh has no faces", mesh_path.display());
     }
+    let want = fingerprint_of(ctx.out(), cap, &posed, o)?;
     let g = ctx.gpu()?;
     check_atlas(g, o)?;
     let dir = ctx.out().join("texture");
     std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    fingerprint::invalidate(&dir.join(fingerprint::FILE))?;
     let (mesh, simplified) = fit_mesh(g, mesh, o)?;
     let images: Vec<(Raster, bool)> = posed.poses.iter().map(|(i, _)| cap.load(*i)).collect::<Result<_>>()?;
     let oo = o.optimise(images.iter().map(|(img, _)| img.width).max().unwrap_or(2048));
@@ -310,7 +313,7 @@ pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Re
     let mut per_view = vec![0usize; views.len()];
     init.labels.iter().filter(|&&l| l != NO_VIEW).for_each(|&l| per_view[l as usize] += 1);
     let final_scores = scores.get(last.name);
-    Report {
+    let report = Report {
         mesh: mesh_path.display().to_string(),
         poses: posed.source(),
         faces: mesh.faces.len(),
@@ -334,7 +337,30 @@ pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Re
         timings: crate::timing::take(),
         glb: dir.join("mesh.glb"),
     }
-    .written(&dir)
+    .written(&dir)?;
+    want.write(&dir.join(fingerprint::FILE))?;
+    Ok(report)
+}
+
+/// The mesh texture reads: `--mesh`, or geometry's.
+fn mesh_path(out: &Path, o: &Options) -> PathBuf {
+    o.mesh.clone().unwrap_or_else(|| out.join("geometry/mesh.ply"))
+}
+
+/// What texture's outputs depend on: the capture, the options, the poses
+/// and the mesh (by content). Geometry's mesh of another capture is refused.
+pub fn fingerprint(out: &Path, cap: &Capture, poses: Poses, o: &Options) -> Result<Fingerprint> {
+    fingerprint_of(out, cap, &Posed::load(out, cap, poses, 0.0)?, o)
+}
+
+fn fingerprint_of(out: &Path, cap: &Capture, posed: &Posed, o: &Options) -> Result<Fingerprint> {
+    let mesh = mesh_path(out, o);
+    if o.mesh.is_none() {
+        let redo = "run `im360-gpu geometry` on this capture, or pass --mesh";
+        fingerprint::check_capture(&out.join("geometry").join(fingerprint::FILE), cap, "the mesh was", redo)?;
+    }
+    let upstream = [("poses".to_string(), posed.id.clone()), ("mesh".to_string(), fingerprint::files_hash(&[&mesh])?)];
+    Ok(Fingerprint::new(cap, fingerprint::options_hash(o, &["mesh"]), upstream.into()))
 }
 
 impl Report {

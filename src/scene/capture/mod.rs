@@ -160,6 +160,26 @@ pub struct Capture {
     pub duplicates: Duplicates,
     /// Entries of `images/` and `masks/` not taken, with the reason (each also logged).
     pub skipped: Vec<folder::Skipped>,
+    /// What the capture's panoramas and masks are, by name and content, as
+    /// one line of text: outputs record it, so that a folder of another
+    /// capture's outputs is never taken for this one's.
+    pub identity: String,
+}
+
+/// Each image's name, size and content hash, and its mask's.
+fn identity(names: &[String], contents: &[(u64, u64)], masks: &[Option<std::path::PathBuf>]) -> Result<String> {
+    let mut parts = Vec::with_capacity(names.len());
+    for ((name, (len, hash)), mask) in names.iter().zip(contents).zip(masks) {
+        let mask = match mask {
+            Some(m) => {
+                let b = std::fs::read(m).with_context(|| format!("{}: cannot read", m.display()))?;
+                format!(" mask {} {:016x}", b.len(), content_hash(&b))
+            }
+            None => String::new(),
+        };
+        parts.push(format!("{name} {len} {hash:016x}{mask}"));
+    }
+    Ok(parts.join(", "))
 }
 
 /// The entries that were not taken, for an error that found no image.
@@ -173,6 +193,15 @@ fn skipped_summary(skipped: &[folder::Skipped]) -> String {
 /// (copy, kept) file names.
 type Duplicates = Vec<(String, String)>;
 
+/// A file's bytes as a 64-bit hash (SipHash with fixed keys: the same
+/// bytes give the same hash in every run).
+fn content_hash(bytes: &[u8]) -> u64 {
+    use std::hash::Hasher;
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    h.write(bytes);
+    h.finish()
+}
+
 fn file_name(p: &Path) -> String {
     p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
 }
@@ -181,9 +210,8 @@ fn file_name(p: &Path) -> String {
 /// zero-baseline pair that poisons the mapper), keeping the first by
 /// name, with a warning; refuses two images of one stem (a.jpg, a.png),
 /// whose masks and outputs would collide.
-fn drop_duplicates(images: Vec<std::path::PathBuf>) -> Result<(Vec<std::path::PathBuf>, Duplicates)> {
-    use std::collections::hash_map::{DefaultHasher, HashMap};
-    use std::hash::Hasher;
+fn drop_duplicates(images: Vec<std::path::PathBuf>) -> Result<(Vec<std::path::PathBuf>, Vec<(u64, u64)>, Duplicates)> {
+    use std::collections::HashMap;
     let mut stems: HashMap<String, &Path> = HashMap::new();
     for p in &images {
         let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
@@ -196,12 +224,10 @@ fn drop_duplicates(images: Vec<std::path::PathBuf>) -> Result<(Vec<std::path::Pa
         }
     }
     let mut seen: HashMap<(u64, u64), usize> = HashMap::new();
-    let (mut kept, mut duplicates) = (Vec::new(), Vec::new());
+    let (mut kept, mut contents, mut duplicates) = (Vec::new(), Vec::new(), Vec::new());
     for p in images {
         let bytes = std::fs::read(&p).with_context(|| format!("{}: cannot read", p.display()))?;
-        let mut h = DefaultHasher::new();
-        h.write(&bytes);
-        let key = (bytes.len() as u64, h.finish());
+        let key = (bytes.len() as u64, content_hash(&bytes));
         match seen.get(&key) {
             // A hash match is confirmed byte for byte before anything is left out.
             Some(&k) if std::fs::read(&kept[k]).ok().as_deref() == Some(&bytes[..]) => {
@@ -212,10 +238,11 @@ fn drop_duplicates(images: Vec<std::path::PathBuf>) -> Result<(Vec<std::path::Pa
             _ => {
                 seen.insert(key, kept.len());
                 kept.push(p);
+                contents.push(key);
             }
         }
     }
-    Ok((kept, duplicates))
+    Ok((kept, contents, duplicates))
 }
 
 /// Every image's header (not its pixels): each must be a 2:1 panorama of
@@ -257,15 +284,16 @@ impl Capture {
         if images.is_empty() {
             bail!("{}: no JPEG or PNG panoramas{}", dir.display(), skipped_summary(&skipped));
         }
-        let (images, duplicates) = drop_duplicates(images)?;
+        let (images, contents, duplicates) = drop_duplicates(images)?;
         check_sizes(&images)?;
-        let names = images.iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
+        let names: Vec<String> = images.iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
         let (masks, not_masks) = folder::masks(root, &images)?;
         skipped.extend(not_masks);
         for e in &skipped {
             log::warn!("{}: {}; not used", e.path.display(), e.why);
         }
-        Ok(Self { root: root.to_path_buf(), names, images, masks, duplicates, skipped })
+        let identity = identity(&names, &contents, &masks)?;
+        Ok(Self { root: root.to_path_buf(), names, images, masks, duplicates, skipped, identity })
     }
 
     /// The names of the images left out as copies.
