@@ -207,3 +207,21 @@ fn a_header_claiming_a_huge_image_is_refused_with_its_size_and_the_limit() {
     let e = format!("{:#}", capture::load_erp(&jpeg).unwrap_err());
     assert!(e.contains("65534x32767") && e.contains("megapixels"), "{e}");
 }
+
+#[test]
+fn a_truncated_last_image_is_found_before_the_first_feature() {
+    let d = tmp("truncated");
+    let cap = small_capture(&d.0, 3);
+    let jpeg = cap.join("images/p9.jpg");
+    image::RgbImage::from_fn(64, 32, |x, y| image::Rgb([(x * 3) as u8, (y * 7) as u8, 50])).save(&jpeg).unwrap();
+    let bytes = std::fs::read(&jpeg).unwrap();
+    std::fs::write(&jpeg, &bytes[..bytes.len() - 60]).unwrap();
+    // Its header is whole, so the folder opens; the stage decodes every image first.
+    let c = Capture::open(&cap).unwrap();
+    let ctx = Context::new(d.0.join("m"));
+    let e = format!("{:#}", matches::run(&ctx, &c, &Default::default()).err().unwrap());
+    assert!(e.contains("p9.jpg") && e.contains("truncated"), "{e}");
+    assert!(!ctx.out().join("features").exists(), "features were extracted before the check");
+    let e = format!("{:#}", c.verify(|_| ()).unwrap_err());
+    assert!(e.contains("p9.jpg"), "{e}");
+}

@@ -117,9 +117,14 @@ pub fn run(ctx: &Context, source: &Source, config: &Config, o: &Options) -> Resu
             Ok(())
         })?;
     }
-    // Every image's header, before the first mapping stage: a bad file
-    // fails the run now, not hours in.
+    // Every image, mask and request file, before the first mapping stage:
+    // a bad file fails the run now, not hours in.
     let cap = Capture::open(&capture)?;
+    super::matches::verify(ctx, &cap)?;
+    if !o.gt {
+        super::matches::check_inputs(&cap, &config.sfm.matching)?;
+    }
+    texture::check_gpu(ctx.gpu()?, &config.texture)?;
     let poses = if o.gt { Poses::Gt } else { Poses::Sfm };
     if !o.gt {
         let s = sfm::Options { rematch: config.sfm.rematch || o.force, ..config.sfm.clone() };

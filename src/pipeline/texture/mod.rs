@@ -388,6 +388,11 @@ fn model_reports(models: &[Fitted], scores: &BTreeMap<String, HeldOut>) -> BTree
 
 /// The atlas's texels (16 bytes each as baked, RGBA f32) are bound whole:
 /// say so before the view selection rather than after it.
+/// The options against this GPU's limits (the atlas's binding), before any work.
+pub fn check_gpu(g: &GpuContext, o: &Options) -> Result<()> {
+    check_atlas(g, o)
+}
+
 fn check_atlas(g: &GpuContext, o: &Options) -> Result<()> {
     let side = ((g.max_binding_size() / 16) as f64).sqrt() as u32;
     if o.atlas_size > side {

@@ -193,6 +193,9 @@ fn skipped_summary(skipped: &[folder::Skipped]) -> String {
 /// (copy, kept) file names.
 type Duplicates = Vec<(String, String)>;
 
+/// Each kept image's byte length and content hash.
+type Contents = Vec<(u64, u64)>;
+
 /// A file's bytes as a 64-bit hash (SipHash with fixed keys: the same
 /// bytes give the same hash in every run).
 fn content_hash(bytes: &[u8]) -> u64 {
@@ -210,7 +213,7 @@ fn file_name(p: &Path) -> String {
 /// zero-baseline pair that poisons the mapper), keeping the first by
 /// name, with a warning; refuses two images of one stem (a.jpg, a.png),
 /// whose masks and outputs would collide.
-fn drop_duplicates(images: Vec<std::path::PathBuf>) -> Result<(Vec<std::path::PathBuf>, Vec<(u64, u64)>, Duplicates)> {
+fn drop_duplicates(images: Vec<std::path::PathBuf>) -> Result<(Vec<std::path::PathBuf>, Contents, Duplicates)> {
     use std::collections::HashMap;
     let mut stems: HashMap<String, &Path> = HashMap::new();
     for p in &images {
@@ -294,6 +297,21 @@ impl Capture {
         }
         let identity = identity(&names, &contents, &masks)?;
         Ok(Self { root: root.to_path_buf(), names, images, masks, duplicates, skipped, identity })
+    }
+
+    /// Decodes every image whole, with its mask, and reads `gt.json` when
+    /// there is one: what `open` (headers only) cannot see, such as a file
+    /// cut short, is found before any work rather than when its turn comes.
+    pub fn verify(&self, mut progress: impl FnMut(usize)) -> Result<()> {
+        for i in 0..self.images.len() {
+            self.load(i)?;
+            progress(i + 1);
+        }
+        let gt = self.root.join("gt.json");
+        if gt.is_file() {
+            gt::GroundTruth::load(&gt)?;
+        }
+        Ok(())
     }
 
     /// The names of the images left out as copies.
