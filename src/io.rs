@@ -9,10 +9,29 @@ pub fn create_dir(dir: &Path) -> Result<()> {
     Ok(())
 }
 
-/// The temporary twin of `path` that [`write_atomic`] writes first.
+/// The temporary twin of `path` that [`write_atomic`] writes first:
+/// `.NAME.tmp-HOST-PID`, so that processes on several machines sharing one
+/// output folder (shards) never take each other's.
 fn temporary(path: &Path) -> std::path::PathBuf {
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    path.with_file_name(format!(".{name}{TMP_MARK}{}", std::process::id()))
+    path.with_file_name(format!(".{name}{}", this_process()))
+}
+
+/// `.tmp-HOST-PID` of this process.
+fn this_process() -> String {
+    format!("{TMP_MARK}{}-{}", host(), std::process::id())
+}
+
+fn host() -> String {
+    let mut buf = [0u8; 256];
+    // SAFETY: gethostname writes at most `buf.len()` bytes into `buf`.
+    let ok = unsafe { libc::gethostname(buf.as_mut_ptr().cast(), buf.len()) } == 0;
+    let name = if ok {
+        String::from_utf8_lossy(&buf[..buf.iter().position(|&b| b == 0).unwrap_or(buf.len())]).into_owned()
+    } else {
+        String::new()
+    };
+    name.replace(['-', '/', '.'], "_")
 }
 
 /// What names a temporary file (`.NAME.tmp-PID`).
@@ -24,6 +43,9 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = temporary(path);
     let written =
         std::fs::write(&tmp, bytes).with_context(|| format!("{}: cannot write ({} bytes)", path.display(), bytes.len())).and_then(|()| {
+            if crate::faults::armed() {
+                crate::faults::point(&format!("write:{}", path.file_name().unwrap_or_default().to_string_lossy()));
+            }
             std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot move {} into place", path.display(), tmp.display()))
         });
     if written.is_err() {
@@ -50,7 +72,7 @@ impl Tidy {
     /// Removes this process's temporary files, then the folders made since
     /// the snapshot that are empty, deepest first.
     pub fn undo(&self) {
-        let mine = format!("{TMP_MARK}{}", std::process::id());
+        let mine = this_process();
         let mut made = Vec::new();
         for (p, is_dir) in walk(&self.root) {
             if is_dir && !self.dirs.contains(&p) {
@@ -63,6 +85,26 @@ impl Tidy {
         for d in made {
             // Fails, as it should, where the folder holds anything.
             let _ = std::fs::remove_dir(&d);
+        }
+    }
+}
+
+/// Removes the temporary files under `root` that a killed process of this
+/// machine left (`.NAME.tmp-HOST-PID` whose PID runs no longer): a write
+/// that never reached its rename. Other machines' are left alone; so is
+/// everything where `/proc` does not say which processes run.
+pub fn sweep_stale_temporaries(root: &Path) {
+    if !Path::new("/proc/self").exists() {
+        return;
+    }
+    let ours = format!("{TMP_MARK}{}-", host());
+    for (p, is_dir) in walk(root) {
+        let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let pid = name.rsplit_once(&ours).and_then(|(_, pid)| pid.parse::<u32>().ok());
+        if let (false, Some(pid)) = (is_dir, pid) {
+            if pid != std::process::id() && !Path::new(&format!("/proc/{pid}")).exists() {
+                let _ = std::fs::remove_file(&p);
+            }
         }
     }
 }

@@ -6,8 +6,10 @@
 //! (for example `resample::erp_to_cubemap` and `wgsl/erp_to_cubemap.wgsl`).
 
 pub mod bench;
+pub mod digest;
 pub mod eval;
 pub mod export;
+pub mod faults;
 pub mod geometry;
 pub mod gpu;
 pub mod io;

@@ -62,8 +62,8 @@ impl Command {
             Command::Priors(a) => Some(a.posed.out.clone()),
             Command::Geometry(a) => Some(a.posed.out.clone()),
             Command::Texture(a) => Some(a.posed.out.clone()),
-            Command::Render(a) => a.options.output.parent().map(|p| p.to_path_buf()),
-            Command::Info(_) | Command::Bench(_) | Command::Eval(_) => None,
+            // It makes no folder, and a failed write takes its own temporary file back.
+            Command::Info(_) | Command::Bench(_) | Command::Eval(_) | Command::Render(_) => None,
         }
     }
 }
@@ -99,7 +99,11 @@ fn main() -> ExitCode {
     let g = cli::Globals { gpu: im360::gpu::GpuOptions { wgsl_dir: args.wgsl_dir }, interrupt: Default::default() };
     cli::interrupt::install(g.interrupt.clone());
     let gpu = &g.gpu;
-    let tidy = args.command.output().map(|o| im360::io::Tidy::snapshot(&o));
+    let output = args.command.output();
+    if let Some(o) = &output {
+        im360::io::sweep_stale_temporaries(o);
+    }
+    let tidy = output.map(|o| im360::io::Tidy::snapshot(&o));
     let result = match args.command {
         Command::Run(a) => cli::stages::run_all(&g, a),
         Command::Info(a) => cli::info::run(gpu, a),

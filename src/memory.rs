@@ -42,12 +42,22 @@ fn status_bytes(key: &str) -> Option<u64> {
 }
 
 /// Memory the system could give this process now (Linux `MemAvailable`
-/// plus free swap), in bytes; `None` where it does not say.
+/// plus free swap, or less where its cgroup is limited), in bytes; `None`
+/// where it does not say. Checks against it hold for this machine: a
+/// config accepted here may still be refused on a smaller one.
 pub fn available() -> Option<u64> {
     let info = std::fs::read_to_string("/proc/meminfo").ok()?;
     let kb =
         |key: &str| -> Option<u64> { info.lines().find_map(|l| l.strip_prefix(key))?.trim().trim_end_matches("kB").trim().parse().ok() };
-    Some((kb("MemAvailable:")? + kb("SwapFree:").unwrap_or(0)) * 1024)
+    let system = (kb("MemAvailable:")? + kb("SwapFree:").unwrap_or(0)) * 1024;
+    Some(cgroup_room().map_or(system, |c| c.min(system)))
+}
+
+/// What this process's cgroup (v2: a container, a batch job's allocation)
+/// still lets it take, where it sets a limit.
+fn cgroup_room() -> Option<u64> {
+    let read = |f: &str| std::fs::read_to_string(format!("/sys/fs/cgroup/{f}")).ok()?.trim().parse::<u64>().ok();
+    Some(read("memory.max")?.saturating_sub(read("memory.current").unwrap_or(0)))
 }
 
 /// `bytes` for people: "3.2 GB", "512 kB".
@@ -71,9 +81,4 @@ pub fn check_host(what: &str, bytes: Option<u64>, fix: &str) -> anyhow::Result<(
         Some(b) => anyhow::bail!("{what} needs {} ({b} bytes) of memory, but {} are available; {fix}", human(b), human(avail)),
         None => anyhow::bail!("{what} needs more than 2^64 bytes of memory ({} are available); {fix}", human(avail)),
     }
-}
-
-/// The product of sizes, `None` on overflow.
-pub fn product(sizes: &[u64]) -> Option<u64> {
-    sizes.iter().try_fold(1u64, |a, &b| a.checked_mul(b))
 }

@@ -481,10 +481,25 @@ fn geometry_command_trains_resumes_and_refuses_bad_numbers() {
             .output()
             .unwrap()
     };
-    let o = run("4", &["--priors", cap.to_str().unwrap()]);
+    let priors = ["--priors", cap.to_str().unwrap(), "--checkpoint-every", "2"];
+    let o = run("4", &priors);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(String::from_utf8_lossy(&o.stdout).contains("after 4 steps"), "{}", String::from_utf8_lossy(&o.stdout));
-    let o = run("6", &["--priors", cap.to_str().unwrap()]);
+    // Killed after its fifth step, the same command resumes at the checkpoint of its fourth.
+    let killed = bin()
+        .env("IM360_KILL_AT", "geometry.step:5")
+        .arg("geometry")
+        .arg(&out)
+        .arg("--capture")
+        .arg(&cap)
+        .arg("--gt")
+        .args(small)
+        .args(["--iterations", "8"])
+        .args(priors)
+        .output()
+        .unwrap();
+    assert!(stderr(&killed).contains("killed at geometry.step:5"), "{}", stderr(&killed));
+    let o = run("8", &priors);
     assert!(stderr(&o).contains("resuming from step 4"), "{}", stderr(&o));
     let e = error_line(&run("6", &["--force", "--lr=NaN"]));
     assert!(e.contains("--lr must be a positive number"), "{e}");
@@ -767,10 +782,12 @@ fn a_refused_or_failed_command_leaves_the_output_folder_as_it_found_it() {
     let o = bin().arg("texture").arg(&out).arg("--capture").arg(&cap).args(["--gt"]).output().unwrap();
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
     assert!(tree(&out) == before, "the failed texture changed the output folder");
-    // A bad render request writes nothing beside its image's path.
-    let o = bin().arg("render").arg(&out).args(["--pose", "1,0,0,0,0,0,0", "-o"]).arg(d.join("r/x.png")).output().unwrap();
+    // A bad render request writes nothing where its image would go.
+    let before = tree(&d);
+    let o =
+        bin().arg("render").arg(&out).args(["--pose", "1,0,0,0,0,0,0", "--erp-width", "3", "-o"]).arg(d.join("x.png")).output().unwrap();
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
-    assert!(!d.join("r").exists());
+    assert!(tree(&d) == before, "the refused render wrote into {}", d.display());
 }
 
 #[test]
@@ -823,8 +840,8 @@ fn ctrl_c_in_geometry_checkpoints_and_the_same_command_resumes() {
         c.args(["run", "--preset", "tiny", "--gt", "--config"]).arg(cfg).arg("-o").arg(&out);
         c
     };
-    // Far more steps than a test waits for: only Ctrl-C ends this one.
-    let mut child = run(&config(1_000_000)).stderr(std::process::Stdio::piped()).stdout(std::process::Stdio::null()).spawn().unwrap();
+    // Enough steps that Ctrl-C comes first (a step takes a tenth of a second or more here).
+    let mut child = run(&config(60)).stderr(std::process::Stdio::piped()).stdout(std::process::Stdio::null()).spawn().unwrap();
     let ckpt = out.join("geometry/checkpoint.bin");
     let t0 = std::time::Instant::now();
     while !ckpt.is_file() {
@@ -844,16 +861,85 @@ fn ctrl_c_in_geometry_checkpoints_and_the_same_command_resumes() {
     // The step it stopped at, from "interrupted at step N of ...".
     let step: usize = line.split("at step ").nth(1).and_then(|t| t.split_whitespace().next()).and_then(|n| n.parse().ok()).unwrap();
     assert!(step >= 2, "{line}");
-    // The same run again (with an end in reach) skips the capture and
-    // picks geometry up at that step.
-    let o = run(&config(step + 4)).output().unwrap();
+    // The same run again skips the capture and picks geometry up at that step.
+    let o = run(&config(60)).output().unwrap();
     let err = stderr(&o);
     assert!(o.status.success(), "{err}");
     assert!(err.contains(&format!("resuming from step {step}")), "{err}");
     let r: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
     let status: Vec<&str> = r["stages"].as_array().unwrap().iter().map(|s| s["status"].as_str().unwrap()).collect();
     assert_eq!(status, ["skipped", "ran", "ran"], "{r}");
-    assert_eq!(r["stages"][1]["report"]["iterations"], step + 4, "{r}");
+    assert_eq!(r["stages"][1]["report"]["iterations"], 60, "{r}");
+    assert_eq!(r["stages"][1]["report"]["resumed_from_step"], step, "{r}");
+}
+
+/// The outputs a finished run is judged by.
+const RUN_OUTPUTS: [&str; 6] =
+    ["sfm/cameras.txt", "sfm/images.txt", "sfm/points3D.txt", "geometry/mesh.ply", "texture/mesh.glb", "texture/appearance.json"];
+
+#[test]
+fn a_run_killed_inside_each_stage_resumes_to_the_outputs_of_an_uninterrupted_one() {
+    let d = tmp("kill");
+    let cfg = d.join("c.toml");
+    std::fs::write(
+        &cfg,
+        "[scene]\nwidth = 256\n\n[geometry]\niterations = 6\ncheckpoint-every = 2\nrays = 64\nsamples = 16\nface-size = 16\n\
+         log2-table = 12\nvoxel = 0.1\n\n[texture]\niterations = 4\nview-size = 16\natlas-size = 128\nmip-levels = 2\nmax-faces = 400\n",
+    )
+    .unwrap();
+    let run = |out: &Path, kill_at: Option<&str>| {
+        let mut c = bin();
+        c.args(["run", "--preset", "tiny", "--config"]).arg(&cfg).arg("-o").arg(out);
+        if let Some(k) = kill_at {
+            c.env("IM360_KILL_AT", k);
+        }
+        c.output().unwrap()
+    };
+    let whole = d.join("whole");
+    let o = run(&whole, None);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // One folder, killed (SIGKILL) at a point inside each stage in turn,
+    // each run resuming the one before.
+    let out = d.join("killed");
+    for point in ["match.batch:2", "sfm.register:3", "geometry.step:5", "texture.iteration:2", "write:mesh.glb:1", "write:report.json:1"] {
+        let o = run(&out, Some(point));
+        use std::os::unix::process::ExitStatusExt;
+        assert_eq!(o.status.signal(), Some(9), "{point}: not killed: {}", stderr(&o));
+        assert!(stderr(&o).contains(&format!("killed at {point}")), "{point}: {}", stderr(&o));
+    }
+    let o = run(&out, None);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for f in RUN_OUTPUTS {
+        assert!(std::fs::read(whole.join(f)).unwrap() == std::fs::read(out.join(f)).unwrap(), "{f} differs from the uninterrupted run's");
+    }
+    // The killed writes' temporary files are swept by the next run.
+    let left: Vec<PathBuf> = tree(&out).into_iter().map(|(p, _)| p).filter(|p| p.to_string_lossy().contains(".tmp-")).collect();
+    assert!(left.is_empty(), "{left:?}");
+}
+
+#[test]
+fn two_match_processes_sharing_one_pair_cache_end_with_the_outputs_of_one() {
+    let d = tmp("two-matches");
+    let cap = d.join("cap");
+    let o = bin().args(["scene", "--preset", "tiny", "--width", "256", "-o"]).arg(&cap).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let solo = d.join("solo");
+    assert!(match_capture(&cap, &solo, &[]).status.success());
+    let shared = d.join("shared");
+    let spawn = || bin().arg("match").arg(&cap).arg("-o").arg(&shared).stderr(std::process::Stdio::piped()).spawn().unwrap();
+    let (a, b) = (spawn(), spawn());
+    for c in [a, b] {
+        let o = c.wait_with_output().unwrap();
+        assert!(o.status.success(), "{}", stderr(&o));
+    }
+    for f in ["tracks.txt", "two_view.json", "pairs_verified.txt"] {
+        assert!(std::fs::read(solo.join(f)).unwrap() == std::fs::read(shared.join(f)).unwrap(), "{f} differs from a lone process's");
+    }
+    // The cache holds every pair, readable: a third run takes all of them.
+    let o = match_capture(&cap, &shared, &[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(shared.join("match_report.json")).unwrap()).unwrap();
+    assert_eq!(r["reused"]["pairs"], r["pairs"], "{r}");
 }
 
 /// Bad shards are refused by the flag's parser; the shards themselves are

@@ -435,11 +435,13 @@ fn geometry_trains_on_ground_truth_poses_writes_a_mesh_and_resumes() {
     let written: serde_json::Value = serde_json::from_slice(&std::fs::read(ctx.out().join("geometry/report.json")).unwrap()).unwrap();
     assert_eq!(written["iterations"], 6);
     assert_eq!(im360::export::ply::read(&r.mesh).unwrap().faces.len(), r.faces);
-    // A longer run resumes from the checkpoint at step 6: two more steps.
+    // The same options again resume from the checkpoint at the last step: nothing to train.
+    let r = geometry::run(&ctx, &cap, Poses::Gt, &first).unwrap();
+    assert_eq!((r.iterations, r.resumed_from_step, r.final_color_l1), (6, Some(6), None));
+    // Other options (more steps too) are not resumed: the checkpoint was made for other inputs.
     let longer = geometry::Options { iterations: 8, ..first.clone() };
     let r = geometry::run(&ctx, &cap, Poses::Gt, &longer).unwrap();
-    assert_eq!((r.iterations, r.resumed_from_step), (8, Some(6)));
-    // Another configuration is not resumed: its checkpoint was made for other inputs.
+    assert_eq!((r.iterations, r.resumed_from_step), (8, None));
     let r = geometry::run(&ctx, &cap, Poses::Gt, &geometry::Options { no_priors: true, ..small_geometry(8, 3) }).unwrap();
     assert_eq!((r.iterations, r.resumed_from_step), (8, None));
     // Without a model or with a missing prior: an error saying what to do.
@@ -613,5 +615,5 @@ fn a_run_reuses_only_outputs_made_from_its_inputs_and_a_stage_refuses_another_ca
     // A geometry checkpoint of other inputs is not resumed.
     let cap_a = Capture::open(&d.0.join("a")).unwrap();
     let r = geometry::run(&ctx, &cap_a, Poses::Gt, &config.geometry).unwrap();
-    assert!(r.final_color_l1.is_some(), "it trained from the first step rather than resume the other capture's checkpoint: {r:?}");
+    assert_eq!(r.resumed_from_step, None, "it resumed the other capture's checkpoint: {r:?}");
 }

@@ -1,12 +1,13 @@
 //! What made a stage's outputs: the capture's images and masks (by name
 //! and content), the stage's options, and the fingerprints of the outputs
 //! it read. Each stage writes its fingerprint beside its outputs, last, so
-//! that a stopped stage leaves none; `run` skips a stage only when the
+//! that a stopped stage leaves them marked incomplete; `run` skips a stage only when the
 //! fingerprint there is the one its inputs would make now, and a stage
 //! refuses upstream outputs made from another capture.
 
+use super::Context;
 use crate::scene::capture::Capture;
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Context as _, Result};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -26,13 +27,12 @@ pub struct Fingerprint {
     /// What else it read, by name: upstream stages' ids, or the hash of a
     /// file given instead (`gt.json`, an imported mesh or priors).
     pub upstream: BTreeMap<String, String>,
+    /// False while the stage is rewriting its outputs: they stand for
+    /// nothing yet, but are known to be this capture's.
+    pub complete: bool,
 }
 
-/// FNV-1a, 64 bits, as 16 hex digits: stable across builds and machines.
-pub fn hash_bytes(bytes: &[u8]) -> String {
-    let h = bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3));
-    format!("{h:016x}")
-}
+use crate::digest::hex as hash_bytes;
 
 pub fn hash(text: &str) -> String {
     hash_bytes(text.as_bytes())
@@ -81,15 +81,19 @@ pub fn options_hash<T: Serialize>(options: &T, ignore: &[&str]) -> String {
 }
 
 impl Fingerprint {
-    pub fn new(cap: &Capture, options: String, upstream: BTreeMap<String, String>) -> Self {
-        Self::of(hash(&cap.identity), options, upstream)
+    pub fn new(ctx: &Context, cap: &Capture, options: String, upstream: BTreeMap<String, String>) -> Self {
+        Self::of(ctx, hash(&cap.identity), options, upstream)
     }
 
     /// A fingerprint whose capture part is given as a hash (a generated
-    /// capture's preset, before there are images).
-    pub fn of(capture: String, options: String, upstream: BTreeMap<String, String>) -> Self {
+    /// capture's preset, before there are images). Kernels swapped in with
+    /// `--wgsl-dir` count as an input, by their files' listing.
+    pub fn of(ctx: &Context, capture: String, options: String, mut upstream: BTreeMap<String, String>) -> Self {
+        if let Some(dir) = &ctx.gpu_options().wgsl_dir {
+            upstream.insert("kernels".into(), listing_hash(dir));
+        }
         let all = format!("{capture}\n{options}\n{upstream:?}");
-        Fingerprint { id: hash(&all), capture, options, upstream }
+        Fingerprint { id: hash(&all), capture, options, upstream, complete: true }
     }
 
     /// The fingerprint at `path`, when there is a readable one.
@@ -99,12 +103,27 @@ impl Fingerprint {
 
     /// Written last, after the outputs it stands for.
     pub fn write(&self, path: &Path) -> Result<()> {
-        crate::io::write_atomic(path, serde_json::to_string_pretty(self)?.as_bytes())
+        crate::io::write_atomic(path, serde_json::to_string_pretty(&Fingerprint { complete: true, ..self.clone() })?.as_bytes())
+    }
+
+    /// Written first, before a stage changes any output: until [`write`]
+    /// ends the stage, its outputs are marked incomplete (a stopped stage
+    /// leaves them so), yet still known to be this capture's.
+    ///
+    /// [`write`]: Fingerprint::write
+    pub fn begin(&self, path: &Path) -> Result<()> {
+        if let Some(dir) = path.parent() {
+            crate::io::create_dir(dir)?;
+        }
+        crate::io::write_atomic(path, serde_json::to_string_pretty(&Fingerprint { complete: false, ..self.clone() })?.as_bytes())
     }
 
     /// Why outputs with fingerprint `self` do not stand for `want`: the
     /// first difference, in words, or `None` when they do.
     pub fn differs(&self, want: &Fingerprint) -> Option<String> {
+        if !self.complete {
+            return Some("were left incomplete by a stage that stopped or failed".into());
+        }
         if self.capture != want.capture {
             return Some("were made from another capture (other images or masks)".into());
         }
@@ -117,15 +136,6 @@ impl Fingerprint {
             }
         }
         (self.id != want.id).then(|| "were made from other inputs".into())
-    }
-}
-
-/// Removes the fingerprint at `path`: called before a stage changes its
-/// outputs, so that a stage stopped part way leaves outputs that stand for nothing.
-pub fn invalidate(path: &Path) -> Result<()> {
-    match std::fs::remove_file(path) {
-        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(e).with_context(|| format!("{}: cannot remove", path.display())),
-        _ => Ok(()),
     }
 }
 

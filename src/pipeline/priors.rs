@@ -147,15 +147,17 @@ pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Re
 }
 
 /// What the priors depend on: the capture, these options and the poses.
-pub fn fingerprint(cap: &Capture, posed: &Posed, o: &Options) -> Fingerprint {
-    Fingerprint::new(cap, fingerprint::options_hash(o, &[]), [("poses".to_string(), posed.id.clone())].into())
+pub fn fingerprint(ctx: &Context, cap: &Capture, posed: &Posed, o: &Options) -> Fingerprint {
+    // The bounds too: they bound the depths searched.
+    let upstream = [("poses".to_string(), posed.id.clone()), ("bounds".to_string(), format!("{:?}", posed.bounds))];
+    Fingerprint::new(ctx, cap, fingerprint::options_hash(o, &[]), upstream.into())
 }
 
 /// The priors of every posed view into `dir`.
 pub fn make(ctx: &Context, cap: &Capture, posed: &Posed, o: &Options, dir: &Path) -> Result<Report> {
     let started = Instant::now();
     let g = ctx.gpu()?;
-    fingerprint::invalidate(&dir.join(fingerprint::FILE))?;
+    fingerprint(ctx, cap, posed, o).begin(&dir.join(fingerprint::FILE))?;
     for sub in ["depth", "normals"] {
         crate::io::create_dir(&dir.join(sub))?;
     }
@@ -208,7 +210,7 @@ pub fn make(ctx: &Context, cap: &Capture, posed: &Posed, o: &Options, dir: &Path
     };
     write_atomic(&dir.join("report.json"), serde_json::to_string_pretty(&report)?.as_bytes())
         .with_context(|| format!("{}: cannot write the priors report", dir.display()))?;
-    fingerprint(cap, posed, o).write(&dir.join(fingerprint::FILE))?;
+    fingerprint(ctx, cap, posed, o).write(&dir.join(fingerprint::FILE))?;
     Ok(report)
 }
 

@@ -101,16 +101,16 @@ pub struct Report {
 
 /// What a generated capture depends on: the spec (with the options'
 /// overrides) and the views kept. Written into the capture folder.
-pub fn fingerprint(from: &Spec, o: &Options) -> Result<Fingerprint> {
+pub fn fingerprint(ctx: &Context, from: &Spec, o: &Options) -> Result<Fingerprint> {
     let spec = super::fingerprint::hash(&format!("{:?}", o.spec(from)?));
-    Ok(Fingerprint::of(spec, super::fingerprint::options_hash(o, &[]), Default::default()))
+    Ok(Fingerprint::of(ctx, spec, super::fingerprint::options_hash(o, &[]), Default::default()))
 }
 
 /// Generates the capture into the context's output folder.
 pub fn run(ctx: &Context, from: &Spec, o: &Options) -> Result<Report> {
-    let want = fingerprint(from, o)?;
+    let want = fingerprint(ctx, from, o)?;
     let path = ctx.out().join(super::fingerprint::FILE);
-    super::fingerprint::invalidate(&path)?;
+    want.begin(&path)?;
     let mut scene = Scene::build(o.spec(from)?)?;
     if !o.views.is_empty() {
         scene.retain_views(&o.views)?;

@@ -681,6 +681,7 @@ pub fn run(
             .filter(|&(_, c)| c >= o.absolute.min_inliers)
             .max_by(|a, b| a.1.cmp(&b.1).then(b.0.cmp(&a.0)));
         let registered = if let Some((image, _)) = next {
+            crate::faults::point("sfm.register");
             if s.register(image)? {
                 Some(image)
             } else {

@@ -610,6 +610,7 @@ impl<'a> Optimiser<'a> {
         let mut history = Vec::new();
         let iterations = self.o.iterations;
         for t in 0..iterations {
+            crate::faults::point("texture.iteration");
             let mut enc = self.ctx.device.create_command_encoder(&Default::default());
             // With debug logging, the second iteration (the first pays for
             // pipeline compilation) is timed kernel by kernel.

@@ -280,29 +280,23 @@ pub struct Report {
 
 /// What geometry's outputs depend on: the capture, the options, the poses
 /// and the priors (made here, imported, or none).
-pub fn fingerprint(out: &std::path::Path, cap: &Capture, poses: Poses, o: &Options) -> Result<Fingerprint> {
-    Ok(fingerprint_of(cap, &Posed::load(out, cap, poses, o.margin)?, o))
+pub fn fingerprint(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Fingerprint> {
+    Ok(fingerprint_of(ctx, cap, &Posed::load(ctx.out(), cap, poses, o.margin)?, o))
 }
 
-fn fingerprint_of(cap: &Capture, posed: &Posed, o: &Options) -> Fingerprint {
-    bound(cap, posed, o, &[])
-}
-
-/// What a checkpoint is bound to: the outputs' inputs but the number of
-/// steps, so that a longer run resumes a shorter one's training.
-fn checkpoint_id(cap: &Capture, posed: &Posed, o: &Options) -> String {
-    bound(cap, posed, o, &["iterations"]).id
-}
-
-fn bound(cap: &Capture, posed: &Posed, o: &Options, also_ignore: &[&str]) -> Fingerprint {
+fn fingerprint_of(ctx: &Context, cap: &Capture, posed: &Posed, o: &Options) -> Fingerprint {
     let priors = match (&o.priors, o.no_priors) {
         (_, true) => "none".to_string(),
         (Some(d), false) => format!("imported {}", fingerprint::listing_hash(d)),
-        (None, false) => super::priors::fingerprint(cap, posed, &o.prior_settings).id,
+        (None, false) => super::priors::fingerprint(ctx, cap, posed, &o.prior_settings).id,
     };
-    let ignore: Vec<&str> = ["force", "checkpoint-every", "priors"].iter().chain(also_ignore).copied().collect();
-    let options = fingerprint::options_hash(o, &ignore);
-    Fingerprint::new(cap, options, [("poses".to_string(), posed.id.clone()), ("priors".to_string(), priors)].into())
+    // The prior options count only where the stage makes its priors.
+    let mut ignore: Vec<String> = ["force", "checkpoint-every", "priors"].map(String::from).to_vec();
+    if o.no_priors || o.priors.is_some() {
+        ignore.extend(super::options::keys::<super::priors::Options>());
+    }
+    let options = fingerprint::options_hash(o, &ignore.iter().map(String::as_str).collect::<Vec<_>>());
+    Fingerprint::new(ctx, cap, options, [("poses".to_string(), posed.id.clone()), ("priors".to_string(), priors)].into())
 }
 
 /// Trains the field on `cap`'s posed panoramas and meshes it into the
@@ -312,12 +306,14 @@ pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Re
     o.validate()?;
     let posed = Posed::load(ctx.out(), cap, poses, o.margin)?;
     mesh::grid_dims(posed.bounds, o.voxel)?;
-    let want = fingerprint_of(cap, &posed, o);
+    let want = fingerprint_of(ctx, cap, &posed, o);
     let dir = ctx.out().join("geometry");
     std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
-    fingerprint::invalidate(&dir.join(fingerprint::FILE))?;
+    want.begin(&dir.join(fingerprint::FILE))?;
     let prior_dir = priors(ctx, cap, &posed, o)?;
-    let trained = train::train(ctx, cap, &posed, o, prior_dir.as_deref(), &dir, &checkpoint_id(cap, &posed, o))?;
+    // A checkpoint resumes only the training of these very inputs (the
+    // number of steps too: the beta schedule runs over all of them).
+    let trained = train::train(ctx, cap, &posed, o, prior_dir.as_deref(), &dir, &want.id)?;
     let training_seconds = started.elapsed().as_secs_f64();
     let g = ctx.gpu()?;
     let (m, unseen) = mesh::extract(g, &trained.field, &posed, o)?;
@@ -364,12 +360,16 @@ fn priors(ctx: &Context, cap: &Capture, posed: &Posed, o: &Options) -> Result<Op
         (Some(d), false) => Ok(Some(d.clone())),
         (None, false) => {
             let d = ctx.out().join("priors");
-            let want = super::priors::fingerprint(cap, posed, &o.prior_settings);
+            let want = super::priors::fingerprint(ctx, cap, posed, &o.prior_settings);
             let standing = fingerprint::standing(&d.join(fingerprint::FILE), &want);
             if let Standing::Stale(why) = &standing {
                 log::info!("priors: the maps in {} {why}: making them again", d.display());
             }
-            if standing != Standing::Current {
+            let whole = posed.poses.iter().all(|(i, _)| d.join("depth").join(format!("{}.exr", Posed::stem(cap, *i))).is_file());
+            if !whole && standing == Standing::Current {
+                log::info!("priors: a depth map in {} is missing: making them again", d.display());
+            }
+            if standing != Standing::Current || !whole {
                 let r = super::priors::make(ctx, cap, posed, &o.prior_settings, &d)?;
                 log::info!("{r}");
             }

@@ -144,6 +144,7 @@ pub(super) fn train(
             return Err(Interrupted(format!("at step {} of {}; {} written", trainer.step, o.iterations, ckpt.display())).into());
         }
         last = trainer.step(g, &field, &data)?;
+        crate::faults::point("geometry.step");
         bar.set_position(trainer.step as u64);
         bar.set_message(format!(
             "L1 {:.4} eikonal {:.4} depth {:.3} ssi {:.4} normal {:.3} surface {:.3}",

@@ -4,6 +4,7 @@ use super::pairs::Pair;
 use super::{pairs_file, stem, Options};
 use crate::io::write_atomic;
 use crate::pipeline::fingerprint::{self, Fingerprint};
+use crate::pipeline::Context;
 use crate::scene::camera::Pose;
 use crate::scene::capture::Capture;
 use crate::scene::matches::{PairMatches, PixelMatch};
@@ -118,11 +119,15 @@ fn write_pair(path: &Path, a: &str, b: &str, m: &[PixelMatch]) -> Result<()> {
 
 /// What the outputs depend on: the capture, the options (but where the
 /// pairs file is), and the pairs asked for (a pairs file by its content).
-pub fn fingerprint(o: &Options, cap: &Capture) -> Result<Fingerprint> {
+pub fn fingerprint(ctx: &Context, o: &Options, cap: &Capture) -> Result<Fingerprint> {
     let pairs = match pairs_file(o, cap) {
         Some(p) if p.is_file() => fingerprint::files_hash(&[&p])?,
         _ => o.pairs.clone().unwrap_or_else(|| "exhaustive".into()),
     };
-    let options = fingerprint::options_hash(&o.result_options(), &["pairs"]);
-    Ok(Fingerprint::new(cap, options, [("pairs".to_string(), pairs)].into()))
+    let options = fingerprint::options_hash(&o.result_options(), &["pairs", "matches"]);
+    let mut upstream: std::collections::BTreeMap<String, String> = [("pairs".to_string(), pairs)].into();
+    if let Some(dir) = &o.matches {
+        upstream.insert("imported matches".into(), fingerprint::listing_hash(dir));
+    }
+    Ok(Fingerprint::new(ctx, cap, options, upstream))
 }

@@ -290,9 +290,9 @@ pub fn run(ctx: &Context, cap: &Capture, o: &Options) -> Result<Outcome> {
     let truth = report::Truth::load(cap, size)?;
     let mut list = pairs::list(cap, o)?;
     verify(ctx, cap)?;
-    // Outputs about to change stand for no inputs until the stage ends.
+    // The outputs about to change are marked incomplete until the stage ends.
     if o.shard.is_none() {
-        super::fingerprint::invalidate(&out.join(files::FINGERPRINT))?;
+        files::fingerprint(ctx, o, cap)?.begin(&out.join(files::FINGERPRINT))?;
     }
     crate::io::create_dir(&out.join("matches"))?;
     crate::io::create_dir(&out.join("features"))?;
@@ -315,7 +315,7 @@ pub fn run(ctx: &Context, cap: &Capture, o: &Options) -> Result<Outcome> {
     let r = Report::new(&inputs, feature_counts, reused, &stats, t0.elapsed().as_secs_f64(), timings, out)?;
     crate::io::write_atomic(&out.join("match_report.json"), serde_json::to_string_pretty(&r)?.as_bytes())?;
     // Last, so that a stopped run leaves no key for outputs it did not finish.
-    files::fingerprint(o, cap)?.write(&out.join(files::FINGERPRINT))?;
+    files::fingerprint(ctx, o, cap)?.write(&out.join(files::FINGERPRINT))?;
     Ok(Outcome::Matched(Box::new(r)))
 }
 
@@ -340,7 +340,7 @@ pub fn check_inputs(cap: &Capture, o: &Options) -> Result<()> {
 /// Whether the output folder holds the outputs of a finished match stage
 /// with these options, pairs and images, or why not.
 pub fn standing(ctx: &Context, cap: &Capture, o: &Options) -> Result<super::fingerprint::Standing> {
-    Ok(super::fingerprint::standing(&ctx.out().join(files::FINGERPRINT), &files::fingerprint(o, cap)?))
+    Ok(super::fingerprint::standing(&ctx.out().join(files::FINGERPRINT), &files::fingerprint(ctx, o, cap)?))
 }
 
 /// The file stem of image `k`, which names its outputs.

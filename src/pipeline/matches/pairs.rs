@@ -155,6 +155,7 @@ fn match_batches(
                 bar.inc(1);
             }
             batch.clear();
+            crate::faults::point("match.batch");
         }
     }
     bar.finish_and_clear();

@@ -1,10 +1,11 @@
 //! The whole pipeline into one output folder, as a mapping team runs it:
 //! (a generated capture, from a preset,) sfm, geometry (which makes its
 //! priors) and texture, each with its own options. A stage whose outputs
-//! are already there is skipped, so an interrupted run picks up at the
-//! stage it was in (and geometry resumes from its checkpoint); `force`
-//! redoes them all from scratch (matching and geometry's checkpoint
-//! included). Writes `report.json` and the self-contained `report.html`.
+//! were made from these very inputs (its fingerprint says so) is reused,
+//! so an interrupted run picks up at the stage it was in (and geometry
+//! resumes from its checkpoint); `force` redoes them all from scratch
+//! (matching and geometry's checkpoint included). Writes `report.json` and
+//! the self-contained `report.html`.
 
 mod config;
 mod html;
@@ -108,7 +109,7 @@ pub fn run(ctx: &Context, source: &Source, config: &Config, o: &Options) -> Resu
     if let Source::Preset(p) = source {
         let sctx = ctx.sibling(&capture);
         let spec = scene::Spec::Preset(p);
-        let want = scene::fingerprint(&spec, &config.scene)?;
+        let want = scene::fingerprint(&sctx, &spec, &config.scene)?;
         let path = capture.join(fingerprint::FILE);
         let stage = Stage { path: &path, want: &want, present: capture.join("gt.json").is_file(), report: None };
         steps.step("scene", stage, &mut || {
@@ -128,8 +129,9 @@ pub fn run(ctx: &Context, source: &Source, config: &Config, o: &Options) -> Resu
     let poses = if o.gt { Poses::Gt } else { Poses::Sfm };
     if !o.gt {
         let s = sfm::Options { rematch: config.sfm.rematch || o.force, ..config.sfm.clone() };
-        let (want, path) = (sfm::fingerprint(&cap, &s)?, sfm::fingerprint_path(out));
-        let stage = Stage { path: &path, want: &want, present: there(&["sfm/images.txt", "sfm/cameras.txt"]), report: None };
+        let (want, path) = (sfm::fingerprint(ctx, &cap, &s)?, sfm::fingerprint_path(out));
+        let stage =
+            Stage { path: &path, want: &want, present: there(&["sfm/images.txt", "sfm/cameras.txt", "sfm/points3D.txt"]), report: None };
         steps.step("sfm", stage, &mut || {
             let r = sfm::run(ctx, &cap, &s)?;
             log::info!("{r}");
@@ -138,7 +140,7 @@ pub fn run(ctx: &Context, source: &Source, config: &Config, o: &Options) -> Resu
     }
     // Redo means from scratch: not from geometry's checkpoint.
     let g = geometry::Options { force: config.geometry.force || o.force, ..config.geometry.clone() };
-    let (want, path) = (geometry::fingerprint(out, &cap, poses, &g)?, out.join("geometry").join(fingerprint::FILE));
+    let (want, path) = (geometry::fingerprint(ctx, &cap, poses, &g)?, out.join("geometry").join(fingerprint::FILE));
     let report = Some(out.join("geometry/report.json"));
     let stage = Stage { path: &path, want: &want, present: there(&["geometry/mesh.ply", "geometry/report.json"]), report };
     steps.step("geometry", stage, &mut || {
@@ -146,7 +148,7 @@ pub fn run(ctx: &Context, source: &Source, config: &Config, o: &Options) -> Resu
         log::info!("{r}");
         Ok(())
     })?;
-    let (want, path) = (texture::fingerprint(out, &cap, poses, &config.texture)?, out.join("texture").join(fingerprint::FILE));
+    let (want, path) = (texture::fingerprint(ctx, &cap, poses, &config.texture)?, out.join("texture").join(fingerprint::FILE));
     let present = there(&["texture/mesh.glb", "texture/appearance.json", "texture/report.json"]);
     let stage = Stage { path: &path, want: &want, present, report: Some(out.join("texture/report.json")) };
     steps.step("texture", stage, &mut || {
@@ -213,7 +215,7 @@ impl fmt::Display for Report {
             "{} in {:.0} s (ran: {}) -> {}",
             self.output.display(),
             self.seconds,
-            if ran.is_empty() { "nothing, all outputs present".to_string() } else { ran.join(", ") },
+            if ran.is_empty() { "nothing, every stage's outputs reused".to_string() } else { ran.join(", ") },
             self.artifacts.textured_mesh.display()
         )?;
         write!(f, "report: {}", self.artifacts.report.display())

@@ -129,12 +129,12 @@ pub struct Seconds {
 }
 
 /// What sfm's outputs depend on: the capture, the mapper's options and the matches'.
-pub fn fingerprint(cap: &Capture, o: &Options) -> Result<Fingerprint> {
+pub fn fingerprint(ctx: &Context, cap: &Capture, o: &Options) -> Result<Fingerprint> {
     let mut ignore: Vec<String> = super::options::keys::<matches::Options>();
     ignore.push("rematch".into());
     let options = fingerprint::options_hash(o, &ignore.iter().map(String::as_str).collect::<Vec<_>>());
-    let m = matches::files::fingerprint(&o.matching, cap)?;
-    Ok(Fingerprint::new(cap, options, [("matches".to_string(), m.id)].into()))
+    let m = matches::files::fingerprint(ctx, &o.matching, cap)?;
+    Ok(Fingerprint::new(ctx, cap, options, [("matches".to_string(), m.id)].into()))
 }
 
 /// Where sfm writes its fingerprint.
@@ -146,11 +146,11 @@ pub fn fingerprint_path(out: &Path) -> PathBuf {
 pub fn run(ctx: &Context, cap: &Capture, o: &Options) -> Result<Report> {
     o.validate()?;
     let t0 = Instant::now();
-    let want = fingerprint(cap, o)?;
+    let want = fingerprint(ctx, cap, o)?;
     let (matches, matching) = ensure_matches(ctx, cap, o)?;
     let t_match = t0.elapsed().as_secs_f64();
     let out = ctx.out();
-    fingerprint::invalidate(&fingerprint_path(out))?;
+    want.begin(&fingerprint_path(out))?;
     let size = cap.size()?;
     let erp = Erp::new(size.0, size.1);
     let trk = tracks::load(&out.join("tracks.txt"), &cap.names)?;

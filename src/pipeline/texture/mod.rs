@@ -280,12 +280,12 @@ pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Re
     if mesh.faces.is_empty() {
         bail!("{}: the mesh has no faces", mesh_path.display());
     }
-    let want = fingerprint_of(ctx.out(), cap, &posed, o)?;
+    let want = fingerprint_of(ctx, cap, &posed, o)?;
     let g = ctx.gpu()?;
     check_atlas(g, o)?;
     let dir = ctx.out().join("texture");
     std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
-    fingerprint::invalidate(&dir.join(fingerprint::FILE))?;
+    want.begin(&dir.join(fingerprint::FILE))?;
     let (mesh, simplified) = fit_mesh(g, mesh, o)?;
     let images: Vec<(Raster, bool)> = posed.poses.iter().map(|(i, _)| cap.load(*i)).collect::<Result<_>>()?;
     let oo = o.optimise(images.iter().map(|(img, _)| img.width).max().unwrap_or(2048));
@@ -349,18 +349,20 @@ fn mesh_path(out: &Path, o: &Options) -> PathBuf {
 
 /// What texture's outputs depend on: the capture, the options, the poses
 /// and the mesh (by content). Geometry's mesh of another capture is refused.
-pub fn fingerprint(out: &Path, cap: &Capture, poses: Poses, o: &Options) -> Result<Fingerprint> {
-    fingerprint_of(out, cap, &Posed::load(out, cap, poses, 0.0)?, o)
+pub fn fingerprint(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Fingerprint> {
+    fingerprint_of(ctx, cap, &Posed::load(ctx.out(), cap, poses, 0.0)?, o)
 }
 
-fn fingerprint_of(out: &Path, cap: &Capture, posed: &Posed, o: &Options) -> Result<Fingerprint> {
+fn fingerprint_of(ctx: &Context, cap: &Capture, posed: &Posed, o: &Options) -> Result<Fingerprint> {
+    let out = ctx.out();
     let mesh = mesh_path(out, o);
     if o.mesh.is_none() {
         let redo = "run `im360-gpu geometry` on this capture, or pass --mesh";
         fingerprint::check_capture(&out.join("geometry").join(fingerprint::FILE), cap, "the mesh was", redo)?;
     }
     let upstream = [("poses".to_string(), posed.id.clone()), ("mesh".to_string(), fingerprint::files_hash(&[&mesh])?)];
-    Ok(Fingerprint::new(cap, fingerprint::options_hash(o, &["mesh"]), upstream.into()))
+    // The view budget changes how often views are rasterised, not the result.
+    Ok(Fingerprint::new(ctx, cap, fingerprint::options_hash(o, &["mesh", "view-budget-mb"]), upstream.into()))
 }
 
 impl Report {
@@ -386,13 +388,13 @@ fn model_reports(models: &[Fitted], scores: &BTreeMap<String, HeldOut>) -> BTree
         .collect()
 }
 
-/// The atlas's texels (16 bytes each as baked, RGBA f32) are bound whole:
-/// say so before the view selection rather than after it.
-/// The options against this GPU's limits (the atlas's binding), before any work.
+/// The options against this GPU's limits, before any work.
 pub fn check_gpu(g: &GpuContext, o: &Options) -> Result<()> {
     check_atlas(g, o)
 }
 
+/// The atlas's texels (16 bytes each as baked, RGBA f32) are bound whole:
+/// say so before the view selection rather than after it.
 fn check_atlas(g: &GpuContext, o: &Options) -> Result<()> {
     let side = ((g.max_binding_size() / 16) as f64).sqrt() as u32;
     if o.atlas_size > side {

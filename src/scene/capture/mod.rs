@@ -196,13 +196,8 @@ type Duplicates = Vec<(String, String)>;
 /// Each kept image's byte length and content hash.
 type Contents = Vec<(u64, u64)>;
 
-/// A file's bytes as a 64-bit hash (SipHash with fixed keys: the same
-/// bytes give the same hash in every run).
 fn content_hash(bytes: &[u8]) -> u64 {
-    use std::hash::Hasher;
-    let mut h = std::collections::hash_map::DefaultHasher::new();
-    h.write(bytes);
-    h.finish()
+    crate::digest::fnv1a(bytes)
 }
 
 fn file_name(p: &Path) -> String {
