@@ -455,6 +455,8 @@ fn geometry_trains_on_ground_truth_poses_writes_a_mesh_and_resumes() {
         (geometry::Options { focus_width: -1.0, ..small_geometry(8, 4) }, "--focus-width must be a positive number"),
         (geometry::Options { lr: f32::NAN, ..small_geometry(8, 4) }, "--lr must be a positive number"),
         (geometry::Options { normal_weight: -0.5, ..small_geometry(8, 4) }, "--normal-weight must be zero or positive"),
+        // A step whose buffers no binding holds (lavapipe: 128 MiB), before the priors.
+        (geometry::Options { rays: 16384, samples: 256, ..small_geometry(8, 4) }, "MiB this GPU binds"),
     ] {
         let e = geometry::run(&ctx, &cap, Poses::Gt, &geometry::Options { force: true, ..o }).unwrap_err();
         assert!(e.to_string().contains(says), "{e:#}");
@@ -616,4 +618,13 @@ fn a_run_reuses_only_outputs_made_from_its_inputs_and_a_stage_refuses_another_ca
     let cap_a = Capture::open(&d.0.join("a")).unwrap();
     let r = geometry::run(&ctx, &cap_a, Poses::Gt, &config.geometry).unwrap();
     assert_eq!(r.resumed_from_step, None, "it resumed the other capture's checkpoint: {r:?}");
+}
+
+#[test]
+fn a_capture_generated_again_with_fewer_views_keeps_only_those() {
+    let d = tmp("regenerate");
+    assert_eq!(generate(&d.0, "tiny", &[], Some(64)).names.len(), 7);
+    let cap = generate(&d.0, "tiny", &["pano_000", "pano_001"], Some(64));
+    assert_eq!(cap.names, ["pano_000.png", "pano_001.png"]);
+    assert!(!d.0.join("depth/pano_002.exr").exists());
 }

@@ -7,7 +7,7 @@ use super::fingerprint::Fingerprint;
 use super::Context;
 use crate::synthetic::generate::{self, Scene};
 use crate::synthetic::spec::SceneSpec;
-use anyhow::{bail, Result};
+use anyhow::{bail, Context as _, Result};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -110,10 +110,14 @@ pub fn fingerprint(ctx: &Context, from: &Spec, o: &Options) -> Result<Fingerprin
 pub fn run(ctx: &Context, from: &Spec, o: &Options) -> Result<Report> {
     let want = fingerprint(ctx, from, o)?;
     let path = ctx.out().join(super::fingerprint::FILE);
-    want.begin(&path)?;
+    let earlier = Fingerprint::read(&path).is_some();
     let mut scene = Scene::build(o.spec(from)?)?;
     if !o.views.is_empty() {
         scene.retain_views(&o.views)?;
+    }
+    want.begin(&path)?;
+    if earlier {
+        prune(ctx.out(), &scene)?;
     }
     let g = if o.cpu { None } else { Some(ctx.gpu()?) };
     let bar = ctx.bar(scene.views.len(), "{prefix} [{bar:30}] {pos}/{len} panoramas, {elapsed} (eta {eta})");
@@ -131,6 +135,23 @@ pub fn run(ctx: &Context, from: &Spec, o: &Options) -> Result<Report> {
         seconds_per_image: s.seconds_per_image,
         capture: ctx.out().to_path_buf(),
     })
+}
+
+/// Removes an earlier generation's views that this one does not render
+/// (other `views`, another spec), which would otherwise join the capture
+/// without poses. Only in a folder a generation made (it has a fingerprint).
+fn prune(out: &Path, scene: &Scene) -> Result<()> {
+    let stems: std::collections::HashSet<&str> = scene.views.iter().map(|v| v.name.trim_end_matches(".png")).collect();
+    for d in ["images", "test", "depth", "normals"] {
+        for e in std::fs::read_dir(out.join(d)).into_iter().flatten().flatten() {
+            let p = e.path();
+            let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+            if p.is_file() && !stems.contains(stem.as_str()) {
+                std::fs::remove_file(&p).with_context(|| format!("{}: cannot remove an earlier generation's view", p.display()))?;
+            }
+        }
+    }
+    Ok(())
 }
 
 impl fmt::Display for Report {

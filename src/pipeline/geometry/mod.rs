@@ -278,6 +278,11 @@ pub struct Report {
     pub mesh: PathBuf,
 }
 
+/// The options against this GPU's limits, before any work.
+pub fn check_gpu(g: &crate::gpu::GpuContext, o: &Options) -> Result<()> {
+    train::check_gpu(g, o)
+}
+
 /// What geometry's outputs depend on: the capture, the options, the poses
 /// and the priors (made here, imported, or none).
 pub fn fingerprint(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Fingerprint> {
@@ -306,6 +311,7 @@ pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Re
     o.validate()?;
     let posed = Posed::load(ctx.out(), cap, poses, o.margin)?;
     mesh::grid_dims(posed.bounds, o.voxel)?;
+    check_gpu(ctx.gpu()?, o)?;
     let want = fingerprint_of(ctx, cap, &posed, o);
     let dir = ctx.out().join("geometry");
     std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;

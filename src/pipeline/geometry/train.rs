@@ -44,12 +44,35 @@ fn rays(g: &GpuContext, cap: &Capture, poses: &[(usize, Pose)], kind: ViewKind, 
     Ok(set)
 }
 
+/// Hidden width of the SDF and colour networks.
+const HIDDEN: usize = 64;
+
+/// A training step's largest buffer against this GPU's binding limit: the
+/// SDF network's activations of every sample and eikonal point, the wider
+/// of its inputs (two hash features a level) and its pre-activation
+/// gradients (hidden and outputs), words a point (`nn::mlp::GpuBatch`).
+pub(super) fn check_gpu(g: &GpuContext, o: &Options) -> Result<()> {
+    let points = (o.rays * (o.samples + 12)) as u64;
+    let words = (2 * o.levels as u64).max((HIDDEN + crate::geometry::field::SDF_OUTPUTS) as u64);
+    let bytes = points * words * 4;
+    if bytes > g.max_binding_size() {
+        anyhow::bail!(
+            "--rays {} --samples {}: a training step's largest buffer would be {} MiB, more than the {} MiB this GPU binds; give fewer rays or samples",
+            o.rays,
+            o.samples,
+            bytes >> 20,
+            g.max_binding_size() >> 20
+        );
+    }
+    Ok(())
+}
+
 fn field_config(o: &Options, bounds: Bounds) -> FieldConfig {
     let centre = bounds.min + 0.5 * bounds.size;
     FieldConfig {
         hash: o.hash_grid(),
-        hidden: 64,
-        colour_hidden: 64,
+        hidden: HIDDEN,
+        colour_hidden: HIDDEN,
         // Cameras see the scene from inside: free space inside a sphere
         // around them, solid outside.
         prior: Prior { centre, radius: 0.5 * bounds.size.min_element(), sign: -1.0 },

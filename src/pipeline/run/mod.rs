@@ -125,6 +125,7 @@ pub fn run(ctx: &Context, source: &Source, config: &Config, o: &Options) -> Resu
     if !o.gt {
         super::matches::check_inputs(&cap, &config.sfm.matching)?;
     }
+    geometry::check_gpu(ctx.gpu()?, &config.geometry)?;
     texture::check_gpu(ctx.gpu()?, &config.texture)?;
     let poses = if o.gt { Poses::Gt } else { Poses::Sfm };
     if !o.gt {
