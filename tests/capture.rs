@@ -3,36 +3,13 @@
 
 use im360::pipeline::{matches, Context};
 use im360::scene::capture::{self, Capture};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-struct Scratch(PathBuf);
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        if !std::thread::panicking() {
-            let _ = std::fs::remove_dir_all(&self.0);
-        }
-    }
-}
+mod common;
+use common::{small_capture, Scratch};
 
 fn tmp(tag: &str) -> Scratch {
-    let d = std::env::temp_dir().join(format!("im360-capture-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    Scratch(d)
-}
-
-/// A capture folder of `n` distinct 64x32 panoramas.
-fn small_capture(d: &Path, n: usize) -> PathBuf {
-    let cap = d.join("cap");
-    std::fs::create_dir_all(cap.join("images")).unwrap();
-    for k in 0..n {
-        let img = image::RgbImage::from_fn(64, 32, |x, y| {
-            image::Rgb([(x * 4 + k as u32 * 40) as u8, (y * 8) as u8, ((x ^ y) * 3 + k as u32) as u8])
-        });
-        img.save(cap.join(format!("images/p{k}.png"))).unwrap();
-    }
-    cap
+    common::tmp("capture", tag)
 }
 
 fn open_error(dir: &Path) -> String {

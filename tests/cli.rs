@@ -10,42 +10,11 @@ fn bin() -> Command {
     c
 }
 
-/// A scratch folder for one test, removed when the test passes (kept after
-/// a failure, for a look at what the command wrote).
-struct Scratch(PathBuf);
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        if !std::thread::panicking() {
-            let _ = std::fs::remove_dir_all(&self.0);
-        }
-    }
-}
-
-impl std::ops::Deref for Scratch {
-    type Target = PathBuf;
-    fn deref(&self) -> &PathBuf {
-        &self.0
-    }
-}
-
-impl AsRef<std::ffi::OsStr> for Scratch {
-    fn as_ref(&self) -> &std::ffi::OsStr {
-        self.0.as_os_str()
-    }
-}
-
-impl AsRef<std::path::Path> for Scratch {
-    fn as_ref(&self) -> &std::path::Path {
-        &self.0
-    }
-}
+mod common;
+use common::{small_capture, Scratch};
 
 fn tmp(tag: &str) -> Scratch {
-    let d = std::env::temp_dir().join(format!("im360-cli-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    Scratch(d)
+    common::tmp("cli", tag)
 }
 
 fn stderr(o: &Output) -> String {
@@ -467,37 +436,22 @@ fn geometry_command_trains_resumes_and_refuses_bad_numbers() {
     assert!(o.status.success(), "{}", stderr(&o));
     let out = d.join("out");
     let small = ["--rays", "64", "--samples", "16", "--face-size", "16", "--levels", "4", "--log2-table", "12", "--voxel", "0.1"];
-    let run = |iterations: &str, extra: &[&str]| {
-        bin()
-            .arg("-v")
-            .arg("geometry")
-            .arg(&out)
-            .arg("--capture")
-            .arg(&cap)
-            .arg("--gt")
-            .args(small)
-            .args(["--iterations", iterations])
-            .args(extra)
-            .output()
-            .unwrap()
+    // `kill_at`: the fault-injection point at which the command kills itself.
+    let run_killed = |iterations: &str, extra: &[&str], kill_at: &str| {
+        let mut c = bin();
+        if !kill_at.is_empty() {
+            c.env("IM360_KILL_AT", kill_at);
+        }
+        c.arg("-v").arg("geometry").arg(&out).arg("--capture").arg(&cap).arg("--gt").args(small);
+        c.args(["--iterations", iterations]).args(extra).output().unwrap()
     };
+    let run = |iterations: &str, extra: &[&str]| run_killed(iterations, extra, "");
     let priors = ["--priors", cap.to_str().unwrap(), "--checkpoint-every", "2"];
     let o = run("4", &priors);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(String::from_utf8_lossy(&o.stdout).contains("after 4 steps"), "{}", String::from_utf8_lossy(&o.stdout));
     // Killed after its fifth step, the same command resumes at the checkpoint of its fourth.
-    let killed = bin()
-        .env("IM360_KILL_AT", "geometry.step:5")
-        .arg("geometry")
-        .arg(&out)
-        .arg("--capture")
-        .arg(&cap)
-        .arg("--gt")
-        .args(small)
-        .args(["--iterations", "8"])
-        .args(priors)
-        .output()
-        .unwrap();
+    let killed = run_killed("8", &priors, "geometry.step:5");
     assert!(stderr(&killed).contains("killed at geometry.step:5"), "{}", stderr(&killed));
     let o = run("8", &priors);
     assert!(stderr(&o).contains("resuming from step 4"), "{}", stderr(&o));
@@ -689,19 +643,6 @@ fn run_maps_a_generated_capture_skips_what_is_done_and_refuses_bad_configs() {
     }
     let e = error_line(&bin().args(["run"]).arg(d.join("nope")).arg("-o").arg(d.join("o2")).output().unwrap());
     assert!(e.contains("no such capture"), "{e}");
-}
-
-/// A capture folder of `n` distinct 64x32 panoramas.
-fn small_capture(d: &Path, n: usize) -> PathBuf {
-    let cap = d.join("cap");
-    std::fs::create_dir_all(cap.join("images")).unwrap();
-    for k in 0..n {
-        let img = image::RgbImage::from_fn(64, 32, |x, y| {
-            image::Rgb([(x * 4 + k as u32 * 40) as u8, (y * 8) as u8, ((x ^ y) * 3 + k as u32) as u8])
-        });
-        img.save(cap.join(format!("images/p{k}.png"))).unwrap();
-    }
-    cap
 }
 
 fn match_capture(cap: &Path, out: &Path, extra: &[&str]) -> Output {

@@ -6,22 +6,11 @@ use im360::pipeline::{geometry, matches, options, run, scene, sfm, texture, Cont
 use im360::scene::capture::Capture;
 use std::path::{Path, PathBuf};
 
-/// A scratch folder for one test, removed when the test passes.
-struct Scratch(PathBuf);
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        if !std::thread::panicking() {
-            let _ = std::fs::remove_dir_all(&self.0);
-        }
-    }
-}
+mod common;
+use common::Scratch;
 
 fn tmp(tag: &str) -> Scratch {
-    let d = std::env::temp_dir().join(format!("im360-pipeline-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    Scratch(d)
+    common::tmp("pipeline", tag)
 }
 
 /// A preset's capture, generated into `dir`, with these views only (all when empty).
