@@ -178,7 +178,7 @@ fn timings(report: &Value) -> String {
             r##"<tr><td>{}</td><td>{}</td><td class="n">{secs:.1}</td><td><svg width="240" height="12"><rect width="{:.1}" height="12" fill="#3b7dd8"/></svg></td><td class="n">{mem}</td></tr>"##,
             esc(s["name"].as_str().unwrap_or("?")),
             match (s["status"].as_str(), s["measured_in"].as_str()) {
-                (Some("skipped"), Some("an earlier run")) => "skipped (figures of the run that made it)".to_string(),
+                (Some("skipped"), Some("an earlier run")) => "reused (figures of the run that made it)".to_string(),
                 (status, _) => esc(status.unwrap_or("?")),
             },
             240.0 * secs / total
