@@ -15,13 +15,23 @@ pub struct Context {
     gpu: OnceLock<Arc<GpuContext>>,
     progress: bool,
     interrupt: Interrupt,
+    /// The identities of the captures whose every image was decoded whole
+    /// in this context: `run` checks first, and its match stage need not again.
+    verified: std::sync::Mutex<std::collections::HashSet<String>>,
 }
 
 impl Context {
     /// Stages write under `out`; the GPU is the default adapter, progress
     /// bars are hidden and nothing interrupts.
     pub fn new(out: impl Into<PathBuf>) -> Self {
-        Self { out: out.into(), gpu_options: GpuOptions::default(), gpu: OnceLock::new(), progress: false, interrupt: Interrupt::default() }
+        Self {
+            out: out.into(),
+            gpu_options: GpuOptions::default(),
+            gpu: OnceLock::new(),
+            progress: false,
+            interrupt: Interrupt::default(),
+            verified: Default::default(),
+        }
     }
 
     /// Kernels overridden from a folder (`--wgsl-dir`).
@@ -56,6 +66,21 @@ impl Context {
 
     pub fn out(&self) -> &Path {
         &self.out
+    }
+
+    /// Decodes every image of `cap` whole (with a progress bar), once per
+    /// capture in this context.
+    pub fn verify(&self, cap: &crate::scene::capture::Capture) -> Result<()> {
+        if self.verified.lock().is_ok_and(|v| v.contains(&cap.identity)) {
+            return Ok(());
+        }
+        let bar = self.bar(cap.images.len(), "checking images [{bar:30}] {pos}/{len}");
+        cap.verify(|k| bar.set_position(k as u64))?;
+        bar.finish_and_clear();
+        if let Ok(mut v) = self.verified.lock() {
+            v.insert(cap.identity.clone());
+        }
+        Ok(())
     }
 
     pub fn gpu_options(&self) -> &GpuOptions {

@@ -289,7 +289,8 @@ pub fn run(ctx: &Context, cap: &Capture, o: &Options) -> Result<Outcome> {
     let size = cap.size()?;
     let truth = report::Truth::load(cap, size)?;
     let mut list = pairs::list(cap, o)?;
-    verify(ctx, cap)?;
+    // Every image decoded whole before the first feature.
+    ctx.verify(cap)?;
     // The outputs about to change are marked incomplete until the stage ends.
     if o.shard.is_none() {
         files::fingerprint(ctx, o, cap)?.begin(&out.join(files::FINGERPRINT))?;
@@ -317,15 +318,6 @@ pub fn run(ctx: &Context, cap: &Capture, o: &Options) -> Result<Outcome> {
     // Last, so that a stopped run leaves no key for outputs it did not finish.
     files::fingerprint(ctx, o, cap)?.write(&out.join(files::FINGERPRINT))?;
     Ok(Outcome::Matched(Box::new(r)))
-}
-
-/// Every image decoded whole before the first feature (a progress bar on
-/// a large capture).
-pub fn verify(ctx: &Context, cap: &Capture) -> Result<()> {
-    let bar = ctx.bar(cap.images.len(), "checking images [{bar:30}] {pos}/{len}");
-    cap.verify(|k| bar.set_position(k as u64))?;
-    bar.finish_and_clear();
-    Ok(())
 }
 
 /// The requests the stage reads from files (the pairs list, `gt.json`),

@@ -121,7 +121,7 @@ pub fn run(ctx: &Context, source: &Source, config: &Config, o: &Options) -> Resu
     // Every image, mask and request file, before the first mapping stage:
     // a bad file fails the run now, not hours in.
     let cap = Capture::open(&capture)?;
-    super::matches::verify(ctx, &cap)?;
+    ctx.verify(&cap)?;
     if !o.gt {
         super::matches::check_inputs(&cap, &config.sfm.matching)?;
     }

@@ -75,13 +75,8 @@ impl Kernel for DogCandidates {
 pub struct DogExtrema;
 
 impl Kernel for DogExtrema {
-    const SPEC: KernelSpec = KernelSpec {
-        name: "dog_extrema",
-        entry: "main",
-        storage: STORAGE,
-        workgroup: Some([64, 1, 1]),
-        bindings: &["g0", "g1", "g2", "g3", "valid", "keypoints", "counter", "cand"],
-    };
+    // The same shader and bindings, its other entry point.
+    const SPEC: KernelSpec = KernelSpec { entry: "main", ..DogCandidates::SPEC };
     type Params = Params;
 }
 
