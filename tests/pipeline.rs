@@ -80,6 +80,7 @@ fn a_config_is_checked_whole_before_any_stage() {
         ("[texture]\nablation = true\ndiffuse-only = true\n", "give one of them"),
         ("[geometry]\noccupancy = true\nfocus-samples = 8\n", "give one of them"),
         ("[sfm]\nno-upright = true\nmax-tilt-deg = 30\n", "give one of them"),
+        ("[sfm]\nno-upright = true\nupright-descriptors = true\n", "give one of them"),
     ] {
         let e = format!("{:#}", run::Config::parse(text).unwrap_err());
         assert!(e.contains(says), "{text:?}: {e}");
@@ -616,4 +617,35 @@ fn a_capture_generated_again_with_fewer_views_keeps_only_those() {
     let cap = generate(&d.0, "tiny", &["pano_000", "pano_001"], Some(64));
     assert_eq!(cap.names, ["pano_000.png", "pano_001.png"]);
     assert!(!d.0.join("depth/pano_002.exr").exists());
+}
+
+/// The (face, angle) of every feature `match` wrote for `name`.
+fn feature_angles(out: &Path, name: &str) -> Vec<(u32, f32)> {
+    let text = std::fs::read_to_string(out.join("features").join(format!("{name}.txt"))).unwrap();
+    text.lines()
+        .filter(|l| !l.starts_with('#'))
+        .map(|l| {
+            let f: Vec<&str> = l.split_whitespace().collect();
+            (f[4].parse().unwrap(), f[3].parse().unwrap())
+        })
+        .collect()
+}
+
+#[test]
+fn upright_descriptors_turn_no_side_face_feature_and_keep_the_floors_orientations() {
+    let d = tmp("upright");
+    let cap = generate(&d.0.join("cap"), "tiny", &["pano_000", "pano_001"], Some(256));
+    let side = |face: u32| face != 2 && face != 3;
+    let upright = matches::Options { upright_descriptors: true, no_dense: true, ..Default::default() };
+    matched(&Context::new(d.0.join("u")), &cap, &upright);
+    let u = feature_angles(&d.0.join("u"), "pano_000");
+    assert!(u.iter().filter(|f| side(f.0)).count() > 20, "{} side-face features", u.len());
+    assert!(u.iter().filter(|f| side(f.0)).all(|f| f.1 == 0.0), "a side-face feature was turned");
+    assert!(u.iter().any(|f| !side(f.0) && f.1 != 0.0), "the floor and ceiling keep their orientations");
+    let dominant = matches::Options { no_dense: true, ..Default::default() };
+    matched(&Context::new(d.0.join("d")), &cap, &dominant);
+    let g = feature_angles(&d.0.join("d"), "pano_000");
+    assert!(g.iter().filter(|f| side(f.0)).any(|f| f.1 != 0.0), "by default side faces are turned too");
+    // A keypoint with two orientations gives two features by default, one upright.
+    assert!(g.iter().filter(|f| side(f.0)).count() >= u.iter().filter(|f| side(f.0)).count());
 }

@@ -3,8 +3,10 @@
 // (1.5 sigma), smoothed; the peak and any other peak above 80% each get a
 // 4x4x8 descriptor (bins 3 sigma wide, trilinear votes, Gaussian weight of
 // half the window), normalised, clamped at 0.2, renormalised, then RootSIFT
-// (L1, square root) quantised to bytes. Host and CPU reference:
-// src/sfm/features/describe.rs.
+// (L1, square root) quantised to bytes. With `upright`, a keypoint of a
+// side face (layers 0, 1, 4, 5) gets one descriptor at angle 0 and no
+// histogram (upright_face).
+// Host and CPU reference: src/sfm/features/describe.rs.
 #import dispatch
 #import keypoint
 #import erp
@@ -15,6 +17,11 @@ struct Params {
     count: u32,
     // 1: the descriptor window's whole bounding square (tests)
     whole_window: u32,
+    // 1: one upright descriptor per keypoint, no orientation histogram
+    upright: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
@@ -147,6 +154,14 @@ fn describe(k: Keypoint, theta: f32, slot: u32) {
     }
 }
 
+// On a levelled panorama the side faces keep the world's up, so their
+// patches need no turn. The floor and ceiling faces (layers 2 and 3, +y
+// and -y) turn with the camera's yaw, which is unknown, and a floor point
+// lies in another direction from each camera: they keep the histogram.
+fn upright_face(k: Keypoint) -> bool {
+    return params.upright != 0u && k.layer != 2u && k.layer != 3u;
+}
+
 @compute @workgroup_size(64, 1, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
     let i = workgroup_linear(wid, nwg) * 64u + li;
@@ -154,6 +169,12 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         return;
     }
     let k = keypoints[i];
+    if upright_face(k) {
+        angles[2u * i] = 0.0;
+        angles[2u * i + 1u] = NO_ANGLE;
+        describe(k, 0.0, 2u * i);
+        return;
+    }
     var hist: array<f32, 36>;
     for (var b = 0u; b < 36u; b++) {
         hist[b] = 0.0;

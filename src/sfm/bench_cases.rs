@@ -323,11 +323,11 @@ fn gaussian_blur(b: &Bench) -> Result<Vec<BenchResult>> {
         let times: Vec<f64> = (0..o.gpu_reps.min(7))
             .map(|_| {
                 let t = Instant::now();
-                describe::describe_gpu(ctx, &levels[2], &kps).map(|_| t.elapsed().as_secs_f64() * 1e3)
+                describe::describe_gpu(ctx, &levels[2], &kps, describe::Orientation::Dominant).map(|_| t.elapsed().as_secs_f64() * 1e3)
             })
             .collect::<Result<_>>()?;
         let c = time_cpu(o.cpu_reps, || {
-            std::hint::black_box(describe::describe_cpu(&levels_cpu[2], &kps));
+            std::hint::black_box(describe::describe_cpu(&levels_cpu[2], &kps, describe::Orientation::Dominant));
             Ok(())
         })?;
         out.push(result(

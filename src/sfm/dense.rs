@@ -860,7 +860,14 @@ impl<'a> Working<'a> {
     /// `last` (the sweep from the first panorama), with the sweep from the
     /// second when `both_ways` (all in one batch of passes), kept where they
     /// agree with the pose.
-    fn finish_all(&self, done: Vec<(Pose, (u32, u32), Matches)>, o: &DenseOptions, out_width: u32) -> Result<Vec<DensePair>> {
+    /// `fewest`: the fewest final matches a pose keeps (`finish`).
+    fn finish_all(
+        &self,
+        done: Vec<(Pose, (u32, u32), Matches)>,
+        o: &DenseOptions,
+        out_width: u32,
+        fewest: usize,
+    ) -> Result<Vec<Option<DensePair>>> {
         let _final = crate::timing::span("dense.final");
         // The same grid from the second panorama: with both images' grids
         // matched, a grid pixel of one image links its pairs into multi-view tracks.
@@ -870,13 +877,17 @@ impl<'a> Working<'a> {
         } else {
             done.iter().map(|_| vec![]).collect()
         };
-        Ok(done.into_iter().zip(from_b).map(|((pose, _, last), back)| finish(pose, last, back, o, out_width)).collect())
+        Ok(done.into_iter().zip(from_b).map(|((pose, _, last), back)| finish(pose, last, back, o, out_width, fewest)).collect())
     }
 }
 
 /// A pair's dense matches under `pose`: `last` (from a) and `from_b` (from
-/// b, as `(ub, ua, ncc)`), kept where they agree with `pose`.
-fn finish(pose: Pose, mut last: Matches, from_b: Matches, o: &DenseOptions, out_width: u32) -> DensePair {
+/// b, as `(ub, ua, ncc)`), kept where they agree with `pose`; `None` when
+/// fewer than `fewest` (the rounds' `min_matches`) do. Each round asked for as many before the
+/// fit, but the final pass keeps only those within the threshold of the
+/// final pose: a wide pair in a large room was accepted, turned by 94 to
+/// 178 degrees, on a handful of them.
+fn finish(pose: Pose, mut last: Matches, from_b: Matches, o: &DenseOptions, out_width: u32, fewest: usize) -> Option<DensePair> {
     let th2 = crate::scene::camera::epipolar::sin2_threshold(o.threshold_deg);
     let out_erp = Erp::new(out_width, out_width / 2);
     last.extend(from_b.into_iter().map(|(ub, ua, ncc)| (ua, ub, ncc)));
@@ -892,7 +903,11 @@ fn finish(pose: Pose, mut last: Matches, from_b: Matches, o: &DenseOptions, out_
             PixelMatch { a: [xa as f32, ya as f32], b: [xb as f32, yb as f32], confidence: ncc.clamp(0.0, 1.0) }
         })
         .collect();
-    DensePair { candidates: last.len(), matches, pose }
+    if matches.len() < fewest {
+        log::debug!("dense: {} of {} final matches agree with the pose, fewer than {fewest}", matches.len(), last.len());
+        return None;
+    }
+    Some(DensePair { candidates: last.len(), matches, pose })
 }
 
 /// Dense matches of a pair from an initial relative pose `b_from_a` (the
@@ -965,8 +980,8 @@ pub fn complete(w: &Working, ps: Vec<Progress>, o: &DenseOptions, out_width: u32
     }
     let done: Vec<(Pose, (u32, u32), Matches)> =
         alive.iter_mut().flatten().map(|p| (p.pose, p.layers, std::mem::take(&mut p.last))).collect();
-    let mut finished = w.finish_all(done, o, out_width)?.into_iter();
-    Ok(alive.iter().map(|p| p.as_ref().and_then(|_| finished.next())).collect())
+    let mut finished = w.finish_all(done, o, out_width, o.min_matches)?.into_iter();
+    Ok(alive.iter().map(|p| p.as_ref().and_then(|_| finished.next().flatten())).collect())
 }
 
 /// One round of each progress, all at the same round: one batch of passes
@@ -1090,7 +1105,8 @@ impl Drop for RoundTimer {
 pub fn match_fixed(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &DenseOptions, out_width: u32) -> Result<DensePair> {
     let w = Working::new(ctx, &[a, b], o)?;
     let first = w.passes(&[(*rel, (0, 1))], o)?.remove(0);
-    Ok(w.finish_all(vec![(*rel, (0, 1), first)], o, out_width)?.remove(0))
+    let kept = w.finish_all(vec![(*rel, (0, 1), first)], o, out_width, 0)?.remove(0);
+    Ok(kept.expect("a fixed pose keeps its matches, however few"))
 }
 
 #[cfg(test)]
@@ -1098,6 +1114,27 @@ mod tests {
     use super::*;
     use crate::synthetic::demo::textured_box_erp;
     use glam::DMat3;
+
+    #[test]
+    fn a_pose_that_keeps_fewer_final_matches_than_the_rounds_asked_for_is_rejected() {
+        // Points in front of both cameras, matched exactly under `pose`: all
+        // agree; then all but 5 moved off their epipolar circles.
+        let pose = Pose::new(DMat3::from_rotation_y(0.3), DVec3::X);
+        let exact: Matches = (0..80)
+            .map(|k| {
+                let x = DVec3::new((k % 9) as f64 - 4.0, (k % 5) as f64 - 2.0, 6.0 + (k % 7) as f64);
+                (x.normalize(), pose.transform(x).normalize(), 0.9)
+            })
+            .collect();
+        let o = DenseOptions { min_matches: 60, ..Default::default() };
+        let kept = finish(pose, exact.clone(), vec![], &o, 512, o.min_matches).expect("80 agreeing matches");
+        assert_eq!(kept.matches.len(), 80);
+        let handful: Matches =
+            exact.iter().enumerate().map(|(k, m)| if k < 5 { *m } else { (m.0, (m.1 + DVec3::Y * 0.2).normalize(), m.2) }).collect();
+        assert!(finish(pose, handful.clone(), vec![], &o, 512, o.min_matches).is_none());
+        // A pose held fixed keeps what agrees, however few.
+        assert_eq!(finish(pose, handful, vec![], &o, 512, 0).expect("fixed").matches.len(), 5);
+    }
 
     #[test]
     fn parallax_support_counts_matches_by_their_parallax() {

@@ -111,6 +111,13 @@ pub struct AdjustmentRun {
     pub seconds: f64,
 }
 
+/// How far (as a share) a scale from a few tracks may differ from the
+/// floor's before the floor overrules it.
+pub const FLOOR_TOLERANCE: f64 = 0.15;
+
+/// Tracks agreeing on a scale that the floor does not overrule.
+pub const FLOOR_TRUSTS_POINTS: usize = 20;
+
 /// Where an image placed from a pair took the pair's missing scale from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -119,6 +126,9 @@ pub enum ScaleSource {
     Points,
     /// The floor's height below the registered image (levelled captures).
     Floor,
+    /// The floor, where the image's few tracks gave a scale it disagrees
+    /// with (`support`: how many tracks agreed on the scale overruled).
+    FloorOverPoints,
     /// Depths the pair and the map share (`support` of them).
     Depths,
 }
@@ -447,7 +457,10 @@ impl State<'_> {
             // The image's own tracks to triangulated points, too few for
             // P3P, fix the one unknown, the scale, exactly.
             if let Some((pose, n)) = self.scale_from_points(image, known, &rel) {
-                self.place(image, pose, known, ScaleSource::Points, n);
+                match self.floor_check(image, known, g, &rel, &pose, n) {
+                    Some(floor) => self.place(image, floor, known, ScaleSource::FloorOverPoints, n),
+                    None => self.place(image, pose, known, ScaleSource::Points, n),
+                }
                 return true;
             }
             // Next the floor, which needs no shared point: on `apartment`
@@ -525,6 +538,26 @@ impl State<'_> {
         b.sort_by(|x, y| x.total_cmp(y));
         let s = b[b.len() / 2];
         Some((Pose::new(rot, rel.rotation * pk.translation + rel.translation * s), best.len()))
+    }
+
+    /// The floor's check of a scale that `n` tracks agreed on (`pose`, from
+    /// `scale_from_points`): the pose at the floor's scale when the floor
+    /// gives one that differs by more than `FLOOR_TOLERANCE` and fewer than
+    /// `FLOOR_TRUSTS_POINTS` tracks agreed. Three tracks on a door frame
+    /// fix a doorway pair's scale exactly when they are right, and place a
+    /// whole room metres off when they are not; the floor, seen from both
+    /// sides of the door, is many points.
+    fn floor_check(&self, image: usize, known: usize, g: &PairGeometry, rel: &Pose, pose: &Pose, n: usize) -> Option<Pose> {
+        if !self.opts.levelled || n >= FLOOR_TRUSTS_POINTS {
+            return None;
+        }
+        let floor = self.floor_scale(known, g, rel)?;
+        let points = pose.center().distance(self.rec.poses[known]?.center());
+        if (points / floor - 1.0).abs() <= FLOOR_TOLERANCE {
+            return None;
+        }
+        log::debug!("image {image}: the floor's scale {floor:.3} overrules the {n} tracks' {points:.3}");
+        Some(self.pose_from_pair(known, rel, &[floor]))
     }
 
     /// The scale of pair `g` (`rel` = `image_from_known`, unit baseline)

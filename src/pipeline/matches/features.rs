@@ -7,7 +7,7 @@ use crate::gpu::GpuContext;
 use crate::pipeline::Context;
 use crate::raster::Raster;
 use crate::scene::capture::Capture;
-use crate::sfm::features::{self, FeatureOptions, Features};
+use crate::sfm::features::{self, describe::Orientation, FeatureOptions, Features};
 use crate::sfm::pair_cache::{FeatureCache, Mode};
 use anyhow::{bail, Result};
 
@@ -40,6 +40,7 @@ pub(super) fn extract_all(
     let mut fo = FeatureOptions::default();
     fo.detect.contrast = o.contrast;
     fo.upsample = !o.no_upsample;
+    fo.orientation = if o.upright_descriptors { Orientation::Upright } else { Orientation::Dominant };
     let dir = ctx.out().join("feature_cache");
     let (cache, _) = FeatureCache::open(&dir, &format!("{fo:?}\n{}", device_key(g)), cache_mode(ctx, o))?;
     let bar = ctx.bar(needed.iter().filter(|n| **n).count(), "features [{bar:30}] {pos}/{len} {msg}");

@@ -57,6 +57,11 @@ pub struct Options {
     /// quarter of the pixels (faster; fewer pairs verify).
     #[arg(long)]
     pub no_upsample: bool,
+    /// Upright descriptors on the cube's side faces (one a keypoint, at
+    /// angle 0, no rotation invariance) instead of SIFT's dominant
+    /// orientations; for levelled captures (not with --no-upright)
+    #[arg(long, conflicts_with = "no_upright")]
+    pub upright_descriptors: bool,
     /// Fewest RANSAC inliers for a pair to count as verified.
     #[arg(long, default_value_t = 15)]
     pub min_inliers: usize,
@@ -189,6 +194,9 @@ impl Options {
             bail!("--pair-batch {}: give {} to {} pairs", self.pair_batch, PAIR_BATCHES.start(), PAIR_BATCHES.end());
         }
         // What the flags' parser refuses as a pair, for config tables too.
+        if self.no_upright && self.upright_descriptors {
+            bail!("--upright-descriptors with --no-upright: upright descriptors need a levelled capture; give one of them");
+        }
         if self.no_upright && self.max_tilt_deg != Options::default().max_tilt_deg {
             bail!("--max-tilt-deg {} with --no-upright: there is no upright prior to bound; give one of them", self.max_tilt_deg);
         }

@@ -1,7 +1,8 @@
 //! `wgsl/sift_describe.wgsl`: orientations and RootSIFT descriptors for the
 //! keypoints of one octave level. Up to two orientations per keypoint, each
-//! with a descriptor. The CPU reference repeats the shader's arithmetic,
-//! with the same portable atan2.
+//! with a descriptor; or, for levelled panoramas, one upright descriptor
+//! (`Orientation::Upright`). The CPU reference repeats the shader's
+//! arithmetic, with the same portable atan2.
 
 use super::detect::Keypoint;
 use super::planes::{GpuPlanes, Planes};
@@ -21,7 +22,24 @@ crate::uniform! {
         /// CPU reference visits them; 0: only each row's span that can fall in
         /// the turned window (the same sums, half the pixels).
         pub whole_window: u32,
+        /// 1: [`Orientation::Upright`].
+        pub upright: u32,
+        pub _pad: [u32; 3],
     }
+}
+
+/// How a keypoint's descriptor is turned.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Orientation {
+    /// SIFT's: the peaks of the gradient-orientation histogram, up to two
+    /// descriptors a keypoint; invariant to any turn of the image.
+    Dominant,
+    /// For a levelled panorama: one descriptor at angle 0 on the side
+    /// faces, whose up is the world's. No invariance to pay for: no wrong
+    /// orientations, one feature for a keypoint with two peaks, and
+    /// descriptors that tell a patch from its turned copy. The floor and
+    /// ceiling faces turn with the (unknown) yaw and keep `Dominant`'s.
+    Upright,
 }
 
 pub struct SiftDescribe;
@@ -44,13 +62,19 @@ pub struct Described {
     pub descriptors: Vec<u8>,
 }
 
-pub fn describe_gpu(ctx: &GpuContext, level: &GpuPlanes, keypoints: &[Keypoint]) -> Result<Described> {
-    describe_gpu_with(ctx, level, keypoints, false)
+pub fn describe_gpu(ctx: &GpuContext, level: &GpuPlanes, keypoints: &[Keypoint], orientation: Orientation) -> Result<Described> {
+    describe_gpu_with(ctx, level, keypoints, orientation, false)
 }
 
 /// [`describe_gpu`], optionally over the window's whole bounding square
 /// (`Params::whole_window`): tests check that the spans change nothing.
-pub fn describe_gpu_with(ctx: &GpuContext, level: &GpuPlanes, keypoints: &[Keypoint], whole_window: bool) -> Result<Described> {
+pub fn describe_gpu_with(
+    ctx: &GpuContext,
+    level: &GpuPlanes,
+    keypoints: &[Keypoint],
+    orientation: Orientation,
+    whole_window: bool,
+) -> Result<Described> {
     if keypoints.is_empty() {
         return Ok(Described::default());
     }
@@ -58,7 +82,14 @@ pub fn describe_gpu_with(ctx: &GpuContext, level: &GpuPlanes, keypoints: &[Keypo
     let kb = gpu::buffer::upload_array(ctx, "keypoints", keypoints)?;
     let ab = gpu::buffer::storage_zeroed(ctx, "angles", n * 8)?;
     let db = gpu::buffer::storage_zeroed(ctx, "descriptors", n * 256)?;
-    let p = Params { width: level.width, height: level.height, count: n as u32, whole_window: whole_window as u32 };
+    let p = Params {
+        width: level.width,
+        height: level.height,
+        count: n as u32,
+        whole_window: whole_window as u32,
+        upright: (orientation == Orientation::Upright) as u32,
+        _pad: [0; 3],
+    };
     ctx.run::<SiftDescribe>(&p, &[&level.buf, &kb, &ab, &db], Workgroups::for_items(n, 64))?;
     Ok(Described {
         angles: bytemuck::pod_collect_to_vec(&gpu::readback(ctx, &ab, ab.size)?),
@@ -169,11 +200,22 @@ fn describe_one(lv: &Level, k: &Keypoint, theta: f32) -> [u8; 128] {
     d.map(|v| ((v * inv1).sqrt() * 512.0 + 0.5).floor().min(255.0) as u8)
 }
 
+/// `upright_face` of the shader: a side face's keypoint under `Upright`.
+fn upright_face(orientation: Orientation, k: &Keypoint) -> bool {
+    orientation == Orientation::Upright && k.layer != 2 && k.layer != 3
+}
+
 /// CPU reference of `describe_gpu`.
-pub fn describe_cpu(level: &Planes, keypoints: &[Keypoint]) -> Described {
+pub fn describe_cpu(level: &Planes, keypoints: &[Keypoint], orientation: Orientation) -> Described {
     let lv = Level { p: level };
     let mut out = Described::default();
     for k in keypoints {
+        if upright_face(orientation, k) {
+            out.angles.extend([0.0, NO_ANGLE]);
+            out.descriptors.extend(describe_one(&lv, k, 0.0));
+            out.descriptors.extend([0u8; 128]);
+            continue;
+        }
         let mut hist = [0.0f32; 36];
         let sw = 1.5 * k.sigma;
         let radius = (3.0 * sw).round() as i64;

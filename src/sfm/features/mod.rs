@@ -61,11 +61,19 @@ pub struct FeatureOptions {
     /// Start one octave finer (faces rendered at twice the size), as SIFT
     /// does by doubling the image: most small, repeatable features live there.
     pub upsample: bool,
+    pub orientation: describe::Orientation,
 }
 
 impl Default for FeatureOptions {
     fn default() -> Self {
-        Self { face_size: None, margin: 0.125, detect: DetectOptions::default(), min_octave_size: 24, upsample: false }
+        Self {
+            face_size: None,
+            margin: 0.125,
+            detect: DetectOptions::default(),
+            min_octave_size: 24,
+            upsample: false,
+            orientation: describe::Orientation::Dominant,
+        }
     }
 }
 
@@ -188,7 +196,7 @@ pub fn extract_gpu(ctx: &GpuContext, erp: &Raster, masked: bool, o: &FeatureOpti
                 &o.detect,
             )?;
             drop(detect_span);
-            let d = crate::timing::time("features.describe", || describe::describe_gpu(ctx, &levels[lv], &kps))?;
+            let d = crate::timing::time("features.describe", || describe::describe_gpu(ctx, &levels[lv], &kps, o.orientation))?;
             found.extend(per_keypoint(kps, d));
         }
         let mut enc = ctx.device.create_command_encoder(&Default::default());
@@ -212,7 +220,7 @@ pub fn extract_cpu(erp: &Raster, masked: bool, o: &FeatureOptions) -> Result<Fea
         for lv in 1..=o.detect.scales as usize {
             let kps =
                 detect::detect_cpu([&levels[lv - 1], &levels[lv], &levels[lv + 1], &levels[lv + 2]], &valid_o, oct, lv as u32, &o.detect);
-            let d = describe::describe_cpu(&levels[lv], &kps);
+            let d = describe::describe_cpu(&levels[lv], &kps, o.orientation);
             found.extend(per_keypoint(kps, d));
         }
         level0 = planes::downsample2_cpu(&levels[o.detect.scales as usize]);
