@@ -860,14 +860,7 @@ impl<'a> Working<'a> {
     /// `last` (the sweep from the first panorama), with the sweep from the
     /// second when `both_ways` (all in one batch of passes), kept where they
     /// agree with the pose.
-    /// `fewest`: the fewest final matches a pose keeps (`finish`).
-    fn finish_all(
-        &self,
-        done: Vec<(Pose, (u32, u32), Matches)>,
-        o: &DenseOptions,
-        out_width: u32,
-        fewest: usize,
-    ) -> Result<Vec<Option<DensePair>>> {
+    fn finish_all(&self, done: Vec<(Pose, (u32, u32), Matches)>, o: &DenseOptions, out_width: u32) -> Result<Vec<DensePair>> {
         let _final = crate::timing::span("dense.final");
         // The same grid from the second panorama: with both images' grids
         // matched, a grid pixel of one image links its pairs into multi-view tracks.
@@ -877,17 +870,13 @@ impl<'a> Working<'a> {
         } else {
             done.iter().map(|_| vec![]).collect()
         };
-        Ok(done.into_iter().zip(from_b).map(|((pose, _, last), back)| finish(pose, last, back, o, out_width, fewest)).collect())
+        Ok(done.into_iter().zip(from_b).map(|((pose, _, last), back)| finish(pose, last, back, o, out_width)).collect())
     }
 }
 
 /// A pair's dense matches under `pose`: `last` (from a) and `from_b` (from
-/// b, as `(ub, ua, ncc)`), kept where they agree with `pose`; `None` when
-/// fewer than `fewest` (the rounds' `min_matches`) do. Each round asked for as many before the
-/// fit, but the final pass keeps only those within the threshold of the
-/// final pose: a wide pair in a large room was accepted, turned by 94 to
-/// 178 degrees, on a handful of them.
-fn finish(pose: Pose, mut last: Matches, from_b: Matches, o: &DenseOptions, out_width: u32, fewest: usize) -> Option<DensePair> {
+/// b, as `(ub, ua, ncc)`), kept where they agree with `pose`.
+fn finish(pose: Pose, mut last: Matches, from_b: Matches, o: &DenseOptions, out_width: u32) -> DensePair {
     let th2 = crate::scene::camera::epipolar::sin2_threshold(o.threshold_deg);
     let out_erp = Erp::new(out_width, out_width / 2);
     last.extend(from_b.into_iter().map(|(ub, ua, ncc)| (ua, ub, ncc)));
@@ -903,11 +892,16 @@ fn finish(pose: Pose, mut last: Matches, from_b: Matches, o: &DenseOptions, out_
             PixelMatch { a: [xa as f32, ya as f32], b: [xb as f32, yb as f32], confidence: ncc.clamp(0.0, 1.0) }
         })
         .collect();
-    if matches.len() < fewest {
-        log::debug!("dense: {} of {} final matches agree with the pose, fewer than {fewest}", matches.len(), last.len());
-        return None;
-    }
-    Some(DensePair { candidates: last.len(), matches, pose })
+    DensePair { candidates: last.len(), matches, pose }
+}
+
+/// The fewest final matches a verified pose keeps: what one round's fit
+/// needs (`MIN_FIT_INLIERS`) for each direction swept. Each round asks for
+/// `min_matches` before its fit, but the final pass keeps only the matches
+/// within the threshold of the final pose: a wide pair in a large room was
+/// accepted, turned by 94 to 178 degrees, on a handful of them.
+fn fewest_final_matches(o: &DenseOptions) -> usize {
+    MIN_FIT_INLIERS * if o.both_ways { 2 } else { 1 }
 }
 
 /// Dense matches of a pair from an initial relative pose `b_from_a` (the
@@ -980,7 +974,14 @@ pub fn complete(w: &Working, ps: Vec<Progress>, o: &DenseOptions, out_width: u32
     }
     let done: Vec<(Pose, (u32, u32), Matches)> =
         alive.iter_mut().flatten().map(|p| (p.pose, p.layers, std::mem::take(&mut p.last))).collect();
-    let mut finished = w.finish_all(done, o, out_width, o.min_matches)?.into_iter();
+    let fewest = fewest_final_matches(o);
+    let mut finished = w.finish_all(done, o, out_width)?.into_iter().map(|d| {
+        let kept = d.matches.len() >= fewest;
+        if !kept {
+            log::debug!("dense: {} of {} final matches agree with the pose, fewer than {fewest}", d.matches.len(), d.candidates);
+        }
+        kept.then_some(d)
+    });
     Ok(alive.iter().map(|p| p.as_ref().and_then(|_| finished.next().flatten())).collect())
 }
 
@@ -1105,8 +1106,7 @@ impl Drop for RoundTimer {
 pub fn match_fixed(ctx: &GpuContext, a: &Raster, b: &Raster, rel: &Pose, o: &DenseOptions, out_width: u32) -> Result<DensePair> {
     let w = Working::new(ctx, &[a, b], o)?;
     let first = w.passes(&[(*rel, (0, 1))], o)?.remove(0);
-    let kept = w.finish_all(vec![(*rel, (0, 1), first)], o, out_width, 0)?.remove(0);
-    Ok(kept.expect("a fixed pose keeps its matches, however few"))
+    Ok(w.finish_all(vec![(*rel, (0, 1), first)], o, out_width)?.remove(0))
 }
 
 #[cfg(test)]
@@ -1116,7 +1116,7 @@ mod tests {
     use glam::DMat3;
 
     #[test]
-    fn a_pose_that_keeps_fewer_final_matches_than_the_rounds_asked_for_is_rejected() {
+    fn the_final_pass_keeps_only_the_matches_that_agree_and_a_handful_is_too_few() {
         // Points in front of both cameras, matched exactly under `pose`: all
         // agree; then all but 5 moved off their epipolar circles.
         let pose = Pose::new(DMat3::from_rotation_y(0.3), DVec3::X);
@@ -1126,14 +1126,14 @@ mod tests {
                 (x.normalize(), pose.transform(x).normalize(), 0.9)
             })
             .collect();
-        let o = DenseOptions { min_matches: 60, ..Default::default() };
-        let kept = finish(pose, exact.clone(), vec![], &o, 512, o.min_matches).expect("80 agreeing matches");
-        assert_eq!(kept.matches.len(), 80);
+        let o = DenseOptions::default();
+        let fewest = fewest_final_matches(&o);
+        assert_eq!(fewest, 2 * MIN_FIT_INLIERS, "both directions are swept by default");
+        assert_eq!(fewest_final_matches(&DenseOptions { both_ways: false, ..o }), MIN_FIT_INLIERS);
+        assert!(finish(pose, exact.clone(), vec![], &o, 512).matches.len() >= fewest);
         let handful: Matches =
             exact.iter().enumerate().map(|(k, m)| if k < 5 { *m } else { (m.0, (m.1 + DVec3::Y * 0.2).normalize(), m.2) }).collect();
-        assert!(finish(pose, handful.clone(), vec![], &o, 512, o.min_matches).is_none());
-        // A pose held fixed keeps what agrees, however few.
-        assert_eq!(finish(pose, handful, vec![], &o, 512, 0).expect("fixed").matches.len(), 5);
+        assert_eq!(finish(pose, handful, vec![], &o, 512).matches.len(), 5, "only the handful agrees");
     }
 
     #[test]

@@ -111,8 +111,8 @@ pub struct AdjustmentRun {
     pub seconds: f64,
 }
 
-/// How far (as a share) a scale from a few tracks may differ from the
-/// floor's before the floor overrules it.
+/// How far (as a ratio, either way) a scale from a few tracks may differ
+/// from the floor's before the floor overrules it.
 pub const FLOOR_TOLERANCE: f64 = 0.15;
 
 /// Tracks agreeing on a scale that the floor does not overrule.
@@ -456,8 +456,8 @@ impl State<'_> {
             let (known, rel) = if g.b == image { (g.a, g.rel) } else { (g.b, g.rel.inverse()) };
             // The image's own tracks to triangulated points, too few for
             // P3P, fix the one unknown, the scale, exactly.
-            if let Some((pose, n)) = self.scale_from_points(image, known, &rel) {
-                match self.floor_check(image, known, g, &rel, &pose, n) {
+            if let Some((pose, n, s)) = self.scale_from_points(image, known, &rel) {
+                match self.floor_check(image, known, g, &rel, s, n) {
                     Some(floor) => self.place(image, floor, known, ScaleSource::FloorOverPoints, n),
                     None => self.place(image, pose, known, ScaleSource::Points, n),
                 }
@@ -499,8 +499,8 @@ impl State<'_> {
     /// the baseline changes by 20% gives one baseline (where its ray passes
     /// closest to its point), the baseline most of them agree with (within
     /// the threshold) wins, refined as their median. `None` with fewer than
-    /// 3 in agreement.
-    fn scale_from_points(&self, image: usize, known: usize, rel: &Pose) -> Option<(Pose, usize)> {
+    /// 3 in agreement. Also the baseline, in map units.
+    fn scale_from_points(&self, image: usize, known: usize, rel: &Pose) -> Option<(Pose, usize, f64)> {
         let pk = self.rec.poses[known]?;
         let rot = rel.rotation * pk.rotation; // image_from_world
         let ck = pk.center();
@@ -537,23 +537,22 @@ impl State<'_> {
         let mut b = best.clone();
         b.sort_by(|x, y| x.total_cmp(y));
         let s = b[b.len() / 2];
-        Some((Pose::new(rot, rel.rotation * pk.translation + rel.translation * s), best.len()))
+        Some((Pose::new(rot, rel.rotation * pk.translation + rel.translation * s), best.len(), s))
     }
 
-    /// The floor's check of a scale that `n` tracks agreed on (`pose`, from
-    /// `scale_from_points`): the pose at the floor's scale when the floor
-    /// gives one that differs by more than `FLOOR_TOLERANCE` and fewer than
-    /// `FLOOR_TRUSTS_POINTS` tracks agreed. Three tracks on a door frame
+    /// The floor's check of the scale `points` that `n` tracks agreed on
+    /// (`scale_from_points`): the pose at the floor's scale when the floor
+    /// gives one more than `FLOOR_TOLERANCE` apart (as a ratio, either way)
+    /// and fewer than `FLOOR_TRUSTS_POINTS` tracks agreed. Three tracks on a door frame
     /// fix a doorway pair's scale exactly when they are right, and place a
     /// whole room metres off when they are not; the floor, seen from both
     /// sides of the door, is many points.
-    fn floor_check(&self, image: usize, known: usize, g: &PairGeometry, rel: &Pose, pose: &Pose, n: usize) -> Option<Pose> {
+    fn floor_check(&self, image: usize, known: usize, g: &PairGeometry, rel: &Pose, points: f64, n: usize) -> Option<Pose> {
         if !self.opts.levelled || n >= FLOOR_TRUSTS_POINTS {
             return None;
         }
         let floor = self.floor_scale(known, g, rel)?;
-        let points = pose.center().distance(self.rec.poses[known]?.center());
-        if (points / floor - 1.0).abs() <= FLOOR_TOLERANCE {
+        if (points / floor).ln().abs() <= (1.0 + FLOOR_TOLERANCE).ln() {
             return None;
         }
         log::debug!("image {image}: the floor's scale {floor:.3} overrules the {n} tracks' {points:.3}");
@@ -913,6 +912,49 @@ mod tests {
         // Not levelled: nothing gives the scale.
         let free = MapperOptions { bundle_adjust: false, ..Default::default() };
         assert_eq!(run(3, erp, &tracks, &pairs, &matches, &free, bundle::Backend::Cpu).unwrap().registered(), 2);
+    }
+
+    #[test]
+    fn the_floor_overrules_a_scale_that_a_few_wrong_tracks_agree_on() {
+        // As above, and four tracks reach image 2, seen from where it would
+        // stand at 1.6 times its baseline from image 1 (a door frame's
+        // mismatches): they agree on that scale, and the floor does not.
+        let erp = Erp::new(2048, 1024);
+        let poses = [
+            Pose::IDENTITY,
+            Pose::from_center(DMat3::from_rotation_y(0.4), DVec3::new(1.2, 0.0, 0.3)),
+            Pose::from_center(DMat3::from_rotation_y(-0.9), DVec3::new(1.5, 0.05, 3.0)),
+        ];
+        let grid = |x0: f64, z0: f64| -> Vec<DVec3> {
+            (0..30).map(|k| DVec3::new(x0 + 0.4 * (k % 6) as f64, 1.5, z0 + 0.35 * (k / 6) as f64)).collect()
+        };
+        let (behind, ahead) = (grid(-0.8, -2.0), grid(0.3, 2.2));
+        let (mut tracks, pairs, matches) = chain_of_three(erp, &poses, &behind, &ahead);
+        let wrong = Pose::from_center(poses[2].rotation, poses[1].center() + (poses[2].center() - poses[1].center()) * 1.6);
+        let px = |p: &Pose, x: DVec3| {
+            let (a, b) = erp.bearing_to_pixel(p.transform(x));
+            [a as f32, b as f32]
+        };
+        for x in [DVec3::new(2.5, -0.4, 2.0), DVec3::new(0.4, 0.3, 2.8), DVec3::new(3.0, 0.6, 0.8), DVec3::new(-0.5, -0.6, 1.8)] {
+            tracks.push(Track { observations: vec![(0, px(&poses[0], x)), (1, px(&poses[1], x)), (2, px(&wrong, x))] });
+        }
+        let scale = (poses[1].center() - poses[0].center()).length();
+        let placed = |o: &MapperOptions| {
+            let rec = run(3, erp, &tracks, &pairs, &matches, o, bundle::Backend::Cpu).unwrap();
+            assert_eq!(rec.registered(), 3);
+            (rec.poses[2].unwrap().center() * scale, rec.stats.from_pairs[0].scale)
+        };
+        let (levelled, free) = (
+            MapperOptions { levelled: true, bundle_adjust: false, ..Default::default() },
+            MapperOptions { bundle_adjust: false, ..Default::default() },
+        );
+        let (centre, source) = placed(&levelled);
+        assert!((centre - poses[2].center()).length() < 0.02, "{centre:?}");
+        assert_eq!(source, ScaleSource::FloorOverPoints);
+        // Not levelled, there is no floor to check them: the tracks' scale stands.
+        let (centre, source) = placed(&free);
+        assert!((centre - wrong.center()).length() < 0.05, "{centre:?} against {:?}", wrong.center());
+        assert_eq!(source, ScaleSource::Points);
     }
 
     #[test]

@@ -20,14 +20,20 @@ import argparse
 import json
 import os
 import shlex
+import shutil
 import subprocess
 import sys
 import time
 
+# 3 to 6 overlaps its neighbours: it is the span the acceptance is stated on.
 BUCKETS = [(0, 2), (2, 4), (4, 6), (3, 6), (6, 99)]
 
 
 def run(cmd, log):
+    # A folder left by another build would lend its caches and outputs.
+    out = os.path.splitext(log)[0]
+    if os.path.isdir(out):
+        shutil.rmtree(out)
     t = time.time()
     with open(log, "w") as f:
         rc = subprocess.call(cmd, stdout=f, stderr=subprocess.STDOUT)
@@ -40,7 +46,12 @@ def sfm_scores(binary, flags, capture, out):
     if rc != 0:
         return row
     scores = out + "_eval.json"
-    run([binary, "eval", "--gt", capture, "--model", os.path.join(out, "sfm"), "--json", scores], out + "_eval.log")
+    if os.path.exists(scores):
+        os.remove(scores)
+    erc, _ = run([binary, "eval", "--gt", capture, "--model", os.path.join(out, "sfm"), "--json", scores], out + "_eval.log")
+    if erc != 0:
+        row.update(rc=f"eval {erc}")
+        return row
     poses = json.load(open(scores))["poses"]
     report = json.load(open(os.path.join(out, "sfm_report.json")))
     row.update(registered=poses["registered"], total=poses["total"], models=report.get("models"), auc=poses["auc"], median_pair_error_deg=poses["median_pair_error_deg"])
@@ -61,8 +72,9 @@ def wide_scores(binary, flags, capture, out):
 
 def buckets(wide):
     """Share verified and share of those within 5 degrees, per baseline bucket.
-    Captures whose baselines are not in metres (zind_pair) are left out."""
-    rows = [p for w in wide if w["capture"] != "zind_pair" for p in w["pairs"]]
+    Captures whose baselines are not in metres (zind_pair) are left out, and
+    so are failed runs (`markdown` names them)."""
+    rows = [p for w in wide if w["capture"] != "zind_pair" and w["rc"] == 0 for p in w["pairs"]]
     out = []
     for lo, hi in BUCKETS:
         b = [p for p in rows if lo <= p["baseline_m"] < hi]
@@ -90,10 +102,13 @@ def markdown(results):
         for b in r.get("buckets", []):
             lo, hi = b["bucket_m"]
             span = f"{lo} to {hi}" if hi < 99 else f"over {lo}"
+            span += " (overlaps)" if (lo, hi) == (3, 6) else ""
             lines.append(f"| {name} | {span} | {b['pairs']} | {b['verified']} ({pct(b['verified'], b['pairs'])}) | {b['within_5deg']} ({pct(b['within_5deg'], b['verified'])}) |")
     for name, r in results.items():
         for w in r.get("wide", []):
-            if w["capture"] == "zind_pair":
+            if w["rc"] != 0:
+                lines.append(f"\n{name}: the wide-baseline match of {w['capture']} failed (rc {w['rc']}); it is left out of the buckets")
+            elif w["capture"] == "zind_pair":
                 for p in w["pairs"]:
                     lines.append(f"\n{name}: zind_pair verified {p['verified']}, pose error {p['pose_error_deg']} deg")
     return "\n".join(lines)

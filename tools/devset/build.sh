@@ -9,7 +9,8 @@
 # OUT/raw/NAME holds the renders, OUT/NAME the capture with effects. A home
 # already built is kept (delete its folder to build it again). Needs
 # `apt-get install blender` and python3 with numpy and Pillow. At 1024x512
-# a panorama takes about a minute on two cores, at 2048x1024 about four.
+# a panorama renders in about 20 seconds on two idle cores; 2048x1024
+# takes about four times as long.
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 shared="${SHARED:-$here/../../../shared}"
@@ -37,14 +38,14 @@ for spec in "${homes[@]}"; do
   raw="$out/raw/$name"
   if [ ! -f "$raw/scene.json" ]; then
     echo "== $name: rendering (seed $seed, corridor $corridor, ${width} wide)"
-    rm -rf "$raw"
+    rm -rf "$raw" "$raw.partial"
     blender -b -P "$shared/tools/blender/make_scene.py" -- --seed "$seed" --rooms 0 --corridor "$corridor" \
       --test-frac 0 --width "$width" --samples "$samples" --save-blend 0 --out "$raw.partial" >"$out/raw/$name.log" 2>&1
     mv "$raw.partial" "$raw"
   fi
   if [ ! -f "$out/$name/wide_pairs.txt" ]; then
     echo "== $name: capture effects and covisible pairs"
-    rm -rf "$out/$name"
+    rm -rf "$out/$name" "$out/$name.partial"
     python3 "$here/capture_effects.py" "$raw" "$out/$name.partial" --seed "$seed" >/dev/null
     python3 "$here/wide_pairs.py" "$raw" "$out/$name.partial"
     mv "$out/$name.partial" "$out/$name"
