@@ -886,11 +886,9 @@ mod tests {
         assert_eq!(rec.registered(), 2);
     }
 
-    #[test]
-    fn a_levelled_image_that_shares_no_point_takes_its_scale_from_the_floor() {
-        // Image 2 sees none of the floor the (0, 1) tracks triangulate (no
-        // track, no depth within a degree): only the floor's height below
-        // image 1 ties its pair (1, 2) to the map.
+    /// Three panoramas over a floor 1.5 m below: the (0, 1) tracks see a
+    /// patch of it behind them, the (1, 2) matches one ahead, none both.
+    fn floor_scene() -> (Erp, [Pose; 3], Vec<Track>, Vec<PairGeometry>, Vec<PairBearings>) {
         let erp = Erp::new(2048, 1024);
         let poses = [
             Pose::IDENTITY,
@@ -902,6 +900,15 @@ mod tests {
         };
         let (behind, ahead) = (grid(-0.8, -2.0), grid(0.3, 2.2));
         let (tracks, pairs, matches) = chain_of_three(erp, &poses, &behind, &ahead);
+        (erp, poses, tracks, pairs, matches)
+    }
+
+    #[test]
+    fn a_levelled_image_that_shares_no_point_takes_its_scale_from_the_floor() {
+        // Image 2 sees none of the floor the (0, 1) tracks triangulate (no
+        // track, no depth within a degree): only the floor's height below
+        // image 1 ties its pair (1, 2) to the map.
+        let (erp, poses, tracks, pairs, matches) = floor_scene();
         let levelled = MapperOptions { levelled: true, bundle_adjust: false, ..Default::default() };
         let rec = run(3, erp, &tracks, &pairs, &matches, &levelled, bundle::Backend::Cpu).unwrap();
         assert_eq!(rec.registered(), 3);
@@ -919,17 +926,7 @@ mod tests {
         // As above, and four tracks reach image 2, seen from where it would
         // stand at 1.6 times its baseline from image 1 (a door frame's
         // mismatches): they agree on that scale, and the floor does not.
-        let erp = Erp::new(2048, 1024);
-        let poses = [
-            Pose::IDENTITY,
-            Pose::from_center(DMat3::from_rotation_y(0.4), DVec3::new(1.2, 0.0, 0.3)),
-            Pose::from_center(DMat3::from_rotation_y(-0.9), DVec3::new(1.5, 0.05, 3.0)),
-        ];
-        let grid = |x0: f64, z0: f64| -> Vec<DVec3> {
-            (0..30).map(|k| DVec3::new(x0 + 0.4 * (k % 6) as f64, 1.5, z0 + 0.35 * (k / 6) as f64)).collect()
-        };
-        let (behind, ahead) = (grid(-0.8, -2.0), grid(0.3, 2.2));
-        let (mut tracks, pairs, matches) = chain_of_three(erp, &poses, &behind, &ahead);
+        let (erp, poses, mut tracks, pairs, matches) = floor_scene();
         let wrong = Pose::from_center(poses[2].rotation, poses[1].center() + (poses[2].center() - poses[1].center()) * 1.6);
         let px = |p: &Pose, x: DVec3| {
             let (a, b) = erp.bearing_to_pixel(p.transform(x));
