@@ -22,6 +22,13 @@ fn stderr(o: &Output) -> String {
 }
 
 /// The `error: ...` line, checked to be the only one and not a panic.
+/// `scene --preset tiny` at `width` into `out`, which must succeed.
+fn tiny_scene(out: &Path, width: &str) -> Output {
+    let o = bin().args(["scene", "--preset", "tiny", "--width", width, "-o"]).arg(out).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    o
+}
+
 fn error_line(o: &Output) -> String {
     assert!(!o.status.success(), "expected failure, got success; stderr: {}", stderr(o));
     assert_eq!(o.status.code(), Some(1), "exit code; stderr: {}", stderr(o));
@@ -213,8 +220,7 @@ fn info_and_bench_json_work() {
 fn scene_preset_writes_a_capture_and_eval_scores_it() {
     let d = tmp("scene");
     let out = d.join("tiny");
-    let o = bin().args(["scene", "--preset", "tiny", "--width", "64", "-o"]).arg(&out).output().unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
+    let o = tiny_scene(&out, "64");
     assert!(String::from_utf8_lossy(&o.stdout).contains("panoramas"));
     // Two of its views alone: the same poses and pixels, and gt.json and
     // pairs.txt of those two only.
@@ -332,8 +338,7 @@ fn bad_scene_specs_and_eval_inputs_are_refused() {
 fn match_and_sfm_commands_write_a_colmap_model_that_eval_and_pycolmap_read() {
     let d = tmp("match");
     let cap = d.join("cap");
-    let o = bin().args(["scene", "--preset", "tiny", "--width", "512", "-o"]).arg(&cap).output().unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
+    tiny_scene(&cap, "512");
     let o = bin().arg("match").arg(&cap).arg("-o").arg(d.join("m")).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
     let summary = String::from_utf8_lossy(&o.stdout);
@@ -432,8 +437,7 @@ fn check_colmap_text(dir: &std::path::Path, images: usize, points: usize) {
 fn geometry_command_trains_resumes_and_refuses_bad_numbers() {
     let d = tmp("geometry");
     let cap = d.join("tiny");
-    let o = bin().args(["scene", "--preset", "tiny", "--width", "64", "-o"]).arg(&cap).output().unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
+    tiny_scene(&cap, "64");
     let out = d.join("out");
     let small = ["--rays", "64", "--samples", "16", "--face-size", "16", "--levels", "4", "--log2-table", "12", "--voxel", "0.1"];
     // `kill_at`: the fault-injection point at which the command kills itself.
@@ -465,8 +469,7 @@ fn geometry_command_trains_resumes_and_refuses_bad_numbers() {
 fn priors_command_writes_the_priors_and_their_report() {
     let d = tmp("priors");
     let cap = d.join("tiny");
-    let o = bin().args(["scene", "--preset", "tiny", "--width", "64", "-o"]).arg(&cap).output().unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
+    tiny_scene(&cap, "64");
     let out = d.join("out");
     let o = bin().arg("priors").arg(&out).arg("--capture").arg(&cap).args(["--gt", "--prior-width", "32"]).output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
@@ -484,8 +487,7 @@ fn priors_command_writes_the_priors_and_their_report() {
 fn texture_and_render_commands_write_a_valid_glb_and_refuse_bad_input() {
     let d = tmp("texture");
     let cap = d.join("tiny");
-    let o = bin().args(["scene", "--preset", "tiny", "--width", "64", "-o"]).arg(&cap).output().unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
+    tiny_scene(&cap, "64");
     let out = d.join("out");
     let mesh = cap.join("mesh_gt.ply");
     let run = |extra: &[&str]| bin().arg("texture").arg(&out).arg("--capture").arg(&cap).args(extra).output().unwrap();
@@ -862,8 +864,7 @@ fn a_run_killed_inside_each_stage_resumes_to_the_outputs_of_an_uninterrupted_one
 fn two_match_processes_sharing_one_pair_cache_end_with_the_outputs_of_one() {
     let d = tmp("two-matches");
     let cap = d.join("cap");
-    let o = bin().args(["scene", "--preset", "tiny", "--width", "256", "-o"]).arg(&cap).output().unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
+    tiny_scene(&cap, "256");
     let solo = d.join("solo");
     assert!(match_capture(&cap, &solo, &[]).status.success());
     let shared = d.join("shared");

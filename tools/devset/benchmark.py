@@ -29,11 +29,13 @@ import time
 BUCKETS = [(0, 2), (2, 4), (4, 6), (3, 6), (6, 99)]
 
 
-def run(cmd, log):
-    # A folder left by another build would lend its caches and outputs.
-    out = os.path.splitext(log)[0]
+def fresh(out):
+    """A folder left by another build would lend its caches and outputs."""
     if os.path.isdir(out):
         shutil.rmtree(out)
+
+
+def run(cmd, log):
     t = time.time()
     with open(log, "w") as f:
         rc = subprocess.call(cmd, stdout=f, stderr=subprocess.STDOUT)
@@ -41,6 +43,7 @@ def run(cmd, log):
 
 
 def sfm_scores(binary, flags, capture, out):
+    fresh(out)
     rc, seconds = run([binary, "sfm", capture, "-o", out] + flags, out + ".log")
     row = {"capture": os.path.basename(capture.rstrip("/")), "rc": rc, "seconds": round(seconds, 1)}
     if rc != 0:
@@ -62,6 +65,7 @@ def wide_scores(binary, flags, capture, out):
     pairs = os.path.join(capture, "wide_pairs.txt")
     if not os.path.isfile(pairs):
         pairs = os.path.join(capture, "pairs.txt")
+    fresh(out)
     rc, seconds = run([binary, "match", capture, "--pairs", pairs, "-o", out] + flags, out + ".log")
     rows = []
     if rc == 0:
