@@ -185,6 +185,7 @@ fn info_and_bench_json_work() {
         "erp_to_perspective",
         "cubemap_to_erp",
         "erp_downsample",
+        "erp_rotate",
         "trace_erp",
         "match_descriptors",
         "gaussian_blur",

@@ -228,7 +228,10 @@ fn match_in_three_shards_and_other_pair_batches_then_one_run_equals_an_unsharded
     let (a, b) = (tree_bytes(&whole), tree_bytes(sharded.out()));
     let outputs = |t: &std::collections::BTreeMap<PathBuf, Vec<u8>>| -> Vec<PathBuf> {
         t.keys()
-            .filter(|p| !p.starts_with("pair_cache") && !p.starts_with("feature_cache") && !p.ends_with("match_report.json"))
+            .filter(|p| {
+                let cache = ["pair_cache", "pair_cache_level", "level_cache", "feature_cache"].iter().any(|c| p.starts_with(c));
+                !cache && !p.ends_with("match_report.json")
+            })
             .cloned()
             .collect()
     };
@@ -648,4 +651,91 @@ fn upright_descriptors_turn_no_side_face_feature_and_keep_the_floors_orientation
     assert!(g.iter().filter(|f| side(f.0)).any(|f| f.1 != 0.0), "by default side faces are turned too");
     // A keypoint with two orientations gives two features by default, one upright.
     assert!(g.iter().filter(|f| side(f.0)).count() >= u.iter().filter(|f| side(f.0)).count());
+}
+
+/// Every panorama of `cap` turned by a tilt of 1 to 2 degrees about a
+/// horizontal axis, as a tripod levelled by eye leaves it, with the tilt
+/// folded into `gt.json` (`R' = Q R`, `t' = Q t`); the depth maps, which
+/// the tilt would invalidate, removed.
+fn tilt(cap: &Capture) -> Vec<glam::DMat3> {
+    use glam::{DMat3, DVec3};
+    let mut gt = im360::scene::capture::gt::GroundTruth::load(&cap.root.join("gt.json")).unwrap();
+    let mut turns = vec![];
+    for (k, path) in cap.images.iter().enumerate() {
+        let azimuth = 2.1 * k as f64;
+        let q = DMat3::from_axis_angle(DVec3::new(azimuth.cos(), 0.0, azimuth.sin()), (1.0 + 0.3 * k as f64).to_radians());
+        let (img, _) = cap.load(k).unwrap();
+        let turned = im360::resample::erp_rotate::cpu(&img, q.transpose(), false).unwrap();
+        im360::io::save_png(path, &turned.to_rgba8()).unwrap();
+        let g = gt.images.iter_mut().find(|g| g.name == cap.names[k]).unwrap();
+        let p = g.pose();
+        *g = im360::scene::capture::gt::GtImage::new(
+            &g.name,
+            &im360::scene::camera::Pose::new(q * p.rotation, q * p.translation),
+            g.room.clone(),
+        );
+        turns.push(q);
+    }
+    gt.save(&cap.root.join("gt.json")).unwrap();
+    let _ = std::fs::remove_dir_all(cap.root.join("depth"));
+    turns
+}
+
+/// The relative tilt of each of `cap`'s pairs of panoramas, degrees, in
+/// increasing order: as they are, and after the levelling `downs` (each
+/// panorama's down in its own frame).
+fn relative_tilts(cap: &Capture, downs: &[[f64; 3]]) -> (Vec<f64>, Vec<f64>) {
+    use glam::DVec3;
+    let gt = im360::scene::capture::gt::GroundTruth::load(&cap.root.join("gt.json")).unwrap();
+    let pose = |k: usize| gt.images.iter().find(|g| g.name == cap.names[k]).unwrap().pose();
+    let turn = |k: usize| im360::sfm::levelling::level_from_camera(DVec3::from_array(downs[k]));
+    let tilt = |r: glam::DMat3| (r * DVec3::Y).angle_between(DVec3::Y).to_degrees();
+    let (mut before, mut after) = (vec![], vec![]);
+    for a in 0..downs.len() {
+        for b in a + 1..downs.len() {
+            let truth = im360::scene::camera::relative(&pose(a), &pose(b)).rotation;
+            before.push(tilt(truth));
+            after.push(tilt(turn(b) * truth * turn(a).transpose()));
+        }
+    }
+    before.sort_by(f64::total_cmp);
+    after.sort_by(f64::total_cmp);
+    (before, after)
+}
+
+#[test]
+fn a_tilted_capture_is_levelled_before_the_upright_matcher_and_its_poses_come_back_in_its_own_frames() {
+    let d = tmp("tilted");
+    let cap = generate(&d.0.join("cap"), "tiny", &["pano_000", "pano_001", "pano_002", "pano_003"], Some(512));
+    tilt(&cap);
+    let cap = Capture::open(&cap.root).unwrap();
+    let r = matched_report(&Context::new(d.0.join("m")), &cap, &matches::Options::default());
+    let lev = r.levelling.as_ref().expect("levelling runs by default");
+    assert!(lev.levelled && lev.pairs >= 3, "{lev:?}");
+    // Tilts of 1 to 1.9 degrees put every pair 1 degree or more out of
+    // level. The free pass levels half of them to within 0.3; on this scene
+    // one of its three rotations is 2 degrees off, which is why each pair
+    // keeps its levelled matching only where it explains clearly more.
+    let downs: Vec<[f64; 3]> = lev.images.iter().map(|i| i.down).collect();
+    let (before, after) = relative_tilts(&cap, &downs);
+    assert!(before[0] > 1.0 && after[2] < 0.3, "relative tilts {before:.2?} -> {after:.2?} degrees: {lev:?}");
+    assert!(lev.pairs_levelled >= 1, "{lev:?}");
+    // The poses come back in the panoramas' own (tilted) frames: they score
+    // against the tilted ground truth, the levelled ones well within the
+    // tilts (turned back the wrong way they would be 2 to 3 degrees off).
+    let gt = r.gt.as_ref().unwrap();
+    let errors: Vec<f64> = gt
+        .per_pair
+        .iter()
+        .filter_map(|p| match p {
+            matches::report::PairRow::Matched(m) => m.pose_error_deg,
+            _ => None,
+        })
+        .collect();
+    assert!(errors.len() >= 3, "{} pairs verified", errors.len());
+    assert!(errors.iter().filter(|e| **e < 0.5).count() >= lev.pairs_levelled, "pose errors {errors:.2?}, {lev:?}");
+    assert!(errors.iter().all(|e| *e < 5.0), "pose errors {errors:.2?}");
+    // Left as it is, nothing is turned and the report says so.
+    let plain = matched_report(&Context::new(d.0.join("p")), &cap, &matches::Options { no_level: true, ..Default::default() });
+    assert!(plain.levelling.is_none());
 }

@@ -1,11 +1,11 @@
-//! erp_to_cubemap, erp_to_perspective, cubemap_to_erp, erp_downsample and lum_quads:
+//! erp_to_cubemap, erp_to_perspective, erp_rotate, cubemap_to_erp, erp_downsample and lum_quads:
 //! each GPU kernel against its CPU reference, on random and edge-case inputs
 //! (sizes that are not multiples of the 16x16 tile, the seam, the poles, masks,
 //! one-pixel outputs), plus checks that the references themselves are right.
 
 use glam::{DMat3, DVec3};
 use im360::raster::PixelFormat;
-use im360::resample::{cubemap_to_erp, erp_downsample, erp_to_cubemap, erp_to_perspective, lum_quads};
+use im360::resample::{cubemap_to_erp, erp_downsample, erp_rotate, erp_to_cubemap, erp_to_perspective, lum_quads};
 use im360::scene::camera::{Erp, Pinhole};
 use kernels_tests::*;
 
@@ -154,6 +154,53 @@ fn erp_to_perspective_agrees_with_the_cube_face_it_reproduces() {
     let view = erp_to_perspective::cpu(&src, &im360::scene::camera::CubeFace::pinhole(20), face.rotation().transpose(), false).unwrap();
     let posx = &im360::resample::split_faces(&cube)[0];
     assert!(view.max_abs_diff(posx) <= U8_TOL);
+}
+
+#[test]
+fn erp_rotate_matches_cpu_on_small_tilts_half_turns_and_odd_sizes() {
+    let ctx = ctx();
+    let mut r = rng(57);
+    use rand::Rng;
+    // Identity, a half turn about the vertical (the seam lands mid-image),
+    // a quarter turn about x (the poles come to the horizon), small tilts.
+    let mut turns = vec![
+        DMat3::IDENTITY,
+        DMat3::from_rotation_y(std::f64::consts::PI),
+        DMat3::from_rotation_x(std::f64::consts::FRAC_PI_2),
+        DMat3::from_rotation_z(2f64.to_radians()),
+    ];
+    for _ in 0..3 {
+        let axis = DVec3::new(r.random_range(-1.0..1.0), r.random_range(-0.2..0.2), r.random_range(-1.0..1.0)).normalize();
+        turns.push(DMat3::from_axis_angle(axis, r.random_range(-3f64..3.0).to_radians()));
+    }
+    for (i, &(w, h)) in ERP_SIZES.iter().enumerate() {
+        let src8 = noise(w, h, PixelFormat::Rgba8, 80 + i as u64);
+        let srcf = SmoothField::new(85 + i as u64).erp(w, h, 3);
+        for (k, rot) in turns.iter().enumerate() {
+            let what = format!("erp_rotate {w}x{h} turn {k}");
+            assert_matches(&what, &erp_rotate::gpu(&ctx, &src8, *rot, false).unwrap(), &erp_rotate::cpu(&src8, *rot, false).unwrap());
+            assert_matches(&what, &erp_rotate::gpu(&ctx, &srcf, *rot, false).unwrap(), &erp_rotate::cpu(&srcf, *rot, false).unwrap());
+        }
+    }
+    let masked = with_blob_mask(noise(202, 101, PixelFormat::Rgba8, 90), 0.3, 91);
+    let g = erp_rotate::gpu(&ctx, &masked, turns[4], true).unwrap();
+    let c = erp_rotate::cpu(&masked, turns[4], true).unwrap();
+    assert_matches("erp_rotate masked", &g, &c);
+}
+
+#[test]
+fn erp_rotate_identity_reproduces_the_panorama_and_a_turn_undoes() {
+    // At pixel centres the identity samples each texel exactly.
+    let src = SmoothField::new(92).erp(160, 80, 1);
+    let same = erp_rotate::cpu(&src, DMat3::IDENTITY, false).unwrap();
+    assert!(same.max_abs_diff(&src) < 1e-4, "{}", same.max_abs_diff(&src));
+    // A smooth field turned by 2 degrees and back comes home to within the
+    // two bilinear resamplings' blur.
+    let q = DMat3::from_axis_angle(DVec3::new(0.3, 0.1, 1.0).normalize(), 2f64.to_radians());
+    let back = erp_rotate::cpu(&erp_rotate::cpu(&src, q, false).unwrap(), q.transpose(), false).unwrap();
+    let diff = back.max_abs_diff(&src);
+    assert!(diff < 0.05, "turned and back: {diff}");
+    assert!(erp_rotate::cpu(&src, q, false).unwrap().max_abs_diff(&src) > 2.0 * diff, "the turn must move the field");
 }
 
 #[test]

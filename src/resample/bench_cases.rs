@@ -3,7 +3,7 @@
 //! input, and reports a throughput.
 
 use crate::bench::{noise_rgba8, result, time_cpu, time_gpu, Bench, BenchCase, BenchResult, Case};
-use crate::resample::{cubemap_to_erp, erp_downsample, erp_to_cubemap, erp_to_perspective};
+use crate::resample::{cubemap_to_erp, erp_downsample, erp_rotate, erp_to_cubemap, erp_to_perspective};
 use crate::scene::camera::Pinhole;
 use anyhow::Result;
 use glam::{DMat3, DVec3};
@@ -14,6 +14,7 @@ pub const BENCH: &[&dyn BenchCase] = &[
     &Case { kernels: &["erp_to_perspective"], run: erp_to_perspective },
     &Case { kernels: &["cubemap_to_erp"], run: cubemap_to_erp },
     &Case { kernels: &["erp_downsample"], run: erp_downsample },
+    &Case { kernels: &["erp_rotate"], run: erp_rotate },
 ];
 
 /// `erp_to_cubemap`.
@@ -74,4 +75,16 @@ fn erp_downsample(b: &Bench) -> Result<Vec<BenchResult>> {
     let (dw, dh) = erp_downsample::level_size(w, h);
     out.push(result("erp_downsample", format!("{w}x{h} rgba8 -> {dw}x{dh}"), g, c, (dw * dh) as f64, "Mpix/s", o));
     Ok(out)
+}
+
+/// `erp_rotate`: a two-degree tilt, as levelling turns a panorama.
+fn erp_rotate(b: &Bench) -> Result<Vec<BenchResult>> {
+    let (ctx, o) = (b.ctx, b.o);
+    let (w, h) = (b.w, b.h);
+    let erp = &b.erp;
+    let rot = DMat3::from_axis_angle(DVec3::new(1.0, 0.0, 0.3).normalize(), 2f64.to_radians());
+    let job = erp_rotate::job(ctx, erp, rot, false)?;
+    let g = time_gpu(ctx, &job, o.gpu_reps)?;
+    let c = time_cpu(o.cpu_reps, || erp_rotate::cpu(erp, rot, false).map(drop))?;
+    Ok(vec![result("erp_rotate", format!("{w}x{h} rgba8, 2deg"), g, c, (w * h) as f64, "Mpix/s", o)])
 }

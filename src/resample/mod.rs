@@ -9,6 +9,7 @@
 pub mod bench_cases;
 pub mod cubemap_to_erp;
 pub mod erp_downsample;
+pub mod erp_rotate;
 pub mod erp_to_cubemap;
 pub mod erp_to_perspective;
 pub mod lum_quads;

@@ -12,6 +12,7 @@ pub mod external;
 pub mod features;
 pub mod floor;
 pub mod homography;
+pub mod levelling;
 pub mod loops;
 pub mod mapper;
 pub mod matcher;

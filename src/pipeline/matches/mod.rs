@@ -5,10 +5,12 @@
 //! `features/`, `matches/` (one file per verified pair), `pairs_verified.txt`,
 //! `tracks.txt`, `two_view.json` (the verified relative poses, which the
 //! mapper reads), `match_report.json`, and the caches (`pair_cache/`,
-//! `feature_cache/`) that let a stopped run, or shards of one, resume.
+//! `feature_cache/`, and levelling's `level_cache/` and
+//! `pair_cache_level/`) that let a stopped run, or shards of one, resume.
 
 mod features;
 pub mod files;
+pub mod level;
 mod pairs;
 mod refine;
 pub mod report;
@@ -112,6 +114,12 @@ pub struct Options {
     /// No upright prior: for captures that were not levelled (a hand-held camera tilted freely)
     #[arg(long)]
     pub no_upright: bool,
+    /// Match the panoramas as they are, without first turning each level:
+    /// levelling matches every pair once without the upright prior, takes
+    /// each panorama's tilt from the rotations that verify, and is skipped
+    /// when every tilt is under 0.3 degrees
+    #[arg(long, conflicts_with = "no_upright")]
+    pub no_level: bool,
     /// At most this many peaks of the upright scan (yaw) become candidate poses
     #[arg(long, default_value_t = MatcherOptions::default().upright_peaks)]
     pub upright_peaks: usize,
@@ -223,8 +231,10 @@ impl Options {
         }
         if self.fresh {
             bail!(
-                "{shard} with --fresh would empty caches that other shards are writing: remove {} and {} once, before starting the shards",
+                "{shard} with --fresh would empty caches that other shards are writing: remove {}, {}, {} and {} once, before starting the shards",
                 ctx.out().join("pair_cache").display(),
+                ctx.out().join("pair_cache_level").display(),
+                ctx.out().join("level_cache").display(),
                 ctx.out().join("feature_cache").display()
             );
         }
@@ -237,7 +247,15 @@ impl Options {
     /// These options without what does not change a result: the shard,
     /// the batch size and `fresh`.
     fn result_options(&self) -> Options {
-        Options { fresh: false, shard: None, pair_batch: 1, ..self.clone() }
+        // `--no-level` decides whether the levelled pass runs, not what
+        // either pass gives.
+        Options { fresh: false, shard: None, pair_batch: 1, no_level: false, ..self.clone() }
+    }
+
+    /// Whether the stage levels the panoramas first (`level`): only for
+    /// levelled captures, matched densely, unless `--no-level`.
+    fn levels(&self) -> bool {
+        !(self.no_level || self.no_upright || self.no_dense || self.matches.is_some())
     }
 
     fn auto_pairs(&self) -> bool {
@@ -305,13 +323,13 @@ pub fn run(ctx: &Context, cap: &Capture, o: &Options) -> Result<Outcome> {
     }
     crate::io::create_dir(&out.join("matches"))?;
     crate::io::create_dir(&out.join("features"))?;
-    let (pair_matches, results, feature_counts, reused) = match &o.matches {
-        Some(dir) => (crate::sfm::external::load_dir(dir, &cap.names, size)?, vec![], vec![], Default::default()),
+    let (pair_matches, results, feature_counts, reused, levelling) = match &o.matches {
+        Some(dir) => (crate::sfm::external::load_dir(dir, &cap.names, size)?, vec![], vec![], Default::default(), None),
         None => match pairs::match_all(ctx, cap, o, size, &mut list, t0)? {
             pairs::Matched::Shard(r) => return Ok(Outcome::Shard(r)),
-            pairs::Matched::All { results, feature_counts, reused } => {
+            pairs::Matched::All { results, feature_counts, reused, levelling } => {
                 let verified = results.iter().filter(|(_, _, r)| r.is_verified()).map(|(i, j, r)| files::verified(*i, *j, r)).collect();
-                (verified, results, feature_counts, reused)
+                (verified, results, feature_counts, reused, levelling)
             }
         },
     };
@@ -320,7 +338,8 @@ pub fn run(ctx: &Context, cap: &Capture, o: &Options) -> Result<Outcome> {
     for line in crate::timing::lines(&timings) {
         log::debug!("match time: {line}");
     }
-    let inputs = report::Inputs { cap, o, size, pairs: &list, results: &results, verified: &pair_matches, truth: truth.as_ref() };
+    let inputs =
+        report::Inputs { cap, o, size, pairs: &list, results: &results, verified: &pair_matches, truth: truth.as_ref(), levelling };
     let r = Report::new(&inputs, feature_counts, reused, &stats, t0.elapsed().as_secs_f64(), timings, out)?;
     crate::io::write_atomic(&out.join("match_report.json"), serde_json::to_string_pretty(&r)?.as_bytes())?;
     // Last, so that a stopped run leaves no key for outputs it did not finish.

@@ -3,6 +3,7 @@
 //! stopped run (or a shard) resumes at the next batch.
 
 use super::features::{cache_mode, device_key, extract_all};
+use super::level::{self, LevelReport};
 use super::refine::{close_loops, second_tries, working_pair};
 use super::report::{Reused, ShardReport};
 use super::{image_identity, stem, Options};
@@ -10,6 +11,7 @@ use crate::pipeline::Context;
 use crate::raster::Raster;
 use crate::scene::capture::Capture;
 use crate::sfm::features::Features;
+use crate::sfm::levelling::Levelling;
 use crate::sfm::matcher::{self, MatcherOptions, PairInput, PairResult};
 use crate::sfm::matching::Descriptors;
 use crate::sfm::pair_cache::PairCache;
@@ -34,12 +36,15 @@ pub(super) fn list(cap: &Capture, o: &Options) -> Result<Vec<(usize, usize)>> {
 }
 
 pub(super) enum Matched {
-    All { results: Vec<Pair>, feature_counts: Vec<usize>, reused: Reused },
+    All { results: Vec<Pair>, feature_counts: Vec<usize>, reused: Reused, levelling: Option<LevelReport> },
     Shard(ShardReport),
 }
 
 /// Features, (retrieval,) every pair's matching, then the loops and the
 /// second tries; `list` becomes retrieval's pairs under `--pairs auto`.
+/// A tilted capture is matched twice, as it is and turned level
+/// (`level`), and each pair keeps its levelled matching only where that
+/// explains clearly more (`level::choose`).
 pub(super) fn match_all(
     ctx: &Context,
     cap: &Capture,
@@ -48,42 +53,115 @@ pub(super) fn match_all(
     list: &mut Vec<(usize, usize)>,
     t0: Instant,
 ) -> Result<Matched> {
-    let g = ctx.gpu()?;
     let (feats, working, features_reused) = extract_all(ctx, cap, o, size, &needed(cap, o, list))?;
     let feature_counts = feats.iter().map(|f| f.features.len()).collect();
-    let opts = o.matcher();
     if o.auto_pairs() {
         *list = retrieve(ctx, cap, o, &feats)?;
     }
-    let cache_dir = ctx.out().join("pair_cache");
-    let key = format!("{:?}\n{}", Options { pairs: None, ..o.result_options() }, device_key(g));
-    let (cache, _) = PairCache::open(&cache_dir, &key, cache_mode(ctx, o))?;
     let identities: Vec<String> = (0..cap.names.len()).map(|k| image_identity(cap, k)).collect();
-    let todo = o.shard.map_or_else(|| list.clone(), |s| s.take(list));
-    let (mut results, reused) = match_batches(ctx, cap, o, &opts, &todo, &feats, &working, &cache, &identities)?;
-    if reused > 0 {
-        log::info!(
-            "matching: {reused} of {} pairs taken from {} (matched by an earlier run; --fresh matches them again)",
-            todo.len(),
-            cache_dir.display()
-        );
+    let (lev, mut levelling) = level::estimate(ctx, cap, o, list, &feats, &working, &identities)?;
+    let mut frames = vec![];
+    if !lev.is_none() {
+        let (feats, working) = level::apply(ctx, cap, &lev, &feats, &working)?;
+        frames.push(Frame { lev: lev.clone(), feats, working, cache: "pair_cache_level", what: "matching level" });
     }
+    frames.insert(0, Frame { lev: Levelling::default(), feats, working, cache: "pair_cache", what: "matching" });
+    let todo = o.shard.map_or_else(|| list.clone(), |s| s.take(list));
+    let mut passes = vec![];
+    for f in &frames {
+        passes.push(f.match_pairs(ctx, cap, o, &todo, &identities)?);
+    }
+    let reused = passes[0].1;
     if let Some(shard) = o.shard {
         let seconds = t0.elapsed().as_secs_f64();
-        return Ok(Matched::Shard(ShardReport { shard, matched: todo.len(), pairs: list.len(), reused, cache: cache_dir, seconds }));
+        let cache = ctx.out().join(frames[0].cache);
+        return Ok(Matched::Shard(ShardReport { shard, matched: todo.len(), pairs: list.len(), reused, cache, seconds }));
     }
-    if let Some(d) = &opts.dense {
-        crate::timing::time("loops", || close_loops(g, cap, &mut results, &working, d, &opts, size))?;
+    let mut results = vec![];
+    for (f, (r, _, cache)) in frames.iter().zip(passes) {
+        results.push(f.refine(ctx, cap, o, r, &cache, &identities, size)?);
     }
-    crate::timing::time("second_try", || second_tries(g, cap, &mut results, &working, &opts, &cache, &identities, size.0))?;
-    Ok(Matched::All { results, feature_counts, reused: Reused { features: features_reused, pairs: reused } })
+    let results = match (results.pop(), results.pop()) {
+        (Some(levelled), Some(raw)) => level::choose(raw, levelled, levelling.as_mut(), size.0, o.full_parallax_deg),
+        (Some(only), None) => only,
+        _ => unreachable!("the panoramas as they are are always matched"),
+    };
+    Ok(Matched::All { results, feature_counts, reused: Reused { features: features_reused, pairs: reused }, levelling })
+}
+
+/// The panoramas in one frame, as they are or turned level, and where
+/// their pairs' matchings are cached.
+struct Frame {
+    lev: Levelling,
+    feats: Vec<Features>,
+    working: Vec<Option<Raster>>,
+    cache: &'static str,
+    what: &'static str,
+}
+
+impl Frame {
+    /// Every pair of `todo` matched in this frame (from the cache where it
+    /// holds them), how many came from the cache, and the cache.
+    fn match_pairs(
+        &self,
+        ctx: &Context,
+        cap: &Capture,
+        o: &Options,
+        todo: &[(usize, usize)],
+        identities: &[String],
+    ) -> Result<(Vec<Pair>, usize, PairCache)> {
+        let cache_dir = ctx.out().join(self.cache);
+        let key = format!("{:?}\n{}", Options { pairs: None, ..o.result_options() }, device_key(ctx.gpu()?));
+        let (cache, _) = PairCache::open(&cache_dir, &key, cache_mode(ctx, o))?;
+        let ids = self.identities(identities);
+        let (results, reused) = match_batches(ctx, cap, o, &o.matcher(), todo, &self.feats, &self.working, &cache, &ids, self.what)?;
+        if reused > 0 {
+            log::info!(
+                "{}: {reused} of {} pairs taken from {} (matched by an earlier run; --fresh matches them again)",
+                self.what,
+                todo.len(),
+                cache_dir.display()
+            );
+        }
+        Ok((results, reused, cache))
+    }
+
+    /// What a cache entry of each image depends on in this frame.
+    fn identities(&self, identities: &[String]) -> Vec<String> {
+        identities.iter().enumerate().map(|(k, id)| format!("{id}{}", self.lev.identity(k))).collect()
+    }
+
+    /// The loops and the second tries of this frame's `results`, then the
+    /// results in the panoramas' own frames.
+    #[allow(clippy::too_many_arguments)]
+    fn refine(
+        &self,
+        ctx: &Context,
+        cap: &Capture,
+        o: &Options,
+        mut results: Vec<Pair>,
+        cache: &PairCache,
+        identities: &[String],
+        size: (u32, u32),
+    ) -> Result<Vec<Pair>> {
+        let (g, opts) = (ctx.gpu()?, o.matcher());
+        if let Some(d) = &opts.dense {
+            crate::timing::time("loops", || close_loops(g, cap, &mut results, &self.working, d, &opts, size))?;
+        }
+        let ids = self.identities(identities);
+        crate::timing::time("second_try", || second_tries(g, cap, &mut results, &self.working, &opts, cache, &ids, size.0))?;
+        for (i, j, r) in &mut results {
+            self.lev.unlevel(*i, *j, r, size.0);
+        }
+        Ok(results)
+    }
 }
 
 /// The images whose features are needed: a shard of known pairs needs
-/// only its own; retrieval needs all.
+/// only its own; retrieval and levelling (which matches every pair) need all.
 fn needed(cap: &Capture, o: &Options, list: &[(usize, usize)]) -> Vec<bool> {
     match o.shard {
-        Some(s) if !o.auto_pairs() => {
+        Some(s) if !o.auto_pairs() && !o.levels() => {
             let mut n = vec![false; cap.names.len()];
             for (i, j) in s.take(list) {
                 (n[i], n[j]) = (true, true);
@@ -113,8 +191,9 @@ fn retrieve(ctx: &Context, cap: &Capture, o: &Options, feats: &[Features]) -> Re
 
 /// Every pair of `todo`, from the cache or matched in batches of
 /// `--pair-batch`, in the order of `todo`; and how many came from the cache.
+/// `what` names the pass on the progress bar.
 #[allow(clippy::too_many_arguments)]
-fn match_batches(
+pub(super) fn match_batches(
     ctx: &Context,
     cap: &Capture,
     o: &Options,
@@ -124,9 +203,10 @@ fn match_batches(
     working: &[Option<Raster>],
     cache: &PairCache,
     identities: &[String],
+    what: &str,
 ) -> Result<(Vec<Pair>, usize)> {
     let g = ctx.gpu()?;
-    let bar = ctx.bar(todo.len(), "matching [{bar:30}] {pos}/{len} {msg}");
+    let bar = ctx.bar(todo.len(), &format!("{what} [{{bar:30}}] {{pos}}/{{len}} {{msg}}"));
     let ids = |i: usize, j: usize| [identities[i].clone(), identities[j].clone()];
     let mut slots: Vec<Option<PairResult>> = vec![None; todo.len()];
     let (mut batch, mut reused) = (vec![], 0);

@@ -2,6 +2,7 @@
 //! capture has ground truth) every pair's matches and poses scored.
 
 use super::files::PoseRecord;
+use super::level::LevelReport;
 use super::pairs::Pair;
 use super::{stem, Options};
 use crate::eval::matches::{covisibility, quartiles, MatchScore, PairTruth};
@@ -38,6 +39,9 @@ pub struct Report {
     /// Sub-stages by wall time; nested ones overlap (`dense` holds `dense.round_0`).
     pub timings: Table,
     pub gt: Option<TruthScores>,
+    /// Each panorama's tilt, from a matching without the upright prior
+    /// (none under `--no-level`, `--no-upright`, `--no-dense`, or imported matches).
+    pub levelling: Option<LevelReport>,
     #[serde(skip)]
     pub output: PathBuf,
 }
@@ -198,6 +202,7 @@ pub(super) struct Inputs<'a> {
     pub results: &'a [Pair],
     pub verified: &'a [PairMatches],
     pub truth: Option<&'a Truth>,
+    pub levelling: Option<LevelReport>,
 }
 
 impl Report {
@@ -230,6 +235,7 @@ impl Report {
             seconds,
             timings,
             gt: x.truth.map(|tr| truth_scores(x, tr)),
+            levelling: x.levelling.clone(),
             output: out.to_path_buf(),
         })
     }

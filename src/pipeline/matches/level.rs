@@ -1,0 +1,231 @@
+//! Levelling before the upright matcher. A panorama levelled to within a
+//! degree or two is not level enough for the upright machinery (the yaw
+//! scan, the upright twins, the dense refits that turn about the vertical
+//! only): on a photoreal home with 1 to 2 degrees of tilt, the median pose
+//! error of its verified pairs went from 0.5 degrees untilted to 4.5. So
+//! every pair is first matched without the upright prior; the rotations of
+//! the pairs that verify give each panorama's down (`sfm::levelling`); and
+//! the upright matcher then runs on panoramas turned level, its results
+//! turned back into the panoramas' own frames.
+
+use super::features::{cache_mode, device_key};
+use super::pairs::match_batches;
+use super::pairs::Pair;
+use super::Options;
+use crate::pipeline::Context;
+use crate::raster::Raster;
+use crate::scene::capture::Capture;
+use crate::sfm::features::Features;
+use crate::sfm::levelling::{self, Constraint, Levelling};
+use crate::sfm::matcher::PairResult;
+use crate::sfm::pair_cache::PairCache;
+use anyhow::Result;
+use serde::Serialize;
+
+/// A capture whose every tilt is below this is matched as it is, degrees:
+/// the dense matcher's half-degree threshold does not see it.
+pub const MIN_TILT_DEG: f64 = 0.3;
+/// A pair keeps its matching turned level only with this multiple of the
+/// support it has as it is. On the level `tiny`, wrongly levelled (free
+/// fits 1 to 2 degrees off) pairs won by 3 to 11%; on the tilted `h3501`
+/// rightly levelled ones won by 25 to 115%, and the pairs of its sparsely
+/// linked rooms, whose levelling rests on one pair each, by -5 to 7%.
+pub const MARGIN: f64 = 1.15;
+/// A pair verified as it is keeps that pose unless its levelled one is
+/// within this of it, degrees (`Pose::relative_pose_difference_deg`): on
+/// the development set levelling moved tilted pairs by up to 34 degrees,
+/// all towards the truth (36.1 to 2.7 degrees off), while on the level
+/// `apartment` a wrongly levelled room pair traded its true pose (0.3
+/// degrees off) for the half-turn mirror (179.5) on 1.15 times its support.
+pub const AGREE_DEG: f64 = 45.0;
+/// A verified pair whose rotation turns the vertical further than this is
+/// not trusted for levelling, degrees: two panoramas levelled to within 2
+/// degrees each turn it by 4 at most; more is a wrong pose.
+pub const MAX_PAIR_TILT_DEG: f64 = 6.0;
+
+/// What levelling found, for the report.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct LevelReport {
+    /// Verified pairs of the free pass whose rotations gave the downs.
+    pub pairs: usize,
+    /// Each panorama's down and tilt, in the capture's order.
+    pub images: Vec<LevelledImage>,
+    /// Whether the panoramas were matched turned level too.
+    pub levelled: bool,
+    /// Pairs that kept the matching turned level (the others kept the one as they are).
+    pub pairs_levelled: usize,
+    pub seconds: f64,
+}
+
+/// One panorama's levelling.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct LevelledImage {
+    pub name: String,
+    /// Its down in its own frame (+y when the capture was matched as it is).
+    pub down: [f64; 3],
+    /// Degrees (0 when the capture was matched as it is).
+    pub tilt_deg: f64,
+}
+
+/// Each panorama's levelling, from a free (not upright) matching of
+/// `list`; none under `--no-level`, `--no-upright` or `--no-dense`.
+pub(super) fn estimate(
+    ctx: &Context,
+    cap: &Capture,
+    o: &Options,
+    list: &[(usize, usize)],
+    feats: &[Features],
+    working: &[Option<Raster>],
+    identities: &[String],
+) -> Result<(Levelling, Option<LevelReport>)> {
+    if !o.levels() {
+        return Ok((Levelling::default(), None));
+    }
+    let t0 = std::time::Instant::now();
+    let _span = crate::timing::span("levelling");
+    // The run's own features (upright descriptors or not), matched without the upright prior.
+    let free = Options { no_upright: true, max_tilt_deg: Options::default().max_tilt_deg, ..o.clone() };
+    let mut opts = free.matcher();
+    opts.thin = None;
+    let key = format!("levelling\n{:?}\n{}", Options { pairs: None, ..free.result_options() }, device_key(ctx.gpu()?));
+    let (cache, _) = PairCache::open(&ctx.out().join("level_cache"), &key, cache_mode(ctx, o))?;
+    let (results, _) = match_batches(ctx, cap, o, &opts, list, feats, working, &cache, identities, "levelling")?;
+    let pairs: Vec<Constraint> = results
+        .iter()
+        .filter_map(|(a, b, r)| Some((*a, *b, r.pose?, r)))
+        .filter(|(_, _, pose, _)| pose.tilt().to_degrees() <= MAX_PAIR_TILT_DEG)
+        .map(|(a, b, rel, r)| Constraint { a, b, rel, weight: r.dense.len().max(1) as f64 })
+        .collect();
+    let downs = levelling::downs(cap.names.len(), &pairs);
+    let lev = Levelling::from_downs(&downs, MIN_TILT_DEG);
+    let images = (0..cap.names.len())
+        .map(|i| LevelledImage {
+            name: cap.names[i].clone(),
+            down: (lev.turn(i).transpose() * glam::DVec3::Y).to_array(),
+            tilt_deg: lev.tilt_deg(i),
+        })
+        .collect();
+    let report = LevelReport {
+        pairs: pairs.len(),
+        levelled: !lev.is_none(),
+        pairs_levelled: 0,
+        images,
+        seconds: t0.elapsed().as_secs_f64(),
+    };
+    log_tilts(&report);
+    Ok((lev, Some(report)))
+}
+
+fn log_tilts(r: &LevelReport) {
+    if !r.levelled {
+        log::info!("levelling: every panorama within {MIN_TILT_DEG} degrees of level (from {} pairs); matched as it is", r.pairs);
+        return;
+    }
+    let mut t: Vec<f64> = r.images.iter().map(|i| i.tilt_deg).collect();
+    t.sort_by(f64::total_cmp);
+    let median = t.get(t.len() / 2).copied().unwrap_or(0.0);
+    let max = t.last().copied().unwrap_or(0.0);
+    log::info!("levelling: tilts median {median:.2}, max {max:.2} degrees, from {} pairs; matching turned level too", r.pairs);
+}
+
+/// The features and working panoramas turned level.
+pub(super) fn apply(
+    ctx: &Context,
+    cap: &Capture,
+    lev: &Levelling,
+    feats: &[Features],
+    working: &[Option<Raster>],
+) -> Result<(Vec<Features>, Vec<Option<Raster>>)> {
+    let g = ctx.gpu()?;
+    let feats = feats.iter().enumerate().map(|(i, f)| lev.features(i, f)).collect();
+    let working = working
+        .iter()
+        .enumerate()
+        .map(|(i, w)| {
+            w.as_ref().map(|w| crate::resample::erp_rotate::gpu(g, w, lev.turn(i).transpose(), cap.masks[i].is_some())).transpose()
+        })
+        .collect::<Result<_>>()?;
+    Ok((feats, working))
+}
+
+/// Each pair's matching as the panoramas are (`raw`) or turned level
+/// (`levelled`, in the panoramas' frames again): the levelled one where it
+/// verified with `MARGIN` times the other's dense support and a pose
+/// within `AGREE_DEG` of it, or the other did not verify. The free pass
+/// fits a pair's rotation a degree or two off now and then, and a
+/// panorama levelled by it has to lose to its matching as it is.
+pub(super) fn choose(raw: Vec<Pair>, levelled: Vec<Pair>, report: Option<&mut LevelReport>, width: u32, full_parallax_deg: f64) -> Vec<Pair> {
+    let mut taken = 0;
+    let out = raw
+        .into_iter()
+        .zip(levelled)
+        .map(|(r, l)| {
+            debug_assert_eq!((r.0, r.1), (l.0, l.1));
+            let (sr, sl) = (support(&r.2, width, full_parallax_deg), support(&l.2, width, full_parallax_deg));
+            log::debug!("levelling: pair {} {}: support {sr:.1} as it is, {sl:.1} turned level", r.0, r.1);
+            let agree = match (r.2.pose, l.2.pose) {
+                (Some(a), Some(b)) => a.relative_pose_difference_deg(&b) <= AGREE_DEG,
+                _ => true,
+            };
+            if sl >= 0.0 && (sr < 0.0 || (sl > MARGIN * sr && agree)) {
+                taken += 1;
+                l
+            } else {
+                r
+            }
+        })
+        .collect();
+    if let Some(rep) = report {
+        rep.pairs_levelled = taken;
+    }
+    log::info!("levelling: {taken} pairs kept their matching turned level");
+    out
+}
+
+/// A verified pair's dense matches counted by parallax under its pose, as
+/// candidates compete (`MatcherOptions::full_parallax_deg`), from its
+/// final matches whichever step chose them; -1 for a pair that did not
+/// verify. `width` is the feature images'.
+fn support(r: &PairResult, width: u32, full_parallax_deg: f64) -> f64 {
+    let Some(pose) = r.pose else { return -1.0 };
+    let erp = crate::scene::camera::Erp::new(width, width / 2);
+    let bearing = |p: [f32; 2]| erp.pixel_to_bearing(p[0] as f64, p[1] as f64);
+    r.dense.iter().map(|m| crate::sfm::dense::parallax_weight(&pose, bearing(m.a), bearing(m.b), full_parallax_deg)).sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::camera::Pose;
+    use crate::scene::matches::PixelMatch;
+
+    /// A pair verified on `n` dense matches, or not verified (`None`).
+    fn result(n: Option<usize>) -> PairResult {
+        let m = PixelMatch { a: [0.0; 2], b: [0.0; 2], confidence: 1.0 };
+        PairResult { pose: n.map(|_| Pose::IDENTITY), dense: vec![m; n.unwrap_or(0)], ..Default::default() }
+    }
+
+    /// `result(Some(n))` with its pose turned half a turn about the vertical: a mirror pose.
+    fn mirrored(n: usize) -> PairResult {
+        let half = glam::DMat3::from_rotation_y(std::f64::consts::PI);
+        PairResult { pose: Some(Pose::new(half, glam::DVec3::Z)), ..result(Some(n)) }
+    }
+
+    #[test]
+    fn a_pair_keeps_its_levelled_matching_only_by_a_clear_margin() {
+        let raw = vec![(0, 1, result(Some(100))), (0, 2, result(Some(100))), (1, 2, result(None)), (1, 3, result(Some(50))), (2, 3, result(Some(40)))];
+        let levelled =
+            vec![(0, 1, result(Some(110))), (0, 2, result(Some(120))), (1, 2, result(Some(30))), (1, 3, result(None)), (2, 3, mirrored(90))];
+        let mut report = LevelReport::default();
+        // Parallax 0: every match counts as one.
+        let out = choose(raw, levelled, Some(&mut report), 64, 0.0);
+        let kept: Vec<usize> = out.iter().map(|(_, _, r)| r.dense.len()).collect();
+        // 110 is within the margin of 100; 120 is past it; a pair verified
+        // only turned level keeps that; one verified only as it is, that;
+        // a levelled mirror of a verified pose does not replace it, however
+        // well supported.
+        assert_eq!(kept, [100, 120, 30, 50, 40]);
+        assert_eq!(report.pairs_levelled, 2);
+        assert_eq!(out.iter().map(|p| (p.0, p.1)).collect::<Vec<_>>(), [(0, 1), (0, 2), (1, 2), (1, 3), (2, 3)]);
+    }
+}
