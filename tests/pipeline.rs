@@ -719,7 +719,7 @@ fn a_tilted_capture_is_levelled_before_the_upright_matcher_and_its_poses_come_ba
     let downs: Vec<[f64; 3]> = lev.images.iter().map(|i| i.down).collect();
     let (before, after) = relative_tilts(&cap, &downs);
     assert!(before[0] > 1.0 && after[2] < 0.3, "relative tilts {before:.2?} -> {after:.2?} degrees: {lev:?}");
-    assert!(lev.pairs_levelled >= 1, "{lev:?}");
+    assert!(lev.stands && lev.pairs_levelled >= 1, "{lev:?}");
     // The poses come back in the panoramas' own (tilted) frames: they score
     // against the tilted ground truth, the levelled ones well within the
     // tilts (turned back the wrong way they would be 2 to 3 degrees off).

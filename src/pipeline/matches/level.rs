@@ -38,6 +38,10 @@ pub const MARGIN: f64 = 1.15;
 /// `apartment` a wrongly levelled room pair traded its true pose (0.3
 /// degrees off) for the half-turn mirror (179.5) on 1.15 times its support.
 pub const AGREE_DEG: f64 = 45.0;
+/// A capture's levelling stands when at least this share of its pairs
+/// verified both ways is clearly better turned level: 11 of 14 on the
+/// tilted `h3501`, none of `tiny`'s 8 and `apartment`'s 31.
+pub const CONFIRM_SHARE: f64 = 0.5;
 /// A verified pair whose rotation turns the vertical further than this is
 /// not trusted for levelling, degrees: two panoramas levelled to within 2
 /// degrees each turn it by 4 at most; more is a wrong pose.
@@ -52,6 +56,9 @@ pub struct LevelReport {
     pub images: Vec<LevelledImage>,
     /// Whether the panoramas were matched turned level too.
     pub levelled: bool,
+    /// Whether the levelled matching was clearly better for enough pairs
+    /// (`CONFIRM_SHARE`) to stand; when not, every pair keeps its matching as it is.
+    pub stands: bool,
     /// Pairs that kept the matching turned level (the others kept the one as they are).
     pub pairs_levelled: usize,
     pub seconds: f64,
@@ -108,6 +115,7 @@ pub(super) fn estimate(
     let report = LevelReport {
         pairs: pairs.len(),
         levelled: !lev.is_none(),
+        stands: false,
         pairs_levelled: 0,
         images,
         seconds: t0.elapsed().as_secs_f64(),
@@ -149,25 +157,45 @@ pub(super) fn apply(
 }
 
 /// Each pair's matching as the panoramas are (`raw`) or turned level
-/// (`levelled`, in the panoramas' frames again): the levelled one where it
-/// verified with `MARGIN` times the other's dense support and a pose
-/// within `AGREE_DEG` of it, or the other did not verify. The free pass
-/// fits a pair's rotation a degree or two off now and then, and a
-/// panorama levelled by it has to lose to its matching as it is.
-pub(super) fn choose(raw: Vec<Pair>, levelled: Vec<Pair>, report: Option<&mut LevelReport>, width: u32, full_parallax_deg: f64) -> Vec<Pair> {
+/// (`levelled`, in the panoramas' frames again).
+///
+/// First the capture: levelling stands only when, of the pairs verified
+/// both ways, at least `CONFIRM_SHARE` are clearly better turned level
+/// (`better`); otherwise every pair keeps its matching as it is. On a
+/// level capture the free pass's errors (a degree or two now and then)
+/// level panoramas wrongly, and there the upright matcher verified corridor
+/// pairs in their half-turn mirror that it had rejected as they are: 10 of
+/// `office`'s 13 pairs verified only turned level were flips.
+///
+/// Then each pair of a capture whose levelling stands: the levelled
+/// matching where it is `better`, or where only it verified.
+pub(super) fn choose(
+    raw: Vec<Pair>,
+    levelled: Vec<Pair>,
+    report: Option<&mut LevelReport>,
+    width: u32,
+    full_parallax_deg: f64,
+) -> Vec<Pair> {
+    let verdicts: Vec<Verdict> = raw
+        .iter()
+        .zip(&levelled)
+        .map(|(r, l)| {
+            debug_assert_eq!((r.0, r.1), (l.0, l.1));
+            let v = verdict(&r.2, &l.2, width, full_parallax_deg);
+            log::debug!("levelling: pair {} {}: {v:?}", r.0, r.1);
+            v
+        })
+        .collect();
+    let both = verdicts.iter().filter(|v| matches!(v, Verdict::Better | Verdict::NotBetter)).count();
+    let better = verdicts.iter().filter(|v| matches!(v, Verdict::Better)).count();
+    let stands = both > 0 && better as f64 >= CONFIRM_SHARE * both as f64;
     let mut taken = 0;
     let out = raw
         .into_iter()
         .zip(levelled)
-        .map(|(r, l)| {
-            debug_assert_eq!((r.0, r.1), (l.0, l.1));
-            let (sr, sl) = (support(&r.2, width, full_parallax_deg), support(&l.2, width, full_parallax_deg));
-            log::debug!("levelling: pair {} {}: support {sr:.1} as it is, {sl:.1} turned level", r.0, r.1);
-            let agree = match (r.2.pose, l.2.pose) {
-                (Some(a), Some(b)) => a.relative_pose_difference_deg(&b) <= AGREE_DEG,
-                _ => true,
-            };
-            if sl >= 0.0 && (sr < 0.0 || (sl > MARGIN * sr && agree)) {
+        .zip(&verdicts)
+        .map(|((r, l), v)| {
+            if stands && matches!(v, Verdict::Better | Verdict::OnlyLevelled) {
                 taken += 1;
                 l
             } else {
@@ -176,10 +204,41 @@ pub(super) fn choose(raw: Vec<Pair>, levelled: Vec<Pair>, report: Option<&mut Le
         })
         .collect();
     if let Some(rep) = report {
-        rep.pairs_levelled = taken;
+        (rep.pairs_levelled, rep.stands) = (taken, stands);
     }
-    log::info!("levelling: {taken} pairs kept their matching turned level");
+    if stands {
+        log::info!(
+            "levelling: {better} of {both} pairs verified both ways match clearly better turned level; {taken} pairs keep that matching"
+        );
+    } else {
+        log::info!(
+            "levelling: only {better} of {both} pairs verified both ways match clearly better turned level; the capture is taken as level"
+        );
+    }
     out
+}
+
+/// How a pair's two matchings compare.
+#[derive(Clone, Copy, Debug)]
+enum Verdict {
+    /// Verified both ways; turned level with `MARGIN` times the support
+    /// and a pose within `AGREE_DEG`.
+    Better,
+    /// Verified both ways, and not `Better`.
+    NotBetter,
+    OnlyLevelled,
+    /// Verified only as it is, or neither way.
+    NotLevelled,
+}
+
+fn verdict(raw: &PairResult, levelled: &PairResult, width: u32, full_parallax_deg: f64) -> Verdict {
+    let (sr, sl) = (support(raw, width, full_parallax_deg), support(levelled, width, full_parallax_deg));
+    match (raw.pose, levelled.pose) {
+        (Some(a), Some(b)) if sl > MARGIN * sr && a.relative_pose_difference_deg(&b) <= AGREE_DEG => Verdict::Better,
+        (Some(_), Some(_)) => Verdict::NotBetter,
+        (None, Some(_)) => Verdict::OnlyLevelled,
+        _ => Verdict::NotLevelled,
+    }
 }
 
 /// A verified pair's dense matches counted by parallax under its pose, as
@@ -212,20 +271,43 @@ mod tests {
     }
 
     #[test]
-    fn a_pair_keeps_its_levelled_matching_only_by_a_clear_margin() {
-        let raw = vec![(0, 1, result(Some(100))), (0, 2, result(Some(100))), (1, 2, result(None)), (1, 3, result(Some(50))), (2, 3, result(Some(40)))];
-        let levelled =
-            vec![(0, 1, result(Some(110))), (0, 2, result(Some(120))), (1, 2, result(Some(30))), (1, 3, result(None)), (2, 3, mirrored(90))];
+    fn levelling_stands_only_when_enough_pairs_match_clearly_better_and_then_each_pair_chooses() {
+        let raw = vec![
+            (0, 1, result(Some(100))),
+            (0, 2, result(Some(100))),
+            (0, 3, result(Some(100))),
+            (1, 2, result(None)),
+            (1, 3, result(Some(50))),
+            (2, 3, result(Some(40))),
+        ];
+        let levelled = vec![
+            (0, 1, result(Some(110))),
+            (0, 2, result(Some(120))),
+            (0, 3, result(Some(130))),
+            (1, 2, result(Some(30))),
+            (1, 3, result(None)),
+            (2, 3, mirrored(90)),
+        ];
         let mut report = LevelReport::default();
         // Parallax 0: every match counts as one.
-        let out = choose(raw, levelled, Some(&mut report), 64, 0.0);
+        let out = choose(raw.clone(), levelled.clone(), Some(&mut report), 64, 0.0);
         let kept: Vec<usize> = out.iter().map(|(_, _, r)| r.dense.len()).collect();
-        // 110 is within the margin of 100; 120 is past it; a pair verified
-        // only turned level keeps that; one verified only as it is, that;
-        // a levelled mirror of a verified pose does not replace it, however
-        // well supported.
-        assert_eq!(kept, [100, 120, 30, 50, 40]);
-        assert_eq!(report.pairs_levelled, 2);
-        assert_eq!(out.iter().map(|p| (p.0, p.1)).collect::<Vec<_>>(), [(0, 1), (0, 2), (1, 2), (1, 3), (2, 3)]);
+        // Of the 4 pairs verified both ways, 2 are clearly better turned
+        // level (120 and 130 against 100): the levelling stands. 110 is
+        // within the margin of 100; a pair verified only turned level keeps
+        // that; one verified only as it is, that; a levelled mirror of a
+        // verified pose does not replace it, however well supported.
+        assert_eq!(kept, [100, 120, 130, 30, 50, 40]);
+        assert!(report.stands);
+        assert_eq!(report.pairs_levelled, 3);
+        assert_eq!(out.iter().map(|p| (p.0, p.1)).collect::<Vec<_>>(), [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]);
+        // With 1 of 4 clearly better it does not, and every pair keeps its
+        // matching as it is, the one verified only turned level too.
+        let mut fewer = levelled;
+        fewer[2] = (0, 3, result(Some(100)));
+        let out = choose(raw, fewer, Some(&mut report), 64, 0.0);
+        assert_eq!(out.iter().map(|(_, _, r)| r.dense.len()).collect::<Vec<_>>(), [100, 100, 100, 0, 50, 40]);
+        assert!(!report.stands);
+        assert_eq!(report.pairs_levelled, 0);
     }
 }
