@@ -752,19 +752,25 @@ impl DensePair {
     /// pair each surface with its twin at a similar bearing, with little
     /// parallax, where the true pose's have the baseline's.
     pub fn parallax_support(&self, width: u32, full_deg: f64) -> f64 {
-        if full_deg <= 0.0 {
-            return self.matches.len() as f64;
-        }
-        let erp = Erp::new(width, width / 2);
-        self.matches
-            .iter()
-            .map(|m| {
-                let u1 = erp.pixel_to_bearing(m.a[0] as f64, m.a[1] as f64);
-                let u2 = erp.pixel_to_bearing(m.b[0] as f64, m.b[1] as f64);
-                parallax_weight(&self.pose, u1, u2, full_deg)
-            })
-            .sum()
+        parallax_support(&self.pose, &self.matches, width, full_deg)
     }
+}
+
+/// `matches` (pixels of a `width`-wide ERP) counted by parallax under
+/// `pose`, as `DensePair::parallax_support` counts a candidate's.
+pub fn parallax_support(pose: &Pose, matches: &[PixelMatch], width: u32, full_deg: f64) -> f64 {
+    if full_deg <= 0.0 {
+        return matches.len() as f64;
+    }
+    let erp = Erp::new(width, width / 2);
+    matches
+        .iter()
+        .map(|m| {
+            let u1 = erp.pixel_to_bearing(m.a[0] as f64, m.a[1] as f64);
+            let u2 = erp.pixel_to_bearing(m.b[0] as f64, m.b[1] as f64);
+            parallax_weight(pose, u1, u2, full_deg)
+        })
+        .sum()
 }
 
 /// Working panoramas on the GPU (one layer each: those of one pair, or of

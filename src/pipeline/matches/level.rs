@@ -246,10 +246,7 @@ fn verdict(raw: &PairResult, levelled: &PairResult, width: u32, full_parallax_de
 /// final matches whichever step chose them; -1 for a pair that did not
 /// verify. `width` is the feature images'.
 fn support(r: &PairResult, width: u32, full_parallax_deg: f64) -> f64 {
-    let Some(pose) = r.pose else { return -1.0 };
-    let erp = crate::scene::camera::Erp::new(width, width / 2);
-    let bearing = |p: [f32; 2]| erp.pixel_to_bearing(p[0] as f64, p[1] as f64);
-    r.dense.iter().map(|m| crate::sfm::dense::parallax_weight(&pose, bearing(m.a), bearing(m.b), full_parallax_deg)).sum()
+    r.pose.map_or(-1.0, |pose| crate::sfm::dense::parallax_support(&pose, &r.dense, width, full_parallax_deg))
 }
 
 #[cfg(test)]
