@@ -60,32 +60,27 @@ pub(super) fn match_all(
     }
     let identities: Vec<String> = (0..cap.names.len()).map(|k| image_identity(cap, k)).collect();
     let (lev, mut levelling) = level::estimate(ctx, cap, o, list, &feats, &working, &identities)?;
-    let mut frames = vec![];
-    if !lev.is_none() {
-        let (feats, working) = level::apply(ctx, cap, &lev, &feats, &working)?;
-        frames.push(Frame { lev: lev.clone(), feats, working, cache: "pair_cache_level", what: "matching level" });
-    }
-    frames.insert(0, Frame { lev: Levelling::default(), feats, working, cache: "pair_cache", what: "matching" });
+    let levelled = match lev.is_none() {
+        true => None,
+        false => {
+            let (feats, working) = level::apply(ctx, cap, &lev, &feats, &working)?;
+            Some(Frame { lev, feats, working, cache: "pair_cache_level", what: "matching level" })
+        }
+    };
+    let raw = Frame { lev: Levelling::default(), feats, working, cache: "pair_cache", what: "matching" };
     let todo = o.shard.map_or_else(|| list.clone(), |s| s.take(list));
-    let mut passes = vec![];
-    for f in &frames {
-        passes.push(f.match_pairs(ctx, cap, o, &todo, &identities)?);
-    }
-    let reused = passes[0].1;
+    let (raw_pairs, reused, raw_cache) = raw.match_pairs(ctx, cap, o, &todo, &identities)?;
+    let levelled_pairs = levelled.as_ref().map(|f| f.match_pairs(ctx, cap, o, &todo, &identities)).transpose()?;
     if let Some(shard) = o.shard {
         let seconds = t0.elapsed().as_secs_f64();
-        let cache = ctx.out().join(frames[0].cache);
+        let cache = ctx.out().join(raw.cache);
         return Ok(Matched::Shard(ShardReport { shard, matched: todo.len(), pairs: list.len(), reused, cache, seconds }));
     }
-    let mut results = vec![];
-    for (f, (r, _, cache)) in frames.iter().zip(passes) {
-        results.push(f.refine(ctx, cap, o, r, &cache, &identities, size)?);
+    let mut results = raw.refine(ctx, cap, o, raw_pairs, &raw_cache, &identities, size)?;
+    if let (Some(f), Some((pairs, _, cache))) = (&levelled, levelled_pairs) {
+        let turned = f.refine(ctx, cap, o, pairs, &cache, &identities, size)?;
+        results = level::choose(results, turned, levelling.as_mut(), size.0, o.full_parallax_deg);
     }
-    let results = match (results.pop(), results.pop()) {
-        (Some(levelled), Some(raw)) => level::choose(raw, levelled, levelling.as_mut(), size.0, o.full_parallax_deg),
-        (Some(only), None) => only,
-        _ => unreachable!("the panoramas as they are are always matched"),
-    };
     Ok(Matched::All { results, feature_counts, reused: Reused { features: features_reused, pairs: reused }, levelling })
 }
 
