@@ -345,3 +345,30 @@ fn a_batch_of_refinements_equals_each_alone() {
     let empty: Vec<Job<(DVec3, DVec3)>> = poses.iter().map(|&(rel, layers)| Job { rel, layers, items: &[][..] }).collect();
     assert!(dense::refine_batch(&ctx, &img, (192, 96), &empty, &r).unwrap().iter().all(|v| v.is_empty()));
 }
+
+/// The pose search (`im360::sfm::pose_search`, batches of the sweep over a
+/// grid of upright poses) finds the pose of two level panoramas of the
+/// textured room with no sparse matches: its best peak within 3 degrees of
+/// the truth, also when the truth's yaw lies across the grid's seam (358
+/// degrees) and its azimuth between grid steps.
+#[test]
+fn the_pose_search_finds_an_upright_pair_from_the_sweeps_alone() {
+    use im360::sfm::pose_search::{self, SearchOptions};
+    let ctx = ctx();
+    let o = SearchOptions { coarse_step_deg: 10.0, peaks: 3, ..Default::default() };
+    let d = dense::DenseOptions::default();
+    for yaw_deg in [358.0f64, 121.0] {
+        let (ca, cb) = (DVec3::new(0.3, 0.1, -0.4), DVec3::new(-1.1, 0.1, 1.3));
+        let pa = Pose::from_center(DMat3::IDENTITY, ca);
+        let pb = Pose::from_center(DMat3::from_rotation_y(yaw_deg.to_radians()), cb);
+        let (a, _) = textured_box_erp(256, &pa);
+        let (b, _) = textured_box_erp(256, &pb);
+        let truth = im360::scene::camera::relative(&pa, &pb);
+        let found = pose_search::search(&ctx, &a, &b, &d, &o, 10.0).unwrap();
+        assert!(!found.is_empty() && found.len() <= 3, "yaw {yaw_deg}: {} peaks", found.len());
+        assert!(found.windows(2).all(|w| w[0].score >= w[1].score), "best first");
+        let err = found[0].pose.relative_pose_difference_deg(&truth);
+        assert!(err < 3.0, "yaw {yaw_deg}: the best peak is {err:.1} degrees off ({:?})", found[0]);
+        assert!(found[0].pose.tilt() < 1e-9, "hypotheses are upright");
+    }
+}

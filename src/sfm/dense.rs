@@ -813,10 +813,32 @@ impl<'a> Working<'a> {
     /// `to`'s camera from `from`'s), the left-right check back, then 2D
     /// refinement. Each job's matches `(u1 in from, refined u2 in to, ncc)`.
     fn passes(&self, jobs: &[(Pose, (u32, u32))], o: &DenseOptions) -> Result<Vec<Matches>> {
+        let consistent = self.consistent(jobs, o)?;
+        let _refine = crate::timing::span("dense.refine");
+        let refine_jobs: Vec<Job<(DVec3, DVec3)>> =
+            jobs.iter().zip(&consistent).map(|(&(rel, layers), c)| Job { rel, layers, items: c }).collect();
+        let refined = refine_batch(self.ctx, &self.img, (self.width, self.height), &refine_jobs, &RefineSettings::for_width(self.width))?;
+        Ok(consistent
+            .iter()
+            .zip(&refined)
+            .map(|(c, r)| {
+                c.iter()
+                    .zip(r)
+                    .filter(|(_, f)| f.valid == 1 && f.dir[3] >= o.min_ncc)
+                    .map(|((u1, _), f)| (*u1, f.bearing(), f.dir[3]))
+                    .collect()
+            })
+            .collect())
+    }
+
+    /// The first half of `passes`: each job's sweep winners `(u1, u2)` that
+    /// pass the NCC and margin tests and return to their query when swept
+    /// back, before 2D refinement.
+    pub fn consistent(&self, jobs: &[(Pose, (u32, u32))], o: &DenseOptions) -> Result<Vec<Vec<(DVec3, DVec3)>>> {
         let size = (self.width, self.height);
         let queries = &self.queries;
         let s = SweepSettings { stride: o.sweep_stride, ..SweepSettings::for_width(self.width) };
-        let sweep = crate::timing::span("dense.sweep");
+        let _sweep = crate::timing::span("dense.sweep");
         let fwd_jobs: Vec<Job<DVec3>> = jobs.iter().map(|&(rel, layers)| Job { rel, layers, items: queries }).collect();
         let fwd = search_batch(self.ctx, &self.img, size, &fwd_jobs, &s)?;
         let keep: Vec<Vec<usize>> = fwd
@@ -832,7 +854,7 @@ impl<'a> Working<'a> {
             jobs.iter().zip(&back_q).map(|(&(rel, (from, to)), q)| Job { rel: rel.inverse(), layers: (to, from), items: q }).collect();
         let back = search_batch(self.ctx, &self.img, size, &back_jobs, &s)?;
         let tol = o.lr_tolerance * s.sweep_step;
-        let consistent: Vec<Vec<(DVec3, DVec3)>> = keep
+        Ok(keep
             .iter()
             .zip(&back)
             .zip(&fwd)
@@ -841,22 +863,6 @@ impl<'a> Working<'a> {
                     .zip(bk)
                     .filter(|(&i, b)| b.valid == 1 && b.bearing().angle_between(queries[i]) <= tol)
                     .map(|(&i, _)| (queries[i], f[i].bearing()))
-                    .collect()
-            })
-            .collect();
-        drop(sweep);
-        let _refine = crate::timing::span("dense.refine");
-        let refine_jobs: Vec<Job<(DVec3, DVec3)>> =
-            jobs.iter().zip(&consistent).map(|(&(rel, layers), c)| Job { rel, layers, items: c }).collect();
-        let refined = refine_batch(self.ctx, &self.img, size, &refine_jobs, &RefineSettings::for_width(self.width))?;
-        Ok(consistent
-            .iter()
-            .zip(&refined)
-            .map(|(c, r)| {
-                c.iter()
-                    .zip(r)
-                    .filter(|(_, f)| f.valid == 1 && f.dir[3] >= o.min_ncc)
-                    .map(|((u1, _), f)| (*u1, f.bearing(), f.dir[3]))
                     .collect()
             })
             .collect())

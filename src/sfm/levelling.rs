@@ -1,4 +1,5 @@
-//! Each panorama's down, from the relative rotations of its pairs.
+//! Each panorama's down, from the relative rotations of its pairs and
+//! its own vertical edges (`sfm::vertical`).
 //!
 //! A levelled panorama is level only to within a degree or two (a tripod's
 //! bubble, a camera's own levelling), and two such tilts put points
@@ -9,6 +10,10 @@
 //! to one rotation of them all, which the prior `down_i ~ +y` (the camera
 //! was levelled) fixes: the mean tilt, which a common turn of every camera
 //! cannot tell from level and which leaves relative poses upright.
+//!
+//! A panorama's vertical edges (`Prior`) take the place of that prior
+//! where it has them: they fix its down whether or not its pairs do, and
+//! the free fits of wide pairs are a degree or more off.
 //!
 //! Solved by reweighted linear least squares over the 3n coordinates, a
 //! pair's weight falling with its residual (Cauchy, `SCALE_DEG`), a pair
@@ -45,12 +50,49 @@ pub struct Constraint {
     pub weight: f64,
 }
 
+/// Weight of a panorama's own vertical estimate (`sfm::vertical`) in
+/// place of the prior of level, as a share of the strongest pair's, when
+/// it rests on `VERTICAL_FULL_EDGES` edge pixels or more (less in
+/// proportion).
+pub const VERTICAL_WEIGHT: f64 = 1.0;
+/// Edge pixels at which a vertical estimate has its full weight.
+pub const VERTICAL_FULL_EDGES: f64 = 1000.0;
+
+/// What each panorama's down is pulled towards when its pairs do not fix
+/// it: its own vertical edges' down, or level.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Prior {
+    pub down: DVec3,
+    /// Share of the strongest pair's weight.
+    pub share: f64,
+}
+
+impl Prior {
+    /// Level, at `PRIOR_WEIGHT`.
+    pub const LEVEL: Prior = Prior { down: DVec3::Y, share: PRIOR_WEIGHT };
+
+    /// A vertical estimate's prior, weighted by its edge pixels; level without one.
+    pub fn from_vertical(v: Option<&crate::sfm::vertical::Vertical>) -> Self {
+        match v {
+            Some(v) => {
+                Prior { down: v.down, share: (VERTICAL_WEIGHT * v.edges as f64 / VERTICAL_FULL_EDGES).clamp(PRIOR_WEIGHT, VERTICAL_WEIGHT) }
+            }
+            None => Prior::LEVEL,
+        }
+    }
+}
+
 /// Every panorama's down in its own frame (+y when nothing constrains it).
 pub fn downs(n: usize, pairs: &[Constraint]) -> Vec<DVec3> {
-    let mut down = vec![DVec3::Y; n];
+    downs_with(&vec![Prior::LEVEL; n], pairs)
+}
+
+/// Every panorama's down in its own frame, each pulled towards its `priors` entry.
+pub fn downs_with(priors: &[Prior], pairs: &[Constraint]) -> Vec<DVec3> {
+    let mut down: Vec<DVec3> = priors.iter().map(|p| p.down).collect();
     let mut weights: Vec<f64> = pairs.iter().map(|p| p.weight).collect();
     for _ in 0..6 {
-        down = solve(n, pairs, &weights);
+        down = solve(priors, pairs, &weights);
         for (w, p) in weights.iter_mut().zip(pairs) {
             let r = residual_deg(p, &down);
             *w = if r > MAX_RESIDUAL_DEG { 0.0 } else { p.weight / (1.0 + (r / SCALE_DEG).powi(2)) };
@@ -76,19 +118,21 @@ pub fn level_from_camera(down: DVec3) -> DMat3 {
     DMat3::from_axis_angle(axis / s, s.atan2(down.dot(DVec3::Y)))
 }
 
-/// The weighted normal equations of `sum w |d_b - R d_a|^2 + prior sum |d_i - y|^2`,
+/// The weighted normal equations of `sum w |d_b - R d_a|^2 + sum_i w_i |d_i - prior_i|^2`,
 /// solved by Cholesky (the prior makes them positive definite).
-fn solve(n: usize, pairs: &[Constraint], weights: &[f64]) -> Vec<DVec3> {
+fn solve(priors: &[Prior], pairs: &[Constraint], weights: &[f64]) -> Vec<DVec3> {
     use faer::prelude::*;
+    let n = priors.len();
     let m = 3 * n;
     let mut a = faer::Mat::<f64>::zeros(m, m);
     let mut b = faer::Mat::<f64>::zeros(m, 1);
-    let prior = PRIOR_WEIGHT * pairs.iter().map(|p| p.weight).fold(0.0, f64::max).max(1.0);
-    for i in 0..m {
-        a[(i, i)] += prior;
-    }
-    for i in 0..n {
-        b[(3 * i + 1, 0)] += prior;
+    let strongest = pairs.iter().map(|p| p.weight).fold(0.0, f64::max).max(1.0);
+    for (i, p) in priors.iter().enumerate() {
+        let w = p.share * strongest;
+        for k in 0..3 {
+            a[(3 * i + k, 3 * i + k)] += w;
+            b[(3 * i + k, 0)] += w * p.down.to_array()[k];
+        }
     }
     for (p, &w) in pairs.iter().zip(weights) {
         if w <= 0.0 || p.a == p.b {
@@ -235,6 +279,32 @@ mod tests {
             }
         }
         (cams, pairs)
+    }
+
+    #[test]
+    fn vertical_priors_fix_the_common_turn_and_a_panorama_without_pairs() {
+        // The true downs (cams * +y): every panorama has a vertical estimate
+        // 0.1 degrees off its own, and panorama 12 has no pairs at all.
+        let (cams, pairs) = capture(13, 3);
+        let pairs: Vec<Constraint> = pairs.into_iter().filter(|p| p.a != 12 && p.b != 12).collect();
+        let off = DMat3::from_axis_angle(DVec3::X, 0.1f64.to_radians());
+        let verticals: Vec<crate::sfm::vertical::Vertical> =
+            cams.iter().map(|c| crate::sfm::vertical::Vertical { down: off * *c * DVec3::Y, edges: 2000 }).collect();
+        let priors: Vec<Prior> = verticals.iter().map(|v| Prior::from_vertical(Some(v))).collect();
+        assert!(priors.iter().all(|p| p.share == VERTICAL_WEIGHT), "2000 edges have the full weight");
+        let down = downs_with(&priors, &pairs);
+        for (k, (d, c)) in down.iter().zip(&cams).enumerate() {
+            let err = d.angle_between(*c * DVec3::Y).to_degrees();
+            assert!(err < 0.4, "panorama {k}: {err:.3} degrees off its true down");
+        }
+        assert!(down[12].angle_between(verticals[12].down).to_degrees() < 1e-9, "no pairs: its own estimate");
+        // Without an estimate, a panorama without pairs is taken as level.
+        let mut level = priors.clone();
+        level[12] = Prior::from_vertical(None);
+        assert_eq!(level[12], Prior::LEVEL);
+        assert!(downs_with(&level, &pairs)[12].angle_between(DVec3::Y) < 1e-9);
+        let few = crate::sfm::vertical::Vertical { down: DVec3::Y, edges: 100 };
+        assert!((Prior::from_vertical(Some(&few)).share - 0.1 * VERTICAL_WEIGHT).abs() < 1e-12, "weight in proportion to the edges");
     }
 
     #[test]

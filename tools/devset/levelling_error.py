@@ -2,7 +2,8 @@
 """How level the match stage's levelling left a capture: for every pair of
 panoramas, the relative tilt of the true relative rotation (the angle by
 which it turns the vertical) before and after each panorama is turned by
-its estimated down (`match_report.json`'s `levelling.down`).
+its estimated down (`match_report.json`'s `levelling.down`), and after
+each is turned by its vertical edges' down alone (`levelling.vertical`).
 
     tools/devset/levelling_error.py OUT/match_report.json CAPTURE/gt.json
 
@@ -43,15 +44,20 @@ def main():
     images = [i for i in lev["images"] if i["name"] in by_name]
     turns = [level_from_camera(np.array(i["down"])) for i in images]
     rot = [by_name[i["name"]] for i in images]
-    before, after = [], []
+    # Each panorama turned by its own vertical edges' down alone (level without one).
+    edges = [level_from_camera(np.array(i["vertical"]["down"])) if i.get("vertical") else np.eye(3) for i in images]
+    before, after, alone = [], [], []
     for a, b in itertools.combinations(range(len(rot)), 2):
         truth = rot[b] @ rot[a].T
         before.append(angle(truth @ [0, 1, 0], [0, 1, 0]))
         after.append(angle(turns[b] @ truth @ turns[a].T @ [0, 1, 0], [0, 1, 0]))
+        alone.append(angle(edges[b] @ truth @ edges[a].T @ [0, 1, 0], [0, 1, 0]))
     print(
         f"{len(before)} pairs of panoramas; levelled from {lev['pairs']} pairs, {lev['pairs_levelled']} kept their levelled matching; "
         f"relative tilt median {np.median(before):.2f} (max {np.max(before):.2f}) -> {np.median(after):.2f} (max {np.max(after):.2f}) degrees"
     )
+    if any(i.get("vertical") for i in images):
+        print(f"turned by each panorama's vertical edges alone: {np.median(alone):.2f} (max {np.max(alone):.2f}) degrees")
 
 
 if __name__ == "__main__":

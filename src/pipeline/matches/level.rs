@@ -72,6 +72,8 @@ pub struct LevelledImage {
     pub down: [f64; 3],
     /// Degrees (0 when the capture was matched as it is).
     pub tilt_deg: f64,
+    /// The down its own vertical edges give (`sfm::vertical`), and on how many edge pixels.
+    pub vertical: Option<crate::sfm::vertical::Vertical>,
 }
 
 /// Each panorama's levelling, from a free (not upright) matching of
@@ -94,7 +96,7 @@ pub(super) fn estimate(
     let free = Options { no_upright: true, max_tilt_deg: Options::default().max_tilt_deg, ..o.clone() };
     let mut opts = free.matcher();
     opts.thin = None;
-    let key = format!("levelling\n{:?}\n{}", Options { pairs: None, ..free.result_options() }, device_key(ctx.gpu()?));
+    let key = format!("levelling\n{:?}\n{}", Options { pairs: None, pose_search: false, ..free.result_options() }, device_key(ctx.gpu()?));
     let (cache, _) = PairCache::open(&ctx.out().join("level_cache"), &key, cache_mode(ctx, o))?;
     let (results, _) = match_batches(ctx, cap, o, &opts, list, feats, working, &cache, identities, "levelling")?;
     let pairs: Vec<Constraint> = results
@@ -103,13 +105,16 @@ pub(super) fn estimate(
         .filter(|(_, _, pose, _)| pose.tilt().to_degrees() <= MAX_PAIR_TILT_DEG)
         .map(|(a, b, rel, r)| Constraint { a, b, rel, weight: r.dense.len().max(1) as f64 })
         .collect();
-    let downs = levelling::downs(cap.names.len(), &pairs);
+    let verticals = verticals(ctx, cap)?;
+    let priors: Vec<levelling::Prior> = verticals.iter().map(|v| levelling::Prior::from_vertical(v.as_ref())).collect();
+    let downs = levelling::downs_with(&priors, &pairs);
     let lev = Levelling::from_downs(&downs, MIN_TILT_DEG);
     let images = (0..cap.names.len())
         .map(|i| LevelledImage {
             name: cap.names[i].clone(),
             down: (lev.turn(i).transpose() * glam::DVec3::Y).to_array(),
             tilt_deg: lev.tilt_deg(i),
+            vertical: verticals[i],
         })
         .collect();
     let report = LevelReport {
@@ -122,6 +127,29 @@ pub(super) fn estimate(
     };
     log_tilts(&report);
     Ok((lev, Some(report)))
+}
+
+/// Panoramas are this wide for their vertical edges, and narrower ones
+/// have none: at 512 pixels (1.4 pixels a degree) the estimates were 0.46
+/// degrees off on `h3501` against 0.20 at 1024, and 2 to 5 degrees off on
+/// `tiny`'s 512-pixel renders, enough to level them wrongly.
+const VERTICAL_WIDTH: u32 = 1024;
+
+/// Each panorama's down from its own vertical edges (`sfm::vertical`);
+/// none for panoramas narrower than `VERTICAL_WIDTH`.
+fn verticals(ctx: &Context, cap: &Capture) -> Result<Vec<Option<crate::sfm::vertical::Vertical>>> {
+    let _span = crate::timing::span("levelling.verticals");
+    let g = ctx.gpu()?;
+    if cap.size()?.0 < VERTICAL_WIDTH {
+        return Ok(vec![None; cap.names.len()]);
+    }
+    (0..cap.names.len())
+        .map(|i| {
+            let (img, masked) = cap.load(i)?;
+            let img = crate::resample::erp_downsample::to_width(g, &img, masked, VERTICAL_WIDTH)?;
+            Ok(crate::sfm::vertical::estimate(&img))
+        })
+        .collect()
 }
 
 fn log_tilts(r: &LevelReport) {

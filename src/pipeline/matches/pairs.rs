@@ -4,7 +4,7 @@
 
 use super::features::{cache_mode, device_key, extract_all};
 use super::level::{self, LevelReport};
-use super::refine::{close_loops, second_tries, working_pair};
+use super::refine::{close_loops, search_failed, second_tries, working_pair};
 use super::report::{Reused, ShardReport};
 use super::{image_identity, stem, Options};
 use crate::pipeline::Context;
@@ -64,10 +64,12 @@ pub(super) fn match_all(
         true => None,
         false => {
             let (feats, working) = level::apply(ctx, cap, &lev, &feats, &working)?;
-            Some(Frame { lev, feats, working, cache: "pair_cache_level", what: "matching level" })
+            Some(Frame { lev, feats, working, cache: "pair_cache_level", what: "matching level", search: o.pose_search })
         }
     };
-    let raw = Frame { lev: Levelling::default(), feats, working, cache: "pair_cache", what: "matching" };
+    // The pose search assumes level panoramas: the turned ones when there are.
+    let search = o.pose_search && levelled.is_none();
+    let raw = Frame { lev: Levelling::default(), feats, working, cache: "pair_cache", what: "matching", search };
     let todo = o.shard.map_or_else(|| list.clone(), |s| s.take(list));
     let (raw_pairs, reused, raw_cache) = raw.match_pairs(ctx, cap, o, &todo, &identities)?;
     let levelled_pairs = levelled.as_ref().map(|f| f.match_pairs(ctx, cap, o, &todo, &identities)).transpose()?;
@@ -92,6 +94,8 @@ struct Frame {
     working: Vec<Option<Raster>>,
     cache: &'static str,
     what: &'static str,
+    /// Failed pairs get candidates from a pose search (`search_failed`).
+    search: bool,
 }
 
 impl Frame {
@@ -106,7 +110,8 @@ impl Frame {
         identities: &[String],
     ) -> Result<(Vec<Pair>, usize, PairCache)> {
         let cache_dir = ctx.out().join(self.cache);
-        let key = format!("{:?}\n{}", Options { pairs: None, ..o.result_options() }, device_key(ctx.gpu()?));
+        // The pose search's entries have names of their own.
+        let key = format!("{:?}\n{}", Options { pairs: None, pose_search: false, ..o.result_options() }, device_key(ctx.gpu()?));
         let (cache, _) = PairCache::open(&cache_dir, &key, cache_mode(ctx, o))?;
         let ids = self.identities(identities);
         let (results, reused) = match_batches(ctx, cap, o, &o.matcher(), todo, &self.feats, &self.working, &cache, &ids, self.what)?;
@@ -140,10 +145,17 @@ impl Frame {
         size: (u32, u32),
     ) -> Result<Vec<Pair>> {
         let (g, opts) = (ctx.gpu()?, o.matcher());
+        let ids = self.identities(identities);
+        if self.search {
+            let n =
+                crate::timing::time("pose_search", || search_failed(ctx, cap, &mut results, &self.working, &opts, cache, &ids, size.0))?;
+            if n > 0 {
+                log::info!("{}: a pose search gave candidates to {n} failed pairs that could close triangles", self.what);
+            }
+        }
         if let Some(d) = &opts.dense {
             crate::timing::time("loops", || close_loops(g, cap, &mut results, &self.working, d, &opts, size))?;
         }
-        let ids = self.identities(identities);
         crate::timing::time("second_try", || second_tries(g, cap, &mut results, &self.working, &opts, cache, &ids, size.0))?;
         for (i, j, r) in &mut results {
             self.lev.unlevel(*i, *j, r, size.0);

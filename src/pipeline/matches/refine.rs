@@ -1,6 +1,7 @@
-//! After every pair is matched: poses re-chosen so that triangles of
-//! pairs close, and a second try for the failed pairs that would join two
-//! parts of the pair graph.
+//! After every pair is matched: candidates from a pose search for the
+//! failed pairs that could close a triangle, poses re-chosen so that
+//! triangles of pairs close, and a second try for the failed pairs that
+//! would join two parts of the pair graph.
 
 use super::pairs::Pair;
 use super::stem;
@@ -9,7 +10,7 @@ use crate::raster::Raster;
 use crate::scene::camera::Erp;
 use crate::scene::capture::Capture;
 use crate::sfm::dense::DenseOptions;
-use crate::sfm::matcher::{self, MatcherOptions};
+use crate::sfm::matcher::{self, MatcherOptions, PairResult};
 use crate::sfm::pair_cache::PairCache;
 use crate::sfm::upright::{self, UprightOptions};
 use anyhow::Result;
@@ -95,6 +96,79 @@ pub(super) fn working_pair(working: &[Option<Raster>], i: usize, j: usize) -> Op
     working[i].as_ref().zip(working[j].as_ref())
 }
 
+/// Candidates from a pose search (`matcher::search_candidates`) for each
+/// failed pair that could close a triangle: one with a third image that
+/// both of its images were verified with (two searched pairs with six
+/// peaks each would close a triangle by chance).
+/// The loops of pairs that follow choose among them. Results are cached
+/// beside the first tries'.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn search_failed(
+    ctx: &crate::pipeline::Context,
+    cap: &Capture,
+    results: &mut [Pair],
+    working: &[Option<Raster>],
+    opts: &MatcherOptions,
+    cache: &PairCache,
+    identities: &[String],
+    width: u32,
+) -> Result<usize> {
+    if opts.dense.is_none() || opts.max_tilt_deg.is_none() {
+        return Ok(0);
+    }
+    let g = ctx.gpu()?;
+    let status: std::collections::BTreeMap<(usize, usize), bool> =
+        results.iter().map(|(i, j, r)| ((*i.min(j), *i.max(j)), r.is_verified())).collect();
+    let pair = |a: usize, b: usize| status.get(&(a.min(b), a.max(b))).copied();
+    let closes = |i: usize, j: usize| {
+        (0..cap.names.len()).filter(|&k| k != i && k != j).any(|k| pair(i, k) == Some(true) && pair(j, k) == Some(true))
+    };
+    let so = crate::sfm::pose_search::SearchOptions::default();
+    let todo: Vec<usize> = (0..results.len())
+        .filter(|&k| {
+            let (i, j, r) = &results[k];
+            working_pair(working, *i, *j).is_some() && !r.is_verified() && !r.pure_rotation && closes(*i, *j)
+        })
+        .collect();
+    let bar = ctx.bar(todo.len(), "pose search [{bar:30}] {pos}/{len} {msg}");
+    let mut searched = 0;
+    for k in todo {
+        let (i, j, r) = &mut results[k];
+        let (i, j) = (*i, *j);
+        let w = working_pair(working, i, j).expect("the pairs to search have working panoramas");
+        bar.set_message(format!("{} {}", cap.names[i], cap.names[j]));
+        let found = cached(cache, cap, identities, (i, j), "pose-search", || {
+            Ok(matcher::search_candidates(g, r, width, w, opts, &so)?.unwrap_or_else(|| r.clone()))
+        })?;
+        searched += found.searched as usize;
+        *r = found;
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok(searched)
+}
+
+/// Pair `(i, j)`'s entry `what` in the cache beside its first try
+/// (`a--b--what`), or `make`'s result, stored there.
+fn cached(
+    cache: &PairCache,
+    cap: &Capture,
+    identities: &[String],
+    (i, j): (usize, usize),
+    what: &str,
+    make: impl FnOnce() -> Result<PairResult>,
+) -> Result<PairResult> {
+    let (sa, name_b) = (stem(cap, i), format!("{}--{what}", stem(cap, j)));
+    let ids = [identities[i].clone(), identities[j].clone()];
+    if let Some(r) = cache.get(&sa, &name_b, &ids) {
+        return Ok(r);
+    }
+    log::debug!("{what}: pair {} {}", cap.names[i], cap.names[j]);
+    let r = make()?;
+    cache.put(&sa, &name_b, &ids, &r)?;
+    Ok(r)
+}
+
 /// The second try (`matcher::second_try`) for each failed pair whose images
 /// lie in different components of the verified pairs' graph, in pair order;
 /// a pair it verifies joins them before the next pair is judged. Results
@@ -130,18 +204,9 @@ pub(super) fn second_tries(
         if r.is_verified() || r.pure_rotation || label[i] == label[j] {
             continue;
         }
-        let (sa, sb) = (stem(cap, i), stem(cap, j));
-        let name_b = format!("{sb}--second-try");
-        let ids = [identities[i].clone(), identities[j].clone()];
-        let second = match cache.get(&sa, &name_b, &ids) {
-            Some(s) => s,
-            None => {
-                log::debug!("second try: pair {} {}", cap.names[i], cap.names[j]);
-                let s = matcher::second_try(ctx, r, width, working_pair(working, i, j), opts)?.unwrap_or_default();
-                cache.put(&sa, &name_b, &ids, &s)?;
-                s
-            }
-        };
+        let second = cached(cache, cap, identities, (i, j), "second-try", || {
+            Ok(matcher::second_try(ctx, r, width, working_pair(working, i, j), opts)?.unwrap_or_default())
+        })?;
         if second.is_verified() {
             log::info!(
                 "{} - {}: verified on a second try (thin pair; {} dense matches); it joins two parts of the pair graph",

@@ -31,6 +31,8 @@ pub struct Report {
     pub pairs: usize,
     pub verified_pairs: usize,
     pub verified_on_second_try: usize,
+    /// Pairs verified with a pose search's candidate (chosen by loops of pairs).
+    pub verified_from_search: usize,
     pub matched_pairs: usize,
     pub tracks: usize,
     pub mean_track_length: f64,
@@ -145,6 +147,8 @@ pub struct MatchedPair {
     pub planar: bool,
     pub pure_rotation: bool,
     pub second_try: bool,
+    /// Verified with a pose search's candidate.
+    pub pose_search: bool,
     pub ransac_inliers: MatchScore,
     pub dense: MatchScore,
     pub sparse_pose_error_deg: Option<f64>,
@@ -228,6 +232,7 @@ impl Report {
             pairs: x.pairs.len(),
             verified_pairs: x.results.iter().filter(|(_, _, r)| r.is_verified()).count(),
             verified_on_second_try: x.results.iter().filter(|(_, _, r)| r.thin).count(),
+            verified_from_search: x.results.iter().filter(|(_, _, r)| r.verified_from_search()).count(),
             matched_pairs: x.verified.len(),
             tracks: stats.tracks,
             mean_track_length: stats.mean_length,
@@ -257,6 +262,7 @@ fn truth_scores(x: &Inputs, tr: &Truth) -> TruthScores {
             planar: r.planar,
             pure_rotation: r.pure_rotation,
             second_try: r.thin,
+            pose_search: r.verified_from_search(),
             ransac_inliers: pt.score(&r.sparse_inliers()),
             dense: pt.score(&r.dense),
             sparse_pose_error_deg: r.geometry.as_ref().map(|g| pt.pose_error_deg(&g.pose)),
@@ -361,8 +367,11 @@ fn covisible_pairs(x: &Inputs, tr: &Truth) -> PairSet {
 
 impl fmt::Display for Report {
     fn fmt(&self, f: &mut fmt::Formatter) -> fmt::Result {
-        let second =
+        let mut second =
             if self.verified_on_second_try > 0 { format!(", {} on a second try", self.verified_on_second_try) } else { String::new() };
+        if self.verified_from_search > 0 {
+            second.push_str(&format!(", {} from a pose search", self.verified_from_search));
+        }
         write!(
             f,
             "{} images, {} pairs ({} verified{second}): {} tracks (mean length {:.2}) in {:.1} s -> {}",

@@ -176,7 +176,7 @@ fn settle(p: Pending, firsts: &[First], dense: Vec<Option<DensePair>>, o: &Match
                     f.support
                 );
                 crate::timing::count("dense.candidates_stopped", 1);
-                return CandidateOutcome { start, sparse_inliers, dense: None, dense_support: f.support, stopped: true };
+                return CandidateOutcome { start, sparse_inliers, dense: None, dense_support: f.support, stopped: true, from_search: false };
             }
             log::debug!(
                 "candidate pose (rotation {rotation_deg:.1} deg, t {:.2?}): {}",
@@ -191,7 +191,7 @@ fn settle(p: Pending, firsts: &[First], dense: Vec<Option<DensePair>>, o: &Match
                     o.full_parallax_deg
                 );
             }
-            CandidateOutcome { start, sparse_inliers, dense: dp, dense_support, stopped: false }
+            CandidateOutcome { start, sparse_inliers, dense: dp, dense_support, stopped: false, from_search: false }
         })
         .collect();
     let mut r = PairResult { candidates: outcomes, ..p.partial };

@@ -122,6 +122,9 @@ pub struct PairResult {
     pub chosen: Option<usize>,
     /// Verified by the second, relaxed try (`ThinPairOptions`).
     pub thin: bool,
+    /// Candidates from a pose search were added (`search_candidates`).
+    #[serde(default)]
+    pub searched: bool,
 }
 
 /// One candidate relative pose of a pair and what it explains.
@@ -139,6 +142,9 @@ pub struct CandidateOutcome {
     /// Stopped after its first dense round, which explained far less than
     /// the best candidate's (`MatcherOptions::triage_ratio`).
     pub stopped: bool,
+    /// From a pose search (`search_candidates`), not from sparse matches.
+    #[serde(default)]
+    pub from_search: bool,
 }
 
 impl CandidateOutcome {
@@ -205,6 +211,11 @@ impl PairResult {
 
     pub fn is_verified(&self) -> bool {
         self.pose.is_some()
+    }
+
+    /// Verified with a candidate from a pose search.
+    pub fn verified_from_search(&self) -> bool {
+        self.chosen.and_then(|k| self.candidates.get(k)).is_some_and(|c| c.from_search)
     }
 
     /// Verified sparse matches followed by the dense ones (empty for a pair that failed verification).
@@ -376,6 +387,14 @@ pub fn second_try(
     let Some(chosen) = t.chosen else { return Ok(None) };
     let best = t.candidates[chosen].dense_support;
     let runner_up = t.candidates.iter().enumerate().filter(|(k, _)| *k != chosen).map(|(_, c)| c.dense_support).fold(0.0, f64::max);
+    // A margin over nothing is no margin: on the rendered homes of
+    // docs/sfm.md every lone survivor the second try verified (five pairs,
+    // with 69 to 91 of dense support) was 68 to 145 degrees off, while
+    // office_w4's true doorway pose won by 2.0 times its runner-up.
+    if runner_up <= 0.0 {
+        log::debug!("second try: only one candidate pose survived dense matching (support {best:.1}); no margin to judge it by");
+        return Ok(None);
+    }
     if best < thin.margin * runner_up {
         log::debug!("second try: the best dense support, {best:.1}, is not {}x the next, {runner_up:.1}", thin.margin);
         return Ok(None);
@@ -383,6 +402,46 @@ pub fn second_try(
     log::debug!("second try verified the pair: dense support {best:.1} against {runner_up:.1}");
     t.thin = true;
     Ok(Some(t))
+}
+
+/// Candidates for a levelled pair that failed, from a pose search
+/// (`pose_search`) rather than from its sparse matches: `first` with the
+/// search's peaks, each matched densely, added to its candidates, and still
+/// no verdict. A wide pair alone cannot tell the true pose from its mirror
+/// image (`h3501`'s 3.85 m pair: the mirror 177 degrees off has 223 of
+/// dense support, the true pose 113), so only loops of pairs may choose
+/// one (`loops`), where it closes triangles with verified pairs. `None`
+/// when the pair is verified, a pure rotation, not levelled or not matched
+/// densely. `width` is the feature images' width.
+pub fn search_candidates(
+    ctx: &GpuContext,
+    first: &PairResult,
+    width: u32,
+    (wa, wb): (&Raster, &Raster),
+    o: &MatcherOptions,
+    so: &super::pose_search::SearchOptions,
+) -> Result<Option<PairResult>> {
+    let (Some(d), Some(_)) = (&o.dense, o.max_tilt_deg) else { return Ok(None) };
+    if first.is_verified() || first.pure_rotation {
+        return Ok(None);
+    }
+    let peaks = super::pose_search::search(ctx, wa, wb, d, so, o.full_parallax_deg)?;
+    if peaks.is_empty() {
+        return Ok(None);
+    }
+    let (u1, u2) = bearings(&first.sparse, &Erp::new(width, width / 2));
+    let partial = PairResult { candidates: vec![], chosen: None, ..first.clone() };
+    let pending =
+        batch::Pending { partial, candidates: peaks.iter().map(|p| p.pose).collect(), working: (wa, wb), width, u1: &u1, u2: &u2 };
+    let searched = batch::dense_verify(ctx, vec![pending], o, d)?.remove(0);
+    let mut r = first.clone();
+    // Only what dense matching accepted (or stopped early) can be chosen.
+    r.candidates.extend(
+        searched.candidates.into_iter().filter(|c| c.dense.is_some() || c.stopped).map(|c| CandidateOutcome { from_search: true, ..c }),
+    );
+    log::debug!("pose search: {} peaks, {} accepted by dense matching", peaks.len(), r.candidates.iter().filter(|c| c.from_search).count());
+    r.searched = true;
+    Ok(Some(r))
 }
 
 /// The upright scan's peaks of at least `min_inliers` sparse inliers, with the matcher's threshold, seed and peak count.
