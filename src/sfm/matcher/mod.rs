@@ -389,7 +389,7 @@ pub fn second_try(
     let runner_up = t.candidates.iter().enumerate().filter(|(k, _)| *k != chosen).map(|(_, c)| c.dense_support).fold(0.0, f64::max);
     // A margin over nothing is no margin: on the rendered homes of
     // docs/sfm.md every lone survivor the second try verified (five pairs,
-    // with 69 to 91 of dense support) was 68 to 145 degrees off, while
+    // with 69 to 114 of dense support) was 35 to 145 degrees off, while
     // office_w4's true doorway pose won by 2.0 times its runner-up.
     if runner_up <= 0.0 {
         log::debug!("second try: only one candidate pose survived dense matching (support {best:.1}); no margin to judge it by");
