@@ -342,6 +342,10 @@ fn sparse_stage(ctx: &GpuContext, fa: &Features, fb: &Features, m: &[matching::M
     Ok(Some(Sparse { sparse, u1, u2, geometry }))
 }
 
+/// The least dense support (by parallax) on which the second try verifies
+/// a candidate that is the only one dense matching accepted.
+pub const LONE_MIN_SUPPORT: f64 = 150.0;
+
 /// A second try, with relaxed settings (`MatcherOptions::thin`), for a
 /// levelled pair whose first try (`match_pair`, giving `first`) failed: the
 /// verified pair, or `None`. `width` is the feature images' width.
@@ -390,9 +394,10 @@ pub fn second_try(
     // A margin over nothing is no margin: on the rendered homes of
     // docs/sfm.md every lone survivor the second try verified (five pairs,
     // with 69 to 114 of dense support) was 35 to 145 degrees off, while
-    // office_w4's true doorway pose won by 2.0 times its runner-up.
-    if runner_up <= 0.0 {
-        log::debug!("second try: only one candidate pose survived dense matching (support {best:.1}); no margin to judge it by");
+    // office_w4's true doorway pose won by 2.0 times its runner-up. On
+    // `tiny` at 256 pixels the lone survivors were right, with 199 to 383.
+    if runner_up <= 0.0 && best < LONE_MIN_SUPPORT {
+        log::debug!("second try: only one candidate pose survived dense matching, with {best:.1} of support (under {LONE_MIN_SUPPORT})");
         return Ok(None);
     }
     if best < thin.margin * runner_up {
