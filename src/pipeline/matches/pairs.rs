@@ -4,7 +4,7 @@
 
 use super::features::{cache_mode, device_key, extract_all};
 use super::level::{self, LevelReport};
-use super::refine::{close_loops, search_failed, second_tries, working_pair};
+use super::refine::{close_loops, search_failed, second_tries, working_pair, Retry};
 use super::report::{Reused, ShardReport};
 use super::{image_identity, stem, Options};
 use crate::pipeline::Context;
@@ -146,9 +146,9 @@ impl Frame {
     ) -> Result<Vec<Pair>> {
         let (g, opts) = (ctx.gpu()?, o.matcher());
         let ids = self.identities(identities);
+        let retry = Retry { cap, working: &self.working, opts: &opts, cache, identities: &ids, width: size.0 };
         if self.search {
-            let n =
-                crate::timing::time("pose_search", || search_failed(ctx, cap, &mut results, &self.working, &opts, cache, &ids, size.0))?;
+            let n = crate::timing::time("pose_search", || search_failed(ctx, retry, &mut results))?;
             if n > 0 {
                 log::info!("{}: a pose search gave candidates to {n} failed pairs that could close triangles", self.what);
             }
@@ -156,7 +156,7 @@ impl Frame {
         if let Some(d) = &opts.dense {
             crate::timing::time("loops", || close_loops(g, cap, &mut results, &self.working, d, &opts, size))?;
         }
-        crate::timing::time("second_try", || second_tries(g, cap, &mut results, &self.working, &opts, cache, &ids, size.0))?;
+        crate::timing::time("second_try", || second_tries(g, retry, &mut results))?;
         for (i, j, r) in &mut results {
             self.lev.unlevel(*i, *j, r, size.0);
         }

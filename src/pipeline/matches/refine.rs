@@ -96,23 +96,27 @@ pub(super) fn working_pair(working: &[Option<Raster>], i: usize, j: usize) -> Op
     working[i].as_ref().zip(working[j].as_ref())
 }
 
+/// What a frame's further tries at its failed pairs read: the capture,
+/// the working panoramas, the matcher's options, the pair cache with the
+/// images' identities in it, and the feature images' width.
+#[derive(Clone, Copy)]
+pub(super) struct Retry<'a> {
+    pub cap: &'a Capture,
+    pub working: &'a [Option<Raster>],
+    pub opts: &'a MatcherOptions,
+    pub cache: &'a PairCache,
+    pub identities: &'a [String],
+    pub width: u32,
+}
+
 /// Candidates from a pose search (`matcher::search_candidates`) for each
 /// failed pair that could close a triangle: one with a third image that
 /// both of its images were verified with (two searched pairs with six
 /// peaks each would close a triangle by chance).
 /// The loops of pairs that follow choose among them. Results are cached
 /// beside the first tries'.
-#[allow(clippy::too_many_arguments)]
-pub(super) fn search_failed(
-    ctx: &crate::pipeline::Context,
-    cap: &Capture,
-    results: &mut [Pair],
-    working: &[Option<Raster>],
-    opts: &MatcherOptions,
-    cache: &PairCache,
-    identities: &[String],
-    width: u32,
-) -> Result<usize> {
+pub(super) fn search_failed(ctx: &crate::pipeline::Context, frame: Retry, results: &mut [Pair]) -> Result<usize> {
+    let Retry { cap, working, opts, cache, identities, width } = frame;
     if opts.dense.is_none() || opts.max_tilt_deg.is_none() {
         return Ok(0);
     }
@@ -173,17 +177,8 @@ fn cached(
 /// lie in different components of the verified pairs' graph, in pair order;
 /// a pair it verifies joins them before the next pair is judged. Results
 /// are cached beside the first tries' (a failed second try too).
-#[allow(clippy::too_many_arguments)]
-pub(super) fn second_tries(
-    ctx: &GpuContext,
-    cap: &Capture,
-    results: &mut [Pair],
-    working: &[Option<Raster>],
-    opts: &MatcherOptions,
-    cache: &PairCache,
-    identities: &[String],
-    width: u32,
-) -> Result<()> {
+pub(super) fn second_tries(ctx: &GpuContext, frame: Retry, results: &mut [Pair]) -> Result<()> {
+    let Retry { cap, working, opts, cache, identities, width } = frame;
     if opts.thin.is_none() || opts.dense.is_none() {
         return Ok(());
     }
