@@ -372,3 +372,41 @@ fn the_pose_search_finds_an_upright_pair_from_the_sweeps_alone() {
         assert!(found[0].pose.tilt() < 1e-9, "hypotheses are upright");
     }
 }
+
+/// The pose search's hypotheses from sparse matches
+/// (`pose_search::seeded_peaks`): four true matches among forty make the
+/// pose of two level panoramas of the textured room, and the sweeps at
+/// the seeded width rank it first, within 3 degrees of the truth; with no
+/// two matches that make a pose, there is no peak (the caller then
+/// searches the grid).
+#[test]
+fn four_true_sparse_matches_seed_the_pose_search() {
+    use im360::sfm::pose_search::{self, SearchOptions};
+    let ctx = ctx();
+    let o = SearchOptions::default();
+    let d = dense::DenseOptions::default();
+    let (ca, cb) = (DVec3::new(0.3, 0.1, -0.4), DVec3::new(-1.1, 0.1, 1.3));
+    let pa = Pose::from_center(DMat3::IDENTITY, ca);
+    let pb = Pose::from_center(DMat3::from_rotation_y(121f64.to_radians()), cb);
+    let (a, _) = textured_box_erp(256, &pa);
+    let (b, _) = textured_box_erp(256, &pb);
+    let truth = im360::scene::camera::relative(&pa, &pb);
+    let r = |k: u32| (im360::random::pcg_hash(0x5eed ^ im360::random::pcg_hash(k)) as f64 / u32::MAX as f64) * 2.0 - 1.0;
+    let (mut u1, mut u2) = (vec![], vec![]);
+    for k in 0..4u32 {
+        let x = DVec3::new(1.5 * r(3 * k), 0.8 * r(3 * k + 1), 1.5 * r(3 * k + 2));
+        u1.push(pa.transform(x).normalize());
+        u2.push(pb.transform(x).normalize());
+    }
+    for k in 0..36u32 {
+        let v = |o: u32| DVec3::new(r(100 + 6 * k + o), 0.5 * r(101 + 6 * k + o), r(102 + 6 * k + o)).normalize();
+        u1.push(v(0));
+        u2.push(v(3));
+    }
+    let found = pose_search::seeded_peaks(&ctx, (&a, &b), &u1, &u2, &d, &o, 10.0).unwrap();
+    assert!(!found.is_empty() && found.len() <= o.peaks, "{} peaks", found.len());
+    assert!(found.windows(2).all(|w| w[0].score >= w[1].score), "best first");
+    let err = found[0].pose.relative_pose_difference_deg(&truth);
+    assert!(err < 3.0, "the best peak is {err:.1} degrees off ({:?})", found[0]);
+    assert!(pose_search::seeded_peaks(&ctx, (&a, &b), &u1[..1], &u2[..1], &d, &o, 10.0).unwrap().is_empty());
+}

@@ -121,11 +121,12 @@ pub struct Options {
     #[arg(long, conflicts_with = "no_upright")]
     pub no_level: bool,
     /// Search the pose of each failed pair that could close a triangle of
-    /// pairs over a grid of yaw and direction of translation, scored by
+    /// pairs among the upright poses that pairs of its sparse matches make
+    /// (else over a grid of yaw and direction of translation), scored by
     /// dense sweeps at low resolution; loops of pairs then choose among its
-    /// peaks. Slow without a GPU (about 35 s a pair on a 2-core CPU); on
-    /// the rendered homes of docs/sfm.md it verified a few pairs more,
-    /// most of them right
+    /// peaks. About 9 s a pair on a 2-core CPU without a GPU; on the
+    /// rendered homes of docs/sfm.md it verified a few pairs more, most of
+    /// them right
     #[arg(long, conflicts_with = "no_upright")]
     pub pose_search: bool,
     /// At most this many peaks of the upright scan (yaw) become candidate poses

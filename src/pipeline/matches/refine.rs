@@ -128,6 +128,8 @@ pub(super) fn search_failed(ctx: &crate::pipeline::Context, frame: Retry, result
         (0..cap.names.len()).filter(|&k| k != i && k != j).any(|k| pair(i, k) == Some(true) && pair(j, k) == Some(true))
     };
     let so = crate::sfm::pose_search::SearchOptions::default();
+    // The entry's name carries the search's settings, which the cache's key does not.
+    let what = format!("pose-search-{:016x}", crate::digest::fnv1a(format!("{so:?}").as_bytes()));
     let todo: Vec<usize> = (0..results.len())
         .filter(|&k| {
             let (i, j, r) = &results[k];
@@ -141,7 +143,7 @@ pub(super) fn search_failed(ctx: &crate::pipeline::Context, frame: Retry, result
         let (i, j) = (*i, *j);
         let w = working_pair(working, i, j).expect("the pairs to search have working panoramas");
         bar.set_message(format!("{} {}", cap.names[i], cap.names[j]));
-        let found = cached(cache, cap, identities, (i, j), "pose-search", || {
+        let found = cached(cache, cap, identities, (i, j), &what, || {
             Ok(matcher::search_candidates(g, r, width, w, opts, &so)?.unwrap_or_else(|| r.clone()))
         })?;
         searched += found.searched as usize;

@@ -410,7 +410,7 @@ pub fn second_try(
 }
 
 /// Candidates for a levelled pair that failed, from a pose search
-/// (`pose_search`) rather than from its sparse matches: `first` with the
+/// (`pose_search`) rather than from its RANSAC or upright scan: `first` with the
 /// search's peaks, each matched densely, added to its candidates, and still
 /// no verdict. A wide pair alone cannot tell the true pose from its mirror
 /// image (`h3501`'s 3.85 m pair: the mirror 177 degrees off has 223 of
@@ -430,11 +430,15 @@ pub fn search_candidates(
     if first.is_verified() || first.pure_rotation {
         return Ok(None);
     }
-    let peaks = super::pose_search::search(ctx, wa, wb, d, so, o.full_parallax_deg)?;
+    let (u1, u2) = bearings(&first.sparse, &Erp::new(width, width / 2));
+    let mut peaks = super::pose_search::seeded_peaks(ctx, (wa, wb), &u1, &u2, d, so, o.full_parallax_deg)?;
+    if peaks.is_empty() {
+        log::debug!("pose search: no seeded hypothesis scored; the grid is searched");
+        peaks = super::pose_search::search(ctx, wa, wb, d, so, o.full_parallax_deg)?;
+    }
     if peaks.is_empty() {
         return Ok(None);
     }
-    let (u1, u2) = bearings(&first.sparse, &Erp::new(width, width / 2));
     let partial = PairResult { candidates: vec![], chosen: None, ..first.clone() };
     let pending =
         batch::Pending { partial, candidates: peaks.iter().map(|p| p.pose).collect(), working: (wa, wb), width, u1: &u1, u2: &u2 };
