@@ -150,22 +150,29 @@ pub fn seeded(u1: &[DVec3], u2: &[DVec3], o: &SeedOptions) -> Vec<(f64, f64, usi
     let bin = |deg: f64| (deg / o.bin_deg) as usize % bins;
     let mut best: std::collections::BTreeMap<(usize, usize), (usize, f64, f64)> = Default::default();
     let steps = (360.0 / o.yaw_step_deg).round().max(1.0) as usize;
+    let seeds = n.min(o.max_seeds);
     for k in 0..steps {
         let yaw = k as f64 * 360.0 / steps as f64;
         let rot = DMat3::from_rotation_y(yaw.to_radians());
-        let seeds = n.min(o.max_seeds);
         let planes: Vec<DVec3> = (0..seeds).map(|m| (rot * u1[m]).cross(u2[m])).collect();
         for i in 0..seeds {
             for j in i + 1..seeds {
                 let t = planes[i].cross(planes[j]);
-                if t.length_squared() < 1e-18 || t.normalize().y.abs() > max_y {
+                if t.length_squared() < 1e-18 {
                     continue;
                 }
-                let pose = Pose::new(rot, t.normalize());
-                let explained = explaining(&pose, n, u1, u2, th2);
-                if explained.len() < o.min_support {
+                let t = t.normalize();
+                if t.y.abs() > max_y {
                     continue;
                 }
+                let pose = Pose::new(rot, t);
+                let e = crate::scene::camera::epipolar::essential(&pose);
+                let explains = |m: &usize| crate::scene::camera::epipolar::sin2_error(&e, u1[*m], u2[*m]) < th2;
+                // Counted first: most pairs of matches make a chance pose that few explain.
+                if (0..n).filter(explains).count() < o.min_support {
+                    continue;
+                }
+                let explained: Vec<usize> = (0..n).filter(explains).collect();
                 let (_, az) = angles_of(&signed(pose, &explained, u1, u2));
                 let slot = best.entry((bin(yaw), bin(az))).or_insert((0, yaw, az));
                 if explained.len() > slot.0 {
@@ -179,13 +186,6 @@ pub fn seeded(u1: &[DVec3], u2: &[DVec3], o: &SeedOptions) -> Vec<(f64, f64, usi
     out.sort_by_key(|x| std::cmp::Reverse(x.2));
     out.truncate(o.max_hypotheses);
     out
-}
-
-/// Which of the first `n` matches `pose` explains within `th2` (a squared sine).
-fn explaining(pose: &Pose, n: usize, u1: &[DVec3], u2: &[DVec3], th2: f64) -> Vec<usize> {
-    use crate::scene::camera::epipolar::{essential, sin2_error};
-    let e = essential(pose);
-    (0..n).filter(|&m| sin2_error(&e, u1[m], u2[m]) < th2).collect()
 }
 
 /// `pose` or its translation reversed, whichever puts more of the
@@ -219,11 +219,16 @@ pub fn seeded_peaks(
     if hypotheses.is_empty() {
         return Ok(vec![]);
     }
-    let to = |r: &Raster| crate::resample::erp_downsample::to_width(ctx, r, true, o.seeded_width);
-    let (la, lb) = (to(a)?, to(b)?);
+    let (la, lb) = at_width(ctx, (a, b), o.seeded_width)?;
     let w = Working::new(ctx, &[&la, &lb], &level_options(d, o))?;
     let scored = score(&w, &hypotheses, d, o, full_parallax_deg)?;
     Ok(peaks(&scored, o.peaks, o.separation_deg))
+}
+
+/// The pair's panoramas of a search level, brought to `width`.
+fn at_width(ctx: &GpuContext, (a, b): (&Raster, &Raster), width: u32) -> Result<(Raster, Raster)> {
+    let to = |r: &Raster| crate::resample::erp_downsample::to_width(ctx, r, true, width);
+    Ok((to(a)?, to(b)?))
 }
 
 /// The sweep options of a search level: the dense matcher's, on a
@@ -284,10 +289,7 @@ pub fn search(
     full_parallax_deg: f64,
 ) -> Result<Vec<Scored>> {
     let _span = crate::timing::span("pose_search.grid");
-    let level = |width: u32| -> Result<(Raster, Raster)> {
-        let to = |r: &Raster| crate::resample::erp_downsample::to_width(ctx, r, true, width);
-        Ok((to(a)?, to(b)?))
-    };
+    let level = |width: u32| at_width(ctx, (a, b), width);
     let (ca, cb) = level(o.coarse_width)?;
     let lo = level_options(d, o);
     let coarse = Working::new(ctx, &[&ca, &cb], &lo)?;
