@@ -65,3 +65,43 @@ fn masked_regions_get_no_features() {
     let worst = f.features.iter().map(|k| k.y).fold(0.0f32, f32::max);
     assert!(worst < h as f32 * 0.75, "a feature at y = {worst} lies under the mask (starts at {})", h * 3 / 4);
 }
+
+/// Turned views (`features::turned`) on the GPU: a quarter turn maps the
+/// side faces onto each other, so the turned extraction, turned back, finds
+/// the panorama's own features again (90% within 0.1 px, counts within 5%:
+/// the turned faces sample the panorama at positions computed another way,
+/// and an 8-bit view a level apart moves marginal extrema, as between the
+/// GPU and CPU pipelines above);
+/// and at each of the four turns a feature's bearing agrees with its ERP
+/// pixel.
+#[test]
+fn turned_views_find_the_panoramas_features_in_its_own_frame() {
+    use features::describe::Orientation;
+    use features::turned;
+    let ctx = ctx();
+    let img = tiny_panorama(&ctx, 384);
+    let o = FeatureOptions { orientation: Orientation::Upright, ..Default::default() };
+    let plain = features::extract_gpu(&ctx, &img, false, &o).unwrap();
+    let quarter = turned::extract_turned_gpu(&ctx, &img, false, &o, img.width / 4).unwrap();
+    assert!(plain.features.len() >= 30, "only {} features", plain.features.len());
+    let diff = (plain.features.len() as i64 - quarter.features.len() as i64).unsigned_abs() as usize;
+    assert!(diff * 100 <= 5 * plain.features.len(), "{} against {} features", quarter.features.len(), plain.features.len());
+    let w = img.width as f32;
+    let again = quarter
+        .features
+        .iter()
+        .filter(|f| plain.features.iter().any(|p| ((p.x - f.x + w / 2.0).rem_euclid(w) - w / 2.0).abs() < 0.1 && (p.y - f.y).abs() < 0.1))
+        .count();
+    assert!(again * 100 >= 90 * quarter.features.len(), "{again} of {} found again", quarter.features.len());
+    let erp = im360::scene::camera::Erp::new(img.width, img.height);
+    for k in 0..turned::TURNS {
+        let f = turned::extract_turned_gpu(&ctx, &img, false, &o, turned::shift_of(img.width, k)).unwrap();
+        assert!(f.features.len() >= 30, "turn {k}: only {} features", f.features.len());
+        for x in &f.features {
+            assert!((0.0..w).contains(&x.x), "turn {k}: x {} outside the panorama", x.x);
+            let b = erp.pixel_to_bearing(x.x as f64, x.y as f64);
+            let d = glam::DVec3::new(x.bearing[0] as f64, x.bearing[1] as f64, x.bearing[2] as f64);
+            assert!((b - d).length() < 1e-3, "turn {k}: {x:?}");
+        }
+    }
+}

@@ -23,7 +23,7 @@ use std::marker::PhantomData;
 use std::path::{Path, PathBuf};
 
 /// Bumped when `PairResult` or the matcher changes what a pair gives.
-const PAIR_FORMAT: u32 = 5;
+const PAIR_FORMAT: u32 = 6;
 /// Bumped when `Features` or the extractor changes what an image gives.
 const FEATURE_FORMAT: u32 = 1;
 

@@ -37,10 +37,7 @@ pub(super) fn extract_all(
     needed: &[bool],
 ) -> Result<(Vec<Features>, Vec<Option<Raster>>, usize)> {
     let g = ctx.gpu()?;
-    let mut fo = FeatureOptions::default();
-    fo.detect.contrast = o.contrast;
-    fo.upsample = !o.no_upsample;
-    fo.orientation = if o.upright_descriptors { Orientation::Upright } else { Orientation::Dominant };
+    let fo = feature_options(o, if o.upright_descriptors { Orientation::Upright } else { Orientation::Dominant });
     let dir = ctx.out().join("feature_cache");
     let (cache, _) = FeatureCache::open(&dir, &format!("{fo:?}\n{}", device_key(g)), cache_mode(ctx, o))?;
     let bar = ctx.bar(needed.iter().filter(|n| **n).count(), "features [{bar:30}] {pos}/{len} {msg}");
@@ -90,6 +87,58 @@ pub(super) fn extract_all(
         log::info!("features of {reused} of {} images from {}", cap.names.len(), dir.display());
     }
     Ok((feats, working, reused))
+}
+
+/// Upright features of each image marked `needed` at every yaw of
+/// `turned::TURNS`, in the panorama's frame (the others get none); taken
+/// from `feature_cache_turned/` where an entry is there.
+pub(super) fn turned_all(ctx: &Context, cap: &Capture, o: &Options, needed: &[bool]) -> Result<Vec<Vec<Features>>> {
+    use crate::sfm::features::turned::{self, TURNS};
+    let g = ctx.gpu()?;
+    let fo = feature_options(o, Orientation::Upright);
+    let dir = ctx.out().join("feature_cache_turned");
+    let (cache, _) = FeatureCache::open(&dir, &format!("{fo:?}\nturns {TURNS}\n{}", device_key(g)), cache_mode(ctx, o))?;
+    let bar = ctx.bar(needed.iter().filter(|n| **n).count(), "turned features [{bar:30}] {pos}/{len} {msg}");
+    let mut all = vec![];
+    for (i, &need) in needed.iter().enumerate() {
+        if !need {
+            all.push(vec![]);
+            continue;
+        }
+        bar.set_message(cap.names[i].clone());
+        let (name, identity) = (stem(cap, i), image_identity(cap, i));
+        let mut img = None;
+        let mut sets = vec![];
+        for k in 0..TURNS {
+            let entry = format!("{name}--turn-{k}");
+            let f = match cache.get(&entry, &identity) {
+                Some(f) => f,
+                None => {
+                    let (erp, masked) = match &img {
+                        Some(x) => x,
+                        None => img.insert(cap.load(i)?),
+                    };
+                    let shift = turned::shift_of(erp.width, k);
+                    let f = crate::timing::time("features.turned", || turned::extract_turned_gpu(g, erp, *masked, &fo, shift))?;
+                    cache.put(&entry, &identity, &f)?;
+                    f
+                }
+            };
+            sets.push(f);
+        }
+        all.push(sets);
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok(all)
+}
+
+fn feature_options(o: &Options, orientation: Orientation) -> FeatureOptions {
+    let mut fo = FeatureOptions::default();
+    fo.detect.contrast = o.contrast;
+    fo.upsample = !o.no_upsample;
+    fo.orientation = orientation;
+    fo
 }
 
 fn write_keypoints(ctx: &Context, name: &str, f: &Features) -> Result<()> {

@@ -96,7 +96,11 @@ pub(super) fn estimate(
     let free = Options { no_upright: true, max_tilt_deg: Options::default().max_tilt_deg, ..o.clone() };
     let mut opts = free.matcher();
     opts.thin = None;
-    let key = format!("levelling\n{:?}\n{}", Options { pairs: None, pose_search: false, ..free.result_options() }, device_key(ctx.gpu()?));
+    let key = format!(
+        "levelling\n{:?}\n{}",
+        Options { pairs: None, pose_search: false, turned_views: false, ..free.result_options() },
+        device_key(ctx.gpu()?)
+    );
     let (cache, _) = PairCache::open(&ctx.out().join("level_cache"), &key, cache_mode(ctx, o))?;
     let (results, _) = match_batches(ctx, cap, o, &opts, list, feats, working, &cache, identities, "levelling")?;
     let pairs: Vec<Constraint> = results

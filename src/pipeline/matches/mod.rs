@@ -129,6 +129,14 @@ pub struct Options {
     /// them right
     #[arg(long, conflicts_with = "no_upright")]
     pub pose_search: bool,
+    /// Try each failed pair again with upright features on cube faces
+    /// turned into line with the other panorama's (each panorama described
+    /// at four yaws 22.5 degrees apart; the pair takes the turn with the
+    /// most descriptor matches). Four more feature extractions per panorama.
+    /// Experimental: on the synthetic `apartment` it verified a pair in its
+    /// half-turn mirror pose and AUC@5 fell from 83.4 to 39.4 (docs/sfm.md)
+    #[arg(long, conflicts_with = "no_upright")]
+    pub turned_views: bool,
     /// At most this many peaks of the upright scan (yaw) become candidate poses
     #[arg(long, default_value_t = MatcherOptions::default().upright_peaks)]
     pub upright_peaks: usize,
@@ -213,6 +221,11 @@ impl Options {
         // What the flags' parser refuses as a pair, for config tables too.
         if self.no_upright && self.upright_descriptors {
             bail!("--upright-descriptors with --no-upright: upright descriptors need a levelled capture; give one of them");
+        }
+        for (on, flag) in [(self.turned_views, "--turned-views"), (self.pose_search, "--pose-search")] {
+            if self.no_upright && on {
+                bail!("{flag} with --no-upright: it searches upright poses, which need a levelled capture; give one of them");
+            }
         }
         if self.no_upright && self.max_tilt_deg != Options::default().max_tilt_deg {
             bail!("--max-tilt-deg {} with --no-upright: there is no upright prior to bound; give one of them", self.max_tilt_deg);

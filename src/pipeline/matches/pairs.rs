@@ -2,9 +2,9 @@
 //! does not hold is matched on the GPU and stored as it finishes, so a
 //! stopped run (or a shard) resumes at the next batch.
 
-use super::features::{cache_mode, device_key, extract_all};
+use super::features::{cache_mode, device_key, extract_all, turned_all};
 use super::level::{self, LevelReport};
-use super::refine::{close_loops, search_failed, second_tries, working_pair, Retry};
+use super::refine::{close_loops, part_labels, search_failed, second_tries, turned_tries, working_pair, Retry};
 use super::report::{Reused, ShardReport};
 use super::{image_identity, stem, Options};
 use crate::pipeline::Context;
@@ -78,9 +78,26 @@ pub(super) fn match_all(
         let cache = ctx.out().join(raw.cache);
         return Ok(Matched::Shard(ShardReport { shard, matched: todo.len(), pairs: list.len(), reused, cache, seconds }));
     }
-    let mut results = raw.refine(ctx, cap, o, raw_pairs, &raw_cache, &identities, size)?;
+    let turned = match o.turned_views {
+        true => {
+            // The images of the failed pairs that `turned_tries` will try.
+            let mut tried = vec![false; cap.names.len()];
+            for pairs in std::iter::once(&raw_pairs).chain(levelled_pairs.iter().map(|p| &p.0)) {
+                let label = part_labels(cap.names.len(), pairs);
+                for (i, j, r) in pairs {
+                    if !r.is_verified() && !r.pure_rotation && label[*i] == label[*j] {
+                        (tried[*i], tried[*j]) = (true, true);
+                    }
+                }
+            }
+            Some(turned_all(ctx, cap, o, &tried)?)
+        }
+        false => None,
+    };
+    let turned = turned.as_deref();
+    let mut results = raw.refine(ctx, cap, o, raw_pairs, &raw_cache, &identities, size, turned)?;
     if let (Some(f), Some((pairs, _, cache))) = (&levelled, levelled_pairs) {
-        let turned = f.refine(ctx, cap, o, pairs, &cache, &identities, size)?;
+        let turned = f.refine(ctx, cap, o, pairs, &cache, &identities, size, turned)?;
         results = level::choose(results, turned, levelling.as_mut(), size.0, o.full_parallax_deg);
     }
     Ok(Matched::All { results, feature_counts, reused: Reused { features: features_reused, pairs: reused }, levelling })
@@ -111,7 +128,11 @@ impl Frame {
     ) -> Result<(Vec<Pair>, usize, PairCache)> {
         let cache_dir = ctx.out().join(self.cache);
         // The pose search's entries have names of their own.
-        let key = format!("{:?}\n{}", Options { pairs: None, pose_search: false, ..o.result_options() }, device_key(ctx.gpu()?));
+        let key = format!(
+            "{:?}\n{}",
+            Options { pairs: None, pose_search: false, turned_views: false, ..o.result_options() },
+            device_key(ctx.gpu()?)
+        );
         let (cache, _) = PairCache::open(&cache_dir, &key, cache_mode(ctx, o))?;
         let ids = self.identities(identities);
         let (results, reused) = match_batches(ctx, cap, o, &o.matcher(), todo, &self.feats, &self.working, &cache, &ids, self.what)?;
@@ -131,8 +152,9 @@ impl Frame {
         identities.iter().enumerate().map(|(k, id)| format!("{id}{}", self.lev.identity(k))).collect()
     }
 
-    /// The loops and the second tries of this frame's `results`, then the
-    /// results in the panoramas' own frames.
+    /// The pose search, the tries with turned views (`turned`: each image's
+    /// sets in the panoramas' own frames), the loops and the second tries of
+    /// this frame's `results`, then the results in the panoramas' own frames.
     #[allow(clippy::too_many_arguments)]
     fn refine(
         &self,
@@ -143,6 +165,7 @@ impl Frame {
         cache: &PairCache,
         identities: &[String],
         size: (u32, u32),
+        turned: Option<&[Vec<Features>]>,
     ) -> Result<Vec<Pair>> {
         let (g, opts) = (ctx.gpu()?, o.matcher());
         let ids = self.identities(identities);
@@ -151,6 +174,17 @@ impl Frame {
             let n = crate::timing::time("pose_search", || search_failed(ctx, retry, &mut results))?;
             if n > 0 {
                 log::info!("{}: a pose search gave candidates to {n} failed pairs that could close triangles", self.what);
+            }
+        }
+        if let Some(sets) = turned {
+            let level = |sets: &[Vec<Features>]| -> Vec<Vec<Features>> {
+                sets.iter().enumerate().map(|(i, s)| s.iter().map(|f| self.lev.features(i, f)).collect()).collect()
+            };
+            let levelled = (!self.lev.is_none()).then(|| level(sets));
+            let sets = levelled.as_deref().unwrap_or(sets);
+            let n = crate::timing::time("turned_views", || turned_tries(g, retry, sets, &mut results))?;
+            if n > 0 {
+                log::info!("{}: {n} failed pairs verified with turned cube faces", self.what);
             }
         }
         if let Some(d) = &opts.dense {

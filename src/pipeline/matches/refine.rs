@@ -10,6 +10,7 @@ use crate::raster::Raster;
 use crate::scene::camera::Erp;
 use crate::scene::capture::Capture;
 use crate::sfm::dense::DenseOptions;
+use crate::sfm::features::Features;
 use crate::sfm::matcher::{self, MatcherOptions, PairResult};
 use crate::sfm::pair_cache::PairCache;
 use crate::sfm::upright::{self, UprightOptions};
@@ -154,6 +155,72 @@ pub(super) fn search_failed(ctx: &crate::pipeline::Context, frame: Retry, result
     Ok(searched)
 }
 
+/// A third try for each failed pair, with the upright features of cube
+/// faces turned into line with each other (`sfm::features::turned`):
+/// image `i`'s unturned set against whichever of `j`'s turned sets shares
+/// the most descriptor matches with it, then the whole of matching as on
+/// the first try. `turned[k]` is image `k`'s sets in this frame. Only
+/// pairs inside one part of the verified pairs' graph are tried, where
+/// loops of pairs can check them: on the rendered homes every link between
+/// parts that it verified was wrong (7 to 92 degrees off). A pair it
+/// verifies takes that result. Results are cached beside the first tries'
+/// (a failed try too). A pair it verifies keeps no candidates from a pose
+/// search. Returns how many pairs it verified.
+pub(super) fn turned_tries(ctx: &GpuContext, frame: Retry, turned: &[Vec<Features>], results: &mut [Pair]) -> Result<usize> {
+    let Retry { cap, working, opts, cache, identities, .. } = frame;
+    let label = part_labels(cap.names.len(), results);
+    let todo: Vec<usize> = (0..results.len())
+        .filter(|&k| {
+            let (i, j, r) = &results[k];
+            !r.is_verified() && !r.pure_rotation && label[*i] == label[*j] && !turned[*i].is_empty() && !turned[*j].is_empty()
+        })
+        .collect();
+    let mut verified = 0;
+    for k in todo {
+        let (i, j) = (results[k].0, results[k].1);
+        let what = format!("turned-views-{}", crate::sfm::features::turned::TURNS);
+        let r = cached(cache, cap, identities, (i, j), &what, || {
+            let (fa, sets) = (&turned[i][0], &turned[j]);
+            let mut best = (0, 0);
+            for (t, fb) in sets.iter().enumerate() {
+                let n = crate::sfm::matching::match_gpu(ctx, &fa.descriptors, &fb.descriptors, opts.ratio)?.len();
+                if n > best.1 {
+                    best = (t, n);
+                }
+            }
+            let input = matcher::PairInput { fa, fb: &sets[best.0], working: working_pair(working, i, j) };
+            let mut r = matcher::match_pairs(ctx, &[input], opts)?.remove(0);
+            r.turned = r.is_verified();
+            log::debug!("turned views: {} {} turn {} ({} descriptor matches)", cap.names[i], cap.names[j], best.0, best.1);
+            Ok(r)
+        })?;
+        if r.is_verified() {
+            log::info!(
+                "{} - {}: verified with turned cube faces ({} sparse inliers, {} dense matches)",
+                cap.names[i],
+                cap.names[j],
+                r.sparse_verified.iter().filter(|v| **v).count(),
+                r.dense.len()
+            );
+            results[k].2 = r;
+            verified += 1;
+        }
+    }
+    Ok(verified)
+}
+
+/// Each image's part of the graph of verified pairs (a pure rotation joins none).
+pub(super) fn part_labels(images: usize, results: &[Pair]) -> Vec<usize> {
+    let edges = results.iter().filter(|(_, _, r)| r.is_verified() && !r.pure_rotation).map(|(i, j, _)| (*i, *j));
+    let mut label = vec![0; images];
+    for (c, members) in crate::sfm::mapper::components_of(images, edges).iter().enumerate() {
+        for &m in members {
+            label[m] = c;
+        }
+    }
+    label
+}
+
 /// Pair `(i, j)`'s entry `what` in the cache beside its first try
 /// (`a--b--what`), or `make`'s result, stored there.
 fn cached(
@@ -184,16 +251,7 @@ pub(super) fn second_tries(ctx: &GpuContext, frame: Retry, results: &mut [Pair])
     if opts.thin.is_none() || opts.dense.is_none() {
         return Ok(());
     }
-    let component = |results: &[Pair]| {
-        let edges = results.iter().filter(|(_, _, r)| r.is_verified() && !r.pure_rotation).map(|(i, j, _)| (*i, *j));
-        let mut label = vec![0; cap.names.len()];
-        for (c, members) in crate::sfm::mapper::components_of(cap.names.len(), edges).iter().enumerate() {
-            for &m in members {
-                label[m] = c;
-            }
-        }
-        label
-    };
+    let component = |results: &[Pair]| part_labels(cap.names.len(), results);
     let mut label = component(results);
     for k in 0..results.len() {
         let (i, j) = (results[k].0, results[k].1);

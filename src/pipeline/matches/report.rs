@@ -33,6 +33,8 @@ pub struct Report {
     pub verified_on_second_try: usize,
     /// Pairs verified with a pose search's candidate (chosen by loops of pairs).
     pub verified_from_search: usize,
+    /// Pairs verified with turned cube faces (`--turned-views`).
+    pub verified_with_turned_views: usize,
     pub matched_pairs: usize,
     pub tracks: usize,
     pub mean_track_length: f64,
@@ -149,6 +151,8 @@ pub struct MatchedPair {
     pub second_try: bool,
     /// Verified with a pose search's candidate.
     pub pose_search: bool,
+    /// Verified with turned cube faces (`--turned-views`).
+    pub turned_views: bool,
     pub ransac_inliers: MatchScore,
     pub dense: MatchScore,
     pub sparse_pose_error_deg: Option<f64>,
@@ -158,6 +162,24 @@ pub struct MatchedPair {
     pub sparse_pose: Option<PoseRecord>,
     pub pose: Option<PoseRecord>,
     pub gt_pose: PoseRecord,
+    /// Every candidate pose dense matching saw, against the truth: what
+    /// loops of pairs chose among.
+    pub candidates: Vec<CandidateRow>,
+}
+
+/// One candidate of a pair against ground truth.
+#[derive(Clone, Debug, Serialize)]
+pub struct CandidateRow {
+    /// Its pose after dense matching, else its start pose.
+    pub pose_error_deg: f64,
+    /// Loops of pairs' evidence of the pair alone (`CandidateOutcome::support`).
+    pub support: f64,
+    pub dense_support: f64,
+    pub sparse_inliers: usize,
+    pub dense_accepted: bool,
+    pub stopped: bool,
+    pub from_search: bool,
+    pub chosen: bool,
 }
 
 /// Ground truth of the capture's pairs: gt.json, and depth/ for true-match counts.
@@ -233,6 +255,7 @@ impl Report {
             verified_pairs: x.results.iter().filter(|(_, _, r)| r.is_verified()).count(),
             verified_on_second_try: x.results.iter().filter(|(_, _, r)| r.thin).count(),
             verified_from_search: x.results.iter().filter(|(_, _, r)| r.verified_from_search()).count(),
+            verified_with_turned_views: x.results.iter().filter(|(_, _, r)| r.turned && r.is_verified()).count(),
             matched_pairs: x.verified.len(),
             tracks: stats.tracks,
             mean_track_length: stats.mean_length,
@@ -263,6 +286,7 @@ fn truth_scores(x: &Inputs, tr: &Truth) -> TruthScores {
             pure_rotation: r.pure_rotation,
             second_try: r.thin,
             pose_search: r.verified_from_search(),
+            turned_views: r.turned && r.is_verified(),
             ransac_inliers: pt.score(&r.sparse_inliers()),
             dense: pt.score(&r.dense),
             sparse_pose_error_deg: r.geometry.as_ref().map(|g| pt.pose_error_deg(&g.pose)),
@@ -272,6 +296,21 @@ fn truth_scores(x: &Inputs, tr: &Truth) -> TruthScores {
             sparse_pose: r.geometry.as_ref().map(|g| (&g.pose).into()),
             pose: r.pose.as_ref().map(PoseRecord::from),
             gt_pose: (&pt.b.compose(&pt.a.inverse())).into(),
+            candidates: r
+                .candidates
+                .iter()
+                .enumerate()
+                .map(|(k, c)| CandidateRow {
+                    pose_error_deg: pt.pose_error_deg(&c.dense.as_ref().map_or(c.start, |d| d.pose)),
+                    support: c.support(),
+                    dense_support: c.dense_support,
+                    sparse_inliers: c.sparse_inliers,
+                    dense_accepted: c.dense.is_some(),
+                    stopped: c.stopped,
+                    from_search: c.from_search,
+                    chosen: r.chosen == Some(k),
+                })
+                .collect(),
         };
         sparse.push(row.sparse);
         if r.geometry.is_some() {
@@ -371,6 +410,9 @@ impl fmt::Display for Report {
             if self.verified_on_second_try > 0 { format!(", {} on a second try", self.verified_on_second_try) } else { String::new() };
         if self.verified_from_search > 0 {
             second.push_str(&format!(", {} from a pose search", self.verified_from_search));
+        }
+        if self.verified_with_turned_views > 0 {
+            second.push_str(&format!(", {} with turned views", self.verified_with_turned_views));
         }
         write!(
             f,

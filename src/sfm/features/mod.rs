@@ -13,6 +13,7 @@
 pub mod describe;
 pub mod detect;
 pub mod planes;
+pub mod turned;
 
 use crate::gpu::GpuContext;
 use crate::raster::{PixelFormat, Raster};

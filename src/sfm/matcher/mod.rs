@@ -125,6 +125,9 @@ pub struct PairResult {
     /// Candidates from a pose search were added (`search_candidates`).
     #[serde(default)]
     pub searched: bool,
+    /// Verified with features on turned cube faces (`sfm::features::turned`).
+    #[serde(default)]
+    pub turned: bool,
 }
 
 /// One candidate relative pose of a pair and what it explains.
