@@ -181,11 +181,13 @@ pub(super) fn turned_tries(ctx: &GpuContext, frame: Retry, turned: &[Vec<Feature
         let what = format!("turned-views-{}", crate::sfm::features::turned::TURNS);
         let r = cached(cache, cap, identities, (i, j), &what, || {
             let (fa, sets) = (&turned[i][0], &turned[j]);
+            // One upload of each set and one round trip for all the turns.
+            let descriptors: Vec<_> = std::iter::once(&fa.descriptors).chain(sets.iter().map(|f| &f.descriptors)).collect();
+            let turns: Vec<(usize, usize)> = (1..descriptors.len()).map(|t| (0, t)).collect();
             let mut best = (0, 0);
-            for (t, fb) in sets.iter().enumerate() {
-                let n = crate::sfm::matching::match_gpu(ctx, &fa.descriptors, &fb.descriptors, opts.ratio)?.len();
-                if n > best.1 {
-                    best = (t, n);
+            for (t, m) in crate::sfm::matching::match_batch(ctx, &descriptors, &turns, opts.ratio)?.iter().enumerate() {
+                if m.len() > best.1 {
+                    best = (t, m.len());
                 }
             }
             let input = matcher::PairInput { fa, fb: &sets[best.0], working: working_pair(working, i, j) };
