@@ -410,3 +410,31 @@ fn four_true_sparse_matches_seed_the_pose_search() {
     assert!(err < 3.0, "the best peak is {err:.1} degrees off ({:?})", found[0]);
     assert!(pose_search::seeded_peaks(&ctx, (&a, &b), &u1[..1], &u2[..1], &d, &o, 10.0).unwrap().is_empty());
 }
+
+/// The sweep's patches lie on the tangent plane at each bearing, with axes
+/// along and across the epipolar circle, so they are small perspective views
+/// aimed at the surface and rectified to the pair in both panoramas. Turning
+/// panorama b toward a (a yaw, an exact column shift) therefore leaves the
+/// sweep's matches where they were: validity for 99% of queries, and the
+/// distinct peaks' bearings within a quarter of a sweep step for 98%.
+#[test]
+fn turning_a_panorama_toward_the_other_leaves_the_sweep_unchanged() {
+    use im360::sfm::features::turned::turn_columns;
+    let ctx = ctx();
+    let width = 256;
+    let (a, b, rel) = pair(width);
+    let shift = 37; // not a divisor of the width: any yaw of whole columns
+    let turn = DMat3::from_rotation_y(std::f64::consts::TAU * shift as f64 / width as f64);
+    let turned_b = turn_columns(&b, shift);
+    let turned_rel = Pose::new(turn.transpose() * rel.rotation, turn.transpose() * rel.translation);
+    let erp = Erp::new(width, width / 2);
+    let q = queries(&erp);
+    let s = SweepSettings::for_width(width);
+    let plain = dense::search_gpu(&ctx, &ImagePair { a: &a, b: &b }, &rel, &q, &s).unwrap();
+    let mut turned = dense::search_gpu(&ctx, &ImagePair { a: &a, b: &turned_b }, &turned_rel, &q, &s).unwrap();
+    for m in &mut turned {
+        let u = (turn * m.bearing()).as_vec3();
+        m.dir = [u.x, u.y, u.z, m.dir[3]];
+    }
+    assert_matches_reference(&turned, &plain, &s);
+}
