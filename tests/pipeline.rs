@@ -493,6 +493,50 @@ fn priors_by_multi_view_stereo_are_written_scored_and_used_by_geometry() {
     assert_eq!(std::fs::metadata(ctx.out().join("priors/report.json")).unwrap().modified().unwrap(), before);
 }
 
+/// An sfm model is in a frame of its own: here the truth's, halved and
+/// turned, with points at true depths. The priors take sparse depths from
+/// its points, and score their depths after aligning the frame to the truth.
+#[test]
+fn priors_under_sfm_poses_use_the_models_points_and_are_scored_in_the_truths_frame() {
+    use glam::{DMat3, DVec3};
+    use im360::pipeline::priors;
+    use im360::scene::camera::{Erp, Pose};
+    use im360::scene::colmap::{ColmapCamera, ColmapImage, ColmapModel, ColmapPoint};
+    let d = tmp("priors-sfm");
+    let cap = generate(&d.0.join("tiny"), "tiny", &[], Some(128));
+    let gt = im360::scene::capture::gt::GroundTruth::load(&cap.root.join("gt.json")).unwrap();
+    // x_truth = s R x_model + c
+    let (s, r, c) = (2.0, DMat3::from_rotation_y(0.4) * DMat3::from_rotation_x(0.05), DVec3::new(0.3, -0.2, 1.0));
+    let erp = Erp::new(128, 64);
+    let mut model = ColmapModel { cameras: vec![ColmapCamera::erp(1, 128, 64)], ..Default::default() };
+    for (k, g) in gt.images.iter().enumerate() {
+        let p = g.pose();
+        let pose = Pose::new(p.rotation * r, (p.rotation * c + p.translation) / s);
+        let stem = g.name.trim_end_matches(".png");
+        let (w, _, z) = im360::export::exr::read_channel(&cap.root.join("depth").join(format!("{stem}.exr")), "Z").unwrap();
+        let mut points2d = vec![];
+        for px in (0..w * w / 2).step_by(37).filter(|&q| z[q as usize] > 0.0) {
+            let (x, y) = ((px % w) as f64 + 0.5, (px / w) as f64 + 0.5);
+            let world = p.center() + p.rotation.transpose() * erp.pixel_to_bearing(x, y) * z[px as usize] as f64;
+            let xyz = (r.transpose() * (world - c) / s).to_array();
+            points2d.push(([x, y], Some(model.points.len())));
+            model.points.push(ColmapPoint { xyz, rgb: [0, 0, 0], error: 0.0, track: vec![(k, points2d.len() - 1)] });
+        }
+        model.images.push(ColmapImage { id: k as u32 + 1, camera_id: 1, name: g.name.clone(), pose, points2d });
+    }
+    let ctx = Context::new(d.0.join("out"));
+    im360::export::colmap::write_text(&ctx.out().join("sfm"), &model).unwrap();
+    let rs = priors::run(&ctx, &cap, Poses::Sfm, &priors::Options::default()).unwrap();
+    assert!(rs.sparse_pixels > 0, "{rs:?}");
+    let a = rs.alignment.as_ref().expect("aligned to gt.json");
+    assert!((a.scale - s).abs() < 1e-6 && a.rms_centre_error_m < 1e-6, "{a:?}");
+    // Scored in metres, as under the true poses (unscaled, a depth halved
+    // would put next to none within 2%).
+    let acc = rs.mean_accuracy.unwrap();
+    assert!(acc.within_2pct > 0.1 && acc.median_abs < 1.0 && acc.normal_median_deg < 30.0, "{acc:?}");
+    assert!(rs.to_string().contains("aligned to the truth's"), "{rs}");
+}
+
 #[test]
 fn texture_bakes_the_ground_truth_mesh_scores_held_out_views_and_renders_it() {
     use im360::pipeline::{posed::Poses, render};

@@ -3,8 +3,9 @@
 //! Poses are `cam_from_world` with quaternions (w, x, y, z).
 
 use crate::scene::camera::Pose;
-use crate::scene::colmap::{CameraModel, ColmapCamera, ColmapFrame, ColmapImage, ColmapModel, ColmapRig};
+use crate::scene::colmap::{CameraModel, ColmapCamera, ColmapFrame, ColmapImage, ColmapModel, ColmapPoint, ColmapRig};
 use anyhow::{bail, Context, Result};
+use std::collections::BTreeMap;
 use std::fmt::Write;
 use std::path::Path;
 
@@ -84,14 +85,27 @@ pub fn write_rigs(dir: &Path, rigs: &[ColmapRig], frames: &[ColmapFrame]) -> Res
     crate::io::write_atomic(&dir.join("frames.txt"), f.as_bytes())
 }
 
-/// Read `images.txt` (and `cameras.txt` when present) from a model folder.
+/// Read a text model folder: `images.txt`, with `cameras.txt` and
+/// `points3D.txt` when present. Without `points3D.txt` the model has no
+/// points, and its keypoints refer to none.
 pub fn read_text(dir: &Path) -> Result<ColmapModel> {
     let images_txt = dir.join("images.txt");
     if !images_txt.is_file() {
         bail!("{}: no images.txt; expected a COLMAP text model folder (cameras.txt, images.txt, points3D.txt)", dir.display());
     }
-    let text = std::fs::read_to_string(&images_txt).with_context(|| format!("{}: cannot read", images_txt.display()))?;
-    let mut m = ColmapModel::default();
+    let (mut images, refs) = read_images(&images_txt)?;
+    let points_txt = dir.join("points3D.txt");
+    let points = if points_txt.is_file() { read_points(&points_txt, &images)? } else { (vec![], BTreeMap::new()) };
+    link_keypoints(&mut images, &refs, &points.1, &images_txt)?;
+    Ok(ColmapModel { cameras: read_cameras(&dir.join("cameras.txt")), images, points: points.0 })
+}
+
+/// Each keypoint that names a point: `(image, keypoint, POINT3D_ID, line of images.txt)`.
+type KeypointRefs = Vec<(usize, usize, u64, usize)>;
+
+fn read_images(path: &Path) -> Result<(Vec<ColmapImage>, KeypointRefs)> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    let (mut images, mut refs) = (Vec::<ColmapImage>::new(), KeypointRefs::new());
     let mut expect_points = false;
     for (n, line) in text.lines().enumerate() {
         if line.starts_with('#') {
@@ -99,19 +113,21 @@ pub fn read_text(dir: &Path) -> Result<ColmapModel> {
         }
         if expect_points {
             expect_points = false;
+            let k = images.len() - 1;
+            images[k].points2d = read_keypoints(line, n + 1, path, |j, id| refs.push((k, j, id, n + 1)))?;
             continue;
         }
         if line.trim().is_empty() {
             continue;
         }
         let w: Vec<&str> = line.split_whitespace().collect();
-        let bad = || anyhow::anyhow!("{}:{}: expected IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME", images_txt.display(), n + 1);
+        let bad = || anyhow::anyhow!("{}:{}: expected IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME", path.display(), n + 1);
         if w.len() < 10 {
             return Err(bad());
         }
         let f = |i: usize| w[i].parse::<f64>().map_err(|_| bad());
         let pose = Pose::from_wxyz([f(1)?, f(2)?, f(3)?, f(4)?], [f(5)?, f(6)?, f(7)?]);
-        m.images.push(ColmapImage {
+        images.push(ColmapImage {
             id: w[0].parse().map_err(|_| bad())?,
             camera_id: w[8].parse().map_err(|_| bad())?,
             name: w[9..].join(" "),
@@ -120,28 +136,105 @@ pub fn read_text(dir: &Path) -> Result<ColmapModel> {
         });
         expect_points = true;
     }
-    if let Ok(cams) = std::fs::read_to_string(dir.join("cameras.txt")) {
-        for line in cams.lines().filter(|l| !l.starts_with('#') && !l.trim().is_empty()) {
-            let w: Vec<&str> = line.split_whitespace().collect();
-            if w.len() >= 4 {
-                if let (Ok(id), Ok(wd), Ok(ht)) = (w[0].parse(), w[2].parse(), w[3].parse()) {
-                    let p: Vec<f64> = w[4..].iter().filter_map(|v| v.parse().ok()).collect();
-                    let model = match (w[1], p.as_slice()) {
-                        ("PINHOLE", [fx, fy, cx, cy]) => CameraModel::Pinhole { fx: *fx, fy: *fy, cx: *cx, cy: *cy },
-                        _ => CameraModel::Equirectangular,
-                    };
-                    m.cameras.push(ColmapCamera { id, width: wd, height: ht, model });
-                }
+    Ok((images, refs))
+}
+
+/// One POINTS2D line: `X Y POINT3D_ID` triples, -1 for a keypoint with no
+/// point; `refer(keypoint, id)` hears of every other one.
+fn read_keypoints(line: &str, n: usize, path: &Path, mut refer: impl FnMut(usize, u64)) -> Result<Vec<([f64; 2], Option<usize>)>> {
+    let w: Vec<&str> = line.split_whitespace().collect();
+    let bad = || anyhow::anyhow!("{}:{n}: expected POINTS2D as X Y POINT3D_ID triples", path.display());
+    if !w.len().is_multiple_of(3) {
+        return Err(bad());
+    }
+    let mut out = Vec::with_capacity(w.len() / 3);
+    for (j, t) in w.chunks_exact(3).enumerate() {
+        let xy = [t[0].parse::<f64>().map_err(|_| bad())?, t[1].parse::<f64>().map_err(|_| bad())?];
+        match t[2].parse::<i64>().map_err(|_| bad())? {
+            -1 => {}
+            id if id >= 0 => refer(j, id as u64),
+            _ => return Err(bad()),
+        }
+        out.push((xy, None));
+    }
+    Ok(out)
+}
+
+/// `points3D.txt`, with tracks as indices into `images`; and each POINT3D_ID's index.
+fn read_points(path: &Path, images: &[ColmapImage]) -> Result<(Vec<ColmapPoint>, BTreeMap<u64, usize>)> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    let image_of: BTreeMap<u32, usize> = images.iter().enumerate().map(|(k, im)| (im.id, k)).collect();
+    let (mut points, mut index) = (vec![], BTreeMap::new());
+    for (n, line) in text.lines().enumerate() {
+        if line.starts_with('#') || line.trim().is_empty() {
+            continue;
+        }
+        let w: Vec<&str> = line.split_whitespace().collect();
+        let bad =
+            || anyhow::anyhow!("{}:{}: expected POINT3D_ID X Y Z R G B ERROR then (IMAGE_ID POINT2D_IDX) pairs", path.display(), n + 1);
+        if w.len() < 8 || !(w.len() - 8).is_multiple_of(2) {
+            return Err(bad());
+        }
+        let f = |i: usize| w[i].parse::<f64>().map_err(|_| bad());
+        let c = |i: usize| w[i].parse::<u8>().map_err(|_| bad());
+        let mut track = vec![];
+        for o in w[8..].chunks_exact(2) {
+            let id: u32 = o[0].parse().map_err(|_| bad())?;
+            let image = *image_of.get(&id).with_context(|| format!("{}:{}: image {id} is not in images.txt", path.display(), n + 1))?;
+            let j: usize = o[1].parse().map_err(|_| bad())?;
+            if j >= images[image].points2d.len() {
+                bail!("{}:{}: image {id} has no keypoint {j} in images.txt", path.display(), n + 1);
+            }
+            track.push((image, j));
+        }
+        let id: u64 = w[0].parse().map_err(|_| bad())?;
+        if index.insert(id, points.len()).is_some() {
+            bail!("{}:{}: point {id} is listed twice", path.display(), n + 1);
+        }
+        points.push(ColmapPoint { xyz: [f(1)?, f(2)?, f(3)?], rgb: [c(4)?, c(5)?, c(6)?], error: f(7)?, track });
+    }
+    Ok((points, index))
+}
+
+/// Keypoints pointed at their points' indices. Without `points3D.txt`
+/// (`index` empty) they stay without points.
+fn link_keypoints(images: &mut [ColmapImage], refs: &KeypointRefs, index: &BTreeMap<u64, usize>, path: &Path) -> Result<()> {
+    if index.is_empty() {
+        return Ok(());
+    }
+    for &(k, j, id, n) in refs {
+        let p = *index
+            .get(&id)
+            .with_context(|| format!("{}:{n}: keypoint {j} refers to point {id}, which points3D.txt does not list", path.display()))?;
+        images[k].points2d[j].1 = Some(p);
+    }
+    Ok(())
+}
+
+/// `cameras.txt`, when present; lines it cannot read are left out (a
+/// model's images name their camera, and a missing one is an error there).
+fn read_cameras(path: &Path) -> Vec<ColmapCamera> {
+    let Ok(text) = std::fs::read_to_string(path) else { return vec![] };
+    let mut cameras = vec![];
+    for line in text.lines().filter(|l| !l.starts_with('#') && !l.trim().is_empty()) {
+        let w: Vec<&str> = line.split_whitespace().collect();
+        if w.len() >= 4 {
+            if let (Ok(id), Ok(wd), Ok(ht)) = (w[0].parse(), w[2].parse(), w[3].parse()) {
+                let p: Vec<f64> = w[4..].iter().filter_map(|v| v.parse().ok()).collect();
+                let model = match (w[1], p.as_slice()) {
+                    ("PINHOLE", [fx, fy, cx, cy]) => CameraModel::Pinhole { fx: *fx, fy: *fy, cx: *cx, cy: *cy },
+                    _ => CameraModel::Equirectangular,
+                };
+                cameras.push(ColmapCamera { id, width: wd, height: ht, model });
             }
         }
     }
-    Ok(m)
+    cameras
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::scene::colmap::ColmapPoint;
     use glam::{DMat3, DVec3};
 
     #[test]
@@ -171,10 +264,39 @@ mod tests {
         assert!(imgs.contains("\n10.5 20.5 1 3 4 -1\n"), "{imgs}");
         let pts = std::fs::read_to_string(dir.join("points3D.txt")).unwrap();
         assert!(pts.contains("\n1 1 2 3 9 8 7 0.5 1 0\n"), "{pts}");
+        assert_eq!(r.images[0].points2d, m.images[0].points2d);
+        assert_eq!(r.points.len(), 1);
+        let (p, q) = (&r.points[0], &m.points[0]);
+        assert_eq!((p.xyz, p.rgb, p.error, &p.track), (q.xyz, q.rgb, q.error, &q.track));
         // A track that names a keypoint not pointing back is refused.
         let mut bad = m.clone();
         bad.points[0].track = vec![(0, 1)];
         assert!(write_text(&dir, &bad).is_err());
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn points_are_optional_and_bad_references_are_named() {
+        let dir = std::env::temp_dir().join(format!("im360-colmap-refs-{}", std::process::id()));
+        crate::io::create_dir(&dir).unwrap();
+        let images = "1 1 0 0 0 0 0 0 1 a.png\n5 6 -1 1.5 2.5 7\n";
+        std::fs::write(dir.join("images.txt"), images).unwrap();
+        let m = read_text(&dir).unwrap();
+        assert!(m.points.is_empty());
+        assert_eq!(m.images[0].points2d, vec![([5.0, 6.0], None), ([1.5, 2.5], None)]);
+        std::fs::write(dir.join("points3D.txt"), "3 0 0 1 1 2 3 0.1 1 1\n").unwrap();
+        let e = format!("{:#}", read_text(&dir).unwrap_err());
+        assert!(e.contains("images.txt:2") && e.contains("point 7"), "{e}");
+        std::fs::write(dir.join("points3D.txt"), "7 0 0 1 1 2 3 0.1 1 4\n").unwrap();
+        let e = format!("{:#}", read_text(&dir).unwrap_err());
+        assert!(e.contains("points3D.txt:1") && e.contains("no keypoint 4"), "{e}");
+        std::fs::write(dir.join("points3D.txt"), "7 0 0 1 1 2 3 0.1 1 1\n").unwrap();
+        let m = read_text(&dir).unwrap();
+        assert_eq!(m.images[0].points2d[1].1, Some(0));
+        assert_eq!(m.points[0].track, vec![(0, 1)]);
+        std::fs::write(dir.join("images.txt"), "1 1 0 0 0 0 0 0 1 a.png\n5 6\n").unwrap();
+        let e = format!("{:#}", read_text(&dir).unwrap_err());
+        assert!(e.contains("images.txt:2") && e.contains("triples"), "{e}");
         std::fs::remove_dir_all(dir).unwrap();
     }
 }

@@ -740,7 +740,20 @@ pub struct DepthAccuracy {
     pub normal_median_deg: f64,
 }
 
-pub fn depth_accuracy(prior: &PriorMap, truth: &[f32], true_normals: Option<&[[f32; 3]]>) -> DepthAccuracy {
+/// How a prior's frame maps onto the truth's: its depths scale by `scale`
+/// and its world normals turn by `rotation` (a shift moves neither).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ToTruth {
+    pub scale: f32,
+    pub rotation: glam::Mat3,
+}
+
+impl ToTruth {
+    /// The prior is in the truth's frame already (true poses).
+    pub const SAME: Self = Self { scale: 1.0, rotation: glam::Mat3::IDENTITY };
+}
+
+pub fn depth_accuracy(prior: &PriorMap, truth: &[f32], true_normals: Option<&[[f32; 3]]>, to: ToTruth) -> DepthAccuracy {
     let mut abs = vec![];
     let (mut rel, mut c5, mut c2, mut with_truth) = (0.0, 0usize, 0usize, 0usize);
     let mut angles = vec![];
@@ -752,13 +765,13 @@ pub fn depth_accuracy(prior: &PriorMap, truth: &[f32], true_normals: Option<&[[f
         if !(d.is_finite() && d > 0.0) {
             continue;
         }
-        let e = (d - t).abs() as f64;
+        let e = (to.scale * d - t).abs() as f64;
         abs.push(e);
         rel += e / t as f64;
         c5 += (e <= 0.05) as usize;
         c2 += (e <= 0.02 * t as f64) as usize;
         if let Some(tn) = true_normals {
-            let (a, b) = (glam::Vec3::from(prior.normals[p]), glam::Vec3::from(tn[p]));
+            let (a, b) = (to.rotation * glam::Vec3::from(prior.normals[p]), glam::Vec3::from(tn[p]));
             if a.length_squared() > 0.5 && b.length_squared() > 0.5 {
                 angles.push(a.normalize().dot(b.normalize()).clamp(-1.0, 1.0).acos().to_degrees() as f64);
             }
@@ -795,6 +808,28 @@ mod tests {
         assert_eq!(n[0], vec![2, 3]);
         assert_eq!(n[2], vec![1, 0]);
         assert_eq!(n[4], vec![3, 2]);
+    }
+
+    #[test]
+    fn accuracy_is_measured_in_the_truths_frame() {
+        // A prior in a frame of half the scale, turned by r: its depths are
+        // the truth's halved, its normals turned by r's inverse.
+        let (w, h) = (16u32, 8u32);
+        let truth: Vec<f32> = (0..w * h).map(|p| 1.0 + (p % 7) as f32 * 0.5).collect();
+        let true_normals: Vec<[f32; 3]> = (0..w * h).map(|p| glam::Vec3::new(1.0, (p % 3) as f32, -1.0).normalize().to_array()).collect();
+        let r = glam::Mat3::from_rotation_y(0.7);
+        let prior = PriorMap {
+            width: w,
+            height: h,
+            depth: truth.iter().map(|t| t / 2.0).collect(),
+            normals: true_normals.iter().map(|n| (r.transpose() * glam::Vec3::from(*n)).to_array()).collect(),
+            stereo_pixels: 0,
+            planar_pixels: 0,
+        };
+        let a = depth_accuracy(&prior, &truth, Some(&true_normals), ToTruth { scale: 2.0, rotation: r });
+        assert!(a.median_abs < 1e-6 && a.within_5cm == 1.0 && a.normal_median_deg < 0.01, "{a:?}");
+        let raw = depth_accuracy(&prior, &truth, Some(&true_normals), ToTruth::SAME);
+        assert!(raw.within_5cm < 0.1 && raw.normal_median_deg > 30.0, "{raw:?}");
     }
 
     #[test]

@@ -9,6 +9,7 @@ use crate::scene::camera::Pose;
 use crate::scene::capture::{self, gt::GroundTruth};
 use crate::scene::Mesh;
 use anyhow::{bail, Context as _, Result};
+use glam::{DMat3, DVec3};
 use serde::Serialize;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -33,13 +34,25 @@ pub struct MeshScores {
     pub alignment: Option<Alignment>,
 }
 
-/// The similarity that moved a mesh from its model's frame into the truth's.
+/// The similarity that moved a model's figures (a mesh, depths) from its
+/// frame into the truth's.
 #[derive(Clone, Debug, Serialize)]
 pub struct Alignment {
     pub model: String,
     pub images: usize,
     pub scale: f64,
     pub rms_centre_error_m: f64,
+}
+
+impl Alignment {
+    /// The similarity `(s, R, t)` taking the model `dir`'s camera centres
+    /// `ours` onto `truth` (`s R x + t`), and its record; `None` without
+    /// three distinct centres.
+    pub fn fit(dir: &Path, ours: &[DVec3], truth: &[DVec3]) -> Option<((f64, DMat3, DVec3), Self)> {
+        let (s, r, t) = pose::align_similarity(ours, truth)?;
+        let rms = (ours.iter().zip(truth).map(|(a, b)| (s * (r * *a) + t - *b).length_squared()).sum::<f64>() / ours.len() as f64).sqrt();
+        Some(((s, r, t), Self { model: dir.display().to_string(), images: ours.len(), scale: s, rms_centre_error_m: rms }))
+    }
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -92,18 +105,17 @@ fn align_mesh(mesh: &mut Mesh, dir: &Path, gt: &GroundTruth) -> Result<Alignment
             y.push(g.pose().center());
         }
     }
-    let Some((s, r, t)) = pose::align_similarity(&x, &y) else {
+    let Some(((s, r, t), alignment)) = Alignment::fit(dir, &x, &y) else {
         bail!(
             "{}: {} of its images are in the ground truth, with distinct centres needed for at least 3; cannot align the mesh",
             dir.display(),
             x.len()
         );
     };
-    let rms = (x.iter().zip(&y).map(|(a, b)| (s * (r * *a) + t - *b).length_squared()).sum::<f64>() / x.len() as f64).sqrt();
     for v in &mut mesh.vertices {
         *v = (s * (r * v.as_dvec3()) + t).as_vec3();
     }
-    Ok(Alignment { model: dir.display().to_string(), images: x.len(), scale: s, rms_centre_error_m: rms })
+    Ok(alignment)
 }
 
 /// Accuracy, completeness and F-score of `mesh` against `gt_mesh`; with

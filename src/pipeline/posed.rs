@@ -83,14 +83,29 @@ impl Posed {
         }
     }
 
+    /// The centres of the posed cameras that `gt` names too, in `gt`'s
+    /// order: `(ours, the truth's)`, for a similarity between the frames.
+    pub fn centres_with(&self, cap: &Capture, gt: &GroundTruth) -> (Vec<DVec3>, Vec<DVec3>) {
+        let (mut ours, mut truth) = (vec![], vec![]);
+        for im in &gt.images {
+            if let Some((_, p)) = self.poses.iter().find(|(i, _)| cap.names[*i] == im.name) {
+                ours.push(p.center());
+                truth.push(im.pose().center());
+            }
+        }
+        (ours, truth)
+    }
+
     /// The image's file stem, the name of its prior maps.
     pub fn stem(cap: &Capture, i: usize) -> String {
         Path::new(&cap.names[i]).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()
     }
 }
 
-/// The cameras' box, grown to the sparse points' 1st-99th percentiles plus
-/// 10% (stray points do not blow it up), or by `margin` without points.
+/// The cameras' box grown by `margin`, and further to the sparse points'
+/// 1st-99th percentiles plus 10% where they reach beyond it (stray points
+/// do not blow it up). The points only grow it: they lie on the textured
+/// surfaces, and a room's plain walls beyond them still need room.
 fn bounds(poses: &[(usize, Pose)], points: &[DVec3], margin: f32) -> Bounds {
     let (mut lo, mut hi) = (Vec3::splat(f32::MAX), Vec3::splat(f32::MIN));
     for (_, p) in poses {
@@ -98,6 +113,8 @@ fn bounds(poses: &[(usize, Pose)], points: &[DVec3], margin: f32) -> Bounds {
         lo = lo.min(c);
         hi = hi.max(c);
     }
+    lo -= Vec3::splat(margin);
+    hi += Vec3::splat(margin);
     if points.len() >= 50 {
         let pct = |axis: usize| {
             let mut v: Vec<f64> = points.iter().map(|p| p[axis]).collect();
@@ -110,9 +127,29 @@ fn bounds(poses: &[(usize, Pose)], points: &[DVec3], margin: f32) -> Bounds {
             lo[axis] = lo[axis].min(a0 - pad);
             hi[axis] = hi[axis].max(a1 + pad);
         }
-    } else {
-        lo -= Vec3::splat(margin);
-        hi += Vec3::splat(margin);
     }
     Bounds { min: lo, size: hi - lo }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::DMat3;
+
+    #[test]
+    fn points_only_grow_the_cameras_box() {
+        let poses = [(0, Pose::from_center(DMat3::IDENTITY, DVec3::ZERO)), (1, Pose::from_center(DMat3::IDENTITY, DVec3::X))];
+        let margin = bounds(&poses, &[], 2.0);
+        assert_eq!((margin.min, margin.size), (Vec3::new(-2.0, -2.0, -2.0), Vec3::new(5.0, 4.0, 4.0)));
+        // Points well inside the margin's box leave it as it is...
+        let inside: Vec<DVec3> = (0..100).map(|k| DVec3::new(0.01 * k as f64, 0.5, -0.5)).collect();
+        let b = bounds(&poses, &inside, 2.0);
+        assert_eq!((b.min, b.size), (margin.min, margin.size));
+        // ...and a wall of them beyond it grows it there: to their 99th
+        // percentile and 10% of their 1st-99th spread.
+        let beyond: Vec<DVec3> = (0..100).map(|k| DVec3::new(0.0, 0.0, 4.0 + 0.01 * k as f64)).collect();
+        let b = bounds(&poses, &beyond, 2.0);
+        assert_eq!(b.min, margin.min);
+        assert!((b.min.z + b.size.z - (4.98 + 0.1 * (4.98 - 4.01))).abs() < 1e-4, "{b:?}");
+    }
 }

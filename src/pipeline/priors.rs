@@ -7,14 +7,16 @@
 //! their accuracy where the capture holds true `depth/` and `normals/`
 //! (synthetic scenes).
 
+use super::eval::Alignment;
 use super::fingerprint::{self, Fingerprint};
 use super::posed::{Posed, Poses};
 use super::Context;
 use crate::export::exr;
-use crate::geometry::mvs::{self, DepthAccuracy, MvsOptions, PriorMap};
+use crate::geometry::mvs::{self, DepthAccuracy, MvsOptions, PriorMap, ToTruth};
 use crate::geometry::planar::{PlanarOptions, SharedPlaneOptions};
 use crate::io::write_atomic;
 use crate::scene::camera::Pose;
+use crate::scene::capture::gt::GroundTruth;
 use crate::scene::capture::Capture;
 use crate::scene::colmap::ColmapModel;
 use anyhow::{bail, Context as _, Result};
@@ -117,8 +119,13 @@ pub struct Report {
     /// The multi-view stereo's options, as Rust writes them.
     pub options: String,
     pub sparse_pixels: usize,
-    /// Over the views with true depth.
+    /// Over the views with true depth. Under sfm poses the depths are
+    /// scaled, and the normals turned, by `alignment` first.
     pub mean_accuracy: Option<DepthAccuracy>,
+    /// The similarity from the sfm cameras onto the true ones (by their
+    /// centres) that the accuracy was measured after; none under true poses.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub alignment: Option<Alignment>,
     pub views: Vec<ViewPriors>,
     pub mvs_seconds: f64,
     pub seconds: f64,
@@ -148,8 +155,14 @@ pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Re
 
 /// What the priors depend on: the capture, these options and the poses.
 pub fn fingerprint(ctx: &Context, cap: &Capture, posed: &Posed, o: &Options) -> Fingerprint {
-    // The bounds too: they bound the depths searched.
-    let upstream = [("poses".to_string(), posed.id.clone()), ("bounds".to_string(), format!("{:?}", posed.bounds))];
+    // The bounds too: they bound the depths searched; and the model's
+    // points, which give sparse depths and choose the sources.
+    let points = posed.model.as_ref().map_or(0, |m| m.points.len());
+    let upstream = [
+        ("poses".to_string(), posed.id.clone()),
+        ("bounds".to_string(), format!("{:?}", posed.bounds)),
+        ("model points".to_string(), points.to_string()),
+    ];
     Fingerprint::new(ctx, cap, fingerprint::options_hash(o, &[]), upstream.into())
 }
 
@@ -176,6 +189,7 @@ pub fn make(ctx: &Context, cap: &Capture, posed: &Posed, o: &Options, dir: &Path
     })?;
     bar.finish_and_clear();
     let mvs_seconds = started.elapsed().as_secs_f64();
+    let frame = truth_frame(ctx.out(), cap, posed)?;
     let mut views = vec![];
     for (k, ((i, _), map)) in posed.poses.iter().zip(maps.iter_mut()).enumerate() {
         let stem = Posed::stem(cap, *i);
@@ -185,7 +199,10 @@ pub fn make(ctx: &Context, cap: &Capture, posed: &Posed, o: &Options, dir: &Path
         };
         exr::write_depth(&dir.join("depth").join(format!("{stem}.exr")), map.width, map.height, &map.depth)?;
         exr::write_vectors(&dir.join("normals").join(format!("{stem}.exr")), map.width, map.height, &map.normals)?;
-        let accuracy = truth(cap, &stem, map.width, map.height)?.map(|(d, n)| mvs::depth_accuracy(map, &d, n.as_deref()));
+        let accuracy = match &frame {
+            Some((to, _)) => truth(cap, &stem, map.width, map.height)?.map(|(d, n)| mvs::depth_accuracy(map, &d, n.as_deref(), *to)),
+            None => None,
+        };
         views.push(ViewPriors {
             name: cap.names[*i].clone(),
             sources: src[k].iter().map(|&j| cap.names[posed.poses[j].0].clone()).collect(),
@@ -203,6 +220,7 @@ pub fn make(ctx: &Context, cap: &Capture, posed: &Posed, o: &Options, dir: &Path
         options: format!("{mo:?}"),
         sparse_pixels: views.iter().map(|v| v.sparse_pixels).sum(),
         mean_accuracy: mean_accuracy(&views),
+        alignment: frame.and_then(|f| f.1),
         views,
         mvs_seconds,
         seconds: started.elapsed().as_secs_f64(),
@@ -233,9 +251,13 @@ fn mean_accuracy(views: &[ViewPriors]) -> Option<DepthAccuracy> {
 
 impl fmt::Display for Report {
     fn fmt(&self, f: &mut fmt::Formatter) -> fmt::Result {
+        let aligned = match &self.alignment {
+            Some(a) => format!(" (sfm frame aligned to the truth's: scale {:.3}, cameras {:.3} m rms)", a.scale, a.rms_centre_error_m),
+            None => String::new(),
+        };
         let acc = match self.mean_accuracy {
             Some(a) => format!(
-                "; against the true depth: {:.1}% complete, median error {:.3} m, {:.1}% within 5 cm, normals {:.1} deg median",
+                "; against the true depth{aligned}: {:.1}% complete, median error {:.3} m, {:.1}% within 5 cm, normals {:.1} deg median",
                 100.0 * a.completeness,
                 a.median_abs,
                 100.0 * a.within_5cm,
@@ -308,6 +330,24 @@ fn add_sparse(map: &mut PriorMap, m: &ColmapModel, k: usize) -> usize {
         }
     }
     added
+}
+
+/// How the priors' frame maps onto the truth's: the same under true poses;
+/// under sfm poses the similarity of the cameras' centres to gt.json's, or
+/// `None` (no accuracy) without gt.json or three distinct shared centres.
+fn truth_frame(out: &Path, cap: &Capture, posed: &Posed) -> Result<Option<(ToTruth, Option<Alignment>)>> {
+    if posed.source() == Poses::Gt {
+        return Ok(Some((ToTruth::SAME, None)));
+    }
+    let path = cap.root.join("gt.json");
+    if !path.is_file() {
+        return Ok(None);
+    }
+    let (ours, truth) = posed.centres_with(cap, &GroundTruth::load(&path)?);
+    Ok(Alignment::fit(&out.join("sfm"), &ours, &truth).map(|((s, r, _), a)| {
+        let to = ToTruth { scale: s as f32, rotation: r.as_mat3() };
+        (to, Some(a))
+    }))
 }
 
 /// A truth map at another resolution, sampled at our pixel centres.

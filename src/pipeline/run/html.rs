@@ -42,9 +42,7 @@ fn load_scene(out: &Path, capture: &Path) -> Result<Scene> {
     if model.join("images.txt").is_file() {
         let m = colmap::read_text(&model)?;
         s.cameras = m.images.iter().map(|i| (i.name.clone(), i.pose)).collect();
-        // read_text reads the poses only; the points are a figure here, so
-        // a line that does not parse is left out rather than an error.
-        s.points = std::fs::read_to_string(model.join("points3D.txt")).map(|t| parse_points(&t)).unwrap_or_default();
+        s.points = m.points.iter().map(|p| (DVec3::from(p.xyz), p.rgb)).collect();
     } else if capture.join("gt.json").is_file() {
         let gt = GroundTruth::load(&capture.join("gt.json"))?;
         s.cameras = gt.images.iter().map(|i| (i.name.clone(), i.pose())).collect();
@@ -55,19 +53,6 @@ fn load_scene(out: &Path, capture: &Path) -> Result<Scene> {
         s.mesh = ply::read(&mesh)?.vertices.iter().map(|v| v.as_dvec3()).collect();
     }
     Ok(s)
-}
-
-/// `POINT3D_ID X Y Z R G B ERROR TRACK...` lines of a COLMAP points3D.txt.
-fn parse_points(text: &str) -> Vec<(DVec3, [u8; 3])> {
-    text.lines()
-        .filter(|l| !l.starts_with('#'))
-        .filter_map(|l| {
-            let w: Vec<&str> = l.split_whitespace().collect();
-            let f = |k: usize| w.get(k)?.parse::<f64>().ok();
-            let c = |k: usize| w.get(k)?.parse::<u8>().ok();
-            Some((DVec3::new(f(1)?, f(2)?, f(3)?), [c(4)?, c(5)?, c(6)?]))
-        })
-        .collect()
 }
 
 /// Every `len / max`-th item (deterministic, spread over the whole list).
@@ -387,12 +372,6 @@ mod tests {
         assert!(*t.last().unwrap() > 900);
         assert_eq!(thin(&v[..5], 300).len(), 5);
         assert!(thin::<usize>(&[], 10).is_empty());
-    }
-
-    #[test]
-    fn points3d_lines_parse_and_bad_ones_are_left_out() {
-        let p = parse_points("# header\n1 0.5 -1 2 10 20 30 0.4 1 2 3 4\n2 x 0 0 1 2 3 0\n3 1 2 3 4 5\n\n");
-        assert_eq!(p, vec![(DVec3::new(0.5, -1.0, 2.0), [10, 20, 30])]);
     }
 
     #[test]

@@ -83,14 +83,8 @@ fn views(cap: &Capture, posed: &Posed, gt: &GroundTruth) -> Result<Option<Vec<(S
     let to_model = if posed.model.is_none() {
         Some((1.0, DMat3::IDENTITY, DVec3::ZERO))
     } else {
-        let (mut x, mut y) = (Vec::new(), Vec::new());
-        for im in &gt.images {
-            if let Some((_, p)) = posed.poses.iter().find(|(i, _)| cap.names[*i] == im.name) {
-                x.push(im.pose().center());
-                y.push(p.center());
-            }
-        }
-        crate::eval::pose::align_similarity(&x, &y)
+        let (ours, truth) = posed.centres_with(cap, gt);
+        crate::eval::pose::align_similarity(&truth, &ours)
     };
     let Some((scale, rot_m, shift)) = to_model else { return Ok(None) };
     let mut views = Vec::new();
