@@ -533,7 +533,8 @@ fn priors_under_sfm_poses_use_the_models_points_and_are_scored_in_the_truths_fra
     // Scored in metres, as under the true poses (unscaled, a depth halved
     // would put next to none within 2%).
     let acc = rs.mean_accuracy.unwrap();
-    assert!(acc.within_2pct > 0.1 && acc.median_abs < 1.0 && acc.normal_median_deg < 30.0, "{acc:?}");
+    // The frame is turned by 23 degrees: unturned normals would be that far off.
+    assert!(acc.within_2pct > 0.1 && acc.median_abs < 1.0 && acc.normal_median_deg < 10.0, "{acc:?}");
     assert!(rs.to_string().contains("aligned to the truth's"), "{rs}");
 }
 

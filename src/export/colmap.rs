@@ -89,21 +89,37 @@ pub fn write_rigs(dir: &Path, rigs: &[ColmapRig], frames: &[ColmapFrame]) -> Res
 /// `points3D.txt` when present. Without `points3D.txt` the model has no
 /// points, and its keypoints refer to none.
 pub fn read_text(dir: &Path) -> Result<ColmapModel> {
+    read_model(dir, true)
+}
+
+/// `read_text` without the keypoints and points: the cameras and poses
+/// alone (scoring poses needs no more, and a flaw in the points of a model
+/// from elsewhere does not stop it).
+pub fn read_poses(dir: &Path) -> Result<ColmapModel> {
+    read_model(dir, false)
+}
+
+fn read_model(dir: &Path, with_points: bool) -> Result<ColmapModel> {
     let images_txt = dir.join("images.txt");
     if !images_txt.is_file() {
         bail!("{}: no images.txt; expected a COLMAP text model folder (cameras.txt, images.txt, points3D.txt)", dir.display());
     }
-    let (mut images, refs) = read_images(&images_txt)?;
+    let (mut images, refs) = read_images(&images_txt, with_points)?;
     let points_txt = dir.join("points3D.txt");
-    let points = if points_txt.is_file() { read_points(&points_txt, &images)? } else { (vec![], BTreeMap::new()) };
-    link_keypoints(&mut images, &refs, &points.1, &images_txt)?;
-    Ok(ColmapModel { cameras: read_cameras(&dir.join("cameras.txt")), images, points: points.0 })
+    let mut points = vec![];
+    if with_points && points_txt.is_file() {
+        let index;
+        (points, index) = read_points(&points_txt, &images)?;
+        link_keypoints(&mut images, &refs, &index, &images_txt)?;
+        check_tracks(&images, &points, &points_txt)?;
+    }
+    Ok(ColmapModel { cameras: read_cameras(&dir.join("cameras.txt")), images, points })
 }
 
 /// Each keypoint that names a point: `(image, keypoint, POINT3D_ID, line of images.txt)`.
 type KeypointRefs = Vec<(usize, usize, u64, usize)>;
 
-fn read_images(path: &Path) -> Result<(Vec<ColmapImage>, KeypointRefs)> {
+fn read_images(path: &Path, keypoints: bool) -> Result<(Vec<ColmapImage>, KeypointRefs)> {
     let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
     let (mut images, mut refs) = (Vec::<ColmapImage>::new(), KeypointRefs::new());
     let mut expect_points = false;
@@ -114,7 +130,9 @@ fn read_images(path: &Path) -> Result<(Vec<ColmapImage>, KeypointRefs)> {
         if expect_points {
             expect_points = false;
             let k = images.len() - 1;
-            images[k].points2d = read_keypoints(line, n + 1, path, |j, id| refs.push((k, j, id, n + 1)))?;
+            if keypoints {
+                images[k].points2d = read_keypoints(line, n + 1, path, |j, id| refs.push((k, j, id, n + 1)))?;
+            }
             continue;
         }
         if line.trim().is_empty() {
@@ -127,20 +145,19 @@ fn read_images(path: &Path) -> Result<(Vec<ColmapImage>, KeypointRefs)> {
         }
         let f = |i: usize| w[i].parse::<f64>().map_err(|_| bad());
         let pose = Pose::from_wxyz([f(1)?, f(2)?, f(3)?, f(4)?], [f(5)?, f(6)?, f(7)?]);
-        images.push(ColmapImage {
-            id: w[0].parse().map_err(|_| bad())?,
-            camera_id: w[8].parse().map_err(|_| bad())?,
-            name: w[9..].join(" "),
-            pose,
-            points2d: vec![],
-        });
+        let id = w[0].parse().map_err(|_| bad())?;
+        if images.iter().any(|im| im.id == id) {
+            bail!("{}:{}: image {id} is listed twice", path.display(), n + 1);
+        }
+        images.push(ColmapImage { id, camera_id: w[8].parse().map_err(|_| bad())?, name: w[9..].join(" "), pose, points2d: vec![] });
         expect_points = true;
     }
     Ok((images, refs))
 }
 
-/// One POINTS2D line: `X Y POINT3D_ID` triples, -1 for a keypoint with no
-/// point; `refer(keypoint, id)` hears of every other one.
+/// One POINTS2D line: `X Y POINT3D_ID` triples, -1 (or 2^64 - 1, as some
+/// writers put it) for a keypoint with no point; `refer(keypoint, id)`
+/// hears of every other one.
 fn read_keypoints(line: &str, n: usize, path: &Path, mut refer: impl FnMut(usize, u64)) -> Result<Vec<([f64; 2], Option<usize>)>> {
     let w: Vec<&str> = line.split_whitespace().collect();
     let bad = || anyhow::anyhow!("{}:{n}: expected POINTS2D as X Y POINT3D_ID triples", path.display());
@@ -149,10 +166,10 @@ fn read_keypoints(line: &str, n: usize, path: &Path, mut refer: impl FnMut(usize
     }
     let mut out = Vec::with_capacity(w.len() / 3);
     for (j, t) in w.chunks_exact(3).enumerate() {
-        let xy = [t[0].parse::<f64>().map_err(|_| bad())?, t[1].parse::<f64>().map_err(|_| bad())?];
-        match t[2].parse::<i64>().map_err(|_| bad())? {
-            -1 => {}
-            id if id >= 0 => refer(j, id as u64),
+        let xy = [finite(t[0]).ok_or_else(bad)?, finite(t[1]).ok_or_else(bad)?];
+        match (t[2].parse::<i64>(), t[2].parse::<u64>()) {
+            (Ok(-1), _) | (_, Ok(u64::MAX)) => {}
+            (Ok(id), _) if id >= 0 => refer(j, id as u64),
             _ => return Err(bad()),
         }
         out.push((xy, None));
@@ -175,7 +192,7 @@ fn read_points(path: &Path, images: &[ColmapImage]) -> Result<(Vec<ColmapPoint>,
         if w.len() < 8 || !(w.len() - 8).is_multiple_of(2) {
             return Err(bad());
         }
-        let f = |i: usize| w[i].parse::<f64>().map_err(|_| bad());
+        let f = |i: usize| finite(w[i]).ok_or_else(bad);
         let c = |i: usize| w[i].parse::<u8>().map_err(|_| bad());
         let mut track = vec![];
         for o in w[8..].chunks_exact(2) {
@@ -196,17 +213,30 @@ fn read_points(path: &Path, images: &[ColmapImage]) -> Result<(Vec<ColmapPoint>,
     Ok((points, index))
 }
 
-/// Keypoints pointed at their points' indices. Without `points3D.txt`
-/// (`index` empty) they stay without points.
+/// A finite number, or `None`.
+fn finite(s: &str) -> Option<f64> {
+    s.parse::<f64>().ok().filter(|v| v.is_finite())
+}
+
+/// Keypoints pointed at their points' indices.
 fn link_keypoints(images: &mut [ColmapImage], refs: &KeypointRefs, index: &BTreeMap<u64, usize>, path: &Path) -> Result<()> {
-    if index.is_empty() {
-        return Ok(());
-    }
     for &(k, j, id, n) in refs {
         let p = *index
             .get(&id)
             .with_context(|| format!("{}:{n}: keypoint {j} refers to point {id}, which points3D.txt does not list", path.display()))?;
         images[k].points2d[j].1 = Some(p);
+    }
+    Ok(())
+}
+
+/// Every track's keypoints name its point back, as `write_text` demands.
+fn check_tracks(images: &[ColmapImage], points: &[ColmapPoint], path: &Path) -> Result<()> {
+    for (p, point) in points.iter().enumerate() {
+        for &(i, j) in &point.track {
+            if images[i].points2d[j].1 != Some(p) {
+                bail!("{}: a point's track lists image {} keypoint {j}, which names another point", path.display(), images[i].id);
+            }
+        }
     }
     Ok(())
 }
@@ -290,6 +320,10 @@ mod tests {
         std::fs::write(dir.join("points3D.txt"), "7 0 0 1 1 2 3 0.1 1 4\n").unwrap();
         let e = format!("{:#}", read_text(&dir).unwrap_err());
         assert!(e.contains("points3D.txt:1") && e.contains("no keypoint 4"), "{e}");
+        // An empty points3D.txt lists no point either; the poses alone still read.
+        std::fs::write(dir.join("points3D.txt"), "").unwrap();
+        assert!(format!("{:#}", read_text(&dir).unwrap_err()).contains("point 7"));
+        assert_eq!(read_poses(&dir).unwrap().images[0].points2d, vec![]);
         std::fs::write(dir.join("points3D.txt"), "7 0 0 1 1 2 3 0.1 1 1\n").unwrap();
         let m = read_text(&dir).unwrap();
         assert_eq!(m.images[0].points2d[1].1, Some(0));
@@ -297,6 +331,16 @@ mod tests {
         std::fs::write(dir.join("images.txt"), "1 1 0 0 0 0 0 0 1 a.png\n5 6\n").unwrap();
         let e = format!("{:#}", read_text(&dir).unwrap_err());
         assert!(e.contains("images.txt:2") && e.contains("triples"), "{e}");
+        // 2^64 - 1 is no point too; an image listed twice is refused.
+        std::fs::write(dir.join("images.txt"), "1 1 0 0 0 0 0 0 1 a.png\n5 6 18446744073709551615 1.5 2.5 7\n").unwrap();
+        assert_eq!(read_text(&dir).unwrap().images[0].points2d[0].1, None);
+        std::fs::write(dir.join("images.txt"), "1 1 0 0 0 0 0 0 1 a.png\n\n1 1 0 0 0 0 0 0 1 b.png\n\n").unwrap();
+        let e = format!("{:#}", read_poses(&dir).unwrap_err());
+        assert!(e.contains("images.txt:3") && e.contains("listed twice"), "{e}");
+        // A track whose keypoint names another point.
+        std::fs::write(dir.join("images.txt"), "1 1 0 0 0 0 0 0 1 a.png\n5 6 8 1.5 2.5 7\n").unwrap();
+        std::fs::write(dir.join("points3D.txt"), "7 0 0 1 1 2 3 0.1 1 0\n8 0 0 1 1 2 3 0.1 1 0\n").unwrap();
+        assert!(format!("{:#}", read_text(&dir).unwrap_err()).contains("names another point"));
         std::fs::remove_dir_all(dir).unwrap();
     }
 }

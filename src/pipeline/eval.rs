@@ -83,7 +83,7 @@ pub fn gt_path(p: &Path) -> PathBuf {
 /// errors, AUC, and per room pair where gt.json names rooms.
 pub fn score_model(gt_file: &Path, model: &Path) -> Result<PoseScores> {
     let gt = GroundTruth::load(gt_file)?;
-    let m = colmap::read_text(model)?;
+    let m = colmap::read_poses(model)?;
     let est: HashMap<String, Pose> = m.images.iter().map(|i| (i.name.clone(), i.pose)).collect();
     let truth: Vec<(String, Pose)> = gt.images.iter().map(|i| (i.name.clone(), i.pose())).collect();
     let unknown: Vec<&String> = est.keys().filter(|n| !truth.iter().any(|(t, _)| t == *n)).collect();
@@ -97,7 +97,7 @@ pub fn score_model(gt_file: &Path, model: &Path) -> Result<PoseScores> {
 /// Moves `mesh` from the frame of the model in `dir` into the ground
 /// truth's, by the similarity between their camera centres.
 fn align_mesh(mesh: &mut Mesh, dir: &Path, gt: &GroundTruth) -> Result<Alignment> {
-    let model = colmap::read_text(dir)?;
+    let model = colmap::read_poses(dir)?;
     let (mut x, mut y) = (vec![], vec![]);
     for im in &model.images {
         if let Some(g) = gt.images.iter().find(|g| g.name == im.name) {

@@ -83,17 +83,10 @@ impl Posed {
         }
     }
 
-    /// The centres of the posed cameras that `gt` names too, in `gt`'s
-    /// order: `(ours, the truth's)`, for a similarity between the frames.
-    pub fn centres_with(&self, cap: &Capture, gt: &GroundTruth) -> (Vec<DVec3>, Vec<DVec3>) {
-        let (mut ours, mut truth) = (vec![], vec![]);
-        for im in &gt.images {
-            if let Some((_, p)) = self.poses.iter().find(|(i, _)| cap.names[*i] == im.name) {
-                ours.push(p.center());
-                truth.push(im.pose().center());
-            }
-        }
-        (ours, truth)
+    /// The posed cameras that `gt` names too, in `gt`'s order: `(ours, the
+    /// truth's)`, for a similarity between the frames.
+    pub fn matched_with(&self, cap: &Capture, gt: &GroundTruth) -> Vec<(Pose, Pose)> {
+        gt.images.iter().filter_map(|im| self.poses.iter().find(|(i, _)| cap.names[*i] == im.name).map(|(_, p)| (*p, im.pose()))).collect()
     }
 
     /// The image's file stem, the name of its prior maps.

@@ -20,6 +20,7 @@ use crate::scene::capture::gt::GroundTruth;
 use crate::scene::capture::Capture;
 use crate::scene::colmap::ColmapModel;
 use anyhow::{bail, Context as _, Result};
+use glam::{DMat3, DQuat, DVec3};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -157,19 +158,18 @@ pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Re
 pub fn fingerprint(ctx: &Context, cap: &Capture, posed: &Posed, o: &Options) -> Fingerprint {
     // The bounds too: they bound the depths searched; and the model's
     // points, which give sparse depths and choose the sources.
-    let points = posed.model.as_ref().map_or(0, |m| m.points.len());
-    let upstream = [
-        ("poses".to_string(), posed.id.clone()),
-        ("bounds".to_string(), format!("{:?}", posed.bounds)),
-        ("model points".to_string(), points.to_string()),
-    ];
-    Fingerprint::new(ctx, cap, fingerprint::options_hash(o, &[]), upstream.into())
+    let mut upstream = vec![("poses".to_string(), posed.id.clone()), ("bounds".to_string(), format!("{:?}", posed.bounds))];
+    if let Some(m) = &posed.model {
+        upstream.push(("model points".to_string(), m.points.len().to_string()));
+    }
+    Fingerprint::new(ctx, cap, fingerprint::options_hash(o, &[]), upstream.into_iter().collect())
 }
 
 /// The priors of every posed view into `dir`.
 pub fn make(ctx: &Context, cap: &Capture, posed: &Posed, o: &Options, dir: &Path) -> Result<Report> {
     let started = Instant::now();
     let g = ctx.gpu()?;
+    let frame = truth_frame(ctx.out(), cap, posed)?;
     fingerprint(ctx, cap, posed, o).begin(&dir.join(fingerprint::FILE))?;
     for sub in ["depth", "normals"] {
         crate::io::create_dir(&dir.join(sub))?;
@@ -189,7 +189,6 @@ pub fn make(ctx: &Context, cap: &Capture, posed: &Posed, o: &Options, dir: &Path
     })?;
     bar.finish_and_clear();
     let mvs_seconds = started.elapsed().as_secs_f64();
-    let frame = truth_frame(ctx.out(), cap, posed)?;
     let mut views = vec![];
     for (k, ((i, _), map)) in posed.poses.iter().zip(maps.iter_mut()).enumerate() {
         let stem = Posed::stem(cap, *i);
@@ -319,7 +318,7 @@ fn add_sparse(map: &mut PriorMap, m: &ColmapModel, k: usize) -> usize {
     let mut added = 0;
     for (xy, p) in &im.points2d {
         let Some(p) = p else { continue };
-        let (x, y) = ((xy[0] * scale) as i64, (xy[1] * scale) as i64);
+        let (x, y) = ((xy[0] * scale).floor() as i64, (xy[1] * scale).floor() as i64);
         if x < 0 || y < 0 || x >= map.width as i64 || y >= map.height as i64 {
             continue;
         }
@@ -343,11 +342,21 @@ fn truth_frame(out: &Path, cap: &Capture, posed: &Posed) -> Result<Option<(ToTru
     if !path.is_file() {
         return Ok(None);
     }
-    let (ours, truth) = posed.centres_with(cap, &GroundTruth::load(&path)?);
-    Ok(Alignment::fit(&out.join("sfm"), &ours, &truth).map(|((s, r, _), a)| {
-        let to = ToTruth { scale: s as f32, rotation: r.as_mat3() };
+    let matched = posed.matched_with(cap, &GroundTruth::load(&path)?);
+    let (ours, truth): (Vec<DVec3>, Vec<DVec3>) = matched.iter().map(|(o, t)| (o.center(), t.center())).unzip();
+    Ok(Alignment::fit(&out.join("sfm"), &ours, &truth).map(|((s, _, _), a)| {
+        let to = ToTruth { scale: s as f32, rotation: mean_turn(&matched).as_mat3() };
         (to, Some(a))
     }))
+}
+
+/// The turn from our frame into the truth's, averaged over the cameras'
+/// own rotations (`R_true^T R_ours` each). The centres' fit leaves the turn
+/// about their line open when they lie on one (a corridor); these do not.
+fn mean_turn(matched: &[(Pose, Pose)]) -> DMat3 {
+    let quats: Vec<DQuat> = matched.iter().map(|(o, t)| DQuat::from_mat3(&(t.rotation.transpose() * o.rotation))).collect();
+    let sum = quats.iter().fold(DQuat::from_xyzw(0.0, 0.0, 0.0, 0.0), |acc, q| acc + if q.dot(quats[0]) < 0.0 { -*q } else { *q });
+    DMat3::from_quat(sum.normalize())
 }
 
 /// A truth map at another resolution, sampled at our pixel centres.

@@ -53,19 +53,24 @@ def bearing(x, y, width, height):
 
 def read_model(sfm):
     width, height = next(map(int, l.split()[2:4]) for l in open(f"{sfm}/cameras.txt") if not l.startswith("#"))
-    lines = [l for l in open(f"{sfm}/images.txt") if not l.startswith("#")]
     cams, obs = {}, collections.defaultdict(list)
-    for head, points in zip(lines[0::2], lines[1::2]):
-        p = head.split()
-        iid = int(p[0])
-        cams[iid] = (p[9], quat_to_matrix(*map(float, p[1:5])), np.array(list(map(float, p[5:8]))))
-        q = points.split()
-        for k in range(0, len(q), 3):
+    head = None  # an image line waiting for its POINTS2D line (which may be empty)
+    for line in open(f"{sfm}/images.txt"):
+        if line.startswith("#") or (head is None and not line.strip()):
+            continue
+        if head is None:
+            head = line.split()
+            continue
+        iid = int(head[0])
+        cams[iid] = (" ".join(head[9:]), quat_to_matrix(*map(float, head[1:5])), np.array(list(map(float, head[5:8]))))
+        q = line.split()
+        for k in range(0, len(q) - 2, 3):
             if int(q[k + 2]) >= 0:
                 obs[int(q[k + 2])].append((iid, bearing(float(q[k]), float(q[k + 1]), width, height)))
+        head = None
     pts = []
     for l in open(f"{sfm}/points3D.txt"):
-        if not l.startswith("#"):
+        if not l.startswith("#") and l.strip():
             p = l.split()
             pts.append((np.array(list(map(float, p[1:4]))), set(int(x) for x in p[8::2])))
     return cams, obs, pts
@@ -161,6 +166,9 @@ def main():
     gt = json.load(open(a.gt))["images"]
     truth = {g["name"]: g for g in gt}
     cams, obs, pts = read_model(a.sfm)
+    unknown = sorted(n for n, _, _ in cams.values() if n not in truth)
+    if unknown:
+        raise SystemExit(f"{a.sfm}: {len(unknown)} images are not in {a.gt} ({', '.join(unknown[:3])}...): another capture's gt.json?")
     if a.true_poses:
         cams = {i: (n, np.array(truth[n]["R"]), np.array(truth[n]["t"])) for i, (n, _, _) in cams.items()}
         pts = triangulate(cams, obs)

@@ -83,7 +83,7 @@ fn views(cap: &Capture, posed: &Posed, gt: &GroundTruth) -> Result<Option<Vec<(S
     let to_model = if posed.model.is_none() {
         Some((1.0, DMat3::IDENTITY, DVec3::ZERO))
     } else {
-        let (ours, truth) = posed.centres_with(cap, gt);
+        let (ours, truth): (Vec<DVec3>, Vec<DVec3>) = posed.matched_with(cap, gt).iter().map(|(o, t)| (o.center(), t.center())).unzip();
         crate::eval::pose::align_similarity(&truth, &ours)
     };
     let Some((scale, rot_m, shift)) = to_model else { return Ok(None) };
