@@ -61,6 +61,17 @@ fn every_config_key_is_its_flag_and_every_default_is_the_flags() {
 }
 
 #[test]
+fn the_shipped_configs_load() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+    let mut n = 0;
+    for e in std::fs::read_dir(&dir).unwrap().flatten().filter(|e| e.path().extension().is_some_and(|x| x == "toml")) {
+        run::Config::load(&e.path()).unwrap_or_else(|err| panic!("{}: {err:#}", e.path().display()));
+        n += 1;
+    }
+    assert!(n >= 2, "configs/ holds {n} files");
+}
+
+#[test]
 fn a_config_is_checked_whole_before_any_stage() {
     let c = run::Config::parse("[geometry]\niterations = 150\nprior-width = 128\n[texture]\ndiffuse-only = true\n").unwrap();
     assert_eq!((c.geometry.iterations, c.geometry.prior_settings.width, c.texture.diffuse_only), (150, 128, true));
@@ -536,6 +547,26 @@ fn priors_under_sfm_poses_use_the_models_points_and_are_scored_in_the_truths_fra
     // The frame is turned by 23 degrees: unturned normals would be that far off.
     assert!(acc.within_2pct > 0.1 && acc.median_abs < 1.0 && acc.normal_median_deg < 10.0, "{acc:?}");
     assert!(rs.to_string().contains("aligned to the truth's"), "{rs}");
+    // Geometry on those priors refines the poses, writes them beside the
+    // model, and the texture takes them; without refinement it takes the model's.
+    use im360::pipeline::posed::Posed;
+    let o = geometry::Options { refine_poses: geometry::RefinePoses::Sfm, pose_start: 0.0, pose_every: 2, ..small_geometry(12, 4) };
+    let g = geometry::run(&ctx, &cap, Poses::Sfm, &o).unwrap();
+    let p = g.pose_refinement.as_ref().expect("sfm poses refined");
+    assert_eq!(p.per_view.len(), gt.images.len());
+    assert_eq!((p.per_view[0].metres, p.per_view[0].degrees), (0.0, 0.0), "the first panorama holds the frame");
+    assert!(p.before.is_some() && p.after.is_some(), "scored against gt.json: {p:?}");
+    let sfm = Posed::load(ctx.out(), &cap, Poses::Sfm, 0.0).unwrap();
+    let refined = Posed::load(ctx.out(), &cap, Poses::Sfm, 0.0).unwrap().refined(ctx.out(), &cap).unwrap();
+    let written = im360::export::colmap::read_poses(&ctx.out().join(geometry::poses::DIR)).unwrap();
+    for ((i, pose), im) in refined.poses.iter().zip(&written.images) {
+        assert_eq!(cap.names[*i], im.name);
+        assert!((pose.center() - im.pose.center()).length() < 1e-9);
+    }
+    assert_ne!(refined.id, sfm.id, "the texture's fingerprint follows the refined poses");
+    geometry::run(&ctx, &cap, Poses::Sfm, &geometry::Options { refine_poses: geometry::RefinePoses::Off, ..o }).unwrap();
+    let unrefined = Posed::load(ctx.out(), &cap, Poses::Sfm, 0.0).unwrap().refined(ctx.out(), &cap).unwrap();
+    assert_eq!(unrefined.id, sfm.id, "geometry without refinement leaves the model's poses to the texture");
 }
 
 #[test]

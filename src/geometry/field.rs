@@ -22,6 +22,7 @@
 
 use super::hash_grid::{self, Bounds, GpuHashGrid, HashGridConfig};
 use super::occupancy::{self, Occupancy, OccupancyOptions};
+use super::pose_refine::{PoseCorrections, PoseRefineOptions};
 use super::render::{GpuRays, RayOut, Sample};
 use crate::gpu::{buffer, Access, GpuContext, Kernel, KernelSpec, Profiler, Workgroups};
 use crate::nn::adam::{AdamOptions, GpuAdam};
@@ -350,6 +351,8 @@ pub struct Ray {
     pub depth: f32,
     /// World-space unit normal prior.
     pub normal: Option<Vec3>,
+    /// The view it belongs to, for views whose poses are refined.
+    pub view: Option<u32>,
 }
 
 /// What the trainer draws its batches from: rays by index, and the views
@@ -378,6 +381,8 @@ pub struct RaySet {
     /// World-space unit normal prior per ray, NaN where there is none;
     /// empty for no normal priors at all.
     pub normals: Vec<[f32; 3]>,
+    /// The view of each ray; empty for none.
+    pub views: Vec<u32>,
     pub tiles: Vec<Tile>,
 }
 
@@ -393,6 +398,7 @@ impl Rays for RaySet {
             colour: self.colors[k],
             depth: self.depths.get(k).copied().unwrap_or(f32::NAN),
             normal: self.normals.get(k).copied().filter(|n| n[0].is_finite()).map(Vec3::from),
+            view: self.views.get(k).copied(),
         }
     }
 
@@ -575,6 +581,9 @@ pub struct Trainer {
     n_eikonal: usize,
     /// The current grid, once `options.occupancy` has made one.
     pub occupancy: Option<Occupancy>,
+    /// Per-view pose corrections, learned with the field when set
+    /// (`refine_poses`).
+    pub poses: Option<PoseCorrections>,
 }
 
 impl Trainer {
@@ -606,7 +615,14 @@ impl Trainer {
             n_samples,
             n_eikonal,
             occupancy: None,
+            poses: None,
         })
+    }
+
+    /// Learns a pose correction for each of `views` views from now on (the
+    /// rays name their view; the first view stays fixed).
+    pub fn refine_poses(&mut self, views: usize, options: PoseRefineOptions) {
+        self.poses = Some(PoseCorrections::new(views, options));
     }
 
     fn beta(&self) -> f32 {
@@ -644,8 +660,14 @@ impl Trainer {
         let mut surf_base = Vec::with_capacity(nr);
         let mut surf_normal = Vec::with_capacity(nr);
         let picks = draw_batch(data, nr, if o.ssi_weight > 0.0 { o.patch } else { 1 }, &mut rng)?;
+        let live = self.poses.as_ref().filter(|p| p.active(self.step, o.iterations)).map(|p| p.window(self.step, o.iterations));
+        let mut drawn = Vec::with_capacity(nr);
         for &(k, _) in &picks {
-            let ray = data.ray(k);
+            let mut ray = data.ray(k);
+            if let (Some(p), Some(v)) = (&self.poses, ray.view) {
+                ray = p.apply(v as usize, ray);
+            }
+            drawn.push((ray.view, ray.origin));
             let (ro, rd) = (ray.origin, ray.dir);
             targets.push(ray.colour);
             target_depth.push(ray.depth);
@@ -759,6 +781,7 @@ impl Trainer {
         let mut d_eik = vec![0f32; self.n_eikonal * SDF_OUTPUTS];
         let (mut eik, mut normal, mut surface) = (0.0, 0.0, 0.0);
         let (mut with_normal, mut with_surface) = (0usize, 0usize);
+        let mut pulls = vec![];
         for q in 0..eik_base.len() {
             let f = |j: usize| eik_out[(6 * q + j) * SDF_OUTPUTS] + pr.sdf(pos[self.n_samples + 6 * q + j]);
             let g = Vec3::new(f(0) - f(1), f(2) - f(3), f(4) - f(5)) / (2.0 * h);
@@ -772,6 +795,7 @@ impl Trainer {
                 surface += mean.abs();
                 with_surface += 1;
                 d_mean = o.surface_weight / nr as f32 * mean.signum();
+                let mut normal_pull = None;
                 if let Some(np) = surf_normal[q - nr] {
                     let n = g / len;
                     let e = n - np;
@@ -779,6 +803,11 @@ impl Trainer {
                     with_normal += 1;
                     let dn = o.normal_weight / nr as f32 * (e.signum() - np);
                     dg += (dn - n * n.dot(dn)) / len;
+                    normal_pull = Some((np, n));
+                }
+                // The prior point moves with its view's pose.
+                if let (Some(window), (Some(v), origin), Some(x)) = (live, drawn[q - nr], surf_base[q - nr]) {
+                    pulls.push((v as usize, x - origin, mean, g, normal_pull, window));
                 }
             }
             for a in 0..3 {
@@ -824,6 +853,12 @@ impl Trainer {
         self.adam_mlp.encode_step(ctx, &mut enc, &field.weights, &self.batch.d_weights, 1.0, prof.as_mut())?;
         self.adam_colour.encode_step(ctx, &mut enc, &field.colour_weights, &self.colour_batch.d_weights, 1.0, prof.as_mut())?;
         submit_profiled(ctx, "field backward", enc, prof.as_mut())?;
+        if let (Some(p), true) = (&mut self.poses, live.is_some()) {
+            for (v, offset, r, g, normal, window) in pulls {
+                p.add(v, offset, r, g, normal, window);
+            }
+            p.step(self.step, o.iterations);
+        }
         self.step += 1;
         Ok(StepStats {
             color_l1: l1 / (3 * nr) as f32,
@@ -897,6 +932,9 @@ impl Trainer {
         // The grid, so that a resumed run samples what an uninterrupted one would.
         let cells: Vec<f32> = self.occupancy.as_ref().map_or(vec![], |o| o.cells.iter().map(|&c| c as u8 as f32).collect());
         put(&mut out, &cells);
+        if let Some(p) = &self.poses {
+            out.extend_from_slice(&p.to_bytes());
+        }
         Ok(out)
     }
 
@@ -959,6 +997,15 @@ impl Trainer {
                     log::warn!("the checkpoint's occupancy grid is of another resolution; uniform samples until the next update");
                 }
             }
+        }
+        let rest = match &mut self.poses {
+            Some(p) => p.restore(b)?,
+            None => b,
+        };
+        if !rest.is_empty() {
+            bail!(
+                "the checkpoint holds more than this training learns (pose corrections where none are refined?); start again with --force"
+            );
         }
         self.step = step;
         Ok(())

@@ -4,7 +4,8 @@
 //! renderer (forward and backward), `adam` their optimiser, and `field` the
 //! neural SDF and its training loop built from them, fed by `views` (rays
 //! from cube faces or ERP pixels, with their priors), sampled through
-//! `occupancy`, with the patch depth loss of `depth_loss`; `mvs` and
+//! `occupancy`, with the patch depth loss of `depth_loss` and per-view
+//! pose corrections learned alongside (`pose_refine`); `mvs` and
 //! `planar` make the built-in priors;
 //! `marching_cubes` turns a sampled field into a welded mesh on the GPU,
 //! with its case table derived in `mc_table`; `mesh` checks and cleans the
@@ -20,6 +21,7 @@ pub mod mesh;
 pub mod mvs;
 pub mod occupancy;
 pub mod planar;
+pub mod pose_refine;
 pub mod render;
 pub mod simplify;
 pub mod views;

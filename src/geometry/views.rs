@@ -186,18 +186,17 @@ impl PanoramaRays {
         Ok(())
     }
 
-    /// Camera-frame bearing of ray `k`, and its view.
-    fn bearing(&self, k: usize) -> (DVec3, &PanoramaView) {
+    /// Camera-frame bearing of ray `k`, and its view's index.
+    fn bearing(&self, k: usize) -> (DVec3, u32) {
         let t = self.tile_views.partition_point(|tv| tv.first_ray as usize <= k) - 1;
         let tv = self.tile_views[t];
         let tile = &self.tiles[t];
         let (x, y) = (self.pixels[k] % tile.width, self.pixels[k] / tile.width);
-        let v = &self.views[tv.view as usize];
         let d = match tv.face {
             Some(face) => face_bearing(face, tile.width, x, y),
             None => Erp::new(tile.width, tile.height).pixel_center_bearing(x, y),
         };
-        (d, v)
+        (d, tv.view)
     }
 }
 
@@ -207,13 +206,15 @@ impl Rays for PanoramaRays {
     }
 
     fn ray(&self, k: usize) -> Ray {
-        let (bearing, v) = self.bearing(k);
+        let (bearing, view) = self.bearing(k);
+        let v = &self.views[view as usize];
         let [r, g, b, _] = unpack_rgba8(self.colours[k]);
         let (depth, normal) = v.prior.as_ref().map_or((f32::NAN, None), |p| {
             let (d, n) = p.along(bearing);
             (d, n[0].is_finite().then(|| Vec3::from(n)))
         });
-        Ray { origin: v.centre, dir: (v.world_from_cam * bearing).as_vec3().normalize(), colour: [r, g, b], depth, normal }
+        let dir = (v.world_from_cam * bearing).as_vec3().normalize();
+        Ray { origin: v.centre, dir, colour: [r, g, b], depth, normal, view: Some(view) }
     }
 
     fn tiles(&self) -> &[Tile] {
@@ -322,6 +323,7 @@ mod tests {
             assert_eq!(r.dir, dir, "ray {k}");
             assert_eq!(r.depth.to_bits(), depth.to_bits(), "ray {k}");
             assert_eq!(r.normal, n[0].is_finite().then(|| Vec3::from(n)), "ray {k}");
+            assert_eq!(r.view, Some(u32::from(k >= set.tile_views[3].first_ray as usize)), "ray {k}");
         }
         // Tiles map pixels back to those rays.
         let t = &set.tiles()[1];

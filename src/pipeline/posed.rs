@@ -56,9 +56,7 @@ impl Posed {
                 "the model was",
                 "run `im360-gpu sfm` on this capture, or give another output folder",
             )?;
-            id = fingerprint::files_hash(
-                &["cameras.txt", "images.txt", "points3D.txt"].map(|f| dir.join(f)).iter().map(|p| p.as_path()).collect::<Vec<_>>(),
-            )?;
+            id = Self::model_id(&dir)?;
             for im in &m.images {
                 match cap.names.iter().position(|n| *n == im.name) {
                     Some(i) => poses.push((i, im.pose)),
@@ -73,6 +71,36 @@ impl Posed {
         let points: Vec<DVec3> = model.iter().flat_map(|m| m.points.iter().map(|p| DVec3::from_array(p.xyz))).collect();
         let bounds = bounds(&poses, &points, margin);
         Ok(Self { poses, bounds, model, id })
+    }
+
+    /// These SfM poses as the geometry stage refined them, where it wrote
+    /// refined poses from these very ones (`geometry/poses`); otherwise
+    /// unchanged. The mesh lies in the refined poses' frame, so what views
+    /// it again (the texture) takes them.
+    pub fn refined(self, out: &Path, cap: &Capture) -> Result<Self> {
+        use super::geometry::poses::{DIR, SOURCE};
+        let dir = out.join(DIR);
+        let made_from = std::fs::read_to_string(dir.join(SOURCE)).ok();
+        if self.model.is_none() || made_from.as_deref() != Some(self.id.as_str()) {
+            return Ok(self);
+        }
+        let m = colmap::read_text(&dir)?;
+        let mut poses = Vec::with_capacity(self.poses.len());
+        for (i, _) in &self.poses {
+            match m.images.iter().find(|im| im.name == cap.names[*i]) {
+                Some(im) => poses.push((*i, im.pose)),
+                None => bail!("{}: the refined poses lack {}; run `im360-gpu geometry` again", dir.display(), cap.names[*i]),
+            }
+        }
+        let id = fingerprint::files_hash(&["images.txt", SOURCE].map(|f| dir.join(f)).iter().map(|p| p.as_path()).collect::<Vec<_>>())?;
+        Ok(Self { poses, id, model: Some(m), ..self })
+    }
+
+    /// What identifies the SfM model in `dir`: the hash of its files.
+    pub fn model_id(dir: &Path) -> Result<String> {
+        fingerprint::files_hash(
+            &["cameras.txt", "images.txt", "points3D.txt"].map(|f| dir.join(f)).iter().map(|p| p.as_path()).collect::<Vec<_>>(),
+        )
     }
 
     pub fn source(&self) -> Poses {

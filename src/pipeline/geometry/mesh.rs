@@ -13,12 +13,12 @@ use anyhow::{bail, Result};
 use glam::Vec3;
 
 /// The cleaned mesh and how many unseen faces it lost.
-pub(super) fn extract(g: &GpuContext, field: &Field, posed: &Posed, o: &Options) -> Result<(Mesh, usize)> {
+/// `centres`: the cameras as the field saw them (refined, where it refined them).
+pub(super) fn extract(g: &GpuContext, field: &Field, posed: &Posed, centres: &[Vec3], o: &Options) -> Result<(Mesh, usize)> {
     let mut m = sample(g, field, posed.bounds, o.voxel)?;
     let mut unseen = 0;
     if !o.keep_unseen {
-        let centres: Vec<Vec3> = posed.poses.iter().map(|(_, p)| p.center().as_vec3()).collect();
-        let seen = mesh::seen_faces(&m, &centres);
+        let seen = mesh::seen_faces(&m, centres);
         unseen = seen.iter().filter(|&&s| !s).count();
         m = mesh::keep_faces(&m, &seen);
     }

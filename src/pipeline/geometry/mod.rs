@@ -5,6 +5,7 @@
 //! an interrupted run resume.
 
 mod mesh;
+pub mod poses;
 mod train;
 
 use super::fingerprint::{self, Fingerprint, Standing};
@@ -18,6 +19,16 @@ use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::PathBuf;
 use std::time::Instant;
+
+/// Which poses the field refines.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RefinePoses {
+    /// SfM poses (gt.json's are the truth, and are never refined)
+    Sfm,
+    /// No pose is refined
+    Off,
+}
 
 /// What the rays are drawn from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
@@ -128,6 +139,19 @@ pub struct Options {
     pub occupancy_warmup: usize,
     #[arg(long, default_value_t = 100)]
     pub occupancy_every: usize,
+    /// Learn a rigid correction of each panorama's pose with the field (the
+    /// first panorama and the scale stay) and write the refined poses to
+    /// OUT/geometry/poses, which the texture then uses. Experimental, off by
+    /// default: on our own SfM poses it has made them worse so far
+    /// (docs/geometry.md)
+    #[arg(long, value_enum, default_value_t = RefinePoses::Off)]
+    pub refine_poses: RefinePoses,
+    /// Fraction of the steps before the pose corrections move
+    #[arg(long, default_value_t = 0.5)]
+    pub pose_start: f32,
+    /// Steps between the pose corrections' Gauss-Newton steps
+    #[arg(long, default_value_t = 10)]
+    pub pose_every: usize,
     /// Keep the faces no camera sees (behind walls, outside the rooms); by
     /// default they are removed, as they are the field's guesses
     #[arg(long)]
@@ -200,6 +224,9 @@ impl Options {
         if a.iterations == 0 {
             bail!("--iterations must be at least 1");
         }
+        if !(0.0..1.0).contains(&a.pose_start) {
+            bail!("--pose-start must be a fraction of the steps, at least 0 and below 1, got {}", a.pose_start);
+        }
         a.prior_settings.validate()?;
         self.check_sizes()
     }
@@ -214,6 +241,7 @@ impl Options {
         in_range("--face-size", self.face_size, 8..=4096, "pixels")?;
         in_range("--ray-width", self.ray_width, 16..=16384, "pixels")?;
         in_range("--patch", self.patch, 1..=64, "rays along a side")?;
+        in_range("--pose-every", self.pose_every, 1..=10_000, "steps")?;
         in_range("--focus-samples", self.focus_samples, 0..=self.samples, "samples (at most --samples)")?;
         in_range("--occupancy-res", self.occupancy_res, 4..=1024, "cells")?;
         in_range("--max-resolution", self.max_resolution, 16..=1 << 16, "cells")?;
@@ -233,6 +261,14 @@ impl Options {
             log2_table: self.log2_table,
             base_resolution: 16,
             max_resolution: self.max_resolution,
+        }
+    }
+
+    /// Whether the field refines poses from `source`.
+    pub(crate) fn refines(&self, source: Poses) -> bool {
+        match self.refine_poses {
+            RefinePoses::Sfm => source == Poses::Sfm,
+            RefinePoses::Off => false,
         }
     }
 
@@ -273,6 +309,8 @@ pub struct Report {
     pub training_seconds: f64,
     /// Per training step's parts, summed over the run's steps.
     pub timings: Table,
+    /// How far the field moved each panorama, when it refined the poses.
+    pub pose_refinement: Option<poses::PoseRefinement>,
     pub training_rays_per_second: Option<f64>,
     #[serde(skip)]
     pub mesh: PathBuf,
@@ -297,6 +335,9 @@ fn fingerprint_of(ctx: &Context, cap: &Capture, posed: &Posed, o: &Options) -> F
     };
     // The prior options count only where the stage makes its priors.
     let mut ignore: Vec<String> = ["force", "checkpoint-every", "priors"].map(String::from).to_vec();
+    if !o.refines(posed.source()) {
+        ignore.extend(["pose-start", "pose-every"].map(String::from));
+    }
     if o.no_priors || o.priors.is_some() {
         ignore.extend(super::options::keys::<super::priors::Options>());
     }
@@ -322,9 +363,19 @@ pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Re
     let trained = train::train(ctx, cap, &posed, o, prior_dir.as_deref(), &dir, &want.id)?;
     let training_seconds = started.elapsed().as_secs_f64();
     let g = ctx.gpu()?;
-    let (m, unseen) = mesh::extract(g, &trained.field, &posed, o)?;
+    let centres: Vec<glam::Vec3> = (0..posed.poses.len())
+        .map(|k| {
+            let pose = &posed.poses[k].1;
+            trained.poses.as_ref().map_or(*pose, |p| p.refine(k, pose)).center().as_vec3()
+        })
+        .collect();
+    let (m, unseen) = mesh::extract(g, &trained.field, &posed, &centres, o)?;
     let path = dir.join("mesh.ply");
+    // The poses only after the mesh they belong to: an interruption between
+    // the two leaves none beside an older mesh.
+    poses::forget(ctx.out())?;
     crate::export::ply::write(&path, &m)?;
+    let pose_refinement = trained.poses.as_ref().map(|p| poses::write(ctx.out(), cap, &posed, p)).transpose()?;
     let t = crate::geometry::mesh::topology(&m);
     let l = trained.last;
     let of_this_run = |v: f32| trained.steps_this_run.then_some(v as f64);
@@ -350,6 +401,7 @@ pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Re
         seconds: started.elapsed().as_secs_f64(),
         training_seconds,
         timings: trained.timings,
+        pose_refinement,
         training_rays_per_second: trained.steps_this_run.then_some(trained.rays_per_second),
         mesh: path,
     };
@@ -405,6 +457,20 @@ impl fmt::Display for Report {
             self.iterations,
             self.seconds,
             self.mesh.display()
-        )
+        )?;
+        if let Some(p) = &self.pose_refinement {
+            write!(f, "; poses refined (median move {:.3} m, {:.2} degrees) -> {}", p.median_metres, p.median_degrees, p.model)?;
+            if let (Some(b), Some(a)) = (&p.before, &p.after) {
+                let show = |r: &crate::eval::pose::PoseReport| {
+                    format!(
+                        "{:.3} m, {:.2} degrees",
+                        r.median_position_error.unwrap_or(f64::NAN),
+                        r.median_rotation_error_deg.unwrap_or(f64::NAN)
+                    )
+                };
+                write!(f, "; median pose error against gt.json {} before, {} after", show(b), show(a))?;
+            }
+        }
+        Ok(())
     }
 }

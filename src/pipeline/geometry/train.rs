@@ -6,6 +6,7 @@ use super::Options;
 use crate::geometry::field::{Field, FieldConfig, Prior, Rays, StepStats, TrainOptions, Trainer};
 use crate::geometry::hash_grid::Bounds;
 use crate::geometry::occupancy::OccupancyOptions;
+use crate::geometry::pose_refine::{PoseCorrections, PoseRefineOptions};
 use crate::geometry::views::{PanoramaRays, PriorImage, ViewKind};
 use crate::gpu::GpuContext;
 use crate::io::write_atomic;
@@ -31,6 +32,8 @@ pub(super) struct Trained {
     pub rays_per_second: f64,
     pub occupied_fraction: Option<f32>,
     pub timings: Table,
+    /// The learned pose corrections, in `Posed::poses`'s order.
+    pub poses: Option<PoseCorrections>,
 }
 
 /// Every unmasked pixel of every posed panorama's views, as a ray.
@@ -108,6 +111,14 @@ fn train_options(o: &Options, bounds: Bounds, with_priors: bool) -> TrainOptions
     }
 }
 
+/// The pose corrections' schedule. The residual window (2% of the
+/// bounds' longest side at the start, 0.5% at the end: 20 and 5 cm in a
+/// 10 m home) and the normals' weight scale with the scene.
+fn pose_options(o: &Options, bounds: Bounds) -> PoseRefineOptions {
+    let scale = bounds.size.max_element();
+    PoseRefineOptions { start: o.pose_start, every: o.pose_every, window: (0.02 * scale, 0.005 * scale), normal_scale: 0.005 * scale }
+}
+
 /// Whether the checkpoint `ckpt` is one to resume from: there, not
 /// `force`d away, and made for inputs `id`. Otherwise it
 /// is removed, and the checkpoints to come are bound to `id`.
@@ -147,6 +158,12 @@ pub(super) fn train(
     log::info!("{} rays from {} panoramas; bounds {:?} + {:?}", data.len(), posed.poses.len(), bounds.min, bounds.size);
     let field = Field::new(g, field_config(o, bounds), bounds)?;
     let mut trainer = Trainer::new(g, &field, train_options(o, bounds, prior_dir.is_some()))?;
+    if o.refines(posed.source()) {
+        match prior_dir {
+            Some(_) => trainer.refine_poses(posed.poses.len(), pose_options(o, bounds)),
+            None => log::warn!("--refine-poses: without priors no pose is refined (the priors' surface points are what move them)"),
+        }
+    }
     let ckpt = dir.join("checkpoint.bin");
     if resumable(&ckpt, id, o.force)? {
         let bytes = std::fs::read(&ckpt).with_context(|| format!("{}: cannot read", ckpt.display()))?;
@@ -205,6 +222,7 @@ pub(super) fn train(
         rays_per_second: rate(trainer.step),
         occupied_fraction: trainer.occupancy.as_ref().map(|o| o.fraction()),
         timings,
+        poses: trainer.poses,
         field,
     })
 }

@@ -202,7 +202,9 @@ fn score(capture: &Path, out: &Path, gt_poses: bool) -> Option<Metrics> {
     }
     let gt_mesh = capture.join("mesh_gt.ply");
     if gt_mesh.is_file() {
-        let align = (!gt_poses).then(|| (model.as_path(), gt.clone()));
+        // The mesh lies in the frame of the poses the field refined, where it did.
+        let frame = super::geometry::poses::frame(out);
+        let align = (!gt_poses).then(|| (frame.as_path(), gt.clone()));
         m.geometry = Some(scored("mesh", score_mesh(&out.join("geometry/mesh.ply"), &gt_mesh, align, SCORE_SAMPLES, 0.05)));
     }
     Some(m)

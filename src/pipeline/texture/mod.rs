@@ -273,7 +273,7 @@ pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Re
     let started = Instant::now();
     crate::timing::take();
     o.validate()?;
-    let posed = Posed::load(ctx.out(), cap, poses, 0.0)?;
+    let posed = posed(ctx, cap, poses, o)?;
     let mesh_path = mesh_path(ctx.out(), o);
     let mesh = crate::export::ply::read(&mesh_path)
         .with_context(|| format!("{}: no mesh to texture (run `im360-gpu geometry` first, or pass --mesh)", mesh_path.display()))?;
@@ -350,7 +350,17 @@ fn mesh_path(out: &Path, o: &Options) -> PathBuf {
 /// What texture's outputs depend on: the capture, the options, the poses
 /// and the mesh (by content). Geometry's mesh of another capture is refused.
 pub fn fingerprint(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Fingerprint> {
-    fingerprint_of(ctx, cap, &Posed::load(ctx.out(), cap, poses, 0.0)?, o)
+    fingerprint_of(ctx, cap, &posed(ctx, cap, poses, o)?, o)
+}
+
+/// The poses to texture from: geometry's refined ones with its own mesh,
+/// where it refined them.
+fn posed(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Posed> {
+    let posed = Posed::load(ctx.out(), cap, poses, 0.0)?;
+    if o.mesh.is_some() {
+        return Ok(posed);
+    }
+    posed.refined(ctx.out(), cap)
 }
 
 fn fingerprint_of(ctx: &Context, cap: &Capture, posed: &Posed, o: &Options) -> Result<Fingerprint> {
