@@ -707,13 +707,18 @@ pub fn estimate(
         }
         None => vec![],
     };
+    // Each view's planes take the world's vertical into its frame: a camera
+    // tilted by a degree or two (true poses of a handheld capture) would
+    // otherwise tilt its floor by as much.
+    let world_up = o.planar.as_ref().and_then(|po| super::planar::world_up(poses, po));
     let mut out = Vec::with_capacity(images.len());
     for (i, (mut depth, mut normals)) in fused_depths.into_iter().zip(fused_normals).enumerate() {
         let stereo_pixels = depth.iter().filter(|d| **d > 0.0).count();
         let planar_pixels = match &o.planar {
             Some(po) => {
                 let fillable: Vec<bool> = images[i].words.iter().map(|px| px >> 24 >= 128).collect();
-                let po = super::planar::PlanarOptions { min_depth: o.min_depth, max_depth: o.max_depth, seed: i as u64, ..*po };
+                let up = world_up.map(|u| poses[i].rotation * u).or(po.up);
+                let po = super::planar::PlanarOptions { min_depth: o.min_depth, max_depth: o.max_depth, seed: i as u64, up, ..*po };
                 super::planar::complete(&mut depth, &mut normals, w, h, &poses[i], &fillable, &shared, &po)
             }
             None => 0,

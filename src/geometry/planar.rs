@@ -237,11 +237,7 @@ pub fn global_planes(
     if pts.is_empty() {
         return vec![];
     }
-    let up = o.up.and_then(|u| {
-        let ups: Vec<DVec3> = poses.iter().map(|p| p.rotation.transpose() * u).collect();
-        let mean = ups.iter().sum::<DVec3>().normalize_or_zero();
-        ups.iter().all(|v| v.angle_between(mean).to_degrees() <= so.max_tilt_deg).then_some(mean)
-    });
+    let up = world_up(poses, o);
     if up.is_none() && !so.vertical {
         return vec![];
     }
@@ -281,6 +277,17 @@ pub fn global_planes(
         patches.extend(walls);
     }
     patches
+}
+
+/// The world's vertical: the mean of the cameras' (`o.up` in each camera's
+/// frame), when every camera is within `max_tilt_deg` of it.
+pub fn world_up(poses: &[Pose], o: &PlanarOptions) -> Option<DVec3> {
+    let so = o.shared.unwrap_or_default();
+    o.up.and_then(|u| {
+        let ups: Vec<DVec3> = poses.iter().map(|p| p.rotation.transpose() * u).collect();
+        let mean = ups.iter().sum::<DVec3>().normalize_or_zero();
+        ups.iter().all(|v| v.angle_between(mean).to_degrees() <= so.max_tilt_deg).then_some(mean)
+    })
 }
 
 /// The patch of `inliers` on the plane `n . x = dist` (world frame), grown
@@ -453,16 +460,19 @@ pub fn complete(
     let w = width as usize;
     let bearing = |p: usize| erp.pixel_center_bearing((p % w) as u32, (p / w) as u32);
     let pts = camera_points(depth, width, height);
-    // Own planes, unbounded (they are the view's own room's), then the
-    // shared ones, bounded by their patches.
-    let mut planes: Vec<(Plane, Option<&PlanePatch>)> = structural_planes(&pts, o).into_iter().map(|p| (p, None)).collect();
+    // Own planes (patches in the camera frame), then the shared ones (patches
+    // in the world frame). Each fills only as far as its inliers reach: on
+    // photoreal homes stereo finds a wall's points but few of the plain
+    // floor's and ceiling's, and an unbounded wall then stood in for them.
+    let own = structural_planes(&pts, o);
+    let mut planes: Vec<(Plane, &PlanePatch, bool)> = own.iter().map(|(p, patch)| (*p, patch, false)).collect();
     let loose = PlanarOptions { max_behind: o.shared.map_or(o.max_behind, |s| s.max_behind), ..*o };
     let world_from_cam = pose.rotation.transpose();
     let c = pose.center();
     for patch in shared {
         let through_patch = |x: DVec3| patch.contains(c + world_from_cam * x);
         if let Some(pl) = patch.in_camera(pose).filter(|pl| is_structural(pl, &pts, &loose, through_patch)) {
-            planes.push((pl, Some(patch)));
+            planes.push((pl, patch, true));
         }
     }
     if planes.is_empty() {
@@ -476,9 +486,10 @@ pub fn complete(
         let u = bearing(p);
         let hit = planes
             .iter()
-            .filter_map(|(pl, patch)| {
+            .filter_map(|(pl, patch, world)| {
                 let d = pl.depth(u)?;
-                patch.is_none_or(|q| q.contains(c + world_from_cam * (d * u))).then_some((d, pl))
+                let x = if *world { c + world_from_cam * (d * u) } else { d * u };
+                patch.contains(x).then_some((d, pl))
             })
             .min_by(|a, b| a.0.total_cmp(&b.0));
         if let Some((d, pl)) = hit.filter(|(d, _)| (o.min_depth..=o.max_depth).contains(d)) {
@@ -542,7 +553,10 @@ fn sequential_ransac(pts: &[DVec3], tol: &[f64], up: Option<DVec3>, need: usize,
         let pl = Plane::through(a, b, c)?;
         (eyes.is_some() || pl.dist > 1e-3).then_some(pl)
     };
-    let levelled = eyes.is_some() && up.is_some();
+    // With a vertical, planes are only horizontal or vertical, in a view's
+    // frame too: on a photoreal home almost no free plane a view found was
+    // right (1 to 3% of their fills within 10 cm).
+    let levelled = up.is_some();
     for _ in 0..o.max_planes {
         if free.len() < need.max(3) {
             break;
@@ -655,9 +669,13 @@ fn is_structural(pl: &Plane, all: &[DVec3], o: &PlanarOptions, crosses_at: impl 
     (behind as f64) <= o.max_behind * crossing as f64
 }
 
+/// How far a view's own plane reaches beyond its inliers, metres: as far as
+/// a shared plane's (`SharedPlaneOptions::margin`).
+const OWN_MARGIN: f64 = 0.3;
+
 /// Sequential RANSAC for planes on `all` (camera frame), keeping the
-/// structural ones.
-fn structural_planes(all: &[DVec3], o: &PlanarOptions) -> Vec<Plane> {
+/// structural ones, each with the patch its inliers span (camera frame).
+fn structural_planes(all: &[DVec3], o: &PlanarOptions) -> Vec<(Plane, PlanePatch)> {
     let stride = all.len().div_ceil(o.max_points.max(1)).max(1);
     let pts: Vec<DVec3> = all.iter().step_by(stride).copied().collect();
     let tol: Vec<f64> = pts.iter().map(|x| o.abs_tol + o.rel_tol * x.length()).collect();
@@ -665,7 +683,7 @@ fn structural_planes(all: &[DVec3], o: &PlanarOptions) -> Vec<Plane> {
     sequential_ransac(&pts, &tol, o.up, need, Frame::Camera, o)
         .into_iter()
         .filter(|f| f.spread >= o.min_spread && is_structural(&f.plane, all, o, |_| true))
-        .map(|f| f.plane)
+        .map(|f| (f.plane, patch_of(f.plane.n, f.plane.dist, f.inliers.iter().map(|&i| pts[i]), o.up, OWN_MARGIN)))
         .collect()
 }
 
@@ -733,6 +751,58 @@ mod tests {
                 assert!(m > 0.99, "pixel {p}: {v:?}");
             }
         }
+    }
+
+    /// Stereo found only a strip of one wall: its plane fills the strip and
+    /// a margin round it, not the rest of the wall, nor the floor and
+    /// ceiling where an unbounded wall plane would stand in for them.
+    #[test]
+    fn a_views_own_plane_fills_only_as_far_as_its_points_reach() {
+        let (w, h) = (256u32, 128u32);
+        let c = DVec3::new(0.3, 0.1, -0.2);
+        let truth = box_depth(w, h, c);
+        let erp = Erp::new(w, h);
+        let hit = |p: u32| c + truth[p as usize] as f64 * erp.pixel_center_bearing(p % w, p / w);
+        let on_wall = |x: DVec3| (x.x - 2.0).abs() < 1e-4;
+        let mut depth: Vec<f32> =
+            (0..w * h).map(|p| if on_wall(hit(p)) && hit(p).z.abs() < 0.5 { truth[p as usize] } else { 0.0 }).collect();
+        let strip = depth.iter().filter(|d| **d > 0.0).count();
+        let far_wall: Vec<u32> = (0..w * h).filter(|&p| on_wall(hit(p)) && hit(p).z > 1.2).collect();
+        assert!(strip > 200 && far_wall.len() > 200, "{strip} strip pixels, {} far on the wall", far_wall.len());
+        let mut normals = vec![[0.0f32; 3]; (w * h) as usize];
+        let pose = Pose::from_center(DMat3::IDENTITY, c);
+        let n = complete(&mut depth, &mut normals, w, h, &pose, &vec![true; (w * h) as usize], &[], &PlanarOptions::default());
+        assert!(n > 0, "the strip's plane filled nothing");
+        let filled: Vec<u32> = (0..w * h).filter(|&p| depth[p as usize] > 0.0).collect();
+        // Each fill on the wall's plane, within the strip and the margin (past
+        // the wall's edges by at most the margin); on the wall itself, right.
+        for &p in &filled {
+            let x = c + depth[p as usize] as f64 * erp.pixel_center_bearing(p % w, p / w);
+            let reach = OWN_MARGIN + 0.05;
+            assert!(on_wall(x) && x.z.abs() < 0.5 + reach && x.y > -1.5 - reach && x.y < 1.0 + reach, "pixel {p} filled at {x}");
+            if on_wall(hit(p)) {
+                assert!(
+                    (depth[p as usize] - truth[p as usize]).abs() < 1e-3 * truth[p as usize],
+                    "pixel {p}: {} for {}",
+                    depth[p as usize],
+                    truth[p as usize]
+                );
+            }
+        }
+        assert!(far_wall.iter().all(|&p| depth[p as usize] == 0.0), "the wall filled beyond its points' reach");
+    }
+
+    #[test]
+    fn the_world_vertical_is_the_cameras_mean_within_the_tilt_allowed() {
+        let o = PlanarOptions::default();
+        let tilted = |deg: f64| Pose::from_center(DMat3::from_rotation_x(deg.to_radians()), DVec3::ZERO);
+        let up = world_up(&[tilted(2.0), tilted(-2.0)], &o).expect("within 5 degrees");
+        // The world's vertical from camera -y: R^T (0, -1, 0), averaged.
+        assert!((up - DVec3::NEG_Y).length() < 1e-9, "{up}");
+        let one = world_up(&[tilted(2.0)], &o).expect("one camera");
+        assert!((one.angle_between(DVec3::NEG_Y).to_degrees() - 2.0).abs() < 1e-9, "{one}");
+        assert!(world_up(&[tilted(2.0), tilted(-9.0)], &o).is_none(), "cameras 11 degrees apart");
+        assert!(world_up(&[tilted(0.0)], &PlanarOptions { up: None, ..o }).is_none());
     }
 
     /// Whether the ray of pixel `p` from `c` ends on the floor of `box_depth`'s room.
