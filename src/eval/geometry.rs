@@ -2,7 +2,8 @@
 //! area-weighted point samples on each, nearest-point distances through the
 //! other's BVH, then accuracy (pred -> gt), completeness (gt -> pred), the
 //! chamfer distance (their mean) and precision, recall and F-score at a
-//! threshold (5 cm by default).
+//! threshold (5 cm by default), and the share of the surface that lies
+//! outside the truth's bounding box: surface where the home has none.
 
 use crate::scene::bvh::Bvh;
 use crate::scene::Mesh;
@@ -21,6 +22,9 @@ pub struct GeometryReport {
     pub precision: f32,
     pub recall: f32,
     pub fscore: f32,
+    /// Share of the mesh's area outside the truth's bounding box grown by
+    /// the threshold.
+    pub outside: f32,
 }
 
 /// `n` points uniformly distributed over the mesh's area (seeded).
@@ -78,7 +82,29 @@ pub fn evaluate(pred: &Mesh, gt: &Mesh, samples: usize, threshold: f32, seed: u6
     let (accuracy, completeness) = (mean(&dp), mean(&dg));
     let (precision, recall) = (frac(&dp), frac(&dg));
     let fscore = if precision + recall > 0.0 { 2.0 * precision * recall / (precision + recall) } else { 0.0 };
-    GeometryReport { samples, threshold, accuracy, completeness, chamfer: 0.5 * (accuracy + completeness), precision, recall, fscore }
+    let outside = outside_share(&sp, gt, threshold);
+    GeometryReport {
+        samples,
+        threshold,
+        accuracy,
+        completeness,
+        chamfer: 0.5 * (accuracy + completeness),
+        precision,
+        recall,
+        fscore,
+        outside,
+    }
+}
+
+/// Share of `points` outside `gt`'s bounding box grown by `margin`.
+fn outside_share(points: &[Vec3], gt: &Mesh, margin: f32) -> f32 {
+    if points.is_empty() || gt.vertices.is_empty() {
+        return 0.0;
+    }
+    let lo = gt.vertices.iter().fold(Vec3::INFINITY, |a, v| a.min(*v)) - margin;
+    let hi = gt.vertices.iter().fold(Vec3::NEG_INFINITY, |a, v| a.max(*v)) + margin;
+    let out = points.iter().filter(|p| p.cmplt(lo).any() || p.cmpgt(hi).any()).count();
+    out as f32 / points.len() as f32
 }
 
 #[cfg(test)]
@@ -107,5 +133,15 @@ mod tests {
         // Half the truth missing: recall near 0.5, precision 1.
         let r = evaluate(&plane(0.0, 1.0), &plane(0.0, 2.0).clone(), 20000, 0.05, 4);
         assert!(r.precision > 0.99 && (r.recall - 0.27).abs() < 0.03, "{r:?}");
+        assert_eq!(r.outside, 0.0);
+    }
+
+    #[test]
+    fn surface_beyond_the_truths_box_counts_as_outside() {
+        // The truth spans x, z in [0, 1]; a plane of [0, 2] has three quarters
+        // of its area beyond that box (and its margin of 5 cm).
+        let r = evaluate(&plane(0.0, 2.0), &plane(0.0, 1.0), 20000, 0.05, 5);
+        assert!((r.outside - (1.0 - 1.05 * 1.05 / 4.0)).abs() < 0.02, "{r:?}");
+        assert_eq!(evaluate(&plane(0.0, 1.0), &plane(0.0, 1.0), 1000, 0.05, 6).outside, 0.0);
     }
 }

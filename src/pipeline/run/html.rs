@@ -191,6 +191,9 @@ fn metrics(report: &Value) -> String {
             format!("{} (precision {}, recall {})", num(&g["fscore"], 3), num(&g["precision"], 3), num(&g["recall"], 3)),
         ));
         rows.push(("mesh chamfer distance".into(), format!("{} m", num(&g["chamfer"], 3))));
+        if let Some(o) = g["outside"].as_f64() {
+            rows.push(("mesh surface outside the home's box".into(), format!("{:.1}%", 100.0 * o)));
+        }
     }
     let tex = texture_models(report);
     if let Some(Value::Object(models)) = tex {
