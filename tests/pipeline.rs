@@ -567,6 +567,19 @@ fn priors_under_sfm_poses_use_the_models_points_and_are_scored_in_the_truths_fra
     geometry::run(&ctx, &cap, Poses::Sfm, &geometry::Options { refine_poses: geometry::RefinePoses::Off, ..o }).unwrap();
     let unrefined = Posed::load(ctx.out(), &cap, Poses::Sfm, 0.0).unwrap().refined(ctx.out(), &cap).unwrap();
     assert_eq!(unrefined.id, sfm.id, "geometry without refinement leaves the model's poses to the texture");
+    // The texture aligns the poses too where asked: written beside the
+    // model, with how far each moved and the error before and after.
+    let t = texture::Options { atlas_size: 256, iterations: 12, view_size: Some(32), align_poses: true, ..Default::default() };
+    let r = texture::run(&ctx, &cap, Poses::Sfm, &t).unwrap();
+    let p = r.pose_refinement.as_ref().expect("poses aligned");
+    assert_eq!(p.per_view.len(), gt.images.len());
+    assert!(p.before.is_some() && p.after.is_some(), "scored against gt.json: {p:?}");
+    let written = im360::export::colmap::read_poses(&ctx.out().join(texture::POSES_DIR)).unwrap();
+    assert_eq!(written.images.len(), gt.images.len());
+    assert!(r.to_string().contains("poses aligned"), "{r}");
+    // Without the flag, nothing is aligned.
+    let r = texture::run(&ctx, &cap, Poses::Sfm, &texture::Options { align_poses: false, ..t }).unwrap();
+    assert!(r.pose_refinement.is_none());
 }
 
 #[test]

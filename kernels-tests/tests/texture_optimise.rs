@@ -3,7 +3,10 @@
 //! photo_compose + photo_grad (the loss chain), view_dirs; the chain's
 //! gradient against finite differences of the loss in f64; and the whole
 //! optimisation on a small room, where it must bring a corrupted texture
-//! back towards the truth.
+//! back towards the truth; the pose gradient (pose_grad.rs) against its
+//! reference and finite differences, and the optimisation pulling
+//! misplaced panoramas back; the vertex gradient (vertex_grad.rs) against
+//! its reference and finite differences.
 //!
 //! Tolerances:
 //! * ssim_blur: the same f32 taps in the same order, so within 1e-6 of the
@@ -17,6 +20,15 @@
 //!   away from the pixels probed; within 2% of the derivative plus 1e-3 of
 //!   the largest gradient.
 //! * view_dirs: unit vectors from the same f32 arithmetic, within 1e-5.
+//! * texture_pose_grad + texture_pose_sum: f32 sums in another order than
+//!   the CPU's f64, within 1e-3 of the largest of the gradient's and of the
+//!   metric's; the gradient against central differences (1e-5) of the
+//!   moved rays' colours in f64, within 2% plus 1e-3 of the largest.
+//! * texture_vertex_grad_fixed: per-pixel f32 adds from other arithmetic
+//!   than the CPU's, summed exactly in fixed point on both sides: within
+//!   1e-3 of the largest vertex's gradient; against central differences
+//!   (1e-5 along each vertex's normal) of the colours of the fixed rays
+//!   meeting the moved faces in f64, within 2% plus 1e-3 of the largest.
 
 use glam::{DMat3, DVec3, Vec3};
 use im360::raster::{pack_rgba8, PixelFormat, Raster};
@@ -308,9 +320,10 @@ fn the_optimisation_brings_a_corrupted_texture_back() {
     let before = mean_abs_err(&render_erp(&ctx, &gpu, &a.face_uv, &init, &held_out, 256), &want);
     for spec in [false, true] {
         let o = OptimiseOptions { iterations: 90, size: 48, lr: 2e-2, mlp_lr: 5e-3, specular: spec, log_every: 10, ..Default::default() };
-        let optimise::Fitted { appearance: model, history, lod_histogram: lods, view_memory: mem } =
+        let optimise::Fitted { appearance: model, history, lod_histogram: lods, view_memory: mem, poses } =
             optimise::optimise(&ctx, &gpu, &a.face_uv, &fp, &init, &views, &o, |_, _| {}).unwrap();
         assert_eq!(history.len(), 9);
+        assert!(poses.is_none(), "no pose refinement was asked for");
         assert_eq!(lods.len(), o.mip_levels as usize, "a histogram bin per mip level");
         assert!(lods.iter().sum::<usize>() > 0);
         let (first, last) = (history[0].1, history[history.len() - 1].1);
@@ -413,4 +426,294 @@ fn the_optimisation_brings_a_corrupted_texture_back() {
     let o = OptimiseOptions { iterations: 5, size: 16, ..Default::default() };
     let e = optimise::optimise(&ctx, &gpu, &a.face_uv, &fp, &init, &blind, &o, |_, _| {}).unwrap_err().to_string();
     assert!(e.contains("no training view"), "{e}");
+}
+
+/// A smooth RGB pattern on a `w x h` texture: its lookups have a gradient
+/// everywhere, and no two channels the same.
+fn smooth_texture(w: u32, h: u32) -> Texture {
+    let mut t = Texture::new(w, h, 3);
+    for y in 0..h {
+        for x in 0..w {
+            let (u, v) = (x as f32 * 0.4, y as f32 * 0.3);
+            let i = 3 * (y * w + x) as usize;
+            t.data[i..i + 3].copy_from_slice(&[0.5 + 0.35 * u.sin(), 0.5 + 0.3 * (u + v).cos(), 0.4 + 0.2 * v.sin()]);
+        }
+    }
+    t
+}
+
+#[test]
+fn pose_gradient_matches_cpu_and_finite_differences() {
+    use im360::texture::mip::{self, MipChain};
+    use im360::texture::pose_grad::{self, SumOptions, ViewInputs};
+    let ctx = ctx();
+    let mesh = box_room();
+    let a = atlas::build(&mesh, &AtlasOptions { max_size: 128, gutter: 2, texel: None }).unwrap();
+    let tex = smooth_texture(a.width, a.height);
+    let chain = MipChain::new(a.width, a.height, 3, 3);
+    let mut texels = tex.data.clone();
+    texels.resize(chain.values(), 0.0);
+    mip::cpu_build(&chain, &mut texels).unwrap();
+    let geo = pose_grad::face_vertices(&mesh).unwrap();
+    let fp = im360::texture::lod::face_footprints(&mesh, &a.face_uv, a.width, a.height).unwrap();
+    let gpu_mesh = GpuMesh::upload(&ctx, &raster::mesh_bvh(&mesh).unwrap()).unwrap();
+    let pose = Pose::from_center(DMat3::from_rotation_y(0.4) * DMat3::from_rotation_x(0.2), DVec3::new(0.3, 0.2, -0.4));
+    // A panorama (its seam and poles) and a pinhole view of 37 x 23, no
+    // multiple of the workgroup.
+    let lenses = [Lens::Erp { width: 96 }, Lens::Pinhole(Pinhole::from_fov(37, 23, 1.4))];
+    for (li, lens) in lenses.iter().enumerate() {
+        let frags = gpu_mesh.rasterize(&ctx, &pose, lens).unwrap().frags;
+        let n = frags.len();
+        let lod = im360::texture::lod::gpu(&ctx, &frags, &fp, &pose, lens).unwrap();
+        let view = random_view(n as u32, 1, 30 + li as u64);
+        let planes = photo::cpu_compose(&frags, &view.target, &view.diffuse, None).unwrap();
+        let mut r = rng(40 + li as u64);
+        let d_rgb: Vec<f32> = (0..3 * n).map(|_| r.random_range(-1.0..1.0)).collect();
+        let v = ViewInputs {
+            frags: &frags,
+            face_uv: &a.face_uv,
+            face_verts: &geo,
+            texels: &texels,
+            chain,
+            lod: &lod,
+            d_rgb: &d_rgb,
+            planes: &planes,
+        };
+        for bias in [0.0f32, 1.0] {
+            let o = SumOptions { center: pose.center().as_vec3(), lod_bias: bias, l1_scale: 0.8 / (3 * n) as f32, floor: 0.02 };
+            let c = pose_grad::cpu(&v, &o).unwrap();
+            let g = pose_grad::gpu(&ctx, &v, &o).unwrap();
+            // f32 sums in another order: within 1e-3 of the largest of each
+            // part (the gradient, the metric).
+            for (part, range) in [("gradient", 0..6), ("metric", 6..27)] {
+                let big = c[range.clone()].iter().fold(0.0f64, |m, x| m.max(x.abs()));
+                assert!(big > 0.0, "lens {li} bias {bias}: the {part} is zero");
+                for k in range {
+                    assert!((c[k] - g[k]).abs() <= 1e-3 * big, "lens {li} bias {bias} sum {k}: gpu {} vs cpu {}", g[k], c[k]);
+                }
+            }
+            // The metric is a sum of outer products: positive semi-definite.
+            let (_, h) = pose_grad::unpack(&c);
+            assert!((0..6).all(|i| h[i][i] >= 0.0));
+            // Central differences of sum d_rgb . colour, 1e-5 along each
+            // generator, in f64: within 2% plus 1e-3 of the largest.
+            let loss = |w: DVec3, t: DVec3| -> f64 {
+                let moved = pose_grad::cpu_moved(&v, &o, w, t).unwrap();
+                moved.iter().zip(&d_rgb).map(|(m, d)| m * *d as f64).sum()
+            };
+            let big = c[..6].iter().fold(0.0f64, |m, x| m.max(x.abs()));
+            let eps = 1e-5;
+            for (k, &want) in c[..6].iter().enumerate() {
+                let e = DVec3::AXES[k % 3] * eps;
+                let (plus, minus) =
+                    if k < 3 { (loss(e, DVec3::ZERO), loss(-e, DVec3::ZERO)) } else { (loss(DVec3::ZERO, e), loss(DVec3::ZERO, -e)) };
+                let fd = (plus - minus) / (2.0 * eps);
+                assert!(
+                    (fd - want).abs() <= 0.02 * fd.abs() + 1e-3 * big,
+                    "lens {li} bias {bias} unknown {k}: analytic {want} vs finite differences {fd}"
+                );
+            }
+        }
+    }
+    // No pixels: nothing to sum, on either side.
+    let empty = ViewInputs { frags: &[], face_uv: &a.face_uv, face_verts: &geo, texels: &texels, chain, lod: &[], d_rgb: &[], planes: &[] };
+    let o = SumOptions { center: Vec3::ZERO, lod_bias: 0.0, l1_scale: 1.0, floor: 0.02 };
+    assert_eq!(pose_grad::gpu(&ctx, &empty, &o).unwrap(), [0.0; pose_grad::SUMS]);
+    assert_eq!(pose_grad::cpu(&empty, &o).unwrap(), [0.0; pose_grad::SUMS]);
+    // A fragment past the faces is refused.
+    let bad = [Fragment { face: 99, b1: 0.1, b2: 0.1, t: 1.0 }];
+    let planes = vec![0.0; ssim::packed_len(photo::PLANES, 1)];
+    let v = ViewInputs {
+        frags: &bad,
+        face_uv: &a.face_uv,
+        face_verts: &geo,
+        texels: &texels,
+        chain,
+        lod: &[0.0],
+        d_rgb: &[0.0; 3],
+        planes: &planes,
+    };
+    assert!(pose_grad::gpu(&ctx, &v, &o).unwrap_err().to_string().contains("face 99"));
+}
+
+/// `box_room` with each wall cut into `n` x `n` quads: vertices inside
+/// the walls, whose normals are the walls'.
+fn fine_box_room(n: u32) -> Mesh {
+    let coarse = box_room();
+    let mut tris = Vec::new();
+    for q in coarse.faces.chunks(2) {
+        let [a, b, c] = q[0].map(|i| coarse.vertices[i as usize]);
+        let d = coarse.vertices[q[1][2] as usize];
+        let at = |i: u32, j: u32| {
+            let (u, v) = (i as f32 / n as f32, j as f32 / n as f32);
+            a + (b - a) * u + (d - a) * v + (c - b - d + a) * u * v
+        };
+        for i in 0..n {
+            for j in 0..n {
+                let (p, q, r, s) = (at(i, j), at(i + 1, j), at(i + 1, j + 1), at(i, j + 1));
+                tris.extend([[p, q, r], [p, r, s]]);
+            }
+        }
+    }
+    Mesh::from_triangles(tris)
+}
+
+#[test]
+fn vertex_gradient_matches_cpu_and_finite_differences() {
+    use im360::texture::mip::{self, MipChain};
+    use im360::texture::pose_grad::{self, ViewInputs};
+    use im360::texture::vertex_grad::{self, GradOptions, MeshInputs};
+    let ctx = ctx();
+    let mesh = fine_box_room(3);
+    assert_eq!(mesh.vertices.len(), 56);
+    let mut a = atlas::build(&mesh, &AtlasOptions { max_size: 128, gutter: 2, texel: None }).unwrap();
+    // The charts' corners sit on texel centres, where the bilinear lookup
+    // has kinks that finite differences straddle: shifted off them.
+    for (k, uv) in a.face_uv.iter_mut().enumerate() {
+        *uv += [0.31 / a.width as f32, 0.17 / a.height as f32][k % 2];
+    }
+    let tex = smooth_texture(a.width, a.height);
+    let chain = MipChain::new(a.width, a.height, 3, 3);
+    let mut texels = tex.data.clone();
+    texels.resize(chain.values(), 0.0);
+    mip::cpu_build(&chain, &mut texels).unwrap();
+    let geo = pose_grad::face_vertices(&mesh).unwrap();
+    let mi = MeshInputs::new(&mesh).unwrap();
+    let fp = im360::texture::lod::face_footprints(&mesh, &a.face_uv, a.width, a.height).unwrap();
+    let gpu_mesh = GpuMesh::upload(&ctx, &raster::mesh_bvh(&mesh).unwrap()).unwrap();
+    let pose = Pose::from_center(DMat3::from_rotation_y(0.4) * DMat3::from_rotation_x(0.2), DVec3::new(0.3, 0.2, -0.4));
+    // A panorama (its seam and poles) and a 37 x 23 pinhole view.
+    let lenses = [Lens::Erp { width: 96 }, Lens::Pinhole(Pinhole::from_fov(37, 23, 1.4))];
+    for (li, lens) in lenses.iter().enumerate() {
+        let frags = gpu_mesh.rasterize(&ctx, &pose, lens).unwrap().frags;
+        let n = frags.len();
+        let lod = im360::texture::lod::gpu(&ctx, &frags, &fp, &pose, lens).unwrap();
+        let view = random_view(n as u32, 1, 50 + li as u64);
+        let planes = photo::cpu_compose(&frags, &view.target, &view.diffuse, None).unwrap();
+        let mut r = rng(60 + li as u64);
+        let d_rgb: Vec<f32> = (0..3 * n).map(|_| r.random_range(-1.0..1.0) / n as f32).collect();
+        let v = ViewInputs {
+            frags: &frags,
+            face_uv: &a.face_uv,
+            face_verts: &geo,
+            texels: &texels,
+            chain,
+            lod: &lod,
+            d_rgb: &d_rgb,
+            planes: &planes,
+        };
+        for bias in [0.0f32, 1.0] {
+            let o = GradOptions { center: pose.center().as_vec3(), lod_bias: bias, scale: n as f32 };
+            let c = vertex_grad::cpu(&v, &mi, &o).unwrap();
+            let g = vertex_grad::gpu(&ctx, &v, &mi, &o).unwrap();
+            assert_eq!(g, vertex_grad::gpu(&ctx, &v, &mi, &o).unwrap(), "lens {li}: two runs differ");
+            let big = c.iter().fold(0.0f32, |m, x| m.max(x.abs()));
+            assert!(big > 0.0, "lens {li} bias {bias}: the gradient is zero");
+            let moving = c.iter().filter(|x| x.abs() > 1e-3 * big).count();
+            assert!(moving >= 10, "lens {li} bias {bias}: only {moving} vertices have a gradient");
+            for (k, (x, y)) in g.iter().zip(&c).enumerate() {
+                assert!((x - y).abs() <= 1e-3 * big, "lens {li} bias {bias} vertex {k}: gpu {x} vs cpu {y}");
+            }
+            let loss = |off: &[f64]| -> f64 {
+                let moved = vertex_grad::cpu_moved(&v, &mi, &o, off).unwrap();
+                moved.iter().zip(&d_rgb).map(|(m, d)| m * *d as f64).sum()
+            };
+            let eps = 1e-5;
+            for (k, &want) in c.iter().enumerate() {
+                let mut off = vec![0.0; mesh.vertices.len()];
+                off[k] = eps;
+                let plus = loss(&off);
+                off[k] = -eps;
+                let fd = (plus - loss(&off)) / (2.0 * eps);
+                assert!(
+                    (fd - want as f64).abs() <= 0.02 * fd.abs() + 1e-3 * big as f64,
+                    "lens {li} bias {bias} vertex {k}: analytic {want} vs finite differences {fd}"
+                );
+            }
+        }
+    }
+    // No pixels; a fragment past the faces; a face past the vertices.
+    let empty = ViewInputs { frags: &[], face_uv: &a.face_uv, face_verts: &geo, texels: &texels, chain, lod: &[], d_rgb: &[], planes: &[] };
+    let o = GradOptions { center: Vec3::ZERO, lod_bias: 0.0, scale: 1.0 };
+    assert_eq!(vertex_grad::gpu(&ctx, &empty, &mi, &o).unwrap(), vec![0.0; 56]);
+    assert_eq!(vertex_grad::cpu(&empty, &mi, &o).unwrap(), vec![0.0; 56]);
+    let bad = [Fragment { face: 999, b1: 0.1, b2: 0.1, t: 1.0 }];
+    let planes = vec![0.0; ssim::packed_len(photo::PLANES, 1)];
+    let v = ViewInputs {
+        frags: &bad,
+        face_uv: &a.face_uv,
+        face_verts: &geo,
+        texels: &texels,
+        chain,
+        lod: &[0.0],
+        d_rgb: &[0.0; 3],
+        planes: &planes,
+    };
+    assert!(vertex_grad::gpu(&ctx, &v, &mi, &o).unwrap_err().to_string().contains("face 999"));
+    let mut short = mi.clone();
+    short.normals.truncate(3 * 50);
+    assert!(vertex_grad::gpu(&ctx, &empty, &short, &o).unwrap_err().to_string().contains("vertex 5"));
+}
+
+/// The angle between two poses' rotations, degrees, and the distance
+/// between their centres.
+fn pose_error(a: &Pose, b: &Pose) -> (f64, f64) {
+    let m = a.rotation * b.rotation.transpose();
+    let cos = ((m.x_axis.x + m.y_axis.y + m.z_axis.z - 1.0) / 2.0).clamp(-1.0, 1.0);
+    (cos.acos().to_degrees(), (a.center() - b.center()).length())
+}
+
+#[test]
+fn the_texture_pulls_misplaced_panoramas_back() {
+    use im360::texture::optimise::PoseRefine;
+    use im360::texture::pose_grad;
+    let ctx = ctx();
+    let mesh = box_room();
+    let a = atlas::build(&mesh, &AtlasOptions { max_size: 128, gutter: 2, texel: None }).unwrap();
+    let truth = smooth_texture(a.width, a.height);
+    let gpu = GpuMesh::upload(&ctx, &raster::mesh_bvh(&mesh).unwrap()).unwrap();
+    let fp = im360::texture::lod::face_footprints(&mesh, &a.face_uv, a.width, a.height).unwrap();
+    let geo = pose_grad::face_vertices(&mesh).unwrap();
+    let poses: Vec<Pose> = [(-0.6, 0.0, -0.8), (0.7, 0.2, 0.5), (0.0, -0.3, 1.2)]
+        .iter()
+        .enumerate()
+        .map(|(k, &(x, y, z))| Pose::from_center(DMat3::from_rotation_y(0.9 * k as f64), DVec3::new(x, y, z)))
+        .collect();
+    let images: Vec<Raster> = poses.iter().map(|p| render_erp(&ctx, &gpu, &a.face_uv, &truth, p, 512)).collect();
+    // The second and third panoramas off by half a degree and a few
+    // centimetres, as an SfM model's are; the first exact.
+    let off = |p: &Pose, axis: DVec3, deg: f64, shift: DVec3| {
+        let turn = DMat3::from_axis_angle(axis.normalize(), deg.to_radians());
+        Pose::from_center(p.rotation * turn.transpose(), p.center() + shift)
+    };
+    let given = [
+        poses[0],
+        off(&poses[1], DVec3::new(0.3, 1.0, -0.2), 0.6, DVec3::new(0.03, -0.01, 0.02)),
+        off(&poses[2], DVec3::new(-1.0, 0.2, 0.5), 0.5, DVec3::new(-0.02, 0.02, 0.0)),
+    ];
+    let views: Vec<BakeView> = given.iter().zip(&images).map(|(p, img)| BakeView { pose: *p, image: img, masked: false }).collect();
+    let o = OptimiseOptions { iterations: 144, size: 96, lr: 1e-2, specular: false, log_every: 48, ..Default::default() };
+    let refine = PoseRefine { until: 0.75, ..Default::default() };
+    let fit = optimise::optimise_posed(&ctx, &gpu, &a.face_uv, &fp, &truth, &views, &o, Some((&geo, refine)), |_, _| {}).unwrap();
+    let refined = fit.poses.clone().expect("refined poses");
+    assert_eq!(refined.len(), 3);
+    for k in 1..3 {
+        let (before, after) = (pose_error(&given[k], &poses[k]), pose_error(&refined[k], &poses[k]));
+        eprintln!("panorama {k}: {:.3} deg, {:.4} m -> {:.3} deg, {:.4} m", before.0, before.1, after.0, after.1);
+        assert!(after.0 < 0.35 * before.0, "panorama {k}: turned {:.3} -> {:.3} degrees from the truth", before.0, after.0);
+        assert!(after.1 < 0.3 * before.1, "panorama {k}: {:.4} -> {:.4} m from the truth", before.1, after.1);
+    }
+    // The exact one moves too (the others pull the texture, which pulls
+    // it), but by less than a fifth of a training pixel (0.94 degrees).
+    let (t0, c0) = pose_error(&refined[0], &poses[0]);
+    assert!(t0 < 0.2 && c0 < 0.01, "the exact panorama moved {t0:.3} degrees, {c0:.4} m");
+    // The same inputs give the same poses and texture, bit for bit.
+    let again = optimise::optimise_posed(&ctx, &gpu, &a.face_uv, &fp, &truth, &views, &o, Some((&geo, refine)), |_, _| {}).unwrap();
+    assert!(again.poses == fit.poses && again.appearance.diffuse.data == fit.appearance.diffuse.data);
+    // Out-of-range options and a mismatched mesh are refused.
+    let bad = PoseRefine { until: 0.0, ..refine };
+    let e = optimise::optimise_posed(&ctx, &gpu, &a.face_uv, &fp, &truth, &views, &o, Some((&geo, bad)), |_, _| {}).unwrap_err();
+    assert!(e.to_string().contains("out of range"), "{e}");
+    let e = optimise::optimise_posed(&ctx, &gpu, &a.face_uv, &fp, &truth, &views, &o, Some((&geo[9..], refine)), |_, _| {}).unwrap_err();
+    assert!(e.to_string().contains("face values"), "{e}");
 }

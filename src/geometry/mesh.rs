@@ -132,6 +132,11 @@ pub fn keep_faces(m: &Mesh, keep: &[bool]) -> Mesh {
 /// so a centre is all a camera needs. Surfaces no camera saw (behind
 /// walls, outside the rooms) are the field's guesses, not measurements.
 pub fn seen_faces(m: &Mesh, centres: &[Vec3]) -> Vec<bool> {
+    seen_among(m, centres, 0)
+}
+
+/// `seen_faces` for the faces from `first` on (occluded by all of them).
+pub fn seen_among(m: &Mesh, centres: &[Vec3], first: usize) -> Vec<bool> {
     let tris: Vec<Tri> = m.triangles().enumerate().map(|(i, v)| Tri { v, material: i as u32 }).collect();
     let bvh = Bvh::build(&tris);
     let seen = |f: usize| {
@@ -143,7 +148,7 @@ pub fn seen_faces(m: &Mesh, centres: &[Vec3]) -> Vec<bool> {
             len > 1e-6 && !bvh.occluded(*c, d / len, 0.0, len * (1.0 - 1e-4) - 1e-4)
         })
     };
-    let n = m.faces.len();
+    let n = m.faces.len().saturating_sub(first);
     let threads = std::thread::available_parallelism().map_or(1, |t| t.get()).min(n.max(1));
     let chunk = n.div_ceil(threads.max(1)).max(1);
     let mut out = vec![false; n];
@@ -152,7 +157,7 @@ pub fn seen_faces(m: &Mesh, centres: &[Vec3]) -> Vec<bool> {
             let seen = &seen;
             s.spawn(move || {
                 for (j, o) in part.iter_mut().enumerate() {
-                    *o = seen(k * chunk + j);
+                    *o = seen(first + k * chunk + j);
                 }
             });
         }

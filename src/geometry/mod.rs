@@ -9,12 +9,13 @@
 //! `planar` make the built-in priors;
 //! `marching_cubes` turns a sampled field into a welded mesh on the GPU,
 //! with its case table derived in `mc_table`; `mesh` checks and cleans the
-//! result, and `simplify` collapses it to a face budget before texturing.
+//! result, `holes` closes its openings that no camera sees through, and `simplify` collapses it to a face budget before texturing.
 
 pub mod bench_cases;
 pub mod depth_loss;
 pub mod field;
 pub mod hash_grid;
+pub mod holes;
 pub mod marching_cubes;
 pub mod mc_table;
 pub mod mesh;

@@ -22,6 +22,7 @@ pub enum Poses {
     Gt,
 }
 
+#[derive(Clone)]
 pub struct Posed {
     /// (index into the capture's images, cam_from_world).
     pub poses: Vec<(usize, Pose)>,
@@ -115,6 +116,11 @@ impl Posed {
     /// truth's)`, for a similarity between the frames.
     pub fn matched_with(&self, cap: &Capture, gt: &GroundTruth) -> Vec<(Pose, Pose)> {
         gt.images.iter().filter_map(|im| self.poses.iter().find(|(i, _)| cap.names[*i] == im.name).map(|(_, p)| (*p, im.pose()))).collect()
+    }
+
+    /// The same cameras at `poses` (in this order), such as refined ones.
+    pub fn moved_to(&self, poses: &[Pose]) -> Self {
+        Self { poses: self.poses.iter().zip(poses).map(|((i, _), p)| (*i, *p)).collect(), ..self.clone() }
     }
 
     /// The image's file stem, the name of its prior maps.

@@ -24,7 +24,77 @@ pub const BENCH: &[&dyn BenchCase] = &[
         run: raster_mesh,
     },
     &Case { kernels: &["texture_optimise_step"], run: texture_optimise_step },
+    &Case { kernels: &["texture_pose_grad", "texture_vertex_grad_fixed"], run: texture_pose_grad },
 ];
+
+/// `texture_pose_grad` (with `texture_pose_sum`) and
+/// `texture_vertex_grad_fixed`: one 512 x 512 cube face of the tiny scene
+/// (at full size) on a 4-level chain.
+fn texture_pose_grad(b: &Bench) -> Result<Vec<BenchResult>> {
+    use crate::texture::pose_grad::{self, GpuViewInputs, SumOptions, ViewInputs};
+    use crate::texture::raster::{self, Lens};
+    use crate::texture::{atlas, lod, mip, photo};
+    let (ctx, o, k) = (b.ctx, b.o, b.k);
+    let scene = crate::synthetic::generate::Scene::build(crate::synthetic::spec::SceneSpec::preset("tiny")?)?;
+    let mesh = crate::scene::Mesh::from_triangles(scene.layout.tris.iter().map(|t| t.v));
+    let bvh = raster::mesh_bvh(&mesh)?;
+    let pose = scene.views[0].pose();
+    let lens = Lens::Pinhole(Pinhole::from_fov(512 / k, 512 / k, std::f64::consts::FRAC_PI_2));
+    let frags = raster::cpu(&bvh, &pose, &lens)?.frags;
+    let n = frags.len();
+    let at = atlas::build(&mesh, &atlas::AtlasOptions { max_size: 1024 / k, ..Default::default() })?;
+    let chain = mip::MipChain::new(at.width, at.height, 3, 4);
+    let mut texels: Vec<f32> = (0..chain.values()).map(|i| ((i as f32) * 0.377).fract()).collect();
+    mip::cpu_build(&chain, &mut texels)?;
+    let fp = lod::face_footprints(&mesh, &at.face_uv, at.width, at.height)?;
+    let lods = lod::cpu(&frags, &fp, &pose, &lens)?;
+    let target: Vec<u32> = noise_rgba8(512 / k, 512 / k, 8).words.iter().map(|w| w | 0xff00_0000).collect();
+    let diffuse: Vec<f32> = (0..3 * n).map(|i| ((i as f32) * 0.618).fract()).collect();
+    let planes = photo::cpu_compose(&frags, &target, &diffuse, None)?;
+    let d_rgb: Vec<f32> = (0..3 * n).map(|i| ((i as f32) * 0.377).fract() - 0.5).collect();
+    let verts = pose_grad::face_vertices(&mesh)?;
+    let v = ViewInputs {
+        frags: &frags,
+        face_uv: &at.face_uv,
+        face_verts: &verts,
+        texels: &texels,
+        chain,
+        lod: &lods,
+        d_rgb: &d_rgb,
+        planes: &planes,
+    };
+    let so = SumOptions { center: pose.center().as_vec3(), lod_bias: 1.0, l1_scale: 0.8 / (3 * n) as f32, floor: 0.02 };
+    let up = |label: &str, data: &[f32]| crate::gpu::buffer::upload_array(ctx, label, data);
+    let fb = crate::gpu::buffer::upload_array(ctx, "bench fragments", &frags)?;
+    let (uvb, vb, tb, lb) =
+        (up("bench uvs", &at.face_uv)?, up("bench corners", &verts)?, up("bench texels", &texels)?, up("bench lod", &lods)?);
+    let (db, pb) = (up("bench d_rgb", &d_rgb)?, up("bench planes", &planes)?);
+    let partials = crate::gpu::buffer::storage_zeroed(ctx, "bench partials", pose_grad::partials_bytes(n as u32))?;
+    let accum = crate::gpu::buffer::storage_zeroed(ctx, "bench sums", pose_grad::SUMS as u64 * 4)?;
+    let inputs = GpuViewInputs { frags: &fb, face_uv: &uvb, face_verts: &vb, texels: &tb, lod: Some(&lb), d_rgb: &db, planes: &pb };
+    let size = format!("{0}x{0} view, {1}x{2}x3 chain of 4", 512 / k, chain.width, chain.height);
+    let mut out = Vec::new();
+    if b.wants("texture_pose_grad") {
+        let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| {
+            pose_grad::encode(ctx, enc, n as u32, &chain, &inputs, &so, &partials, &accum, 0, Some(prof))
+        })?;
+        let c = time_cpu(o.cpu_reps, || pose_grad::cpu(&v, &so).map(drop))?;
+        out.push(result("texture_pose_grad", size.clone(), g, c, n as f64, "Mpix/s", o));
+    }
+    if b.wants("texture_vertex_grad_fixed") {
+        use crate::texture::vertex_grad::{self, GpuInputs, GradOptions, MeshInputs, Params};
+        let mi = MeshInputs::new(&mesh)?;
+        let go = GradOptions { center: so.center, lod_bias: so.lod_bias, scale: n as f32 };
+        let (ids, normals) = (crate::gpu::buffer::upload_array(ctx, "bench face ids", &mi.face_ids)?, up("bench normals", &mi.normals)?);
+        let sums = crate::gpu::buffer::storage_zeroed(ctx, "bench vertex sums", vertex_grad::sums_bytes(mi.vertices()))?;
+        let gi = GpuInputs { view: inputs, face_ids: &ids, normals: &normals };
+        let p = Params::new(n as u32, &chain, &go);
+        let g = time_encoded(ctx, o.gpu_reps, 1, |enc, prof| vertex_grad::encode(ctx, enc, &p, &gi, &sums, Some(prof)))?;
+        let c = time_cpu(o.cpu_reps, || vertex_grad::cpu(&v, &mi, &go).map(drop))?;
+        out.push(result("texture_vertex_grad_fixed", format!("{size}, {} vertices", mi.vertices()), g, c, n as f64, "Mpix/s", o));
+    }
+    Ok(out)
+}
 
 /// `raster_mesh`, `texture_sample_backward_fixed`, `texture_sample_backward_cas`, `texture_sample`, `face_view_score`, `texture_bake`, `texture_lod`, `mip_build`, `mip_adjoint`, `texture_sample_trilinear`.
 fn raster_mesh(b: &Bench) -> Result<Vec<BenchResult>> {

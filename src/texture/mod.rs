@@ -5,7 +5,9 @@
 //! texture optimisation runs on, and the bake of an atlas from the
 //! panoramas (`bake`); then the optimisation (`optimise`) of the diffuse
 //! texture, the specular features and their network (`specular`) under the
-//! photometric loss (`photo`, with `ssim`). Each kernel's module sits
+//! photometric loss (`photo`, with `ssim`), the panoramas' pose
+//! corrections that the same loss drives (`pose_grad`), and its gradient
+//! to the mesh's vertices (`vertex_grad`). Each kernel's module sits
 //! beside its WGSL file and holds its CPU reference.
 
 pub mod atlas;
@@ -18,9 +20,11 @@ pub mod mip;
 pub mod model;
 pub mod optimise;
 pub mod photo;
+pub mod pose_grad;
 pub mod raster;
 pub mod sample;
 pub mod score;
 pub mod select;
 pub mod specular;
 pub mod ssim;
+pub mod vertex_grad;

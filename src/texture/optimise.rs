@@ -19,6 +19,7 @@ use super::bake::BakeView;
 use super::lod;
 use super::mip::{self, MipChain};
 use super::photo::{self, GpuPhotoLoss, LossWeights};
+use super::pose_grad::{self, GpuViewInputs, PoseCorrections, StepLimits, SumOptions};
 use super::raster::{Fragment, GpuMesh, Lens};
 use super::sample::{self, Mip, Texture};
 use super::specular::{self, FEATURES, INPUTS};
@@ -167,6 +168,8 @@ struct TrainView {
     /// Level of detail per pixel, with more than one mip level.
     lod: Option<GpuBuffer>,
     count: usize,
+    /// The median distance to what the view sees.
+    depth: f32,
 }
 
 /// The loss along the way: (iteration, that iteration's view loss).
@@ -227,6 +230,8 @@ struct ViewSource {
     /// The cube face's rotation into its panorama (`None` for a band).
     pano_from_cam: Option<DMat3>,
     image: usize,
+    /// The median distance to what it saw when first made.
+    depth: f32,
 }
 
 /// How the training views fitted their memory budget.
@@ -285,6 +290,9 @@ fn make_view(
     if count == 0 {
         return Ok(None);
     }
+    let mut t: Vec<f32> = frags.iter().filter(|f| f.hit()).map(|f| f.t).collect();
+    let half = t.len() / 2;
+    let depth = *t.select_nth_unstable_by(half, f32::total_cmp).1;
     let lod = match footprints {
         Some(fp) => {
             let l = lod::gpu(ctx, &frags, fp, &src.pose, &src.lens)?;
@@ -305,6 +313,7 @@ fn make_view(
         target: gpu::buffer::upload_array(ctx, "train target", &target)?,
         lod,
         count,
+        depth,
     }))
 }
 
@@ -340,8 +349,9 @@ impl<'a> TrainViews<'a> {
             upcoming: Default::default(),
         };
         for (k, (pose, lens, pano_from_cam)) in lenses.into_iter().enumerate() {
-            let src = ViewSource { pose, lens, pano_from_cam, image: k / per_image };
+            let mut src = ViewSource { pose, lens, pano_from_cam, image: k / per_image, depth: 0.0 };
             let Some(view) = make_view(ctx, mesh, &images[src.image], &src, footprints, Some(&mut hist))? else { continue };
+            src.depth = view.depth;
             let keep = set.sources.len() < capacity;
             set.sources.push(src);
             set.resident.push(keep.then_some(view));
@@ -422,8 +432,10 @@ impl<'a> TrainViews<'a> {
         for (i, &w) in wanted.iter().enumerate() {
             if w && self.resident[i].is_none() {
                 let src = self.sources[i];
-                let view = make_view(self.ctx, self.mesh, &self.images[src.image], &src, self.footprints, None)?;
-                self.resident[i] = Some(view.expect("the view saw the mesh when it was first made"));
+                let Some(view) = make_view(self.ctx, self.mesh, &self.images[src.image], &src, self.footprints, None)? else {
+                    bail!("texture optimisation: panorama {}'s view {i} sees the mesh no more since its pose moved", src.image)
+                };
+                self.resident[i] = Some(view);
                 self.remade += 1;
             }
         }
@@ -432,6 +444,82 @@ impl<'a> TrainViews<'a> {
 
     fn get(&self, i: usize) -> &TrainView {
         self.resident[i].as_ref().expect("made resident by next")
+    }
+
+    /// The views from the panoramas at `panos` (in the images' order),
+    /// each made again when the schedule comes to it.
+    fn repose(&mut self, panos: &[Pose]) {
+        for (s, slot) in self.sources.iter_mut().zip(&mut self.resident) {
+            let p = panos[s.image];
+            s.pose = match s.pano_from_cam {
+                Some(r) => Pose::new(r.transpose() * p.rotation, r.transpose() * p.translation),
+                None => p,
+            };
+            *slot = None;
+        }
+    }
+}
+
+/// Pose refinement by the texture's loss (`pose_grad`): every `every`
+/// iterations (0: an epoch's worth of views), each panorama takes a damped
+/// Gauss-Newton step on what its views gathered since its last one, up to
+/// `until` of the iterations; the texture then keeps fitting the poses as
+/// they ended.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct PoseRefine {
+    pub until: f32,
+    pub every: usize,
+    /// Added to each pixel's level of detail in the first step's gradient,
+    /// falling to zero by the last: a blurred texture's gradient reaches
+    /// farther (coarse to fine).
+    pub coarse: f32,
+    /// Residuals under this count as this in the L1 term's weights.
+    pub floor: f32,
+    /// Largest turn of one step, radians; the largest shift moves the
+    /// panorama's median surface point as far.
+    pub max_turn: f64,
+}
+
+impl Default for PoseRefine {
+    fn default() -> Self {
+        Self { until: 0.6, every: 0, coarse: 2.0, floor: 0.02, max_turn: 0.2f64.to_radians() }
+    }
+}
+
+/// The refinement's state: the panoramas' poses as given, their
+/// corrections, and the sums gathered on the GPU (`pose_grad::SUMS` a
+/// panorama).
+struct PoseState {
+    o: PoseRefine,
+    base: Vec<Pose>,
+    corrections: PoseCorrections,
+    face_verts: GpuBuffer,
+    partials: GpuBuffer,
+    accum: GpuBuffer,
+    /// Iterations between steps, and the last iteration that gathers.
+    every: usize,
+    last: usize,
+    /// Each panorama's median distance to what it sees.
+    depth: Vec<f64>,
+    steps: usize,
+}
+
+impl PoseState {
+    fn gathers(&self, t: usize) -> bool {
+        t <= self.last
+    }
+
+    fn steps_at(&self, t: usize) -> bool {
+        t <= self.last && ((t + 1).is_multiple_of(self.every) || t == self.last)
+    }
+
+    /// The level-of-detail bias at iteration `t`.
+    fn bias(&self, t: usize) -> f32 {
+        self.o.coarse * (1.0 - t as f32 / self.last.max(1) as f32).max(0.0)
+    }
+
+    fn poses(&self) -> Vec<Pose> {
+        self.base.iter().enumerate().map(|(k, p)| self.corrections.refine(k, p)).collect()
     }
 }
 
@@ -463,6 +551,7 @@ pub struct Optimiser<'a> {
     adam_kd: GpuAdam,
     adam_ks: GpuAdam,
     adam_w: GpuAdam,
+    poses: Option<PoseState>,
 }
 
 impl<'a> Optimiser<'a> {
@@ -528,6 +617,7 @@ impl<'a> Optimiser<'a> {
             adam_kd: GpuAdam::new(ctx, opts(o.lr), texels)?,
             adam_ks: GpuAdam::new(ctx, opts(o.lr), texels)?,
             adam_w: GpuAdam::new(ctx, opts(o.mlp_lr), cfg.param_count())?,
+            poses: None,
             cfg,
             o: o.clone(),
         })
@@ -535,6 +625,71 @@ impl<'a> Optimiser<'a> {
 
     pub fn views(&self) -> usize {
         self.train.len()
+    }
+
+    /// Refine the panoramas' poses as the texture fits (`PoseRefine`):
+    /// `face_verts` is the mesh as `pose_grad::face_vertices` lays it out.
+    pub fn refine_poses(&mut self, face_verts: &[f32], p: PoseRefine) -> Result<()> {
+        if !(p.until > 0.0 && p.until <= 1.0 && p.coarse >= 0.0 && p.floor > 0.0 && p.max_turn > 0.0) {
+            bail!("texture pose refinement: {p:?} is out of range");
+        }
+        if face_verts.len() != 9 * (self.uv.size() as usize / 24) {
+            bail!("texture pose refinement: {} face values for {} faces", face_verts.len(), self.uv.size() / 24);
+        }
+        let ctx = self.ctx;
+        let panos = self.train.images.len();
+        let mut depths: Vec<Vec<f32>> = vec![Vec::new(); panos];
+        for s in &self.train.sources {
+            depths[s.image].push(s.depth);
+        }
+        let median = |mut d: Vec<f32>| -> f64 {
+            let half = d.len() / 2;
+            if d.is_empty() {
+                0.0
+            } else {
+                *d.select_nth_unstable_by(half, f32::total_cmp).1 as f64
+            }
+        };
+        let depth = depths.into_iter().map(median).collect();
+        let epoch = self.train.len().div_ceil(self.o.batch.max(1));
+        let iterations = self.o.iterations;
+        let (w, h) = self.train.sources[0].lens.size();
+        self.poses = Some(PoseState {
+            o: p,
+            base: self.train.images.iter().map(|v| v.pose).collect(),
+            corrections: PoseCorrections::new(panos),
+            face_verts: gpu::buffer::upload_array(ctx, "pose face corners", face_verts)?,
+            partials: gpu::buffer::storage_zeroed(ctx, "pose partials", pose_grad::partials_bytes(w * h))?,
+            accum: gpu::buffer::storage_zeroed(ctx, "pose sums", (panos * pose_grad::SUMS) as u64 * 4)?,
+            every: if p.every == 0 { epoch } else { p.every }.max(1),
+            last: ((p.until as f64 * iterations as f64).ceil() as usize).clamp(1, iterations.max(1)) - 1,
+            depth,
+            steps: 0,
+        });
+        Ok(())
+    }
+
+    /// The panoramas' poses as refined so far (`None` without refinement).
+    pub fn refined_poses(&self) -> Option<Vec<Pose>> {
+        self.poses.as_ref().map(PoseState::poses)
+    }
+
+    /// After iteration `t` was submitted: where a step is due, read the
+    /// sums back, step each panorama and make its views again.
+    fn pose_step(&mut self, t: usize) -> Result<()> {
+        let Some(ps) = self.poses.as_mut().filter(|p| p.steps_at(t)) else { return Ok(()) };
+        let _step = crate::timing::span("texture.pose_step");
+        let sums = gpu::buffer::readback_array::<f32>(self.ctx, &ps.accum)?;
+        for (k, s) in sums.chunks_exact(pose_grad::SUMS).enumerate() {
+            let s: Vec<f64> = s.iter().map(|&v| v as f64).collect();
+            let limits = StepLimits { turn: ps.o.max_turn, shift: ps.o.max_turn.tan() * ps.depth[k] };
+            ps.corrections.step(k, &s, limits);
+        }
+        ps.steps += 1;
+        self.ctx.queue.write_buffer(&ps.accum, 0, &vec![0u8; sums.len() * 4]);
+        let poses = ps.poses();
+        self.train.repose(&poses);
+        Ok(())
     }
 
     /// How the training views fit their budget so far.
@@ -574,6 +729,25 @@ impl<'a> Optimiser<'a> {
             let spec = o.specular.then_some(&*batch.outputs);
             let d_rgb = &batch.d_outputs;
             self.loss.encode(ctx, enc, &v.frags, &v.target, &self.kd_px, spec, v.count, &o.weights, d_rgb, prof.as_deref_mut())?;
+            if let Some(ps) = self.poses.as_ref().filter(|p| p.gathers(t)) {
+                let so = SumOptions {
+                    center: v.pose.center().as_vec3(),
+                    lod_bias: ps.bias(t),
+                    l1_scale: photo::scales(&o.weights, v.count).0,
+                    floor: ps.o.floor,
+                };
+                let inputs = GpuViewInputs {
+                    frags: &v.frags,
+                    face_uv: uv,
+                    face_verts: &ps.face_verts,
+                    texels: &self.kd,
+                    lod: v.lod.as_deref(),
+                    d_rgb,
+                    planes: self.loss.planes(),
+                };
+                let slot = self.train.sources[vi].image as u32;
+                pose_grad::encode(ctx, enc, n, chain, &inputs, &so, &ps.partials, &ps.accum, slot, prof.as_deref_mut())?;
+            }
             // The scatters add into the gradients, so the batch's views sum.
             sample::encode_backward(ctx, enc, n, td, &v.frags, uv, d_rgb, &self.d_kd, 3, mip, prof.as_deref_mut())?;
             if o.specular {
@@ -632,6 +806,7 @@ impl<'a> Optimiser<'a> {
                 history.push((t + 1, l));
                 progress(t + 1, l);
             }
+            self.pose_step(t)?;
         }
         Ok(history)
     }
@@ -664,6 +839,9 @@ pub struct Fitted {
     /// The training pixels per level of detail.
     pub lod_histogram: LodHistogram,
     pub view_memory: ViewMemory,
+    /// The panoramas' poses as the texture refined them, in the views'
+    /// order (`None` unless asked for).
+    pub poses: Option<Vec<Pose>>,
 }
 
 /// Fit the appearance to `views` from `init` (see `Optimiser`); no
@@ -679,15 +857,36 @@ pub fn optimise(
     o: &OptimiseOptions,
     progress: impl FnMut(usize, f64),
 ) -> Result<Fitted> {
+    optimise_posed(ctx, mesh, face_uv, footprints, init, views, o, None, progress)
+}
+
+/// `optimise`, the panoramas' poses refined as the texture fits where
+/// `poses` gives the mesh's faces (`pose_grad::face_vertices`) and how.
+#[allow(clippy::too_many_arguments)]
+pub fn optimise_posed(
+    ctx: &GpuContext,
+    mesh: &GpuMesh,
+    face_uv: &[f32],
+    footprints: &[[f32; 4]],
+    init: &Texture,
+    views: &[BakeView],
+    o: &OptimiseOptions,
+    poses: Option<(&[f32], PoseRefine)>,
+    progress: impl FnMut(usize, f64),
+) -> Result<Fitted> {
     if o.iterations == 0 {
         o.check()?;
         let appearance = Appearance { diffuse: init.clone(), specular: None, mip_levels: 1 };
-        return Ok(Fitted { appearance, history: Vec::new(), lod_histogram: Vec::new(), view_memory: ViewMemory::default() });
+        let poses = poses.map(|_| views.iter().map(|v| v.pose).collect());
+        return Ok(Fitted { appearance, history: Vec::new(), lod_histogram: Vec::new(), view_memory: ViewMemory::default(), poses });
     }
     let mut opt = Optimiser::new(ctx, mesh, face_uv, footprints, init, views, o)?;
+    if let Some((geo, p)) = poses {
+        opt.refine_poses(geo, p)?;
+    }
     let history = opt.run(progress)?;
     let (appearance, view_memory) = (opt.appearance()?, opt.view_memory());
-    Ok(Fitted { appearance, history, lod_histogram: opt.lod_histogram.clone(), view_memory })
+    Ok(Fitted { appearance, history, lod_histogram: opt.lod_histogram.clone(), view_memory, poses: opt.refined_poses() })
 }
 
 impl Appearance {

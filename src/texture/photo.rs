@@ -307,6 +307,11 @@ impl GpuPhotoLoss {
         Ok(())
     }
 
+    /// The planes of the last encoded view (`photo_compose`'s layout).
+    pub fn planes(&self) -> &wgpu::Buffer {
+        &self.planes
+    }
+
     /// The last encoded view's loss (reads the per-pixel losses back).
     pub fn read_loss(&self, ctx: &GpuContext) -> Result<f64> {
         Ok(gpu::buffer::readback_array::<f32>(ctx, &self.loss)?.iter().map(|&v| v as f64).sum())

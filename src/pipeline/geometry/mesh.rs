@@ -1,9 +1,11 @@
 //! The trained field as a mesh: marching cubes over the bounds, then the
-//! faces no camera sees and the smallest components removed.
+//! faces no camera sees and the smallest components removed, and the holes
+//! no camera sees through closed.
 
 use super::Options;
 use crate::geometry::field::Field;
 use crate::geometry::hash_grid::Bounds;
+use crate::geometry::holes::{self, HoleFill};
 use crate::geometry::marching_cubes::{self, Grid, McOptions};
 use crate::geometry::mesh;
 use crate::gpu::GpuContext;
@@ -12,9 +14,10 @@ use crate::scene::Mesh;
 use anyhow::{bail, Result};
 use glam::Vec3;
 
-/// The cleaned mesh and how many unseen faces it lost.
-/// `centres`: the cameras as the field saw them (refined, where it refined them).
-pub(super) fn extract(g: &GpuContext, field: &Field, posed: &Posed, centres: &[Vec3], o: &Options) -> Result<(Mesh, usize)> {
+/// The cleaned mesh, how many unseen faces it lost and which holes were
+/// closed. `centres`: the cameras as the field saw them (refined, where it
+/// refined them).
+pub(super) fn extract(g: &GpuContext, field: &Field, posed: &Posed, centres: &[Vec3], o: &Options) -> Result<(Mesh, usize, HoleFill)> {
     let mut m = sample(g, field, posed.bounds, o.voxel)?;
     let mut unseen = 0;
     if !o.keep_unseen {
@@ -22,7 +25,21 @@ pub(super) fn extract(g: &GpuContext, field: &Field, posed: &Posed, centres: &[V
         unseen = seen.iter().filter(|&&s| !s).count();
         m = mesh::keep_faces(&m, &seen);
     }
-    Ok((mesh::remove_small_components(&m, o.min_component), unseen))
+    let m = mesh::remove_small_components(&m, o.min_component);
+    if o.keep_holes {
+        return Ok((m, unseen, HoleFill::default()));
+    }
+    let started = std::time::Instant::now();
+    let (m, holes) = holes::fill_unseen(&m, centres, holes::MAX_SEEN);
+    log::info!(
+        "closed {} of {} holes that no camera sees through ({} faces, {:.2} square units) in {:.2} s",
+        holes.filled,
+        holes.holes,
+        holes.faces_added,
+        holes.area_added,
+        started.elapsed().as_secs_f64()
+    );
+    Ok((m, unseen, holes))
 }
 
 /// The marching-cubes grid of `voxel` over the bounds, or why it is too

@@ -156,6 +156,10 @@ pub struct Options {
     /// default they are removed, as they are the field's guesses
     #[arg(long)]
     pub keep_unseen: bool,
+    /// Leave open the holes that no camera sees through (by default they
+    /// are closed: the field never saw what is there)
+    #[arg(long)]
+    pub keep_holes: bool,
     /// Drop mesh components with fewer faces than this
     #[arg(long, default_value_t = 200)]
     pub min_component: usize,
@@ -301,6 +305,8 @@ pub struct Report {
     /// The priors' folder, when it trained with priors.
     pub priors: Option<String>,
     pub unseen_faces_removed: usize,
+    /// The holes found and closed after the unseen faces went.
+    pub holes: crate::geometry::holes::HoleFill,
     pub vertices: usize,
     pub faces: usize,
     pub components: usize,
@@ -369,13 +375,16 @@ pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Re
             trained.poses.as_ref().map_or(*pose, |p| p.refine(k, pose)).center().as_vec3()
         })
         .collect();
-    let (m, unseen) = mesh::extract(g, &trained.field, &posed, &centres, o)?;
+    let (m, unseen, holes) = mesh::extract(g, &trained.field, &posed, &centres, o)?;
     let path = dir.join("mesh.ply");
     // The poses only after the mesh they belong to: an interruption between
     // the two leaves none beside an older mesh.
     poses::forget(ctx.out())?;
     crate::export::ply::write(&path, &m)?;
-    let pose_refinement = trained.poses.as_ref().map(|p| poses::write(ctx.out(), cap, &posed, p)).transpose()?;
+    let refined = |p: &crate::geometry::pose_refine::PoseCorrections| -> Vec<crate::scene::camera::Pose> {
+        posed.poses.iter().enumerate().map(|(k, (_, pose))| p.refine(k, pose)).collect()
+    };
+    let pose_refinement = trained.poses.as_ref().map(|p| poses::write(ctx.out(), poses::DIR, cap, &posed, &refined(p))).transpose()?;
     let t = crate::geometry::mesh::topology(&m);
     let l = trained.last;
     let of_this_run = |v: f32| trained.steps_this_run.then_some(v as f64);
@@ -394,6 +403,7 @@ pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Re
         occupied_fraction: trained.occupied_fraction,
         priors: prior_dir.as_ref().map(|p| p.display().to_string()),
         unseen_faces_removed: unseen,
+        holes,
         vertices: m.vertices.len(),
         faces: m.faces.len(),
         components: t.components,

@@ -1,11 +1,10 @@
-//! The poses the field refined: written beside the SfM model as
-//! `geometry/poses/` (COLMAP text, the model's points kept), with how far
-//! each panorama moved and, where the capture has `gt.json`, the pose
-//! error before and after. `Posed::refined` reads them back for the
-//! texture.
+//! Refined poses: the field's written beside the SfM model as
+//! `geometry/poses/`, the texture's as `texture/poses/` (COLMAP text, the
+//! model's points kept), with how far each panorama moved and, where the
+//! capture has `gt.json`, the pose error before and after.
+//! `Posed::refined` reads the field's back for the texture.
 
 use crate::eval::pose::{self, PoseReport};
-use crate::geometry::pose_refine::PoseCorrections;
 use crate::io::write_atomic;
 use crate::pipeline::posed::Posed;
 use crate::scene::camera::Pose;
@@ -48,15 +47,22 @@ fn median(mut v: Vec<f64>) -> f64 {
     v.get(v.len() / 2).copied().unwrap_or(0.0)
 }
 
-/// The refined poses of `posed` (in its order), written to `out/DIR`, and
-/// the report of how far they moved.
-pub fn write(out: &Path, cap: &Capture, posed: &Posed, p: &PoseCorrections) -> Result<PoseRefinement> {
-    let refined: Vec<Pose> = posed.poses.iter().enumerate().map(|(k, (_, pose))| p.refine(k, pose)).collect();
-    let dir = out.join(DIR);
+/// How far `to` is from `from`: its centre (scene units) and its
+/// rotation (degrees).
+fn moved(from: &Pose, to: &Pose) -> (f64, f64) {
+    let m = to.rotation * from.rotation.transpose();
+    let cos = ((m.x_axis.x + m.y_axis.y + m.z_axis.z - 1.0) / 2.0).clamp(-1.0, 1.0);
+    ((to.center() - from.center()).length(), cos.acos().to_degrees())
+}
+
+/// `refined`, the poses of `posed` (in its order) refined, written to
+/// `out/dir` (`DIR` for the field's), and the report of how far they moved.
+pub fn write(out: &Path, dir: &str, cap: &Capture, posed: &Posed, refined: &[Pose]) -> Result<PoseRefinement> {
+    let (rel, dir) = (dir, out.join(dir));
     std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
-    forget(out)?;
+    forget_in(out, rel)?;
     let Some(mut model) = posed.model.clone() else { bail!("only an SfM model's poses are refined, not gt.json's") };
-    let by_name: HashMap<&str, Pose> = posed.poses.iter().zip(&refined).map(|((i, _), r)| (cap.names[*i].as_str(), *r)).collect();
+    let by_name: HashMap<&str, Pose> = posed.poses.iter().zip(refined).map(|((i, _), r)| (cap.names[*i].as_str(), *r)).collect();
     for im in &mut model.images {
         if let Some(r) = by_name.get(im.name.as_str()) {
             im.pose = *r;
@@ -64,10 +70,13 @@ pub fn write(out: &Path, cap: &Capture, posed: &Posed, p: &PoseCorrections) -> R
     }
     crate::export::colmap::write_text(&dir, &model)?;
     write_atomic(&dir.join(SOURCE), posed.id.as_bytes())?;
-    let per_view: Vec<Moved> = (0..posed.poses.len())
-        .map(|k| {
-            let (metres, degrees) = p.moved(k);
-            Moved { name: cap.names[posed.poses[k].0].clone(), metres, degrees }
+    let per_view: Vec<Moved> = posed
+        .poses
+        .iter()
+        .zip(refined)
+        .map(|((i, from), to)| {
+            let (metres, degrees) = moved(from, to);
+            Moved { name: cap.names[*i].clone(), metres, degrees }
         })
         .collect();
     let gt_file = cap.root.join("gt.json");
@@ -111,7 +120,11 @@ pub fn frame(out: &Path) -> PathBuf {
 /// Removes `out/DIR`'s marker, so that no refined poses are taken until a
 /// run writes them again.
 pub fn forget(out: &Path) -> Result<()> {
-    let marker = out.join(DIR).join(SOURCE);
+    forget_in(out, DIR)
+}
+
+fn forget_in(out: &Path, dir: &str) -> Result<()> {
+    let marker = out.join(dir).join(SOURCE);
     if marker.exists() {
         std::fs::remove_file(&marker).with_context(|| format!("{}: cannot remove", marker.display()))?;
     }

@@ -3,9 +3,10 @@
 
 use super::Options;
 use crate::pipeline::Context;
+use crate::scene::camera::Pose;
 use crate::texture::bake::BakeView;
 use crate::texture::mip::MipChain;
-use crate::texture::optimise::{optimise, Appearance, LodHistogram, OptimiseOptions, ViewMemory};
+use crate::texture::optimise::{optimise_posed, Appearance, LodHistogram, OptimiseOptions, PoseRefine, ViewMemory};
 use crate::texture::raster::GpuMesh;
 use crate::texture::sample::Texture;
 use anyhow::Result;
@@ -23,6 +24,9 @@ pub(super) struct Fitted {
     pub name: &'static str,
     pub appearance: Appearance,
     pub optimisation: Option<Optimisation>,
+    /// The panoramas' poses as the optimisation refined them, in the
+    /// views' order (`None`: as given).
+    pub poses: Option<Vec<Pose>>,
 }
 
 /// One optimisation as it ran.
@@ -39,6 +43,8 @@ pub struct Optimisation {
     pub ssim_weight: f32,
     pub seed: u64,
     pub mip_levels: u32,
+    /// How the poses were refined with the texture, where they were.
+    pub pose_refinement: Option<PoseRefine>,
     pub training_pixels_per_lod: LodHistogram,
     pub view_memory: ViewMemory,
     /// (iteration, loss) along the way.
@@ -47,11 +53,25 @@ pub struct Optimisation {
     pub iterations_per_second: f64,
 }
 
-/// The initial texture, then what the optimisation makes of it.
-pub(super) fn all(ctx: &Context, s: &Scene, init: &Texture, views: &[BakeView], oo: &OptimiseOptions, o: &Options) -> Result<Vec<Fitted>> {
+/// The initial texture, then what the optimisation makes of it; with
+/// `align` (the mesh's faces as `pose_grad::face_vertices` lays them out),
+/// the poses refined as it fits.
+pub(super) fn all(
+    ctx: &Context,
+    s: &Scene,
+    init: &Texture,
+    views: &[BakeView],
+    oo: &OptimiseOptions,
+    o: &Options,
+    align: Option<(&[f32], PoseRefine)>,
+) -> Result<Vec<Fitted>> {
     let mip_levels = MipChain::new(init.width, init.height, 3, oo.mip_levels).levels;
-    let mut models =
-        vec![Fitted { name: "texrecon", appearance: Appearance { diffuse: init.clone(), specular: None, mip_levels }, optimisation: None }];
+    let mut models = vec![Fitted {
+        name: "texrecon",
+        appearance: Appearance { diffuse: init.clone(), specular: None, mip_levels },
+        optimisation: None,
+        poses: None,
+    }];
     let mut runs = Vec::new();
     if o.iterations > 0 {
         if o.ablation {
@@ -63,7 +83,7 @@ pub(super) fn all(ctx: &Context, s: &Scene, init: &Texture, views: &[BakeView], 
         let t0 = Instant::now();
         let bar = ctx.bar(run.iterations, "optimising {prefix} {bar:30} {pos}/{len} loss {msg} [{elapsed_precise}<{eta_precise}]");
         bar.set_prefix(name);
-        let fit = optimise(ctx.gpu()?, s.mesh, s.face_uv, s.footprints, init, views, &run, |t, l| {
+        let fit = optimise_posed(ctx.gpu()?, s.mesh, s.face_uv, s.footprints, init, views, &run, align, |t, l| {
             bar.set_position(t as u64);
             bar.set_message(format!("{l:.4}"));
         })?;
@@ -81,13 +101,14 @@ pub(super) fn all(ctx: &Context, s: &Scene, init: &Texture, views: &[BakeView], 
             ssim_weight: run.weights.ssim,
             seed: run.seed,
             mip_levels,
+            pose_refinement: align.map(|(_, p)| p),
             training_pixels_per_lod: fit.lod_histogram,
             view_memory: fit.view_memory,
             loss: fit.history,
             seconds,
             iterations_per_second: run.iterations as f64 / seconds,
         };
-        models.push(Fitted { name, appearance: fit.appearance, optimisation: Some(optimisation) });
+        models.push(Fitted { name, appearance: fit.appearance, optimisation: Some(optimisation), poses: fit.poses });
     }
     Ok(models)
 }

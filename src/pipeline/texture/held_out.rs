@@ -38,7 +38,8 @@ pub(super) struct HeldOut {
 /// Each model's scores on the held-out views (gt.json's `test`), rendered
 /// where ground truth gives their poses; with SfM poses, carried into the
 /// model's frame by the similarity that best maps the training cameras'
-/// true centres onto the model's. The last model's renders go to `renders/`.
+/// true centres onto the model's (onto the poses it refined, where it
+/// refined them). The last model's renders go to `renders/`.
 pub(super) fn score(
     g: &GpuContext,
     cap: &Capture,
@@ -54,9 +55,10 @@ pub(super) fn score(
         return Ok(out);
     }
     let gt = GroundTruth::load(&gt_path)?;
-    let Some(views) = views(cap, posed, &gt)? else { return Ok(out) };
     let renders = dir.join("renders");
     for (k, m) in models.iter().enumerate() {
+        let own = m.poses.as_ref().map(|p| posed.moved_to(p));
+        let Some(views) = views(cap, own.as_ref().unwrap_or(posed), &gt)? else { continue };
         let mut scored = Vec::new();
         for (name, truth, pose) in &views {
             let lens = Lens::Erp { width: truth.width };

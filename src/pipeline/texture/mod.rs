@@ -25,7 +25,7 @@ use crate::texture::bake::{BakeView, NO_VIEW};
 use crate::texture::init::{self, InitOptions};
 use crate::texture::level::{LevelOptions, LevelReport};
 use crate::texture::model;
-use crate::texture::optimise::OptimiseOptions;
+use crate::texture::optimise::{OptimiseOptions, PoseRefine};
 use crate::texture::photo::LossWeights;
 use crate::texture::raster::{self, GpuMesh};
 use crate::timing::Table;
@@ -111,6 +111,12 @@ pub struct Options {
     /// views: IM360's ablation (initial, diffuse-only, diffuse + specular)
     #[arg(long, conflicts_with = "diffuse_only")]
     pub ablation: bool,
+    /// Refine the SfM poses as the texture fits: each panorama turns and
+    /// shifts to where its pixels agree with the texture, by Gauss-Newton
+    /// steps on the photometric loss's pose gradient (the mesh holds the
+    /// frame); the refined poses go to texture/poses
+    #[arg(long)]
+    pub align_poses: bool,
     /// Weights of the loss's L1 and 1 - SSIM terms
     #[arg(long, default_value_t = 0.8)]
     pub l1_weight: f32,
@@ -212,6 +218,9 @@ impl Options {
     }
 }
 
+/// Where the texture's refined poses go, under the output folder.
+pub const POSES_DIR: &str = "texture/poses";
+
 #[derive(Clone, Debug, Serialize)]
 pub struct Report {
     pub mesh: String,
@@ -235,6 +244,8 @@ pub struct Report {
     pub test_psnr: Option<f64>,
     pub test_ssim: Option<f64>,
     pub test_supersample: u32,
+    /// How far the texture moved each panorama, with `--align-poses`.
+    pub pose_refinement: Option<super::geometry::poses::PoseRefinement>,
     pub init_seconds: f64,
     pub seconds: f64,
     /// Optimisation iterations (each one submit and wait) and loss readbacks, summed over the runs.
@@ -302,13 +313,27 @@ pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Re
     let face_uv = &init.atlas.face_uv;
     let footprints = crate::texture::lod::face_footprints(&mesh, face_uv, init.texture.width, init.texture.height)?;
     let scene = fit::Scene { mesh: &gpu_mesh, face_uv, footprints: &footprints };
-    let models = fit::all(ctx, &scene, &init.texture, &views, &oo, o)?;
+    let geo;
+    let align = match (o.align_poses, posed.source()) {
+        (true, Poses::Sfm) => {
+            geo = crate::texture::pose_grad::face_vertices(&mesh)?;
+            Some((geo.as_slice(), PoseRefine::default()))
+        }
+        (true, Poses::Gt) => {
+            log::warn!("--align-poses: gt.json's poses are the truth and are not refined");
+            None
+        }
+        (false, _) => None,
+    };
+    let models = fit::all(ctx, &scene, &init.texture, &views, &oo, o, align)?;
     let last = models.last().expect("the initial texture at least");
+    let pose_refinement = last.poses.as_ref().map(|p| super::geometry::poses::write(ctx.out(), POSES_DIR, cap, &posed, p)).transpose()?;
     let extras = serde_json::to_value(AtlasExtras { texel: init.atlas.texel, charts: init.atlas.charts.len() })?;
     model::save(&dir, &mesh, face_uv, &last.appearance, last.name, extras)?;
     let scores = held_out::score(g, cap, &posed, &scene, &models, o.supersample, &dir)?;
     if scores.is_empty() {
-        held_out::training_renders(g, cap, &posed, &scene, &last.appearance, &images, &dir)?;
+        let own = last.poses.as_ref().map(|p| posed.moved_to(p));
+        held_out::training_renders(g, cap, own.as_ref().unwrap_or(&posed), &scene, &last.appearance, &images, &dir)?;
     }
     let mut per_view = vec![0usize; views.len()];
     init.labels.iter().filter(|&&l| l != NO_VIEW).for_each(|&l| per_view[l as usize] += 1);
@@ -332,6 +357,7 @@ pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Re
         test_psnr: final_scores.map(|s| s.psnr),
         test_ssim: final_scores.map(|s| s.ssim),
         test_supersample: o.supersample,
+        pose_refinement,
         init_seconds,
         seconds: started.elapsed().as_secs_f64(),
         timings: crate::timing::take(),
@@ -450,7 +476,7 @@ impl fmt::Display for Report {
             .collect();
         write!(
             f,
-            "{} faces in {} charts on a {}x{} atlas ({:.1} mm texels), {} faces unseen{}; {:.0} s -> {}",
+            "{} faces in {} charts on a {}x{} atlas ({:.1} mm texels), {} faces unseen{}{}; {:.0} s -> {}",
             self.faces,
             self.charts,
             self.atlas[0],
@@ -458,6 +484,10 @@ impl fmt::Display for Report {
             1e3 * self.texel,
             self.faces_without_view,
             if scored.is_empty() { String::new() } else { format!("; held-out PSNR / SSIM: {}", scored.join(", ")) },
+            self.pose_refinement.as_ref().map_or(String::new(), |p| format!(
+                "; poses aligned (median move {:.3} m, {:.2} degrees) -> {}",
+                p.median_metres, p.median_degrees, p.model
+            )),
             self.seconds,
             self.glb.display()
         )
