@@ -578,8 +578,19 @@ fn priors_under_sfm_poses_use_the_models_points_and_are_scored_in_the_truths_fra
     assert_eq!(written.images.len(), gt.images.len());
     assert!(r.to_string().contains("poses aligned"), "{r}");
     // Without the flag, nothing is aligned.
-    let r = texture::run(&ctx, &cap, Poses::Sfm, &texture::Options { align_poses: false, ..t }).unwrap();
-    assert!(r.pose_refinement.is_none());
+    let r = texture::run(&ctx, &cap, Poses::Sfm, &texture::Options { align_poses: false, ..t.clone() }).unwrap();
+    assert!(r.pose_refinement.is_none() && r.mesh_refinement.is_none());
+    assert!(!ctx.out().join("texture").join(texture::REFINED_MESH).exists());
+    // The texture refines the mesh where asked: written beside the
+    // texture, with how far it moved; the glTF holds the refined mesh.
+    let r = texture::run(&ctx, &cap, Poses::Sfm, &texture::Options { align_poses: false, refine_mesh: true, ..t }).unwrap();
+    let m = r.mesh_refinement.expect("mesh refined");
+    assert!(m.steps > 0 && m.max_offset > 0.0 && m.max_offset <= 4.0 * m.mean_edge, "{m:?}");
+    let refined = im360::export::ply::read(&ctx.out().join("texture").join(texture::REFINED_MESH)).unwrap();
+    let given = im360::export::ply::read(&ctx.out().join("geometry/mesh.ply")).unwrap();
+    assert_eq!(refined.faces.len(), r.faces);
+    assert!(refined.vertices.len() <= given.vertices.len());
+    assert!(r.to_string().contains("mesh refined"), "{r}");
 }
 
 #[test]
@@ -650,6 +661,7 @@ fn texture_bakes_the_ground_truth_mesh_scores_held_out_views_and_renders_it() {
         (texture::Options { atlas_size: 8192, ..with_mesh.clone() }, "at most"),
         (texture::Options { atlas_size: 65536, ..with_mesh.clone() }, "--atlas-size 65536: give 8 to 16384"),
         (texture::Options { max_faces: 0, ..with_mesh.clone() }, "--max-faces must be at least 1"),
+        (texture::Options { refine_mesh: true, mesh_every: 0, ..with_mesh.clone() }, "--mesh-every"),
     ] {
         assert!(bad(o).contains(says), "{says}");
     }

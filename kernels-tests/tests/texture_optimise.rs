@@ -6,7 +6,8 @@
 //! back towards the truth; the pose gradient (pose_grad.rs) against its
 //! reference and finite differences, and the optimisation pulling
 //! misplaced panoramas back; the vertex gradient (vertex_grad.rs) against
-//! its reference and finite differences.
+//! its reference and finite differences, and the optimisation pulling a
+//! dented wall back (mesh_refine.rs).
 //!
 //! Tolerances:
 //! * ssim_blur: the same f32 taps in the same order, so within 1e-6 of the
@@ -320,7 +321,7 @@ fn the_optimisation_brings_a_corrupted_texture_back() {
     let before = mean_abs_err(&render_erp(&ctx, &gpu, &a.face_uv, &init, &held_out, 256), &want);
     for spec in [false, true] {
         let o = OptimiseOptions { iterations: 90, size: 48, lr: 2e-2, mlp_lr: 5e-3, specular: spec, log_every: 10, ..Default::default() };
-        let optimise::Fitted { appearance: model, history, lod_histogram: lods, view_memory: mem, poses } =
+        let optimise::Fitted { appearance: model, history, lod_histogram: lods, view_memory: mem, poses, .. } =
             optimise::optimise(&ctx, &gpu, &a.face_uv, &fp, &init, &views, &o, |_, _| {}).unwrap();
         assert_eq!(history.len(), 9);
         assert!(poses.is_none(), "no pose refinement was asked for");
@@ -694,7 +695,18 @@ fn the_texture_pulls_misplaced_panoramas_back() {
     let views: Vec<BakeView> = given.iter().zip(&images).map(|(p, img)| BakeView { pose: *p, image: img, masked: false }).collect();
     let o = OptimiseOptions { iterations: 144, size: 96, lr: 1e-2, specular: false, log_every: 48, ..Default::default() };
     let refine = PoseRefine { until: 0.75, ..Default::default() };
-    let fit = optimise::optimise_posed(&ctx, &gpu, &a.face_uv, &fp, &truth, &views, &o, Some((&geo, refine)), |_, _| {}).unwrap();
+    let fit = optimise::optimise_posed(
+        &ctx,
+        &gpu,
+        &a.face_uv,
+        &fp,
+        &truth,
+        &views,
+        &o,
+        optimise::Refine { poses: Some((&geo, refine)), mesh: None },
+        |_, _| {},
+    )
+    .unwrap();
     let refined = fit.poses.clone().expect("refined poses");
     assert_eq!(refined.len(), 3);
     for k in 1..3 {
@@ -708,12 +720,152 @@ fn the_texture_pulls_misplaced_panoramas_back() {
     let (t0, c0) = pose_error(&refined[0], &poses[0]);
     assert!(t0 < 0.2 && c0 < 0.01, "the exact panorama moved {t0:.3} degrees, {c0:.4} m");
     // The same inputs give the same poses and texture, bit for bit.
-    let again = optimise::optimise_posed(&ctx, &gpu, &a.face_uv, &fp, &truth, &views, &o, Some((&geo, refine)), |_, _| {}).unwrap();
+    let again = optimise::optimise_posed(
+        &ctx,
+        &gpu,
+        &a.face_uv,
+        &fp,
+        &truth,
+        &views,
+        &o,
+        optimise::Refine { poses: Some((&geo, refine)), mesh: None },
+        |_, _| {},
+    )
+    .unwrap();
     assert!(again.poses == fit.poses && again.appearance.diffuse.data == fit.appearance.diffuse.data);
     // Out-of-range options and a mismatched mesh are refused.
     let bad = PoseRefine { until: 0.0, ..refine };
-    let e = optimise::optimise_posed(&ctx, &gpu, &a.face_uv, &fp, &truth, &views, &o, Some((&geo, bad)), |_, _| {}).unwrap_err();
+    let e = optimise::optimise_posed(
+        &ctx,
+        &gpu,
+        &a.face_uv,
+        &fp,
+        &truth,
+        &views,
+        &o,
+        optimise::Refine { poses: Some((&geo, bad)), mesh: None },
+        |_, _| {},
+    )
+    .unwrap_err();
     assert!(e.to_string().contains("out of range"), "{e}");
-    let e = optimise::optimise_posed(&ctx, &gpu, &a.face_uv, &fp, &truth, &views, &o, Some((&geo[9..], refine)), |_, _| {}).unwrap_err();
+    let e = optimise::optimise_posed(
+        &ctx,
+        &gpu,
+        &a.face_uv,
+        &fp,
+        &truth,
+        &views,
+        &o,
+        optimise::Refine { poses: Some((&geo[9..], refine)), mesh: None },
+        |_, _| {},
+    )
+    .unwrap_err();
     assert!(e.to_string().contains("face values"), "{e}");
+}
+
+#[test]
+fn the_texture_pulls_a_dented_wall_back() {
+    use im360::texture::mesh_refine::MeshRefine;
+    let ctx = ctx();
+    let truth = fine_box_room(8);
+    // The +x wall's inside pushed 5 cm into the room; its rim stays.
+    let dent = |p: Vec3| p.x == 2.0 && p.y.abs() < 1.29 && p.z.abs() < 2.49;
+    let dented: Vec<usize> = (0..truth.vertices.len()).filter(|&i| dent(truth.vertices[i])).collect();
+    assert_eq!(dented.len(), 49);
+    let mut given = truth.clone();
+    for &i in &dented {
+        given.vertices[i].x -= 0.05;
+    }
+    let ta = atlas::build(&truth, &AtlasOptions { max_size: 512, gutter: 2, texel: None }).unwrap();
+    let tex = smooth_texture(ta.width, ta.height);
+    let tgpu = GpuMesh::upload(&ctx, &raster::mesh_bvh(&truth).unwrap()).unwrap();
+    let poses: Vec<Pose> = [(-0.6, 0.0, -0.8), (0.7, 0.2, 0.5), (0.0, -0.3, 1.2), (0.9, 0.1, -1.0)]
+        .iter()
+        .enumerate()
+        .map(|(k, &(x, y, z))| Pose::from_center(DMat3::from_rotation_y(0.9 * k as f64), DVec3::new(x, y, z)))
+        .collect();
+    let images: Vec<Raster> = poses.iter().map(|p| render_erp(&ctx, &tgpu, &ta.face_uv, &tex, p, 1024)).collect();
+    let views: Vec<BakeView> = poses.iter().zip(&images).map(|(p, img)| BakeView { pose: *p, image: img, masked: false }).collect();
+    let a = atlas::build(&given, &AtlasOptions { max_size: 512, gutter: 2, texel: None }).unwrap();
+    let mut init = Texture::new(a.width, a.height, 3);
+    init.data.iter_mut().for_each(|v| *v = 0.5);
+    let gpu = GpuMesh::upload(&ctx, &raster::mesh_bvh(&given).unwrap()).unwrap();
+    let fp = im360::texture::lod::face_footprints(&given, &a.face_uv, a.width, a.height).unwrap();
+    let o = OptimiseOptions { iterations: 240, size: 128, lr: 2e-2, specular: false, log_every: 40, ..Default::default() };
+    // Steps are in mean edge lengths, and this mesh's edges are 56 cm
+    // (a marching-cubes mesh's are a few): a smaller step than the default.
+    let refine = MeshRefine { lr: 0.05, every: 10, ..Default::default() };
+    let fit = optimise::optimise_posed(
+        &ctx,
+        &gpu,
+        &a.face_uv,
+        &fp,
+        &init,
+        &views,
+        &o,
+        optimise::Refine { poses: None, mesh: Some((&given, refine)) },
+        |_, _| {},
+    )
+    .unwrap();
+    let (moved, motion) = fit.mesh.clone().expect("the refined mesh");
+    let err = |m: &Mesh| -> f64 { dented.iter().map(|&i| (m.vertices[i].x - 2.0).abs() as f64).sum::<f64>() / dented.len() as f64 };
+    let others = |m: &Mesh| -> f32 {
+        (0..m.vertices.len()).filter(|i| !dented.contains(i)).map(|i| m.vertices[i].distance(truth.vertices[i])).fold(0.0, f32::max)
+    };
+    eprintln!("dent {:.4} -> {:.4} m; the rest moved up to {:.4} m; {motion:?}", err(&given), err(&moved), others(&moved));
+    assert!(motion.steps > 5, "{motion:?}");
+    assert!(err(&moved) < 0.4 * err(&given), "the dent: {:.4} -> {:.4} m", err(&given), err(&moved));
+    // The true walls stay within a few centimetres (the box's edges, whose
+    // normals are diagonal, move most), and mostly far less.
+    let mut rest: Vec<f32> =
+        (0..moved.vertices.len()).filter(|i| !dented.contains(i)).map(|i| moved.vertices[i].distance(truth.vertices[i])).collect();
+    rest.sort_by(f32::total_cmp);
+    assert!(
+        others(&moved) < 0.04 && rest[rest.len() / 2] < 0.01,
+        "the true walls moved up to {:.4} m, median {:.4}",
+        others(&moved),
+        rest[rest.len() / 2]
+    );
+    // The same inputs give the same mesh, bit for bit.
+    let again = optimise::optimise_posed(
+        &ctx,
+        &gpu,
+        &a.face_uv,
+        &fp,
+        &init,
+        &views,
+        &o,
+        optimise::Refine { poses: None, mesh: Some((&given, refine)) },
+        |_, _| {},
+    )
+    .unwrap();
+    assert_eq!(again.mesh.expect("refined").0.vertices, moved.vertices);
+    // Out-of-range options and a mesh of other faces are refused.
+    let bad = MeshRefine { from: 0.7, ..refine };
+    let e = optimise::optimise_posed(
+        &ctx,
+        &gpu,
+        &a.face_uv,
+        &fp,
+        &init,
+        &views,
+        &o,
+        optimise::Refine { poses: None, mesh: Some((&given, bad)) },
+        |_, _| {},
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("out of range"), "{e}");
+    let e = optimise::optimise_posed(
+        &ctx,
+        &gpu,
+        &a.face_uv,
+        &fp,
+        &init,
+        &views,
+        &o,
+        optimise::Refine { poses: None, mesh: Some((&box_room(), refine)) },
+        |_, _| {},
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("faces for"), "{e}");
 }

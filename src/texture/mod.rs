@@ -7,7 +7,8 @@
 //! texture, the specular features and their network (`specular`) under the
 //! photometric loss (`photo`, with `ssim`), the panoramas' pose
 //! corrections that the same loss drives (`pose_grad`), and its gradient
-//! to the mesh's vertices (`vertex_grad`). Each kernel's module sits
+//! to the mesh's vertices (`vertex_grad`), which refines the mesh
+//! (`mesh_refine`). Each kernel's module sits
 //! beside its WGSL file and holds its CPU reference.
 
 pub mod atlas;
@@ -16,6 +17,7 @@ pub mod bench_cases;
 pub mod init;
 pub mod level;
 pub mod lod;
+pub mod mesh_refine;
 pub mod mip;
 pub mod model;
 pub mod optimise;

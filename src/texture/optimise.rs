@@ -17,6 +17,7 @@
 
 use super::bake::BakeView;
 use super::lod;
+use super::mesh_refine::{MeshMotion, MeshRefine, MeshState};
 use super::mip::{self, MipChain};
 use super::photo::{self, GpuPhotoLoss, LossWeights};
 use super::pose_grad::{self, GpuViewInputs, PoseCorrections, StepLimits, SumOptions};
@@ -29,6 +30,7 @@ use crate::nn::mlp::{self, GpuBatch, MlpConfig};
 use crate::raster::{pack_rgba8, unpack_rgba8, PixelFormat, Raster};
 use crate::scene::camera::cube::{CubeFace, CUBE_FACES};
 use crate::scene::camera::Pose;
+use crate::scene::Mesh;
 use anyhow::{bail, Result};
 use glam::DMat3;
 use rand::seq::SliceRandom;
@@ -252,6 +254,11 @@ pub struct ViewMemory {
 struct TrainViews<'a> {
     ctx: &'a GpuContext,
     mesh: &'a GpuMesh,
+    /// The mesh as refined, once it has moved (`mesh` until then).
+    moved: Option<GpuMesh>,
+    /// Resident views made on the mesh before it last moved: each is made
+    /// again when the schedule comes to it.
+    stale: Vec<bool>,
     images: &'a [BakeView<'a>],
     footprints: Option<&'a [[f32; 4]]>,
     sources: Vec<ViewSource>,
@@ -338,6 +345,8 @@ impl<'a> TrainViews<'a> {
         let mut set = Self {
             ctx,
             mesh,
+            moved: None,
+            stale: Vec::new(),
             images,
             footprints,
             sources: Vec::new(),
@@ -392,6 +401,11 @@ impl<'a> TrainViews<'a> {
         if picked.iter().any(|&i| self.resident[i].is_none()) {
             self.refill(&picked)?;
         }
+        for &i in &picked {
+            if self.stale.get(i) == Some(&true) {
+                self.remake(i)?;
+            }
+        }
         Ok(picked)
     }
 
@@ -432,10 +446,14 @@ impl<'a> TrainViews<'a> {
         for (i, &w) in wanted.iter().enumerate() {
             if w && self.resident[i].is_none() {
                 let src = self.sources[i];
-                let Some(view) = make_view(self.ctx, self.mesh, &self.images[src.image], &src, self.footprints, None)? else {
+                let mesh = self.moved.as_ref().unwrap_or(self.mesh);
+                let Some(view) = make_view(self.ctx, mesh, &self.images[src.image], &src, self.footprints, None)? else {
                     bail!("texture optimisation: panorama {}'s view {i} sees the mesh no more since its pose moved", src.image)
                 };
                 self.resident[i] = Some(view);
+                if let Some(st) = self.stale.get_mut(i) {
+                    *st = false;
+                }
                 self.remade += 1;
             }
         }
@@ -444,6 +462,26 @@ impl<'a> TrainViews<'a> {
 
     fn get(&self, i: usize) -> &TrainView {
         self.resident[i].as_ref().expect("made resident by next")
+    }
+
+    /// Every view made again on `mesh` when the schedule comes to it.
+    fn remesh(&mut self, mesh: GpuMesh) {
+        self.moved = Some(mesh);
+        self.stale = vec![true; self.len()];
+    }
+
+    /// View `i` made again on the mesh as it is now.
+    fn remake(&mut self, i: usize) -> Result<()> {
+        let _remake = crate::timing::span("texture.view_remake");
+        let src = self.sources[i];
+        let mesh = self.moved.as_ref().unwrap_or(self.mesh);
+        let Some(view) = make_view(self.ctx, mesh, &self.images[src.image], &src, self.footprints, None)? else {
+            bail!("texture optimisation: panorama {}'s view {i} sees the mesh no more since it moved", src.image)
+        };
+        self.resident[i] = Some(view);
+        self.stale[i] = false;
+        self.remade += 1;
+        Ok(())
     }
 
     /// The views from the panoramas at `panos` (in the images' order),
@@ -552,6 +590,7 @@ pub struct Optimiser<'a> {
     adam_ks: GpuAdam,
     adam_w: GpuAdam,
     poses: Option<PoseState>,
+    mesh: Option<MeshState>,
 }
 
 impl<'a> Optimiser<'a> {
@@ -618,6 +657,7 @@ impl<'a> Optimiser<'a> {
             adam_ks: GpuAdam::new(ctx, opts(o.lr), texels)?,
             adam_w: GpuAdam::new(ctx, opts(o.mlp_lr), cfg.param_count())?,
             poses: None,
+            mesh: None,
             cfg,
             o: o.clone(),
         })
@@ -666,6 +706,44 @@ impl<'a> Optimiser<'a> {
             depth,
             steps: 0,
         });
+        Ok(())
+    }
+
+    /// Refine `mesh` (the one the views were rasterised from) through the
+    /// rasteriser as the texture fits (`mesh_refine`).
+    pub fn refine_mesh(&mut self, mesh: &Mesh, p: MeshRefine) -> Result<()> {
+        if mesh.faces.len() * 24 != self.uv.size() as usize {
+            bail!("texture mesh refinement: {} faces for {} face uvs", mesh.faces.len(), self.uv.size() / 24);
+        }
+        let (w, h) = self.train.sources[0].lens.size();
+        self.mesh = Some(MeshState::new(self.ctx, mesh, p, self.o.iterations, w * h)?);
+        Ok(())
+    }
+
+    /// The mesh as refined so far and how it moved (`None` without refinement).
+    pub fn refined_mesh(&self) -> Option<(Mesh, MeshMotion)> {
+        self.mesh.as_ref().map(|m| (m.mesh(), m.motion()))
+    }
+
+    /// After iteration `t` was submitted: where a mesh step is due, read
+    /// the sums back, move the vertices and rasterise the views again.
+    fn mesh_step(&mut self, t: usize) -> Result<()> {
+        let Some(ms) = self.mesh.as_mut().filter(|m| m.steps_at(t)) else { return Ok(()) };
+        let _step = crate::timing::span("texture.mesh_step");
+        let started = std::time::Instant::now();
+        let ctx = self.ctx;
+        let words = gpu::buffer::readback_array::<u32>(ctx, &ms.sums)?;
+        if ms.step(&words) {
+            let mesh = ms.mesh();
+            let corners = pose_grad::face_vertices(&mesh)?;
+            ctx.queue.write_buffer(&ms.face_verts, 0, bytemuck::cast_slice(&corners));
+            if let Some(ps) = &self.poses {
+                ctx.queue.write_buffer(&ps.face_verts, 0, bytemuck::cast_slice(&corners));
+            }
+            self.train.remesh(GpuMesh::upload(ctx, &super::raster::mesh_bvh(&mesh)?)?);
+        }
+        ctx.queue.write_buffer(&ms.sums, 0, &vec![0u8; words.len() * 4]);
+        ms.seconds += started.elapsed().as_secs_f64();
         Ok(())
     }
 
@@ -748,6 +826,21 @@ impl<'a> Optimiser<'a> {
                 let slot = self.train.sources[vi].image as u32;
                 pose_grad::encode(ctx, enc, n, chain, &inputs, &so, &ps.partials, &ps.accum, slot, prof.as_deref_mut())?;
             }
+            if let Some(ms) = self.mesh.as_ref().filter(|m| m.gathers(t)) {
+                use super::vertex_grad::{self, GpuInputs, GradOptions, Params};
+                let go = GradOptions { center: v.pose.center().as_vec3(), lod_bias: ms.bias(t), scale: ms.pixels as f32 };
+                let view = GpuViewInputs {
+                    frags: &v.frags,
+                    face_uv: uv,
+                    face_verts: &ms.face_verts,
+                    texels: &self.kd,
+                    lod: v.lod.as_deref(),
+                    d_rgb,
+                    planes: self.loss.planes(),
+                };
+                let gi = GpuInputs { view, face_ids: &ms.face_ids, normals: &ms.normals };
+                vertex_grad::encode(ctx, enc, &Params::new(n, chain, &go), &gi, &ms.sums, prof.as_deref_mut())?;
+            }
             // The scatters add into the gradients, so the batch's views sum.
             sample::encode_backward(ctx, enc, n, td, &v.frags, uv, d_rgb, &self.d_kd, 3, mip, prof.as_deref_mut())?;
             if o.specular {
@@ -807,6 +900,7 @@ impl<'a> Optimiser<'a> {
                 progress(t + 1, l);
             }
             self.pose_step(t)?;
+            self.mesh_step(t)?;
         }
         Ok(history)
     }
@@ -842,6 +936,9 @@ pub struct Fitted {
     /// The panoramas' poses as the texture refined them, in the views'
     /// order (`None` unless asked for).
     pub poses: Option<Vec<Pose>>,
+    /// The mesh as the texture refined it, and how it moved (`None`
+    /// unless asked for).
+    pub mesh: Option<(Mesh, MeshMotion)>,
 }
 
 /// Fit the appearance to `views` from `init` (see `Optimiser`); no
@@ -857,11 +954,21 @@ pub fn optimise(
     o: &OptimiseOptions,
     progress: impl FnMut(usize, f64),
 ) -> Result<Fitted> {
-    optimise_posed(ctx, mesh, face_uv, footprints, init, views, o, None, progress)
+    optimise_posed(ctx, mesh, face_uv, footprints, init, views, o, Refine::default(), progress)
 }
 
-/// `optimise`, the panoramas' poses refined as the texture fits where
-/// `poses` gives the mesh's faces (`pose_grad::face_vertices`) and how.
+/// What the optimisation refines beside the appearance.
+#[derive(Clone, Copy, Default)]
+pub struct Refine<'a> {
+    /// The panoramas' poses, with the mesh's faces as
+    /// `pose_grad::face_vertices` lays them out.
+    pub poses: Option<(&'a [f32], PoseRefine)>,
+    /// The mesh the views are rasterised from.
+    pub mesh: Option<(&'a Mesh, MeshRefine)>,
+}
+
+/// `optimise`, with the panoramas' poses or the mesh refined as the
+/// texture fits where `refine` says so.
 #[allow(clippy::too_many_arguments)]
 pub fn optimise_posed(
     ctx: &GpuContext,
@@ -871,22 +978,27 @@ pub fn optimise_posed(
     init: &Texture,
     views: &[BakeView],
     o: &OptimiseOptions,
-    poses: Option<(&[f32], PoseRefine)>,
+    refine: Refine,
     progress: impl FnMut(usize, f64),
 ) -> Result<Fitted> {
     if o.iterations == 0 {
         o.check()?;
         let appearance = Appearance { diffuse: init.clone(), specular: None, mip_levels: 1 };
-        let poses = poses.map(|_| views.iter().map(|v| v.pose).collect());
-        return Ok(Fitted { appearance, history: Vec::new(), lod_histogram: Vec::new(), view_memory: ViewMemory::default(), poses });
+        let poses = refine.poses.map(|_| views.iter().map(|v| v.pose).collect());
+        let mesh = refine.mesh.map(|(m, _)| (m.clone(), MeshMotion::default()));
+        return Ok(Fitted { appearance, history: Vec::new(), lod_histogram: Vec::new(), view_memory: ViewMemory::default(), poses, mesh });
     }
     let mut opt = Optimiser::new(ctx, mesh, face_uv, footprints, init, views, o)?;
-    if let Some((geo, p)) = poses {
+    if let Some((geo, p)) = refine.poses {
         opt.refine_poses(geo, p)?;
+    }
+    if let Some((m, p)) = refine.mesh {
+        opt.refine_mesh(m, p)?;
     }
     let history = opt.run(progress)?;
     let (appearance, view_memory) = (opt.appearance()?, opt.view_memory());
-    Ok(Fitted { appearance, history, lod_histogram: opt.lod_histogram.clone(), view_memory, poses: opt.refined_poses() })
+    let (poses, mesh) = (opt.refined_poses(), opt.refined_mesh());
+    Ok(Fitted { appearance, history, lod_histogram: opt.lod_histogram.clone(), view_memory, poses, mesh })
 }
 
 impl Appearance {

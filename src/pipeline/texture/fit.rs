@@ -2,11 +2,14 @@
 //! the ablation, the diffuse-only one too), after the initial one itself.
 
 use super::Options;
+use crate::gpu::GpuContext;
 use crate::pipeline::Context;
 use crate::scene::camera::Pose;
+use crate::scene::Mesh;
 use crate::texture::bake::BakeView;
+use crate::texture::mesh_refine::{MeshMotion, MeshRefine};
 use crate::texture::mip::MipChain;
-use crate::texture::optimise::{optimise_posed, Appearance, LodHistogram, OptimiseOptions, PoseRefine, ViewMemory};
+use crate::texture::optimise::{optimise_posed, Appearance, LodHistogram, OptimiseOptions, PoseRefine, Refine, ViewMemory};
 use crate::texture::raster::GpuMesh;
 use crate::texture::sample::Texture;
 use anyhow::Result;
@@ -27,6 +30,18 @@ pub(super) struct Fitted {
     /// The panoramas' poses as the optimisation refined them, in the
     /// views' order (`None`: as given).
     pub poses: Option<Vec<Pose>>,
+    /// The mesh as it refined it (`None`: as given).
+    pub mesh: Option<(Mesh, MeshMotion)>,
+}
+
+impl Fitted {
+    /// The model's own mesh on the GPU where it refined it, else `s`'s.
+    pub fn gpu_mesh<'a>(&self, g: &GpuContext, s: &'a Scene, own: &'a mut Option<GpuMesh>) -> Result<&'a GpuMesh> {
+        match &self.mesh {
+            Some((m, _)) => Ok(own.insert(GpuMesh::upload(g, &crate::texture::raster::mesh_bvh(m)?)?)),
+            None => Ok(s.mesh),
+        }
+    }
 }
 
 /// One optimisation as it ran.
@@ -45,6 +60,8 @@ pub struct Optimisation {
     pub mip_levels: u32,
     /// How the poses were refined with the texture, where they were.
     pub pose_refinement: Option<PoseRefine>,
+    /// How the mesh was refined with the texture, where it was.
+    pub mesh_refinement: Option<MeshRefine>,
     pub training_pixels_per_lod: LodHistogram,
     pub view_memory: ViewMemory,
     /// (iteration, loss) along the way.
@@ -53,9 +70,8 @@ pub struct Optimisation {
     pub iterations_per_second: f64,
 }
 
-/// The initial texture, then what the optimisation makes of it; with
-/// `align` (the mesh's faces as `pose_grad::face_vertices` lays them out),
-/// the poses refined as it fits.
+/// The initial texture, then what the optimisation makes of it, with the
+/// poses or the mesh refined as it fits where `refine` says so.
 pub(super) fn all(
     ctx: &Context,
     s: &Scene,
@@ -63,7 +79,7 @@ pub(super) fn all(
     views: &[BakeView],
     oo: &OptimiseOptions,
     o: &Options,
-    align: Option<(&[f32], PoseRefine)>,
+    refine: Refine,
 ) -> Result<Vec<Fitted>> {
     let mip_levels = MipChain::new(init.width, init.height, 3, oo.mip_levels).levels;
     let mut models = vec![Fitted {
@@ -71,6 +87,7 @@ pub(super) fn all(
         appearance: Appearance { diffuse: init.clone(), specular: None, mip_levels },
         optimisation: None,
         poses: None,
+        mesh: None,
     }];
     let mut runs = Vec::new();
     if o.iterations > 0 {
@@ -83,7 +100,7 @@ pub(super) fn all(
         let t0 = Instant::now();
         let bar = ctx.bar(run.iterations, "optimising {prefix} {bar:30} {pos}/{len} loss {msg} [{elapsed_precise}<{eta_precise}]");
         bar.set_prefix(name);
-        let fit = optimise_posed(ctx.gpu()?, s.mesh, s.face_uv, s.footprints, init, views, &run, align, |t, l| {
+        let fit = optimise_posed(ctx.gpu()?, s.mesh, s.face_uv, s.footprints, init, views, &run, refine, |t, l| {
             bar.set_position(t as u64);
             bar.set_message(format!("{l:.4}"));
         })?;
@@ -101,14 +118,15 @@ pub(super) fn all(
             ssim_weight: run.weights.ssim,
             seed: run.seed,
             mip_levels,
-            pose_refinement: align.map(|(_, p)| p),
+            pose_refinement: refine.poses.map(|(_, p)| p),
+            mesh_refinement: refine.mesh.map(|(_, p)| p),
             training_pixels_per_lod: fit.lod_histogram,
             view_memory: fit.view_memory,
             loss: fit.history,
             seconds,
             iterations_per_second: run.iterations as f64 / seconds,
         };
-        models.push(Fitted { name, appearance: fit.appearance, optimisation: Some(optimisation), poses: fit.poses });
+        models.push(Fitted { name, appearance: fit.appearance, optimisation: Some(optimisation), poses: fit.poses, mesh: fit.mesh });
     }
     Ok(models)
 }

@@ -10,7 +10,6 @@ use crate::raster::Raster;
 use crate::scene::camera::Pose;
 use crate::scene::capture::gt::GroundTruth;
 use crate::scene::capture::{load_erp, Capture};
-use crate::texture::optimise::Appearance;
 use crate::texture::raster::Lens;
 use anyhow::{Context as _, Result};
 use glam::{DMat3, DVec3};
@@ -60,9 +59,11 @@ pub(super) fn score(
         let own = m.poses.as_ref().map(|p| posed.moved_to(p));
         let Some(views) = views(cap, own.as_ref().unwrap_or(posed), &gt)? else { continue };
         let mut scored = Vec::new();
+        let mut own_mesh = None;
+        let mesh = m.gpu_mesh(g, s, &mut own_mesh)?;
         for (name, truth, pose) in &views {
             let lens = Lens::Erp { width: truth.width };
-            let img = m.appearance.render_supersampled(g, s.mesh, s.face_uv, s.footprints, pose, &lens, supersample)?;
+            let img = m.appearance.render_supersampled(g, mesh, s.face_uv, s.footprints, pose, &lens, supersample)?;
             let (p, q) = (psnr(&img, truth, None)?, ssim(&img, truth, None)?);
             if k + 1 == models.len() {
                 std::fs::create_dir_all(&renders).with_context(|| format!("{}: cannot create", renders.display()))?;
@@ -112,17 +113,19 @@ pub(super) fn training_renders(
     cap: &Capture,
     posed: &Posed,
     s: &Scene,
-    model: &Appearance,
+    model: &Fitted,
     images: &[(Raster, bool)],
     dir: &Path,
 ) -> Result<()> {
+    let mut own_mesh = None;
+    let mesh = model.gpu_mesh(g, s, &mut own_mesh)?;
     let k = posed.poses.len();
     let n = TRAINING_RENDERS.min(k);
     let renders = dir.join("renders");
     std::fs::create_dir_all(&renders).with_context(|| format!("{}: cannot create", renders.display()))?;
     for j in (0..n).map(|j| j * k / n) {
         let (i, pose) = &posed.poses[j];
-        let img = model.render(g, s.mesh, s.face_uv, s.footprints, pose, &Lens::Erp { width: images[j].0.width })?;
+        let img = model.appearance.render(g, mesh, s.face_uv, s.footprints, pose, &Lens::Erp { width: images[j].0.width })?;
         let stem = cap.images[*i].file_stem().and_then(|s| s.to_str()).unwrap_or("view");
         save_png(&renders.join(format!("{stem}.png")), &img.to_rgba8())?;
     }

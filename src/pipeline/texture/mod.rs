@@ -24,8 +24,9 @@ use crate::texture::atlas::AtlasOptions;
 use crate::texture::bake::{BakeView, NO_VIEW};
 use crate::texture::init::{self, InitOptions};
 use crate::texture::level::{LevelOptions, LevelReport};
+use crate::texture::mesh_refine::MeshRefine;
 use crate::texture::model;
-use crate::texture::optimise::{OptimiseOptions, PoseRefine};
+use crate::texture::optimise::{OptimiseOptions, PoseRefine, Refine};
 use crate::texture::photo::LossWeights;
 use crate::texture::raster::{self, GpuMesh};
 use crate::timing::Table;
@@ -117,6 +118,21 @@ pub struct Options {
     /// frame); the refined poses go to texture/poses
     #[arg(long)]
     pub align_poses: bool,
+    /// Refine the mesh as the texture fits: each vertex moves along its
+    /// normal to where the views' colours agree, against a smoothness
+    /// term on the motion; the refined mesh goes to texture/mesh_refined.ply
+    /// and into mesh.glb. Experimental, off by default (docs/texture.md)
+    #[arg(long)]
+    pub refine_mesh: bool,
+    /// The mesh refinement's Adam step, mean edge lengths
+    #[arg(long, default_value_t = MeshRefine::default().lr)]
+    pub mesh_lr: f32,
+    /// The mesh refinement's smoothness weight against the photometric gradient
+    #[arg(long, default_value_t = MeshRefine::default().smooth)]
+    pub mesh_smooth: f32,
+    /// Iterations between the mesh refinement's steps
+    #[arg(long, default_value_t = MeshRefine::default().every)]
+    pub mesh_every: usize,
     /// Weights of the loss's L1 and 1 - SSIM terms
     #[arg(long, default_value_t = 0.8)]
     pub l1_weight: f32,
@@ -148,6 +164,10 @@ impl Default for Options {
 }
 
 impl Options {
+    fn mesh_refine(&self) -> MeshRefine {
+        MeshRefine { lr: self.mesh_lr, smooth: self.mesh_smooth, every: self.mesh_every, ..Default::default() }
+    }
+
     pub fn validate(&self) -> Result<()> {
         if !(self.lambda >= 0.0 && self.lambda.is_finite()) {
             bail!("--lambda must be zero or positive, got {}", self.lambda);
@@ -159,6 +179,9 @@ impl Options {
             bail!("--level-smooth must be positive, got {}", self.level_smooth);
         }
         self.optimise(2048).check()?;
+        if self.refine_mesh {
+            self.mesh_refine().check().context("--mesh-lr, --mesh-smooth, --mesh-every")?;
+        }
         if self.ablation && self.diffuse_only {
             bail!("--ablation with --diffuse-only: the ablation fits the diffuse-only model and the full one; give one of them");
         }
@@ -220,6 +243,8 @@ impl Options {
 
 /// Where the texture's refined poses go, under the output folder.
 pub const POSES_DIR: &str = "texture/poses";
+/// The mesh as the texture refined it (`--refine-mesh`), in `texture/`.
+pub const REFINED_MESH: &str = "mesh_refined.ply";
 
 #[derive(Clone, Debug, Serialize)]
 pub struct Report {
@@ -246,6 +271,8 @@ pub struct Report {
     pub test_supersample: u32,
     /// How far the texture moved each panorama, with `--align-poses`.
     pub pose_refinement: Option<super::geometry::poses::PoseRefinement>,
+    /// How far the texture moved the mesh, with `--refine-mesh`.
+    pub mesh_refinement: Option<crate::texture::mesh_refine::MeshMotion>,
     pub init_seconds: f64,
     pub seconds: f64,
     /// Optimisation iterations (each one submit and wait) and loss readbacks, summed over the runs.
@@ -325,15 +352,20 @@ pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Re
         }
         (false, _) => None,
     };
-    let models = fit::all(ctx, &scene, &init.texture, &views, &oo, o, align)?;
+    let refine = Refine { poses: align, mesh: o.refine_mesh.then_some((&mesh, o.mesh_refine())) };
+    let models = fit::all(ctx, &scene, &init.texture, &views, &oo, o, refine)?;
     let last = models.last().expect("the initial texture at least");
+    let refined = last.mesh.as_ref().map(|(m, _)| m);
+    if let Some(m) = refined {
+        crate::export::ply::write(&dir.join(REFINED_MESH), m)?;
+    }
     let pose_refinement = last.poses.as_ref().map(|p| super::geometry::poses::write(ctx.out(), POSES_DIR, cap, &posed, p)).transpose()?;
     let extras = serde_json::to_value(AtlasExtras { texel: init.atlas.texel, charts: init.atlas.charts.len() })?;
-    model::save(&dir, &mesh, face_uv, &last.appearance, last.name, extras)?;
+    model::save(&dir, refined.unwrap_or(&mesh), face_uv, &last.appearance, last.name, extras)?;
     let scores = held_out::score(g, cap, &posed, &scene, &models, o.supersample, &dir)?;
     if scores.is_empty() {
         let own = last.poses.as_ref().map(|p| posed.moved_to(p));
-        held_out::training_renders(g, cap, own.as_ref().unwrap_or(&posed), &scene, &last.appearance, &images, &dir)?;
+        held_out::training_renders(g, cap, own.as_ref().unwrap_or(&posed), &scene, last, &images, &dir)?;
     }
     let mut per_view = vec![0usize; views.len()];
     init.labels.iter().filter(|&&l| l != NO_VIEW).for_each(|&l| per_view[l as usize] += 1);
@@ -358,6 +390,7 @@ pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Re
         test_ssim: final_scores.map(|s| s.ssim),
         test_supersample: o.supersample,
         pose_refinement,
+        mesh_refinement: last.mesh.as_ref().map(|(_, motion)| *motion),
         init_seconds,
         seconds: started.elapsed().as_secs_f64(),
         timings: crate::timing::take(),
@@ -397,8 +430,13 @@ fn fingerprint_of(ctx: &Context, cap: &Capture, posed: &Posed, o: &Options) -> R
         fingerprint::check_capture(&out.join("geometry").join(fingerprint::FILE), cap, "the mesh was", redo)?;
     }
     let upstream = [("poses".to_string(), posed.id.clone()), ("mesh".to_string(), fingerprint::files_hash(&[&mesh])?)];
-    // The view budget changes how often views are rasterised, not the result.
-    Ok(Fingerprint::new(ctx, cap, fingerprint::options_hash(o, &["mesh", "view-budget-mb"]), upstream.into()))
+    // The view budget changes how often views are rasterised, not the
+    // result; the mesh refinement's settings count only where it runs.
+    let mut ignore = vec!["mesh", "view-budget-mb"];
+    if !o.refine_mesh {
+        ignore.extend(["mesh-lr", "mesh-smooth", "mesh-every"]);
+    }
+    Ok(Fingerprint::new(ctx, cap, fingerprint::options_hash(o, &ignore), upstream.into()))
 }
 
 impl Report {
@@ -487,6 +525,9 @@ impl fmt::Display for Report {
             self.pose_refinement.as_ref().map_or(String::new(), |p| format!(
                 "; poses aligned (median move {:.3} m, {:.2} degrees) -> {}",
                 p.median_metres, p.median_degrees, p.model
+            )) + &self.mesh_refinement.as_ref().map_or(String::new(), |m| format!(
+                "; mesh refined in {} steps (median move {:.4}, largest {:.4} scene units)",
+                m.steps, m.median_offset, m.max_offset
             )),
             self.seconds,
             self.glb.display()
