@@ -443,43 +443,80 @@ fn smooth_texture(w: u32, h: u32) -> Texture {
     t
 }
 
+/// The gradient tests' scene: `mesh` with its atlas (every uv shifted by
+/// `shift` texels), a smooth texture's 3-level chain, the faces' corners,
+/// and two views from one pose: a panorama (its seam and poles) and a
+/// 37 x 23 pinhole view, no multiple of the workgroup. Each view has its
+/// fragments, levels of detail, loss planes of a random render and target
+/// (seed `seeds[0]`) and colour gradients in [-1, 1] (seed `seeds[1]`),
+/// divided by the pixels where `per_pixel` is 0.
+struct GradScene {
+    face_uv: Vec<f32>,
+    texels: Vec<f32>,
+    chain: im360::texture::mip::MipChain,
+    geo: Vec<f32>,
+    pose: Pose,
+    views: Vec<[Vec<f32>; 3]>,
+    frags: Vec<Vec<Fragment>>,
+}
+
+impl GradScene {
+    fn new(ctx: &im360::gpu::GpuContext, mesh: &Mesh, shift: [f32; 2], seeds: [u64; 2], per_pixel: f32) -> Self {
+        use im360::texture::mip::{self, MipChain};
+        let mut a = atlas::build(mesh, &AtlasOptions { max_size: 128, gutter: 2, texel: None }).unwrap();
+        for (k, uv) in a.face_uv.iter_mut().enumerate() {
+            *uv += shift[k % 2] / [a.width, a.height][k % 2] as f32;
+        }
+        let chain = MipChain::new(a.width, a.height, 3, 3);
+        let mut texels = smooth_texture(a.width, a.height).data;
+        texels.resize(chain.values(), 0.0);
+        mip::cpu_build(&chain, &mut texels).unwrap();
+        let fp = im360::texture::lod::face_footprints(mesh, &a.face_uv, a.width, a.height).unwrap();
+        let gpu_mesh = GpuMesh::upload(ctx, &raster::mesh_bvh(mesh).unwrap()).unwrap();
+        let pose = Pose::from_center(DMat3::from_rotation_y(0.4) * DMat3::from_rotation_x(0.2), DVec3::new(0.3, 0.2, -0.4));
+        let lenses = [Lens::Erp { width: 96 }, Lens::Pinhole(Pinhole::from_fov(37, 23, 1.4))];
+        let (mut views, mut frags) = (Vec::new(), Vec::new());
+        for (li, lens) in lenses.iter().enumerate() {
+            let f = gpu_mesh.rasterize(ctx, &pose, lens).unwrap().frags;
+            let n = f.len();
+            let lod = im360::texture::lod::gpu(ctx, &f, &fp, &pose, lens).unwrap();
+            let view = random_view(n as u32, 1, seeds[0] + li as u64);
+            let planes = photo::cpu_compose(&f, &view.target, &view.diffuse, None).unwrap();
+            let mut r = rng(seeds[1] + li as u64);
+            let scale = if per_pixel == 0.0 { 1.0 / n as f32 } else { per_pixel };
+            let d_rgb: Vec<f32> = (0..3 * n).map(|_| scale * r.random_range(-1.0..1.0)).collect();
+            views.push([lod, planes, d_rgb]);
+            frags.push(f);
+        }
+        let geo = im360::texture::pose_grad::face_vertices(mesh).unwrap();
+        Self { face_uv: a.face_uv, texels, chain, geo, pose, views, frags }
+    }
+
+    fn inputs(&self, k: usize) -> im360::texture::pose_grad::ViewInputs<'_> {
+        let [lod, planes, d_rgb] = &self.views[k];
+        im360::texture::pose_grad::ViewInputs {
+            frags: &self.frags[k],
+            face_uv: &self.face_uv,
+            face_verts: &self.geo,
+            texels: &self.texels,
+            chain: self.chain,
+            lod,
+            d_rgb,
+            planes,
+        }
+    }
+}
+
 #[test]
 fn pose_gradient_matches_cpu_and_finite_differences() {
-    use im360::texture::mip::{self, MipChain};
     use im360::texture::pose_grad::{self, SumOptions, ViewInputs};
     let ctx = ctx();
-    let mesh = box_room();
-    let a = atlas::build(&mesh, &AtlasOptions { max_size: 128, gutter: 2, texel: None }).unwrap();
-    let tex = smooth_texture(a.width, a.height);
-    let chain = MipChain::new(a.width, a.height, 3, 3);
-    let mut texels = tex.data.clone();
-    texels.resize(chain.values(), 0.0);
-    mip::cpu_build(&chain, &mut texels).unwrap();
-    let geo = pose_grad::face_vertices(&mesh).unwrap();
-    let fp = im360::texture::lod::face_footprints(&mesh, &a.face_uv, a.width, a.height).unwrap();
-    let gpu_mesh = GpuMesh::upload(&ctx, &raster::mesh_bvh(&mesh).unwrap()).unwrap();
-    let pose = Pose::from_center(DMat3::from_rotation_y(0.4) * DMat3::from_rotation_x(0.2), DVec3::new(0.3, 0.2, -0.4));
-    // A panorama (its seam and poles) and a pinhole view of 37 x 23, no
-    // multiple of the workgroup.
-    let lenses = [Lens::Erp { width: 96 }, Lens::Pinhole(Pinhole::from_fov(37, 23, 1.4))];
-    for (li, lens) in lenses.iter().enumerate() {
-        let frags = gpu_mesh.rasterize(&ctx, &pose, lens).unwrap().frags;
-        let n = frags.len();
-        let lod = im360::texture::lod::gpu(&ctx, &frags, &fp, &pose, lens).unwrap();
-        let view = random_view(n as u32, 1, 30 + li as u64);
-        let planes = photo::cpu_compose(&frags, &view.target, &view.diffuse, None).unwrap();
-        let mut r = rng(40 + li as u64);
-        let d_rgb: Vec<f32> = (0..3 * n).map(|_| r.random_range(-1.0..1.0)).collect();
-        let v = ViewInputs {
-            frags: &frags,
-            face_uv: &a.face_uv,
-            face_verts: &geo,
-            texels: &texels,
-            chain,
-            lod: &lod,
-            d_rgb: &d_rgb,
-            planes: &planes,
-        };
+    let scene = GradScene::new(&ctx, &box_room(), [0.0, 0.0], [30, 40], 1.0);
+    let (a, geo, texels, chain, pose) = (&scene.face_uv, &scene.geo, &scene.texels, scene.chain, scene.pose);
+    for li in 0..scene.views.len() {
+        let v = scene.inputs(li);
+        let n = v.frags.len();
+        let d_rgb = v.d_rgb;
         for bias in [0.0f32, 1.0] {
             let o = SumOptions { center: pose.center().as_vec3(), lod_bias: bias, l1_scale: 0.8 / (3 * n) as f32, floor: 0.02 };
             let c = pose_grad::cpu(&v, &o).unwrap();
@@ -500,7 +537,7 @@ fn pose_gradient_matches_cpu_and_finite_differences() {
             // generator, in f64: within 2% plus 1e-3 of the largest.
             let loss = |w: DVec3, t: DVec3| -> f64 {
                 let moved = pose_grad::cpu_moved(&v, &o, w, t).unwrap();
-                moved.iter().zip(&d_rgb).map(|(m, d)| m * *d as f64).sum()
+                moved.iter().zip(d_rgb).map(|(m, d)| m * *d as f64).sum()
             };
             let big = c[..6].iter().fold(0.0f64, |m, x| m.max(x.abs()));
             let eps = 1e-5;
@@ -517,23 +554,14 @@ fn pose_gradient_matches_cpu_and_finite_differences() {
         }
     }
     // No pixels: nothing to sum, on either side.
-    let empty = ViewInputs { frags: &[], face_uv: &a.face_uv, face_verts: &geo, texels: &texels, chain, lod: &[], d_rgb: &[], planes: &[] };
+    let empty = ViewInputs { frags: &[], face_uv: a, face_verts: geo, texels, chain, lod: &[], d_rgb: &[], planes: &[] };
     let o = SumOptions { center: Vec3::ZERO, lod_bias: 0.0, l1_scale: 1.0, floor: 0.02 };
     assert_eq!(pose_grad::gpu(&ctx, &empty, &o).unwrap(), [0.0; pose_grad::SUMS]);
     assert_eq!(pose_grad::cpu(&empty, &o).unwrap(), [0.0; pose_grad::SUMS]);
     // A fragment past the faces is refused.
     let bad = [Fragment { face: 99, b1: 0.1, b2: 0.1, t: 1.0 }];
     let planes = vec![0.0; ssim::packed_len(photo::PLANES, 1)];
-    let v = ViewInputs {
-        frags: &bad,
-        face_uv: &a.face_uv,
-        face_verts: &geo,
-        texels: &texels,
-        chain,
-        lod: &[0.0],
-        d_rgb: &[0.0; 3],
-        planes: &planes,
-    };
+    let v = ViewInputs { frags: &bad, face_uv: a, face_verts: geo, texels, chain, lod: &[0.0], d_rgb: &[0.0; 3], planes: &planes };
     assert!(pose_grad::gpu(&ctx, &v, &o).unwrap_err().to_string().contains("face 99"));
 }
 
@@ -561,48 +589,20 @@ fn fine_box_room(n: u32) -> Mesh {
 
 #[test]
 fn vertex_gradient_matches_cpu_and_finite_differences() {
-    use im360::texture::mip::{self, MipChain};
-    use im360::texture::pose_grad::{self, ViewInputs};
+    use im360::texture::pose_grad::ViewInputs;
     use im360::texture::vertex_grad::{self, GradOptions, MeshInputs};
     let ctx = ctx();
     let mesh = fine_box_room(3);
     assert_eq!(mesh.vertices.len(), 56);
-    let mut a = atlas::build(&mesh, &AtlasOptions { max_size: 128, gutter: 2, texel: None }).unwrap();
     // The charts' corners sit on texel centres, where the bilinear lookup
     // has kinks that finite differences straddle: shifted off them.
-    for (k, uv) in a.face_uv.iter_mut().enumerate() {
-        *uv += [0.31 / a.width as f32, 0.17 / a.height as f32][k % 2];
-    }
-    let tex = smooth_texture(a.width, a.height);
-    let chain = MipChain::new(a.width, a.height, 3, 3);
-    let mut texels = tex.data.clone();
-    texels.resize(chain.values(), 0.0);
-    mip::cpu_build(&chain, &mut texels).unwrap();
-    let geo = pose_grad::face_vertices(&mesh).unwrap();
+    let scene = GradScene::new(&ctx, &mesh, [0.31, 0.17], [50, 60], 0.0);
+    let (a, geo, texels, chain, pose) = (&scene.face_uv, &scene.geo, &scene.texels, scene.chain, scene.pose);
     let mi = MeshInputs::new(&mesh).unwrap();
-    let fp = im360::texture::lod::face_footprints(&mesh, &a.face_uv, a.width, a.height).unwrap();
-    let gpu_mesh = GpuMesh::upload(&ctx, &raster::mesh_bvh(&mesh).unwrap()).unwrap();
-    let pose = Pose::from_center(DMat3::from_rotation_y(0.4) * DMat3::from_rotation_x(0.2), DVec3::new(0.3, 0.2, -0.4));
-    // A panorama (its seam and poles) and a 37 x 23 pinhole view.
-    let lenses = [Lens::Erp { width: 96 }, Lens::Pinhole(Pinhole::from_fov(37, 23, 1.4))];
-    for (li, lens) in lenses.iter().enumerate() {
-        let frags = gpu_mesh.rasterize(&ctx, &pose, lens).unwrap().frags;
-        let n = frags.len();
-        let lod = im360::texture::lod::gpu(&ctx, &frags, &fp, &pose, lens).unwrap();
-        let view = random_view(n as u32, 1, 50 + li as u64);
-        let planes = photo::cpu_compose(&frags, &view.target, &view.diffuse, None).unwrap();
-        let mut r = rng(60 + li as u64);
-        let d_rgb: Vec<f32> = (0..3 * n).map(|_| r.random_range(-1.0..1.0) / n as f32).collect();
-        let v = ViewInputs {
-            frags: &frags,
-            face_uv: &a.face_uv,
-            face_verts: &geo,
-            texels: &texels,
-            chain,
-            lod: &lod,
-            d_rgb: &d_rgb,
-            planes: &planes,
-        };
+    for li in 0..scene.views.len() {
+        let v = scene.inputs(li);
+        let n = v.frags.len();
+        let d_rgb = v.d_rgb;
         for bias in [0.0f32, 1.0] {
             let o = GradOptions { center: pose.center().as_vec3(), lod_bias: bias, scale: n as f32 };
             let c = vertex_grad::cpu(&v, &mi, &o).unwrap();
@@ -617,7 +617,7 @@ fn vertex_gradient_matches_cpu_and_finite_differences() {
             }
             let loss = |off: &[f64]| -> f64 {
                 let moved = vertex_grad::cpu_moved(&v, &mi, &o, off).unwrap();
-                moved.iter().zip(&d_rgb).map(|(m, d)| m * *d as f64).sum()
+                moved.iter().zip(d_rgb).map(|(m, d)| m * *d as f64).sum()
             };
             let eps = 1e-5;
             for (k, &want) in c.iter().enumerate() {
@@ -634,22 +634,13 @@ fn vertex_gradient_matches_cpu_and_finite_differences() {
         }
     }
     // No pixels; a fragment past the faces; a face past the vertices.
-    let empty = ViewInputs { frags: &[], face_uv: &a.face_uv, face_verts: &geo, texels: &texels, chain, lod: &[], d_rgb: &[], planes: &[] };
+    let empty = ViewInputs { frags: &[], face_uv: a, face_verts: geo, texels, chain, lod: &[], d_rgb: &[], planes: &[] };
     let o = GradOptions { center: Vec3::ZERO, lod_bias: 0.0, scale: 1.0 };
     assert_eq!(vertex_grad::gpu(&ctx, &empty, &mi, &o).unwrap(), vec![0.0; 56]);
     assert_eq!(vertex_grad::cpu(&empty, &mi, &o).unwrap(), vec![0.0; 56]);
     let bad = [Fragment { face: 999, b1: 0.1, b2: 0.1, t: 1.0 }];
     let planes = vec![0.0; ssim::packed_len(photo::PLANES, 1)];
-    let v = ViewInputs {
-        frags: &bad,
-        face_uv: &a.face_uv,
-        face_verts: &geo,
-        texels: &texels,
-        chain,
-        lod: &[0.0],
-        d_rgb: &[0.0; 3],
-        planes: &planes,
-    };
+    let v = ViewInputs { frags: &bad, face_uv: a, face_verts: geo, texels, chain, lod: &[0.0], d_rgb: &[0.0; 3], planes: &planes };
     assert!(vertex_grad::gpu(&ctx, &v, &mi, &o).unwrap_err().to_string().contains("face 999"));
     let mut short = mi.clone();
     short.normals.truncate(3 * 50);

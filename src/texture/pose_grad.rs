@@ -167,13 +167,13 @@ impl ViewInputs<'_> {
         Vec3::from_slice(&self.face_verts[b..b + 3])
     }
 
-    pub(crate) fn corner_uv(&self, face: u32, k: usize) -> Vec2 {
+    fn corner_uv(&self, face: u32, k: usize) -> Vec2 {
         let b = 6 * face as usize + 2 * k;
         Vec2::from_slice(&self.face_uv[b..b + 2])
     }
 
     /// The pixel's level of detail with the bias, clamped to the chain.
-    pub(crate) fn level(&self, i: usize, bias: f32) -> f32 {
+    fn level(&self, i: usize, bias: f32) -> f32 {
         if self.chain.levels <= 1 {
             return 0.0;
         }
@@ -212,7 +212,7 @@ impl ViewInputs<'_> {
     }
 
     /// The lookup of channel `c` at `uv` in f64 (the taps' weights in f64).
-    pub(crate) fn lookup_f64(&self, uv: DVec2, l: f32, c: usize) -> f64 {
+    fn lookup_f64(&self, uv: DVec2, l: f32, c: usize) -> f64 {
         let mut v = 0.0;
         for (k, s) in self.blend(l) {
             let lv = self.chain.level(k);
@@ -228,6 +228,23 @@ impl ViewInputs<'_> {
             v += s as f64 * ((1.0 - f.y) * top + f.y * bottom);
         }
         v
+    }
+
+    /// Pixel `i`'s diffuse colour where the ray from `origin` along `dir`
+    /// meets the plane of its face placed at `corners`, in f64 (the finite
+    /// differences' renders).
+    pub(crate) fn colour_where(&self, i: usize, corners: [DVec3; 3], origin: DVec3, dir: DVec3, bias: f32) -> [f64; 3] {
+        let face = self.frags[i].face;
+        let (e1, e2) = (corners[1] - corners[0], corners[2] - corners[0]);
+        let n = e1.cross(e2);
+        let s = n.dot(corners[0] - origin) / n.dot(dir);
+        let rel = origin + s * dir - corners[0];
+        let nn = n.dot(n);
+        let (b1, b2) = (rel.dot(e2.cross(n)) / nn, rel.dot(n.cross(e1)) / nn);
+        let uv = |k: usize| self.corner_uv(face, k).as_dvec2();
+        let at_uv = (1.0 - b1 - b2) * uv(0) + b1 * uv(1) + b2 * uv(2);
+        let l = self.level(i, bias);
+        std::array::from_fn(|ch| self.lookup_f64(at_uv, l, ch))
     }
 
     /// Whether pixel `i` takes part: it sees a face and counts in the loss.
@@ -313,18 +330,8 @@ pub fn cpu_moved(v: &ViewInputs, o: &SumOptions, w: DVec3, tau: DVec3) -> Result
         let f = v.frags[i];
         let (v0, e1, e2) = (v.corner(f.face, 0).as_dvec3(), v.corner(f.face, 1).as_dvec3(), v.corner(f.face, 2).as_dvec3());
         let dir = (v0 + f.b1 as f64 * e1 + f.b2 as f64 * e2 - c).normalize();
-        let (origin, d) = (c + tau, turn * dir);
-        let n = e1.cross(e2);
-        let s = n.dot(v0 - origin) / n.dot(d);
-        let rel = origin + s * d - v0;
-        let nn = n.dot(n);
-        let (b1, b2) = (rel.dot(e2.cross(n)) / nn, rel.dot(n.cross(e1)) / nn);
-        let uv = |k: usize| v.corner_uv(f.face, k).as_dvec2();
-        let at_uv = (1.0 - b1 - b2) * uv(0) + b1 * uv(1) + b2 * uv(2);
-        let l = v.level(i, o.lod_bias);
-        for ch in 0..3 {
-            out[3 * i + ch] = v.lookup_f64(at_uv, l, ch);
-        }
+        let rgb = v.colour_where(i, [v0, v0 + e1, v0 + e2], c + tau, turn * dir, o.lod_bias);
+        out[3 * i..3 * i + 3].copy_from_slice(&rgb);
     }
     Ok(out)
 }
@@ -387,6 +394,45 @@ pub fn encode(
     Ok(())
 }
 
+/// A view's inputs uploaded, for the one-view runs of the gradient
+/// kernels (`gpu` here and in `vertex_grad`).
+pub(crate) struct ViewBuffers {
+    frags: gpu::GpuBuffer,
+    face_uv: gpu::GpuBuffer,
+    face_verts: gpu::GpuBuffer,
+    texels: gpu::GpuBuffer,
+    lod: Option<gpu::GpuBuffer>,
+    d_rgb: gpu::GpuBuffer,
+    planes: gpu::GpuBuffer,
+}
+
+impl ViewBuffers {
+    pub(crate) fn upload(ctx: &GpuContext, v: &ViewInputs) -> Result<Self> {
+        let up = |label: &str, data: &[f32]| gpu::buffer::upload_array(ctx, label, data);
+        Ok(Self {
+            frags: gpu::buffer::upload_array(ctx, "gradient fragments", v.frags)?,
+            face_uv: up("gradient face uvs", v.face_uv)?,
+            face_verts: up("gradient face corners", v.face_verts)?,
+            texels: up("gradient texels", v.texels)?,
+            lod: if v.chain.levels > 1 { Some(up("gradient lod", v.lod)?) } else { None },
+            d_rgb: up("gradient d_rgb", v.d_rgb)?,
+            planes: up("gradient planes", v.planes)?,
+        })
+    }
+
+    pub(crate) fn inputs(&self) -> GpuViewInputs<'_> {
+        GpuViewInputs {
+            frags: &self.frags,
+            face_uv: &self.face_uv,
+            face_verts: &self.face_verts,
+            texels: &self.texels,
+            lod: self.lod.as_deref(),
+            d_rgb: &self.d_rgb,
+            planes: &self.planes,
+        }
+    }
+}
+
 /// The kernels on one view with upload and readback: its sums.
 pub fn gpu(ctx: &GpuContext, v: &ViewInputs, o: &SumOptions) -> Result<[f64; SUMS]> {
     v.check()?;
@@ -394,17 +440,11 @@ pub fn gpu(ctx: &GpuContext, v: &ViewInputs, o: &SumOptions) -> Result<[f64; SUM
     if n == 0 {
         return Ok([0.0; SUMS]);
     }
-    let up = |label: &str, data: &[f32]| gpu::buffer::upload_array(ctx, label, data);
-    let frags = gpu::buffer::upload_array(ctx, "pose fragments", v.frags)?;
-    let (uv, verts) = (up("pose face uvs", v.face_uv)?, up("pose face corners", v.face_verts)?);
-    let (tex, d, pl) = (up("pose texels", v.texels)?, up("pose d_rgb", v.d_rgb)?, up("pose planes", v.planes)?);
-    let lod = if v.chain.levels > 1 { Some(up("pose lod", v.lod)?) } else { None };
+    let buffers = ViewBuffers::upload(ctx, v)?;
     let partials = gpu::buffer::storage_zeroed(ctx, "pose partials", partials_bytes(n))?;
     let accum = gpu::buffer::storage_zeroed(ctx, "pose sums", SUMS as u64 * 4)?;
-    let inputs =
-        GpuViewInputs { frags: &frags, face_uv: &uv, face_verts: &verts, texels: &tex, lod: lod.as_deref(), d_rgb: &d, planes: &pl };
     let mut enc = ctx.device.create_command_encoder(&Default::default());
-    encode(ctx, &mut enc, n, &v.chain, &inputs, o, &partials, &accum, 0, None)?;
+    encode(ctx, &mut enc, n, &v.chain, &buffers.inputs(), o, &partials, &accum, 0, None)?;
     ctx.submit_checked("texture_pose_grad", enc)?;
     let s = gpu::buffer::readback_array::<f32>(ctx, &accum)?;
     Ok(std::array::from_fn(|k| s[k] as f64))

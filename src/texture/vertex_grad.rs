@@ -179,18 +179,7 @@ pub fn cpu_moved(v: &ViewInputs, m: &MeshInputs, o: &GradOptions, offsets: &[f64
             let p = [v0, v0 + e1, v0 + e2][k];
             p + offsets[vert as usize] * m.normal(vert).as_dvec3()
         });
-        let (e1, e2) = (moved[1] - moved[0], moved[2] - moved[0]);
-        let n = e1.cross(e2);
-        let s = n.dot(moved[0] - c) / n.dot(d);
-        let rel = c + s * d - moved[0];
-        let nn = n.dot(n);
-        let (b1, b2) = (rel.dot(e2.cross(n)) / nn, rel.dot(n.cross(e1)) / nn);
-        let uv = |k: usize| v.corner_uv(f.face, k).as_dvec2();
-        let at_uv = (1.0 - b1 - b2) * uv(0) + b1 * uv(1) + b2 * uv(2);
-        let l = v.level(i, o.lod_bias);
-        for ch in 0..3 {
-            out[3 * i + ch] = v.lookup_f64(at_uv, l, ch);
-        }
+        out[3 * i..3 * i + 3].copy_from_slice(&v.colour_where(i, moved, c, d, o.lod_bias));
     }
     Ok(out)
 }
@@ -256,23 +245,11 @@ pub fn gpu(ctx: &GpuContext, v: &ViewInputs, m: &MeshInputs, o: &GradOptions) ->
     if n == 0 || m.vertices() == 0 {
         return Ok(vec![0.0; m.vertices()]);
     }
-    let up = |label: &str, data: &[f32]| gpu::buffer::upload_array(ctx, label, data);
-    let frags = gpu::buffer::upload_array(ctx, "vertex-grad fragments", v.frags)?;
-    let (uv, verts) = (up("vertex-grad face uvs", v.face_uv)?, up("vertex-grad face corners", v.face_verts)?);
-    let (tex, d, pl) = (up("vertex-grad texels", v.texels)?, up("vertex-grad d_rgb", v.d_rgb)?, up("vertex-grad planes", v.planes)?);
-    let lod = if v.chain.levels > 1 { Some(up("vertex-grad lod", v.lod)?) } else { None };
+    let buffers = super::pose_grad::ViewBuffers::upload(ctx, v)?;
     let ids = gpu::buffer::upload_array(ctx, "vertex-grad face ids", &m.face_ids)?;
-    let normals = up("vertex-grad normals", &m.normals)?;
+    let normals = gpu::buffer::upload_array(ctx, "vertex-grad normals", &m.normals)?;
     let sums = gpu::buffer::storage_zeroed(ctx, "vertex-grad sums", sums_bytes(m.vertices()))?;
-    let view = super::pose_grad::GpuViewInputs {
-        frags: &frags,
-        face_uv: &uv,
-        face_verts: &verts,
-        texels: &tex,
-        lod: lod.as_deref(),
-        d_rgb: &d,
-        planes: &pl,
-    };
+    let view = buffers.inputs();
     let mut enc = ctx.device.create_command_encoder(&Default::default());
     encode(ctx, &mut enc, &Params::new(n, &v.chain, o), &GpuInputs { view, face_ids: &ids, normals: &normals }, &sums, None)?;
     ctx.submit_checked("texture_vertex_grad_fixed", enc)?;
