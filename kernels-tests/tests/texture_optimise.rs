@@ -686,18 +686,8 @@ fn the_texture_pulls_misplaced_panoramas_back() {
     let views: Vec<BakeView> = given.iter().zip(&images).map(|(p, img)| BakeView { pose: *p, image: img, masked: false }).collect();
     let o = OptimiseOptions { iterations: 144, size: 96, lr: 1e-2, specular: false, log_every: 48, ..Default::default() };
     let refine = PoseRefine { until: 0.75, ..Default::default() };
-    let fit = optimise::optimise_posed(
-        &ctx,
-        &gpu,
-        &a.face_uv,
-        &fp,
-        &truth,
-        &views,
-        &o,
-        optimise::Refine { poses: Some((&geo, refine)), mesh: None },
-        |_, _| {},
-    )
-    .unwrap();
+    let fit_with = |r: optimise::Refine| optimise::optimise_posed(&ctx, &gpu, &a.face_uv, &fp, &truth, &views, &o, r, |_, _| {});
+    let fit = fit_with(optimise::Refine { poses: Some((&geo, refine)), mesh: None }).unwrap();
     let refined = fit.poses.clone().expect("refined poses");
     assert_eq!(refined.len(), 3);
     for k in 1..3 {
@@ -711,46 +701,13 @@ fn the_texture_pulls_misplaced_panoramas_back() {
     let (t0, c0) = pose_error(&refined[0], &poses[0]);
     assert!(t0 < 0.2 && c0 < 0.01, "the exact panorama moved {t0:.3} degrees, {c0:.4} m");
     // The same inputs give the same poses and texture, bit for bit.
-    let again = optimise::optimise_posed(
-        &ctx,
-        &gpu,
-        &a.face_uv,
-        &fp,
-        &truth,
-        &views,
-        &o,
-        optimise::Refine { poses: Some((&geo, refine)), mesh: None },
-        |_, _| {},
-    )
-    .unwrap();
+    let again = fit_with(optimise::Refine { poses: Some((&geo, refine)), mesh: None }).unwrap();
     assert!(again.poses == fit.poses && again.appearance.diffuse.data == fit.appearance.diffuse.data);
     // Out-of-range options and a mismatched mesh are refused.
     let bad = PoseRefine { until: 0.0, ..refine };
-    let e = optimise::optimise_posed(
-        &ctx,
-        &gpu,
-        &a.face_uv,
-        &fp,
-        &truth,
-        &views,
-        &o,
-        optimise::Refine { poses: Some((&geo, bad)), mesh: None },
-        |_, _| {},
-    )
-    .unwrap_err();
+    let e = fit_with(optimise::Refine { poses: Some((&geo, bad)), mesh: None }).unwrap_err();
     assert!(e.to_string().contains("out of range"), "{e}");
-    let e = optimise::optimise_posed(
-        &ctx,
-        &gpu,
-        &a.face_uv,
-        &fp,
-        &truth,
-        &views,
-        &o,
-        optimise::Refine { poses: Some((&geo[9..], refine)), mesh: None },
-        |_, _| {},
-    )
-    .unwrap_err();
+    let e = fit_with(optimise::Refine { poses: Some((&geo[9..], refine)), mesh: None }).unwrap_err();
     assert!(e.to_string().contains("face values"), "{e}");
 }
 
@@ -786,18 +743,8 @@ fn the_texture_pulls_a_dented_wall_back() {
     // Steps are in mean edge lengths, and this mesh's edges are 56 cm
     // (a marching-cubes mesh's are a few): a smaller step than the default.
     let refine = MeshRefine { lr: 0.05, every: 10, ..Default::default() };
-    let fit = optimise::optimise_posed(
-        &ctx,
-        &gpu,
-        &a.face_uv,
-        &fp,
-        &init,
-        &views,
-        &o,
-        optimise::Refine { poses: None, mesh: Some((&given, refine)) },
-        |_, _| {},
-    )
-    .unwrap();
+    let fit_with = |r: optimise::Refine| optimise::optimise_posed(&ctx, &gpu, &a.face_uv, &fp, &init, &views, &o, r, |_, _| {});
+    let fit = fit_with(optimise::Refine { poses: None, mesh: Some((&given, refine)) }).unwrap();
     let (moved, motion) = fit.mesh.clone().expect("the refined mesh");
     let err = |m: &Mesh| -> f64 { dented.iter().map(|&i| (m.vertices[i].x - 2.0).abs() as f64).sum::<f64>() / dented.len() as f64 };
     let others = |m: &Mesh| -> f32 {
@@ -818,45 +765,12 @@ fn the_texture_pulls_a_dented_wall_back() {
         rest[rest.len() / 2]
     );
     // The same inputs give the same mesh, bit for bit.
-    let again = optimise::optimise_posed(
-        &ctx,
-        &gpu,
-        &a.face_uv,
-        &fp,
-        &init,
-        &views,
-        &o,
-        optimise::Refine { poses: None, mesh: Some((&given, refine)) },
-        |_, _| {},
-    )
-    .unwrap();
+    let again = fit_with(optimise::Refine { poses: None, mesh: Some((&given, refine)) }).unwrap();
     assert_eq!(again.mesh.expect("refined").0.vertices, moved.vertices);
     // Out-of-range options and a mesh of other faces are refused.
     let bad = MeshRefine { from: 0.7, ..refine };
-    let e = optimise::optimise_posed(
-        &ctx,
-        &gpu,
-        &a.face_uv,
-        &fp,
-        &init,
-        &views,
-        &o,
-        optimise::Refine { poses: None, mesh: Some((&given, bad)) },
-        |_, _| {},
-    )
-    .unwrap_err();
+    let e = fit_with(optimise::Refine { poses: None, mesh: Some((&given, bad)) }).unwrap_err();
     assert!(e.to_string().contains("out of range"), "{e}");
-    let e = optimise::optimise_posed(
-        &ctx,
-        &gpu,
-        &a.face_uv,
-        &fp,
-        &init,
-        &views,
-        &o,
-        optimise::Refine { poses: None, mesh: Some((&box_room(), refine)) },
-        |_, _| {},
-    )
-    .unwrap_err();
+    let e = fit_with(optimise::Refine { poses: None, mesh: Some((&box_room(), refine)) }).unwrap_err();
     assert!(e.to_string().contains("faces for"), "{e}");
 }

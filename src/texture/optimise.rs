@@ -807,6 +807,16 @@ impl<'a> Optimiser<'a> {
             let spec = o.specular.then_some(&*batch.outputs);
             let d_rgb = &batch.d_outputs;
             self.loss.encode(ctx, enc, &v.frags, &v.target, &self.kd_px, spec, v.count, &o.weights, d_rgb, prof.as_deref_mut())?;
+            // The pose and vertex gradients read the view as the loss left it.
+            let gradient_inputs = |face_verts| GpuViewInputs {
+                frags: &v.frags,
+                face_uv: uv,
+                face_verts,
+                texels: &self.kd,
+                lod: v.lod.as_deref(),
+                d_rgb,
+                planes: self.loss.planes(),
+            };
             if let Some(ps) = self.poses.as_ref().filter(|p| p.gathers(t)) {
                 let so = SumOptions {
                     center: v.pose.center().as_vec3(),
@@ -814,30 +824,14 @@ impl<'a> Optimiser<'a> {
                     l1_scale: photo::scales(&o.weights, v.count).0,
                     floor: ps.o.floor,
                 };
-                let inputs = GpuViewInputs {
-                    frags: &v.frags,
-                    face_uv: uv,
-                    face_verts: &ps.face_verts,
-                    texels: &self.kd,
-                    lod: v.lod.as_deref(),
-                    d_rgb,
-                    planes: self.loss.planes(),
-                };
+                let inputs = gradient_inputs(&ps.face_verts);
                 let slot = self.train.sources[vi].image as u32;
                 pose_grad::encode(ctx, enc, n, chain, &inputs, &so, &ps.partials, &ps.accum, slot, prof.as_deref_mut())?;
             }
             if let Some(ms) = self.mesh.as_ref().filter(|m| m.gathers(t)) {
                 use super::vertex_grad::{self, GpuInputs, GradOptions, Params};
                 let go = GradOptions { center: v.pose.center().as_vec3(), lod_bias: ms.bias(t), scale: ms.pixels as f32 };
-                let view = GpuViewInputs {
-                    frags: &v.frags,
-                    face_uv: uv,
-                    face_verts: &ms.face_verts,
-                    texels: &self.kd,
-                    lod: v.lod.as_deref(),
-                    d_rgb,
-                    planes: self.loss.planes(),
-                };
+                let view = gradient_inputs(&ms.face_verts);
                 let gi = GpuInputs { view, face_ids: &ms.face_ids, normals: &ms.normals };
                 vertex_grad::encode(ctx, enc, &Params::new(n, chain, &go), &gi, &ms.sums, prof.as_deref_mut())?;
             }
