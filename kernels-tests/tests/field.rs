@@ -21,7 +21,7 @@ use rand::Rng;
 #[test]
 fn glue_kernels_match_cpu() {
     let ctx = ctx();
-    let prior = Prior { centre: Vec3::new(0.2, -0.1, 0.4), radius: 1.5, sign: -1.0 };
+    let prior = Prior::sphere(Vec3::new(0.2, -0.1, 0.4), 1.5, -1.0);
     let mut r = rng(3);
     for n in [0usize, 1, 65, 1000] {
         let mut v = |k: usize, s: f32| -> Vec<f32> { (0..k).map(|_| r.random_range(-s..s)).collect() };
@@ -34,11 +34,15 @@ fn glue_kernels_match_cpu() {
         let so = |i: usize| &out[i * field::SDF_OUTPUTS..(i + 1) * field::SDF_OUTPUTS];
         let rgb = |i: usize| [colour[3 * i], colour[3 * i + 1], colour[3 * i + 2]];
 
-        let got = field::pack_gpu(&ctx, &prior, &pos, &out, &colour).unwrap();
-        assert_eq!(got.len(), n);
-        for (i, g) in got.iter().enumerate() {
-            let (s, c) = field::pack_cpu(&prior, pos[i], so(i)[0], rgb(i));
-            assert!((g.0 - s).abs() < 1e-5 && (0..3).all(|k| (g.1[k] - c[k]).abs() < 1e-6), "pack {i}: {g:?} vs {s} {c:?}");
+        // The sphere, and a home's box: samples inside it, on its faces and beyond.
+        let home = Prior { centre: Vec3::new(0.5, 0.0, -0.2), half: Vec3::new(2.0, 1.0, 0.7), radius: 0.0, sign: -1.0 };
+        for prior in [&prior, &home] {
+            let got = field::pack_gpu(&ctx, prior, &pos, &out, &colour).unwrap();
+            assert_eq!(got.len(), n);
+            for (i, g) in got.iter().enumerate() {
+                let (s, c) = field::pack_cpu(prior, pos[i], so(i)[0], rgb(i));
+                assert!((g.0 - s).abs() < 1e-5 && (0..3).all(|k| (g.1[k] - c[k]).abs() < 1e-6), "pack {i}: {g:?} vs {s} {c:?}");
+            }
         }
         let got = field::unpack_gpu(&ctx, &colour, &d).unwrap();
         for i in 0..n {
@@ -77,7 +81,7 @@ fn recover_sphere(occupancy: Option<OccupancyOptions>) {
         hash: HashGridConfig { levels: 8, log2_table: 15, base_resolution: 8, max_resolution: 128 },
         hidden: 32,
         colour_hidden: 32,
-        prior: Prior { centre: Vec3::ZERO, radius: 0.5, sign: 1.0 },
+        prior: Prior::sphere(Vec3::ZERO, 0.5, 1.0),
         seed: 1,
     };
     let field = Field::new(&ctx, config, bounds).unwrap();
@@ -130,7 +134,7 @@ fn tiny_field() -> (Bounds, FieldConfig) {
         hash: HashGridConfig { levels: 4, log2_table: 12, base_resolution: 4, max_resolution: 32 },
         hidden: 16,
         colour_hidden: 16,
-        prior: Prior { centre: Vec3::ZERO, radius: 0.5, sign: 1.0 },
+        prior: Prior::sphere(Vec3::ZERO, 0.5, 1.0),
         seed: 4,
     };
     (bounds, config)

@@ -89,7 +89,7 @@ fn refine(wrong: usize, shift: DVec3, turn: DMat3) -> Vec<(Off, Off, Off)> {
         hash: HashGridConfig { levels: 8, log2_table: 15, base_resolution: 8, max_resolution: 128 },
         hidden: 32,
         colour_hidden: 32,
-        prior: Prior { centre: Vec3::ZERO, radius: 1.0, sign: -1.0 },
+        prior: Prior::sphere(Vec3::ZERO, 1.0, -1.0),
         seed: 2,
     };
     let field = Field::new(&ctx, config, bounds).unwrap();

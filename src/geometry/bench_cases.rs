@@ -193,7 +193,7 @@ fn field_glue(b: &Bench) -> Result<Vec<BenchResult>> {
     let wave = |len: usize, a: f32| -> Vec<f32> { (0..len).map(|i| ((i as f32) * a).fract() - 0.5).collect() };
     let (pos, dirs, sdf_out, colour, d, d_in) =
         (wave(3 * n, 0.618), wave(3 * n, 0.377), wave(so * n, 0.291), wave(3 * n, 0.713), wave(4 * n, 0.157), wave(ci * n, 0.443));
-    let prior = Prior { centre: glam::Vec3::ZERO, radius: 0.5, sign: -1.0 };
+    let prior = Prior::sphere(glam::Vec3::ZERO, 0.5, -1.0);
     let up = |v: &[f32]| buffer::upload_array(ctx, "bench glue", v);
     let (bpos, bdirs, bout, bcol, bd, bdin) = (up(&pos)?, up(&dirs)?, up(&sdf_out)?, up(&colour)?, up(&d)?, up(&d_in)?);
     let z = |words: usize| buffer::storage_zeroed(ctx, "bench glue out", (words * 4) as u64);
@@ -238,7 +238,7 @@ fn field_train_step(b: &Bench) -> Result<Vec<BenchResult>> {
         hash: HashGridConfig::default(),
         hidden: 64,
         colour_hidden: 64,
-        prior: Prior { centre: glam::Vec3::ZERO, radius: 0.5, sign: 1.0 },
+        prior: Prior::sphere(glam::Vec3::ZERO, 0.5, 1.0),
         seed: 1,
     };
     let f = Field::new(ctx, cfg, bounds)?;

@@ -31,18 +31,27 @@ use anyhow::{bail, Result};
 use glam::Vec3;
 use rand::{Rng, SeedableRng};
 
-/// The sphere the field starts from: `sign * (|x - centre| - radius)`;
-/// sign +1 for an object seen from outside, -1 for a room seen from inside.
+/// The shape the field starts from, added to the network's SDF: a box of
+/// half extents `half` about `centre` with its corners rounded by
+/// `radius`, times `sign`. `half` zero is a sphere of `radius`; sign +1 for
+/// an object seen from outside, -1 for a home seen from inside (free space
+/// inside the box the views see, solid at its faces).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Prior {
     pub centre: Vec3,
+    pub half: Vec3,
     pub radius: f32,
     pub sign: f32,
 }
 
 impl Prior {
+    pub fn sphere(centre: Vec3, radius: f32, sign: f32) -> Self {
+        Self { centre, half: Vec3::ZERO, radius, sign }
+    }
+
     pub fn sdf(&self, x: Vec3) -> f32 {
-        self.sign * ((x - self.centre).length() - self.radius)
+        let q = (x - self.centre).abs() - self.half;
+        self.sign * (q.max(Vec3::ZERO).length() + q.max_element().min(0.0) - self.radius)
     }
 }
 
@@ -72,6 +81,8 @@ crate::uniform! {
         pub sdf_outputs: u32,
         pub prior_centre: [f32; 3],
         pub _pad1: u32,
+        pub prior_half: [f32; 3],
+        pub _pad2: u32,
     }
 }
 
@@ -106,6 +117,8 @@ impl PackParams {
             sdf_outputs: SDF_OUTPUTS as u32,
             prior_centre: prior.centre.to_array(),
             _pad1: 0,
+            prior_half: prior.half.to_array(),
+            _pad2: 0,
         }
     }
 }
@@ -1017,6 +1030,20 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_home_prior_is_the_distance_to_its_boxs_faces() {
+        let home = Prior { centre: Vec3::ZERO, half: Vec3::new(3.0, 2.0, 1.0), radius: 0.0, sign: -1.0 };
+        // Inside: free, as far as the nearest face (the floor, 1 m down)...
+        assert!((home.sdf(Vec3::ZERO) - 1.0).abs() < 1e-6);
+        assert!((home.sdf(Vec3::new(2.5, 0.0, 0.0)) - 0.5).abs() < 1e-6);
+        // ...zero on a face, and solid beyond it by the distance to the box.
+        assert!(home.sdf(Vec3::new(0.0, 2.0, 0.0)).abs() < 1e-6);
+        assert!((home.sdf(Vec3::new(4.0, 0.0, 2.0)) + 2f32.sqrt()).abs() < 1e-6);
+        // With no extent it is the sphere.
+        let s = Prior::sphere(Vec3::X, 0.5, 1.0);
+        assert!((s.sdf(Vec3::new(1.0, 2.0, 0.0)) - 1.5).abs() < 1e-6);
+    }
+
+    #[test]
     fn patches_are_windows_of_one_tile() {
         // Two 6x5 tiles; the second has a masked column.
         let mut data = RaySet::default();
@@ -1055,7 +1082,7 @@ mod tests {
     #[test]
     fn the_glue_backward_passes_are_the_adjoints_of_the_forward_ones() {
         // sdf_pack: the SDF is the network's plus the prior's.
-        let prior = Prior { centre: Vec3::new(0.1, 0.2, 0.3), radius: 0.5, sign: -1.0 };
+        let prior = Prior::sphere(Vec3::new(0.1, 0.2, 0.3), 0.5, -1.0);
         let x = Vec3::new(0.4, -0.2, 0.9);
         let colour = [0.7f32, -1.2, 2.0];
         assert!((pack_cpu(&prior, x, 0.03, colour).0 - (0.03 + prior.sdf(x))).abs() < 1e-6);

@@ -6,7 +6,8 @@
 //! from cube faces or ERP pixels, with their priors), sampled through
 //! `occupancy`, with the patch depth loss of `depth_loss` and per-view
 //! pose corrections learned alongside (`pose_refine`); `mvs` and
-//! `planar` make the built-in priors;
+//! `planar` make the built-in priors, kept between the building's floor and
+//! ceiling by `vertical_span`;
 //! `marching_cubes` turns a sampled field into a welded mesh on the GPU,
 //! with its case table derived in `mc_table`; `mesh` checks and cleans the
 //! result, `holes` closes its openings that no camera sees through, and `simplify` collapses it to a face budget before texturing.
@@ -25,4 +26,5 @@ pub mod planar;
 pub mod pose_refine;
 pub mod render;
 pub mod simplify;
+pub mod vertical_span;
 pub mod views;

@@ -8,6 +8,7 @@
 //! neighbourhood of surviving points. CPU twins: `sweep_cpu`,
 //! `consistency_cpu`.
 
+use super::vertical_span::VerticalSpan;
 use crate::gpu::{buffer, Access, GpuContext, Kernel, KernelSpec, Profiler, Workgroups};
 use crate::raster::{PixelFormat, Raster};
 use crate::resample::lum_quads::sample_lum;
@@ -575,6 +576,9 @@ pub struct PriorMap {
     /// Pixels with a depth from stereo, and from planar completion.
     pub stereo_pixels: usize,
     pub planar_pixels: usize,
+    /// Pixels cleared as below the building's lowest floor or above its
+    /// highest ceiling (`VerticalSpan`), stereo and filled.
+    pub outside_pixels: usize,
 }
 
 /// Each view's sources: the `k` nearest other cameras by centre distance,
@@ -711,19 +715,34 @@ pub fn estimate(
     // tilted by a degree or two (true poses of a handheld capture) would
     // otherwise tilt its floor by as much.
     let world_up = o.planar.as_ref().and_then(|po| super::planar::world_up(poses, po));
+    let centres: Vec<DVec3> = poses.iter().map(Pose::center).collect();
+    let span = world_up.and_then(|u| VerticalSpan::of(&shared, u, &centres));
+    if let Some(s) = &span {
+        log::debug!("priors between the floor at {:?} and the ceiling at {:?}", s.floor, s.ceiling);
+    }
     let mut out = Vec::with_capacity(images.len());
     for (i, (mut depth, mut normals)) in fused_depths.into_iter().zip(fused_normals).enumerate() {
-        let stereo_pixels = depth.iter().filter(|d| **d > 0.0).count();
+        let mut outside_pixels = 0;
+        let mut clear_outside = |depth: &mut [f32], normals: &mut [[f32; 3]], po: &super::planar::PlanarOptions| {
+            if let Some(s) = &span {
+                outside_pixels += s.clear_outside(depth, normals, w, h, &poses[i], |d| 3.0 * (po.abs_tol + po.rel_tol * d));
+            }
+        };
         let planar_pixels = match &o.planar {
             Some(po) => {
+                clear_outside(&mut depth, &mut normals, po);
                 let fillable: Vec<bool> = images[i].words.iter().map(|px| px >> 24 >= 128).collect();
                 let up = world_up.map(|u| poses[i].rotation * u).or(po.up);
                 let po = super::planar::PlanarOptions { min_depth: o.min_depth, max_depth: o.max_depth, seed: i as u64, up, ..*po };
-                super::planar::complete(&mut depth, &mut normals, w, h, &poses[i], &fillable, &shared, &po)
+                let stereo = depth.iter().filter(|d| **d > 0.0).count();
+                super::planar::complete(&mut depth, &mut normals, w, h, &poses[i], &fillable, &shared, &po);
+                clear_outside(&mut depth, &mut normals, &po);
+                depth.iter().filter(|d| **d > 0.0).count() - stereo
             }
             None => 0,
         };
-        out.push(PriorMap { width: w, height: h, depth, normals, stereo_pixels, planar_pixels });
+        let stereo_pixels = depth.iter().filter(|d| **d > 0.0).count() - planar_pixels;
+        out.push(PriorMap { width: w, height: h, depth, normals, stereo_pixels, planar_pixels, outside_pixels });
     }
     progress(total, total);
     Ok(out)
@@ -830,6 +849,7 @@ mod tests {
             normals: true_normals.iter().map(|n| (r.transpose() * glam::Vec3::from(*n)).to_array()).collect(),
             stereo_pixels: 0,
             planar_pixels: 0,
+            outside_pixels: 0,
         };
         let a = depth_accuracy(&prior, &truth, Some(&true_normals), ToTruth { scale: 2.0, rotation: r });
         assert!(a.median_abs < 1e-6 && a.within_5cm == 1.0 && a.normal_median_deg < 0.01, "{a:?}");

@@ -189,6 +189,17 @@ impl PlanePatch {
         (dist > 1e-3).then(|| Plane { n: -(pose.rotation * self.n), dist })
     }
 
+    /// `(n, dist)`: the plane `n . x = dist`, `n` towards its observers.
+    pub fn plane(&self) -> (DVec3, f64) {
+        (self.n, self.dist)
+    }
+
+    #[cfg(test)]
+    pub(crate) fn unbounded(n: DVec3, dist: f64) -> Self {
+        let a0 = n.any_orthonormal_vector();
+        Self { n, dist, axes: [a0, n.cross(a0)], lo: [f64::NEG_INFINITY; 2], hi: [f64::INFINITY; 2] }
+    }
+
     fn contains(&self, x_world: DVec3) -> bool {
         (0..2).all(|k| (self.lo[k]..=self.hi[k]).contains(&self.axes[k].dot(x_world)))
     }
@@ -294,23 +305,35 @@ pub fn world_up(poses: &[Pose], o: &PlanarOptions) -> Option<DVec3> {
 /// by `margin`: its in-plane axes are the vertical's projection (when the
 /// plane is not horizontal) and the one across.
 fn patch_of(n: DVec3, dist: f64, inliers: impl Iterator<Item = DVec3>, up: Option<DVec3>, margin: f64) -> PlanePatch {
+    let wall = up.is_some_and(|u| n.dot(u).abs() < 0.5);
     let a0 = match up {
-        Some(u) if n.dot(u).abs() < 0.5 => u,
+        Some(u) if wall => u,
         _ => n.any_orthonormal_vector(),
     };
     let a0 = (a0 - n * a0.dot(n)).normalize();
     let axes = [a0, n.cross(a0)];
+    let pts: Vec<DVec3> = inliers.collect();
     let mut lo = [f64::INFINITY; 2];
     let mut hi = [f64::NEG_INFINITY; 2];
-    for x in inliers {
-        for k in 0..2 {
-            let v = axes[k].dot(x);
-            lo[k] = lo[k].min(v - margin);
-            hi[k] = hi[k].max(v + margin);
+    for k in 0..2 {
+        let mut v: Vec<f64> = pts.iter().map(|x| axes[k].dot(*x)).collect();
+        v.sort_by(f64::total_cmp);
+        // Only a wall's height is trimmed: a panorama's points on a floor
+        // thin out towards its far edges, which trimming would cut.
+        let trim = if wall && k == 0 { (PATCH_TRIM * v.len() as f64) as usize } else { 0 };
+        if let (Some(a), Some(b)) = (v.get(trim), v.len().checked_sub(1 + trim).and_then(|i| v.get(i))) {
+            lo[k] = a - margin;
+            hi[k] = b + margin;
         }
     }
     PlanePatch { n, dist, axes, lo, hi }
 }
+
+/// Share of a wall patch's inliers left out at its top and its bottom
+/// before its height is taken: on photoreal homes a few stray stereo points
+/// far below the floor lie on a wall's plane by chance, and stretched its
+/// patch metres down, where it then stood in for the floor.
+const PATCH_TRIM: f64 = 0.03;
 
 /// Histogram bin of the wall search, metres.
 const WALL_BIN: f64 = 0.02;

@@ -4,6 +4,7 @@
 use super::fingerprint;
 use crate::export::colmap;
 use crate::geometry::hash_grid::Bounds;
+use crate::geometry::views::PriorImage;
 use crate::scene::camera::Pose;
 use crate::scene::capture::gt::GroundTruth;
 use crate::scene::capture::Capture;
@@ -123,6 +124,22 @@ impl Posed {
         Self { poses: self.poses.iter().zip(poses).map(|((i, _), p)| (*i, *p)).collect(), ..self.clone() }
     }
 
+    /// These cameras with their bounds shrunk to what the priors in `dir`
+    /// see (`seen_box`), never grown; `voxel`: the mesh's cell, the least
+    /// room left beyond the box.
+    pub fn bounded_by_priors(self, cap: &Capture, dir: &Path, voxel: f32) -> Result<Self> {
+        let mut views = Vec::with_capacity(self.poses.len());
+        for (i, pose) in &self.poses {
+            let prior = PriorImage::load(dir, &Self::stem(cap, *i), &cap.names[*i])?;
+            views.push(prior_points(&prior, pose));
+        }
+        let centres: Vec<Vec3> = self.poses.iter().map(|(_, p)| p.center().as_vec3()).collect();
+        let Some((lo, hi)) = seen_box(&views, &centres, 2.0 * voxel) else { return Ok(self) };
+        let (slo, shi) = (self.bounds.min, self.bounds.min + self.bounds.size);
+        let (lo, hi) = (lo.max(slo), hi.min(shi));
+        Ok(Self { bounds: Bounds { min: lo, size: (hi - lo).max(Vec3::splat(voxel)) }, ..self })
+    }
+
     /// The image's file stem, the name of its prior maps.
     pub fn stem(cap: &Capture, i: usize) -> String {
         Path::new(&cap.names[i]).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()
@@ -158,6 +175,59 @@ fn bounds(poses: &[(usize, Pose)], points: &[DVec3], margin: f32) -> Bounds {
     Bounds { min: lo, size: hi - lo }
 }
 
+/// Share of a view's prior points left out at each end of each axis: the
+/// stray depths of a wrong stereo match or a plane stretched too far.
+const SEEN_TRIM: f64 = 0.01;
+/// How far the box reaches beyond the views' trimmed extents, as a share
+/// of each axis's extent (plus the least room given).
+const SEEN_PAD: f32 = 0.05;
+/// A view's points taken for its extent: every so many of its prior pixels.
+const SEEN_STRIDE: usize = 4;
+
+/// Every `SEEN_STRIDE`-th prior point of a view, in the world frame.
+fn prior_points(prior: &PriorImage, pose: &Pose) -> Vec<Vec3> {
+    let erp = crate::scene::camera::Erp::new(prior.width, prior.height);
+    let inv = pose.inverse();
+    let w = prior.width as usize;
+    prior
+        .depth
+        .iter()
+        .enumerate()
+        .step_by(SEEN_STRIDE)
+        .filter(|(_, d)| d.is_finite() && **d > 0.0)
+        .map(|(p, d)| inv.transform(*d as f64 * erp.pixel_center_bearing((p % w) as u32, (p / w) as u32)).as_vec3())
+        .collect()
+}
+
+/// The box of what the views see: the union over views of each one's
+/// points between their 1st and 99th percentiles per axis, and the
+/// cameras, grown by `SEEN_PAD` of its extent plus `least`. A room at the
+/// building's end fills much of its own views, where a percentile over all
+/// the views' points together would cut it. `None` without points.
+fn seen_box(views: &[Vec<Vec3>], centres: &[Vec3], least: f32) -> Option<(Vec3, Vec3)> {
+    let (mut lo, mut hi) = (Vec3::splat(f32::MAX), Vec3::splat(f32::MIN));
+    let mut any = false;
+    for pts in views.iter().filter(|p| !p.is_empty()) {
+        any = true;
+        for axis in 0..3 {
+            let mut v: Vec<f32> = pts.iter().map(|p| p[axis]).collect();
+            v.sort_by(f32::total_cmp);
+            let trim = (SEEN_TRIM * v.len() as f64) as usize;
+            lo[axis] = lo[axis].min(v[trim]);
+            hi[axis] = hi[axis].max(v[v.len() - 1 - trim]);
+        }
+    }
+    if !any {
+        return None;
+    }
+    for c in centres {
+        lo = lo.min(*c);
+        hi = hi.max(*c);
+    }
+    let pad = SEEN_PAD * (hi - lo) + Vec3::splat(least);
+    Some((lo - pad, hi + pad))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -178,5 +248,32 @@ mod tests {
         let b = bounds(&poses, &beyond, 2.0);
         assert_eq!(b.min, margin.min);
         assert!((b.min.z + b.size.z - (4.98 + 0.1 * (4.98 - 4.01))).abs() < 1e-4, "{b:?}");
+    }
+
+    #[test]
+    fn the_seen_box_is_each_views_trimmed_extent_grown() {
+        // A 10 x 4 x 3 room seen by one view, with 50 of its 10 000 points
+        // strays far below the floor; a second view sees a room beyond it
+        // with 2 000 points, a sixth of all.
+        let grid = |x0: f32, x1: f32, n: usize| -> Vec<Vec3> {
+            // The two lowest and the two highest of the 100 x values are the ends, 2% of the points each.
+            let t = |k: usize| ((k % 100) as f32 - 1.0).clamp(0.0, 97.0) / 97.0;
+            (0..n).map(|k| Vec3::new(x0 + (x1 - x0) * t(k), 4.0 * (k / 100 % 10) as f32 / 9.0, 3.0 * (k % 7) as f32 / 6.0)).collect()
+        };
+        let mut first = grid(0.0, 10.0, 10_000);
+        for p in first.iter_mut().take(50) {
+            p.z = -5.0;
+        }
+        let second = grid(10.0, 14.0, 2000);
+        let (lo, hi) = seen_box(&[first.clone(), second, vec![]], &[Vec3::new(2.0, 2.0, 1.5)], 0.1).expect("points");
+        let pad = 0.05 * Vec3::new(14.0, 4.0, 3.0) + Vec3::splat(0.1);
+        assert!((lo - (Vec3::ZERO - pad)).abs().max_element() < 1e-4, "{lo}");
+        assert!((hi - (Vec3::new(14.0, 4.0, 3.0) + pad)).abs().max_element() < 1e-4, "{hi}");
+        // The strays count where they are more than the trimmed share.
+        for p in first.iter_mut().take(200) {
+            p.z = -5.0;
+        }
+        assert!((seen_box(&[first], &[], 0.0).expect("points").0.z - (-5.0 - 0.05 * 8.0)).abs() < 1e-5);
+        assert_eq!(seen_box(&[vec![], vec![]], &[Vec3::ZERO], 0.1), None);
     }
 }

@@ -141,6 +141,8 @@ pub struct ViewPriors {
     pub sources: Vec<String>,
     pub stereo_pixels: usize,
     pub planar_pixels: usize,
+    /// Cleared as below the lowest floor or above the highest ceiling.
+    pub outside_pixels: usize,
     pub sparse_pixels: usize,
     pub pixels: usize,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -207,6 +209,7 @@ pub fn make(ctx: &Context, cap: &Capture, posed: &Posed, o: &Options, dir: &Path
             sources: src[k].iter().map(|&j| cap.names[posed.poses[j].0].clone()).collect(),
             stereo_pixels: map.stereo_pixels,
             planar_pixels: map.planar_pixels,
+            outside_pixels: map.outside_pixels,
             sparse_pixels: sparse,
             pixels: map.depth.len(),
             accuracy,
@@ -409,8 +412,15 @@ mod tests {
         };
         let point = |x: f64| ColmapPoint { xyz: [x, 0.0, 2.0], rgb: [0; 3], error: 0.0, track: vec![(0, 0)] };
         let m = ColmapModel { cameras: vec![ColmapCamera::erp(1, 128, 64)], images: vec![image], points: vec![point(1.0), point(3.0)] };
-        let mut map =
-            PriorMap { width: 32, height: 16, depth: vec![0.0; 512], normals: vec![[0.0; 3]; 512], stereo_pixels: 0, planar_pixels: 0 };
+        let mut map = PriorMap {
+            width: 32,
+            height: 16,
+            depth: vec![0.0; 512],
+            normals: vec![[0.0; 3]; 512],
+            stereo_pixels: 0,
+            planar_pixels: 0,
+            outside_pixels: 0,
+        };
         map.depth[2 * 32 + 2] = 7.0; // stereo depth under the second observation
         assert_eq!(add_sparse(&mut map, &m, 0), 1);
         assert!((map.depth[5 * 32 + 10] - 2.0).abs() < 1e-6);

@@ -86,7 +86,8 @@ pub struct Options {
     /// Marching-cubes voxel size, metres (scene units with SfM poses)
     #[arg(long, default_value_t = 0.04)]
     pub voxel: f32,
-    /// Bounds: the cameras' box grown by this much, metres, when there are no SfM points to bound the scene
+    /// Bounds: the cameras' box grown by this much, metres (and to the SfM points' 1st-99th percentiles), is
+    /// what the priors search; the field and the mesh then span what the priors see within it
     #[arg(long, default_value_t = 3.0)]
     pub margin: f32,
     /// Imported priors instead of the built-in ones: DIR/depth/<image stem>.exr
@@ -305,6 +306,10 @@ pub struct Report {
     /// The priors' folder, when it trained with priors.
     pub priors: Option<String>,
     pub unseen_faces_removed: usize,
+    /// The box the field and the mesh span, `[min, max]`: what the priors
+    /// see (each view's 1st to 99th percentiles, grown by 5%), within the
+    /// cameras' box grown by `--margin` and the sparse points.
+    pub bounds: [[f32; 3]; 2],
     /// The holes found and closed after the unseen faces went.
     pub holes: crate::geometry::holes::HoleFill,
     pub vertices: usize,
@@ -364,6 +369,13 @@ pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Re
     std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
     want.begin(&dir.join(fingerprint::FILE))?;
     let prior_dir = priors(ctx, cap, &posed, o)?;
+    // The field and the mesh span what the priors see, not the cameras'
+    // margin: below the floor and beyond the outer walls the field is
+    // unconstrained, and it put surface there.
+    let posed = match &prior_dir {
+        Some(d) => posed.bounded_by_priors(cap, d, o.voxel)?,
+        None => posed,
+    };
     // A checkpoint resumes only the training of these very inputs (the
     // number of steps too: the beta schedule runs over all of them).
     let trained = train::train(ctx, cap, &posed, o, prior_dir.as_deref(), &dir, &want.id)?;
@@ -403,6 +415,7 @@ pub fn run(ctx: &Context, cap: &Capture, poses: Poses, o: &Options) -> Result<Re
         occupied_fraction: trained.occupied_fraction,
         priors: prior_dir.as_ref().map(|p| p.display().to_string()),
         unseen_faces_removed: unseen,
+        bounds: [posed.bounds.min.to_array(), (posed.bounds.min + posed.bounds.size).to_array()],
         holes,
         vertices: m.vertices.len(),
         faces: m.faces.len(),

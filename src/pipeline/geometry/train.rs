@@ -76,9 +76,11 @@ fn field_config(o: &Options, bounds: Bounds) -> FieldConfig {
         hash: o.hash_grid(),
         hidden: HIDDEN,
         colour_hidden: HIDDEN,
-        // Cameras see the scene from inside: free space inside a sphere
-        // around them, solid outside.
-        prior: Prior { centre, radius: 0.5 * bounds.size.min_element(), sign: -1.0 },
+        // Cameras see the home from inside: free space inside the box the
+        // views see, solid at its faces. A sphere of the box's least side
+        // (as before) left an elongated home's far cameras metres deep in
+        // solid, and the depth loss stayed high for hundreds of steps.
+        prior: Prior { centre, half: 0.5 * bounds.size, radius: 0.0, sign: -1.0 },
         seed: o.seed,
     }
 }
